@@ -1,0 +1,40 @@
+# Every tests/test_*.c is one test executable, and every tests/test_*.sh one
+# shell test; both are registered with CTest under their file's stem.  They
+# find the shared data and the pnbridge binary through the environment.
+
+set(PNB_SHARED_DATA "${CMAKE_SOURCE_DIR}/../shared/data" CACHE PATH
+  "Folder with the shared motion capture (tests skip where it is absent)")
+set(PNB_TEST_ENV
+  "PNB_SHARED_DATA=${PNB_SHARED_DATA}"
+  "PNB_SOURCE_DIR=${CMAKE_SOURCE_DIR}"
+  "PNB_BINARY=$<TARGET_FILE:pnbridge>"
+  "PNB_TEST_TMP=${CMAKE_BINARY_DIR}/test-tmp")
+
+file(GLOB PNB_C_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.c)
+foreach(src ${PNB_C_TESTS})
+  get_filename_component(name ${src} NAME_WE)
+  add_executable(${name} ${src})
+  target_link_libraries(${name} PRIVATE pnbnet pnbmodel pnbcore)
+  add_dependencies(${name} pnbridge)
+  add_test(NAME ${name} COMMAND ${name})
+  set_tests_properties(${name} PROPERTIES ENVIRONMENT "${PNB_TEST_ENV}"
+    SKIP_RETURN_CODE 77 TIMEOUT 300)
+endforeach()
+
+file(GLOB PNB_SH_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.sh)
+foreach(src ${PNB_SH_TESTS})
+  get_filename_component(name ${src} NAME_WE)
+  add_test(NAME ${name} COMMAND bash ${src})
+  set_tests_properties(${name} PROPERTIES ENVIRONMENT "${PNB_TEST_ENV}"
+    SKIP_RETURN_CODE 77 TIMEOUT 300)
+endforeach()
+
+if(PNB_BENCH)
+  file(GLOB PNB_BENCHES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench/bench_*.c)
+  foreach(src ${PNB_BENCHES})
+    get_filename_component(name ${src} NAME_WE)
+    add_executable(${name} ${src})
+    target_link_libraries(${name} PRIVATE pnbnet pnbmodel pnbcore)
+    set_target_properties(${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bench)
+  endforeach()
+endif()

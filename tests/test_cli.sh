@@ -1,0 +1,86 @@
+#!/bin/bash
+# Command-line behaviour common to every command: --help, --version, usage
+# errors exit 2 with the usage on stderr, failures exit 1 with one line.
+set -u
+bin=${PNB_BINARY:?PNB_BINARY not set}
+tmp=${PNB_TEST_TMP:-/tmp}/cli.$$
+mkdir -p "$tmp"
+trap 'rm -rf "$tmp"' EXIT
+pass=0 fail=0
+
+expect() { # expect CODE DESCRIPTION -- command...
+    local want=$1 what=$2
+    shift 3
+    "$@" >"$tmp/out" 2>"$tmp/err"
+    local got=$?
+    if [ "$got" -eq "$want" ]; then
+        pass=$((pass + 1))
+    else
+        fail=$((fail + 1))
+        echo "FAIL: $what: exit $got, expected $want: $*" >&2
+        head -5 "$tmp/err" >&2
+    fi
+}
+check() { # check DESCRIPTION CONDITION...
+    local what=$1
+    shift
+    if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
+}
+
+expect 0 "--help" -- "$bin" --help
+check "--help lists info" grep -q "info" "$tmp/out"
+expect 0 "--version" -- "$bin" --version
+check "--version prints a version" grep -Eq '^pnbridge [0-9]+\.[0-9]+' "$tmp/out"
+expect 2 "no command" -- "$bin"
+check "no command prints usage on stderr" grep -q "Usage:" "$tmp/err"
+expect 2 "unknown command" -- "$bin" frobnicate
+check "unknown command names it" grep -q "frobnicate" "$tmp/err"
+check "unknown command prints usage" grep -q "Usage:" "$tmp/err"
+
+# Every listed command answers --help on stdout and rejects a bogus option.
+commands=$("$bin" --help | awk '/^Commands:/{on=1; next} on && /^  [a-z]/{print $1}')
+check "commands are listed" test -n "$commands"
+for c in $commands; do
+    expect 0 "$c --help" -- "$bin" "$c" --help
+    check "$c --help prints its usage" grep -q "Usage: pnbridge $c" "$tmp/out"
+    expect 2 "$c bogus option" -- "$bin" "$c" --no-such-option
+    check "$c bogus option prints usage on stderr" grep -q "Usage:" "$tmp/err"
+done
+
+# info: failures are one line on stderr and exit 1.
+expect 1 "info missing file" -- "$bin" info "$tmp/none.bvh"
+check "info missing file is one line" test "$(wc -l <"$tmp/err")" -eq 1
+check "info missing file names it" grep -q "none.bvh" "$tmp/err"
+printf 'HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n' >"$tmp/bad.bvh"
+expect 1 "info malformed file" -- "$bin" info "$tmp/bad.bvh"
+check "malformed file: one FILE:LINE:COLUMN line" grep -Eq "bad.bvh:[0-9]+:[0-9]+: " "$tmp/err"
+check "malformed file is one line" test "$(wc -l <"$tmp/err")" -eq 1
+expect 2 "info without FILE" -- "$bin" info
+expect 2 "info unknown skeleton" -- "$bin" info --skeleton bob
+expect 0 "info --skeleton pn" -- "$bin" info --skeleton pn
+check "pn has 59 joints" grep -q "59 joints" "$tmp/out"
+expect 0 "info --skeleton axis-studio --json" -- "$bin" info --skeleton axis-studio --json
+check "axis-studio json" grep -q '"skeleton":[[:space:]]*"axis-studio"' "$tmp/out"
+
+# info on a real take, when the shared data is present.
+take=${PNB_SHARED_DATA:-../shared/data}/axis-neuron/goldnotch-take-120fps-nodisp.bvh
+if [ -f "$take" ]; then
+    expect 0 "info --json on the goldnotch take" -- "$bin" info "$take" --json
+    j="$tmp/out"
+    check "joints 59" grep -Eq '"joints":[[:space:]]*59,' "$j"
+    check "channels 180" grep -Eq '"channels":[[:space:]]*180,' "$j"
+    check "frames 2156" grep -Eq '"frames":[[:space:]]*2156,' "$j"
+    check "rate 120" grep -Eq '"rate":[[:space:]]*120,' "$j"
+    check "frame_time 0.008" grep -Eq '"frame_time":[[:space:]]*0.008,' "$j"
+    check "skeleton pn" grep -Eq '"skeleton":[[:space:]]*"pn"' "$j"
+    check "wire 180" grep -Eq '"wire_values":[[:space:]]*180' "$j"
+else
+    echo "SKIP: shared data not found; info on a real take not checked"
+fi
+
+# The core never includes libuv (DESIGN §8).
+src=${PNB_SOURCE_DIR:-.}
+check "src/ has no libuv" test -z "$(grep -l 'include <uv.h>\|include "uv.h"' "$src"/src/*.[ch] 2>/dev/null)"
+
+echo "test_cli: $pass passed, $fail failed"
+[ "$fail" -eq 0 ]

@@ -1,0 +1,110 @@
+/* The daemon's settings: defaults, overrides, JSON files, errors that name
+ * the key, and printing that round-trips. */
+#include <stdlib.h>
+
+#include "src/config.h"
+#include "tests/check.h"
+
+static int parse(pnb_config *c, const char *json, pnb_err *err)
+{
+    return pnb_config_parse_json(c, json, strlen(json), "cfg.json", err);
+}
+
+static void expect_error(const char *json, const char *needle)
+{
+    pnb_config c;
+    pnb_err err = {{0}};
+    pnb_config_defaults(&c);
+    int rc = parse(&c, json, &err);
+    CHECK_MSG(rc != 0, "accepted: %s", json);
+    CHECK_MSG(strstr(err.msg, needle) != NULL, "error for %s is \"%s\", wanted \"%s\"", json,
+              err.msg, needle);
+}
+
+int main(void)
+{
+    pnb_config c;
+    pnb_err err = {{0}};
+    pnb_config_defaults(&c);
+    CHECK_STR(c.upstream.host, "127.0.0.1");
+    CHECK_INT(c.upstream.port, 7001);
+    CHECK_INT(c.nlisten, 2);
+    CHECK_INT(c.listen[0].kind, PNB_LISTEN_TEXT);
+    CHECK_INT(c.listen[0].port, 7002);
+    CHECK_INT(c.listen[1].kind, PNB_LISTEN_BINARY);
+    CHECK_INT(c.listen[1].port, 7003);
+    CHECK_INT(c.control.port, 7010);
+    CHECK_INT(c.http.port, 7080);
+    CHECK_NEAR(c.ring_seconds, 10.0, 0);
+    CHECK_INT(c.max_clients, 1024);
+    CHECK_INT(pnb_config_validate(&c, &err), 0);
+
+    /* A file, then the command line on top of it. */
+    CHECK_INT(parse(&c, "{\"upstream\":\"10.1.2.3:7001\",\"listen\":[\"binary:[::1]:9000\"],"
+                        "\"http\":\"off\",\"ring_seconds\":2.5,\"log_level\":\"debug\","
+                        "\"max_clients\":8}", &err), 0);
+    CHECK_STR(c.upstream.host, "10.1.2.3");
+    CHECK_INT(c.nlisten, 1);
+    CHECK_STR(c.listen[0].host, "::1");
+    CHECK_INT(c.listen[0].port, 9000);
+    CHECK_INT(c.http.enabled, 0);
+    CHECK_NEAR(c.ring_seconds, 2.5, 0);
+    CHECK_INT(c.log_level, PNB_LOG_DEBUG);
+    CHECK_INT(c.max_clients, 8);
+    CHECK_INT(pnb_config_set(&c, "upstream", "axis.local:7001", &err), 0);
+    CHECK_STR(c.upstream.host, "axis.local");
+    CHECK_INT(pnb_config_set(&c, "listen", "text:0.0.0.0:7102", &err), 0);
+    CHECK_INT(c.nlisten, 2); /* the file set the list, the option appends */
+    CHECK_INT(pnb_config_set(&c, "listen", "off", &err), 0);
+    CHECK_INT(c.nlisten, 0);
+
+    /* Printing round-trips through the parser. */
+    pnb_config d;
+    pnb_config_defaults(&d);
+    CHECK_INT(pnb_config_set(&d, "control_token", "s3cret", &err), 0);
+    char *json = pnb_config_to_json(&d);
+    CHECK(json != NULL);
+    CHECK(strstr(json, "s3cret") == NULL); /* never print the secret */
+    pnb_config e;
+    pnb_config_defaults(&e);
+    CHECK_MSG(parse(&e, json, &err) == 0, "%s", err.msg);
+    char *again = pnb_config_to_json(&e);
+    CHECK(again != NULL);
+    /* The token itself is not printed, so e has none: only that differs. */
+    CHECK(strstr(again, "\"control_token_set\":\tfalse") != NULL);
+    free(json);
+    free(again);
+
+    /* Errors name the key. */
+    expect_error("{\"upstrem\":\"1.2.3.4:1\"}", "unknown key 'upstrem'");
+    expect_error("{\"upstream\":7001}", "upstream: expected a string");
+    expect_error("{\"upstream\":\"nohost\"}", "upstream: bad address");
+    expect_error("{\"upstream\":\"1.2.3.4:70000\"}", "upstream: bad address");
+    expect_error("{\"upstream\":\"300.1.2.3:7001\"}", "upstream: bad address");
+    expect_error("{\"upstream\":\"off\"}", "upstream: bad address");
+    expect_error("{\"control\":\"1.2.3.4\"}", "control: bad address");
+    expect_error("{\"listen\":\"text:0.0.0.0:1\"}", "listen: expected an array");
+    expect_error("{\"listen\":[\"udp:0.0.0.0:1\"]}", "listen: bad value");
+    expect_error("{\"listen\":[7002]}", "listen: expected strings");
+    expect_error("{\"ring_seconds\":\"10\"}", "ring_seconds: expected a number");
+    expect_error("{\"ring_seconds\":0}", "ring_seconds: bad value");
+    expect_error("{\"max_clients\":1.5}", "max_clients: expected a whole number");
+    expect_error("{\"log_level\":\"loud\"}", "log_level: bad value");
+    expect_error("[1,2]", "must be a JSON object");
+    expect_error("{\"upstream\":", "invalid JSON");
+
+    /* A control channel off loopback needs a token. */
+    pnb_config_defaults(&c);
+    CHECK_INT(pnb_config_set(&c, "control", "0.0.0.0:7010", &err), 0);
+    CHECK(pnb_config_validate(&c, &err) != 0);
+    CHECK(strstr(err.msg, "control_token") != NULL);
+    CHECK_INT(pnb_config_set(&c, "control_token", "t", &err), 0);
+    CHECK_INT(pnb_config_validate(&c, &err), 0);
+    CHECK(pnb_host_is_loopback("127.0.0.1"));
+    CHECK(pnb_host_is_loopback("127.9.9.9"));
+    CHECK(pnb_host_is_loopback("::1"));
+    CHECK(pnb_host_is_loopback("localhost"));
+    CHECK(!pnb_host_is_loopback("0.0.0.0"));
+    CHECK(!pnb_host_is_loopback("10.0.0.1"));
+    return check_summary("test_config");
+}
