@@ -1,0 +1,263 @@
+/* Helpers for the end-to-end tests of `pnbridge record` (test_record.c,
+ * test_record_torture.c): child processes, free loopback ports, synthetic
+ * takes, and comparing a recording with the take that was played. */
+#ifndef PNB_TESTS_RECORD_UTIL_H
+#define PNB_TESTS_RECORD_UTIL_H
+
+#include <arpa/inet.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <netinet/in.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <sys/resource.h>
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "src/bvh.h"
+#include "src/skeleton.h"
+#include "tests/check.h"
+
+static const char *ru_bin;     /* the pnbridge executable */
+static char ru_tmp[2048];      /* this test's scratch folder */
+
+static int64_t ru_now_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+static void ru_sleep_ms(int ms)
+{
+    struct timespec ts = {ms / 1000, (long)(ms % 1000) * 1000000L};
+    while (nanosleep(&ts, &ts) != 0 && errno == EINTR) {
+    }
+}
+
+/* A path in the scratch folder (a few rotating buffers). */
+static const char *ru_path(const char *fmt, ...) PNB_PRINTF(1, 2);
+static const char *ru_path(const char *fmt, ...)
+{
+    static char bufs[64][4096];
+    static int k;
+    char name[1024];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(name, sizeof name, fmt, ap);
+    va_end(ap);
+    k = (k + 1) % 64;
+    snprintf(bufs[k], sizeof bufs[k], "%s/%s", ru_tmp, name);
+    return bufs[k];
+}
+
+/* Sets up ru_bin and ru_tmp; returns 0, or CHECK_SKIP without a binary. */
+static int ru_init(const char *name)
+{
+    ru_bin = getenv("PNB_BINARY");
+    if (!ru_bin || access(ru_bin, X_OK) != 0) {
+        printf("SKIP: PNB_BINARY not set or not executable\n");
+        return CHECK_SKIP;
+    }
+    const char *t = getenv("PNB_TEST_TMP");
+    if (!t || !*t) t = "/tmp";
+    mkdir(t, 0755);
+    snprintf(ru_tmp, sizeof ru_tmp, "%s/%s.%d", t, name, (int)getpid());
+    mkdir(ru_tmp, 0755);
+    signal(SIGPIPE, SIG_IGN);
+    return 0;
+}
+
+/* A loopback port nobody listens on now: bound once with port 0. */
+static int ru_free_port(void)
+{
+    int fd = socket(AF_INET, SOCK_STREAM, 0);
+    struct sockaddr_in a;
+    socklen_t al = sizeof a;
+    memset(&a, 0, sizeof a);
+    a.sin_family = AF_INET;
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    if (fd < 0 || bind(fd, (struct sockaddr *)&a, sizeof a) != 0 ||
+        getsockname(fd, (struct sockaddr *)&a, &al) != 0) {
+        if (fd >= 0) close(fd);
+        return 18000 + (int)(getpid() % 1000);
+    }
+    close(fd);
+    return ntohs(a.sin_port);
+}
+
+/* Runs argv (NULL-terminated; argv[0] a path) with stderr into errlog and
+ * stdout into /dev/null; fsize_limit > 0 sets RLIMIT_FSIZE in the child. */
+static pid_t ru_spawn(const char *const argv[], const char *errlog, long fsize_limit)
+{
+    pid_t pid = fork();
+    if (pid != 0) return pid;
+    int e = open(errlog, O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    int n = open("/dev/null", O_RDWR);
+    if (e >= 0) dup2(e, 2);
+    if (n >= 0) {
+        dup2(n, 1);
+        dup2(n, 0);
+    }
+    if (fsize_limit > 0) {
+        struct rlimit lim;
+        getrlimit(RLIMIT_FSIZE, &lim);
+        lim.rlim_cur = (rlim_t)fsize_limit;
+        setrlimit(RLIMIT_FSIZE, &lim);
+    }
+    signal(SIGPIPE, SIG_DFL);
+    /* execv's prototype predates const; it does not write argv. */
+    execv(argv[0], (char *const *)(uintptr_t)argv);
+    _exit(127);
+}
+
+/* Waits for pid: its exit code, 128 + signal, or -1 after timeout_s (the
+ * child is then killed). */
+static int ru_wait(pid_t pid, double timeout_s)
+{
+    int64_t end = ru_now_ns() + (int64_t)(timeout_s * 1e9);
+    for (;;) {
+        int st;
+        pid_t r = waitpid(pid, &st, WNOHANG);
+        if (r == pid) return WIFEXITED(st) ? WEXITSTATUS(st) : 128 + WTERMSIG(st);
+        if (r < 0) return -1;
+        if (ru_now_ns() > end) {
+            kill(pid, SIGKILL);
+            waitpid(pid, &st, 0);
+            fprintf(stderr, "  process %d timed out after %.1f s\n", (int)pid, timeout_s);
+            return -1;
+        }
+        ru_sleep_ms(5);
+    }
+}
+
+/* Runs argv to the end: its exit code (see ru_wait). */
+static int ru_run(const char *const argv[], const char *errlog, double timeout_s)
+{
+    pid_t pid = ru_spawn(argv, errlog, 0);
+    return pid < 0 ? -1 : ru_wait(pid, timeout_s);
+}
+
+static char *ru_slurp(const char *path)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f) return NULL;
+    char *d = NULL;
+    size_t cap = 0, n = 0;
+    for (;;) {
+        if (n + 4096 + 1 > cap) {
+            cap = cap ? cap * 2 : 8192;
+            char *nd = realloc(d, cap);
+            if (!nd) break;
+            d = nd;
+        }
+        size_t got = fread(d + n, 1, cap - n - 1, f);
+        n += got;
+        if (got == 0) break;
+    }
+    fclose(f);
+    if (d) d[n] = '\0';
+    return d;
+}
+
+/* Prints a child's log after a failure, to see why. */
+static void ru_show_log(const char *what, const char *errlog)
+{
+    char *t = ru_slurp(errlog);
+    fprintf(stderr, "---- %s (%s)\n%s----\n", what, errlog, t ? t : "(none)\n");
+    free(t);
+}
+
+static int ru_wait_file(const char *path, double timeout_s)
+{
+    int64_t end = ru_now_ns() + (int64_t)(timeout_s * 1e9);
+    while (access(path, F_OK) != 0) {
+        if (ru_now_ns() > end) return -1;
+        ru_sleep_ms(5);
+    }
+    return 0;
+}
+
+/* A synthetic take on the built-in PN skeleton: smooth values different in
+ * every frame and channel, in a range where float32 text matters. */
+static int ru_write_synthetic(const char *path, pnb_layout layout, double rate, int frames,
+                              int seed)
+{
+    pnb_motion m;
+    pnb_err err = {{0}};
+    memset(&m, 0, sizeof m);
+    if (pnb_skeleton_builtin(&m.skel, PNB_SKEL_PN, layout, &err) != 0) return -1;
+    m.nframes = frames;
+    m.rate = rate;
+    m.frame_time = 1.0 / rate;
+    m.values = malloc((size_t)frames * (size_t)m.skel.nchannels * sizeof *m.values);
+    if (!m.values) return -1;
+    for (int k = 0; k < frames; k++)
+        for (int c = 0; c < m.skel.nchannels; c++)
+            m.values[(size_t)k * (size_t)m.skel.nchannels + (size_t)c] =
+                (float)(40.0 * sin(0.05 * k * (1 + c % 5) + 0.3 * c + seed) +
+                        (c < 3 ? 90.0 : 0.0) + 1e-3 * c);
+    int rc = pnb_bvh_write_file(path, &m, &err);
+    if (rc != 0) fprintf(stderr, "  %s\n", err.msg);
+    pnb_motion_free(&m);
+    return rc;
+}
+
+/* Reads a BVH (lenient when asked); -1 with the message printed. */
+static int ru_read(const char *path, pnb_motion *m, int lenient)
+{
+    pnb_err err = {{0}};
+    pnb_bvh_opts o = {.lenient = lenient, .warning = {0}};
+    if (pnb_bvh_read(path, m, &o, &err) != 0) {
+        fprintf(stderr, "  read %s: %s\n", path, err.msg);
+        return -1;
+    }
+    return 0;
+}
+
+/* Equality of one frame: bit for bit (rel_tol < 0), or within rel_tol of the
+ * source value's magnitude (text at N digits). */
+static int ru_frame_eq(const float *a, const float *src, int n, double rel_tol)
+{
+    if (rel_tol < 0) return memcmp(a, src, (size_t)n * sizeof *a) == 0;
+    for (int i = 0; i < n; i++)
+        if (fabs((double)a[i] - (double)src[i]) > rel_tol * fabs((double)src[i]) + 1e-30)
+            return 0;
+    return 1;
+}
+
+/* The recording's frames [from, to) are consecutive frames of the looping
+ * source: rec[from + j] == src[(off + j) % N] for one offset off.  Returns
+ * the offset, or -1 (printing the first mismatch). */
+static int ru_match_loop(const pnb_motion *rec, int from, int to, const pnb_motion *src,
+                         double rel_tol)
+{
+    const int C = src->skel.nchannels, N = src->nframes;
+    if (rec->skel.nchannels != C) {
+        fprintf(stderr, "  channels %d vs source %d\n", rec->skel.nchannels, C);
+        return -1;
+    }
+    if (from >= to) return 0;
+    int best = -1, best_len = -1;
+    for (int off = 0; off < N; off++) {
+        int j = from;
+        while (j < to && ru_frame_eq(rec->values + (size_t)j * (size_t)C,
+                                     src->values + (size_t)((off + j - from) % N) * (size_t)C,
+                                     C, rel_tol))
+            j++;
+        if (j == to) return off;
+        if (j - from > best_len) {
+            best_len = j - from;
+            best = off;
+        }
+    }
+    fprintf(stderr, "  frames %d..%d: best source offset %d matches only %d frames\n", from,
+            to, best, best_len);
+    return -1;
+}
+
+#endif

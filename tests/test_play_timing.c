@@ -1,0 +1,170 @@
+/* `pnbridge play` timing: a 120 fps stream measured by a client over
+ * loopback for PNB_PLAY_TIMING_SECONDS (default 10) seconds, once for each
+ * wakeup backend (timerfd and uv_timer, run side by side).
+ *
+ * Pass criteria, each on the client's arrival times against FrameIndex:
+ *   - the mean period over the whole run, (t_last - t_first) / (k_last -
+ *     k_first), within 0.1% of 1/120 s (absolute scheduling keeps this
+ *     exact however loaded the machine is, since only the two end frames'
+ *     delays enter it);
+ *   - the least-squares slope of arrival time against k within 0.1%;
+ *   - no drift: the mean periods of the first and second halves agree
+ *     within 0.1%;
+ *   - every frame arrives (FrameIndex never skips).
+ * Jitter (residuals from the fitted line) is printed, not judged: it
+ * depends on the machine's load.
+ */
+#include "tests/play_client.h"
+
+#include "src/bvh.h"
+#include "src/skeleton.h"
+#include "tests/check.h"
+
+#define RATE 120.0
+
+typedef struct timing {
+    double mean_ms, slope_ms, half1_ms, half2_ms;
+    double jitter_sd_us, jitter_p99_us, jitter_max_us;
+    size_t n, gaps;
+} timing;
+
+static int cmp_double(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return x < y ? -1 : x > y;
+}
+
+static void analyse(const pc_stream *s, timing *out)
+{
+    memset(out, 0, sizeof *out);
+    out->n = s->n;
+    if (s->n < 10) return;
+    const pc_frame *f = s->f;
+    size_t n = s->n, h = n / 2;
+    for (size_t i = 1; i < n; i++) out->gaps += f[i].frame_index != f[i - 1].frame_index + 1;
+    double k0 = f[0].frame_index;
+    out->mean_ms = (double)(f[n - 1].t_ns - f[0].t_ns) / 1e6 /
+                   ((double)f[n - 1].frame_index - k0);
+    out->half1_ms = (double)(f[h].t_ns - f[0].t_ns) / 1e6 /
+                    ((double)f[h].frame_index - k0);
+    out->half2_ms = (double)(f[n - 1].t_ns - f[h].t_ns) / 1e6 /
+                    ((double)f[n - 1].frame_index - (double)f[h].frame_index);
+    /* Least squares t = a + b k, in ms relative to the first frame. */
+    double sk = 0, st = 0, skk = 0, skt = 0;
+    for (size_t i = 0; i < n; i++) {
+        double k = (double)f[i].frame_index - k0, t = (double)(f[i].t_ns - f[0].t_ns) / 1e6;
+        sk += k;
+        st += t;
+        skk += k * k;
+        skt += k * t;
+    }
+    double dn = (double)n;
+    double b = (dn * skt - sk * st) / (dn * skk - sk * sk), a = (st - b * sk) / dn;
+    out->slope_ms = b;
+    double *res = malloc(n * sizeof *res), ss = 0;
+    if (!res) return;
+    for (size_t i = 0; i < n; i++) {
+        double k = (double)f[i].frame_index - k0, t = (double)(f[i].t_ns - f[0].t_ns) / 1e6;
+        double r = (t - (a + b * k)) * 1e3;
+        ss += r * r;
+        res[i] = fabs(r);
+    }
+    qsort(res, n, sizeof *res, cmp_double);
+    out->jitter_sd_us = sqrt(ss / dn);
+    out->jitter_p99_us = res[(size_t)(0.99 * (double)(n - 1))];
+    out->jitter_max_us = res[n - 1];
+    free(res);
+}
+
+static int write_file(const char *path)
+{
+    pnb_err err = {{0}};
+    pnb_motion m;
+    memset(&m, 0, sizeof m);
+    int rc = -1;
+    if (pnb_skeleton_builtin(&m.skel, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err) != 0) goto done;
+    m.nframes = 240;
+    m.rate = RATE;
+    m.frame_time = 1.0 / RATE;
+    m.values = calloc((size_t)m.nframes * (size_t)m.skel.nchannels, sizeof(float));
+    if (!m.values) goto done;
+    for (int f = 0; f < m.nframes; f++) m.values[(size_t)f * (size_t)m.skel.nchannels] = (float)f;
+    rc = pnb_bvh_write_file(path, &m, &err);
+done:
+    if (rc != 0) fprintf(stderr, "cannot write %s: %s\n", path, err.msg);
+    pnb_motion_free(&m);
+    return rc;
+}
+
+int main(void)
+{
+    signal(SIGPIPE, SIG_IGN);
+    double seconds = 10;
+    const char *env = getenv("PNB_PLAY_TIMING_SECONDS");
+    if (env && atof(env) >= 2) seconds = atof(env);
+    char path[1200];
+    snprintf(path, sizeof path, "%s/play_timing.bvh", pc_tmpdir());
+    if (write_file(path) != 0) {
+        CHECK_MSG(0, "cannot write the test file");
+        return check_summary("test_play_timing");
+    }
+    static const char *timers[2] = {"timerfd", "uv"};
+    pc_proc proc[2];
+    int fd[2] = {-1, -1};
+    pnb_axis_decoder *dec[2];
+    pc_stream s[2];
+    for (int i = 0; i < 2; i++) {
+        const char *args[] = {"play", "--port", "0", "--format", "binary", "--loop",
+                              "--timer", timers[i], path, NULL};
+        char tag[32];
+        snprintf(tag, sizeof tag, "timing-%s", timers[i]);
+        memset(&s[i], 0, sizeof s[i]);
+        dec[i] = pnb_axis_decoder_create(NULL, NULL);
+        if (pc_spawn(&proc[i], tag, args, 1) == 0) fd[i] = pc_connect(proc[i].port, 0);
+        CHECK_MSG(fd[i] >= 0, "%s: cannot start or connect", timers[i]);
+    }
+    /* Collect both streams for the whole run. */
+    uint64_t end = pc_now_ns() + (uint64_t)(seconds * 1e9);
+    static uint8_t buf[65536];
+    pnb_err err = {{0}};
+    while (pc_now_ns() < end) {
+        struct pollfd pfd[2] = {{fd[0], POLLIN, 0}, {fd[1], POLLIN, 0}};
+        if (poll(pfd, 2, 100) < 0) break;
+        for (int i = 0; i < 2; i++) {
+            if (fd[i] < 0 || !(pfd[i].revents & (POLLIN | POLLHUP | POLLERR))) continue;
+            ssize_t r = read(fd[i], buf, sizeof buf);
+            uint64_t t = pc_now_ns();
+            if (r <= 0) {
+                close(fd[i]);
+                fd[i] = -1;
+                continue;
+            }
+            s[i].t_now = t;
+            pnb_axis_decoder_push(dec[i], buf, (size_t)r, pc_on_frame, &s[i], &err);
+        }
+    }
+    const double want_ms = 1000.0 / RATE;
+    printf("%-8s %6s %5s %12s %12s %12s %12s %9s %9s %9s\n", "timer", "frames", "gaps",
+           "mean ms", "slope ms", "half1 ms", "half2 ms", "sd us", "p99 us", "max us");
+    for (int i = 0; i < 2; i++) {
+        if (fd[i] >= 0) close(fd[i]);
+        timing t;
+        analyse(&s[i], &t);
+        printf("%-8s %6zu %5zu %12.7f %12.7f %12.7f %12.7f %9.1f %9.1f %9.1f\n", timers[i],
+               t.n, t.gaps, t.mean_ms, t.slope_ms, t.half1_ms, t.half2_ms, t.jitter_sd_us,
+               t.jitter_p99_us, t.jitter_max_us);
+        printf("%-8s mean error %+.4f%%, slope error %+.4f%%, half2/half1 %+.4f%%\n",
+               timers[i], 100 * (t.mean_ms / want_ms - 1), 100 * (t.slope_ms / want_ms - 1),
+               100 * (t.half2_ms / t.half1_ms - 1));
+        size_t want_n = (size_t)(seconds * RATE * 0.9);
+        CHECK_MSG(t.n >= want_n, "%s: %zu frames in %.0f s", timers[i], t.n, seconds);
+        CHECK_INT(t.gaps, 0);
+        CHECK_NEAR(t.mean_ms / want_ms, 1.0, 1e-3);
+        CHECK_NEAR(t.slope_ms / want_ms, 1.0, 1e-3);
+        CHECK_NEAR(t.half2_ms / t.half1_ms, 1.0, 1e-3);
+        CHECK_INT(pc_stop(&proc[i], SIGTERM, 5000), 0);
+        pnb_axis_decoder_destroy(dec[i]);
+        pc_stream_free(&s[i]);
+    }
+    return check_summary("test_play_timing");
+}

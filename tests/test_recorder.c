@@ -1,0 +1,440 @@
+/* The crash-safe BVH recorder (src/recorder.c): file shape, flush timing,
+ * what a reader sees mid-recording and after a kill, write errors, the
+ * sidecar, the rate estimate and the recording skeleton. */
+#include <cjson/cJSON.h>
+#include <errno.h>
+#include <signal.h>
+#include <stdint.h>
+#include <sys/resource.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "src/bvh.h"
+#include "src/recorder.h"
+#include "src/skeleton.h"
+#include "tests/check.h"
+
+#define MS 1000000LL
+
+static char tmpdir[2048];
+
+static const char *tmp_path(const char *name)
+{
+    static char buf[4][4096];
+    static int k;
+    k = (k + 1) % 4;
+    snprintf(buf[k], sizeof buf[k], "%s/%s", tmpdir, name);
+    return buf[k];
+}
+
+static void remove_outputs(const char *path)
+{
+    char side[4096];
+    unlink(path);
+    if (pnb_recorder_sidecar_for(path, side, sizeof side) == 0) unlink(side);
+}
+
+/* Deterministic frame values: a spread of magnitudes, signs and digits. */
+static void make_frame(float *v, int n, int k)
+{
+    uint32_t s = 2463534242u ^ (uint32_t)(k * 2654435761u);
+    for (int i = 0; i < n; i++) {
+        s ^= s << 13;
+        s ^= s >> 17;
+        s ^= s << 5;
+        v[i] = (float)((double)(s % 2000001u) / 1000.0 - 1000.0) / (float)(1 + i % 7);
+    }
+}
+
+static char *slurp(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f) return NULL;
+    fseek(f, 0, SEEK_END);
+    long n = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    char *d = malloc((size_t)n + 1);
+    if (d && fread(d, 1, (size_t)n, f) != (size_t)n) {
+        free(d);
+        d = NULL;
+    }
+    fclose(f);
+    if (d) d[n] = '\0';
+    *len = (size_t)n;
+    return d;
+}
+
+/* Frames that a strict read of path finds (-1 when it does not read). */
+static int strict_frames(const char *path)
+{
+    pnb_motion m;
+    pnb_err err = {{0}};
+    if (pnb_bvh_read(path, &m, NULL, &err) != 0) {
+        fprintf(stderr, "  strict read: %s\n", err.msg);
+        return -1;
+    }
+    int n = m.nframes;
+    pnb_motion_free(&m);
+    return n;
+}
+
+static void test_roundtrip(void)
+{
+    pnb_err err = {{0}};
+    pnb_skeleton pn, skel;
+    CHECK_INT(pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err), 0);
+    CHECK_INT(pnb_recorder_skeleton(&skel, &pn, 0, &err), 0);
+    CHECK_INT(skel.nchannels, 180);
+    const char *path = tmp_path("rt.bvh");
+    remove_outputs(path);
+    pnb_recorder *r;
+    pnb_recorder_opts o = {.rate = 120, .info = {.format = "text", .wire_values = 180}};
+    CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), 0);
+    if (!r) {
+        fprintf(stderr, "%s\n", err.msg);
+        return;
+    }
+    enum { N = 250 };
+    static float vals[N][180];
+    int64_t t = 1000 * MS;
+    for (int k = 0; k < N; k++) {
+        make_frame(vals[k], 180, k);
+        CHECK_INT(pnb_recorder_append(r, vals[k], t, &err), 0);
+        t += 8333333;
+    }
+    CHECK_INT(pnb_recorder_close(r, &err), 0);
+
+    /* Fixed-width count, exact Frame Time text. */
+    size_t len;
+    char *text = slurp(path, &len);
+    CHECK(text && strstr(text, "MOTION\nFrames: 0000000250\nFrame Time: 0.00833333\n"));
+    free(text);
+
+    pnb_motion m;
+    CHECK_INT(pnb_bvh_read(path, &m, NULL, &err), 0);
+    CHECK_INT(m.nframes, N);
+    CHECK_INT(m.skel.nchannels, 180);
+    CHECK_NEAR(m.rate, 120, 0);
+    CHECK_INT(pnb_skeleton_recognise(&m.skel), PNB_SKEL_PN);
+    CHECK(m.values && memcmp(m.values, vals, sizeof vals) == 0);
+    pnb_motion_free(&m);
+
+    /* A finished sidecar. */
+    char side[4096];
+    pnb_recorder_sidecar_for(path, side, sizeof side);
+    text = slurp(side, &len);
+    cJSON *j = text ? cJSON_Parse(text) : NULL;
+    CHECK(j != NULL);
+    CHECK(cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")));
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "frames")), N);
+    CHECK_NEAR(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "rate")), 120, 0);
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(j, "format")), "text");
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(j, "frame_time")), "0.00833333");
+    cJSON_Delete(j);
+    free(text);
+
+    /* Never replaced without force, neither the BVH nor the sidecar. */
+    CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), -1);
+    CHECK(strstr(err.msg, "exists") != NULL);
+    unlink(path);
+    CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), -1);
+    CHECK(strstr(err.msg, ".json exists") != NULL);
+    CHECK(access(path, F_OK) != 0); /* the refused open left nothing behind */
+    o.force = 1;
+    CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), 0);
+    CHECK_INT(pnb_recorder_close(r, &err), 0);
+    CHECK_INT(strict_frames(path), 0);
+    remove_outputs(path);
+    pnb_skeleton_free(&pn);
+    pnb_skeleton_free(&skel);
+}
+
+/* The file is a strict BVH after every flush, frames reach it within
+ * flush_ns of arriving, and the worst kill (frames written, count not yet
+ * patched; or a partial last line) reads leniently. */
+static void test_flush_and_kill_shapes(void)
+{
+    pnb_err err = {{0}};
+    pnb_skeleton pn, skel;
+    pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_DISP, &err);
+    CHECK_INT(pnb_recorder_skeleton(&skel, &pn, 1, &err), 0);
+    CHECK_INT(skel.nchannels, 354);
+    const char *path = tmp_path("flush.bvh");
+    remove_outputs(path);
+    pnb_recorder *r;
+    pnb_recorder_opts o = {.rate = 60, .no_sidecar = 1};
+    CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), 0);
+    if (!r) return;
+    CHECK_INT(strict_frames(path), 0); /* valid before the first frame */
+    float v[354];
+    int64_t t0 = 5000 * MS;
+    make_frame(v, 354, 1);
+    CHECK_INT(pnb_recorder_append(r, v, t0, &err), 0);
+    CHECK_INT(pnb_recorder_append(r, v, t0 + 17 * MS, &err), 0);
+    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 0); /* both younger than 50 ms */
+    CHECK_INT(pnb_recorder_poll(r, t0 + 49 * MS, &err), 0);
+    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 0);
+    CHECK_INT(pnb_recorder_poll(r, t0 + 50 * MS, &err), 0);
+    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 2);
+    CHECK_INT(strict_frames(path), 2); /* mid-recording, the file reads */
+    /* The age that counts is the oldest buffered frame's, not the time
+     * since the last flush: a frame after a long silence waits 50 ms. */
+    CHECK_INT(pnb_recorder_append(r, v, t0 + 1000 * MS, &err), 0);
+    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 2);
+    CHECK_INT(pnb_recorder_append(r, v, t0 + 1050 * MS, &err), 0);
+    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 4);
+    CHECK_INT(strict_frames(path), 4);
+    CHECK_INT(pnb_recorder_flush(r, &err), 0);
+
+    /* A snapshot of the file as a kill would leave it: two more frame
+     * lines than Frames: says, then a partial line. */
+    size_t len;
+    char *text = slurp(path, &len);
+    char line[354 * 40];
+    int n = pnb_bvh_format_frame(line, sizeof line, v, 354);
+    const char *copy = tmp_path("killed.bvh");
+    FILE *f = fopen(copy, "wb");
+    fwrite(text, 1, len, f);
+    fwrite(line, 1, (size_t)n, f);
+    fwrite(line, 1, (size_t)n, f);
+    fwrite(line, 1, (size_t)n / 3, f);
+    fclose(f);
+    free(text);
+    CHECK_INT(strict_frames(copy), -1);
+    pnb_motion m;
+    pnb_bvh_opts bo = {.lenient = 1, .warning = {0}};
+    CHECK_INT(pnb_bvh_read(copy, &m, &bo, &err), 0);
+    CHECK_INT(m.nframes, 6);
+    CHECK(bo.warning[0] != 0);
+    pnb_motion_free(&m);
+    unlink(copy);
+
+    CHECK_INT(pnb_recorder_append(r, v, t0 + 2000 * MS, &err), 0);
+    v[3] = NAN;
+    CHECK_INT(pnb_recorder_append(r, v, t0 + 2001 * MS, &err), -2); /* left out */
+    CHECK(strstr(err.msg, "NaN") != NULL);
+    CHECK_INT(pnb_recorder_close(r, &err), 0);
+    CHECK_INT(strict_frames(path), 5);
+    unlink(path);
+    pnb_skeleton_free(&pn);
+    pnb_skeleton_free(&skel);
+}
+
+/* A file size limit (RLIMIT_FSIZE gives EFBIG, as a full disk gives
+ * ENOSPC): the recording stops with a clear error, and the file is cut back
+ * to its last complete frame and counted, so it still reads strictly. */
+static void test_write_error(void)
+{
+    pnb_err err = {{0}};
+    pnb_skeleton pn, skel;
+    pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err);
+    pnb_recorder_skeleton(&skel, &pn, 0, &err);
+    const char *path = tmp_path("full.bvh");
+    remove_outputs(path);
+    pnb_recorder *r;
+    pnb_recorder_opts o = {.rate = 120};
+    CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), 0);
+    if (!r) return;
+    struct stat st;
+    stat(path, &st);
+    struct rlimit old, lim;
+    getrlimit(RLIMIT_FSIZE, &old);
+    lim = old;
+    lim.rlim_cur = (rlim_t)st.st_size + 20000; /* room for ~12 frames */
+    void (*prev)(int) = signal(SIGXFSZ, SIG_IGN);
+    CHECK_INT(setrlimit(RLIMIT_FSIZE, &lim), 0);
+    static float vals[200][180];
+    int k, rc = 0;
+    for (k = 0; k < 200 && rc == 0; k++) {
+        make_frame(vals[k], 180, k + 7);
+        rc = pnb_recorder_append(r, vals[k], (int64_t)k * 8333333, &err);
+    }
+    setrlimit(RLIMIT_FSIZE, &old);
+    signal(SIGXFSZ, prev);
+    CHECK_INT(rc, -1);
+    CHECK(strstr(err.msg, "File too large") != NULL);
+    CHECK(strstr(err.msg, "stays readable") != NULL);
+    long long kept = pnb_recorder_get_stats(r)->frames_on_disk;
+    CHECK(kept > 0 && kept < k);
+    /* Sticky: the same error again, nothing appended. */
+    pnb_err again = {{0}};
+    CHECK_INT(pnb_recorder_append(r, vals[0], 0, &again), -1);
+    CHECK_STR(again.msg, err.msg);
+    CHECK_INT(pnb_recorder_close(r, &err), -1);
+
+    pnb_motion m;
+    CHECK_INT(pnb_bvh_read(path, &m, NULL, &err), 0);
+    CHECK_INT(m.nframes, kept);
+    CHECK(m.values && memcmp(m.values, vals, (size_t)kept * sizeof vals[0]) == 0);
+    pnb_motion_free(&m);
+
+    char side[4096];
+    size_t len;
+    pnb_recorder_sidecar_for(path, side, sizeof side);
+    char *text = slurp(side, &len);
+    cJSON *j = text ? cJSON_Parse(text) : NULL;
+    CHECK(cJSON_IsFalse(cJSON_GetObjectItem(j, "complete")));
+    CHECK(cJSON_GetStringValue(cJSON_GetObjectItem(j, "error")) != NULL);
+    cJSON_Delete(j);
+    free(text);
+    remove_outputs(path);
+
+    /* A device that is always full: the header write fails, and the
+     * device is not removed (force opened an existing path). */
+    if (access("/dev/full", W_OK) == 0) {
+        pnb_recorder_opts of = {.rate = 60, .force = 1, .no_sidecar = 1};
+        CHECK_INT(pnb_recorder_open(&r, "/dev/full", &skel, &of, &err), -1);
+        CHECK(strstr(err.msg, "No space left") != NULL);
+        CHECK(access("/dev/full", F_OK) == 0);
+    }
+    pnb_skeleton_free(&pn);
+    pnb_skeleton_free(&skel);
+}
+
+static void test_gaps_sidecar(void)
+{
+    pnb_err err = {{0}};
+    pnb_skeleton pn, skel;
+    pnb_skeleton_builtin(&pn, PNB_SKEL_AXIS_STUDIO, PNB_LAYOUT_NODISP, &err);
+    pnb_recorder_skeleton(&skel, &pn, 0, &err);
+    const char *path = tmp_path("gaps.bvh");
+    remove_outputs(path);
+    pnb_recorder *r;
+    pnb_recorder_opts o = {.rate = 60, .info = {.format = "binary", .wire_values = 186,
+                                                .with_reference = 1, .avatar = "Chad",
+                                                .avatar_index = 3, .upstream = "h:1"}};
+    CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), 0);
+    if (!r) return;
+    float v[180];
+    make_frame(v, 180, 3);
+    for (int k = 0; k < 10; k++) pnb_recorder_append(r, v, k * 16 * MS, &err);
+    pnb_rec_gap g = {.start_mono_ns = 144 * MS, .end_mono_ns = 1144 * MS,
+                     .start_wall_ns = 1700000000000000000LL,
+                     .end_wall_ns = 1700000001000000000LL, .disconnected = 1,
+                     .reconnects = 1};
+    CHECK_INT(pnb_recorder_gap(r, &g, &err), 0);
+    CHECK_INT(pnb_recorder_note(r, "frames_other_avatars", 7, &err), 0);
+    /* The sidecar is current before close: a kill keeps the gap list. */
+    char side[4096];
+    size_t len;
+    pnb_recorder_sidecar_for(path, side, sizeof side);
+    CHECK_STR(pnb_recorder_sidecar_path(r), side);
+    char *text = slurp(side, &len);
+    cJSON *j = text ? cJSON_Parse(text) : NULL;
+    free(text);
+    CHECK(cJSON_IsFalse(cJSON_GetObjectItem(j, "complete")));
+    cJSON *gaps = cJSON_GetObjectItem(j, "gaps");
+    CHECK_INT(cJSON_GetArraySize(gaps), 1);
+    cJSON *g0 = cJSON_GetArrayItem(gaps, 0);
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(g0, "kind")), "disconnect");
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(g0, "frames_before")), 10);
+    CHECK_NEAR(cJSON_GetNumberValue(cJSON_GetObjectItem(g0, "duration_s")), 1.0, 1e-9);
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(g0, "start_wall")),
+              "2023-11-14T22:13:20.000Z");
+    CHECK_NEAR(cJSON_GetNumberValue(cJSON_GetObjectItem(g0, "end_mono_s")), 1.144, 1e-9);
+    cJSON_Delete(j);
+    for (int k = 0; k < 5; k++) pnb_recorder_append(r, v, 1200 * MS + k * 16 * MS, &err);
+    CHECK_INT(pnb_recorder_close(r, &err), 0);
+    text = slurp(side, &len);
+    j = text ? cJSON_Parse(text) : NULL;
+    free(text);
+    CHECK(cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")));
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "frames")), 15);
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "wire_values")), 186);
+    CHECK(cJSON_IsTrue(cJSON_GetObjectItem(j, "reference_dropped")));
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(j, "avatar")), "Chad");
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(j, "frame_time")), "0.01666667");
+    cJSON *notes = cJSON_GetObjectItem(j, "notes");
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(notes, "frames_other_avatars")), 7);
+    CHECK(cJSON_GetObjectItem(j, "ended_wall") != NULL);
+    cJSON_Delete(j);
+    CHECK_INT(strict_frames(path), 15);
+    remove_outputs(path);
+    pnb_skeleton_free(&pn);
+    pnb_skeleton_free(&skel);
+}
+
+static void test_rate_estimate(void)
+{
+    static const int rates[] = {24, 25, 30, 50, 60, 90, 100, 120};
+    int64_t t[200];
+    uint32_t s = 12345;
+    for (size_t i = 0; i < PNB_ARRAY_LEN(rates); i++) {
+        /* The estimator's table is pnb_true_rate's. */
+        CHECK_NEAR(pnb_true_rate(1.0 / rates[i]), rates[i], 0);
+        /* Jitter of +-1.5 ms on each arrival, and a few frames in bursts. */
+        int64_t period = (int64_t)llround(1e9 / rates[i]);
+        for (int k = 0; k < 200; k++) {
+            s = s * 1103515245u + 12345u;
+            t[k] = k * period + (int64_t)(s >> 8) % 3000000 - 1500000;
+            if (k % 17 == 5) t[k] = t[k - 1] + 1000;
+        }
+        for (int k = 1; k < 200; k++)
+            if (t[k] <= t[k - 1]) t[k] = t[k - 1] + 1;
+        double measured;
+        CHECK_NEAR(pnb_recorder_estimate_rate(t, 200, &measured), rates[i], 0);
+        CHECK_NEAR(measured, rates[i], rates[i] * 0.05);
+    }
+    for (int k = 0; k < 50; k++) t[k] = k * (int64_t)(1e9 / 47.0);
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, 50, NULL), 47.0, 1e-4);
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, 1, NULL), 0, 0);
+    /* A long gap among the intervals does not move the median. */
+    for (int k = 0; k < 60; k++) t[k] = k * 8333333LL + (k >= 30 ? 2000000000LL : 0);
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, 60, NULL), 120, 0);
+}
+
+static void test_skeleton_layouts(void)
+{
+    pnb_err err = {{0}};
+    pnb_skeleton pn, out;
+    pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err);
+    /* A base with another rotation order on one joint keeps it. */
+    pn.joints[5].nch = 3;
+    pn.joints[5].ch[0] = PNB_CH_ZROT;
+    pn.joints[5].ch[1] = PNB_CH_XROT;
+    pn.joints[5].ch[2] = PNB_CH_YROT;
+    pn.joints[7].nch = 0; /* a fixed joint in the base gets YXZ */
+    pnb_skeleton_layout(&pn);
+    CHECK_INT(pnb_recorder_skeleton(&out, &pn, 1, &err), 0);
+    CHECK_INT(out.nchannels, 354);
+    CHECK_INT(pnb_skeleton_wire_values(&out, 0), 354);
+    CHECK_INT(out.joints[5].ch[3], PNB_CH_ZROT);
+    CHECK_INT(out.joints[5].ch[5], PNB_CH_YROT);
+    CHECK_INT(out.joints[7].ch[3], PNB_CH_YROT);
+    CHECK_INT(out.joints[7].ch[4], PNB_CH_XROT);
+    CHECK_NEAR(out.joints[5].offset[1], pn.joints[5].offset[1], 0);
+    pnb_skeleton_free(&out);
+    CHECK_INT(pnb_recorder_skeleton(&out, &pn, 0, &err), 0);
+    CHECK_INT(out.nchannels, 180);
+    CHECK_INT(pnb_skeleton_wire_values(&out, 1), 186);
+    CHECK_INT(out.joints[0].ch[0], PNB_CH_XPOS);
+    CHECK_INT(out.joints[1].nch, 3);
+    pnb_skeleton_free(&out);
+    pn.njoints = 21;
+    CHECK_INT(pnb_recorder_skeleton(&out, &pn, 0, &err), -1);
+    CHECK(strstr(err.msg, "59") != NULL);
+    pn.njoints = 59;
+    pnb_skeleton_free(&pn);
+
+    char buf[64];
+    CHECK_INT(pnb_recorder_sidecar_for("a/take.bvh", buf, sizeof buf), 0);
+    CHECK_STR(buf, "a/take.json");
+    CHECK_INT(pnb_recorder_sidecar_for("take", buf, sizeof buf), 0);
+    CHECK_STR(buf, "take.json");
+    CHECK_INT(pnb_recorder_sidecar_for("take.bvh", buf, 6), -1);
+}
+
+int main(void)
+{
+    const char *t = getenv("PNB_TEST_TMP");
+    snprintf(tmpdir, sizeof tmpdir, "%s/recorder", t && *t ? t : "/tmp");
+    if (t && *t) mkdir(t, 0755);
+    mkdir(tmpdir, 0755);
+    test_roundtrip();
+    test_flush_and_kill_shapes();
+    test_write_error();
+    test_gaps_sidecar();
+    test_rate_estimate();
+    test_skeleton_layouts();
+    return check_summary("test_recorder");
+}
