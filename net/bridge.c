@@ -1,0 +1,625 @@
+/* The bridge daemon: wires upstream, ring, fan-out, recorder, control and
+ * HTTP onto one libuv loop, and answers the status questions. */
+#include "net/bridge.h"
+
+#include <errno.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+
+#include "net/daemon.h"
+#include "net/fanout.h"
+#include "net/upstream.h"
+#include "src/recorder.h"
+#include "src/ring.h"
+#include "src/skeleton.h"
+
+const double net_latency_bounds_s[NET_LAT_NBOUNDS] = {
+    10e-6, 25e-6, 50e-6, 100e-6, 250e-6, 500e-6, 1e-3, 2.5e-3, 5e-3, 10e-3, 25e-3, 100e-3};
+
+#define MAX_AVATARS 8
+#define RING_MAX_RATE 120.0   /* the ring is sized for the fastest Axis rate */
+#define POLL_MS 25            /* recorder flush poll: a kill loses < 100 ms */
+
+typedef struct avatar_info {
+    int index;                /* the last index the wire gave */
+    int nvalues;
+    int with_disp, with_reference;
+    pnb_axis_format format;
+    uint64_t frames;
+} avatar_info;
+
+typedef struct recording {
+    pnb_recorder *rec;
+    char path[PNB_PATH_MAX];
+    char avatar[PNB_RING_NAME_MAX];
+    int nvalues;              /* wire values expected per frame */
+    int skip;                 /* leading reference floats dropped */
+    long long dropped_layout; /* frames of another layout, left out */
+} recording;
+
+struct net_bridge {
+    uv_loop_t loop;
+    pnb_config cfg;
+    net_bridge_stats stats;
+    net_upstream *up;
+    net_fanout *fan;
+    net_control *ctl;
+    net_http *http;
+    pnb_ring *ring;
+    avatar_info avatars[MAX_AVATARS];
+    recording recs;           /* recs.rec != NULL while recording */
+    uv_signal_t sigint, sigterm;
+    uv_timer_t poll;
+    uint64_t started_ns;
+    int stopping;
+    int pending;              /* modules still closing */
+    int signals_open;
+    net_daemon_hooks hooks;
+};
+
+/* ---- names ---------------------------------------------------------------- */
+
+const char *net_up_state_name(net_up_state s)
+{
+    static const char *names[] = {"disconnected", "connecting", "receiving", "stalled"};
+    return (unsigned)s < PNB_ARRAY_LEN(names) ? names[s] : "?";
+}
+
+const char *net_disc_reason_name(net_disc_reason r)
+{
+    static const char *names[] = {"closed", "backlog", "timeout", "input",
+                                  "error", "limit", "shutdown"};
+    return (unsigned)r < PNB_ARRAY_LEN(names) ? names[r] : "?";
+}
+
+/* ---- logging -------------------------------------------------------------- */
+
+static void vlog(const pnb_config *cfg, pnb_log_level level, const char *fmt, va_list ap)
+{
+    if (level > cfg->log_level) return;
+    static const char *tags[] = {"error", "warn", "info", "debug"};
+    struct timespec ts;
+    struct tm tm;
+    char when[32];
+    clock_gettime(CLOCK_REALTIME, &ts);
+    gmtime_r(&ts.tv_sec, &tm);
+    strftime(when, sizeof when, "%Y-%m-%dT%H:%M:%S", &tm);
+    char msg[1024];
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    fprintf(stderr, "%s.%03ldZ %s %s\n", when, ts.tv_nsec / 1000000L, tags[level], msg);
+}
+
+void net_bridge_log(net_bridge *b, pnb_log_level level, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(&b->cfg, level, fmt, ap);
+    va_end(ap);
+}
+
+static void fanout_log(void *user, pnb_log_level level, const char *msg)
+{
+    net_bridge_log(user, level, "%s", msg);
+}
+
+/* ---- accessors ------------------------------------------------------------ */
+
+uv_loop_t *net_bridge_loop(net_bridge *b) { return &b->loop; }
+const pnb_config *net_bridge_config(const net_bridge *b) { return &b->cfg; }
+
+static void sync_decoder_stats(net_bridge *b)
+{
+    if (!b->up) return;
+    const pnb_axis_stats *d = net_upstream_decoder_stats(b->up);
+    b->stats.decode_errors = d->rejected_frames + d->oversize;
+    b->stats.skipped_bytes = d->skipped_bytes;
+}
+
+const net_bridge_stats *net_bridge_get_stats(net_bridge *b)
+{
+    sync_decoder_stats(b);
+    return &b->stats;
+}
+
+/* ---- recording ------------------------------------------------------------ */
+
+static void record_finish(net_bridge *b, const char *why)
+{
+    if (!b->recs.rec) return;
+    pnb_err err = {{0}};
+    const pnb_recorder_stats *rs = pnb_recorder_get_stats(b->recs.rec);
+    long long frames = rs->frames_on_disk;
+    if (b->recs.dropped_layout)
+        pnb_recorder_note(b->recs.rec, "frames_dropped_other_layout",
+                          (double)b->recs.dropped_layout, NULL);
+    int rc = pnb_recorder_close(b->recs.rec, &err);
+    b->recs.rec = NULL;
+    if (rc != 0)
+        net_bridge_log(b, PNB_LOG_ERROR, "recording %s: %s", b->recs.path, err.msg);
+    else
+        net_bridge_log(b, PNB_LOG_INFO, "recording %s finished (%s): %lld frames", b->recs.path,
+                       why, frames);
+}
+
+static void record_frame(net_bridge *b, const char *name, const pnb_axis_frame *f,
+                         uint64_t now)
+{
+    recording *r = &b->recs;
+    if (!r->rec || strcmp(r->avatar, name) != 0) return;
+    if (f->nvalues != r->nvalues) {
+        r->dropped_layout++;
+        return;
+    }
+    pnb_err err = {{0}};
+    if (pnb_recorder_append(r->rec, f->values + r->skip, (int64_t)now, &err) == -1) {
+        net_bridge_log(b, PNB_LOG_ERROR, "recording %s stopped: %s", r->path, err.msg);
+        record_finish(b, "write error");
+    }
+}
+
+/* A control-channel path must stay inside record_dir: relative, no "..". */
+static int path_is_safe(const char *p)
+{
+    if (!p[0] || p[0] == '/') return 0;
+    const char *s = p;
+    while (*s) {
+        const char *e = strchr(s, '/');
+        size_t n = e ? (size_t)(e - s) : strlen(s);
+        if (n == 0 || (n == 2 && s[0] == '.' && s[1] == '.')) return 0;
+        s += n;
+        if (*s == '/') s++;
+    }
+    for (const char *c = p; *c; c++)
+        if ((unsigned char)*c < 0x20 || *c == '\\') return 0;
+    return 1;
+}
+
+int net_bridge_record_start(net_bridge *b, const char *path, const char *avatar, int force,
+                            pnb_err *err)
+{
+    if (b->recs.rec)
+        return pnb_err_set(err, "already recording to %s", b->recs.path);
+    if (!path || !path_is_safe(path))
+        return pnb_err_set(err, "path must be relative to the recording folder, without '..'");
+    int id = -1;
+    if (avatar) {
+        id = pnb_ring_avatar(b->ring, avatar, 0, NULL);
+        if (id < 0) return pnb_err_set(err, "no frames from avatar '%s' yet", avatar);
+    } else if (pnb_ring_avatar_count(b->ring) > 0) {
+        id = 0;
+    } else {
+        return pnb_err_set(err, "no frames from upstream yet");
+    }
+    const avatar_info *ai = &b->avatars[id];
+    const pnb_ring_entry *last[64];
+    int n = pnb_ring_last(b->ring, id, 64, last);
+    if (n < 8) return pnb_err_set(err, "too few frames yet to measure the rate");
+    int64_t stamps[64];
+    for (int i = 0; i < n; i++) stamps[i] = (int64_t)last[i]->arrival_ns;
+    double measured = 0;
+    double rate = pnb_recorder_estimate_rate(stamps, n, &measured);
+    if (rate <= 0) return pnb_err_set(err, "cannot measure the stream's rate");
+
+    pnb_skeleton base, skel;
+    if (pnb_skeleton_builtin(&base, PNB_SKEL_PN, PNB_LAYOUT_NODISP, err) != 0) return -1;
+    int rc = pnb_recorder_skeleton(&skel, &base, ai->with_disp, err);
+    pnb_skeleton_free(&base);
+    if (rc != 0) return -1;
+
+    recording *r = &b->recs;
+    memset(r, 0, sizeof *r);
+    if (snprintf(r->path, sizeof r->path, "%s/%s", b->cfg.record_dir, path) >=
+        (int)sizeof r->path) {
+        pnb_skeleton_free(&skel);
+        return pnb_err_set(err, "path too long");
+    }
+    snprintf(r->avatar, sizeof r->avatar, "%s", pnb_ring_avatar_name(b->ring, id));
+    r->nvalues = ai->nvalues;
+    r->skip = ai->with_reference ? 6 : 0;
+    char up[PNB_HOST_MAX + 16];
+    snprintf(up, sizeof up, "%s:%d", b->cfg.upstream.host, b->cfg.upstream.port);
+    pnb_recorder_opts o;
+    memset(&o, 0, sizeof o);
+    o.force = force;
+    o.rate = rate;
+    o.info.format = pnb_axis_format_name(ai->format);
+    o.info.wire_values = ai->nvalues;
+    o.info.with_disp = ai->with_disp;
+    o.info.with_reference = ai->with_reference;
+    o.info.avatar = r->avatar;
+    o.info.avatar_index = ai->index;
+    o.info.skeleton = "pn";
+    o.info.upstream = up;
+    o.info.rate_estimated = 1;
+    o.info.rate_measured = measured;
+    if (skel.nchannels + r->skip != r->nvalues) {
+        pnb_skeleton_free(&skel);
+        return pnb_err_set(err, "avatar '%s' streams %d values, not a PN layout", r->avatar,
+                           r->nvalues);
+    }
+    rc = pnb_recorder_open(&r->rec, r->path, &skel, &o, err);
+    pnb_skeleton_free(&skel);
+    if (rc != 0) {
+        r->rec = NULL;
+        return -1;
+    }
+    net_bridge_log(b, PNB_LOG_INFO, "recording %s to %s at %g fps", r->avatar, r->path, rate);
+    return 0;
+}
+
+int net_bridge_record_stop(net_bridge *b, long long *frames, pnb_err *err)
+{
+    if (!b->recs.rec) return pnb_err_set(err, "not recording");
+    long long n = pnb_recorder_get_stats(b->recs.rec)->frames;
+    record_finish(b, "stopped");
+    if (frames) *frames = n;
+    return 0;
+}
+
+/* ---- upstream callbacks --------------------------------------------------- */
+
+static void on_frame(void *user, const pnb_axis_frame *f, uint64_t now)
+{
+    net_bridge *b = user;
+    b->stats.frames_in++;
+    pnb_err err = {{0}};
+    int id = pnb_ring_avatar(b->ring, f->avatar_name, 1, &err);
+    if (id >= 0 && id < MAX_AVATARS) {
+        avatar_info *ai = &b->avatars[id];
+        ai->index = (int)f->avatar_index;
+        ai->nvalues = f->nvalues;
+        ai->with_disp = f->with_disp;
+        ai->with_reference = f->with_reference;
+        ai->format = f->format;
+        ai->frames++;
+        pnb_ring_frame rf = {f->values, f->nvalues, (int)f->avatar_index, f->frame_index, now,
+                             (uint8_t)f->format};
+        pnb_ring_append(b->ring, id, &rf, NULL);
+        record_frame(b, f->avatar_name, f, now);
+    }
+    net_fanout_publish(b->fan, f, now);
+    if (b->hooks.on_frame) b->hooks.on_frame(b->hooks.user, f, now);
+}
+
+static void on_state(void *user, net_up_state from, net_up_state to)
+{
+    net_bridge *b = user;
+    net_bridge_log(b, to == NET_UP_STALLED ? PNB_LOG_WARN : PNB_LOG_INFO,
+                   "upstream %s:%d: %s -> %s", b->cfg.upstream.host, b->cfg.upstream.port,
+                   net_up_state_name(from), net_up_state_name(to));
+}
+
+static void on_connect(void *user, uint64_t n)
+{
+    net_bridge *b = user;
+    if (n > 1) b->stats.upstream_reconnects++;
+}
+
+/* ---- status ---------------------------------------------------------------- */
+
+static double avatar_fps(net_bridge *b, int id, uint64_t now)
+{
+    /* Frames that arrived in the last second, counted back from the newest. */
+    int64_t seq = pnb_ring_newest_seq(b->ring, id), oldest = pnb_ring_oldest_seq(b->ring, id);
+    int n = 0;
+    for (; seq >= 0 && seq >= oldest; seq--) {
+        const pnb_ring_entry *e = pnb_ring_get(b->ring, id, seq);
+        if (!e || now - e->arrival_ns > 1000000000ull) break;
+        n++;
+    }
+    return n;
+}
+
+static void add_endpoint_str(cJSON *o, const char *key, const char *host, int port)
+{
+    char buf[PNB_HOST_MAX + 16];
+    snprintf(buf, sizeof buf, strchr(host, ':') ? "[%s]:%d" : "%s:%d", host, port);
+    cJSON_AddStringToObject(o, key, buf);
+}
+
+cJSON *net_bridge_status_json(net_bridge *b)
+{
+    uint64_t now = uv_hrtime();
+    sync_decoder_stats(b);
+    cJSON *o = cJSON_CreateObject();
+    if (!o) return NULL;
+    cJSON_AddStringToObject(o, "version", PNB_VERSION);
+    cJSON_AddNumberToObject(o, "uptime_s", (double)(now - b->started_ns) * 1e-9);
+
+    cJSON *up = cJSON_AddObjectToObject(o, "upstream");
+    add_endpoint_str(up, "address", b->cfg.upstream.host, b->cfg.upstream.port);
+    net_up_state st = b->up ? net_upstream_state(b->up) : NET_UP_DISCONNECTED;
+    cJSON_AddStringToObject(up, "state", net_up_state_name(st));
+    uint64_t last = b->up ? net_upstream_last_frame_ns(b->up) : 0;
+    double fps = 0;
+    for (int i = 0; i < pnb_ring_avatar_count(b->ring) && i < MAX_AVATARS; i++)
+        fps += avatar_fps(b, i, now);
+    cJSON_AddNumberToObject(up, "fps", fps);
+    if (last) cJSON_AddNumberToObject(up, "last_frame_age_ms", (double)(now - last) * 1e-6);
+    else cJSON_AddNullToObject(up, "last_frame_age_ms");
+    cJSON_AddStringToObject(up, "format", pnb_axis_format_name(net_upstream_format(b->up)));
+    cJSON_AddNumberToObject(up, "frames", (double)b->stats.frames_in);
+    cJSON_AddNumberToObject(up, "reconnects", (double)b->stats.upstream_reconnects);
+    cJSON_AddNumberToObject(up, "decode_errors", (double)b->stats.decode_errors);
+    cJSON_AddNumberToObject(up, "skipped_bytes", (double)b->stats.skipped_bytes);
+
+    cJSON *av = cJSON_AddArrayToObject(o, "avatars");
+    for (int i = 0; i < pnb_ring_avatar_count(b->ring) && i < MAX_AVATARS; i++) {
+        const avatar_info *ai = &b->avatars[i];
+        cJSON *a = cJSON_CreateObject();
+        cJSON_AddStringToObject(a, "name", pnb_ring_avatar_name(b->ring, i));
+        cJSON_AddNumberToObject(a, "index", ai->index);
+        cJSON_AddNumberToObject(a, "values", ai->nvalues);
+        cJSON_AddNumberToObject(a, "frames", (double)ai->frames);
+        cJSON_AddNumberToObject(a, "fps", avatar_fps(b, i, now));
+        cJSON_AddStringToObject(a, "source", "live");
+        cJSON_AddItemToArray(av, a);
+    }
+
+    cJSON_AddItemToObject(o, "listeners", net_fanout_listeners_json(b->fan));
+    cJSON_AddNumberToObject(o, "clients", net_fanout_clients(b->fan, -1));
+    cJSON_AddNumberToObject(o, "frames_out", (double)b->stats.frames_out);
+    cJSON_AddNumberToObject(o, "drops", (double)b->stats.client_drops);
+    cJSON *d = cJSON_AddObjectToObject(o, "disconnects");
+    for (int r = 0; r < NET_DISC_NREASONS; r++)
+        cJSON_AddNumberToObject(d, net_disc_reason_name((net_disc_reason)r),
+                                (double)b->stats.disconnects[r]);
+    if (b->recs.rec) {
+        cJSON *r = cJSON_AddObjectToObject(o, "recording");
+        cJSON_AddStringToObject(r, "path", b->recs.path);
+        cJSON_AddStringToObject(r, "avatar", b->recs.avatar);
+        cJSON_AddNumberToObject(r, "frames", (double)pnb_recorder_get_stats(b->recs.rec)->frames);
+    } else {
+        cJSON_AddNullToObject(o, "recording");
+    }
+    char *cfg = pnb_config_to_json(&b->cfg);
+    if (cfg) {
+        cJSON *c = cJSON_Parse(cfg);
+        if (c) cJSON_AddItemToObject(o, "config", c);
+        free(cfg);
+    }
+    return o;
+}
+
+cJSON *net_bridge_clients_json(net_bridge *b) { return net_fanout_clients_json(b->fan); }
+
+/* A growing text buffer for /metrics. */
+typedef struct sbuf {
+    char *p;
+    size_t len, cap;
+    int oom;
+} sbuf;
+
+static void sb_printf(sbuf *s, const char *fmt, ...) PNB_PRINTF(2, 3);
+static void sb_printf(sbuf *s, const char *fmt, ...)
+{
+    if (s->oom) return;
+    for (;;) {
+        va_list ap;
+        va_start(ap, fmt);
+        int n = vsnprintf(s->p ? s->p + s->len : NULL, s->p ? s->cap - s->len : 0, fmt, ap);
+        va_end(ap);
+        if (n < 0) {
+            s->oom = 1;
+            return;
+        }
+        if (s->p && s->len + (size_t)n < s->cap) {
+            s->len += (size_t)n;
+            return;
+        }
+        size_t ncap = (s->cap ? s->cap * 2 : 4096) + (size_t)n;
+        char *np = realloc(s->p, ncap);
+        if (!np) {
+            s->oom = 1;
+            return;
+        }
+        s->p = np;
+        s->cap = ncap;
+    }
+}
+
+char *net_bridge_metrics_text(net_bridge *b)
+{
+    sync_decoder_stats(b);
+    const net_bridge_stats *s = &b->stats;
+    sbuf sb = {0};
+    sb_printf(&sb, "# HELP pnb_frames_in_total Frames decoded from upstream.\n"
+                   "# TYPE pnb_frames_in_total counter\npnb_frames_in_total %llu\n",
+              (unsigned long long)s->frames_in);
+    sb_printf(&sb, "# HELP pnb_frames_out_total Frames written to clients, summed.\n"
+                   "# TYPE pnb_frames_out_total counter\npnb_frames_out_total %llu\n",
+              (unsigned long long)s->frames_out);
+    sb_printf(&sb, "# HELP pnb_clients Downstream clients connected.\n"
+                   "# TYPE pnb_clients gauge\npnb_clients %d\n",
+              net_fanout_clients(b->fan, -1));
+    sb_printf(&sb, "# HELP pnb_client_drops_total Frames skipped for lagging clients.\n"
+                   "# TYPE pnb_client_drops_total counter\npnb_client_drops_total %llu\n",
+              (unsigned long long)s->client_drops);
+    sb_printf(&sb, "# HELP pnb_client_disconnects_total Client closings by reason.\n"
+                   "# TYPE pnb_client_disconnects_total counter\n");
+    for (int r = 0; r < NET_DISC_NREASONS; r++)
+        sb_printf(&sb, "pnb_client_disconnects_total{reason=\"%s\"} %llu\n",
+                  net_disc_reason_name((net_disc_reason)r),
+                  (unsigned long long)s->disconnects[r]);
+    sb_printf(&sb, "# HELP pnb_upstream_state 0 disconnected, 1 connecting, 2 receiving, "
+                   "3 stalled.\n# TYPE pnb_upstream_state gauge\npnb_upstream_state %d\n",
+              (int)(b->up ? net_upstream_state(b->up) : NET_UP_DISCONNECTED));
+    sb_printf(&sb, "# HELP pnb_upstream_reconnects_total Upstream connections after the "
+                   "first.\n# TYPE pnb_upstream_reconnects_total counter\n"
+                   "pnb_upstream_reconnects_total %llu\n",
+              (unsigned long long)s->upstream_reconnects);
+    sb_printf(&sb, "# HELP pnb_decode_errors_total Upstream frames rejected or skipped.\n"
+                   "# TYPE pnb_decode_errors_total counter\npnb_decode_errors_total %llu\n",
+              (unsigned long long)s->decode_errors);
+    sb_printf(&sb, "# HELP pnb_forward_latency_seconds Upstream arrival to client write.\n"
+                   "# TYPE pnb_forward_latency_seconds histogram\n");
+    uint64_t cum = 0;
+    for (int i = 0; i < NET_LAT_NBOUNDS; i++) {
+        cum += s->latency_buckets[i];
+        sb_printf(&sb, "pnb_forward_latency_seconds_bucket{le=\"%g\"} %llu\n",
+                  net_latency_bounds_s[i], (unsigned long long)cum);
+    }
+    cum += s->latency_buckets[NET_LAT_NBOUNDS];
+    sb_printf(&sb, "pnb_forward_latency_seconds_bucket{le=\"+Inf\"} %llu\n",
+              (unsigned long long)cum);
+    sb_printf(&sb, "pnb_forward_latency_seconds_sum %.9g\n", s->latency_sum_s);
+    sb_printf(&sb, "pnb_forward_latency_seconds_count %llu\n",
+              (unsigned long long)s->latency_count);
+    if (sb.oom) {
+        free(sb.p);
+        return NULL;
+    }
+    return sb.p;
+}
+
+/* ---- life cycle ------------------------------------------------------------- */
+
+static void on_module_closed(void *arg)
+{
+    net_bridge *b = arg;
+    b->pending--;
+}
+
+static void on_handle_closed(uv_handle_t *h)
+{
+    net_bridge *b = h->data;
+    b->pending--;
+}
+
+void net_bridge_stop(net_bridge *b)
+{
+    if (b->stopping) return;
+    b->stopping = 1;
+    net_bridge_log(b, PNB_LOG_INFO, "stopping");
+    /* Stop accepting and close clients first, then finish the recording,
+     * then the rest, so no client sees a half-closed bridge. */
+    if (b->fan) {
+        b->pending++;
+        net_fanout_close(b->fan, on_module_closed, b);
+    }
+    record_finish(b, "shutdown");
+    if (b->ctl) {
+        b->pending++;
+        net_control_close(b->ctl, on_module_closed, b);
+    }
+    if (b->http) {
+        b->pending++;
+        net_http_close(b->http, on_module_closed, b);
+    }
+    if (b->up) {
+        b->pending++;
+        net_upstream_close(b->up, on_module_closed, b);
+    }
+    uv_timer_stop(&b->poll);
+    b->pending++;
+    uv_close((uv_handle_t *)&b->poll, on_handle_closed);
+    if (b->signals_open) {
+        b->pending += 2;
+        uv_close((uv_handle_t *)&b->sigint, on_handle_closed);
+        uv_close((uv_handle_t *)&b->sigterm, on_handle_closed);
+        b->signals_open = 0;
+    }
+    if (b->hooks.on_stop) b->hooks.on_stop(b->hooks.user);
+}
+
+static void on_signal(uv_signal_t *s, int signum)
+{
+    net_bridge *b = s->data;
+    net_bridge_log(b, PNB_LOG_INFO, "signal %d", signum);
+    net_bridge_stop(b);
+}
+
+static void on_poll(uv_timer_t *t)
+{
+    net_bridge *b = t->data;
+    if (!b->recs.rec) return;
+    pnb_err err = {{0}};
+    if (pnb_recorder_poll(b->recs.rec, (int64_t)uv_hrtime(), &err) == -1) {
+        net_bridge_log(b, PNB_LOG_ERROR, "recording %s stopped: %s", b->recs.path, err.msg);
+        record_finish(b, "write error");
+    }
+}
+
+static void close_leftover(uv_handle_t *h, void *arg)
+{
+    (void)arg;
+    if (!uv_is_closing(h)) uv_close(h, NULL);
+}
+
+int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err *err)
+{
+    net_bridge *b = calloc(1, sizeof *b);
+    if (!b) return pnb_err_set(err, "out of memory");
+    int rc = -1;
+    b->cfg = *cfg;
+    if (hooks) b->hooks = *hooks;
+    b->started_ns = uv_hrtime();
+    signal(SIGPIPE, SIG_IGN);
+    if (uv_loop_init(&b->loop) != 0) {
+        free(b);
+        return pnb_err_set(err, "cannot start the event loop");
+    }
+    int capacity = (int)(cfg->ring_seconds * RING_MAX_RATE + 0.5);
+    b->ring = pnb_ring_create(MAX_AVATARS, capacity, PNB_RING_DEFAULT_VALUES, err);
+    if (!b->ring) goto out_loop;
+
+    uv_timer_init(&b->loop, &b->poll);
+    b->poll.data = b;
+    uv_timer_start(&b->poll, on_poll, POLL_MS, POLL_MS);
+    uv_signal_init(&b->loop, &b->sigint);
+    uv_signal_init(&b->loop, &b->sigterm);
+    b->sigint.data = b->sigterm.data = b;
+    b->signals_open = 1;
+    uv_signal_start(&b->sigint, on_signal, SIGINT);
+    uv_signal_start(&b->sigterm, on_signal, SIGTERM);
+
+    if (net_fanout_start(&b->fan, &b->loop, &b->cfg, &b->stats, fanout_log, b, err) != 0)
+        goto fail;
+    if (b->cfg.control.enabled &&
+        net_control_start(&b->ctl, b, &b->cfg.control, b->cfg.control_token, err) != 0) {
+        b->ctl = NULL;
+        goto fail;
+    }
+    if (b->cfg.http.enabled && net_http_start(&b->http, b, &b->cfg.http, err) != 0) {
+        b->http = NULL;
+        goto fail;
+    }
+    net_upstream_cbs cbs = {b, on_frame, on_state, on_connect};
+    if (net_upstream_start(&b->up, &b->loop, b->cfg.upstream.host, b->cfg.upstream.port, &cbs,
+                           err) != 0) {
+        b->up = NULL;
+        goto fail;
+    }
+    if (b->hooks.on_ready) b->hooks.on_ready(b->hooks.user, b);
+    rc = 0;
+    goto run;
+
+fail:
+    net_bridge_stop(b);
+run:
+    uv_run(&b->loop, UV_RUN_DEFAULT);
+    if (uv_loop_close(&b->loop) != 0) {
+        /* A handle left open is a bug; close it rather than leak the loop. */
+        uv_walk(&b->loop, close_leftover, NULL);
+        uv_run(&b->loop, UV_RUN_DEFAULT);
+        uv_loop_close(&b->loop);
+        if (rc == 0) rc = pnb_err_set(err, "internal: handles left open at exit");
+    }
+    pnb_ring_free(b->ring);
+    free(b);
+    return rc;
+out_loop:
+    uv_loop_close(&b->loop);
+    free(b);
+    return -1;
+}
+
+uint16_t net_bridge_listen_port(const net_bridge *b, int i)
+{
+    return (uint16_t)net_fanout_port(b->fan, i);
+}

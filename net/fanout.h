@@ -1,0 +1,57 @@
+/* Downstream fan-out: listeners that engine plugins connect to exactly as
+ * they would to Axis Neuron, each serving every frame in its own format.
+ *
+ * Slow clients.  Each client has at most one write in flight; frames that
+ * arrive meanwhile are gathered and go out together in the next write.  A
+ * client more than 2 frames behind skips to the newest frame (its drops are
+ * counted).  A client whose unsent data passes 1 MB, or whose write has not
+ * finished within 5 s, is closed; every closing is counted by reason.
+ */
+#ifndef NET_FANOUT_H
+#define NET_FANOUT_H
+
+#include <cjson/cJSON.h>
+#include <stdint.h>
+#include <uv.h>
+
+#include "net/bridge.h"
+#include "src/axis.h"
+#include "src/config.h"
+
+#define NET_FANOUT_MAX_LAG 2                 /* frames a client may fall behind */
+#define NET_FANOUT_BACKLOG_LIMIT (1u << 20)  /* unsent bytes that close a client */
+#define NET_FANOUT_WRITE_TIMEOUT_MS 5000
+#define NET_FANOUT_INPUT_LIMIT 65536         /* client bytes per second before closing */
+
+typedef struct net_fanout net_fanout;
+
+/* Logging hook: the daemon's logger. */
+typedef void (*net_log_fn)(void *user, pnb_log_level level, const char *msg);
+
+/* Opens every listener of cfg (its listen list and max_clients) on loop.
+ * Counters go to stats (owned by the caller, alive until close is done).
+ * Returns 0, or -1 with err naming the listener that failed ("cannot listen
+ * on 0.0.0.0:7002: address already in use"); nothing is left open then. */
+int net_fanout_start(net_fanout **out, uv_loop_t *loop, const pnb_config *cfg,
+                     net_bridge_stats *stats, net_log_fn log, void *log_user, pnb_err *err);
+
+/* Sends one frame to every client.  A frame whose format matches a
+ * listener's is forwarded byte for byte (text gets CRLF after "||");
+ * otherwise it is encoded once per format.  arrival_ns is the frame's
+ * upstream arrival time, for the latency histogram. */
+void net_fanout_publish(net_fanout *f, const pnb_axis_frame *frame, uint64_t arrival_ns);
+
+/* Clients connected to listener i (0 .. nlisten-1), or in all when i < 0. */
+int net_fanout_clients(const net_fanout *f, int i);
+/* The actual port of listener i (useful when it was configured as 0). */
+int net_fanout_port(const net_fanout *f, int i);
+/* Listeners and their clients, for /status and the control channel; the
+ * caller owns the results. */
+cJSON *net_fanout_listeners_json(const net_fanout *f);
+cJSON *net_fanout_clients_json(const net_fanout *f);
+
+/* Stops accepting, closes every client (counted as shutdown) and every
+ * listener; done(arg) runs when all handles are closed and f is freed. */
+void net_fanout_close(net_fanout *f, void (*done)(void *arg), void *arg);
+
+#endif
