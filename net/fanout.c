@@ -191,27 +191,59 @@ static void start_write(client *c)
     uv_buf_t bufs[NET_FANOUT_MAX_LAG + 1];
     uint64_t now = uv_hrtime();
     int n = c->npending;
+    size_t total = c->pending_bytes;
     for (int i = 0; i < n; i++) {
         packet *p = c->pending[i];
-        c->inflight[i] = p;
         bufs[i] = uv_buf_init(p->data, (unsigned)p->len);
         record_latency(f->stats, now - p->arrival_ns);
     }
-    c->ninflight = n;
-    c->inflight_bytes = c->pending_bytes;
+    c->frames += (uint64_t)n;
+    c->bytes += total;
+    f->stats->frames_out += (uint64_t)n;
+    f->stats->bytes_out += total;
+
+    /* Try the kernel first: a client that keeps up takes the whole batch
+     * now, so frames that arrive together (a burst after an upstream
+     * hiccup) do not count as lag.  Only what the socket cannot take goes
+     * into a write request that stays in flight. */
+    int rc = uv_try_write((uv_stream_t *)&c->tcp, bufs, (unsigned)n);
+    size_t done = rc > 0 ? (size_t)rc : 0;
+    if (rc < 0 && rc != UV_EAGAIN) {
+        for (int i = 0; i < n; i++) packet_unref(f, c->pending[i]);
+        c->npending = 0;
+        c->pending_bytes = 0;
+        close_client(c, rc == UV_EPIPE || rc == UV_ECONNRESET ? NET_DISC_CLOSED : NET_DISC_ERROR);
+        return;
+    }
+    int first = 0;
+    while (first < n && done >= bufs[first].len) {
+        done -= bufs[first].len;
+        packet_unref(f, c->pending[first]);
+        first++;
+    }
+    if (first == n) {
+        c->npending = 0;
+        c->pending_bytes = 0;
+        return;
+    }
+    bufs[first].base += done;
+    bufs[first].len -= done;
+    c->ninflight = 0;
+    c->inflight_bytes = 0;
+    for (int i = first; i < n; i++) {
+        c->inflight[c->ninflight++] = c->pending[i];
+        c->inflight_bytes += bufs[i].len;
+    }
     c->npending = 0;
     c->pending_bytes = 0;
     c->writing = 1;
     c->write_start_ns = now;
-    c->frames += (uint64_t)n;
-    c->bytes += c->inflight_bytes;
-    f->stats->frames_out += (uint64_t)n;
-    f->stats->bytes_out += c->inflight_bytes;
-    int rc = uv_write(&c->wreq, (uv_stream_t *)&c->tcp, bufs, (unsigned)n, on_write);
+    rc = uv_write(&c->wreq, (uv_stream_t *)&c->tcp, bufs + first, (unsigned)(n - first), on_write);
     if (rc != 0) {
         /* No callback will come: release here. */
         for (int i = 0; i < c->ninflight; i++) packet_unref(f, c->inflight[i]);
         c->ninflight = 0;
+        c->inflight_bytes = 0;
         c->writing = 0;
         close_client(c, NET_DISC_ERROR);
     }
@@ -342,6 +374,11 @@ static void on_connection(uv_stream_t *server, int status)
     l->nclients++;
     c->connected_ns = c->in_window_start_ns = uv_hrtime();
     uv_tcp_nodelay(&c->tcp, 1);
+    /* A small kernel send buffer keeps a stalled client's backlog (and so
+     * its latency once it reads again) to a fraction of a second, and lets
+     * the write timeout see a client that stopped reading. */
+    int sndbuf = NET_FANOUT_SNDBUF;
+    uv_send_buffer_size((uv_handle_t *)&c->tcp, &sndbuf);
     uv_read_start((uv_stream_t *)&c->tcp, on_client_alloc, on_client_read);
     logf_(f, PNB_LOG_INFO, "client %s connected to %s:%d (%s)", c->peer, l->host, l->port,
           l->kind == PNB_LISTEN_TEXT ? "text" : "binary");

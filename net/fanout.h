@@ -1,8 +1,10 @@
 /* Downstream fan-out: listeners that engine plugins connect to exactly as
  * they would to Axis Neuron, each serving every frame in its own format.
  *
- * Slow clients.  Each client has at most one write in flight; frames that
- * arrive meanwhile are gathered and go out together in the next write.  A
+ * Slow clients.  A frame goes to the kernel at once when the client's
+ * socket takes it (uv_try_write); what it cannot take becomes the client's
+ * one write in flight, and frames that arrive meanwhile are gathered and go
+ * out together in the next write.  A
  * client more than 2 frames behind skips to the newest frame (its drops are
  * counted).  A client whose unsent data passes 1 MB, or whose write has not
  * finished within 5 s, is closed; every closing is counted by reason.
@@ -22,6 +24,7 @@
 #define NET_FANOUT_BACKLOG_LIMIT (1u << 20)  /* unsent bytes that close a client */
 #define NET_FANOUT_WRITE_TIMEOUT_MS 5000
 #define NET_FANOUT_INPUT_LIMIT 65536         /* client bytes per second before closing */
+#define NET_FANOUT_SNDBUF 65536              /* kernel send buffer per client, bytes */
 
 typedef struct net_fanout net_fanout;
 

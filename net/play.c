@@ -228,8 +228,9 @@ static void avatar_free(avatar *a)
     memset(a, 0, sizeof *a);
 }
 
-/* Wire values of file frame f into a->scratch. */
-static void avatar_frame(avatar *a, int f)
+/* The wire frame of file frame f: values in a->scratch (valid until the
+ * next call), the avatar's name, index and layout flags in *fr. */
+static void avatar_frame(avatar *a, int f, pnb_axis_frame *fr)
 {
     const float *in = a->m.values + (size_t)f * (size_t)a->m.skel.nchannels;
     float *out = a->scratch;
@@ -238,6 +239,13 @@ static void avatar_frame(avatar *a, int f)
         out += 6;
     }
     for (int v = 0; v < a->nout; v++) out[v] = a->src[v] < 0 ? a->konst[v] : in[a->src[v]];
+    memset(fr, 0, sizeof *fr);
+    fr->avatar_index = a->index;
+    memcpy(fr->avatar_name, a->name, sizeof fr->avatar_name);
+    fr->with_disp = a->with_disp;
+    fr->with_reference = a->with_ref;
+    fr->nvalues = a->nvalues;
+    fr->values = a->scratch;
 }
 
 /* ---- the schedule ----------------------------------------------------- */
@@ -261,6 +269,12 @@ static void player_stop(player *p, unsigned flush_ms)
 {
     if (p->stopping) return;
     p->stopping = 1;
+    if (p->ticks_sent)
+        plog(p, "%llu %s sent, %llu skipped; lateness behind schedule mean %.1f us, "
+                "max %.1f us", (unsigned long long)p->ticks_sent,
+             p->raw_path ? "records" : "ticks", (unsigned long long)p->ticks_skipped,
+             (double)p->late_sum_ns / 1e3 / (double)p->ticks_sent,
+             (double)p->late_max_ns / 1e3);
     net_ticker_stop(&p->ticker);
     net_tcpserver_close(p->srv, flush_ms, on_server_closed, p);
 }
@@ -276,15 +290,8 @@ static void send_tick(player *p, uint64_t k)
     for (int i = 0; i < p->nav; i++) {
         avatar *a = &p->av[i];
         int f = pos < (uint64_t)a->m.nframes ? (int)pos : a->m.nframes - 1;
-        avatar_frame(a, f);
         pnb_axis_frame fr;
-        memset(&fr, 0, sizeof fr);
-        fr.avatar_index = a->index;
-        memcpy(fr.avatar_name, a->name, sizeof fr.avatar_name);
-        fr.with_disp = a->with_disp;
-        fr.with_reference = a->with_ref;
-        fr.nvalues = a->nvalues;
-        fr.values = a->scratch;
+        avatar_frame(a, f, &fr);
         p->enc.frame_index = fi;
         long n = pnb_axis_encode(&p->enc, &fr, p->buf + len, p->buf_cap - len);
         if (n < 0) { /* cannot happen: buf_cap is the sum of the bounds */
@@ -326,11 +333,7 @@ static void on_tick(net_ticker *t)
         p->k++;
         p->ticks_sent++;
         if (!p->looping && p->k >= (uint64_t)p->length) {
-            plog(p, "end of take: %llu ticks sent, %llu skipped; lateness mean %.1f us, "
-                    "max %.1f us", (unsigned long long)p->ticks_sent,
-                 (unsigned long long)p->ticks_skipped,
-                 (double)p->late_sum_ns / 1e3 / (double)p->ticks_sent,
-                 (double)p->late_max_ns / 1e3);
+            plog(p, "end of take");
             player_stop(p, FLUSH_MS);
             return;
         }
@@ -392,7 +395,7 @@ static void on_raw_tick(net_ticker *t)
         }
     }
     if (!p->raw_have) {
-        plog(p, "end of capture: %llu records sent", (unsigned long long)p->ticks_sent);
+        plog(p, "end of capture");
         player_stop(p, FLUSH_MS);
         return;
     }
@@ -440,10 +443,12 @@ static void on_signal(uv_signal_t *h, int signum)
     player_stop(p, 0);
 }
 
+/* A name every format can carry: text frames split on whitespace and end
+ * at "||", so neither may appear, nor may the name start with '|'. */
 static int valid_avatar_name(const char *s)
 {
     size_t n = strlen(s);
-    if (n == 0 || n >= PNB_AXIS_NAME_MAX) return 0;
+    if (n == 0 || n >= PNB_AXIS_NAME_MAX || s[0] == '|') return 0;
     for (size_t i = 0; i < n; i++)
         if ((unsigned char)s[i] <= ' ' || (unsigned char)s[i] == 127) return 0;
     return 1;
@@ -519,8 +524,8 @@ static int parse_args(int argc, char **argv, play_opts *o)
         case 'a':
             if (!valid_avatar_name(optarg))
                 return pnb_cli_usage_error("play", usage,
-                                           "--avatar must be 1 to 31 bytes without spaces, "
-                                           "not '%s'", optarg);
+                                           "--avatar must be 1 to 31 bytes without spaces "
+                                           "or a leading '|', not '%s'", optarg);
             if (o->nnames == MAX_AVATARS)
                 return pnb_cli_usage_error("play", usage, "at most %d --avatar names",
                                            MAX_AVATARS);
@@ -622,6 +627,17 @@ static int setup_bvh(player *p, const play_opts *o, pnb_err *err)
     }
     p->buf = malloc(p->buf_cap);
     if (!p->buf) return pnb_err_set(err, "out of memory");
+    /* Every avatar's first frame must encode, so that nothing can fail
+     * silently once the stream runs (the encoder keeps its own rules). */
+    pnb_axis_encoder trial = p->enc;
+    for (int i = 0; i < p->nav; i++) {
+        avatar *a = &p->av[i];
+        pnb_axis_frame fr;
+        avatar_frame(a, 0, &fr);
+        if (pnb_axis_encode(&trial, &fr, p->buf, p->buf_cap) < 0)
+            return pnb_err_set(err, "%s: avatar %s cannot be encoded as %s", a->path, a->name,
+                               pnb_axis_format_name(p->enc.format));
+    }
     double rate = o->rate > 0 ? o->rate : p->av[0].m.rate;
     p->period_ns = 1e9L / ((long double)rate * (long double)o->speed);
     return 0;
@@ -632,10 +648,11 @@ static void startup_line(player *p, const play_opts *o)
     char files[1024] = "", values[128] = "", extra[160] = "";
     size_t nf = 0, nv = 0, ne = 0;
     if (p->raw_path) {
+        if (o->speed != 1) snprintf(extra, sizeof extra, ", speed %g", o->speed);
         fprintf(stderr, "play: serving %s (%llu records, %.3f s, raw capture%s%s) on %s\n",
                 p->raw_path, (unsigned long long)p->raw_records,
-                (double)p->raw_span_ns / 1e9, o->looping ? ", loop" : "",
-                o->speed != 1 ? ", speed scaled" : "", net_tcpserver_address(p->srv));
+                (double)p->raw_span_ns / 1e9, extra, o->looping ? ", loop" : "",
+                net_tcpserver_address(p->srv));
         return;
     }
     for (int i = 0; i < p->nav; i++) {

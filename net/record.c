@@ -485,6 +485,16 @@ static void connect_cb(uv_connect_t *req, int status)
         lose_upstream(c, uv_strerror(status));
         return;
     }
+    /* Connecting to a loopback port nobody listens on can, rarely, connect
+     * the socket to itself (TCP simultaneous open on the same port). */
+    struct sockaddr_storage me, peer;
+    int ml = sizeof me, pl = sizeof peer;
+    if (uv_tcp_getsockname(&c->tcp, (struct sockaddr *)&me, &ml) == 0 &&
+        uv_tcp_getpeername(&c->tcp, (struct sockaddr *)&peer, &pl) == 0 && ml == pl &&
+        memcmp(&me, &peer, (size_t)ml) == 0) {
+        lose_upstream(c, "connected to itself");
+        return;
+    }
     c->connected = 1;
     if (c->connections++ == 0 && c->raw_path) c->raw_t0 = uv_hrtime();
     if (c->lost_since_frame) c->reconnects_in_gap++;
@@ -581,8 +591,10 @@ static void finish(rec_cmd *c)
         pnb_recorder_note(c->rec, "garbage_bytes_skipped",
                           (double)pnb_axis_decoder_stats(c->dec)->skipped_bytes, NULL);
         pnb_recorder_note(c->rec, "connections", c->connections, NULL);
+        /* Flushed first so that the summary counts every frame. */
+        int frc = pnb_recorder_flush(c->rec, &err);
         pnb_recorder_stats st = *pnb_recorder_get_stats(c->rec);
-        if (pnb_recorder_close(c->rec, &err) != 0) {
+        if (pnb_recorder_close(c->rec, &err) != 0 || frc != 0) {
             logf_(c, 1, "%s", err.msg);
             c->exit_code = PNB_EXIT_FAIL;
         }

@@ -18,32 +18,16 @@
  */
 #include "src/axis.h"
 
-#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
-/* ---- byte classes and little-endian loads ---------------------------- */
-
-enum { C_WS = 1, C_NUL = 2, C_DIG = 4, C_FF = 8, C_PIPE = 16 };
-
-static const uint8_t cls[256] = {
-    [' '] = C_WS, ['\t'] = C_WS, ['\r'] = C_WS, ['\n'] = C_WS, ['\v'] = C_WS,
-    ['\f'] = C_WS, [0] = C_NUL, ['|'] = C_PIPE, [0xFF] = C_FF,
-    ['0'] = C_DIG, ['1'] = C_DIG, ['2'] = C_DIG, ['3'] = C_DIG, ['4'] = C_DIG,
-    ['5'] = C_DIG, ['6'] = C_DIG, ['7'] = C_DIG, ['8'] = C_DIG, ['9'] = C_DIG,
-};
+#include "src/axis_float.h"
 
 static uint32_t ld16(const uint8_t *p) { return (uint32_t)p[0] | (uint32_t)p[1] << 8; }
 static uint32_t ld32(const uint8_t *p)
 {
     return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
 }
-
-#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
-#define PNB_AXIS_LE_HOST 1
-#else
-#define PNB_AXIS_LE_HOST 0
-#endif
 
 static void load_f32le(float *dst, const uint8_t *src, size_t n)
 {
@@ -83,161 +67,21 @@ int pnb_axis_layout_count(int with_disp, int with_reference)
     return (with_disp ? 354 : 180) + (with_reference ? 6 : 0);
 }
 
-/* ---- float parsing ----------------------------------------------------- */
-
-static const double pow10_exact[23] = {
-    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11,
-    1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
-};
-
-/* The fast path: [sign] digits [. digits] [e [sign] digits] with at most 19
- * significant digits gathered into an integer m and a power of ten e.  When
- * m <= 2^53 and |e| <= 22, m and 10^|e| are exact doubles, so one multiply
- * or divide gives the correctly rounded double (Clinger).  Rounding that
- * double to float is only wrong when it lands exactly on a midpoint between
- * two floats while the decimal was not; those (about 1 in 2^29) go to
- * strtof, as does everything else the fast path does not cover.  The results
- * never leave the normal float range (1e-22 .. 9e37).  Sets *end to the
- * first byte not read; returns 1 with *out set, 0 for "ask strtof". */
-static inline int fast_float(const uint8_t *p, const uint8_t *lim, float *out,
-                             const uint8_t **end)
-{
-    int neg = 0;
-    if (p < lim && (*p == '-' || *p == '+')) {
-        neg = *p == '-';
-        p++;
-    }
-    uint64_t m = 0;
-    const uint8_t *ds = p;
-    while (p < lim && (unsigned)(*p - '0') < 10) m = m * 10 + (unsigned)(*p++ - '0');
-    long nd = p - ds, nfrac = 0;
-    if (p < lim && *p == '.') {
-        const uint8_t *fs = ++p;
-        while (p < lim && (unsigned)(*p - '0') < 10) m = m * 10 + (unsigned)(*p++ - '0');
-        nfrac = p - fs;
-        nd += nfrac;
-    }
-    *end = p;
-    if (nd == 0 || nd > 19) return 0;
-    long e = -nfrac;
-    if (p < lim && (*p | 0x20) == 'e') {
-        p++;
-        int eneg = 0;
-        if (p < lim && (*p == '-' || *p == '+')) eneg = *p++ == '-';
-        const uint8_t *es = p;
-        long x = 0;
-        while (p < lim && (unsigned)(*p - '0') < 10 && p - es < 6) x = x * 10 + (*p++ - '0');
-        *end = p;
-        if (p == es || (p < lim && (unsigned)(*p - '0') < 10)) return 0;
-        e += eneg ? -x : x;
-    }
-    if (m == 0) {
-        *out = neg ? -0.0f : 0.0f;
-        return 1;
-    }
-    if (m > (1ull << 53) || e < -22 || e > 22) return 0;
-    double d = (double)m;
-    d = e < 0 ? d / pow10_exact[-e] : d * pow10_exact[e];
-    uint64_t bits;
-    memcpy(&bits, &d, sizeof bits);
-    if ((bits & 0x1FFFFFFFu) == 0x10000000u) return 0; /* a float midpoint */
-    float f = (float)d;
-    *out = neg ? -f : f;
-    return 1;
-}
-
-#if PNB_AXIS_LE_HOST && defined(__GNUC__)
-#define PNB_AXIS_SWAR 1
-
-static uint64_t ld64le(const uint8_t *p)
-{
-    uint64_t w;
-    memcpy(&w, p, 8);
-    return w;
-}
-
-/* Number of leading decimal digits in the 8 bytes of w (first byte lowest).
- * t = byte ^ '0' is 0..9 for a digit; adding 0x76 to its low 7 bits sets
- * bit 7 exactly when they are >= 10, without carrying into the next byte. */
-static int digit_run8(uint64_t w, uint64_t *t)
-{
-    *t = w ^ 0x3030303030303030ull;
-    uint64_t nd = (((*t & 0x7F7F7F7F7F7F7F7Full) + 0x7676767676767676ull) | *t) &
-                  0x8080808080808080ull;
-    return nd ? __builtin_ctzll(nd) >> 3 : 8;
-}
-
-/* The value of k (1..7) digit bytes, first byte most significant: shift
- * them to the top so that the empty low bytes act as leading zeros, pair
- * bytes (10a + b), then combine the four pairs with two multiplies. */
-static uint32_t digits_value(uint64_t t, int k)
-{
-    uint64_t v = t << (64 - 8 * k);
-    v = v * 10 + (v >> 8);
-    v = ((v & 0x000000FF000000FFull) * (100 + (1000000ull << 32)) +
-         ((v >> 16) & 0x000000FF000000FFull) * (1 + (10000ull << 32))) >> 32;
-    return (uint32_t)v;
-}
-
-static const uint32_t pow10_u32[8] = {1, 10, 100, 1000, 10000, 100000, 1000000, 10000000};
-
-/* fast_float for the common token "[-]ddd[.ddd]" with under 8 digits on
- * each side, reading up to 17 bytes past p without bounds checks (the
- * caller guarantees them).  Other shapes go to fast_float. */
-static inline int swar_float(const uint8_t *p, const uint8_t *lim, float *out,
-                             const uint8_t **end)
-{
-    const uint8_t *s = p;
-    int neg = *p == '-';
-    p += neg | (*p == '+');
-    uint64_t t;
-    int ni = digit_run8(ld64le(p), &t);
-    if (ni == 8) return fast_float(s, lim, out, end);
-    uint64_t m = ni ? digits_value(t, ni) : 0;
-    p += ni;
-    int nf = 0;
-    if (*p == '.') {
-        p++;
-        nf = digit_run8(ld64le(p), &t);
-        if (nf == 8) return fast_float(s, lim, out, end);
-        if (nf) m = m * pow10_u32[nf] + digits_value(t, nf);
-        p += nf;
-    }
-    if (ni + nf == 0 || (*p | 0x20) == 'e') return fast_float(s, lim, out, end);
-    *end = p;
-    /* m < 10^14 and 10^nf are exact doubles: one correctly rounded divide. */
-    double d = (double)m / pow10_exact[nf];
-    uint64_t bits;
-    memcpy(&bits, &d, sizeof bits);
-    if ((bits & 0x1FFFFFFFu) == 0x10000000u) return 0; /* a float midpoint */
-    float f = (float)d;
-    *out = neg ? -f : f;
-    return 1;
-}
-#else
-#define PNB_AXIS_SWAR 0
-#endif
-
-/* strtof on a NUL-terminated copy of the token; -1 unless it reads all. */
-static int slow_float(const uint8_t *s, size_t len, float *out)
-{
-    char tmp[128];
-    if (len == 0 || len >= sizeof tmp) return -1;
-    memcpy(tmp, s, len);
-    tmp[len] = 0;
-    char *end;
-    float f = strtof(tmp, &end);
-    if (end != tmp + len) return -1;
-    *out = f;
-    return 0;
-}
-
+/* The decoder's own token parser on a padded copy, so that tests reach
+ * every path the decoder takes. */
 int pnb_axis_parse_float(const char *s, size_t len, float *out)
 {
-    const uint8_t *p = (const uint8_t *)s, *end;
-    if (len > 0 && !(cls[p[0]] & C_WS) && fast_float(p, p + len, out, &end) && end == p + len)
-        return 0;
-    return slow_float(p, len, out);
+    uint8_t tmp[160];
+    if (len == 0 || len > sizeof tmp - 32) return -1;
+    memcpy(tmp, s, len);
+    memset(tmp + len, ' ', sizeof tmp - len);
+    for (size_t k = 0; k < len; k++)
+        if (cls[tmp[k]] & (C_WS | C_NUL | C_PIPE)) return -1;
+    size_t te;
+    float v;
+    if (parse_value(tmp, 0, sizeof tmp, sizeof tmp - 24, &v, &te) < 1 || te != len) return -1;
+    *out = v;
+    return 0;
 }
 
 /* ---- decoder ----------------------------------------------------------- */
@@ -369,7 +213,6 @@ static int step_text(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *ad
     size_t fast_lim = lim > 24 ? lim - 24 : 0;
     enum { T_MORE, T_END, T_FAIL } why = T_MORE;
     for (;;) {
-        if (i < lim && p[i] == ' ') i++;
         while (i < lim && (cls[p[i]] & C_WS)) i++;
         if (i >= lim) break;
         ts = i;
@@ -377,31 +220,18 @@ static int step_text(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *ad
             if (i + 1 < lim) why = p[i + 1] == '|' ? T_END : T_FAIL;
             break;
         }
-        const uint8_t *e;
         float v;
         size_t te;
-        int ok;
-#if PNB_AXIS_SWAR
-        if (i < fast_lim)
-            ok = swar_float(p + i, p + lim, &v, &e);
-        else
-#endif
-            ok = fast_float(p + i, p + lim, &v, &e);
-        if (ok && e < p + lim && (cls[*e] & (C_WS | C_PIPE))) {
-            te = (size_t)(e - p);
-        } else {
-            te = i;
-            while (te < lim && !(cls[p[te]] & (C_WS | C_NUL | C_PIPE))) te++;
-            if (te >= lim) break;
-            if (slow_float(p + i, te - i, &v) < 0) {
-                why = T_FAIL;
-                break;
-            }
+        int r = parse_value(p, i, lim, fast_lim, &v, &te);
+        if (r == 0) break;
+        if (r < 0) {
+            why = T_FAIL;
+            break;
         }
         if (nv < PNB_AXIS_MAX_VALUES) vals[nv] = v;
         nv++;
         tprev = ts;
-        i = te;
+        i = te + (r == 2); /* step over a known space */
     }
     d->nv = nv;
     d->ntok = nv + 2;
@@ -489,7 +319,7 @@ static int header_old(const uint8_t *p, bin_header *h)
  * lies, which a current header, NUL padded, never has. */
 static int pick_header(const pnb_axis_decoder *d, const uint8_t *p, bin_header *h)
 {
-    bin_header hc, ho;
+    bin_header hc = {0}, ho = {0};
     int cv = d->hdr != PNB_AXIS_HDR_OLD && header_current(p, &hc);
     int ov = d->hdr != PNB_AXIS_HDR_CURRENT && header_old(p, &ho);
     int ca = cv && accepts_binary(d, hc.count, hc.disp, hc.ref);
@@ -515,15 +345,39 @@ static int pick_header(const pnb_axis_decoder *d, const uint8_t *p, bin_header *
  * 00 00 01 01 and FF EE at +62 (a chance of 2^-64 per position).  Returns
  * the offset of such a header inside p[64..total), or 0.  Headers that
  * begin in the last 63 bytes cannot be checked yet and are not seen. */
+static int is_signature(const uint8_t *s)
+{
+    return s[0] == 0xFF && s[1] == 0xDD && s[2] == 0 && s[3] == 0 && s[4] == 1 && s[5] == 1 &&
+           s[62] == 0xFF && s[63] == 0xEE;
+}
+
 static size_t embedded_header(const uint8_t *p, size_t total)
 {
+    /* Candidate starts s in [p + 64, e): the whole header must be there. */
     const uint8_t *s = p + PNB_AXIS_HEADER_SIZE, *e = p + total - (PNB_AXIS_HEADER_SIZE - 1);
-    while (s < e && (s = memchr(s, 0xFF, (size_t)(e - s))) != NULL) {
-        if (s[1] == 0xDD && s[2] == 0 && s[3] == 0 && s[4] == 1 && s[5] == 1 && s[62] == 0xFF &&
-            s[63] == 0xEE)
-            return (size_t)(s - p);
-        s++;
+#if PNB_AXIS_SSE2
+    /* 64 starts per step: most 64-byte blocks of float payload hold no
+     * 0xFF at all, and those that do are checked byte by byte. */
+    const __m128i ff = _mm_set1_epi8((char)0xFF);
+    for (; s + 64 <= e; s += 64) {
+        __m128i a0 = _mm_cmpeq_epi8(_mm_loadu_si128((const __m128i *)(const void *)s), ff);
+        __m128i a1 = _mm_cmpeq_epi8(_mm_loadu_si128((const __m128i *)(const void *)(s + 16)), ff);
+        __m128i a2 = _mm_cmpeq_epi8(_mm_loadu_si128((const __m128i *)(const void *)(s + 32)), ff);
+        __m128i a3 = _mm_cmpeq_epi8(_mm_loadu_si128((const __m128i *)(const void *)(s + 48)), ff);
+        if (!_mm_movemask_epi8(_mm_or_si128(_mm_or_si128(a0, a1), _mm_or_si128(a2, a3))))
+            continue;
+        uint64_t m = (uint64_t)(unsigned)_mm_movemask_epi8(a0) |
+                     (uint64_t)(unsigned)_mm_movemask_epi8(a1) << 16 |
+                     (uint64_t)(unsigned)_mm_movemask_epi8(a2) << 32 |
+                     (uint64_t)(unsigned)_mm_movemask_epi8(a3) << 48;
+        for (; m; m &= m - 1) {
+            const uint8_t *c = s + __builtin_ctzll(m);
+            if (c[1] == 0xDD && is_signature(c)) return (size_t)(c - p);
+        }
     }
+#endif
+    for (; s < e; s++)
+        if (is_signature(s)) return (size_t)(s - p);
     return 0;
 }
 
@@ -632,7 +486,8 @@ pnb_axis_decoder *pnb_axis_decoder_create(const pnb_axis_decoder_opts *opts, pnb
     if (!o.no_default_counts) {
         for (int disp = 0; disp <= 1; disp++)
             for (int ref = 0; ref <= 1; ref++)
-                if (pnb_axis_decoder_accept(d, pnb_axis_layout_count(disp, ref), disp, ref, err) < 0)
+                if (pnb_axis_decoder_accept(d, pnb_axis_layout_count(disp, ref), disp, ref,
+                                            err) < 0)
                     goto fail_quiet;
     }
     return d;

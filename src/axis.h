@@ -18,6 +18,22 @@
  * (the binary field is 32 bytes and always keeps a terminating NUL).
  * Longer names are truncated to 31 bytes, both when decoded (the raw bytes
  * still carry the full name) and when encoded.
+ *
+ * What the decoder takes as a text frame: IDX (decimal, at most 10 digits,
+ * < 2^32), NAME (any bytes but whitespace and NUL, not starting with '|'),
+ * then values (tokens strtof reads whole, nan and inf included, at most 127
+ * bytes), then "||" (it may follow a value directly).  Tokens are separated
+ * by any run of space, tab, CR, LF, VT or FF.  Floats are read in the C
+ * locale.  Between frames, whitespace and NUL are separators; anything else
+ * is garbage, skipped and counted.
+ *
+ * Resync.  A text attempt that fails restarts at the token before the one
+ * that failed (the only place a frame can still begin), so garbage costs
+ * linear time.  A binary header needs FF DD at 0 and FF EE at 62.  A binary
+ * frame cut short (its sender restarted) would swallow the next frame: when
+ * a full next-header signature (FF DD 00 00 01 01 ... FF EE) appears inside
+ * its payload, the cut frame is skipped and decoding resumes there; only a
+ * cut within 63 bytes of the expected end goes unseen.
  */
 #ifndef PNB_AXIS_H
 #define PNB_AXIS_H
@@ -174,11 +190,13 @@ typedef enum pnb_axis_term {
 typedef struct pnb_axis_encoder {
     pnb_axis_format format;
     /* Text: significant digits per value, 1..9 (0 = PNB_AXIS_DEFAULT_DIGITS).
-     * Values are rounded to that many digits and written in the shortest
-     * form (trailing zeros dropped, %g-style exponent outside 1e-5..1e+digits),
-     * so the relative error is at most 0.5 * 10^(1 - digits): 5e-6 at the
-     * default 6, and 9 digits reads back bit-identical as float32.  NaN and
-     * infinities are written "nan", "inf", "-inf". */
+     * Each value is written exactly as printf("%.*g", digits, v) writes it
+     * (rounded half to even, trailing zeros dropped, exponent form below
+     * 1e-4 or from 10^digits), so the printed decimal is within
+     * 0.5 * 10^(1 - digits) relative of v: 5e-6 at the default 6, and
+     * reading it back as float32 adds at most 6e-8 more.  At 9 digits
+     * values read back bit-identical.  NaN and infinities are written
+     * "nan", "inf", "-inf" (which this decoder reads back). */
     int digits;
     pnb_axis_term term;       /* text: what follows "||" */
     uint32_t frame_index;     /* current binary header: FrameIndex of the next
@@ -201,14 +219,17 @@ size_t pnb_axis_encode_bound(const pnb_axis_encoder *e, int nvalues);
  * Never allocates and writes no NUL after the frame. */
 long pnb_axis_encode(pnb_axis_encoder *e, const pnb_axis_frame *f, void *buf, size_t cap);
 
-/* Fast float parsing, exported for tests and benchmarks: parses the whole
- * token s[0..len) as strtof would, returning 0 and *out, or -1 if strtof
- * would not consume exactly the token.  Results equal strtof's (C locale):
- * the fast path is exact and defers every case it cannot prove to strtof. */
+/* The decoder's value parser on one token s[0..len): returns 0 and *out,
+ * or -1 if strtof would not consume exactly the token.  The result always
+ * equals strtof's (C locale): the fast paths (8 digits per step; integer
+ * mantissa and power of ten, exact when m <= 2^53 and |e| <= 22) prove
+ * their rounding or hand the token to strtof, e.g. when the double lands on
+ * a float midpoint.  Exported for tests and benchmarks. */
 int pnb_axis_parse_float(const char *s, size_t len, float *out);
 
-/* Formats v with digits significant digits (1..9) as the text encoder does
- * into buf (at least 16 bytes); returns the length, no NUL written. */
+/* Formats v with digits significant digits (1..9, clamped) as the text
+ * encoder does, identical to printf "%.*g" for finite values, into buf (at
+ * least 16 bytes); returns the length, no NUL written. */
 int pnb_axis_format_float(char *buf, float v, int digits);
 
 #endif

@@ -17,6 +17,7 @@ static const command commands[] = {
     {"info", pnb_cmd_info, "describe a BVH file or a built-in skeleton"},
     {"play", net_cmd_play, "stream a BVH file like Axis Neuron (a TCP server)"},
     {"record", net_cmd_record, "record the Axis stream to a crash-safe BVH"},
+    {"run", net_cmd_run, "the bridge: re-serve the Axis stream to many clients"},
 };
 
 static void usage(FILE *f)

@@ -316,26 +316,26 @@ int pnb_fmt_f32(char *buf, size_t cap, float v)
     if (!isfinite(v) || cap < PNB_FMT_MAX) return -1;
     int neg = signbit(v) != 0;
     double x = fabs((double)v);
-    if (x == 0) {
-        return put_decimal(buf, neg, "0", 1, 0);
-    }
-    /* E = floor(log10 x) first from the binary exponent (may be one low),
-     * then fixed up below by the size of the rounded digits. */
+    if (x == 0) return put_decimal(buf, neg, "0", 1, 0);
+    /* E = floor(log10 x): an estimate from the binary exponent, one low at
+     * worst, then checked on the unrounded mantissa.  No float lies within
+     * the scaling's error of a power of ten unless it is one exactly. */
     int e2;
     frexp(x, &e2);
     int E = (int)floor((e2 - 1) * 0.30102999566398120);
+    double lead = scale_pow10(x, -E);
+    if (lead >= 10) E++;
+    else if (lead < 1) E--;
     /* Subnormals carry fewer digits (1e-45 is the smallest), so they try
      * every length. */
     for (int p = x < (double)FLT_MIN ? 1 : 6; p <= 9; p++) {
-        uint64_t d = 0;
-        int tries = 0;
-        for (; tries < 4; tries++) {
-            d = (uint64_t)(scale_pow10(x, p - 1 - E) + 0.5);
-            if (d >= pow10_int[p]) E++;
-            else if (d < pow10_int[p - 1]) E--;
-            else break;
+        int X = E;
+        uint64_t d = (uint64_t)(scale_pow10(x, p - 1 - E) + 0.5);
+        if (d >= pow10_int[p]) { /* 9.99..96 rounded up to 10.0..0 */
+            d /= 10;
+            X++;
         }
-        if (tries == 4) break;
+        if (d < pow10_int[p - 1] || d >= pow10_int[p]) break;
         char dg[10];
         int nd = p;
         for (int i = p - 1; i >= 0; i--) {
@@ -343,7 +343,7 @@ int pnb_fmt_f32(char *buf, size_t cap, float v)
             d /= 10;
         }
         while (nd > 1 && dg[nd - 1] == '0') nd--;
-        int n = put_decimal(buf, neg, dg, nd, E);
+        int n = put_decimal(buf, neg, dg, nd, X);
         float back;
         if (pnb_scan_f32(buf, buf + n, &back) == (size_t)n && memcmp(&back, &v, sizeof v) == 0)
             return n;

@@ -5,6 +5,7 @@
 #define PNB_TESTS_RECORD_UTIL_H
 
 #include <arpa/inet.h>
+#include <dirent.h>
 #include <errno.h>
 #include <fcntl.h>
 #include <netinet/in.h>
@@ -25,14 +26,14 @@
 static const char *ru_bin;     /* the pnbridge executable */
 static char ru_tmp[2048];      /* this test's scratch folder */
 
-static int64_t ru_now_ns(void)
+static inline int64_t ru_now_ns(void)
 {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
 }
 
-static void ru_sleep_ms(int ms)
+static inline void ru_sleep_ms(int ms)
 {
     struct timespec ts = {ms / 1000, (long)(ms % 1000) * 1000000L};
     while (nanosleep(&ts, &ts) != 0 && errno == EINTR) {
@@ -56,7 +57,7 @@ static const char *ru_path(const char *fmt, ...)
 }
 
 /* Sets up ru_bin and ru_tmp; returns 0, or CHECK_SKIP without a binary. */
-static int ru_init(const char *name)
+static inline int ru_init(const char *name)
 {
     ru_bin = getenv("PNB_BINARY");
     if (!ru_bin || access(ru_bin, X_OK) != 0) {
@@ -72,27 +73,52 @@ static int ru_init(const char *name)
     return 0;
 }
 
-/* A loopback port nobody listens on now: bound once with port 0. */
-static int ru_free_port(void)
+/* Removes the scratch folder when every check passed (kept otherwise, with
+ * the children's logs, to see what went wrong). */
+static inline void ru_cleanup(void)
 {
-    int fd = socket(AF_INET, SOCK_STREAM, 0);
-    struct sockaddr_in a;
-    socklen_t al = sizeof a;
-    memset(&a, 0, sizeof a);
-    a.sin_family = AF_INET;
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    if (fd < 0 || bind(fd, (struct sockaddr *)&a, sizeof a) != 0 ||
-        getsockname(fd, (struct sockaddr *)&a, &al) != 0) {
-        if (fd >= 0) close(fd);
-        return 18000 + (int)(getpid() % 1000);
+    if (check_fail_count || !ru_tmp[0]) return;
+    DIR *d = opendir(ru_tmp);
+    if (!d) return;
+    struct dirent *e;
+    char p[4096 + 256];
+    while ((e = readdir(d)) != NULL) {
+        if (!strcmp(e->d_name, ".") || !strcmp(e->d_name, "..")) continue;
+        snprintf(p, sizeof p, "%s/%s", ru_tmp, e->d_name);
+        unlink(p);
     }
-    close(fd);
-    return ntohs(a.sin_port);
+    closedir(d);
+    rmdir(ru_tmp);
+}
+
+/* The port `pnbridge play --port 0` bound, from its "serving ... on
+ * HOST:PORT" line in errlog; -1 when it does not appear within timeout_s.
+ * (Letting play pick the port avoids the race of choosing a free port for
+ * it while other tests run.) */
+static char *ru_slurp(const char *path);
+static inline int ru_play_port(const char *errlog, double timeout_s)
+{
+    int64_t end = ru_now_ns() + (int64_t)(timeout_s * 1e9);
+    while (ru_now_ns() < end) {
+        char *t = ru_slurp(errlog);
+        char *line = t ? strstr(t, "play: serving ") : NULL;
+        char *nl = line ? strchr(line, '\n') : NULL;
+        if (nl) {
+            *nl = '\0';
+            char *colon = strrchr(line, ':');
+            int port = colon ? atoi(colon + 1) : -1;
+            free(t);
+            return port > 0 ? port : -1;
+        }
+        free(t);
+        ru_sleep_ms(5);
+    }
+    return -1;
 }
 
 /* Runs argv (NULL-terminated; argv[0] a path) with stderr into errlog and
  * stdout into /dev/null; fsize_limit > 0 sets RLIMIT_FSIZE in the child. */
-static pid_t ru_spawn(const char *const argv[], const char *errlog, long fsize_limit)
+static inline pid_t ru_spawn(const char *const argv[], const char *errlog, long fsize_limit)
 {
     pid_t pid = fork();
     if (pid != 0) return pid;
@@ -117,7 +143,7 @@ static pid_t ru_spawn(const char *const argv[], const char *errlog, long fsize_l
 
 /* Waits for pid: its exit code, 128 + signal, or -1 after timeout_s (the
  * child is then killed). */
-static int ru_wait(pid_t pid, double timeout_s)
+static inline int ru_wait(pid_t pid, double timeout_s)
 {
     int64_t end = ru_now_ns() + (int64_t)(timeout_s * 1e9);
     for (;;) {
@@ -126,6 +152,9 @@ static int ru_wait(pid_t pid, double timeout_s)
         if (r == pid) return WIFEXITED(st) ? WEXITSTATUS(st) : 128 + WTERMSIG(st);
         if (r < 0) return -1;
         if (ru_now_ns() > end) {
+            /* SIGTERM first, so that a stuck recorder still logs its end. */
+            kill(pid, SIGTERM);
+            for (int i = 0; i < 200 && waitpid(pid, &st, WNOHANG) == 0; i++) ru_sleep_ms(10);
             kill(pid, SIGKILL);
             waitpid(pid, &st, 0);
             fprintf(stderr, "  process %d timed out after %.1f s\n", (int)pid, timeout_s);
@@ -136,7 +165,7 @@ static int ru_wait(pid_t pid, double timeout_s)
 }
 
 /* Runs argv to the end: its exit code (see ru_wait). */
-static int ru_run(const char *const argv[], const char *errlog, double timeout_s)
+static inline int ru_run(const char *const argv[], const char *errlog, double timeout_s)
 {
     pid_t pid = ru_spawn(argv, errlog, 0);
     return pid < 0 ? -1 : ru_wait(pid, timeout_s);
@@ -165,14 +194,14 @@ static char *ru_slurp(const char *path)
 }
 
 /* Prints a child's log after a failure, to see why. */
-static void ru_show_log(const char *what, const char *errlog)
+static inline void ru_show_log(const char *what, const char *errlog)
 {
     char *t = ru_slurp(errlog);
     fprintf(stderr, "---- %s (%s)\n%s----\n", what, errlog, t ? t : "(none)\n");
     free(t);
 }
 
-static int ru_wait_file(const char *path, double timeout_s)
+static inline int ru_wait_file(const char *path, double timeout_s)
 {
     int64_t end = ru_now_ns() + (int64_t)(timeout_s * 1e9);
     while (access(path, F_OK) != 0) {
@@ -184,7 +213,7 @@ static int ru_wait_file(const char *path, double timeout_s)
 
 /* A synthetic take on the built-in PN skeleton: smooth values different in
  * every frame and channel, in a range where float32 text matters. */
-static int ru_write_synthetic(const char *path, pnb_layout layout, double rate, int frames,
+static inline int ru_write_synthetic(const char *path, pnb_layout layout, double rate, int frames,
                               int seed)
 {
     pnb_motion m;
@@ -208,7 +237,7 @@ static int ru_write_synthetic(const char *path, pnb_layout layout, double rate, 
 }
 
 /* Reads a BVH (lenient when asked); -1 with the message printed. */
-static int ru_read(const char *path, pnb_motion *m, int lenient)
+static inline int ru_read(const char *path, pnb_motion *m, int lenient)
 {
     pnb_err err = {{0}};
     pnb_bvh_opts o = {.lenient = lenient, .warning = {0}};
@@ -221,7 +250,7 @@ static int ru_read(const char *path, pnb_motion *m, int lenient)
 
 /* Equality of one frame: bit for bit (rel_tol < 0), or within rel_tol of the
  * source value's magnitude (text at N digits). */
-static int ru_frame_eq(const float *a, const float *src, int n, double rel_tol)
+static inline int ru_frame_eq(const float *a, const float *src, int n, double rel_tol)
 {
     if (rel_tol < 0) return memcmp(a, src, (size_t)n * sizeof *a) == 0;
     for (int i = 0; i < n; i++)
@@ -233,7 +262,7 @@ static int ru_frame_eq(const float *a, const float *src, int n, double rel_tol)
 /* The recording's frames [from, to) are consecutive frames of the looping
  * source: rec[from + j] == src[(off + j) % N] for one offset off.  Returns
  * the offset, or -1 (printing the first mismatch). */
-static int ru_match_loop(const pnb_motion *rec, int from, int to, const pnb_motion *src,
+static inline int ru_match_loop(const pnb_motion *rec, int from, int to, const pnb_motion *src,
                          double rel_tol)
 {
     const int C = src->skel.nchannels, N = src->nframes;

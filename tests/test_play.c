@@ -235,6 +235,12 @@ static void test_binary(void)
                  memcmp(fr->values, file_frame(&mot_a, first + (int)i), 180 * sizeof(float)) == 0;
     }
     CHECK_MSG(fi_ok, "binary: FrameIndex does not count up by one from the take's start");
+    /* --speed 4: 480 frames a second (loosely: a short run on a busy machine;
+     * test_play_timing measures the period properly). */
+    if (s.n > 100) {
+        double per = (double)(s.f[s.n - 1].t_ns - s.f[0].t_ns) / 1e9 / (double)(s.n - 1);
+        CHECK_NEAR(per * 480.0, 1.0, 0.1);
+    }
     CHECK_MSG(exact, "binary: values are not bit-exact");
     pc_stream_free(&s);
 }
@@ -411,6 +417,52 @@ static void test_loop_and_signals(void)
     }
 }
 
+/* A stream that fell far behind (here: the process was stopped) skips to
+ * the newest frame instead of bursting stale ones; FrameIndex still counts
+ * the frames sent one by one. */
+static void test_stall_skips(void)
+{
+    const char *args[] = {"play", "--port", "0", "--format", "binary", "--loop", path_a, NULL};
+    pc_proc proc;
+    if (pc_spawn(&proc, "stall", args, 1) != 0) {
+        CHECK_MSG(0, "stall: play did not start");
+        return;
+    }
+    int fd = pc_connect(proc.port, 0);
+    pnb_axis_decoder *d = pnb_axis_decoder_create(NULL, NULL);
+    pc_stream s;
+    memset(&s, 0, sizeof s);
+    s.max_frames = 30;
+    if (fd >= 0) pc_collect(fd, d, &s, 3000);
+    kill(proc.pid, SIGSTOP);
+    pc_sleep_ms(700);
+    kill(proc.pid, SIGCONT);
+    s.max_frames = 90;
+    if (fd >= 0) pc_collect(fd, d, &s, 3000);
+    CHECK_INT(s.n >= 90, 1);
+    int fi_ok = 1, jumps = 0;
+    size_t resume = 0;
+    for (size_t i = 1; i < s.n; i++) {
+        fi_ok &= s.f[i].frame_index == s.f[i - 1].frame_index + 1;
+        int step = ((int)s.f[i].values[0] - (int)s.f[i - 1].values[0] + mot_a.nframes) %
+                   mot_a.nframes;
+        if (step > 30) {
+            jumps++;
+            resume = i;
+        }
+    }
+    CHECK_MSG(fi_ok, "stall: FrameIndex skipped");
+    CHECK_MSG(jumps == 1, "stall: %d jumps in the file position (want 1)", jumps);
+    /* After the jump frames come at the normal pace, not in a burst. */
+    int burst = 0;
+    for (size_t i = resume; i < s.n && s.f[i].t_ns < s.f[resume].t_ns + 4000000u; i++) burst++;
+    CHECK_MSG(resume > 0 && burst <= 2, "stall: %d frames within 4 ms of resuming", burst);
+    CHECK_INT(pc_stop(&proc, SIGTERM, 5000), 0);
+    pnb_axis_decoder_destroy(d);
+    if (fd >= 0) close(fd);
+    pc_stream_free(&s);
+}
+
 static void test_busy_port(void)
 {
     const char *first[] = {"play", "--port", "0", "--loop", path_d, NULL};
@@ -436,44 +488,52 @@ static void test_busy_port(void)
  * frame, the stalled one gets whole frames with the oldest dropped. */
 static void test_slow_client(void)
 {
-    const char *args[] = {"play", "--port", "0", "--speed", "40", "--verbose", path_e, NULL};
+    const char *args[] = {"play", "--port", "0", "--speed", "20", "--verbose", path_e, NULL};
     pc_proc proc;
     if (pc_spawn(&proc, "slow", args, 1) != 0) {
         CHECK_MSG(0, "slow: play did not start");
         return;
     }
-    int slow = pc_connect(proc.port, 4096);
+    int slow = pc_connect(proc.port, 0);
     int fast = pc_connect(proc.port, 0);
     pnb_axis_decoder *d = pnb_axis_decoder_create(NULL, NULL);
-    pc_stream s;
+    pc_stream s, t;
     memset(&s, 0, sizeof s);
+    memset(&t, 0, sizeof t);
     if (fast >= 0) pc_collect(fast, d, &s, 5000);
-    check_consecutive("slow/fast client", &s, &mot_e, 0, 0);
     CHECK_MSG(s.eof, "slow: the reading client saw no end of stream");
     pnb_axis_decoder_destroy(d);
-    pc_stream_free(&s);
 
     /* Now drain the stalled client: whole frames, with a jump somewhere. */
     d = pnb_axis_decoder_create(NULL, NULL);
-    memset(&s, 0, sizeof s);
-    if (slow >= 0) pc_collect(slow, d, &s, 3000);
-    const pnb_axis_stats *st = pnb_axis_decoder_stats(d);
-    CHECK_INT(st->skipped_bytes, 0);
+    if (slow >= 0) pc_collect(slow, d, &t, 3000);
+    CHECK_INT(pnb_axis_decoder_stats(d)->skipped_bytes, 0);
     int gaps = 0, backwards = 0;
-    for (size_t i = 1; i < s.n; i++) {
-        int step = (int)s.f[i].values[0] - (int)s.f[i - 1].values[0];
+    for (size_t i = 1; i < t.n; i++) {
+        int step = (int)t.f[i].values[0] - (int)t.f[i - 1].values[0];
         gaps += step > 1;
         backwards += step < 1;
     }
-    CHECK_MSG(s.n > 0 && gaps >= 1 && backwards == 0,
-              "slow: stalled client got %zu frames, %d gaps, %d out of order", s.n, gaps,
+    CHECK_MSG(t.n > 0 && gaps >= 1 && backwards == 0,
+              "slow: stalled client got %zu frames, %d gaps, %d out of order", t.n, gaps,
               backwards);
     pnb_axis_decoder_destroy(d);
-    pc_stream_free(&s);
     CHECK_INT(pc_wait(&proc, 10000), 0);
     char err[16384];
     pc_read_stderr(&proc, err, sizeof err);
     CHECK_MSG(strstr(err, "is slow: dropping") != NULL, "slow: no drop logged:\n%s", err);
+    /* A server that was itself descheduled for over 250 ms skips ahead on
+     * purpose (test_stall_skips); only then may the reader see a gap. */
+    if (strstr(err, "skipping") == NULL) {
+        check_consecutive("slow/fast client", &s, &mot_e, 0, 0);
+    } else {
+        printf("NOTE: the machine stalled play for over 250 ms; gaps allowed:\n%s", err);
+        int ordered = s.n > 0;
+        for (size_t i = 1; i < s.n; i++) ordered &= s.f[i].values[0] > s.f[i - 1].values[0];
+        CHECK_MSG(ordered, "slow/fast client: frames out of order");
+    }
+    pc_stream_free(&s);
+    pc_stream_free(&t);
     if (slow >= 0) close(slow);
     if (fast >= 0) close(fast);
 }
@@ -581,6 +641,7 @@ int main(void)
     test_displacement();
     test_reference_and_names();
     test_loop_and_signals();
+    test_stall_skips();
     test_busy_port();
     test_slow_client();
     test_raw();

@@ -2,17 +2,20 @@
  * loopback for PNB_PLAY_TIMING_SECONDS (default 10) seconds, once for each
  * wakeup backend (timerfd and uv_timer, run side by side).
  *
- * Pass criteria, each on the client's arrival times against FrameIndex:
- *   - the mean period over the whole run, (t_last - t_first) / (k_last -
- *     k_first), within 0.1% of 1/120 s (absolute scheduling keeps this
- *     exact however loaded the machine is, since only the two end frames'
- *     delays enter it);
- *   - the least-squares slope of arrival time against k within 0.1%;
- *   - no drift: the mean periods of the first and second halves agree
- *     within 0.1%;
+ * Arrival time of frame k is t_k = t0 + k * P + d_k, where d_k >= 0 is the
+ * delay added by wakeups, the kernel and the client's own scheduling.  On
+ * a loaded 2-core machine d_k has outliers of tens of milliseconds, so the
+ * checks use estimators that such outliers cannot move much:
+ *   - the mean period from the lower envelope: the least-delayed frame in
+ *     the first and in the last second (min of t_k - k P over each window),
+ *     within 0.1% of 1/120 s;
+ *   - the least-squares slope of t_k against k, within 0.1%;
+ *   - no drift: envelope periods of the first and second halves (start,
+ *     middle and end windows) agree within 0.1%;
  *   - every frame arrives (FrameIndex never skips).
- * Jitter (residuals from the fitted line) is printed, not judged: it
- * depends on the machine's load.
+ * The plain (t_last - t_first) / (k_last - k_first) and the jitter
+ * (residuals from the fitted line) are printed, not judged: they carry the
+ * machine's load.
  */
 #include "tests/play_client.h"
 
@@ -23,6 +26,7 @@
 #define RATE 120.0
 
 typedef struct timing {
+    double plain_ms;                   /* (t_last - t_first) / (k_last - k_first) */
     double mean_ms, slope_ms, half1_ms, half2_ms;
     double jitter_sd_us, jitter_p99_us, jitter_max_us;
     size_t n, gaps;
@@ -34,21 +38,41 @@ static int cmp_double(const void *a, const void *b)
     return x < y ? -1 : x > y;
 }
 
-static void analyse(const pc_stream *s, timing *out)
+/* The least-delayed frame among f[lo, hi): its k and t_k - k P (ms). */
+static void envelope(const pc_frame *f, size_t lo, size_t hi, double p_ms, double *k_out,
+                     double *o_out)
+{
+    double k0 = f[0].frame_index;
+    *o_out = 1e300;
+    for (size_t i = lo; i < hi; i++) {
+        double k = (double)f[i].frame_index - k0;
+        double o = (double)(f[i].t_ns - f[0].t_ns) / 1e6 - k * p_ms;
+        if (o < *o_out) {
+            *o_out = o;
+            *k_out = k;
+        }
+    }
+}
+
+static void analyse(const pc_stream *s, double p_ms, timing *out)
 {
     memset(out, 0, sizeof *out);
     out->n = s->n;
-    if (s->n < 10) return;
+    if (s->n < 40) return;
     const pc_frame *f = s->f;
     size_t n = s->n, h = n / 2;
     for (size_t i = 1; i < n; i++) out->gaps += f[i].frame_index != f[i - 1].frame_index + 1;
     double k0 = f[0].frame_index;
-    out->mean_ms = (double)(f[n - 1].t_ns - f[0].t_ns) / 1e6 /
-                   ((double)f[n - 1].frame_index - k0);
-    out->half1_ms = (double)(f[h].t_ns - f[0].t_ns) / 1e6 /
-                    ((double)f[h].frame_index - k0);
-    out->half2_ms = (double)(f[n - 1].t_ns - f[h].t_ns) / 1e6 /
-                    ((double)f[n - 1].frame_index - (double)f[h].frame_index);
+    out->plain_ms = (double)(f[n - 1].t_ns - f[0].t_ns) / 1e6 /
+                    ((double)f[n - 1].frame_index - k0);
+    size_t w = (size_t)RATE < n / 8 ? (size_t)RATE : n / 8; /* one second of frames */
+    double ka = 0, oa = 0, km = 0, om = 0, kb = 0, ob = 0;
+    envelope(f, 0, w, p_ms, &ka, &oa);
+    envelope(f, h - w / 2, h + w / 2, p_ms, &km, &om);
+    envelope(f, n - w, n, p_ms, &kb, &ob);
+    out->mean_ms = p_ms + (ob - oa) / (kb - ka);
+    out->half1_ms = p_ms + (om - oa) / (km - ka);
+    out->half2_ms = p_ms + (ob - om) / (kb - km);
     /* Least squares t = a + b k, in ms relative to the first frame. */
     double sk = 0, st = 0, skk = 0, skt = 0;
     for (size_t i = 0; i < n; i++) {
@@ -115,7 +139,7 @@ int main(void)
     pc_stream s[2];
     for (int i = 0; i < 2; i++) {
         const char *args[] = {"play", "--port", "0", "--format", "binary", "--loop",
-                              "--timer", timers[i], path, NULL};
+                              "--timer", timers[i], "--verbose", path, NULL};
         char tag[32];
         snprintf(tag, sizeof tag, "timing-%s", timers[i]);
         memset(&s[i], 0, sizeof s[i]);
@@ -144,18 +168,19 @@ int main(void)
         }
     }
     const double want_ms = 1000.0 / RATE;
-    printf("%-8s %6s %5s %12s %12s %12s %12s %9s %9s %9s\n", "timer", "frames", "gaps",
-           "mean ms", "slope ms", "half1 ms", "half2 ms", "sd us", "p99 us", "max us");
+    printf("%-8s %6s %5s %11s %11s %11s %11s %11s %8s %8s %8s\n", "timer", "frames", "gaps",
+           "plain ms", "mean ms", "slope ms", "half1 ms", "half2 ms", "sd us", "p99 us",
+           "max us");
     for (int i = 0; i < 2; i++) {
         if (fd[i] >= 0) close(fd[i]);
         timing t;
-        analyse(&s[i], &t);
-        printf("%-8s %6zu %5zu %12.7f %12.7f %12.7f %12.7f %9.1f %9.1f %9.1f\n", timers[i],
-               t.n, t.gaps, t.mean_ms, t.slope_ms, t.half1_ms, t.half2_ms, t.jitter_sd_us,
-               t.jitter_p99_us, t.jitter_max_us);
-        printf("%-8s mean error %+.4f%%, slope error %+.4f%%, half2/half1 %+.4f%%\n",
-               timers[i], 100 * (t.mean_ms / want_ms - 1), 100 * (t.slope_ms / want_ms - 1),
-               100 * (t.half2_ms / t.half1_ms - 1));
+        analyse(&s[i], want_ms, &t);
+        printf("%-8s %6zu %5zu %11.7f %11.7f %11.7f %11.7f %11.7f %8.1f %8.1f %8.1f\n",
+               timers[i], t.n, t.gaps, t.plain_ms, t.mean_ms, t.slope_ms, t.half1_ms,
+               t.half2_ms, t.jitter_sd_us, t.jitter_p99_us, t.jitter_max_us);
+        printf("%-8s error: plain %+.4f%%, mean %+.4f%%, slope %+.4f%%, half2/half1 %+.4f%%\n",
+               timers[i], 100 * (t.plain_ms / want_ms - 1), 100 * (t.mean_ms / want_ms - 1),
+               100 * (t.slope_ms / want_ms - 1), 100 * (t.half2_ms / t.half1_ms - 1));
         size_t want_n = (size_t)(seconds * RATE * 0.9);
         CHECK_MSG(t.n >= want_n, "%s: %zu frames in %.0f s", timers[i], t.n, seconds);
         CHECK_INT(t.gaps, 0);
@@ -163,6 +188,12 @@ int main(void)
         CHECK_NEAR(t.slope_ms / want_ms, 1.0, 1e-3);
         CHECK_NEAR(t.half2_ms / t.half1_ms, 1.0, 1e-3);
         CHECK_INT(pc_stop(&proc[i], SIGTERM, 5000), 0);
+        /* The server's own view: how far behind schedule each tick left. */
+        char log[16384];
+        pc_read_stderr(&proc[i], log, sizeof log);
+        const char *line = strstr(log, "ticks sent");
+        while (line && line > log && line[-1] != ']') line--;
+        if (line) printf("%-8s server:%.*s\n", timers[i], (int)strcspn(line, "\n"), line);
         pnb_axis_decoder_destroy(dec[i]);
         pc_stream_free(&s[i]);
     }

@@ -26,17 +26,20 @@ static const char *upstream_arg(int port)
     return port_s;
 }
 
-/* play --port PORT --loop [extra...] FILE; returns its pid. */
-static pid_t start_play(int port, const char *log, const char *file, const char *const *extra)
+/* play --port PORT --loop [extra...] FILE; returns its pid.  With *port 0
+ * play picks a free port, read back from its log into *port (-1 if none). */
+static pid_t start_play(int *port, const char *log, const char *file, const char *const *extra)
 {
     char ps[16];
-    snprintf(ps, sizeof ps, "%d", port);
+    snprintf(ps, sizeof ps, "%d", *port);
     const char *argv[32] = {ru_bin, "play", "--port", ps, "--loop"};
     int n = 5;
     for (; extra && *extra && n < 28; extra++) argv[n++] = *extra;
     argv[n++] = file;
     argv[n] = NULL;
-    return ru_spawn(argv, log, 0);
+    pid_t pid = ru_spawn(argv, log, 0);
+    if (*port == 0) *port = ru_play_port(log, 10);
+    return pid;
 }
 
 static int stop_play(pid_t pid)
@@ -66,10 +69,10 @@ static void roundtrip(const char *name, const char *src_path, const char *const 
         CHECK_MSG(0, "%s: cannot read the source", name);
         return;
     }
-    int port = ru_free_port();
+    int port = 0;
     const char *plog = ru_path("%s.play.log", name), *rlog = ru_path("%s.rec.log", name);
     const char *out = ru_path("%s.bvh", name);
-    pid_t play = start_play(port, plog, src_path, play_extra);
+    pid_t play = start_play(&port, plog, src_path, play_extra);
     char dur[32];
     snprintf(dur, sizeof dur, "%.9g", src.nframes / src.rate);
     const char *argv[32] = {ru_bin, "record", "--upstream", upstream_arg(port), "-o", out,
@@ -121,7 +124,7 @@ static void test_roundtrips(void)
     const char *old[] = {"--format", "binary-old", NULL};
     const char *text[] = {"--format", "text", NULL};
     const char *text9[] = {"--format", "text", "--digits", "9", NULL};
-    const char *quiet[] = {"--quiet", NULL};
+    const char *quiet[] = {NULL}; /* logs go to a file, kept when a check fails */
     roundtrip("syn-binary-180", syn, bin, quiet, -1);
     roundtrip("syn-text9-354", syn354, text9, quiet, -1);
 
@@ -135,7 +138,7 @@ static void test_roundtrips(void)
     CHECK(gold150 && cyx90);
     if (!gold150 || !cyx90) return;
     /* Text at Axis's 6 significant digits: within half a unit of the 6th. */
-    const char *with_skel[] = {"--skeleton", gold, "--quiet", NULL};
+    const char *with_skel[] = {"--skeleton", gold, NULL};
     roundtrip("gold-text-180", gold150, text, with_skel, 5.01e-6);
     roundtrip("gold-binary-180", gold150, bin, quiet, -1);
     roundtrip("cyx-binary-old-354", cyx, old, quiet, -1);
@@ -221,8 +224,8 @@ static void test_avatar(void)
     const char *rec_extra[] = {"--avatar", "Alice", "--quiet", NULL};
     /* play's main file b is Bob, the --multi file a is Alice. */
     pnb_motion ma;
-    int port = ru_free_port();
-    pid_t play = start_play(port, ru_path("av.play.log"), b, play_extra);
+    int port = 0;
+    pid_t play = start_play(&port, ru_path("av.play.log"), b, play_extra);
     const char *out = ru_path("av.bvh");
     const char *argv[] = {ru_bin, "record", "--upstream", upstream_arg(port), "-o", out,
                           "--duration", "1", rec_extra[0], rec_extra[1], rec_extra[2], NULL};
@@ -250,25 +253,29 @@ static void test_avatar(void)
     }
 }
 
-/* play is killed and restarted on the same port: the recording goes on in
- * the same file, and the sidecar lists the gap. */
+/* play is paused (SIGSTOP), then killed and restarted on the same port:
+ * the recording goes on in the same file, and the sidecar lists a stall
+ * and a disconnect. */
 static void test_reconnect(void)
 {
     const char *syn = ru_path("syn-reconnect.bvh");
     CHECK_INT(ru_write_synthetic(syn, PNB_LAYOUT_NODISP, 120, 120, 6), 0);
     const char *bin[] = {"--format", "binary", NULL};
-    int port = ru_free_port();
+    int port = 0;
     const char *out = ru_path("reconnect.bvh"), *rlog = ru_path("reconnect.rec.log");
-    pid_t play = start_play(port, ru_path("reconnect.play1.log"), syn, bin);
+    pid_t play = start_play(&port, ru_path("reconnect.play1.log"), syn, bin);
     const char *argv[] = {ru_bin, "record", "--upstream", upstream_arg(port), "-o", out, NULL};
     pid_t rec_pid = ru_spawn(argv, rlog, 0);
     CHECK_INT(ru_wait_file(out, 10), 0);
     ru_sleep_ms(300);
+    kill(play, SIGSTOP); /* the connection stays up, the frames stop */
+    ru_sleep_ms(400);
+    kill(play, SIGCONT);
+    ru_sleep_ms(300);
     kill(play, SIGKILL);
     ru_wait(play, 5);
-    int64_t killed = ru_now_ns();
     ru_sleep_ms(500);
-    play = start_play(port, ru_path("reconnect.play2.log"), syn, bin);
+    play = start_play(&port, ru_path("reconnect.play2.log"), syn, bin);
     ru_sleep_ms(1800); /* the backoff reaches 800 ms; then a second of frames */
     kill(rec_pid, SIGINT);
     int rc = ru_wait(rec_pid, 10);
@@ -289,24 +296,36 @@ static void test_reconnect(void)
     cJSON *notes = cJSON_GetObjectItem(j, "notes");
     CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(notes, "connections")), 2);
     cJSON *gaps = cJSON_GetObjectItem(j, "gaps");
-    CHECK_INT(cJSON_GetArraySize(gaps), 1);
-    cJSON *g = cJSON_GetArrayItem(gaps, 0);
-    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(g, "kind")), "disconnect");
-    int before = (int)cJSON_GetNumberValue(cJSON_GetObjectItem(g, "frames_before"));
-    double dur = cJSON_GetNumberValue(cJSON_GetObjectItem(g, "duration_s"));
-    double wall = cJSON_GetNumberValue(cJSON_GetObjectItem(g, "end_unix_s")) -
-                  cJSON_GetNumberValue(cJSON_GetObjectItem(g, "start_unix_s"));
-    CHECK_MSG(dur >= 0.5 && dur < 3.5, "gap of %.3f s (play was down 0.5 s + backoff)", dur);
-    CHECK_NEAR(wall, dur, 0.05);
-    CHECK(cJSON_GetStringValue(cJSON_GetObjectItem(g, "start_wall")) != NULL);
-    /* ~0.8 s of frames before the gap (120 fps), ~1 s after it. */
-    CHECK_MSG(before >= 60 && before < rec.nframes - 60, "gap after %d of %d frames", before,
-              rec.nframes);
-    CHECK_MSG(ru_match_loop(&rec, 0, before, &src, -1) >= 0, "frames before the gap");
-    CHECK_MSG(ru_match_loop(&rec, before, rec.nframes, &src, -1) >= 0, "frames after the gap");
-    printf("reconnect: %d frames, gap of %.3f s after %d (play down %.3f s before restart)\n",
-           rec.nframes, dur, before, 0.5);
-    (void)killed;
+    CHECK_INT(cJSON_GetArraySize(gaps), 2);
+    static const char *const kinds[2] = {"stall", "disconnect"};
+    static const double lo[2] = {0.3, 0.5}, hi[2] = {1.5, 3.5};
+    int before[2] = {0, 0};
+    for (int i = 0; i < 2 && cJSON_GetArraySize(gaps) == 2; i++) {
+        cJSON *g = cJSON_GetArrayItem(gaps, i);
+        CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(g, "kind")), kinds[i]);
+        double dur = cJSON_GetNumberValue(cJSON_GetObjectItem(g, "duration_s"));
+        double wall = cJSON_GetNumberValue(cJSON_GetObjectItem(g, "end_unix_s")) -
+                      cJSON_GetNumberValue(cJSON_GetObjectItem(g, "start_unix_s"));
+        double mono = cJSON_GetNumberValue(cJSON_GetObjectItem(g, "end_mono_s")) -
+                      cJSON_GetNumberValue(cJSON_GetObjectItem(g, "start_mono_s"));
+        CHECK_MSG(dur >= lo[i] && dur < hi[i], "%s of %.3f s", kinds[i], dur);
+        CHECK_NEAR(wall, dur, 0.05);
+        CHECK_NEAR(mono, dur, 1e-6);
+        CHECK(cJSON_GetStringValue(cJSON_GetObjectItem(g, "start_wall")) != NULL);
+        before[i] = (int)cJSON_GetNumberValue(cJSON_GetObjectItem(g, "frames_before"));
+        printf("reconnect: %s of %.3f s after %d frames\n", kinds[i], dur, before[i]);
+    }
+    /* Three runs of consecutive frames: before the stall (~0.3 s at 120
+     * fps, more with the frames held while the rate was measured), between
+     * stall and kill (~0.3 s), after the restart (~1 s). */
+    int cut[4] = {0, before[0], before[1], rec.nframes};
+    for (int k = 0; k < 3; k++) {
+        CHECK_MSG(cut[k + 1] - cut[k] >= 20, "run %d: frames %d..%d", k, cut[k], cut[k + 1]);
+        CHECK_MSG(ru_match_loop(&rec, cut[k], cut[k + 1], &src, -1) >= 0,
+                  "run %d: frames %d..%d are not consecutive source frames", k, cut[k],
+                  cut[k + 1]);
+    }
+    printf("reconnect: %d frames in all\n", rec.nframes);
     cJSON_Delete(j);
     pnb_motion_free(&rec);
     pnb_motion_free(&src);
@@ -319,9 +338,9 @@ static void test_disk_full(void)
     const char *syn = ru_path("syn-full.bvh");
     CHECK_INT(ru_write_synthetic(syn, PNB_LAYOUT_NODISP, 120, 120, 7), 0);
     const char *bin[] = {"--format", "binary", NULL};
-    int port = ru_free_port();
+    int port = 0;
     const char *out = ru_path("full.bvh"), *rlog = ru_path("full.rec.log");
-    pid_t play = start_play(port, ru_path("full.play.log"), syn, bin);
+    pid_t play = start_play(&port, ru_path("full.play.log"), syn, bin);
     const char *argv[] = {ru_bin, "record", "--upstream", upstream_arg(port), "-o", out,
                           "--quiet", NULL};
     pid_t rec_pid = ru_spawn(argv, rlog, 60000);
@@ -439,5 +458,6 @@ int main(void)
     test_reconnect();
     test_disk_full();
     printf("test_record: %.1f s\n", (double)(ru_now_ns() - t0) / 1e9);
+    ru_cleanup();
     return check_summary("test_record");
 }

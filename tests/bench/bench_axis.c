@@ -3,8 +3,9 @@
  * Ethernet MTU), beside two simple peers measured in the same run:
  *   - text:   a line buffer split on "||" and tokenised with strtof;
  *   - binary: a byte buffer reassembled by header and memcpy.
- * Each figure is the median of RUNS runs; ours and the peer alternate.
- * Also times the encoders.  Usage: bench_axis [runs] */
+ * Each figure is the median of RUNS runs (thread CPU time); ours and the
+ * peer alternate within each run.  Also times the encoders.
+ * Usage: bench_axis [runs]   (default 11, at least 9) */
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -16,10 +17,12 @@
 #define NVAL 354
 #define CHUNK 1500
 
+/* CPU time of this thread: the machine is shared (2 cores, builds running),
+ * and time spent descheduled is not the decoder's. */
 static double now_s(void)
 {
     struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
     return (double)t.tv_sec + (double)t.tv_nsec * 1e-9;
 }
 

@@ -1,7 +1,8 @@
 /* BVH reading speed: pnb_bvh_parse against a plain reader that tokenizes
  * the same way but converts every number with strtod, both on the same
  * in-memory file in the same run.  Prints MB/s (10^6 bytes) as the median of
- * the runs, and the ratio.
+ * the runs, warm (allocator reusing memory) and cold (a fresh process per
+ * read), and the ratios.
  *
  *   bench_bvh [FILE.bvh]   (default: the goldnotch take in the shared data)
  */
@@ -10,6 +11,8 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include "src/bvh.h"
 
@@ -141,6 +144,48 @@ static char *load(const char *path, size_t *len)
     return buf;
 }
 
+/* One read by pnbridge (who 0) or the strtod peer (who 1), result freed;
+ * returns the seconds taken, or -1. */
+static double time_read(int who, const char *text, size_t len)
+{
+    double t0 = now();
+    if (who == 0) {
+        pnb_motion m;
+        pnb_err err;
+        if (pnb_bvh_parse(text, len, "bench", &m, NULL, &err) != 0) {
+            fprintf(stderr, "bench_bvh: %s\n", err.msg);
+            return -1;
+        }
+        double t = now() - t0;
+        pnb_motion_free(&m);
+        return t;
+    }
+    float *pv = NULL;
+    long n = plain_read(text, len, &pv);
+    double t = now() - t0;
+    free(pv);
+    return n < 0 ? -1 : t;
+}
+
+/* time_read in a child process that has never allocated the values. */
+static double time_read_cold(int who, const char *text, size_t len)
+{
+    int fd[2];
+    double t = -1;
+    if (pipe(fd) != 0) return -1;
+    pid_t pid = fork();
+    if (pid == 0) {
+        t = time_read(who, text, len);
+        ssize_t w = write(fd[1], &t, sizeof t);
+        _exit(w == (ssize_t)sizeof t ? 0 : 1);
+    }
+    close(fd[1]);
+    if (pid < 0 || read(fd[0], &t, sizeof t) != (ssize_t)sizeof t) t = -1;
+    close(fd[0]);
+    if (pid > 0) waitpid(pid, NULL, 0);
+    return t;
+}
+
 int main(int argc, char **argv)
 {
     char path[4096];
@@ -158,55 +203,51 @@ int main(int argc, char **argv)
         return 0;
     }
 
-    /* Each reader runs in its own block, after two untimed reads, so that
-     * both are timed with the allocator warm: on this VM a first touch of
-     * the 1.5 MB value block costs as much as parsing it.  The cold first
-     * reads are printed too. */
-    double ours[RUNS], peer[RUNS], cold_ours = 0, cold_peer = 0;
-    long values = 0, peer_values = 0, differ = 0;
-    float *first = NULL;
-    for (int run = -2; run < RUNS; run++) {
-        pnb_motion m;
-        pnb_err err;
-        double t0 = now();
-        if (pnb_bvh_parse(text, len, path, &m, NULL, &err) != 0) {
-            fprintf(stderr, "bench_bvh: %s\n", err.msg);
-            return 1;
-        }
-        double t = now() - t0;
-        if (run == -2) cold_ours = t;
-        if (run >= 0) ours[run] = t;
-        values = (long)m.nframes * m.skel.nchannels;
-        if (run == -2) {
-            first = m.values;
-            m.values = NULL;
-        }
-        pnb_motion_free(&m);
+    /* The two readers agree on every value (a check, not timed). */
+    pnb_motion m;
+    pnb_err err;
+    float *pv = NULL;
+    if (pnb_bvh_parse(text, len, path, &m, NULL, &err) != 0) {
+        fprintf(stderr, "bench_bvh: %s\n", err.msg);
+        return 1;
     }
-    for (int run = -2; run < RUNS; run++) {
-        float *pv = NULL;
-        double t0 = now();
-        peer_values = plain_read(text, len, &pv);
-        double t = now() - t0;
-        if (run == -2) cold_peer = t;
-        if (run >= 0) peer[run] = t;
-        if (run == -2 && peer_values == values)
-            for (long i = 0; i < values; i++)
-                differ += memcmp(&pv[i], &first[i], sizeof(float)) != 0;
-        free(pv);
+    long values = (long)m.nframes * m.skel.nchannels, differ = 0;
+    long peer_values = plain_read(text, len, &pv);
+    if (peer_values != values) {
+        fprintf(stderr, "bench_bvh: the strtod reader read %ld values, pnbridge %ld\n",
+                peer_values, values);
+        return 1;
     }
-    free(first);
-    double a = median(ours, RUNS), b = median(peer, RUNS);
+    for (long i = 0; i < values; i++) differ += memcmp(&pv[i], &m.values[i], sizeof(float)) != 0;
+    pnb_motion_free(&m);
+    free(pv);
+
+    /* Warm: each reader in its own block after two untimed reads, so the
+     * allocator hands back memory already touched.  Cold: each read in a
+     * fresh child process, so its 1.5 MB of values are first-touch pages;
+     * on this VM those page faults cost about as much as the parsing. */
+    double warm[2][RUNS], cold[2][RUNS];
+    for (int who = 0; who < 2; who++)
+        for (int run = -2; run < RUNS; run++) {
+            double t = time_read(who, text, len);
+            if (t < 0) return 1;
+            if (run >= 0) warm[who][run] = t;
+        }
+    for (int run = 0; run < RUNS; run++)
+        for (int who = 0; who < 2; who++)
+            if ((cold[who][run] = time_read_cold(who, text, len)) < 0) return 1;
+
     double mb = (double)len / 1e6;
-    printf("BVH read: %s\n%.2f MB, %ld values, median of %d warm runs each, one core\n\n", path, mb,
-           values, RUNS);
-    printf("%-22s %10s %10s\n", "reader", "MB/s", "ms/read");
-    printf("%-22s %10.1f %10.2f\n", "pnbridge", mb / a, a * 1e3);
-    printf("%-22s %10.1f %10.2f\n", "strtod (same tokens)", mb / b, b * 1e3);
-    printf("%-22s %10.2fx\n", "ratio", b / a);
-    printf("\nfirst (cold) read: pnbridge %.2f ms, strtod %.2f ms, ratio %.2fx\n", cold_ours * 1e3,
-           cold_peer * 1e3, cold_peer / cold_ours);
-    printf("\nvalues differing (strtod then float rounding twice): %ld\n", differ);
+    double wo = median(warm[0], RUNS), wp = median(warm[1], RUNS);
+    double co = median(cold[0], RUNS), cp = median(cold[1], RUNS);
+    printf("BVH read: %s\n%.2f MB, %ld values, medians of %d runs, one core\n\n", path, mb, values,
+           RUNS);
+    printf("%-22s %12s %12s %12s %12s\n", "reader", "warm MB/s", "warm ms", "cold MB/s", "cold ms");
+    printf("%-22s %12.1f %12.2f %12.1f %12.2f\n", "pnbridge", mb / wo, wo * 1e3, mb / co, co * 1e3);
+    printf("%-22s %12.1f %12.2f %12.1f %12.2f\n", "strtod (same tokens)", mb / wp, wp * 1e3, mb / cp,
+           cp * 1e3);
+    printf("%-22s %11.2fx %12s %11.2fx\n", "ratio", wp / wo, "", cp / co);
+    printf("\nvalues where strtod-then-float differs from correct rounding: %ld\n", differ);
     free(text);
     return 0;
 }

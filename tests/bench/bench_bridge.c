@@ -1,0 +1,347 @@
+/* Added latency through the bridge, beside ncat --broker in the same run.
+ *
+ * The bench is the upstream: it sends text frames of 354 values at 120 fps
+ * on an absolute schedule, each carrying its sequence number as the first
+ * value, and it is every downstream client too, so that send and receive
+ * times come from one clock.  For each client count it reports p50, p99 and
+ * max of (receive - send), frames lost by clients, and the relay's CPU and
+ * RSS.
+ *
+ *   bench_bridge [--seconds S] [--counts 1,10,100,1000] [--pnbridge PATH]
+ */
+#define _GNU_SOURCE 1
+#include <arpa/inet.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <signal.h>
+#include <spawn.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/epoll.h>
+#include <sys/resource.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <time.h>
+#include <unistd.h>
+
+extern char **environ;
+
+#define RATE 120.0
+#define NVALUES 354
+#define MAX_FRAMES 20000
+
+static uint64_t now_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (uint64_t)ts.tv_sec * 1000000000ull + (uint64_t)ts.tv_nsec;
+}
+
+static void sleep_ms(int ms)
+{
+    struct timespec ts = {ms / 1000, (long)(ms % 1000) * 1000000L};
+    nanosleep(&ts, NULL);
+}
+
+static int free_port(void)
+{
+    int fd = socket(AF_INET, SOCK_STREAM, 0);
+    struct sockaddr_in a = {.sin_family = AF_INET, .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
+    socklen_t len = sizeof a;
+    bind(fd, (struct sockaddr *)&a, sizeof a);
+    getsockname(fd, (struct sockaddr *)&a, &len);
+    close(fd);
+    return ntohs(a.sin_port);
+}
+
+static int connect_to(int port)
+{
+    int fd = socket(AF_INET, SOCK_STREAM, 0);
+    struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)port),
+                            .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
+    if (connect(fd, (struct sockaddr *)&a, sizeof a) != 0) {
+        close(fd);
+        return -1;
+    }
+    int one = 1;
+    setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+    return fd;
+}
+
+static int connect_retry(int port, int ms)
+{
+    for (int waited = 0; waited < ms; waited += 20) {
+        int fd = connect_to(port);
+        if (fd >= 0) return fd;
+        sleep_ms(20);
+    }
+    return -1;
+}
+
+static pid_t spawn(char *const *argv)
+{
+    pid_t pid;
+    posix_spawn_file_actions_t fa;
+    posix_spawn_file_actions_init(&fa);
+    posix_spawn_file_actions_addopen(&fa, 1, "/dev/null", O_WRONLY, 0);
+    posix_spawn_file_actions_addopen(&fa, 2, "/dev/null", O_WRONLY, 0);
+    int rc = posix_spawn(&pid, argv[0], &fa, NULL, argv, environ);
+    posix_spawn_file_actions_destroy(&fa);
+    return rc == 0 ? pid : -1;
+}
+
+/* CPU seconds (user + system) and RSS (kB) of a process. */
+static double cpu_s(pid_t pid)
+{
+    char path[64], buf[1024];
+    snprintf(path, sizeof path, "/proc/%d/stat", (int)pid);
+    FILE *f = fopen(path, "r");
+    if (!f) return -1;
+    size_t n = fread(buf, 1, sizeof buf - 1, f);
+    fclose(f);
+    buf[n] = 0;
+    char *p = strrchr(buf, ')');
+    if (!p) return -1;
+    unsigned long ut = 0, st = 0;
+    /* Fields after the name: state(3) ... utime(14) stime(15). */
+    int field = 2;
+    char *save = NULL;
+    for (char *t = strtok_r(p + 1, " ", &save); t; t = strtok_r(NULL, " ", &save)) {
+        field++;
+        if (field == 14) ut = strtoul(t, NULL, 10);
+        if (field == 15) {
+            st = strtoul(t, NULL, 10);
+            break;
+        }
+    }
+    return (double)(ut + st) / (double)sysconf(_SC_CLK_TCK);
+}
+
+static long rss_kb(pid_t pid)
+{
+    char path[64], line[256];
+    snprintf(path, sizeof path, "/proc/%d/status", (int)pid);
+    FILE *f = fopen(path, "r");
+    long kb = -1;
+    if (!f) return -1;
+    while (fgets(line, sizeof line, f))
+        if (strncmp(line, "VmRSS:", 6) == 0) kb = atol(line + 6);
+    fclose(f);
+    return kb;
+}
+
+typedef struct client {
+    int fd;
+    char buf[65536];
+    size_t len;
+    long first_seq, last_seq, got;
+} client;
+
+static int cmp_u64(const void *a, const void *b)
+{
+    uint64_t x = *(const uint64_t *)a, y = *(const uint64_t *)b;
+    return (x > y) - (x < y);
+}
+
+typedef struct result {
+    double p50_us, p99_us, max_us;
+    long lost, frames;
+    double cpu_pct;
+    long rss_kb;
+} result;
+
+static int make_frame(char *out, size_t cap, long seq)
+{
+    int n = snprintf(out, cap, "0 Avatar00 %ld", seq);
+    for (int i = 1; i < NVALUES; i++)
+        n += snprintf(out + n, cap - (size_t)n, " %.2f", (double)((seq * 7 + i * 13) % 36000) / 100.0 - 180.0);
+    n += snprintf(out + n, cap - (size_t)n, " ||\r\n");
+    return n;
+}
+
+/* Parses complete frames in c->buf, stamping latencies. */
+static void drain(client *c, const uint64_t *sent, uint64_t now, uint64_t *lat, size_t *nlat,
+                  size_t cap)
+{
+    size_t start = 0;
+    for (;;) {
+        char *end = memmem(c->buf + start, c->len - start, "||", 2);
+        if (!end) break;
+        const char *p = c->buf + start;
+        while (p < end && *p != ' ') p++;       /* index */
+        while (p < end && *p == ' ') p++;
+        while (p < end && *p != ' ') p++;       /* name */
+        long seq = strtol(p, NULL, 10);
+        if (seq >= 0 && seq < MAX_FRAMES && sent[seq]) {
+            if (c->first_seq < 0) c->first_seq = seq;
+            c->last_seq = seq;
+            c->got++;
+            if (*nlat < cap) lat[(*nlat)++] = now - sent[seq];
+        }
+        start = (size_t)(end - c->buf) + 2;
+    }
+    memmove(c->buf, c->buf + start, c->len - start);
+    c->len -= start;
+}
+
+/* One measurement: relay "pnbridge" or "ncat", n clients, seconds s. */
+static int measure(const char *relay, const char *bin, int n, double s, result *r)
+{
+    int up_port = free_port(), down_port = free_port();
+    int lfd = -1, src = -1;
+    pid_t pid;
+    char upstream[64], listen_arg[64], dport[16];
+    snprintf(dport, sizeof dport, "%d", down_port);
+    if (strcmp(relay, "pnbridge") == 0) {
+        lfd = socket(AF_INET, SOCK_STREAM, 0);
+        int one = 1;
+        setsockopt(lfd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+        struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)up_port),
+                                .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
+        if (bind(lfd, (struct sockaddr *)&a, sizeof a) != 0 || listen(lfd, 4) != 0) return -1;
+        snprintf(upstream, sizeof upstream, "127.0.0.1:%d", up_port);
+        snprintf(listen_arg, sizeof listen_arg, "text:127.0.0.1:%d", down_port);
+        char *argv[] = {(char *)(uintptr_t)bin, "run", "--upstream", upstream, "--listen", listen_arg,
+                              "--control", "off", "--http", "off", "--max-clients", "2000", NULL};
+        pid = spawn(argv);
+        src = accept(lfd, NULL, NULL);
+        int one2 = 1;
+        setsockopt(src, IPPROTO_TCP, TCP_NODELAY, &one2, sizeof one2);
+    } else {
+        char *argv[] = {"/usr/bin/ncat", "--broker", "--listen", "127.0.0.1", dport,
+                              "--max-conns", "2000", NULL};
+        pid = spawn(argv);
+        src = connect_retry(down_port, 5000);
+    }
+    if (pid < 0 || src < 0) {
+        fprintf(stderr, "cannot start %s\n", relay);
+        if (pid > 0) kill(pid, SIGKILL);
+        return -1;
+    }
+    client *cl = calloc((size_t)n, sizeof *cl);
+    int ep = epoll_create1(0);
+    for (int i = 0; i < n; i++) {
+        cl[i].fd = connect_retry(down_port, 5000);
+        cl[i].first_seq = cl[i].last_seq = -1;
+        if (cl[i].fd < 0) {
+            fprintf(stderr, "%s: client %d cannot connect\n", relay, i);
+            return -1;
+        }
+        fcntl(cl[i].fd, F_SETFL, O_NONBLOCK);
+        struct epoll_event ev = {.events = EPOLLIN, .data.u32 = (uint32_t)i};
+        epoll_ctl(ep, EPOLL_CTL_ADD, cl[i].fd, &ev);
+    }
+    sleep_ms(300);
+
+    uint64_t *sent = calloc(MAX_FRAMES, sizeof *sent);
+    size_t cap = (size_t)(n * RATE * s * 1.1) + 1024, nlat = 0;
+    uint64_t *lat = malloc(cap * sizeof *lat);
+    static char frame[8192];
+    long frames = (long)(s * RATE);
+    uint64_t period = (uint64_t)(1e9 / RATE), t0 = now_ns() + 10000000ull;
+    double cpu0 = cpu_s(pid);
+    long k = 1;
+    uint64_t t_end = t0 + (uint64_t)frames * period + 200000000ull;
+    struct epoll_event evs[256];
+    for (;;) {
+        uint64_t now = now_ns();
+        if (k <= frames && now >= t0 + (uint64_t)k * period) {
+            int len = make_frame(frame, sizeof frame, k);
+            sent[k] = now_ns();
+            ssize_t w = write(src, frame, (size_t)len);
+            if (w != len) fprintf(stderr, "short write to the relay\n");
+            k++;
+            continue;
+        }
+        if (now > t_end) break;
+        uint64_t next = k <= frames ? t0 + (uint64_t)k * period : t_end;
+        int timeout = next > now ? (int)((next - now) / 1000000ull) : 0;
+        int ne = epoll_wait(ep, evs, 256, timeout);
+        for (int e = 0; e < ne; e++) {
+            client *c = &cl[evs[e].data.u32];
+            for (;;) {
+                ssize_t rd = read(c->fd, c->buf + c->len, sizeof c->buf - c->len);
+                if (rd <= 0) break;
+                c->len += (size_t)rd;
+                drain(c, sent, now_ns(), lat, &nlat, cap);
+            }
+        }
+    }
+    double cpu1 = cpu_s(pid);
+    r->rss_kb = rss_kb(pid);
+    r->cpu_pct = 100.0 * (cpu1 - cpu0) / ((double)(now_ns() - t0) * 1e-9);
+    r->lost = 0;
+    r->frames = 0;
+    for (int i = 0; i < n; i++) {
+        /* Frames from the first one it saw to the last sent. */
+        long want = cl[i].first_seq < 0 ? frames : frames - cl[i].first_seq + 1;
+        r->lost += want - cl[i].got;
+        r->frames += cl[i].got;
+        close(cl[i].fd);
+    }
+    qsort(lat, nlat, sizeof *lat, cmp_u64);
+    r->p50_us = nlat ? (double)lat[nlat / 2] / 1e3 : -1;
+    r->p99_us = nlat ? (double)lat[(size_t)((double)nlat * 0.99)] / 1e3 : -1;
+    r->max_us = nlat ? (double)lat[nlat - 1] / 1e3 : -1;
+    kill(pid, SIGTERM);
+    waitpid(pid, NULL, 0);
+    close(src);
+    if (lfd >= 0) close(lfd);
+    close(ep);
+    free(cl);
+    free(sent);
+    free(lat);
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    double seconds = 5;
+    const char *counts = "1,10,100,1000";
+    const char *bin = getenv("PNB_BINARY");
+    if (!bin) bin = "build/pnbridge";
+    for (int i = 1; i < argc; i++) {
+        if (strcmp(argv[i], "--seconds") == 0 && i + 1 < argc) seconds = atof(argv[++i]);
+        else if (strcmp(argv[i], "--counts") == 0 && i + 1 < argc) counts = argv[++i];
+        else if (strcmp(argv[i], "--pnbridge") == 0 && i + 1 < argc) bin = argv[++i];
+        else {
+            fprintf(stderr, "usage: bench_bridge [--seconds S] [--counts 1,10,100,1000] "
+                            "[--pnbridge PATH]\n");
+            return 2;
+        }
+    }
+    if (access("/usr/bin/ncat", X_OK) != 0) {
+        fprintf(stderr, "bench_bridge: /usr/bin/ncat not found (apt-get install ncat)\n");
+        return 1;
+    }
+    struct rlimit rl;
+    getrlimit(RLIMIT_NOFILE, &rl);
+    rl.rlim_cur = rl.rlim_max;
+    setrlimit(RLIMIT_NOFILE, &rl);
+    signal(SIGPIPE, SIG_IGN);
+    printf("added latency, upstream send -> client receive, 120 fps, %d values, text, %.0f s each\n",
+           NVALUES, seconds);
+    printf("%8s | %-8s %9s %9s %9s %8s %6s %8s | %-8s %9s %9s %9s %8s %6s %8s | %s\n", "clients",
+           "relay", "p50 us", "p99 us", "max us", "lost", "CPU%", "RSS kB", "peer", "p50 us",
+           "p99 us", "max us", "lost", "CPU%", "RSS kB", "p99 ratio");
+    char list[256];
+    snprintf(list, sizeof list, "%s", counts);
+    char *save = NULL;
+    for (char *t = strtok_r(list, ",", &save); t; t = strtok_r(NULL, ",", &save)) {
+        int n = atoi(t);
+        result a, b;
+        if (measure("pnbridge", bin, n, seconds, &a) != 0) return 1;
+        if (measure("ncat", bin, n, seconds, &b) != 0) return 1;
+        printf("%8d | %-8s %9.0f %9.0f %9.0f %8ld %6.1f %8ld | %-8s %9.0f %9.0f %9.0f %8ld %6.1f "
+               "%8ld | %.2f\n",
+               n, "pnbridge", a.p50_us, a.p99_us, a.max_us, a.lost, a.cpu_pct, a.rss_kb, "ncat",
+               b.p50_us, b.p99_us, b.max_us, b.lost, b.cpu_pct, b.rss_kb,
+               b.p99_us > 0 ? a.p99_us / b.p99_us : 0);
+        fflush(stdout);
+    }
+    return 0;
+}
