@@ -254,7 +254,7 @@ static void handle_bytes(conn *k, const char *data, size_t len)
             break;
         }
         if (verdict == PNB_CTL_CLOSE) {
-            net_bridge_log(k->ctl->b, PNB_LOG_WARN, "control: %s: authentication failed; closing",
+            net_bridge_log(k->ctl->b, PNB_LOG_WARN, "control: %s: not authenticated; closing",
                            k->peer);
             conn_finish(k, out, n);
             break;

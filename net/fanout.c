@@ -308,9 +308,15 @@ static void on_client_read(uv_stream_t *s, ssize_t nread, const uv_buf_t *buf)
     (void)buf;
     client *c = s->data;
     if (nread == 0) return;
+    if (nread == UV_EOF) {
+        /* A half-close (`nc < /dev/null`) still wants the stream: stop
+         * reading and keep sending.  A client that closed for good makes
+         * the next write fail, and that closes it. */
+        uv_read_stop(s);
+        return;
+    }
     if (nread < 0) {
-        close_client(c, nread == UV_EOF || nread == UV_ECONNRESET ? NET_DISC_CLOSED
-                                                                  : NET_DISC_ERROR);
+        close_client(c, nread == UV_ECONNRESET ? NET_DISC_CLOSED : NET_DISC_ERROR);
         return;
     }
     /* Clients have nothing to say to a broadcast: what they send is read

@@ -19,6 +19,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 #include <uv.h>
 
 #include "net/commands.h"
@@ -104,7 +105,6 @@ typedef struct player {
     net_ticker ticker;
     uv_signal_t sig_int, sig_term;
     int verbose, looping, stopping, exit_code;
-    uint64_t start_ns;        /* for log stamps */
     double speed;
     /* BVH mode */
     avatar av[MAX_AVATARS];
@@ -138,8 +138,15 @@ static void plog(player *p, const char *fmt, ...)
     va_start(ap, fmt);
     vsnprintf(line, sizeof line, fmt, ap);
     va_end(ap);
-    double t = (double)(uv_hrtime() - p->start_ns) / 1e9;
-    fprintf(stderr, "play: [%9.3f] %s\n", t, line);
+    /* "HH:MM:SS.mmm info play: ..." (UTC), as `pnbridge record` logs. */
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    struct tm tm;
+    gmtime_r(&ts.tv_sec, &tm);
+    char stamp[32];
+    size_t n = strftime(stamp, sizeof stamp, "%H:%M:%S", &tm);
+    snprintf(stamp + n, sizeof stamp - n, ".%03d", (int)(ts.tv_nsec / 1000000));
+    fprintf(stderr, "%s info play: %s\n", stamp, line);
 }
 
 static void server_log(void *user, const char *line)
@@ -691,7 +698,6 @@ int net_cmd_play(int argc, char **argv)
     p->verbose = o.verbose;
     p->looping = o.looping;
     p->speed = o.speed;
-    p->start_ns = uv_hrtime();
     p->raw_path = o.raw;
     pnb_axis_encoder_init(&p->enc, (pnb_axis_format)o.format);
     if (o.digits) p->enc.digits = o.digits;

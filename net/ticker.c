@@ -66,24 +66,26 @@ int net_ticker_init(uv_loop_t *loop, net_ticker *t, net_ticker_kind kind, net_ti
     t->loop = loop;
     t->cb = cb;
     t->fd = -1;
+    int fallback = kind == NET_TICKER_AUTO; /* AUTO takes uv_timer if timerfd fails */
     if (kind == NET_TICKER_AUTO) kind = NET_HAVE_TIMERFD ? NET_TICKER_TIMERFD : NET_TICKER_UVTIMER;
-    t->kind = kind;
     if (kind == NET_TICKER_TIMERFD) {
 #if NET_HAVE_TIMERFD
         t->fd = timerfd_create(CLOCK_MONOTONIC, TFD_NONBLOCK | TFD_CLOEXEC);
-        if (t->fd < 0) return pnb_err_set(err, "timerfd_create: %s", strerror(errno));
-        int rc = uv_poll_init(loop, &t->poll, t->fd);
-        if (rc < 0) {
-            close(t->fd);
-            t->fd = -1;
-            return pnb_err_set(err, "uv_poll_init: %s", uv_strerror(rc));
+        int rc = t->fd < 0 ? -errno : uv_poll_init(loop, &t->poll, t->fd);
+        if (rc == 0) {
+            t->kind = kind;
+            t->open_handles = 1;
+            return 0;
         }
-        t->open_handles = 1;
-        return 0;
+        if (t->fd >= 0) close(t->fd);
+        t->fd = -1;
+        if (!fallback) return pnb_err_set(err, "timerfd: %s", uv_strerror(rc));
 #else
-        return pnb_err_set(err, "timerfd is not available on this system");
+        if (!fallback) return pnb_err_set(err, "timerfd is not available on this system");
 #endif
+        kind = NET_TICKER_UVTIMER;
     }
+    t->kind = kind;
     int rc = uv_timer_init(loop, &t->timer);
     if (rc < 0) return pnb_err_set(err, "uv_timer_init: %s", uv_strerror(rc));
     t->open_handles = 1;

@@ -210,6 +210,9 @@ int main(void)
     }
     int fds[4] = {direct, pc_connect(tport, 0), pc_connect(tport, 0), pc_connect(bport, 0)};
     CHECK(fds[1] >= 0 && fds[2] >= 0 && fds[3] >= 0);
+    /* The second text client half-closes at once, as `nc < /dev/null`
+     * does: it must still get the stream. */
+    shutdown(fds[2], SHUT_WR);
     rawbuf bufs[4];
     memset(bufs, 0, sizeof bufs);
     pump(fds, bufs, 4, 2500);
@@ -428,7 +431,12 @@ int main(void)
            fd_after, rss_before, rss_after);
     CHECK(connects > 1000);
     CHECK_MSG(fd_after <= fd_before, "bridge fds %d before churn, %d after", fd_before, fd_after);
+#if defined(__SANITIZE_ADDRESS__)
+    /* AddressSanitizer keeps freed memory in quarantine: RSS says nothing. */
+    printf("RSS not judged under AddressSanitizer\n");
+#else
     CHECK_MSG(rss_after - rss_before < 4096, "RSS grew by %ld kB", rss_after - rss_before);
+#endif
 
     /* 5. Graceful stop. */
     for (int i = 1; i <= 3; i++) close(fds[i]);
