@@ -192,8 +192,8 @@ int main(void)
         char log[16384];
         pc_read_stderr(&proc[i], log, sizeof log);
         const char *line = strstr(log, "ticks sent");
-        while (line && line > log && line[-1] != ']') line--;
-        if (line) printf("%-8s server:%.*s\n", timers[i], (int)strcspn(line, "\n"), line);
+        while (line && line > log && line[-1] != '\n') line--;
+        if (line) printf("%-8s server: %.*s\n", timers[i], (int)strcspn(line, "\n"), line);
         pnb_axis_decoder_destroy(dec[i]);
         pc_stream_free(&s[i]);
     }

@@ -1,0 +1,158 @@
+/* The model file (DESIGN §5): NAME.pnm, a fixed header, a tensor table
+ * and one contiguous float32 block (the connector's nn_params block, read
+ * in one go), plus the JSON sidecar NAME.json with what the weights need
+ * around them: the joint map, the feature standardisation, the training
+ * data, the final losses and the exact command that made the model.
+ *
+ * NAME.pnm, every field in the writer's byte order (the byte-order mark
+ * tells a reader of the other order to stop):
+ *   off  size
+ *     0     8  magic "PNBMODEL"
+ *     8     4  u32 format version (NN_MODEL_VERSION)
+ *    12     4  u32 byte-order mark 0x01020304
+ *    16     4  u32 header bytes = offset of the float block (fixed part,
+ *              tensor table, zero padding to a multiple of 64)
+ *    20     4  u32 kind, 2 = connector
+ *    24     4  u32 feature channels (64)
+ *    28     8  u32 m, u32 w0
+ *    36     4  u32 hidden layer count n
+ *    40    72  u32 widths[6], kernels[6], dilations[6] (unused slots 0)
+ *   112     8  u32 output kernel, output dilation
+ *   120    16  u32 rate (fps), context n/2, min gap, max gap (frames)
+ *   136     4  u32 first layer frozen during training (0 / 1)
+ *   140     4  u32 tensor count
+ *   144     8  u64 block bytes (4 x floats)
+ *   152     4  u32 CRC-32 of the float block
+ *   156    96  zero
+ *   252     4  u32 CRC-32 of bytes [0, 252) and the tensor table
+ *   256  96xN  tensor table: char name[48] (NUL padded), u32 ndim,
+ *              u32 shape[4], u64 offset and u64 size in floats, 12 zero
+ *   ...        zero padding, then the float block
+ * The CRC is CRC-32/IEEE (reflected polynomial 0xEDB88320, the one of zip
+ * and PNG).  Adam's moments are not saved: a file holds an inference
+ * model, and training from it restarts Adam.
+ *
+ * Loading checks, in this order, and stops at the first problem with one
+ * line "PATH: <problem>: <details>", where <problem> is one of
+ *   "cannot open", "truncated", "not a pnbridge model (bad magic)",
+ *   "wrong byte order", "unsupported format version",
+ *   "header checksum mismatch", "bad header", "wrong size",
+ *   "tensor table does not match", "checksum mismatch";
+ * and for the sidecar "JSONPATH: <problem>", one of
+ *   "sidecar missing", "sidecar is not valid JSON",
+ *   "sidecar does not match its model", "sidecar has no feature
+ *   statistics", "sidecar feature statistics are bad", "sidecar has a bad
+ *   field".
+ * The sidecar (cJSON, written by nn_sidecar_write) is an object:
+ *   "format": "pnbridge-model-sidecar", "version": 1,
+ *   "header": {"kind", "first_layer", and the key sizes "features", "m",
+ *              "w0", "hidden_layers", "hiddenN_width/_kernel/_dilation",
+ *              "out_kernel", "out_dilation", "rate", "context", "min_gap",
+ *              "max_gap", "tensors", "block_bytes", "block_crc32"},
+ *   "joint_map": "...", "features": {"mean": [64], "std": [64]},
+ *   "training_data": ["..."], "metrics": {"name": number},
+ *   "command": "..."
+ * Every key size must equal the .pnm header's, the block CRC included, so
+ * a sidecar is tied to one exact weight file.
+ * Sizes come from fstat before any read, so a damaged file is never read
+ * past its end.
+ */
+#ifndef PNB_MODEL_CHECKPOINT_H
+#define PNB_MODEL_CHECKPOINT_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "model/connector.h"
+
+#define NN_MODEL_MAGIC "PNBMODEL"
+#define NN_MODEL_VERSION 1u
+#define NN_MODEL_BOM 0x01020304u
+#define NN_MODEL_KIND_CONNECTOR 2u
+#define NN_MODEL_FIXED_BYTES 256
+#define NN_MODEL_TENSOR_BYTES 96
+
+/* CRC-32/IEEE of n bytes, continuing from crc (start with 0):
+ * nn_crc32(0, "123456789", 9) == 0xCBF43926. */
+uint32_t nn_crc32(uint32_t crc, const void *data, size_t n);
+
+#define NN_SIDECAR_MAX_METRICS 32
+
+typedef struct nn_metric {
+    char name[48];
+    double value;
+} nn_metric;
+
+/* What the sidecar holds beside the header's sizes. */
+typedef struct nn_sidecar {
+    char joint_map[256];      /* map name or path, e.g. "bandai-namco" */
+    float mean[NN_FEAT];      /* feature standardisation, see window.h */
+    float std[NN_FEAT];       /* all > 0 */
+    char **data;              /* training data list (n_data), owned */
+    int n_data;
+    char *command;            /* the exact command line, owned; may be NULL */
+    int n_metrics;
+    nn_metric metric[NN_SIDECAR_MAX_METRICS]; /* e.g. final losses */
+} nn_sidecar;
+
+/* Empties s: no data, no command, no metrics, mean 0 and std 1. */
+void nn_sidecar_init(nn_sidecar *s);
+/* Frees what s owns and empties it. */
+void nn_sidecar_free(nn_sidecar *s);
+/* Appends a copy of one training data entry (a path or a description). */
+int nn_sidecar_add_data(nn_sidecar *s, const char *entry, pnb_err *err);
+/* Sets the command from argv, quoting arguments with shell-special
+ * characters so the line can be pasted back; copies. */
+int nn_sidecar_set_command(nn_sidecar *s, int argc, const char *const *argv, pnb_err *err);
+/* Sets (or replaces) a named metric; -1 when the table is full. */
+int nn_sidecar_set_metric(nn_sidecar *s, const char *name, double value, pnb_err *err);
+/* The metric's value, or NAN when absent. */
+double nn_sidecar_metric(const nn_sidecar *s, const char *name);
+
+/* The sidecar path of a model path: "dir/NAME.pnm" -> "dir/NAME.json"
+ * (a path without ".pnm" gets ".json" appended).  Returns 0 or -1 when it
+ * does not fit in cap bytes. */
+int nn_sidecar_path(const char *model_path, char *out, size_t cap);
+
+/* The decoded fixed header of a model file. */
+typedef struct nn_model_header {
+    uint32_t version, kind, feat;
+    nn_conn_config cfg;       /* architecture, rate, context, gaps, freeze;
+                                 max_batch and adam are defaults */
+    uint32_t tensor_count;
+    uint32_t header_bytes;    /* offset of the float block */
+    uint64_t block_bytes;
+    uint32_t block_crc;
+} nn_model_header;
+
+/* Reads and checks the header and tensor table of path (every check above
+ * up to "wrong size"), without reading the weights.  For `pnbridge info`. */
+int nn_model_read_header(const char *path, nn_model_header *h, pnb_err *err);
+
+/* Writes the sidecar of the model whose header is h to json_path (through
+ * a temporary file).  The sidecar repeats h's key sizes and checksum. */
+int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_sidecar *sc,
+                     pnb_err *err);
+/* Reads json_path into *sc (free with nn_sidecar_free; left empty on
+ * failure) and checks it against h: sizes, statistics present, 64 finite
+ * values each, std > 0. */
+int nn_sidecar_read(const char *json_path, const nn_model_header *h, nn_sidecar *sc,
+                    pnb_err *err);
+
+/* Writes the sidecar (first) and the connector's weights to path, each
+ * through a temporary file renamed into place, so a crash never leaves a
+ * half-written file under the real name.  Statistics must be finite with
+ * std > 0 and metrics finite, else nothing is written.  sc may be NULL
+ * (mean 0, std 1, nothing else).  Returns 0 or -1. */
+int nn_model_save(const char *path, const nn_connector *c, const nn_sidecar *sc,
+                  pnb_err *err);
+
+/* Loads path and its sidecar: creates *c (free with nn_connector_free)
+ * with the file's architecture and buffers for max_batch windows, reads
+ * the weights, and fills *sc (free with nn_sidecar_free).  On any problem
+ * returns -1 with the one-line message above, and c and sc are left empty.
+ * sc may be NULL to load the weights alone (no sidecar checks). */
+int nn_model_load(const char *path, int max_batch, nn_connector *c, nn_sidecar *sc,
+                  pnb_err *err);
+
+#endif

@@ -1,0 +1,195 @@
+/* The connector (paper eq. 4-5, DESIGN §5 default shape): a fully
+ * convolutional network that fills the gap between X1 (the last ctx frames
+ * before a switch) and X2 (the first ctx frames after it).
+ *
+ * Canvas.  One window is laid out on T = 2*ctx + nz frames: X1, a gap of nz
+ * frames, X2.  The 64 feature channels hold X1 and X2 with the gap filled
+ * by cubic Hermite interpolation (nn_hermite_fill, model/window.h); a 65th
+ * channel, the mask, is 1 in the gap and 0 on the context.
+ *
+ * Network, on (B, C, T) activations:
+ *   l0   A0 = ReLU(X * W0 + M * Wm + b0)   X (B, 64, T), M (B, 1, T),
+ *        W0 (m, 64, w0) and b0 (m) are the autoencoder's encoder (kept
+ *        fixed by default, see freeze_first), Wm (m, 1, w0) starts at 0,
+ *        so l0 starts as the autoencoder's H;
+ *   l1.. Ai = ReLU(A(i-1) * Wi + bi)       hidden widths, kernels and
+ *                                          dilations from the config;
+ *   out  R  = A(last) * Wo + bo            linear, to 64 channels;
+ *   Z    = X + M .* R                      the residual over the Hermite
+ *                                          fill, in the gap only; the
+ *                                          context frames pass through.
+ * Loss: sum over every gap frame of the batch of (Z - T)^2, divided by
+ * 64 * sum_b nz_b: the mean squared error per gap element, in standardised
+ * units (nn_mse with the mask as weight).  Context frames carry no loss.
+ * The output layer starts at zero, so an untrained connector returns the
+ * Hermite curve exactly and training starts from the baseline.
+ *
+ * Batches may mix gap lengths.  Window b occupies canvas frames [0, T_b)
+ * with T_b = 2*ctx + nz_b; the batch canvas is T = max T_b long and every
+ * activation is zeroed on frames [T_b, T) after each ReLU.  That is what
+ * 'same' zero padding would see at the window's own end, so each window's
+ * output equals a run on its own canvas, and the padded frames carry zero
+ * loss weight.
+ *
+ * Why this shape.  The receptive field of out is +-(12 + 4 + 8 + 1) = 25
+ * frames, so the middle of a 30-frame gap sees both contexts.  l0 costs
+ * 60% of the FLOPs (m*65*w0 per frame); two 128-wide hidden layers keep
+ * one 30-frame-gap inference near 1 ms on one thread, well inside the 2 ms
+ * budget, where 256-wide ones measured 1.9 ms.  Frozen or fine-tuned l0,
+ * measured on the Bandai-Namco clips (123 train / 32 validation clips,
+ * 256 fixed validation windows with gaps 4..30, an autoencoder of 2000
+ * steps, 5000 connector steps at batch 16, Adam 1e-3, one seed), gap mse
+ * in standardised units: Hermite 0.514, fine-tuned 0.195, frozen 0.156;
+ * after 1500 steps a randomly initialised fine-tuned l0 reached 0.277
+ * against 0.233 (fine-tuned) and 0.195 (frozen) from the autoencoder.  So
+ * the filter bank helps, and keeping it fixed helps more (Adam at the full
+ * rate drifts the 410k filter weights), and a frozen step skips l0's
+ * weight gradient (about 30% of a step).  Frozen is the default.
+ *
+ * The parameter block also carries the autoencoder's filter bank as
+ * trained, "ae.w0" and "ae.b0", which the connector never changes: the
+ * model file is then self-contained for the kata detector (DESIGN §6).
+ * Adam runs over the block from l0 on (or from l0.wm on when the first
+ * layer is frozen), so frozen tensors stay bit-identical.
+ *
+ * Use, for the train command (all functions below and in window.h,
+ * autoencoder.h, checkpoint.h):
+ *   nn_stats_add over the training sequences, nn_stats_finish, then
+ *   nn_standardise every sequence (train and validation);
+ *   nn_ae_create / nn_ae_init; per step B x nn_window_pick (T frames) and
+ *   nn_ae_train_step; nn_ae_eval on fixed validation windows;
+ *   nn_connector_create / nn_connector_from_ae; per step
+ *   nn_sample_connector_batch and nn_connector_train_step;
+ *   nn_connector_eval on validation batches drawn once from a fixed seed
+ *   (it also returns the Hermite baseline's loss);
+ *   nn_sidecar_* (stats, joint map, data, metrics, argv) and
+ *   nn_model_save.
+ * and at run time: nn_model_load(path, 1, ...), nn_standardise copies of
+ * X1 and X2 with the sidecar's mean and std, nn_connector_infer,
+ * nn_unstandardise Z.
+ *
+ * Memory: nn_connector_create allocates all parameters, activations and
+ * scratch for max_batch windows of 2*ctx + max_gap frames; training,
+ * evaluation and inference never allocate after it.  Not thread-safe: one
+ * thread at a time (the daemon keeps one per worker).
+ */
+#ifndef PNB_MODEL_CONNECTOR_H
+#define PNB_MODEL_CONNECTOR_H
+
+#include <stdint.h>
+
+#include "model/autoencoder.h"
+#include "model/nn.h"
+#include "model/window.h"
+
+#define NN_CONN_MAX_HIDDEN 6
+#define NN_CONN_MAX_BATCH 256
+/* l0, the hidden layers and out */
+#define NN_CONN_MAX_LAYERS (NN_CONN_MAX_HIDDEN + 2)
+
+typedef struct nn_conn_config {
+    int m, w0;            /* first layer, the autoencoder's: 256, 25 */
+    int n_hidden;         /* ReLU conv layers after l0: 2 */
+    int hidden_width[NN_CONN_MAX_HIDDEN];    /* 128, 128 */
+    int hidden_kernel[NN_CONN_MAX_HIDDEN];   /* 5, 5 */
+    int hidden_dilation[NN_CONN_MAX_HIDDEN]; /* 2, 4 */
+    int out_kernel, out_dilation;            /* 3, 1 */
+    int context;          /* n/2, frames of X1 and of X2: 10 */
+    int min_gap, max_gap; /* trained gap range in frames: 4, 30 */
+    int rate;             /* model frames per second: 30 */
+    int max_batch;        /* buffer capacity in windows: 16 */
+    int freeze_first;     /* 1 (default): W0, b0 of l0 stay as initialised
+                             (Wm still trains); 0: fine-tuned with the
+                             same Adam settings.  Frozen measured better on
+                             real motion (see the comment at the top) */
+    nn_adam adam;         /* default nn_adam_defaults() */
+} nn_conn_config;
+
+/* The defaults in the comments above. */
+nn_conn_config nn_conn_defaults(void);
+
+/* One convolution of the stack, index 0 = l0, n_hidden + 1 = out. */
+typedef struct nn_conn_layer {
+    int cin, cout, K, dil;
+    int iw, ib;           /* tensor indices of weight (cout, cin, K) and bias */
+    float *a;             /* (B, cout, T) output; for ReLU layers after it */
+} nn_conn_layer;
+
+typedef struct nn_connector {
+    nn_conn_config cfg;
+    nn_params p;          /* "ae.w0", "ae.b0", "l0.w", "l0.b", "l0.wm",
+                             "l1.w", "l1.b", ..., "out.w", "out.b" */
+    int n_layers;         /* n_hidden + 2 */
+    nn_conn_layer L[NN_CONN_MAX_LAYERS];
+    int iwm;              /* tensor index of l0.wm (m, 1, w0) */
+    size_t adam_from;     /* first float of the block Adam updates */
+    int max_frames;       /* 2*context + max_gap */
+    /* The current batch, set by nn_connector_set_batch. */
+    int B, T;             /* windows, canvas frames */
+    int len[NN_CONN_MAX_BATCH]; /* per window: T_b = 2*ctx + nz_b */
+    int gap[NN_CONN_MAX_BATCH]; /* per window: nz_b */
+    float *x;             /* (B, 64, T) canvas: context + Hermite gap */
+    float *mk;            /* (B, 1, T) gap mask */
+    float *tgt;           /* (B, 64, T) true frames */
+    float *wt;            /* (B, 64, T) loss weight: the mask per channel */
+    float *pred;          /* (B, 64, T) Z = x + mk .* out */
+    float *tmp;           /* (B, m, T) mask conv output */
+    float *d0, *d1;       /* (B, max width, T) gradient ping-pong; the
+                             backward starts with dZ in d0 */
+    float *work;          /* conv scratch */
+    float *mem;           /* the one block behind the buffers, owned */
+    float loss;           /* last forward: mse over the gap */
+} nn_connector;
+
+/* Checks cfg and allocates everything; weights are zero until
+ * nn_connector_init / nn_connector_from_ae or a checkpoint load.  Returns
+ * 0, or -1 (c left empty).  Free with nn_connector_free. */
+int nn_connector_create(nn_connector *c, const nn_conn_config *cfg, pnb_err *err);
+/* Frees everything c holds; safe on a zeroed or freed connector. */
+void nn_connector_free(nn_connector *c);
+/* Floats in the parameter block (all tensors, ae.* included). */
+size_t nn_connector_param_count(const nn_connector *c);
+/* Multiply-adds x 2 of one forward over B canvases of T frames (the
+ * benchmark's FLOP count; backward is about twice that). */
+double nn_connector_flops(const nn_conn_config *cfg, int B, int T);
+
+/* Seeded init of every layer: l0 like nn_ae_init (and ae.* = l0), hidden
+ * layers He-uniform +-sqrt(6 / fan_in) with zero bias, l0.wm and out at 0.
+ * Resets Adam. */
+void nn_connector_init(nn_connector *c, uint64_t seed);
+/* As nn_connector_init, then W0 and b0 from a trained autoencoder (into
+ * both ae.* and l0); ae's m and w0 must match.  Returns 0 or -1. */
+int nn_connector_from_ae(nn_connector *c, const nn_ae *ae, uint64_t seed, pnb_err *err);
+
+/* Creates *ae (free with nn_ae_free) holding the connector's "ae.w0" and
+ * "ae.b0", the autoencoder as trained, with buffers for one window of up
+ * to max_frames frames: the kata detector's encoder from a model file.
+ * Returns 0 or -1. */
+int nn_ae_from_connector(nn_ae *ae, const nn_connector *c, int max_frames, pnb_err *err);
+
+/* Lays out a batch: win[b] points at 2*ctx + nz[b] real frames (T_b, 64),
+ * frame-major, standardised, caller owned; the middle nz[b] frames are the
+ * target.  1 <= nz[b] <= max_gap, 1 <= B <= max_batch. */
+int nn_connector_set_batch(nn_connector *c, const float *const *win, const int *nz,
+                           int B, pnb_err *err);
+/* Forward over the current batch; fills pred and returns the gap loss. */
+float nn_connector_forward(nn_connector *c);
+/* Backward of the last forward: ACCUMULATES into c->p.grads. */
+void nn_connector_backward(nn_connector *c);
+/* One step: set_batch, zero grads, forward, backward, Adam.  *loss (may be
+ * NULL) gets the loss before the update.  No allocation. */
+int nn_connector_train_step(nn_connector *c, const float *const *win, const int *nz,
+                            int B, float *loss, pnb_err *err);
+/* Validation on a batch, no update: *loss the connector's gap mse, and
+ * *hermite_loss (may be NULL) that of the plain Hermite fill. */
+int nn_connector_eval(nn_connector *c, const float *const *win, const int *nz, int B,
+                      float *loss, float *hermite_loss, pnb_err *err);
+
+/* Inference on one window: x1 (ctx, 64) and x2 (ctx, 64) standardised,
+ * frame-major; writes z (nz, 64), caller owned.  1 <= nz <= max_gap.
+ * Runs on the OpenBLAS thread count of nn_set_threads (one thread: about
+ * 1 ms for a 30-frame gap with the default shape, tests/bench). */
+int nn_connector_infer(nn_connector *c, const float *x1, const float *x2, int nz,
+                       float *z, pnb_err *err);
+
+#endif

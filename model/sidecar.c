@@ -1,0 +1,401 @@
+/* The model file's JSON sidecar (see checkpoint.h): what the weights need
+ * around them, and the header's key sizes so that a sidecar that belongs
+ * to another model file is caught. */
+#include "model/checkpoint.h"
+
+#include <cjson/cJSON.h>
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#define SIDECAR_FORMAT "pnbridge-model-sidecar"
+#define SIDECAR_MAX_BYTES (64L << 20)
+
+void nn_sidecar_init(nn_sidecar *s)
+{
+    memset(s, 0, sizeof *s);
+    for (int c = 0; c < NN_FEAT; c++) s->std[c] = 1.0f;
+}
+
+void nn_sidecar_free(nn_sidecar *s)
+{
+    for (int i = 0; i < s->n_data; i++) free(s->data[i]);
+    free(s->data);
+    free(s->command);
+    nn_sidecar_init(s);
+}
+
+static char *dup_str(const char *s)
+{
+    size_t n = strlen(s) + 1;
+    char *d = malloc(n);
+    if (d) memcpy(d, s, n);
+    return d;
+}
+
+int nn_sidecar_add_data(nn_sidecar *s, const char *entry, pnb_err *err)
+{
+    char **d = realloc(s->data, (size_t)(s->n_data + 1) * sizeof *d);
+    if (!d) return pnb_err_set(err, "sidecar: out of memory");
+    s->data = d;
+    if (!(d[s->n_data] = dup_str(entry))) return pnb_err_set(err, "sidecar: out of memory");
+    s->n_data++;
+    return 0;
+}
+
+/* Characters that need no quoting in a POSIX shell word. */
+static int shell_plain(const char *a)
+{
+    if (!*a) return 0;
+    for (; *a; a++)
+        if (!strchr("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_./=:,+-@%",
+                    *a))
+            return 0;
+    return 1;
+}
+
+int nn_sidecar_set_command(nn_sidecar *s, int argc, const char *const *argv, pnb_err *err)
+{
+    size_t n = 1;
+    for (int i = 0; i < argc; i++) n += 4 * strlen(argv[i]) + 3;
+    char *cmd = malloc(n), *q = cmd;
+    if (!cmd) return pnb_err_set(err, "sidecar: out of memory");
+    for (int i = 0; i < argc; i++) {
+        if (i) *q++ = ' ';
+        if (shell_plain(argv[i])) {
+            size_t l = strlen(argv[i]);
+            memcpy(q, argv[i], l);
+            q += l;
+            continue;
+        }
+        /* '...' with every ' written as '\'' */
+        *q++ = '\'';
+        for (const char *a = argv[i]; *a; a++) {
+            if (*a == '\'') {
+                memcpy(q, "'\\''", 4);
+                q += 4;
+            } else {
+                *q++ = *a;
+            }
+        }
+        *q++ = '\'';
+    }
+    *q = '\0';
+    free(s->command);
+    s->command = cmd;
+    return 0;
+}
+
+int nn_sidecar_set_metric(nn_sidecar *s, const char *name, double value, pnb_err *err)
+{
+    if (strlen(name) >= sizeof s->metric[0].name)
+        return pnb_err_set(err, "sidecar: metric name '%s' too long", name);
+    int i = 0;
+    while (i < s->n_metrics && strcmp(s->metric[i].name, name) != 0) i++;
+    if (i == s->n_metrics) {
+        if (s->n_metrics >= NN_SIDECAR_MAX_METRICS)
+            return pnb_err_set(err, "sidecar: more than %d metrics", NN_SIDECAR_MAX_METRICS);
+        snprintf(s->metric[i].name, sizeof s->metric[i].name, "%s", name);
+        s->n_metrics++;
+    }
+    s->metric[i].value = value;
+    return 0;
+}
+
+double nn_sidecar_metric(const nn_sidecar *s, const char *name)
+{
+    for (int i = 0; i < s->n_metrics; i++)
+        if (strcmp(s->metric[i].name, name) == 0) return s->metric[i].value;
+    return (double)NAN;
+}
+
+int nn_sidecar_path(const char *model_path, char *out, size_t cap)
+{
+    size_t n = strlen(model_path);
+    if (n >= 4 && strcmp(model_path + n - 4, ".pnm") == 0) n -= 4;
+    if (n + 6 > cap) return -1;
+    memcpy(out, model_path, n);
+    memcpy(out + n, ".json", 6);
+    return 0;
+}
+
+/* ---- the header summary -------------------------------------------------------- */
+
+/* The key sizes a sidecar repeats, as (name, value) pairs, so that writing
+ * and checking walk one list. */
+typedef struct key_size {
+    char name[32];
+    double value;
+} key_size;
+
+static int key_sizes(const nn_model_header *h, key_size *k)
+{
+    const nn_conn_config *g = &h->cfg;
+    int n = 0;
+#define KS(nm, v) (snprintf(k[n].name, sizeof k[n].name, "%s", nm), k[n++].value = (double)(v))
+    KS("features", h->feat);
+    KS("m", g->m);
+    KS("w0", g->w0);
+    KS("hidden_layers", g->n_hidden);
+    for (int i = 0; i < g->n_hidden && i < NN_CONN_MAX_HIDDEN; i++) {
+        char nm[32];
+        snprintf(nm, sizeof nm, "hidden%d_width", i + 1);
+        KS(nm, g->hidden_width[i]);
+        snprintf(nm, sizeof nm, "hidden%d_kernel", i + 1);
+        KS(nm, g->hidden_kernel[i]);
+        snprintf(nm, sizeof nm, "hidden%d_dilation", i + 1);
+        KS(nm, g->hidden_dilation[i]);
+    }
+    KS("out_kernel", g->out_kernel);
+    KS("out_dilation", g->out_dilation);
+    KS("rate", g->rate);
+    KS("context", g->context);
+    KS("min_gap", g->min_gap);
+    KS("max_gap", g->max_gap);
+    KS("tensors", h->tensor_count);
+    KS("block_bytes", h->block_bytes);
+    KS("block_crc32", h->block_crc);
+#undef KS
+    return n;
+}
+
+/* ---- writing ------------------------------------------------------------------------ */
+
+int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_sidecar *sc,
+                     pnb_err *err)
+{
+    for (int c = 0; sc && c < NN_FEAT; c++)
+        if (!isfinite(sc->mean[c]) || !isfinite(sc->std[c]) || !(sc->std[c] > 0.0f))
+            return pnb_err_set(err, "%s: feature statistics of channel %d are not finite "
+                               "with std > 0 (mean %g, std %g)", json_path, c,
+                               (double)sc->mean[c], (double)sc->std[c]);
+    for (int i = 0; sc && i < sc->n_metrics; i++)
+        if (!isfinite(sc->metric[i].value))
+            return pnb_err_set(err, "%s: metric %s is not finite", json_path,
+                               sc->metric[i].name);
+    key_size ks[64];
+    int nks = key_sizes(h, ks);
+    cJSON *root = cJSON_CreateObject(), *hd = cJSON_CreateObject();
+    cJSON *feat = cJSON_CreateObject(), *data = cJSON_CreateArray(), *met = cJSON_CreateObject();
+    cJSON *mean = cJSON_CreateArray(), *sd = cJSON_CreateArray();
+    int ok = root && hd && feat && data && met && mean && sd;
+    if (!ok) {
+        cJSON_Delete(root);
+        cJSON_Delete(hd);
+        cJSON_Delete(feat);
+        cJSON_Delete(data);
+        cJSON_Delete(met);
+        cJSON_Delete(mean);
+        cJSON_Delete(sd);
+        return pnb_err_set(err, "%s: out of memory", json_path);
+    }
+    ok = cJSON_AddStringToObject(root, "format", SIDECAR_FORMAT) != NULL;
+    ok = ok && cJSON_AddNumberToObject(root, "version", 1) != NULL;
+    if (ok && sc && sc->command) ok = cJSON_AddStringToObject(root, "command", sc->command) != NULL;
+    ok = ok && cJSON_AddStringToObject(root, "joint_map", sc ? sc->joint_map : "") != NULL;
+    cJSON_AddItemToObject(root, "header", hd);
+    cJSON_AddItemToObject(root, "features", feat);
+    cJSON_AddItemToObject(feat, "mean", mean);
+    cJSON_AddItemToObject(feat, "std", sd);
+    cJSON_AddItemToObject(root, "training_data", data);
+    cJSON_AddItemToObject(root, "metrics", met);
+    ok = ok && cJSON_AddStringToObject(hd, "kind", "connector") != NULL;
+    ok = ok && cJSON_AddStringToObject(hd, "first_layer",
+                                       h->cfg.freeze_first ? "frozen" : "fine-tuned") != NULL;
+    for (int i = 0; ok && i < nks; i++)
+        ok = cJSON_AddNumberToObject(hd, ks[i].name, ks[i].value) != NULL;
+    for (int c = 0; ok && c < NN_FEAT; c++) {
+        /* %.9g is the shortest width that reads back to the same float
+         * for every float; written raw, so it is not widened to 17
+         * digits of the double. */
+        char a[32], b[32];
+        snprintf(a, sizeof a, "%.9g", (double)(sc ? sc->mean[c] : 0.0f));
+        snprintf(b, sizeof b, "%.9g", (double)(sc ? sc->std[c] : 1.0f));
+        cJSON *ja = cJSON_CreateRaw(a), *jb = cJSON_CreateRaw(b);
+        ok = ja && jb;
+        if (ja) cJSON_AddItemToArray(mean, ja);
+        if (jb) cJSON_AddItemToArray(sd, jb);
+    }
+    for (int i = 0; ok && sc && i < sc->n_data; i++) {
+        cJSON *e = cJSON_CreateString(sc->data[i]);
+        ok = e != NULL;
+        if (e) cJSON_AddItemToArray(data, e);
+    }
+    for (int i = 0; ok && sc && i < sc->n_metrics; i++)
+        ok = cJSON_AddNumberToObject(met, sc->metric[i].name, sc->metric[i].value) != NULL;
+    char *text = ok ? cJSON_Print(root) : NULL;
+    cJSON_Delete(root);
+    if (!text) return pnb_err_set(err, "%s: out of memory", json_path);
+
+    char tmp[4200];
+    snprintf(tmp, sizeof tmp, "%s.tmp%ld", json_path, (long)getpid());
+    FILE *f = fopen(tmp, "wb");
+    if (!f) {
+        cJSON_free(text);
+        return pnb_err_set(err, "%s: cannot create: %s", tmp, strerror(errno));
+    }
+    size_t n = strlen(text);
+    ok = fwrite(text, 1, n, f) == n && fputc('\n', f) != EOF;
+    ok = fflush(f) == 0 && ok;
+    ok = fsync(fileno(f)) == 0 && ok;
+    ok = fclose(f) == 0 && ok;
+    cJSON_free(text);
+    if (!ok || rename(tmp, json_path) != 0) {
+        int e = errno;
+        remove(tmp);
+        return pnb_err_set(err, "%s: write failed: %s", json_path, strerror(e));
+    }
+    return 0;
+}
+
+/* ---- reading ------------------------------------------------------------------------ */
+
+/* The whole file, NUL terminated, or NULL with err set. */
+static char *slurp(const char *path, size_t *len, pnb_err *err)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f) {
+        pnb_err_set(err, "%s: sidecar missing: %s", path, strerror(errno));
+        return NULL;
+    }
+    struct stat st;
+    if (fstat(fileno(f), &st) != 0 || !S_ISREG(st.st_mode) || st.st_size > SIDECAR_MAX_BYTES) {
+        fclose(f);
+        pnb_err_set(err, "%s: sidecar is not valid JSON: not a regular file under 64 MiB", path);
+        return NULL;
+    }
+    size_t n = (size_t)st.st_size;
+    char *buf = malloc(n + 1);
+    if (!buf || fread(buf, 1, n, f) != n) {
+        free(buf);
+        fclose(f);
+        pnb_err_set(err, "%s: sidecar missing: read error", path);
+        return NULL;
+    }
+    fclose(f);
+    buf[n] = '\0';
+    *len = n;
+    return buf;
+}
+
+/* Reads features.NAME (64 finite numbers) into out. */
+static int read_stats(const char *path, const cJSON *feat, const char *name, float *out,
+                      int positive, pnb_err *err)
+{
+    const cJSON *a = cJSON_GetObjectItemCaseSensitive(feat, name);
+    if (!a) return pnb_err_set(err, "%s: sidecar has no feature statistics: no %s", path, name);
+    if (!cJSON_IsArray(a))
+        return pnb_err_set(err, "%s: sidecar feature statistics are bad: %s is not an array",
+                           path, name);
+    int n = cJSON_GetArraySize(a);
+    if (n != NN_FEAT)
+        return pnb_err_set(err, "%s: sidecar feature statistics are bad: %s has %d values, "
+                           "expected %d", path, name, n, NN_FEAT);
+    int i = 0;
+    const cJSON *e;
+    cJSON_ArrayForEach(e, a)
+    {
+        double v = cJSON_IsNumber(e) ? e->valuedouble : (double)NAN;
+        float f = (float)v;
+        if (!isfinite(f))
+            return pnb_err_set(err, "%s: sidecar feature statistics are bad: %s[%d] is not a "
+                               "finite number", path, name, i);
+        if (positive && !(f > 0.0f))
+            return pnb_err_set(err, "%s: sidecar feature statistics are bad: %s[%d] = %g is "
+                               "not > 0", path, name, i, v);
+        out[i++] = f;
+    }
+    return 0;
+}
+
+static int read_fields(const char *path, const cJSON *root, const nn_model_header *h,
+                       nn_sidecar *sc, pnb_err *err)
+{
+    const cJSON *fmt = cJSON_GetObjectItemCaseSensitive(root, "format");
+    if (!cJSON_IsString(fmt) || strcmp(fmt->valuestring, SIDECAR_FORMAT) != 0)
+        return pnb_err_set(err, "%s: sidecar is not valid JSON: no \"format\": \"%s\"", path,
+                           SIDECAR_FORMAT);
+    const cJSON *hd = cJSON_GetObjectItemCaseSensitive(root, "header");
+    if (!cJSON_IsObject(hd))
+        return pnb_err_set(err, "%s: sidecar does not match its model: no header object", path);
+    key_size ks[64];
+    int nks = key_sizes(h, ks);
+    for (int i = 0; i < nks; i++) {
+        const cJSON *v = cJSON_GetObjectItemCaseSensitive(hd, ks[i].name);
+        if (!cJSON_IsNumber(v))
+            return pnb_err_set(err, "%s: sidecar does not match its model: header.%s missing",
+                               path, ks[i].name);
+        if (v->valuedouble != ks[i].value)
+            return pnb_err_set(err, "%s: sidecar does not match its model: %s is %.17g in the "
+                               "sidecar, %.17g in the model", path, ks[i].name, v->valuedouble,
+                               ks[i].value);
+    }
+    const cJSON *feat = cJSON_GetObjectItemCaseSensitive(root, "features");
+    if (!cJSON_IsObject(feat))
+        return pnb_err_set(err, "%s: sidecar has no feature statistics", path);
+    if (read_stats(path, feat, "mean", sc->mean, 0, err) < 0
+        || read_stats(path, feat, "std", sc->std, 1, err) < 0)
+        return -1;
+
+    const cJSON *jm = cJSON_GetObjectItemCaseSensitive(root, "joint_map");
+    if (jm) {
+        if (!cJSON_IsString(jm) || strlen(jm->valuestring) >= sizeof sc->joint_map)
+            return pnb_err_set(err, "%s: sidecar has a bad field: joint_map", path);
+        snprintf(sc->joint_map, sizeof sc->joint_map, "%s", jm->valuestring);
+    }
+    const cJSON *data = cJSON_GetObjectItemCaseSensitive(root, "training_data"), *e;
+    if (data && !cJSON_IsArray(data))
+        return pnb_err_set(err, "%s: sidecar has a bad field: training_data", path);
+    cJSON_ArrayForEach(e, data)
+    {
+        if (!cJSON_IsString(e))
+            return pnb_err_set(err, "%s: sidecar has a bad field: training_data", path);
+        if (nn_sidecar_add_data(sc, e->valuestring, err) < 0) return -1;
+    }
+    const cJSON *met = cJSON_GetObjectItemCaseSensitive(root, "metrics");
+    if (met && !cJSON_IsObject(met))
+        return pnb_err_set(err, "%s: sidecar has a bad field: metrics", path);
+    cJSON_ArrayForEach(e, met)
+    {
+        if (!cJSON_IsNumber(e) || !e->string)
+            return pnb_err_set(err, "%s: sidecar has a bad field: metrics", path);
+        if (nn_sidecar_set_metric(sc, e->string, e->valuedouble, err) < 0) return -1;
+    }
+    const cJSON *cmd = cJSON_GetObjectItemCaseSensitive(root, "command");
+    if (cmd) {
+        if (!cJSON_IsString(cmd))
+            return pnb_err_set(err, "%s: sidecar has a bad field: command", path);
+        if (!(sc->command = dup_str(cmd->valuestring)))
+            return pnb_err_set(err, "%s: out of memory", path);
+    }
+    return 0;
+}
+
+int nn_sidecar_read(const char *json_path, const nn_model_header *h, nn_sidecar *sc,
+                    pnb_err *err)
+{
+    nn_sidecar_init(sc);
+    size_t len = 0;
+    char *text = slurp(json_path, &len, err);
+    if (!text) return -1;
+    const char *end = NULL;
+    cJSON *root = cJSON_ParseWithLengthOpts(text, len, &end, 0);
+    if (!root || !cJSON_IsObject(root)) {
+        long at = root ? 0 : (end ? (long)(end - text) : -1);
+        cJSON_Delete(root);
+        free(text);
+        if (at >= 0 && !root)
+            return pnb_err_set(err, "%s: sidecar is not valid JSON: parse error at byte %ld",
+                               json_path, at);
+        return pnb_err_set(err, "%s: sidecar is not valid JSON: not an object", json_path);
+    }
+    int rc = read_fields(json_path, root, h, sc, err);
+    cJSON_Delete(root);
+    free(text);
+    if (rc < 0) nn_sidecar_free(sc);
+    return rc;
+}

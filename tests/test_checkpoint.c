@@ -1,0 +1,478 @@
+/* Tests of model/checkpoint and model/sidecar: CRC-32 against its check
+ * value, a save/load round trip (weights bit for bit, architecture,
+ * sidecar fields, the same inference), and every way a model file or its
+ * sidecar can be damaged or foreign, each with the exact message prefix
+ * "PATH: <problem>" of checkpoint.h.  The files live in PNB_TEST_TMP.
+ */
+#include "model/checkpoint.h"
+#include "tests/check.h"
+
+#include <cjson/cJSON.h>
+#include <errno.h>
+#include <stdint.h>
+#include <sys/stat.h>
+
+static char g_dir[1024];
+
+static void path_of(char *out, size_t cap, const char *name)
+{
+    snprintf(out, cap, "%s/%s", g_dir, name);
+}
+
+static long file_size(const char *path)
+{
+    struct stat st;
+    return stat(path, &st) == 0 ? (long)st.st_size : -1;
+}
+
+static unsigned char *read_all(const char *path, long *n)
+{
+    *n = file_size(path);
+    FILE *f = fopen(path, "rb");
+    if (!f || *n < 0) {
+        if (f) fclose(f);
+        return NULL;
+    }
+    unsigned char *b = malloc((size_t)*n + 1);
+    if (b && fread(b, 1, (size_t)*n, f) != (size_t)*n) {
+        free(b);
+        b = NULL;
+    }
+    fclose(f);
+    return b;
+}
+
+static int write_all(const char *path, const void *b, long n)
+{
+    FILE *f = fopen(path, "wb");
+    if (!f) return -1;
+    int ok = fwrite(b, 1, (size_t)n, f) == (size_t)n;
+    return fclose(f) == 0 && ok ? 0 : -1;
+}
+
+/* A small connector with random weights and a filled-in sidecar. */
+static void make_model(nn_connector *c, nn_sidecar *sc, uint64_t seed)
+{
+    nn_conn_config cfg = nn_conn_defaults();
+    cfg.m = 8;
+    cfg.w0 = 5;
+    cfg.hidden_width[0] = 6;
+    cfg.hidden_width[1] = 4;
+    cfg.max_gap = 12;
+    cfg.max_batch = 2;
+    cfg.freeze_first = 1;
+    pnb_err err = {""};
+    if (nn_connector_create(c, &cfg, &err) < 0) {
+        fprintf(stderr, "create: %s\n", err.msg);
+        exit(2);
+    }
+    nn_rng rng;
+    nn_rng_seed(&rng, seed);
+    nn_fill_uniform(c->p.params, c->p.total, 0.5f, &rng);
+    nn_sidecar_init(sc);
+    snprintf(sc->joint_map, sizeof sc->joint_map, "bandai-namco");
+    for (int i = 0; i < NN_FEAT; i++) {
+        sc->mean[i] = 0.1f * (float)i - 1.3f;
+        sc->std[i] = 0.01f + 0.37f * (float)i;
+    }
+    nn_sidecar_add_data(sc, "../shared/data/bandai-namco-1/dataset-1_walk_normal_001.bvh", &err);
+    nn_sidecar_add_data(sc, "synthetic: 40 kata", &err);
+    nn_sidecar_set_metric(sc, "ae_val_mse", 0.0123, &err);
+    nn_sidecar_set_metric(sc, "connector_val_mse", 1.0 / 3.0, &err);
+    const char *argv[] = {"pnbridge", "train", "--out", "model/x y.pnm", "--note=it's"};
+    nn_sidecar_set_command(sc, 5, argv, &err);
+}
+
+/* ---- CRC-32, paths ----------------------------------------------------------------- */
+
+static void test_crc_and_paths(void)
+{
+    CHECK_INT(nn_crc32(0, "123456789", 9), 0xCBF43926u);
+    CHECK_INT(nn_crc32(0, "", 0), 0);
+    uint32_t part = nn_crc32(0, "1234", 4);
+    CHECK_INT(nn_crc32(part, "56789", 5), 0xCBF43926u);
+    char p[64];
+    CHECK(nn_sidecar_path("model/default.pnm", p, sizeof p) == 0);
+    CHECK_STR(p, "model/default.json");
+    CHECK(nn_sidecar_path("odd.bin", p, sizeof p) == 0);
+    CHECK_STR(p, "odd.bin.json");
+    CHECK(nn_sidecar_path("abcdefgh.pnm", p, 13) < 0);
+    CHECK(nn_sidecar_path("abcdefgh.pnm", p, 14) == 0);
+
+    nn_sidecar s;
+    pnb_err err = {""};
+    nn_sidecar_init(&s);
+    const char *argv[] = {"pnbridge", "train", "a b", "it's", "--x=1"};
+    CHECK(nn_sidecar_set_command(&s, 5, argv, &err) == 0);
+    CHECK_STR(s.command, "pnbridge train 'a b' 'it'\\''s' --x=1");
+    CHECK(nn_sidecar_set_metric(&s, "loss", 1.0, &err) == 0);
+    CHECK(nn_sidecar_set_metric(&s, "loss", 2.0, &err) == 0);
+    CHECK_INT(s.n_metrics, 1);
+    CHECK_NEAR(nn_sidecar_metric(&s, "loss"), 2.0, 0);
+    CHECK(isnan(nn_sidecar_metric(&s, "none")));
+    nn_sidecar_free(&s);
+    CHECK(s.command == NULL && s.n_metrics == 0);
+}
+
+/* ---- round trip ------------------------------------------------------------------------ */
+
+static void test_round_trip(void)
+{
+    nn_connector c, d;
+    nn_sidecar sc, sd;
+    pnb_err err = {""};
+    make_model(&c, &sc, 1);
+    char path[1200];
+    path_of(path, sizeof path, "good.pnm");
+    CHECK_MSG(nn_model_save(path, &c, &sc, &err) == 0, "%s", err.msg);
+    CHECK_MSG(nn_model_load(path, 1, &d, &sd, &err) == 0, "%s", err.msg);
+    if (!d.mem) return;
+    CHECK_INT(d.p.total, c.p.total);
+    CHECK(memcmp(d.p.params, c.p.params, c.p.total * sizeof(float)) == 0);
+    CHECK_INT(d.cfg.m, 8);
+    CHECK_INT(d.cfg.w0, 5);
+    CHECK_INT(d.cfg.n_hidden, 2);
+    CHECK_INT(d.cfg.hidden_width[1], 4);
+    CHECK_INT(d.cfg.hidden_dilation[1], 4);
+    CHECK_INT(d.cfg.max_gap, 12);
+    CHECK_INT(d.cfg.context, 10);
+    CHECK_INT(d.cfg.rate, 30);
+    CHECK_INT(d.cfg.freeze_first, 1);
+    CHECK_INT(d.cfg.max_batch, 1);
+    CHECK_STR(sd.joint_map, "bandai-namco");
+    CHECK(memcmp(sd.mean, sc.mean, sizeof sc.mean) == 0);
+    CHECK(memcmp(sd.std, sc.std, sizeof sc.std) == 0);
+    CHECK_INT(sd.n_data, 2);
+    if (sd.n_data == 2) CHECK_STR(sd.data[1], "synthetic: 40 kata");
+    CHECK_STR(sd.command, sc.command);
+    CHECK(nn_sidecar_metric(&sd, "connector_val_mse") == 1.0 / 3.0);
+
+    /* the loaded model connects exactly as the saved one */
+    float x1[10 * NN_FEAT], x2[10 * NN_FEAT], z1[12 * NN_FEAT], z2[12 * NN_FEAT];
+    nn_rng rng;
+    nn_rng_seed(&rng, 3);
+    nn_fill_uniform(x1, PNB_ARRAY_LEN(x1), 1.0f, &rng);
+    nn_fill_uniform(x2, PNB_ARRAY_LEN(x2), 1.0f, &rng);
+    nn_connector_infer(&c, x1, x2, 12, z1, &err);
+    nn_connector_infer(&d, x1, x2, 12, z2, &err);
+    CHECK(memcmp(z1, z2, sizeof z1) == 0);
+
+    /* the filter bank for the detector */
+    nn_ae ae;
+    CHECK(nn_ae_from_connector(&ae, &d, 40, &err) == 0);
+    CHECK(memcmp(ae.w0, nn_params_get(&d.p, 0), (size_t)8 * NN_FEAT * 5 * sizeof(float)) == 0);
+    nn_ae_free(&ae);
+
+    nn_model_header h;
+    CHECK(nn_model_read_header(path, &h, &err) == 0);
+    CHECK_INT(h.tensor_count, (uint32_t)c.p.count);
+    CHECK_INT(h.block_bytes, c.p.total * sizeof(float));
+    CHECK_INT(file_size(path), (long)h.header_bytes + (long)h.block_bytes);
+    CHECK_INT(h.header_bytes % 64, 0);
+
+    /* Non-finite statistics are refused before anything is written. */
+    char nanp[1200], nanj[1200];
+    path_of(nanp, sizeof nanp, "nan.pnm");
+    path_of(nanj, sizeof nanj, "nan.json");
+    remove(nanp);
+    remove(nanj);
+    sc.std[9] = NAN;
+    CHECK(nn_model_save(nanp, &c, &sc, &err) < 0);
+    CHECK(strstr(err.msg, "channel 9") != NULL);
+    sc.std[9] = 1.0f;
+    nn_sidecar_set_metric(&sc, "bad", (double)INFINITY, &err);
+    CHECK(nn_model_save(nanp, &c, &sc, &err) < 0);
+    CHECK(strstr(err.msg, "metric bad") != NULL);
+    CHECK(file_size(nanp) < 0 && file_size(nanj) < 0);
+
+    /* weights alone, without a sidecar */
+    nn_connector e;
+    CHECK(nn_model_load(path, 1, &e, NULL, &err) == 0);
+    nn_connector_free(&e);
+    nn_connector_free(&c);
+    nn_connector_free(&d);
+    nn_sidecar_free(&sc);
+    nn_sidecar_free(&sd);
+}
+
+/* ---- damaged and foreign files ---------------------------------------------------------- */
+
+static unsigned char *g_pnm, *g_json;
+static long g_pnm_n, g_json_n;
+static char g_bad[1200], g_bad_json[1200];
+
+/* Loads g_bad and checks the failure message starts with "WHERE: what". */
+static void expect_fail_at(int line, const char *where, const char *what)
+{
+    nn_connector c;
+    nn_sidecar sc;
+    pnb_err err = {""};
+    int rc = nn_model_load(g_bad, 1, &c, &sc, &err);
+    char want[1400];
+    snprintf(want, sizeof want, "%s: %s", where, what);
+    if (rc == 0 || strncmp(err.msg, want, strlen(want)) != 0) {
+        check_fail_count++;
+        fprintf(stderr, "%s:%d: FAIL: expected \"%s...\", got rc %d \"%s\"\n", __FILE__, line,
+                want, rc, err.msg);
+    } else {
+        check_pass_count++;
+    }
+    /* one line, and nothing left allocated */
+    CHECK(strchr(err.msg, '\n') == NULL);
+    CHECK(c.mem == NULL && c.p.params == NULL && sc.command == NULL && sc.data == NULL);
+    if (rc == 0) {
+        nn_connector_free(&c);
+        nn_sidecar_free(&sc);
+    }
+}
+#define EXPECT_PNM(what) expect_fail_at(__LINE__, g_bad, what)
+#define EXPECT_JSON(what) expect_fail_at(__LINE__, g_bad_json, what)
+
+/* Writes g_bad as the good file with n bytes (a copy edited by the caller). */
+static void put_pnm(const unsigned char *b, long n)
+{
+    write_all(g_bad, b, n);
+    write_all(g_bad_json, g_json, g_json_n);
+}
+
+static void restore(unsigned char *b)
+{
+    memcpy(b, g_pnm, (size_t)g_pnm_n);
+}
+
+static void set_u32(unsigned char *b, size_t off, uint32_t v)
+{
+    memcpy(b + off, &v, 4);
+}
+
+/* Re-seals the header CRC after an edit, so that a later check fires. */
+static void reseal(unsigned char *b)
+{
+    uint32_t count;
+    memcpy(&count, b + 140, 4);
+    uint32_t crc = nn_crc32(0, b, 252);
+    crc = nn_crc32(crc, b + 256, (size_t)NN_MODEL_TENSOR_BYTES * count);
+    set_u32(b, 252, crc);
+}
+
+static void test_damaged_model(void)
+{
+    long n = g_pnm_n;
+    unsigned char *b = malloc((size_t)n + 64);
+    restore(b);
+
+    remove(g_bad);
+    EXPECT_PNM("cannot open");
+    put_pnm(b, 0);
+    EXPECT_PNM("truncated");
+    put_pnm(b, 100);
+    EXPECT_PNM("truncated");
+    put_pnm(b, n - 10);
+    EXPECT_PNM("truncated");
+    put_pnm(b, 300); /* inside the tensor table */
+    EXPECT_PNM("truncated");
+    memset(b + n, 0, 4);
+    put_pnm(b, n + 4);
+    EXPECT_PNM("wrong size");
+
+    b[0] = 'Q';
+    put_pnm(b, n);
+    EXPECT_PNM("not a pnbridge model (bad magic)");
+    put_pnm((const unsigned char *)"{\"json\": true}\n", 15);
+    EXPECT_PNM("not a pnbridge model (bad magic)");
+    restore(b);
+    set_u32(b, 8, 2);
+    put_pnm(b, n);
+    EXPECT_PNM("unsupported format version 2");
+    restore(b);
+    set_u32(b, 12, 0x04030201u);
+    put_pnm(b, n);
+    EXPECT_PNM("wrong byte order");
+
+    /* A damaged header field: the header CRC catches it. */
+    restore(b);
+    set_u32(b, 28, 9); /* m */
+    put_pnm(b, n);
+    EXPECT_PNM("header checksum mismatch");
+    /* The same edit re-sealed, a consistent but foreign header: the
+     * architecture then has other tensor shapes. */
+    reseal(b);
+    put_pnm(b, n);
+    EXPECT_PNM("tensor table does not match");
+    restore(b);
+    set_u32(b, 140, 0); /* tensor count */
+    put_pnm(b, n);
+    EXPECT_PNM("bad header");
+    restore(b);
+    set_u32(b, 20, 1); /* kind */
+    reseal(b);
+    put_pnm(b, n);
+    EXPECT_PNM("bad header");
+    restore(b);
+    set_u32(b, 132, 0); /* max gap below min gap: the architecture refuses it */
+    reseal(b);
+    put_pnm(b, n);
+    EXPECT_PNM("bad header");
+    restore(b);
+    b[256 + 1] ^= 0x20; /* a tensor name, re-sealed */
+    reseal(b);
+    put_pnm(b, n);
+    EXPECT_PNM("tensor table does not match");
+
+    /* One flipped bit in the weights. */
+    restore(b);
+    b[n - 5] ^= 0x01;
+    put_pnm(b, n);
+    EXPECT_PNM("checksum mismatch");
+    free(b);
+}
+
+/* Writes g_bad (the good weights) and a sidecar edited by fn. */
+static void put_json(void (*fn)(cJSON *root))
+{
+    write_all(g_bad, g_pnm, g_pnm_n);
+    cJSON *root = cJSON_ParseWithLength((const char *)g_json, (size_t)g_json_n);
+    fn(root);
+    char *t = cJSON_Print(root);
+    write_all(g_bad_json, t, (long)strlen(t));
+    cJSON_free(t);
+    cJSON_Delete(root);
+}
+
+static cJSON *feat_array(cJSON *root, const char *name)
+{
+    return cJSON_GetObjectItem(cJSON_GetObjectItem(root, "features"), name);
+}
+
+static void ed_m(cJSON *r)
+{
+    cJSON_SetNumberValue(cJSON_GetObjectItem(cJSON_GetObjectItem(r, "header"), "m"), 16);
+}
+static void ed_crc(cJSON *r)
+{
+    cJSON *c = cJSON_GetObjectItem(cJSON_GetObjectItem(r, "header"), "block_crc32");
+    cJSON_SetNumberValue(c, c->valuedouble + 1);
+}
+static void ed_no_header(cJSON *r)
+{
+    cJSON_DeleteItemFromObject(r, "header");
+}
+static void ed_no_feat(cJSON *r)
+{
+    cJSON_DeleteItemFromObject(r, "features");
+}
+static void ed_no_std(cJSON *r)
+{
+    cJSON_DeleteItemFromObject(cJSON_GetObjectItem(r, "features"), "std");
+}
+static void ed_short_mean(cJSON *r)
+{
+    cJSON_DeleteItemFromArray(feat_array(r, "mean"), 63);
+}
+static void ed_long_std(cJSON *r)
+{
+    cJSON_AddItemToArray(feat_array(r, "std"), cJSON_CreateNumber(1.0));
+}
+static void ed_null_mean(cJSON *r)
+{
+    cJSON_ReplaceItemInArray(feat_array(r, "mean"), 7, cJSON_CreateNull());
+}
+static void ed_zero_std(cJSON *r)
+{
+    cJSON_ReplaceItemInArray(feat_array(r, "std"), 3, cJSON_CreateNumber(0.0));
+}
+static void ed_huge_std(cJSON *r)
+{
+    /* finite as a double, infinite as the float the model uses */
+    cJSON_ReplaceItemInArray(feat_array(r, "std"), 5, cJSON_CreateNumber(1e300));
+}
+static void ed_format(cJSON *r)
+{
+    cJSON_ReplaceItemInObject(r, "format", cJSON_CreateString("something-else"));
+}
+static void ed_bad_data(cJSON *r)
+{
+    cJSON_ReplaceItemInObject(r, "training_data", cJSON_CreateNumber(3));
+}
+
+static void test_damaged_sidecar(void)
+{
+    write_all(g_bad, g_pnm, g_pnm_n);
+    remove(g_bad_json);
+    EXPECT_JSON("sidecar missing");
+    write_all(g_bad_json, "{\"format\": ", 11);
+    EXPECT_JSON("sidecar is not valid JSON");
+    write_all(g_bad_json, "[1, 2]", 6);
+    EXPECT_JSON("sidecar is not valid JSON");
+    put_json(ed_format);
+    EXPECT_JSON("sidecar is not valid JSON");
+    put_json(ed_m);
+    EXPECT_JSON("sidecar does not match its model: m is 16 in the sidecar, 8 in the model");
+    put_json(ed_crc);
+    EXPECT_JSON("sidecar does not match its model: block_crc32");
+    put_json(ed_no_header);
+    EXPECT_JSON("sidecar does not match its model");
+    put_json(ed_no_feat);
+    EXPECT_JSON("sidecar has no feature statistics");
+    put_json(ed_no_std);
+    EXPECT_JSON("sidecar has no feature statistics");
+    put_json(ed_short_mean);
+    EXPECT_JSON("sidecar feature statistics are bad: mean has 63 values");
+    put_json(ed_long_std);
+    EXPECT_JSON("sidecar feature statistics are bad: std has 65 values");
+    put_json(ed_null_mean);
+    EXPECT_JSON("sidecar feature statistics are bad: mean[7] is not a finite number");
+    put_json(ed_zero_std);
+    EXPECT_JSON("sidecar feature statistics are bad: std[3] = 0 is not > 0");
+    put_json(ed_huge_std);
+    EXPECT_JSON("sidecar feature statistics are bad: std[5] is not a finite number");
+    put_json(ed_bad_data);
+    EXPECT_JSON("sidecar has a bad field: training_data");
+
+    /* The sidecar of another model (same architecture, other weights). */
+    nn_connector c;
+    nn_sidecar sc;
+    pnb_err err = {""};
+    make_model(&c, &sc, 2);
+    char other[1200], other_json[1200];
+    path_of(other, sizeof other, "other.pnm");
+    path_of(other_json, sizeof other_json, "other.json");
+    CHECK(nn_model_save(other, &c, &sc, &err) == 0);
+    long n;
+    unsigned char *oj = read_all(other_json, &n);
+    write_all(g_bad, g_pnm, g_pnm_n);
+    write_all(g_bad_json, oj, n);
+    EXPECT_JSON("sidecar does not match its model: block_crc32");
+    free(oj);
+    nn_connector_free(&c);
+    nn_sidecar_free(&sc);
+}
+
+int main(void)
+{
+    const char *tmp = getenv("PNB_TEST_TMP");
+    snprintf(g_dir, sizeof g_dir, "%s/test_checkpoint", tmp && *tmp ? tmp : "/tmp");
+    if (tmp && *tmp) mkdir(tmp, 0777);
+    if (mkdir(g_dir, 0777) != 0 && errno != EEXIST) {
+        fprintf(stderr, "cannot create %s\n", g_dir);
+        return 1;
+    }
+    path_of(g_bad, sizeof g_bad, "bad.pnm");
+    path_of(g_bad_json, sizeof g_bad_json, "bad.json");
+
+    test_crc_and_paths();
+    test_round_trip();
+    char good[1200], good_json[1200];
+    path_of(good, sizeof good, "good.pnm");
+    path_of(good_json, sizeof good_json, "good.json");
+    g_pnm = read_all(good, &g_pnm_n);
+    g_json = read_all(good_json, &g_json_n);
+    CHECK(g_pnm != NULL && g_json != NULL);
+    if (g_pnm && g_json) {
+        test_damaged_model();
+        test_damaged_sidecar();
+    }
+    free(g_pnm);
+    free(g_json);
+    return check_summary("test_checkpoint");
+}
