@@ -7,6 +7,10 @@
  * max of (receive - send), frames lost by clients, and the relay's CPU and
  * RSS.
  *
+ * Receive times are the kernel's (SO_TIMESTAMPNS on every client socket),
+ * so the bench reading its many sockets one after another does not count
+ * as latency.  Both stamps are CLOCK_REALTIME for that reason.
+ *
  *   bench_bridge [--seconds S] [--counts 1,10,100,1000] [--pnbridge PATH]
  */
 #define _GNU_SOURCE 1
@@ -37,7 +41,7 @@ extern char **environ;
 static uint64_t now_ns(void)
 {
     struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
+    clock_gettime(CLOCK_REALTIME, &ts);
     return (uint64_t)ts.tv_sec * 1000000000ull + (uint64_t)ts.tv_nsec;
 }
 
@@ -232,6 +236,8 @@ static int measure(const char *relay, const char *bin, int n, double s, result *
             return -1;
         }
         fcntl(cl[i].fd, F_SETFL, O_NONBLOCK);
+        int on = 1;
+        setsockopt(cl[i].fd, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
         struct epoll_event ev = {.events = EPOLLIN, .data.u32 = (uint32_t)i};
         epoll_ctl(ep, EPOLL_CTL_ADD, cl[i].fd, &ev);
     }
@@ -264,10 +270,24 @@ static int measure(const char *relay, const char *bin, int n, double s, result *
         for (int e = 0; e < ne; e++) {
             client *c = &cl[evs[e].data.u32];
             for (;;) {
-                ssize_t rd = read(c->fd, c->buf + c->len, sizeof c->buf - c->len);
+                struct iovec iov = {c->buf + c->len, sizeof c->buf - c->len};
+                union {
+                    char b[CMSG_SPACE(sizeof(struct timespec))];
+                    struct cmsghdr align;
+                } ctl;
+                struct msghdr msg = {.msg_iov = &iov, .msg_iovlen = 1, .msg_control = ctl.b,
+                                     .msg_controllen = sizeof ctl.b};
+                ssize_t rd = recvmsg(c->fd, &msg, 0);
                 if (rd <= 0) break;
+                uint64_t rx = now_ns();
+                for (struct cmsghdr *cm = CMSG_FIRSTHDR(&msg); cm; cm = CMSG_NXTHDR(&msg, cm))
+                    if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SCM_TIMESTAMPNS) {
+                        struct timespec ts;
+                        memcpy(&ts, CMSG_DATA(cm), sizeof ts);
+                        rx = (uint64_t)ts.tv_sec * 1000000000ull + (uint64_t)ts.tv_nsec;
+                    }
                 c->len += (size_t)rd;
-                drain(c, sent, now_ns(), lat, &nlat, cap);
+                drain(c, sent, rx, lat, &nlat, cap);
             }
         }
     }
@@ -323,7 +343,7 @@ int main(int argc, char **argv)
     rl.rlim_cur = rl.rlim_max;
     setrlimit(RLIMIT_NOFILE, &rl);
     signal(SIGPIPE, SIG_IGN);
-    printf("added latency, upstream send -> client receive, 120 fps, %d values, text, %.0f s each\n",
+    printf("added latency, upstream send -> kernel receive at the client, 120 fps, %d values, text, %.0f s each\n",
            NVALUES, seconds);
     printf("%8s | %-8s %9s %9s %9s %8s %6s %8s | %-8s %9s %9s %9s %8s %6s %8s | %s\n", "clients",
            "relay", "p50 us", "p99 us", "max us", "lost", "CPU%", "RSS kB", "peer", "p50 us",
