@@ -132,8 +132,9 @@ static void record_finish(net_bridge *b, const char *why)
 {
     if (!b->recs.rec) return;
     pnb_err err = {{0}};
-    const pnb_recorder_stats *rs = pnb_recorder_get_stats(b->recs.rec);
-    long long frames = rs->frames_on_disk;
+    /* Close flushes every frame appended, so that is what the file holds
+     * unless close itself fails (then the error says so). */
+    long long frames = pnb_recorder_get_stats(b->recs.rec)->frames;
     if (b->recs.dropped_layout)
         pnb_recorder_note(b->recs.rec, "frames_dropped_other_layout",
                           (double)b->recs.dropped_layout, NULL);
