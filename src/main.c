@@ -5,6 +5,7 @@
 
 #include "src/cli.h"
 #include "net/commands.h"
+#include "model/commands.h"
 
 typedef struct command {
     const char *name;
@@ -18,6 +19,7 @@ static const command commands[] = {
     {"play", net_cmd_play, "stream a BVH file like Axis Neuron (a TCP server)"},
     {"record", net_cmd_record, "record the Axis stream to a crash-safe BVH"},
     {"run", net_cmd_run, "the bridge: re-serve the Axis stream to many clients"},
+    {"train", nn_cmd_train, "train the motion autoencoder and connector"},
 };
 
 static void usage(FILE *f)

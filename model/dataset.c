@@ -1,0 +1,493 @@
+/* Training data: file lists, the BVH -> features pipeline, the split, the
+ * augmentation and window sampling.  See dataset.h. */
+#include "model/dataset.h"
+
+#include <dirent.h>
+#include <errno.h>
+#include <limits.h>
+#include <stdlib.h>
+#include <string.h>
+#include <strings.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "src/bvh.h"
+#include "src/features.h"
+#include "src/resample.h"
+
+#define NJ3 (PNB_MODEL_NJOINTS * 3)
+
+int nn_data_is_val(int i)
+{
+    return i >= 0 && i % NN_SPLIT_MOD == NN_SPLIT_VAL;
+}
+
+/* ---- file lists ------------------------------------------------------------- */
+
+typedef struct strvec {
+    char **v;
+    int n, cap;
+} strvec;
+
+static int strvec_push(strvec *s, const char *a, const char *b, pnb_err *err)
+{
+    if (s->n == s->cap) {
+        int cap = s->cap ? 2 * s->cap : 64;
+        char **v = realloc(s->v, (size_t)cap * sizeof *v);
+        if (!v) return pnb_err_set(err, "out of memory listing files");
+        s->v = v;
+        s->cap = cap;
+    }
+    size_t la = strlen(a), lb = b ? strlen(b) : 0;
+    int slash = b && la > 0 && a[la - 1] != '/';
+    char *p = malloc(la + lb + 2);
+    if (!p) return pnb_err_set(err, "out of memory listing files");
+    memcpy(p, a, la);
+    if (slash) p[la++] = '/';
+    if (b) memcpy(p + la, b, lb);
+    p[la + lb] = '\0';
+    s->v[s->n++] = p;
+    return 0;
+}
+
+static int cmp_str(const void *a, const void *b)
+{
+    return strcmp(*(const char *const *)a, *(const char *const *)b);
+}
+
+static int has_bvh_suffix(const char *name)
+{
+    size_t n = strlen(name);
+    return n > 4 && strcasecmp(name + n - 4, ".bvh") == 0;
+}
+
+static int list_dir(const char *dir, strvec *out, pnb_err *err)
+{
+    DIR *d = opendir(dir);
+    if (!d) return pnb_err_set(err, "%s: %s", dir, strerror(errno));
+    int found = 0, rc = 0;
+    struct dirent *e;
+    while ((e = readdir(d)) != NULL) {
+        if (e->d_name[0] == '.' || !has_bvh_suffix(e->d_name)) continue;
+        if (strvec_push(out, dir, e->d_name, err) < 0) {
+            rc = -1;
+            break;
+        }
+        /* Only regular files (or links to them) count. */
+        struct stat st;
+        if (stat(out->v[out->n - 1], &st) != 0 || !S_ISREG(st.st_mode)) {
+            free(out->v[--out->n]);
+            continue;
+        }
+        found++;
+    }
+    closedir(d);
+    if (rc == 0 && found == 0) return pnb_err_set(err, "%s: no .bvh files in this directory", dir);
+    return rc;
+}
+
+void nn_data_list_free(char **files, int n_files)
+{
+    for (int i = 0; i < n_files; i++) free(files[i]);
+    free(files);
+}
+
+int nn_data_list(const char *const *paths, int n, char ***files, int *n_files, pnb_err *err)
+{
+    strvec s = {0};
+    *files = NULL;
+    *n_files = 0;
+    if (n <= 0) return pnb_err_set(err, "no data given");
+    for (int i = 0; i < n; i++) {
+        struct stat st;
+        if (stat(paths[i], &st) != 0) {
+            pnb_err_set(err, "%s: %s", paths[i], strerror(errno));
+            goto fail;
+        }
+        if (S_ISDIR(st.st_mode)) {
+            if (list_dir(paths[i], &s, err) < 0) goto fail;
+        } else if (S_ISREG(st.st_mode)) {
+            if (strvec_push(&s, paths[i], NULL, err) < 0) goto fail;
+        } else {
+            pnb_err_set(err, "%s: not a file or directory", paths[i]);
+            goto fail;
+        }
+    }
+    qsort(s.v, (size_t)s.n, sizeof *s.v, cmp_str);
+    for (int i = 1; i < s.n; i++)
+        if (strcmp(s.v[i - 1], s.v[i]) == 0) {
+            pnb_err_set(err, "%s: listed twice", s.v[i]);
+            goto fail;
+        }
+    *files = s.v;
+    *n_files = s.n;
+    return 0;
+fail:
+    nn_data_list_free(s.v, s.n);
+    return -1;
+}
+
+/* ---- joint map lookup --------------------------------------------------------- */
+
+static int readable(const char *p)
+{
+    return access(p, R_OK) == 0;
+}
+
+int nn_map_find(const char *name, const char *exe, char *path, size_t cap, pnb_err *err)
+{
+    size_t n = strlen(name);
+    if (n == 0) return pnb_err_set(err, "empty joint map name");
+    if (strchr(name, '/') || (n > 5 && strcmp(name + n - 5, ".json") == 0)) {
+        if ((size_t)snprintf(path, cap, "%s", name) >= cap)
+            return pnb_err_set(err, "joint map path too long");
+        return 0;
+    }
+    char dirs[4][PATH_MAX];
+    int nd = 0;
+    const char *env = getenv("PNB_MAPS_DIR");
+    if (env && *env) snprintf(dirs[nd++], PATH_MAX, "%s", env);
+    snprintf(dirs[nd++], PATH_MAX, "model/maps");
+    char self[PATH_MAX] = "";
+    ssize_t k = readlink("/proc/self/exe", self, sizeof self - 1);
+    if (k > 0) self[k] = '\0';
+    else if (exe) snprintf(self, sizeof self, "%s", exe);
+    char *slash = strrchr(self, '/');
+    if (slash) {
+        *slash = '\0';
+        snprintf(dirs[nd++], PATH_MAX, "%.3000s/model/maps", self);
+        snprintf(dirs[nd++], PATH_MAX, "%.3000s/../model/maps", self);
+    }
+    for (int i = 0; i < nd; i++) {
+        if (pnb_jointmap_path(dirs[i], name, path, cap, err) < 0) return -1;
+        if (readable(path)) return 0;
+    }
+    return pnb_err_set(err, "joint map '%s' not found (looked for %s.json in %s%s%s, "
+                       "./model/maps and the executable's model/maps; give a path to a "
+                       ".json file instead)", name, name, env && *env ? "$PNB_MAPS_DIR=" : "",
+                       env && *env ? env : "", env && *env ? ", " : "");
+}
+
+/* ---- clips ------------------------------------------------------------------- */
+
+int nn_clip_read(const char *path, const pnb_jointmap *map, float **pos, int *T, double *rate,
+                 double *leg, pnb_err *err)
+{
+    *pos = NULL;
+    *T = 0;
+    pnb_motion m;
+    if (pnb_bvh_read(path, &m, NULL, err) != 0) return -1;
+    pnb_jointmap b = *map;
+    int rc = -1;
+    float *p = NULL;
+    if (pnb_jointmap_bind(&b, &m.skel, err) != 0) {
+        pnb_err_prefix(err, "%s", path);
+        goto done;
+    }
+    if (m.nframes < 1) {
+        pnb_err_set(err, "%s: no frames", path);
+        goto done;
+    }
+    if (!(m.rate > 0.0)) {
+        pnb_err_set(err, "%s: frame time %g gives no frame rate", path, m.frame_time);
+        goto done;
+    }
+    p = malloc((size_t)m.nframes * NJ3 * sizeof *p);
+    if (!p) {
+        pnb_err_set(err, "%s: out of memory for %d frames", path, m.nframes);
+        goto done;
+    }
+    if (pnb_jointmap_apply_motion(&b, &m, p, err) != 0) {
+        pnb_err_prefix(err, "%s", path);
+        goto done;
+    }
+    double L = pnb_leg_length(p);
+    if (!(L > 0.0)) {
+        pnb_err_set(err, "%s: the legs of the first frame have no length", path);
+        goto done;
+    }
+    *pos = p;
+    p = NULL;
+    *T = m.nframes;
+    *rate = m.rate;
+    *leg = L;
+    rc = 0;
+done:
+    free(p);
+    pnb_motion_free(&m);
+    return rc;
+}
+
+/* One sequence from a file's positions (T, 21, 3) at rate: resampled as
+ * played speed times as fast, mirrored when asked, then features. */
+static int make_seq(const float *pos, int T, double rate, double leg, float speed, int mirror,
+                    const pnb_jointmap *map, const nn_data_opts *o, int keep, nn_seq *s,
+                    pnb_err *err)
+{
+    double rin = rate * (double)speed;
+    int Tn = pnb_resample_count(T, rin, o->rate);
+    if (Tn < 1) return pnb_err_set(err, "resampling %d frames from %g to %g fps", T, rin, o->rate);
+    float *p = malloc((size_t)Tn * NJ3 * sizeof *p);
+    float *f = malloc((size_t)Tn * NN_FEAT * sizeof *f);
+    if (!p || !f) {
+        free(p);
+        free(f);
+        return pnb_err_set(err, "out of memory for %d frames", Tn);
+    }
+    if (pnb_resample(pos, T, NJ3, rin, o->rate, PNB_INTERP_CUBIC, p, err) < 0) {
+        free(p);
+        free(f);
+        return -1;
+    }
+    if (mirror) pnb_jointmap_mirror(map, p, Tn);
+    if (pnb_features_from_positions(p, Tn, leg, f, err) < 0) {
+        free(p);
+        free(f);
+        return -1;
+    }
+    s->mirrored = mirror;
+    s->speed = speed;
+    s->T = Tn;
+    s->leg = leg;
+    s->feat = f;
+    if (keep) {
+        s->pos = p;
+    } else {
+        s->pos = NULL;
+        free(p);
+    }
+    return 0;
+}
+
+nn_data_opts nn_data_defaults(void)
+{
+    nn_data_opts o;
+    memset(&o, 0, sizeof o);
+    o.rate = PNB_MODEL_RATE;
+    o.mirror = 1;
+    o.n_speeds = 3;
+    o.speeds[0] = 1.0f;
+    o.speeds[1] = 0.9f;
+    o.speeds[2] = 1.1f;
+    o.keep_positions = 1;
+    return o;
+}
+
+static void free_seqs(nn_seq *s, int n)
+{
+    for (int i = 0; i < n; i++) {
+        free(s[i].feat);
+        free(s[i].pos);
+    }
+    free(s);
+}
+
+void nn_dataset_free(nn_dataset *ds)
+{
+    nn_data_list_free(ds->files, ds->n_files);
+    free(ds->file_frames);
+    free_seqs(ds->train, ds->n_train);
+    free_seqs(ds->val, ds->n_val);
+    free(ds->train_feat);
+    free(ds->train_len);
+    free(ds->val_feat);
+    free(ds->val_len);
+    memset(ds, 0, sizeof *ds);
+}
+
+static int check_opts(const nn_data_opts *o, pnb_err *err)
+{
+    if (!(o->rate > 0.0 && o->rate <= 1000.0))
+        return pnb_err_set(err, "model rate %g fps out of range", o->rate);
+    if (o->n_speeds < 1 || o->n_speeds > NN_DATA_MAX_SPEEDS)
+        return pnb_err_set(err, "%d speed factors (1..%d)", o->n_speeds, NN_DATA_MAX_SPEEDS);
+    for (int i = 0; i < o->n_speeds; i++)
+        if (!(o->speeds[i] > 0.25f && o->speeds[i] < 4.0f))
+            return pnb_err_set(err, "speed factor %g out of range (0.25, 4)",
+                               (double)o->speeds[i]);
+    return 0;
+}
+
+/* Fills the pointer/length views of a sequence array. */
+static int make_views(const nn_seq *s, int n, const float ***feat, int **len, pnb_err *err)
+{
+    *feat = malloc((size_t)(n > 0 ? n : 1) * sizeof **feat);
+    *len = malloc((size_t)(n > 0 ? n : 1) * sizeof **len);
+    if (!*feat || !*len) return pnb_err_set(err, "out of memory");
+    for (int i = 0; i < n; i++) {
+        (*feat)[i] = s[i].feat;
+        (*len)[i] = s[i].T;
+    }
+    return 0;
+}
+
+int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_jointmap *map,
+                    const nn_data_opts *o, pnb_err *err)
+{
+    memset(ds, 0, sizeof *ds);
+    if (check_opts(o, err) < 0) return -1;
+    if (n < 1) return pnb_err_set(err, "no data files");
+    int n_val_files = 0;
+    for (int i = 0; i < n; i++) n_val_files += nn_data_is_val(i);
+    if (n_val_files == 0)
+        return pnb_err_set(err, "%d data file%s: at least %d are needed, since every %dth "
+                           "file (sorted by name) is held out for validation", n,
+                           n == 1 ? "" : "s", NN_SPLIT_VAL + 1, NN_SPLIT_MOD);
+    int per_train = o->n_speeds * (o->mirror ? 2 : 1);
+    ds->files = calloc((size_t)n, sizeof *ds->files);
+    ds->file_frames = calloc((size_t)n, sizeof *ds->file_frames);
+    ds->train = calloc((size_t)(n - n_val_files) * (size_t)per_train, sizeof *ds->train);
+    ds->val = calloc((size_t)n_val_files, sizeof *ds->val);
+    if (!ds->files || !ds->file_frames || !ds->train || !ds->val) {
+        nn_dataset_free(ds);
+        return pnb_err_set(err, "out of memory for %d files", n);
+    }
+    ds->n_files = n;
+    for (int i = 0; i < n; i++) {
+        if (!(ds->files[i] = strdup(files[i]))) {
+            nn_dataset_free(ds);
+            return pnb_err_set(err, "out of memory");
+        }
+    }
+    for (int i = 0; i < n; i++) {
+        float *pos;
+        int T;
+        double rate, leg;
+        if (nn_clip_read(files[i], map, &pos, &T, &rate, &leg, err) < 0) goto fail;
+        ds->file_frames[i] = T;
+        int rc = 0;
+        if (nn_data_is_val(i)) {
+            nn_seq *s = &ds->val[ds->n_val];
+            rc = make_seq(pos, T, rate, leg, 1.0f, 0, map, o, o->keep_positions, s, err);
+            if (rc == 0) {
+                s->file = i;
+                ds->n_val++;
+                ds->n_val_files++;
+                ds->val_frames += s->T;
+            }
+        } else {
+            for (int k = 0; k < o->n_speeds && rc == 0; k++)
+                for (int mi = 0; mi <= (o->mirror ? 1 : 0) && rc == 0; mi++) {
+                    nn_seq *s = &ds->train[ds->n_train];
+                    rc = make_seq(pos, T, rate, leg, o->speeds[k], mi, map, o, 0, s, err);
+                    if (rc == 0) {
+                        s->file = i;
+                        ds->n_train++;
+                        ds->train_frames += s->T;
+                    }
+                }
+            ds->n_train_files++;
+        }
+        free(pos);
+        if (rc < 0) {
+            pnb_err_prefix(err, "%s", files[i]);
+            goto fail;
+        }
+        if (o->progress) o->progress(o->progress_ud, i + 1, n, files[i]);
+    }
+    if (ds->n_train == 0) {
+        pnb_err_set(err, "no training files");
+        goto fail;
+    }
+    if (make_views(ds->train, ds->n_train, &ds->train_feat, &ds->train_len, err) < 0
+        || make_views(ds->val, ds->n_val, &ds->val_feat, &ds->val_len, err) < 0)
+        goto fail;
+    for (int c = 0; c < NN_FEAT; c++) ds->std[c] = 1.0f;
+    return 0;
+fail:
+    nn_dataset_free(ds);
+    return -1;
+}
+
+int nn_dataset_stats(nn_dataset *ds, pnb_err *err)
+{
+    nn_stats st;
+    nn_stats_init(&st, NN_FEAT);
+    for (int i = 0; i < ds->n_train; i++) nn_stats_add(&st, ds->train[i].feat, ds->train[i].T);
+    return nn_stats_finish(&st, NN_STD_FLOOR, ds->mean, ds->std, err);
+}
+
+void nn_dataset_standardise(nn_dataset *ds, const float *mean, const float *std)
+{
+    if (ds->standardised) return;
+    if (mean != ds->mean) memcpy(ds->mean, mean, sizeof ds->mean);
+    if (std != ds->std) memcpy(ds->std, std, sizeof ds->std);
+    for (int i = 0; i < ds->n_train; i++)
+        nn_standardise(ds->train[i].feat, ds->train[i].T, NN_FEAT, ds->mean, ds->std);
+    for (int i = 0; i < ds->n_val; i++)
+        nn_standardise(ds->val[i].feat, ds->val[i].T, NN_FEAT, ds->mean, ds->std);
+    ds->standardised = 1;
+}
+
+/* ---- windows ------------------------------------------------------------------- */
+
+int nn_data_ae_batch(const float *const *seq, const int *len, int n, int T, int B,
+                     const float **win, nn_rng *rng, pnb_err *err)
+{
+    for (int b = 0; b < B; b++) {
+        win[b] = nn_window_pick(seq, len, n, NN_FEAT, T, rng);
+        if (!win[b]) return pnb_err_set(err, "no training sequence has %d frames", T);
+    }
+    return 0;
+}
+
+int nn_data_conn_batch(const float *const *seq, const int *len, int n, int ctx, int min_gap,
+                       int max_gap, int B, const float **win, int *nzs, nn_rng *rng,
+                       pnb_err *err)
+{
+    if (min_gap < 1 || max_gap < min_gap)
+        return pnb_err_set(err, "gap range %d..%d frames", min_gap, max_gap);
+    int nz = min_gap + (int)nn_rng_below(rng, (uint32_t)(max_gap - min_gap + 1));
+    for (int b = 0; b < B; b++) {
+        nzs[b] = nz;
+        win[b] = nn_window_pick(seq, len, n, NN_FEAT, 2 * ctx + nz, rng);
+        if (!win[b])
+            return pnb_err_set(err, "no training sequence has %d frames (context %d, gap %d)",
+                               2 * ctx + nz, ctx, nz);
+    }
+    return 0;
+}
+
+void nn_winlist_free(nn_winlist *w)
+{
+    free(w->seq);
+    free(w->start);
+    free(w->gap);
+    memset(w, 0, sizeof *w);
+}
+
+int nn_data_enum_windows(const int *len, int n, int ctx, const int *gaps, int n_gaps,
+                         int stride, nn_winlist *out, pnb_err *err)
+{
+    memset(out, 0, sizeof *out);
+    if (n_gaps < 1 || stride < 1) return pnb_err_set(err, "window list: no gaps or stride 0");
+    /* Two passes: count, then fill, with the same gap cycle. */
+    for (int pass = 0; pass < 2; pass++) {
+        int k = 0, cyc = 0;
+        for (int i = 0; i < n; i++)
+            for (int s = 0; s < len[i]; s += stride) {
+                int g = gaps[cyc % n_gaps];
+                if (s + 2 * ctx + g > len[i]) break;
+                cyc++;
+                if (pass == 1) {
+                    out->seq[k] = i;
+                    out->start[k] = s;
+                    out->gap[k] = g;
+                }
+                k++;
+            }
+        if (pass == 0) {
+            if (k == 0) return pnb_err_set(err, "no sequence is long enough for a window "
+                                           "of %d frames", 2 * ctx + gaps[0]);
+            out->seq = malloc((size_t)k * sizeof *out->seq);
+            out->start = malloc((size_t)k * sizeof *out->start);
+            out->gap = malloc((size_t)k * sizeof *out->gap);
+            if (!out->seq || !out->start || !out->gap) {
+                nn_winlist_free(out);
+                return pnb_err_set(err, "out of memory for %d windows", k);
+            }
+        }
+        out->n = k;
+    }
+    return 0;
+}

@@ -1,0 +1,174 @@
+/* Training and evaluation data: BVH clips turned into the feature sequences
+ * the two networks learn from (DESIGN §4-5).
+ *
+ * Pipeline, per file: BVH (pnb_bvh_read) -> forward kinematics and the
+ * joint map (pnb_jointmap_apply_motion: 21 model joints, cm, Y up) ->
+ * resampling to the model rate (pnb_resample, Catmull-Rom) -> features
+ * (pnb_features_from_positions: 64 per frame, lengths in leg lengths).
+ * The leg length is measured once per file, on its first frame.
+ *
+ * Split.  The files are sorted by path (byte order); the file at sorted
+ * index i is held out for validation when i % 5 == 4, every other file
+ * trains.  So 174 files give 140 training and 34 validation files, and the
+ * split depends on the set of files only, never on the order they were
+ * given in or on the seed.
+ *
+ * Augmentation, training files only (validation files are used as
+ * recorded, so validation measures real motion):
+ * - speed: each file is also resampled as if played s times as fast, for
+ *   every factor s in opts.speeds (input rate r*s -> model rate), so a
+ *   factor 1.1 gives a 10% faster, shorter clip;
+ * - mirror: every speed variant is also mirrored left/right
+ *   (pnb_jointmap_mirror on the positions, before the features), so a
+ *   right-handed slash also trains as a left-handed one.
+ * With speeds {1, 0.9, 1.1} and mirroring each training file gives 6
+ * sequences.
+ *
+ * Standardisation statistics (nn_stats, model/window.h) come from the
+ * training sequences only, augmented ones included.
+ *
+ * Windows.  The autoencoder trains on random windows of a fixed length
+ * (64 frames by default) anywhere in the training sequences; the connector
+ * on random windows of ctx + nz + ctx frames with one gap length nz per
+ * batch, uniform in [min_gap, max_gap] (4..30 at 30 fps, ctx 10).
+ * Sequences shorter than a window are never picked.  Validation uses
+ * fixed windows enumerated at a stride (nn_data_enum_windows), so its
+ * losses are comparable from epoch to epoch and from run to run.
+ */
+#ifndef PNB_MODEL_DATASET_H
+#define PNB_MODEL_DATASET_H
+
+#include <stdint.h>
+
+#include "model/nn.h"
+#include "model/window.h"
+#include "src/common.h"
+#include "src/jointmap.h"
+
+#define NN_SPLIT_MOD 5 /* file i (sorted) is validation when i % 5 == 4 */
+#define NN_SPLIT_VAL 4
+#define NN_DATA_MAX_SPEEDS 8
+
+/* 1 when the file at sorted index i belongs to the validation split. */
+int nn_data_is_val(int i);
+
+/* ---- file lists ------------------------------------------------------------- */
+
+/* Expands n paths (directories to every "*.bvh" file directly inside them,
+ * other paths taken as files, which must exist) into one list sorted by
+ * path.  A file listed twice, an empty directory or a missing path fails
+ * with one line naming it.  *files (n_files) and its strings are owned by
+ * the caller: free with nn_data_list_free. */
+int nn_data_list(const char *const *paths, int n, char ***files, int *n_files, pnb_err *err);
+/* Frees a list from nn_data_list. */
+void nn_data_list_free(char **files, int n_files);
+
+/* Resolves a joint map name ("pn", "bandai-namco") to a file path: a name
+ * with '/' or ending in ".json" is a path as it is; otherwise
+ * NAME.json is searched in $PNB_MAPS_DIR, ./model/maps, then model/maps
+ * next to or one level above the directory of the executable exe (argv[0]
+ * or /proc/self/exe; may be NULL).  Writes the first that exists into
+ * path (cap bytes); returns 0, or -1 naming the places searched. */
+int nn_map_find(const char *name, const char *exe, char *path, size_t cap, pnb_err *err);
+
+/* ---- clips ---------------------------------------------------------------- */
+
+/* Reads one BVH file and maps it to model positions at its own rate:
+ * *pos (T, 21, 3) cm, Y up, malloc'd and owned by the caller; *T frames,
+ * *rate the file's true rate, *leg its leg length in cm (> 0).  map is
+ * bound to the file's skeleton inside (a copy; map itself is unchanged). */
+int nn_clip_read(const char *path, const pnb_jointmap *map, float **pos, int *T,
+                 double *rate, double *leg, pnb_err *err);
+
+/* One sequence of the dataset at the model rate. */
+typedef struct nn_seq {
+    int file;       /* index into nn_dataset.files */
+    int mirrored;   /* 1: mirrored left/right */
+    float speed;    /* playback speed factor; 1 = as recorded */
+    int T;          /* frames at the model rate */
+    double leg;     /* leg length, cm */
+    float *feat;    /* (T, 64), owned; raw until nn_dataset_standardise */
+    float *pos;     /* (T, 21, 3) cm, owned; validation sequences with
+                       keep_positions only, else NULL */
+} nn_seq;
+
+typedef struct nn_data_opts {
+    double rate;                      /* model rate, fps (PNB_MODEL_RATE) */
+    int mirror;                       /* 1: add mirrored training copies */
+    int n_speeds;                     /* 1..NN_DATA_MAX_SPEEDS */
+    float speeds[NN_DATA_MAX_SPEEDS]; /* speed factors in (0.25, 4) */
+    int keep_positions;               /* 1: keep validation positions */
+    /* Called after each file (may be NULL): done of total files. */
+    void (*progress)(void *ud, int done, int total, const char *path);
+    void *progress_ud;
+} nn_data_opts;
+
+/* Defaults: 30 fps, mirroring on, speeds {1, 0.9, 1.1}, positions kept. */
+nn_data_opts nn_data_defaults(void);
+
+typedef struct nn_dataset {
+    int n_files;
+    char **files;       /* sorted paths, owned */
+    int *file_frames;   /* (n_files) frames as recorded */
+    int n_train, n_val; /* sequences */
+    nn_seq *train;      /* (n_train), owned */
+    nn_seq *val;        /* (n_val), owned: one per validation file */
+    int n_train_files, n_val_files;
+    long train_frames, val_frames; /* frames at the model rate */
+    /* Views for window sampling (model/window.h), owned: */
+    const float **train_feat; int *train_len; /* (n_train) */
+    const float **val_feat;   int *val_len;   /* (n_val) */
+    int standardised;   /* 1 after nn_dataset_standardise */
+    float mean[NN_FEAT], std[NN_FEAT];
+} nn_dataset;
+
+/* Loads every file of the sorted list files (n, from nn_data_list; copied)
+ * through the pipeline with the unbound map, splits and augments it as
+ * above.  Fails on the first bad file with its one-line message, or when
+ * either split ends up empty.  On success free with nn_dataset_free; on
+ * failure ds is left empty. */
+int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_jointmap *map,
+                    const nn_data_opts *opts, pnb_err *err);
+/* Frees everything ds owns; safe on a zeroed dataset. */
+void nn_dataset_free(nn_dataset *ds);
+
+/* Computes ds->mean and ds->std over the training sequences (std floored
+ * at NN_STD_FLOOR). */
+int nn_dataset_stats(nn_dataset *ds, pnb_err *err);
+/* Standardises every sequence in place with mean and std (each (64));
+ * they are copied into ds.  Once only. */
+void nn_dataset_standardise(nn_dataset *ds, const float *mean, const float *std);
+
+/* ---- windows ---------------------------------------------------------------- */
+
+/* B autoencoder windows of T frames, uniform over all start frames of the
+ * sequences (seq, len, n): win[b] points into seq.  -1 when none is long
+ * enough. */
+int nn_data_ae_batch(const float *const *seq, const int *len, int n, int T, int B,
+                     const float **win, nn_rng *rng, pnb_err *err);
+
+/* B connector windows sharing one gap length: *nz uniform in
+ * [min_gap, max_gap], then win[b] a window of 2*ctx + *nz frames as above,
+ * and nzs[b] = *nz for b < B.  -1 when no sequence is long enough. */
+int nn_data_conn_batch(const float *const *seq, const int *len, int n, int ctx, int min_gap,
+                       int max_gap, int B, const float **win, int *nzs, nn_rng *rng,
+                       pnb_err *err);
+
+/* A fixed window list: window k starts at frame start[k] of sequence
+ * seq[k] and has gap[k] (0 for autoencoder windows). */
+typedef struct nn_winlist {
+    int n;
+    int *seq, *start, *gap; /* (n) each, owned */
+} nn_winlist;
+
+/* Enumerates windows over n sequences of lengths len: starts 0, stride,
+ * 2*stride, ... of every sequence, each window ctx + gap + ctx frames long,
+ * with the gap cycling through gaps[0..n_gaps) from one window to the next;
+ * a window that does not fit its sequence is skipped.  For autoencoder
+ * windows of T frames pass ctx 0 and gaps {T}.  Free with nn_winlist_free.
+ * -1 on allocation failure or when no window fits. */
+int nn_data_enum_windows(const int *len, int n, int ctx, const int *gaps, int n_gaps,
+                         int stride, nn_winlist *out, pnb_err *err);
+void nn_winlist_free(nn_winlist *w);
+
+#endif

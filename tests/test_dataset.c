@@ -1,0 +1,284 @@
+/* Tests of model/dataset (file lists, the split, the pipeline, the
+ * augmentation, statistics, windows) and of the evaluation helpers in
+ * model/train_eval.c (root pinning, the MPJPE of an untrained connector)
+ * and model/train_report.c, on synthetic PN clips written into
+ * PNB_TEST_TMP. */
+#include "model/dataset.h"
+#include "model/train.h"
+#include "src/features.h"
+#include "src/resample.h"
+#include "tests/check.h"
+#include "tests/train_fixture.h"
+
+static char g_dir[2048], g_map[4096];
+
+static void test_split_rule(void)
+{
+    int val = 0;
+    for (int i = 0; i < 174; i++) val += nn_data_is_val(i);
+    CHECK_INT(val, 34);
+    CHECK(!nn_data_is_val(0) && !nn_data_is_val(3) && nn_data_is_val(4) && nn_data_is_val(9));
+    CHECK(!nn_data_is_val(-1));
+}
+
+static void test_list(void)
+{
+    char **f = NULL, p[4096], q[4096];
+    int n = 0;
+    pnb_err err = {{0}};
+    /* A directory: only its .bvh files, sorted; a stray file is ignored. */
+    snprintf(p, sizeof p, "%s/notes.txt", g_dir);
+    FILE *fp = fopen(p, "w");
+    if (fp) fclose(fp);
+    const char *one[1] = {g_dir};
+    CHECK_INT(nn_data_list(one, 1, &f, &n, &err), 0);
+    CHECK_INT(n, 6);
+    for (int i = 1; i < n; i++) CHECK(strcmp(f[i - 1], f[i]) < 0);
+    if (n > 0) CHECK(strstr(f[0], "clip_00.bvh") != NULL);
+    nn_data_list_free(f, n);
+    /* Files in any order come back sorted. */
+    snprintf(p, sizeof p, "%s/clip_03.bvh", g_dir);
+    snprintf(q, sizeof q, "%s/clip_01.bvh", g_dir);
+    const char *two[2] = {p, q};
+    CHECK_INT(nn_data_list(two, 2, &f, &n, &err), 0);
+    CHECK_INT(n, 2);
+    if (n == 2) CHECK(strstr(f[0], "clip_01") && strstr(f[1], "clip_03"));
+    nn_data_list_free(f, n);
+    /* A file listed twice, a missing path, an empty directory. */
+    const char *dup[2] = {p, p};
+    CHECK_INT(nn_data_list(dup, 2, &f, &n, &err), -1);
+    CHECK_MSG(strstr(err.msg, "listed twice") != NULL, "got '%s'", err.msg);
+    snprintf(q, sizeof q, "%s/missing.bvh", g_dir);
+    const char *miss[1] = {q};
+    CHECK_INT(nn_data_list(miss, 1, &f, &n, &err), -1);
+    CHECK_MSG(strstr(err.msg, "missing.bvh") != NULL, "got '%s'", err.msg);
+    snprintf(q, sizeof q, "%s/empty", g_dir);
+    mkdir(q, 0777);
+    const char *empty[1] = {q};
+    CHECK_INT(nn_data_list(empty, 1, &f, &n, &err), -1);
+    CHECK_MSG(strstr(err.msg, "no .bvh files") != NULL, "got '%s'", err.msg);
+    CHECK(f == NULL && n == 0);
+}
+
+static int load(nn_dataset *ds, int n_files, nn_data_opts *o)
+{
+    char **f;
+    int n;
+    pnb_err err = {{0}};
+    const char *one[1] = {g_dir};
+    pnb_jointmap map;
+    if (nn_data_list(one, 1, &f, &n, &err) != 0 || pnb_jointmap_load(g_map, &map, &err) != 0) {
+        CHECK_MSG(0, "setup: %s", err.msg);
+        return -1;
+    }
+    int rc = nn_dataset_load(ds, (const char *const *)f, n_files < n ? n_files : n, &map, o, &err);
+    if (rc != 0) CHECK_MSG(0, "load: %s", err.msg);
+    nn_data_list_free(f, n);
+    return rc;
+}
+
+static void test_pipeline(void)
+{
+    nn_dataset ds;
+    nn_data_opts o = nn_data_defaults();
+    if (load(&ds, 6, &o) != 0) return;
+    /* 6 files: index 4 validates, 5 train, each as 3 speeds x 2 mirrors. */
+    CHECK_INT(ds.n_files, 6);
+    CHECK_INT(ds.n_val_files, 1);
+    CHECK_INT(ds.n_train_files, 5);
+    CHECK_INT(ds.n_val, 1);
+    CHECK_INT(ds.n_train, 30);
+    CHECK_INT(ds.val[0].file, 4);
+    CHECK(ds.val[0].pos != NULL && ds.val[0].speed == 1.0f && !ds.val[0].mirrored);
+    for (int i = 0; i < ds.n_train; i++) CHECK(!nn_data_is_val(ds.train[i].file));
+    /* Speeds: 1 keeps the frames (30 fps in, 30 out), 1.1 shortens. */
+    const nn_seq *s0 = &ds.train[0], *s1 = &ds.train[1];
+    CHECK_INT(s0->T, ds.file_frames[0]);
+    CHECK(s0->speed == 1.0f && !s0->mirrored && s1->mirrored);
+    int t11 = pnb_resample_count(ds.file_frames[0], 33.0, 30.0);
+    CHECK_INT(ds.train[4].T, t11);
+    CHECK(ds.train[4].speed == 1.1f);
+    CHECK_INT(ds.train[2].T, pnb_resample_count(ds.file_frames[0], 27.0, 30.0));
+    long sum = 0;
+    for (int i = 0; i < ds.n_train; i++) sum += ds.train[i].T;
+    CHECK_INT(ds.train_frames, sum);
+    CHECK_INT(ds.val_frames, ds.file_frames[4]);
+    /* Mirroring flips the lateral axis: the hip's sideways velocity and the
+     * yaw rate change sign, and the right hand's height is the left
+     * hand's. */
+    int rh = PNB_FEAT_SLOT(PNB_MJ_RIGHT_HAND, 1), lh = PNB_FEAT_SLOT(PNB_MJ_LEFT_HAND, 1);
+    int rhx = PNB_FEAT_SLOT(PNB_MJ_RIGHT_HAND, 0), lhx = PNB_FEAT_SLOT(PNB_MJ_LEFT_HAND, 0);
+    double worst = 0.0;
+    for (int t = 1; t < s0->T; t++) {
+        const float *a = s0->feat + (size_t)t * NN_FEAT, *b = s1->feat + (size_t)t * NN_FEAT;
+        double d[5] = {a[0] + b[0], a[3] + b[3], a[rh] - b[lh], a[rhx] + b[lhx], a[2] - b[2]};
+        for (int k = 0; k < 5; k++)
+            if (fabs(d[k]) > worst) worst = fabs(d[k]);
+    }
+    CHECK_NEAR(worst, 0.0, 1e-4);
+    /* Leg length: the PN thigh + shin. */
+    CHECK(s0->leg > 50.0 && s0->leg < 150.0);
+    /* Statistics over the training sequences only. */
+    pnb_err err = {{0}};
+    CHECK_INT(nn_dataset_stats(&ds, &err), 0);
+    double m5 = 0.0, n5 = 0.0;
+    for (int i = 0; i < ds.n_train; i++)
+        for (int t = 0; t < ds.train[i].T; t++) {
+            m5 += (double)ds.train[i].feat[(size_t)t * NN_FEAT + 5];
+            n5 += 1.0;
+        }
+    CHECK_NEAR(ds.mean[5], m5 / n5, 1e-5);
+    nn_dataset_standardise(&ds, ds.mean, ds.std);
+    CHECK(ds.standardised);
+    nn_stats st;
+    nn_stats_init(&st, NN_FEAT);
+    for (int i = 0; i < ds.n_train; i++) nn_stats_add(&st, ds.train[i].feat, ds.train[i].T);
+    float mean[NN_FEAT], sd[NN_FEAT];
+    CHECK_INT(nn_stats_finish(&st, 0.0f, mean, sd, &err), 0);
+    double wm = 0.0, ws = 0.0;
+    for (int c = 0; c < NN_FEAT; c++) {
+        if (fabs((double)mean[c]) > wm) wm = fabs((double)mean[c]);
+        if (ds.std[c] > NN_STD_FLOOR && fabs((double)sd[c] - 1.0) > ws)
+            ws = fabs((double)sd[c] - 1.0);
+    }
+    CHECK_NEAR(wm, 0.0, 1e-3);
+    CHECK_NEAR(ws, 0.0, 1e-3);
+
+    /* Windows: a connector batch shares one gap in range, inside a
+     * sequence; the same seed gives the same batch. */
+    const float *win[8], *win2[8];
+    int nz[8], nz2[8];
+    nn_rng r1, r2;
+    nn_rng_seed(&r1, 5);
+    nn_rng_seed(&r2, 5);
+    CHECK_INT(nn_data_conn_batch(ds.train_feat, ds.train_len, ds.n_train, 10, 4, 30, 8, win, nz,
+                                 &r1, &err), 0);
+    CHECK_INT(nn_data_conn_batch(ds.train_feat, ds.train_len, ds.n_train, 10, 4, 30, 8, win2,
+                                 nz2, &r2, &err), 0);
+    for (int b = 0; b < 8; b++) {
+        CHECK_INT(nz[b], nz[0]);
+        CHECK(win[b] == win2[b] && nz[b] == nz2[b]);
+        int inside = 0;
+        for (int i = 0; i < ds.n_train; i++) {
+            const float *s = ds.train_feat[i];
+            if (win[b] >= s && win[b] + (size_t)(20 + nz[b]) * NN_FEAT
+                                   <= s + (size_t)ds.train_len[i] * NN_FEAT)
+                inside = 1;
+        }
+        CHECK(inside);
+    }
+    CHECK(nz[0] >= 4 && nz[0] <= 30);
+    CHECK_INT(nn_data_ae_batch(ds.train_feat, ds.train_len, ds.n_train, 100000, 2, win, &r1,
+                               &err), -1);
+    /* The fixed list: starts 0, 8, 16, ... with gaps cycling. */
+    nn_winlist wl;
+    int gaps[2] = {5, 30}, lens[2] = {60, 30};
+    CHECK_INT(nn_data_enum_windows(lens, 2, 10, gaps, 2, 8, &wl, &err), 0);
+    /* seq 0: s=0 g5 (25 <= 60), s=8 g30 (58 <= 60), s=16 g5 (41), s=24
+     * g30 (74 > 60: stop); seq 1: s=0 g30 (50 > 30: none). */
+    CHECK_INT(wl.n, 3);
+    if (wl.n == 3) CHECK(wl.start[1] == 8 && wl.gap[1] == 30 && wl.gap[2] == 5);
+    nn_winlist_free(&wl);
+    nn_dataset_free(&ds);
+}
+
+static void test_too_few_files(void)
+{
+    nn_dataset ds;
+    nn_data_opts o = nn_data_defaults();
+    char **f;
+    int n;
+    pnb_err err = {{0}};
+    const char *one[1] = {g_dir};
+    pnb_jointmap map;
+    CHECK_INT(nn_data_list(one, 1, &f, &n, &err), 0);
+    CHECK_INT(pnb_jointmap_load(g_map, &map, &err), 0);
+    CHECK_INT(nn_dataset_load(&ds, (const char *const *)f, 4, &map, &o, &err), -1);
+    CHECK_MSG(strstr(err.msg, "held out") != NULL, "got '%s'", err.msg);
+    nn_data_list_free(f, n);
+}
+
+static void test_pin_and_mpjpe(void)
+{
+    nn_dataset ds;
+    nn_data_opts o = nn_data_defaults();
+    if (load(&ds, 6, &o) != 0) return;
+    pnb_err err = {{0}};
+    const nn_seq *s = &ds.val[0];
+    int T = 50, f0 = 9, f1 = 40;
+    /* Pinning: disturb the root channels of the gap, pin, integrate: the
+     * first frame after the gap is back where it was recorded. */
+    float *feat = malloc((size_t)T * NN_FEAT * sizeof *feat);
+    float *pos = malloc((size_t)T * PNB_MODEL_NJOINTS * 3 * sizeof *pos);
+    memcpy(feat, s->feat, (size_t)T * NN_FEAT * sizeof *feat);
+    for (int t = f0 + 1; t <= f1; t++) {
+        feat[(size_t)t * NN_FEAT + 0] += 0.01f;
+        feat[(size_t)t * NN_FEAT + 2] -= 0.02f;
+        feat[(size_t)t * NN_FEAT + 3] += 0.01f;
+    }
+    const float *truth = s->pos, *e = s->pos + (size_t)f1 * PNB_MODEL_NJOINTS * 3;
+    double hip[3] = {truth[0], truth[1], truth[2]}, ehip[3] = {e[0], e[1], e[2]};
+    double h0 = pnb_heading(truth, 0.0), h1 = pnb_heading(e, 0.0);
+    nn_pin_root(feat, T, f0, f1, s->leg, hip, h0, ehip, h1);
+    CHECK_INT(pnb_features_to_positions(feat, T, s->leg, hip, h0, pos, &err), 0);
+    double worst = 0.0;
+    for (int q = 0; q < PNB_MODEL_NJOINTS * 3; q++) {
+        double d = fabs((double)pos[(size_t)f1 * PNB_MODEL_NJOINTS * 3 + q] - (double)e[q]);
+        if (d > worst) worst = d;
+    }
+    CHECK_NEAR(worst, 0.0, 0.01);
+    CHECK(feat[(size_t)f0 * NN_FEAT + 0] == s->feat[(size_t)f0 * NN_FEAT + 0]);
+    free(feat);
+    free(pos);
+
+    /* An untrained connector is the Hermite fill, so both integrate to the
+     * same error; the interpolations are all finite and positive. */
+    nn_dataset_stats(&ds, &err);
+    nn_dataset_standardise(&ds, ds.mean, ds.std);
+    nn_conn_config cc = nn_conn_defaults();
+    cc.m = 8;
+    cc.w0 = 5;
+    cc.hidden_width[0] = cc.hidden_width[1] = 8;
+    nn_connector c;
+    CHECK_INT(nn_connector_create(&c, &cc, &err), 0);
+    nn_connector_init(&c, 3);
+    nn_mpjpe r;
+    CHECK_INT(nn_eval_mpjpe(&c, &ds, 15, 5, &r, &err), 0);
+    CHECK(r.windows > 0);
+    CHECK_NEAR(r.connector_cm, r.hermite_cm, 1e-9);
+    CHECK_NEAR(r.connector_pinned_cm, r.hermite_pinned_cm, 1e-9);
+    CHECK(r.linear_cm > 0.0 && r.hermite_pos_cm > 0.0 && isfinite(r.linear_cm));
+    /* Pinning cannot hurt when the free root drifts (a turning walk). */
+    CHECK(r.hermite_pinned_cm <= r.hermite_cm + 1e-9);
+    CHECK_INT(nn_eval_mpjpe(&c, &ds, 45, 5, &r, &err), -1);
+    nn_connector_free(&c);
+    nn_dataset_free(&ds);
+}
+
+static void test_near_zero(void)
+{
+    float w[10] = {1.0f, -0.5f, 0.0f, 1e-4f, -2e-4f, 0.002f, 0.3f, 0.0009f, -1.0f, 0.1f};
+    /* max 1, threshold 1e-3: 0, 1e-4, -2e-4, 0.0009 are below. */
+    CHECK_NEAR(nn_near_zero_share(w, 10, 1e-3), 0.4, 1e-12);
+    CHECK_NEAR(nn_near_zero_share(w, 10, 1e-2), 0.5, 1e-12);
+}
+
+int main(void)
+{
+    const char *src = getenv("PNB_SOURCE_DIR");
+    snprintf(g_map, sizeof g_map, "%s/model/maps/pn.json", src && *src ? src : ".");
+    fixture_dir(g_dir, sizeof g_dir, "dataset");
+    int frames[3] = {90, 120, 75};
+    if (fixture_write_set(g_dir, 6, frames, 3) != 0) {
+        CHECK_MSG(0, "could not write the synthetic clips into %s", g_dir);
+        return check_summary("test_dataset");
+    }
+    test_split_rule();
+    test_list();
+    test_pipeline();
+    test_too_few_files();
+    test_pin_and_mpjpe();
+    test_near_zero();
+    if (check_fail_count == 0) fixture_remove(g_dir);
+    return check_summary("test_dataset");
+}

@@ -1,0 +1,318 @@
+/* End-to-end tests of `pnbridge train` on a tiny synthetic dataset (PN
+ * clips written into PNB_TEST_TMP): two runs with the same seed and
+ * thread count write byte-identical model files, another seed does not;
+ * every output file exists and the checkpoint loads with its sidecar;
+ * the stages run alone; bad options exit 2 and bad data exits 1 with one
+ * line on stderr. */
+#include "model/checkpoint.h"
+#include "tests/check.h"
+#include "tests/train_fixture.h"
+
+#include <fcntl.h>
+#include <sys/wait.h>
+
+static char g_dir[2048], g_data[2100], g_err[2100];
+static const char *g_bin;
+
+/* Runs the binary with args (NULL-terminated, without argv[0]); stdout to
+ * /dev/null, stderr to g_err.  Returns the exit code, or -1. */
+static int run(const char *const *args)
+{
+    char *argv[64];
+    int n = 0;
+    argv[n++] = strdup(g_bin);
+    for (int i = 0; args[i] && n < 63; i++) argv[n++] = strdup(args[i]);
+    argv[n] = NULL;
+    fflush(NULL);
+    pid_t pid = fork();
+    if (pid < 0) return -1;
+    if (pid == 0) {
+        int e = open(g_err, O_WRONLY | O_CREAT | O_TRUNC, 0644);
+        int o = open("/dev/null", O_WRONLY);
+        if (e < 0 || o < 0) _exit(127);
+        dup2(o, 1);
+        dup2(e, 2);
+        execv(g_bin, argv);
+        _exit(127);
+    }
+    for (int i = 0; i < n; i++) free(argv[i]);
+    int st;
+    if (waitpid(pid, &st, 0) != pid) return -1;
+    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
+
+static long file_size(const char *path)
+{
+    struct stat st;
+    return stat(path, &st) == 0 ? (long)st.st_size : -1;
+}
+
+static unsigned char *slurp(const char *path, long *n)
+{
+    *n = file_size(path);
+    FILE *f = fopen(path, "rb");
+    if (!f || *n < 0) {
+        if (f) fclose(f);
+        return NULL;
+    }
+    unsigned char *b = malloc((size_t)*n + 1);
+    if (b && fread(b, 1, (size_t)*n, f) != (size_t)*n) {
+        free(b);
+        b = NULL;
+    }
+    if (b) b[*n] = 0;
+    fclose(f);
+    return b;
+}
+
+static int err_lines(void)
+{
+    long n;
+    unsigned char *b = slurp(g_err, &n);
+    int lines = 0;
+    for (long i = 0; b && i < n; i++) lines += b[i] == '\n';
+    free(b);
+    return lines;
+}
+
+static int err_has(const char *s)
+{
+    long n;
+    unsigned char *b = slurp(g_err, &n);
+    int has = b && strstr((const char *)b, s) != NULL;
+    free(b);
+    return has;
+}
+
+static void out_path(char *buf, size_t cap, const char *name, const char *ext)
+{
+    snprintf(buf, cap, "%s/%s%s", g_dir, name, ext);
+}
+
+/* The small architecture every run here uses, so each takes a second. */
+#define SMALL "--filters", "8", "--filter-width", "5", "--steps", "3", "--batch", "4", "-q"
+
+static void test_determinism_and_outputs(void)
+{
+    char o1[2200], o2[2200], o3[2200];
+    out_path(o1, sizeof o1, "m1", "");
+    out_path(o2, sizeof o2, "m2", "");
+    out_path(o3, sizeof o3, "m3", "");
+    const char *a1[] = {"train", "--data", g_data, "--map", "pn", "-o", o1, "--epochs", "2",
+                        "--seed", "7", "--threads", "1", SMALL, NULL};
+    const char *a2[] = {"train", "--data", g_data, "--map", "pn", "-o", o2, "--epochs", "2",
+                        "--seed", "7", "--threads", "1", SMALL, NULL};
+    const char *a3[] = {"train", "--data", g_data, "--map", "pn", "-o", o3, "--epochs", "2",
+                        "--seed", "8", "--threads", "1", SMALL, NULL};
+    int rc = run(a1);
+    CHECK_INT(rc, 0);
+    if (rc != 0) return;
+    CHECK_INT(run(a2), 0);
+    CHECK_INT(run(a3), 0);
+    char p1[2300], p2[2300], p3[2300];
+    out_path(p1, sizeof p1, "m1", ".pnm");
+    out_path(p2, sizeof p2, "m2", ".pnm");
+    out_path(p3, sizeof p3, "m3", ".pnm");
+    long n1, n2, n3;
+    unsigned char *b1 = slurp(p1, &n1), *b2 = slurp(p2, &n2), *b3 = slurp(p3, &n3);
+    CHECK(b1 && b2 && b3);
+    if (b1 && b2 && b3) {
+        CHECK_INT(n1, n2);
+        CHECK_MSG(n1 == n2 && memcmp(b1, b2, (size_t)n1) == 0,
+                  "same seed and threads gave different weights");
+        CHECK_MSG(n1 != n3 || memcmp(b1, b3, (size_t)n1) != 0,
+                  "another seed gave the same weights");
+    }
+    free(b1);
+    free(b2);
+    free(b3);
+    /* Two OpenBLAS threads: deterministic too, run to run. */
+    char o4[2200], o5[2200];
+    out_path(o4, sizeof o4, "m4", "");
+    out_path(o5, sizeof o5, "m5", "");
+    const char *a4[] = {"train", "--data", g_data, "--map", "pn", "-o", o4, "--epochs", "2",
+                        "--seed", "7", "--threads", "2", SMALL, NULL};
+    const char *a5[] = {"train", "--data", g_data, "--map", "pn", "-o", o5, "--epochs", "2",
+                        "--seed", "7", "--threads", "2", SMALL, NULL};
+    CHECK_INT(run(a4), 0);
+    CHECK_INT(run(a5), 0);
+    char p4[2300], p5[2300];
+    out_path(p4, sizeof p4, "m4", ".pnm");
+    out_path(p5, sizeof p5, "m5", ".pnm");
+    long n4, n5;
+    unsigned char *b4 = slurp(p4, &n4), *b5 = slurp(p5, &n5);
+    CHECK_MSG(b4 && b5 && n4 == n5 && memcmp(b4, b5, (size_t)n4) == 0,
+              "same seed with 2 threads gave different weights");
+    free(b4);
+    free(b5);
+
+    /* Every output exists and is not empty. */
+    const char *exts[] = {".pnm", ".json", ".train.csv", ".loss.svg", ".filters.svg"};
+    for (size_t i = 0; i < PNB_ARRAY_LEN(exts); i++) {
+        char p[2300];
+        out_path(p, sizeof p, "m1", exts[i]);
+        CHECK_MSG(file_size(p) > 0, "%s missing or empty", p);
+    }
+    /* The CSV: header, 2 autoencoder epochs, connector epochs 0..2. */
+    char pc[2300];
+    out_path(pc, sizeof pc, "m1", ".train.csv");
+    long nc;
+    unsigned char *csv = slurp(pc, &nc);
+    if (csv) {
+        CHECK(strncmp((const char *)csv, "epoch,stage,train_loss,val_loss,time_s\n", 39) == 0);
+        int lines = 0;
+        for (long i = 0; i < nc; i++) lines += csv[i] == '\n';
+        CHECK_INT(lines, 1 + 2 + 3);
+        CHECK(strstr((const char *)csv, "\n1,ae,") && strstr((const char *)csv, "\n0,connector,,"));
+    }
+    free(csv);
+    char ps[2300];
+    out_path(ps, sizeof ps, "m1", ".filters.svg");
+    long ns;
+    unsigned char *svg = slurp(ps, &ns);
+    CHECK(svg && strstr((const char *)svg, "<svg") && strstr((const char *)svg, "Near-zero"));
+    CHECK(svg && strstr((const char *)svg, "</svg>"));
+    free(svg);
+
+    /* The checkpoint loads, with the sidecar this run wrote. */
+    nn_connector c;
+    nn_sidecar sc;
+    pnb_err err = {{0}};
+    rc = nn_model_load(p1, 4, &c, &sc, &err);
+    CHECK_MSG(rc == 0, "load: %s", err.msg);
+    if (rc == 0) {
+        CHECK_INT(c.cfg.m, 8);
+        CHECK_INT(c.cfg.w0, 5);
+        CHECK_INT(c.cfg.context, 10);
+        CHECK_STR(sc.joint_map, "pn");
+        CHECK_INT(sc.n_data, 5); /* 6 files, the 5th held out */
+        for (int i = 0; i < sc.n_data; i++) CHECK(strstr(sc.data[i], "clip_04") == NULL);
+        CHECK(sc.command && strstr(sc.command, "pnbridge train") && strstr(sc.command, "--seed 7"));
+        CHECK(isfinite(nn_sidecar_metric(&sc, "ae_val_loss")));
+        CHECK(isfinite(nn_sidecar_metric(&sc, "connector_val_loss")));
+        CHECK(nn_sidecar_metric(&sc, "connector_val_loss")
+              <= nn_sidecar_metric(&sc, "connector_val_loss_hermite"));
+        CHECK(isfinite(nn_sidecar_metric(&sc, "val_mpjpe_gap15_cm")));
+        CHECK_INT(nn_sidecar_metric(&sc, "val_files"), 1);
+        nn_connector_free(&c);
+        nn_sidecar_free(&sc);
+    }
+}
+
+static void test_stages(void)
+{
+    char oa[2200], oc[2200], init[2300];
+    out_path(oa, sizeof oa, "ae_only", "");
+    out_path(oc, sizeof oc, "conn_only", "");
+    out_path(init, sizeof init, "ae_only", ".pnm");
+    const char *a[] = {"train", "--data", g_data, "--map", "pn", "-o", oa, "--stage", "ae",
+                       "--epochs", "1", SMALL, NULL};
+    CHECK_INT(run(a), 0);
+    const char *b[] = {"train", "--data", g_data, "--map", "pn", "-o", oc, "--stage",
+                       "connector", "--init", init, "--epochs", "1", SMALL, NULL};
+    CHECK_INT(run(b), 0);
+    /* The connector stage kept the autoencoder's filter bank. */
+    nn_connector ca, cb;
+    pnb_err err = {{0}};
+    char pc[2300];
+    out_path(pc, sizeof pc, "conn_only", ".pnm");
+    if (nn_model_load(init, 4, &ca, NULL, &err) == 0) {
+        if (nn_model_load(pc, 4, &cb, NULL, &err) == 0) {
+            CHECK(memcmp(nn_params_get(&ca.p, 0), nn_params_get(&cb.p, 0),
+                         ca.p.t[0].size * sizeof(float)) == 0);
+            nn_connector_free(&cb);
+        } else {
+            CHECK_MSG(0, "load: %s", err.msg);
+        }
+        nn_connector_free(&ca);
+    } else {
+        CHECK_MSG(0, "load: %s", err.msg);
+    }
+}
+
+static void test_errors(void)
+{
+    char o[2200], miss[2200], empty[2200], few[2200];
+    out_path(o, sizeof o, "bad", "");
+    /* Usage errors: exit 2 with the usage. */
+    const char *bad[][12] = {
+        {"train", "--data", g_data, "-o", o, "--epochs", "0", NULL},
+        {"train", "--data", g_data, "-o", o, "--epochs", "abc", NULL},
+        {"train", "--data", g_data, "-o", o, "--stage", "decoder", NULL},
+        {"train", "--data", g_data, "-o", o, "--batch", "0", NULL},
+        {"train", "--data", g_data, "-o", o, "--lr", "-1", NULL},
+        {"train", "--data", g_data, "-o", o, "--filter-width", "4", NULL},
+        {"train", "--data", g_data, "-o", o, "--speeds", "1,x", NULL},
+        {"train", "--data", g_data, "-o", o, "--init", "x.pnm", NULL},
+        {"train", "--data", g_data, "-o", o, "--frobnicate", NULL},
+        {"train", "-o", o, NULL},
+        {"train", "--data", g_data, NULL},
+        {"train", "--data", NULL},
+    };
+    for (size_t i = 0; i < PNB_ARRAY_LEN(bad); i++) {
+        int rc = run(bad[i]);
+        CHECK_MSG(rc == 2, "case %zu (%s %s): exit %d, expected 2", i, bad[i][3] ? bad[i][3] : "",
+                  bad[i][5] ? bad[i][5] : "", rc);
+        CHECK_MSG(err_has("Usage: pnbridge train"), "case %zu: no usage on stderr", i);
+    }
+    /* Failures: exit 1 with one line naming the problem. */
+    out_path(miss, sizeof miss, "no-such-dir", "");
+    const char *m[] = {"train", "--data", miss, "-o", o, NULL};
+    CHECK_INT(run(m), 1);
+    CHECK_INT(err_lines(), 1);
+    CHECK(err_has("no-such-dir"));
+    out_path(empty, sizeof empty, "empty", "");
+    mkdir(empty, 0777);
+    const char *e[] = {"train", "--data", empty, "-o", o, NULL};
+    CHECK_INT(run(e), 1);
+    CHECK_INT(err_lines(), 1);
+    CHECK(err_has("no .bvh files"));
+    snprintf(few, sizeof few, "%s/clip_00.bvh", g_data);
+    const char *f[] = {"train", "--data", few, "-o", o, "-q", NULL};
+    CHECK_INT(run(f), 1);
+    CHECK_INT(err_lines(), 1);
+    CHECK(err_has("validation"));
+    const char *mp[] = {"train", "--data", g_data, "--map", "no-such-map", "-o", o, NULL};
+    CHECK_INT(run(mp), 1);
+    CHECK_INT(err_lines(), 1);
+    CHECK(err_has("no-such-map"));
+    const char *od[] = {"train", "--data", g_data, "-o", "/no/such/dir/x", NULL};
+    CHECK_INT(run(od), 1);
+    CHECK_INT(err_lines(), 1);
+    /* A skeleton the map does not fit: the clip and the joints. */
+    const char *wm[] = {"train", "--data", g_data, "--map", "bandai-namco", "-o", o, "-q", NULL};
+    CHECK_INT(run(wm), 1);
+    CHECK_INT(err_lines(), 1);
+    CHECK(err_has("clip_00.bvh") && err_has("unknown source joints"));
+    const char *h[] = {"train", "--help", NULL};
+    CHECK_INT(run(h), 0);
+}
+
+int main(void)
+{
+    g_bin = getenv("PNB_BINARY");
+    const char *src = getenv("PNB_SOURCE_DIR");
+    if (!g_bin || !*g_bin) {
+        printf("SKIP: PNB_BINARY not set\n");
+        return CHECK_SKIP;
+    }
+    char maps[4096];
+    snprintf(maps, sizeof maps, "%s/model/maps", src && *src ? src : ".");
+    setenv("PNB_MAPS_DIR", maps, 1);
+    fixture_dir(g_dir, sizeof g_dir, "train");
+    snprintf(g_data, sizeof g_data, "%s/data", g_dir);
+    snprintf(g_err, sizeof g_err, "%s/stderr.txt", g_dir);
+    int frames[3] = {90, 120, 75};
+    const char *tmp = getenv("PNB_TEST_TMP");
+    if (tmp && *tmp) mkdir(tmp, 0777);
+    mkdir(g_dir, 0777);
+    if (fixture_write_set(g_data, 6, frames, 3) != 0) {
+        CHECK_MSG(0, "could not write the synthetic clips into %s", g_data);
+        return check_summary("test_train");
+    }
+    test_determinism_and_outputs();
+    test_stages();
+    test_errors();
+    if (check_fail_count == 0) fixture_remove(g_dir);
+    return check_summary("test_train");
+}
