@@ -401,7 +401,7 @@ int main(void)
     long rss_before = rss_kb(run.pid);
     int live[200];
     for (int i = 0; i < 200; i++) live[i] = -1;
-    uint64_t churn_end = pc_now_ns() + 10000000000ull;
+    uint64_t churn_end = pc_now_ns() + 20000000000ull; /* 20 s, as the issue asks */
     long connects = 0;
     while (pc_now_ns() < churn_end) {
         int i = (int)rnd(200);
