@@ -1,0 +1,87 @@
+/* The inference interface of the live splicer (DESIGN §5, issue "Motion
+ * model in C"): X1 and X2 go in at the stream rate as positions of the 21
+ * model joints, Z comes out at the stream rate as positions.  The
+ * resampling to and from the model rate, the features, the
+ * standardisation and the root pinning all stay inside.
+ *
+ * Positions are (frames, 21 * 3) floats, frame-major, global, in cm, +Y
+ * up, joints in pnb_model_joint order (src/jointmap.h), as
+ * pnb_jointmap_apply gives them.  Stream frame i is at i / rate seconds.
+ *
+ * One connect, with r the stream rate, R the model rate (30 fps for the
+ * shipped model), ctx its context (10 model frames) and t = 0 the time of
+ * x1's last frame:
+ *  1. X1: ctx model frames at t = -(ctx - 1 - i) / R, i = 0 .. ctx-1,
+ *     sampled from x1 by Catmull-Rom (pnb_resample_at); X2 likewise at
+ *     i / R after x2[0].  So x1 needs C = nn_runtime_context_frames(rt, r)
+ *     frames, ceil((ctx - 1) * r / R) + 1 (37 at 120 fps, 19 at 60, 10 at
+ *     30), and x2 the same; only the last C + 2 of x1 and the first C + 2
+ *     of x2 are ever read (the two extra give the cubic its neighbours).
+ *  2. Model gap nz = round(gap * R / r), raised to the model's min_gap (4)
+ *     when shorter.  A gap with nz above max_gap (30, one second) is
+ *     refused ("gap too long"); nn_runtime_max_gap gives the longest
+ *     accepted gap in stream frames.
+ *  3. Features of X1 and of X2 (each on its own, so X2's first velocity
+ *     is the one of its second frame: the frame before X2 is unknown),
+ *     standardised with the sidecar's mean and std, nn_connector_infer,
+ *     Z unstandardised.
+ *  4. [X1 last, Z, X2 first] integrated back to positions from X1's last
+ *     hip and heading, with the root pinned to X2's first hip and heading
+ *     (nn_pin_root, model/train.h): the root drift is spread evenly over
+ *     the gap, and the curve meets X2 exactly.
+ *  5. The joined curve X1, Z, X2 (2 ctx + nz model frames) is sampled by
+ *     Catmull-Rom at the gap's stream times: z[k] is the pose at
+ *     (k + 1) / r after x1's last frame, k = 0 .. gap-1.  The model gap
+ *     spans (nz + 1) / R seconds and the stream gap (gap + 1) / r; when
+ *     rounding or the min_gap clamp makes them differ, the model curve is
+ *     stretched to the stream gap (z[k] at model frame (k + 1) (nz + 1) /
+ *     (gap + 1) after X1's last), so z always ends on x2[0]'s side and
+ *     never overshoots it.  The stretch is at most half a model frame
+ *     (17 ms) once nz >= 4, i.e. for gaps of 4 / R seconds or more.
+ *
+ * Memory: nn_runtime_load allocates the connector (one window) and every
+ * buffer for the model's largest gap; nn_runtime_connect never allocates,
+ * for any rate.  Not thread-safe: one runtime per thread.  The OpenBLAS
+ * thread count is the caller's (nn_set_threads, model/nn.h).
+ */
+#ifndef PNB_MODEL_INFER_H
+#define PNB_MODEL_INFER_H
+
+#include "src/common.h"
+
+typedef struct nn_runtime nn_runtime;
+
+/* Loads the model at pnm_path and its sidecar (nn_model_load) into a new
+ * runtime *out, with all buffers; free with nn_runtime_free.  Returns 0,
+ * or -1 with nn_model_load's one-line message (*out = NULL). */
+int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err);
+
+/* Frees the runtime and everything it holds; NULL is fine. */
+void nn_runtime_free(nn_runtime *rt);
+
+/* Minimum n1 and n2 of nn_runtime_connect at this stream rate (fps), or
+ * -1 when rate is not positive and finite. */
+int nn_runtime_context_frames(const nn_runtime *rt, double rate);
+
+/* Longest gap in stream frames nn_runtime_connect accepts at this rate
+ * (its model gap is at most max_gap), or -1 for a bad rate. */
+int nn_runtime_max_gap(const nn_runtime *rt, double rate);
+
+/* The model's rate (fps), context, min_gap and max_gap (model frames);
+ * any pointer may be NULL. */
+void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int *min_gap,
+                     int *max_gap);
+
+/* Fills a gap: x1 (n1, 63) the frames before the switch (x1[n1-1] the last
+ * known pose), x2 (n2, 63) the frames after it (x2[0] the first frame
+ * after the gap), both at `rate` fps, caller owned; writes z (gap, 63),
+ * caller owned, at `rate`, z[k] the pose at (k + 1) / rate after x1's last
+ * frame (steps at the top).  1 <= gap <= nn_runtime_max_gap, n1 and n2 >=
+ * nn_runtime_context_frames.  Returns 0, or -1 with a one-line message for
+ * a bad rate, a gap out of range, too few context frames, a non-finite
+ * value in the frames read, or a degenerate pose (zero leg length); z is
+ * then untouched. */
+int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2, int n2,
+                       double rate, int gap, float *z, pnb_err *err);
+
+#endif

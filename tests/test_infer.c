@@ -1,0 +1,366 @@
+/* Tests of model/infer with the shipped model: input validation, the
+ * context and gap limits, and on a synthetic walk (the PN built-in through
+ * FK and model/maps/pn.json) at 120, 60 and 30 fps that the gap has the
+ * right length, is finite, joins x1 and x2 continuously and is no worse
+ * than linear interpolation by more than a stated margin; on Bandai-Namco
+ * validation clips (when ../shared/data is present) the MPJPE against
+ * linear at 30 fps; and the time of one 0.5 s gap at 120 fps.
+ */
+#include "model/infer.h"
+#include "tests/check.h"
+
+#include <dirent.h>
+#include <time.h>
+
+#include "model/dataset.h"
+#include "src/bvh.h"
+#include "src/features.h"
+#include "src/jointmap.h"
+#include "src/skeleton.h"
+
+#define NJ PNB_MODEL_NJOINTS
+#define NJ3 (PNB_MODEL_NJOINTS * 3)
+#define PI 3.14159265358979323846
+
+static float *falloc(size_t n)
+{
+    float *p = calloc(n ? n : 1, sizeof *p);
+    if (!p) {
+        fprintf(stderr, "out of memory\n");
+        exit(2);
+    }
+    return p;
+}
+
+/* Mean over the 21 joints of the distance between two poses, cm. */
+static double pose_dist(const float *a, const float *b)
+{
+    double s = 0.0;
+    for (int j = 0; j < NJ; j++) {
+        double dx = (double)a[3 * j] - (double)b[3 * j];
+        double dy = (double)a[3 * j + 1] - (double)b[3 * j + 1];
+        double dz = (double)a[3 * j + 2] - (double)b[3 * j + 2];
+        s += sqrt(dx * dx + dy * dy + dz * dz);
+    }
+    return s / NJ;
+}
+
+/* Mean pose distance over n frames. */
+static double mpjpe(const float *a, const float *b, int n)
+{
+    double s = 0.0;
+    for (int f = 0; f < n; f++) s += pose_dist(a + (size_t)f * NJ3, b + (size_t)f * NJ3);
+    return n > 0 ? s / n : 0.0;
+}
+
+/* Linear interpolation from a to b over n gap frames. */
+static void linear_gap(const float *a, const float *b, int n, float *out)
+{
+    for (int f = 0; f < n; f++) {
+        float t = (float)(f + 1) / (float)(n + 1);
+        for (int q = 0; q < NJ3; q++) out[(size_t)f * NJ3 + q] = a[q] + t * (b[q] - a[q]);
+    }
+}
+
+static void set_rot(const pnb_skeleton *s, float *frame, const char *name, double y, double x,
+                    double zr)
+{
+    int i = pnb_skeleton_find(s, name);
+    if (i < 0) {
+        fprintf(stderr, "no joint %s\n", name);
+        exit(2);
+    }
+    int c = s->joints[i].ch_start + s->joints[i].nch - 3; /* YXZ rotations */
+    frame[c] = (float)y;
+    frame[c + 1] = (float)x;
+    frame[c + 2] = (float)zr;
+}
+
+/* T frames at rate fps of a slow walk: the root moving forward at 80 cm/s
+ * with a slight bob and a slow yaw sway, legs and arms swinging at 0.9 Hz,
+ * knees and elbows bending; model positions (T, 63) cm into pos. */
+static void synth_walk(const pnb_skeleton *s, const pnb_jointmap *map, double rate, int T,
+                       float *pos)
+{
+    float *frame = falloc((size_t)s->nchannels);
+    pnb_vec3 *g = malloc((size_t)s->njoints * sizeof *g);
+    pnb_quat *q = malloc((size_t)s->njoints * sizeof *q);
+    for (int f = 0; f < T; f++) {
+        double t = f / rate, w = 2 * PI * 0.9 * t, sw = sin(w);
+        memset(frame, 0, (size_t)s->nchannels * sizeof *frame);
+        double yaw = 12.0 * sin(2 * PI * 0.15 * t);
+        frame[0] = (float)(20.0 * sin(2 * PI * 0.1 * t));
+        frame[1] = (float)(95.0 + 1.5 * cos(2 * w));
+        frame[2] = (float)(80.0 * t);
+        frame[3] = (float)yaw;
+        set_rot(s, frame, "RightUpLeg", 0, 25 * sw, 0);
+        set_rot(s, frame, "LeftUpLeg", 0, -25 * sw, 0);
+        set_rot(s, frame, "RightLeg", 0, 20 + 15 * cos(w), 0);
+        set_rot(s, frame, "LeftLeg", 0, 20 - 15 * cos(w), 0);
+        set_rot(s, frame, "RightArm", 30 * sw, 0, 65);
+        set_rot(s, frame, "LeftArm", 30 * sw, 0, -65);
+        set_rot(s, frame, "RightForeArm", 20 + 10 * sw, 0, 0);
+        set_rot(s, frame, "LeftForeArm", -20 + 10 * sw, 0, 0);
+        set_rot(s, frame, "Spine1", 4 * sw, 0, 0);
+        pnb_fk(s, frame, g, q);
+        pnb_jointmap_apply(map, g, pos + (size_t)f * NJ3);
+    }
+    free(frame);
+    free(g);
+    free(q);
+}
+
+static void test_validation(nn_runtime *rt, const float *pos)
+{
+    pnb_err err = {{0}};
+    float z[64 * NJ3];
+    CHECK_INT(nn_runtime_context_frames(rt, 120), 37);
+    CHECK_INT(nn_runtime_context_frames(rt, 60), 19);
+    CHECK_INT(nn_runtime_context_frames(rt, 30), 10);
+    CHECK_INT(nn_runtime_context_frames(rt, 0), -1);
+    /* round(g * 30 / r) <= 30. */
+    CHECK_INT(nn_runtime_max_gap(rt, 30), 30);
+    CHECK_INT(nn_runtime_max_gap(rt, 120), 121);
+    CHECK_INT(nn_runtime_max_gap(rt, 60), 60);
+    const float *x2 = pos + 100 * NJ3;
+    CHECK_INT(nn_runtime_connect(rt, pos, 10, x2, 10, 0.0, 5, z, &err), -1);
+    CHECK(strstr(err.msg, "rate") != NULL);
+    CHECK_INT(nn_runtime_connect(rt, pos, 10, x2, 10, NAN, 5, z, &err), -1);
+    CHECK_INT(nn_runtime_connect(rt, pos, 9, x2, 10, 30, 5, z, &err), -1);
+    CHECK(strstr(err.msg, "too few context frames") != NULL);
+    CHECK_INT(nn_runtime_connect(rt, pos, 10, x2, 9, 30, 5, z, &err), -1);
+    CHECK_INT(nn_runtime_connect(rt, pos, 10, x2, 10, 30, 31, z, &err), -1);
+    CHECK(strstr(err.msg, "gap too long") != NULL);
+    CHECK_INT(nn_runtime_connect(rt, pos, 10, x2, 10, 30, 0, z, &err), -1);
+    float *bad = falloc(40 * NJ3);
+    memcpy(bad, pos, 40 * NJ3 * sizeof *bad);
+    bad[39 * NJ3 + 7] = INFINITY;
+    CHECK_INT(nn_runtime_connect(rt, bad, 40, x2, 10, 30, 5, z, &err), -1);
+    CHECK(strstr(err.msg, "non-finite value in x1 frame 39") != NULL);
+    /* A NaN far before the context is never read. */
+    memcpy(bad, pos, 40 * NJ3 * sizeof *bad);
+    bad[3] = NAN;
+    CHECK_INT(nn_runtime_connect(rt, bad, 40, x2, 10, 30, 5, z, &err), 0);
+    memcpy(bad, x2, 10 * NJ3 * sizeof *bad);
+    bad[2 * NJ3] = NAN;
+    CHECK_INT(nn_runtime_connect(rt, pos, 10, bad, 10, 30, 5, z, &err), -1);
+    CHECK(strstr(err.msg, "non-finite value in x2 frame 2") != NULL);
+    /* Every accepted gap length works, the shortest ones included. */
+    for (int g = 1; g <= 30; g++) CHECK_INT(nn_runtime_connect(rt, pos, 10, x2, 10, 30, g, z, &err), 0);
+    free(bad);
+}
+
+/* One cut of a stream at rate: frames [s - C, s) are x1, the gap frames
+ * [s, s + gap), x2 from s + gap.  Checks and prints the errors. */
+static void check_cut(nn_runtime *rt, const float *pos, int s, double rate, int gap,
+                      const char *what, double *conn_cm, double *lin_cm)
+{
+    pnb_err err = {{0}};
+    int C = nn_runtime_context_frames(rt, rate);
+    float *z = falloc((size_t)gap * NJ3), *lin = falloc((size_t)gap * NJ3);
+    const float *last = pos + (size_t)(s - 1) * NJ3, *truth = pos + (size_t)s * NJ3;
+    const float *x2 = truth + (size_t)gap * NJ3;
+    int rc = nn_runtime_connect(rt, pos + (size_t)(s - C) * NJ3, C, x2, C, rate, gap, z, &err);
+    CHECK_MSG(rc == 0, "%s: %s", what, err.msg);
+    int finite = 1;
+    for (size_t i = 0; i < (size_t)gap * NJ3; i++) finite &= isfinite(z[i]) != 0;
+    CHECK(finite);
+    /* Continuity: the first gap frame is as close to x1's last as the
+     * true one is, within 3 cm, and the last one likewise to x2's first. */
+    double d0 = pose_dist(z, last), t0 = pose_dist(truth, last);
+    double d1 = pose_dist(z + (size_t)(gap - 1) * NJ3, x2);
+    double t1 = pose_dist(truth + (size_t)(gap - 1) * NJ3, x2);
+    CHECK_MSG(d0 <= t0 + 3.0, "%s: first gap frame %.2f cm from x1's last (true %.2f)", what,
+              d0, t0);
+    CHECK_MSG(d1 <= t1 + 3.0, "%s: last gap frame %.2f cm from x2's first (true %.2f)", what,
+              d1, t1);
+    linear_gap(last, x2, gap, lin);
+    *conn_cm = mpjpe(z, truth, gap);
+    *lin_cm = mpjpe(lin, truth, gap);
+    printf("%s: gap %d frames at %g fps: MPJPE connector %.2f cm, linear %.2f cm; join "
+           "%.2f / %.2f cm (true step %.2f / %.2f)\n",
+           what, gap, rate, *conn_cm, *lin_cm, d0, d1, t0, t1);
+    free(z);
+    free(lin);
+}
+
+static void test_synthetic(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
+{
+    static const double rates[3] = {120, 60, 30};
+    for (int r = 0; r < 3; r++) {
+        double rate = rates[r];
+        int T = (int)(6 * rate);
+        float *pos = falloc((size_t)T * NJ3);
+        synth_walk(s, map, rate, T, pos);
+        if (r == 2) test_validation(rt, pos);
+        /* Gaps of 0.25 s and 0.5 s (and 0.8 s), at several phases. */
+        static const double secs[3] = {0.25, 0.5, 0.8};
+        for (int g = 0; g < 3; g++) {
+            int gap = (int)lround(secs[g] * rate);
+            double sc = 0, sl = 0;
+            int n = 0;
+            for (double t = 1.5; t < 4.5; t += 0.7) {
+                char what[64];
+                snprintf(what, sizeof what, "walk t=%.1f s", t);
+                double c, l;
+                check_cut(rt, pos, (int)lround(t * rate), rate, gap, what, &c, &l);
+                sc += c;
+                sl += l;
+                n++;
+            }
+            sc /= n;
+            sl /= n;
+            printf("synthetic walk %g fps, %.2f s gap: mean MPJPE connector %.2f cm, linear "
+                   "%.2f cm\n", rate, secs[g], sc, sl);
+            /* The stated bound: within 1.5x linear + 2 cm on this walk,
+             * which is off the model's training data (a PN skeleton). */
+            CHECK_MSG(sc <= 1.5 * sl + 2.0, "connector %.2f cm vs linear %.2f cm", sc, sl);
+        }
+        free(pos);
+    }
+}
+
+static int by_name(const void *a, const void *b)
+{
+    return strcmp(*(char *const *)a, *(char *const *)b);
+}
+
+/* Bandai-Namco validation clips (sorted index % 5 == 4, never trained
+ * on) at 30 fps, 0.5 s gaps every 20 frames. */
+static void test_bandai_namco(nn_runtime *rt)
+{
+    const char *shared = check_shared_data();
+    if (!shared) {
+        printf("SKIP: Bandai-Namco part (shared data absent)\n");
+        return;
+    }
+    char dir[4096], path[8192], mpath[4096];
+    snprintf(dir, sizeof dir, "%s/bandai-namco-1/data", shared);
+    const char *src = getenv("PNB_SOURCE_DIR");
+    snprintf(mpath, sizeof mpath, "%s/model/maps/bandai-namco.json", src && *src ? src : ".");
+    DIR *d = opendir(dir);
+    if (!d) {
+        printf("SKIP: %s not found\n", dir);
+        return;
+    }
+    char *names[512];
+    int nn = 0;
+    struct dirent *de;
+    while ((de = readdir(d)) != NULL && nn < 512) {
+        size_t l = strlen(de->d_name);
+        if (l > 4 && strcmp(de->d_name + l - 4, ".bvh") == 0) names[nn++] = strdup(de->d_name);
+    }
+    closedir(d);
+    qsort(names, (size_t)nn, sizeof *names, by_name);
+    double sc = 0, sl = 0;
+    int windows = 0, clips = 0;
+    for (int i = 0; i < nn && clips < 12; i++) {
+        if (!nn_data_is_val(i)) continue;
+        snprintf(path, sizeof path, "%s/%s", dir, names[i]);
+        pnb_motion mo;
+        pnb_jointmap m;
+        pnb_err err = {{0}};
+        if (pnb_bvh_read(path, &mo, NULL, &err) != 0) {
+            CHECK_MSG(0, "%s", err.msg);
+            continue;
+        }
+        if (fabs(mo.rate - 30.0) > 1e-6 || pnb_jointmap_load_bound(mpath, &mo.skel, &m, &err)) {
+            pnb_motion_free(&mo);
+            continue;
+        }
+        float *pos = falloc((size_t)mo.nframes * NJ3);
+        CHECK_INT(pnb_jointmap_apply_motion(&m, &mo, pos, &err), 0);
+        int C = nn_runtime_context_frames(rt, 30), gap = 15;
+        double cc = 0, cl = 0;
+        int w = 0;
+        for (int s = C; s + gap + C <= mo.nframes; s += 20) {
+            double c, l;
+            check_cut(rt, pos, s, 30, gap, names[i], &c, &l);
+            cc += c;
+            cl += l;
+            w++;
+        }
+        if (w) printf("%s: %d windows, MPJPE connector %.2f cm, linear %.2f cm\n", names[i], w,
+                      cc / w, cl / w);
+        sc += cc;
+        sl += cl;
+        windows += w;
+        clips++;
+        free(pos);
+        pnb_motion_free(&mo);
+    }
+    for (int i = 0; i < nn; i++) free(names[i]);
+    CHECK(windows > 0);
+    if (windows) {
+        sc /= windows;
+        sl /= windows;
+        printf("Bandai-Namco validation, %d clips, %d windows, 0.5 s gaps at 30 fps: MPJPE "
+               "connector %.2f cm, linear %.2f cm\n", clips, windows, sc, sl);
+        /* On the model's own kind of data it must beat linear. */
+        CHECK_MSG(sc < sl, "connector %.2f cm vs linear %.2f cm", sc, sl);
+    }
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+static void test_timing(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
+{
+    double rate = 120;
+    int T = 720, gap = 60, C = nn_runtime_context_frames(rt, rate);
+    float *pos = falloc((size_t)T * NJ3), *z = falloc((size_t)gap * NJ3);
+    synth_walk(s, map, rate, T, pos);
+    pnb_err err = {{0}};
+    double ms[100];
+    int ok = 1;
+    for (int i = 0; i < 100; i++) {
+        int st = 200 + 3 * i;
+        struct timespec a, b;
+        clock_gettime(CLOCK_MONOTONIC, &a);
+        ok &= nn_runtime_connect(rt, pos + (size_t)(st - C) * NJ3, C, pos + (size_t)(st + gap) * NJ3,
+                                 C, rate, gap, z, &err) == 0;
+        clock_gettime(CLOCK_MONOTONIC, &b);
+        ms[i] = (double)(b.tv_sec - a.tv_sec) * 1e3 + (double)(b.tv_nsec - a.tv_nsec) * 1e-6;
+    }
+    CHECK(ok);
+    qsort(ms, 100, sizeof *ms, cmp_double);
+    printf("timing: one connect at 120 fps, 0.5 s gap (60 frames, 15 model frames): median "
+           "%.3f ms of 100 (min %.3f, max %.3f)\n", (ms[49] + ms[50]) / 2, ms[0], ms[99]);
+    free(pos);
+    free(z);
+}
+
+int main(void)
+{
+    const char *src = getenv("PNB_SOURCE_DIR");
+    if (!src || !*src) src = ".";
+    char path[4096], mpath[4096];
+    snprintf(path, sizeof path, "%s/model/default.pnm", src);
+    snprintf(mpath, sizeof mpath, "%s/model/maps/pn.json", src);
+    pnb_err err = {{0}};
+    nn_runtime *rt = NULL;
+    CHECK_INT(nn_runtime_load(&rt, "/nonexistent/x.pnm", &err), -1);
+    CHECK(rt == NULL);
+    CHECK(strstr(err.msg, "cannot open") != NULL);
+    if (nn_runtime_load(&rt, path, &err) != 0) {
+        CHECK_MSG(0, "%s", err.msg);
+        return check_summary("test_infer");
+    }
+    pnb_skeleton s;
+    pnb_jointmap map;
+    CHECK_INT(pnb_skeleton_builtin(&s, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err), 0);
+    if (pnb_jointmap_load_bound(mpath, &s, &map, &err) != 0) {
+        CHECK_MSG(0, "%s", err.msg);
+        return check_summary("test_infer");
+    }
+    test_synthetic(rt, &s, &map);
+    test_bandai_namco(rt);
+    test_timing(rt, &s, &map);
+    pnb_skeleton_free(&s);
+    nn_runtime_free(rt);
+    nn_runtime_free(NULL);
+    return check_summary("test_infer");
+}
