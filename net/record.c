@@ -7,12 +7,17 @@
  * 2. Decode frames (text, binary or old binary, detected per frame), keep
  *    the chosen avatar's, and take the layout (180/186/354/360 values) from
  *    the first one.
- * 3. The wire carries no rate, so the first ~0.5 s of frames are held in
- *    memory while the median inter-arrival time is measured; then the file
- *    is created with the true Frame Time and the held frames go in first.
- *    (A kill in these first 0.5 s leaves no file; --rate skips the wait.)
- * 4. Every frame goes to the recorder, which flushes at most 50 ms after a
- *    frame arrived (a 25 ms timer polls it when frames stop).
+ * 3. The file is created at the first frame, and every frame goes to the
+ *    recorder as it arrives, which flushes at most 50 ms after a frame
+ *    arrived (a 25 ms timer polls it when frames stop): a kill at any
+ *    moment, the first second included, loses at most the last ~100 ms.
+ * 4. The wire carries no rate.  Without --rate the header starts with a
+ *    provisional 60 fps, replaced by an early estimate from the arrival
+ *    times of the first 2, 4, 8, ... frames when that is a standard rate;
+ *    once 0.5 s of stream has arrived, the median inter-arrival time, snapped
+ *    to the standard rate it matches (else kept to 8 decimals of Frame
+ *    Time), is the rate, and the Frame Time is rewritten in place
+ *    (pnb_recorder_set_rate).  --duration counts frames at that final rate.
  * 5. A lost connection is retried; the recording goes on in the same file
  *    and the sidecar OUT.json lists each gap.
  * 6. SIGINT/SIGTERM, --duration or the end of the disk end it: the file is
@@ -40,6 +45,7 @@
 
 #define ESTIMATE_NS 500000000LL    /* measure the rate over this much stream */
 #define ESTIMATE_MAX_FRAMES 4096   /* or over this many frames, if they burst */
+#define PROVISIONAL_RATE 60.0      /* header rate before any estimate (a common Axis rate) */
 #define TICK_MS 25                 /* recorder poll, status line */
 #define BACKOFF_MIN_MS 100
 #define BACKOFF_MAX_MS 2000
@@ -52,11 +58,14 @@ static const char usage[] =
     "recorder is killed: frames reach the file at most ~100 ms after they\n"
     "arrive.  The format (text or binary) and the layout (180, 186, 354 or\n"
     "360 values) are detected from the data; the 6 reference values of a\n"
-    "stream \"with reference\" are left out of the BVH.  The wire carries no\n"
-    "rate: it is measured over the first 0.5 s and snapped to the standard\n"
-    "rate it matches, and only then is the file created.  A dropped upstream\n"
-    "is reconnected and the recording goes on in the same file; OUT.json\n"
-    "beside it lists the gaps, the format, layout, rate and avatar.\n"
+    "stream \"with reference\" are left out of the BVH.  The file is created\n"
+    "at the first frame, so even a kill in the first second keeps all but\n"
+    "the last ~100 ms.  The wire carries no rate: the header starts at 60 fps\n"
+    "(or an early estimate), and the rate measured over the first 0.5 s,\n"
+    "snapped to the standard rate it matches, is then written in its place.\n"
+    "A dropped upstream is reconnected and the recording goes on in the same\n"
+    "file; OUT.json beside it lists the gaps, the format, layout, rate and\n"
+    "avatar.\n"
     "Ctrl-C (SIGINT) or SIGTERM finishes the file cleanly.\n"
     "\n"
     "Options:\n"
@@ -66,7 +75,8 @@ static const char usage[] =
     "  --skeleton NAME|FILE  the hierarchy written: pn (default), axis-studio,\n"
     "                        or a 59-bone FILE.bvh for its offsets and rotation\n"
     "                        order; the channels always follow the stream\n"
-    "  --duration S          stop after S seconds of motion (S x rate frames)\n"
+    "  --duration S          stop after S seconds of motion (S x rate frames,\n"
+    "                        at the measured rate)\n"
     "  --avatar NAME         record only this avatar (default: the first seen)\n"
     "  --rate FPS            the stream's rate, instead of measuring it\n"
     "  --raw OUT.bin         also save the exact bytes received, with arrival\n"
@@ -78,11 +88,6 @@ static const char usage[] =
     "\n"
     "Exit status: 0 when the recording was finished cleanly, 1 on failure\n"
     "(also when no frame ever arrived), 2 on a usage error.\n";
-
-typedef struct pending_gap {
-    pnb_rec_gap gap;
-    int before;                  /* index into the held frames */
-} pending_gap;
 
 typedef struct rec_cmd {
     uv_loop_t *loop;
@@ -121,16 +126,15 @@ typedef struct rec_cmd {
     int last_index_valid;
     uint32_t last_index;
 
-    /* Frames held while the rate is measured. */
-    float *held;                 /* (nheld, nch) */
-    int64_t *held_ns;            /* (nheld) */
-    int nheld, held_cap;
-    pending_gap *held_gaps;
-    int nheld_gaps;
+    /* Arrival times of the frames while the rate is measured. */
+    int measuring;               /* 1: the header's rate is provisional */
+    int64_t *arr_ns;             /* (narr) monotonic ns */
+    int narr, arr_cap;
 
     pnb_skeleton base, skel;
     pnb_recorder *rec;
-    double rate, rate_measured;
+    double rate;                 /* what the header says now */
+    double rate_first;           /* what it said at open */
     long long target_frames;     /* 0 = no --duration */
 
     /* Gap tracking. */
@@ -187,7 +191,7 @@ static void logf_(rec_cmd *c, int error, const char *fmt, ...)
 
 static long long frames_recorded(const rec_cmd *c)
 {
-    return c->rec ? pnb_recorder_get_stats(c->rec)->frames : c->nheld;
+    return c->rec ? pnb_recorder_get_stats(c->rec)->frames : 0;
 }
 
 static void show_status(rec_cmd *c, uint64_t now)
@@ -196,29 +200,29 @@ static void show_status(rec_cmd *c, uint64_t now)
     c->last_status_ns = now;
     long long n = frames_recorded(c);
     fprintf(stderr, "\r\033[Krecording %s: %lld frames", c->out_path, n);
-    if (c->rate > 0) fprintf(stderr, ", %.1f s at %g fps", (double)n / c->rate, c->rate);
-    else if (c->nheld) fputs(", measuring the rate", stderr);
+    if (c->rec) fprintf(stderr, ", %.1f s at %g fps", (double)n / c->rate, c->rate);
+    if (c->measuring) fputs(", measuring the rate", stderr);
     fputs(c->connected ? "" : ", waiting for upstream", stderr);
     c->status_shown = 1;
 }
 
 /* ---- The recording ----------------------------------------------------------- */
 
+/* --duration's frame count at the current rate. */
+static void set_target(rec_cmd *c)
+{
+    if (!(c->duration > 0)) return;
+    c->target_frames = llround(c->duration * c->rate);
+    if (c->target_frames < 1) c->target_frames = 1;
+}
+
+/* Created at the first frame: at --rate, or at a provisional rate that
+ * measure() corrects. */
 static int open_recording(rec_cmd *c)
 {
     pnb_err err = {{0}};
-    if (c->rate_opt > 0) {
-        c->rate = c->rate_opt;
-    } else {
-        c->rate = c->nheld >= 2 ? pnb_recorder_estimate_rate(c->held_ns, c->nheld,
-                                                             &c->rate_measured)
-                                : 0;
-        if (!(c->rate > 0)) {
-            /* One frame tells nothing; Axis's common rate is a guess. */
-            c->rate = 60;
-            logf_(c, 0, "too few frames to measure the rate; writing 60 fps");
-        }
-    }
+    c->measuring = !(c->rate_opt > 0);
+    c->rate = c->rate_first = c->measuring ? PROVISIONAL_RATE : c->rate_opt;
     if (pnb_recorder_skeleton(&c->skel, &c->base, c->with_disp, &err) != 0) {
         logf_(c, 1, "%s", err.msg);
         return -1;
@@ -237,69 +241,106 @@ static int open_recording(rec_cmd *c)
             .skeleton = c->skel_arg,
             .upstream = c->upstream,
             .raw_path = c->raw_path,
-            .rate_estimated = c->rate_opt > 0 ? 0 : 1,
-            .rate_measured = c->rate_measured,
+            .rate_estimated = c->measuring,
         },
     };
     if (pnb_recorder_open(&c->rec, c->out_path, &c->skel, &o, &err) != 0) {
         logf_(c, 1, "%s", err.msg);
         return -1;
     }
-    if (c->duration > 0) {
-        c->target_frames = llround(c->duration * c->rate);
-        if (c->target_frames < 1) c->target_frames = 1;
-    }
-    if (c->rate_measured > 0)
-        logf_(c, 0, "recording to %s: %s, %d values, %g fps (measured %.3f), avatar %s",
-              c->out_path, pnb_axis_format_name(c->format), c->nvalues, c->rate,
-              c->rate_measured, c->avatar);
+    set_target(c);
+    if (c->measuring)
+        logf_(c, 0, "recording to %s: %s, %d values, avatar %s; measuring the rate (%g fps "
+              "until then)", c->out_path, pnb_axis_format_name(c->format), c->nvalues,
+              c->avatar, c->rate);
     else
         logf_(c, 0, "recording to %s: %s, %d values, %g fps, avatar %s", c->out_path,
               pnb_axis_format_name(c->format), c->nvalues, c->rate, c->avatar);
-
-    /* The held frames go in first, with the gaps between them. */
-    int g = 0, nch = c->skel.nchannels;
-    for (int i = 0; i < c->nheld; i++) {
-        for (; g < c->nheld_gaps && c->held_gaps[g].before == i; g++)
-            if (pnb_recorder_gap(c->rec, &c->held_gaps[g].gap, &err) != 0)
-                logf_(c, 1, "%s", err.msg);
-        if (c->target_frames && pnb_recorder_get_stats(c->rec)->frames >= c->target_frames)
-            break;
-        int rc = pnb_recorder_append(c->rec, c->held + (size_t)i * (size_t)nch, c->held_ns[i],
-                                     &err);
-        if (rc == -1) {
-            logf_(c, 1, "%s", err.msg);
-            return -1;
-        }
-    }
-    free(c->held);
-    free(c->held_ns);
-    free(c->held_gaps);
-    c->held = NULL;
-    c->held_ns = NULL;
-    c->held_gaps = NULL;
-    c->nheld = c->held_cap = c->nheld_gaps = 0;
-    if (c->target_frames && pnb_recorder_get_stats(c->rec)->frames >= c->target_frames)
-        stop(c, 0);
     return 0;
 }
 
-static int hold_frame(rec_cmd *c, const float *v, int64_t now)
+static int is_standard_rate(double r)
 {
-    int nch = c->nvalues - (c->with_ref ? 6 : 0);
-    if (c->nheld == c->held_cap) {
-        int ncap = c->held_cap ? c->held_cap * 2 : 128;
-        float *nh = realloc(c->held, (size_t)ncap * (size_t)nch * sizeof *nh);
-        if (!nh) return -1;
-        c->held = nh;
-        int64_t *nt = realloc(c->held_ns, (size_t)ncap * sizeof *nt);
-        if (!nt) return -1;
-        c->held_ns = nt;
-        c->held_cap = ncap;
-    }
-    memcpy(c->held + (size_t)c->nheld * (size_t)nch, v, (size_t)nch * sizeof *v);
-    c->held_ns[c->nheld++] = now;
+    /* The rates pnb_recorder_estimate_rate snaps to. */
+    static const double rates[] = {24, 25, 30, 50, 60, 90, 100, 120};
+    for (size_t i = 0; i < PNB_ARRAY_LEN(rates); i++)
+        if (r == rates[i]) return 1;
     return 0;
+}
+
+/* The rate to write for an estimate: a standard rate as it is; another
+ * becomes 1 / (1 / est rounded to 8 decimals), whose Frame Time text is the
+ * 10 characters of the recorder's field (an exact 1 / est would need ~20).
+ * That moves it by under 1e-4 relative up to 10000 fps, far less than 0.5 s
+ * of arrival times can tell.  0 when no such Frame Time exists. */
+static double fit_rate(double est)
+{
+    /* ticks / 1e8 is the double a reader makes of "0.0xxxxxxx": both are the
+     * correctly rounded value of the same decimal. */
+    double ticks = nearbyint(1e8 / est);
+    return ticks >= 1 ? pnb_true_rate(ticks / 1e8) : 0;
+}
+
+/* Makes rate the header's; a refusal or a sidecar error is logged (a write
+ * error then also stops the next append). */
+static void apply_rate(rec_cmd *c, double rate)
+{
+    if (rate == c->rate) return;
+    pnb_err err = {{0}};
+    if (pnb_recorder_set_rate(c->rec, rate, &err) != 0) logf_(c, 1, "%s", err.msg);
+    c->rate = pnb_recorder_get_stats(c->rec)->rate;
+    set_target(c);
+}
+
+/* After each frame while the rate is provisional (ending: at the end,
+ * without a new frame).  Estimates from the arrival times so far at 2, 4,
+ * 8, ... frames, taking only a standard rate (a couple of early intervals
+ * can say anything); when --duration's count at the current rate is
+ * reached, since the frames must be counted at the true rate before
+ * stopping; and when 0.5 s of stream (or ESTIMATE_MAX_FRAMES) is there,
+ * which ends the measurement. */
+static void measure(rec_cmd *c, int64_t now, int ending)
+{
+    int full = ending;
+    if (!ending) {
+        if (c->narr == c->arr_cap) {
+            int ncap = c->arr_cap ? c->arr_cap * 2 : 256;
+            int64_t *na = realloc(c->arr_ns, (size_t)ncap * sizeof *na);
+            if (na) {
+                c->arr_ns = na;
+                c->arr_cap = ncap;
+            }
+        }
+        if (c->narr < c->arr_cap) c->arr_ns[c->narr++] = now;
+        else full = 1; /* out of memory: measure with what is there */
+    }
+    int n = c->narr;
+    long long frames = pnb_recorder_get_stats(c->rec)->frames;
+    if (n > 0 && (now - c->arr_ns[0] >= ESTIMATE_NS || n >= ESTIMATE_MAX_FRAMES)) full = 1;
+    int due = c->target_frames && frames >= c->target_frames;
+    int early = n >= 2 && (n & (n - 1)) == 0;
+    if (!full && !due && !early) return;
+    double measured = 0, est = pnb_recorder_estimate_rate(c->arr_ns, n, &measured);
+    if (!full && !due) {
+        if (is_standard_rate(est)) apply_rate(c, est);
+        return;
+    }
+    if (est > 0) {
+        double fit = fit_rate(est);
+        pnb_recorder_set_measured(c->rec, measured); /* before the sidecar update */
+        if (fit > 0) apply_rate(c, fit);
+        else logf_(c, 1, "no Frame Time for a rate of %g fps; writing %g fps", est, c->rate);
+    }
+    if (!full && frames < c->target_frames) return; /* more frames at the true rate */
+    c->measuring = 0;
+    if (est > 0)
+        logf_(c, 0, "rate: %g fps (measured %.3f over %d frames)%s", c->rate, measured, n,
+              c->rate != c->rate_first ? "; Frame Time rewritten" : "");
+    else
+        logf_(c, 0, "too few frames to measure the rate; writing %g fps", c->rate);
+    free(c->arr_ns);
+    c->arr_ns = NULL;
+    c->narr = c->arr_cap = 0;
 }
 
 static void note_gap(rec_cmd *c, int64_t now, int64_t now_wall)
@@ -311,17 +352,8 @@ static void note_gap(rec_cmd *c, int64_t now, int64_t now_wall)
     };
     logf_(c, 0, "%s of %.3f s after %lld frames", gap.disconnected ? "upstream gap" : "stall",
           (double)(now - c->last_frame_mono) / 1e9, frames_recorded(c));
-    if (c->rec) {
-        pnb_err err = {{0}};
-        if (pnb_recorder_gap(c->rec, &gap, &err) != 0) logf_(c, 1, "%s", err.msg);
-        return;
-    }
-    pending_gap *ng = realloc(c->held_gaps, (size_t)(c->nheld_gaps + 1) * sizeof *ng);
-    if (!ng) return;
-    c->held_gaps = ng;
-    ng[c->nheld_gaps].gap = gap;
-    ng[c->nheld_gaps].before = c->nheld;
-    c->nheld_gaps++;
+    pnb_err err = {{0}};
+    if (c->rec && pnb_recorder_gap(c->rec, &gap, &err) != 0) logf_(c, 1, "%s", err.msg);
 }
 
 static int on_frame(void *user, const pnb_axis_frame *f)
@@ -377,18 +409,9 @@ static int on_frame(void *user, const pnb_axis_frame *f)
     c->backoff_ms = BACKOFF_MIN_MS; /* this connection works */
 
     const float *v = f->values + (c->with_ref ? 6 : 0);
-    if (!c->rec) {
-        if (hold_frame(c, v, now) != 0) {
-            logf_(c, 1, "out of memory holding frames");
-            stop(c, PNB_EXIT_FAIL);
-            return 1;
-        }
-        if ((c->rate_opt > 0 || now - c->held_ns[0] >= ESTIMATE_NS ||
-             c->nheld >= ESTIMATE_MAX_FRAMES) && open_recording(c) != 0) {
-            stop(c, PNB_EXIT_FAIL);
-            return 1;
-        }
-        return c->stopping;
+    if (!c->rec && open_recording(c) != 0) {
+        stop(c, PNB_EXIT_FAIL);
+        return 1;
     }
     pnb_err err = {{0}};
     int rc = pnb_recorder_append(c->rec, v, now, &err);
@@ -399,7 +422,9 @@ static int on_frame(void *user, const pnb_axis_frame *f)
         stop(c, PNB_EXIT_FAIL);
         return 1;
     }
-    if (c->target_frames && pnb_recorder_get_stats(c->rec)->frames >= c->target_frames) {
+    if (c->measuring) measure(c, now, 0);
+    if (!c->measuring && c->target_frames &&
+        pnb_recorder_get_stats(c->rec)->frames >= c->target_frames) {
         stop(c, PNB_EXIT_OK);
         return 1;
     }
@@ -581,8 +606,9 @@ static void signal_cb(uv_signal_t *s, int signum)
 static void finish(rec_cmd *c)
 {
     pnb_err err = {{0}};
-    if (!c->rec && c->nheld > 0 && c->exit_code == PNB_EXIT_OK && open_recording(c) != 0)
-        c->exit_code = PNB_EXIT_FAIL;
+    /* Stopped within the first 0.5 s: the rate from the frames there are
+     * (not after a failure, which may be the recorder's own). */
+    if (c->rec && c->measuring && c->exit_code == PNB_EXIT_OK) measure(c, 0, 1);
     if (c->rec) {
         pnb_recorder_note(c->rec, "frames_other_avatars", (double)c->other_avatar, NULL);
         pnb_recorder_note(c->rec, "frames_other_layout", (double)c->wrong_layout, NULL);
@@ -788,9 +814,7 @@ int net_cmd_record(int argc, char **argv)
     pnb_axis_decoder_destroy(c->dec);
     pnb_skeleton_free(&c->base);
     pnb_skeleton_free(&c->skel);
-    free(c->held);
-    free(c->held_ns);
-    free(c->held_gaps);
+    free(c->arr_ns);
     free(c);
     return rc;
 }

@@ -5,7 +5,9 @@
  * the end of a complete frame line); on_disk frames lie before it and the
  * Frames: field says on_disk after every flush.  Buffered frames live in
  * buf, with the end offset of each frame in ends[] so that a short write
- * can be cut back to the last frame that made it whole.
+ * can be cut back to the last frame that made it whole.  The Frame Time:
+ * field is ft_width bytes at ft_off, fixed at open; frame_time holds its
+ * text without the padding.
  */
 #include "src/recorder.h"
 
@@ -41,6 +43,8 @@ struct pnb_recorder {
     int nch;                 /* values per frame */
     double rate;
     char frame_time[PNB_FMT_MAX];
+    size_t ft_width;         /* bytes of the Frame Time: field */
+    off_t ft_off;            /* byte offset of the Frame Time: field */
     off_t count_off;         /* byte offset of the Frames: digits */
     off_t end_off;           /* file size after the last good flush */
     int64_t flush_ns;
@@ -104,16 +108,23 @@ static int write_all(int fd, const char *buf, size_t len, size_t *done)
     return 0;
 }
 
+/* One pwrite of a header field (a few bytes inside one page, so a kill
+ * leaves the old bytes or the new ones).  Returns 0 or an errno. */
+static int patch_field(int fd, const char *bytes, size_t len, off_t off)
+{
+    for (;;) {
+        ssize_t n = pwrite(fd, bytes, len, off);
+        if (n >= 0 && (size_t)n == len) return 0;
+        if (n < 0 && errno == EINTR) continue;
+        return n < 0 ? errno : EIO;
+    }
+}
+
 static int patch_count(pnb_recorder *r)
 {
     char digits[PNB_REC_COUNT_DIGITS + 1];
     snprintf(digits, sizeof digits, "%0*lld", PNB_REC_COUNT_DIGITS, r->st.frames_on_disk);
-    for (;;) {
-        ssize_t n = pwrite(r->fd, digits, PNB_REC_COUNT_DIGITS, r->count_off);
-        if (n == PNB_REC_COUNT_DIGITS) return 0;
-        if (n < 0 && errno == EINTR) continue;
-        return n < 0 ? errno : EIO;
-    }
+    return patch_field(r->fd, digits, PNB_REC_COUNT_DIGITS, r->count_off);
 }
 
 /* The Frame Time text pnb_bvh_write uses: 1/rate with 8 decimals when that
@@ -260,7 +271,7 @@ static void recorder_free(pnb_recorder *r)
 
 /* The whole header as one block, so that it goes out in one write. */
 static char *build_header(const pnb_recorder *r, const pnb_skeleton *skel, size_t *len,
-                          off_t *count_off, pnb_err *err)
+                          off_t *count_off, off_t *ft_off, pnb_err *err)
 {
     char *text = NULL;
     size_t n = 0;
@@ -277,7 +288,10 @@ static char *build_header(const pnb_recorder *r, const pnb_skeleton *skel, size_
     fputs("MOTION\nFrames: ", f);
     fflush(f);
     *count_off = (off_t)n;
-    fprintf(f, "%0*d\nFrame Time: %s\n", PNB_REC_COUNT_DIGITS, 0, r->frame_time);
+    fprintf(f, "%0*d\nFrame Time: ", PNB_REC_COUNT_DIGITS, 0);
+    fflush(f);
+    *ft_off = (off_t)n;
+    fprintf(f, "%-*s\n", (int)r->ft_width, r->frame_time);
     if (ferror(f) | fclose(f)) {
         free(text);
         pnb_err_set(err, "out of memory");
@@ -323,6 +337,9 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
         recorder_free(r);
         return pnb_err_set(err, "%s: bad rate %g", path, r->rate);
     }
+    r->st.rate = r->rate;
+    r->ft_width = strlen(r->frame_time);
+    if (r->ft_width < PNB_REC_FRAME_TIME_WIDTH) r->ft_width = PNB_REC_FRAME_TIME_WIDTH;
     if (r->sidecar && !opts->force && access(r->sidecar, F_OK) == 0) {
         pnb_err_set(err, "%s exists (use --force to replace it)", r->sidecar);
         recorder_free(r);
@@ -330,7 +347,7 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     }
 
     size_t hlen;
-    char *header = build_header(r, skel, &hlen, &r->count_off, err);
+    char *header = build_header(r, skel, &hlen, &r->count_off, &r->ft_off, err);
     if (!header) {
         pnb_err_prefix(err, "%s", path);
         recorder_free(r);
@@ -469,6 +486,38 @@ int pnb_recorder_append(pnb_recorder *r, const float *values, int64_t now_ns, pn
     return pnb_recorder_poll(r, now_ns, err);
 }
 
+int pnb_recorder_set_rate(pnb_recorder *r, double rate, pnb_err *err)
+{
+    if (r->failed) return failed(r, err);
+    char text[PNB_FMT_MAX], field[PNB_FMT_MAX + 1];
+    if (!(rate > 0) || !isfinite(rate) || format_frame_time(text, sizeof text, rate) != 0)
+        return pnb_err_set(err, "%s: bad rate %g", r->path, rate);
+    size_t n = strlen(text);
+    if (n > r->ft_width)
+        return pnb_err_set(err, "%s: rate %.17g has the Frame Time %s of %zu characters; "
+                           "the file's field has %zu", r->path, rate, text, n, r->ft_width);
+    snprintf(field, sizeof field, "%-*s", (int)r->ft_width, text);
+    int e = patch_field(r->fd, field, r->ft_width, r->ft_off);
+    if (!e && r->sync && fdatasync(r->fd) != 0) e = errno;
+    if (e) {
+        r->failed = 1;
+        snprintf(r->fail_msg, sizeof r->fail_msg,
+                 "%s: %s updating the Frame Time to %s after %lld frames; the header may "
+                 "be damaged", r->path, strerror(e), text, r->st.frames_on_disk);
+        return failed(r, err);
+    }
+    r->rate = rate;
+    r->st.rate = rate;
+    memcpy(r->frame_time, text, n + 1);
+    return write_sidecar(r, 0, err);
+}
+
+void pnb_recorder_set_measured(pnb_recorder *r, double measured)
+{
+    r->info.rate_estimated = 1;
+    r->info.rate_measured = measured > 0 && isfinite(measured) ? measured : 0;
+}
+
 int pnb_recorder_gap(pnb_recorder *r, const pnb_rec_gap *gap, pnb_err *err)
 {
     gap_rec *ng = realloc(r->gaps, (r->ngaps + 1) * sizeof *ng);
@@ -579,9 +628,16 @@ double pnb_recorder_estimate_rate(const int64_t *arrival_ns, int n, double *meas
     qsort(d, (size_t)(n - 1), sizeof *d, cmp_i64);
     int m = n - 1;
     double med = m % 2 ? (double)d[m / 2] : 0.5 * ((double)d[m / 2 - 1] + (double)d[m / 2]);
+    double mean = (double)(arrival_ns[n - 1] - arrival_ns[0]) / (double)m;
+    int64_t longest = d[m - 1];
     free(d);
-    if (!(med > 0)) return 0;
-    double fps = 1e9 / med, best = 0, best_err = 0.02;
+    /* TCP delivers frames in bursts (several per read, then a pause), which
+     * can put the median far from the true period; the mean over the window
+     * is immune to that.  A real gap in the window (an interval far above
+     * the mean) would skew the mean instead, and then the median is used. */
+    double period = (double)longest <= 4.0 * mean ? mean : med;
+    if (!(period > 0)) return 0;
+    double fps = 1e9 / period, best = 0, best_err = 0.02;
     if (measured) *measured = fps;
     /* 2%: the nearest standard rates (24 and 25) are 4% apart. */
     for (size_t i = 0; i < PNB_ARRAY_LEN(rates); i++) {

@@ -4,10 +4,18 @@
  * File shape.  HIERARCHY (pnb_bvh_write_hierarchy), then
  *     MOTION
  *     Frames: 0000000042          <- fixed width (10 digits, zero-padded)
- *     Frame Time: 0.00833333      <- 1 / true rate
+ *     Frame Time: 0.00833333      <- 1 / true rate, fixed width (see below)
  *     v0 v1 ... vN                <- one line per frame
  * The Frames: field has a fixed width so that it can be rewritten in place
- * with pwrite while the frames grow behind it.
+ * with pwrite while the frames grow behind it.  So has the Frame Time:
+ * field, so that pnb_recorder_set_rate can correct the rate once the caller
+ * has measured it, with frames already in the file: the field is
+ * PNB_REC_FRAME_TIME_WIDTH characters (or the opening rate's text, when
+ * that is wider), and a shorter text is padded with trailing spaces, which
+ * BVH readers (src/bvh.c's, strict or lenient) skip as whitespace.  "%.8f" of 1 / rate, the text of
+ * every rate above 1 fps whose 1 / rate reads back from 8 decimals (all the
+ * standard ones), is exactly 10 characters, so those files carry no
+ * padding at all.
  *
  * Flush order: the buffered frames are written (write, appending) first and
  * the Frames: field is patched (pwrite) second.  A process killed between
@@ -47,6 +55,7 @@
 #include "src/skeleton.h"
 
 #define PNB_REC_COUNT_DIGITS 10                  /* width of the Frames: field */
+#define PNB_REC_FRAME_TIME_WIDTH 10              /* least width of the Frame Time: field */
 #define PNB_REC_DEFAULT_FLUSH_NS 50000000LL      /* 50 ms */
 
 /* What the sidecar says about the stream; every string is copied at open
@@ -92,6 +101,7 @@ typedef struct pnb_recorder_stats {
     long long bytes;           /* file size after the last flush */
     int64_t flush_ns_max;      /* slowest flush (write + patch [+ sync]) */
     int64_t flush_ns_total;
+    double rate;               /* fps the header says now (pnb_recorder_set_rate) */
 } pnb_recorder_stats;
 
 /* Opaque recorder. */
@@ -127,6 +137,21 @@ int pnb_recorder_gap(pnb_recorder *r, const pnb_rec_gap *gap, pnb_err *err);
  * frames dropped for another layout.  Written at the next sidecar update. */
 int pnb_recorder_note(pnb_recorder *r, const char *key, double value, pnb_err *err);
 
+/* Sets the true rate after the fact: rewrites the Frame Time: field in
+ * place (one pwrite, so a kill leaves the old text or the new one; fdatasync
+ * after it with opts.sync), makes rate the one of the stats and the sidecar,
+ * and rewrites the sidecar.  Returns 0; -1 with nothing changed when rate is
+ * not positive and finite or its Frame Time text is wider than the field
+ * (see the top of this file: any rate above 1 fps whose 1 / rate has 8
+ * exact decimals fits every file); -1 after a sidecar error (the BVH has the
+ * new rate, the recording goes on); -1 when the pwrite fails, which stops
+ * the recording as a write error does. */
+int pnb_recorder_set_rate(pnb_recorder *r, double rate, pnb_err *err);
+
+/* Sets the sidecar's "rate_measured" (fps before snapping, 0 leaves it out)
+ * and "rate_estimated": true; written at the next sidecar update. */
+void pnb_recorder_set_measured(pnb_recorder *r, double measured);
+
 /* Counters; the pointer lives as long as the recorder. */
 const pnb_recorder_stats *pnb_recorder_get_stats(const pnb_recorder *r);
 /* The sidecar path ("" with no_sidecar); lives as long as the recorder. */
@@ -149,11 +174,12 @@ int pnb_recorder_skeleton(pnb_skeleton *out, const pnb_skeleton *base, int with_
                           pnb_err *err);
 
 /* The true rate of a stream from its frames' arrival times (n monotonic
- * nanosecond stamps, n >= 2, increasing): the median inter-arrival
- * interval, snapped to the nearest standard rate within 2% (24, 25, 30,
+ * nanosecond stamps, n >= 2, increasing): the mean interval over the
+ * window (the median when one interval is over 4x the mean, i.e. the window
+ * holds a gap), snapped to the nearest standard rate within 2% (24, 25, 30,
  * 50, 60, 90, 100, 120; the rates pnb_true_rate recognises), else
- * 1 / median.  *measured (may be NULL) gets 1 / median.  Returns 0 when
- * n < 2 or the median is not positive. */
+ * 1 / period.  *measured (may be NULL) gets 1 / period.  Returns 0 when
+ * n < 2 or the period is not positive. */
 double pnb_recorder_estimate_rate(const int64_t *arrival_ns, int n, double *measured);
 
 /* The sidecar path for a BVH path: "X.bvh" -> "X.json", else path + ".json";

@@ -10,7 +10,8 @@
  * there), a stream with reference values, avatar selection by name, --raw,
  * --force, a reconnect after play is killed and restarted (the gap in the
  * sidecar), a file size limit (disk full), and the usage errors.  The TCP
- * torture, garbage and SIGKILL tests are in test_record_torture.c.
+ * torture, garbage and SIGKILL tests (also a kill while the rate is still
+ * being measured) are in test_record_torture.c.
  */
 #include <cjson/cJSON.h>
 
@@ -316,8 +317,8 @@ static void test_reconnect(void)
         printf("reconnect: %s of %.3f s after %d frames\n", kinds[i], dur, before[i]);
     }
     /* Three runs of consecutive frames: before the stall (~0.3 s at 120
-     * fps, more with the frames held while the rate was measured), between
-     * stall and kill (~0.3 s), after the restart (~1 s). */
+     * fps: the file appears with the first frame), between stall and kill
+     * (~0.3 s), after the restart (~1 s). */
     int cut[4] = {0, before[0], before[1], rec.nframes};
     for (int k = 0; k < 3; k++) {
         CHECK_MSG(cut[k + 1] - cut[k] >= 20, "run %d: frames %d..%d", k, cut[k], cut[k + 1]);

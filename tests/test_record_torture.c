@@ -5,7 +5,9 @@
  * 4000 bytes, optionally with garbage between frames.  The recording must
  * hold every frame the proxy sent, bit for bit, in order.  Then record is
  * killed with SIGKILL mid-take: the file must read (leniently if need be)
- * and hold every frame sent more than 100 ms before the kill.
+ * and hold every frame sent more than 100 ms before the kill, with the
+ * take's rate in the header; also 0.25 s after the first frame, while the
+ * rate is still being measured.
  */
 #include <cjson/cJSON.h>
 #include <netinet/tcp.h>
@@ -327,8 +329,12 @@ static void test_torture(const char *name, const char *src, const char *format, 
     proxy_free(&r.px);
 }
 
-/* SIGKILL mid-take: every frame sent 100 ms before the kill is in the file. */
-static void test_kill(const char *name, const char *src, const char *format, int after_ms)
+/* SIGKILL mid-take: every frame sent 100 ms before the kill is in the file.
+ * The file appears with the first frame, so after_ms counts from about
+ * then; measuring: the kill must come before record has measured the rate
+ * (0.5 s), which its log shows. */
+static void test_kill(const char *name, const char *src, const char *format, int after_ms,
+                      int measuring)
 {
     run r;
     if (run_start(&r, name, src, format, 0, 0, NULL, 1) != 0) {
@@ -342,6 +348,11 @@ static void test_kill(const char *name, const char *src, const char *format, int
     int rc = ru_wait(r.rec, 10);
     run_end(&r);
     CHECK_INT(rc, 128 + SIGKILL);
+    char *log = ru_slurp(r.rlog);
+    int measured = log && strstr(log, "record: rate: ") != NULL;
+    free(log);
+    CHECK_MSG(measured == !measuring, "%s: killed %s the rate was measured", name,
+              measured ? "after" : "before");
     pnb_motion rec;
     pnb_err err = {{0}};
     pnb_bvh_opts o = {.lenient = 1, .warning = {0}};
@@ -358,8 +369,13 @@ static void test_kill(const char *name, const char *src, const char *format, int
     CHECK_MSG(rec.nframes >= old, "%s: %d frames in the file, %d sent 100 ms before the kill",
               name, rec.nframes, old);
     check_prefix(name, &rec, &r.px);
-    printf("%s: killed after %d frames sent; file holds %d (%d were >100 ms old)%s%s\n", name,
-           sent, rec.nframes, old, o.warning[0] ? "; lenient: " : "", o.warning);
+    /* The early estimate (a standard rate from the first 2, 4, 8, 16
+     * frames) or the measured rate is in the header, not the provisional
+     * 60 fps. */
+    CHECK_MSG(rec.rate == 120, "%s: the killed recording says %g fps, the take 120", name,
+              rec.rate);
+    printf("%s: killed after %d frames sent; file holds %d (%d were >100 ms old) at %g fps%s%s\n",
+           name, sent, rec.nframes, old, rec.rate, o.warning[0] ? "; lenient: " : "", o.warning);
     pnb_motion_free(&rec);
     proxy_free(&r.px);
 }
@@ -376,9 +392,11 @@ int main(void)
     test_torture("chunks-binary", s354, "binary", 0, 0x85ebca6bu);
     test_torture("garbage-text", s354, "text", 1, 0xc2b2ae35u);
     test_torture("garbage-binary", s180, "binary-old", 1, 0x27d4eb2fu);
-    test_kill("kill-binary", s354, "binary", 700);
-    test_kill("kill-text", s180, "text", 1013);
-    test_kill("kill-binary-old", s180, "binary-old", 1257);
+    test_kill("kill-early-binary", s180, "binary", 250, 1);
+    test_kill("kill-early-text", s354, "text", 250, 1);
+    test_kill("kill-binary", s354, "binary", 700, 0);
+    test_kill("kill-text", s180, "text", 1013, 0);
+    test_kill("kill-binary-old", s180, "binary-old", 1257, 0);
     printf("test_record_torture: %.1f s\n", (double)(ru_now_ns() - t0) / 1e9);
     ru_cleanup();
     return check_summary("test_record_torture");

@@ -1,6 +1,7 @@
 /* The crash-safe BVH recorder (src/recorder.c): file shape, flush timing,
  * what a reader sees mid-recording and after a kill, write errors, the
- * sidecar, the rate estimate and the recording skeleton. */
+ * sidecar, patching the rate, the rate estimate and the recording
+ * skeleton. */
 #include <cjson/cJSON.h>
 #include <errno.h>
 #include <signal.h>
@@ -260,6 +261,8 @@ static void test_write_error(void)
     pnb_err again = {{0}};
     CHECK_INT(pnb_recorder_append(r, vals[0], 0, &again), -1);
     CHECK_STR(again.msg, err.msg);
+    CHECK_INT(pnb_recorder_set_rate(r, 60, &again), -1); /* and no new rate */
+    CHECK_STR(again.msg, err.msg);
     CHECK_INT(pnb_recorder_close(r, &err), -1);
 
     pnb_motion m;
@@ -354,6 +357,160 @@ static void test_gaps_sidecar(void)
     pnb_skeleton_free(&skel);
 }
 
+/* The header's rate and frame count of path, read strictly (-1 frames when
+ * it does not read); the values go to vals (caller frees) when not NULL. */
+static int strict_rate(const char *path, double *rate, float **vals)
+{
+    pnb_motion m;
+    pnb_err err = {{0}};
+    if (pnb_bvh_read(path, &m, NULL, &err) != 0) {
+        fprintf(stderr, "  strict read: %s\n", err.msg);
+        return -1;
+    }
+    int n = m.nframes;
+    *rate = m.rate;
+    if (vals) {
+        *vals = m.values;
+        m.values = NULL;
+    }
+    pnb_motion_free(&m);
+    return n;
+}
+
+/* pnb_recorder_set_rate: the Frame Time is rewritten in place with frames
+ * already in the file, which reads strictly before and after and keeps
+ * every frame bit for bit; a shorter text is padded, a wider one refused. */
+static void test_set_rate(void)
+{
+    pnb_err err = {{0}};
+    pnb_skeleton pn, skel;
+    pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err);
+    pnb_recorder_skeleton(&skel, &pn, 0, &err);
+    const char *path = tmp_path("setrate.bvh");
+    remove_outputs(path);
+    pnb_recorder *r;
+    pnb_recorder_opts o = {.rate = 60, .sync = 1, .info = {.rate_estimated = 1}};
+    CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), 0);
+    if (!r) return;
+    enum { N = 90 };
+    static float vals[N][180];
+    int64_t t = 100 * MS;
+    for (int k = 0; k < 40; k++, t += 8333333) {
+        make_frame(vals[k], 180, k + 100);
+        CHECK_INT(pnb_recorder_append(r, vals[k], t, &err), 0);
+    }
+    CHECK_INT(pnb_recorder_flush(r, &err), 0);
+    size_t len0, len1;
+    char *before = slurp(path, &len0);
+    double rate = 0;
+    CHECK_INT(strict_rate(path, &rate, NULL), 40);
+    CHECK_NEAR(rate, 60, 0);
+    CHECK_NEAR(pnb_recorder_get_stats(r)->rate, 60, 0);
+
+    /* The patch: same size, only the Frame Time bytes differ, no padding
+     * for a standard rate, and the sidecar follows at once. */
+    CHECK_INT(pnb_recorder_set_rate(r, 120, &err), 0);
+    char *after = slurp(path, &len1);
+    CHECK_INT(len1, len0);
+    int diff = 0;
+    for (size_t i = 0; before && after && i < len0 && i < len1; i++) diff += before[i] != after[i];
+    CHECK_MSG(diff > 0 && diff <= 10, "%d bytes changed", diff);
+    CHECK(after && strstr(after, "\nFrame Time: 0.00833333\n") != NULL);
+    free(before);
+    free(after);
+    float *got = NULL;
+    CHECK_INT(strict_rate(path, &rate, &got), 40);
+    CHECK_NEAR(rate, 120, 0);
+    CHECK(got && memcmp(got, vals, 40 * sizeof vals[0]) == 0);
+    free(got);
+    CHECK_NEAR(pnb_recorder_get_stats(r)->rate, 120, 0);
+    char side[4096];
+    size_t len;
+    pnb_recorder_sidecar_for(path, side, sizeof side);
+    char *text = slurp(side, &len);
+    cJSON *j = text ? cJSON_Parse(text) : NULL;
+    free(text);
+    CHECK_NEAR(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "rate")), 120, 0);
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(j, "frame_time")), "0.00833333");
+    CHECK(cJSON_IsFalse(cJSON_GetObjectItem(j, "complete")));
+    cJSON_Delete(j);
+
+    /* Refused, with nothing changed: a text wider than the 10-character
+     * field (an exact 1/47.3 needs 20, 1/0.05 s is "20.00000000"), and
+     * rates that are no rate.  The recording goes on. */
+    CHECK_INT(pnb_recorder_set_rate(r, 47.3, &err), -1);
+    CHECK_MSG(strstr(err.msg, "field has 10") != NULL, "%s", err.msg);
+    CHECK_INT(pnb_recorder_set_rate(r, 0.05, &err), -1);
+    CHECK_INT(pnb_recorder_set_rate(r, 0, &err), -1);
+    CHECK_INT(pnb_recorder_set_rate(r, -30, &err), -1);
+    CHECK_INT(pnb_recorder_set_rate(r, NAN, &err), -1);
+    CHECK_INT(pnb_recorder_set_rate(r, INFINITY, &err), -1);
+    CHECK_NEAR(pnb_recorder_get_stats(r)->rate, 120, 0);
+    CHECK_INT(strict_rate(path, &rate, NULL), 40);
+    CHECK_NEAR(rate, 120, 0);
+    /* A non-standard rate whose 1 / rate has 8 exact decimals fits. */
+    double odd = 1.0 / 0.02114165;
+    CHECK_INT(pnb_recorder_set_rate(r, odd, &err), 0);
+    CHECK_INT(strict_rate(path, &rate, NULL), 40);
+    CHECK_NEAR(rate, odd, 0);
+
+    /* Frames buffered across a patch land after it unchanged. */
+    for (int k = 40; k < N; k++, t += 8333333) {
+        make_frame(vals[k], 180, k + 100);
+        CHECK_INT(pnb_recorder_append(r, vals[k], t, &err), 0);
+        if (k == 60) CHECK_INT(pnb_recorder_set_rate(r, 24, &err), 0);
+    }
+    CHECK_INT(pnb_recorder_set_rate(r, 120, &err), 0);
+    pnb_recorder_set_measured(r, 119.97);
+    CHECK_INT(pnb_recorder_close(r, &err), 0);
+    got = NULL;
+    CHECK_INT(strict_rate(path, &rate, &got), N);
+    CHECK_NEAR(rate, 120, 0);
+    CHECK(got && memcmp(got, vals, sizeof vals) == 0);
+    free(got);
+    text = slurp(side, &len);
+    j = text ? cJSON_Parse(text) : NULL;
+    free(text);
+    CHECK(cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")));
+    CHECK_NEAR(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "rate")), 120, 0);
+    CHECK_NEAR(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "rate_measured")), 119.97, 1e-9);
+    CHECK(cJSON_IsTrue(cJSON_GetObjectItem(j, "rate_estimated")));
+    CHECK_NEAR(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "duration_s")), N / 120.0, 1e-9);
+    cJSON_Delete(j);
+    remove_outputs(path);
+
+    /* A file opened at a rate with a wider text keeps that width: a shorter
+     * text is padded with spaces, which the reader skips, and the wide one
+     * fits again.  Empty and with frames. */
+    o.sync = 0;
+    o.no_sidecar = 1;
+    o.rate = 47.3;
+    CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), 0);
+    if (!r) return;
+    CHECK_INT(pnb_recorder_set_rate(r, 120, &err), 0);
+    text = slurp(path, &len);
+    CHECK(text && strstr(text, "\nFrame Time: 0.00833333          \n") != NULL);
+    free(text);
+    CHECK_INT(strict_rate(path, &rate, NULL), 0);
+    CHECK_NEAR(rate, 120, 0);
+    for (int k = 0; k < 10; k++) CHECK_INT(pnb_recorder_append(r, vals[k], t, &err), 0);
+    CHECK_INT(pnb_recorder_flush(r, &err), 0);
+    got = NULL;
+    CHECK_INT(strict_rate(path, &rate, &got), 10);
+    CHECK(got && memcmp(got, vals, 10 * sizeof vals[0]) == 0);
+    free(got);
+    CHECK_INT(pnb_recorder_set_rate(r, 47.3, &err), 0);
+    CHECK_INT(strict_rate(path, &rate, NULL), 10);
+    CHECK_NEAR(rate, 47.3, 1e-9);
+    CHECK_INT(pnb_recorder_set_rate(r, 0.5, &err), 0); /* "2.00000000" */
+    CHECK_INT(strict_rate(path, &rate, NULL), 10);
+    CHECK_NEAR(rate, 0.5, 0);
+    CHECK_INT(pnb_recorder_close(r, &err), 0);
+    remove_outputs(path);
+    pnb_skeleton_free(&pn);
+    pnb_skeleton_free(&skel);
+}
+
 static void test_rate_estimate(void)
 {
     static const int rates[] = {24, 25, 30, 50, 60, 90, 100, 120};
@@ -434,6 +591,7 @@ int main(void)
     test_flush_and_kill_shapes();
     test_write_error();
     test_gaps_sidecar();
+    test_set_rate();
     test_rate_estimate();
     test_skeleton_layouts();
     return check_summary("test_recorder");
