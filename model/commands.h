@@ -7,4 +7,7 @@
 /* pnbridge train: train the motion autoencoder and connector. */
 int nn_cmd_train(int argc, char **argv);
 
+/* pnbridge eval: the connector against the standard transition baselines. */
+int nn_cmd_eval(int argc, char **argv);
+
 #endif

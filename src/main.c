@@ -20,6 +20,7 @@ static const command commands[] = {
     {"record", net_cmd_record, "record the Axis stream to a crash-safe BVH"},
     {"run", net_cmd_run, "the bridge: re-serve the Axis stream to many clients"},
     {"train", nn_cmd_train, "train the motion autoencoder and connector"},
+    {"eval", nn_cmd_eval, "the connector against the standard transition baselines"},
 };
 
 static void usage(FILE *f)

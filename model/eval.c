@@ -1,0 +1,429 @@
+/* The evaluation protocol of `pnbridge eval`: baselines, metrics and the
+ * loop over windows (model/eval.h). */
+#include "model/eval.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "model/dataset.h"
+#include "model/train.h"
+#include "model/window.h"
+#include "src/features.h"
+#include "src/resample.h"
+
+#define NJ PNB_MODEL_NJOINTS
+#define D3 NN_EVAL_D
+
+static const char *const method_names[NN_EVAL_NMETHODS] = {
+    "zero-velocity", "linear", "hermite", "inertialization", "dead-blending", "connector",
+    "truth",
+};
+
+const char *nn_eval_method_name(int m)
+{
+    return m >= 0 && m < NN_EVAL_NMETHODS ? method_names[m] : "?";
+}
+
+/* ---- baselines ------------------------------------------------------------------ */
+
+void nn_fill_zero_velocity(const float *win, int ctx, int gap, int D, float *z)
+{
+    const float *a = win + (size_t)(ctx - 1) * (size_t)D;
+    for (int i = 0; i < gap; i++) memcpy(z + (size_t)i * (size_t)D, a, (size_t)D * sizeof *z);
+}
+
+void nn_fill_linear(const float *win, int ctx, int gap, int D, float *z)
+{
+    const float *a = win + (size_t)(ctx - 1) * (size_t)D, *b = win + (size_t)(ctx + gap) * (size_t)D;
+    for (int i = 0; i < gap; i++) {
+        double s = (double)(i + 1) / (double)(gap + 1);
+        for (int q = 0; q < D; q++)
+            z[(size_t)i * (size_t)D + (size_t)q] = (float)((double)a[q] + s * ((double)b[q] - (double)a[q]));
+    }
+}
+
+void nn_fill_hermite(const float *win, int ctx, int gap, int D, float *z)
+{
+    nn_hermite_gap(win, win + (size_t)(ctx + gap) * (size_t)D, ctx, gap, D, z);
+}
+
+/* The backward-extrapolated target at step k after x1's last frame. */
+static double dst_at(const float *win, int ctx, int gap, int D, int q, int k)
+{
+    const float *b = win + (size_t)(ctx + gap) * (size_t)D;
+    double v2 = (double)b[(size_t)D + (size_t)q] - (double)b[q];
+    return (double)b[q] - (double)(gap + 1 - k) * v2;
+}
+
+void nn_fill_inertialize(const float *win, int ctx, int gap, int D, double halflife_frames,
+                         float *z)
+{
+    const float *a = win + (size_t)(ctx - 1) * (size_t)D, *ap = a - D;
+    const float *b = win + (size_t)(ctx + gap) * (size_t)D;
+    double y = 2.0 * log(2.0) / (halflife_frames > 1e-6 ? halflife_frames : 1e-6);
+    for (int q = 0; q < D; q++) {
+        double v1 = (double)a[q] - (double)ap[q], v2 = (double)b[(size_t)D + (size_t)q] - (double)b[q];
+        double o = (double)a[q] - dst_at(win, ctx, gap, D, q, 0), ov = v1 - v2, j1 = ov + y * o;
+        for (int k = 1; k <= gap; k++) {
+            double off = exp(-y * k) * (o + j1 * k);
+            z[(size_t)(k - 1) * (size_t)D + (size_t)q] = (float)(dst_at(win, ctx, gap, D, q, k) + off);
+        }
+    }
+}
+
+void nn_fill_dead_blend(const float *win, int ctx, int gap, int D, float *z)
+{
+    const float *a = win + (size_t)(ctx - 1) * (size_t)D, *ap = a - D;
+    for (int k = 1; k <= gap; k++) {
+        double s = (double)k / (double)(gap + 1), w = s * s * (3.0 - 2.0 * s);
+        for (int q = 0; q < D; q++) {
+            double src = (double)a[q] + k * ((double)a[q] - (double)ap[q]);
+            z[(size_t)(k - 1) * (size_t)D + (size_t)q] =
+                (float)((1.0 - w) * src + w * dst_at(win, ctx, gap, D, q, k));
+        }
+    }
+}
+
+/* ---- metrics -------------------------------------------------------------------- */
+
+static double dist3(const float *p, const float *q)
+{
+    double dx = (double)p[0] - (double)q[0], dy = (double)p[1] - (double)q[1], dz = (double)p[2] - (double)q[2];
+    return sqrt(dx * dx + dy * dy + dz * dz);
+}
+
+/* Mean over joints of the velocity jump at the start (c) and end (e) joins. */
+static double join_jump(const float *w, int c, int e)
+{
+    double s = 0.0;
+    for (int j = 0; j < NJ; j++) {
+        double js = 0.0, je = 0.0;
+        for (int k = 0; k < 3; k++) {
+            size_t q = (size_t)(3 * j + k);
+            double ds = ((double)w[(size_t)c * D3 + q] - (double)w[(size_t)(c - 1) * D3 + q])
+                        - ((double)w[(size_t)(c - 1) * D3 + q] - (double)w[(size_t)(c - 2) * D3 + q]);
+            double de = ((double)w[(size_t)e * D3 + q] - (double)w[(size_t)(e - 1) * D3 + q])
+                        - ((double)w[(size_t)(e + 1) * D3 + q] - (double)w[(size_t)e * D3 + q]);
+            js += ds * ds;
+            je += de * de;
+        }
+        s += 0.5 * (sqrt(js) + sqrt(je));
+    }
+    return s / NJ;
+}
+
+void nn_eval_window(const float *truth, const float *pred, int ctx, int gap,
+                    const float *l2p_std, double floor_y, const nn_eval_params *p,
+                    nn_eval_metrics *out)
+{
+    memset(out, 0, sizeof *out);
+    double mp = 0.0, l2 = 0.0;
+    for (int f = ctx; f < ctx + gap; f++) {
+        const float *a = pred + (size_t)f * D3, *b = truth + (size_t)f * D3;
+        double fe = 0.0, sq = 0.0;
+        for (int j = 0; j < NJ; j++) fe += dist3(a + 3 * j, b + 3 * j);
+        for (int q = 0; q < D3; q++) {
+            double d = ((double)a[q] - (double)b[q]) / (double)l2p_std[q];
+            sq += d * d;
+        }
+        mp += fe / NJ;
+        l2 += sqrt(sq);
+    }
+    out->mpjpe_cm = mp / gap;
+    out->l2p = l2 / gap;
+    /* Foot skating over the steps f-1 -> f, f = ctx .. ctx + gap. */
+    double sk = 0.0;
+    for (int f = ctx; f <= ctx + gap; f++)
+        for (int k = 0; k < 2; k++) {
+            int j = p->feet[k];
+            const float *t1 = truth + (size_t)f * D3 + 3 * j, *t0 = t1 - D3;
+            int contact = (double)t1[1] - floor_y < p->contact_height_cm
+                          && dist3(t1, t0) * p->rate < p->contact_speed_cms;
+            if (!contact) continue;
+            const float *q1 = pred + (size_t)f * D3 + 3 * j, *q0 = q1 - D3;
+            double dx = (double)q1[0] - (double)q0[0], dz = (double)q1[2] - (double)q0[2];
+            sk += sqrt(dx * dx + dz * dz);
+        }
+    out->skate_cm = sk;
+    /* Jerk: third differences over frames ctx-2 .. ctx+gap+1. */
+    double jk = 0.0;
+    int nk = 0;
+    for (int f = ctx - 2; f + 3 <= ctx + gap + 1; f++, nk++)
+        for (int j = 0; j < NJ; j++) {
+            double s2 = 0.0;
+            for (int c = 0; c < 3; c++) {
+                size_t q = (size_t)(3 * j + c);
+                double d = (double)pred[(size_t)(f + 3) * D3 + q] - 3.0 * (double)pred[(size_t)(f + 2) * D3 + q]
+                           + 3.0 * (double)pred[(size_t)(f + 1) * D3 + q] - (double)pred[(size_t)f * D3 + q];
+                s2 += d * d;
+            }
+            jk += sqrt(s2);
+        }
+    out->jerk = nk ? jk / (nk * NJ) * p->rate * p->rate * p->rate / 100.0 : 0.0;
+    out->join_cm = join_jump(pred, ctx, ctx + gap) - join_jump(truth, ctx, ctx + gap);
+    /* Bone-length spread over the gap frames. */
+    double bs = 0.0;
+    for (int j = 1; j < NJ; j++) {
+        int par = pnb_model_joint_parent(j);
+        double lo = INFINITY, hi = -INFINITY;
+        for (int f = ctx; f < ctx + gap; f++) {
+            double l = dist3(pred + (size_t)f * D3 + 3 * j, pred + (size_t)f * D3 + 3 * par);
+            lo = l < lo ? l : lo;
+            hi = l > hi ? l : hi;
+        }
+        bs += hi - lo;
+    }
+    out->bone_cm = bs / (NJ - 1);
+}
+
+/* ---- clips ---------------------------------------------------------------------- */
+
+void nn_eval_clips_free(nn_eval_clip *clips, int n)
+{
+    if (!clips) return;
+    for (int i = 0; i < n; i++) free(clips[i].pos);
+    free(clips);
+}
+
+int nn_eval_load_clips(const char *const *files, int n, const pnb_jointmap *map, double rate,
+                       nn_eval_clip **clips, pnb_err *err)
+{
+    *clips = calloc((size_t)(n > 0 ? n : 1), sizeof **clips);
+    if (!*clips) return pnb_err_set(err, "out of memory for %d clips", n);
+    nn_eval_clip *c = *clips;
+    for (int i = 0; i < n; i++) {
+        float *pos;
+        int T;
+        double r, leg;
+        if (nn_clip_read(files[i], map, &pos, &T, &r, &leg, err) < 0) goto fail;
+        int Tn = pnb_resample_count(T, r, rate);
+        float *p = Tn > 0 ? malloc((size_t)Tn * D3 * sizeof *p) : NULL;
+        if (!p || pnb_resample(pos, T, D3, r, rate, PNB_INTERP_CUBIC, p, err) < 0) {
+            if (!p) pnb_err_set(err, "%s: out of memory", files[i]);
+            free(p);
+            free(pos);
+            goto fail;
+        }
+        free(pos);
+        c[i].pos = p;
+        c[i].T = Tn;
+        c[i].val = nn_data_is_val(i);
+        double fl = INFINITY;
+        for (int f = 0; f < Tn; f++)
+            for (int k = 0; k < 2; k++) {
+                int j = k ? map->feet[1] : map->feet[0];
+                double y = p[(size_t)f * D3 + 3 * (size_t)j + 1];
+                fl = y < fl ? y : fl;
+            }
+        c[i].floor_y = fl;
+    }
+    return 0;
+fail:
+    nn_eval_clips_free(*clips, n);
+    *clips = NULL;
+    return -1;
+}
+
+/* ---- the run -------------------------------------------------------------------- */
+
+nn_eval_opts nn_eval_defaults(void)
+{
+    nn_eval_opts o;
+    memset(&o, 0, sizeof o);
+    o.context = 10;
+    o.n_gaps = 3;
+    o.gaps[0] = 5;
+    o.gaps[1] = 15;
+    o.gaps[2] = 30;
+    o.halflife_ms = 100.0;
+    o.p.rate = PNB_MODEL_RATE;
+    o.p.contact_height_cm = 5.0;
+    o.p.contact_speed_cms = 30.0;
+    o.p.feet[0] = PNB_MJ_RIGHT_FOOT;
+    o.p.feet[1] = PNB_MJ_LEFT_FOOT;
+    return o;
+}
+
+void nn_eval_result_free(nn_eval_result *res)
+{
+    for (int g = 0; g < NN_EVAL_MAX_GAPS; g++)
+        for (int s = 0; s < NN_EVAL_SAMPLES; s++)
+            for (int m = 0; m < NN_EVAL_NMETHODS; m++) {
+                free(res->sample[g][s].win[m]);
+                res->sample[g][s].win[m] = NULL;
+            }
+}
+
+/* Per-dimension mean and std of re-centred training windows. */
+static int l2p_stats(const nn_eval_clip *clips, int n, int ctx, int gap, int any,
+                     nn_eval_result *res, pnb_err *err)
+{
+    int Tw = 2 * ctx + gap;
+    double *s = calloc(2 * D3, sizeof *s);
+    float *w = malloc((size_t)Tw * D3 * sizeof *w);
+    if (!s || !w) {
+        free(s);
+        free(w);
+        return pnb_err_set(err, "out of memory");
+    }
+    long nf = 0;
+    for (int i = 0; i < n; i++) {
+        if (clips[i].val && !any) continue;
+        for (int st = 0; st + Tw <= clips[i].T; st += ctx + gap) {
+            memcpy(w, clips[i].pos + (size_t)st * D3, (size_t)Tw * D3 * sizeof *w);
+            pnb_reroot(w, Tw, ctx - 1, 0.0, 0.0, 0.0, NULL);
+            for (int f = 0; f < Tw; f++)
+                for (int q = 0; q < D3; q++) {
+                    double v = w[(size_t)f * D3 + (size_t)q];
+                    s[q] += v;
+                    s[D3 + q] += v * v;
+                }
+            nf += Tw;
+        }
+    }
+    free(w);
+    if (nf == 0) {
+        free(s);
+        return pnb_err_set(err, "no window of %d frames for the L2P statistics", Tw);
+    }
+    for (int q = 0; q < D3; q++) {
+        double m = s[q] / (double)nf, var = s[D3 + q] / (double)nf - m * m;
+        double sd = sqrt(var > 0.0 ? var : 0.0);
+        res->l2p_mean[q] = (float)m;
+        res->l2p_std[q] = (float)(sd > 1e-3 ? sd : 1e-3);
+    }
+    res->stats_frames = nf;
+    free(s);
+    return 0;
+}
+
+static void add_metrics(nn_eval_metrics *acc, const nn_eval_metrics *m)
+{
+    acc->mpjpe_cm += m->mpjpe_cm;
+    acc->l2p += m->l2p;
+    acc->skate_cm += m->skate_cm;
+    acc->jerk += m->jerk;
+    acc->join_cm += m->join_cm;
+    acc->bone_cm += m->bone_cm;
+}
+
+static void scale_metrics(nn_eval_metrics *m, double k)
+{
+    m->mpjpe_cm *= k;
+    m->l2p *= k;
+    m->skate_cm *= k;
+    m->jerk *= k;
+    m->join_cm *= k;
+    m->bone_cm *= k;
+}
+
+int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_opts *o,
+                nn_eval_result *res, pnb_err *err)
+{
+    memset(res, 0, sizeof *res);
+    res->o = *o;
+    res->has_connector = rt != NULL;
+    double t0 = nn_now_s();
+    int ctx = o->context, maxg = 0;
+    if (ctx < 2) return pnb_err_set(err, "context %d: at least 2 frames are needed", ctx);
+    if (o->n_gaps < 1 || o->n_gaps > NN_EVAL_MAX_GAPS)
+        return pnb_err_set(err, "%d gaps (1..%d)", o->n_gaps, NN_EVAL_MAX_GAPS);
+    for (int g = 0; g < o->n_gaps; g++) {
+        if (o->gaps[g] < 1) return pnb_err_set(err, "gap %d: at least 1 frame", o->gaps[g]);
+        maxg = o->gaps[g] > maxg ? o->gaps[g] : maxg;
+    }
+    if (rt) {
+        int need = nn_runtime_context_frames(rt, o->p.rate), mg = nn_runtime_max_gap(rt, o->p.rate);
+        if (ctx < need)
+            return pnb_err_set(err, "context %d: the model needs %d frames", ctx, need);
+        if (maxg > mg) return pnb_err_set(err, "gap %d: the model's longest is %d", maxg, mg);
+    }
+    res->n_clips = n;
+    int n_train = 0;
+    for (int i = 0; i < n; i++) {
+        n_train += !clips[i].val;
+        res->n_eval_clips += o->all || clips[i].val;
+    }
+    res->n_train_clips = n_train;
+    if (l2p_stats(clips, n, ctx, maxg, n_train == 0, res, err) < 0) return -1;
+    int Tmax = 2 * ctx + maxg;
+    float *truth = malloc((size_t)Tmax * D3 * sizeof *truth);
+    float *pred = malloc((size_t)Tmax * D3 * sizeof *pred);
+    if (!truth || !pred) {
+        free(truth);
+        free(pred);
+        return pnb_err_set(err, "out of memory");
+    }
+    double hl = o->halflife_ms * 1e-3 * o->p.rate;
+    int rc = 0;
+    for (int g = 0; g < o->n_gaps && rc == 0; g++) {
+        int gap = o->gaps[g], Tw = 2 * ctx + gap, nw = 0;
+        size_t wbytes = (size_t)Tw * D3 * sizeof(float);
+        nn_eval_metrics acc[NN_EVAL_NMETHODS];
+        memset(acc, 0, sizeof acc);
+        int every = res->n_eval_clips / NN_EVAL_SAMPLES, ord = -1;
+        every = every > 0 ? every : 1;
+        for (int i = 0; i < n && rc == 0; i++) {
+            if (!o->all && !clips[i].val) continue;
+            ord++;
+            for (int st = 0; st + Tw <= clips[i].T; st += ctx + gap) {
+                memcpy(truth, clips[i].pos + (size_t)st * D3, wbytes);
+                pnb_reroot(truth, Tw, ctx - 1, 0.0, 0.0, 0.0, NULL);
+                float *z = pred + (size_t)ctx * D3;
+                int ns = res->n_samples[g];
+                /* Samples spread over the evaluated clips: the first
+                 * window of every n_eval / NN_EVAL_SAMPLES-th clip. */
+                int keep = ns < NN_EVAL_SAMPLES && st == 0 && ord % every == 0;
+                for (int m = 0; m < NN_EVAL_NMETHODS; m++) {
+                    if (m == NN_EVAL_CONNECTOR && !rt) continue;
+                    memcpy(pred, truth, wbytes);
+                    switch (m) {
+                    case NN_EVAL_ZEROVEL: nn_fill_zero_velocity(truth, ctx, gap, D3, z); break;
+                    case NN_EVAL_LINEAR: nn_fill_linear(truth, ctx, gap, D3, z); break;
+                    case NN_EVAL_HERMITE: nn_fill_hermite(truth, ctx, gap, D3, z); break;
+                    case NN_EVAL_INERTIAL: nn_fill_inertialize(truth, ctx, gap, D3, hl, z); break;
+                    case NN_EVAL_DEADBLEND: nn_fill_dead_blend(truth, ctx, gap, D3, z); break;
+                    case NN_EVAL_CONNECTOR:
+                        if (nn_runtime_connect(rt, truth, ctx, truth + (size_t)(ctx + gap) * D3,
+                                               ctx, o->p.rate, gap, z, err) < 0)
+                            rc = -1;
+                        break;
+                    default: break;
+                    }
+                    if (rc < 0) break;
+                    nn_eval_metrics wm;
+                    nn_eval_window(truth, pred, ctx, gap, res->l2p_std, clips[i].floor_y, &o->p,
+                                   &wm);
+                    add_metrics(&acc[m], &wm);
+                    if (keep) {
+                        nn_eval_sample *sm = &res->sample[g][ns];
+                        sm->clip = i;
+                        sm->start = st;
+                        sm->win[m] = malloc(wbytes);
+                        if (sm->win[m]) memcpy(sm->win[m], pred, wbytes);
+                    }
+                }
+                if (rc < 0) {
+                    pnb_err_prefix(err, "connector, clip %d frame %d", i, st);
+                    break;
+                }
+                if (keep) res->n_samples[g]++;
+                nw++;
+            }
+        }
+        if (rc == 0 && nw == 0)
+            rc = pnb_err_set(err, "gap %d: no clip has a window of %d frames", gap, Tw);
+        if (rc < 0) break;
+        res->windows[g] = nw;
+        for (int m = 0; m < NN_EVAL_NMETHODS; m++) {
+            scale_metrics(&acc[m], 1.0 / nw);
+            res->m[g][m] = acc[m];
+        }
+    }
+    free(truth);
+    free(pred);
+    res->seconds = nn_now_s() - t0;
+    if (rc < 0) nn_eval_result_free(res);
+    return rc;
+}

@@ -1,0 +1,165 @@
+/* `pnbridge eval`: the connector against the standard transition
+ * baselines, on windows cut from BVH clips (model/cmd_eval.c drives it).
+ *
+ * Protocol.
+ *  - Clips: BVH -> forward kinematics -> joint map (21 model joints, cm,
+ *    Y up; nn_clip_read) -> Catmull-Rom resampling to the eval rate
+ *    (30 fps).  Clips are sorted by path; nn_data_is_val picks the
+ *    validation split (sorted index % 5 == 4), the rest is "training".
+ *  - Windows: ctx + gap + ctx frames, starts 0, ctx + gap, 2 (ctx + gap),
+ *    ... of every evaluated clip (back to back: the second context of one
+ *    window is the first context of the next); a window that does not fit
+ *    is dropped.  Each window is re-centred on its last context frame
+ *    (frame ctx - 1): hip x, z -> 0 and the heading (pnb_heading, from
+ *    hips and shoulders) facing +Z (pnb_reroot).
+ *  - Methods fill the gap frames [ctx, ctx + gap) from both contexts
+ *    (nn_fill_*, below; the connector through nn_runtime_connect, whose
+ *    root is pinned to the first frame after the gap, model/infer.h).
+ *  - Metrics, per window then averaged over the windows of one gap (every
+ *    window of a gap has the same length, so the frame means are equal):
+ *    see nn_eval_metrics.
+ *  - L2P statistics: per dimension (63) mean and std of the re-centred
+ *    positions of every frame of windows of ctx + max gap + ctx frames
+ *    cut the same way from the training clips (the non-val split), as the
+ *    LaFAN1 benchmark does with its training windows; std floored at 1e-3.
+ */
+#ifndef PNB_MODEL_EVAL_H
+#define PNB_MODEL_EVAL_H
+
+#include "model/infer.h"
+#include "src/common.h"
+#include "src/jointmap.h"
+
+#define NN_EVAL_D (PNB_MODEL_NJOINTS * 3)
+#define NN_EVAL_MAX_GAPS 8
+#define NN_EVAL_SAMPLES 3 /* sample windows kept per gap for the plots */
+
+/* Methods, in table order; NN_EVAL_TRUTH is the recorded gap itself. */
+enum {
+    NN_EVAL_ZEROVEL = 0, NN_EVAL_LINEAR, NN_EVAL_HERMITE, NN_EVAL_INERTIAL, NN_EVAL_DEADBLEND,
+    NN_EVAL_CONNECTOR, NN_EVAL_TRUTH, NN_EVAL_NMETHODS
+};
+
+/* Short name of method m ("zero-velocity", ...); static storage. */
+const char *nn_eval_method_name(int m);
+
+/* ---- baselines: win (2 ctx + gap, D) frame-major, z (gap, D) out -------- */
+/* All caller owned; ctx >= 2 and gap >= 1.  Gap frame i sits at
+ * s = (i + 1) / (gap + 1) between x1's last frame (win[ctx - 1]) and x2's
+ * first (win[ctx + gap]).  The velocities v1 = win[ctx-1] - win[ctx-2] and
+ * v2 = win[ctx+gap+1] - win[ctx+gap] are per frame. */
+
+/* Holds x1's last frame over the whole gap. */
+void nn_fill_zero_velocity(const float *win, int ctx, int gap, int D, float *z);
+/* p0 + s (p1 - p0). */
+void nn_fill_linear(const float *win, int ctx, int gap, int D, float *z);
+/* nn_hermite_gap (model/window.h) on the positions. */
+void nn_fill_hermite(const float *win, int ctx, int gap, int D, float *z);
+/* Inertialization: the target is x2 extrapolated backwards at v2,
+ * dst(k) = p1 - (gap + 1 - k) v2 at step k = 1..gap after x1's last frame;
+ * the offset o = p0 - dst(0) and its rate v1 - v2 decay by a critically
+ * damped spring of half-life halflife_frames (> 0):
+ * off(k) = exp(-y k) (o + (ov + y o) k), y = 2 ln 2 / halflife_frames, and
+ * z = dst + off.  With a half-life short against the gap the offset is
+ * gone before x2; with a long one a residue remains at the join (it shows
+ * in the join metric). */
+void nn_fill_inertialize(const float *win, int ctx, int gap, int D, double halflife_frames,
+                         float *z);
+/* Dead blending: the source extrapolated at its last velocity,
+ * src(k) = p0 + k v1, cross-faded into the backward-extrapolated target
+ * dst(k) above with w = smoothstep(s) = 3 s^2 - 2 s^3. */
+void nn_fill_dead_blend(const float *win, int ctx, int gap, int D, float *z);
+
+/* ---- metrics ------------------------------------------------------------ */
+
+typedef struct nn_eval_params {
+    double rate;              /* fps of the windows (30) */
+    double contact_height_cm; /* foot joint height above the clip's floor (its
+                                 lowest foot-joint height) for contact: 5 */
+    double contact_speed_cms; /* true foot speed below this for contact: 30 */
+    int feet[2];              /* model joints of the feet (the map's) */
+} nn_eval_params;
+
+/* Metrics of one window (or their means over windows). */
+typedef struct nn_eval_metrics {
+    double mpjpe_cm;  /* mean over gap frames and joints of |pred - truth| */
+    double l2p;       /* mean over gap frames of the L2 norm over the 63 dims of
+                         (pred - truth) / std, the L2P statistics */
+    double skate_cm;  /* horizontal travel of both predicted feet over the
+                         steps into gap frames and into x2's first frame
+                         (gap + 1 steps), summed over the steps at which
+                         the TRUE foot is in contact (height and speed
+                         below the thresholds) */
+    double jerk;      /* mean over joints and samples of |third difference|
+                         * rate^3, m/s^3, over frames ctx-2 .. ctx+gap+1 */
+    double join_cm;   /* mean over joints and both joins of |velocity jump|
+                         (cm/frame) minus the truth's; jump at the start
+                         (p[c] - p[c-1]) - (p[c-1] - p[c-2]), c = ctx, and at
+                         the end (p[e] - p[e-1]) - (p[e+1] - p[e]), e = ctx+gap */
+    double bone_cm;   /* mean over the 20 bones of max - min of the bone
+                         length over the gap frames */
+} nn_eval_metrics;
+
+/* Metrics of pred against truth, both full windows (2 ctx + gap, 63) cm;
+ * l2p_std (63) the L2P standard deviations (the means cancel in the
+ * difference); floor_y the clip's floor height (cm). */
+void nn_eval_window(const float *truth, const float *pred, int ctx, int gap,
+                    const float *l2p_std, double floor_y, const nn_eval_params *p,
+                    nn_eval_metrics *out);
+
+/* ---- the whole evaluation ----------------------------------------------- */
+
+/* One clip at the eval rate. */
+typedef struct nn_eval_clip {
+    float *pos;    /* (T, 63) cm, owned */
+    int T;
+    int val;       /* 1: validation split */
+    double floor_y; /* lowest foot-joint height of the clip, cm */
+} nn_eval_clip;
+
+typedef struct nn_eval_opts {
+    int context;                   /* frames each side: 10 */
+    int n_gaps, gaps[NN_EVAL_MAX_GAPS]; /* 5, 15, 30 */
+    int all;                       /* 1: evaluate every clip, 0: val only */
+    double halflife_ms;            /* inertialization half-life: 100 */
+    nn_eval_params p;
+} nn_eval_opts;
+
+/* Defaults above, feet the model's RightFoot and LeftFoot. */
+nn_eval_opts nn_eval_defaults(void);
+
+/* A sample window for the trajectory plots: truth and the methods. */
+typedef struct nn_eval_sample {
+    int clip, start;                 /* clip index, first frame */
+    float *win[NN_EVAL_NMETHODS];    /* (2 ctx + gap, 63) each, owned */
+} nn_eval_sample;
+
+typedef struct nn_eval_result {
+    nn_eval_opts o;
+    int has_connector;
+    int n_clips, n_eval_clips, n_train_clips;
+    long stats_frames;               /* frames behind the L2P statistics */
+    float l2p_mean[NN_EVAL_D], l2p_std[NN_EVAL_D];
+    int windows[NN_EVAL_MAX_GAPS];
+    nn_eval_metrics m[NN_EVAL_MAX_GAPS][NN_EVAL_NMETHODS];
+    int n_samples[NN_EVAL_MAX_GAPS];
+    nn_eval_sample sample[NN_EVAL_MAX_GAPS][NN_EVAL_SAMPLES];
+    double seconds;                  /* wall time of nn_eval_run */
+} nn_eval_result;
+
+/* Reads the sorted files (n) through the pipeline with the unbound map to
+ * *clips (n), owned by the caller: free with nn_eval_clips_free. */
+int nn_eval_load_clips(const char *const *files, int n, const pnb_jointmap *map, double rate,
+                       nn_eval_clip **clips, pnb_err *err);
+void nn_eval_clips_free(nn_eval_clip *clips, int n);
+
+/* Runs the protocol on clips (n) with the runtime rt (NULL: no connector
+ * row).  The L2P statistics come from the non-val clips (from every clip
+ * when none is non-val).  Fills *res; free its samples with
+ * nn_eval_result_free.  -1 when a gap gets no window or the connector
+ * fails. */
+int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_opts *o,
+                nn_eval_result *res, pnb_err *err);
+void nn_eval_result_free(nn_eval_result *res);
+
+#endif
