@@ -12,6 +12,11 @@
 
 #define RATE 120.0
 
+/* With PNB_VALGRIND set, the bridge runs under valgrind memcheck (errors
+ * and definite leaks make it exit 99), and the checks that measure time
+ * are relaxed or left out: valgrind runs the bridge tens of times slower. */
+static int vg;
+
 static int free_port(void)
 {
     int fd = socket(AF_INET, SOCK_STREAM, 0);
@@ -58,7 +63,7 @@ static int write_take(const char *path, int frames)
 static int wait_run_ready(pc_proc *p)
 {
     char buf[8192];
-    for (int i = 0; i < 500; i++) {
+    for (int i = 0; i < (vg ? 6000 : 500); i++) {
         pc_read_stderr(p, buf, sizeof buf);
         if (strstr(buf, "run: upstream")) return 0;
         int st;
@@ -181,9 +186,39 @@ static unsigned rnd(unsigned n)
     return (unsigned)(prng % n);
 }
 
+/* Starts `pnbridge run ARGS` under valgrind, its stderr in TMP/tag.err and
+ * valgrind's report in TMP/tag.valgrind. */
+static int spawn_valgrind(pc_proc *p, const char *tag, const char *const *args)
+{
+    static char logopt[1400];
+    memset(p, 0, sizeof *p);
+    snprintf(p->errpath, sizeof p->errpath, "%s/%s.err", pc_tmpdir(), tag);
+    snprintf(logopt, sizeof logopt, "--log-file=%s/%s.valgrind", pc_tmpdir(), tag);
+    const char *argv[64] = {"valgrind", "--quiet", "--error-exitcode=99", "--leak-check=full",
+                            "--errors-for-leak-kinds=definite", logopt, pc_binary()};
+    int n = 7;
+    for (int i = 0; args[i] && n < 63; i++) argv[n++] = args[i];
+    argv[n] = NULL;
+    posix_spawn_file_actions_t fa;
+    posix_spawn_file_actions_init(&fa);
+    posix_spawn_file_actions_addopen(&fa, 1, "/dev/null", O_WRONLY, 0);
+    posix_spawn_file_actions_addopen(&fa, 2, p->errpath, O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    int rc = posix_spawnp(&p->pid, "valgrind", &fa, NULL, (char *const *)(void *)argv, environ);
+    posix_spawn_file_actions_destroy(&fa);
+    if (rc != 0) {
+        fprintf(stderr, "cannot spawn valgrind: %s\n", strerror(rc));
+        p->pid = 0;
+        return -1;
+    }
+    return 0;
+}
+
 int main(void)
 {
     (void)pc_collect;
+    const char *vgenv = getenv("PNB_VALGRIND");
+    vg = vgenv && *vgenv;
+    if (vg) printf("valgrind mode: the bridge runs under memcheck; timing is not judged\n");
     char take[1200], ports[3][16], upstream[64], ltext[64], lbin[64];
     snprintf(take, sizeof take, "%s/bridge-take.bvh", pc_tmpdir());
     if (write_take(take, 1200) != 0) return 1;
@@ -204,7 +239,9 @@ int main(void)
     (void)ports;
     const char *rargs[] = {"run", "--upstream", upstream, "--listen", ltext, "--listen", lbin,
                            "--control", "off", "--http", "off", "--log-level", "info", NULL};
-    if (pc_spawn(&run, "bridge-run", rargs, 0) != 0 || wait_run_ready(&run) != 0) {
+    int spawned = vg ? spawn_valgrind(&run, "bridge-run-vg", rargs)
+                     : pc_spawn(&run, "bridge-run", rargs, 0);
+    if (spawned != 0 || wait_run_ready(&run) != 0) {
         pc_stop(&play, SIGTERM, 2000);
         return 1;
     }
@@ -213,8 +250,9 @@ int main(void)
     /* The second text client half-closes at once, as `nc < /dev/null`
      * does: it must still get the stream. */
     shutdown(fds[2], SHUT_WR);
-    rawbuf bufs[4];
+    rawbuf bufs[4], rb[2];
     memset(bufs, 0, sizeof bufs);
+    memset(rb, 0, sizeof rb);
     pump(fds, bufs, 4, 2500);
 
     /* Passthrough: each text client's whole frames are, byte for byte, a
@@ -224,7 +262,7 @@ int main(void)
         whole_frames(&bufs[i], &a, &b);
         int frames = count_text_frames(&bufs[i]);
         printf("text client %d: %zu bytes, %d frames\n", i, bufs[i].n, frames);
-        CHECK_MSG(frames > 200, "text client %d got %d frames in 2.5 s", i, frames);
+        CHECK_MSG(frames > (vg ? 20 : 200), "text client %d got %d frames in 2.5 s", i, frames);
         CHECK_MSG(bufs[i].n > 0 && bufs[i].p[0] >= '0' && bufs[i].p[0] <= '9',
                   "text client %d does not start at a frame", i);
         int ok = contains(&bufs[0], bufs[i].p + a, b - a);
@@ -256,7 +294,7 @@ int main(void)
         pnb_axis_decoder_push(dt, bufs[0].p, bufs[0].n, pc_on_frame, &st, NULL);
         pnb_axis_decoder_push(db, bufs[3].p, bufs[3].n, pc_on_frame, &sb, NULL);
         printf("binary client: %zu frames; direct text: %zu frames\n", sb.n, st.n);
-        CHECK(sb.n > 200);
+        CHECK(sb.n > (vg ? 20u : 200u));
         size_t start = 0;
         while (start < st.n && sb.n &&
                memcmp(st.f[start].values, sb.f[0].values, (size_t)sb.f[0].nvalues * 4) != 0)
@@ -289,13 +327,15 @@ int main(void)
     uint64_t restarted = pc_now_ns();
     for (int i = 1; i <= 3; i++) bufs[i].n = 0;
     uint64_t first_again = 0;
-    while (pc_now_ns() - restarted < 3000000000ull && !first_again) {
+    while (pc_now_ns() - restarted < (vg ? 20000000000ull : 3000000000ull) && !first_again) {
         pump(fds + 1, bufs + 1, 3, 20);
         if (bufs[1].n > 0 && bufs[3].n > 0) first_again = pc_now_ns();
     }
     double gap_s = first_again ? (double)(first_again - restarted) * 1e-9 : -1;
     printf("upstream restart: frames again after %.3f s\n", gap_s);
-    CHECK_MSG(first_again && gap_s < 1.0, "no frames within 1 s of the restart (%.3f s)", gap_s);
+    CHECK_MSG(first_again && gap_s < (vg ? 20.0 : 1.0), "no frames within %s of the restart (%.3f s)",
+              vg ? "20 s" : "1 s", gap_s);
+    if (vg) goto churn;
 
     /* 3. A client that never reads (tiny receive buffer) is closed at the
      * limit; a reading client meanwhile gets every frame promptly. */
@@ -303,8 +343,6 @@ int main(void)
     CHECK(lazy >= 0);
     int direct2 = pc_connect(up_port, 0);
     int reader = pc_connect(tport, 0);
-    rawbuf rb[2];
-    memset(rb, 0, sizeof rb);
     int rfds[2] = {direct2, reader};
     /* Read the reader in lockstep with the direct client, stamping each
      * frame's arrival on both, to measure the bridge's added latency. */
@@ -396,12 +434,14 @@ int main(void)
 
     /* 4. Churn: 200 clients connect and disconnect at random; no crash, no
      * descriptor leak, memory flat. */
-    pc_sleep_ms(300);
+churn:
+    pc_sleep_ms(vg ? 2000 : 300);
     int fd_before = fd_count(run.pid);
     long rss_before = rss_kb(run.pid);
     int live[200];
     for (int i = 0; i < 200; i++) live[i] = -1;
-    uint64_t churn_end = pc_now_ns() + 20000000000ull; /* 20 s, as the issue asks */
+    /* 20 s, as the issue asks (3 s under valgrind). */
+    uint64_t churn_end = pc_now_ns() + (vg ? 3000000000ull : 20000000000ull);
     long connects = 0;
     while (pc_now_ns() < churn_end) {
         int i = (int)rnd(200);
@@ -422,25 +462,36 @@ int main(void)
         if (live[i] >= 0) close(live[i]);
     /* The bridge closes its side as it reads each EOF: give it a moment. */
     int fd_after = fd_count(run.pid);
-    for (int i = 0; i < 40 && fd_after > fd_before; i++) {
+    for (int i = 0; i < (vg ? 400 : 40) && fd_after > fd_before; i++) {
         pc_sleep_ms(50);
         fd_after = fd_count(run.pid);
     }
     long rss_after = rss_kb(run.pid);
     printf("churn: %ld connects; bridge fds %d -> %d, RSS %ld -> %ld kB\n", connects, fd_before,
            fd_after, rss_before, rss_after);
-    CHECK(connects > 1000);
+    CHECK(connects > (vg ? 50 : 1000));
     CHECK_MSG(fd_after <= fd_before, "bridge fds %d before churn, %d after", fd_before, fd_after);
 #if defined(__SANITIZE_ADDRESS__)
     /* AddressSanitizer keeps freed memory in quarantine: RSS says nothing. */
     printf("RSS not judged under AddressSanitizer\n");
 #else
-    CHECK_MSG(rss_after - rss_before < 4096, "RSS grew by %ld kB", rss_after - rss_before);
+    if (vg) printf("RSS not judged under valgrind\n");
+    else CHECK_MSG(rss_after - rss_before < 4096, "RSS grew by %ld kB", rss_after - rss_before);
 #endif
 
     /* 5. Graceful stop. */
     for (int i = 1; i <= 3; i++) close(fds[i]);
-    CHECK_INT(pc_stop(&run, SIGTERM, 5000), 0);
+    int code = pc_stop(&run, SIGTERM, vg ? 60000 : 5000);
+    CHECK_INT(code, 0);
+    if (vg && code != 0) {
+        char path[1400], report[16384];
+        snprintf(path, sizeof path, "%s/bridge-run-vg.valgrind", pc_tmpdir());
+        FILE *f = fopen(path, "r");
+        size_t n = f ? fread(report, 1, sizeof report - 1, f) : 0;
+        if (f) fclose(f);
+        report[n] = 0;
+        fprintf(stderr, "valgrind report (%s):\n%s\n", path, report);
+    }
     pc_stop(&play, SIGTERM, 5000);
     for (int i = 0; i < 4; i++) free(bufs[i].p);
     free(rb[0].p);
