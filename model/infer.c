@@ -27,6 +27,9 @@ struct nn_runtime {
     float *s1, *s2;       /* (ctx, 64) the same standardised */
     float *zf;            /* (max_gap + 2, 64) X1 last, Z, X2 first, raw */
     float *zp;            /* (max_gap + 2, 63) their positions */
+    float *hz;            /* (max_gap, 64) the Hermite fill, standardised */
+    float *sm;            /* (2, 64) nn_residual_smooth scratch */
+    int passes, taper;    /* residual smoothing, nn_runtime_set_smoothing */
     float *mem;           /* the one block behind the buffers, owned */
 };
 
@@ -61,7 +64,8 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     }
     size_t W = (size_t)(2 * rt->ctx + rt->max_gap), G = (size_t)(rt->max_gap + 2);
     size_t nc = (size_t)rt->ctx * NN_FEAT;
-    size_t n = W * NJ3 + 4 * nc + G * NN_FEAT + G * NJ3;
+    size_t n = W * NJ3 + 4 * nc + G * NN_FEAT + G * NJ3 + (size_t)rt->max_gap * NN_FEAT
+               + 2 * NN_FEAT;
     rt->mem = malloc(n * sizeof *rt->mem);
     if (!rt->mem) {
         nn_runtime_free(rt);
@@ -74,7 +78,11 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     rt->s1 = p, p += nc;
     rt->s2 = p, p += nc;
     rt->zf = p, p += G * NN_FEAT;
-    rt->zp = p;
+    rt->zp = p, p += G * NJ3;
+    rt->hz = p, p += (size_t)rt->max_gap * NN_FEAT;
+    rt->sm = p;
+    rt->passes = NN_RUNTIME_SMOOTH_PASSES;
+    rt->taper = NN_RUNTIME_TAPER_FRAMES;
     *out = rt;
     return 0;
 }
@@ -86,6 +94,77 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
     if (context) *context = rt->ctx;
     if (min_gap) *min_gap = rt->min_gap;
     if (max_gap) *max_gap = rt->max_gap;
+}
+
+/* Why the residual is filtered (step 3b, model/infer.h).  The raw
+ * connector wiggles from frame to frame: `pnbridge eval --model
+ * model/default.pnm --data <bandai-namco-1>/data --map bandai-namco` (34
+ * validation clips, 30 fps, gaps 5 / 15 / 30) gave it a jerk of 197 / 135
+ * / 98 m/s^3 against the truth's 88 / 84 / 82 and Hermite's 56 / 16 / 4.
+ * Connector MPJPE cm, L2P, jerk, join cm/frame per gap 5 | 15 | 30, by
+ * passes and taper (taper applied first):
+ *   0 0  0.57 .280 197 .081 | 2.25 1.051 135 .144 | 5.00 1.893 98 .236
+ *   2 0  0.53 .265  96 .076 | 2.22 1.048  66 .161 | 4.97 1.886 46 .276
+ *   4 0  0.51 .259  90 .071 | 2.22 1.059  55 .181 | 4.96 1.882 38 .309
+ *   4 3  0.48 .247  84 .057 | 2.23 1.087  56 .145 | 4.94 1.878 39 .258
+ *   8 3  0.48 .247  84 .058 | 2.25 1.117  46 .181 | 4.93 1.883 32 .316
+ *  16 0  0.48 .248  83 .058 | 2.31 1.177  41 .216 | 4.93 1.900 27 .383
+ * (Hermite 0.41 .228 | 2.50 1.450 | 5.90 2.609.)  Filtering also lowers
+ * the error: the wiggle is noise.  More passes keep lowering the jerk, but
+ * past about 4 the gap-15 error and the join jump grow; the taper brings
+ * the join back to the raw connector's.  Taper after the filter instead
+ * (3 passes, taper 1: jerk 102 / 70 / 48) bends the curve near the ends. */
+void nn_residual_smooth(float *z, const float *base, int n, int C, int passes, int taper,
+                        float *scratch)
+{
+    if (n < 1 || (passes <= 0 && taper <= 0)) return;
+    size_t N = (size_t)n * (size_t)C;
+    for (size_t j = 0; j < N; j++) z[j] -= base[j];
+    /* The taper first: the residual fades in from each join, towards the
+     * base's join velocity (Hermite: the context's own); the filter then
+     * rounds the window's corners off. */
+    for (int i = 0; i < n && taper > 0; i++) {
+        int d = i + 1 < n - i ? i + 1 : n - i;
+        if (d > taper) continue;
+        double s = sin(M_PI * (double)d / (2.0 * (double)(taper + 1)));
+        float w = (float)(s * s);
+        float *r = z + (size_t)i * (size_t)C;
+        for (int c = 0; c < C; c++) r[c] *= w;
+    }
+    /* [1 2 1] / 4 in place, one frame at a time: prev keeps the frame
+     * before i as it was before this pass, the zero residual at the first
+     * join to start with. */
+    float *prev = scratch, *cur = scratch + C;
+    for (int p = 0; p < passes; p++) {
+        memset(prev, 0, (size_t)C * sizeof *prev);
+        for (int i = 0; i < n; i++) {
+            float *r = z + (size_t)i * (size_t)C;
+            const float *next = i + 1 < n ? r + C : NULL;
+            memcpy(cur, r, (size_t)C * sizeof *cur);
+            for (int c = 0; c < C; c++)
+                r[c] = 0.25f * prev[c] + 0.5f * cur[c] + (next ? 0.25f * next[c] : 0.0f);
+            float *t = prev;
+            prev = cur, cur = t;
+        }
+    }
+    for (size_t j = 0; j < N; j++) z[j] += base[j];
+}
+
+int nn_runtime_set_smoothing(nn_runtime *rt, int passes, int taper, pnb_err *err)
+{
+    if (passes < 0 || passes > NN_RUNTIME_MAX_SMOOTH || taper < 0
+        || taper > NN_RUNTIME_MAX_SMOOTH)
+        return pnb_err_set(err, "smoothing: passes %d and taper %d must be in 0..%d", passes,
+                           taper, NN_RUNTIME_MAX_SMOOTH);
+    rt->passes = passes;
+    rt->taper = taper;
+    return 0;
+}
+
+void nn_runtime_smoothing(const nn_runtime *rt, int *passes, int *taper)
+{
+    if (passes) *passes = rt->passes;
+    if (taper) *taper = rt->taper;
 }
 
 static int rate_ok(double rate)
@@ -181,6 +260,12 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     float *zf = rt->zf;
     if (nn_connector_infer(&rt->c, rt->s1, rt->s2, nz, zf + NN_FEAT, err) < 0)
         return pnb_err_prefix(err, "connect");
+    /* 3b. The residual over the Hermite fill the connector started from
+     * (the same curve as its canvas, model/connector.h), smoothed. */
+    if (rt->passes > 0 || rt->taper > 0) {
+        nn_hermite_gap(rt->s1, rt->s2, ctx, nz, NN_FEAT, rt->hz);
+        nn_residual_smooth(zf + NN_FEAT, rt->hz, nz, NN_FEAT, rt->passes, rt->taper, rt->sm);
+    }
     nn_unstandardise(zf + NN_FEAT, nz, NN_FEAT, rt->sc.mean, rt->sc.std);
 
     /* 4. [X1 last, Z, X2 first] from X1's last root, pinned to X2's. */

@@ -25,6 +25,14 @@
  *     is the one of its second frame: the frame before X2 is unknown),
  *     standardised with the sidecar's mean and std, nn_connector_infer,
  *     Z unstandardised.
+ *  3b. The residual Z - H over the Hermite fill H of the gap (the
+ *     connector's own output, model/connector.h) is smoothed along time
+ *     (nn_residual_smooth below, with the runtime's passes and taper,
+ *     nn_runtime_set_smoothing), so Z = H + smoothed residual: the net's
+ *     frame-to-frame wiggle goes and the joins move towards the Hermite
+ *     curve's, which is C1 at both ends.  Done in standardised units; the
+ *     standardisation is affine per channel, so it commutes with the
+ *     filter.
  *  4. [X1 last, Z, X2 first] integrated back to positions from X1's last
  *     hip and heading, with the root pinned to X2's first hip and heading
  *     (nn_pin_root, model/train.h): the root drift is spread evenly over
@@ -71,6 +79,36 @@ int nn_runtime_max_gap(const nn_runtime *rt, double rate);
  * any pointer may be NULL. */
 void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int *min_gap,
                      int *max_gap);
+
+/* Residual smoothing of step 3b, in model frames, so the same at every
+ * stream rate.  Defaults: a taper over the NN_RUNTIME_TAPER_FRAMES frames
+ * next to each join, then NN_RUNTIME_SMOOTH_PASSES passes of [1 2 1] / 4;
+ * chosen with `pnbridge eval` on the Bandai-Namco validation clips (the
+ * figures are in model/infer.c). */
+#define NN_RUNTIME_SMOOTH_PASSES 4
+#define NN_RUNTIME_TAPER_FRAMES 3
+#define NN_RUNTIME_MAX_SMOOTH 16 /* upper limit of both */
+
+/* In place on z (n, C) frame-major, base (n, C) the curve it is a residual
+ * over (both caller owned): r = z - base is multiplied at gap frame i by
+ * the taper weight w(d) = sin^2(pi d / (2 (taper + 1))), d = min(i + 1,
+ * n - i) the frames to the nearer join, for d <= taper (1 further in),
+ * then filtered passes times with [1 2 1] / 4 along the n frames per
+ * channel, r taken as 0 on the frame before and the frame after (the
+ * joins, where the base meets the context); z = base + r.  passes = 0
+ * and taper = 0 leave z untouched.  scratch holds 2 C floats, caller
+ * owned. */
+void nn_residual_smooth(float *z, const float *base, int n, int C, int passes, int taper,
+                        float *scratch);
+
+/* Sets the runtime's residual smoothing (passes and taper as in
+ * nn_residual_smooth, each 0 .. NN_RUNTIME_MAX_SMOOTH; 0 and 0 give the
+ * connector's raw output).  nn_runtime_load sets the defaults above.
+ * Returns 0, or -1 with a message for a value out of range (unchanged). */
+int nn_runtime_set_smoothing(nn_runtime *rt, int passes, int taper, pnb_err *err);
+
+/* The current passes and taper; either pointer may be NULL. */
+void nn_runtime_smoothing(const nn_runtime *rt, int *passes, int *taper);
 
 /* Fills a gap: x1 (n1, 63) the frames before the switch (x1[n1-1] the last
  * known pose), x2 (n2, 63) the frames after it (x2[0] the first frame

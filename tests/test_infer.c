@@ -4,7 +4,10 @@
  * right length, is finite, joins x1 and x2 continuously and is no worse
  * than linear interpolation by more than a stated margin; on Bandai-Namco
  * validation clips (when ../shared/data is present) the MPJPE against
- * linear at 30 fps; and the time of one 0.5 s gap at 120 fps.
+ * linear at 30 fps; and the time of one 0.5 s gap at 120 fps.  The
+ * residual smoothing: nn_residual_smooth on known inputs, the runtime's
+ * option, and on the Bandai-Namco windows that the default lowers the
+ * jerk of the raw connector and keeps it ahead of linear.
  */
 #include "model/infer.h"
 #include "tests/check.h"
@@ -184,6 +187,97 @@ static void check_cut(nn_runtime *rt, const float *pos, int s, double rate, int 
     free(lin);
 }
 
+/* nn_residual_smooth on hand-computed cases. */
+static void test_residual_smooth(void)
+{
+    enum { N = 10, C = 3 };
+    float z[N * C], base[N * C], z0[N * C], sc[2 * C];
+    for (int i = 0; i < N * C; i++) base[i] = (float)(i % 7) - 2.5f;
+    /* 0 and 0: untouched, bit for bit. */
+    for (int i = 0; i < N * C; i++) z[i] = z0[i] = base[i] + (float)(i % 5);
+    nn_residual_smooth(z, base, N, C, 0, 0, sc);
+    CHECK(memcmp(z, z0, sizeof z) == 0);
+    /* A frame-to-frame wiggle (+1, -1, ...) on channel 0 is gone inside
+     * after one pass; the end frames see the zero residual of the joins.
+     * A constant residual 2 on channel 1 keeps its value inside and drops
+     * to 3/4 of it next to each join. */
+    for (int i = 0; i < N; i++) {
+        z[i * C + 0] = base[i * C + 0] + (i % 2 ? -1.0f : 1.0f);
+        z[i * C + 1] = base[i * C + 1] + 2.0f;
+        z[i * C + 2] = base[i * C + 2];
+    }
+    nn_residual_smooth(z, base, N, C, 1, 0, sc);
+    CHECK_NEAR(z[0] - base[0], 0.25, 1e-5);
+    for (int i = 1; i < N - 1; i++) CHECK_NEAR(z[i * C] - base[i * C], 0.0, 1e-5);
+    CHECK_NEAR(z[(N - 1) * C] - base[(N - 1) * C], -0.25, 1e-5);
+    CHECK_NEAR(z[1] - base[1], 1.5, 1e-5);
+    CHECK_NEAR(z[5 * C + 1] - base[5 * C + 1], 2.0, 1e-5);
+    CHECK_NEAR(z[(N - 1) * C + 1] - base[(N - 1) * C + 1], 1.5, 1e-5);
+    for (int i = 0; i < N; i++) CHECK_NEAR(z[i * C + 2], base[i * C + 2], 1e-6);
+    /* Two passes: [1 4 6 4 1] / 16 inside, so the constant stays 2 from
+     * frame 2 on; the joins are zero again before the second pass, so
+     * frame 0 gets (2 * 3/4 + 1) / 4 of it = 5/8 (not [1 4 6 4 1]'s 11/16)
+     * and frame 1 (3/4 + 2 + 1) / 4 = 15/16. */
+    for (int i = 0; i < N; i++) z[i * C + 1] = base[i * C + 1] + 2.0f;
+    nn_residual_smooth(z, base, N, C, 2, 0, sc);
+    CHECK_NEAR(z[1] - base[1], 2.0 * 5.0 / 8.0, 1e-5);
+    CHECK_NEAR(z[C + 1] - base[C + 1], 2.0 * 15.0 / 16.0, 1e-5);
+    CHECK_NEAR(z[3 * C + 1] - base[3 * C + 1], 2.0, 1e-5);
+    /* Taper 3 alone: sin^2(pi d / 8) for d = 1, 2, 3 frames from a join. */
+    for (int i = 0; i < N; i++) z[i * C + 1] = base[i * C + 1] + 2.0f;
+    nn_residual_smooth(z, base, N, C, 0, 3, sc);
+    for (int i = 0; i < N; i++) {
+        int d = i + 1 < N - i ? i + 1 : N - i;
+        double w = d > 3 ? 1.0 : pow(sin(PI * d / 8.0), 2.0);
+        CHECK_NEAR(z[i * C + 1] - base[i * C + 1], 2.0 * w, 1e-5);
+    }
+}
+
+/* The runtime's option: defaults, limits. */
+static void test_smoothing_option(nn_runtime *rt)
+{
+    pnb_err err = {{0}};
+    int p = -1, t = -1;
+    nn_runtime_smoothing(rt, &p, &t);
+    CHECK_INT(p, NN_RUNTIME_SMOOTH_PASSES);
+    CHECK_INT(t, NN_RUNTIME_TAPER_FRAMES);
+    CHECK_INT(nn_runtime_set_smoothing(rt, -1, 0, &err), -1);
+    CHECK(strstr(err.msg, "smoothing") != NULL);
+    CHECK_INT(nn_runtime_set_smoothing(rt, 0, NN_RUNTIME_MAX_SMOOTH + 1, &err), -1);
+    nn_runtime_smoothing(rt, &p, &t);
+    CHECK_INT(p, NN_RUNTIME_SMOOTH_PASSES);
+    CHECK_INT(t, NN_RUNTIME_TAPER_FRAMES);
+    CHECK_INT(nn_runtime_set_smoothing(rt, 0, 0, &err), 0);
+    nn_runtime_smoothing(rt, &p, NULL);
+    CHECK_INT(p, 0);
+    CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_SMOOTH_PASSES, NN_RUNTIME_TAPER_FRAMES,
+                                       &err), 0);
+}
+
+/* Mean over frames and joints of |third difference| (cm / frame^3) of the
+ * stream pos with gap frames [s, s + gap) replaced by z, over frames s - 3
+ * .. s + gap + 1 (every difference touching a gap frame). */
+static double jerk3(const float *pos, int s, int gap, const float *z)
+{
+    double sum = 0.0;
+    int n = 0;
+    for (int f = s; f <= s + gap + 2; f++) {
+        for (int j = 0; j < NJ; j++) {
+            double d[3] = {0, 0, 0};
+            static const double k[4] = {-1, 3, -3, 1};
+            for (int q = 0; q < 4; q++) {
+                int fr = f - 3 + q;
+                const float *p = fr >= s && fr < s + gap ? z + (size_t)(fr - s) * NJ3
+                                                         : pos + (size_t)fr * NJ3;
+                for (int a = 0; a < 3; a++) d[a] += k[q] * (double)p[3 * j + a];
+            }
+            sum += sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+            n++;
+        }
+    }
+    return sum / n;
+}
+
 static void test_synthetic(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
 {
     static const double rates[3] = {120, 60, 30};
@@ -252,7 +346,7 @@ static void test_bandai_namco(nn_runtime *rt)
     }
     closedir(d);
     qsort(names, (size_t)nn, sizeof *names, by_name);
-    double sc = 0, sl = 0;
+    double sc = 0, sl = 0, js = 0, jr = 0, cr = 0;
     int windows = 0, clips = 0;
     for (int i = 0; i < nn && clips < 12; i++) {
         if (!nn_data_is_val(i)) continue;
@@ -273,13 +367,25 @@ static void test_bandai_namco(nn_runtime *rt)
         int C = nn_runtime_context_frames(rt, 30), gap = 15;
         double cc = 0, cl = 0;
         int w = 0;
+        float *z = falloc((size_t)gap * NJ3);
         for (int s = C; s + gap + C <= mo.nframes; s += 20) {
             double c, l;
             check_cut(rt, pos, s, 30, gap, names[i], &c, &l);
             cc += c;
             cl += l;
             w++;
+            /* The jerk with the default smoothing and without it. */
+            const float *x1 = pos + (size_t)(s - C) * NJ3, *x2 = pos + (size_t)(s + gap) * NJ3;
+            if (nn_runtime_connect(rt, x1, C, x2, C, 30, gap, z, &err) == 0)
+                js += jerk3(pos, s, gap, z);
+            nn_runtime_set_smoothing(rt, 0, 0, &err);
+            if (nn_runtime_connect(rt, x1, C, x2, C, 30, gap, z, &err) == 0) {
+                jr += jerk3(pos, s, gap, z);
+                cr += mpjpe(z, pos + (size_t)s * NJ3, gap);
+            }
+            nn_runtime_set_smoothing(rt, NN_RUNTIME_SMOOTH_PASSES, NN_RUNTIME_TAPER_FRAMES, &err);
         }
+        free(z);
         if (w) printf("%s: %d windows, MPJPE connector %.2f cm, linear %.2f cm\n", names[i], w,
                       cc / w, cl / w);
         sc += cc;
@@ -298,6 +404,15 @@ static void test_bandai_namco(nn_runtime *rt)
                "connector %.2f cm, linear %.2f cm\n", clips, windows, sc, sl);
         /* On the model's own kind of data it must beat linear. */
         CHECK_MSG(sc < sl, "connector %.2f cm vs linear %.2f cm", sc, sl);
+        js /= windows;
+        jr /= windows;
+        cr /= windows;
+        printf("jerk (mean |third difference|) with the default smoothing %.3f, raw %.3f "
+               "cm/frame^3; MPJPE raw %.2f cm\n", js, jr, cr);
+        /* The smoothing's purpose: much less jerk (eval: 135 -> 56 m/s^3
+         * at gap 15), no worse error than the raw net by more than 5%. */
+        CHECK_MSG(js < 0.7 * jr, "jerk smoothed %.3f vs raw %.3f", js, jr);
+        CHECK_MSG(sc < 1.05 * cr, "MPJPE smoothed %.2f vs raw %.2f cm", sc, cr);
     }
 }
 
@@ -356,6 +471,8 @@ int main(void)
         CHECK_MSG(0, "%s", err.msg);
         return check_summary("test_infer");
     }
+    test_residual_smooth();
+    test_smoothing_option(rt);
     test_synthetic(rt, &s, &map);
     test_bandai_namco(rt);
     test_timing(rt, &s, &map);
