@@ -628,18 +628,17 @@ double pnb_recorder_estimate_rate(const int64_t *arrival_ns, int n, double *meas
     qsort(d, (size_t)(n - 1), sizeof *d, cmp_i64);
     int m = n - 1;
     double med = m % 2 ? (double)d[m / 2] : 0.5 * ((double)d[m / 2 - 1] + (double)d[m / 2]);
-    double mean = (double)(arrival_ns[n - 1] - arrival_ns[0]) / (double)m;
-    int64_t longest = d[m - 1];
     free(d);
-    /* TCP delivers frames in bursts (several per read, then a pause), which
-     * can put the median far from the true period; the mean over the window
-     * is immune to that.  A real gap in the window (an interval far above
-     * the mean) would skew the mean instead, and then the median is used. */
-    double period = (double)longest <= 4.0 * mean ? mean : med;
+    /* The median interval: TCP bursts move single intervals a lot but the
+     * median little.  (The mean over the window and the slope between the
+     * least-late frames were both tried: a re-chunking proxy that queues at
+     * the start skews them by 2-4 %, the median by about 2 %.) */
+    double period = med;
     if (!(period > 0)) return 0;
-    double fps = 1e9 / period, best = 0, best_err = 0.02;
+    double fps = 1e9 / period, best = 0, best_err = 0.03;
     if (measured) *measured = fps;
-    /* 2%: the nearest standard rates (24 and 25) are 4% apart. */
+    /* 3%, the nearest standard rate winning: 24 and 25 are 4% apart, and
+     * a median taken over half a second of bursty TCP can be 2% off. */
     for (size_t i = 0; i < PNB_ARRAY_LEN(rates); i++) {
         double e = fabs(fps / rates[i] - 1.0);
         if (e <= best_err) {

@@ -174,12 +174,11 @@ int pnb_recorder_skeleton(pnb_skeleton *out, const pnb_skeleton *base, int with_
                           pnb_err *err);
 
 /* The true rate of a stream from its frames' arrival times (n monotonic
- * nanosecond stamps, n >= 2, increasing): the mean interval over the
- * window (the median when one interval is over 4x the mean, i.e. the window
- * holds a gap), snapped to the nearest standard rate within 2% (24, 25, 30,
- * 50, 60, 90, 100, 120; the rates pnb_true_rate recognises), else
- * 1 / period.  *measured (may be NULL) gets 1 / period.  Returns 0 when
- * n < 2 or the period is not positive. */
+ * nanosecond stamps, n >= 2, increasing): the median interval, snapped to
+ * the nearest standard rate within 3% (24, 25, 30, 50, 60, 90, 100, 120;
+ * the rates pnb_true_rate recognises), else 1 / median.  *measured (may be
+ * NULL) gets 1 / median.  Returns 0 when n < 2 or the median is not
+ * positive. */
 double pnb_recorder_estimate_rate(const int64_t *arrival_ns, int n, double *measured);
 
 /* The sidecar path for a BVH path: "X.bvh" -> "X.json", else path + ".json";
