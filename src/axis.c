@@ -101,6 +101,8 @@ struct pnb_axis_decoder {
     size_t drop;           /* an emitted frame at buf's front, removed on the next call */
     int fresh;             /* 1: step buf again before appending more */
     uint64_t discard;      /* payload of a rejected binary frame still to drop */
+    int skip_digits;       /* a failed IDX's digit run reached the window's end:
+                              its rest, in the next window, is skipped too */
     const uint8_t *in;     /* the chunk being decoded (borrowed) */
     size_t in_len, in_pos;
     float *vals;           /* (PNB_AXIS_MAX_VALUES) decoded values */
@@ -162,6 +164,10 @@ static int text_fail(pnb_axis_decoder *d, const uint8_t *p, size_t lim, size_t t
     if (d->ntok == 0) {
         restart = 1;
         while (restart < lim && (cls[p[restart]] & C_DIG)) restart++;
+        /* The run may go on past the window (a chunk boundary): without
+         * this its tail would start a new IDX, so that where the chunks
+         * were cut would change what is decoded. */
+        d->skip_digits = restart == lim;
     } else if (d->ntok == 1) {
         restart = ts;
     } else {
@@ -393,9 +399,11 @@ static int step_bin(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv
     size_t total = PNB_AXIS_HEADER_SIZE + 4 * (size_t)h.count;
     if (!ok) {
         /* Both tokens are there, so this is a frame: drop all of it. */
+        /* Count only bytes that arrived: the rest is counted as the
+         * discard drops it, and never if the stream ends or resets first. */
         d->st.rejected_frames++;
-        d->st.rejected_bytes += total;
         *adv = total <= n ? total : n;
+        d->st.rejected_bytes += *adv;
         d->discard = total - *adv;
         attempt_reset(d);
         return R_REJECT;
@@ -449,6 +457,15 @@ static int step(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv)
 {
     if (d->kind == K_NONE) {
         size_t i = 0;
+        if (d->skip_digits) {
+            while (i < n && (cls[p[i]] & C_DIG)) i++;
+            d->skip_digits = i == n;
+            if (i > 0) {
+                d->st.skipped_bytes += i;
+                *adv = i;
+                return R_SKIP;
+            }
+        }
         while (i < n && !(cls[p[i]] & (C_DIG | C_FF))) i++;
         if (i > 0) {
             d->st.skipped_bytes += count_garbage(p, i);
@@ -598,6 +615,7 @@ int pnb_axis_decoder_next(pnb_axis_decoder *d, pnb_axis_frame *out)
             size_t take = avail < d->discard ? avail : (size_t)d->discard;
             d->in_pos += take;
             d->discard -= take;
+            d->st.rejected_bytes += take;
             if (d->discard) return drained(d);
             continue;
         }
@@ -675,6 +693,7 @@ void pnb_axis_decoder_reset(pnb_axis_decoder *d)
     d->len = d->drop = 0;
     d->fresh = 0;
     d->discard = 0;
+    d->skip_digits = 0;
     drained(d);
 }
 

@@ -1,0 +1,46 @@
+/* Fuzz entry points, shared by the libFuzzer mains (tests/fuzz/run.sh) and
+ * the CTest regression test (tests/test_fuzz_regress.c), which runs every
+ * file of tests/fuzz/regress/<target>/ and tests/fuzz/corpus/<target>/
+ * through the same function.
+ *
+ * Each fuzz_<target> takes any bytes, never fails on bad input (parsers
+ * are expected to refuse it with an error), and abort()s when an
+ * invariant the header of the code under test promises is broken, so that
+ * both libFuzzer and CTest see it.  Returns 0.
+ */
+#ifndef PNB_TESTS_FUZZ_TARGETS_H
+#define PNB_TESTS_FUZZ_TARGETS_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+/* pnb_bvh_parse, strict and lenient; a parsed motion is written back and
+ * must read back identically. */
+int fuzz_bvh(const uint8_t *data, size_t size);
+/* The Axis wire decoder.  Byte 0: options (header mode, default counts,
+ * buffer cap, pull or callback style); byte 1: seed of the chunk sizes;
+ * the rest is the stream, fed in chunks of 0..~300 bytes. */
+int fuzz_axis(const uint8_t *data, size_t size);
+/* pnb_ctl_lines + pnb_ctl_session_line with fake ops.  Byte 0: options
+ * (token or none, line cap); byte 1: chunk seed; the rest the stream. */
+int fuzz_ctl(const uint8_t *data, size_t size);
+/* pnb_httpreq_feed.  Byte 0: head cap; byte 1: chunk seed; the rest the
+ * request.  After COMPLETE the rest is parsed again as a pipelined request. */
+int fuzz_http(const uint8_t *data, size_t size);
+/* nn_model_load.  Bytes 0-1: length L of the sidecar JSON (LE u16); byte
+ * 2: bit 0 recomputes the .pnm checksums (so the fuzzer gets past them),
+ * bit 1 loads without the sidecar; then L bytes of JSON, then the .pnm.
+ * Both are written to files in a private temporary directory (under
+ * $PNB_TEST_TMP, $TMPDIR or /tmp), removed at exit. */
+int fuzz_model(const uint8_t *data, size_t size);
+
+/* The table of targets, for the regression test and the mains. */
+typedef int (*fuzz_fn)(const uint8_t *data, size_t size);
+typedef struct fuzz_target {
+    const char *name;
+    fuzz_fn fn;
+} fuzz_target;
+extern const fuzz_target fuzz_targets[];
+extern const size_t fuzz_target_count;
+
+#endif
