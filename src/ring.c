@@ -38,6 +38,13 @@ static size_t checked_size(size_t a, size_t b, size_t c, size_t size)
     return n * size;
 }
 
+/* One volatile store per 4 KiB page (the smallest page Linux uses). */
+static void touch_pages(void *p, size_t n)
+{
+    volatile unsigned char *b = p;
+    for (size_t i = 0; i < n; i += 4096) b[i] = 0;
+}
+
 pnb_ring *pnb_ring_create(int max_avatars, int capacity_frames, int max_values, pnb_err *err)
 {
     if (max_avatars < 1 || max_avatars > PNB_RING_MAX_AVATARS) {
@@ -73,9 +80,13 @@ pnb_ring *pnb_ring_create(int max_avatars, int capacity_frames, int max_values, 
     r->entries = malloc(entry_bytes);
     r->values = malloc(value_bytes);
     if (!r->avatars || !r->entries || !r->values) goto fail;
-    /* Writing every byte now maps the pages now, not during a live show. */
+    /* Writing every page now maps the pages now, not during a live show.
+     * The stores are volatile: a plain malloc + memset(0) is folded into a
+     * calloc by the compiler, which leaves the pages unmapped. */
     memset(r->values, 0, value_bytes);
     memset(r->entries, 0, entry_bytes);
+    touch_pages(r->values, value_bytes);
+    touch_pages(r->entries, entry_bytes);
     for (size_t a = 0; a < na; a++) {
         ring_avatar *av = &r->avatars[a];
         av->entries = r->entries + a * cap;
