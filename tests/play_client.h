@@ -51,6 +51,20 @@ static inline const char *pc_tmpdir(void)
     return dir;
 }
 
+/* The resident set of a process in kB (VmRSS), or -1. */
+static inline long pc_rss_kb(pid_t pid)
+{
+    char path[64], line[256];
+    snprintf(path, sizeof path, "/proc/%d/status", (int)pid);
+    FILE *f = fopen(path, "r");
+    long kb = -1;
+    if (!f) return -1;
+    while (fgets(line, sizeof line, f))
+        if (strncmp(line, "VmRSS:", 6) == 0) kb = atol(line + 6);
+    fclose(f);
+    return kb;
+}
+
 static inline const char *pc_binary(void)
 {
     const char *b = getenv("PNB_BINARY");

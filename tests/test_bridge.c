@@ -153,19 +153,6 @@ static int fd_count(pid_t pid)
     return n - 2;
 }
 
-static long rss_kb(pid_t pid)
-{
-    char path[64], line[256];
-    snprintf(path, sizeof path, "/proc/%d/status", (int)pid);
-    FILE *f = fopen(path, "r");
-    long kb = -1;
-    if (!f) return -1;
-    while (fgets(line, sizeof line, f))
-        if (strncmp(line, "VmRSS:", 6) == 0) kb = atol(line + 6);
-    fclose(f);
-    return kb;
-}
-
 static double load_average(void)
 {
     double l = 0;
@@ -437,7 +424,7 @@ int main(void)
 churn:
     pc_sleep_ms(vg ? 2000 : 300);
     int fd_before = fd_count(run.pid);
-    long rss_before = rss_kb(run.pid);
+    long rss_before = pc_rss_kb(run.pid);
     int live[200];
     for (int i = 0; i < 200; i++) live[i] = -1;
     /* 20 s, as the issue asks (3 s under valgrind). */
@@ -466,7 +453,7 @@ churn:
         pc_sleep_ms(50);
         fd_after = fd_count(run.pid);
     }
-    long rss_after = rss_kb(run.pid);
+    long rss_after = pc_rss_kb(run.pid);
     printf("churn: %ld connects; bridge fds %d -> %d, RSS %ld -> %ld kB\n", connects, fd_before,
            fd_after, rss_before, rss_after);
     CHECK(connects > (vg ? 50 : 1000));

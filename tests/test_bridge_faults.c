@@ -73,19 +73,6 @@ static int free_port(int *keep_fd)
     return ntohs(a.sin_port);
 }
 
-static long rss_kb(pid_t pid)
-{
-    char path[64], line[256];
-    snprintf(path, sizeof path, "/proc/%d/status", (int)pid);
-    FILE *f = fopen(path, "r");
-    long kb = -1;
-    if (!f) return -1;
-    while (fgets(line, sizeof line, f))
-        if (strncmp(line, "VmRSS:", 6) == 0) kb = atol(line + 6);
-    fclose(f);
-    return kb;
-}
-
 /* ---- clients ----------------------------------------------------------- */
 
 static void client_read(client *c)
@@ -417,7 +404,7 @@ static void after_fault_lossy(const char *what, int from, int allow_missing)
         CHECK_MSG(miss <= allow_missing, "%s: %s client missed %d of the frames after the fault",
                   what, cl[i].tag, miss);
     }
-    long rss = rss_kb(run.pid);
+    long rss = pc_rss_kb(run.pid);
     printf("%s: clients ok, bridge RSS %ld kB (%+ld kB)\n", what, rss, rss - rss_base);
     CHECK_MSG(rss > 0 && rss - rss_base < RSS_SLACK_KB, "%s: RSS grew from %ld to %ld kB", what,
               rss_base, rss);
@@ -474,7 +461,7 @@ int main(void)
     int from = send_paced(RATE_HZ, RATE_HZ, PNB_AXIS_TEXT, 180, 1, 0, 0);
     CHECK(from > 0);
     drain(200);
-    rss_base = rss_kb(run.pid);
+    rss_base = pc_rss_kb(run.pid);
     after_fault("warm-up", from);
     CHECK_INT(metric("pnb_decode_errors_total"), 0);
     CHECK_INT(status_up_num("skipped_bytes"), 0);
@@ -574,7 +561,7 @@ int main(void)
         long rss_max = 0;
         for (int k = 0; k < 4; k++) {
             CHECK(send_paced(10 * RATE_HZ / 2, 10 * RATE_HZ, PNB_AXIS_TEXT, 180, 1, 0, 0) > 0);
-            long r = rss_kb(run.pid);
+            long r = pc_rss_kb(run.pid);
             if (r > rss_max) rss_max = r;
         }
         int last = next_seq - 1, nflood = last + 1 - from;
@@ -623,7 +610,7 @@ int main(void)
                 break;
             }
             if ((sent & ((8u << 20) - 1)) == 0) {
-                long r = rss_kb(run.pid);
+                long r = pc_rss_kb(run.pid);
                 if (r > rss_max) rss_max = r;
             }
         }
