@@ -73,6 +73,17 @@ target_link_libraries(pnbmodel ${pnbmodel_scope} pnbcore PkgConfig::OPENBLAS)
 pnb_layer(pnbnet "${PNB_NET_SOURCES}")
 target_link_libraries(pnbnet ${pnbnet_scope} pnbmodel pnbcore PkgConfig::LIBUV Threads::Threads)
 
+# The viewer's page (net/www/*) is compiled into pnbnet, so the binary serves
+# it with no files at run time; regenerated whenever a file there changes.
+file(GLOB PNB_WWW_FILES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/net/www/*)
+set(PNB_WWW_C ${CMAKE_BINARY_DIR}/generated/www_assets.c)
+add_custom_command(OUTPUT ${PNB_WWW_C}
+  COMMAND ${CMAKE_COMMAND} -DWWW_DIR=${CMAKE_SOURCE_DIR}/net/www -DOUT=${PNB_WWW_C}
+          -P ${CMAKE_SOURCE_DIR}/cmake/embed_www.cmake
+  DEPENDS ${PNB_WWW_FILES} ${CMAKE_SOURCE_DIR}/cmake/embed_www.cmake
+  COMMENT "Embedding the viewer's files (net/www)" VERBATIM)
+target_sources(pnbnet PRIVATE ${PNB_WWW_C})
+
 add_executable(pnbridge src/main.c)
 target_link_libraries(pnbridge PRIVATE pnbnet pnbmodel pnbcore)
 set_target_properties(pnbridge PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR})

@@ -1,5 +1,7 @@
-/* The HTTP server (DESIGN §7): GET and HEAD of /status, /metrics, /healthz
- * and /, on the daemon's loop.  Request heads are parsed by src/httpreq.c.
+/* The HTTP server (DESIGN §7): GET and HEAD of /status, /metrics, /healthz,
+ * the viewer page (/ and its files, embedded from net/www/), and the
+ * viewer's WebSocket at /ws, on the daemon's loop.  Request heads are parsed
+ * by src/httpreq.c, WebSocket handshakes checked by src/wsproto.c.
  *
  * Behaviour:
  * - HTTP/1.1 keep-alive (and HTTP/1.0 with "Connection: keep-alive"); the
@@ -20,6 +22,10 @@
  * Closing after a response shuts down the sending side and discards input
  * until the peer closes (at most HTTP_LINGER_MS), so the response is not
  * lost to a RST caused by unread input.
+ *
+ * /ws: a valid upgrade gets 101 and the connection leaves HTTP: its bytes
+ * go to net/ws.c from then on (the socket stays this file's); a bad
+ * handshake gets 400 with the reason, a full viewer list 503.
  */
 #include "net/bridge.h"
 
@@ -29,7 +35,10 @@
 #include <time.h>
 
 #include "net/listen.h"
+#include "net/viewer.h"
+#include "net/ws.h"
 #include "src/httpreq.h"
+#include "src/wsproto.h"
 
 #define HTTP_MAX_CONNS 64
 #define HTTP_HEAD_TIMEOUT_MS 10000u
@@ -37,7 +46,7 @@
 #define HTTP_LINGER_MS 2000u
 #define HTTP_READ_BUF 4096
 
-enum { PH_HEAD = 0, PH_WRITE = 1, PH_LINGER = 2 };
+enum { PH_HEAD = 0, PH_WRITE = 1, PH_LINGER = 2, PH_WS = 3 };
 
 typedef struct hconn {
     uv_tcp_t tcp;              /* freed once both handles are closed */
@@ -50,6 +59,8 @@ typedef struct hconn {
     int keep;                  /* keep the connection after this response */
     int closing, shut, eof, reading;
     int handles;
+    int upgrade;               /* the response in flight is a 101 for /ws */
+    net_ws_conn *ws;           /* after the upgrade; freed with the connection */
     char *body;                /* a large response body in flight (malloc'd), or NULL */
     char *pending;             /* bytes read after a head, for the next request */
     size_t pending_len;
@@ -71,26 +82,18 @@ struct net_http {
     size_t nactive;
     int refusing;
     int closing;
+    net_viewer *viewer;        /* NULL when out of memory at start, or closing */
+    int upgrading;             /* 101s in flight: they hold a viewer's place */
+    int viewer_open;           /* the viewer is still closing */
     void (*done)(void *arg);
     void *done_arg;
 };
-
-static const char index_html[] =
-    "<!DOCTYPE html>\n<html lang=\"en\">\n<head><meta charset=\"utf-8\">"
-    "<title>pnbridge</title></head>\n<body>\n<h1>pnbridge</h1>\n"
-    "<p>A live motion-capture bridge for Perception Neuron suits.</p>\n"
-    "<ul>\n<li><a href=\"/status\">/status</a>: the bridge's state (JSON)</li>\n"
-    "<li><a href=\"/metrics\">/metrics</a>: counters (Prometheus text)</li>\n"
-    "<li><a href=\"/healthz\">/healthz</a>: liveness</li>\n</ul>\n"
-    "<p>The live skeleton viewer comes in a later version.</p>\n</body>\n</html>\n";
-/* It goes out in hconn.out after the head. */
-_Static_assert(sizeof index_html < 1400, "the index page must fit the response buffer");
 
 /* ---- closing ----------------------------------------------------------- */
 
 static void http_check_done(net_http *h)
 {
-    if (!h->closing || h->listener_open || h->conns || h->refusing) return;
+    if (!h->closing || h->listener_open || h->conns || h->refusing || h->viewer_open) return;
     void (*done)(void *) = h->done;
     void *arg = h->done_arg;
     free(h);
@@ -109,6 +112,7 @@ static void on_conn_handle_closed(uv_handle_t *hd)
     hconn *c = hd->data;
     if (--c->handles > 0) return;
     net_http *h = c->srv;
+    net_ws_conn_free(c->ws);
     free(c->body);
     free(c->pending);
     if (c->prev) c->prev->next = c->next;
@@ -124,6 +128,9 @@ static void conn_close(hconn *c, pnb_log_level level, const char *why)
     c->closing = 1;
     net_http *h = c->srv;
     h->nactive--;
+    if (c->upgrade) h->upgrading--; /* its 101 never finished */
+    c->upgrade = 0;
+    net_ws_conn_detach(c->ws);
     if (why) net_bridge_log(h->b, level, "http: %s %s", c->peer, why);
     uv_close((uv_handle_t *)&c->tcp, on_conn_handle_closed);
     uv_close((uv_handle_t *)&c->timer, on_conn_handle_closed);
@@ -132,6 +139,8 @@ static void conn_close(hconn *c, pnb_log_level level, const char *why)
 static void respond(hconn *c, int status, const char *ctype, const char *text, char *body,
                     size_t blen, int head_only, const char *extra);
 static void start_reading(hconn *c);
+static void become_ws(hconn *c);
+static void write_out(hconn *c, size_t n, const char *body, size_t blen);
 static void feed(hconn *c, const char *data, size_t len);
 
 static void on_timer(uv_timer_t *t)
@@ -169,6 +178,48 @@ static void conn_finish(hconn *c)
     start_reading(c);
 }
 
+/* ---- WebSocket --------------------------------------------------------- */
+
+/* net/ws.c asks to end the connection: after a close handshake with our FIN
+ * and a linger, else at once. */
+static void ws_end(void *owner, int graceful)
+{
+    hconn *c = owner;
+    net_ws_conn_detach(c->ws);
+    if (graceful) conn_finish(c);
+    else conn_close(c, PNB_LOG_DEBUG, NULL);
+}
+
+/* The 101 is out: the connection is a viewer client from now on. */
+static void become_ws(hconn *c)
+{
+    net_http *h = c->srv;
+    c->upgrade = 0;
+    h->upgrading--;
+    c->keep = 0;
+    c->phase = PH_WS;
+    uv_timer_stop(&c->timer);
+    if (c->eof) {
+        conn_close(c, PNB_LOG_DEBUG, "closed: gone before the upgrade");
+        return;
+    }
+    c->ws = h->viewer ? net_ws_conn_open(net_viewer_hub(h->viewer), (uv_stream_t *)&c->tcp,
+                                         c->peer, ws_end, c)
+                      : NULL;
+    if (!c->ws) {
+        conn_close(c, PNB_LOG_WARN, "closed: no room for another viewer");
+        return;
+    }
+    /* Frames the client sent right behind its handshake. */
+    char *p = c->pending;
+    size_t n = c->pending_len;
+    c->pending = NULL;
+    c->pending_len = 0;
+    if (n) net_ws_conn_read(c->ws, p, n);
+    free(p);
+    if (!c->closing) start_reading(c);
+}
+
 /* ---- requests ---------------------------------------------------------- */
 
 static void on_write(uv_write_t *req, int status)
@@ -179,6 +230,10 @@ static void on_write(uv_write_t *req, int status)
     if (c->closing) return;
     if (status < 0) {
         conn_close(c, PNB_LOG_DEBUG, "closed: write failed");
+        return;
+    }
+    if (c->upgrade) {
+        become_ws(c);
         return;
     }
     if (!c->keep) {
@@ -211,17 +266,15 @@ static void imf_date(char *buf, size_t cap)
              months[tm.tm_mon % 12], tm.tm_year + 1900, tm.tm_hour, tm.tm_min, tm.tm_sec);
 }
 
-/* Writes one response: a small body given as text is copied after the
- * head, a large one given as body (malloc'd) is taken and freed after the
- * write; head_only leaves the body out (HEAD).  Reading pauses until the
- * write is done: requests are answered one at a time. */
+/* Writes one response: a body given as text is copied after the head when
+ * it fits there, else written from where it is (it must then be static,
+ * like the embedded viewer files); a large one given as body (malloc'd) is
+ * taken and freed after the write; head_only leaves the body out (HEAD).
+ * Reading pauses until the write is done: requests are answered one at a
+ * time. */
 static void respond(hconn *c, int status, const char *ctype, const char *text, char *body,
                     size_t blen, int head_only, const char *extra)
 {
-    if (c->reading) {
-        uv_read_stop((uv_stream_t *)&c->tcp);
-        c->reading = 0;
-    }
     char date[64];
     imf_date(date, sizeof date);
     int hn = snprintf(c->out, sizeof c->out,
@@ -231,21 +284,36 @@ static void respond(hconn *c, int status, const char *ctype, const char *text, c
                       status, pnb_http_reason(status), PNB_VERSION, date, ctype, blen,
                       extra ? extra : "", c->keep ? "keep-alive" : "close");
     size_t n = hn > 0 && (size_t)hn < sizeof c->out ? (size_t)hn : 0;
+    const char *second = NULL;
     if (text && !head_only) {
-        /* The static bodies are all far smaller than out. */
-        size_t room = sizeof c->out - n;
-        size_t t = blen < room ? blen : room;
-        memcpy(c->out + n, text, t);
-        n += t;
+        if (blen <= sizeof c->out - n) {
+            memcpy(c->out + n, text, blen);
+            n += blen;
+        } else {
+            second = text;
+        }
     }
     c->body = body;
+    if (body && !head_only) second = body;
+    write_out(c, n, second, blen);
+}
+
+/* Writes c->out[0..n) and then body[0..blen) when body is not NULL. */
+static void write_out(hconn *c, size_t n, const char *body, size_t blen)
+{
+    if (c->reading) {
+        uv_read_stop((uv_stream_t *)&c->tcp);
+        c->reading = 0;
+    }
     c->phase = PH_WRITE;
     uv_timer_start(&c->timer, on_timer, HTTP_WRITE_TIMEOUT_MS, 0);
-    uv_buf_t bufs[2] = {uv_buf_init(c->out, (unsigned)n), uv_buf_init(body, (unsigned)blen)};
-    unsigned nb = body && !head_only && blen ? 2 : 1;
+    /* libuv only reads a write's buffers; uv_buf_t just lacks the const. */
+    uv_buf_t bufs[2] = {uv_buf_init(c->out, (unsigned)n),
+                        uv_buf_init((char *)(uintptr_t)body, (unsigned)blen)};
+    unsigned nb = body && blen ? 2 : 1;
     int rc = uv_write(&c->wreq, (uv_stream_t *)&c->tcp, bufs, nb, on_write);
     if (rc < 0) {
-        free(body);
+        free(c->body);
         c->body = NULL;
         conn_close(c, PNB_LOG_DEBUG, "closed: write failed");
     }
@@ -257,10 +325,41 @@ static void respond_text(hconn *c, int status, const char *text, const char *ext
             c->req.method && strcmp(c->req.method, "HEAD") == 0, extra);
 }
 
+/* GET /ws: 101 and the connection becomes a viewer client (once the 101
+ * is written), or 400 with the reason, or 503 when the viewers are full. */
+static void serve_upgrade(hconn *c)
+{
+    net_http *h = c->srv;
+    const char *why = NULL;
+    int n = pnb_ws_handshake(&c->req, c->out, sizeof c->out, &why);
+    if (n < 0) {
+        c->keep = 0;
+        net_bridge_log(h->b, PNB_LOG_INFO, "http: %s: bad WebSocket handshake: %s", c->peer,
+                       why);
+        char text[128];
+        snprintf(text, sizeof text, "%s\n", why);
+        respond(c, 400, "text/plain; charset=utf-8", text, NULL, strlen(text), 0,
+                strstr(why, "Version") ? "Sec-WebSocket-Version: 13\r\n" : NULL);
+        return;
+    }
+    if (!h->viewer || net_ws_full(net_viewer_hub(h->viewer)) ||
+        net_ws_count(net_viewer_hub(h->viewer)) + h->upgrading >= NET_WS_MAX_CLIENTS) {
+        c->keep = 0;
+        net_bridge_log(h->b, PNB_LOG_WARN, "http: %s: viewer refused: %d viewers already",
+                       c->peer, NET_WS_MAX_CLIENTS);
+        respond_text(c, 503, "too many viewers\n", "Retry-After: 5\r\n");
+        return;
+    }
+    c->upgrade = 1;
+    h->upgrading++;
+    write_out(c, (size_t)n, NULL, 0);
+}
+
 static void serve(hconn *c)
 {
     net_http *h = c->srv;
     const pnb_httpreq *r = &c->req;
+    const net_www_asset *asset;
     c->requests++;
     int head = strcmp(r->method, "HEAD") == 0;
     if (!head && strcmp(r->method, "GET") != 0) {
@@ -295,9 +394,11 @@ static void serve(hconn *c)
                 head, NULL);
     } else if (strcmp(r->path, "/healthz") == 0) {
         respond_text(c, 200, "ok\n", NULL);
-    } else if (strcmp(r->path, "/") == 0) {
-        respond(c, 200, "text/html; charset=utf-8", index_html, NULL, sizeof index_html - 1,
-                head, NULL);
+    } else if (strcmp(r->path, "/ws") == 0) {
+        serve_upgrade(c);
+    } else if ((asset = net_viewer_asset(r->path)) != NULL) {
+        respond(c, 200, asset->content_type, (const char *)asset->data, NULL, asset->len, head,
+                NULL);
     } else {
         respond_text(c, 404, "not found\n", NULL);
     }
@@ -347,6 +448,10 @@ static void on_read(uv_stream_t *st, ssize_t nread, const uv_buf_t *buf)
         c->eof = 1;
         uv_read_stop(st);
         c->reading = 0;
+        if (c->phase == PH_WS) {
+            conn_close(c, PNB_LOG_DEBUG, nread == UV_EOF ? NULL : "closed: read failed");
+            return;
+        }
         /* EOF before a whole head, or after the last response: done.  A
          * response being written still goes out (keep is off now). */
         if (c->phase == PH_WRITE) c->keep = 0;
@@ -354,7 +459,8 @@ static void on_read(uv_stream_t *st, ssize_t nread, const uv_buf_t *buf)
         return;
     }
     if (nread == 0 || c->phase == PH_LINGER) return; /* lingering: discard */
-    feed(c, buf->base, (size_t)nread);
+    if (c->phase == PH_WS) net_ws_conn_read(c->ws, buf->base, (size_t)nread);
+    else feed(c, buf->base, (size_t)nread);
 }
 
 static void start_reading(hconn *c)
@@ -473,9 +579,21 @@ int net_http_start(net_http **out, net_bridge *b, const pnb_endpoint *ep, pnb_er
     }
     h->listener_open = 1;
     net_bridge_log(b, PNB_LOG_INFO, "http: listening on http://%s/", h->addr);
+    /* Without it the server still runs; /ws then answers 503. */
+    h->viewer = net_viewer_new(b);
+    if (!h->viewer) net_bridge_log(b, PNB_LOG_ERROR, "http: viewer not started: out of memory");
     *out = h;
     return 0;
 }
+
+static void on_viewer_closed(void *arg)
+{
+    net_http *h = arg;
+    h->viewer_open = 0;
+    http_check_done(h);
+}
+
+net_viewer *net_http_viewer(const net_http *h) { return h ? h->viewer : NULL; }
 
 void net_http_close(net_http *h, void (*done)(void *arg), void *arg)
 {
@@ -487,6 +605,13 @@ void net_http_close(net_http *h, void (*done)(void *arg), void *arg)
     h->closing = 1;
     h->done = done;
     h->done_arg = arg;
+    /* The viewers get their close frames before their connections close. */
+    net_viewer *v = h->viewer;
+    h->viewer = NULL;
+    if (v) {
+        h->viewer_open = 1;
+        net_viewer_close(v, on_viewer_closed, h);
+    }
     uv_close((uv_handle_t *)&h->listener, on_listener_closed);
     for (hconn *c = h->conns; c; c = c->next) conn_close(c, PNB_LOG_DEBUG, NULL);
     http_check_done(h);
