@@ -13,7 +13,9 @@
 
 #include "net/daemon.h"
 #include "net/fanout.h"
+#include "net/splicer.h"
 #include "net/upstream.h"
+#include "net/viewer.h"
 #include "src/recorder.h"
 #include "src/ring.h"
 #include "src/skeleton.h"
@@ -31,6 +33,10 @@ typedef struct avatar_info {
     int with_disp, with_reference;
     pnb_axis_format format;
     uint64_t frames;
+    /* The output stream (after the splicer). */
+    pnb_axis_frame last;      /* the last frame published: name, index, flags */
+    uint32_t next_index;      /* FrameIndex of the next output frame */
+    int published;            /* 1 once a frame went out */
 } avatar_info;
 
 typedef struct recording {
@@ -50,6 +56,7 @@ struct net_bridge {
     net_fanout *fan;
     net_control *ctl;
     net_http *http;
+    net_splicer *splice;
     pnb_ring *ring;
     avatar_info avatars[MAX_AVATARS];
     recording recs;           /* recs.rec != NULL while recording */
@@ -264,12 +271,77 @@ int net_bridge_record_stop(net_bridge *b, long long *frames, pnb_err *err)
 
 /* ---- upstream callbacks --------------------------------------------------- */
 
+/* One output frame to the browser viewers (net/viewer.h), only when one is
+ * connected: FK on the built-in PN skeleton of the frame's layout (cached
+ * by the viewer), reference floats skipped.  Frames of another layout than
+ * the PN skeleton's are not shown. */
+static void viewer_publish(net_bridge *b, const pnb_axis_frame *f, const char *source,
+                           uint64_t t_ns)
+{
+    if (!net_viewer_wanted(b->http)) return;
+    net_viewer_fk fk;
+    if (net_viewer_pn_fk(b->http, f->with_disp, &fk) != 0) return;
+    int skip = f->with_reference ? 6 : 0;
+    if (f->nvalues - skip != fk.skel->nchannels) return;
+    pnb_fk(fk.skel, f->values + skip, fk.pos, fk.rot);
+    net_viewer_frame(b->http, f->avatar_name, fk.pos, fk.parents, fk.skel->njoints, source,
+                     t_ns);
+}
+
+/* Publishes one output frame of avatar id: the raw bytes when the values
+ * are upstream's own and the frame index runs on, else re-encoded with
+ * the next index, so the output's FrameIndex counts up by exactly one. */
+static void publish_out(net_bridge *b, int id, const pnb_axis_frame *f, const float *values,
+                        int same, pnb_splice_state st, uint64_t now)
+{
+    pnb_axis_frame o = *f;
+    avatar_info *ai = id >= 0 && id < MAX_AVATARS ? &b->avatars[id] : NULL;
+    if (ai && ai->published && (!same || (f->has_frame_index && f->frame_index != ai->next_index))) {
+        o.values = values;
+        o.raw = NULL;
+        o.raw_len = 0;
+        o.frame_index = ai->next_index;
+    } else if (!same) {
+        o.values = values;
+        o.raw = NULL;
+        o.raw_len = 0;
+    }
+    if (ai) {
+        ai->next_index = o.frame_index + 1;
+        ai->published = 1;
+        ai->last = o;
+        ai->last.values = NULL;
+        ai->last.raw = NULL;
+        ai->last.raw_len = 0;
+    }
+    record_frame(b, o.avatar_name, &o, now);
+    net_fanout_publish(b->fan, &o, now);
+    viewer_publish(b, &o, pnb_splice_source_name(st), now);
+    char ev[512];
+    while (net_splicer_next_event(b->splice, ev, sizeof ev)) net_viewer_event(b->http, ev);
+}
+
+/* A frame the splicer made without input (upstream silent). */
+static void on_tick_frame(void *user, int id, const float *values, int nvalues,
+                          pnb_splice_state st, uint64_t now)
+{
+    net_bridge *b = user;
+    if (id < 0 || id >= MAX_AVATARS || !b->avatars[id].published || b->stopping) return;
+    pnb_axis_frame o = b->avatars[id].last;
+    o.values = values;
+    o.nvalues = nvalues;
+    publish_out(b, id, &o, values, 0, st, now);
+}
+
 static void on_frame(void *user, const pnb_axis_frame *f, uint64_t now)
 {
     net_bridge *b = user;
     b->stats.frames_in++;
     pnb_err err = {{0}};
     int id = pnb_ring_avatar(b->ring, f->avatar_name, 1, &err);
+    const float *out = f->values;
+    int same = 1;
+    pnb_splice_state st = PNB_SPLICE_LIVE;
     if (id >= 0 && id < MAX_AVATARS) {
         avatar_info *ai = &b->avatars[id];
         ai->index = (int)f->avatar_index;
@@ -281,9 +353,10 @@ static void on_frame(void *user, const pnb_axis_frame *f, uint64_t now)
         pnb_ring_frame rf = {f->values, f->nvalues, (int)f->avatar_index, f->frame_index, now,
                              (uint8_t)f->format};
         pnb_ring_append(b->ring, id, &rf, NULL);
-        record_frame(b, f->avatar_name, f, now);
+        out = net_splicer_frame(b->splice, id, pnb_ring_avatar_name(b->ring, id), f, now, &same,
+                                &st);
     }
-    net_fanout_publish(b->fan, f, now);
+    publish_out(b, id, f, out, same, st, now);
     if (b->hooks.on_frame) b->hooks.on_frame(b->hooks.user, f, now);
 }
 
@@ -358,8 +431,18 @@ cJSON *net_bridge_status_json(net_bridge *b)
         cJSON_AddNumberToObject(a, "values", ai->nvalues);
         cJSON_AddNumberToObject(a, "frames", (double)ai->frames);
         cJSON_AddNumberToObject(a, "fps", avatar_fps(b, i, now));
-        cJSON_AddStringToObject(a, "source", "live");
+        net_splicer_avatar_json(b->splice, i, a);
         cJSON_AddItemToArray(av, a);
+    }
+    cJSON *vw = net_viewer_status_json(b->http);
+    if (vw) cJSON_AddItemToObject(o, "viewer", vw);
+    cJSON *sp = net_splicer_status_json(b->splice, b->started_ns);
+    if (sp) {
+        /* The last transitions also at the top, where the viewer reads them. */
+        cJSON *tr = cJSON_GetObjectItemCaseSensitive(sp, "transitions");
+        cJSON_AddItemToObject(o, "transitions", tr ? cJSON_Duplicate(tr, 1)
+                                                   : cJSON_CreateArray());
+        cJSON_AddItemToObject(o, "splice", sp);
     }
 
     cJSON_AddItemToObject(o, "listeners", net_fanout_listeners_json(b->fan));
@@ -497,6 +580,8 @@ void net_bridge_stop(net_bridge *b)
     if (b->stopping) return;
     b->stopping = 1;
     net_bridge_log(b, PNB_LOG_INFO, "stopping");
+    /* First, while everything can still be asked (the demo's summary). */
+    if (b->hooks.on_stop) b->hooks.on_stop(b->hooks.user);
     /* Stop accepting and close clients first, then finish the recording,
      * then the rest, so no client sees a half-closed bridge. */
     if (b->fan) {
@@ -504,6 +589,11 @@ void net_bridge_stop(net_bridge *b)
         net_fanout_close(b->fan, on_module_closed, b);
     }
     record_finish(b, "shutdown");
+    if (b->splice) {
+        b->pending++;
+        net_splicer_close(b->splice, on_module_closed, b);
+        b->splice = NULL;
+    }
     if (b->ctl) {
         b->pending++;
         net_control_close(b->ctl, on_module_closed, b);
@@ -525,7 +615,6 @@ void net_bridge_stop(net_bridge *b)
         uv_close((uv_handle_t *)&b->sigterm, on_handle_closed);
         b->signals_open = 0;
     }
-    if (b->hooks.on_stop) b->hooks.on_stop(b->hooks.user);
 }
 
 static void on_signal(uv_signal_t *s, int signum)
@@ -581,6 +670,10 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
 
     if (net_fanout_start(&b->fan, &b->loop, &b->cfg, &b->stats, fanout_log, b, err) != 0)
         goto fail;
+    if (net_splicer_start(&b->splice, b, &b->loop, &b->cfg, on_tick_frame, b, err) != 0) {
+        b->splice = NULL;
+        goto fail;
+    }
     if (b->cfg.control.enabled &&
         net_control_start(&b->ctl, b, &b->cfg.control, b->cfg.control_token, err) != 0) {
         b->ctl = NULL;
@@ -619,6 +712,25 @@ out_loop:
     free(b);
     return -1;
 }
+
+int net_bridge_cue(net_bridge *b, const char *segment, const char *avatar, char *used,
+                   size_t cap, pnb_err *err)
+{
+    int id = -1;
+    if (avatar) {
+        for (int i = 0; i < pnb_ring_avatar_count(b->ring); i++)
+            if (strcmp(pnb_ring_avatar_name(b->ring, i), avatar) == 0) id = i;
+        if (id < 0) return pnb_err_set(err, "no avatar \"%.64s\" in the stream", avatar);
+    }
+    return net_splicer_cue(b->splice, segment, id, PNB_TRIGGER_CUE, used, cap, err);
+}
+
+int net_bridge_arm(net_bridge *b, const char *const *segments, int n, pnb_err *err)
+{
+    return net_splicer_arm(b->splice, segments, n, err);
+}
+
+cJSON *net_bridge_armed_json(net_bridge *b) { return net_splicer_armed_json(b->splice); }
 
 uint16_t net_bridge_listen_port(const net_bridge *b, int i)
 {

@@ -74,6 +74,14 @@ const net_bridge_stats *net_bridge_get_stats(net_bridge *b);
  * recording, and the effective configuration (never the token).  The
  * caller owns the result (cJSON_Delete).  NULL on out of memory. */
 cJSON *net_bridge_status_json(net_bridge *b);
+/* The splice commands of the control channel (net/splicer.h): cue a
+ * segment on the avatar called avatar (NULL: the first), arm segments
+ * for the detector (n = 0 disarms), and the armed list. */
+int net_bridge_cue(net_bridge *b, const char *segment, const char *avatar, char *used,
+                   size_t cap, pnb_err *err);
+int net_bridge_arm(net_bridge *b, const char *const *segments, int n, pnb_err *err);
+cJSON *net_bridge_armed_json(net_bridge *b);
+
 /* Every downstream client: listener, peer address, frames, drops, lag.
  * The caller owns the result. */
 cJSON *net_bridge_clients_json(net_bridge *b);

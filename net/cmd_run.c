@@ -30,11 +30,27 @@ static const char usage[] =
     "  --max-clients N          connections per listener (default 1024)\n"
     "  --record-dir DIR         where control-channel recordings go (default .)\n"
     "  --log-level LEVEL        error, warn (default), info or debug\n"
+    "\n"
+    "Splicing (DESIGN 6):\n"
+    "  --model M.pnm|none       the connector (default model/default.pnm, also\n"
+    "                           found next to the executable); none: passthrough\n"
+    "  --library DIR            the kata library with its index.json (default\n"
+    "                           recordings/kata)\n"
+    "  --gap-ms MS              transition into a clip (default 500, 20 to 1000)\n"
+    "  --blend-ms MS            blend back to live (default 500)\n"
+    "  --lookahead-ms MS        output delay for connector returns; only 0\n"
+    "  --arm SEGMENT            detect this segment live; repeatable\n"
+    "  --schedule SECONDS:SEGMENT[@AVATAR]\n"
+    "                           cue at a time after the first frame; repeatable\n"
+    "  --schedule-repeat S      start the schedule over every S seconds\n"
     "  --config FILE.json       settings from a JSON file (same keys, with _)\n"
     "  --print-config           print the effective settings as JSON and exit\n"
     "  -h, --help               show this help\n";
 
-enum { OPT_CONFIG = 256, OPT_PRINT };
+enum {
+    OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
+    OPT_ARM, OPT_SCHEDULE, OPT_REPEAT
+};
 
 static const struct option opts[] = {
     {"upstream", required_argument, NULL, 'u'},
@@ -48,6 +64,14 @@ static const struct option opts[] = {
     {"log-level", required_argument, NULL, 'L'},
     {"config", required_argument, NULL, OPT_CONFIG},
     {"print-config", no_argument, NULL, OPT_PRINT},
+    {"model", required_argument, NULL, OPT_MODEL},
+    {"library", required_argument, NULL, OPT_LIBRARY},
+    {"gap-ms", required_argument, NULL, OPT_GAP},
+    {"blend-ms", required_argument, NULL, OPT_BLEND},
+    {"lookahead-ms", required_argument, NULL, OPT_LOOKAHEAD},
+    {"arm", required_argument, NULL, OPT_ARM},
+    {"schedule", required_argument, NULL, OPT_SCHEDULE},
+    {"schedule-repeat", required_argument, NULL, OPT_REPEAT},
     {"help", no_argument, NULL, 'h'},
     {NULL, 0, NULL, 0},
 };
@@ -64,6 +88,14 @@ static const char *key_for(int c)
     case 'm': return "max_clients";
     case 'd': return "record_dir";
     case 'L': return "log_level";
+    case OPT_MODEL: return "model";
+    case OPT_LIBRARY: return "library";
+    case OPT_GAP: return "gap_ms";
+    case OPT_BLEND: return "blend_ms";
+    case OPT_LOOKAHEAD: return "lookahead_ms";
+    case OPT_ARM: return "arm";
+    case OPT_SCHEDULE: return "schedule";
+    case OPT_REPEAT: return "schedule_repeat";
     default: return NULL;
     }
 }

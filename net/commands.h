@@ -14,4 +14,7 @@ int net_cmd_record(int argc, char **argv);
 /* pnbridge run: the bridge daemon. */
 int net_cmd_run(int argc, char **argv);
 
+/* pnbridge demo: stand-in, bridge, schedule, viewer and recording in one. */
+int net_cmd_demo(int argc, char **argv);
+
 #endif

@@ -87,7 +87,18 @@ static int op_record_stop(void *u, long long *frames, pnb_err *err)
 {
     return net_bridge_record_stop(u, frames, err);
 }
-static const pnb_ctl_ops bridge_ops = {op_status, op_clients, op_record_start, op_record_stop};
+static int op_cue(void *u, const char *segment, const char *avatar, char *used, size_t cap,
+                  pnb_err *err)
+{
+    return net_bridge_cue(u, segment, avatar, used, cap, err);
+}
+static int op_arm(void *u, const char *const *segments, int n, pnb_err *err)
+{
+    return net_bridge_arm(u, segments, n, err);
+}
+static cJSON *op_armed(void *u) { return net_bridge_armed_json(u); }
+static const pnb_ctl_ops bridge_ops = {op_status, op_clients, op_record_start, op_record_stop,
+                                       op_cue,    op_arm,     op_armed};
 
 /* ---- closing ----------------------------------------------------------- */
 

@@ -15,7 +15,8 @@ typedef struct net_daemon_hooks {
     void (*on_ready)(void *user, net_bridge *b);
     /* After each upstream frame has been fanned out. */
     void (*on_frame)(void *user, const pnb_axis_frame *f, uint64_t arrival_ns);
-    /* The bridge has begun to stop (signal or net_bridge_stop). */
+    /* The bridge is about to stop (signal or net_bridge_stop): called
+     * before anything is closed, so the status can still be read. */
     void (*on_stop)(void *user);
 } net_daemon_hooks;
 

@@ -418,18 +418,21 @@ static packet *make_packet(net_fanout *f, const pnb_axis_frame *fr, pnb_listen_k
                            uint64_t arrival_ns)
 {
     packet *p;
-    if (kind == PNB_LISTEN_TEXT && fr->format == PNB_AXIS_TEXT) {
+    if (fr->raw && kind == PNB_LISTEN_TEXT && fr->format == PNB_AXIS_TEXT) {
         /* The decoder's raw text ends at "||"; Axis ends lines with CRLF. */
         if (!(p = packet_new(f, fr->raw_len + 2))) return NULL;
         memcpy(p->data, fr->raw, fr->raw_len);
         memcpy(p->data + fr->raw_len, "\r\n", 2);
         p->len = fr->raw_len + 2;
-    } else if (kind == PNB_LISTEN_BINARY && fr->format != PNB_AXIS_TEXT) {
+    } else if (fr->raw && kind == PNB_LISTEN_BINARY && fr->format != PNB_AXIS_TEXT) {
         if (!(p = packet_new(f, fr->raw_len))) return NULL;
         memcpy(p->data, fr->raw, fr->raw_len);
         p->len = fr->raw_len;
     } else {
+        /* Re-encoded: another format, or values the splicer made (raw is
+         * NULL); a frame index the source gave is kept. */
         pnb_axis_encoder *e = kind == PNB_LISTEN_TEXT ? &f->enc_text : &f->enc_bin;
+        if (fr->has_frame_index) e->frame_index = fr->frame_index;
         size_t bound = pnb_axis_encode_bound(e, fr->nvalues);
         if (!(p = packet_new(f, bound))) return NULL;
         long n = pnb_axis_encode(e, fr, p->data, p->cap);

@@ -31,6 +31,51 @@ void pnb_config_defaults(pnb_config *c)
     c->log_level = PNB_LOG_WARN;
     c->max_clients = 1024;
     snprintf(c->record_dir, sizeof c->record_dir, ".");
+    c->gap_ms = 500.0;
+    c->blend_ms = 500.0;
+}
+
+static int segment_name_ok(const char *s)
+{
+    size_t n = strlen(s);
+    if (n < 1 || n >= PNB_SEGMENT_NAME_MAX) return 0;
+    for (size_t i = 0; i < n; i++)
+        if (!(islower((unsigned char)s[i]) || isdigit((unsigned char)s[i]) || s[i] == '-' ||
+              s[i] == '_'))
+            return 0;
+    return 1;
+}
+
+/* "AT:SEGMENT" or "AT:SEGMENT@AVATAR", AT in seconds. */
+static int parse_cue_at(pnb_config *c, const char *v, pnb_err *err)
+{
+    if (c->nschedule >= PNB_CONFIG_MAX_SCHEDULE)
+        return pnb_err_set(err, "schedule: at most %d cues", PNB_CONFIG_MAX_SCHEDULE);
+    const char *colon = strchr(v, ':');
+    char num[64], seg[PNB_SEGMENT_NAME_MAX + 1] = "", av[PNB_SEGMENT_NAME_MAX + 1] = "";
+    double at;
+    if (!colon || (size_t)(colon - v) >= sizeof num) goto bad;
+    memcpy(num, v, (size_t)(colon - v));
+    num[colon - v] = 0;
+    if (pnb_parse_double(num, 0.0, 86400.0, &at) != 0) goto bad;
+    const char *atsign = strchr(colon + 1, '@');
+    size_t sl = atsign ? (size_t)(atsign - colon - 1) : strlen(colon + 1);
+    if (sl >= sizeof seg) goto bad;
+    memcpy(seg, colon + 1, sl);
+    seg[sl] = 0;
+    if (!segment_name_ok(seg)) goto bad;
+    if (atsign) {
+        if (strlen(atsign + 1) < 1 || strlen(atsign + 1) >= PNB_SEGMENT_NAME_MAX) goto bad;
+        snprintf(av, sizeof av, "%s", atsign + 1);
+    }
+    pnb_cue_at *q = &c->schedule[c->nschedule++];
+    q->at_s = at;
+    snprintf(q->segment, sizeof q->segment, "%s", seg);
+    snprintf(q->avatar, sizeof q->avatar, "%s", av);
+    return 0;
+bad:
+    return pnb_err_set(err, "schedule: bad cue '%s' (expected SECONDS:SEGMENT or "
+                            "SECONDS:SEGMENT@AVATAR)", v);
 }
 
 /* A host is an IPv4 or IPv6 literal or a DNS name. */
@@ -161,6 +206,46 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
         memcpy(c->record_dir, v, n + 1);
         return 0;
     }
+    if (strcmp(key, "model") == 0 || strcmp(key, "library") == 0) {
+        char *dst = key[0] == 'm' ? c->model : c->library;
+        size_t n = strlen(v);
+        if (n == 0 || n >= PNB_PATH_MAX) return pnb_err_set(err, "%s: bad path", key);
+        memcpy(dst, v, n + 1);
+        return 0;
+    }
+    if (strcmp(key, "gap_ms") == 0 || strcmp(key, "blend_ms") == 0) {
+        double ms;
+        double hi = key[0] == 'g' ? 1000.0 : 2000.0;
+        if (pnb_parse_double(v, 20.0, hi, &ms) != 0)
+            return pnb_err_set(err, "%s: bad value '%s' (20 to %.0f)", key, v, hi);
+        *(key[0] == 'g' ? &c->gap_ms : &c->blend_ms) = ms;
+        return 0;
+    }
+    if (strcmp(key, "lookahead_ms") == 0) {
+        double ms;
+        if (pnb_parse_double(v, 0.0, 1000.0, &ms) != 0)
+            return pnb_err_set(err, "lookahead_ms: bad value '%s' (0 to 1000)", v);
+        if (ms != 0)
+            return pnb_err_set(err, "lookahead_ms: only 0 (return by inertialization) is "
+                                    "supported in this version");
+        c->lookahead_ms = ms;
+        return 0;
+    }
+    if (strcmp(key, "arm") == 0) {
+        if (!segment_name_ok(v)) return pnb_err_set(err, "arm: bad segment name '%s'", v);
+        if (c->narm >= PNB_CONFIG_MAX_ARM)
+            return pnb_err_set(err, "arm: at most %d segments", PNB_CONFIG_MAX_ARM);
+        snprintf(c->arm[c->narm++], PNB_SEGMENT_NAME_MAX, "%s", v);
+        return 0;
+    }
+    if (strcmp(key, "schedule") == 0) return parse_cue_at(c, v, err);
+    if (strcmp(key, "schedule_repeat") == 0) {
+        double s;
+        if (pnb_parse_double(v, 0.0, 86400.0, &s) != 0)
+            return pnb_err_set(err, "schedule_repeat: bad value '%s' (0 to 86400 seconds)", v);
+        c->schedule_repeat_s = s;
+        return 0;
+    }
     return pnb_err_set(err, "unknown setting '%s'", key);
 }
 
@@ -168,14 +253,18 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
  * array of strings or "off"). */
 static int is_number_key(const char *k)
 {
-    return strcmp(k, "ring_seconds") == 0 || strcmp(k, "max_clients") == 0;
+    return strcmp(k, "ring_seconds") == 0 || strcmp(k, "max_clients") == 0 ||
+           strcmp(k, "gap_ms") == 0 || strcmp(k, "blend_ms") == 0 ||
+           strcmp(k, "lookahead_ms") == 0 || strcmp(k, "schedule_repeat") == 0;
 }
 
 static int is_known_key(const char *k)
 {
     static const char *keys[] = {"upstream", "listen", "control", "control_token", "http",
                                  "ring_seconds", "log_level", "max_clients", "record_dir",
-                                 "control_token_set"};
+                                 "control_token_set", "model", "library", "gap_ms",
+                                 "blend_ms", "lookahead_ms", "arm", "schedule",
+                                 "schedule_repeat"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
         if (strcmp(k, keys[i]) == 0) return 1;
     return 0;
@@ -212,7 +301,34 @@ int pnb_config_parse_json(pnb_config *c, const char *text, size_t len, const cha
             }
             continue;
         }
-        if (strcmp(k, "listen") == 0) {
+        if (strcmp(k, "arm") == 0 || strcmp(k, "schedule") == 0) {
+            if (!cJSON_IsArray(it)) {
+                rc = pnb_err_set(err, "%s: %s: expected an array", name, k);
+                goto done;
+            }
+            if (k[0] == 'a') c->narm = 0;
+            else c->nschedule = 0;
+            for (const cJSON *e = it->child; e && rc == 0; e = e->next) {
+                char cue[256];
+                const cJSON *at = cJSON_GetObjectItemCaseSensitive(e, "at");
+                const cJSON *sg = cJSON_GetObjectItemCaseSensitive(e, "segment");
+                const cJSON *av = cJSON_GetObjectItemCaseSensitive(e, "avatar");
+                if (k[0] == 'a' && cJSON_IsString(e)) {
+                    rc = pnb_config_set(c, k, e->valuestring, err);
+                } else if (k[0] == 's' && cJSON_IsObject(e) && cJSON_IsNumber(at) &&
+                           cJSON_IsString(sg) && (!av || cJSON_IsString(av)) &&
+                           cJSON_GetArraySize(e) == 2 + (av != NULL)) {
+                    snprintf(cue, sizeof cue, "%.17g:%.64s%s%.64s", at->valuedouble,
+                             sg->valuestring, av ? "@" : "", av ? av->valuestring : "");
+                    rc = pnb_config_set(c, k, cue, err);
+                } else {
+                    rc = pnb_err_set(err, "%s: %s", k,
+                                     k[0] == 'a' ? "expected an array of segment names"
+                                                 : "expected objects {\"at\": SECONDS, "
+                                                   "\"segment\": NAME, \"avatar\": NAME}");
+                }
+            }
+        } else if (strcmp(k, "listen") == 0) {
             if (cJSON_IsString(it)) {
                 if (strcmp(it->valuestring, "off") != 0) {
                     rc = pnb_err_set(err, "%s: listen: expected an array of strings or \"off\"",
@@ -347,6 +463,22 @@ char *pnb_config_to_json(const pnb_config *c)
     cJSON_AddStringToObject(o, "log_level", pnb_log_level_name(c->log_level));
     cJSON_AddNumberToObject(o, "max_clients", c->max_clients);
     cJSON_AddStringToObject(o, "record_dir", c->record_dir);
+    cJSON_AddStringToObject(o, "model", c->model[0] ? c->model : PNB_DEFAULT_MODEL);
+    cJSON_AddStringToObject(o, "library", c->library[0] ? c->library : PNB_DEFAULT_LIBRARY);
+    cJSON_AddNumberToObject(o, "gap_ms", c->gap_ms);
+    cJSON_AddNumberToObject(o, "blend_ms", c->blend_ms);
+    cJSON_AddNumberToObject(o, "lookahead_ms", c->lookahead_ms);
+    cJSON *arm = cJSON_AddArrayToObject(o, "arm");
+    for (int i = 0; i < c->narm; i++) cJSON_AddItemToArray(arm, cJSON_CreateString(c->arm[i]));
+    cJSON *sch = cJSON_AddArrayToObject(o, "schedule");
+    for (int i = 0; i < c->nschedule; i++) {
+        cJSON *q = cJSON_CreateObject();
+        cJSON_AddNumberToObject(q, "at", c->schedule[i].at_s);
+        cJSON_AddStringToObject(q, "segment", c->schedule[i].segment);
+        if (c->schedule[i].avatar[0]) cJSON_AddStringToObject(q, "avatar", c->schedule[i].avatar);
+        cJSON_AddItemToArray(sch, q);
+    }
+    cJSON_AddNumberToObject(o, "schedule_repeat", c->schedule_repeat_s);
     char *s = cJSON_Print(o);
     cJSON_Delete(o);
     return s;

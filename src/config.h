@@ -32,6 +32,20 @@ typedef enum pnb_log_level {
     PNB_LOG_ERROR = 0, PNB_LOG_WARN = 1, PNB_LOG_INFO = 2, PNB_LOG_DEBUG = 3
 } pnb_log_level;
 
+#define PNB_DEFAULT_MODEL "model/default.pnm"
+#define PNB_DEFAULT_LIBRARY "recordings/kata"
+#define PNB_CONFIG_MAX_ARM 16
+#define PNB_CONFIG_MAX_SCHEDULE 64
+#define PNB_SEGMENT_NAME_MAX 64
+
+/* One scheduled cue: segment at `at_s` seconds after the first upstream
+ * frame, on avatar (or the first avatar when ""). */
+typedef struct pnb_cue_at {
+    double at_s;
+    char segment[PNB_SEGMENT_NAME_MAX];
+    char avatar[PNB_SEGMENT_NAME_MAX];
+} pnb_cue_at;
+
 typedef struct pnb_config {
     pnb_endpoint upstream;     /* default 127.0.0.1:7001, never "off" */
     int nlisten;               /* 0 turns every downstream listener off */
@@ -44,6 +58,17 @@ typedef struct pnb_config {
     pnb_log_level log_level;   /* default warn: quiet */
     int max_clients;           /* per listener, default 1024 */
     char record_dir[PNB_PATH_MAX]; /* where control `record` may write; default "." */
+    /* Splicing (DESIGN §6). */
+    char model[PNB_PATH_MAX];  /* connector model; "" the shipped one; "none" no splicing */
+    char library[PNB_PATH_MAX]; /* kata library folder; "" recordings/kata */
+    double gap_ms;             /* transition into a clip, default 500 */
+    double blend_ms;           /* inertialization back to live, default 500 */
+    double lookahead_ms;       /* output delay for a connector return; only 0 for now */
+    int narm;                  /* segments armed for the detector at start */
+    char arm[PNB_CONFIG_MAX_ARM][PNB_SEGMENT_NAME_MAX];
+    int nschedule;             /* cues at set times */
+    pnb_cue_at schedule[PNB_CONFIG_MAX_SCHEDULE];
+    double schedule_repeat_s;  /* > 0: the schedule starts over every so many seconds */
 } pnb_config;
 
 /* Fills c with the defaults of DESIGN §7: text on 0.0.0.0:7002, binary on

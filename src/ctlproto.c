@@ -355,6 +355,61 @@ static char *do_record(pnb_ctl_session *s, request *req, size_t *len)
     return reply_line(o, len);
 }
 
+#define CTL_MAX_ARM 16
+
+static char *do_splice(pnb_ctl_session *s, request *req, size_t *len)
+{
+    static const char *const cue_keys[] = {"segment", "avatar", NULL};
+    static const char *const arm_keys[] = {"segments", NULL};
+    pnb_err err = {{0}};
+    cJSON *o;
+    if (req->cmd[0] == 'c') {
+        const char *seg, *avatar;
+        char used[64] = "";
+        if (check_keys(req, cue_keys) < 0 || get_string(req, "segment", 1, &seg) < 0 ||
+            get_string(req, "avatar", 0, &avatar) < 0)
+            return error_reply(req->error, req->id, len);
+        if (s->ops->cue(s->user, seg, avatar, used, sizeof used, &err) < 0)
+            return error_reply(err.msg[0] ? err.msg : "cannot cue", req->id, len);
+        o = reply_new(1, req->id);
+        if (o && (!cJSON_AddStringToObject(o, "segment", seg) ||
+                  !cJSON_AddStringToObject(o, "avatar", used))) {
+            cJSON_Delete(o);
+            o = NULL;
+        }
+        return reply_line(o, len);
+    }
+    const char *names[CTL_MAX_ARM];
+    int n = 0;
+    if (strcmp(req->cmd, "arm") == 0) {
+        const cJSON *a = cJSON_GetObjectItemCaseSensitive(req->root, "segments");
+        if (check_keys(req, arm_keys) < 0) return error_reply(req->error, req->id, len);
+        if (!cJSON_IsArray(a)) return error_reply("missing \"segments\" (an array of names)",
+                                                  req->id, len);
+        for (const cJSON *e = a->child; e; e = e->next) {
+            if (!cJSON_IsString(e))
+                return error_reply("\"segments\" must hold strings", req->id, len);
+            if (n == CTL_MAX_ARM)
+                return error_reply("at most 16 segments can be armed", req->id, len);
+            names[n++] = e->valuestring;
+        }
+    } else if (check_keys(req, no_keys) < 0) {
+        return error_reply(req->error, req->id, len);
+    }
+    if (s->ops->arm(s->user, names, n, &err) < 0)
+        return error_reply(err.msg[0] ? err.msg : "cannot arm", req->id, len);
+    o = reply_new(1, req->id);
+    if (o && n > 0) {
+        cJSON *list = s->ops->armed(s->user);
+        if (!list || !cJSON_AddItemToObject(o, "armed", list)) {
+            cJSON_Delete(list);
+            cJSON_Delete(o);
+            o = NULL;
+        }
+    }
+    return reply_line(o, len);
+}
+
 void pnb_ctl_session_init(pnb_ctl_session *s, const pnb_ctl_ops *ops, void *user,
                           const char *token)
 {
@@ -418,8 +473,7 @@ int pnb_ctl_session_line(pnb_ctl_session *s, const char *line, size_t len, char 
         out = do_record(s, &req, reply_len);
     } else if (strcmp(req.cmd, "cue") == 0 || strcmp(req.cmd, "arm") == 0 ||
                strcmp(req.cmd, "disarm") == 0) {
-        /* The splice (DESIGN §6) lands later; the names are reserved now. */
-        out = error_reply("not available yet", req.id, reply_len);
+        out = do_splice(s, &req, reply_len);
     } else {
         char msg[96];
         snprintf(msg, sizeof msg, "unknown command \"%.40s\"", req.cmd);

@@ -14,7 +14,12 @@
  *   {"cmd":"record","action":"start","path":"take1.bvh"[,"avatar":"Avatar00"][,"force":true]}
  *                                                      -> {"ok":true,"path":"take1.bvh"}
  *   {"cmd":"record","action":"stop"}                   -> {"ok":true,"frames":N}
- *   {"cmd":"cue"|"arm"|"disarm",...}                   -> {"ok":false,"error":"not available yet"}
+ *   {"cmd":"cue","segment":"men-uchi"[,"avatar":"Avatar00"]}
+ *                                                      -> {"ok":true,"segment":...,"avatar":...}
+ *   {"cmd":"arm","segments":["men-uchi",...]}          -> {"ok":true,"armed":[...]}
+ *   {"cmd":"disarm"}                                   -> {"ok":true}
+ * A cue is accepted when its transition is handed to the connector; it
+ * takes effect within a frame of the connector's result.
  * Errors are {"ok":false,"error":"..."}.  A reply never holds the token.
  */
 #ifndef PNB_CTLPROTO_H
@@ -63,6 +68,13 @@ typedef struct pnb_ctl_ops {
     int (*record_start)(void *user, const char *path, const char *avatar, int force,
                         pnb_err *err);
     int (*record_stop)(void *user, long long *frames, pnb_err *err);
+    /* avatar may be NULL (the first avatar); *used gets the avatar's name. */
+    int (*cue)(void *user, const char *segment, const char *avatar, char *used, size_t cap,
+               pnb_err *err);
+    /* Replaces the armed set with segments[0..n) (n may be 0); the reply
+     * lists armed() afterwards. */
+    int (*arm)(void *user, const char *const *segments, int n, pnb_err *err);
+    cJSON *(*armed)(void *user);
 } pnb_ctl_ops;
 
 typedef struct pnb_ctl_session {

@@ -4,6 +4,7 @@
 #include <string.h>
 
 #include "src/cli.h"
+#include "src/synth.h"
 #include "net/commands.h"
 #include "model/commands.h"
 
@@ -15,12 +16,15 @@ typedef struct command {
 
 /* One line per subcommand; the order is the order --help lists them in. */
 static const command commands[] = {
+    {"demo", net_cmd_demo, "the whole chain on this machine, with the viewer"},
     {"info", pnb_cmd_info, "describe a BVH file or a built-in skeleton"},
     {"play", net_cmd_play, "stream a BVH file like Axis Neuron (a TCP server)"},
     {"record", net_cmd_record, "record the Axis stream to a crash-safe BVH"},
     {"run", net_cmd_run, "the bridge: re-serve the Axis stream to many clients"},
     {"train", nn_cmd_train, "train the motion autoencoder and connector"},
     {"eval", nn_cmd_eval, "the connector against the standard transition baselines"},
+    {"synth", pnb_cmd_synth, "make the synthetic kata library (recordings/)"},
+    {"connect", nn_cmd_connect, "join two clips (or every pair in a folder) with the connector"},
 };
 
 static void usage(FILE *f)

@@ -225,7 +225,9 @@ int main(void)
     snprintf(lbin, sizeof lbin, "binary:127.0.0.1:%d", bport);
     (void)ports;
     const char *rargs[] = {"run", "--upstream", upstream, "--listen", ltext, "--listen", lbin,
-                           "--control", "off", "--http", "off", "--log-level", "info", NULL};
+                           "--control", "off", "--http", "off", "--log-level", "info",
+                           /* the relay alone: the splice has tests of its own */
+                           "--model", "none", NULL};
     int spawned = vg ? spawn_valgrind(&run, "bridge-run-vg", rargs)
                      : pc_spawn(&run, "bridge-run", rargs, 0);
     if (spawned != 0 || wait_run_ready(&run) != 0) {

@@ -447,7 +447,10 @@ int main(void)
     snprintf(lbin, sizeof lbin, "binary:127.0.0.1:%d", bport);
     snprintf(http, sizeof http, "127.0.0.1:%d", http_port);
     const char *rargs[] = {"run", "--upstream", upstream, "--listen", ltext, "--listen", lbin,
-                           "--control", "off", "--http", http, "--log-level", "info", NULL};
+                           "--control", "off", "--http", http, "--log-level", "info",
+                           /* the relay alone: with a model, stalls are bridged by
+                              held frames (tests/test_splice.c) */
+                           "--model", "none", NULL};
     if (pc_spawn(&run, "bridge-faults", rargs, 0) != 0 || wait_run_ready(&run) != 0) return 1;
     CHECK(up_accept(5000) == 0);
     client_open(&cl[0], tport, 0, PNB_AXIS_TEXT, "text");

@@ -66,7 +66,7 @@ fi
 # The idle timeout is shortened for the test (PNB_CONTROL_IDLE_MS).
 PNB_CONTROL_IDLE_MS=3000 "$bin" run --upstream "127.0.0.1:$up" --listen "text:127.0.0.1:$down" \
     --control "127.0.0.1:$ctl" --http off --record-dir "$tmp/rec" --log-level info \
-    2>"$tmp/run.err" &
+    --model none 2>"$tmp/run.err" &
 run_pid=$!
 pids+=($run_pid)
 check "the daemon listens on the control port" wait_port "$ctl"
@@ -165,7 +165,11 @@ for bad, needle in [(b"{not json", "invalid JSON"), (b'{"cmd":"status"', "invali
 for cmd in [{"cmd": "cue", "segment": "men-uchi", "avatar": "Avatar00"},
             {"cmd": "arm", "segments": ["men-uchi"]}, {"cmd": "disarm"}]:
     r = c.req(cmd)
-    check(r == {"ok": False, "error": "not available yet"}, "%s -> %r" % (cmd["cmd"], r))
+    # Without a model the bridge only passes frames through, and says why.
+    check(r == {"ok": False, "error": 'splicing is off: model is "none"'},
+          "%s -> %r" % (cmd["cmd"], r))
+r = c.req({"cmd": "status"})
+check(r and r["status"]["splice"]["mode"] == "passthrough", "passthrough in /status: %r" % r)
 for path in ["../x.bvh", "a/../../x.bvh", "/tmp/x.bvh", ""]:
     r = c.req({"cmd": "record", "action": "start", "path": path})
     check(r and r.get("ok") is False, "record to %r refused: %r" % (path, r))

@@ -148,6 +148,7 @@ typedef struct fake {
     char path[256], avatar[64];
     int force;
     int fail_start;
+    int armed;
 } fake;
 
 static cJSON *fake_status(void *u)
@@ -188,7 +189,35 @@ static int fake_stop(void *u, long long *frames, pnb_err *err)
     return 0;
 }
 
-static const pnb_ctl_ops fake_ops = {fake_status, fake_clients, fake_start, fake_stop};
+static int fake_cue(void *u, const char *segment, const char *avatar, char *used, size_t cap,
+                    pnb_err *err)
+{
+    (void)u;
+    if (strcmp(segment, "men-uchi") != 0) return pnb_err_set(err, "no segment \"%s\"", segment);
+    snprintf(used, cap, "%s", avatar ? avatar : "Avatar00");
+    return 0;
+}
+
+static int fake_arm(void *u, const char *const *segments, int n, pnb_err *err)
+{
+    fake *f = u;
+    for (int i = 0; i < n; i++)
+        if (strcmp(segments[i], "men-uchi") != 0 && strcmp(segments[i], "tsuki") != 0)
+            return pnb_err_set(err, "no segment \"%s\"", segments[i]);
+    f->armed = n;
+    return 0;
+}
+
+static cJSON *fake_armed(void *u)
+{
+    fake *f = u;
+    cJSON *a = cJSON_CreateArray();
+    for (int i = 0; i < f->armed; i++) cJSON_AddItemToArray(a, cJSON_CreateString("men-uchi"));
+    return a;
+}
+
+static const pnb_ctl_ops fake_ops = {fake_status, fake_clients, fake_start, fake_stop,
+                                     fake_cue,    fake_arm,     fake_armed};
 
 static char last[8192];
 
@@ -228,6 +257,20 @@ static void test_session_open(void)
     CHECK_INT(say(&s, "   "), PNB_CTL_KEEP);
     CHECK_STR(last, "");
 
+    /* The splice commands reach the bridge. */
+    CHECK_INT(say(&s, "{\"cmd\":\"cue\",\"segment\":\"men-uchi\"}"), PNB_CTL_KEEP);
+    HAS("{\"ok\":true,\"segment\":\"men-uchi\",\"avatar\":\"Avatar00\"}");
+    CHECK_INT(say(&s, "{\"cmd\":\"cue\",\"segment\":\"men-uchi\",\"avatar\":\"B\",\"id\":2}"),
+              PNB_CTL_KEEP);
+    HAS("\"avatar\":\"B\"");
+    HAS("\"id\":2");
+    CHECK_INT(say(&s, "{\"cmd\":\"arm\",\"segments\":[\"men-uchi\",\"tsuki\"]}"), PNB_CTL_KEEP);
+    HAS("\"armed\":[\"men-uchi\",\"men-uchi\"]");
+    CHECK_INT(f.armed, 2);
+    CHECK_INT(say(&s, "{\"cmd\":\"disarm\"}"), PNB_CTL_KEEP);
+    HAS("{\"ok\":true}");
+    CHECK_INT(f.armed, 0);
+
     /* Bad requests get an error and the connection stays. */
     const char *bad[][2] = {
         {"{\"cmd\":\"status\"", "invalid JSON"},
@@ -241,9 +284,14 @@ static void test_session_open(void)
         {"{\"cmd\":\"status\",\"verbose\":true}", "unknown key \\\"verbose\\\""},
         {"{\"cmd\":\"frobnicate\"}", "unknown command \\\"frobnicate\\\""},
         {"{\"cmd\":\"\xff\xfe\"}", "unknown command \\\"??\\\""},
-        {"{\"cmd\":\"cue\",\"segment\":\"men-uchi\",\"avatar\":\"Avatar00\"}", "not available yet"},
-        {"{\"cmd\":\"arm\",\"segments\":[\"men-uchi\"]}", "not available yet"},
-        {"{\"cmd\":\"disarm\"}", "not available yet"},
+        {"{\"cmd\":\"cue\",\"segment\":\"kote\"}", "no segment \\\"kote\\\""},
+        {"{\"cmd\":\"cue\"}", "missing \\\"segment\\\""},
+        {"{\"cmd\":\"cue\",\"segment\":3}", "\\\"segment\\\" must be a string"},
+        {"{\"cmd\":\"cue\",\"segment\":\"men-uchi\",\"at\":3}", "unknown key \\\"at\\\""},
+        {"{\"cmd\":\"arm\"}", "missing \\\"segments\\\""},
+        {"{\"cmd\":\"arm\",\"segments\":[1]}", "must hold strings"},
+        {"{\"cmd\":\"arm\",\"segments\":[\"men-uchi\",\"x\"]}", "no segment \\\"x\\\""},
+        {"{\"cmd\":\"disarm\",\"segments\":[]}", "unknown key"},
         {"{\"cmd\":\"record\"}", "missing \\\"action\\\""},
         {"{\"cmd\":\"record\",\"action\":\"pause\"}", "\\\"start\\\" or \\\"stop\\\""},
         {"{\"cmd\":\"record\",\"action\":\"start\"}", "missing \\\"path\\\""},

@@ -210,7 +210,8 @@ static int measure(const char *relay, const char *bin, int n, double s, result *
         snprintf(upstream, sizeof upstream, "127.0.0.1:%d", up_port);
         snprintf(listen_arg, sizeof listen_arg, "text:127.0.0.1:%d", down_port);
         char *argv[] = {(char *)(uintptr_t)bin, "run", "--upstream", upstream, "--listen", listen_arg,
-                              "--control", "off", "--http", "off", "--max-clients", "2000", NULL};
+                              "--control", "off", "--http", "off", "--max-clients", "2000",
+                        "--model", "none", NULL};
         pid = spawn(argv);
         src = accept(lfd, NULL, NULL);
         int one2 = 1;

@@ -338,8 +338,33 @@ static int ctl_record_stop(void *user, long long *frames, pnb_err *err)
     return 0;
 }
 
+static int ctl_cue(void *user, const char *segment, const char *avatar, char *used, size_t cap,
+                   pnb_err *err)
+{
+    (void)user;
+    FUZZ_CHECK(segment != NULL);
+    if (segment[0] != 'm') return pnb_err_set(err, "no segment \"%.40s\"", segment);
+    snprintf(used, cap, "%s", avatar ? avatar : "Avatar00");
+    return 0;
+}
+
+static int ctl_arm(void *user, const char *const *segments, int n, pnb_err *err)
+{
+    (void)user;
+    FUZZ_CHECK(n >= 0 && n <= 16);
+    for (int i = 0; i < n; i++)
+        if (!segments[i] || segments[i][0] != 'm') return pnb_err_set(err, "no such segment");
+    return 0;
+}
+
+static cJSON *ctl_armed(void *user)
+{
+    (void)user;
+    return cJSON_CreateArray();
+}
+
 static const pnb_ctl_ops ctl_ops = {ctl_status, ctl_clients, ctl_record_start,
-                                    ctl_record_stop};
+                                    ctl_record_stop, ctl_cue, ctl_arm, ctl_armed};
 
 /* memmem, which is not POSIX. */
 static int has_bytes(const char *hay, size_t n, const char *needle)

@@ -1,0 +1,625 @@
+/* The splice on the loop: model, library, detector, schedule, stall
+ * timer and the connector in the thread pool (see splicer.h). */
+#include "net/splicer.h"
+
+#include <limits.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "model/dataset.h"
+#include "model/infer.h"
+#include "model/nn.h"
+#include "src/detect.h"
+#include "src/jointmap.h"
+#include "src/library.h"
+#include "src/ring.h"
+
+#define TIMER_MS 2          /* stall and schedule checks */
+/* Silence, in frame periods, before ticks begin: long enough that the
+ * scheduling jitter of a loaded machine does not insert frames (each tick
+ * is one frame more than upstream sent), short enough that a clip does
+ * not visibly freeze (33 ms at 120 fps). */
+#define STALL_PERIODS 4.0
+#define DEFAULT_RATE 60.0   /* until an avatar's own rate is measured */
+
+typedef struct av_clock {
+    char name[PNB_RING_NAME_MAX];
+    int seen;
+    uint64_t last_ns;         /* the last upstream frame */
+    double period_ns;         /* measured inter-arrival time (EMA) */
+    double rate;              /* snapped rate, fps */
+    uint64_t next_tick_ns;    /* 0 while upstream flows */
+    pnb_detector *det;
+    int det_armed;            /* the armed set the detector holds (generation) */
+} av_clock;
+
+struct net_splicer {
+    net_bridge *b;
+    uv_loop_t *loop;
+    pnb_config cfg;
+    net_splice_publish_fn publish;
+    void *user;
+    int active;
+    char reason[512];
+    char model_path[PNB_PATH_MAX];
+    char library_path[PNB_PATH_MAX];
+    nn_runtime *rt;
+    pnb_library lib;
+    int lib_loaded;
+    pnb_jointmap map;
+    pnb_splicer *sp;
+    av_clock av[PNB_SPLICE_MAX_AVATARS];
+    /* The job in the pool. */
+    uv_work_t work;
+    pnb_splice_job *job;
+    int working;
+    /* Armed segments (library indices). */
+    int narmed;
+    int armed[PNB_CONFIG_MAX_ARM];
+    int arm_gen;
+    /* Schedule. */
+    uint64_t t0_ns;           /* the first upstream frame */
+    int sched_next;
+    int sched_cycle;
+    /* Counters. */
+    uint64_t failures;
+    uint64_t seen_events;
+    double last_ms;
+    uv_timer_t timer;
+    int timer_open;
+    int closing;
+    void (*done)(void *arg);
+    void *done_arg;
+};
+
+/* ---- finding files --------------------------------------------------------- */
+
+/* path as given if it exists, else next to the executable (dir/path and
+ * dir/../path): the shipped model and library are found from any cwd. */
+static int find_file(const char *path, char *out, size_t cap)
+{
+    if (access(path, R_OK) == 0) {
+        snprintf(out, cap, "%s", path);
+        return 0;
+    }
+    if (path[0] == '/') return -1;
+    char self[PATH_MAX];
+    ssize_t n = readlink("/proc/self/exe", self, sizeof self - 1);
+    if (n <= 0) return -1;
+    self[n] = 0;
+    char *slash = strrchr(self, '/');
+    if (!slash) return -1;
+    *slash = 0;
+    for (int up = 0; up < 2; up++) {
+        snprintf(out, cap, "%.2000s/%s%.1000s", self, up ? "../" : "", path);
+        if (access(out, R_OK) == 0) return 0;
+    }
+    return -1;
+}
+
+static int resolve_map(void *user, const char *name, char *path, size_t cap, pnb_err *err)
+{
+    (void)user;
+    return nn_map_find(name, NULL, path, cap, err);
+}
+
+static double snap_rate(double r)
+{
+    static const double std_rates[] = {24, 25, 30, 48, 50, 60, 72, 90, 96, 100, 120, 144, 180, 240};
+    for (size_t i = 0; i < PNB_ARRAY_LEN(std_rates); i++)
+        if (fabs(r - std_rates[i]) <= 0.03 * std_rates[i]) return std_rates[i];
+    return r;
+}
+
+static void passthrough(net_splicer *s, const char *why)
+{
+    s->active = 0;
+    snprintf(s->reason, sizeof s->reason, "%.500s", why);
+    net_bridge_log(s->b, PNB_LOG_WARN, "splice off, passthrough only: %s", why);
+}
+
+/* ---- start ------------------------------------------------------------------ */
+
+static void on_timer(uv_timer_t *t);
+
+static int load_all(net_splicer *s, pnb_err *err)
+{
+    pnb_err e = {{0}};
+    const char *model = s->cfg.model[0] ? s->cfg.model : PNB_DEFAULT_MODEL;
+    if (strcmp(model, "none") == 0) {
+        s->active = 0;
+        snprintf(s->reason, sizeof s->reason, "model is \"none\"");
+        return 0;
+    }
+    if (find_file(model, s->model_path, sizeof s->model_path) != 0) {
+        char m[600];
+        snprintf(m, sizeof m, "model %.500s: not found", model);
+        passthrough(s, m);
+        return 0;
+    }
+    if (nn_runtime_load(&s->rt, s->model_path, &e) != 0) {
+        passthrough(s, e.msg);
+        return 0;
+    }
+    char mp[PNB_PATH_MAX];
+    if (nn_map_find("pn", NULL, mp, sizeof mp, &e) != 0 || pnb_jointmap_load(mp, &s->map, &e)) {
+        passthrough(s, e.msg);
+        return 0;
+    }
+    const char *lib = s->cfg.library[0] ? s->cfg.library : PNB_DEFAULT_LIBRARY;
+    char idx[PNB_PATH_MAX + 16];
+    snprintf(idx, sizeof idx, "%.4000s/index.json", lib);
+    char found[PNB_PATH_MAX];
+    if (find_file(idx, found, sizeof found) == 0) {
+        char *slash = strrchr(found, '/');
+        if (slash) *slash = 0;
+        snprintf(s->library_path, sizeof s->library_path, "%s", found);
+    } else {
+        snprintf(s->library_path, sizeof s->library_path, "%s", lib);
+    }
+    if (pnb_library_load(&s->lib, s->library_path, resolve_map, NULL, &e) != 0) {
+        pnb_library_free(&s->lib);
+        char m[PNB_ERR_MAX + 32];
+        snprintf(m, sizeof m, "kata library: %s", e.msg);
+        passthrough(s, m);
+        return 0;
+    }
+    s->lib_loaded = 1;
+    for (int i = 0; i < s->lib.nproblems; i++)
+        net_bridge_log(s->b, PNB_LOG_WARN, "kata library: %s", s->lib.problems[i]);
+    if (s->lib.nsegments == 0) {
+        passthrough(s, "kata library: no usable segment");
+        return 0;
+    }
+    pnb_splice_opts o;
+    pnb_splice_opts_default(&o);
+    o.gap_ms = s->cfg.gap_ms > 0 ? s->cfg.gap_ms : o.gap_ms;
+    o.blend_ms = s->cfg.blend_ms > 0 ? s->cfg.blend_ms : o.blend_ms;
+    if (!(s->sp = pnb_splice_create(&s->lib, &s->map, &o, &e))) {
+        if (strstr(e.msg, "memory")) return pnb_err_set(err, "%s", e.msg);
+        passthrough(s, e.msg);
+        return 0;
+    }
+    s->active = 1;
+    s->reason[0] = 0;
+    /* The connector runs on one pool thread: OpenBLAS must not start its
+     * own threads next to the loop. */
+    nn_set_threads(1);
+    net_bridge_log(s->b, PNB_LOG_INFO, "splice on: model %s, library %s (%d segments)",
+                   s->model_path, s->library_path, s->lib.nsegments);
+    return 0;
+}
+
+int net_splicer_start(net_splicer **out, net_bridge *b, uv_loop_t *loop, const pnb_config *cfg,
+                      net_splice_publish_fn publish, void *user, pnb_err *err)
+{
+    net_splicer *s = calloc(1, sizeof *s);
+    if (!s) return pnb_err_set(err, "out of memory");
+    s->b = b;
+    s->loop = loop;
+    s->cfg = *cfg;
+    s->publish = publish;
+    s->user = user;
+    for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++) s->av[i].rate = DEFAULT_RATE;
+    if (load_all(s, err) != 0) {
+        net_splicer_close(s, NULL, NULL);
+        return -1;
+    }
+    if (s->active) {
+        pnb_err e = {{0}};
+        const char *names[PNB_CONFIG_MAX_ARM];
+        for (int i = 0; i < cfg->narm; i++) names[i] = cfg->arm[i];
+        if (cfg->narm && net_splicer_arm(s, names, cfg->narm, &e) != 0)
+            net_bridge_log(b, PNB_LOG_WARN, "arm: %s", e.msg);
+        for (int i = 0; i < cfg->nschedule; i++)
+            if (pnb_library_find(&s->lib, cfg->schedule[i].segment) < 0)
+                net_bridge_log(b, PNB_LOG_WARN, "schedule: no segment \"%s\" in the library",
+                               cfg->schedule[i].segment);
+        uv_timer_init(loop, &s->timer);
+        s->timer.data = s;
+        s->timer_open = 1;
+        uv_timer_start(&s->timer, on_timer, TIMER_MS, TIMER_MS);
+    }
+    *out = s;
+    return 0;
+}
+
+int net_splicer_active(const net_splicer *s) { return s && s->active; }
+
+/* ---- the job ---------------------------------------------------------------- */
+
+static void work_cb(uv_work_t *w)
+{
+    net_splicer *s = w->data;
+    pnb_splice_job *j = s->job;
+    pnb_err e = {{0}};
+    struct timespec a, b;
+    clock_gettime(CLOCK_MONOTONIC, &a);
+    int rc = nn_runtime_connect(s->rt, j->x1, j->n1, j->x2, j->n2, j->rate, j->gap, j->z, &e);
+    clock_gettime(CLOCK_MONOTONIC, &b);
+    j->connector_ms = (double)(b.tv_sec - a.tv_sec) * 1e3 + (double)(b.tv_nsec - a.tv_nsec) * 1e-6;
+    j->ok = rc == 0;
+    if (rc != 0) snprintf(j->error, sizeof j->error, "%.250s", e.msg);
+}
+
+static void finish_close(net_splicer *s);
+
+static void after_work_cb(uv_work_t *w, int status)
+{
+    net_splicer *s = w->data;
+    s->working = 0;
+    pnb_splice_job *j = s->job;
+    s->job = NULL;
+    if (status != 0 && j) {
+        j->ok = 0;
+        snprintf(j->error, sizeof j->error, "cancelled");
+    }
+    if (j) {
+        pnb_err e = {{0}};
+        pnb_splice_set_time(s->sp, uv_hrtime());
+        const char *seg = j->segment >= 0 && j->segment < s->lib.nsegments
+                              ? s->lib.segments[j->segment].name : "?";
+        if (pnb_splice_job_done(s->sp, j, &e) != 0) {
+            s->failures++;
+            net_bridge_log(s->b, PNB_LOG_WARN, "transition into %s failed: %s", seg, e.msg);
+        } else {
+            s->last_ms = j->connector_ms;
+            net_bridge_log(s->b, PNB_LOG_INFO, "transition into %s (%s): %d frames, connector "
+                           "%.2f ms", seg, pnb_trigger_name(j->trigger), j->gap, j->connector_ms);
+        }
+    }
+    if (s->closing) finish_close(s);
+}
+
+/* Hands the transition of avatar id into seg from phase_frames to the pool. */
+static int cue_at(net_splicer *s, int seg, int id, double phase_frames, pnb_trigger trigger,
+                  pnb_err *err)
+{
+    if (s->working || s->closing)
+        return pnb_err_set(err, "a transition is being computed; try again");
+    double rate = s->av[id].rate;
+    int ctx = nn_runtime_context_frames(s->rt, rate), max_gap = nn_runtime_max_gap(s->rt, rate);
+    pnb_splice_set_time(s->sp, uv_hrtime());
+    pnb_splice_job *j = pnb_splice_cue(s->sp, id, seg, phase_frames, trigger, ctx, max_gap, err);
+    if (!j) return -1;
+    s->job = j;
+    s->work.data = s;
+    int rc = uv_queue_work(s->loop, &s->work, work_cb, after_work_cb);
+    if (rc != 0) {
+        j->ok = 0;
+        snprintf(j->error, sizeof j->error, "%s", uv_strerror(rc));
+        pnb_splice_job_done(s->sp, j, NULL);
+        s->job = NULL;
+        return pnb_err_set(err, "cannot start the connector: %s", uv_strerror(rc));
+    }
+    s->working = 1;
+    return 0;
+}
+
+static int first_avatar(const net_splicer *s)
+{
+    for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++)
+        if (s->av[i].seen) return i;
+    return -1;
+}
+
+int net_splicer_cue(net_splicer *s, const char *segment, int id, pnb_trigger trigger,
+                    char *used, size_t cap, pnb_err *err)
+{
+    if (!s || !s->active)
+        return pnb_err_set(err, "splicing is off: %s", s && s->reason[0] ? s->reason : "no model");
+    int seg = pnb_library_find(&s->lib, segment);
+    if (seg < 0) return pnb_err_set(err, "no segment \"%.64s\" in the kata library", segment);
+    if (id < 0) id = first_avatar(s);
+    if (id < 0 || id >= PNB_SPLICE_MAX_AVATARS || !s->av[id].seen)
+        return pnb_err_set(err, "no avatar is streaming yet");
+    if (cue_at(s, seg, id, 0, trigger, err) != 0) return -1;
+    if (used) snprintf(used, cap, "%s", s->av[id].name);
+    return 0;
+}
+
+/* ---- detector ------------------------------------------------------------------ */
+
+static int arm_detector(net_splicer *s, av_clock *c, pnb_err *err)
+{
+    if (!c->det) {
+        pnb_detect_opts o;
+        pnb_detect_opts_default(&o, c->rate);
+        if (!(c->det = pnb_detect_create(&o, PNB_CONFIG_MAX_ARM, err))) return -1;
+    }
+    pnb_detect_disarm_all(c->det);
+    for (int i = 0; i < s->narmed; i++) {
+        const pnb_library_segment *g = &s->lib.segments[s->armed[i]];
+        const pnb_library_clip *cl = &s->lib.clips[g->clip];
+        if (pnb_detect_arm(c->det, g->name, cl->pos + (size_t)g->start * 63, g->end - g->start,
+                           cl->motion.rate, err) < 0)
+            return -1;
+    }
+    c->det_armed = s->arm_gen;
+    return 0;
+}
+
+int net_splicer_arm(net_splicer *s, const char *const *segments, int n, pnb_err *err)
+{
+    if (!s || !s->active)
+        return pnb_err_set(err, "splicing is off: %s", s && s->reason[0] ? s->reason : "no model");
+    if (n > PNB_CONFIG_MAX_ARM) return pnb_err_set(err, "at most %d segments", PNB_CONFIG_MAX_ARM);
+    int ids[PNB_CONFIG_MAX_ARM];
+    for (int i = 0; i < n; i++)
+        if ((ids[i] = pnb_library_find(&s->lib, segments[i])) < 0)
+            return pnb_err_set(err, "no segment \"%.64s\" in the kata library", segments[i]);
+    memcpy(s->armed, ids, (size_t)n * sizeof *ids);
+    s->narmed = n;
+    s->arm_gen++;
+    /* Detectors are (re)armed at their avatar's next frame, at its rate. */
+    for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++)
+        if (s->av[i].det) pnb_detect_reset(s->av[i].det);
+    return 0;
+}
+
+cJSON *net_splicer_armed_json(const net_splicer *s)
+{
+    cJSON *a = cJSON_CreateArray();
+    for (int i = 0; a && s && i < s->narmed; i++)
+        cJSON_AddItemToArray(a, cJSON_CreateString(s->lib.segments[s->armed[i]].name));
+    return a;
+}
+
+static void detect(net_splicer *s, int id, av_clock *c)
+{
+    if (s->narmed == 0) return;
+    pnb_err e = {{0}};
+    if (c->det_armed != s->arm_gen || !c->det) {
+        if (arm_detector(s, c, &e) != 0) {
+            net_bridge_log(s->b, PNB_LOG_WARN, "detector: %s", e.msg);
+            c->det_armed = s->arm_gen; /* once per arm */
+            return;
+        }
+    }
+    const float *pos = pnb_splice_live_positions(s->sp, id);
+    pnb_detect_hit hit;
+    if (!pos || pnb_detect_push(c->det, pos, &hit) != 1) return;
+    int seg = pnb_library_find(&s->lib, hit.name);
+    if (seg < 0) return;
+    /* The clip takes over where the performer will be when the transition
+     * ends: the matched phase plus the gap, at the performer's speed. */
+    int max_gap = nn_runtime_max_gap(s->rt, c->rate);
+    double gap = pnb_splice_gap_frames(s->sp, c->rate, max_gap);
+    double phase = hit.phase + gap * (hit.speed > 0 ? hit.speed : 1.0);
+    if (cue_at(s, seg, id, phase, PNB_TRIGGER_DETECT, &e) != 0)
+        net_bridge_log(s->b, PNB_LOG_INFO, "detected %s, not taken: %s", hit.name, e.msg);
+    else
+        net_bridge_log(s->b, PNB_LOG_INFO, "detected %s at phase %.0f (speed %.2f, cost %.3f)",
+                       hit.name, hit.phase, hit.speed, hit.cost);
+}
+
+/* ---- frames ---------------------------------------------------------------------- */
+
+const float *net_splicer_frame(net_splicer *s, int id, const char *name,
+                               const pnb_axis_frame *f, uint64_t now_ns, int *same,
+                               pnb_splice_state *st)
+{
+    *same = 1;
+    *st = PNB_SPLICE_LIVE;
+    if (!s || !s->active || id < 0 || id >= PNB_SPLICE_MAX_AVATARS) return f->values;
+    av_clock *c = &s->av[id];
+    if (!c->seen) {
+        c->seen = 1;
+        snprintf(c->name, sizeof c->name, "%s", name);
+        if (!s->t0_ns) s->t0_ns = now_ns;
+    } else if (now_ns > c->last_ns) {
+        double d = (double)(now_ns - c->last_ns);
+        /* Gaps of a stall or reconnect are not frame periods. */
+        if (c->period_ns == 0) c->period_ns = d;
+        else if (d < 3.0 * c->period_ns) c->period_ns += 0.05 * (d - c->period_ns);
+        if (c->period_ns > 0) c->rate = snap_rate(1e9 / c->period_ns);
+    }
+    c->last_ns = now_ns;
+    c->next_tick_ns = 0;
+    pnb_splice_set_time(s->sp, now_ns);
+    const float *out = pnb_splice_frame(s->sp, id, f->values, f->nvalues, c->rate, st, same);
+    if (!out) {
+        *same = 1;
+        return f->values;
+    }
+    if (*st == PNB_SPLICE_LIVE && !s->working) detect(s, id, c);
+    return out;
+}
+
+/* ---- timer: stalls and the schedule ------------------------------------------------- */
+
+static void run_schedule(net_splicer *s, uint64_t now)
+{
+    const pnb_config *cfg = &s->cfg;
+    if (!cfg->nschedule || !s->t0_ns || s->working) return;
+    double t = (double)(now - s->t0_ns) * 1e-9 - s->sched_cycle * cfg->schedule_repeat_s;
+    if (s->sched_next >= cfg->nschedule) {
+        if (cfg->schedule_repeat_s > 0 && t >= cfg->schedule_repeat_s) {
+            s->sched_cycle++;
+            s->sched_next = 0;
+        }
+        return;
+    }
+    const pnb_cue_at *q = &cfg->schedule[s->sched_next];
+    if (t < q->at_s) return;
+    int id = -1;
+    if (q->avatar[0]) {
+        for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++)
+            if (s->av[i].seen && strcmp(s->av[i].name, q->avatar) == 0) id = i;
+    } else {
+        id = first_avatar(s);
+    }
+    pnb_err e = {{0}};
+    int seg = pnb_library_find(&s->lib, q->segment);
+    s->sched_next++;
+    if (id < 0 || seg < 0 || cue_at(s, seg, id, 0, PNB_TRIGGER_SCHEDULE, &e) != 0)
+        net_bridge_log(s->b, PNB_LOG_WARN, "schedule: cue %s at %.1f s not taken: %s", q->segment,
+                       q->at_s, id < 0 ? "no such avatar" : seg < 0 ? "no such segment" : e.msg);
+}
+
+static void on_timer(uv_timer_t *t)
+{
+    net_splicer *s = t->data;
+    uint64_t now = uv_hrtime();
+    for (int id = 0; id < PNB_SPLICE_MAX_AVATARS; id++) {
+        av_clock *c = &s->av[id];
+        if (!c->seen) continue;
+        double period = 1e9 / c->rate;
+        if (!c->next_tick_ns) {
+            if ((double)(now - c->last_ns) < STALL_PERIODS * period) continue;
+            c->next_tick_ns = c->last_ns + (uint64_t)period;
+        }
+        /* Upstream is silent: frames at the nominal rate, on their own clock. */
+        for (int n = 0; n < 8 && now >= c->next_tick_ns; n++) {
+            pnb_splice_state st;
+            pnb_splice_set_time(s->sp, c->next_tick_ns);
+            const float *out = pnb_splice_tick(s->sp, id, &st);
+            c->next_tick_ns += (uint64_t)period;
+            if (!out) break;
+            /* The layout is the avatar's last: the splicer keeps it. */
+            s->publish(s->user, id, out, pnb_splice_nvalues(s->sp, id), st, now);
+        }
+        if (now >= c->next_tick_ns) c->next_tick_ns = now + (uint64_t)period; /* fell behind */
+    }
+    run_schedule(s, now);
+}
+
+/* ---- status ---------------------------------------------------------------------------- */
+
+cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
+{
+    cJSON *o = cJSON_CreateObject();
+    if (!o) return NULL;
+    cJSON_AddStringToObject(o, "mode", s && s->active ? "splicing" : "passthrough");
+    if (!s) return o;
+    if (s->reason[0]) cJSON_AddStringToObject(o, "reason", s->reason);
+    else cJSON_AddNullToObject(o, "reason");
+    cJSON_AddStringToObject(o, "model", s->model_path);
+    cJSON_AddStringToObject(o, "library", s->library_path);
+    cJSON *segs = cJSON_AddArrayToObject(o, "segments");
+    for (int i = 0; s->lib_loaded && i < s->lib.nsegments; i++)
+        cJSON_AddItemToArray(segs, cJSON_CreateString(s->lib.segments[i].name));
+    cJSON *pr = cJSON_AddArrayToObject(o, "library_problems");
+    for (int i = 0; s->lib_loaded && i < s->lib.nproblems; i++)
+        cJSON_AddItemToArray(pr, cJSON_CreateString(s->lib.problems[i]));
+    cJSON_AddItemToObject(o, "armed", net_splicer_armed_json(s));
+    cJSON_AddBoolToObject(o, "computing", s->working);
+    cJSON_AddNumberToObject(o, "gap_ms", s->cfg.gap_ms);
+    cJSON_AddNumberToObject(o, "blend_ms", s->cfg.blend_ms);
+    cJSON_AddNumberToObject(o, "lookahead_ms", s->cfg.lookahead_ms);
+    cJSON_AddNumberToObject(o, "failures", (double)s->failures);
+    cJSON *tr = cJSON_AddArrayToObject(o, "transitions");
+    int n = 0;
+    const pnb_splice_event *ev = s->sp ? pnb_splice_events(s->sp, &n) : NULL;
+    for (int i = 0; i < n; i++) {
+        const pnb_splice_event *e = &ev[i];
+        cJSON *x = cJSON_CreateObject();
+        cJSON_AddNumberToObject(x, "seq", (double)e->seq);
+        cJSON_AddStringToObject(x, "avatar", s->av[e->avatar].name);
+        if (e->segment[0]) cJSON_AddStringToObject(x, "segment", e->segment);
+        else cJSON_AddNullToObject(x, "segment");
+        cJSON_AddStringToObject(x, "trigger", pnb_trigger_name(e->trigger));
+        cJSON_AddNumberToObject(x, "t_s", e->t_ns > started_ns ? (double)(e->t_ns - started_ns) * 1e-9 : 0);
+        cJSON_AddNumberToObject(x, "phase_s", e->phase_s);
+        cJSON_AddNumberToObject(x, "connector_ms", e->connector_ms);
+        cJSON_AddNumberToObject(x, "gap_frames", e->gap);
+        cJSON_AddNumberToObject(x, "jump_in_cm_s", e->jump_in);
+        cJSON_AddNumberToObject(x, "jump_out_cm_s", e->jump_out);
+        cJSON_AddNumberToObject(x, "live_jump_cm_s", e->ref_jump);
+        cJSON_AddItemToArray(tr, x);
+    }
+    return o;
+}
+
+void net_splicer_avatar_json(const net_splicer *s, int id, cJSON *a)
+{
+    int seg = -1;
+    pnb_splice_state st = PNB_SPLICE_LIVE;
+    if (s && s->active && id >= 0 && id < PNB_SPLICE_MAX_AVATARS)
+        st = pnb_splice_state_of(s->sp, id, &seg, NULL);
+    cJSON_AddStringToObject(a, "source", pnb_splice_source_name(st));
+    cJSON_AddStringToObject(a, "state", pnb_splice_state_name(st));
+    if (seg >= 0) cJSON_AddStringToObject(a, "segment", s->lib.segments[seg].name);
+    else cJSON_AddNullToObject(a, "segment");
+    if (s && s->active && id >= 0 && id < PNB_SPLICE_MAX_AVATARS && s->av[id].seen)
+        cJSON_AddNumberToObject(a, "rate", s->av[id].rate);
+}
+
+void net_splicer_counters(const net_splicer *s, uint64_t *transitions, uint64_t *failures,
+                          double *connector_ms)
+{
+    int n = 0;
+    const pnb_splice_event *ev = s && s->sp ? pnb_splice_events(s->sp, &n) : NULL;
+    *transitions = n ? ev[n - 1].seq : 0;
+    *failures = s ? s->failures : 0;
+    *connector_ms = s ? s->last_ms : 0;
+}
+
+int net_splicer_next_event(net_splicer *s, char *buf, size_t cap)
+{
+    int n = 0;
+    const pnb_splice_event *ev = s && s->sp ? pnb_splice_events(s->sp, &n) : NULL;
+    for (int i = 0; i < n; i++) {
+        const pnb_splice_event *e = &ev[i];
+        if (e->seq <= s->seen_events) continue;
+        s->seen_events = e->seq;
+        snprintf(buf, cap,
+                 "{\"avatar\":\"%s\",\"segment\":%s%s%s,\"trigger\":\"%s\",\"phase\":%.3f,"
+                 "\"connector_ms\":%.3f,\"seq\":%llu}",
+                 s->av[e->avatar].name, e->segment[0] ? "\"" : "", e->segment[0] ? e->segment : "null",
+                 e->segment[0] ? "\"" : "", pnb_trigger_name(e->trigger), e->phase_s,
+                 e->connector_ms, (unsigned long long)e->seq);
+        return 1;
+    }
+    return 0;
+}
+
+/* ---- close ------------------------------------------------------------------------------ */
+
+static void free_all(net_splicer *s)
+{
+    void (*done)(void *) = s->done;
+    void *arg = s->done_arg;
+    for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++) pnb_detect_free(s->av[i].det);
+    pnb_splice_free(s->sp);
+    if (s->lib_loaded) pnb_library_free(&s->lib);
+    nn_runtime_free(s->rt);
+    free(s);
+    if (done) done(arg);
+}
+
+static void on_timer_closed(uv_handle_t *h)
+{
+    net_splicer *s = h->data;
+    s->timer_open = 0;
+    finish_close(s);
+}
+
+static void finish_close(net_splicer *s)
+{
+    if (s->working || s->timer_open) return;
+    free_all(s);
+}
+
+void net_splicer_close(net_splicer *s, void (*done)(void *arg), void *arg)
+{
+    if (!s) {
+        if (done) done(arg);
+        return;
+    }
+    s->closing = 1;
+    s->done = done;
+    s->done_arg = arg;
+    if (s->timer_open) {
+        if (!uv_is_closing((uv_handle_t *)&s->timer)) {
+            uv_timer_stop(&s->timer);
+            uv_close((uv_handle_t *)&s->timer, on_timer_closed);
+        }
+        return;
+    }
+    finish_close(s);
+}

@@ -1,0 +1,76 @@
+/* The daemon's side of the splice (DESIGN §6): the kata library, the
+ * connector model and the detector wired onto the loop.
+ *
+ * net/bridge.c owns one net_splicer.  It hands every upstream frame to
+ * net_splicer_frame and publishes what comes back.  The connector runs in
+ * libuv's thread pool (uv_queue_work), one job at a time; the live stream
+ * keeps flowing until its result is back.  A timer carries a clip on, or
+ * holds the last pose, while upstream is silent, runs the schedule, and is
+ * the only other source of frames (through the publish callback).
+ *
+ * Passthrough: with model "none", or when the model or the library cannot
+ * be loaded (each reason logged once and shown in /status), the bridge
+ * forwards live frames untouched and cue/arm answer why they cannot.
+ * Everything here runs on the loop thread except the job's computation.
+ */
+#ifndef NET_SPLICER_H
+#define NET_SPLICER_H
+
+#include <cjson/cJSON.h>
+#include <stdint.h>
+#include <uv.h>
+
+#include "net/bridge.h"
+#include "src/axis.h"
+#include "src/config.h"
+#include "src/splice.h"
+
+typedef struct net_splicer net_splicer;
+
+/* A frame made without input (a tick): the bridge publishes it for avatar
+ * id like a spliced frame. */
+typedef void (*net_splice_publish_fn)(void *user, int id, const float *values, int nvalues,
+                                      pnb_splice_state st, uint64_t now_ns);
+
+/* Loads the model, the joint map and the library named by cfg (falling back
+ * to passthrough with the reason when one cannot be loaded) and starts the
+ * timer.  Returns 0, or -1 only when out of memory. */
+int net_splicer_start(net_splicer **out, net_bridge *b, uv_loop_t *loop, const pnb_config *cfg,
+                      net_splice_publish_fn publish, void *user, pnb_err *err);
+
+/* 1 when splicing is on (model and library loaded). */
+int net_splicer_active(const net_splicer *s);
+
+/* One upstream frame of ring avatar id (name as the ring knows it).
+ * Returns the values to publish, with *same = 1 when they are f's own
+ * (forward the raw bytes), and the state; f->values when passthrough. */
+const float *net_splicer_frame(net_splicer *s, int id, const char *name,
+                               const pnb_axis_frame *f, uint64_t now_ns, int *same,
+                               pnb_splice_state *st);
+
+/* Cues segment on avatar id (-1: the first avatar with frames).  *used
+ * gets the avatar's name.  0 when the job is handed to the pool. */
+int net_splicer_cue(net_splicer *s, const char *segment, int id, pnb_trigger trigger,
+                    char *used, size_t cap, pnb_err *err);
+
+/* Replaces the armed set (n = 0 disarms). */
+int net_splicer_arm(net_splicer *s, const char *const *segments, int n, pnb_err *err);
+cJSON *net_splicer_armed_json(const net_splicer *s);
+
+/* The "splice" object of /status: mode, reason, model, library, armed,
+ * and the last transitions. */
+cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns);
+/* Adds "source", "state" and "segment" to avatar id's /status object. */
+void net_splicer_avatar_json(const net_splicer *s, int id, cJSON *avatar);
+/* Counters for /metrics: transitions, failures, last connector ms. */
+void net_splicer_counters(const net_splicer *s, uint64_t *transitions, uint64_t *failures,
+                          double *connector_ms);
+
+/* The next transition not yet taken, as a small JSON object for the
+ * viewer's markers, into buf; 1 when there was one, else 0. */
+int net_splicer_next_event(net_splicer *s, char *buf, size_t cap);
+
+/* Stops the timer and waits for a job in flight; done(arg) once freed. */
+void net_splicer_close(net_splicer *s, void (*done)(void *arg), void *arg);
+
+#endif

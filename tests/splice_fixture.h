@@ -1,0 +1,93 @@
+/* Synthetic PN motion and kata libraries for the splice tests: smooth
+ * sinusoidal takes on the built-in PN skeleton, written as BVH, and an
+ * index.json over them.  Header-only; each test includes it once. */
+#ifndef PNB_TESTS_SPLICE_FIXTURE_H
+#define PNB_TESTS_SPLICE_FIXTURE_H
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "src/bvh.h"
+#include "src/skeleton.h"
+
+/* Fills frame f of a take with style `style` (different styles move
+ * differently): small rotations on every joint, a walk of the hips. */
+static void sf_frame(const pnb_skeleton *s, int f, double rate, int style, float *v)
+{
+    double t = f / rate, k = 1.0 + 0.37 * style;
+    memset(v, 0, (size_t)s->nchannels * sizeof *v);
+    for (int j = 0; j < s->njoints; j++) {
+        const pnb_joint *jt = &s->joints[j];
+        for (int c = 0; c < jt->nch; c++) {
+            float *x = v + jt->ch_start + c;
+            int ch = jt->ch[c];
+            if (ch == PNB_CH_XPOS) *x = (float)(jt->parent < 0 ? 8 * sin(0.7 * k * t) + 3 * style
+                                                               : jt->offset[0]);
+            else if (ch == PNB_CH_YPOS) *x = (float)(jt->parent < 0 ? 94 + 1.5 * sin(2 * k * t)
+                                                                    : jt->offset[1]);
+            else if (ch == PNB_CH_ZPOS) *x = (float)(jt->parent < 0 ? 12 * t * (style % 2 ? -1 : 1)
+                                                                    : jt->offset[2]);
+            else
+                *x = (float)(18 * sin(k * t * (1 + (j + c) % 5) + j + style) +
+                             (ch == PNB_CH_YROT && jt->parent < 0 ? 40 * style : 0));
+        }
+    }
+}
+
+/* Writes a take of `frames` frames at `rate` to path; 0 or -1. */
+static int sf_write_take(const char *path, int frames, double rate, int style, pnb_layout layout)
+{
+    pnb_motion m;
+    memset(&m, 0, sizeof m);
+    if (pnb_skeleton_builtin(&m.skel, PNB_SKEL_PN, layout, NULL) != 0) return -1;
+    m.nframes = frames;
+    m.rate = rate;
+    m.frame_time = 1.0 / rate;
+    m.values = calloc((size_t)frames * (size_t)m.skel.nchannels, sizeof(float));
+    if (!m.values) return -1;
+    for (int f = 0; f < frames; f++)
+        sf_frame(&m.skel, f, rate, style, m.values + (size_t)f * (size_t)m.skel.nchannels);
+    pnb_err err;
+    int rc = pnb_bvh_write_file(path, &m, &err);
+    if (rc) fprintf(stderr, "%s\n", err.msg);
+    pnb_motion_free(&m);
+    return rc;
+}
+
+/* A library in dir: clips "kata-a" (240 frames, style 1) and "kata-b"
+ * (180 frames, style 2) at 120 fps, segment kata-a-part = frames [30, 200)
+ * of kata-a, plus whatever extra JSON entries `extra` holds (may be "",
+ * else starts with a comma). */
+static int sf_write_library(const char *dir, const char *extra)
+{
+    char p[1024];
+    snprintf(p, sizeof p, "%.900s/a.bvh", dir);
+    if (sf_write_take(p, 240, 120, 1, PNB_LAYOUT_NODISP)) return -1;
+    snprintf(p, sizeof p, "%.900s/b.bvh", dir);
+    if (sf_write_take(p, 180, 120, 2, PNB_LAYOUT_NODISP)) return -1;
+    snprintf(p, sizeof p, "%.900s/index.json", dir);
+    FILE *f = fopen(p, "w");
+    if (!f) return -1;
+    fprintf(f, "{\"version\": 1, \"segments\": [\n"
+               " {\"name\": \"kata-a\", \"file\": \"a.bvh\", \"tags\": [\"strike\"]},\n"
+               " {\"name\": \"kata-b\", \"file\": \"b.bvh\"},\n"
+               " {\"name\": \"kata-a-part\", \"file\": \"a.bvh\", \"start\": 30, \"end\": 200}%s\n"
+               "]}\n", extra);
+    return fclose(f) == 0 ? 0 : -1;
+}
+
+/* Resolver for pnb_library_load: NAME -> $PNB_SOURCE_DIR/model/maps/NAME.json. */
+static int sf_resolve(void *user, const char *name, char *path, size_t cap, pnb_err *err)
+{
+    (void)user;
+    const char *src = getenv("PNB_SOURCE_DIR");
+    snprintf(path, cap, "%s/model/maps/%s.json", src ? src : ".", name);
+    FILE *f = fopen(path, "r");
+    if (!f) return pnb_err_set(err, "no joint map %s", path);
+    fclose(f);
+    return 0;
+}
+
+#endif

@@ -1,0 +1,302 @@
+/* The kata library and the splice state machine, without sockets or the
+ * model: a synthetic library and live stream on the PN skeleton, and a
+ * stand-in connector (the straight line between the seams) so that the
+ * state machine's own guarantees are what is checked: live passes
+ * through bit for bit, the transition starts where the job says, clip
+ * frames appear as they are after re-rooting, bone lengths stay exact,
+ * the return to live is blended, stalls carry on or hold, and a second
+ * avatar is untouched. */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+
+#include "src/bvh.h"
+#include "src/library.h"
+#include "src/splice.h"
+#include "tests/check.h"
+#include "tests/splice_fixture.h"
+
+#define RATE 120.0
+#define CTX 37
+#define NV 180
+
+static pnb_skeleton g_skel;
+
+/* The stand-in connector: z on the straight line from x1's last to x2's first. */
+static void fake_connect(pnb_splice_job *j)
+{
+    const float *a = j->x1 + (size_t)(j->n1 - 1) * 63, *b = j->x2;
+    for (int k = 0; k < j->gap; k++) {
+        float t = (float)(k + 1) / (float)(j->gap + 1);
+        for (int c = 0; c < 63; c++) j->z[(size_t)k * 63 + (size_t)c] = a[c] + t * (b[c] - a[c]);
+    }
+    j->ok = 1;
+    j->connector_ms = 0.01;
+}
+
+/* Largest bone-length error of a frame on the PN skeleton, cm. */
+static double bone_error(const float *v)
+{
+    pnb_vec3 pos[64];
+    pnb_quat rot[64];
+    pnb_fk(&g_skel, v, pos, rot);
+    double worst = 0;
+    for (int j = 1; j < g_skel.njoints; j++) {
+        const double *o = g_skel.joints[j].offset;
+        double want = sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2]);
+        double got = pnb_vec3_norm(pnb_vec3_sub(pos[j], pos[g_skel.joints[j].parent]));
+        if (fabs(got - want) > worst) worst = fabs(got - want);
+    }
+    return worst;
+}
+
+static double angle_diff(double a, double b)
+{
+    double d = fmod(a - b + 540.0, 360.0) - 180.0;
+    return fabs(d);
+}
+
+static void test_library(const char *dir)
+{
+    pnb_library lib;
+    pnb_err err = {{0}};
+    CHECK_INT(pnb_library_load(&lib, dir, sf_resolve, NULL, &err), 0);
+    CHECK_INT(lib.nsegments, 3);
+    CHECK_INT(lib.nclips, 2); /* a.bvh is read once for two segments */
+    CHECK_INT(lib.nproblems, 6);
+    for (int i = 0; i < lib.nproblems; i++) printf("  problem: %s\n", lib.problems[i]);
+    int s = pnb_library_find(&lib, "kata-a-part");
+    CHECK(s >= 0);
+    if (s >= 0) {
+        CHECK_INT(lib.segments[s].start, 30);
+        CHECK_INT(lib.segments[s].end, 200);
+    }
+    CHECK_INT(pnb_library_find(&lib, "kata-a") >= 0 ? lib.segments[0].ntags : -1, 1);
+    CHECK_INT(pnb_library_find(&lib, "nope"), -1);
+    pnb_library_free(&lib);
+
+    char empty[1024];
+    snprintf(empty, sizeof empty, "%.900s/none", dir);
+    mkdir(empty, 0755);
+    CHECK_INT(pnb_library_load(&lib, empty, sf_resolve, NULL, &err), -1);
+    CHECK(strstr(err.msg, "index.json") != NULL);
+    pnb_library_free(&lib);
+}
+
+typedef struct run {
+    pnb_splicer *sp;
+    pnb_motion live;     /* the live take */
+    int f;               /* next live frame */
+} run;
+
+static const float *feed(run *r, int id, pnb_splice_state *st, int *same)
+{
+    const float *in = r->live.values + (size_t)(r->f++ % r->live.nframes) * NV;
+    return pnb_splice_frame(r->sp, id, in, NV, RATE, st, same);
+}
+
+static void test_splice(const pnb_library *lib, const pnb_jointmap *pn, const char *dir)
+{
+    pnb_err err = {{0}};
+    run r;
+    memset(&r, 0, sizeof r);
+    char p[1024];
+    snprintf(p, sizeof p, "%.900s/live.bvh", dir);
+    CHECK_INT(sf_write_take(p, 2400, RATE, 0, PNB_LAYOUT_NODISP), 0);
+    CHECK_INT(pnb_bvh_read(p, &r.live, NULL, &err), 0);
+    r.sp = pnb_splice_create(lib, pn, NULL, &err);
+    CHECK_MSG(r.sp != NULL, "%s", err.msg);
+    if (!r.sp) return;
+    pnb_splice_state st;
+    int same, all_same = 1;
+
+    /* Live passes through bit for bit. */
+    CHECK(pnb_splice_cue(r.sp, 0, 0, 0, PNB_TRIGGER_CUE, CTX, 60, &err) == NULL);
+    for (int i = 0; i < 100; i++) {
+        const float *in = r.live.values + (size_t)r.f * NV;
+        const float *o = feed(&r, 0, &st, &same);
+        all_same &= same && st == PNB_SPLICE_LIVE && memcmp(o, in, NV * sizeof *o) == 0;
+        pnb_splice_frame(r.sp, 1, in, NV, RATE, NULL, NULL); /* avatar 1 too */
+    }
+    CHECK(all_same);
+
+    /* Errors. */
+    CHECK(pnb_splice_cue(r.sp, 0, 99, 0, PNB_TRIGGER_CUE, CTX, 60, &err) == NULL);
+    CHECK(pnb_splice_cue(r.sp, 0, 0, 0, PNB_TRIGGER_CUE, 200, 60, &err) == NULL);
+    CHECK(pnb_splice_cue(r.sp, 5, 0, 0, PNB_TRIGGER_CUE, CTX, 60, &err) == NULL);
+
+    /* Cue kata-a; two live frames pass while the job is out. */
+    int seg = pnb_library_find(lib, "kata-a");
+    pnb_splice_job *job = pnb_splice_cue(r.sp, 0, seg, 0, PNB_TRIGGER_CUE, CTX, 120, &err);
+    CHECK_MSG(job != NULL, "%s", err.msg);
+    if (!job) return;
+    CHECK_INT(job->gap, 60); /* 500 ms at 120 fps */
+    CHECK(pnb_splice_cue(r.sp, 0, seg, 0, PNB_TRIGGER_CUE, CTX, 120, &err) == NULL);
+    CHECK(strstr(err.msg, "being computed") != NULL);
+    for (int i = 0; i < 2; i++) {
+        feed(&r, 0, &st, &same);
+        CHECK(same && st == PNB_SPLICE_LIVE);
+    }
+    fake_connect(job);
+    CHECK_INT(pnb_splice_job_done(r.sp, job, &err), 0);
+
+    /* 58 transition frames (Z[2] on), then the clip's 240 frames. */
+    const pnb_motion *clip = &lib->clips[lib->segments[seg].clip].motion;
+    int ntrans = 0, nclip = 0, nret = 0;
+    double worst_bone = 0, worst_rot = 0, worst_h = 0, worst_step = 0;
+    float prev_root[3] = {0, 0, 0};
+    int untouched = 1;
+    while (ntrans + nclip < 400) {
+        const float *in1 = r.live.values + (size_t)r.f * NV;
+        const float *o = feed(&r, 0, &st, &same);
+        const float *o1 = pnb_splice_frame(r.sp, 1, in1, NV, RATE, NULL, &same);
+        untouched &= same && memcmp(o1, in1, NV * sizeof *o1) == 0;
+        double be = bone_error(o);
+        if (be > worst_bone) worst_bone = be;
+        if (st == PNB_SPLICE_TRANSITION_IN) {
+            ntrans++;
+        } else if (st == PNB_SPLICE_CLIP) {
+            const float *cv = clip->values + (size_t)nclip * NV;
+            for (int c = 6; c < NV; c++) {
+                double d = angle_diff(o[c], cv[c]);
+                if (d > worst_rot) worst_rot = d;
+            }
+            if (fabs(o[1] - cv[1]) > worst_h) worst_h = fabs(o[1] - cv[1]);
+            if (nclip > 0) {
+                const float *cp = cv - NV;
+                double dc = hypot(cv[0] - cp[0], cv[2] - cp[2]);
+                double dout = hypot(o[0] - prev_root[0], o[2] - prev_root[2]);
+                if (fabs(dc - dout) > worst_step) worst_step = fabs(dc - dout);
+            }
+            memcpy(prev_root, o, sizeof prev_root);
+            nclip++;
+        } else {
+            nret++;
+            break;
+        }
+    }
+    printf("  transition %d frames, clip %d frames; worst bone %.2e cm, rotation %.2e deg, "
+           "height %.2e cm, root step %.2e cm\n", ntrans, nclip, worst_bone, worst_rot, worst_h,
+           worst_step);
+    CHECK_INT(ntrans, 58);
+    CHECK_INT(nclip, clip->nframes);
+    CHECK(worst_bone < 1e-3);
+    CHECK(worst_rot < 2e-3);
+    CHECK(worst_h < 1e-4);
+    CHECK(worst_step < 1e-3);
+    CHECK(untouched);
+    CHECK_INT(st, PNB_SPLICE_TRANSITION_OUT);
+
+    /* The return: at least 59 blended frames (500 ms; longer for a large
+     * offset, at most 3 times), then live bit for bit. */
+    for (int i = 0; i < 250; i++) {
+        const float *in = r.live.values + (size_t)r.f * NV;
+        const float *o = feed(&r, 0, &st, &same);
+        if (st == PNB_SPLICE_TRANSITION_OUT) nret++;
+        else CHECK(same && memcmp(o, in, NV * sizeof *o) == 0);
+        if (bone_error(o) > worst_bone) worst_bone = bone_error(o);
+    }
+    printf("  return blend: %d frames\n", nret);
+    CHECK(nret >= 59 && nret <= 180); /* t = 1/120 .. 59/120 s and more; then live is exact */
+    CHECK(worst_bone < 1e-3);
+    int nev = 0;
+    const pnb_splice_event *ev = pnb_splice_events(r.sp, &nev);
+    CHECK_INT(nev, 2);
+    if (nev == 2) {
+        printf("  cue: jump in %.1f cm/s, out %.1f cm/s, live reference %.1f cm/s\n",
+               ev[0].jump_in, ev[0].jump_out, ev[0].ref_jump);
+        printf("  return: jump %.1f cm/s, reference %.1f cm/s\n", ev[1].jump_in, ev[1].ref_jump);
+        CHECK_STR(ev[0].segment, "kata-a");
+        CHECK_INT(ev[0].trigger, PNB_TRIGGER_CUE);
+        CHECK_INT(ev[1].trigger, PNB_TRIGGER_RETURN);
+        CHECK_NEAR(ev[0].phase_s, 0, 1e-9); /* the two frames came out of Z, not the clip */
+        /* Inertialization keeps the velocity through the switch. */
+        CHECK(ev[1].jump_in < 1.5 * ev[1].ref_jump);
+    }
+
+    /* A stall while live holds the pose; live comes back blended. */
+    const float *last = pnb_splice_frame(r.sp, 0, r.live.values + (size_t)r.f++ * NV, NV, RATE,
+                                         &st, &same);
+    float held[NV];
+    memcpy(held, last, sizeof held);
+    for (int i = 0; i < 5; i++) {
+        const float *o = pnb_splice_tick(r.sp, 0, &st);
+        CHECK(o && memcmp(o, held, sizeof held) == 0);
+    }
+    r.f += 5; /* the performer moved on meanwhile */
+    feed(&r, 0, &st, &same);
+    CHECK_INT(st, PNB_SPLICE_TRANSITION_OUT);
+    CHECK(!same);
+    for (int i = 0; i < 200; i++) feed(&r, 0, &st, &same);
+    CHECK(st == PNB_SPLICE_LIVE && same);
+
+    /* A stall during a clip: the clip carries on, frame by frame. */
+    seg = pnb_library_find(lib, "kata-a-part");
+    job = pnb_splice_cue(r.sp, 0, seg, 10, PNB_TRIGGER_SCHEDULE, CTX, 120, &err);
+    CHECK(job != NULL);
+    if (!job) return;
+    fake_connect(job);
+    CHECK_INT(pnb_splice_job_done(r.sp, job, &err), 0);
+    for (int i = 0; i < 65; i++) feed(&r, 0, &st, &same);
+    CHECK_INT(st, PNB_SPLICE_CLIP);
+    int ok = 1;
+    for (int i = 0; i < 10; i++) {
+        const float *o = pnb_splice_tick(r.sp, 0, &st);
+        const float *cv = clip->values + (size_t)(30 + 10 + 5 + i) * NV;
+        for (int c = 6; c < NV; c++) ok &= angle_diff(o[c], cv[c]) < 2e-3;
+    }
+    CHECK_MSG(ok, "ticks during a clip play the clip's next frames");
+    /* A cue during the clip goes straight into the new clip. */
+    job = pnb_splice_cue(r.sp, 0, pnb_library_find(lib, "kata-b"), 0, PNB_TRIGGER_CUE, CTX, 120,
+                         &err);
+    CHECK(job != NULL);
+    if (job) {
+        feed(&r, 0, &st, &same);
+        CHECK_INT(st, PNB_SPLICE_CLIP); /* the old clip plays until Z is ready */
+        job->ok = 0;
+        snprintf(job->error, sizeof job->error, "gap too long");
+        CHECK_INT(pnb_splice_job_done(r.sp, job, &err), -1);
+        CHECK_STR(err.msg, "gap too long");
+        job = pnb_splice_cue(r.sp, 0, pnb_library_find(lib, "kata-b"), 0, PNB_TRIGGER_CUE, CTX,
+                             120, &err);
+        fake_connect(job);
+        CHECK_INT(pnb_splice_job_done(r.sp, job, &err), 0);
+        feed(&r, 0, &st, &same);
+        CHECK_INT(st, PNB_SPLICE_TRANSITION_IN);
+        CHECK(bone_error(pnb_splice_tick(r.sp, 0, &st)) < 1e-3);
+    }
+    pnb_splice_free(r.sp);
+    pnb_motion_free(&r.live);
+}
+
+int main(void)
+{
+    const char *tmp = getenv("PNB_TEST_TMP");
+    char dir[1024];
+    snprintf(dir, sizeof dir, "%.900s/splice", tmp ? tmp : "/tmp");
+    mkdir(tmp ? tmp : "/tmp", 0755);
+    mkdir(dir, 0755);
+    pnb_err err = {{0}};
+    CHECK_INT(pnb_skeleton_builtin(&g_skel, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err), 0);
+    const char *bad = ",\n {\"name\": \"Bad Name\", \"file\": \"a.bvh\"},\n"
+                      " {\"name\": \"up\", \"file\": \"../a.bvh\"},\n"
+                      " {\"name\": \"gone\", \"file\": \"missing.bvh\"},\n"
+                      " {\"name\": \"back\", \"file\": \"a.bvh\", \"start\": 100, \"end\": 50},\n"
+                      " {\"name\": \"odd\", \"file\": \"a.bvh\", \"colour\": 1},\n"
+                      " {\"name\": \"kata-b\", \"file\": \"b.bvh\"}";
+    CHECK_INT(sf_write_library(dir, bad), 0);
+    test_library(dir);
+
+    pnb_library lib;
+    CHECK_INT(pnb_library_load(&lib, dir, sf_resolve, NULL, &err), 0);
+    char mp[1024];
+    sf_resolve(NULL, "pn", mp, sizeof mp, &err);
+    pnb_jointmap pn;
+    CHECK_INT(pnb_jointmap_load(mp, &pn, &err), 0);
+    test_splice(&lib, &pn, dir);
+    pnb_library_free(&lib);
+    pnb_skeleton_free(&g_skel);
+    return check_summary("splice");
+}
