@@ -7,7 +7,7 @@
 #include <getopt.h>
 #include <math.h>
 #include <signal.h>
-#include <spawn.h>
+#include <sys/prctl.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -18,8 +18,6 @@
 #include "net/daemon.h"
 #include "src/cli.h"
 #include "src/config.h"
-
-extern char **environ;
 
 #define CMD "demo"
 #define STATUS_MS 500
@@ -177,6 +175,7 @@ static void on_frame(void *user, const pnb_axis_frame *f, uint64_t arrival_ns)
 static void on_stop(void *user)
 {
     demo *d = user;
+    if (!d->b) return; /* stopped before it was ready (a port in use) */
     if (!d->final) d->final = net_bridge_status_json(d->b);
     if (d->timer_open && !uv_is_closing((uv_handle_t *)&d->timer)) {
         uv_timer_stop(&d->timer);
@@ -293,9 +292,17 @@ int net_cmd_demo(int argc, char **argv)
     if (en <= 0) return pnb_cli_fail(CMD, "cannot find the pnbridge executable");
     exe[en] = 0;
     pargs[0] = exe;
-    pid_t child;
-    if (posix_spawn(&child, exe, NULL, NULL, (char *const *)(void *)pargs, environ) != 0)
+    fflush(NULL);
+    pid_t child = fork();
+    if (child < 0)
         return pnb_cli_fail(CMD, "cannot start the Axis Neuron stand-in: %s", strerror(errno));
+    if (child == 0) {
+        /* The stand-in goes when the demo goes, however it ends. */
+        prctl(PR_SET_PDEATHSIG, SIGTERM);
+        if (getppid() == 1) _exit(1);
+        execv(exe, (char *const *)(void *)pargs);
+        _exit(127);
+    }
     /* The stand-in fails at once on a busy port; give it a moment to say so. */
     int status;
     usleep(300000);

@@ -14,7 +14,7 @@
 
 /* Fills frame f of a take with style `style` (different styles move
  * differently): small rotations on every joint, a walk of the hips. */
-static void sf_frame(const pnb_skeleton *s, int f, double rate, int style, float *v)
+static inline void sf_frame(const pnb_skeleton *s, int f, double rate, int style, float *v)
 {
     double t = f / rate, k = 1.0 + 0.37 * style;
     memset(v, 0, (size_t)s->nchannels * sizeof *v);
@@ -37,7 +37,7 @@ static void sf_frame(const pnb_skeleton *s, int f, double rate, int style, float
 }
 
 /* Writes a take of `frames` frames at `rate` to path; 0 or -1. */
-static int sf_write_take(const char *path, int frames, double rate, int style, pnb_layout layout)
+static inline int sf_write_take(const char *path, int frames, double rate, int style, pnb_layout layout)
 {
     pnb_motion m;
     memset(&m, 0, sizeof m);
@@ -60,7 +60,7 @@ static int sf_write_take(const char *path, int frames, double rate, int style, p
  * (180 frames, style 2) at 120 fps, segment kata-a-part = frames [30, 200)
  * of kata-a, plus whatever extra JSON entries `extra` holds (may be "",
  * else starts with a comma). */
-static int sf_write_library(const char *dir, const char *extra)
+static inline int sf_write_library(const char *dir, const char *extra)
 {
     char p[1024];
     snprintf(p, sizeof p, "%.900s/a.bvh", dir);
@@ -79,7 +79,7 @@ static int sf_write_library(const char *dir, const char *extra)
 }
 
 /* Resolver for pnb_library_load: NAME -> $PNB_SOURCE_DIR/model/maps/NAME.json. */
-static int sf_resolve(void *user, const char *name, char *path, size_t cap, pnb_err *err)
+static inline int sf_resolve(void *user, const char *name, char *path, size_t cap, pnb_err *err)
 {
     (void)user;
     const char *src = getenv("PNB_SOURCE_DIR");

@@ -301,9 +301,13 @@ if [ "$have_up" = 1 ]; then
 fi
 
 # The token: required first, checked in constant time, never echoed.
+# This daemon also gets a corrupt model: it must still serve, as a plain
+# relay, and say why in /status and once in its log.
 token="t0k3n-$$-secret"
+head -c 5000 /dev/urandom >"$tmp/bad.pnm"
 "$bin" run --upstream "127.0.0.1:$up" --listen off --control "127.0.0.1:$ctl2" --http off \
-    --control-token "$token" --record-dir "$tmp/rec" --log-level debug 2>"$tmp/run2.err" &
+    --control-token "$token" --record-dir "$tmp/rec" --log-level debug --model "$tmp/bad.pnm" \
+    2>"$tmp/run2.err" &
 run2=$!
 pids+=($run2)
 check "the second daemon listens" wait_port "$ctl2"
@@ -336,6 +340,9 @@ check(r == {"ok": True}, "the right token: %r" % r)
 r = c.req({"cmd": "status"})
 check(r and r.get("ok") is True, "status after auth: %r" % (r and r.get("ok")))
 check(token not in json.dumps(r), "status holds no token")
+sp = r["status"]["splice"] if r and r.get("ok") else {}
+check(sp.get("mode") == "passthrough" and "bad.pnm" in (sp.get("reason") or ""),
+      "a corrupt model gives passthrough with the reason: %r" % sp)
 r = c.req(b"{bad")
 check(err_has(r, "invalid JSON"), "after auth, bad JSON is an error: %r" % r)
 r = c.req({"cmd": "clients"})
@@ -346,6 +353,7 @@ EOF
 check "token checks ran" test -s "$tmp/py2.out"
 read -r p f <"$tmp/py2.out" || { p=0; f=1; }
 pass=$((pass + p)) fail=$((fail + f))
+check "the corrupt model is logged once" [ "$(grep -c 'splice off, passthrough only' "$tmp/run2.err")" -eq 1 ]
 check "the log never holds the token" bash -c "! grep -q -- '$token' '$tmp/run2.err'"
 
 # A clean stop: SIGTERM, exit 0, nothing left open.

@@ -26,6 +26,7 @@
 #include "src/library.h"
 #include "tests/check.h"
 #include "tests/play_client.h"
+#include "tests/bridge_client.h"
 #include "tests/splice_fixture.h"
 
 #define RATE 120.0
@@ -34,62 +35,6 @@
 
 static pnb_skeleton g_skel;
 static pnb_jointmap g_map;
-
-/* Waits for the bridge's startup line; returns its first listener port. */
-static int wait_run(pc_proc *p)
-{
-    char buf[8192];
-    for (int i = 0; i < 1500; i++) {
-        pc_read_stderr(p, buf, sizeof buf);
-        const char *s = strstr(buf, "binary on 127.0.0.1:");
-        if (s) return atoi(s + strlen("binary on 127.0.0.1:"));
-        pc_sleep_ms(10);
-    }
-    fprintf(stderr, "run did not start:\n%s\n", buf);
-    return -1;
-}
-
-/* A free port; the socket stays bound (closed later) so that two calls
- * give two different ports. */
-static int held[4], nheld;
-static int free_port(void)
-{
-    int fd = socket(AF_INET, SOCK_STREAM, 0);
-    if (nheld < 4) held[nheld++] = fd;
-    struct sockaddr_in a;
-    memset(&a, 0, sizeof a);
-    a.sin_family = AF_INET;
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    socklen_t l = sizeof a;
-    if (bind(fd, (struct sockaddr *)&a, sizeof a) != 0 ||
-        getsockname(fd, (struct sockaddr *)&a, &l) != 0)
-        return -1;
-    return ntohs(a.sin_port);
-}
-
-/* One control request; the reply line into buf. */
-static int control(int port, const char *req, char *buf, size_t cap)
-{
-    int fd = pc_connect(port, 0);
-    if (fd < 0) return -1;
-    size_t n = strlen(req);
-    if (write(fd, req, n) != (ssize_t)n || write(fd, "\n", 1) != 1) {
-        close(fd);
-        return -1;
-    }
-    size_t got = 0;
-    while (got + 1 < cap) {
-        struct pollfd p = {fd, POLLIN, 0};
-        if (poll(&p, 1, 5000) <= 0) break;
-        ssize_t r = read(fd, buf + got, cap - 1 - got);
-        if (r <= 0) break;
-        got += (size_t)r;
-        if (memchr(buf, '\n', got)) break;
-    }
-    buf[got] = 0;
-    close(fd);
-    return got ? 0 : -1;
-}
 
 /* Frames of one avatar out of a stream. */
 static int frames_of(const pc_stream *s, const char *name, const pc_frame **out, int cap)
@@ -203,7 +148,7 @@ int main(void)
     const char *rargs[] = {"run", "--upstream", up, "--listen", lst, "--control",
                            ctl, "--http", "off", "--model", model, "--library", dir,
                            "--log-level", "info", NULL};
-    while (nheld) close(held[--nheld]);
+    free_ports_release();
     pc_spawn(&run, "splice_run", rargs, 0);
     int bport = wait_run(&run);
     CHECK(bport > 0);

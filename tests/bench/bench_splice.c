@@ -18,47 +18,9 @@
 #include "src/axis.h"
 #include "src/bvh.h"
 #include "tests/play_client.h"
+#include "tests/bridge_client.h"
 
 #define NCLIENTS 100
-
-static int held[4], nheld;
-static int free_port(void)
-{
-    int fd = socket(AF_INET, SOCK_STREAM, 0);
-    if (nheld < 4) held[nheld++] = fd;
-    struct sockaddr_in a;
-    memset(&a, 0, sizeof a);
-    a.sin_family = AF_INET;
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    socklen_t l = sizeof a;
-    if (bind(fd, (struct sockaddr *)&a, sizeof a) != 0 ||
-        getsockname(fd, (struct sockaddr *)&a, &l) != 0)
-        return -1;
-    return ntohs(a.sin_port);
-}
-
-static int control(int port, const char *req, char *buf, size_t cap)
-{
-    int fd = pc_connect(port, 0);
-    if (fd < 0) return -1;
-    size_t n = strlen(req);
-    if (write(fd, req, n) != (ssize_t)n || write(fd, "\n", 1) != 1) {
-        close(fd);
-        return -1;
-    }
-    size_t got = 0;
-    while (got + 1 < cap) {
-        struct pollfd p = {fd, POLLIN, 0};
-        if (poll(&p, 1, 5000) <= 0) break;
-        ssize_t r = read(fd, buf + got, cap - 1 - got);
-        if (r <= 0) break;
-        got += (size_t)r;
-        if (memchr(buf, '\n', got)) break;
-    }
-    buf[got] = 0;
-    close(fd);
-    return got ? 0 : -1;
-}
 
 static uint64_t hash_frame(const float *v, int n)
 {
@@ -126,7 +88,7 @@ int main(int argc, char **argv)
     int cport = free_port(), bport = free_port();
     snprintf(ctl, sizeof ctl, "127.0.0.1:%d", cport);
     snprintf(lst, sizeof lst, "binary:127.0.0.1:%d", bport);
-    while (nheld) close(held[--nheld]);
+    free_ports_release();
     const char *rargs[] = {"run", "--upstream", up, "--listen", lst, "--control", ctl, "--http",
                            "off", "--model", "model/default.pnm", "--library",
                            "recordings/kata", NULL};
