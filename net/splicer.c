@@ -35,6 +35,7 @@ typedef struct av_clock {
     uint64_t next_tick_ns;    /* 0 while upstream flows */
     pnb_detector *det;
     int det_armed;            /* the armed set the detector holds (generation) */
+    int was_live;             /* the last frame's state was LIVE */
     double det_skip[PNB_CONFIG_MAX_ARM]; /* frames of each armed segment left out of its
                                             opening (its still start), at the clip's rate */
 } av_clock;
@@ -181,6 +182,7 @@ static int load_all(net_splicer *s, pnb_err *err)
     pnb_splice_opts_default(&o);
     o.gap_ms = s->cfg.gap_ms > 0 ? s->cfg.gap_ms : o.gap_ms;
     o.blend_ms = s->cfg.blend_ms > 0 ? s->cfg.blend_ms : o.blend_ms;
+    o.lookahead_ms = s->cfg.lookahead_ms;
     if (!(s->sp = pnb_splice_create(&s->lib, &s->map, &o, &e))) {
         if (strstr(e.msg, "memory")) return pnb_err_set(err, "%s", e.msg);
         passthrough(s, e.msg);
@@ -264,7 +266,7 @@ static void after_work_cb(uv_work_t *w, int status)
         pnb_err e = {{0}};
         pnb_splice_set_time(s->sp, uv_hrtime());
         const char *seg = j->segment >= 0 && j->segment < s->lib.nsegments
-                              ? s->lib.segments[j->segment].name : "?";
+                              ? s->lib.segments[j->segment].name : "live";
         if (pnb_splice_job_done(s->sp, j, &e) != 0) {
             s->failures++;
             net_bridge_log(s->b, PNB_LOG_WARN, "transition into %s failed: %s", seg, e.msg);
@@ -277,6 +279,8 @@ static void after_work_cb(uv_work_t *w, int status)
     if (s->closing) finish_close(s);
 }
 
+static int queue_job(net_splicer *s, pnb_splice_job *j, pnb_err *err);
+
 /* Hands the transition of avatar id into seg from phase_frames to the pool. */
 static int cue_at(net_splicer *s, int seg, int id, double phase_frames, pnb_trigger trigger,
                   pnb_err *err)
@@ -288,6 +292,12 @@ static int cue_at(net_splicer *s, int seg, int id, double phase_frames, pnb_trig
     pnb_splice_set_time(s->sp, uv_hrtime());
     pnb_splice_job *j = pnb_splice_cue(s->sp, id, seg, phase_frames, trigger, ctx, max_gap, err);
     if (!j) return -1;
+    return queue_job(s, j, err);
+}
+
+/* Hands job j to the thread pool. */
+static int queue_job(net_splicer *s, pnb_splice_job *j, pnb_err *err)
+{
     s->job = j;
     s->work.data = s;
     int rc = uv_queue_work(s->loop, &s->work, work_cb, after_work_cb);
@@ -461,6 +471,15 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
         *same = 1;
         return f->values;
     }
+    /* With lookahead the splicer asks for its returns to live itself. */
+    pnb_splice_job *rj = pnb_splice_take_job(s->sp);
+    pnb_err e = {{0}};
+    if (rj && queue_job(s, rj, &e) != 0)
+        net_bridge_log(s->b, PNB_LOG_WARN, "return to live: %s", e.msg);
+    /* The detector watches the live performer only; after a splice its
+     * window would straddle the clip, so it starts afresh. */
+    if (*st == PNB_SPLICE_LIVE && !c->was_live && c->det) pnb_detect_reset(c->det);
+    c->was_live = *st == PNB_SPLICE_LIVE;
     if (*st == PNB_SPLICE_LIVE && !s->working) detect(s, id, c);
     return out;
 }

@@ -223,11 +223,8 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
     }
     if (strcmp(key, "lookahead_ms") == 0) {
         double ms;
-        if (pnb_parse_double(v, 0.0, 1000.0, &ms) != 0)
-            return pnb_err_set(err, "lookahead_ms: bad value '%s' (0 to 1000)", v);
-        if (ms != 0)
-            return pnb_err_set(err, "lookahead_ms: only 0 (return by inertialization) is "
-                                    "supported in this version");
+        if (pnb_parse_double(v, 0.0, 2000.0, &ms) != 0)
+            return pnb_err_set(err, "lookahead_ms: bad value '%s' (0 to 2000)", v);
         c->lookahead_ms = ms;
         return 0;
     }

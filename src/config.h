@@ -63,7 +63,7 @@ typedef struct pnb_config {
     char library[PNB_PATH_MAX]; /* kata library folder; "" recordings/kata */
     double gap_ms;             /* transition into a clip, default 500 */
     double blend_ms;           /* inertialization back to live, default 500 */
-    double lookahead_ms;       /* output delay for a connector return; only 0 for now */
+    double lookahead_ms;       /* output delay for connector-made returns; default 0 */
     int narm;                  /* segments armed for the detector at start */
     char arm[PNB_CONFIG_MAX_ARM][PNB_SEGMENT_NAME_MAX];
     int nschedule;             /* cues at set times */

@@ -63,7 +63,24 @@ typedef struct avatar {
     double elapsed, t1;
     int ev;                       /* log slot of the running transition, -1 */
     int ev_out_pending;           /* measure jump_out at the next clip frame */
+    /* Lookahead (opts.lookahead_ms > 0): the output runs L inputs behind. */
+    float *dly;                   /* (DLY, MAX_VALUES) the last inputs, ring by din */
+    uint64_t din;                 /* inputs pushed */
+    int L;                        /* delay in frames at the avatar's rate */
+    int ctx, max_gap;             /* the connector's needs at the last cue */
+    /* A return to live made by the connector (lookahead only). */
+    float *rz;                    /* (PNB_SPLICE_MAX_GAP, 63) its Z */
+    float rx2[2 * NJ3];           /* the first two live frames after it */
+    int rgap;                     /* its length; 0 while none is ready */
+    int rissued;                  /* a return job is out or ready for this clip */
+    uint64_t rstart;              /* output frame at which it starts */
+    uint64_t rlive;               /* input index of its first live frame (X2[0]) */
+    double rms;                   /* its connector time */
+    int zret;                     /* TRANSITION_OUT is playing rz, not a blend */
 } avatar;
+
+#define DLY 256                   /* inputs the lookahead keeps: 2.1 s at 120 fps */
+#define RET_AHEAD 3               /* a return job goes out this many frames before the clip ends */
 
 struct pnb_splicer {
     const pnb_library *lib;
@@ -76,6 +93,7 @@ struct pnb_splicer {
     avatar av[PNB_SPLICE_MAX_AVATARS];
     pnb_splice_job job;
     int busy;
+    int job_new;                  /* a job the splicer issued itself, not yet taken */
     float *x1, *x2;               /* (H, 63) job inputs */
     pnb_splice_event log[PNB_SPLICE_LOG];
     int nlog;
@@ -104,6 +122,7 @@ void pnb_splice_opts_default(pnb_splice_opts *o)
 {
     o->gap_ms = PNB_SPLICE_DEFAULT_GAP_MS;
     o->blend_ms = PNB_SPLICE_DEFAULT_BLEND_MS;
+    o->lookahead_ms = 0;
 }
 
 /* ---- create / free ------------------------------------------------------- */
@@ -117,6 +136,8 @@ static void avatar_free(avatar *a)
     free(a->cur.joint);
     free(a->next.joint);
     free(a->z);
+    free(a->rz);
+    free(a->dly);
     pnb_pose_free(&a->A);
     pnb_pose_free(&a->B);
     pnb_pose_free(&a->NA);
@@ -140,10 +161,12 @@ static int avatar_alloc(avatar *a, int nj, pnb_err *err)
     a->cur.joint = calloc((size_t)nj, sizeof *a->cur.joint);
     a->next.joint = calloc((size_t)nj, sizeof *a->next.joint);
     a->z = calloc((size_t)PNB_SPLICE_MAX_GAP * NJ3, sizeof *a->z);
+    a->rz = calloc((size_t)PNB_SPLICE_MAX_GAP * NJ3, sizeof *a->rz);
+    a->dly = calloc((size_t)DLY * MAX_VALUES, sizeof *a->dly);
     a->rot = calloc((size_t)nj, sizeof *a->rot);
     a->tr = calloc((size_t)nj, sizeof *a->tr);
     if (!a->hvals || !a->hpos || !a->live[0] || !a->live[1] || !a->live[2] || !a->out ||
-        !a->cur.joint || !a->next.joint || !a->z || !a->rot || !a->tr)
+        !a->cur.joint || !a->next.joint || !a->z || !a->rz || !a->dly || !a->rot || !a->tr)
         return pnb_err_set(err, "splice: out of memory");
     if (pnb_pose_alloc(&a->A, nj, err) || pnb_pose_alloc(&a->B, nj, err) ||
         pnb_pose_alloc(&a->NA, nj, err) || pnb_pose_alloc(&a->NB, nj, err) ||
@@ -161,8 +184,9 @@ pnb_splicer *pnb_splice_create(const pnb_library *lib, const pnb_jointmap *live_
     if (opts) sp->opts = *opts;
     else pnb_splice_opts_default(&sp->opts);
     if (!(sp->opts.gap_ms > 0 && sp->opts.gap_ms <= 5000) ||
-        !(sp->opts.blend_ms > 0 && sp->opts.blend_ms <= 5000)) {
-        pnb_err_set(err, "splice: gap and blend must be in (0, 5000] ms");
+        !(sp->opts.blend_ms > 0 && sp->opts.blend_ms <= 5000) ||
+        !(sp->opts.lookahead_ms >= 0 && sp->opts.lookahead_ms <= 2000)) {
+        pnb_err_set(err, "splice: gap and blend must be in (0, 5000] ms, lookahead in [0, 2000]");
         goto fail;
     }
     for (int l = 0; l < 2; l++) {
@@ -251,7 +275,7 @@ static void emit(pnb_splicer *sp, avatar *a, const float *vals)
     memcpy(dst, vals, (size_t)a->nvalues * sizeof *dst);
     pnb_pose_read(&sp->skel[a->layout], vals + a->ref, &a->Q);
     pnb_pose_model(&sp->skel[a->layout], &sp->map[a->layout], &a->Q, &sp->work, hist_pos(a, 0));
-    if (dst != a->out) memcpy(a->out, vals, (size_t)a->nvalues * sizeof *dst);
+    if (vals != a->out) memcpy(a->out, vals, (size_t)a->nvalues * sizeof *dst);
 }
 
 static pnb_splice_event *log_add(pnb_splicer *sp, int id, const char *segment, pnb_trigger t)
@@ -440,6 +464,38 @@ static pnb_vec3 decay_at(const decay *d, double t)
     return (pnb_vec3){offset1_at(&d->c[0], t), offset1_at(&d->c[1], t), offset1_at(&d->c[2], t)};
 }
 
+/* Joins z (n frames of 63, at rate) onto its neighbours in position space,
+ * so that both joins are C1: `before` and `before2` are the last two
+ * frames shown (the newest first) and `after`, `after2` the clip's first
+ * two.  At the start, the offset x0 between the last frame shown and z's
+ * own backward extension (2 z[0] - z[1]) and the velocity mismatch v0 are
+ * added as (x0 + v0 t) fade(t / T) over the whole gap T: the first frame
+ * continues the motion shown with its velocity, the correction adds no
+ * acceleration at the join (fade's derivatives vanish there) and is gone,
+ * with its derivatives, at the clip.  The end is the same backwards in
+ * time, onto the clip.  z's own shape in between is kept. */
+static void join_c1(float *z, int n, double rate, const float *before, const float *before2,
+                    const float *after, const float *after2)
+{
+    if (n < 2) return;
+    double T = (n + 1) / rate;
+    for (int c = 0; c < NJ3; c++) {
+        double z0 = z[c], z1 = z[NJ3 + c];
+        double x0 = (double)before[c] - (2 * z0 - z1);
+        double v0 = ((double)before[c] - (double)before2[c] - (z1 - z0)) * rate;
+        /* Time reversed: the clip is the old source, its second frame at
+         * -1 / rate, and z runs backwards from its last frame at 1 / rate. */
+        double e0 = z[(size_t)(n - 1) * NJ3 + c], e1 = z[(size_t)(n - 2) * NJ3 + c];
+        double y0 = (double)after[c] - (2 * e0 - e1);
+        double w0 = ((double)after[c] - (double)after2[c] - (e1 - e0)) * rate;
+        for (int k = 0; k < n; k++) {
+            double t = (k + 1) / rate, tau = (n - k) / rate;
+            double d = (x0 + v0 * t) * fade(t / T) + (y0 + w0 * tau) * fade(tau / T);
+            z[(size_t)k * NJ3 + c] += (float)d;
+        }
+    }
+}
+
 /* Starts the blend from the output history onto live: the offset between
  * the last output and the live frame of the same time, and its velocity. */
 static void start_return(pnb_splicer *sp, avatar *a)
@@ -487,13 +543,14 @@ static void return_frame(pnb_splicer *sp, avatar *a, const float *in)
 
 /* ---- frames -------------------------------------------------------------------- */
 
-/* The next transition frame (Z[k] on the live skeleton) into a->out. */
-static void transition_frame(pnb_splicer *sp, avatar *a, const float *ref_src)
+/* The next transition frame (z[k] on the live skeleton, between the seam
+ * poses A and B) into a->out. */
+static void transition_frame(pnb_splicer *sp, avatar *a, const float *z, const float *ref_src)
 {
     const pnb_skeleton *s = &sp->skel[a->layout];
     double t = (double)(a->k + 1) / (double)(a->gap + 1);
     pnb_pose_blend(&a->A, &a->B, t, &a->P);
-    pnb_pose_fit(s, &sp->map[a->layout], &a->P, a->z + (size_t)a->k * NJ3, &sp->work);
+    pnb_pose_fit(s, &sp->map[a->layout], &a->P, z + (size_t)a->k * NJ3, &sp->work);
     memcpy(a->out, ref_src, (size_t)a->ref * sizeof *ref_src);
     pnb_pose_write(s, &a->P, a->out + a->ref);
     a->k++;
@@ -515,6 +572,86 @@ static int clip_over(const pnb_splicer *sp, const avatar *a)
     return a->cur.pos > seg_of(sp, a->cur.seg)->end - 1 + 1e-9;
 }
 
+/* The input frame with index i (inputs counted from 0) from the delay ring. */
+static const float *delayed(const avatar *a, uint64_t i)
+{
+    return a->dly + (size_t)(i % DLY) * MAX_VALUES;
+}
+
+static void store_positions(pnb_splicer *sp, avatar *a, const float *frame, float *out63)
+{
+    pnb_pose_read(&sp->skel[a->layout], frame + a->ref, &a->Q);
+    pnb_pose_model(&sp->skel[a->layout], &sp->map[a->layout], &a->Q, &sp->work, out63);
+}
+
+/* With lookahead, a return made by the connector: a few frames before the
+ * clip ends, X1 is the last ctx output frames as they will be (the history,
+ * then the clip's remaining frames) and X2 the live frames that will follow
+ * the transition, already received because the output runs L frames late.
+ * The transition (at most gap frames) must end no later than the newest
+ * input: (r - 1) + gap + ctx <= L, r the clip frames still to show. */
+static void maybe_issue_return(pnb_splicer *sp, avatar *a, int id)
+{
+    const pnb_library_segment *g = seg_of(sp, a->cur.seg);
+    int r = (int)floor((g->end - 1 - a->cur.pos) / a->cur.step + 1e-9) + 1;
+    if (a->rissued || r > RET_AHEAD + 1 || sp->busy || a->ctx < 2) return;
+    int gap = pnb_splice_gap_frames(sp, a->rate, a->max_gap);
+    if (gap > a->L - a->ctx - (r - 1)) gap = a->L - a->ctx - (r - 1);
+    uint64_t o_now = a->frames, i_now = a->din - 1;
+    uint64_t te = o_now + (uint64_t)r - 1;
+    int64_t live0 = (int64_t)i_now + r + gap - a->L;
+    a->rissued = 1;
+    /* Too short a lookahead, or too young a stream: blend instead. */
+    if (gap < 4 || live0 < 0 || o_now < (uint64_t)a->ctx) return;
+    for (int i = 0; i < a->ctx; i++) {
+        uint64_t o = te - (uint64_t)(a->ctx - 1 - i);
+        float *dst = sp->x1 + (size_t)i * NJ3;
+        if (o < o_now) memcpy(dst, hist_pos(a, o_now - 1 - o), NJ3 * sizeof *dst);
+        else clip_positions(sp, &a->cur, a->cur.pos + (double)(o - o_now) * a->cur.step, dst);
+    }
+    for (int j = 0; j < a->ctx; j++)
+        store_positions(sp, a, delayed(a, (uint64_t)live0 + (uint64_t)j), sp->x2 + (size_t)j * NJ3);
+    pnb_splice_job *jb = &sp->job;
+    memset(jb, 0, sizeof *jb);
+    jb->avatar = id;
+    jb->segment = -1;
+    jb->trigger = PNB_TRIGGER_RETURN;
+    jb->rate = a->rate;
+    jb->x1 = sp->x1;
+    jb->n1 = a->ctx;
+    jb->x2 = sp->x2;
+    jb->n2 = a->ctx;
+    jb->gap = gap;
+    jb->z = a->rz;
+    a->rstart = te + 1;
+    a->rlive = (uint64_t)live0;
+    a->rgap = 0;
+    sp->busy = 1;
+    sp->job_new = 1;
+}
+
+/* At the clip's end with a connector return ready: start it. */
+static int start_zreturn(pnb_splicer *sp, avatar *a, int id)
+{
+    if (a->rgap <= 0 || a->frames != a->rstart || a->frames < 2) return 0;
+    const pnb_skeleton *s = &sp->skel[a->layout];
+    pnb_pose_read(s, hist_vals(a, 0) + a->ref, &a->A);
+    pnb_pose_read(s, delayed(a, a->rlive) + a->ref, &a->B);
+    a->gap = a->rgap;
+    a->k = 0;
+    join_c1(a->rz, a->gap, a->rate, hist_pos(a, 0), hist_pos(a, 1), a->rx2, a->rx2 + NJ3);
+    pnb_splice_event *e = log_add(sp, id, "", PNB_TRIGGER_RETURN);
+    e->ref_jump = ref_jump(a);
+    e->connector_ms = a->rms;
+    e->gap = a->gap;
+    a->ev = sp->nlog - 1;
+    a->ev_out_pending = 1;
+    a->state = PNB_SPLICE_TRANSITION_OUT;
+    a->zret = 1;
+    a->rgap = 0;
+    return 1;
+}
+
 /* Produces the output for this step into a->out; in is the live input or
  * NULL for a tick.  Returns 1 when the output is the input unchanged. */
 static int step(pnb_splicer *sp, avatar *a, int id, const float *in)
@@ -524,21 +661,34 @@ static int step(pnb_splicer *sp, avatar *a, int id, const float *in)
         a->state = PNB_SPLICE_CLIP;
         a->ev_out_pending = 1;
     }
+    if (a->state == PNB_SPLICE_CLIP && a->L > 0 && in && !clip_over(sp, a))
+        maybe_issue_return(sp, a, id);
     if (a->state == PNB_SPLICE_CLIP && clip_over(sp, a)) {
         if (!in) { /* no live frame to return to: hold the clip's last pose */
             memcpy(a->out, hist_vals(a, 0), (size_t)a->nvalues * sizeof *a->out);
             a->held = 1;
             return 0;
         }
-        pnb_splice_event *e = log_add(sp, id, "", PNB_TRIGGER_RETURN);
-        e->ref_jump = ref_jump(a);
-        a->ev = sp->nlog - 1;
-        start_return(sp, a);
+        if (!start_zreturn(sp, a, id)) {
+            pnb_splice_event *e = log_add(sp, id, "", PNB_TRIGGER_RETURN);
+            e->ref_jump = ref_jump(a);
+            a->ev = sp->nlog - 1;
+            start_return(sp, a);
+        }
         a->cur.seg = -1;
+        a->rissued = 0;
     }
     if (in && a->held && a->state == PNB_SPLICE_LIVE) start_return(sp, a);
+    if (a->state == PNB_SPLICE_TRANSITION_OUT && a->zret) {
+        if (a->k < a->gap) {
+            transition_frame(sp, a, a->rz, ref_src);
+            return 0;
+        }
+        a->zret = 0;
+        a->state = PNB_SPLICE_LIVE; /* the live frames the connector aimed at */
+    }
     switch (a->state) {
-    case PNB_SPLICE_TRANSITION_IN: transition_frame(sp, a, ref_src); return 0;
+    case PNB_SPLICE_TRANSITION_IN: transition_frame(sp, a, a->z, ref_src); return 0;
     case PNB_SPLICE_CLIP: clip_frame(sp, a, ref_src); return 0;
     case PNB_SPLICE_TRANSITION_OUT:
         if (!in) break;
@@ -566,7 +716,7 @@ static void after_emit(pnb_splicer *sp, avatar *a, pnb_splice_state before)
     pnb_splice_event *e = cur_event(sp, a);
     if (!e) return;
     if (a->frames == e->frame + 1) e->jump_in = jump_now(a);
-    if (a->ev_out_pending && before == PNB_SPLICE_CLIP) {
+    if (a->ev_out_pending && (before == PNB_SPLICE_CLIP || (before == PNB_SPLICE_LIVE && !a->zret))) {
         e->jump_out = jump_now(a);
         a->ev_out_pending = 0;
     }
@@ -581,16 +731,28 @@ const float *pnb_splice_frame(pnb_splicer *sp, int id, const float *values, int 
     if (layout_of(nvalues, &layout, &ref) != 0 || !(rate > 0 && rate < 1000)) return NULL;
     if (a->layout != layout || a->nvalues != nvalues) {
         /* First frame, or the layout changed: start over, live. */
-        if (a->state != PNB_SPLICE_LIVE && sp->busy && sp->job.avatar == id) sp->job.avatar = -1;
+        if (sp->busy && sp->job.avatar == id) sp->job.avatar = -1; /* its result is void */
         a->layout = layout;
         a->nvalues = nvalues;
         a->ref = ref;
         a->state = PNB_SPLICE_LIVE;
-        a->frames = a->inputs = 0;
+        a->frames = a->inputs = a->din = 0;
         a->cur.seg = a->next.seg = -1;
         a->held = 0;
+        a->zret = a->rissued = a->rgap = 0;
     }
     a->rate = rate;
+    a->L = 0;
+    if (sp->opts.lookahead_ms > 0) {
+        /* The output shows the input of L frames ago (the first frame until
+         * there is one that old). */
+        long L = lround(sp->opts.lookahead_ms * 1e-3 * rate);
+        a->L = (int)(L < 1 ? 1 : L > DLY - 1 ? DLY - 1 : L);
+        memcpy(a->dly + (size_t)(a->din % DLY) * MAX_VALUES, values,
+               (size_t)nvalues * sizeof *values);
+        a->din++;
+        values = delayed(a, a->din > (uint64_t)a->L ? a->din - 1 - (uint64_t)a->L : 0);
+    }
     float *t = a->live[2];
     a->live[2] = a->live[1];
     a->live[1] = a->live[0];
@@ -604,7 +766,7 @@ const float *pnb_splice_frame(pnb_splicer *sp, int id, const float *values, int 
     emit(sp, a, a->out);
     after_emit(sp, a, before);
     if (state) *state = a->state;
-    if (same) *same = s;
+    if (same) *same = s && a->L == 0; /* delayed values are not this input's bytes */
     return a->out;
 }
 
@@ -717,40 +879,10 @@ pnb_splice_job *pnb_splice_cue(pnb_splicer *sp, int id, int seg, double phase_fr
     j->gap = gap;
     j->z = a->z;
     a->cue_frames = a->frames;
+    a->ctx = ctx;
+    a->max_gap = max_gap;
     sp->busy = 1;
     return j;
-}
-
-/* Joins z (n frames of 63, at rate) onto its neighbours in position space,
- * so that both joins are C1: `before` and `before2` are the last two
- * frames shown (the newest first) and `after`, `after2` the clip's first
- * two.  At the start, the offset x0 between the last frame shown and z's
- * own backward extension (2 z[0] - z[1]) and the velocity mismatch v0 are
- * added as (x0 + v0 t) fade(t / T) over the whole gap T: the first frame
- * continues the motion shown with its velocity, the correction adds no
- * acceleration at the join (fade's derivatives vanish there) and is gone,
- * with its derivatives, at the clip.  The end is the same backwards in
- * time, onto the clip.  z's own shape in between is kept. */
-static void join_c1(float *z, int n, double rate, const float *before, const float *before2,
-                    const float *after, const float *after2)
-{
-    if (n < 2) return;
-    double T = (n + 1) / rate;
-    for (int c = 0; c < NJ3; c++) {
-        double z0 = z[c], z1 = z[NJ3 + c];
-        double x0 = (double)before[c] - (2 * z0 - z1);
-        double v0 = ((double)before[c] - (double)before2[c] - (z1 - z0)) * rate;
-        /* Time reversed: the clip is the old source, its second frame at
-         * -1 / rate, and z runs backwards from its last frame at 1 / rate. */
-        double e0 = z[(size_t)(n - 1) * NJ3 + c], e1 = z[(size_t)(n - 2) * NJ3 + c];
-        double y0 = (double)after[c] - (2 * e0 - e1);
-        double w0 = ((double)after[c] - (double)after2[c] - (e1 - e0)) * rate;
-        for (int k = 0; k < n; k++) {
-            double t = (k + 1) / rate, tau = (n - k) / rate;
-            double d = (x0 + v0 * t) * fade(t / T) + (y0 + w0 * tau) * fade(tau / T);
-            z[(size_t)k * NJ3 + c] += (float)d;
-        }
-    }
 }
 
 static void swap_poses(pnb_pose *x, pnb_pose *y)
@@ -768,7 +900,20 @@ int pnb_splice_job_done(pnb_splicer *sp, pnb_splice_job *job, pnb_err *err)
     avatar *a = &sp->av[job->avatar];
     if (!job->ok)
         return pnb_err_set(err, "%s", job->error[0] ? job->error : "the connector failed");
+    if (job->segment < 0) {
+        /* A return to live: it starts when the clip ends (unless a cue
+         * came first and took the avatar elsewhere). */
+        if (a->state != PNB_SPLICE_CLIP || !a->rissued)
+            return pnb_err_set(err, "the return is no longer wanted");
+        memcpy(a->rx2, job->x2, 2 * NJ3 * sizeof(float));
+        a->rgap = job->gap;
+        a->rms = job->connector_ms;
+        return 0;
+    }
     if (a->next.seg != job->segment) return pnb_err_set(err, "splice: the set-up changed");
+    a->rissued = 0;
+    a->rgap = 0;
+    a->zret = 0;
     /* Frames emitted since the cue: the transition is that far along. */
     uint64_t m = a->frames - a->cue_frames;
     clipset t = a->cur;
@@ -798,6 +943,13 @@ int pnb_splice_job_done(pnb_splicer *sp, pnb_splice_job *job, pnb_err *err)
 }
 
 int pnb_splice_busy(const pnb_splicer *sp) { return sp->busy; }
+
+pnb_splice_job *pnb_splice_take_job(pnb_splicer *sp)
+{
+    if (!sp->job_new) return NULL;
+    sp->job_new = 0;
+    return &sp->job;
+}
 
 void pnb_splice_set_time(pnb_splicer *sp, uint64_t now_ns) { sp->now_ns = now_ns; }
 

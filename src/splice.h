@@ -20,6 +20,13 @@
  *    rotation, so its frames appear as they are; another skeleton is
  *    fitted from its model positions.  A cue during a clip goes straight
  *    into the new clip.
+ *  - With lookahead_ms > 0 the output runs that far behind live (one
+ *    frame per input still); a few frames before a clip ends the splicer
+ *    issues a job itself (pnb_splice_take_job) whose X2 is the live frames
+ *    that will follow, and the return to live is the connector's, ending
+ *    exactly on the delayed live stream.  Without it, or when the job is
+ *    not back in time or the lookahead is shorter than the context plus
+ *    4 frames:
  *  - TRANSITION_OUT: back to live by inertialization: the offset between
  *    the last output and live (per joint rotation and translation), and
  *    its velocity, decay to zero as (x0 + v0 t) times a quintic fade over
@@ -80,6 +87,9 @@ const char *pnb_trigger_name(pnb_trigger t);
 typedef struct pnb_splice_opts {
     double gap_ms;     /* transition into a clip (default 500 ms) */
     double blend_ms;   /* inertialization back to live (default 500 ms) */
+    double lookahead_ms; /* 0 (default): the output is live; > 0: the output runs this
+                            much behind live, and returns to live are made by the
+                            connector with the real live frames as X2 (0 .. 2000) */
 } pnb_splice_opts;
 void pnb_splice_opts_default(pnb_splice_opts *o);
 
@@ -157,6 +167,12 @@ int pnb_splice_job_done(pnb_splicer *sp, pnb_splice_job *job, pnb_err *err);
 
 /* The time events are stamped with (the caller's clock, ns). */
 void pnb_splice_set_time(pnb_splicer *sp, uint64_t now_ns);
+
+/* A job the splicer issued by itself during pnb_splice_frame (with
+ * lookahead: the return to live), to be computed and handed back with
+ * pnb_splice_job_done like a cue's; NULL when there is none.  Each is
+ * handed out once. */
+pnb_splice_job *pnb_splice_take_job(pnb_splicer *sp);
 
 /* 1 while a job is out. */
 int pnb_splice_busy(const pnb_splicer *sp);

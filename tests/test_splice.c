@@ -271,6 +271,86 @@ static void test_splice(const pnb_library *lib, const pnb_jointmap *pn, const ch
     pnb_motion_free(&r.live);
 }
 
+/* With lookahead the output runs L frames late and the return to live is
+ * the connector's, aimed at the real live frames: after it the output is
+ * the delayed live stream bit for bit. */
+static void test_lookahead(const pnb_library *lib, const pnb_jointmap *pn, const char *dir)
+{
+    pnb_err err = {{0}};
+    pnb_motion live;
+    char p[1024];
+    snprintf(p, sizeof p, "%.900s/live.bvh", dir);
+    CHECK_INT(pnb_bvh_read(p, &live, NULL, &err), 0);
+    pnb_splice_opts o;
+    pnb_splice_opts_default(&o);
+    o.lookahead_ms = 900; /* 108 frames at 120 fps: gap 60 + context 37 + 3 fit */
+    pnb_splicer *sp = pnb_splice_create(lib, pn, &o, &err);
+    CHECK_MSG(sp != NULL, "%s", err.msg);
+    if (!sp) return;
+    const int L = 108;
+    int f = 0, delayed_ok = 1, same_any = 0;
+    pnb_splice_state st;
+    int same;
+    for (; f < 300; f++) {
+        const float *o1 = pnb_splice_frame(sp, 0, live.values + (size_t)f * NV, NV, RATE, &st, &same);
+        const float *want = live.values + (size_t)(f >= L ? f - L : 0) * NV;
+        delayed_ok &= memcmp(o1, want, NV * sizeof *o1) == 0;
+        same_any |= same;
+    }
+    CHECK_MSG(delayed_ok, "live output is the input of %d frames ago", L);
+    CHECK_MSG(!same_any, "delayed frames are never the input's own bytes");
+    int seg = pnb_library_find(lib, "kata-b");
+    pnb_splice_job *job = pnb_splice_cue(sp, 0, seg, 0, PNB_TRIGGER_CUE, CTX, 120, &err);
+    CHECK(job != NULL);
+    if (!job) return;
+    fake_connect(job);
+    CHECK_INT(pnb_splice_job_done(sp, job, &err), 0);
+    int n[4] = {0, 0, 0, 0}, returns_taken = 0, live_after = 0, live_ok = 1;
+    double worst_bone = 0;
+    for (int i = 0; i < 600; i++, f++) {
+        const float *o1 = pnb_splice_frame(sp, 0, live.values + (size_t)(f % live.nframes) * NV,
+                                           NV, RATE, &st, &same);
+        pnb_splice_job *rj = pnb_splice_take_job(sp);
+        if (rj) {
+            returns_taken++;
+            CHECK_INT(rj->segment, -1);
+            CHECK_INT(rj->trigger, PNB_TRIGGER_RETURN);
+            fake_connect(rj);
+            CHECK_INT(pnb_splice_job_done(sp, rj, &err), 0);
+        }
+        n[st]++;
+        if (bone_error(o1) > worst_bone) worst_bone = bone_error(o1);
+        if (st == PNB_SPLICE_LIVE && n[PNB_SPLICE_CLIP] > 0) {
+            live_after++;
+            live_ok &= memcmp(o1, live.values + (size_t)((f - L) % live.nframes) * NV,
+                              NV * sizeof *o1) == 0;
+        }
+    }
+    printf("  lookahead: %d transition, %d clip, %d return frames, then %d live\n",
+           n[PNB_SPLICE_TRANSITION_IN], n[PNB_SPLICE_CLIP], n[PNB_SPLICE_TRANSITION_OUT],
+           live_after);
+    CHECK_INT(returns_taken, 1);
+    CHECK_INT(n[PNB_SPLICE_TRANSITION_IN], 60);
+    CHECK_INT(n[PNB_SPLICE_CLIP], 180);
+    CHECK_INT(n[PNB_SPLICE_TRANSITION_OUT], 60); /* the connector's gap, not a blend */
+    CHECK(live_after > 200);
+    CHECK_MSG(live_ok, "after the return the output is the delayed live stream bit for bit");
+    CHECK(worst_bone < 1e-3);
+    int nev = 0;
+    const pnb_splice_event *ev = pnb_splice_events(sp, &nev);
+    CHECK_INT(nev, 2);
+    if (nev == 2) {
+        CHECK_INT(ev[1].trigger, PNB_TRIGGER_RETURN);
+        CHECK_INT(ev[1].gap, 60);
+        CHECK(ev[1].connector_ms > 0);
+        printf("  lookahead return: jump in %.1f cm/s, out %.1f cm/s, reference %.1f cm/s\n",
+               ev[1].jump_in, ev[1].jump_out, ev[1].ref_jump);
+        CHECK(ev[1].jump_in < 1.5 * ev[1].ref_jump);
+    }
+    pnb_splice_free(sp);
+    pnb_motion_free(&live);
+}
+
 int main(void)
 {
     const char *tmp = getenv("PNB_TEST_TMP");
@@ -296,6 +376,7 @@ int main(void)
     pnb_jointmap pn;
     CHECK_INT(pnb_jointmap_load(mp, &pn, &err), 0);
     test_splice(&lib, &pn, dir);
+    test_lookahead(&lib, &pn, dir);
     pnb_library_free(&lib);
     pnb_skeleton_free(&g_skel);
     return check_summary("splice");
