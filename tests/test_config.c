@@ -106,5 +106,48 @@ int main(void)
     CHECK(pnb_host_is_loopback("localhost"));
     CHECK(!pnb_host_is_loopback("0.0.0.0"));
     CHECK(!pnb_host_is_loopback("10.0.0.1"));
+
+    /* Splicing settings: defaults, options, the file, errors, printing. */
+    pnb_config_defaults(&c);
+    CHECK_NEAR(c.gap_ms, 500, 0);
+    CHECK_NEAR(c.blend_ms, 500, 0);
+    CHECK_NEAR(c.lookahead_ms, 0, 0);
+    CHECK_INT(c.narm + c.nschedule, 0);
+    CHECK_INT(pnb_config_set(&c, "schedule", "2.5:men-uchi", &err), 0);
+    CHECK_INT(pnb_config_set(&c, "schedule", "7:tsuki@Avatar01", &err), 0);
+    CHECK_INT(c.nschedule, 2);
+    CHECK_NEAR(c.schedule[0].at_s, 2.5, 0);
+    CHECK_STR(c.schedule[0].segment, "men-uchi");
+    CHECK_STR(c.schedule[0].avatar, "");
+    CHECK_STR(c.schedule[1].avatar, "Avatar01");
+    CHECK(pnb_config_set(&c, "schedule", "men-uchi", &err) != 0);
+    CHECK(strstr(err.msg, "SECONDS:SEGMENT") != NULL);
+    CHECK(pnb_config_set(&c, "schedule", "3:Men Uchi", &err) != 0);
+    CHECK(pnb_config_set(&c, "schedule", "-1:men-uchi", &err) != 0);
+    CHECK_INT(pnb_config_set(&c, "arm", "do-uchi", &err), 0);
+    CHECK(pnb_config_set(&c, "arm", "../x", &err) != 0);
+    CHECK(pnb_config_set(&c, "gap_ms", "5", &err) != 0);
+    CHECK(strstr(err.msg, "gap_ms") != NULL);
+    CHECK_INT(pnb_config_set(&c, "lookahead_ms", "900", &err), 0);
+    CHECK(pnb_config_set(&c, "lookahead_ms", "5000", &err) != 0);
+    CHECK_INT(pnb_config_set(&c, "model", "none", &err), 0);
+    /* Printing and reading back gives the same settings. */
+    char *txt = pnb_config_to_json(&c);
+    CHECK(txt != NULL);
+    pnb_config back;
+    pnb_config_defaults(&back);
+    CHECK_MSG(txt && parse(&back, txt, &err) == 0, "%s", err.msg);
+    CHECK_INT(back.nschedule, 2);
+    CHECK_STR(back.schedule[1].segment, "tsuki");
+    CHECK_STR(back.schedule[1].avatar, "Avatar01");
+    CHECK_INT(back.narm, 1);
+    CHECK_STR(back.arm[0], "do-uchi");
+    CHECK_NEAR(back.lookahead_ms, 900, 0);
+    CHECK_STR(back.model, "none");
+    free(txt);
+    expect_error("{\"schedule\":[{\"at\":1}]}", "schedule: expected objects");
+    expect_error("{\"schedule\":{\"at\":1}}", "schedule: expected an array");
+    expect_error("{\"arm\":[3]}", "arm: expected an array of segment names");
+    expect_error("{\"gap_ms\":\"500\"}", "gap_ms: expected a number");
     return check_summary("test_config");
 }
