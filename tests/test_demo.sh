@@ -36,7 +36,7 @@ check "at least one transition into a kata" grep -q '| schedule | ' "$tmp/out.tx
 # A busy port: one line saying what to do.
 python3 -c "import socket,time; s=socket.socket(); s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1); s.bind(('0.0.0.0',7002)); s.listen(); time.sleep(8)" &
 holder=$!
-sleep 0.5
+for i in $(seq 100); do busy 7002 && break; sleep 0.1; done
 (cd "$tmp" && "$bin" demo --duration 3 >out2.txt 2>err2.txt)
 code=$?
 kill $holder 2>/dev/null
