@@ -356,7 +356,7 @@ static void on_frame(void *user, const pnb_axis_frame *f, uint64_t now)
         out = net_splicer_frame(b->splice, id, pnb_ring_avatar_name(b->ring, id), f, now, &same,
                                 &st);
     }
-    publish_out(b, id, f, out, same, st, now);
+    if (out) publish_out(b, id, f, out, same, st, now);
     if (b->hooks.on_frame) b->hooks.on_frame(b->hooks.user, f, now);
 }
 

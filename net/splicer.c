@@ -22,8 +22,8 @@
 /* Silence, in frame periods, before ticks begin: long enough that the
  * scheduling jitter of a loaded machine does not insert frames (each tick
  * is one frame more than upstream sent), short enough that a clip does
- * not visibly freeze (33 ms at 120 fps). */
-#define STALL_PERIODS 4.0
+ * not visibly freeze (50 ms at 120 fps). */
+#define STALL_PERIODS 6.0
 #define DEFAULT_RATE 60.0   /* until an avatar's own rate is measured */
 
 typedef struct av_clock {
@@ -33,6 +33,7 @@ typedef struct av_clock {
     double period_ns;         /* measured inter-arrival time (EMA) */
     double rate;              /* snapped rate, fps */
     uint64_t next_tick_ns;    /* 0 while upstream flows */
+    int debt;                 /* ticks sent in a silence, not yet matched by input */
     pnb_detector *det;
     int det_armed;            /* the armed set the detector holds (generation) */
     int was_live;             /* the last frame's state was LIVE */
@@ -452,12 +453,26 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
     *st = PNB_SPLICE_LIVE;
     if (!s || !s->active || id < 0 || id >= PNB_SPLICE_MAX_AVATARS) return f->values;
     av_clock *c = &s->av[id];
+    int absorb = 0;
     if (!c->seen) {
         c->seen = 1;
         snprintf(c->name, sizeof c->name, "%s", name);
         if (!s->t0_ns) s->t0_ns = now_ns;
-    } else if (now_ns > c->last_ns) {
+    } else if (now_ns >= c->last_ns) {
         double d = (double)(now_ns - c->last_ns);
+        /* After a silence covered by ticks, the frames that arrive back to
+         * back are the ones the ticks stood for: they go through the
+         * splicer (its history and the detector see them) but not out, so
+         * the output keeps one frame per input.  A frame at the normal
+         * cadence ends the catching up. */
+        if (c->debt > 0 && c->period_ns > 0) {
+            if (d < 0.5 * c->period_ns) {
+                c->debt--;
+                absorb = 1;
+            } else if (d < 3.0 * c->period_ns) {
+                c->debt = 0;
+            }
+        }
         /* Gaps of a stall or reconnect are not frame periods. */
         if (c->period_ns == 0) c->period_ns = d;
         else if (d < 3.0 * c->period_ns) c->period_ns += 0.05 * (d - c->period_ns);
@@ -481,7 +496,7 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
     if (*st == PNB_SPLICE_LIVE && !c->was_live && c->det) pnb_detect_reset(c->det);
     c->was_live = *st == PNB_SPLICE_LIVE;
     if (*st == PNB_SPLICE_LIVE && !s->working) detect(s, id, c);
-    return out;
+    return absorb ? NULL : out;
 }
 
 /* ---- timer: stalls and the schedule ------------------------------------------------- */
@@ -534,6 +549,7 @@ static void on_timer(uv_timer_t *t)
             const float *out = pnb_splice_tick(s->sp, id, &st);
             c->next_tick_ns += (uint64_t)period;
             if (!out) break;
+            c->debt++;
             /* The layout is the avatar's last: the splicer keeps it. */
             s->publish(s->user, id, out, pnb_splice_nvalues(s->sp, id), st, now);
         }

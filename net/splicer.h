@@ -43,7 +43,9 @@ int net_splicer_active(const net_splicer *s);
 
 /* One upstream frame of ring avatar id (name as the ring knows it).
  * Returns the values to publish, with *same = 1 when they are f's own
- * (forward the raw bytes), and the state; f->values when passthrough. */
+ * (forward the raw bytes), and the state; f->values when passthrough;
+ * NULL when the frame is one a tick already stood for (it arrived in the
+ * burst after a silence): publish nothing. */
 const float *net_splicer_frame(net_splicer *s, int id, const char *name,
                                const pnb_axis_frame *f, uint64_t now_ns, int *same,
                                pnb_splice_state *st);
