@@ -130,6 +130,30 @@ static void passthrough(net_splicer *s, const char *why)
 
 static void on_timer(uv_timer_t *t);
 
+/* One connection on the first clip at load, so that the first cue does not
+ * pay for first-touch page faults in the model's buffers. */
+static void warm_up(net_splicer *s)
+{
+    const pnb_library_clip *c = &s->lib.clips[s->lib.segments[0].clip];
+    double rate = c->motion.rate;
+    int ctx = nn_runtime_context_frames(s->rt, rate), gap = nn_runtime_max_gap(s->rt, rate);
+    if (gap > 8) gap = 8;
+    if (ctx < 1 || gap < 1 || c->motion.nframes < 2 * ctx) return;
+    float *z = malloc((size_t)gap * 63 * sizeof *z);
+    pnb_err e = {{0}};
+    if (z && nn_runtime_connect(s->rt, c->pos, ctx, c->pos + (size_t)ctx * 63, ctx, rate, gap, z,
+                                &e) != 0)
+        net_bridge_log(s->b, PNB_LOG_WARN, "connector warm-up: %s", e.msg);
+    free(z);
+}
+
+static void noop_work(uv_work_t *w) { (void)w; }
+static void noop_after(uv_work_t *w, int status)
+{
+    (void)status;
+    free(w);
+}
+
 static int load_all(net_splicer *s, pnb_err *err)
 {
     pnb_err e = {{0}};
@@ -191,6 +215,7 @@ static int load_all(net_splicer *s, pnb_err *err)
     }
     s->active = 1;
     s->reason[0] = 0;
+    warm_up(s);
     /* The connector runs on one pool thread: OpenBLAS must not start its
      * own threads next to the loop. */
     nn_set_threads(1);
@@ -224,6 +249,10 @@ int net_splicer_start(net_splicer **out, net_bridge *b, uv_loop_t *loop, const p
             if (pnb_library_find(&s->lib, cfg->schedule[i].segment) < 0)
                 net_bridge_log(b, PNB_LOG_WARN, "schedule: no segment \"%s\" in the library",
                                cfg->schedule[i].segment);
+        /* libuv starts its thread pool at the first job: start it now, not
+         * at the first cue. */
+        uv_work_t *w = malloc(sizeof *w);
+        if (w && uv_queue_work(loop, w, noop_work, noop_after) != 0) free(w);
         uv_timer_init(loop, &s->timer);
         s->timer.data = s;
         s->timer_open = 1;
@@ -596,6 +625,11 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
         cJSON_AddNumberToObject(x, "t_s", e->t_ns > started_ns ? (double)(e->t_ns - started_ns) * 1e-9 : 0);
         cJSON_AddNumberToObject(x, "phase_s", e->phase_s);
         cJSON_AddNumberToObject(x, "connector_ms", e->connector_ms);
+        /* From Z ready to the first transition frame sent: at most a period. */
+        if (e->first_ns >= e->t_ns && e->first_ns)
+            cJSON_AddNumberToObject(x, "ready_to_first_ms", (double)(e->first_ns - e->t_ns) * 1e-6);
+        else
+            cJSON_AddNullToObject(x, "ready_to_first_ms");
         cJSON_AddNumberToObject(x, "gap_frames", e->gap);
         cJSON_AddNumberToObject(x, "jump_in_cm_s", e->jump_in);
         cJSON_AddNumberToObject(x, "jump_out_cm_s", e->jump_out);

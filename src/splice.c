@@ -715,7 +715,10 @@ static void after_emit(pnb_splicer *sp, avatar *a, pnb_splice_state before)
 {
     pnb_splice_event *e = cur_event(sp, a);
     if (!e) return;
-    if (a->frames == e->frame + 1) e->jump_in = jump_now(a);
+    if (a->frames == e->frame + 1) {
+        e->jump_in = jump_now(a);
+        e->first_ns = sp->now_ns;
+    }
     if (a->ev_out_pending && (before == PNB_SPLICE_CLIP || (before == PNB_SPLICE_LIVE && !a->zret))) {
         e->jump_out = jump_now(a);
         a->ev_out_pending = 0;

@@ -122,7 +122,9 @@ typedef struct pnb_splice_event {
     double connector_ms;       /* 0 for a return */
     int gap;                   /* transition frames (0 for a return: blend) */
     uint64_t frame;            /* output frame count at the start */
-    uint64_t t_ns;             /* the splicer's clock at the start (pnb_splice_set_time) */
+    uint64_t t_ns;             /* the splicer's clock at the start (pnb_splice_set_time):
+                                  for a cue, when its job came back (Z was ready) */
+    uint64_t first_ns;         /* ... at the first frame of the transition */
     double jump_in;            /* velocity jump at the first join, cm/s (largest joint) */
     double jump_out;           /* ... at the second join (transition -> clip) */
     double ref_jump;           /* largest frame-to-frame jump in the live motion

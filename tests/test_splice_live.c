@@ -331,13 +331,15 @@ int main(void)
             continue;
         CHECK(ms && ms->valuedouble > 0 && ms->valuedouble < 50);
         CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(e, "segment")), cues[ncue_ev].segment);
-        /* Z is ready connector_ms after the cue; the next upstream frame
-         * (at most a period later) is the first transition frame.  3 ms
-         * more for the control round trip and the forward. */
-        double wait = cues[ncue_ev].first_ms - (ms ? ms->valuedouble : 0);
-        printf("  %s: connector %.2f ms, first transition frame %.2f ms after it\n",
-               cues[ncue_ev].segment, ms ? ms->valuedouble : 0, wait);
-        CHECK_MSG(wait <= 1000.0 / RATE + 3.0, "%s: %.2f ms after Z was ready",
+        /* The bridge's own clock: from the connector's result being back on
+         * the loop to the first transition frame going out, at most one
+         * frame period (it goes with the next upstream frame). */
+        cJSON *rf = cJSON_GetObjectItem(e, "ready_to_first_ms");
+        double wait = cJSON_IsNumber(rf) ? rf->valuedouble : 1e9;
+        printf("  %s: connector %.2f ms, first transition frame %.2f ms after Z was ready; "
+               "%.2f ms after the cue was sent\n", cues[ncue_ev].segment,
+               ms ? ms->valuedouble : 0, wait, cues[ncue_ev].first_ms);
+        CHECK_MSG(wait <= 1000.0 / RATE + 0.5, "%s: %.2f ms after Z was ready",
                   cues[ncue_ev].segment, wait);
         ncue_ev++;
     }
