@@ -74,23 +74,7 @@ static int find_model(const char *given, char *out, size_t cap)
         snprintf(out, cap, "%s", given);
         return 0;
     }
-    const char *path = "model/default.pnm";
-    if (access(path, R_OK) == 0) {
-        snprintf(out, cap, "%s", path);
-        return 0;
-    }
-    char self[4096];
-    ssize_t n = readlink("/proc/self/exe", self, sizeof self - 1);
-    if (n <= 0) return -1;
-    self[n] = 0;
-    char *slash = strrchr(self, '/');
-    if (!slash) return -1;
-    *slash = 0;
-    for (int up = 0; up < 2; up++) {
-        snprintf(out, cap, "%.3000s/%s%s", self, up ? "../" : "", path);
-        if (access(out, R_OK) == 0) return 0;
-    }
-    return -1;
+    return pnb_find_shipped("model/default.pnm", out, cap);
 }
 
 /* A (a PN motion) then segment seg of lib, through the splicer, into out

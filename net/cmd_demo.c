@@ -61,27 +61,6 @@ typedef struct demo {
     cJSON *final;            /* /status at the stop */
 } demo;
 
-/* A file shipped with the project: as given, else next to the executable. */
-static int find_shipped(const char *path, char *out, size_t cap)
-{
-    if (access(path, R_OK) == 0) {
-        snprintf(out, cap, "%s", path);
-        return 0;
-    }
-    char self[4096];
-    ssize_t n = readlink("/proc/self/exe", self, sizeof self - 1);
-    if (n <= 0 || path[0] == '/') return -1;
-    self[n] = 0;
-    char *slash = strrchr(self, '/');
-    if (!slash) return -1;
-    *slash = 0;
-    for (int up = 0; up < 2; up++) {
-        snprintf(out, cap, "%.3000s/%s%.900s", self, up ? "../" : "", path);
-        if (access(out, R_OK) == 0) return 0;
-    }
-    return -1;
-}
-
 static double num(const cJSON *o, const char *k)
 {
     const cJSON *v = cJSON_GetObjectItemCaseSensitive(o, k);
@@ -254,14 +233,14 @@ int net_cmd_demo(int argc, char **argv)
     if (optind != argc)
         return pnb_cli_usage_error(CMD, usage, "unexpected argument '%s'", argv[optind]);
     char model_path[4096], perf_path[4096], lib_index[4096], lib_path[4096];
-    if (find_shipped(model, model_path, sizeof model_path) != 0)
+    if (pnb_find_shipped(model, model_path, sizeof model_path) != 0)
         return pnb_cli_fail(CMD, "no model at %s: run from the source folder or give --model",
                             model);
-    if (find_shipped(perf, perf_path, sizeof perf_path) != 0)
+    if (pnb_find_shipped(perf, perf_path, sizeof perf_path) != 0)
         return pnb_cli_fail(CMD, "no performance at %s: run from the source folder or give "
                                  "--performance", perf);
     snprintf(lib_index, sizeof lib_index, "%.4000s/index.json", library);
-    if (find_shipped(lib_index, lib_path, sizeof lib_path) != 0)
+    if (pnb_find_shipped(lib_index, lib_path, sizeof lib_path) != 0)
         return pnb_cli_fail(CMD, "no kata library at %s: run from the source folder or give "
                                  "--library", library);
     *strrchr(lib_path, '/') = 0;

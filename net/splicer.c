@@ -13,6 +13,7 @@
 #include "model/dataset.h"
 #include "model/infer.h"
 #include "model/nn.h"
+#include "src/cli.h"
 #include "src/detect.h"
 #include "src/jointmap.h"
 #include "src/library.h"
@@ -82,29 +83,6 @@ struct net_splicer {
 
 /* ---- finding files --------------------------------------------------------- */
 
-/* path as given if it exists, else next to the executable (dir/path and
- * dir/../path): the shipped model and library are found from any cwd. */
-static int find_file(const char *path, char *out, size_t cap)
-{
-    if (access(path, R_OK) == 0) {
-        snprintf(out, cap, "%s", path);
-        return 0;
-    }
-    if (path[0] == '/') return -1;
-    char self[PATH_MAX];
-    ssize_t n = readlink("/proc/self/exe", self, sizeof self - 1);
-    if (n <= 0) return -1;
-    self[n] = 0;
-    char *slash = strrchr(self, '/');
-    if (!slash) return -1;
-    *slash = 0;
-    for (int up = 0; up < 2; up++) {
-        snprintf(out, cap, "%.2000s/%s%.1000s", self, up ? "../" : "", path);
-        if (access(out, R_OK) == 0) return 0;
-    }
-    return -1;
-}
-
 static int resolve_map(void *user, const char *name, char *path, size_t cap, pnb_err *err)
 {
     (void)user;
@@ -163,7 +141,7 @@ static int load_all(net_splicer *s, pnb_err *err)
         snprintf(s->reason, sizeof s->reason, "model is \"none\"");
         return 0;
     }
-    if (find_file(model, s->model_path, sizeof s->model_path) != 0) {
+    if (pnb_find_shipped(model, s->model_path, sizeof s->model_path) != 0) {
         char m[600];
         snprintf(m, sizeof m, "model %.500s: not found", model);
         passthrough(s, m);
@@ -182,7 +160,7 @@ static int load_all(net_splicer *s, pnb_err *err)
     char idx[PNB_PATH_MAX + 16];
     snprintf(idx, sizeof idx, "%.4000s/index.json", lib);
     char found[PNB_PATH_MAX];
-    if (find_file(idx, found, sizeof found) == 0) {
+    if (pnb_find_shipped(idx, found, sizeof found) == 0) {
         char *slash = strrchr(found, '/');
         if (slash) *slash = 0;
         snprintf(s->library_path, sizeof s->library_path, "%s", found);

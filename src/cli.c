@@ -6,6 +6,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 int pnb_cli_usage_error(const char *cmd, const char *usage, const char *fmt, ...)
 {
@@ -75,4 +76,25 @@ int pnb_parse_hostport(const char *s, char *host, size_t cap, int *port)
     host[hlen] = '\0';
     *port = (int)p;
     return 0;
+}
+
+int pnb_find_shipped(const char *path, char *out, size_t cap)
+{
+    if (access(path, R_OK) == 0) {
+        snprintf(out, cap, "%s", path);
+        return 0;
+    }
+    if (path[0] == '/') return -1;
+    char self[4096];
+    ssize_t n = readlink("/proc/self/exe", self, sizeof self - 1);
+    if (n <= 0) return -1;
+    self[n] = 0;
+    char *slash = strrchr(self, '/');
+    if (!slash) return -1;
+    *slash = 0;
+    for (int up = 0; up < 2; up++) {
+        snprintf(out, cap, "%.3000s/%s%.1000s", self, up ? "../" : "", path);
+        if (access(out, R_OK) == 0) return 0;
+    }
+    return -1;
 }

@@ -29,6 +29,12 @@ int pnb_parse_int(const char *s, long lo, long hi, long *out);
  * port 1..65535.  Return 0 or -1. */
 int pnb_parse_hostport(const char *s, char *host, size_t cap, int *port);
 
+/* A file shipped with the project (model/default.pnm, recordings/...):
+ * path as given when it can be read, else, for a relative path, next to
+ * the executable (its folder, then the folder above: build/../model/...).
+ * Writes the path found into out (cap bytes); returns 0, or -1. */
+int pnb_find_shipped(const char *path, char *out, size_t cap);
+
 /* Subcommands of the core (src/). */
 int pnb_cmd_info(int argc, char **argv);
 

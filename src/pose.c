@@ -36,15 +36,11 @@ void pnb_pose_copy(pnb_pose *dst, const pnb_pose *src)
     memcpy(dst->t, src->t, (size_t)src->njoints * sizeof *src->t);
 }
 
+/* The rotation of one channel: deg degrees about axis 0, 1 or 2. */
 static pnb_quat axis_rot(int axis, double deg)
 {
-    double h = deg * (M_PI / 360.0);
-    pnb_quat q = {cos(h), 0, 0, 0};
-    double s = sin(h);
-    if (axis == 0) q.x = s;
-    else if (axis == 1) q.y = s;
-    else q.z = s;
-    return q;
+    pnb_vec3 ax = {axis == 0, axis == 1, axis == 2};
+    return pnb_quat_axis_angle(ax, deg * (M_PI / 180.0));
 }
 
 static double *vec_slot(pnb_vec3 *v, int axis)
@@ -240,7 +236,10 @@ void pnb_pose_fit(const pnb_skeleton *s, const pnb_jointmap *map, pnb_pose *p,
     pnb_vec3 d = pnb_vec3_sub(tgt[PNB_MJ_HIPS], map_point(map, PNB_MJ_HIPS, w->gpos));
     p->t[0] = pnb_vec3_add(p->t[0], d);
 
-    /* Each bone, parents first (the model order lists parents first). */
+    /* Each bone, parents first (the model order lists parents first).  The
+     * chest carries three model bones (neck and both shoulders): it is
+     * turned like the root, so that up-the-neck and across-the-shoulders
+     * both match, rather than swung onto the neck alone. */
     unsigned char done[PNB_MAX_JOINTS];
     memset(done, 0, (size_t)s->njoints);
     done[0] = 1; /* the root was set above */
@@ -250,6 +249,21 @@ void pnb_pose_fit(const pnb_skeleton *s, const pnb_jointmap *map, pnb_pose *p,
         if (k < 0 || k >= s->njoints || done[k]) continue;
         done[k] = 1;
         pnb_pose_fk(s, p, w->gpos, w->grot);
+        if (pm == PNB_MJ_SPINE3) {
+            pnb_vec3 ca = pnb_vec3_sub(map_point(map, PNB_MJ_LEFT_SHOULDER, w->gpos),
+                                       map_point(map, PNB_MJ_RIGHT_SHOULDER, w->gpos));
+            pnb_vec3 cu = pnb_vec3_sub(map_point(map, PNB_MJ_NECK, w->gpos),
+                                       map_point(map, PNB_MJ_SPINE3, w->gpos));
+            pnb_vec3 ta = pnb_vec3_sub(tgt[PNB_MJ_LEFT_SHOULDER], tgt[PNB_MJ_RIGHT_SHOULDER]);
+            pnb_vec3 tu = pnb_vec3_sub(tgt[PNB_MJ_NECK], tgt[PNB_MJ_SPINE3]);
+            pnb_mat3 c3, t3;
+            if (frame_of(ca, cu, &c3) == 0 && frame_of(ta, tu, &t3) == 0) {
+                pnb_mat3 c3t = pnb_mat3_transpose(&c3);
+                pnb_mat3 r3 = pnb_mat3_mul(&t3, &c3t);
+                rotate_global(s, p, w->grot, k, pnb_quat_from_mat3(&r3));
+                continue;
+            }
+        }
         pnb_vec3 cur = pnb_vec3_sub(map_point(map, m, w->gpos), map_point(map, pm, w->gpos));
         pnb_vec3 want = pnb_vec3_sub(tgt[m], tgt[pm]);
         if (pnb_vec3_norm(cur) < 1e-6 || pnb_vec3_norm(want) < 1e-6) continue;

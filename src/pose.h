@@ -71,8 +71,8 @@ void pnb_pose_work_free(pnb_pose_work *w);
  *    match the target's;
  *  - then, parents first, each source joint that carries a model bone gets
  *    the smallest global rotation (the swing) that points that bone along
- *    the target's; a joint with several model children follows the first
- *    (Spine3 follows the neck; the shoulders fit themselves).
+ *    the target's; the chest (Spine3, three model bones) is turned so that
+ *    up-the-neck and across-the-shoulders both match.
  * Twist about each bone, the fingers and every joint outside the model
  * keep p's rotations.  Bone lengths are untouched.  Joints whose map point
  * lies between two source joints are fitted through its `from` joint. */

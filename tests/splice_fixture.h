@@ -78,6 +78,23 @@ static inline int sf_write_library(const char *dir, const char *extra)
     return fclose(f) == 0 ? 0 : -1;
 }
 
+/* Largest bone-length error of a frame on skeleton s (no position
+ * channels below the root), cm. */
+static inline double sf_bone_error(const pnb_skeleton *s, const float *v)
+{
+    pnb_vec3 pos[PNB_MAX_JOINTS];
+    pnb_quat rot[PNB_MAX_JOINTS];
+    pnb_fk(s, v, pos, rot);
+    double worst = 0;
+    for (int j = 1; j < s->njoints; j++) {
+        const double *o = s->joints[j].offset;
+        double want = sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2]);
+        double got = pnb_vec3_norm(pnb_vec3_sub(pos[j], pos[s->joints[j].parent]));
+        if (fabs(got - want) > worst) worst = fabs(got - want);
+    }
+    return worst;
+}
+
 /* Resolver for pnb_library_load: NAME -> $PNB_SOURCE_DIR/model/maps/NAME.json. */
 static inline int sf_resolve(void *user, const char *name, char *path, size_t cap, pnb_err *err)
 {

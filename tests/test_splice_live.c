@@ -88,20 +88,7 @@ static double jump_at(const float *P, int i)
     return sqrt(best) * RATE;
 }
 
-static double bone_error(const float *v)
-{
-    pnb_vec3 pos[64];
-    pnb_quat rot[64];
-    pnb_fk(&g_skel, v, pos, rot);
-    double worst = 0;
-    for (int j = 1; j < g_skel.njoints; j++) {
-        const double *o = g_skel.joints[j].offset;
-        double want = sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2]);
-        double got = pnb_vec3_norm(pnb_vec3_sub(pos[j], pos[g_skel.joints[j].parent]));
-        if (fabs(got - want) > worst) worst = fabs(got - want);
-    }
-    return worst;
-}
+static double bone_error(const float *v) { return sf_bone_error(&g_skel, v); }
 
 /* 1 when v's rotations (all but the root position) equal clip frame c's. */
 static int is_clip_frame(const float *v, const float *c)
