@@ -160,13 +160,16 @@ int main(int argc, char **argv)
                 break;
             }
     }
-    double conn[64];
-    int nconn = 0;
+    double conn[64], rtf[64];
+    int nconn = 0, nrtf = 0;
     cJSON *st = cJSON_Parse(status);
     cJSON *tr = cJSON_GetObjectItem(cJSON_GetObjectItem(st, "status"), "transitions");
     for (cJSON *e = tr ? tr->child : NULL; e && nconn < 64; e = e->next)
-        if (strcmp(cJSON_GetStringValue(cJSON_GetObjectItem(e, "trigger")), "cue") == 0)
+        if (strcmp(cJSON_GetStringValue(cJSON_GetObjectItem(e, "trigger")), "cue") == 0) {
             conn[nconn++] = cJSON_GetObjectItem(e, "connector_ms")->valuedouble;
+            cJSON *r = cJSON_GetObjectItem(e, "ready_to_first_ms");
+            if (cJSON_IsNumber(r)) rtf[nrtf++] = r->valuedouble;
+        }
     cJSON_Delete(st);
     int open_clients = 0;
     for (int i = 0; i < NCLIENTS; i++)
@@ -178,6 +181,9 @@ int main(int argc, char **argv)
            pct(lat, nlat, 1.0));
     printf("  connector in the pool (last %d, from /status): p50 %.2f ms, max %.2f ms\n", nconn,
            pct(conn, nconn, 0.5), pct(conn, nconn, 1.0));
+    printf("  in the bridge, Z ready -> first transition frame sent (last %d): p50 %.2f ms, "
+           "max %.2f ms (the wait for the next upstream frame)\n", nrtf, pct(rtf, nrtf, 0.5),
+           pct(rtf, nrtf, 1.0));
     printf("  peer, live frame forward (bridge - direct), %d frames: p50 %.3f ms, p99 %.3f ms\n",
            nfwd, pct(fwd, nfwd, 0.5), pct(fwd, nfwd, 0.99));
     pc_stop(&run, SIGTERM, 10000);
