@@ -19,6 +19,8 @@
 #include "src/cli.h"
 
 #define CMD "eval"
+#define STR(x) #x
+#define XSTR(x) STR(x) /* a macro's value as a string literal */
 
 static const char usage[] =
     "Usage: pnbridge eval --model M.pnm --data DIR|FILE [FILE...] [OPTIONS]\n"
@@ -39,7 +41,15 @@ static const char usage[] =
     "  --split S           val (every 5th file by name, the default) or all\n"
     "  --gaps LIST         gap lengths in frames, comma-separated (default 5,15,30)\n"
     "  --context N         context frames on each side (default 10)\n"
-    "  --halflife-ms X     inertialization half-life (default 100)\n"
+    "  --inertialization K spring (a critically damped spring, the default) or\n"
+    "                      quintic (Bollo's quintic decay of the offset)\n"
+    "  --halflife-ms X     the spring's half-life (default 100)\n"
+    "  --blend-ms X        the quintic's blend time (default 0: the whole gap)\n"
+    "  --smooth P,T        the connector's smoothing of its residual over Hermite:\n"
+    "                      a taper of T frames at each join, then P passes of\n"
+    "                      [1 2 1]/4, 0.." XSTR(NN_RUNTIME_MAX_SMOOTH)
+    " each (default: the runtime's, " XSTR(NN_RUNTIME_SMOOTH_PASSES) ","
+    XSTR(NN_RUNTIME_TAPER_FRAMES) ")\n"
     "  --contact-height CM foot contact: height above the clip's floor (default 5)\n"
     "  --contact-speed CMS foot contact: speed in cm/s (default 30)\n"
     "  --json OUT.json     write every figure and the protocol parameters\n"
@@ -50,6 +60,7 @@ typedef struct eval_args {
     const char *model, *map, *json, *plots;
     const char **data;
     int n_data;
+    int smooth_passes, smooth_taper; /* -1: the runtime's defaults */
     nn_eval_opts o;
 } eval_args;
 
@@ -67,10 +78,27 @@ static int parse_gaps(const char *s, nn_eval_opts *o)
     return o->n_gaps > 0 ? 0 : -1;
 }
 
+/* "PASSES,TAPER", each 0..NN_RUNTIME_MAX_SMOOTH. */
+static int parse_smooth(const char *s, int *passes, int *taper)
+{
+    const char *comma = strchr(s, ',');
+    char buf[32];
+    long p, t;
+    if (!comma || (size_t)(comma - s) >= sizeof buf) return -1;
+    memcpy(buf, s, (size_t)(comma - s));
+    buf[comma - s] = '\0';
+    if (pnb_parse_int(buf, 0, NN_RUNTIME_MAX_SMOOTH, &p) != 0
+        || pnb_parse_int(comma + 1, 0, NN_RUNTIME_MAX_SMOOTH, &t) != 0)
+        return -1;
+    *passes = (int)p;
+    *taper = (int)t;
+    return 0;
+}
+
 static int parse_args(int argc, char **argv, eval_args *a)
 {
     enum { O_MODEL = 256, O_DATA, O_MAP, O_SPLIT, O_GAPS, O_CTX, O_JSON, O_PLOTS, O_HL,
-           O_CH, O_CS };
+           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND };
     static const struct option opts[] = {
         {"model", required_argument, NULL, O_MODEL}, {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP}, {"split", required_argument, NULL, O_SPLIT},
@@ -79,6 +107,9 @@ static int parse_args(int argc, char **argv, eval_args *a)
         {"halflife-ms", required_argument, NULL, O_HL},
         {"contact-height", required_argument, NULL, O_CH},
         {"contact-speed", required_argument, NULL, O_CS},
+        {"smooth", required_argument, NULL, O_SMOOTH},
+        {"inertialization", required_argument, NULL, O_INERT},
+        {"blend-ms", required_argument, NULL, O_BLEND},
         {"help", no_argument, NULL, 'h'}, {NULL, 0, NULL, 0},
     };
     int c;
@@ -108,6 +139,15 @@ static int parse_args(int argc, char **argv, eval_args *a)
             if (pnb_parse_double(optarg, 1.0, 10000.0, &x) == 0) a->o.halflife_ms = x;
             else bad = "--halflife-ms must be a number in 1..10000";
             break;
+        case O_INERT:
+            if (strcmp(optarg, "spring") == 0) a->o.inertial = NN_EVAL_SPRING;
+            else if (strcmp(optarg, "quintic") == 0) a->o.inertial = NN_EVAL_QUINTIC;
+            else bad = "--inertialization must be spring or quintic";
+            break;
+        case O_BLEND:
+            if (pnb_parse_double(optarg, 0.0, 10000.0, &x) == 0) a->o.blend_ms = x;
+            else bad = "--blend-ms must be a number in 0..10000";
+            break;
         case O_CH:
             if (pnb_parse_double(optarg, 0.0, 100.0, &x) == 0) a->o.p.contact_height_cm = x;
             else bad = "--contact-height must be a number in 0..100";
@@ -115,6 +155,11 @@ static int parse_args(int argc, char **argv, eval_args *a)
         case O_CS:
             if (pnb_parse_double(optarg, 0.0, 1000.0, &x) == 0) a->o.p.contact_speed_cms = x;
             else bad = "--contact-speed must be a number in 0..1000";
+            break;
+        case O_SMOOTH:
+            if (parse_smooth(optarg, &a->smooth_passes, &a->smooth_taper) < 0)
+                bad = "--smooth must be PASSES,TAPER, each an integer in 0.."
+                      XSTR(NN_RUNTIME_MAX_SMOOTH);
             break;
         case 'h': fputs(usage, stdout); return 1;
         default: return pnb_cli_usage_error(CMD, usage, "unknown option '%s'", argv[optind - 1]);
@@ -162,10 +207,21 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
     cJSON_AddNumberToObject(pr, "context", o->context);
     cJSON_AddStringToObject(pr, "windows", "context+gap+context frames, stride context+gap, "
                             "re-centred on the last context frame (hip x,z = 0, facing +Z)");
-    cJSON_AddNumberToObject(pr, "halflife_ms", o->halflife_ms);
+    cJSON_AddStringToObject(pr, "inertialization",
+                            o->inertial == NN_EVAL_QUINTIC ? "quintic" : "spring");
+    if (o->inertial == NN_EVAL_QUINTIC) {
+        if (o->blend_ms > 0.0) cJSON_AddNumberToObject(pr, "blend_ms", o->blend_ms);
+        else cJSON_AddStringToObject(pr, "blend_ms", "the whole gap");
+    } else {
+        cJSON_AddNumberToObject(pr, "halflife_ms", o->halflife_ms);
+    }
     cJSON_AddNumberToObject(pr, "contact_height_cm", o->p.contact_height_cm);
     cJSON_AddNumberToObject(pr, "contact_speed_cm_s", o->p.contact_speed_cms);
     cJSON_AddStringToObject(pr, "connector_root", "pinned to the first frame after the gap");
+    if (r->has_connector) {
+        cJSON_AddNumberToObject(pr, "smooth_passes", r->smooth_passes);
+        cJSON_AddNumberToObject(pr, "smooth_taper_frames", r->smooth_taper);
+    }
     cJSON_AddNumberToObject(pr, "clips", r->n_clips);
     cJSON_AddNumberToObject(pr, "eval_clips", r->n_eval_clips);
     cJSON_AddNumberToObject(pr, "l2p_stats_clips", r->n_train_clips);
@@ -247,61 +303,135 @@ static int write_bars(const char *path, const nn_eval_result *r, pnb_err *err)
     return fclose(f) == 0 ? 0 : pnb_err_set(err, "%s: %s", path, strerror(errno));
 }
 
-/* One sample window: head, right hand and left hand height over time, for
- * truth, linear, inertialization and the connector; the gap shaded. */
+/* The joints and methods of the trajectory plots (the issue's: head and
+ * both hands; truth, linear, inertialization, the connector). */
+static const int traj_joints[3] = {PNB_MJ_HEAD, PNB_MJ_RIGHT_HAND, PNB_MJ_LEFT_HAND};
+static const int traj_methods[4] = {NN_EVAL_TRUTH, NN_EVAL_LINEAR, NN_EVAL_INERTIAL,
+                                    NN_EVAL_CONNECTOR};
+
+/* One panel of a trajectory plot: a joint's height over the frames, or its
+ * path seen from above with +Z (the window's facing) up, and so -X to the
+ * right. */
+typedef struct traj_panel {
+    double px, py, pw, ph; /* the panel's box, px */
+    int top;               /* 1: top view */
+    double lo[2], hi[2];   /* data range of the two axes, cm */
+    double scale;          /* top view: px per cm, the same on both axes */
+    int Tw;                /* frames of the window */
+} traj_panel;
+
+/* Screen coordinates (px) of joint j at frame t of window w in panel P. */
+static void traj_xy(const traj_panel *P, const float *w, int j, int t, double *x, double *y)
+{
+    const float *q = w + (size_t)t * NN_EVAL_D + 3 * (size_t)j;
+    if (!P->top) {
+        *x = P->px + P->pw * t / (P->Tw - 1);
+        *y = P->py + P->ph - P->ph * ((double)q[1] - P->lo[0]) / (P->hi[0] - P->lo[0]);
+        return;
+    }
+    double cx = 0.5 * (P->lo[0] + P->hi[0]), cz = 0.5 * (P->lo[1] + P->hi[1]);
+    *x = P->px + 0.5 * P->pw - P->scale * ((double)q[0] - cx);
+    *y = P->py + 0.5 * P->ph - P->scale * ((double)q[2] - cz);
+}
+
+static void traj_panel_draw(FILE *f, traj_panel *P, const nn_eval_sample *sm, int j, int ctx,
+                            int gap)
+{
+    /* Ranges over every method drawn, so no curve leaves the box. */
+    P->lo[0] = P->lo[1] = INFINITY;
+    P->hi[0] = P->hi[1] = -INFINITY;
+    for (int k = 0; k < 4; k++) {
+        const float *w = sm->win[traj_methods[k]];
+        for (int t = 0; w && t < P->Tw; t++) {
+            const float *q = w + (size_t)t * NN_EVAL_D + 3 * (size_t)j;
+            double a = P->top ? (double)q[0] : (double)q[1], b = (double)q[2];
+            P->lo[0] = fmin(P->lo[0], a), P->hi[0] = fmax(P->hi[0], a);
+            P->lo[1] = fmin(P->lo[1], b), P->hi[1] = fmax(P->hi[1], b);
+        }
+    }
+    for (int d = 0; d < 2; d++)
+        if (!(P->hi[d] > P->lo[d] + 1.0)) { /* at least 1 cm across */
+            double c = isfinite(P->lo[d]) ? 0.5 * (P->lo[d] + P->hi[d]) : 0.0;
+            P->lo[d] = c - 0.5, P->hi[d] = c + 0.5;
+        }
+    P->scale = fmin(0.9 * P->pw / (P->hi[0] - P->lo[0]), 0.9 * P->ph / (P->hi[1] - P->lo[1]));
+    fprintf(f, "<rect x=\"%.1f\" y=\"%.0f\" width=\"%.1f\" height=\"%.0f\" fill=\"none\" "
+            "stroke=\"#888\"/>\n", P->px, P->py, P->pw, P->ph);
+    if (!P->top) {
+        /* The gap (and its two joins) shaded; the height scale. */
+        fprintf(f, "<rect x=\"%.1f\" y=\"%.0f\" width=\"%.1f\" height=\"%.0f\" fill=\"#eee\"/>\n"
+                "<text x=\"%.1f\" y=\"%.0f\">%s: height (cm) over frames</text>\n"
+                "<text x=\"%.1f\" y=\"%.0f\" text-anchor=\"end\">%.0f</text>"
+                "<text x=\"%.1f\" y=\"%.0f\" text-anchor=\"end\">%.0f</text>\n",
+                P->px + P->pw * (ctx - 1) / (P->Tw - 1), P->py, P->pw * (gap + 1) / (P->Tw - 1),
+                P->ph, P->px, P->py - 4, pnb_model_joint_name(j), P->px - 3, P->py + 8,
+                P->hi[0], P->px - 3, P->py + P->ph, P->lo[0]);
+    } else {
+        /* A 10 cm scale bar stands in for axes, which would need the
+         * same units on both sides anyway. */
+        double bar = 10.0 * P->scale;
+        fprintf(f, "<text x=\"%.1f\" y=\"%.0f\">%s: top view (+Z up, -X right)</text>\n"
+                "<line x1=\"%.1f\" y1=\"%.1f\" x2=\"%.1f\" y2=\"%.1f\" stroke=\"#000\"/>"
+                "<text x=\"%.1f\" y=\"%.1f\">10 cm</text>\n", P->px, P->py - 4,
+                pnb_model_joint_name(j), P->px + 6, P->py + P->ph - 8, P->px + 6 + bar,
+                P->py + P->ph - 8, P->px + 10 + bar, P->py + P->ph - 4);
+    }
+    for (int k = 0; k < 4; k++) {
+        const float *w = sm->win[traj_methods[k]];
+        if (!w) continue;
+        fprintf(f, "<polyline fill=\"none\" stroke=\"%s\" stroke-width=\"1.5\" points=\"",
+                colours[traj_methods[k]]);
+        for (int t = 0; t < P->Tw; t++) {
+            double x, y;
+            traj_xy(P, w, j, t, &x, &y);
+            fprintf(f, "%.1f,%.1f ", x, y);
+        }
+        fputs("\"/>\n", f);
+    }
+    /* The joins on the truth: the last frame before the gap (open) and
+     * the first after it (filled). */
+    const float *tw = sm->win[NN_EVAL_TRUTH];
+    if (tw) {
+        double x, y;
+        traj_xy(P, tw, j, ctx - 1, &x, &y);
+        fprintf(f, "<circle cx=\"%.1f\" cy=\"%.1f\" r=\"3\" fill=\"white\" stroke=\"#000\"/>\n",
+                x, y);
+        traj_xy(P, tw, j, ctx + gap, &x, &y);
+        fprintf(f, "<circle cx=\"%.1f\" cy=\"%.1f\" r=\"3\" fill=\"#000\"/>\n", x, y);
+    }
+}
+
+/* One sample window: head, right hand and left hand, their height over
+ * frames (top row) and their path seen from above (bottom row), for
+ * truth, linear, inertialization and the connector. */
 static int write_traj(const char *path, const nn_eval_result *r, int g, int s, pnb_err *err)
 {
-    static const int joints[3] = {PNB_MJ_HEAD, PNB_MJ_RIGHT_HAND, PNB_MJ_LEFT_HAND};
-    static const int methods[4] = {NN_EVAL_TRUTH, NN_EVAL_LINEAR, NN_EVAL_INERTIAL,
-                                   NN_EVAL_CONNECTOR};
     const nn_eval_sample *sm = &r->sample[g][s];
     int ctx = r->o.context, gap = r->o.gaps[g], Tw = 2 * ctx + gap;
     FILE *f = fopen(path, "w");
     if (!f) return pnb_err_set(err, "%s: %s", path, strerror(errno));
-    double pw = 260, ph = 200, x0 = 50, y0 = 40;
+    double pw = 260, ph = 200, x0 = 50, y0 = 40, row = ph + 40;
     fprintf(f, "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"%.0f\" height=\"%.0f\" "
             "font-family=\"sans-serif\" font-size=\"11\">\n<rect width=\"100%%\" "
             "height=\"100%%\" fill=\"white\"/>\n<text x=\"%.0f\" y=\"16\">clip %d, frames "
-            "%d..%d, gap %d: joint height (cm) over frames</text>\n", 3 * (pw + x0) + 20,
-            ph + 90, x0, sm->clip, sm->start, sm->start + Tw - 1, gap);
-    for (int p = 0; p < 3; p++) {
-        int j = joints[p];
-        double lo = INFINITY, hi = -INFINITY;
-        for (int k = 0; k < 4; k++) {
-            const float *w = sm->win[methods[k]];
-            if (!w) continue;
-            for (int t = 0; t < Tw; t++) {
-                double y = w[(size_t)t * NN_EVAL_D + 3 * (size_t)j + 1];
-                lo = fmin(lo, y);
-                hi = fmax(hi, y);
-            }
+            "%d..%d, gap %d (shaded; circles: the last frame before it and the first "
+            "after)</text>\n", 3 * (pw + x0) + 20, y0 + 2 * row + 30, x0, sm->clip, sm->start,
+            sm->start + Tw - 1, gap);
+    for (int p = 0; p < 3; p++)
+        for (int top = 0; top < 2; top++) {
+            traj_panel P = {x0 + p * (pw + x0), y0 + top * row, pw, ph, top, {0, 0}, {0, 0},
+                            1.0, Tw};
+            traj_panel_draw(f, &P, sm, traj_joints[p], ctx, gap);
         }
-        if (!(hi > lo)) hi = lo + 1;
-        double px = x0 + p * (pw + x0);
-        fprintf(f, "<rect x=\"%.1f\" y=\"%.0f\" width=\"%.1f\" height=\"%.0f\" fill=\"#eee\"/>\n"
-                "<rect x=\"%.1f\" y=\"%.0f\" width=\"%.1f\" height=\"%.0f\" fill=\"none\" "
-                "stroke=\"#888\"/>\n<text x=\"%.1f\" y=\"%.0f\">%s</text>\n"
-                "<text x=\"%.1f\" y=\"%.0f\" text-anchor=\"end\">%.0f</text>"
-                "<text x=\"%.1f\" y=\"%.0f\" text-anchor=\"end\">%.0f</text>\n",
-                px + pw * (ctx - 1) / (Tw - 1), y0, pw * (gap + 1) / (Tw - 1), ph, px, y0, pw,
-                ph, px, y0 - 4, pnb_model_joint_name(j), px - 3, y0 + 8, hi, px - 3, y0 + ph, lo);
-        for (int k = 0; k < 4; k++) {
-            const float *w = sm->win[methods[k]];
-            if (!w) continue;
-            fprintf(f, "<polyline fill=\"none\" stroke=\"%s\" stroke-width=\"1.5\" points=\"",
-                    colours[methods[k]]);
-            for (int t = 0; t < Tw; t++) {
-                double y = w[(size_t)t * NN_EVAL_D + 3 * (size_t)j + 1];
-                fprintf(f, "%.1f,%.1f ", px + pw * t / (Tw - 1), y0 + ph - ph * (y - lo) / (hi - lo));
-            }
-            fputs("\"/>\n", f);
-        }
-    }
-    for (int k = 0; k < 4; k++)
+    for (int k = 0; k < 4; k++) {
+        int m = traj_methods[k];
+        if (!sm->win[m]) continue; /* the connector with --model none */
+        const char *name = m == NN_EVAL_INERTIAL && r->o.inertial == NN_EVAL_QUINTIC
+                               ? "inertialization (quintic)" : nn_eval_method_name(m);
         fprintf(f, "<rect x=\"%.0f\" y=\"%.0f\" width=\"12\" height=\"4\" fill=\"%s\"/>"
-                "<text x=\"%.0f\" y=\"%.0f\">%s</text>\n", x0 + 130 * k, y0 + ph + 25,
-                colours[methods[k]], x0 + 130 * k + 16, y0 + ph + 30,
-                nn_eval_method_name(methods[k]));
+                "<text x=\"%.0f\" y=\"%.0f\">%s</text>\n", x0 + 130 * k, y0 + 2 * row + 5,
+                colours[m], x0 + 130 * k + 16, y0 + 2 * row + 10, name);
+    }
     fputs("</svg>\n", f);
     return fclose(f) == 0 ? 0 : pnb_err_set(err, "%s: %s", path, strerror(errno));
 }
@@ -328,6 +458,7 @@ int nn_cmd_eval(int argc, char **argv)
     eval_args a;
     memset(&a, 0, sizeof a);
     a.map = "pn";
+    a.smooth_passes = a.smooth_taper = -1;
     a.o = nn_eval_defaults();
     a.data = calloc((size_t)argc + 1, sizeof *a.data);
     if (!a.data) return pnb_cli_fail(CMD, "out of memory");
@@ -354,13 +485,18 @@ int nn_cmd_eval(int argc, char **argv)
     a.o.p.feet[0] = map.feet[0];
     a.o.p.feet[1] = map.feet[1];
     if (strcmp(a.model, "none") != 0 && nn_runtime_load(&rt, a.model, &err) < 0) goto fail;
+    if (rt && a.smooth_passes >= 0
+        && nn_runtime_set_smoothing(rt, a.smooth_passes, a.smooth_taper, &err) < 0)
+        goto fail;
     if (nn_eval_load_clips((const char *const *)files, n_files, &map, a.o.p.rate, &clips,
                            &err) < 0)
         goto fail;
     if (nn_eval_run(rt, clips, n_files, &a.o, &res, &err) < 0) goto fail;
     fprintf(stderr, "eval: %d clips (%d evaluated, %s split; L2P statistics from %d clips, "
-            "%ld frames), %.2f s\n", res.n_clips, res.n_eval_clips, a.o.all ? "all" : "val",
+            "%ld frames), %.2f s", res.n_clips, res.n_eval_clips, a.o.all ? "all" : "val",
             res.n_train_clips ? res.n_train_clips : res.n_clips, res.stats_frames, res.seconds);
+    if (rt) fprintf(stderr, "; connector smoothing %d,%d", res.smooth_passes, res.smooth_taper);
+    fputc('\n', stderr);
     print_table(&res);
     if (a.json && write_json(a.json, &res, a.model, a.map, &err) < 0) goto fail;
     if (a.plots && write_plots(a.plots, &res, &err) < 0) goto fail;

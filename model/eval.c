@@ -72,6 +72,53 @@ void nn_fill_inertialize(const float *win, int ctx, int gap, int D, double halfl
     }
 }
 
+/* The quintic of one scalar offset: x0 at rest rate v0 (per frame) at
+ * step 0, decaying to 0 with zero velocity and acceleration at step T
+ * (frames, > 0), evaluated at steps 1 .. gap into out[(k - 1) * D].
+ * The sign is first made positive (x0 >= 0; v0 >= 0 when x0 is 0).  An
+ * offset closing faster than x0 / (T / 5) would overshoot, so T is then
+ * cut to -5 x0 / v0 (the fourth derivative at T, 24 (T v0 + 5 x0) / T^4,
+ * stays >= 0).  The start acceleration a0 = (-8 v0 T - 20 x0) / T^2
+ * also zeroes the jerk at T, so the offset leaves as (T - t)^4; it is
+ * raised to 0 when negative.  The coefficients solve x(T) = x'(T) =
+ * x''(T) = 0. */
+static void quintic_decay(double x0, double v0, double T, int gap, size_t D, double dst0,
+                          double dv, float *out)
+{
+    double s = x0 < 0.0 || (x0 == 0.0 && v0 < 0.0) ? -1.0 : 1.0;
+    x0 *= s;
+    v0 *= s;
+    if (v0 < 0.0 && -5.0 * x0 / v0 < T) T = -5.0 * x0 / v0;
+    double a0 = 0.0, A = 0.0, B = 0.0, C = 0.0;
+    if (T > 1e-9) {
+        double T2 = T * T, T3 = T2 * T;
+        a0 = (-8.0 * v0 * T - 20.0 * x0) / T2;
+        a0 = a0 > 0.0 ? a0 : 0.0;
+        A = -(a0 * T2 + 6.0 * v0 * T + 12.0 * x0) / (2.0 * T3 * T2);
+        B = (3.0 * a0 * T2 + 16.0 * v0 * T + 30.0 * x0) / (2.0 * T2 * T2);
+        C = -(3.0 * a0 * T2 + 12.0 * v0 * T + 20.0 * x0) / (2.0 * T3);
+    }
+    for (int k = 1; k <= gap; k++) {
+        double t = (double)k, x = 0.0;
+        if (t < T) x = x0 + t * (v0 + t * (0.5 * a0 + t * (C + t * (B + t * A))));
+        out[(size_t)(k - 1) * D] = (float)(dst0 + t * dv + s * x);
+    }
+}
+
+void nn_fill_inertialize_quintic(const float *win, int ctx, int gap, int D, double blend_frames,
+                                 float *z)
+{
+    const float *a = win + (size_t)(ctx - 1) * (size_t)D, *ap = a - D;
+    const float *b = win + (size_t)(ctx + gap) * (size_t)D;
+    double T = blend_frames > 0.0 ? blend_frames : (double)(gap + 1);
+    for (int q = 0; q < D; q++) {
+        double v1 = (double)a[q] - (double)ap[q];
+        double v2 = (double)b[(size_t)D + (size_t)q] - (double)b[q];
+        double d0 = dst_at(win, ctx, gap, D, q, 0);
+        quintic_decay((double)a[q] - d0, v1 - v2, T, gap, (size_t)D, d0, v2, z + q);
+    }
+}
+
 void nn_fill_dead_blend(const float *win, int ctx, int gap, int D, float *z)
 {
     const float *a = win + (size_t)(ctx - 1) * (size_t)D, *ap = a - D;
@@ -324,6 +371,7 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
     memset(res, 0, sizeof *res);
     res->o = *o;
     res->has_connector = rt != NULL;
+    if (rt) nn_runtime_smoothing(rt, &res->smooth_passes, &res->smooth_taper);
     double t0 = nn_now_s();
     int ctx = o->context, maxg = 0;
     if (ctx < 2) return pnb_err_set(err, "context %d: at least 2 frames are needed", ctx);
@@ -355,7 +403,7 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
         free(pred);
         return pnb_err_set(err, "out of memory");
     }
-    double hl = o->halflife_ms * 1e-3 * o->p.rate;
+    double hl = o->halflife_ms * 1e-3 * o->p.rate, bt = o->blend_ms * 1e-3 * o->p.rate;
     int rc = 0;
     for (int g = 0; g < o->n_gaps && rc == 0; g++) {
         int gap = o->gaps[g], Tw = 2 * ctx + gap, nw = 0;
@@ -382,7 +430,12 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
                     case NN_EVAL_ZEROVEL: nn_fill_zero_velocity(truth, ctx, gap, D3, z); break;
                     case NN_EVAL_LINEAR: nn_fill_linear(truth, ctx, gap, D3, z); break;
                     case NN_EVAL_HERMITE: nn_fill_hermite(truth, ctx, gap, D3, z); break;
-                    case NN_EVAL_INERTIAL: nn_fill_inertialize(truth, ctx, gap, D3, hl, z); break;
+                    case NN_EVAL_INERTIAL:
+                        if (o->inertial == NN_EVAL_QUINTIC)
+                            nn_fill_inertialize_quintic(truth, ctx, gap, D3, bt, z);
+                        else
+                            nn_fill_inertialize(truth, ctx, gap, D3, hl, z);
+                        break;
                     case NN_EVAL_DEADBLEND: nn_fill_dead_blend(truth, ctx, gap, D3, z); break;
                     case NN_EVAL_CONNECTOR:
                         if (nn_runtime_connect(rt, truth, ctx, truth + (size_t)(ctx + gap) * D3,

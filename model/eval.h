@@ -55,7 +55,8 @@ void nn_fill_zero_velocity(const float *win, int ctx, int gap, int D, float *z);
 void nn_fill_linear(const float *win, int ctx, int gap, int D, float *z);
 /* nn_hermite_gap (model/window.h) on the positions. */
 void nn_fill_hermite(const float *win, int ctx, int gap, int D, float *z);
-/* Inertialization: the target is x2 extrapolated backwards at v2,
+/* Inertialization with a critically damped spring (the default): the
+ * target is x2 extrapolated backwards at v2,
  * dst(k) = p1 - (gap + 1 - k) v2 at step k = 1..gap after x1's last frame;
  * the offset o = p0 - dst(0) and its rate v1 - v2 decay by a critically
  * damped spring of half-life halflife_frames (> 0):
@@ -65,6 +66,18 @@ void nn_fill_hermite(const float *win, int ctx, int gap, int D, float *z);
  * in the join metric). */
 void nn_fill_inertialize(const float *win, int ctx, int gap, int D, double halflife_frames,
                          float *z);
+/* Inertialization with Bollo's quintic: the same target dst(k) and
+ * offset o, rate ov, per dimension; the offset follows the quintic x(k)
+ * with x(0) = o, x'(0) = ov, x''(0) = a0 and x = x' = x'' = 0 at step
+ * T = blend_frames (<= 0: gap + 1, so the offset is gone exactly at x2's
+ * first frame), and 0 after T; z = dst + x.  With o made positive (the
+ * sign put back at the end), T is cut to -5 o / ov when the offset closes
+ * so fast that it would overshoot, and a0 = max(0, (-8 ov T - 20 o) /
+ * T^2), which also zeroes the jerk at T.  A step from p0 to p1 at rest
+ * gives z(k) = p0 + (p1 - p0) S5(k / T), the smootherstep S5(u) = 10 u^3
+ * - 15 u^4 + 6 u^5. */
+void nn_fill_inertialize_quintic(const float *win, int ctx, int gap, int D, double blend_frames,
+                                 float *z);
 /* Dead blending: the source extrapolated at its last velocity,
  * src(k) = p0 + k v1, cross-faded into the backward-extrapolated target
  * dst(k) above with w = smoothstep(s) = 3 s^2 - 2 s^3. */
@@ -117,11 +130,17 @@ typedef struct nn_eval_clip {
     double floor_y; /* lowest foot-joint height of the clip, cm */
 } nn_eval_clip;
 
+/* Inertialization decays, nn_eval_opts.inertial. */
+enum { NN_EVAL_SPRING = 0, NN_EVAL_QUINTIC };
+
 typedef struct nn_eval_opts {
     int context;                   /* frames each side: 10 */
     int n_gaps, gaps[NN_EVAL_MAX_GAPS]; /* 5, 15, 30 */
     int all;                       /* 1: evaluate every clip, 0: val only */
-    double halflife_ms;            /* inertialization half-life: 100 */
+    int inertial;                  /* NN_EVAL_SPRING (the default) or NN_EVAL_QUINTIC */
+    double halflife_ms;            /* the spring's half-life: 100 */
+    double blend_ms;               /* the quintic's blend time; 0 (the default):
+                                      the whole gap, to x2's first frame */
     nn_eval_params p;
 } nn_eval_opts;
 
@@ -137,6 +156,8 @@ typedef struct nn_eval_sample {
 typedef struct nn_eval_result {
     nn_eval_opts o;
     int has_connector;
+    int smooth_passes, smooth_taper; /* the runtime's residual smoothing
+                                        (nn_runtime_smoothing), 0 without one */
     int n_clips, n_eval_clips, n_train_clips;
     long stats_frames;               /* frames behind the L2P statistics */
     float l2p_mean[NN_EVAL_D], l2p_std[NN_EVAL_D];

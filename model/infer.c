@@ -8,7 +8,6 @@
 
 #include "model/checkpoint.h"
 #include "model/connector.h"
-#include "model/train.h"
 #include "model/window.h"
 #include "src/features.h"
 #include "src/jointmap.h"
@@ -27,8 +26,8 @@ struct nn_runtime {
     float *s1, *s2;       /* (ctx, 64) the same standardised */
     float *zf;            /* (max_gap + 2, 64) X1 last, Z, X2 first, raw */
     float *zp;            /* (max_gap + 2, 63) their positions */
-    float *hz;            /* (max_gap, 64) the Hermite fill, standardised */
-    float *sm;            /* (2, 64) nn_residual_smooth scratch */
+    float *hp;            /* (max_gap, 63) the cubic Hermite of the gap positions */
+    float *sm;            /* (2, 63) nn_residual_smooth scratch */
     int passes, taper;    /* residual smoothing, nn_runtime_set_smoothing */
     float *mem;           /* the one block behind the buffers, owned */
 };
@@ -64,8 +63,7 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     }
     size_t W = (size_t)(2 * rt->ctx + rt->max_gap), G = (size_t)(rt->max_gap + 2);
     size_t nc = (size_t)rt->ctx * NN_FEAT;
-    size_t n = W * NJ3 + 4 * nc + G * NN_FEAT + G * NJ3 + (size_t)rt->max_gap * NN_FEAT
-               + 2 * NN_FEAT;
+    size_t n = W * NJ3 + 4 * nc + G * NN_FEAT + G * NJ3 + (size_t)rt->max_gap * NJ3 + 2 * NJ3;
     rt->mem = malloc(n * sizeof *rt->mem);
     if (!rt->mem) {
         nn_runtime_free(rt);
@@ -79,7 +77,7 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     rt->s2 = p, p += nc;
     rt->zf = p, p += G * NN_FEAT;
     rt->zp = p, p += G * NJ3;
-    rt->hz = p, p += (size_t)rt->max_gap * NN_FEAT;
+    rt->hp = p, p += (size_t)rt->max_gap * NJ3;
     rt->sm = p;
     rt->passes = NN_RUNTIME_SMOOTH_PASSES;
     rt->taper = NN_RUNTIME_TAPER_FRAMES;
@@ -96,24 +94,39 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
     if (max_gap) *max_gap = rt->max_gap;
 }
 
-/* Why the residual is filtered (step 3b, model/infer.h).  The raw
- * connector wiggles from frame to frame: `pnbridge eval --model
- * model/default.pnm --data <bandai-namco-1>/data --map bandai-namco` (34
- * validation clips, 30 fps, gaps 5 / 15 / 30) gave it a jerk of 197 / 135
- * / 98 m/s^3 against the truth's 88 / 84 / 82 and Hermite's 56 / 16 / 4.
- * Connector MPJPE cm, L2P, jerk, join cm/frame per gap 5 | 15 | 30, by
- * passes and taper (taper applied first):
- *   0 0  0.57 .280 197 .081 | 2.25 1.051 135 .144 | 5.00 1.893 98 .236
- *   2 0  0.53 .265  96 .076 | 2.22 1.048  66 .161 | 4.97 1.886 46 .276
- *   4 0  0.51 .259  90 .071 | 2.22 1.059  55 .181 | 4.96 1.882 38 .309
- *   4 3  0.48 .247  84 .057 | 2.23 1.087  56 .145 | 4.94 1.878 39 .258
- *   8 3  0.48 .247  84 .058 | 2.25 1.117  46 .181 | 4.93 1.883 32 .316
- *  16 0  0.48 .248  83 .058 | 2.31 1.177  41 .216 | 4.93 1.900 27 .383
- * (Hermite 0.41 .228 | 2.50 1.450 | 5.90 2.609.)  Filtering also lowers
- * the error: the wiggle is noise.  More passes keep lowering the jerk, but
- * past about 4 the gap-15 error and the join jump grow; the taper brings
- * the join back to the raw connector's.  Taper after the filter instead
- * (3 passes, taper 1: jerk 102 / 70 / 48) bends the curve near the ends. */
+/* Why the output is smoothed, and where (steps 4 and 4b, model/infer.h).
+ * The raw connector wiggles from frame to frame.  Figures from `pnbridge
+ * eval --model model/default.pnm --data <bandai-namco-1>/data --map
+ * bandai-namco --smooth P,T` (34 validation clips, 30 fps, gaps 5 / 15 /
+ * 30; linear's jerk 100 / 45 / 21 m/s^3, Hermite's MPJPE 0.41 / 2.50 /
+ * 5.90 cm, L2P .228 / 1.450 / 2.609, the truth's jerk 88 / 84 / 82).
+ *  - First the residual was smoothed in feature space, over the Hermite
+ *    fill of the features, with the root pinned in equal shares: raw
+ *    (0,0) jerk 197 / 135 / 98; 4 passes, taper 3: 84 / 56 / 39; the
+ *    whole grid up to 16 passes and taper 10 never got gap 30 under 25,
+ *    with L2P rising above linear's from taper 10.  Per frame of the
+ *    window, half of the jerk at gap 30 (16,10) sat on the two joins:
+ *    194 m/s^3 at each, Hermite's 22.  The equal-share pin adds a
+ *    constant velocity to the gap, so a velocity jump at both joins.
+ *  - The smoothstep pin alone (0,0 below) takes the error down at every
+ *    gap; the residual is now taken in positions, over the cubic Hermite
+ *    of the positions, which is C1 with the context at both joins, so the
+ *    taper fades the output into the context's own motion.
+ * MPJPE cm, L2P, jerk m/s^3 per gap 5 | 15 | 30, by passes and taper:
+ *    0  0  0.54 .271 186 | 2.12 1.034 126 | 4.77 1.863 92
+ *    4  3  0.40 .206  65 | 2.05 1.023  44 | 4.73 1.856 30
+ *    8  6  0.40 .215  58 | 2.02 1.058  33 | 4.69 1.858 23
+ *   12  6  0.40 .218  58 | 2.03 1.073  29 | 4.69 1.862 20
+ *   16  3  0.39 .212  59 | 2.06 1.067  32 | 4.73 1.872 21
+ *   16  8  0.40 .223  57 | 2.05 1.130  24 | 4.67 1.871 18  (the default)
+ *   16 10  0.41 .224  57 | 2.10 1.182  22 | 4.65 1.879 16
+ * Of the full grid (passes 0 2 4 8 12 16 by taper 0 3 6 8 10) these meet
+ * the issue's bar, jerk no worse than linear's at gaps 15 and 30 with
+ * MPJPE and L2P below every baseline's: 8,10, 12,6..10 and 16,3..10.
+ * 16,8 is the default: a clear jerk margin at gap 30 (18 against 21; on
+ * every clip, --split all, 27 / 19 against 49 / 24) for little L2P;
+ * 16,10 lowers the jerk further but its gap-15 error rises.
+ * With the equal-share pin 16,8 gives 2.06 1.128 24 | 4.71 1.863 19. */
 void nn_residual_smooth(float *z, const float *base, int n, int C, int passes, int taper,
                         float *scratch)
 {
@@ -165,6 +178,57 @@ void nn_runtime_smoothing(const nn_runtime *rt, int *passes, int *taper)
 {
     if (passes) *passes = rt->passes;
     if (taper) *taper = rt->taper;
+}
+
+/* Share of root correction step k of n (1 <= k <= n): S(k / n) - S((k -
+ * 1) / n) with S(x) = 3 x^2 - 2 x^3, so the shares sum to exactly 1 and
+ * the correction's speed rises from almost 0 at each join (3 / n^2 of
+ * the whole) to 1.5 times the equal share in the middle. */
+static double smooth_share(int k, int n)
+{
+    double a = (double)(k - 1) / (double)n, b = (double)k / (double)n;
+    return (3.0 - 2.0 * b) * b * b - (3.0 - 2.0 * a) * a * a;
+}
+
+/* Step 4's root pinning on zf (n + 1, 64), raw features, frame 0 X1's last
+ * and frame n X2's first: the yaw rates and hip velocities of frames 1 ..
+ * n are corrected by smooth_share, so that integrating from (h0 cm, th0
+ * rad) at frame 0 reaches exactly h1 and th1 at frame n.  The same
+ * integration as nn_pin_root (model/train.h), which spreads the
+ * correction in equal shares instead: that is a constant velocity added
+ * to the gap, so a velocity jump at both joins (the figures are above
+ * nn_residual_smooth). */
+static void pin_root_smooth(float *zf, int n, double leg, const double h0[3], double th0,
+                            const double h1[3], double th1)
+{
+    double th = th0;
+    for (int t = 1; t <= n; t++) th = pnb_wrap_angle(th + (double)zf[(size_t)t * NN_FEAT + 3]);
+    double dth = pnb_wrap_angle(th1 - th);
+    for (int t = 1; t <= n; t++)
+        zf[(size_t)t * NN_FEAT + 3] += (float)(dth * smooth_share(t, n));
+    /* The hip, integrated as pnb_features_to_positions does, with the
+     * headings now final; the miss d is then handed out in world
+     * coordinates, each share turned into its frame's heading. */
+    double h[3] = {h0[0], h0[1], h0[2]};
+    th = th0;
+    for (int t = 1; t <= n; t++) {
+        const float *f = zf + (size_t)t * NN_FEAT;
+        th = pnb_wrap_angle(th + (double)f[3]);
+        double c = cos(th), s = sin(th);
+        h[0] += (c * (double)f[0] + s * (double)f[2]) * leg;
+        h[1] += (double)f[1] * leg;
+        h[2] += (-s * (double)f[0] + c * (double)f[2]) * leg;
+    }
+    double d[3] = {h1[0] - h[0], h1[1] - h[1], h1[2] - h[2]};
+    th = th0;
+    for (int t = 1; t <= n; t++) {
+        float *f = zf + (size_t)t * NN_FEAT;
+        th = pnb_wrap_angle(th + (double)f[3]);
+        double c = cos(th), s = sin(th), w = smooth_share(t, n) / leg;
+        f[0] += (float)(w * (c * d[0] - s * d[2]));
+        f[1] += (float)(w * d[1]);
+        f[2] += (float)(w * (s * d[0] + c * d[2]));
+    }
 }
 
 static int rate_ok(double rate)
@@ -260,12 +324,6 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     float *zf = rt->zf;
     if (nn_connector_infer(&rt->c, rt->s1, rt->s2, nz, zf + NN_FEAT, err) < 0)
         return pnb_err_prefix(err, "connect");
-    /* 3b. The residual over the Hermite fill the connector started from
-     * (the same curve as its canvas, model/connector.h), smoothed. */
-    if (rt->passes > 0 || rt->taper > 0) {
-        nn_hermite_gap(rt->s1, rt->s2, ctx, nz, NN_FEAT, rt->hz);
-        nn_residual_smooth(zf + NN_FEAT, rt->hz, nz, NN_FEAT, rt->passes, rt->taper, rt->sm);
-    }
     nn_unstandardise(zf + NN_FEAT, nz, NN_FEAT, rt->sc.mean, rt->sc.std);
 
     /* 4. [X1 last, Z, X2 first] from X1's last root, pinned to X2's. */
@@ -273,10 +331,15 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     memcpy(zf + (size_t)(nz + 1) * NN_FEAT, rt->f2, NN_FEAT * sizeof *zf);
     double h0[3] = {last[0], last[1], last[2]}, h1[3] = {P2[0], P2[1], P2[2]};
     double th0 = pnb_heading(last, 0.0), th1 = pnb_heading(P2, th0);
-    nn_pin_root(zf, nz + 2, 0, nz + 1, leg, h0, th0, h1, th1);
+    pin_root_smooth(zf, nz + 1, leg, h0, th0, h1, th1);
     if (pnb_features_to_positions(zf, nz + 2, leg, h0, th0, rt->zp, err) < 0)
         return pnb_err_prefix(err, "connect");
     memcpy(Pz, rt->zp + NJ3, (size_t)nz * NJ3 * sizeof *Pz);
+    /* 4b. The residual over the cubic Hermite of the positions, smoothed. */
+    if (rt->passes > 0 || rt->taper > 0) {
+        nn_hermite_gap(P1, P2, ctx, nz, NJ3, rt->hp);
+        nn_residual_smooth(Pz, rt->hp, nz, NJ3, rt->passes, rt->taper, rt->sm);
+    }
     if (first_bad(Pz, (size_t)nz * NJ3) >= 0)
         return pnb_err_set(err, "connect: the model produced a non-finite pose");
 

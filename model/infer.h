@@ -25,18 +25,18 @@
  *     is the one of its second frame: the frame before X2 is unknown),
  *     standardised with the sidecar's mean and std, nn_connector_infer,
  *     Z unstandardised.
- *  3b. The residual Z - H over the Hermite fill H of the gap (the
- *     connector's own output, model/connector.h) is smoothed along time
+ *  4. [X1 last, Z, X2 first] integrated back to positions from X1's last
+ *     hip and heading, with the root pinned to X2's first hip and heading:
+ *     the root's drift is corrected in shares that follow a smoothstep
+ *     over the gap (zero at both joins, so no velocity jump there), and
+ *     the curve meets X2 exactly.
+ *  4b. The residual of the gap positions over the cubic Hermite H of the
+ *     positions between X1 and X2 (nn_hermite_gap, model/window.h; C1 with
+ *     the context at both joins) is smoothed along time
  *     (nn_residual_smooth below, with the runtime's passes and taper,
  *     nn_runtime_set_smoothing), so Z = H + smoothed residual: the net's
- *     frame-to-frame wiggle goes and the joins move towards the Hermite
- *     curve's, which is C1 at both ends.  Done in standardised units; the
- *     standardisation is affine per channel, so it commutes with the
- *     filter.
- *  4. [X1 last, Z, X2 first] integrated back to positions from X1's last
- *     hip and heading, with the root pinned to X2's first hip and heading
- *     (nn_pin_root, model/train.h): the root drift is spread evenly over
- *     the gap, and the curve meets X2 exactly.
+ *     frame-to-frame wiggle goes and the joins fade into the context's
+ *     own motion.
  *  5. The joined curve X1, Z, X2 (2 ctx + nz model frames) is sampled by
  *     Catmull-Rom at the gap's stream times: z[k] is the pose at
  *     (k + 1) / r after x1's last frame, k = 0 .. gap-1.  The model gap
@@ -80,13 +80,15 @@ int nn_runtime_max_gap(const nn_runtime *rt, double rate);
 void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int *min_gap,
                      int *max_gap);
 
-/* Residual smoothing of step 3b, in model frames, so the same at every
+/* Residual smoothing of step 4b, in model frames, so the same at every
  * stream rate.  Defaults: a taper over the NN_RUNTIME_TAPER_FRAMES frames
  * next to each join, then NN_RUNTIME_SMOOTH_PASSES passes of [1 2 1] / 4;
- * chosen with `pnbridge eval` on the Bandai-Namco validation clips (the
- * figures are in model/infer.c). */
-#define NN_RUNTIME_SMOOTH_PASSES 4
-#define NN_RUNTIME_TAPER_FRAMES 3
+ * chosen with `pnbridge eval --smooth` on the Bandai-Namco validation
+ * clips as a setting whose jerk is below linear interpolation's at gaps
+ * 15 and 30 with MPJPE and L2P below every baseline's (the grid is in
+ * model/infer.c). */
+#define NN_RUNTIME_SMOOTH_PASSES 16
+#define NN_RUNTIME_TAPER_FRAMES 8
 #define NN_RUNTIME_MAX_SMOOTH 16 /* upper limit of both */
 
 /* In place on z (n, C) frame-major, base (n, C) the curve it is a residual

@@ -1,6 +1,7 @@
 /* pnbridge eval (model/eval.h): the baselines against hand-computed values
- * on tiny synthetic windows, the metrics' properties, and a timed run on
- * the validation split of the Bandai-Namco clips (skipped when absent). */
+ * on tiny synthetic windows (both inertializations), the metrics'
+ * properties, and a timed run on the validation split of the Bandai-Namco
+ * clips with the acceptance of issue 6 (skipped when they are absent). */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -56,6 +57,8 @@ static void test_baselines_1d(void)
     for (int i = 0; i < G; i++) CHECK_NEAR(z[i], w[C + i], 1e-4);
     nn_fill_dead_blend(w, C, G, 1, z);
     for (int i = 0; i < G; i++) CHECK_NEAR(z[i], w[C + i], 1e-4);
+    nn_fill_inertialize_quintic(w, C, G, 1, 0.0, z);
+    for (int i = 0; i < G; i++) CHECK_NEAR(z[i], w[C + i], 1e-4);
     /* Zero velocity holds the last context frame. */
     nn_fill_zero_velocity(w, C, G, 1, z);
     for (int i = 0; i < G; i++) CHECK_NEAR(z[i], w[C - 1], 0);
@@ -90,11 +93,55 @@ static void test_baselines_1d(void)
     nn_fill_inertialize(w, C, G, 1, 3.0, z);
     double y = 2.0 * log(2.0) / 3.0;
     for (int k = 1; k <= G; k++) CHECK_NEAR(z[k - 1], 1.0 - exp(-y * k) * (1.0 + y * k), 1e-5);
+    /* Bollo's quintic on the step, blended over the whole gap (T = 5
+     * steps to x2): offset -1 at rest, a0 = max(0, -20 / T^2) = 0, so
+     * x(t) = -(1 - 10 u^3 + 15 u^4 - 6 u^5), u = t / T, and z is the
+     * smootherstep from 0 to 1. */
+    nn_fill_inertialize_quintic(w, C, G, 1, 0.0, z);
+    for (int k = 1; k <= G; k++) {
+        double u = k / 5.0;
+        CHECK_NEAR(z[k - 1], u * u * u * (10 - 15 * u + 6 * u * u), 1e-6);
+    }
+    /* ... and over 2.5 frames: done after step 2, then the target. */
+    nn_fill_inertialize_quintic(w, C, G, 1, 2.5, z);
+    for (int k = 1; k <= G; k++) {
+        double u = k / 2.5, want = u < 1 ? u * u * u * (10 - 15 * u + 6 * u * u) : 1.0;
+        CHECK_NEAR(z[k - 1], want, 1e-6);
+    }
     /* Dead blending of the step: smoothstep from 0 to 1. */
     nn_fill_dead_blend(w, C, G, 1, z);
     for (int k = 1; k <= G; k++) {
         double s = k / 5.0;
         CHECK_NEAR(z[k - 1], s * s * (3 - 2 * s), 1e-6);
+    }
+
+    /* The quintic with a moving source: x1 moving at 1 per frame and
+     * ending on 0, a target at rest at 0, so offset x0 = 0 and rate v0 =
+     * 1 over T = 5: a0 = max(0, -8 v0 / T) = 0, C = -12 v0 T / (2 T^3) =
+     * -0.24, B = 16 v0 T / (2 T^4) = 0.064, A = -6 v0 T / (2 T^5) =
+     * -0.0048, so x(t) = t - 0.24 t^3 + 0.064 t^4 - 0.0048 t^5 = t (1 -
+     * u)^3 (1 + 3 u): 0.8192, 0.9504, 0.5376, 0.1088 at t = 1 .. 4. */
+    for (int t = 0; t < T; t++) w[t] = t < C ? (float)(t - (C - 1)) : 0.0f;
+    nn_fill_inertialize_quintic(w, C, G, 1, 0.0, z);
+    static const double moving[G] = {0.8192, 0.9504, 0.5376, 0.1088};
+    for (int i = 0; i < G; i++) CHECK_NEAR(z[i], moving[i], 1e-5);
+
+    /* An offset of 1 closing at 1 per frame (x1 ... 3, 2, 1; target at
+     * rest at 0) over a 9-frame gap: the whole gap would be T = 10, but
+     * -5 x0 / v0 = 5 is shorter, so T = 5; a0 = (40 - 20) / 25 = 0.8,
+     * C = -(60 - 60 + 20) / 250 = -0.08, B = (60 - 80 + 30) / 1250 =
+     * 0.008, A = -(20 - 30 + 12) / 6250 = -0.00032: x(t) = (1 - t / 5)^5,
+     * no overshoot, and 0 from step 5 on. */
+    {
+        enum { G9 = 9, T9 = 2 * C + G9 };
+        float w9[T9], z9[G9];
+        for (int t = 0; t < T9; t++) w9[t] = t < C ? (float)(C - t) : 0.0f;
+        nn_fill_inertialize_quintic(w9, C, G9, 1, 0.0, z9);
+        for (int k = 1; k <= G9; k++) {
+            double want = k < 5 ? pow(1.0 - k / 5.0, 5.0) : 0.0;
+            CHECK_NEAR(z9[k - 1], want, 1e-6);
+            CHECK(z9[k - 1] >= 0.0f);
+        }
     }
 }
 
@@ -184,7 +231,8 @@ static void test_metrics(void)
     CHECK_NEAR(m.join_cm, (0.5 + ((G + 1) * 0.5 - 0.5)) / 2.0, 1e-4);
 }
 
-/* The whole run on the shared clips: timed, and the truth row zero. */
+/* The whole run on the shared clips: timed, the truth row zero, and the
+ * issue's acceptance of the connector. */
 static void test_shared(void)
 {
     const char *shared = check_shared_data();
@@ -228,6 +276,27 @@ static void test_shared(void)
             /* The gap is filled: every method is off the truth but bounded. */
             for (int m = 0; m < NN_EVAL_TRUTH; m++)
                 CHECK(res->m[g][m].mpjpe_cm > 0.0 && res->m[g][m].mpjpe_cm < 100.0);
+            /* The issue's acceptance at gaps 15 and 30 with the shipped
+             * model and the runtime's default smoothing: MPJPE and L2P
+             * below every baseline's, foot skating and jerk no worse
+             * than linear interpolation's. */
+            if (o.gaps[g] != 15 && o.gaps[g] != 30) continue;
+            const nn_eval_metrics *c = &res->m[g][NN_EVAL_CONNECTOR];
+            const nn_eval_metrics *lin = &res->m[g][NN_EVAL_LINEAR];
+            for (int m = 0; m < NN_EVAL_CONNECTOR; m++) {
+                const nn_eval_metrics *b = &res->m[g][m];
+                CHECK_MSG(c->mpjpe_cm < b->mpjpe_cm, "gap %d: connector MPJPE %.3f vs %s %.3f",
+                          o.gaps[g], c->mpjpe_cm, nn_eval_method_name(m), b->mpjpe_cm);
+                CHECK_MSG(c->l2p < b->l2p, "gap %d: connector L2P %.3f vs %s %.3f", o.gaps[g],
+                          c->l2p, nn_eval_method_name(m), b->l2p);
+            }
+            CHECK_MSG(c->skate_cm <= lin->skate_cm, "gap %d: connector skate %.2f vs linear %.2f",
+                      o.gaps[g], c->skate_cm, lin->skate_cm);
+            CHECK_MSG(c->jerk <= lin->jerk, "gap %d: connector jerk %.1f vs linear %.1f",
+                      o.gaps[g], c->jerk, lin->jerk);
+            printf("gap %d: connector MPJPE %.2f L2P %.3f skate %.2f jerk %.1f; linear %.2f "
+                   "%.3f %.2f %.1f\n", o.gaps[g], c->mpjpe_cm, c->l2p, c->skate_cm, c->jerk,
+                   lin->mpjpe_cm, lin->l2p, lin->skate_cm, lin->jerk);
         }
         nn_eval_result_free(res);
     }

@@ -409,7 +409,7 @@ static void test_bandai_namco(nn_runtime *rt)
         cr /= windows;
         printf("jerk (mean |third difference|) with the default smoothing %.3f, raw %.3f "
                "cm/frame^3; MPJPE raw %.2f cm\n", js, jr, cr);
-        /* The smoothing's purpose: much less jerk (eval: 135 -> 56 m/s^3
+        /* The smoothing's purpose: much less jerk (eval: 126 -> 24 m/s^3
          * at gap 15), no worse error than the raw net by more than 5%. */
         CHECK_MSG(js < 0.7 * jr, "jerk smoothed %.3f vs raw %.3f", js, jr);
         CHECK_MSG(sc < 1.05 * cr, "MPJPE smoothed %.2f vs raw %.2f cm", sc, cr);
