@@ -193,10 +193,10 @@ static int load_all(net_splicer *s, pnb_err *err)
     }
     s->active = 1;
     s->reason[0] = 0;
-    warm_up(s);
     /* The connector runs on one pool thread: OpenBLAS must not start its
      * own threads next to the loop. */
     nn_set_threads(1);
+    warm_up(s);
     net_bridge_log(s->b, PNB_LOG_INFO, "splice on: model %s, library %s (%d segments)",
                    s->model_path, s->library_path, s->lib.nsegments);
     return 0;
