@@ -135,7 +135,9 @@ const net_bridge_stats *net_bridge_get_stats(net_bridge *b)
 
 /* ---- recording ------------------------------------------------------------ */
 
-static void record_finish(net_bridge *b, const char *why)
+/* Closes the recording.  failure: the write error that stopped it (one
+ * line is logged for it, whatever close then says), or NULL. */
+static void record_end(net_bridge *b, const char *why, const char *failure)
 {
     if (!b->recs.rec) return;
     pnb_err err = {{0}};
@@ -147,12 +149,16 @@ static void record_finish(net_bridge *b, const char *why)
                           (double)b->recs.dropped_layout, NULL);
     int rc = pnb_recorder_close(b->recs.rec, &err);
     b->recs.rec = NULL;
-    if (rc != 0)
+    if (failure)
+        net_bridge_log(b, PNB_LOG_ERROR, "recording %s stopped: %s", b->recs.path, failure);
+    else if (rc != 0)
         net_bridge_log(b, PNB_LOG_ERROR, "recording %s: %s", b->recs.path, err.msg);
     else
         net_bridge_log(b, PNB_LOG_INFO, "recording %s finished (%s): %lld frames", b->recs.path,
                        why, frames);
 }
+
+static void record_finish(net_bridge *b, const char *why) { record_end(b, why, NULL); }
 
 static void record_frame(net_bridge *b, const char *name, const pnb_axis_frame *f,
                          uint64_t now)
@@ -164,10 +170,8 @@ static void record_frame(net_bridge *b, const char *name, const pnb_axis_frame *
         return;
     }
     pnb_err err = {{0}};
-    if (pnb_recorder_append(r->rec, f->values + r->skip, (int64_t)now, &err) == -1) {
-        net_bridge_log(b, PNB_LOG_ERROR, "recording %s stopped: %s", r->path, err.msg);
-        record_finish(b, "write error");
-    }
+    if (pnb_recorder_append(r->rec, f->values + r->skip, (int64_t)now, &err) == -1)
+        record_end(b, "write error", err.msg);
 }
 
 /* A control-channel path must stay inside record_dir: relative, no "..". */
@@ -629,10 +633,8 @@ static void on_poll(uv_timer_t *t)
     net_bridge *b = t->data;
     if (!b->recs.rec) return;
     pnb_err err = {{0}};
-    if (pnb_recorder_poll(b->recs.rec, (int64_t)uv_hrtime(), &err) == -1) {
-        net_bridge_log(b, PNB_LOG_ERROR, "recording %s stopped: %s", b->recs.path, err.msg);
-        record_finish(b, "write error");
-    }
+    if (pnb_recorder_poll(b->recs.rec, (int64_t)uv_hrtime(), &err) == -1)
+        record_end(b, "write error", err.msg);
 }
 
 static void close_leftover(uv_handle_t *h, void *arg)

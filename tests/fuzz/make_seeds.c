@@ -128,6 +128,63 @@ static void http_seeds(void)
             "OPTIONS * HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n\r\n");
 }
 
+/* One client frame (masked with key, big-endian length in the shortest
+ * class) appended at out + n; returns the new length. */
+static size_t ws_frame(unsigned char *out, size_t n, int fin, int op, unsigned key,
+                       const void *payload, size_t len)
+{
+    const unsigned char *p = payload;
+    out[n++] = (unsigned char)((fin ? 0x80 : 0) | op);
+    if (len <= 125) {
+        out[n++] = (unsigned char)(0x80 | len);
+    } else {
+        out[n++] = 0x80 | 126;
+        out[n++] = (unsigned char)(len >> 8);
+        out[n++] = (unsigned char)len;
+    }
+    unsigned char mask[4] = {(unsigned char)(key >> 24), (unsigned char)(key >> 16),
+                             (unsigned char)(key >> 8), (unsigned char)key};
+    memcpy(out + n, mask, 4);
+    n += 4;
+    for (size_t i = 0; i < len; i++) out[n + i] = p[i] ^ mask[i & 3];
+    return n + len;
+}
+
+/* Byte 0 picks the message buffer (bit 0: 4096 bytes, else byte 0 >> 1),
+ * byte 1 seeds the chunks.  Most frames use the mask 0, which leaves the
+ * payload readable to the fuzzer's mutations (dictionary words, UTF-8). */
+static void ws_seeds(void)
+{
+    unsigned char b[1024], big[200];
+    size_t n = 0;
+    for (size_t i = 0; i < sizeof big; i++) big[i] = (unsigned char)(i * 7);
+    n = ws_frame(b, n, 1, 0x1, 0x37fa213d, "Hello", 5);
+    n = ws_frame(b, n, 1, 0x2, 0, big, sizeof big);
+    n = ws_frame(b, n, 1, 0x9, 0, "ping", 4);
+    n = ws_frame(b, n, 1, 0xA, 0x01020304, "", 0);
+    n = ws_frame(b, n, 1, 0x8, 0, "\x03\xe8" "bye", 5);
+    put("ws", "messages", "\x01\x05", 2, b, n);
+    /* A text message in three fragments, its characters cut between them,
+     * a ping in the middle, then a close without a code. */
+    n = 0;
+    n = ws_frame(b, n, 0, 0x1, 0, "caf\xc3", 4);
+    n = ws_frame(b, n, 1, 0x9, 0, "", 0);
+    n = ws_frame(b, n, 0, 0x0, 0, "\xa9 \xe2\x82", 4);
+    n = ws_frame(b, n, 1, 0x0, 0, "\xac \xf0\x9d\x84\x9e", 6);
+    n = ws_frame(b, n, 1, 0x8, 0, "", 0);
+    put("ws", "fragments", "\x01\x2b", 2, b, n);
+    /* A 16-byte buffer: an 8-byte binary message fits, the 20 that follow
+     * in two fragments do not (1009). */
+    n = 0;
+    n = ws_frame(b, n, 1, 0x2, 0, "12345678", 8);
+    n = ws_frame(b, n, 0, 0x2, 0, "0123456789", 10);
+    n = ws_frame(b, n, 1, 0x0, 0, "0123456789", 10);
+    put("ws", "toobig", "\x20\x61", 2, b, n);
+    /* Refusals: a text message that is not UTF-8 (an overlong '/'). */
+    n = ws_frame(b, 0, 1, 0x1, 0, "a\xc0\xafz", 4);
+    put("ws", "badutf8", "\x01\x00", 2, b, n);
+}
+
 static unsigned char *slurp(const char *path, size_t *n)
 {
     FILE *f = fopen(path, "rb");
@@ -206,6 +263,7 @@ int main(int argc, char **argv)
     axis_seeds();
     ctl_seeds();
     http_seeds();
+    ws_seeds();
     model_seeds(argv[2]);
     return 0;
 }

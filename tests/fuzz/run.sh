@@ -13,10 +13,10 @@ root=$(cd "$(dirname "$0")/../.." && pwd)
 out=${PNB_FUZZ_BUILD:-$root/build-fuzz}
 cc=${CC:-clang}
 targets=("$@")
-[ ${#targets[@]} -eq 0 ] && targets=(bvh axis ctl http model)
+[ ${#targets[@]} -eq 0 ] && targets=(bvh axis ctl http model ws)
 
 srcs=(src/common.c src/numparse.c src/skeleton.c src/rotation.c src/bvh.c
-      src/axis.c src/axis_encode.c src/ctlproto.c src/httpreq.c
+      src/axis.c src/axis_encode.c src/ctlproto.c src/httpreq.c src/wsproto.c
       model/nn.c model/autoencoder.c model/window.c model/connector.c
       model/checkpoint.c model/sidecar.c tests/fuzz/targets.c)
 flags=(-g -O1 -fno-omit-frame-pointer -fsanitize=fuzzer,address,undefined
@@ -25,11 +25,18 @@ flags=(-g -O1 -fno-omit-frame-pointer -fsanitize=fuzzer,address,undefined
 mkdir -p "$out/obj" "$out/crashes" "$out/logs"
 
 # The library sources once, as objects with coverage but without a main
-# (-fsanitize=fuzzer-no-link), then one link per target.
+# (-fsanitize=fuzzer-no-link), then one link per target.  An object is
+# rebuilt when its source, this script, a header or a file targets.c
+# includes (tests/fuzz/targets_ws.c) is newer.
+stale() { # stale OBJECT SOURCE
+  [ ! -e "$1" ] || [ "$2" -nt "$1" ] || [ "$0" -nt "$1" ] ||
+    [ -n "$(find "$root/src" "$root/model" "$root/tests/fuzz" -maxdepth 1 \
+              \( -name '*.h' -o -name 'targets_ws.c' \) -newer "$1" -print -quit)" ]
+}
 objs=()
 for s in "${srcs[@]}"; do
   o="$out/obj/$(echo "$s" | tr / _).o"
-  if [ ! -e "$o" ] || [ "$root/$s" -nt "$o" ] || [ "$0" -nt "$o" ]; then
+  if stale "$o" "$root/$s"; then
     "$cc" "${flags[@]/-fsanitize=fuzzer,/-fsanitize=fuzzer-no-link,}" -c "$root/$s" -o "$o" ||
       { echo "run.sh: $s does not build" >&2; exit 2; }
   fi
