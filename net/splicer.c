@@ -32,6 +32,7 @@ typedef struct av_clock {
     int seen;
     uint64_t last_ns;         /* the last upstream frame */
     double period_ns;         /* measured inter-arrival time (EMA) */
+    int long_run;             /* intervals in a row over 3 periods */
     double rate;              /* snapped rate, fps */
     uint64_t next_tick_ns;    /* 0 while upstream flows */
     int debt;                 /* ticks sent in a silence, not yet matched by input */
@@ -297,6 +298,9 @@ static int cue_at(net_splicer *s, int seg, int id, double phase_frames, pnb_trig
         return pnb_err_set(err, "a transition is being computed; try again");
     double rate = s->av[id].rate;
     int ctx = nn_runtime_context_frames(s->rt, rate), max_gap = nn_runtime_max_gap(s->rt, rate);
+    if (ctx < 0 || max_gap < 1)
+        return pnb_err_set(err, "the stream's rate (%.1f fps) is outside what the connector "
+                           "takes", rate);
     pnb_splice_set_time(s->sp, uv_hrtime());
     pnb_splice_job *j = pnb_splice_cue(s->sp, id, seg, phase_frames, trigger, ctx, max_gap, err);
     if (!j) return -1;
@@ -480,9 +484,21 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
                 c->debt = 0;
             }
         }
-        /* Gaps of a stall or reconnect are not frame periods. */
-        if (c->period_ns == 0) c->period_ns = d;
-        else if (d < 3.0 * c->period_ns) c->period_ns += 0.05 * (d - c->period_ns);
+        /* Frames read together, after the loop was held up, are not frame
+         * periods (under 1 ms: more than any real rate); neither is the
+         * gap of a stall or reconnect.  Averaging a burst in could drive
+         * the estimate so low that every normal interval looked like a
+         * gap and it never came back, so ten "gaps" in a row are taken as
+         * the cadence and start the estimate again. */
+        if (d >= 1e6 && (c->period_ns == 0 || c->long_run >= 10)) {
+            c->period_ns = d;
+            c->long_run = 0;
+        } else if (d >= 1e6 && d < 3.0 * c->period_ns) {
+            c->period_ns += 0.05 * (d - c->period_ns);
+            c->long_run = 0;
+        } else if (d >= 1e6) {
+            c->long_run++;
+        }
         if (c->period_ns > 0) c->rate = snap_rate(1e9 / c->period_ns);
     }
     c->last_ns = now_ns;

@@ -149,7 +149,8 @@ while time.time() < end:
     st = c.req({"cmd": "status"})["status"]
     if st["upstream"]["state"] == "receiving" and st["upstream"]["frames"] > 30: break
     time.sleep(0.1)
-check(st.get("upstream", {}).get("state") == "receiving", "upstream receiving: %r" % st.get("upstream"))
+check(st.get("upstream", {}).get("state") == "receiving",
+      "upstream receiving: %r" % st.get("upstream"))
 
 r = c.req({"cmd": "record", "action": "start", "path": "take.bvh"})
 check(r == {"ok": True, "path": "take.bvh"}, "record start: %r" % r)
@@ -162,28 +163,34 @@ while time.time() - t_start < 40:
         stopped = time.time()
         break
     time.sleep(0.1)
-check(stopped is not None, "the recording ends when the disk is full (status %r)" % st.get("recording"))
+check(stopped is not None,
+      "the recording ends when the disk is full (status %r)" % st.get("recording"))
 stopped = stopped or time.time()
 vfs = os.statvfs(mnt)
-check(vfs.f_bavail * vfs.f_frsize < 4096, "the disk is full (%d bytes free)" % (vfs.f_bavail * vfs.f_frsize))
+free = vfs.f_bavail * vfs.f_frsize
+check(free < 4096, "the disk is full (%d bytes free)" % free)
 
 # The relay goes on: the reader keeps its connection and its rate.
 time.sleep(2.2)
 n_after = rd.since(stopped + 0.2)
 check(not rd.eof, "the downstream client is still connected")
 check(n_after >= 200, "frames after the disk filled: %d in 2 s (120 fps)" % n_after)
-check(rd.since(t_start) >= n_after + 600, "frames while recording: %d" % (rd.since(t_start) - n_after))
+during = rd.since(t_start) - n_after
+check(during >= 600, "frames while recording: %d" % during)
 
 hs = http_status()
 check(hs is not None and "recording" in hs and hs["recording"] is None,
       "/status shows no recording: %r" % (hs and hs.get("recording")))
-check(hs is not None and hs["upstream"]["state"] == "receiving", "/status: upstream still receiving")
+check(hs is not None and hs["upstream"]["state"] == "receiving",
+      "/status: upstream still receiving")
 r = c.req({"cmd": "record", "action": "stop"})
-check(r and r.get("ok") is False and "not recording" in r.get("error", ""), "stop after it ended: %r" % r)
+check(r and r.get("ok") is False and "not recording" in r.get("error", ""),
+      "stop after it ended: %r" % r)
 
 # On the full disk a new recording is refused with the reason, leaving nothing.
 r = c.req({"cmd": "record", "action": "start", "path": "take2.bvh"})
-check(r and r.get("ok") is False and "No space left" in r.get("error", ""), "start on a full disk: %r" % r)
+check(r and r.get("ok") is False and "No space left" in r.get("error", ""),
+      "start on a full disk: %r" % r)
 check(not os.path.exists(os.path.join(mnt, "take2.bvh")), "no take2.bvh left behind")
 check(not os.path.exists(os.path.join(mnt, "take2.json")), "no take2.json left behind")
 

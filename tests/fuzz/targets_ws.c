@@ -90,7 +90,8 @@ static void ws_roundtrip(int op, const uint8_t *msg, size_t n, uint32_t key)
     FUZZ_CHECK(pnb_ws_encode(f, n + hn, op, msg, n) == n + hn);
     FUZZ_CHECK(n == 0 || memcmp(f + hn, msg, n) == 0);
     f[1] |= 0x80;
-    uint8_t mask[4] = {(uint8_t)key, (uint8_t)(key >> 8), (uint8_t)(key >> 16), (uint8_t)(key >> 24)};
+    uint8_t mask[4] = {(uint8_t)key, (uint8_t)(key >> 8), (uint8_t)(key >> 16),
+                       (uint8_t)(key >> 24)};
     memmove(f + hn + 4, f + hn, n);
     memcpy(f + hn, mask, 4);
     for (size_t i = 0; i < n; i++) f[hn + 4 + i] ^= mask[i & 3];
@@ -123,7 +124,8 @@ static void ws_event(const pnb_ws_decoder *d, pnb_ws_event ev, const uint8_t *bu
         break;
     case PNB_WS_CLOSE: {
         size_t rn = strlen(d->close_reason);
-        FUZZ_CHECK(rn <= PNB_WS_CONTROL_MAX - 2 && ws_utf8_ref((const uint8_t *)d->close_reason, rn));
+        FUZZ_CHECK(rn <= PNB_WS_CONTROL_MAX - 2);
+        FUZZ_CHECK(ws_utf8_ref((const uint8_t *)d->close_reason, rn));
         if (d->close_code == PNB_WS_CLOSE_NO_STATUS) {
             FUZZ_CHECK(rn == 0 && d->ctrl_len == 0);
         } else {
