@@ -39,8 +39,6 @@ typedef struct av_clock {
     pnb_detector *det;
     int det_armed;            /* the armed set the detector holds (generation) */
     int was_live;             /* the last frame's state was LIVE */
-    double det_skip[PNB_CONFIG_MAX_ARM]; /* frames of each armed segment left out of its
-                                            opening (its still start), at the clip's rate */
 } av_clock;
 
 struct net_splicer {
@@ -348,33 +346,6 @@ int net_splicer_cue(net_splicer *s, const char *segment, int id, pnb_trigger tri
 
 /* ---- detector ------------------------------------------------------------------ */
 
-/* Where a segment starts to move: a kata clip begins in a stance, and an
- * opening of standing still would match anyone standing still.  The first
- * frame at which some model joint moves faster than a quarter of the
- * segment's top speed, less 0.1 s; frames from the segment's start. */
-static int motion_onset(const pnb_library_clip *cl, const pnb_library_segment *g)
-{
-    double top = 0;
-    int n = g->end - g->start;
-    for (int pass = 0; pass < 2; pass++)
-        for (int f = 1; f < n; f++) {
-            const float *a = cl->pos + (size_t)(g->start + f - 1) * 63, *b = a + 63;
-            double v = 0;
-            for (int j = 0; j < 21; j++) {
-                double dx = b[3 * j] - a[3 * j], dy = b[3 * j + 1] - a[3 * j + 1],
-                       dz = b[3 * j + 2] - a[3 * j + 2];
-                double sp = sqrt(dx * dx + dy * dy + dz * dz) * cl->motion.rate;
-                if (sp > v) v = sp;
-            }
-            if (pass == 0 && v > top) top = v;
-            if (pass == 1 && v > 0.25 * top) {
-                int back = (int)(0.1 * cl->motion.rate);
-                return f > back ? f - back : 0;
-            }
-        }
-    return 0;
-}
-
 static int arm_detector(net_splicer *s, av_clock *c, pnb_err *err)
 {
     if (!c->det) {
@@ -386,12 +357,8 @@ static int arm_detector(net_splicer *s, av_clock *c, pnb_err *err)
     for (int i = 0; i < s->narmed; i++) {
         const pnb_library_segment *g = &s->lib.segments[s->armed[i]];
         const pnb_library_clip *cl = &s->lib.clips[g->clip];
-        int skip = motion_onset(cl, g);
-        double min_s = pnb_detect_min_seconds(c->det);
-        if ((g->end - g->start - skip) < min_s * cl->motion.rate) skip = 0;
-        c->det_skip[i] = skip;
-        if (pnb_detect_arm(c->det, g->name, cl->pos + (size_t)(g->start + skip) * 63,
-                           g->end - g->start - skip, cl->motion.rate, err) < 0)
+        if (pnb_detect_arm(c->det, g->name, cl->pos + (size_t)g->start * 63, g->end - g->start,
+                           cl->motion.rate, err) < 0)
             return -1;
     }
     c->det_armed = s->arm_gen;
@@ -444,9 +411,7 @@ static void detect(net_splicer *s, int id, av_clock *c)
      * ends: the matched phase plus the gap, at the performer's speed. */
     int max_gap = nn_runtime_max_gap(s->rt, c->rate);
     double gap = pnb_splice_gap_frames(s->sp, c->rate, max_gap);
-    double skip = hit.id >= 0 && hit.id < s->narmed ? c->det_skip[hit.id] : 0;
-    double phase = hit.phase + skip * c->rate / s->lib.clips[s->lib.segments[seg].clip].motion.rate +
-                   gap * (hit.speed > 0 ? hit.speed : 1.0);
+    double phase = hit.phase + gap * (hit.speed > 0 ? hit.speed : 1.0);
     if (cue_at(s, seg, id, phase, PNB_TRIGGER_DETECT, &e) != 0)
         net_bridge_log(s->b, PNB_LOG_INFO, "detected %s, not taken: %s", hit.name, e.msg);
     else

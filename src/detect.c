@@ -86,6 +86,7 @@ typedef struct segment {
     double cost;         /* latest cost, INFINITY when none */
     double best_cost;    /* lowest cost while a candidate */
     long long last_fire; /* live frame of the last trigger, or LLONG_MIN */
+    double skip;         /* stream frames of still start left out of the opening */
 } segment;
 
 struct pnb_detector {
@@ -538,7 +539,7 @@ static int fire_due(pnb_detector *d, long long frame, pnb_detect_hit *hit)
     w->last_fire = frame;
     if (hit) {
         double speed = 1.0;
-        hit->phase = seg_phase(d, w, &speed);
+        hit->phase = w->skip + seg_phase(d, w, &speed);
         hit->id = wi;
         memcpy(hit->name, w->name, sizeof hit->name);
         hit->speed = speed;
@@ -569,6 +570,32 @@ int pnb_detect_push(pnb_detector *d, const float *pos63, pnb_detect_hit *hit)
 
 /* ---- arming ------------------------------------------------------------- */
 
+/* Where a segment starts to move, in its frames: the first frame at which
+ * some joint moves faster than a quarter of the segment's top speed, less
+ * 0.1 s.  A kata clip begins standing in a stance, and an opening of
+ * standing still would match anyone standing still. */
+static int motion_onset(const float *pos, int T, double rate)
+{
+    double top = 0;
+    for (int pass = 0; pass < 2; pass++)
+        for (int f = 1; f < T; f++) {
+            const float *a = pos + (size_t)(f - 1) * NV, *b = a + NV;
+            double v = 0;
+            for (int j = 0; j < NV / 3; j++) {
+                double dx = b[3 * j] - a[3 * j], dy = b[3 * j + 1] - a[3 * j + 1],
+                       dz = b[3 * j + 2] - a[3 * j + 2];
+                double sp = sqrt(dx * dx + dy * dy + dz * dz) * rate;
+                if (sp > v) v = sp;
+            }
+            if (pass == 0 && v > top) top = v;
+            if (pass == 1 && v > 0.25 * top) {
+                int back = (int)(0.1 * rate);
+                return f > back ? f - back : 0;
+            }
+        }
+    return 0;
+}
+
 int pnb_detect_arm(pnb_detector *d, const char *name, const float *pos, int T, double seg_rate,
                    pnb_err *err)
 {
@@ -589,6 +616,15 @@ int pnb_detect_arm(pnb_detector *d, const char *name, const float *pos, int T, d
      * them. */
     double need = d->f_end / d->o.rate;
     double have = (double)(T - 1) / seg_rate;
+    /* The opening starts where the segment starts to move, when enough of
+     * it is left after that. */
+    int onset = pos && T > 1 ? motion_onset(pos, T, seg_rate) : 0;
+    if ((double)(T - 1 - onset) / seg_rate + 1e-9 < need) onset = 0;
+    if (onset > 0) {
+        pos += (size_t)onset * NV;
+        T -= onset;
+        have = (double)(T - 1) / seg_rate;
+    }
     if (have + 1e-9 < need)
         return pnb_err_set(err, "detect: %s: %d frames at %g fps last %.3f s; the opening "
                            "needs %.3f s", name, T, seg_rate, have, need);
@@ -630,6 +666,7 @@ int pnb_detect_arm(pnb_detector *d, const char *name, const float *pos, int T, d
                            "(degenerate poses?)", name, got, d->M);
     snprintf(s->name, sizeof s->name, "%s", name);
     s->nt = got;
+    s->skip = onset * d->o.rate / seg_rate;
     s->state = SEG_READY;
     s->cost = INFINITY;
     s->last_fire = LLONG_MIN;

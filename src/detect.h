@@ -107,7 +107,9 @@ void pnb_detect_free(pnb_detector *d);
 
 /* Arms a segment: pos (T, 63) its frames at seg_rate fps, caller owned and
  * only read during the call; resampled (Catmull-Rom) to the stream rate
- * inside.  Its opening is its first opening_s seconds, so T must cover
+ * inside.  Its opening is its first opening_s seconds from where it starts
+ * to move (a still start, such as a stance, is left out when enough is
+ * left after it; the reported phase still counts from frame 0), so T must cover
  * pnb_detect_min_seconds(d); 0.2 s more let the phase be found past the
  * opening's end.  name (1..63 bytes) is copied.  Costs O(opening) and
  * never allocates.  Returns the
