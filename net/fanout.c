@@ -23,15 +23,20 @@ typedef struct packet {
 
 typedef struct listener listener;
 
+/* Frames a client may hold before they go out in one writev: the frames
+ * published in one turn of the loop (a burst after an upstream hiccup, or
+ * the backlog of a bridge that fell behind) go to each client together. */
+#define BATCH_MAX 16
+
 typedef struct client {
     uv_tcp_t tcp;
     uv_write_t wreq;
     listener *l;
     struct client *prev, *next;
-    packet *inflight[NET_FANOUT_MAX_LAG + 1];
+    packet *inflight[BATCH_MAX];
     int ninflight;
     size_t inflight_bytes;
-    packet *pending[NET_FANOUT_MAX_LAG + 1];
+    packet *pending[BATCH_MAX];
     int npending;
     size_t pending_bytes;
     int writing;
@@ -65,6 +70,9 @@ struct net_fanout {
     listener *ls;
     int max_clients;
     uv_timer_t sweep;
+    uv_check_t flush_check; /* writes what this turn of the loop published */
+    uv_idle_t flush_idle;   /* keeps the poll from blocking until then */
+    int flush_due;
     pnb_axis_encoder enc_text, enc_bin;
     packet *free_list;
     int nfree;
@@ -188,7 +196,7 @@ static void on_write(uv_write_t *req, int status);
 static void start_write(client *c)
 {
     net_fanout *f = c->l->f;
-    uv_buf_t bufs[NET_FANOUT_MAX_LAG + 1];
+    uv_buf_t bufs[BATCH_MAX];
     uint64_t now = uv_hrtime();
     int n = c->npending;
     size_t total = c->pending_bytes;
@@ -266,6 +274,32 @@ static void on_write(uv_write_t *req, int status)
     if (c->npending > 0) start_write(c);
 }
 
+/* After the loop's I/O callbacks: every client with frames and no write
+ * in flight writes them, one syscall each however many frames the turn
+ * published.  In steady state that is one frame; when the bridge falls
+ * behind (a thousand clients cost more than a frame period) the frames
+ * read together go together, so it catches up instead of queueing. */
+static void on_flush(uv_check_t *h)
+{
+    net_fanout *f = h->data;
+    f->flush_due = 0;
+    uv_check_stop(&f->flush_check);
+    uv_idle_stop(&f->flush_idle);
+    for (int i = 0; i < f->nlisten; i++) {
+        client *c = f->ls[i].head;
+        while (c) {
+            client *next = c->next;
+            if (!c->closing && !c->writing && c->npending > 0) start_write(c);
+            c = next;
+        }
+    }
+}
+
+static void on_flush_idle(uv_idle_t *h)
+{
+    (void)h;
+}
+
 static size_t unsent_bytes(const client *c)
 {
     return c->inflight_bytes + c->pending_bytes +
@@ -276,9 +310,10 @@ static void enqueue(client *c, packet *p)
 {
     if (c->closing) return;
     net_fanout *f = c->l->f;
-    if (c->npending >= NET_FANOUT_MAX_LAG) {
-        /* More than NET_FANOUT_MAX_LAG frames behind: a live viewer wants
-         * the newest pose, not a backlog, so skip to it. */
+    if (c->writing && c->npending >= NET_FANOUT_MAX_LAG) {
+        /* More than NET_FANOUT_MAX_LAG frames behind its write in flight:
+         * a live viewer wants the newest pose, not a backlog, so skip to
+         * it. */
         for (int i = 0; i < c->npending; i++) packet_unref(f, c->pending[i]);
         c->drops += (uint64_t)c->npending;
         f->stats->client_drops += (uint64_t)c->npending;
@@ -292,7 +327,9 @@ static void enqueue(client *c, packet *p)
         close_client(c, NET_DISC_BACKLOG);
         return;
     }
-    if (!c->writing) start_write(c);
+    /* A client that is not writing takes its frames at the end of the
+     * loop's turn (flush), all in one write; a full batch goes now. */
+    if (!c->writing && c->npending == BATCH_MAX) start_write(c);
 }
 
 static void on_client_alloc(uv_handle_t *h, size_t suggested, uv_buf_t *buf)
@@ -463,6 +500,11 @@ void net_fanout_publish(net_fanout *f, const pnb_axis_frame *fr, uint64_t arriva
     }
     for (int k = 0; k < 2; k++)
         if (pk[k]) packet_unref(f, pk[k]);
+    if (!f->flush_due) {
+        f->flush_due = 1;
+        uv_check_start(&f->flush_check, on_flush);
+        uv_idle_start(&f->flush_idle, on_flush_idle);
+    }
 }
 
 /* ---- start / stop ------------------------------------------------------- */
@@ -476,7 +518,7 @@ static void on_listener_closed(uv_handle_t *h)
     maybe_finish(f);
 }
 
-static void on_sweep_closed(uv_handle_t *h)
+static void on_own_handle_closed(uv_handle_t *h)
 {
     net_fanout *f = h->data;
     f->open_handles--;
@@ -527,7 +569,11 @@ int net_fanout_start(net_fanout **out, uv_loop_t *loop, const pnb_config *cfg,
     pnb_axis_encoder_init(&f->enc_bin, PNB_AXIS_BINARY);
     uv_timer_init(loop, &f->sweep);
     f->sweep.data = f;
-    f->open_handles = 1;
+    uv_check_init(loop, &f->flush_check);
+    f->flush_check.data = f;
+    uv_idle_init(loop, &f->flush_idle);
+    f->flush_idle.data = f;
+    f->open_handles = 3;
     uv_timer_start(&f->sweep, on_sweep, SWEEP_MS, SWEEP_MS);
     *out = f;
     for (int i = 0; i < cfg->nlisten; i++) {
@@ -553,7 +599,9 @@ void net_fanout_close(net_fanout *f, void (*done)(void *arg), void *arg)
     f->closing = 1;
     f->done = done;
     f->done_arg = arg;
-    uv_close((uv_handle_t *)&f->sweep, on_sweep_closed);
+    uv_close((uv_handle_t *)&f->sweep, on_own_handle_closed);
+    uv_close((uv_handle_t *)&f->flush_check, on_own_handle_closed);
+    uv_close((uv_handle_t *)&f->flush_idle, on_own_handle_closed);
     for (int i = 0; i < f->nlisten; i++) {
         listener *l = &f->ls[i];
         for (client *c = l->head; c; c = c->next) close_client(c, NET_DISC_SHUTDOWN);

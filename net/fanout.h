@@ -1,13 +1,18 @@
 /* Downstream fan-out: listeners that engine plugins connect to exactly as
  * they would to Axis Neuron, each serving every frame in its own format.
  *
- * Slow clients.  A frame goes to the kernel at once when the client's
+ * Writing.  Frames published during one turn of the loop go to each client
+ * at the end of that turn (a uv_check handle), in one writev: one frame in
+ * steady state, several after an upstream hiccup or when the bridge fell
+ * behind, so the syscalls per client never exceed one per turn.
+ *
+ * Slow clients.  A batch goes to the kernel at once when the client's
  * socket takes it (uv_try_write); what it cannot take becomes the client's
  * one write in flight, and frames that arrive meanwhile are gathered and go
- * out together in the next write.  A
- * client more than 2 frames behind skips to the newest frame (its drops are
- * counted).  A client whose unsent data passes 1 MB, or whose write has not
- * finished within 5 s, is closed; every closing is counted by reason.
+ * out together in the next write.  A client more than 2 frames behind its
+ * write in flight skips to the newest frame (its drops are counted).  A
+ * client whose unsent data passes 1 MB, or whose write has not finished
+ * within 5 s, is closed; every closing is counted by reason.
  */
 #ifndef NET_FANOUT_H
 #define NET_FANOUT_H

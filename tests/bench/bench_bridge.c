@@ -1,17 +1,25 @@
-/* Added latency through the bridge, beside ncat --broker in the same run.
+/* Added latency through the bridge, beside ncat --broker and a bare floor
+ * relay in the same run.
  *
  * The bench is the upstream: it sends text frames of 354 values at 120 fps
  * on an absolute schedule, each carrying its sequence number as the first
- * value, and it is every downstream client too, so that send and receive
- * times come from one clock.  For each client count it reports p50, p99 and
- * max of (receive - send), frames lost by clients, and the relay's CPU and
- * RSS.
+ * value, and its reader processes (forked, so one clock and one send-stamp
+ * table in shared memory) are every downstream client.  For each client
+ * count it reports p50, p99 and max of (receive - send), frames lost by
+ * clients, and the relay's CPU and RSS.
  *
  * Receive times are the kernel's (SO_TIMESTAMPNS on every client socket),
- * so the bench reading its many sockets one after another does not count
- * as latency.  Both stamps are CLOCK_REALTIME for that reason.
+ * so a reader going through its many sockets one after another does not
+ * count as latency.  Both stamps are CLOCK_REALTIME for that reason.
  *
- *   bench_bridge [--seconds S] [--counts 1,10,100,1000] [--pnbridge PATH]
+ * The floor relay is the least any relay can do on this kernel: a plain
+ * epoll loop that writes each chunk from upstream to every client with one
+ * send() each.  What a real relay adds over it is its own cost; the rest is
+ * the kernel's loopback TCP path, which on loopback runs inside the
+ * writer's send() (the receiver's stamp is taken there).
+ *
+ *   bench_bridge [--seconds S] [--counts 1,10,100,1000] [--readers K] [--pin]
+ *                [--pnbridge PATH]
  */
 #define _GNU_SOURCE 1
 #include <arpa/inet.h>
@@ -28,7 +36,9 @@
 #include <sys/epoll.h>
 #include <sys/resource.h>
 #include <sys/socket.h>
+#include <sys/mman.h>
 #include <sys/wait.h>
+#include <sched.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -37,6 +47,7 @@ extern char **environ;
 #define RATE 120.0
 #define NVALUES 354
 #define MAX_FRAMES 20000
+#define MAX_READERS 16
 
 static uint64_t now_ns(void)
 {
@@ -158,6 +169,19 @@ typedef struct result {
     long rss_kb;
 } result;
 
+/* What the sender and the reader processes share (one MAP_SHARED block):
+ * the send stamps, a stop flag, and each reader's counts.  Latencies go
+ * in a second shared block, one slice per reader. */
+typedef struct shared {
+    volatile int stop;
+    volatile int failed;
+    uint64_t sent[MAX_FRAMES];
+    struct {
+        size_t nlat;
+        long lost, got;
+    } rd[MAX_READERS];
+} shared;
+
 static int make_frame(char *out, size_t cap, long seq)
 {
     int n = snprintf(out, cap, "0 Avatar00 %ld", seq);
@@ -192,49 +216,27 @@ static void drain(client *c, const uint64_t *sent, uint64_t now, uint64_t *lat, 
     c->len -= start;
 }
 
-/* One measurement: relay "pnbridge" or "ncat", n clients, seconds s. */
-static int measure(const char *relay, const char *bin, int n, double s, result *r)
+static void pin_to(pid_t pid, int cpu)
 {
-    int up_port = free_port(), down_port = free_port();
-    int lfd = -1, src = -1;
-    pid_t pid;
-    char upstream[64], listen_arg[64], dport[16];
-    snprintf(dport, sizeof dport, "%d", down_port);
-    if (strcmp(relay, "pnbridge") == 0) {
-        lfd = socket(AF_INET, SOCK_STREAM, 0);
-        int one = 1;
-        setsockopt(lfd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
-        struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)up_port),
-                                .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
-        if (bind(lfd, (struct sockaddr *)&a, sizeof a) != 0 || listen(lfd, 4) != 0) return -1;
-        snprintf(upstream, sizeof upstream, "127.0.0.1:%d", up_port);
-        snprintf(listen_arg, sizeof listen_arg, "text:127.0.0.1:%d", down_port);
-        char *argv[] = {(char *)(uintptr_t)bin, "run", "--upstream", upstream, "--listen", listen_arg,
-                              "--control", "off", "--http", "off", "--max-clients", "2000",
-                        "--model", "none", NULL};
-        pid = spawn(argv);
-        src = accept(lfd, NULL, NULL);
-        int one2 = 1;
-        setsockopt(src, IPPROTO_TCP, TCP_NODELAY, &one2, sizeof one2);
-    } else {
-        char *argv[] = {"/usr/bin/ncat", "--broker", "--listen", "127.0.0.1", dport,
-                              "--max-conns", "2000", NULL};
-        pid = spawn(argv);
-        src = connect_retry(down_port, 5000);
-    }
-    if (pid < 0 || src < 0) {
-        fprintf(stderr, "cannot start %s\n", relay);
-        if (pid > 0) kill(pid, SIGKILL);
-        return -1;
-    }
-    client *cl = calloc((size_t)n, sizeof *cl);
+    cpu_set_t set;
+    CPU_ZERO(&set);
+    CPU_SET(cpu, &set);
+    sched_setaffinity(pid, sizeof set, &set);
+}
+
+/* A reader process: `count` clients of the relay, read until told to stop;
+ * latencies into lat (cap entries), counts into sh->rd[r].  Exits. */
+static void reader_main(shared *sh, int r, int port, int count, long frames, uint64_t *lat,
+                        size_t cap, int ready_fd)
+{
+    client *cl = calloc((size_t)count, sizeof *cl);
     int ep = epoll_create1(0);
-    for (int i = 0; i < n; i++) {
-        cl[i].fd = connect_retry(down_port, 5000);
+    for (int i = 0; i < count; i++) {
+        cl[i].fd = connect_retry(port, 5000);
         cl[i].first_seq = cl[i].last_seq = -1;
         if (cl[i].fd < 0) {
-            fprintf(stderr, "%s: client %d cannot connect\n", relay, i);
-            return -1;
+            sh->failed = 1;
+            _exit(1);
         }
         fcntl(cl[i].fd, F_SETFL, O_NONBLOCK);
         int on = 1;
@@ -242,32 +244,11 @@ static int measure(const char *relay, const char *bin, int n, double s, result *
         struct epoll_event ev = {.events = EPOLLIN, .data.u32 = (uint32_t)i};
         epoll_ctl(ep, EPOLL_CTL_ADD, cl[i].fd, &ev);
     }
-    sleep_ms(300);
-
-    uint64_t *sent = calloc(MAX_FRAMES, sizeof *sent);
-    size_t cap = (size_t)(n * RATE * s * 1.1) + 1024, nlat = 0;
-    uint64_t *lat = malloc(cap * sizeof *lat);
-    static char frame[8192];
-    long frames = (long)(s * RATE);
-    uint64_t period = (uint64_t)(1e9 / RATE), t0 = now_ns() + 10000000ull;
-    double cpu0 = cpu_s(pid);
-    long k = 1;
-    uint64_t t_end = t0 + (uint64_t)frames * period + 200000000ull;
+    if (write(ready_fd, "r", 1) != 1) _exit(1);
+    size_t nlat = 0;
     struct epoll_event evs[256];
-    for (;;) {
-        uint64_t now = now_ns();
-        if (k <= frames && now >= t0 + (uint64_t)k * period) {
-            int len = make_frame(frame, sizeof frame, k);
-            sent[k] = now_ns();
-            ssize_t w = write(src, frame, (size_t)len);
-            if (w != len) fprintf(stderr, "short write to the relay\n");
-            k++;
-            continue;
-        }
-        if (now > t_end) break;
-        uint64_t next = k <= frames ? t0 + (uint64_t)k * period : t_end;
-        int timeout = next > now ? (int)((next - now) / 1000000ull) : 0;
-        int ne = epoll_wait(ep, evs, 256, timeout);
+    while (!sh->stop) {
+        int ne = epoll_wait(ep, evs, 256, 20);
         for (int e = 0; e < ne; e++) {
             client *c = &cl[evs[e].data.u32];
             for (;;) {
@@ -288,21 +269,191 @@ static int measure(const char *relay, const char *bin, int n, double s, result *
                         rx = (uint64_t)ts.tv_sec * 1000000000ull + (uint64_t)ts.tv_nsec;
                     }
                 c->len += (size_t)rd;
-                drain(c, sent, rx, lat, &nlat, cap);
+                drain(c, sh->sent, rx, lat, &nlat, cap);
             }
         }
     }
+    long lost = 0, got = 0;
+    for (int i = 0; i < count; i++) {
+        /* Frames from the first one it saw to the last sent. */
+        long want = cl[i].first_seq < 0 ? frames : frames - cl[i].first_seq + 1;
+        lost += want - cl[i].got;
+        got += cl[i].got;
+        close(cl[i].fd);
+    }
+    sh->rd[r].nlat = nlat;
+    sh->rd[r].lost = lost;
+    sh->rd[r].got = got;
+    _exit(0);
+}
+
+/* The floor: the least a relay can do.  One process, a plain epoll loop,
+ * every chunk read from upstream written to every client with one send()
+ * each; a client whose socket is full is closed.  No framing, no
+ * libuv. */
+static void floor_main(int up_port, int lfd)
+{
+    int up = connect_retry(up_port, 5000);
+    if (up < 0) _exit(1);
+    int ep = epoll_create1(0);
+    struct epoll_event ev = {.events = EPOLLIN, .data.fd = -1};
+    epoll_ctl(ep, EPOLL_CTL_ADD, lfd, &ev);
+    ev.data.fd = -2;
+    epoll_ctl(ep, EPOLL_CTL_ADD, up, &ev);
+    static int fds[4096];
+    static char buf[65536];
+    int n = 0;
+    for (;;) {
+        struct epoll_event evs[16];
+        int ne = epoll_wait(ep, evs, 16, -1);
+        for (int e = 0; e < ne; e++) {
+            if (evs[e].data.fd == -1) {
+                int fd = accept(lfd, NULL, NULL);
+                if (fd < 0) continue;
+                if (n == (int)(sizeof fds / sizeof *fds)) {
+                    close(fd);
+                    continue;
+                }
+                int one = 1;
+                setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+                fds[n++] = fd;
+                continue;
+            }
+            ssize_t rd = read(up, buf, sizeof buf);
+            if (rd <= 0) _exit(0);
+            for (int i = 0; i < n; i++) {
+                if (fds[i] < 0) continue;
+                if (send(fds[i], buf, (size_t)rd, MSG_DONTWAIT | MSG_NOSIGNAL) != rd) {
+                    close(fds[i]);
+                    fds[i] = -1;
+                }
+            }
+        }
+    }
+}
+
+/* One measurement: relay "pnbridge", "ncat" or "floor", n clients in
+ * `readers` processes, seconds s.  With pin, the relay runs on CPU 0 and
+ * the bench (sender and readers) on CPU 1. */
+static int measure(const char *relay, const char *bin, int n, int readers, int pin, double s,
+                   result *r)
+{
+    int up_port = free_port(), down_port = free_port();
+    int lfd = -1, src = -1, dfd = -1;
+    pid_t pid;
+    char upstream[64], listen_arg[64], dport[16];
+    snprintf(dport, sizeof dport, "%d", down_port);
+    if (strcmp(relay, "ncat") != 0) {
+        lfd = socket(AF_INET, SOCK_STREAM, 0);
+        int one = 1;
+        setsockopt(lfd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+        struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)up_port),
+                                .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
+        if (bind(lfd, (struct sockaddr *)&a, sizeof a) != 0 || listen(lfd, 4) != 0) return -1;
+    }
+    if (strcmp(relay, "pnbridge") == 0) {
+        snprintf(upstream, sizeof upstream, "127.0.0.1:%d", up_port);
+        snprintf(listen_arg, sizeof listen_arg, "text:127.0.0.1:%d", down_port);
+        char *argv[] = {(char *)(uintptr_t)bin, "run", "--upstream", upstream, "--listen", listen_arg,
+                              "--control", "off", "--http", "off", "--max-clients", "2000",
+                        "--model", "none", NULL};
+        pid = spawn(argv);
+    } else if (strcmp(relay, "floor") == 0) {
+        dfd = socket(AF_INET, SOCK_STREAM, 0);
+        int one = 1;
+        setsockopt(dfd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+        struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)down_port),
+                                .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
+        if (bind(dfd, (struct sockaddr *)&a, sizeof a) != 0 || listen(dfd, 4096) != 0) return -1;
+        pid = fork();
+        if (pid == 0) floor_main(up_port, dfd);
+        close(dfd);
+    } else {
+        char *argv[] = {"/usr/bin/ncat", "--broker", "--listen", "127.0.0.1", dport,
+                              "--max-conns", "2000", NULL};
+        pid = spawn(argv);
+        src = connect_retry(down_port, 5000);
+    }
+    if (pid > 0 && lfd >= 0) {
+        src = accept(lfd, NULL, NULL);
+        int one2 = 1;
+        setsockopt(src, IPPROTO_TCP, TCP_NODELAY, &one2, sizeof one2);
+    }
+    if (pid < 0 || src < 0) {
+        fprintf(stderr, "cannot start %s\n", relay);
+        if (pid > 0) kill(pid, SIGKILL);
+        return -1;
+    }
+    if (pin) {
+        pin_to(pid, 0);
+        pin_to(0, 1);
+    }
+
+    long frames = (long)(s * RATE);
+    size_t per_client = (size_t)(RATE * s * 1.1) + 64;
+    size_t cap_total = per_client * (size_t)n;
+    shared *sh = mmap(NULL, sizeof *sh, PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
+    uint64_t *lat = mmap(NULL, cap_total * sizeof *lat, PROT_READ | PROT_WRITE,
+                         MAP_SHARED | MAP_ANONYMOUS, -1, 0);
+    if (sh == MAP_FAILED || lat == MAP_FAILED) return -1;
+    memset(sh, 0, sizeof *sh);
+    int ready[2];
+    if (pipe(ready) != 0) return -1;
+    pid_t rpid[MAX_READERS];
+    size_t slice[MAX_READERS];
+    int given = 0;
+    for (int i = 0; i < readers; i++) {
+        int count = n / readers + (i < n % readers);
+        slice[i] = (size_t)given * per_client;
+        rpid[i] = fork();
+        if (rpid[i] == 0)
+            reader_main(sh, i, down_port, count, frames, lat + slice[i], (size_t)count * per_client,
+                        ready[1]);
+        given += count;
+    }
+    for (int i = 0; i < readers; i++) {
+        char b;
+        if (read(ready[0], &b, 1) != 1 || sh->failed) {
+            fprintf(stderr, "%s: a reader cannot connect its clients\n", relay);
+            return -1;
+        }
+    }
+    close(ready[0]);
+    close(ready[1]);
+    sleep_ms(300);
+
+    static char frame[8192];
+    uint64_t period = (uint64_t)(1e9 / RATE), t0 = now_ns() + 10000000ull;
+    double cpu0 = cpu_s(pid);
+    for (long k = 1; k <= frames; k++) {
+        uint64_t due = t0 + (uint64_t)k * period;
+        int len = make_frame(frame, sizeof frame, k);
+        uint64_t now = now_ns();
+        if (due > now + 200000) {
+            struct timespec ts = {(time_t)((due - now - 100000) / 1000000000ull),
+                                  (long)((due - now - 100000) % 1000000000ull)};
+            nanosleep(&ts, NULL);
+        }
+        while (now_ns() < due) {
+        }
+        sh->sent[k] = now_ns();
+        ssize_t w = write(src, frame, (size_t)len);
+        if (w != len) fprintf(stderr, "short write to the relay\n");
+    }
+    sleep_ms(200);
     double cpu1 = cpu_s(pid);
     r->rss_kb = rss_kb(pid);
     r->cpu_pct = 100.0 * (cpu1 - cpu0) / ((double)(now_ns() - t0) * 1e-9);
+    sh->stop = 1;
+    for (int i = 0; i < readers; i++) waitpid(rpid[i], NULL, 0);
     r->lost = 0;
     r->frames = 0;
-    for (int i = 0; i < n; i++) {
-        /* Frames from the first one it saw to the last sent. */
-        long want = cl[i].first_seq < 0 ? frames : frames - cl[i].first_seq + 1;
-        r->lost += want - cl[i].got;
-        r->frames += cl[i].got;
-        close(cl[i].fd);
+    size_t nlat = 0;
+    for (int i = 0; i < readers; i++) {
+        r->lost += sh->rd[i].lost;
+        r->frames += sh->rd[i].got;
+        memmove(lat + nlat, lat + slice[i], sh->rd[i].nlat * sizeof *lat);
+        nlat += sh->rd[i].nlat;
     }
     qsort(lat, nlat, sizeof *lat, cmp_u64);
     r->p50_us = nlat ? (double)lat[nlat / 2] / 1e3 : -1;
@@ -312,11 +463,24 @@ static int measure(const char *relay, const char *bin, int n, double s, result *
     waitpid(pid, NULL, 0);
     close(src);
     if (lfd >= 0) close(lfd);
-    close(ep);
-    free(cl);
-    free(sent);
-    free(lat);
+    munmap(sh, sizeof *sh);
+    munmap(lat, cap_total * sizeof *lat);
+    if (pin) {
+        cpu_set_t all;
+        CPU_ZERO(&all);
+        for (int c = 0; c < CPU_SETSIZE; c++) CPU_SET(c, &all);
+        sched_setaffinity(0, sizeof all, &all);
+    }
     return 0;
+}
+
+static void usage(void)
+{
+    fprintf(stderr, "usage: bench_bridge [--seconds S] [--counts 1,10,100,1000] [--readers K] "
+                    "[--pin] [--pnbridge PATH]\n"
+                    "  --readers K  reader processes for the clients (default: 1, or 2 from 100 "
+                    "clients up)\n"
+                    "  --pin        relay on CPU 0, the bench on CPU 1\n");
 }
 
 int main(int argc, char **argv)
@@ -324,16 +488,23 @@ int main(int argc, char **argv)
     double seconds = 5;
     const char *counts = "1,10,100,1000";
     const char *bin = getenv("PNB_BINARY");
+    int readers_opt = 0, pin = 0;
     if (!bin) bin = "build/pnbridge";
     for (int i = 1; i < argc; i++) {
         if (strcmp(argv[i], "--seconds") == 0 && i + 1 < argc) seconds = atof(argv[++i]);
         else if (strcmp(argv[i], "--counts") == 0 && i + 1 < argc) counts = argv[++i];
+        else if (strcmp(argv[i], "--readers") == 0 && i + 1 < argc) readers_opt = atoi(argv[++i]);
+        else if (strcmp(argv[i], "--pin") == 0) pin = 1;
         else if (strcmp(argv[i], "--pnbridge") == 0 && i + 1 < argc) bin = argv[++i];
         else {
-            fprintf(stderr, "usage: bench_bridge [--seconds S] [--counts 1,10,100,1000] "
-                            "[--pnbridge PATH]\n");
+            usage();
             return 2;
         }
+    }
+    if (seconds <= 0 || seconds * RATE >= MAX_FRAMES || readers_opt < 0 ||
+        readers_opt > MAX_READERS) {
+        usage();
+        return 2;
     }
     if (access("/usr/bin/ncat", X_OK) != 0) {
         fprintf(stderr, "bench_bridge: /usr/bin/ncat not found (apt-get install ncat)\n");
@@ -344,24 +515,37 @@ int main(int argc, char **argv)
     rl.rlim_cur = rl.rlim_max;
     setrlimit(RLIMIT_NOFILE, &rl);
     signal(SIGPIPE, SIG_IGN);
-    printf("added latency, upstream send -> kernel receive at the client, 120 fps, %d values, text, %.0f s each\n",
-           NVALUES, seconds);
-    printf("%8s | %-8s %9s %9s %9s %8s %6s %8s | %-8s %9s %9s %9s %8s %6s %8s | %s\n", "clients",
-           "relay", "p50 us", "p99 us", "max us", "lost", "CPU%", "RSS kB", "peer", "p50 us",
-           "p99 us", "max us", "lost", "CPU%", "RSS kB", "p99 ratio");
+    printf("added latency, upstream send -> kernel receive at the client, 120 fps, %d values, "
+           "text, %.0f s each%s\n",
+           NVALUES, seconds, pin ? ", relay pinned to CPU 0 and the bench to CPU 1" : "");
+    printf("floor: one epoll loop writing each upstream chunk to every client (no framing, "
+           "no libuv)\n");
+    printf("%8s %3s | %-8s %7s %7s %7s %7s %5s %7s | %-5s %7s %7s %7s %7s %5s | %-5s %7s %7s "
+           "%5s | %s\n",
+           "clients", "rd", "relay", "p50 us", "p99 us", "max us", "lost", "CPU%", "RSS kB",
+           "peer", "p50 us", "p99 us", "max us", "lost", "CPU%", "floor", "p50 us", "p99 us",
+           "lost", "p99 vs ncat, floor");
     char list[256];
     snprintf(list, sizeof list, "%s", counts);
     char *save = NULL;
     for (char *t = strtok_r(list, ",", &save); t; t = strtok_r(NULL, ",", &save)) {
         int n = atoi(t);
-        result a, b;
-        if (measure("pnbridge", bin, n, seconds, &a) != 0) return 1;
-        if (measure("ncat", bin, n, seconds, &b) != 0) return 1;
-        printf("%8d | %-8s %9.0f %9.0f %9.0f %8ld %6.1f %8ld | %-8s %9.0f %9.0f %9.0f %8ld %6.1f "
-               "%8ld | %.2f\n",
-               n, "pnbridge", a.p50_us, a.p99_us, a.max_us, a.lost, a.cpu_pct, a.rss_kb, "ncat",
-               b.p50_us, b.p99_us, b.max_us, b.lost, b.cpu_pct, b.rss_kb,
-               b.p99_us > 0 ? a.p99_us / b.p99_us : 0);
+        if (n < 1) {
+            usage();
+            return 2;
+        }
+        int readers = readers_opt ? readers_opt : (n >= 100 ? 2 : 1);
+        if (readers > n) readers = n;
+        result a, b, c;
+        if (measure("pnbridge", bin, n, readers, pin, seconds, &a) != 0) return 1;
+        if (measure("ncat", bin, n, readers, pin, seconds, &b) != 0) return 1;
+        if (measure("floor", bin, n, readers, pin, seconds, &c) != 0) return 1;
+        printf("%8d %3d | %-8s %7.0f %7.0f %7.0f %7ld %5.1f %7ld | %-5s %7.0f %7.0f %7.0f %7ld "
+               "%5.1f | %-5s %7.0f %7.0f %5ld | %.3f, %.2f\n",
+               n, readers, "pnbridge", a.p50_us, a.p99_us, a.max_us, a.lost, a.cpu_pct, a.rss_kb,
+               "ncat", b.p50_us, b.p99_us, b.max_us, b.lost, b.cpu_pct, "floor", c.p50_us,
+               c.p99_us, c.lost, b.p99_us > 0 ? a.p99_us / b.p99_us : 0,
+               c.p99_us > 0 ? a.p99_us / c.p99_us : 0);
         fflush(stdout);
     }
     return 0;
