@@ -40,6 +40,11 @@ static const char usage[] =
     "  --blend-ms MS            blend back to live (default 500)\n"
     "  --lookahead-ms MS        delay the output by MS (0 to 2000, default 0) so that\n"
     "                           returns to live are made by the connector too\n"
+    "  --transition-start ready|tick\n"
+    "                           ready (default): a transition's first frame goes\n"
+    "                           out as soon as the connector is done, and the next\n"
+    "                           input frame sends nothing in its place; tick: it\n"
+    "                           waits for the next input frame\n"
     "  --arm SEGMENT            detect this segment live; repeatable\n"
     "  --schedule SECONDS:SEGMENT[@AVATAR]\n"
     "                           cue at a time after the first frame; repeatable\n"
@@ -50,7 +55,7 @@ static const char usage[] =
 
 enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
-    OPT_ARM, OPT_SCHEDULE, OPT_REPEAT
+    OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT
 };
 
 static const struct option opts[] = {
@@ -70,6 +75,7 @@ static const struct option opts[] = {
     {"gap-ms", required_argument, NULL, OPT_GAP},
     {"blend-ms", required_argument, NULL, OPT_BLEND},
     {"lookahead-ms", required_argument, NULL, OPT_LOOKAHEAD},
+    {"transition-start", required_argument, NULL, OPT_START},
     {"arm", required_argument, NULL, OPT_ARM},
     {"schedule", required_argument, NULL, OPT_SCHEDULE},
     {"schedule-repeat", required_argument, NULL, OPT_REPEAT},
@@ -94,6 +100,7 @@ static const char *key_for(int c)
     case OPT_GAP: return "gap_ms";
     case OPT_BLEND: return "blend_ms";
     case OPT_LOOKAHEAD: return "lookahead_ms";
+    case OPT_START: return "transition_start";
     case OPT_ARM: return "arm";
     case OPT_SCHEDULE: return "schedule";
     case OPT_REPEAT: return "schedule_repeat";

@@ -281,6 +281,17 @@ static void after_work_cb(uv_work_t *w, int status)
             s->last_ms = j->connector_ms;
             net_bridge_log(s->b, PNB_LOG_INFO, "transition into %s (%s): %d frames, connector "
                            "%.2f ms", seg, pnb_trigger_name(j->trigger), j->gap, j->connector_ms);
+            /* The transition's first frame goes out now rather than with
+             * the next input frame, which then sends nothing: the cue is
+             * on the wire as soon as Z is, and the count stays one frame
+             * per input. */
+            if (j->segment >= 0 && !s->cfg.start_on_tick) {
+                pnb_splice_state st;
+                const float *out = pnb_splice_advance(s->sp, j->avatar, &st);
+                if (out)
+                    s->publish(s->user, j->avatar, out, pnb_splice_nvalues(s->sp, j->avatar), st,
+                               uv_hrtime());
+            }
         }
     }
     if (s->closing) finish_close(s);
@@ -429,7 +440,8 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
     *st = PNB_SPLICE_LIVE;
     if (!s || !s->active || id < 0 || id >= PNB_SPLICE_MAX_AVATARS) return f->values;
     av_clock *c = &s->av[id];
-    int absorb = 0;
+    /* Its frame went out early (the transition started when Z was ready). */
+    int absorb = pnb_splice_owes(s->sp, id);
     if (!c->seen) {
         c->seen = 1;
         snprintf(c->name, sizeof c->name, "%s", name);
@@ -441,7 +453,7 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
          * splicer (its history and the detector see them) but not out, so
          * the output keeps one frame per input.  A frame at the normal
          * cadence ends the catching up. */
-        if (c->debt > 0 && c->period_ns > 0) {
+        if (c->debt > 0 && c->period_ns > 0 && !absorb) {
             if (d < 0.5 * c->period_ns) {
                 c->debt--;
                 absorb = 1;

@@ -64,6 +64,9 @@ typedef struct pnb_config {
     double gap_ms;             /* transition into a clip, default 500 */
     double blend_ms;           /* inertialization back to live, default 500 */
     double lookahead_ms;       /* output delay for connector-made returns; default 0 */
+    int start_on_tick;         /* 1: a transition's first frame waits for the next input
+                                  frame; 0 (default): it goes out when Z is ready, and
+                                  the input frame it stood in for sends nothing */
     int narm;                  /* segments armed for the detector at start */
     char arm[PNB_CONFIG_MAX_ARM][PNB_SEGMENT_NAME_MAX];
     int nschedule;             /* cues at set times */

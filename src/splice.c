@@ -77,6 +77,8 @@ typedef struct avatar {
     uint64_t rlive;               /* input index of its first live frame (X2[0]) */
     double rms;                   /* its connector time */
     int zret;                     /* TRANSITION_OUT is playing rz, not a blend */
+    int owed;                     /* frames sent ahead (pnb_splice_advance): as many
+                                     inputs are taken in without a frame of their own */
 } avatar;
 
 #define DLY 256                   /* inputs the lookahead keeps: 2.1 s at 120 fps */
@@ -743,6 +745,7 @@ const float *pnb_splice_frame(pnb_splicer *sp, int id, const float *values, int 
         a->cur.seg = a->next.seg = -1;
         a->held = 0;
         a->zret = a->rissued = a->rgap = 0;
+        a->owed = 0;
     }
     a->rate = rate;
     a->L = 0;
@@ -763,6 +766,13 @@ const float *pnb_splice_frame(pnb_splicer *sp, int id, const float *values, int 
     memcpy(a->live[0], values, (size_t)nvalues * sizeof *values);
     a->inputs++;
     a->live_pos_ok = 0;
+    if (a->owed > 0) {
+        /* Its frame went out ahead of it: taken in, nothing to send. */
+        a->owed--;
+        if (state) *state = a->state;
+        if (same) *same = 0;
+        return a->out;
+    }
     int s = step(sp, a, id, values);
     pnb_splice_state before = a->state;
     a->held = 0;
@@ -786,6 +796,18 @@ const float *pnb_splice_tick(pnb_splicer *sp, int id, pnb_splice_state *state)
     after_emit(sp, a, before);
     if (state) *state = a->state;
     return a->out;
+}
+
+const float *pnb_splice_advance(pnb_splicer *sp, int id, pnb_splice_state *state)
+{
+    const float *out = pnb_splice_tick(sp, id, state);
+    if (out) sp->av[id].owed++;
+    return out;
+}
+
+int pnb_splice_owes(const pnb_splicer *sp, int id)
+{
+    return id >= 0 && id < PNB_SPLICE_MAX_AVATARS && sp->av[id].owed > 0;
 }
 
 int pnb_splice_nvalues(const pnb_splicer *sp, int id)

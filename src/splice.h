@@ -154,6 +154,18 @@ const float *pnb_splice_frame(pnb_splicer *sp, int id, const float *values, int 
  * avatar has no output yet. */
 const float *pnb_splice_tick(pnb_splicer *sp, int id, pnb_splice_state *state);
 
+/* The avatar's next frame now, ahead of the input it belongs to: the
+ * daemon calls it when a transition's Z is ready, so that the transition
+ * starts at once instead of at the next input frame.  The next input is
+ * then taken in (history, lookahead, detector) without stepping:
+ * pnb_splice_frame returns the last output again and pnb_splice_owes was
+ * 1 just before, so the caller sends nothing for it.  Frame count and
+ * content are those of the on-tick schedule; only the first transition
+ * frame goes out early.  NULL when the avatar has no output yet. */
+const float *pnb_splice_advance(pnb_splicer *sp, int id, pnb_splice_state *state);
+/* 1 when the avatar's next input owes its frame to an advance. */
+int pnb_splice_owes(const pnb_splicer *sp, int id);
+
 /* Starts a transition of avatar id into segment seg from phase_frames
  * (frames into the segment at the live rate).  ctx: frames of X1 and X2
  * the connector needs (nn_runtime_context_frames), max_gap its longest gap

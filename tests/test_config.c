@@ -130,6 +130,12 @@ int main(void)
     CHECK(strstr(err.msg, "gap_ms") != NULL);
     CHECK_INT(pnb_config_set(&c, "lookahead_ms", "900", &err), 0);
     CHECK(pnb_config_set(&c, "lookahead_ms", "5000", &err) != 0);
+    CHECK_INT(c.start_on_tick, 0);
+    CHECK_INT(pnb_config_set(&c, "transition_start", "tick", &err), 0);
+    CHECK_INT(c.start_on_tick, 1);
+    CHECK(pnb_config_set(&c, "transition_start", "soon", &err) != 0);
+    CHECK(strstr(err.msg, "transition_start") != NULL);
+    CHECK_INT(pnb_config_set(&c, "transition_start", "tick", &err), 0);
     CHECK_INT(pnb_config_set(&c, "model", "none", &err), 0);
     /* Printing and reading back gives the same settings. */
     char *txt = pnb_config_to_json(&c);
@@ -143,6 +149,7 @@ int main(void)
     CHECK_INT(back.narm, 1);
     CHECK_STR(back.arm[0], "do-uchi");
     CHECK_NEAR(back.lookahead_ms, 900, 0);
+    CHECK_INT(back.start_on_tick, 1);
     CHECK_STR(back.model, "none");
     free(txt);
     expect_error("{\"schedule\":[{\"at\":1}]}", "schedule: expected objects");

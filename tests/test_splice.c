@@ -338,6 +338,69 @@ static void test_lookahead(const pnb_library *lib, const pnb_jointmap *pn, const
     pnb_motion_free(&live);
 }
 
+/* Starting at Z-ready (pnb_splice_advance) sends the same frames as
+ * starting on the next input, in the same order and number: one goes out
+ * early and the input it stood for sends nothing. */
+static void test_advance(const pnb_library *lib, const pnb_jointmap *pn, const char *dir)
+{
+    pnb_err err = {{0}};
+    char p[1024];
+    snprintf(p, sizeof p, "%.900s/live.bvh", dir);
+    pnb_motion live;
+    CHECK_INT(pnb_bvh_read(p, &live, NULL, &err), 0);
+    pnb_splicer *tick = pnb_splice_create(lib, pn, NULL, &err);
+    pnb_splicer *early = pnb_splice_create(lib, pn, NULL, &err);
+    CHECK(tick && early);
+    if (!tick || !early) return;
+    enum { N = 700 };
+    static float sent_tick[N + 8][NV], sent_early[N + 8][NV];
+    int nt = 0, ne = 0, owed_seen = 0, cues = 0;
+    int seg[2] = {pnb_library_find(lib, "kata-a-part"), pnb_library_find(lib, "kata-b")};
+    for (int i = 0; i < N; i++) {
+        const float *in = live.values + (size_t)(i % live.nframes) * NV;
+        int owed = pnb_splice_owes(early, 0);
+        owed_seen += owed;
+        pnb_splice_state st;
+        const float *a = pnb_splice_frame(tick, 0, in, NV, RATE, &st, NULL);
+        const float *b = pnb_splice_frame(early, 0, in, NV, RATE, &st, NULL);
+        if (a) memcpy(sent_tick[nt++], a, sizeof sent_tick[0]);
+        if (b && !owed) memcpy(sent_early[ne++], b, sizeof sent_early[0]);
+        if (i == 100 || i == 400) {
+            /* The same cue on both; one input passes while the job is out. */
+            int s = seg[i == 400];
+            pnb_splice_job *ja = pnb_splice_cue(tick, 0, s, 0, PNB_TRIGGER_CUE, CTX, 120, &err);
+            pnb_splice_job *jb = pnb_splice_cue(early, 0, s, 0, PNB_TRIGGER_CUE, CTX, 120, &err);
+            CHECK_MSG(ja && jb, "%s", err.msg);
+            if (!ja || !jb) break;
+            const float *in2 = live.values + (size_t)(++i % live.nframes) * NV;
+            a = pnb_splice_frame(tick, 0, in2, NV, RATE, &st, NULL);
+            b = pnb_splice_frame(early, 0, in2, NV, RATE, &st, NULL);
+            memcpy(sent_tick[nt++], a, sizeof sent_tick[0]);
+            memcpy(sent_early[ne++], b, sizeof sent_early[0]);
+            fake_connect(ja);
+            fake_connect(jb);
+            CHECK_INT(pnb_splice_job_done(tick, ja, &err), 0);
+            CHECK_INT(pnb_splice_job_done(early, jb, &err), 0);
+            b = pnb_splice_advance(early, 0, &st);
+            CHECK(b != NULL && st == PNB_SPLICE_TRANSITION_IN);
+            if (b) memcpy(sent_early[ne++], b, sizeof sent_early[0]);
+            cues++;
+        }
+    }
+    CHECK_INT(cues, 2);
+    CHECK_INT(owed_seen, 2);
+    /* Up to the last input both sent one frame per input. */
+    CHECK_INT(ne, nt);
+    int differ = 0;
+    for (int k = 0; k < nt && k < ne; k++)
+        differ += memcmp(sent_tick[k], sent_early[k], sizeof sent_tick[0]) != 0;
+    CHECK_INT(differ, 0);
+    CHECK(pnb_splice_advance(early, 3, NULL) == NULL); /* no output yet */
+    pnb_splice_free(tick);
+    pnb_splice_free(early);
+    pnb_motion_free(&live);
+}
+
 int main(void)
 {
     const char *tmp = getenv("PNB_TEST_TMP");
@@ -364,6 +427,7 @@ int main(void)
     CHECK_INT(pnb_jointmap_load(mp, &pn, &err), 0);
     test_splice(&lib, &pn, dir);
     test_lookahead(&lib, &pn, dir);
+    test_advance(&lib, &pn, dir);
     pnb_library_free(&lib);
     pnb_skeleton_free(&g_skel);
     return check_summary("splice");

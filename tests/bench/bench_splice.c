@@ -7,7 +7,9 @@
  * plain forward of live frames (play -> bridge -> client against play ->
  * client) as the peer, and reads the connector's own time from /status.
  *
- *   build/bench/bench_splice [CUES]      (default 40 cues, one every 1.5 s)
+ *   build/bench/bench_splice [CUES [ready|tick]]
+ *     CUES: default 40, one every 1.5 s; ready (default) or tick: the
+ *     bridge's --transition-start (tick waits for the next upstream frame)
  * Run from the source folder (it reads model/ and recordings/). */
 #include <cjson/cJSON.h>
 #include <math.h>
@@ -68,6 +70,11 @@ static void drain(int fd, pnb_axis_decoder *d, pc_stream *s, int ms)
 int main(int argc, char **argv)
 {
     int ncues = argc > 1 ? atoi(argv[1]) : 40;
+    const char *start = argc > 2 ? argv[2] : "ready";
+    if (ncues < 1 || (strcmp(start, "ready") != 0 && strcmp(start, "tick") != 0)) {
+        fprintf(stderr, "usage: bench_splice [CUES [ready|tick]]\n");
+        return 2;
+    }
     const char *take = "recordings/performance.bvh";
     pnb_motion m;
     pnb_err err = {{0}};
@@ -91,7 +98,7 @@ int main(int argc, char **argv)
     free_ports_release();
     const char *rargs[] = {"run", "--upstream", up, "--listen", lst, "--control", ctl, "--http",
                            "off", "--model", "model/default.pnm", "--library",
-                           "recordings/kata", NULL};
+                           "recordings/kata", "--transition-start", start, NULL};
     pc_spawn(&run, "bench_splice_run", rargs, 0);
     int fb = -1;
     for (int i = 0; i < 500 && fb < 0; i++) {
@@ -111,6 +118,7 @@ int main(int argc, char **argv)
     double *lat = calloc((size_t)ncues, sizeof *lat);
     int nlat = 0, misses = 0;
     uint64_t t_next = pc_now_ns() + 2000000000ull;
+    uint64_t rng = 1;
     for (int c = 0; c < ncues;) {
         /* Keep the 100 other clients drained so they stay connected. */
         for (int i = 0; i < NCLIENTS; i++)
@@ -143,7 +151,10 @@ int main(int argc, char **argv)
         }
         if (!found) misses++;
         c++;
-        t_next = pc_now_ns() + 1500000000ull;
+        /* 1.5 s on, at a random phase of the upstream's frame period, so
+         * the wait for the next upstream frame is not always the same. */
+        rng = rng * 6364136223846793005ull + 1442695040888963407ull;
+        t_next = pc_now_ns() + 1500000000ull + (rng >> 33) % 8333333ull;
     }
     char status[1 << 16];
     control(cport, "{\"cmd\":\"status\"}", status, sizeof status);
@@ -174,16 +185,16 @@ int main(int argc, char **argv)
     int open_clients = 0;
     for (int i = 0; i < NCLIENTS; i++)
         if (others[i] >= 0 && recv(others[i], sink, 1, MSG_DONTWAIT | MSG_PEEK) != 0) open_clients++;
-    printf("bench_splice: %d cues with %d clients connected (%d still open), %d missed\n",
-           nlat + misses, NCLIENTS + 1, open_clients, misses);
+    printf("bench_splice: %d cues with %d clients connected (%d still open), %d missed, "
+           "--transition-start %s\n", nlat + misses, NCLIENTS + 1, open_clients, misses, start);
     printf("  cue -> first transition frame on the wire: p50 %.2f ms, p99 %.2f ms, max %.2f ms "
            "(target p99 <= 8.33 ms)\n", pct(lat, nlat, 0.5), pct(lat, nlat, 0.99),
            pct(lat, nlat, 1.0));
     printf("  connector in the pool (last %d, from /status): p50 %.2f ms, max %.2f ms\n", nconn,
            pct(conn, nconn, 0.5), pct(conn, nconn, 1.0));
     printf("  in the bridge, Z ready -> first transition frame sent (last %d): p50 %.2f ms, "
-           "max %.2f ms (the wait for the next upstream frame)\n", nrtf, pct(rtf, nrtf, 0.5),
-           pct(rtf, nrtf, 1.0));
+           "max %.2f ms%s\n", nrtf, pct(rtf, nrtf, 0.5),
+           pct(rtf, nrtf, 1.0), start[0] == 't' ? " (the wait for the next upstream frame)" : "");
     printf("  peer, live frame forward (bridge - direct), %d frames: p50 %.3f ms, p99 %.3f ms\n",
            nfwd, pct(fwd, nfwd, 0.5), pct(fwd, nfwd, 0.99));
     pc_stop(&run, SIGTERM, 10000);
