@@ -288,6 +288,18 @@ pnb_vec3 pnb_quat_log(pnb_quat q)
     return (pnb_vec3){q.x * k, q.y * k, q.z * k};
 }
 
+pnb_vec3 pnb_so3_jr_inv(pnb_vec3 phi, pnb_vec3 v)
+{
+    double t = pnb_vec3_norm(phi);
+    /* 1/t^2 - (1 + cos t) / (2 t sin t), 1/12 at 0; exact to 1e-12 below
+     * t = 1e-3 by its series. */
+    double c = t < 1e-3 ? 1.0 / 12.0 + t * t / 720.0
+                        : 1.0 / (t * t) - (1.0 + cos(t)) / (2.0 * t * sin(t));
+    pnb_vec3 pv = pnb_vec3_cross(phi, v);
+    pnb_vec3 ppv = pnb_vec3_cross(phi, pv);
+    return pnb_vec3_add(pnb_vec3_add(v, pnb_vec3_scale(pv, 0.5)), pnb_vec3_scale(ppv, c));
+}
+
 pnb_quat pnb_quat_exp(pnb_vec3 v)
 {
     double angle = pnb_vec3_norm(v);

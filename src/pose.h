@@ -86,5 +86,9 @@ void pnb_pose_model(const pnb_skeleton *s, const pnb_jointmap *map, const pnb_po
 /* Rotation vector (axis times angle, radians) of unit q, and back. */
 pnb_vec3 pnb_quat_log(pnb_quat q);
 pnb_quat pnb_quat_exp(pnb_vec3 v);
+/* The inverse of SO(3)'s right Jacobian at phi, applied to v: the rate of
+ * the rotation vector r that makes exp(r) turn at body rate v when r is
+ * phi, as in  d/dt exp(r) = exp(r) [J_r(r) dr/dt]. */
+pnb_vec3 pnb_so3_jr_inv(pnb_vec3 phi, pnb_vec3 v);
 
 #endif

@@ -77,6 +77,7 @@ typedef struct avatar {
     uint64_t rlive;               /* input index of its first live frame (X2[0]) */
     double rms;                   /* its connector time */
     int zret;                     /* TRANSITION_OUT is playing rz, not a blend */
+    int resume;                   /* live is back after a hold; the blend starts next frame */
     int owed;                     /* frames sent ahead (pnb_splice_advance): as many
                                      inputs are taken in without a frame of their own */
 } avatar;
@@ -500,7 +501,7 @@ static void join_c1(float *z, int n, double rate, const float *before, const flo
 
 /* Starts the blend from the output history onto live: the offset between
  * the last output and the live frame of the same time, and its velocity. */
-static void start_return(pnb_splicer *sp, avatar *a)
+static void start_return(pnb_splicer *sp, avatar *a, int resume)
 {
     const pnb_skeleton *s = &sp->skel[a->layout];
     int has2 = a->frames >= 2 && !a->held;
@@ -509,18 +510,25 @@ static void start_return(pnb_splicer *sp, avatar *a)
     pnb_pose_read(s, (has2 ? hist_vals(a, 1) : hist_vals(a, 0)) + a->ref, &a->Q);
     int n = a->inputs >= 3 ? 2 : a->inputs >= 2 ? 1 : 0;
     pnb_pose_read(s, a->live[n >= 1 ? 1 : 0] + a->ref, &a->A);
-    pnb_pose_read(s, a->live[n >= 2 ? 2 : n] + a->ref, &a->B);
+    /* After a hold (upstream was silent) live[2] is from before the
+     * silence: B is the newest frame instead, and the offset's velocity is
+     * minus live's, so the output leaves the held pose from rest. */
+    pnb_pose_read(s, a->live[resume ? 0 : n >= 2 ? 2 : n] + a->ref, &a->B);
     double t1 = sp->opts.blend_ms * 1e-3, longest = t1;
     for (int j = 0; j < s->njoints; j++) {
         pnb_vec3 x0 = pnb_quat_log(pnb_quat_mul(a->P.q[j], pnb_quat_conj(a->A.q[j])));
         pnb_vec3 xm = pnb_quat_log(pnb_quat_mul(a->Q.q[j], pnb_quat_conj(a->B.q[j])));
-        double l = decay_init(&a->rot[j], x0, pnb_vec3_scale(pnb_vec3_sub(x0, xm), a->rate), t1,
-                              BLEND_ACC_RAD);
+        /* After a hold, exp(r) live must stand still at the start: r's
+         * rate is minus live's turn (left, per frame) through J_r^-1. */
+        pnb_vec3 dx = resume ? pnb_so3_jr_inv(x0, pnb_quat_log(pnb_quat_mul(
+                                   a->A.q[j], pnb_quat_conj(a->B.q[j]))))
+                             : pnb_vec3_sub(x0, xm);
+        double l = decay_init(&a->rot[j], x0, pnb_vec3_scale(dx, a->rate), t1, BLEND_ACC_RAD);
         if (l > longest) longest = l;
         pnb_vec3 y0 = pnb_vec3_sub(a->P.t[j], a->A.t[j]);
         pnb_vec3 ym = pnb_vec3_sub(a->Q.t[j], a->B.t[j]);
-        l = decay_init(&a->tr[j], y0, pnb_vec3_scale(pnb_vec3_sub(y0, ym), a->rate), t1,
-                       BLEND_ACC_CM);
+        pnb_vec3 dy = resume ? pnb_vec3_sub(a->A.t[j], a->B.t[j]) : pnb_vec3_sub(y0, ym);
+        l = decay_init(&a->tr[j], y0, pnb_vec3_scale(dy, a->rate), t1, BLEND_ACC_CM);
         if (l > longest) longest = l;
     }
     a->elapsed = 0;
@@ -671,16 +679,28 @@ static int step(pnb_splicer *sp, avatar *a, int id, const float *in)
             a->held = 1;
             return 0;
         }
-        if (!start_zreturn(sp, a, id)) {
+        if (a->held || !start_zreturn(sp, a, id)) {
             pnb_splice_event *e = log_add(sp, id, "", PNB_TRIGGER_RETURN);
             e->ref_jump = ref_jump(a);
             a->ev = sp->nlog - 1;
-            start_return(sp, a);
+            if (a->held) a->state = PNB_SPLICE_LIVE; /* it ended in a silence: resumed below */
+            else start_return(sp, a, 0);
         }
         a->cur.seg = -1;
         a->rissued = 0;
     }
-    if (in && a->held && a->state == PNB_SPLICE_LIVE) start_return(sp, a);
+    if (in && a->state == PNB_SPLICE_LIVE && (a->held || a->resume)) {
+        /* Live is back after a hold.  The frames before this one are from
+         * before the silence, so live's velocity is not known yet: the held
+         * pose once more, and the blend starts at the next frame. */
+        if (!a->resume) {
+            a->resume = 1;
+            memcpy(a->out, hist_vals(a, 0), (size_t)a->nvalues * sizeof *a->out);
+            return 0;
+        }
+        a->resume = 0;
+        start_return(sp, a, 1);
+    }
     if (a->state == PNB_SPLICE_TRANSITION_OUT && a->zret) {
         if (a->k < a->gap) {
             transition_frame(sp, a, a->rz, ref_src);
@@ -745,7 +765,7 @@ const float *pnb_splice_frame(pnb_splicer *sp, int id, const float *values, int 
         a->cur.seg = a->next.seg = -1;
         a->held = 0;
         a->zret = a->rissued = a->rgap = 0;
-        a->owed = 0;
+        a->owed = a->resume = 0;
     }
     a->rate = rate;
     a->L = 0;

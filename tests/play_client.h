@@ -264,6 +264,28 @@ static inline int pc_collect(int fd, pnb_axis_decoder *d, pc_stream *s, int time
     }
 }
 
+/* One poll over n sockets (up to 8): whatever each has is read and decoded
+ * into its stream, stamped with the read's time.  Waits at most
+ * timeout_ms for the first data. */
+static inline void pc_pump(int n, const int *fds, pnb_axis_decoder *const *ds, pc_stream *const *ss,
+                           int timeout_ms)
+{
+    static uint8_t buf[65536];
+    struct pollfd pf[8];
+    pnb_err err = {{0}};
+    if (n > 8) n = 8;
+    for (int k = 0; k < n; k++) pf[k] = (struct pollfd){fds[k], POLLIN, 0};
+    if (poll(pf, (nfds_t)n, timeout_ms) <= 0) return;
+    for (int k = 0; k < n; k++) {
+        if (!(pf[k].revents & (POLLIN | POLLHUP))) continue;
+        ssize_t r = read(fds[k], buf, sizeof buf);
+        if (r <= 0) continue;
+        ss[k]->t_now = pc_now_ns();
+        ss[k]->bytes += (uint64_t)r;
+        pnb_axis_decoder_push(ds[k], buf, (size_t)r, pc_on_frame, ss[k], &err);
+    }
+}
+
 static inline void pc_stream_free(pc_stream *s)
 {
     for (size_t i = 0; i < s->n; i++) free(s->f[i].values);

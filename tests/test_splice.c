@@ -213,9 +213,21 @@ static void test_splice(const pnb_library *lib, const pnb_jointmap *pn, const ch
         CHECK(o && memcmp(o, held, sizeof held) == 0);
     }
     r.f += 5; /* the performer moved on meanwhile */
-    feed(&r, 0, &st, &same);
+    /* The first live frame back shows the held pose once more (live's
+     * velocity needs two frames), then the blend leaves it from rest. */
+    const float *o1 = feed(&r, 0, &st, &same);
+    CHECK(st == PNB_SPLICE_LIVE && !same && memcmp(o1, held, sizeof held) == 0);
+    const float *o2 = feed(&r, 0, &st, &same);
     CHECK_INT(st, PNB_SPLICE_TRANSITION_OUT);
     CHECK(!same);
+    double first_step = 0;
+    for (int k = 0; k < NV; k++) {
+        double d = fabs(angle_diff(o2[k], held[k]));
+        if (d > first_step) first_step = d;
+    }
+    printf("  resume after a stall: first blended frame within %.2e deg of the held pose\n",
+           first_step);
+    CHECK(first_step < 0.05);
     for (int i = 0; i < 200; i++) feed(&r, 0, &st, &same);
     CHECK(st == PNB_SPLICE_LIVE && same);
 

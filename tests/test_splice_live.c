@@ -171,7 +171,6 @@ int main(void)
                   {"kata-a-part", 4 + 2 * (seconds - 4) / 3, 0, 0}};
     int ncues = 3, next = 0;
     uint64_t t0 = pc_now_ns(), end = t0 + (uint64_t)(seconds * 1e9);
-    static uint8_t buf[65536];
     while (pc_now_ns() < end) {
         double t = (double)(pc_now_ns() - t0) * 1e-9;
         if (next < ncues && t >= cues[next].at_s) {
@@ -183,16 +182,7 @@ int main(void)
             CHECK_MSG(strstr(rep, "\"ok\":true") != NULL, "cue %s: %s", cues[next].segment, rep);
             next++;
         }
-        struct pollfd pf[2] = {{fb, POLLIN, 0}, {fd, POLLIN, 0}};
-        if (poll(pf, 2, 5) <= 0) continue;
-        for (int k = 0; k < 2; k++) {
-            if (!(pf[k].revents & (POLLIN | POLLHUP))) continue;
-            ssize_t r = read(pf[k].fd, buf, sizeof buf);
-            if (r <= 0) continue;
-            pc_stream *s = k ? &sd : &sb;
-            s->t_now = pc_now_ns();
-            pnb_axis_decoder_push(k ? dd : db, buf, (size_t)r, pc_on_frame, s, &err);
-        }
+        pc_pump(2, (int[]){fb, fd}, (pnb_axis_decoder *[]){db, dd}, (pc_stream *[]){&sb, &sd}, 5);
     }
     char status[65536];
     CHECK_INT(control(cport, "{\"cmd\":\"status\"}", status, sizeof status), 0);
