@@ -162,7 +162,7 @@ int nn_map_find(const char *name, const char *exe, char *path, size_t cap, pnb_e
         if (pnb_jointmap_path(dirs[i], name, path, cap, err) < 0) return -1;
         if (readable(path)) return 0;
     }
-    return pnb_err_set(err, "joint map '%s' not found (looked for %s.json in %s%s%s, "
+    return pnb_err_set(err, "joint map '%s' not found (looked for %s.json in %s%s%s"
                        "./model/maps and the executable's model/maps; give a path to a "
                        ".json file instead)", name, name, env && *env ? "$PNB_MAPS_DIR=" : "",
                        env && *env ? env : "", env && *env ? ", " : "");

@@ -78,6 +78,11 @@ else
     echo "SKIP: shared data not found; info on a real take not checked"
 fi
 
+# An unknown joint map: one line naming where it looked.
+expect 1 "train with an unknown map" -- env -u PNB_MAPS_DIR "$bin" train --data "$tmp" --map nosuch -o "$tmp/m"
+check "unknown map: one line" test "$(wc -l < "$tmp/err")" -eq 1
+check "unknown map: the places" grep -q "looked for nosuch.json in ./model/maps and" "$tmp/err"
+
 # The core never includes libuv (DESIGN §8).
 src=${PNB_SOURCE_DIR:-.}
 check "src/ has no libuv" test -z "$(grep -l 'include <uv.h>\|include "uv.h"' "$src"/src/*.[ch] 2>/dev/null)"

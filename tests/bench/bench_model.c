@@ -12,7 +12,11 @@
  * the medians are over all samples (1000 inference passes, by default 30
  * training steps per side).  A load that comes and goes then hits both.
  * Prints ms, GFLOP/s (multiply-adds x 2 of the convolution GEMMs) and the
- * ratio torch / ours (> 1: ours is faster).
+ * ratio torch / ours (> 1: ours is faster), for two peers: PyTorch as it
+ * comes, whose oneDNN convolutions use the widest vector unit (AVX-512
+ * here), and the same process held to AVX2 (DNNL_MAX_CPU_ISA=AVX2), the
+ * vector width of the OpenBLAS kernels this machine runs (its environment
+ * sets OPENBLAS_CORETYPE=Haswell).
  *
  * Usage: bench_model [training steps [frozen|fine-tuned]]
  *   (default 30 steps per side, and the default first layer)
@@ -142,8 +146,10 @@ typedef struct peer {
     char script[64];
 } peer;
 
-/* Starts the peer; returns 0, or -1 when python3 or torch is missing. */
-static int peer_start(peer *p, const nn_conn_config *c, const nn_ae_config *a)
+/* Starts the peer; returns 0, or -1 when python3 or torch is missing.
+ * isa: NULL, or the widest instruction set oneDNN may use (its
+ * DNNL_MAX_CPU_ISA, e.g. "AVX2"). */
+static int peer_start(peer *p, const nn_conn_config *c, const nn_ae_config *a, const char *isa)
 {
     memset(p, 0, sizeof *p);
     snprintf(p->script, sizeof p->script, "/tmp/bench_model_peer_XXXXXX");
@@ -171,6 +177,7 @@ static int peer_start(peer *p, const nn_conn_config *c, const nn_ae_config *a)
         close(from[0]);
         FILE *null = freopen("/dev/null", "w", stderr);
         (void)null;
+        if (isa) setenv("DNNL_MAX_CPU_ISA", isa, 1);
         execl("/usr/bin/python3", "python3", p->script, (char *)NULL);
         _exit(127);
     }
@@ -237,14 +244,15 @@ static double run_ours(ours *o, const char *kind)
     return now_ms() - t0;
 }
 
-static void row(const char *name, double us, double flop, double them, int have_peer)
+static void row(const char *name, double us, double flop, double them, double them2,
+                int have_peer)
 {
     if (have_peer)
-        printf("%-32s %9.3f %7.1f %10.3f %7.1f %7.2f\n", name, us, flop / (us * 1e6), them,
-               flop / (them * 1e6), them / us);
+        printf("%-32s %9.3f %7.1f | %10.3f %7.1f %7.2f | %10.3f %7.1f %7.2f\n", name, us,
+               flop / (us * 1e6), them, flop / (them * 1e6), them / us, them2,
+               flop / (them2 * 1e6), them2 / us);
     else
-        printf("%-32s %9.3f %7.1f %10s %7s %7s\n", name, us, flop / (us * 1e6), "n/a", "n/a",
-               "n/a");
+        printf("%-32s %9.3f %7.1f | %10s\n", name, us, flop / (us * 1e6), "n/a");
 }
 
 int main(int argc, char **argv)
@@ -271,7 +279,8 @@ int main(int argc, char **argv)
     int ctx = icfg.context, T = 2 * ctx + GAP;
     o.buf = malloc(sizeof(float) * B * (size_t)(AE_T > T ? AE_T : T) * NN_FEAT);
     double *tu = malloc(sizeof(double) * MAX_SAMPLES), *tp = malloc(sizeof(double) * MAX_SAMPLES);
-    if (!o.buf || !tu || !tp || nn_connector_create(&o.ic, &icfg, &err) < 0
+    double *tp2 = malloc(sizeof(double) * MAX_SAMPLES);
+    if (!o.buf || !tu || !tp || !tp2 || nn_connector_create(&o.ic, &icfg, &err) < 0
         || nn_connector_create(&o.cc, &ccfg, &err) < 0 || nn_ae_create(&o.ae, &acfg, &err) < 0) {
         fprintf(stderr, "bench_model: %s\n", err.msg[0] ? err.msg : "out of memory");
         return 1;
@@ -290,24 +299,40 @@ int main(int argc, char **argv)
         o.nz[b] = GAP;
     }
 
-    peer pr;
-    int have_peer = peer_start(&pr, &icfg, &acfg) == 0;
+    /* Two peers: PyTorch as it comes (oneDNN picks the widest vector
+     * unit, AVX-512 on this machine), and PyTorch held to AVX2, the
+     * kernels OpenBLAS runs here (the machine sets OPENBLAS_CORETYPE, which
+     * the project leaves alone). */
+    peer pr, pr2;
+    int have_peer = peer_start(&pr, &icfg, &acfg, NULL) == 0;
+    if (have_peer && peer_start(&pr2, &icfg, &acfg, "AVX2") != 0) {
+        peer_stop(&pr);
+        have_peer = 0;
+    }
     const char *kinds[3] = {"infer", "ae", "conn"};
     int per_round[3] = {INFER_RUNS / ROUNDS, steps / ROUNDS, steps / ROUNDS};
     int warm[3] = {100, 3, 3};
-    double med_us[3], med_them[3];
+    double med_us[3], med_them[3], med_them2[3];
     for (int k = 0; k < 3; k++) {
-        int nu = 0, np = 0;
+        int nu = 0, np = 0, np2 = 0;
         for (int i = 0; i < warm[k]; i++) run_ours(&o, kinds[k]);
-        if (have_peer && peer_run(&pr, kinds[k], warm[k], NULL, &np) < 0) have_peer = 0;
+        if (have_peer && (peer_run(&pr, kinds[k], warm[k], NULL, &np) < 0 ||
+                          peer_run(&pr2, kinds[k], warm[k], NULL, &np2) < 0))
+            have_peer = 0;
         for (int r = 0; r < ROUNDS; r++) {
             for (int i = 0; i < per_round[k]; i++) tu[nu++] = run_ours(&o, kinds[k]);
-            if (have_peer && peer_run(&pr, kinds[k], per_round[k], tp, &np) < 0) have_peer = 0;
+            if (have_peer && (peer_run(&pr, kinds[k], per_round[k], tp, &np) < 0 ||
+                              peer_run(&pr2, kinds[k], per_round[k], tp2, &np2) < 0))
+                have_peer = 0;
         }
         med_us[k] = median(tu, nu);
         med_them[k] = have_peer ? median(tp, np) : 0.0;
+        med_them2[k] = have_peer ? median(tp2, np2) : 0.0;
     }
-    if (have_peer) peer_stop(&pr);
+    if (have_peer) {
+        peer_stop(&pr);
+        peer_stop(&pr2);
+    }
 
     double load = -1.0;
     FILE *la = fopen("/proc/loadavg", "r");
@@ -325,19 +350,21 @@ int main(int argc, char **argv)
                icfg.hidden_dilation[i]);
     printf(", out K%d; context %d, gap %d (T %d); first layer %s\n", icfg.out_kernel,
            icfg.context, GAP, T, freeze ? "frozen" : "fine-tuned");
-    printf("%-32s %9s %7s %10s %7s %7s\n", "pass", "ours ms", "GF/s", "torch ms", "GF/s",
-           "ratio");
+    printf("%-32s %9s %7s | %10s %7s %7s | %10s %7s %7s\n", "pass", "ours ms", "GF/s",
+           "torch ms", "GF/s", "ratio", "AVX2 ms", "GF/s", "ratio");
     double ae_flop = 5.0 * 2.0 * B * AE_T * (double)acfg.m * NN_FEAT * acfg.w0;
     char name[64];
     snprintf(name, sizeof name, "connector inference, gap %d", GAP);
-    row(name, med_us[0], nn_connector_flops(&icfg, 1, T), med_them[0], have_peer);
+    row(name, med_us[0], nn_connector_flops(&icfg, 1, T), med_them[0], med_them2[0], have_peer);
     snprintf(name, sizeof name, "autoencoder step B=%d T=%d", B, AE_T);
-    row(name, med_us[1], ae_flop, med_them[1], have_peer);
+    row(name, med_us[1], ae_flop, med_them[1], med_them2[1], have_peer);
     snprintf(name, sizeof name, "connector step B=%d T=%d", B, T);
-    row(name, med_us[2], conn_train_flops(&ccfg, B, T), med_them[2], have_peer);
+    row(name, med_us[2], conn_train_flops(&ccfg, B, T), med_them[2], med_them2[2], have_peer);
     if (!have_peer) printf("(peer unavailable: /usr/bin/python3 with torch not found)\n");
     printf("medians over %d rounds: %d inference passes and %d training steps per side; "
-           "ratio = torch ms / ours (> 1: ours is faster)\n", ROUNDS, INFER_RUNS,
+           "ratio = torch ms / ours (> 1: ours is faster); torch: PyTorch as it comes "
+           "(oneDNN on the widest vector unit), AVX2: the same held to AVX2 "
+           "(DNNL_MAX_CPU_ISA), the kernels OpenBLAS runs here\n", ROUNDS, INFER_RUNS,
            per_round[1] * ROUNDS);
 
     nn_connector_free(&o.ic);
@@ -346,5 +373,6 @@ int main(int argc, char **argv)
     free(o.buf);
     free(tu);
     free(tp);
+    free(tp2);
     return 0;
 }
