@@ -135,36 +135,18 @@ int main(void)
     CHECK_INT(sf_write_take(p, 1200, RATE, 0, PNB_LAYOUT_NODISP), 0);
     CHECK_INT(sf_write_take(pb, 1200, RATE, 4, PNB_LAYOUT_NODISP), 0);
 
-    pc_proc play, run;
+    pc_proc play;
     const char *pargs[] = {"play", "--port", "0", "--format", "binary", "--loop", "--avatar",
                            "Avatar00", "--multi", pb, "--avatar", "Avatar01", p, NULL};
     if (pc_spawn(&play, "splice_play", pargs, 1) != 0) return check_summary("splice_live");
-    char up[64], ctl[64];
-    snprintf(up, sizeof up, "127.0.0.1:%d", play.port);
-    int cport = free_port();
-    snprintf(ctl, sizeof ctl, "127.0.0.1:%d", cport);
-    char lst[64];
-    snprintf(lst, sizeof lst, "binary:127.0.0.1:%d", free_port());
-    const char *rargs[] = {"run", "--upstream", up, "--listen", lst, "--control",
-                           ctl, "--http", "off", "--model", model, "--library", dir,
-                           "--log-level", "info", NULL};
-    free_ports_release();
-    pc_spawn(&run, "splice_run", rargs, 0);
-    int bport = wait_run(&run);
-    CHECK(bport > 0);
-    if (bport <= 0) {
+    splice_rig r;
+    const char *extra[] = {"--log-level", "info", NULL};
+    int up = splice_rig_start(&r, play.port, model, dir, extra);
+    CHECK_MSG(up == 0, "the bridge did not start");
+    if (up != 0) {
         pc_stop(&play, SIGTERM, 3000);
-        pc_stop(&run, SIGTERM, 3000);
         return check_summary("splice_live");
     }
-    pc_sleep_ms(300);
-    int fb = pc_connect(bport, 0), fd = pc_connect(play.port, 0);
-    CHECK(fb >= 0 && fd >= 0);
-    pnb_axis_decoder *db = pnb_axis_decoder_create(NULL, &err);
-    pnb_axis_decoder *dd = pnb_axis_decoder_create(NULL, &err);
-    pc_stream sb, sd;
-    memset(&sb, 0, sizeof sb);
-    memset(&sd, 0, sizeof sd);
 
     /* Each cue needs about 4 s: 0.5 s of transition, the clip, the blend. */
     cue cues[] = {{"kata-a", 4, 0, 0}, {"kata-b", 4 + (seconds - 4) / 3, 0, 0},
@@ -178,18 +160,17 @@ int main(void)
             snprintf(req, sizeof req, "{\"cmd\":\"cue\",\"segment\":\"%s\",\"avatar\":\"Avatar00\"}",
                      cues[next].segment);
             cues[next].sent_ns = pc_now_ns();
-            CHECK_INT(control(cport, req, rep, sizeof rep), 0);
+            CHECK_INT(control(r.cport, req, rep, sizeof rep), 0);
             CHECK_MSG(strstr(rep, "\"ok\":true") != NULL, "cue %s: %s", cues[next].segment, rep);
             next++;
         }
-        pc_pump(2, (int[]){fb, fd}, (pnb_axis_decoder *[]){db, dd}, (pc_stream *[]){&sb, &sd}, 5);
+        splice_rig_pump(&r, 5);
     }
     char status[65536];
-    CHECK_INT(control(cport, "{\"cmd\":\"status\"}", status, sizeof status), 0);
-    close(fb);
-    close(fd);
-    CHECK_INT(pc_stop(&run, SIGTERM, 10000), 0);
+    CHECK_INT(control(r.cport, "{\"cmd\":\"status\"}", status, sizeof status), 0);
+    CHECK_INT(splice_rig_stop(&r), 0);
     CHECK_INT(pc_stop(&play, SIGTERM, 5000), 0);
+    const pc_stream sb = r.sb, sd = r.sd; /* read only from here; freed with r */
 
     /* Split per avatar. */
     int cap = (int)(seconds * RATE * 1.2) + 1000;
@@ -331,10 +312,7 @@ int main(void)
     free(b1);
     free(d0);
     free(d1);
-    pc_stream_free(&sb);
-    pc_stream_free(&sd);
-    pnb_axis_decoder_destroy(db);
-    pnb_axis_decoder_destroy(dd);
+    splice_rig_free(&r);
     pnb_library_free(&lib);
     pnb_skeleton_free(&g_skel);
     return check_summary("splice_live");

@@ -83,15 +83,6 @@ static size_t count_between(const pc_stream *s, uint64_t a, uint64_t b)
     return first_after(s, b) - first_after(s, a);
 }
 
-/* Streams for ms milliseconds. */
-static void pump(int fb, int fd, pnb_axis_decoder *db, pnb_axis_decoder *dd, pc_stream *sb,
-                 pc_stream *sd, int ms)
-{
-    uint64_t end = pc_now_ns() + (uint64_t)ms * 1000000ull;
-    while (pc_now_ns() < end)
-        pc_pump(2, (int[]){fb, fd}, (pnb_axis_decoder *[]){db, dd}, (pc_stream *[]){sb, sd}, 5);
-}
-
 int main(void)
 {
     const char *src = getenv("PNB_SOURCE_DIR");
@@ -112,60 +103,42 @@ int main(void)
     snprintf(take, sizeof take, "%s/live.bvh", dir);
     CHECK_INT(sf_write_take(take, 1200, RATE, 0, PNB_LAYOUT_NODISP), 0);
 
-    pc_proc play, run;
+    pc_proc play;
     const char *pargs[] = {"play", "--port", "0", "--format", "binary", "--loop", take, NULL};
     if (pc_spawn(&play, "stall_play", pargs, 1) != 0) return check_summary("splice_stall");
-    char up[64], ctl[64], lst[64];
-    snprintf(up, sizeof up, "127.0.0.1:%d", play.port);
-    int cport = free_port();
-    snprintf(ctl, sizeof ctl, "127.0.0.1:%d", cport);
-    snprintf(lst, sizeof lst, "binary:127.0.0.1:%d", free_port());
-    const char *rargs[] = {"run", "--upstream", up, "--listen", lst, "--control", ctl, "--http",
-                           "off", "--model", model, "--library", dir, NULL};
-    free_ports_release();
-    pc_spawn(&run, "stall_run", rargs, 0);
-    int bport = wait_run(&run);
-    CHECK(bport > 0);
-    if (bport <= 0) {
+    splice_rig r;
+    int up = splice_rig_start(&r, play.port, model, dir, NULL);
+    CHECK_MSG(up == 0, "the bridge did not start");
+    if (up != 0) {
         pc_stop(&play, SIGTERM, 3000);
-        pc_stop(&run, SIGTERM, 3000);
         return check_summary("splice_stall");
     }
-    pc_sleep_ms(300);
-    int fb = pc_connect(bport, 0), fd = pc_connect(play.port, 0);
-    CHECK(fb >= 0 && fd >= 0);
-    pnb_axis_decoder *db = pnb_axis_decoder_create(NULL, &err);
-    pnb_axis_decoder *dd = pnb_axis_decoder_create(NULL, &err);
-    pc_stream sb, sd;
-    memset(&sb, 0, sizeof sb);
-    memset(&sd, 0, sizeof sd);
 
     /* 1.5 s live, then play stops while the avatar is live. */
-    pump(fb, fd, db, dd, &sb, &sd, 1500);
+    splice_rig_pump(&r, 1500);
     uint64_t stop1 = pc_now_ns();
     kill(play.pid, SIGSTOP);
-    pump(fb, fd, db, dd, &sb, &sd, STALL_MS);
+    splice_rig_pump(&r, STALL_MS);
     uint64_t cont1 = pc_now_ns();
     kill(play.pid, SIGCONT);
-    pump(fb, fd, db, dd, &sb, &sd, 2200); /* the blend takes up to 3 x 500 ms */
+    splice_rig_pump(&r, 2200); /* the blend takes up to 3 x 500 ms */
     uint64_t cue_at = pc_now_ns();
 
     /* A cue; 0.9 s on (past the 0.5 s transition, inside the 2 s clip)
      * play stops again. */
     char rep[1024];
-    CHECK_INT(control(cport, "{\"cmd\":\"cue\",\"segment\":\"kata-a\"}", rep, sizeof rep), 0);
+    CHECK_INT(control(r.cport, "{\"cmd\":\"cue\",\"segment\":\"kata-a\"}", rep, sizeof rep), 0);
     CHECK_MSG(strstr(rep, "\"ok\":true") != NULL, "cue: %s", rep);
-    pump(fb, fd, db, dd, &sb, &sd, 900);
+    splice_rig_pump(&r, 900);
     uint64_t stop2 = pc_now_ns();
     kill(play.pid, SIGSTOP);
-    pump(fb, fd, db, dd, &sb, &sd, STALL_MS);
+    splice_rig_pump(&r, STALL_MS);
     uint64_t cont2 = pc_now_ns();
     kill(play.pid, SIGCONT);
-    pump(fb, fd, db, dd, &sb, &sd, 2500);
-    close(fb);
-    close(fd);
-    pc_stop(&run, SIGTERM, 5000);
+    splice_rig_pump(&r, 2500);
+    splice_rig_stop(&r);
     pc_stop(&play, SIGTERM, 5000);
+    const pc_stream sb = r.sb, sd = r.sd; /* read only from here; freed with r */
 
     printf("bridge %zu frames, direct %zu\n", sb.n, sd.n);
     CHECK(sb.n > 800 && sd.n > 600);
@@ -235,10 +208,7 @@ int main(void)
     CHECK(after2 >= 110 && after2 <= 130);
     CHECK(worst_bone < 1e-3);
 
-    pc_stream_free(&sb);
-    pc_stream_free(&sd);
-    pnb_axis_decoder_destroy(db);
-    pnb_axis_decoder_destroy(dd);
+    splice_rig_free(&r);
     pnb_skeleton_free(&g_skel);
     return check_summary("splice_stall");
 }

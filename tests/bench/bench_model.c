@@ -21,9 +21,11 @@
  * Usage: bench_model [training steps [frozen|fine-tuned]]
  *   (default 30 steps per side, and the default first layer)
  */
+#define _GNU_SOURCE 1
 #include "model/connector.h"
 
 #include <cblas.h>
+#include <fcntl.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -159,11 +161,11 @@ static int peer_start(peer *p, const nn_conn_config *c, const nn_ae_config *a, c
     int rc = f ? write_peer(f, c, a) : -1;
     if (!f || fclose(f) != 0) rc = -1;
     int to[2], from[2];
-    if (rc < 0 || access("/usr/bin/python3", X_OK) != 0 || pipe(to) != 0) {
+    if (rc < 0 || access("/usr/bin/python3", X_OK) != 0 || pipe2(to, O_CLOEXEC) != 0) {
         unlink(p->script);
         return -1;
     }
-    if (pipe(from) != 0) {
+    if (pipe2(from, O_CLOEXEC) != 0) {
         close(to[0]);
         close(to[1]);
         unlink(p->script);
