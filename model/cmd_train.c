@@ -55,6 +55,11 @@ static const char usage[] =
     "  --alpha X           weight of the L1 penalty on the filters (default 0.01)\n"
     "  --speeds LIST       speed factors, comma-separated (default 1,0.9,1.1)\n"
     "  --no-mirror         no mirrored copies\n"
+    "  --canvas KIND       the connector's gap fill: hermite (default) or pinned\n"
+    "                      (the Hermite fill with its root corrected to reach X2's\n"
+    "                      hip and heading; see model/README.md)\n"
+    "  --root-loss X       weight of a root drift term in the connector's loss\n"
+    "                      (default 0: the feature mse alone; see model/README.md)\n"
     "  --init MODEL.pnm    with --stage connector: start from this model's filters\n"
     "                      and feature statistics (else from random filters)\n"
     "  -q, --quiet         no progress on stderr\n"
@@ -69,9 +74,9 @@ typedef struct train_args {
     const char *out;
     const char *init;
     int stage_ae, stage_conn;
-    int threads, m, w0, mirror, quiet;
+    int threads, m, w0, mirror, quiet, pin_root;
     int ae_epochs, conn_epochs; /* 0: opts.epochs */
-    float alpha;
+    float alpha, root_loss;
     nn_train_opts t;
     nn_data_opts d;
 } train_args;
@@ -152,7 +157,7 @@ static int parse_speeds(const char *s, nn_data_opts *d)
 static int parse_args(int argc, char **argv, train_args *a)
 {
     enum { O_DATA = 256, O_MAP, O_STAGE, O_EPOCHS, O_PATIENCE, O_BATCH, O_LR, O_SEED,
-           O_THREADS, O_STEPS, O_FILTERS, O_WIDTH, O_ALPHA, O_SPEEDS, O_NOMIRROR, O_INIT, O_AE_EPOCHS, O_CONN_EPOCHS };
+           O_THREADS, O_STEPS, O_FILTERS, O_WIDTH, O_ALPHA, O_SPEEDS, O_NOMIRROR, O_INIT, O_AE_EPOCHS, O_CONN_EPOCHS, O_CANVAS, O_ROOT_LOSS };
     static const struct option opts[] = {
         {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP},
@@ -173,6 +178,8 @@ static int parse_args(int argc, char **argv, train_args *a)
         {"speeds", required_argument, NULL, O_SPEEDS},
         {"no-mirror", no_argument, NULL, O_NOMIRROR},
         {"init", required_argument, NULL, O_INIT},
+        {"canvas", required_argument, NULL, O_CANVAS},
+        {"root-loss", required_argument, NULL, O_ROOT_LOSS},
         {"quiet", no_argument, NULL, 'q'},
         {"help", no_argument, NULL, 'h'},
         {NULL, 0, NULL, 0},
@@ -246,6 +253,15 @@ static int parse_args(int argc, char **argv, train_args *a)
             break;
         case O_NOMIRROR: a->d.mirror = 0; break;
         case O_INIT: a->init = optarg; break;
+        case O_ROOT_LOSS:
+            if (pnb_parse_double(optarg, 0.0, 1e3, &x) == 0) a->root_loss = (float)x;
+            else bad = "--root-loss must be a number in [0, 1000]";
+            break;
+        case O_CANVAS:
+            if (strcmp(optarg, "pinned") == 0) a->pin_root = 1;
+            else if (strcmp(optarg, "hermite") == 0) a->pin_root = 0;
+            else bad = "--canvas must be pinned or hermite";
+            break;
         case 'q': a->quiet = 1; break;
         case 'h': fputs(usage, stdout); return 1;
         default:
@@ -403,6 +419,8 @@ int nn_cmd_train(int argc, char **argv)
     a.threads = 1;
     a.m = 256;
     a.w0 = 25;
+    a.pin_root = 0;
+    a.root_loss = 0.0f;
     a.alpha = nn_ae_defaults().alpha;
     a.t = nn_train_defaults();
     a.d = nn_data_defaults();
@@ -481,7 +499,10 @@ int nn_cmd_train(int argc, char **argv)
     cc.w0 = ac.w0;
     cc.rate = (int)lround(a.d.rate);
     cc.max_batch = a.t.batch;
+    cc.pin_root = a.pin_root;
+    cc.root_loss = a.root_loss;
     if (nn_connector_create(&conn, &cc, &err) < 0) goto fail;
+    nn_connector_set_stats(&conn, a.init ? init_sc.mean : ds.mean, a.init ? init_sc.std : ds.std);
     if (a.stage_ae || a.init) {
         if (nn_connector_from_ae(&conn, &ae, a.t.seed + 1, &err) < 0) goto fail;
     } else {

@@ -144,8 +144,9 @@ int nn_connector_create(nn_connector *c, const nn_conn_config *cfg, pnb_err *err
         if (w > work) work = w;
     }
     size_t n64 = align16(bt * NN_FEAT), n1 = align16(bt), nm = align16(bt * (size_t)cfg->m);
+    size_t np = align16(4 * (size_t)c->max_frames);
     size_t nd = align16(bt * (size_t)wmax), total = 4 * n64 + n1 + nm + 2 * nd
-                                                    + align16(work);
+                                                    + align16(work) + np;
     for (int i = 0; i < c->n_layers; i++) total += align16(bt * (size_t)c->L[i].cout);
     void *mem = NULL;
     if (posix_memalign(&mem, 64, total * sizeof(float)) != 0) {
@@ -169,6 +170,8 @@ int nn_connector_create(nn_connector *c, const nn_conn_config *cfg, pnb_err *err
         q += align16(bt * (size_t)c->L[i].cout);
     }
     c->work = q;
+    q += align16(work);
+    c->pin = q; /* last, so that the buffers before keep their places */
     return 0;
 
 fail:
@@ -266,11 +269,91 @@ int nn_ae_from_connector(nn_ae *ae, const nn_connector *c, int max_frames, pnb_e
 
 /* ---- the canvas -------------------------------------------------------------- */
 
+void nn_connector_set_stats(nn_connector *c, const float *mean, const float *std)
+{
+    for (int k = 0; k < 4; k++) {
+        c->rmean[k] = mean[k];
+        c->rstd[k] = std[k] > 0 ? std[k] : 1.0f;
+    }
+    c->stats_set = 1;
+}
+
+/* Raw root channel k of a standardised value. */
+static double raw_root(const nn_connector *c, int k, float v)
+{
+    return (double)v * (double)c->rstd[k] + (double)c->rmean[k];
+}
+
+/* Adds heading-frame step (vx, vz) at heading th to a world position. */
+static void advance(double *h, double th, double vx, double vy, double vz)
+{
+    double cs = cos(th), sn = sin(th);
+    h[0] += cs * vx + sn * vz;
+    h[1] += vy;
+    h[2] += -sn * vx + cs * vz;
+}
+
+void nn_connector_root_target(const nn_connector *c, const float *win, int nz, float root[4])
+{
+    int ctx = c->cfg.context;
+    double h[3] = {0, 0, 0}, th = 0;
+    for (int t = ctx; t <= ctx + nz; t++) {
+        const float *f = win + (size_t)t * NN_FEAT;
+        th += raw_root(c, 3, f[3]);
+        advance(h, th, raw_root(c, 0, f[0]), raw_root(c, 1, f[1]), raw_root(c, 2, f[2]));
+    }
+    root[0] = (float)h[0];
+    root[1] = (float)h[1];
+    root[2] = (float)h[2];
+    root[3] = (float)th;
+}
+
+/* Pins the gap of canvas window b (channels-major, T_ = c->T) so that its
+ * root, integrated from X1's last frame with X2's first frame as it is,
+ * lands on root: yaw rates first, then hip velocities, equal shares per
+ * gap frame, in raw units. */
+static void pin_gap(nn_connector *c, int b, int nz, const float root[4])
+{
+    int ctx = c->cfg.context;
+    size_t T_ = (size_t)c->T;
+    float *x = c->x + (size_t)b * NN_FEAT * T_;
+    float *v[4];
+    for (int k = 0; k < 4; k++) v[k] = c->pin + (size_t)k * (size_t)c->max_frames;
+    for (int k = 0; k < 4; k++)
+        for (int t = ctx; t <= ctx + nz; t++)
+            v[k][t] = (float)raw_root(c, k, x[(size_t)k * T_ + (size_t)t]);
+    double th = 0;
+    for (int t = ctx; t <= ctx + nz; t++) th += (double)v[3][t];
+    double dth = ((double)root[3] - th) / nz;
+    for (int t = ctx; t < ctx + nz; t++) v[3][t] = (float)((double)v[3][t] + dth);
+    double h[3] = {0, 0, 0};
+    th = 0;
+    for (int t = ctx; t <= ctx + nz; t++) {
+        th += (double)v[3][t];
+        advance(h, th, (double)v[0][t], (double)v[1][t], (double)v[2][t]);
+    }
+    double d[3] = {((double)root[0] - h[0]) / nz, ((double)root[1] - h[1]) / nz,
+                   ((double)root[2] - h[2]) / nz};
+    th = 0;
+    for (int t = ctx; t < ctx + nz; t++) {
+        th += (double)v[3][t];
+        double cs = cos(th), sn = sin(th);
+        v[0][t] = (float)((double)v[0][t] + cs * d[0] - sn * d[2]);
+        v[1][t] = (float)((double)v[1][t] + d[1]);
+        v[2][t] = (float)((double)v[2][t] + sn * d[0] + cs * d[2]);
+    }
+    for (int k = 0; k < 4; k++)
+        for (int t = ctx; t < ctx + nz; t++)
+            x[(size_t)k * T_ + (size_t)t] =
+                (float)(((double)v[k][t] - (double)c->rmean[k]) / (double)c->rstd[k]);
+}
+
 /* Lays out window b of the current canvas (T frames): x1 (ctx, 64) and x2
  * (ctx, 64) frame-major on both sides of a gap of nz frames filled by
- * Hermite; mid (nz, 64) is the truth or NULL (inference: no target). */
+ * Hermite; mid (nz, 64) is the truth or NULL (inference: no target); root
+ * the pinning target or NULL (pin_root off). */
 static void layout_window(nn_connector *c, int b, const float *x1, const float *x2,
-                          const float *mid, int nz)
+                          const float *mid, int nz, const float *root)
 {
     int ctx = c->cfg.context, T = c->T, len = 2 * ctx + nz;
     size_t T_ = (size_t)T;
@@ -284,6 +367,7 @@ static void layout_window(nn_connector *c, int b, const float *x1, const float *
         if (T > len) memset(row + len, 0, (size_t)(T - len) * sizeof *row);
     }
     nn_hermite_fill_cm(x, T, ctx, nz, NN_FEAT);
+    if (root) pin_gap(c, b, nz, root);
     float *mk = c->mk + (size_t)b * T_;
     for (int t = 0; t < T; t++) mk[t] = (t >= ctx && t < ctx + nz) ? 1.0f : 0.0f;
     c->len[b] = len;
@@ -311,12 +395,16 @@ int nn_connector_set_batch(nn_connector *c, const float *const *win, const int *
                                b, nz[b], c->cfg.max_gap);
         if (nz[b] > maxnz) maxnz = nz[b];
     }
+    if (c->cfg.pin_root && !c->stats_set)
+        return pnb_err_set(err, "connector: root pinning needs the feature statistics");
     c->B = B;
     c->T = 2 * ctx + maxnz;
     for (int b = 0; b < B; b++) {
         const float *w = win[b];
+        float root[4];
+        if (c->cfg.pin_root) nn_connector_root_target(c, w, nz[b], root);
         layout_window(c, b, w, w + (size_t)(ctx + nz[b]) * NN_FEAT, w + (size_t)ctx * NN_FEAT,
-                      nz[b]);
+                      nz[b], c->cfg.pin_root ? root : NULL);
     }
     return 0;
 }
@@ -428,11 +516,43 @@ static void forward_net(nn_connector *c)
     }
 }
 
+/* The root drift term of the last forward (see connector.h); with grad,
+ * also adds its gradient into d (B, 64, T). */
+static double root_drift(const nn_connector *c, float *d)
+{
+    int ctx = c->cfg.context;
+    size_t T_ = (size_t)c->T;
+    double norm = 0, s = 0;
+    for (int b = 0; b < c->B; b++) norm += 4.0 * (double)c->gap[b] * (double)c->gap[b];
+    if (!(c->cfg.root_loss > 0) || norm == 0) return 0;
+    double scale = 2.0 * (double)c->cfg.root_loss / norm;
+    for (int b = 0; b < c->B; b++)
+        for (int ch = 0; ch < 4; ch++) {
+            size_t off = ((size_t)b * NN_FEAT + (size_t)ch) * T_ + (size_t)ctx;
+            const float *p = c->pred + off, *t = c->tgt + off;
+            double E = 0, tail = 0;
+            for (int k = 0; k < c->gap[b]; k++) {
+                E += (double)p[k] - (double)t[k];
+                s += E * E;
+            }
+            if (!d) continue;
+            /* dL/dZ_t = scale * sum_{k >= t} E_k, from the end backwards. */
+            double Ek = E;
+            for (int k = c->gap[b] - 1; k >= 0; k--) {
+                tail += Ek;
+                Ek -= (double)p[k] - (double)t[k];
+                d[off + (size_t)k] += (float)(scale * tail);
+            }
+        }
+    return (double)c->cfg.root_loss * s / norm;
+}
+
 float nn_connector_forward(nn_connector *c)
 {
     forward_net(c);
     size_t n = (size_t)c->B * NN_FEAT * (size_t)c->T;
     c->loss = nn_mse_forward(c->pred, c->tgt, c->wt, n);
+    c->drift = (float)root_drift(c, NULL);
     return c->loss;
 }
 
@@ -446,6 +566,7 @@ void nn_connector_backward(nn_connector *c)
     /* dR = M .* dZ, and dZ is already zero off the gap (its weight is M,
      * which is 0 or 1), so dZ is dR as it stands. */
     nn_mse_backward(dcur, c->pred, c->tgt, c->wt, n, 1.0f);
+    root_drift(c, dcur);
     for (int i = c->n_layers - 1; i >= 1; i--) {
         nn_conn_layer *L = &c->L[i];
         const float *ain = c->L[i - 1].a;
@@ -500,11 +621,20 @@ int nn_connector_eval(nn_connector *c, const float *const *win, const int *nz, i
 int nn_connector_infer(nn_connector *c, const float *x1, const float *x2, int nz, float *z,
                        pnb_err *err)
 {
+    return nn_connector_infer_pinned(c, x1, x2, nz, NULL, z, err);
+}
+
+int nn_connector_infer_pinned(nn_connector *c, const float *x1, const float *x2, int nz,
+                              const float root[4], float *z, pnb_err *err)
+{
     if (nz < 1 || nz > c->cfg.max_gap)
         return pnb_err_set(err, "connector: gap of %d frames (1..%d)", nz, c->cfg.max_gap);
+    if (c->cfg.pin_root && (!root || !c->stats_set))
+        return pnb_err_set(err, "connector: this model pins the root and needs %s",
+                           root ? "the feature statistics" : "the root target");
     c->B = 1;
     c->T = 2 * c->cfg.context + nz;
-    layout_window(c, 0, x1, x2, NULL, nz);
+    layout_window(c, 0, x1, x2, NULL, nz, c->cfg.pin_root ? root : NULL);
     forward_net(c);
     nn_unpack_window(z, c->pred, c->cfg.context, nz, NN_FEAT, c->T);
     return 0;

@@ -68,6 +68,30 @@
  * X1 and X2 with the sidecar's mean and std, nn_connector_infer,
  * nn_unstandardise Z.
  *
+ * Root pinning (cfg.pin_root).  The features are body-relative: X1 and X2
+ * alone do not say how far the performer travels or turns over the gap,
+ * and a root integrated from the net's velocities drifts.  With pin_root,
+ * the Hermite fill's hip velocities and yaw rates in the gap (channels
+ * 0..3) are corrected by equal shares per frame, in raw units, so that
+ * integrating them from X1's last frame reaches X2's first hip and heading
+ * (nn_pin_root's rule, on the gap frames only: X2's own frames are kept).
+ * The net then sees the trajectory it must join and learns a residual over
+ * it.  The target is where X2's first frame is relative to X1's last, in
+ * X1's heading frame and leg lengths, and the heading change: in training
+ * it comes from the true gap (nn_connector_root_target), at run time from
+ * the positions (model/infer.c).  It needs the standardisation of those
+ * channels (nn_connector_set_stats).
+ *
+ * Root drift loss (cfg.root_loss = lambda > 0, training only).  An error
+ * in the root channels (hip velocity, yaw rate) accumulates over the gap
+ * when they are integrated, and the mse sees it frame by frame, at 4 / 64
+ * of its weight.  The extra term is, per window and root channel c, the
+ * running sum E_k of (Z - T) over the gap frames up to k, standardised:
+ *   lambda * sum_b sum_c<4 sum_k E_bck^2 / (4 sum_b nz_b^2),
+ * so a steady bias d per frame costs about lambda nz d^2 / 3 against the
+ * mse's d^2 / 16.  Its gradient for gap frame t is the sum of E_k over
+ * k >= t.  The validation loss stays the mse, comparable with Hermite's.
+ *
  * Memory: nn_connector_create allocates all parameters, activations and
  * scratch for max_batch windows of 2*ctx + max_gap frames; training,
  * evaluation and inference never allocate after it.  Not thread-safe: one
@@ -102,6 +126,11 @@ typedef struct nn_conn_config {
                              (Wm still trains); 0: fine-tuned with the
                              same Adam settings.  Frozen measured better on
                              real motion (see the comment at the top) */
+    float root_loss;      /* training only: weight of the root drift term (see
+                             "Root drift loss" above); 0: the mse alone */
+    int pin_root;         /* 1: the canvas's gap carries where the root must go
+                             (see "Root pinning" above); 0 (the default here,
+                             and every model from before it): plain Hermite */
     nn_adam adam;         /* default nn_adam_defaults() */
 } nn_conn_config;
 
@@ -137,8 +166,13 @@ typedef struct nn_connector {
     float *d0, *d1;       /* (B, max width, T) gradient ping-pong; the
                              backward starts with dZ in d0 */
     float *work;          /* conv scratch */
+    float *pin;           /* (4, max_frames) root pinning scratch */
     float *mem;           /* the one block behind the buffers, owned */
     float loss;           /* last forward: mse over the gap */
+    float drift;          /* last forward: the root drift term (0 when off) */
+    /* Root pinning: the standardisation of the four root channels. */
+    float rmean[4], rstd[4];
+    int stats_set;
 } nn_connector;
 
 /* Checks cfg and allocates everything; weights are zero until
@@ -191,5 +225,20 @@ int nn_connector_eval(nn_connector *c, const float *const *win, const int *nz, i
  * 1 ms for a 30-frame gap with the default shape, tests/bench). */
 int nn_connector_infer(nn_connector *c, const float *x1, const float *x2, int nz,
                        float *z, pnb_err *err);
+/* The same with the root target of a pinning connector: root = (x, y, z,
+ * heading) of X2's first frame relative to X1's last, x/z in X1's heading
+ * frame, in leg lengths, heading in radians.  NULL only when pin_root is
+ * off. */
+int nn_connector_infer_pinned(nn_connector *c, const float *x1, const float *x2, int nz,
+                              const float root[4], float *z, pnb_err *err);
+
+/* The feature statistics (64 each, as nn_standardise takes them) a
+ * pinning connector needs; only the root's four are kept. */
+void nn_connector_set_stats(nn_connector *c, const float *mean, const float *std);
+
+/* The root target of a standardised window win (2 ctx + nz frames,
+ * frame-major): its gap and X2's first frame integrated from X1's last.
+ * Needs the statistics. */
+void nn_connector_root_target(const nn_connector *c, const float *win, int nz, float root[4]);
 
 #endif

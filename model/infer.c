@@ -322,7 +322,14 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     nn_standardise(rt->s1, ctx, NN_FEAT, rt->sc.mean, rt->sc.std);
     nn_standardise(rt->s2, ctx, NN_FEAT, rt->sc.mean, rt->sc.std);
     float *zf = rt->zf;
-    if (nn_connector_infer(&rt->c, rt->s1, rt->s2, nz, zf + NN_FEAT, err) < 0)
+    /* Where X2 starts relative to X1's end, for a connector that pins its
+     * canvas's root: X1's heading frame, leg lengths. */
+    double th0 = pnb_heading(last, 0.0), th1 = pnb_heading(P2, th0);
+    double dx = ((double)P2[0] - (double)last[0]) / leg, dy = ((double)P2[1] - (double)last[1]) / leg;
+    double dz = ((double)P2[2] - (double)last[2]) / leg, cs = cos(th0), sn = sin(th0);
+    const float root[4] = {(float)(cs * dx - sn * dz), (float)dy, (float)(sn * dx + cs * dz),
+                           (float)pnb_wrap_angle(th1 - th0)};
+    if (nn_connector_infer_pinned(&rt->c, rt->s1, rt->s2, nz, root, zf + NN_FEAT, err) < 0)
         return pnb_err_prefix(err, "connect");
     nn_unstandardise(zf + NN_FEAT, nz, NN_FEAT, rt->sc.mean, rt->sc.std);
 
@@ -330,7 +337,6 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     memcpy(zf, rt->f1 + (size_t)(ctx - 1) * NN_FEAT, NN_FEAT * sizeof *zf);
     memcpy(zf + (size_t)(nz + 1) * NN_FEAT, rt->f2, NN_FEAT * sizeof *zf);
     double h0[3] = {last[0], last[1], last[2]}, h1[3] = {P2[0], P2[1], P2[2]};
-    double th0 = pnb_heading(last, 0.0), th1 = pnb_heading(P2, th0);
     pin_root_smooth(zf, nz + 1, leg, h0, th0, h1, th1);
     if (pnb_features_to_positions(zf, nz + 2, leg, h0, th0, rt->zp, err) < 0)
         return pnb_err_prefix(err, "connect");

@@ -125,7 +125,10 @@ int nn_eval_mpjpe(nn_connector *c, const nn_dataset *ds, int gap, int stride, nn
         const float *tgap = truth + (size_t)ctx * NJ3;
         /* The connector, then Hermite on the features; each integrated
          * from the start pose, free and pinned. */
-        if (nn_connector_infer(c, win, win + (size_t)(ctx + gap) * NN_FEAT, gap, z, err) < 0) {
+        float root[4];
+        if (c->cfg.pin_root) nn_connector_root_target(c, win, gap, root);
+        if (nn_connector_infer_pinned(c, win, win + (size_t)(ctx + gap) * NN_FEAT, gap,
+                                      c->cfg.pin_root ? root : NULL, z, err) < 0) {
             rc = -1;
             goto done;
         }

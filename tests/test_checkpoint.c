@@ -189,6 +189,24 @@ static void test_round_trip(void)
     nn_connector e;
     CHECK(nn_model_load(path, 1, &e, NULL, &err) == 0);
     nn_connector_free(&e);
+
+    /* A pinning connector keeps its flag, and loads with its statistics. */
+    CHECK_INT(d.cfg.pin_root, 0);
+    c.cfg.pin_root = 1;
+    char pin[1200];
+    path_of(pin, sizeof pin, "pin.pnm");
+    nn_sidecar_set_metric(&sc, "bad", 0.0, &err);
+    CHECK_MSG(nn_model_save(pin, &c, &sc, &err) == 0, "%s", err.msg);
+    nn_sidecar sp;
+    CHECK_MSG(nn_model_load(pin, 1, &e, &sp, &err) == 0, "%s", err.msg);
+    if (e.mem) {
+        CHECK_INT(e.cfg.pin_root, 1);
+        CHECK(e.stats_set && e.rmean[2] == sc.mean[2] && e.rstd[3] == sc.std[3]);
+        const float root[4] = {0.2f, 0.0f, 1.5f, 0.3f};
+        CHECK(nn_connector_infer_pinned(&e, x1, x2, 12, root, z2, &err) == 0);
+        nn_connector_free(&e);
+        nn_sidecar_free(&sp);
+    }
     nn_connector_free(&c);
     nn_connector_free(&d);
     nn_sidecar_free(&sc);

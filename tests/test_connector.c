@@ -209,7 +209,21 @@ static double loss_d(nn_connector *c)
         s += (double)c->wt[i] * e * e;
         sw += (double)c->wt[i];
     }
-    return s / sw;
+    /* The root drift term, written out as connector.h states it. */
+    double drift = 0, norm = 0;
+    for (int b = 0; b < c->B; b++) {
+        norm += 4.0 * c->gap[b] * c->gap[b];
+        for (int ch = 0; ch < 4; ch++) {
+            double E = 0;
+            for (int k = 0; k < c->gap[b]; k++) {
+                size_t i = ((size_t)b * NN_FEAT + (size_t)ch) * (size_t)c->T +
+                           (size_t)(c->cfg.context + k);
+                E += (double)c->pred[i] - (double)c->tgt[i];
+                drift += E * E;
+            }
+        }
+    }
+    return s / sw + (double)c->cfg.root_loss * drift / norm;
 }
 
 static uint64_t relu_pattern(const nn_connector *c)
@@ -235,10 +249,11 @@ static void random_windows(float *buf, const float **win, const int *nz, int B, 
     }
 }
 
-static void check_gradient(int freeze)
+static void check_gradient(int freeze, float root_loss)
 {
     nn_conn_config cfg = tiny_config();
     cfg.freeze_first = freeze;
+    cfg.root_loss = root_loss;
     nn_connector c;
     pnb_err err = {""};
     CHECK_MSG(nn_connector_create(&c, &cfg, &err) == 0, "%s", err.msg);
@@ -294,9 +309,9 @@ static void check_gradient(int freeze)
             bad++;
         }
     }
-    printf("connector gradient (%s first layer): %d of %zu components tested, %d skipped "
-           "at kinks, worst rel %.3g\n", freeze ? "frozen" : "fine-tuned", tested,
-           c.p.total, skipped, worst);
+    printf("connector gradient (%s first layer, root drift weight %g): %d of %zu components "
+           "tested, %d skipped at kinks, worst rel %.3g\n", freeze ? "frozen" : "fine-tuned",
+           (double)root_loss, tested, c.p.total, skipped, worst);
     CHECK_INT(bad, 0);
     CHECK_INT(frozen_bad, 0);
     CHECK(tested > (int)(c.p.total - (freeze ? l0_end - first_trained : 0)) * 3 / 4);
@@ -306,8 +321,9 @@ static void check_gradient(int freeze)
 
 static void test_gradient(void)
 {
-    check_gradient(0);
-    check_gradient(1);
+    check_gradient(0, 0.0f);
+    check_gradient(1, 0.0f);
+    check_gradient(1, 2.0f);
 }
 
 /* ---- batch semantics ----------------------------------------------------------- */
@@ -618,6 +634,79 @@ static void test_smoke(void)
     nn_connector_free(&c);
 }
 
+/* Root pinning: the canvas's gap root, integrated in raw units from X1's
+ * last frame with X2's first as it is, lands on the target; the body
+ * channels and the context are the plain canvas's; a pinning connector
+ * refuses inference without its target or statistics. */
+static void test_pin_root(void)
+{
+    nn_conn_config cfg = tiny_config();
+    nn_connector plain, pin;
+    pnb_err err = {""};
+    CHECK(nn_connector_create(&plain, &cfg, &err) == 0);
+    cfg.pin_root = 1;
+    CHECK(nn_connector_create(&pin, &cfg, &err) == 0);
+    nn_connector_init(&plain, 3);
+    nn_connector_init(&pin, 3);
+    float mean[NN_FEAT], sd[NN_FEAT];
+    for (int k = 0; k < NN_FEAT; k++) {
+        mean[k] = 0.01f * (float)k;
+        sd[k] = 0.5f + 0.02f * (float)k;
+    }
+    nn_rng rng;
+    nn_rng_seed(&rng, 9);
+    enum { B = 3 };
+    int nz[B] = {5, 2, 4};
+    float *buf = falloc((size_t)B * (2 * 3 + 5) * NN_FEAT);
+    const float *win[B];
+    random_windows(buf, win, nz, B, cfg.context, &rng);
+    CHECK(nn_connector_set_batch(&pin, win, nz, B, &err) < 0); /* no statistics yet */
+    CHECK(strstr(err.msg, "statistics") != NULL);
+    nn_connector_set_stats(&pin, mean, sd);
+    CHECK(nn_connector_set_batch(&pin, win, nz, B, &err) == 0);
+    CHECK(nn_connector_set_batch(&plain, win, nz, B, &err) == 0);
+    int ctx = cfg.context, T = pin.T, body_same = 1;
+    double worst = 0;
+    for (int b = 0; b < B; b++) {
+        float root[4];
+        nn_connector_root_target(&pin, win[b], nz[b], root);
+        const float *x = pin.x + (size_t)b * NN_FEAT * (size_t)T;
+        const float *y = plain.x + (size_t)b * NN_FEAT * (size_t)T;
+        double h[3] = {0, 0, 0}, th = 0;
+        for (int t = ctx; t <= ctx + nz[b]; t++) {
+            double v[4];
+            for (int k = 0; k < 4; k++)
+                v[k] = (double)x[(size_t)k * (size_t)T + (size_t)t] * (double)sd[k] + (double)mean[k];
+            th += v[3];
+            h[0] += cos(th) * v[0] + sin(th) * v[2];
+            h[1] += v[1];
+            h[2] += -sin(th) * v[0] + cos(th) * v[2];
+        }
+        double e[4] = {h[0] - (double)root[0], h[1] - (double)root[1], h[2] - (double)root[2],
+                       th - (double)root[3]};
+        for (int k = 0; k < 4; k++)
+            if (fabs(e[k]) > worst) worst = fabs(e[k]);
+        for (int ch = 0; ch < NN_FEAT; ch++)
+            for (int t = 0; t < 2 * ctx + nz[b]; t++) {
+                int gap_root = ch < 4 && t >= ctx && t < ctx + nz[b];
+                if (!gap_root && x[(size_t)ch * (size_t)T + (size_t)t] != y[(size_t)ch * (size_t)T + (size_t)t])
+                    body_same = 0;
+            }
+    }
+    printf("pin_root: the canvas root reaches the target within %.2e\n", worst);
+    CHECK(worst < 1e-4);
+    CHECK(body_same);
+    float z[5 * NN_FEAT];
+    CHECK(nn_connector_infer(&pin, win[0], win[0] + (size_t)(ctx + 5) * NN_FEAT, 5, z, &err) < 0);
+    CHECK(strstr(err.msg, "root target") != NULL);
+    float root[4] = {0.1f, 0.0f, 0.4f, 0.2f};
+    CHECK(nn_connector_infer_pinned(&pin, win[0], win[0] + (size_t)(ctx + 5) * NN_FEAT, 5, root,
+                                    z, &err) == 0);
+    free(buf);
+    nn_connector_free(&plain);
+    nn_connector_free(&pin);
+}
+
 int main(void)
 {
     nn_set_threads(1);
@@ -630,5 +719,6 @@ int main(void)
     test_no_alloc_and_determinism();
     test_config_errors();
     test_smoke();
+    test_pin_root();
     return check_summary("test_connector");
 }
