@@ -26,13 +26,23 @@
  * not visibly freeze (50 ms at 120 fps). */
 #define STALL_PERIODS 6.0
 #define DEFAULT_RATE 60.0   /* until an avatar's own rate is measured */
+/* The rate is the median of the last RATE_WINDOW frame intervals between
+ * 1 and 100 ms.  A mean was tried: frames read together after the loop
+ * was held up leave one long interval in it and one that does not count,
+ * and under a sanitizer build the mean left the 3 % snap window (116 fps
+ * for 120) about once in 15 s; a clip then played interpolated.  The
+ * median ignores a minority of such intervals, and with fixed bounds it
+ * can never lock itself out the way a gap threshold relative to its own
+ * estimate could. */
+#define RATE_WINDOW 31
 
 typedef struct av_clock {
     char name[PNB_RING_NAME_MAX];
     int seen;
     uint64_t last_ns;         /* the last upstream frame */
-    double period_ns;         /* measured inter-arrival time (EMA) */
-    int long_run;             /* intervals in a row over 3 periods */
+    double period_ns;         /* measured inter-arrival time: median of ivl */
+    double ivl[RATE_WINDOW];  /* the last intervals that count, ring by nivl */
+    int nivl;
     double rate;              /* snapped rate, fps */
     uint64_t next_tick_ns;    /* 0 while upstream flows */
     int debt;                 /* ticks sent in a silence, not yet matched by input */
@@ -94,6 +104,21 @@ static double snap_rate(double r)
     for (size_t i = 0; i < PNB_ARRAY_LEN(std_rates); i++)
         if (fabs(r - std_rates[i]) <= 0.03 * std_rates[i]) return std_rates[i];
     return r;
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* The median of v[0..n-1], 1 <= n <= RATE_WINDOW. */
+static double median_of(const double *v, int n)
+{
+    double t[RATE_WINDOW];
+    memcpy(t, v, (size_t)n * sizeof *t);
+    qsort(t, (size_t)n, sizeof *t, cmp_double);
+    return n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]);
 }
 
 static void passthrough(net_splicer *s, const char *why)
@@ -461,22 +486,15 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
                 c->debt = 0;
             }
         }
-        /* Frames read together, after the loop was held up, are not frame
-         * periods (under 1 ms: more than any real rate); neither is the
-         * gap of a stall or reconnect.  Averaging a burst in could drive
-         * the estimate so low that every normal interval looked like a
-         * gap and it never came back, so ten "gaps" in a row are taken as
-         * the cadence and start the estimate again. */
-        if (d >= 1e6 && (c->period_ns == 0 || c->long_run >= 10)) {
-            c->period_ns = d;
-            c->long_run = 0;
-        } else if (d >= 1e6 && d < 3.0 * c->period_ns) {
-            c->period_ns += 0.05 * (d - c->period_ns);
-            c->long_run = 0;
-        } else if (d >= 1e6) {
-            c->long_run++;
+        /* Frames read together (under 1 ms apart: more than any real
+         * rate) and the gap of a stall or reconnect (over 100 ms: under
+         * 10 fps) are not frame periods. */
+        if (d >= 1e6 && d <= 1e8) {
+            c->ivl[c->nivl % RATE_WINDOW] = d;
+            c->nivl++;
+            c->period_ns = median_of(c->ivl, c->nivl < RATE_WINDOW ? c->nivl : RATE_WINDOW);
+            c->rate = snap_rate(1e9 / c->period_ns);
         }
-        if (c->period_ns > 0) c->rate = snap_rate(1e9 / c->period_ns);
     }
     c->last_ns = now_ns;
     c->next_tick_ns = 0;
