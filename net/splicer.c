@@ -26,15 +26,20 @@
  * not visibly freeze (50 ms at 120 fps). */
 #define STALL_PERIODS 6.0
 #define DEFAULT_RATE 60.0   /* until an avatar's own rate is measured */
-/* The rate is the median of the last RATE_WINDOW frame intervals between
- * 1 and 100 ms.  A mean was tried: frames read together after the loop
- * was held up leave one long interval in it and one that does not count,
- * and under a sanitizer build the mean left the 3 % snap window (116 fps
- * for 120) about once in 15 s; a clip then played interpolated.  The
- * median ignores a minority of such intervals, and with fixed bounds it
- * can never lock itself out the way a gap threshold relative to its own
- * estimate could. */
+/* The rate is the number of frames that arrived in the last second,
+ * once two seconds have passed with no gap over 100 ms; frames that
+ * arrive bunched (a loaded machine, a sanitizer build) move across its
+ * edge one at a time, so it stays within a frame or two of the truth.
+ * Until then, and for two seconds after a gap, it is the median of the last
+ * RATE_WINDOW intervals between 1 and 100 ms.  A mean of those intervals
+ * was tried first: bunched frames leave one interval that does not count
+ * and one two periods long, and under ASan it read 116 fps for 120 about
+ * once in 15 s, so a clip played interpolated; the median alone still read
+ * 103-114 there with every 5th frame bunched (tests/soak/jitter.py). */
 #define RATE_WINDOW 31
+#define RATE_RING 1024        /* arrival times kept: a second at up to 1000 fps */
+#define RATE_SPAN_NS 1000000000ull
+#define RATE_GAP_NS 100000000ull
 
 typedef struct av_clock {
     char name[PNB_RING_NAME_MAX];
@@ -43,6 +48,9 @@ typedef struct av_clock {
     double period_ns;         /* measured inter-arrival time: median of ivl */
     double ivl[RATE_WINDOW];  /* the last intervals that count, ring by nivl */
     int nivl;
+    uint64_t arr[RATE_RING];  /* arrival times, ring by narr */
+    uint64_t narr, tail;      /* frames pushed; the oldest inside the last second */
+    uint64_t gap_end_ns;      /* the first frame after the last gap (or the first) */
     double rate;              /* snapped rate, fps */
     uint64_t next_tick_ns;    /* 0 while upstream flows */
     int debt;                 /* ticks sent in a silence, not yet matched by input */
@@ -471,6 +479,7 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
         c->seen = 1;
         snprintf(c->name, sizeof c->name, "%s", name);
         if (!s->t0_ns) s->t0_ns = now_ns;
+        c->gap_end_ns = now_ns;
     } else if (now_ns >= c->last_ns) {
         double d = (double)(now_ns - c->last_ns);
         /* After a silence covered by ticks, the frames that arrive back to
@@ -489,13 +498,23 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
         /* Frames read together (under 1 ms apart: more than any real
          * rate) and the gap of a stall or reconnect (over 100 ms: under
          * 10 fps) are not frame periods. */
-        if (d >= 1e6 && d <= 1e8) {
+        if (d >= 1e6 && d <= (double)RATE_GAP_NS) {
             c->ivl[c->nivl % RATE_WINDOW] = d;
             c->nivl++;
             c->period_ns = median_of(c->ivl, c->nivl < RATE_WINDOW ? c->nivl : RATE_WINDOW);
-            c->rate = snap_rate(1e9 / c->period_ns);
         }
+        if (d > (double)RATE_GAP_NS) c->gap_end_ns = now_ns;
     }
+    c->arr[c->narr % RATE_RING] = now_ns;
+    c->narr++;
+    while (c->tail < c->narr && (c->narr - c->tail > RATE_RING ||
+                                 c->arr[c->tail % RATE_RING] + RATE_SPAN_NS <= now_ns))
+        c->tail++;
+    /* Two spans after a gap: the burst of frames that a hold-up of this
+     * loop leaves right after it is out of the window by then. */
+    if (now_ns - c->gap_end_ns >= 2 * RATE_SPAN_NS)
+        c->period_ns = (double)RATE_SPAN_NS / (double)(c->narr - c->tail);
+    if (c->period_ns > 0) c->rate = snap_rate(1e9 / c->period_ns);
     c->last_ns = now_ns;
     c->next_tick_ns = 0;
     pnb_splice_set_time(s->sp, now_ns);

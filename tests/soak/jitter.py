@@ -13,7 +13,9 @@ test_splice_live under ASan).  The estimate is now a median.
 Exits 0 when every check holds, 1 otherwise.  Runs from the repository
 root (the shipped model and kata library are the defaults).  About 10 s.
 """
-import argparse, json, os, socket, struct, subprocess, sys, threading, time
+import argparse, json, os, socket, subprocess, sys, threading, time
+
+import axisbin
 
 root = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -63,12 +65,8 @@ def proxy():
         d = src.recv(65536)
         if not d:
             return
-        buf += d
-        while len(buf) >= 64:
-            size = 64 + 4 * struct.unpack_from("<H", buf, 6)[0]
-            if len(buf) < size:
-                break
-            frame, buf = buf[:size], buf[size:]
+        frames, buf = axisbin.split_frames(buf + d)
+        for frame in frames:
             n += 1
             if n % a.pair == 0:
                 held = frame
@@ -97,23 +95,8 @@ try:
         return json.loads(f.readline())["status"]
 
     frames = [0]
-
-    def reader():
-        s = connect(binp, time.time() + 10)
-        buf = b""
-        while True:
-            d = s.recv(262144)
-            if not d:
-                return
-            buf += d
-            while len(buf) >= 64:
-                size = 64 + 4 * struct.unpack_from("<H", buf, 6)[0]
-                if len(buf) < size:
-                    break
-                buf = buf[size:]
-                frames[0] += 1
-
-    threading.Thread(target=reader, daemon=True).start()
+    connect(binp, time.time() + 10).close()  # the listener is up
+    threading.Thread(target=axisbin.count_frames, args=(binp, frames), daemon=True).start()
     time.sleep(2.0)
     rates, end = [], time.time() + a.seconds
     n0, t0 = frames[0], time.time()

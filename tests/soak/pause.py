@@ -12,7 +12,9 @@ the splicer's period estimate down (net/splicer.c), and it never recovered.
 Exits 0 when every check holds, 1 otherwise.  Runs from the repository
 root (the shipped model and kata library are the defaults).  About 15 s.
 """
-import argparse, json, os, signal, socket, struct, subprocess, sys, threading, time
+import argparse, json, os, signal, socket, subprocess, sys, threading, time
+
+import axisbin
 
 root = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -54,23 +56,7 @@ try:
         return json.loads(f.readline())
 
     frames = [0]
-
-    def reader():
-        s = socket.create_connection(("127.0.0.1", binp), 5)
-        buf = b""
-        while True:
-            d = s.recv(262144)
-            if not d:
-                return
-            buf += d
-            while len(buf) >= 64:
-                n = 64 + 4 * struct.unpack_from("<H", buf, 6)[0]
-                if len(buf) < n:
-                    break
-                buf = buf[n:]
-                frames[0] += 1
-
-    threading.Thread(target=reader, daemon=True).start()
+    threading.Thread(target=axisbin.count_frames, args=(binp, frames), daemon=True).start()
     time.sleep(2.0)
 
     def check(what):
