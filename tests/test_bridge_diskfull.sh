@@ -30,19 +30,15 @@ if [ ! -f "$perf" ]; then
 fi
 tmp=${PNB_TEST_TMP:-/tmp}/diskfull.$$
 mnt=$tmp/rec
+. "$(dirname "$0")/lib.sh"
 mkdir -p "$mnt"
-pids=()
 mounted=0
-cleanup() {
-    for p in "${pids[@]}"; do kill "$p" 2>/dev/null; done
-    for p in "${pids[@]}"; do wait "$p" 2>/dev/null; done
+cleanup_extra() {
     if [ "$mounted" = 1 ]; then
         umount "$mnt" 2>/dev/null || umount -l "$mnt" 2>/dev/null ||
             echo "warning: could not unmount $mnt" >&2
     fi
-    [ -n "${PNB_KEEP_TMP:-}" ] || rm -rf "$tmp"
 }
-trap cleanup EXIT
 if [ "$(id -u)" != 0 ]; then
     echo "SKIP: mounting a tmpfs needs root (uid $(id -u))"
     exit 77
@@ -53,18 +49,8 @@ if ! out=$(mount -t tmpfs -o size=512k,mode=0755 tmpfs "$mnt" 2>&1); then
 fi
 mounted=1
 
-pass=0 fail=0
-check() { # check DESCRIPTION CONDITION...
-    local what=$1
-    shift
-    if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
-}
 
-read -r up down ctl http < <(python3 -c '
-import socket
-s = [socket.socket() for _ in range(4)]
-for x in s: x.bind(("127.0.0.1", 0))
-print(*[x.getsockname()[1] for x in s])')
+read -r up down ctl http < <(free_ports 4)
 
 "$bin" play --port "$up" --loop "$perf" 2>"$tmp/play.err" &
 pids+=($!)

@@ -17,41 +17,12 @@ if ! command -v python3 >/dev/null; then
     exit 77
 fi
 tmp=${PNB_TEST_TMP:-/tmp}/control.$$
+. "$(dirname "$0")/lib.sh"
 mkdir -p "$tmp/rec"
-pids=()
-cleanup() {
-    for p in "${pids[@]}"; do kill "$p" 2>/dev/null; done
-    for p in "${pids[@]}"; do wait "$p" 2>/dev/null; done
-    [ -n "${PNB_KEEP_TMP:-}" ] || rm -rf "$tmp"
-}
-trap cleanup EXIT
-pass=0 fail=0
-check() { # check DESCRIPTION CONDITION...
-    local what=$1
-    shift
-    if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
-}
 
 # Free ports, all held at once so that they differ.
-read -r up down ctl ctl2 < <(python3 -c '
-import socket
-s = [socket.socket() for _ in range(4)]
-for x in s: x.bind(("127.0.0.1", 0))
-print(*[x.getsockname()[1] for x in s])')
+read -r up down ctl ctl2 < <(free_ports 4)
 
-wait_port() { # wait_port PORT: until it accepts, at most 10 s
-    python3 - "$1" <<'EOF'
-import socket, sys, time
-end = time.time() + 10
-while time.time() < end:
-    try:
-        socket.create_connection(("127.0.0.1", int(sys.argv[1])), 0.5).close()
-        sys.exit(0)
-    except OSError:
-        time.sleep(0.05)
-sys.exit(1)
-EOF
-}
 
 take=${PNB_SHARED_DATA:-../shared/data}/axis-neuron/goldnotch-take-120fps-nodisp.bvh
 have_up=0

@@ -16,26 +16,9 @@ if ! command -v python3 >/dev/null; then
     exit 77
 fi
 tmp=${PNB_TEST_TMP:-/tmp}/http.$$
-mkdir -p "$tmp"
-pids=()
-cleanup() {
-    for p in "${pids[@]}"; do kill "$p" 2>/dev/null; done
-    for p in "${pids[@]}"; do wait "$p" 2>/dev/null; done
-    [ -n "${PNB_KEEP_TMP:-}" ] || rm -rf "$tmp"
-}
-trap cleanup EXIT
-pass=0 fail=0
-check() { # check DESCRIPTION CONDITION...
-    local what=$1
-    shift
-    if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
-}
+. "$(dirname "$0")/lib.sh"
 
-read -r up http < <(python3 -c '
-import socket
-s = [socket.socket() for _ in range(2)]
-for x in s: x.bind(("127.0.0.1", 0))
-print(*[x.getsockname()[1] for x in s])')
+read -r up http < <(free_ports 2)
 
 # No upstream on purpose: the status then reads "disconnected" or
 # "connecting", and the server must answer all the same.

@@ -22,20 +22,7 @@ if [ ! -f "$take" ]; then
     exit 77
 fi
 tmp=${PNB_TEST_TMP:-/tmp}/viewer.$$
-mkdir -p "$tmp"
-pids=()
-cleanup() {
-    for p in "${pids[@]}"; do kill "$p" 2>/dev/null; done
-    for p in "${pids[@]}"; do wait "$p" 2>/dev/null; done
-    [ -n "${PNB_KEEP_TMP:-}" ] || rm -rf "$tmp"
-}
-trap cleanup EXIT
-pass=0 fail=0
-check() { # check DESCRIPTION CONDITION...
-    local what=$1
-    shift
-    if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
-}
+. "$(dirname "$0")/lib.sh"
 addpy() { # addpy FILE: the checker's pass and fail counts
     local p f
     if read -r p f <"$1" 2>/dev/null; then
@@ -46,25 +33,8 @@ addpy() { # addpy FILE: the checker's pass and fail counts
     fi
 }
 
-read -r up http http2 < <(python3 -c '
-import socket
-s = [socket.socket() for _ in range(3)]
-for x in s: x.bind(("127.0.0.1", 0))
-print(*[x.getsockname()[1] for x in s])')
+read -r up http http2 < <(free_ports 3)
 
-wait_port() { # wait_port PORT: until it accepts, at most 10 s
-    python3 - "$1" <<'EOF'
-import socket, sys, time
-end = time.time() + 10
-while time.time() < end:
-    try:
-        socket.create_connection(("127.0.0.1", int(sys.argv[1])), 0.5).close()
-        sys.exit(0)
-    except OSError:
-        time.sleep(0.05)
-sys.exit(1)
-EOF
-}
 
 "$bin" play --port "$up" --loop --avatar Alpha "$take" --multi "$take" --avatar Beta \
     2>"$tmp/play.err" &
