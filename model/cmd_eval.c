@@ -50,6 +50,9 @@ static const char usage[] =
     "                      [1 2 1]/4, 0.." XSTR(NN_RUNTIME_MAX_SMOOTH)
     " each (default: the runtime's, " XSTR(NN_RUNTIME_SMOOTH_PASSES) ","
     XSTR(NN_RUNTIME_TAPER_FRAMES) ")\n"
+    "  --mirror on|off     the connector's mirror averaging: the mean of its fills\n"
+    "                      of the window and of the window's mirror image\n"
+    "                      (default on, as the runtime runs it)\n"
     "  --contact-height CM foot contact: height above the clip's floor (default 5)\n"
     "  --contact-speed CMS foot contact: speed in cm/s (default 30)\n"
     "  --json OUT.json     write every figure and the protocol parameters\n"
@@ -61,6 +64,7 @@ typedef struct eval_args {
     const char **data;
     int n_data;
     int smooth_passes, smooth_taper; /* -1: the runtime's defaults */
+    int mirror;                      /* -1: the runtime's default */
     nn_eval_opts o;
 } eval_args;
 
@@ -98,7 +102,7 @@ static int parse_smooth(const char *s, int *passes, int *taper)
 static int parse_args(int argc, char **argv, eval_args *a)
 {
     enum { O_MODEL = 256, O_DATA, O_MAP, O_SPLIT, O_GAPS, O_CTX, O_JSON, O_PLOTS, O_HL,
-           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND };
+           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR };
     static const struct option opts[] = {
         {"model", required_argument, NULL, O_MODEL}, {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP}, {"split", required_argument, NULL, O_SPLIT},
@@ -110,6 +114,7 @@ static int parse_args(int argc, char **argv, eval_args *a)
         {"smooth", required_argument, NULL, O_SMOOTH},
         {"inertialization", required_argument, NULL, O_INERT},
         {"blend-ms", required_argument, NULL, O_BLEND},
+        {"mirror", required_argument, NULL, O_MIRROR},
         {"help", no_argument, NULL, 'h'}, {NULL, 0, NULL, 0},
     };
     int c;
@@ -161,6 +166,11 @@ static int parse_args(int argc, char **argv, eval_args *a)
                 bad = "--smooth must be PASSES,TAPER, each an integer in 0.."
                       XSTR(NN_RUNTIME_MAX_SMOOTH);
             break;
+        case O_MIRROR:
+            if (strcmp(optarg, "on") == 0) a->mirror = 1;
+            else if (strcmp(optarg, "off") == 0) a->mirror = 0;
+            else bad = "--mirror must be on or off";
+            break;
         case 'h': fputs(usage, stdout); return 1;
         default: return pnb_cli_usage_error(CMD, usage, "unknown option '%s'", argv[optind - 1]);
         }
@@ -177,14 +187,15 @@ static int parse_args(int argc, char **argv, eval_args *a)
 static void print_table(const nn_eval_result *r)
 {
     printf("| method | gap | windows | MPJPE cm | L2P | foot skate cm | jerk m/s^3 | "
-           "join cm/frame | bone spread cm |\n|---|---|---|---|---|---|---|---|---|\n");
+           "join cm/frame | bone spread cm | root cm | pose cm |\n"
+           "|---|---|---|---|---|---|---|---|---|---|---|\n");
     for (int g = 0; g < r->o.n_gaps; g++)
         for (int m = 0; m < NN_EVAL_NMETHODS; m++) {
             if (m == NN_EVAL_CONNECTOR && !r->has_connector) continue;
             const nn_eval_metrics *e = &r->m[g][m];
-            printf("| %s | %d | %d | %.2f | %.3f | %.2f | %.1f | %.3f | %.3f |\n",
+            printf("| %s | %d | %d | %.2f | %.3f | %.2f | %.1f | %.3f | %.3f | %.2f | %.2f |\n",
                    nn_eval_method_name(m), r->o.gaps[g], r->windows[g], e->mpjpe_cm, e->l2p,
-                   e->skate_cm, e->jerk, e->join_cm, e->bone_cm);
+                   e->skate_cm, e->jerk, e->join_cm, e->bone_cm, e->root_cm, e->pose_cm);
         }
 }
 
@@ -221,6 +232,7 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
     if (r->has_connector) {
         cJSON_AddNumberToObject(pr, "smooth_passes", r->smooth_passes);
         cJSON_AddNumberToObject(pr, "smooth_taper_frames", r->smooth_taper);
+        cJSON_AddBoolToObject(pr, "mirror_averaging", r->mirror);
     }
     cJSON_AddNumberToObject(pr, "clips", r->n_clips);
     cJSON_AddNumberToObject(pr, "eval_clips", r->n_eval_clips);
@@ -244,6 +256,8 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
             cJSON_AddNumberToObject(row, "jerk_m_s3", e->jerk);
             cJSON_AddNumberToObject(row, "join_cm_per_frame", e->join_cm);
             cJSON_AddNumberToObject(row, "bone_spread_cm", e->bone_cm);
+            cJSON_AddNumberToObject(row, "root_cm", e->root_cm);
+            cJSON_AddNumberToObject(row, "pose_cm", e->pose_cm);
             cJSON_AddItemToArray(rows, row);
         }
     char *txt = cJSON_Print(root);
@@ -459,6 +473,7 @@ int nn_cmd_eval(int argc, char **argv)
     memset(&a, 0, sizeof a);
     a.map = "pn";
     a.smooth_passes = a.smooth_taper = -1;
+    a.mirror = -1;
     a.o = nn_eval_defaults();
     a.data = calloc((size_t)argc + 1, sizeof *a.data);
     if (!a.data) return pnb_cli_fail(CMD, "out of memory");
@@ -488,6 +503,7 @@ int nn_cmd_eval(int argc, char **argv)
     if (rt && a.smooth_passes >= 0
         && nn_runtime_set_smoothing(rt, a.smooth_passes, a.smooth_taper, &err) < 0)
         goto fail;
+    if (rt && a.mirror >= 0) nn_runtime_set_mirror(rt, a.mirror);
     if (nn_eval_load_clips((const char *const *)files, n_files, &map, a.o.p.rate, &clips,
                            &err) < 0)
         goto fail;
@@ -495,7 +511,9 @@ int nn_cmd_eval(int argc, char **argv)
     fprintf(stderr, "eval: %d clips (%d evaluated, %s split; L2P statistics from %d clips, "
             "%ld frames), %.2f s", res.n_clips, res.n_eval_clips, a.o.all ? "all" : "val",
             res.n_train_clips ? res.n_train_clips : res.n_clips, res.stats_frames, res.seconds);
-    if (rt) fprintf(stderr, "; connector smoothing %d,%d", res.smooth_passes, res.smooth_taper);
+    if (rt)
+        fprintf(stderr, "; connector smoothing %d,%d, mirror averaging %s", res.smooth_passes,
+                res.smooth_taper, nn_runtime_mirror(rt) ? "on" : "off");
     fputc('\n', stderr);
     print_table(&res);
     if (a.json && write_json(a.json, &res, a.model, a.map, &err) < 0) goto fail;

@@ -55,11 +55,23 @@ static const char usage[] =
     "  --alpha X           weight of the L1 penalty on the filters (default 0.01)\n"
     "  --speeds LIST       speed factors, comma-separated (default 1,0.9,1.1)\n"
     "  --no-mirror         no mirrored copies\n"
+    "  --train-share X     use this share (0..1] of the training files, spread\n"
+    "                      evenly over them; the validation files stay the same\n"
+    "                      (default 1: all of them)\n"
     "  --canvas KIND       the connector's gap fill: hermite (default) or pinned\n"
     "                      (the Hermite fill with its root corrected to reach X2's\n"
     "                      hip and heading; see model/README.md)\n"
     "  --root-loss X       weight of a root drift term in the connector's loss\n"
     "                      (default 0: the feature mse alone; see model/README.md)\n"
+    "  --loss KIND         the connector's loss: features (default; the mse of the\n"
+    "                      standardised features) or positions (joint channels\n"
+    "                      weighted by their variance: the mse in leg lengths)\n"
+    "  --root-loss-pinned  take the root drift term after the runtime's pin to\n"
+    "                      X2's root, so only the path between the ends counts\n"
+    "  --root-weight X     with --loss positions: the weight of the four root\n"
+    "                      channels (hip velocity, yaw rate; default 1)\n"
+    "  --hidden LIST       the connector's hidden layers, comma-separated\n"
+    "                      WIDTH:KERNEL:DILATION (default 128:5:2,128:5:4)\n"
     "  --init MODEL.pnm    with --stage connector: start from this model's filters\n"
     "                      and feature statistics (else from random filters)\n"
     "  -q, --quiet         no progress on stderr\n"
@@ -74,9 +86,12 @@ typedef struct train_args {
     const char *out;
     const char *init;
     int stage_ae, stage_conn;
-    int threads, m, w0, mirror, quiet, pin_root;
+    int threads, m, w0, mirror, quiet, pin_root, loss_pos;
+    int n_hidden; /* -1: the default shape */
+    int root_loss_pinned;
+    int hidden[NN_CONN_MAX_HIDDEN][3];
     int ae_epochs, conn_epochs; /* 0: opts.epochs */
-    float alpha, root_loss;
+    float alpha, root_loss, root_weight;
     nn_train_opts t;
     nn_data_opts d;
 } train_args;
@@ -154,10 +169,34 @@ static int parse_speeds(const char *s, nn_data_opts *d)
     return d->n_speeds > 0 ? 0 : -1;
 }
 
+/* "W:K:D,W:K:D": widths 1..4096, kernels odd 1..255, dilations 1..64. */
+static int parse_hidden(const char *s, train_args *a)
+{
+    char buf[256];
+    if (strlen(s) >= sizeof buf) return -1;
+    snprintf(buf, sizeof buf, "%s", s);
+    a->n_hidden = 0;
+    for (char *save = NULL, *tok = strtok_r(buf, ",", &save); tok;
+         tok = strtok_r(NULL, ",", &save)) {
+        int w, k, d, used = 0;
+        if (a->n_hidden == NN_CONN_MAX_HIDDEN
+            || sscanf(tok, "%d:%d:%d%n", &w, &k, &d, &used) != 3 || tok[used] != '\0'
+            || w < 1 || w > 4096 || k < 1 || k > 255 || k % 2 == 0 || d < 1 || d > 64)
+            return -1;
+        a->hidden[a->n_hidden][0] = w;
+        a->hidden[a->n_hidden][1] = k;
+        a->hidden[a->n_hidden][2] = d;
+        a->n_hidden++;
+    }
+    return a->n_hidden > 0 ? 0 : -1;
+}
+
 static int parse_args(int argc, char **argv, train_args *a)
 {
     enum { O_DATA = 256, O_MAP, O_STAGE, O_EPOCHS, O_PATIENCE, O_BATCH, O_LR, O_SEED,
-           O_THREADS, O_STEPS, O_FILTERS, O_WIDTH, O_ALPHA, O_SPEEDS, O_NOMIRROR, O_INIT, O_AE_EPOCHS, O_CONN_EPOCHS, O_CANVAS, O_ROOT_LOSS };
+           O_THREADS, O_STEPS, O_FILTERS, O_WIDTH, O_ALPHA, O_SPEEDS, O_NOMIRROR, O_INIT, O_AE_EPOCHS, O_CONN_EPOCHS, O_CANVAS, O_ROOT_LOSS,
+           O_LOSS, O_HIDDEN, O_SHARE, O_ROOT_W,
+           O_ROOT_PIN };
     static const struct option opts[] = {
         {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP},
@@ -180,6 +219,11 @@ static int parse_args(int argc, char **argv, train_args *a)
         {"init", required_argument, NULL, O_INIT},
         {"canvas", required_argument, NULL, O_CANVAS},
         {"root-loss", required_argument, NULL, O_ROOT_LOSS},
+        {"loss", required_argument, NULL, O_LOSS},
+        {"hidden", required_argument, NULL, O_HIDDEN},
+        {"train-share", required_argument, NULL, O_SHARE},
+        {"root-weight", required_argument, NULL, O_ROOT_W},
+        {"root-loss-pinned", no_argument, NULL, O_ROOT_PIN},
         {"quiet", no_argument, NULL, 'q'},
         {"help", no_argument, NULL, 'h'},
         {NULL, 0, NULL, 0},
@@ -252,6 +296,10 @@ static int parse_args(int argc, char **argv, train_args *a)
                 bad = "--speeds must be 1 to 8 comma-separated factors in [0.5, 2]";
             break;
         case O_NOMIRROR: a->d.mirror = 0; break;
+        case O_SHARE:
+            if (pnb_parse_double(optarg, 1e-6, 1.0, &x) == 0) a->d.train_share = x;
+            else bad = "--train-share must be a number in (0, 1]";
+            break;
         case O_INIT: a->init = optarg; break;
         case O_ROOT_LOSS:
             if (pnb_parse_double(optarg, 0.0, 1e3, &x) == 0) a->root_loss = (float)x;
@@ -261,6 +309,21 @@ static int parse_args(int argc, char **argv, train_args *a)
             if (strcmp(optarg, "pinned") == 0) a->pin_root = 1;
             else if (strcmp(optarg, "hermite") == 0) a->pin_root = 0;
             else bad = "--canvas must be pinned or hermite";
+            break;
+        case O_LOSS:
+            if (strcmp(optarg, "positions") == 0) a->loss_pos = 1;
+            else if (strcmp(optarg, "features") == 0) a->loss_pos = 0;
+            else bad = "--loss must be features or positions";
+            break;
+        case O_ROOT_PIN: a->root_loss_pinned = 1; break;
+        case O_ROOT_W:
+            if (pnb_parse_double(optarg, 0.0, 1e3, &x) == 0) a->root_weight = (float)x;
+            else bad = "--root-weight must be a number in [0, 1000]";
+            break;
+        case O_HIDDEN:
+            if (parse_hidden(optarg, a) != 0)
+                bad = "--hidden must be 1 to 6 comma-separated WIDTH:KERNEL:DILATION, "
+                      "widths 1..4096, odd kernels 1..255, dilations 1..64";
             break;
         case 'q': a->quiet = 1; break;
         case 'h': fputs(usage, stdout); return 1;
@@ -273,6 +336,10 @@ static int parse_args(int argc, char **argv, train_args *a)
     for (int i = optind; i < argc; i++) a->data[a->n_data++] = argv[i];
     if (a->n_data == 0) return pnb_cli_usage_error(CMD, usage, "missing --data");
     if (!a->out || !*a->out) return pnb_cli_usage_error(CMD, usage, "missing -o NAME");
+    if (a->root_loss_pinned && !(a->root_loss > 0.0f))
+        return pnb_cli_usage_error(CMD, usage, "--root-loss-pinned needs --root-loss X > 0");
+    if (a->root_weight != 1.0f && !a->loss_pos)
+        return pnb_cli_usage_error(CMD, usage, "--root-weight needs --loss positions");
     if (a->init && (a->stage_ae || !a->stage_conn))
         return pnb_cli_usage_error(CMD, usage, "--init needs --stage connector");
     return 0;
@@ -421,6 +488,8 @@ int nn_cmd_train(int argc, char **argv)
     a.w0 = 25;
     a.pin_root = 0;
     a.root_loss = 0.0f;
+    a.n_hidden = -1;
+    a.root_weight = 1.0f;
     a.alpha = nn_ae_defaults().alpha;
     a.t = nn_train_defaults();
     a.d = nn_data_defaults();
@@ -501,8 +570,24 @@ int nn_cmd_train(int argc, char **argv)
     cc.max_batch = a.t.batch;
     cc.pin_root = a.pin_root;
     cc.root_loss = a.root_loss;
+    cc.root_loss_pinned = a.root_loss_pinned;
+    if (a.n_hidden > 0) {
+        cc.n_hidden = a.n_hidden;
+        for (int i = 0; i < a.n_hidden; i++) {
+            cc.hidden_width[i] = a.hidden[i][0];
+            cc.hidden_kernel[i] = a.hidden[i][1];
+            cc.hidden_dilation[i] = a.hidden[i][2];
+        }
+    }
     if (nn_connector_create(&conn, &cc, &err) < 0) goto fail;
-    nn_connector_set_stats(&conn, a.init ? init_sc.mean : ds.mean, a.init ? init_sc.std : ds.std);
+    const float *st_std = a.init ? init_sc.std : ds.std;
+    nn_connector_set_stats(&conn, a.init ? init_sc.mean : ds.mean, st_std);
+    if (a.loss_pos) {
+        float w[NN_FEAT];
+        nn_connector_position_weights(st_std, w);
+        for (int ch = 0; ch < 4; ch++) w[ch] *= a.root_weight;
+        nn_connector_set_loss_weights(&conn, w);
+    }
     if (a.stage_ae || a.init) {
         if (nn_connector_from_ae(&conn, &ae, a.t.seed + 1, &err) < 0) goto fail;
     } else {

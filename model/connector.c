@@ -172,6 +172,7 @@ int nn_connector_create(nn_connector *c, const nn_conn_config *cfg, pnb_err *err
     c->work = q;
     q += align16(work);
     c->pin = q; /* last, so that the buffers before keep their places */
+    for (int ch = 0; ch < NN_FEAT; ch++) c->chw[ch] = 1.0f;
     return 0;
 
 fail:
@@ -278,6 +279,20 @@ void nn_connector_set_stats(nn_connector *c, const float *mean, const float *std
     c->stats_set = 1;
 }
 
+void nn_connector_set_loss_weights(nn_connector *c, const float *w)
+{
+    memcpy(c->chw, w, sizeof c->chw);
+}
+
+void nn_connector_position_weights(const float *std, float *w)
+{
+    double s = 0.0;
+    for (int ch = 4; ch < NN_FEAT; ch++) s += (double)std[ch] * (double)std[ch];
+    s /= (double)(NN_FEAT - 4);
+    for (int ch = 0; ch < NN_FEAT; ch++)
+        w[ch] = ch < 4 || !(s > 0.0) ? 1.0f : (float)((double)std[ch] * (double)std[ch] / s);
+}
+
 /* Raw root channel k of a standardised value. */
 static double raw_root(const nn_connector *c, int k, float v)
 {
@@ -378,7 +393,8 @@ static void layout_window(nn_connector *c, int b, const float *x1, const float *
     for (int ch = 0; ch < NN_FEAT; ch++) {
         float *row = tg + (size_t)ch * T_;
         for (int t = 0; t < nz; t++) row[ctx + t] = mid[(size_t)t * NN_FEAT + (size_t)ch];
-        memcpy(wt + (size_t)ch * T_, mk, T_ * sizeof *wt);
+        float w = c->chw[ch], *wr = wt + (size_t)ch * T_;
+        for (int t = 0; t < T; t++) wr[t] = mk[t] * w;
     }
 }
 
@@ -516,11 +532,20 @@ static void forward_net(nn_connector *c)
     }
 }
 
+/* Share of the pinned root correction reached after gap frame k of nz:
+ * S((k + 1) / (nz + 1)), S(x) = 3 x^2 - 2 x^3, the runtime's smoothstep
+ * pin over the nz + 1 steps to X2's first frame (model/infer.c). */
+static double pin_share(int k, int nz)
+{
+    double x = (double)(k + 1) / (double)(nz + 1);
+    return (3.0 - 2.0 * x) * x * x;
+}
+
 /* The root drift term of the last forward (see connector.h); with grad,
  * also adds its gradient into d (B, 64, T). */
 static double root_drift(const nn_connector *c, float *d)
 {
-    int ctx = c->cfg.context;
+    int ctx = c->cfg.context, pin = c->cfg.root_loss_pinned;
     size_t T_ = (size_t)c->T;
     double norm = 0, s = 0;
     for (int b = 0; b < c->B; b++) norm += 4.0 * (double)c->gap[b] * (double)c->gap[b];
@@ -528,20 +553,29 @@ static double root_drift(const nn_connector *c, float *d)
     double scale = 2.0 * (double)c->cfg.root_loss / norm;
     for (int b = 0; b < c->B; b++)
         for (int ch = 0; ch < 4; ch++) {
+            int nz = c->gap[b];
             size_t off = ((size_t)b * NN_FEAT + (size_t)ch) * T_ + (size_t)ctx;
             const float *p = c->pred + off, *t = c->tgt + off;
-            double E = 0, tail = 0;
-            for (int k = 0; k < c->gap[b]; k++) {
+            double D = 0;
+            for (int k = 0; k < nz; k++) D += (double)p[k] - (double)t[k];
+            /* E'_k = E_k - share_k D (pinned) or E_k (free). */
+            double E = 0, wsum = 0;
+            for (int k = 0; k < nz; k++) {
                 E += (double)p[k] - (double)t[k];
-                s += E * E;
+                double Ep = pin ? E - pin_share(k, nz) * D : E;
+                s += Ep * Ep;
+                if (pin) wsum += Ep * pin_share(k, nz);
             }
             if (!d) continue;
-            /* dL/dZ_t = scale * sum_{k >= t} E_k, from the end backwards. */
-            double Ek = E;
-            for (int k = c->gap[b] - 1; k >= 0; k--) {
-                tail += Ek;
-                Ek -= (double)p[k] - (double)t[k];
-                d[off + (size_t)k] += (float)(scale * tail);
+            /* dL/dZ_t = scale (sum_{k >= t} E'_k - sum_k share_k E'_k), from
+             * the end backwards (the second sum only when pinned). */
+            double tail = 0;
+            E = D;
+            for (int k = nz - 1; k >= 0; k--) {
+                double Ep = pin ? E - pin_share(k, nz) * D : E;
+                tail += Ep;
+                E -= (double)p[k] - (double)t[k];
+                d[off + (size_t)k] += (float)(scale * (tail - wsum));
             }
         }
     return (double)c->cfg.root_loss * s / norm;
@@ -627,15 +661,30 @@ int nn_connector_infer(nn_connector *c, const float *x1, const float *x2, int nz
 int nn_connector_infer_pinned(nn_connector *c, const float *x1, const float *x2, int nz,
                               const float root[4], float *z, pnb_err *err)
 {
+    return nn_connector_infer_batch(c, 1, &x1, &x2, nz, &root, &z, err);
+}
+
+int nn_connector_infer_batch(nn_connector *c, int n, const float *const *x1,
+                             const float *const *x2, int nz, const float *const *root,
+                             float *const *z, pnb_err *err)
+{
+    if (n < 1 || n > c->cfg.max_batch)
+        return pnb_err_set(err, "connector: %d windows at once (1..%d)", n, c->cfg.max_batch);
     if (nz < 1 || nz > c->cfg.max_gap)
         return pnb_err_set(err, "connector: gap of %d frames (1..%d)", nz, c->cfg.max_gap);
     if (c->cfg.pin_root && (!root || !c->stats_set))
         return pnb_err_set(err, "connector: this model pins the root and needs %s",
                            root ? "the feature statistics" : "the root target");
-    c->B = 1;
+    for (int b = 0; c->cfg.pin_root && b < n; b++)
+        if (!root[b]) return pnb_err_set(err, "connector: this model pins the root and needs "
+                                         "the root target");
+    c->B = n;
     c->T = 2 * c->cfg.context + nz;
-    layout_window(c, 0, x1, x2, NULL, nz, c->cfg.pin_root ? root : NULL);
+    for (int b = 0; b < n; b++)
+        layout_window(c, b, x1[b], x2[b], NULL, nz, c->cfg.pin_root ? root[b] : NULL);
     forward_net(c);
-    nn_unpack_window(z, c->pred, c->cfg.context, nz, NN_FEAT, c->T);
+    for (int b = 0; b < n; b++)
+        nn_unpack_window(z[b], c->pred + (size_t)b * NN_FEAT * (size_t)c->T, c->cfg.context, nz,
+                         NN_FEAT, c->T);
     return 0;
 }

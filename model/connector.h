@@ -91,6 +91,12 @@
  * so a steady bias d per frame costs about lambda nz d^2 / 3 against the
  * mse's d^2 / 16.  Its gradient for gap frame t is the sum of E_k over
  * k >= t.  The validation loss stays the mse, comparable with Hermite's.
+ * With cfg.root_loss_pinned the running sum is taken as the runtime leaves
+ * it after pinning: E'_k = E_k - S_k D, D the whole gap's sum and S_k =
+ * S((k + 1) / (nz + 1)) the smoothstep share the pin has handed out by
+ * then, so a drift the pin removes costs nothing and only the path's
+ * shape between the ends is penalised; the gradient for frame t is then
+ * sum_{k >= t} E'_k - sum_k S_k E'_k.
  *
  * Memory: nn_connector_create allocates all parameters, activations and
  * scratch for max_batch windows of 2*ctx + max_gap frames; training,
@@ -128,6 +134,8 @@ typedef struct nn_conn_config {
                              real motion (see the comment at the top) */
     float root_loss;      /* training only: weight of the root drift term (see
                              "Root drift loss" above); 0: the mse alone */
+    int root_loss_pinned; /* training only: 1: the drift term is taken after
+                             the runtime's smoothstep pin (see above) */
     int pin_root;         /* 1: the canvas's gap carries where the root must go
                              (see "Root pinning" above); 0 (the default here,
                              and every model from before it): plain Hermite */
@@ -173,6 +181,9 @@ typedef struct nn_connector {
     /* Root pinning: the standardisation of the four root channels. */
     float rmean[4], rstd[4];
     int stats_set;
+    /* Training only: the loss weight of each feature channel (all 1 after
+     * create; nn_connector_set_loss_weights). */
+    float chw[NN_FEAT];
 } nn_connector;
 
 /* Checks cfg and allocates everything; weights are zero until
@@ -232,9 +243,29 @@ int nn_connector_infer(nn_connector *c, const float *x1, const float *x2, int nz
 int nn_connector_infer_pinned(nn_connector *c, const float *x1, const float *x2, int nz,
                               const float root[4], float *z, pnb_err *err);
 
+/* n windows at once (1 <= n <= max_batch), all with a gap of nz frames:
+ * window b from x1[b] and x2[b] into z[b], as nn_connector_infer_pinned
+ * (root may be NULL when pin_root is off, else root[b] each).  One pass
+ * over the batch costs less than n passes: the GEMMs are wider. */
+int nn_connector_infer_batch(nn_connector *c, int n, const float *const *x1,
+                             const float *const *x2, int nz, const float *const *root,
+                             float *const *z, pnb_err *err);
+
 /* The feature statistics (64 each, as nn_standardise takes them) a
  * pinning connector needs; only the root's four are kept. */
 void nn_connector_set_stats(nn_connector *c, const float *mean, const float *std);
+
+/* Loss weights per feature channel (64, each >= 0, not all 0), for
+ * training and validation: the gap mse weighs channel ch's squared error
+ * by w[ch] (and still divides by the sum of the weights).  All 1 after
+ * nn_connector_create; not stored in the model file. */
+void nn_connector_set_loss_weights(nn_connector *c, const float *w);
+
+/* Weights that make the gap mse that of the raw features, in leg lengths:
+ * std[ch]^2 over the mean of std^2 of the 60 joint channels (4..63), for
+ * the joint channels, and 1 for the four root channels, whose errors the
+ * runtime's pinning mostly absorbs.  w (64) caller owned. */
+void nn_connector_position_weights(const float *std, float *w);
 
 /* The root target of a standardised window win (2 ctx + nz frames,
  * frame-major): its gap and X2's first frame integrated from X1's last.

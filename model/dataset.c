@@ -5,6 +5,7 @@
 #include <dirent.h>
 #include <errno.h>
 #include <limits.h>
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
@@ -270,6 +271,7 @@ nn_data_opts nn_data_defaults(void)
     o.speeds[1] = 0.9f;
     o.speeds[2] = 1.1f;
     o.keep_positions = 1;
+    o.train_share = 1.0;
     return o;
 }
 
@@ -301,6 +303,8 @@ static int check_opts(const nn_data_opts *o, pnb_err *err)
         return pnb_err_set(err, "model rate %g fps out of range", o->rate);
     if (o->n_speeds < 1 || o->n_speeds > NN_DATA_MAX_SPEEDS)
         return pnb_err_set(err, "%d speed factors (1..%d)", o->n_speeds, NN_DATA_MAX_SPEEDS);
+    if (!(o->train_share > 0.0 && o->train_share <= 1.0))
+        return pnb_err_set(err, "training share %g out of range (0, 1]", o->train_share);
     for (int i = 0; i < o->n_speeds; i++)
         if (!(o->speeds[i] > 0.25f && o->speeds[i] < 4.0f))
             return pnb_err_set(err, "speed factor %g out of range (0.25, 4)",
@@ -349,10 +353,19 @@ int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_j
             return pnb_err_set(err, "out of memory");
         }
     }
-    for (int i = 0; i < n; i++) {
+    for (int i = 0, kt = 0; i < n; i++) {
         float *pos;
         int T;
         double rate, leg;
+        if (!nn_data_is_val(i)) {
+            double sh = o->train_share;
+            int use = floor((double)(kt + 1) * sh) > floor((double)kt * sh);
+            kt++;
+            if (!use) {
+                if (o->progress) o->progress(o->progress_ud, i + 1, n, files[i]);
+                continue;
+            }
+        }
         if (nn_clip_read(files[i], map, &pos, &T, &rate, &leg, err) < 0) goto fail;
         ds->file_frames[i] = T;
         int rc = 0;

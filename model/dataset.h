@@ -98,6 +98,11 @@ typedef struct nn_data_opts {
     int n_speeds;                     /* 1..NN_DATA_MAX_SPEEDS */
     float speeds[NN_DATA_MAX_SPEEDS]; /* speed factors in (0.25, 4) */
     int keep_positions;               /* 1: keep validation positions */
+    double train_share;               /* (0, 1]: the share of the training files
+                                         used, spread evenly over them in sorted
+                                         order (the k-th is used when
+                                         floor((k + 1) share) > floor(k share));
+                                         the split is unchanged.  Default 1 */
     /* Called after each file (may be NULL): done of total files. */
     void (*progress)(void *ud, int done, int total, const char *path);
     void *progress_ud;

@@ -165,11 +165,21 @@ void nn_eval_window(const float *truth, const float *pred, int ctx, int gap,
                     nn_eval_metrics *out)
 {
     memset(out, 0, sizeof *out);
-    double mp = 0.0, l2 = 0.0;
+    double mp = 0.0, l2 = 0.0, rt = 0.0, po = 0.0;
     for (int f = ctx; f < ctx + gap; f++) {
         const float *a = pred + (size_t)f * D3, *b = truth + (size_t)f * D3;
-        double fe = 0.0, sq = 0.0;
-        for (int j = 0; j < NJ; j++) fe += dist3(a + 3 * j, b + 3 * j);
+        double fe = 0.0, sq = 0.0, pe = 0.0;
+        for (int j = 0; j < NJ; j++) {
+            fe += dist3(a + 3 * j, b + 3 * j);
+            double s2 = 0.0;
+            for (int c = 0; c < 3; c++) {
+                double d = ((double)a[3 * j + c] - (double)a[c]) - ((double)b[3 * j + c] - (double)b[c]);
+                s2 += d * d;
+            }
+            pe += sqrt(s2);
+        }
+        rt += dist3(a, b);
+        po += pe / NJ;
         for (int q = 0; q < D3; q++) {
             double d = ((double)a[q] - (double)b[q]) / (double)l2p_std[q];
             sq += d * d;
@@ -179,6 +189,8 @@ void nn_eval_window(const float *truth, const float *pred, int ctx, int gap,
     }
     out->mpjpe_cm = mp / gap;
     out->l2p = l2 / gap;
+    out->root_cm = rt / gap;
+    out->pose_cm = po / gap;
     /* Foot skating over the steps f-1 -> f, f = ctx .. ctx + gap. */
     double sk = 0.0;
     for (int f = ctx; f <= ctx + gap; f++)
@@ -353,6 +365,8 @@ static void add_metrics(nn_eval_metrics *acc, const nn_eval_metrics *m)
     acc->jerk += m->jerk;
     acc->join_cm += m->join_cm;
     acc->bone_cm += m->bone_cm;
+    acc->root_cm += m->root_cm;
+    acc->pose_cm += m->pose_cm;
 }
 
 static void scale_metrics(nn_eval_metrics *m, double k)
@@ -363,6 +377,8 @@ static void scale_metrics(nn_eval_metrics *m, double k)
     m->jerk *= k;
     m->join_cm *= k;
     m->bone_cm *= k;
+    m->root_cm *= k;
+    m->pose_cm *= k;
 }
 
 int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_opts *o,
@@ -371,7 +387,10 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
     memset(res, 0, sizeof *res);
     res->o = *o;
     res->has_connector = rt != NULL;
-    if (rt) nn_runtime_smoothing(rt, &res->smooth_passes, &res->smooth_taper);
+    if (rt) {
+        nn_runtime_smoothing(rt, &res->smooth_passes, &res->smooth_taper);
+        res->mirror = nn_runtime_mirror(rt);
+    }
     double t0 = nn_now_s();
     int ctx = o->context, maxg = 0;
     if (ctx < 2) return pnb_err_set(err, "context %d: at least 2 frames are needed", ctx);

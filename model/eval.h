@@ -111,6 +111,12 @@ typedef struct nn_eval_metrics {
                          the end (p[e] - p[e-1]) - (p[e+1] - p[e]), e = ctx+gap */
     double bone_cm;   /* mean over the 20 bones of max - min of the bone
                          length over the gap frames */
+    double root_cm;   /* mean over gap frames of |pred hip - truth hip|: the
+                         root's share of the error */
+    double pose_cm;   /* mean over gap frames and joints of |(pred_j - pred
+                         hip) - (truth_j - truth hip)|: the MPJPE once each
+                         predicted frame is moved onto the true hip, the
+                         body's share (mpjpe_cm <= root_cm + pose_cm) */
 } nn_eval_metrics;
 
 /* Metrics of pred against truth, both full windows (2 ctx + gap, 63) cm;
@@ -158,6 +164,7 @@ typedef struct nn_eval_result {
     int has_connector;
     int smooth_passes, smooth_taper; /* the runtime's residual smoothing
                                         (nn_runtime_smoothing), 0 without one */
+    int mirror;                      /* nn_runtime_mirror, 0 without one */
     int n_clips, n_eval_clips, n_train_clips;
     long stats_frames;               /* frames behind the L2P statistics */
     float l2p_mean[NN_EVAL_D], l2p_std[NN_EVAL_D];

@@ -22,10 +22,16 @@ struct nn_runtime {
     int ctx, min_gap, max_gap;
     /* Model-rate buffers, sized for max_gap (W = 2 ctx + max_gap frames). */
     float *pos;           /* (W, 63) the joined curve X1, Z, X2 in cm */
-    float *f1, *f2;       /* (ctx, 64) raw features of X1, X2 */
-    float *s1, *s2;       /* (ctx, 64) the same standardised */
-    float *zf;            /* (max_gap + 2, 64) X1 last, Z, X2 first, raw */
-    float *zp;            /* (max_gap + 2, 63) their positions */
+    /* Per view: 0 the motion as given, 1 its mirror image (step 3b). */
+    float *f1[2], *f2[2]; /* (ctx, 64) raw features of X1, X2 */
+    float *s1[2], *s2[2]; /* (ctx, 64) the same standardised */
+    float *zf[2];         /* (max_gap + 2, 64) X1 last, Z, X2 first, raw */
+    float *zp[2];         /* (max_gap + 2, 63) their positions */
+    float root[2][4];     /* the pinning target of each view */
+    double th0[2], th1[2]; /* X1's last and X2's first heading */
+    float *m1, *m2;       /* (ctx, 63) the mirrored X1 and X2 */
+    float *mz;            /* (max_gap, 63) the mirror view's gap, mirrored back */
+    int mirror;           /* 1: average with the mirror view (the default) */
     float *hp;            /* (max_gap, 63) the cubic Hermite of the gap positions */
     float *sm;            /* (2, 63) nn_residual_smooth scratch */
     int passes, taper;    /* residual smoothing, nn_runtime_set_smoothing */
@@ -46,7 +52,8 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     *out = NULL;
     nn_runtime *rt = calloc(1, sizeof *rt);
     if (!rt) return pnb_err_set(err, "%s: out of memory", pnm_path);
-    if (nn_model_load(pnm_path, 1, &rt->c, &rt->sc, err) < 0) {
+    /* A batch of two: the motion and its mirror image in one pass. */
+    if (nn_model_load(pnm_path, 2, &rt->c, &rt->sc, err) < 0) {
         free(rt);
         return -1;
     }
@@ -63,7 +70,8 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     }
     size_t W = (size_t)(2 * rt->ctx + rt->max_gap), G = (size_t)(rt->max_gap + 2);
     size_t nc = (size_t)rt->ctx * NN_FEAT;
-    size_t n = W * NJ3 + 4 * nc + G * NN_FEAT + G * NJ3 + (size_t)rt->max_gap * NJ3 + 2 * NJ3;
+    size_t n = W * NJ3 + 2 * (4 * nc + G * NN_FEAT + G * NJ3) + 2 * (size_t)rt->ctx * NJ3
+               + 2 * (size_t)rt->max_gap * NJ3 + 2 * NJ3;
     rt->mem = malloc(n * sizeof *rt->mem);
     if (!rt->mem) {
         nn_runtime_free(rt);
@@ -71,16 +79,22 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     }
     float *p = rt->mem;
     rt->pos = p, p += W * NJ3;
-    rt->f1 = p, p += nc;
-    rt->f2 = p, p += nc;
-    rt->s1 = p, p += nc;
-    rt->s2 = p, p += nc;
-    rt->zf = p, p += G * NN_FEAT;
-    rt->zp = p, p += G * NJ3;
+    for (int v = 0; v < 2; v++) {
+        rt->f1[v] = p, p += nc;
+        rt->f2[v] = p, p += nc;
+        rt->s1[v] = p, p += nc;
+        rt->s2[v] = p, p += nc;
+        rt->zf[v] = p, p += G * NN_FEAT;
+        rt->zp[v] = p, p += G * NJ3;
+    }
+    rt->m1 = p, p += (size_t)rt->ctx * NJ3;
+    rt->m2 = p, p += (size_t)rt->ctx * NJ3;
+    rt->mz = p, p += (size_t)rt->max_gap * NJ3;
     rt->hp = p, p += (size_t)rt->max_gap * NJ3;
     rt->sm = p;
     rt->passes = NN_RUNTIME_SMOOTH_PASSES;
     rt->taper = NN_RUNTIME_TAPER_FRAMES;
+    rt->mirror = 1;
     *out = rt;
     return 0;
 }
@@ -180,6 +194,16 @@ void nn_runtime_smoothing(const nn_runtime *rt, int *passes, int *taper)
     if (taper) *taper = rt->taper;
 }
 
+void nn_runtime_set_mirror(nn_runtime *rt, int on)
+{
+    rt->mirror = on != 0;
+}
+
+int nn_runtime_mirror(const nn_runtime *rt)
+{
+    return rt->mirror;
+}
+
 /* Share of root correction step k of n (1 <= k <= n): S(k / n) - S((k -
  * 1) / n) with S(x) = 3 x^2 - 2 x^3, so the shares sum to exactly 1 and
  * the correction's speed rises from almost 0 at each join (3 / n^2 of
@@ -228,6 +252,87 @@ static void pin_root_smooth(float *zf, int n, double leg, const double h0[3], do
         f[0] += (float)(w * (c * d[0] - s * d[2]));
         f[1] += (float)(w * d[1]);
         f[2] += (float)(w * (s * d[0] + c * d[2]));
+    }
+}
+
+/* Step 3 for view v: the features of P1 and P2 (ctx model frames each),
+ * standardised, and where P2 starts relative to P1's end, for a connector
+ * that pins its canvas's root: P1's last heading frame, leg lengths. */
+static int prepare_view(nn_runtime *rt, int v, const float *P1, const float *P2, double leg,
+                        pnb_err *err)
+{
+    const int ctx = rt->ctx;
+    const float *last = P1 + (size_t)(ctx - 1) * NJ3;
+    if (pnb_features_from_positions(P1, ctx, leg, rt->f1[v], err) < 0 ||
+        pnb_features_from_positions(P2, ctx, leg, rt->f2[v], err) < 0)
+        return -1;
+    size_t nc = (size_t)ctx * NN_FEAT;
+    memcpy(rt->s1[v], rt->f1[v], nc * sizeof(float));
+    memcpy(rt->s2[v], rt->f2[v], nc * sizeof(float));
+    nn_standardise(rt->s1[v], ctx, NN_FEAT, rt->sc.mean, rt->sc.std);
+    nn_standardise(rt->s2[v], ctx, NN_FEAT, rt->sc.mean, rt->sc.std);
+    double th0 = pnb_heading(last, 0.0), th1 = pnb_heading(P2, th0);
+    double dx = ((double)P2[0] - (double)last[0]) / leg, dy = ((double)P2[1] - (double)last[1]) / leg;
+    double dz = ((double)P2[2] - (double)last[2]) / leg, cs = cos(th0), sn = sin(th0);
+    float *r = rt->root[v];
+    r[0] = (float)(cs * dx - sn * dz);
+    r[1] = (float)dy;
+    r[2] = (float)(sn * dx + cs * dz);
+    r[3] = (float)pnb_wrap_angle(th1 - th0);
+    rt->th0[v] = th0;
+    rt->th1[v] = th1;
+    return 0;
+}
+
+/* Step 4 for view v, once the connector has written its gap into zf[v]:
+ * [P1 last, Z, P2 first] integrated from P1's last root and pinned to
+ * P2's; the nz gap poses go to Pz. */
+static int finish_view(nn_runtime *rt, int v, const float *P1, const float *P2, int nz,
+                       double leg, float *Pz, pnb_err *err)
+{
+    const int ctx = rt->ctx;
+    const float *last = P1 + (size_t)(ctx - 1) * NJ3;
+    float *zf = rt->zf[v];
+    nn_unstandardise(zf + NN_FEAT, nz, NN_FEAT, rt->sc.mean, rt->sc.std);
+    memcpy(zf, rt->f1[v] + (size_t)(ctx - 1) * NN_FEAT, NN_FEAT * sizeof *zf);
+    memcpy(zf + (size_t)(nz + 1) * NN_FEAT, rt->f2[v], NN_FEAT * sizeof *zf);
+    double h0[3] = {last[0], last[1], last[2]}, h1[3] = {P2[0], P2[1], P2[2]};
+    pin_root_smooth(zf, nz + 1, leg, h0, rt->th0[v], h1, rt->th1[v]);
+    if (pnb_features_to_positions(zf, nz + 2, leg, h0, rt->th0[v], rt->zp[v], err) < 0)
+        return -1;
+    memcpy(Pz, rt->zp[v] + NJ3, (size_t)nz * NJ3 * sizeof *Pz);
+    return 0;
+}
+
+/* The mirror image of T poses (T, 63) in place: x negated, left and right
+ * swapped.  Which horizontal axis is negated does not matter: the two
+ * choices differ by a half turn about +Y, which the features do not see. */
+static void mirror_poses(float *pos, int T)
+{
+    static const int partner[PNB_MODEL_NJOINTS] = {
+        [PNB_MJ_HIPS] = PNB_MJ_HIPS,
+        [PNB_MJ_RIGHT_UP_LEG] = PNB_MJ_LEFT_UP_LEG, [PNB_MJ_RIGHT_LEG] = PNB_MJ_LEFT_LEG,
+        [PNB_MJ_RIGHT_FOOT] = PNB_MJ_LEFT_FOOT,
+        [PNB_MJ_LEFT_UP_LEG] = PNB_MJ_RIGHT_UP_LEG, [PNB_MJ_LEFT_LEG] = PNB_MJ_RIGHT_LEG,
+        [PNB_MJ_LEFT_FOOT] = PNB_MJ_RIGHT_FOOT,
+        [PNB_MJ_SPINE] = PNB_MJ_SPINE, [PNB_MJ_SPINE1] = PNB_MJ_SPINE1,
+        [PNB_MJ_SPINE2] = PNB_MJ_SPINE2, [PNB_MJ_SPINE3] = PNB_MJ_SPINE3,
+        [PNB_MJ_NECK] = PNB_MJ_NECK, [PNB_MJ_HEAD] = PNB_MJ_HEAD,
+        [PNB_MJ_RIGHT_SHOULDER] = PNB_MJ_LEFT_SHOULDER, [PNB_MJ_RIGHT_ARM] = PNB_MJ_LEFT_ARM,
+        [PNB_MJ_RIGHT_FORE_ARM] = PNB_MJ_LEFT_FORE_ARM, [PNB_MJ_RIGHT_HAND] = PNB_MJ_LEFT_HAND,
+        [PNB_MJ_LEFT_SHOULDER] = PNB_MJ_RIGHT_SHOULDER, [PNB_MJ_LEFT_ARM] = PNB_MJ_RIGHT_ARM,
+        [PNB_MJ_LEFT_FORE_ARM] = PNB_MJ_RIGHT_FORE_ARM, [PNB_MJ_LEFT_HAND] = PNB_MJ_RIGHT_HAND,
+    };
+    float t[NJ3];
+    for (int f = 0; f < T; f++) {
+        float *p = pos + (size_t)f * NJ3;
+        for (int j = 0; j < PNB_MODEL_NJOINTS; j++) {
+            float *q = t + 3 * partner[j];
+            q[0] = -p[3 * j];
+            q[1] = p[3 * j + 1];
+            q[2] = p[3 * j + 2];
+        }
+        memcpy(p, t, sizeof t);
     }
 }
 
@@ -312,35 +417,32 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     if (!(leg > 1e-3))
         return pnb_err_set(err, "connect: x1's last pose is degenerate (leg length %g cm)", leg);
 
-    /* 3. Features, standardised, the connector, back to raw features. */
-    if (pnb_features_from_positions(P1, ctx, leg, rt->f1, err) < 0 ||
-        pnb_features_from_positions(P2, ctx, leg, rt->f2, err) < 0)
+    /* 3. Features, standardised, and the pinning target of each view; 3b.
+     * the mirror view; the connector on both in one batch. */
+    int nv = rt->mirror ? 2 : 1;
+    if (prepare_view(rt, 0, P1, P2, leg, err) < 0) return pnb_err_prefix(err, "connect");
+    if (nv == 2) {
+        memcpy(rt->m1, P1, (size_t)ctx * NJ3 * sizeof *rt->m1);
+        memcpy(rt->m2, P2, (size_t)ctx * NJ3 * sizeof *rt->m2);
+        mirror_poses(rt->m1, ctx);
+        mirror_poses(rt->m2, ctx);
+        if (prepare_view(rt, 1, rt->m1, rt->m2, leg, err) < 0)
+            return pnb_err_prefix(err, "connect");
+    }
+    const float *s1[2] = {rt->s1[0], rt->s1[1]}, *s2[2] = {rt->s2[0], rt->s2[1]};
+    const float *roots[2] = {rt->root[0], rt->root[1]};
+    float *zs[2] = {rt->zf[0] + NN_FEAT, rt->zf[1] + NN_FEAT};
+    if (nn_connector_infer_batch(&rt->c, nv, s1, s2, nz, roots, zs, err) < 0)
         return pnb_err_prefix(err, "connect");
-    size_t nc = (size_t)ctx * NN_FEAT;
-    memcpy(rt->s1, rt->f1, nc * sizeof *rt->s1);
-    memcpy(rt->s2, rt->f2, nc * sizeof *rt->s2);
-    nn_standardise(rt->s1, ctx, NN_FEAT, rt->sc.mean, rt->sc.std);
-    nn_standardise(rt->s2, ctx, NN_FEAT, rt->sc.mean, rt->sc.std);
-    float *zf = rt->zf;
-    /* Where X2 starts relative to X1's end, for a connector that pins its
-     * canvas's root: X1's heading frame, leg lengths. */
-    double th0 = pnb_heading(last, 0.0), th1 = pnb_heading(P2, th0);
-    double dx = ((double)P2[0] - (double)last[0]) / leg, dy = ((double)P2[1] - (double)last[1]) / leg;
-    double dz = ((double)P2[2] - (double)last[2]) / leg, cs = cos(th0), sn = sin(th0);
-    const float root[4] = {(float)(cs * dx - sn * dz), (float)dy, (float)(sn * dx + cs * dz),
-                           (float)pnb_wrap_angle(th1 - th0)};
-    if (nn_connector_infer_pinned(&rt->c, rt->s1, rt->s2, nz, root, zf + NN_FEAT, err) < 0)
-        return pnb_err_prefix(err, "connect");
-    nn_unstandardise(zf + NN_FEAT, nz, NN_FEAT, rt->sc.mean, rt->sc.std);
-
-    /* 4. [X1 last, Z, X2 first] from X1's last root, pinned to X2's. */
-    memcpy(zf, rt->f1 + (size_t)(ctx - 1) * NN_FEAT, NN_FEAT * sizeof *zf);
-    memcpy(zf + (size_t)(nz + 1) * NN_FEAT, rt->f2, NN_FEAT * sizeof *zf);
-    double h0[3] = {last[0], last[1], last[2]}, h1[3] = {P2[0], P2[1], P2[2]};
-    pin_root_smooth(zf, nz + 1, leg, h0, th0, h1, th1);
-    if (pnb_features_to_positions(zf, nz + 2, leg, h0, th0, rt->zp, err) < 0)
-        return pnb_err_prefix(err, "connect");
-    memcpy(Pz, rt->zp + NJ3, (size_t)nz * NJ3 * sizeof *Pz);
+    /* 4. Each view back to positions, the mirror view mirrored back, and
+     * the two averaged. */
+    if (finish_view(rt, 0, P1, P2, nz, leg, Pz, err) < 0) return pnb_err_prefix(err, "connect");
+    if (nv == 2) {
+        if (finish_view(rt, 1, rt->m1, rt->m2, nz, leg, rt->mz, err) < 0)
+            return pnb_err_prefix(err, "connect");
+        mirror_poses(rt->mz, nz);
+        for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] = 0.5f * (Pz[q] + rt->mz[q]);
+    }
     /* 4b. The residual over the cubic Hermite of the positions, smoothed. */
     if (rt->passes > 0 || rt->taper > 0) {
         nn_hermite_gap(P1, P2, ctx, nz, NJ3, rt->hp);

@@ -25,6 +25,9 @@
  *     is the one of its second frame: the frame before X2 is unknown),
  *     standardised with the sidecar's mean and std, nn_connector_infer,
  *     Z unstandardised.
+ *  3b. With mirror averaging (nn_runtime_set_mirror, on by default) the
+ *     same for the mirror image of X1 and X2, in the same batch; after
+ *     step 4 its gap is mirrored back and the two are averaged.
  *  4. [X1 last, Z, X2 first] integrated back to positions from X1's last
  *     hip and heading, with the root pinned to X2's first hip and heading:
  *     the root's drift is corrected in shares that follow a smoothstep
@@ -111,6 +114,17 @@ int nn_runtime_set_smoothing(nn_runtime *rt, int passes, int taper, pnb_err *err
 
 /* The current passes and taper; either pointer may be NULL. */
 void nn_runtime_smoothing(const nn_runtime *rt, int *passes, int *taper);
+
+/* Mirror averaging (step 3b): with on (the default after nn_runtime_load)
+ * the connector also fills the mirror image of the window (x negated,
+ * left and right swapped), in the same batch, and the gap is the mean of
+ * the two fills, the second mirrored back; off gives the single fill.
+ * The model is trained on mirrored copies too, so both fills are its
+ * guesses at the same motion; their mean has the lower error (the figures
+ * are in model/README.md), and the output of a mirrored window is the
+ * mirror image of the output. */
+void nn_runtime_set_mirror(nn_runtime *rt, int on);
+int nn_runtime_mirror(const nn_runtime *rt);
 
 /* Fills a gap: x1 (n1, 63) the frames before the switch (x1[n1-1] the last
  * known pose), x2 (n2, 63) the frames after it (x2[0] the first frame

@@ -83,6 +83,16 @@ expect 1 "train with an unknown map" -- env -u PNB_MAPS_DIR "$bin" train --data 
 check "unknown map: one line" test "$(wc -l < "$tmp/err")" -eq 1
 check "unknown map: the places" grep -q "looked for nosuch.json in ./model/maps and" "$tmp/err"
 
+# The connector's training options: a bad value is named on the first line.
+for bad in "--hidden 128:4:2" "--hidden 128:5" "--hidden 0:5:1" "--loss cm" "--train-share 0" \
+           "--train-share 1.5" "--root-weight 2"; do
+    # shellcheck disable=SC2086
+    expect 2 "train $bad" -- "$bin" train --data "$tmp" -o "$tmp/m" $bad
+    opt=${bad%% *}
+    check "train $bad: the option named first" sh -c "head -1 '$tmp/err' | grep -q -- '$opt'"
+done
+check "--root-weight alone: needs --loss positions" grep -q "needs --loss positions" "$tmp/err"
+
 # The core never includes libuv (DESIGN §8).
 src=${PNB_SOURCE_DIR:-.}
 check "src/ has no libuv" test -z "$(grep -l 'include <uv.h>\|include "uv.h"' "$src"/src/*.[ch] 2>/dev/null)"

@@ -214,12 +214,17 @@ static double loss_d(nn_connector *c)
     for (int b = 0; b < c->B; b++) {
         norm += 4.0 * c->gap[b] * c->gap[b];
         for (int ch = 0; ch < 4; ch++) {
-            double E = 0;
-            for (int k = 0; k < c->gap[b]; k++) {
-                size_t i = ((size_t)b * NN_FEAT + (size_t)ch) * (size_t)c->T +
-                           (size_t)(c->cfg.context + k);
-                E += (double)c->pred[i] - (double)c->tgt[i];
-                drift += E * E;
+            int nz = c->gap[b];
+            double E = 0, D = 0;
+            size_t i0 = ((size_t)b * NN_FEAT + (size_t)ch) * (size_t)c->T
+                        + (size_t)c->cfg.context;
+            for (int k = 0; k < nz; k++) D += (double)c->pred[i0 + k] - (double)c->tgt[i0 + k];
+            for (int k = 0; k < nz; k++) {
+                E += (double)c->pred[i0 + k] - (double)c->tgt[i0 + k];
+                /* pinned: minus the smoothstep share of the whole miss */
+                double x = (double)(k + 1) / (double)(nz + 1);
+                double Ep = c->cfg.root_loss_pinned ? E - (3 * x * x - 2 * x * x * x) * D : E;
+                drift += Ep * Ep;
             }
         }
     }
@@ -249,14 +254,20 @@ static void random_windows(float *buf, const float **win, const int *nz, int B, 
     }
 }
 
-static void check_gradient(int freeze, float root_loss)
+static void check_gradient(int freeze, float root_loss, int weighted, int pinned)
 {
     nn_conn_config cfg = tiny_config();
     cfg.freeze_first = freeze;
     cfg.root_loss = root_loss;
+    cfg.root_loss_pinned = pinned;
     nn_connector c;
     pnb_err err = {""};
     CHECK_MSG(nn_connector_create(&c, &cfg, &err) == 0, "%s", err.msg);
+    if (weighted) {
+        float w[NN_FEAT];
+        for (int ch = 0; ch < NN_FEAT; ch++) w[ch] = 0.25f + (float)(ch % 5);
+        nn_connector_set_loss_weights(&c, w);
+    }
     nn_rng rng;
     nn_rng_seed(&rng, 77);
     nn_connector_init(&c, 1);
@@ -309,9 +320,10 @@ static void check_gradient(int freeze, float root_loss)
             bad++;
         }
     }
-    printf("connector gradient (%s first layer, root drift weight %g): %d of %zu components "
-           "tested, %d skipped at kinks, worst rel %.3g\n", freeze ? "frozen" : "fine-tuned",
-           (double)root_loss, tested, c.p.total, skipped, worst);
+    printf("connector gradient (%s first layer, root drift weight %g%s%s): %d of %zu "
+           "components tested, %d skipped at kinks, worst rel %.3g\n",
+           freeze ? "frozen" : "fine-tuned", (double)root_loss, pinned ? ", after the pin" : "",
+           weighted ? ", channel weights" : "", tested, c.p.total, skipped, worst);
     CHECK_INT(bad, 0);
     CHECK_INT(frozen_bad, 0);
     CHECK(tested > (int)(c.p.total - (freeze ? l0_end - first_trained : 0)) * 3 / 4);
@@ -321,9 +333,11 @@ static void check_gradient(int freeze, float root_loss)
 
 static void test_gradient(void)
 {
-    check_gradient(0, 0.0f);
-    check_gradient(1, 0.0f);
-    check_gradient(1, 2.0f);
+    check_gradient(0, 0.0f, 0, 0);
+    check_gradient(1, 0.0f, 0, 0);
+    check_gradient(1, 2.0f, 0, 0);
+    check_gradient(1, 0.0f, 1, 0); /* channel loss weights */
+    check_gradient(1, 2.0f, 0, 1); /* the drift taken after the pin */
 }
 
 /* ---- batch semantics ----------------------------------------------------------- */
@@ -380,6 +394,29 @@ static void test_mixed_batch_and_inference(void)
     /* the context frames pass through untouched */
     CHECK(c.pred[0] == win[B - 1][0] && c.pred[c.T - 1] == win[B - 1][(size_t)(c.T - 1) * NN_FEAT]);
 
+    /* Batch inference: windows of one gap length in one pass give what
+     * each gives alone. */
+    {
+        int g = 4;
+        const float *x1s[B], *x2s[B];
+        float zb[B][5 * NN_FEAT], zi[5 * NN_FEAT], *zs[B];
+        for (int b = 0; b < B; b++) {
+            x1s[b] = win[b];
+            x2s[b] = win[b] + (size_t)(3 + 1) * NN_FEAT; /* any frames will do */
+            zs[b] = zb[b];
+        }
+        CHECK(nn_connector_infer_batch(&c, B, x1s, x2s, g, NULL, zs, &err) == 0);
+        double wb = 0.0;
+        for (int b = 0; b < B; b++) {
+            CHECK(nn_connector_infer(&c, x1s[b], x2s[b], g, zi, &err) == 0);
+            for (int i = 0; i < g * NN_FEAT; i++) wb = fmax(wb, fabs((double)zi[i] - (double)zb[b][i]));
+        }
+        CHECK_MSG(wb < 1e-5, "batch inference differs from single windows by %g", wb);
+        CHECK(nn_connector_infer_batch(&c, 0, x1s, x2s, g, NULL, zs, &err) < 0);
+        CHECK(nn_connector_infer_batch(&c, B + 1, x1s, x2s, g, NULL, zs, &err) < 0);
+        CHECK(strstr(err.msg, "windows at once") != NULL);
+    }
+
     int bad_nz[1] = {6};
     CHECK(nn_connector_set_batch(&c, win, bad_nz, 1, &err) < 0);
     CHECK(strstr(err.msg, "gap of 6") != NULL);
@@ -388,6 +425,54 @@ static void test_mixed_batch_and_inference(void)
     free(mixed);
     free(buf);
     nn_connector_free(&c);
+}
+
+/* Channel loss weights: the gap loss is sum_ch w_ch sum_gap e^2 over
+ * sum_ch w_ch * gap frames, computed here from pred and the windows
+ * themselves; the gradient check holds with them; the position weights
+ * follow std^2. */
+static void test_loss_weights(void)
+{
+    nn_conn_config cfg = tiny_config();
+    nn_connector c;
+    pnb_err err = {""};
+    CHECK(nn_connector_create(&c, &cfg, &err) == 0);
+    nn_rng rng;
+    nn_rng_seed(&rng, 21);
+    nn_connector_init(&c, 5);
+    nn_fill_uniform(c.p.params, c.p.total, 0.4f, &rng);
+    float w[NN_FEAT];
+    for (int ch = 0; ch < NN_FEAT; ch++) w[ch] = (float)(ch % 7) * 0.5f; /* some 0 */
+    nn_connector_set_loss_weights(&c, w);
+    enum { B = 2 };
+    int nz[B] = {3, 5};
+    float *buf = falloc((size_t)B * 11 * NN_FEAT);
+    const float *win[B];
+    random_windows(buf, win, nz, B, cfg.context, &rng);
+    CHECK(nn_connector_set_batch(&c, win, nz, B, &err) == 0);
+    float l = nn_connector_forward(&c);
+    double s = 0.0, sw = 0.0;
+    for (int b = 0; b < B; b++)
+        for (int t = 0; t < nz[b]; t++)
+            for (int ch = 0; ch < NN_FEAT; ch++) {
+                double pr = c.pred[((size_t)b * NN_FEAT + (size_t)ch) * (size_t)c.T
+                                   + (size_t)(cfg.context + t)];
+                double tr = win[b][(size_t)(cfg.context + t) * NN_FEAT + (size_t)ch];
+                s += (double)w[ch] * (pr - tr) * (pr - tr);
+                sw += (double)w[ch];
+            }
+    CHECK_NEAR(l, s / sw, 1e-5 * (s / sw));
+    free(buf);
+    nn_connector_free(&c);
+
+    float sd[NN_FEAT], pw[NN_FEAT];
+    for (int ch = 0; ch < NN_FEAT; ch++) sd[ch] = ch < 4 ? 9.0f : (ch % 2 ? 1.0f : 3.0f);
+    nn_connector_position_weights(sd, pw);
+    /* joint channels: std^2 1 and 9, mean 5 -> 0.2 and 1.8; root: 1 */
+    CHECK_NEAR(pw[0], 1.0, 0);
+    CHECK_NEAR(pw[3], 1.0, 0);
+    CHECK_NEAR(pw[5], 0.2, 1e-6);
+    CHECK_NEAR(pw[4], 1.8, 1e-6);
 }
 
 /* ---- synthetic motion ------------------------------------------------------------ */
@@ -715,6 +800,7 @@ int main(void)
     test_sampling();
     test_gradient();
     test_mixed_batch_and_inference();
+    test_loss_weights();
     test_freeze();
     test_no_alloc_and_determinism();
     test_config_errors();

@@ -178,6 +178,8 @@ static void test_metrics(void)
     CHECK_NEAR(m.join_cm, 0, 0);
     CHECK_NEAR(m.bone_cm, 0, 1e-4);
     CHECK_NEAR(m.jerk, 0, 1e-2);
+    CHECK_NEAR(m.root_cm, 0, 0);
+    CHECK_NEAR(m.pose_cm, 0, 0);
     /* Moving at 0.58 cm/frame = 17.5 cm/s, under 30: the feet are "in
      * contact" and travel 0.58 cm per step, gap + 1 steps, both feet. */
     CHECK_NEAR(m.skate_cm, 2 * (G + 1) * sqrt(0.25 + 0.09), 1e-3);
@@ -192,6 +194,23 @@ static void test_metrics(void)
     CHECK_NEAR(m.mpjpe_cm, 3.0 / 21.0, 1e-5);
     CHECK_NEAR(m.l2p, 3.0, 1e-5);
     CHECK(m.bone_cm == 0.0); /* the hand moves as a block over the gap */
+    /* The hand's error is the body's, not the root's. */
+    CHECK_NEAR(m.root_cm, 0, 0);
+    CHECK_NEAR(m.pose_cm, 3.0 / 21.0, 1e-5);
+    /* The whole body moved (3, 0, 4) cm: all of it is the root's, and
+     * the MPJPE is the root's error exactly. */
+    memcpy(pred, truth, sizeof pred);
+    for (int t = C; t < C + G; t++)
+        for (int j = 0; j < PNB_MODEL_NJOINTS; j++) {
+            pred[(size_t)t * D3 + 3 * j] += 3.0f;
+            pred[(size_t)t * D3 + 3 * j + 2] += 4.0f;
+        }
+    nn_eval_window(truth, pred, C, G, sd, 8.0, &p, &m);
+    CHECK_NEAR(m.root_cm, 5.0, 1e-5);
+    CHECK_NEAR(m.pose_cm, 0, 1e-5);
+    CHECK_NEAR(m.mpjpe_cm, 5.0, 1e-5);
+    memcpy(pred, truth, sizeof pred);
+    for (int t = C; t < C + G; t++) pred[(size_t)t * D3 + 3 * PNB_MJ_LEFT_HAND] += 3.0f;
     /* ... but a predicted foot that slides 1 cm per frame skates G cm. */
     for (int t = C; t <= C + G + C - 1; t++)
         pred[(size_t)t * D3 + 3 * PNB_MJ_RIGHT_FOOT] += (float)(t - C + 1);
@@ -219,6 +238,17 @@ static void test_metrics(void)
     CHECK_INT(pnb_reroot(pred, T, C - 1, 12.0, -40.0, 1.1, &err), 0);
     nn_eval_window(truth, pred, C, G, sd, 8.0, &p, &m);
     CHECK_NEAR(m.mpjpe_cm, before, 1e-3);
+    /* The hip moves in a straight line, which linear fills exactly: the
+     * error is the cubic hand's, the body's share. */
+    CHECK_NEAR(m.root_cm, 0, 1e-3);
+    CHECK_NEAR(m.pose_cm, m.mpjpe_cm, 1e-3);
+    /* Holding the last frame misses the hip too; the MPJPE is bounded by
+     * its two shares. */
+    memcpy(pred, truth, sizeof pred);
+    nn_fill_zero_velocity(truth, C, G, D3, pred + (size_t)C * D3);
+    nn_eval_window(truth, pred, C, G, sd, 8.0, &p, &m);
+    CHECK(m.root_cm > 1.0 && m.pose_cm > 0.01);
+    CHECK(m.mpjpe_cm <= m.root_cm + m.pose_cm + 1e-9);
 
     /* Join discontinuity: zero velocity on a body moving 0.5 cm/frame
      * loses 0.5 cm/frame at the start and jumps (G + 1) 0.5 cm into x2 at

@@ -105,7 +105,7 @@ p = d["protocol"]
 methods = {"zero-velocity", "linear", "hermite", "inertialization", "dead-blending",
            "connector", "truth"}
 keys = ("windows", "mpjpe_cm", "l2p", "foot_skate_cm", "jerk_m_s3", "join_cm_per_frame",
-        "bone_spread_cm")
+        "bone_spread_cm", "root_cm", "pose_cm")
 by_gap = {}
 for r in d["results"]:
     by_gap.setdefault(r["gap"], set()).add(r["method"])

@@ -7,7 +7,8 @@
  * linear at 30 fps; and the time of one 0.5 s gap at 120 fps.  The
  * residual smoothing: nn_residual_smooth on known inputs, the runtime's
  * option, and on the Bandai-Namco windows that the default lowers the
- * jerk of the raw connector and keeps it ahead of linear.
+ * jerk of the raw connector and keeps it ahead of linear.  Mirror
+ * averaging: a mirrored window gets the mirrored fill.
  */
 #include "model/infer.h"
 #include "tests/check.h"
@@ -254,6 +255,66 @@ static void test_smoothing_option(nn_runtime *rt)
                                        &err), 0);
 }
 
+/* Mirror averaging: the fill of a mirrored window is the mirror image of
+ * the fill (the map's own mirror, pnb_jointmap_mirror, not the runtime's
+ * table); off, the single fill differs from the average and is not. */
+static void test_mirror(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
+{
+    double rate = 30;
+    int T = 180, st = 70, gap = 15, C = nn_runtime_context_frames(rt, rate);
+    size_t n = (size_t)gap * NJ3;
+    float *pos = falloc((size_t)T * NJ3), *mpos = falloc((size_t)T * NJ3);
+    float *z = falloc(n), *zm = falloc(n), *zo = falloc(n), *zom = falloc(n);
+    synth_walk(s, map, rate, T, pos);
+    memcpy(mpos, pos, (size_t)T * NJ3 * sizeof *mpos);
+    /* Turned away from the axes first, so the mirror is not a symmetry of
+     * the walk itself. */
+    for (int f = 0; f < T; f++)
+        for (int j = 0; j < NJ; j++) {
+            float *p = mpos + (size_t)f * NJ3 + 3 * j, x = p[0], zz = p[2];
+            p[0] = 0.8f * x - 0.6f * zz + 7.0f;
+            p[2] = 0.6f * x + 0.8f * zz - 3.0f;
+        }
+    memcpy(pos, mpos, (size_t)T * NJ3 * sizeof *pos);
+    pnb_jointmap_mirror(map, mpos, T);
+    pnb_err err = {{0}};
+    CHECK_INT(nn_runtime_mirror(rt), 1);
+    const float *x1 = pos + (size_t)(st - C) * NJ3, *x2 = pos + (size_t)(st + gap) * NJ3;
+    const float *m1 = mpos + (size_t)(st - C) * NJ3, *m2 = mpos + (size_t)(st + gap) * NJ3;
+    CHECK_INT(nn_runtime_connect(rt, x1, C, x2, C, rate, gap, z, &err), 0);
+    CHECK_INT(nn_runtime_connect(rt, m1, C, m2, C, rate, gap, zm, &err), 0);
+    pnb_jointmap_mirror(map, zm, gap);
+    double worst = 0.0;
+    for (size_t i = 0; i < n; i++) worst = fmax(worst, fabs((double)z[i] - (double)zm[i]));
+    printf("mirror averaging on: a mirrored window's fill, mirrored back, differs by %.2g cm\n",
+           worst);
+    CHECK_MSG(worst < 1e-3, "mirrored fill off by %g cm", worst);
+    nn_runtime_set_mirror(rt, 0);
+    CHECK_INT(nn_runtime_mirror(rt), 0);
+    CHECK_INT(nn_runtime_connect(rt, x1, C, x2, C, rate, gap, zo, &err), 0);
+    CHECK_INT(nn_runtime_connect(rt, m1, C, m2, C, rate, gap, zom, &err), 0);
+    pnb_jointmap_mirror(map, zom, gap);
+    double d_avg = 0.0, d_mir = 0.0;
+    for (size_t i = 0; i < n; i++) {
+        d_avg = fmax(d_avg, fabs((double)z[i] - (double)zo[i]));
+        d_mir = fmax(d_mir, fabs((double)zo[i] - (double)zom[i]));
+        /* The average lies between the two single fills. */
+        double lo = fmin((double)zo[i], (double)zom[i]), hi = fmax((double)zo[i], (double)zom[i]);
+        if (!((double)z[i] >= lo - 1e-3 && (double)z[i] <= hi + 1e-3)) d_avg = INFINITY;
+    }
+    printf("mirror averaging off: the single fill is %.3f cm from the average at most; its "
+           "mirrored twin %.3f cm from it\n", d_avg, d_mir);
+    CHECK_MSG(isfinite(d_avg) && d_avg > 1e-3, "single fill vs average: %g cm", d_avg);
+    CHECK_MSG(d_mir > 1e-3, "single fills of mirrored windows agree to %g cm", d_mir);
+    nn_runtime_set_mirror(rt, 1);
+    free(pos);
+    free(mpos);
+    free(z);
+    free(zm);
+    free(zo);
+    free(zom);
+}
+
 /* Mean over frames and joints of |third difference| (cm / frame^3) of the
  * stream pos with gap frames [s, s + gap) replaced by z, over frames s - 3
  * .. s + gap + 1 (every difference touching a gap frame). */
@@ -473,6 +534,7 @@ int main(void)
     }
     test_residual_smooth();
     test_smoothing_option(rt);
+    test_mirror(rt, &s, &map);
     test_synthetic(rt, &s, &map);
     test_bandai_namco(rt);
     test_timing(rt, &s, &map);
