@@ -46,7 +46,9 @@ static const char usage[] =
     "  --halflife-ms X     the spring's half-life (default 100)\n"
     "  --blend-ms X        the quintic's blend time (default 0: the whole gap)\n"
     "  --smooth P,T        the connector's smoothing of its residual over Hermite:\n"
-    "                      a taper of T frames at each join, then P passes of\n"
+    "                      a taper of T frames at each join (at a gap of "
+    XSTR(NN_RUNTIME_SMOOTH_GAP) ",\n"
+    "                      in proportion at others), then P passes of\n"
     "                      [1 2 1]/4, 0.." XSTR(NN_RUNTIME_MAX_SMOOTH)
     " each (default: the runtime's, " XSTR(NN_RUNTIME_SMOOTH_PASSES) ","
     XSTR(NN_RUNTIME_TAPER_FRAMES) ")\n"
@@ -232,6 +234,7 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
     if (r->has_connector) {
         cJSON_AddNumberToObject(pr, "smooth_passes", r->smooth_passes);
         cJSON_AddNumberToObject(pr, "smooth_taper_frames", r->smooth_taper);
+        cJSON_AddNumberToObject(pr, "smooth_taper_at_gap", NN_RUNTIME_SMOOTH_GAP);
         cJSON_AddBoolToObject(pr, "mirror_averaging", r->mirror);
     }
     cJSON_AddNumberToObject(pr, "clips", r->n_clips);
@@ -512,8 +515,9 @@ int nn_cmd_eval(int argc, char **argv)
             "%ld frames), %.2f s", res.n_clips, res.n_eval_clips, a.o.all ? "all" : "val",
             res.n_train_clips ? res.n_train_clips : res.n_clips, res.stats_frames, res.seconds);
     if (rt)
-        fprintf(stderr, "; connector smoothing %d,%d, mirror averaging %s", res.smooth_passes,
-                res.smooth_taper, nn_runtime_mirror(rt) ? "on" : "off");
+        fprintf(stderr, "; connector smoothing %d,%d (taper at a %d-frame gap), mirror "
+                "averaging %s", res.smooth_passes, res.smooth_taper, NN_RUNTIME_SMOOTH_GAP,
+                nn_runtime_mirror(rt) ? "on" : "off");
     fputc('\n', stderr);
     print_table(&res);
     if (a.json && write_json(a.json, &res, a.model, a.map, &err) < 0) goto fail;

@@ -63,9 +63,10 @@ static const char usage[] =
     "                      hip and heading; see model/README.md)\n"
     "  --root-loss X       weight of a root drift term in the connector's loss\n"
     "                      (default 0: the feature mse alone; see model/README.md)\n"
-    "  --loss KIND         the connector's loss: features (default; the mse of the\n"
-    "                      standardised features) or positions (joint channels\n"
-    "                      weighted by their variance: the mse in leg lengths)\n"
+    "  --loss KIND         the connector's loss: positions (default; the joint\n"
+    "                      channels weighted by their variance, so the mse is in\n"
+    "                      leg lengths) or features (the mse of the standardised\n"
+    "                      features, as before)\n"
     "  --root-loss-pinned  take the root drift term after the runtime's pin to\n"
     "                      X2's root, so only the path between the ends counts\n"
     "  --root-weight X     with --loss positions: the weight of the four root\n"
@@ -153,42 +154,56 @@ static void on_load(void *ud, int done, int total, const char *path)
 
 /* ---- options -------------------------------------------------------------------- */
 
-static int parse_speeds(const char *s, nn_data_opts *d)
+/* Calls fn on each item of the comma-separated list s; returns the number
+ * of items, or -1 when the list is too long or fn refuses an item. */
+static int each_item(const char *s, int (*fn)(const char *item, void *ud), void *ud)
 {
     char buf[256];
     if (strlen(s) >= sizeof buf) return -1;
     snprintf(buf, sizeof buf, "%s", s);
-    d->n_speeds = 0;
+    int n = 0;
     for (char *save = NULL, *tok = strtok_r(buf, ",", &save); tok;
-         tok = strtok_r(NULL, ",", &save)) {
-        double v;
-        if (d->n_speeds == NN_DATA_MAX_SPEEDS || pnb_parse_double(tok, 0.5, 2.0, &v) != 0)
-            return -1;
-        d->speeds[d->n_speeds++] = (float)v;
-    }
-    return d->n_speeds > 0 ? 0 : -1;
+         tok = strtok_r(NULL, ",", &save), n++)
+        if (fn(tok, ud) != 0) return -1;
+    return n;
 }
 
-/* "W:K:D,W:K:D": widths 1..4096, kernels odd 1..255, dilations 1..64. */
+static int add_speed(const char *item, void *ud)
+{
+    nn_data_opts *d = ud;
+    double v;
+    if (d->n_speeds == NN_DATA_MAX_SPEEDS || pnb_parse_double(item, 0.5, 2.0, &v) != 0)
+        return -1;
+    d->speeds[d->n_speeds++] = (float)v;
+    return 0;
+}
+
+static int parse_speeds(const char *s, nn_data_opts *d)
+{
+    d->n_speeds = 0;
+    return each_item(s, add_speed, d) > 0 ? 0 : -1;
+}
+
+/* "W:K:D": width 1..4096, odd kernel 1..255, dilation 1..64. */
+static int add_hidden(const char *item, void *ud)
+{
+    train_args *a = ud;
+    int w, k, d, used = 0;
+    if (a->n_hidden == NN_CONN_MAX_HIDDEN
+        || sscanf(item, "%d:%d:%d%n", &w, &k, &d, &used) != 3 || item[used] != '\0'
+        || w < 1 || w > 4096 || k < 1 || k > 255 || k % 2 == 0 || d < 1 || d > 64)
+        return -1;
+    a->hidden[a->n_hidden][0] = w;
+    a->hidden[a->n_hidden][1] = k;
+    a->hidden[a->n_hidden][2] = d;
+    a->n_hidden++;
+    return 0;
+}
+
 static int parse_hidden(const char *s, train_args *a)
 {
-    char buf[256];
-    if (strlen(s) >= sizeof buf) return -1;
-    snprintf(buf, sizeof buf, "%s", s);
     a->n_hidden = 0;
-    for (char *save = NULL, *tok = strtok_r(buf, ",", &save); tok;
-         tok = strtok_r(NULL, ",", &save)) {
-        int w, k, d, used = 0;
-        if (a->n_hidden == NN_CONN_MAX_HIDDEN
-            || sscanf(tok, "%d:%d:%d%n", &w, &k, &d, &used) != 3 || tok[used] != '\0'
-            || w < 1 || w > 4096 || k < 1 || k > 255 || k % 2 == 0 || d < 1 || d > 64)
-            return -1;
-        a->hidden[a->n_hidden][0] = w;
-        a->hidden[a->n_hidden][1] = k;
-        a->hidden[a->n_hidden][2] = d;
-        a->n_hidden++;
-    }
-    return a->n_hidden > 0 ? 0 : -1;
+    return each_item(s, add_hidden, a) > 0 ? 0 : -1;
 }
 
 static int parse_args(int argc, char **argv, train_args *a)
@@ -415,6 +430,10 @@ static int fill_sidecar(nn_sidecar *sc, const train_args *a, const nn_dataset *d
         m[n].name = "connector_val_loss_hermite", m[n++].v = log->hermite_val;
         m[n].name = "connector_epochs", m[n++].v = cn->epochs_run;
         m[n].name = "connector_best_epoch", m[n++].v = cn->best_epoch;
+        /* The loss the connector was trained with (--loss: 1 positions, 0
+         * features), which the command line leaves implicit by default. */
+        m[n].name = "connector_loss_positions", m[n++].v = a->loss_pos;
+        if (a->loss_pos) m[n].name = "connector_root_weight", m[n++].v = a->root_weight;
     }
     char names[2][7][48]; /* nn_sidecar_set_metric copies the names */
     for (int i = 0; i < n_mp && i < 2; i++) {
@@ -489,6 +508,7 @@ int nn_cmd_train(int argc, char **argv)
     a.pin_root = 0;
     a.root_loss = 0.0f;
     a.n_hidden = -1;
+    a.loss_pos = 1;
     a.root_weight = 1.0f;
     a.alpha = nn_ae_defaults().alpha;
     a.t = nn_train_defaults();

@@ -115,32 +115,31 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
  * 30; linear's jerk 100 / 45 / 21 m/s^3, Hermite's MPJPE 0.41 / 2.50 /
  * 5.90 cm, L2P .228 / 1.450 / 2.609, the truth's jerk 88 / 84 / 82).
  *  - First the residual was smoothed in feature space, over the Hermite
- *    fill of the features, with the root pinned in equal shares: raw
- *    (0,0) jerk 197 / 135 / 98; 4 passes, taper 3: 84 / 56 / 39; the
- *    whole grid up to 16 passes and taper 10 never got gap 30 under 25,
- *    with L2P rising above linear's from taper 10.  Per frame of the
- *    window, half of the jerk at gap 30 (16,10) sat on the two joins:
- *    194 m/s^3 at each, Hermite's 22.  The equal-share pin adds a
+ *    fill of the features, with the root pinned in equal shares: no
+ *    setting up to 16 passes and taper 10 got the jerk at gap 30 under
+ *    25.  Half of it sat on the two joins: the equal-share pin adds a
  *    constant velocity to the gap, so a velocity jump at both joins.
- *  - The smoothstep pin alone (0,0 below) takes the error down at every
- *    gap; the residual is now taken in positions, over the cubic Hermite
- *    of the positions, which is C1 with the context at both joins, so the
- *    taper fades the output into the context's own motion.
- * MPJPE cm, L2P, jerk m/s^3 per gap 5 | 15 | 30, by passes and taper:
- *    0  0  0.54 .271 186 | 2.12 1.034 126 | 4.77 1.863 92
- *    4  3  0.40 .206  65 | 2.05 1.023  44 | 4.73 1.856 30
- *    8  6  0.40 .215  58 | 2.02 1.058  33 | 4.69 1.858 23
- *   12  6  0.40 .218  58 | 2.03 1.073  29 | 4.69 1.862 20
- *   16  3  0.39 .212  59 | 2.06 1.067  32 | 4.73 1.872 21
- *   16  8  0.40 .223  57 | 2.05 1.130  24 | 4.67 1.871 18  (the default)
- *   16 10  0.41 .224  57 | 2.10 1.182  22 | 4.65 1.879 16
- * Of the full grid (passes 0 2 4 8 12 16 by taper 0 3 6 8 10) these meet
- * the issue's bar, jerk no worse than linear's at gaps 15 and 30 with
- * MPJPE and L2P below every baseline's: 8,10, 12,6..10 and 16,3..10.
- * 16,8 is the default: a clear jerk margin at gap 30 (18 against 21; on
- * every clip, --split all, 27 / 19 against 49 / 24) for little L2P;
- * 16,10 lowers the jerk further but its gap-15 error rises.
- * With the equal-share pin 16,8 gives 2.06 1.128 24 | 4.71 1.863 19. */
+ *  - The smoothstep pin takes the error down at every gap; the residual
+ *    is now taken in positions, over the cubic Hermite of the positions,
+ *    which is C1 with the context at both joins, so the taper fades the
+ *    output into the context's own motion.
+ *  - The taper was a fixed number of frames, which at gap 15 covered the
+ *    whole gap; it is now given at a 30-frame gap and scaled to the gap
+ *    (nn_runtime_smoothing_at): at gap 15, 1.91 cm against 1.95 with the
+ *    fixed taper.  The passes stay fixed: scaling them too put gap 5
+ *    behind Hermite (0.42 cm against its 0.41); fixed, it is 0.39.
+ * MPJPE cm, L2P, jerk m/s^3 per gap 5 | 15 | 30, by passes and taper
+ * (the session 4 model, positions loss, mirror averaging on):
+ *    0  0  0.48 .247 146 | 1.92 .985 104 | 4.36 1.705 71
+ *    8  6  0.40 .208  66 | 1.88 .999  35 | 4.33 1.719 21
+ *   12  8  0.39 .206  63 | 1.89 1.022 31 | 4.34 1.741 18
+ *   16  6  0.39 .208  61 | 1.91 1.035 31 | 4.36 1.741 18
+ *   16  8  0.39 .208  61 | 1.91 1.040 30 | 4.35 1.751 16  (the default)
+ *   16 10  0.39 .209  60 | 1.90 1.048 29 | 4.36 1.770 15
+ *   16 12  0.39 .209  60 | 1.91 1.062 27 | 4.39 1.797 14
+ * The MPJPE hardly moves (1.87 to 1.92 cm at gap 15 over the grid); the
+ * jerk does.  16,8 keeps a clear jerk margin at gap 30 (16 against 21; on
+ * every clip, --split all, 33 / 19 against 49 / 24) for little L2P. */
 void nn_residual_smooth(float *z, const float *base, int n, int C, int passes, int taper,
                         float *scratch)
 {
@@ -192,6 +191,12 @@ void nn_runtime_smoothing(const nn_runtime *rt, int *passes, int *taper)
 {
     if (passes) *passes = rt->passes;
     if (taper) *taper = rt->taper;
+}
+
+void nn_runtime_smoothing_at(const nn_runtime *rt, int nz, int *passes, int *taper)
+{
+    if (passes) *passes = rt->passes;
+    if (taper) *taper = (int)lround((double)rt->taper * (double)nz / (double)NN_RUNTIME_SMOOTH_GAP);
 }
 
 void nn_runtime_set_mirror(nn_runtime *rt, int on)
@@ -446,7 +451,9 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     /* 4b. The residual over the cubic Hermite of the positions, smoothed. */
     if (rt->passes > 0 || rt->taper > 0) {
         nn_hermite_gap(P1, P2, ctx, nz, NJ3, rt->hp);
-        nn_residual_smooth(Pz, rt->hp, nz, NJ3, rt->passes, rt->taper, rt->sm);
+        int passes, taper;
+        nn_runtime_smoothing_at(rt, nz, &passes, &taper);
+        nn_residual_smooth(Pz, rt->hp, nz, NJ3, passes, taper, rt->sm);
     }
     if (first_bad(Pz, (size_t)nz * NJ3) >= 0)
         return pnb_err_set(err, "connect: the model produced a non-finite pose");

@@ -37,9 +37,9 @@
  *     positions between X1 and X2 (nn_hermite_gap, model/window.h; C1 with
  *     the context at both joins) is smoothed along time
  *     (nn_residual_smooth below, with the runtime's passes and taper,
- *     nn_runtime_set_smoothing), so Z = H + smoothed residual: the net's
- *     frame-to-frame wiggle goes and the joins fade into the context's
- *     own motion.
+ *     nn_runtime_set_smoothing, scaled to the gap: nn_runtime_smoothing_at),
+ *     so Z = H + smoothed residual: the net's frame-to-frame wiggle goes
+ *     and the joins fade into the context's own motion.
  *  5. The joined curve X1, Z, X2 (2 ctx + nz model frames) is sampled by
  *     Catmull-Rom at the gap's stream times: z[k] is the pose at
  *     (k + 1) / r after x1's last frame, k = 0 .. gap-1.  The model gap
@@ -50,9 +50,9 @@
  *     never overshoots it.  The stretch is at most half a model frame
  *     (17 ms) once nz >= 4, i.e. for gaps of 4 / R seconds or more.
  *
- * Memory: nn_runtime_load allocates the connector (one window) and every
- * buffer for the model's largest gap; nn_runtime_connect never allocates,
- * for any rate.  Not thread-safe: one runtime per thread.  The OpenBLAS
+ * Memory: nn_runtime_load allocates the connector (two windows, for the
+ * mirror averaging) and every buffer for the model's largest gap;
+ * nn_runtime_connect never allocates, for any rate.  Not thread-safe: one runtime per thread.  The OpenBLAS
  * thread count is the caller's (nn_set_threads, model/nn.h).
  */
 #ifndef PNB_MODEL_INFER_H
@@ -84,8 +84,12 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
                      int *max_gap);
 
 /* Residual smoothing of step 4b, in model frames, so the same at every
- * stream rate.  Defaults: a taper over the NN_RUNTIME_TAPER_FRAMES frames
- * next to each join, then NN_RUNTIME_SMOOTH_PASSES passes of [1 2 1] / 4;
+ * stream rate.  The taper is given for a gap of NN_RUNTIME_SMOOTH_GAP
+ * model frames: a gap of nz frames gets a taper of round(taper nz / 30)
+ * frames, the same share of every gap (nn_runtime_smoothing_at); the
+ * passes are the same at every gap.  Defaults: a taper over the
+ * NN_RUNTIME_TAPER_FRAMES frames next to each join at a 30-frame gap,
+ * then NN_RUNTIME_SMOOTH_PASSES passes of [1 2 1] / 4;
  * chosen with `pnbridge eval --smooth` on the Bandai-Namco validation
  * clips as a setting whose jerk is below linear interpolation's at gaps
  * 15 and 30 with MPJPE and L2P below every baseline's (the grid is in
@@ -93,6 +97,7 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
 #define NN_RUNTIME_SMOOTH_PASSES 16
 #define NN_RUNTIME_TAPER_FRAMES 8
 #define NN_RUNTIME_MAX_SMOOTH 16 /* upper limit of both */
+#define NN_RUNTIME_SMOOTH_GAP 30 /* the gap, in model frames, the taper is given for */
 
 /* In place on z (n, C) frame-major, base (n, C) the curve it is a residual
  * over (both caller owned): r = z - base is multiplied at gap frame i by
@@ -114,6 +119,9 @@ int nn_runtime_set_smoothing(nn_runtime *rt, int passes, int taper, pnb_err *err
 
 /* The current passes and taper; either pointer may be NULL. */
 void nn_runtime_smoothing(const nn_runtime *rt, int *passes, int *taper);
+
+/* The passes and taper used for a gap of nz model frames (above). */
+void nn_runtime_smoothing_at(const nn_runtime *rt, int nz, int *passes, int *taper);
 
 /* Mirror averaging (step 3b): with on (the default after nn_runtime_load)
  * the connector also fills the mirror image of the window (x negated,

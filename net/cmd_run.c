@@ -45,6 +45,9 @@ static const char usage[] =
     "                           out as soon as the connector is done, and the next\n"
     "                           input frame sends nothing in its place; tick: it\n"
     "                           waits for the next input frame\n"
+    "  --mirror on|off          on (default): the connector also fills the mirror\n"
+    "                           image of the window and averages the two (better\n"
+    "                           transitions, about 0.7 ms more per transition)\n"
     "  --arm SEGMENT            detect this segment live; repeatable\n"
     "  --schedule SECONDS:SEGMENT[@AVATAR]\n"
     "                           cue at a time after the first frame; repeatable\n"
@@ -55,7 +58,7 @@ static const char usage[] =
 
 enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
-    OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT
+    OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR
 };
 
 static const struct option opts[] = {
@@ -76,6 +79,7 @@ static const struct option opts[] = {
     {"blend-ms", required_argument, NULL, OPT_BLEND},
     {"lookahead-ms", required_argument, NULL, OPT_LOOKAHEAD},
     {"transition-start", required_argument, NULL, OPT_START},
+    {"mirror", required_argument, NULL, OPT_MIRROR},
     {"arm", required_argument, NULL, OPT_ARM},
     {"schedule", required_argument, NULL, OPT_SCHEDULE},
     {"schedule-repeat", required_argument, NULL, OPT_REPEAT},
@@ -101,6 +105,7 @@ static const char *key_for(int c)
     case OPT_BLEND: return "blend_ms";
     case OPT_LOOKAHEAD: return "lookahead_ms";
     case OPT_START: return "transition_start";
+    case OPT_MIRROR: return "mirror";
     case OPT_ARM: return "arm";
     case OPT_SCHEDULE: return "schedule";
     case OPT_REPEAT: return "schedule_repeat";

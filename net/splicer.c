@@ -183,6 +183,7 @@ static int load_all(net_splicer *s, pnb_err *err)
         passthrough(s, e.msg);
         return 0;
     }
+    nn_runtime_set_mirror(s->rt, !s->cfg.no_mirror);
     char mp[PNB_PATH_MAX];
     if (nn_map_find("pn", NULL, mp, sizeof mp, &e) != 0 || pnb_jointmap_load(mp, &s->map, &e)) {
         passthrough(s, e.msg);

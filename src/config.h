@@ -67,6 +67,8 @@ typedef struct pnb_config {
     int start_on_tick;         /* 1: a transition's first frame waits for the next input
                                   frame; 0 (default): it goes out when Z is ready, and
                                   the input frame it stood in for sends nothing */
+    int no_mirror;             /* 1: the connector fills the window alone; 0 (default):
+                                  with mirror averaging (model/infer.h) */
     int narm;                  /* segments armed for the detector at start */
     char arm[PNB_CONFIG_MAX_ARM][PNB_SEGMENT_NAME_MAX];
     int nschedule;             /* cues at set times */

@@ -85,13 +85,14 @@ check "unknown map: the places" grep -q "looked for nosuch.json in ./model/maps 
 
 # The connector's training options: a bad value is named on the first line.
 for bad in "--hidden 128:4:2" "--hidden 128:5" "--hidden 0:5:1" "--loss cm" "--train-share 0" \
-           "--train-share 1.5" "--root-weight 2"; do
+           "--train-share 1.5" "--root-loss-pinned" "--root-weight 2 --loss features"; do
     # shellcheck disable=SC2086
     expect 2 "train $bad" -- "$bin" train --data "$tmp" -o "$tmp/m" $bad
     opt=${bad%% *}
     check "train $bad: the option named first" sh -c "head -1 '$tmp/err' | grep -q -- '$opt'"
 done
-check "--root-weight alone: needs --loss positions" grep -q "needs --loss positions" "$tmp/err"
+check "--root-weight with --loss features: needs --loss positions" \
+    grep -q "needs --loss positions" "$tmp/err"
 
 # The core never includes libuv (DESIGN §8).
 src=${PNB_SOURCE_DIR:-.}

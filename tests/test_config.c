@@ -136,6 +136,11 @@ int main(void)
     CHECK(pnb_config_set(&c, "transition_start", "soon", &err) != 0);
     CHECK(strstr(err.msg, "transition_start") != NULL);
     CHECK_INT(pnb_config_set(&c, "transition_start", "tick", &err), 0);
+    CHECK_INT(c.no_mirror, 0);
+    CHECK_INT(pnb_config_set(&c, "mirror", "off", &err), 0);
+    CHECK_INT(c.no_mirror, 1);
+    CHECK(pnb_config_set(&c, "mirror", "maybe", &err) != 0);
+    CHECK(strstr(err.msg, "mirror") != NULL);
     CHECK_INT(pnb_config_set(&c, "model", "none", &err), 0);
     /* Printing and reading back gives the same settings. */
     char *txt = pnb_config_to_json(&c);
@@ -150,6 +155,7 @@ int main(void)
     CHECK_STR(back.arm[0], "do-uchi");
     CHECK_NEAR(back.lookahead_ms, 900, 0);
     CHECK_INT(back.start_on_tick, 1);
+    CHECK_INT(back.no_mirror, 1);
     CHECK_STR(back.model, "none");
     free(txt);
     expect_error("{\"schedule\":[{\"at\":1}]}", "schedule: expected objects");

@@ -248,6 +248,18 @@ static void test_smoothing_option(nn_runtime *rt)
     nn_runtime_smoothing(rt, &p, &t);
     CHECK_INT(p, NN_RUNTIME_SMOOTH_PASSES);
     CHECK_INT(t, NN_RUNTIME_TAPER_FRAMES);
+    /* The taper is given at a 30-frame gap and scales with the gap. */
+    nn_runtime_smoothing_at(rt, NN_RUNTIME_SMOOTH_GAP, &p, &t);
+    CHECK_INT(p, NN_RUNTIME_SMOOTH_PASSES);
+    CHECK_INT(t, NN_RUNTIME_TAPER_FRAMES);
+    CHECK_INT(nn_runtime_set_smoothing(rt, 12, 8, &err), 0);
+    nn_runtime_smoothing_at(rt, 15, &p, &t);
+    CHECK_INT(p, 12);
+    CHECK_INT(t, 4);
+    nn_runtime_smoothing_at(rt, 4, &p, &t);
+    CHECK_INT(t, 1); /* round(8 * 4 / 30) */
+    nn_runtime_smoothing_at(rt, 60, NULL, &t);
+    CHECK_INT(t, 16);
     CHECK_INT(nn_runtime_set_smoothing(rt, 0, 0, &err), 0);
     nn_runtime_smoothing(rt, &p, NULL);
     CHECK_INT(p, 0);
