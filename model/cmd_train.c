@@ -62,7 +62,7 @@ static const char usage[] =
     "                      (the Hermite fill with its root corrected to reach X2's\n"
     "                      hip and heading; see model/README.md)\n"
     "  --root-loss X       weight of a root drift term in the connector's loss\n"
-    "                      (default 0: the feature mse alone; see model/README.md)\n"
+    "                      (default 0: the gap mse alone; see model/README.md)\n"
     "  --loss KIND         the connector's loss: positions (default; the joint\n"
     "                      channels weighted by their variance, so the mse is in\n"
     "                      leg lengths) or features (the mse of the standardised\n"

@@ -18,9 +18,13 @@
  *   Z    = X + M .* R                      the residual over the Hermite
  *                                          fill, in the gap only; the
  *                                          context frames pass through.
- * Loss: sum over every gap frame of the batch of (Z - T)^2, divided by
- * 64 * sum_b nz_b: the mean squared error per gap element, in standardised
- * units (nn_mse with the mask as weight).  Context frames carry no loss.
+ * Loss: sum over every gap frame of the batch of w_ch (Z - T)^2, divided by
+ * sum_ch w_ch * sum_b nz_b: the mean squared error per gap element, in
+ * standardised units (nn_mse with the mask times w_ch as weight), with
+ * channel weights w from nn_connector_set_loss_weights (all 1 unless set;
+ * the train command's default, --loss positions, weighs the joint channels
+ * by their variance, nn_connector_position_weights).  Context frames carry
+ * no loss.
  * The output layer starts at zero, so an untrained connector returns the
  * Hermite curve exactly and training starts from the baseline.
  *
@@ -245,8 +249,9 @@ int nn_connector_infer_pinned(nn_connector *c, const float *x1, const float *x2,
 
 /* n windows at once (1 <= n <= max_batch), all with a gap of nz frames:
  * window b from x1[b] and x2[b] into z[b], as nn_connector_infer_pinned
- * (root may be NULL when pin_root is off, else root[b] each).  One pass
- * over the batch costs less than n passes: the GEMMs are wider. */
+ * (root may be NULL when pin_root is off, else root[b] each).  The
+ * runtime's mirror averaging runs two windows this way; one pass over two
+ * costs 1.8 times one window with the default shape (bench_model). */
 int nn_connector_infer_batch(nn_connector *c, int n, const float *const *x1,
                              const float *const *x2, int nz, const float *const *root,
                              float *const *z, pnb_err *err);

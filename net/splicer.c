@@ -619,6 +619,7 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
     cJSON_AddNumberToObject(o, "gap_ms", s->cfg.gap_ms);
     cJSON_AddNumberToObject(o, "blend_ms", s->cfg.blend_ms);
     cJSON_AddNumberToObject(o, "lookahead_ms", s->cfg.lookahead_ms);
+    cJSON_AddBoolToObject(o, "mirror", !s->cfg.no_mirror);
     cJSON_AddNumberToObject(o, "failures", (double)s->failures);
     cJSON *tr = cJSON_AddArrayToObject(o, "transitions");
     int n = 0;

@@ -77,6 +77,37 @@ static int load(nn_dataset *ds, int n_files, nn_data_opts *o)
     return rc;
 }
 
+/* --train-share: an even share of the training files, the validation
+ * file kept. */
+static void test_train_share(void)
+{
+    nn_dataset ds;
+    nn_data_opts o = nn_data_defaults();
+    o.train_share = 0.5;
+    if (load(&ds, 6, &o) != 0) return;
+    /* 5 training files at k = 0..4: used when floor((k+1)/2) > floor(k/2),
+     * k = 1 and 3, i.e. files 1 and 3; file 4 still validates. */
+    CHECK_INT(ds.n_train_files, 2);
+    CHECK_INT(ds.n_val_files, 1);
+    CHECK_INT(ds.val[0].file, 4);
+    CHECK_INT(ds.n_train, 12);
+    int used[6] = {0};
+    for (int i = 0; i < ds.n_train; i++) used[ds.train[i].file] = 1;
+    CHECK(!used[0] && used[1] && !used[2] && used[3] && !used[5]);
+    nn_dataset_free(&ds);
+    o.train_share = 0.0;
+    pnb_err err = {{0}};
+    char **f;
+    int n;
+    const char *one[1] = {g_dir};
+    pnb_jointmap map;
+    if (nn_data_list(one, 1, &f, &n, &err) == 0 && pnb_jointmap_load(g_map, &map, &err) == 0) {
+        CHECK_INT(nn_dataset_load(&ds, (const char *const *)f, n < 6 ? n : 6, &map, &o, &err), -1);
+        CHECK(strstr(err.msg, "training share") != NULL);
+        nn_data_list_free(f, n);
+    }
+}
+
 static void test_pipeline(void)
 {
     nn_dataset ds;
@@ -276,6 +307,7 @@ int main(void)
     test_split_rule();
     test_list();
     test_pipeline();
+    test_train_share();
     test_too_few_files();
     test_pin_and_mpjpe();
     test_near_zero();
