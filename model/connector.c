@@ -537,8 +537,7 @@ static void forward_net(nn_connector *c)
  * pin over the nz + 1 steps to X2's first frame (model/infer.c). */
 static double pin_share(int k, int nz)
 {
-    double x = (double)(k + 1) / (double)(nz + 1);
-    return (3.0 - 2.0 * x) * x * x;
+    return nn_smoothstep((double)(k + 1) / (double)(nz + 1));
 }
 
 /* The root drift term of the last forward (see connector.h); with grad,

@@ -123,7 +123,7 @@ void nn_fill_dead_blend(const float *win, int ctx, int gap, int D, float *z)
 {
     const float *a = win + (size_t)(ctx - 1) * (size_t)D, *ap = a - D;
     for (int k = 1; k <= gap; k++) {
-        double s = (double)k / (double)(gap + 1), w = s * s * (3.0 - 2.0 * s);
+        double w = nn_smoothstep((double)k / (double)(gap + 1));
         for (int q = 0; q < D; q++) {
             double src = (double)a[q] + k * ((double)a[q] - (double)ap[q]);
             z[(size_t)(k - 1) * (size_t)D + (size_t)q] =

@@ -215,8 +215,7 @@ int nn_runtime_mirror(const nn_runtime *rt)
  * the whole) to 1.5 times the equal share in the middle. */
 static double smooth_share(int k, int n)
 {
-    double a = (double)(k - 1) / (double)n, b = (double)k / (double)n;
-    return (3.0 - 2.0 * b) * b * b - (3.0 - 2.0 * a) * a * a;
+    return nn_smoothstep((double)k / (double)n) - nn_smoothstep((double)(k - 1) / (double)n);
 }
 
 /* Step 4's root pinning on zf (n + 1, 64), raw features, frame 0 X1's last

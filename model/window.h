@@ -30,6 +30,15 @@
 
 /* ---- cubic Hermite gap filling ------------------------------------------ */
 
+/* The smoothstep S(x) = 3 x^2 - 2 x^3 on [0, 1]: 0 and 1 at the ends with
+ * zero slope there.  The runtime's root pin hands out its correction by
+ * it (model/infer.c), the pinned root drift loss follows that
+ * (model/connector.c), and dead blending cross-fades by it (model/eval.c). */
+static inline double nn_smoothstep(double x)
+{
+    return (3.0 - 2.0 * x) * x * x;
+}
+
 /* The baseline and the connector's starting point: fills z (nz, C) with the
  * cubic Hermite curve from p0 = x1's last frame to p1 = x2's first frame,
  * per channel, with end tangents the one-frame differences v0 = x1[ctx-1] -
