@@ -47,7 +47,7 @@ static const char usage[] =
     "                           waits for the next input frame\n"
     "  --mirror on|off          on (default): the connector also fills the mirror\n"
     "                           image of the window and averages the two (better\n"
-    "                           transitions, about 0.7 ms more per transition)\n"
+    "                           transitions, about 0.6 ms more per transition)\n"
     "  --arm SEGMENT            detect this segment live; repeatable\n"
     "  --schedule SECONDS:SEGMENT[@AVATAR]\n"
     "                           cue at a time after the first frame; repeatable\n"
