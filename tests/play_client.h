@@ -170,6 +170,40 @@ static inline int pc_stop(pc_proc *p, int sig, int timeout_ms)
 
 /* A blocking TCP connection to 127.0.0.1:port, or -1.  rcvbuf > 0 shrinks
  * the receive buffer (a slow client). */
+/* Asks the kernel to stamp each received chunk on fd (SO_TIMESTAMPNS), for
+ * pc_recv_stamped.  Returns 0 or -1. */
+static inline int pc_stamp_receives(int fd)
+{
+    int on = 1;
+    return setsockopt(fd, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
+}
+
+/* recv() into buf (cap bytes); *at gets the kernel's receive time of the
+ * chunk in ns (CLOCK_REALTIME) when fd stamps receives, else the time of
+ * the call's return.  A reader that is itself late to read then still
+ * sees when the bytes arrived.  Returns recv's result. */
+static inline ssize_t pc_recv_stamped(int fd, void *buf, size_t cap, uint64_t *at)
+{
+    struct iovec iov = {buf, cap};
+    union {
+        char b[CMSG_SPACE(sizeof(struct timespec))];
+        struct cmsghdr align;
+    } ctl;
+    struct msghdr msg = {.msg_iov = &iov, .msg_iovlen = 1, .msg_control = ctl.b,
+                         .msg_controllen = sizeof ctl.b};
+    ssize_t r = recvmsg(fd, &msg, 0);
+    struct timespec now;
+    clock_gettime(CLOCK_REALTIME, &now);
+    *at = (uint64_t)now.tv_sec * 1000000000ull + (uint64_t)now.tv_nsec;
+    for (struct cmsghdr *cm = r > 0 ? CMSG_FIRSTHDR(&msg) : NULL; cm; cm = CMSG_NXTHDR(&msg, cm))
+        if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SCM_TIMESTAMPNS) {
+            struct timespec ts;
+            memcpy(&ts, CMSG_DATA(cm), sizeof ts);
+            *at = (uint64_t)ts.tv_sec * 1000000000ull + (uint64_t)ts.tv_nsec;
+        }
+    return r;
+}
+
 static inline int pc_connect(int port, int rcvbuf)
 {
     int fd = socket(AF_INET, SOCK_STREAM, 0);

@@ -164,6 +164,106 @@ static double load_average(void)
     return l;
 }
 
+/* One measurement of section 3, for 8 s: a reading client's frames matched
+ * to the same bytes straight from play, with the kernel's receive stamps.
+ * With lazy non-NULL, a client that never reads (tiny receive buffer, left
+ * in *lazy for the caller to close) sits beside it the whole time, so its
+ * write is stuck past the 5 s limit.  Fills the frames matched, those
+ * skipped, and the added latency's p50, p90, p99 and max in ms (all 0
+ * when no frame matched). */
+typedef struct stall_lat {
+    int nl, skipped;
+    double p50, p90, p99, max;
+} stall_lat;
+
+static void measure_reader(int tport, int up_port, int *lazy, stall_lat *out)
+{
+    memset(out, 0, sizeof *out);
+    if (lazy) {
+        *lazy = pc_connect(tport, 4096);
+        CHECK(*lazy >= 0);
+    }
+    int direct2 = pc_connect(up_port, 0);
+    int reader = pc_connect(tport, 0);
+    int rfds[2] = {direct2, reader};
+    /* Kernel receive stamps: the test's own wake-ups do not count. */
+    for (int i = 0; i < 2; i++) CHECK_INT(pc_stamp_receives(rfds[i]), 0);
+    rawbuf rb[2];
+    memset(rb, 0, sizeof rb);
+    /* Read the reader in lockstep with the direct client, stamping each
+     * frame's arrival on both, to measure the bridge's added latency. */
+    uint64_t *t_direct = calloc(20000, sizeof *t_direct), *t_reader = calloc(20000, sizeof *t_reader);
+    int nd = 0, nr = 0;
+    size_t scan[2] = {0, 0};
+    uint64_t t_end = pc_now_ns() + 8000000000ull;
+    uint8_t tmp[65536];
+    while (pc_now_ns() < t_end) {
+        struct pollfd p[2] = {{direct2, POLLIN, 0}, {reader, POLLIN, 0}};
+        if (poll(p, 2, 20) <= 0) continue;
+        for (int i = 0; i < 2; i++) {
+            if (!(p[i].revents & POLLIN)) continue;
+            uint64_t now;
+            ssize_t r = pc_recv_stamped(rfds[i], tmp, sizeof tmp, &now);
+            if (r <= 0) continue;
+            raw_append(&rb[i], tmp, (size_t)r);
+            for (; scan[i] + 1 < rb[i].n; scan[i]++)
+                if (rb[i].p[scan[i]] == '|' && rb[i].p[scan[i] + 1] == '|') {
+                    if (i == 0 && nd < 20000) t_direct[nd++] = now;
+                    if (i == 1 && nr < 20000) t_reader[nr++] = now;
+                    scan[i]++;
+                }
+        }
+    }
+    /* Match each of the reader's frames to the same bytes in play's stream
+     * (in order, so a skipped frame is seen as such) and take the added
+     * latency as the difference of the two arrival times. */
+    size_t *off_d = calloc((size_t)nd + 1, sizeof *off_d), *off_r = calloc((size_t)nr + 1, sizeof *off_r);
+    int kd = 0, kr = 0;
+    for (size_t i = 0; i + 1 < rb[0].n && kd < nd; i++)
+        if (rb[0].p[i] == '\r' && rb[0].p[i + 1] == '\n') off_d[++kd] = i + 2;
+    for (size_t i = 0; i + 1 < rb[1].n && kr < nr; i++)
+        if (rb[1].p[i] == '\r' && rb[1].p[i + 1] == '\n') off_r[++kr] = i + 2;
+    double *lat = calloc((size_t)nr + 1, sizeof *lat);
+    int nl = 0, skipped = 0, j = 0, started = 0;
+    for (int k = 0; k < kr; k++) {
+        size_t len = off_r[k + 1] - off_r[k];
+        int found = -1;
+        for (int q = j; q < kd; q++)
+            if (off_d[q + 1] - off_d[q] == len &&
+                memcmp(rb[0].p + off_d[q], rb[1].p + off_r[k], len) == 0) {
+                found = q;
+                break;
+            }
+        if (found < 0) continue;
+        if (started) skipped += found - j;
+        started = 1;
+        lat[nl++] = (double)((int64_t)t_reader[k] - (int64_t)t_direct[found]) * 1e-6;
+        j = found + 1;
+    }
+    for (int i = 1; i < nl; i++)
+        for (int q = i; q > 0 && lat[q] < lat[q - 1]; q--) {
+            double t = lat[q]; lat[q] = lat[q - 1]; lat[q - 1] = t;
+        }
+    out->nl = nl;
+    out->skipped = skipped;
+    if (nl > 0) {
+        out->p50 = lat[nl / 2];
+        out->p90 = lat[(int)(nl * 0.90)];
+        out->p99 = lat[(int)(nl * 0.99)];
+        out->max = lat[nl - 1];
+    }
+    free(off_d);
+    free(off_r);
+    free(lat);
+    free(t_direct);
+    free(t_reader);
+    free(rb[0].p);
+    free(rb[1].p);
+    close(direct2);
+    close(reader);
+}
+
+
 static uint64_t prng = 88172645463325252ull;
 static unsigned rnd(unsigned n)
 {
@@ -239,9 +339,8 @@ int main(void)
     /* The second text client half-closes at once, as `nc < /dev/null`
      * does: it must still get the stream. */
     shutdown(fds[2], SHUT_WR);
-    rawbuf bufs[4], rb[2];
+    rawbuf bufs[4];
     memset(bufs, 0, sizeof bufs);
-    memset(rb, 0, sizeof rb);
     pump(fds, bufs, 4, 2500);
 
     /* Passthrough: each text client's whole frames are, byte for byte, a
@@ -327,89 +426,40 @@ int main(void)
     if (vg) goto churn;
 
     /* 3. A client that never reads (tiny receive buffer) is closed at the
-     * limit; a reading client meanwhile gets every frame promptly. */
-    int lazy = pc_connect(tport, 4096);
-    CHECK(lazy >= 0);
-    int direct2 = pc_connect(up_port, 0);
-    int reader = pc_connect(tport, 0);
-    int rfds[2] = {direct2, reader};
-    /* Read the reader in lockstep with the direct client, stamping each
-     * frame's arrival on both, to measure the bridge's added latency. */
-    uint64_t *t_direct = calloc(20000, sizeof *t_direct), *t_reader = calloc(20000, sizeof *t_reader);
-    int nd = 0, nr = 0;
-    size_t scan[2] = {0, 0};
-    uint64_t t_end = pc_now_ns() + 8000000000ull;
-    uint8_t tmp[65536];
-    while (pc_now_ns() < t_end) {
-        struct pollfd p[2] = {{direct2, POLLIN, 0}, {reader, POLLIN, 0}};
-        if (poll(p, 2, 20) <= 0) continue;
-        for (int i = 0; i < 2; i++) {
-            if (!(p[i].revents & POLLIN)) continue;
-            ssize_t r = read(rfds[i], tmp, sizeof tmp);
-            if (r <= 0) continue;
-            uint64_t now = pc_now_ns();
-            raw_append(&rb[i], tmp, (size_t)r);
-            for (; scan[i] + 1 < rb[i].n; scan[i]++)
-                if (rb[i].p[scan[i]] == '|' && rb[i].p[scan[i] + 1] == '|') {
-                    if (i == 0 && nd < 20000) t_direct[nd++] = now;
-                    if (i == 1 && nr < 20000) t_reader[nr++] = now;
-                    scan[i]++;
-                }
+     * limit; a reading client meanwhile gets every frame promptly.  The
+     * peer, in the same run: the same reader with no stalled client.
+     * Judged: every frame arrives, none skipped, and p50 under 0.5 ms and
+     * p90 under 1 ms beside the stalled client; a bridge that the stalled
+     * client held up would delay every frame.  The p99 is printed but not
+     * judged: on this VM the reader alone, with no stalled client, measured
+     * p99 from 0.4 to 3.1 ms in six 8 s windows, a wake-up latency of the
+     * machine that a window catches or not (issue 4's closing note has the
+     * floor it sets). */
+    stall_lat base, sl;
+    int lazy = -1;
+    measure_reader(tport, up_port, NULL, &base);
+    measure_reader(tport, up_port, &lazy, &sl);
+    const stall_lat *ms[2] = {&base, &sl};
+    for (int k = 0; k < 2; k++) {
+        printf("reading client %s: %d frames, %d skipped, added latency p50 %.3f ms, p90 "
+               "%.3f ms, p99 %.3f ms, max %.3f ms\n", k ? "next to a stalled one" : "alone (peer)",
+               ms[k]->nl, ms[k]->skipped, ms[k]->p50, ms[k]->p90, ms[k]->p99, ms[k]->max);
+        CHECK(ms[k]->nl > 500);
+        CHECK_INT(ms[k]->skipped, 0);
+    }
+    if (sl.nl > 0) {
+        /* Timing is only judged on a machine that is not overloaded: with
+         * more runnable processes than cores, the test's own reads wait for
+         * a core and the figure measures the queue. */
+        double load = load_average();
+        long cores = sysconf(_SC_NPROCESSORS_ONLN);
+        if ((sl.p50 >= 0.5 || sl.p90 >= 1.0) && load > 1.5 * (double)cores) {
+            printf("latency not judged: load average %.2f on %ld cores\n", load, cores);
+        } else {
+            CHECK_MSG(sl.p50 < 0.5, "added latency p50 %.3f ms (limit 0.5 ms)", sl.p50);
+            CHECK_MSG(sl.p90 < 1.0, "added latency p90 %.3f ms (limit 1 ms)", sl.p90);
         }
     }
-    /* Match each of the reader's frames to the same bytes in play's stream
-     * (in order, so a skipped frame is seen as such) and take the added
-     * latency as the difference of the two arrival times. */
-    {
-        size_t *off_d = calloc((size_t)nd + 1, sizeof *off_d), *off_r = calloc((size_t)nr + 1, sizeof *off_r);
-        int kd = 0, kr = 0;
-        for (size_t i = 0; i + 1 < rb[0].n && kd < nd; i++)
-            if (rb[0].p[i] == '\r' && rb[0].p[i + 1] == '\n') off_d[++kd] = i + 2;
-        for (size_t i = 0; i + 1 < rb[1].n && kr < nr; i++)
-            if (rb[1].p[i] == '\r' && rb[1].p[i + 1] == '\n') off_r[++kr] = i + 2;
-        double *lat = calloc((size_t)nr + 1, sizeof *lat);
-        int nl = 0, skipped = 0, j = 0, started = 0;
-        for (int k = 0; k < kr; k++) {
-            size_t len = off_r[k + 1] - off_r[k];
-            int found = -1;
-            for (int q = j; q < kd; q++)
-                if (off_d[q + 1] - off_d[q] == len &&
-                    memcmp(rb[0].p + off_d[q], rb[1].p + off_r[k], len) == 0) {
-                    found = q;
-                    break;
-                }
-            if (found < 0) continue;
-            if (started) skipped += found - j;
-            started = 1;
-            lat[nl++] = (double)((int64_t)t_reader[k] - (int64_t)t_direct[found]) * 1e-6;
-            j = found + 1;
-        }
-        for (int i = 1; i < nl; i++)
-            for (int q = i; q > 0 && lat[q] < lat[q - 1]; q--) {
-                double t = lat[q]; lat[q] = lat[q - 1]; lat[q - 1] = t;
-            }
-        CHECK(nl > 500);
-        CHECK_INT(skipped, 0);
-        if (nl > 0) {
-            double p50 = lat[nl / 2], p99 = lat[(int)(nl * 0.99)];
-            printf("reading client next to a stalled one: %d frames, %d skipped, added latency "
-                   "p50 %.3f ms, p99 %.3f ms, max %.3f ms\n", nl, skipped, p50, p99, lat[nl - 1]);
-            /* Timing is only judged on a machine that is not overloaded:
-             * with more runnable processes than cores, the test's own
-             * reads wait for a core and the figure measures the queue. */
-            double load = load_average();
-            long cores = sysconf(_SC_NPROCESSORS_ONLN);
-            if (p99 >= 1.0 && load > 1.5 * (double)cores)
-                printf("latency not judged: load average %.2f on %ld cores\n", load, cores);
-            else
-                CHECK_MSG(p99 < 1.0, "added latency p99 %.3f ms (limit 1 ms)", p99);
-        }
-        free(off_d);
-        free(off_r);
-        free(lat);
-    }
-    free(t_direct);
-    free(t_reader);
     /* By now (8 s) the lazy client's write has been stuck past 5 s. */
     {
         char ebuf[16384];
@@ -418,8 +468,6 @@ int main(void)
                   "the client that never reads was not closed at a limit");
     }
     close(lazy);
-    close(direct2);
-    close(reader);
 
     /* 4. Churn: 200 clients connect and disconnect at random; no crash, no
      * descriptor leak, memory flat. */
@@ -483,7 +531,5 @@ churn:
     }
     pc_stop(&play, SIGTERM, 5000);
     for (int i = 0; i < 4; i++) free(bufs[i].p);
-    free(rb[0].p);
-    free(rb[1].p);
     return check_summary("test_bridge");
 }
