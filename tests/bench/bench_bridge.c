@@ -42,6 +42,8 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "tests/play_client.h"
+
 extern char **environ;
 
 #define RATE 120.0
@@ -239,8 +241,7 @@ static void reader_main(shared *sh, int r, int port, int count, long frames, uin
             _exit(1);
         }
         fcntl(cl[i].fd, F_SETFL, O_NONBLOCK);
-        int on = 1;
-        setsockopt(cl[i].fd, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
+        pc_stamp_receives(cl[i].fd);
         struct epoll_event ev = {.events = EPOLLIN, .data.u32 = (uint32_t)i};
         epoll_ctl(ep, EPOLL_CTL_ADD, cl[i].fd, &ev);
     }
@@ -252,22 +253,9 @@ static void reader_main(shared *sh, int r, int port, int count, long frames, uin
         for (int e = 0; e < ne; e++) {
             client *c = &cl[evs[e].data.u32];
             for (;;) {
-                struct iovec iov = {c->buf + c->len, sizeof c->buf - c->len};
-                union {
-                    char b[CMSG_SPACE(sizeof(struct timespec))];
-                    struct cmsghdr align;
-                } ctl;
-                struct msghdr msg = {.msg_iov = &iov, .msg_iovlen = 1, .msg_control = ctl.b,
-                                     .msg_controllen = sizeof ctl.b};
-                ssize_t rd = recvmsg(c->fd, &msg, 0);
+                uint64_t rx;
+                ssize_t rd = pc_recv_stamped(c->fd, c->buf + c->len, sizeof c->buf - c->len, &rx);
                 if (rd <= 0) break;
-                uint64_t rx = now_ns();
-                for (struct cmsghdr *cm = CMSG_FIRSTHDR(&msg); cm; cm = CMSG_NXTHDR(&msg, cm))
-                    if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SCM_TIMESTAMPNS) {
-                        struct timespec ts;
-                        memcpy(&ts, CMSG_DATA(cm), sizeof ts);
-                        rx = (uint64_t)ts.tv_sec * 1000000000ull + (uint64_t)ts.tv_nsec;
-                    }
                 c->len += (size_t)rd;
                 drain(c, sh->sent, rx, lat, &nlat, cap);
             }

@@ -1,8 +1,21 @@
 """Binary Axis Neuron frames out of a TCP byte stream, for the scripts in
 tests/soak/ (a frame is a 64-byte header whose bytes 6..7 give the value
-count, then 4 bytes per value)."""
+count, then 4 bytes per value), and the options those scripts share."""
+import argparse
+import os
 import socket
 import struct
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+
+
+def parser(doc):
+    """An option parser described by doc's first line, with --bin (the
+    pnbridge binary: $PNB_BINARY, else build/pnbridge in the repository)."""
+    p = argparse.ArgumentParser(description=doc.split("\n")[0])
+    p.add_argument("--bin",
+                   default=os.environ.get("PNB_BINARY", os.path.join(ROOT, "build", "pnbridge")))
+    return p
 
 HEADER = 64
 

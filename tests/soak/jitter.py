@@ -13,14 +13,12 @@ test_splice_live under ASan).  The estimate is now a median.
 Exits 0 when every check holds, 1 otherwise.  Runs from the repository
 root (the shipped model and kata library are the defaults).  About 10 s.
 """
-import argparse, json, os, socket, subprocess, sys, threading, time
+import json, os, socket, subprocess, sys, threading, time
 
 import axisbin
 
-root = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
-p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-p.add_argument("--bin",
-               default=os.environ.get("PNB_BINARY", os.path.join(root, "build", "pnbridge")))
+root = axisbin.ROOT
+p = axisbin.parser(__doc__)
 p.add_argument("--pair", type=int, default=5)
 p.add_argument("--seconds", type=float, default=6.0)
 a = p.parse_args()

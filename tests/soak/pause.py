@@ -12,14 +12,12 @@ the splicer's period estimate down (net/splicer.c), and it never recovered.
 Exits 0 when every check holds, 1 otherwise.  Runs from the repository
 root (the shipped model and kata library are the defaults).  About 15 s.
 """
-import argparse, json, os, signal, socket, subprocess, sys, threading, time
+import json, os, signal, socket, subprocess, sys, threading, time
 
 import axisbin
 
-root = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
-p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-p.add_argument("--bin",
-               default=os.environ.get("PNB_BINARY", os.path.join(root, "build", "pnbridge")))
+root = axisbin.ROOT
+p = axisbin.parser(__doc__)
 p.add_argument("--pauses", type=int, default=4)
 p.add_argument("--pause-s", type=float, default=0.4)
 a = p.parse_args()
