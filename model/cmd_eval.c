@@ -55,6 +55,9 @@ static const char usage[] =
     "  --mirror on|off     the connector's mirror averaging: the mean of its fills\n"
     "                      of the window and of the window's mirror image\n"
     "                      (default on, as the runtime runs it)\n"
+    "  --reverse on|off    the connector's reverse averaging: also the mean with its\n"
+    "                      fills of the window played backwards (default: on for\n"
+    "                      a model trained with --reverse, as the runtime runs it)\n"
     "  --contact-height CM foot contact: height above the clip's floor (default 5)\n"
     "  --contact-speed CMS foot contact: speed in cm/s (default 30)\n"
     "  --json OUT.json     write every figure and the protocol parameters\n"
@@ -67,6 +70,7 @@ typedef struct eval_args {
     int n_data;
     int smooth_passes, smooth_taper; /* -1: the runtime's defaults */
     int mirror;                      /* -1: the runtime's default */
+    int reverse;                     /* -1: the runtime's default */
     nn_eval_opts o;
 } eval_args;
 
@@ -104,7 +108,7 @@ static int parse_smooth(const char *s, int *passes, int *taper)
 static int parse_args(int argc, char **argv, eval_args *a)
 {
     enum { O_MODEL = 256, O_DATA, O_MAP, O_SPLIT, O_GAPS, O_CTX, O_JSON, O_PLOTS, O_HL,
-           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR };
+           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE };
     static const struct option opts[] = {
         {"model", required_argument, NULL, O_MODEL}, {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP}, {"split", required_argument, NULL, O_SPLIT},
@@ -117,6 +121,7 @@ static int parse_args(int argc, char **argv, eval_args *a)
         {"inertialization", required_argument, NULL, O_INERT},
         {"blend-ms", required_argument, NULL, O_BLEND},
         {"mirror", required_argument, NULL, O_MIRROR},
+        {"reverse", required_argument, NULL, O_REVERSE},
         {"help", no_argument, NULL, 'h'}, {NULL, 0, NULL, 0},
     };
     int c;
@@ -172,6 +177,11 @@ static int parse_args(int argc, char **argv, eval_args *a)
             if (strcmp(optarg, "on") == 0) a->mirror = 1;
             else if (strcmp(optarg, "off") == 0) a->mirror = 0;
             else bad = "--mirror must be on or off";
+            break;
+        case O_REVERSE:
+            if (strcmp(optarg, "on") == 0) a->reverse = 1;
+            else if (strcmp(optarg, "off") == 0) a->reverse = 0;
+            else bad = "--reverse must be on or off";
             break;
         case 'h': fputs(usage, stdout); return 1;
         default: return pnb_cli_usage_error(CMD, usage, "unknown option '%s'", argv[optind - 1]);
@@ -236,6 +246,7 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
         cJSON_AddNumberToObject(pr, "smooth_taper_frames", r->smooth_taper);
         cJSON_AddNumberToObject(pr, "smooth_taper_at_gap", NN_RUNTIME_SMOOTH_GAP);
         cJSON_AddBoolToObject(pr, "mirror_averaging", r->mirror);
+        cJSON_AddBoolToObject(pr, "reverse_averaging", r->reverse);
     }
     cJSON_AddNumberToObject(pr, "clips", r->n_clips);
     cJSON_AddNumberToObject(pr, "eval_clips", r->n_eval_clips);
@@ -477,6 +488,7 @@ int nn_cmd_eval(int argc, char **argv)
     a.map = "pn";
     a.smooth_passes = a.smooth_taper = -1;
     a.mirror = -1;
+    a.reverse = -1;
     a.o = nn_eval_defaults();
     a.data = calloc((size_t)argc + 1, sizeof *a.data);
     if (!a.data) return pnb_cli_fail(CMD, "out of memory");
@@ -507,6 +519,7 @@ int nn_cmd_eval(int argc, char **argv)
         && nn_runtime_set_smoothing(rt, a.smooth_passes, a.smooth_taper, &err) < 0)
         goto fail;
     if (rt && a.mirror >= 0) nn_runtime_set_mirror(rt, a.mirror);
+    if (rt && a.reverse >= 0) nn_runtime_set_reverse(rt, a.reverse);
     if (nn_eval_load_clips((const char *const *)files, n_files, &map, a.o.p.rate, &clips,
                            &err) < 0)
         goto fail;
@@ -516,8 +529,9 @@ int nn_cmd_eval(int argc, char **argv)
             res.n_train_clips ? res.n_train_clips : res.n_clips, res.stats_frames, res.seconds);
     if (rt)
         fprintf(stderr, "; connector smoothing %d,%d (taper at a %d-frame gap), mirror "
-                "averaging %s", res.smooth_passes, res.smooth_taper, NN_RUNTIME_SMOOTH_GAP,
-                nn_runtime_mirror(rt) ? "on" : "off");
+                "averaging %s, reverse averaging %s", res.smooth_passes, res.smooth_taper,
+                NN_RUNTIME_SMOOTH_GAP, nn_runtime_mirror(rt) ? "on" : "off",
+                nn_runtime_reverse(rt) ? "on" : "off");
     fputc('\n', stderr);
     print_table(&res);
     if (a.json && write_json(a.json, &res, a.model, a.map, &err) < 0) goto fail;

@@ -55,6 +55,7 @@ static const char usage[] =
     "  --alpha X           weight of the L1 penalty on the filters (default 0.01)\n"
     "  --speeds LIST       speed factors, comma-separated (default 1,0.9,1.1)\n"
     "  --no-mirror         no mirrored copies\n"
+    "  --reverse           also train on every copy played backwards\n"
     "  --train-share X     use this share (0..1] of the training files, spread\n"
     "                      evenly over them; the validation files stay the same\n"
     "                      (default 1: all of them)\n"
@@ -211,7 +212,7 @@ static int parse_args(int argc, char **argv, train_args *a)
     enum { O_DATA = 256, O_MAP, O_STAGE, O_EPOCHS, O_PATIENCE, O_BATCH, O_LR, O_SEED,
            O_THREADS, O_STEPS, O_FILTERS, O_WIDTH, O_ALPHA, O_SPEEDS, O_NOMIRROR, O_INIT, O_AE_EPOCHS, O_CONN_EPOCHS, O_CANVAS, O_ROOT_LOSS,
            O_LOSS, O_HIDDEN, O_SHARE, O_ROOT_W,
-           O_ROOT_PIN };
+           O_ROOT_PIN, O_REVERSE };
     static const struct option opts[] = {
         {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP},
@@ -231,6 +232,7 @@ static int parse_args(int argc, char **argv, train_args *a)
         {"alpha", required_argument, NULL, O_ALPHA},
         {"speeds", required_argument, NULL, O_SPEEDS},
         {"no-mirror", no_argument, NULL, O_NOMIRROR},
+        {"reverse", no_argument, NULL, O_REVERSE},
         {"init", required_argument, NULL, O_INIT},
         {"canvas", required_argument, NULL, O_CANVAS},
         {"root-loss", required_argument, NULL, O_ROOT_LOSS},
@@ -311,6 +313,7 @@ static int parse_args(int argc, char **argv, train_args *a)
                 bad = "--speeds must be 1 to 8 comma-separated factors in [0.5, 2]";
             break;
         case O_NOMIRROR: a->d.mirror = 0; break;
+        case O_REVERSE: a->d.reverse = 1; break;
         case O_SHARE:
             if (pnb_parse_double(optarg, 1e-6, 1.0, &x) == 0) a->d.train_share = x;
             else bad = "--train-share must be a number in (0, 1]";
@@ -557,10 +560,10 @@ int nn_cmd_train(int argc, char **argv)
         goto fail;
     if (!a.quiet)
         fprintf(stderr, "%sdata: %d files (%d train, %d validation), %ld training frames "
-                "at %g fps after augmentation (%d speeds%s), %ld validation frames\n",
+                "at %g fps after augmentation (%d speeds%s%s), %ld validation frames\n",
                 ps.tty ? "\r\033[K" : "", ds.n_files, ds.n_train_files, ds.n_val_files,
                 ds.train_frames, a.d.rate, a.d.n_speeds, a.d.mirror ? ", mirrored" : "",
-                ds.val_frames);
+                a.d.reverse ? ", reversed" : "", ds.val_frames);
     if (a.init) {
         nn_dataset_standardise(&ds, init_sc.mean, init_sc.std);
     } else {
@@ -589,6 +592,7 @@ int nn_cmd_train(int argc, char **argv)
     cc.rate = (int)lround(a.d.rate);
     cc.max_batch = a.t.batch;
     cc.pin_root = a.pin_root;
+    cc.trained_reversed = a.d.reverse;
     cc.root_loss = a.root_loss;
     cc.root_loss_pinned = a.root_loss_pinned;
     if (a.n_hidden > 0) {

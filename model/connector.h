@@ -143,6 +143,11 @@ typedef struct nn_conn_config {
     int pin_root;         /* 1: the canvas's gap carries where the root must go
                              (see "Root pinning" above); 0 (the default here,
                              and every model from before it): plain Hermite */
+    int trained_reversed; /* 1: the training data held every copy played
+                             backwards too (pnbridge train --reverse), so the
+                             runtime averages over the reversed window as
+                             well (nn_runtime_set_reverse); 0 in every model
+                             from before it.  The network does not use it */
     nn_adam adam;         /* default nn_adam_defaults() */
 } nn_conn_config;
 

@@ -219,11 +219,23 @@ done:
     return rc;
 }
 
+/* Reverses T frames of n floats each in place. */
+static void reverse_frames(float *p, int T, int n)
+{
+    for (int a = 0, b = T - 1; a < b; a++, b--)
+        for (int k = 0; k < n; k++) {
+            float t = p[(size_t)a * n + k];
+            p[(size_t)a * n + k] = p[(size_t)b * n + k];
+            p[(size_t)b * n + k] = t;
+        }
+}
+
 /* One sequence from a file's positions (T, 21, 3) at rate: resampled as
- * played speed times as fast, mirrored when asked, then features. */
+ * played speed times as fast, mirrored and played backwards when asked,
+ * then features. */
 static int make_seq(const float *pos, int T, double rate, double leg, float speed, int mirror,
-                    const pnb_jointmap *map, const nn_data_opts *o, int keep, nn_seq *s,
-                    pnb_err *err)
+                    int reversed, const pnb_jointmap *map, const nn_data_opts *o, int keep,
+                    nn_seq *s, pnb_err *err)
 {
     double rin = rate * (double)speed;
     int Tn = pnb_resample_count(T, rin, o->rate);
@@ -241,12 +253,14 @@ static int make_seq(const float *pos, int T, double rate, double leg, float spee
         return -1;
     }
     if (mirror) pnb_jointmap_mirror(map, p, Tn);
+    if (reversed) reverse_frames(p, Tn, NJ3);
     if (pnb_features_from_positions(p, Tn, leg, f, err) < 0) {
         free(p);
         free(f);
         return -1;
     }
     s->mirrored = mirror;
+    s->reversed = reversed;
     s->speed = speed;
     s->T = Tn;
     s->leg = leg;
@@ -337,7 +351,7 @@ int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_j
         return pnb_err_set(err, "%d data file%s: at least %d are needed, since every %dth "
                            "file (sorted by name) is held out for validation", n,
                            n == 1 ? "" : "s", NN_SPLIT_VAL + 1, NN_SPLIT_MOD);
-    int per_train = o->n_speeds * (o->mirror ? 2 : 1);
+    int per_train = o->n_speeds * (o->mirror ? 2 : 1) * (o->reverse ? 2 : 1);
     ds->files = calloc((size_t)n, sizeof *ds->files);
     ds->file_frames = calloc((size_t)n, sizeof *ds->file_frames);
     ds->train = calloc((size_t)(n - n_val_files) * (size_t)per_train, sizeof *ds->train);
@@ -371,7 +385,7 @@ int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_j
         int rc = 0;
         if (nn_data_is_val(i)) {
             nn_seq *s = &ds->val[ds->n_val];
-            rc = make_seq(pos, T, rate, leg, 1.0f, 0, map, o, o->keep_positions, s, err);
+            rc = make_seq(pos, T, rate, leg, 1.0f, 0, 0, map, o, o->keep_positions, s, err);
             if (rc == 0) {
                 s->file = i;
                 ds->n_val++;
@@ -380,9 +394,10 @@ int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_j
             }
         } else {
             for (int k = 0; k < o->n_speeds && rc == 0; k++)
-                for (int mi = 0; mi <= (o->mirror ? 1 : 0) && rc == 0; mi++) {
+                for (int v = 0; v < (o->mirror ? 2 : 1) * (o->reverse ? 2 : 1) && rc == 0; v++) {
+                    int mi = o->mirror ? v % 2 : 0, rev = o->reverse ? v / (o->mirror ? 2 : 1) : 0;
                     nn_seq *s = &ds->train[ds->n_train];
-                    rc = make_seq(pos, T, rate, leg, o->speeds[k], mi, map, o, 0, s, err);
+                    rc = make_seq(pos, T, rate, leg, o->speeds[k], mi, rev, map, o, 0, s, err);
                     if (rc == 0) {
                         s->file = i;
                         ds->n_train++;

@@ -84,6 +84,7 @@ int nn_clip_read(const char *path, const pnb_jointmap *map, float **pos, int *T,
 typedef struct nn_seq {
     int file;       /* index into nn_dataset.files */
     int mirrored;   /* 1: mirrored left/right */
+    int reversed;   /* 1: played backwards */
     float speed;    /* playback speed factor; 1 = as recorded */
     int T;          /* frames at the model rate */
     double leg;     /* leg length, cm */
@@ -95,6 +96,8 @@ typedef struct nn_seq {
 typedef struct nn_data_opts {
     double rate;                      /* model rate, fps (PNB_MODEL_RATE) */
     int mirror;                       /* 1: add mirrored training copies */
+    int reverse;                      /* 1: add copies played backwards (of
+                                         every speed and mirror copy) */
     int n_speeds;                     /* 1..NN_DATA_MAX_SPEEDS */
     float speeds[NN_DATA_MAX_SPEEDS]; /* speed factors in (0.25, 4) */
     int keep_positions;               /* 1: keep validation positions */

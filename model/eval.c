@@ -390,6 +390,7 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
     if (rt) {
         nn_runtime_smoothing(rt, &res->smooth_passes, &res->smooth_taper);
         res->mirror = nn_runtime_mirror(rt);
+        res->reverse = nn_runtime_reverse(rt);
     }
     double t0 = nn_now_s();
     int ctx = o->context, maxg = 0;

@@ -14,6 +14,7 @@
 #include "src/resample.h"
 
 #define NJ3 (PNB_MODEL_NJOINTS * 3)
+#define NN_VIEWS 4
 
 struct nn_runtime {
     nn_connector c;
@@ -22,16 +23,19 @@ struct nn_runtime {
     int ctx, min_gap, max_gap;
     /* Model-rate buffers, sized for max_gap (W = 2 ctx + max_gap frames). */
     float *pos;           /* (W, 63) the joined curve X1, Z, X2 in cm */
-    /* Per view: 0 the motion as given, 1 its mirror image (step 3b). */
-    float *f1[2], *f2[2]; /* (ctx, 64) raw features of X1, X2 */
-    float *s1[2], *s2[2]; /* (ctx, 64) the same standardised */
-    float *zf[2];         /* (max_gap + 2, 64) X1 last, Z, X2 first, raw */
-    float *zp[2];         /* (max_gap + 2, 63) their positions */
-    float root[2][4];     /* the pinning target of each view */
-    double th0[2], th1[2]; /* X1's last and X2's first heading */
-    float *m1, *m2;       /* (ctx, 63) the mirrored X1 and X2 */
-    float *mz;            /* (max_gap, 63) the mirror view's gap, mirrored back */
+    /* Per view v: bit 0 the mirror image (step 3b), bit 1 played
+     * backwards (X2 reversed before X1 reversed); view 0 is the motion as
+     * given. */
+    float *f1[NN_VIEWS], *f2[NN_VIEWS]; /* (ctx, 64) raw features of X1, X2 */
+    float *s1[NN_VIEWS], *s2[NN_VIEWS]; /* (ctx, 64) the same standardised */
+    float *zf[NN_VIEWS];  /* (max_gap + 2, 64) X1 last, Z, X2 first, raw */
+    float *zp[NN_VIEWS];  /* (max_gap + 2, 63) their positions */
+    float root[NN_VIEWS][4]; /* the pinning target of each view */
+    double th0[NN_VIEWS], th1[NN_VIEWS]; /* X1's last and X2's first heading */
+    float *v1[NN_VIEWS], *v2[NN_VIEWS]; /* (ctx, 63) each view's X1 and X2 */
+    float *vz;            /* (max_gap, 63) a view's gap, turned back */
     int mirror;           /* 1: average with the mirror view (the default) */
+    int reverse;          /* 1: average with the backwards views */
     float *hp;            /* (max_gap, 63) the cubic Hermite of the gap positions */
     float *sm;            /* (2, 63) nn_residual_smooth scratch */
     int passes, taper;    /* residual smoothing, nn_runtime_set_smoothing */
@@ -52,8 +56,9 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     *out = NULL;
     nn_runtime *rt = calloc(1, sizeof *rt);
     if (!rt) return pnb_err_set(err, "%s: out of memory", pnm_path);
-    /* A batch of two: the motion and its mirror image in one pass. */
-    if (nn_model_load(pnm_path, 2, &rt->c, &rt->sc, err) < 0) {
+    /* A batch of up to four: the motion, its mirror image and both played
+     * backwards, in one pass. */
+    if (nn_model_load(pnm_path, NN_VIEWS, &rt->c, &rt->sc, err) < 0) {
         free(rt);
         return -1;
     }
@@ -70,7 +75,7 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     }
     size_t W = (size_t)(2 * rt->ctx + rt->max_gap), G = (size_t)(rt->max_gap + 2);
     size_t nc = (size_t)rt->ctx * NN_FEAT;
-    size_t n = W * NJ3 + 2 * (4 * nc + G * NN_FEAT + G * NJ3) + 2 * (size_t)rt->ctx * NJ3
+    size_t n = W * NJ3 + NN_VIEWS * (4 * nc + G * NN_FEAT + G * NJ3 + 2 * (size_t)rt->ctx * NJ3)
                + 2 * (size_t)rt->max_gap * NJ3 + 2 * NJ3;
     rt->mem = malloc(n * sizeof *rt->mem);
     if (!rt->mem) {
@@ -79,22 +84,23 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     }
     float *p = rt->mem;
     rt->pos = p, p += W * NJ3;
-    for (int v = 0; v < 2; v++) {
+    for (int v = 0; v < NN_VIEWS; v++) {
         rt->f1[v] = p, p += nc;
         rt->f2[v] = p, p += nc;
         rt->s1[v] = p, p += nc;
         rt->s2[v] = p, p += nc;
         rt->zf[v] = p, p += G * NN_FEAT;
         rt->zp[v] = p, p += G * NJ3;
+        rt->v1[v] = p, p += (size_t)rt->ctx * NJ3;
+        rt->v2[v] = p, p += (size_t)rt->ctx * NJ3;
     }
-    rt->m1 = p, p += (size_t)rt->ctx * NJ3;
-    rt->m2 = p, p += (size_t)rt->ctx * NJ3;
-    rt->mz = p, p += (size_t)rt->max_gap * NJ3;
+    rt->vz = p, p += (size_t)rt->max_gap * NJ3;
     rt->hp = p, p += (size_t)rt->max_gap * NJ3;
     rt->sm = p;
     rt->passes = NN_RUNTIME_SMOOTH_PASSES;
     rt->taper = NN_RUNTIME_TAPER_FRAMES;
     rt->mirror = 1;
+    rt->reverse = cfg->trained_reversed != 0;
     *out = rt;
     return 0;
 }
@@ -207,6 +213,16 @@ void nn_runtime_set_mirror(nn_runtime *rt, int on)
 int nn_runtime_mirror(const nn_runtime *rt)
 {
     return rt->mirror;
+}
+
+void nn_runtime_set_reverse(nn_runtime *rt, int on)
+{
+    rt->reverse = on != 0;
+}
+
+int nn_runtime_reverse(const nn_runtime *rt)
+{
+    return rt->reverse;
 }
 
 /* Share of root correction step k of n (1 <= k <= n): S(k / n) - S((k -
@@ -340,6 +356,34 @@ static void mirror_poses(float *pos, int T)
     }
 }
 
+/* T poses (T, 63) in reverse order, in place. */
+static void reverse_poses(float *pos, int T)
+{
+    float t[NJ3];
+    for (int a = 0, b = T - 1; a < b; a++, b--) {
+        memcpy(t, pos + (size_t)a * NJ3, sizeof t);
+        memcpy(pos + (size_t)a * NJ3, pos + (size_t)b * NJ3, sizeof t);
+        memcpy(pos + (size_t)b * NJ3, t, sizeof t);
+    }
+}
+
+/* View v's X1 and X2 (step 3b) from the motion's P1 and P2 (ctx frames
+ * each): played backwards, X1 is P2 reversed and X2 is P1 reversed. */
+static void make_view(nn_runtime *rt, int v, const float *P1, const float *P2)
+{
+    size_t n = (size_t)rt->ctx * NJ3 * sizeof(float);
+    memcpy(rt->v1[v], v & 2 ? P2 : P1, n);
+    memcpy(rt->v2[v], v & 2 ? P1 : P2, n);
+    if (v & 2) {
+        reverse_poses(rt->v1[v], rt->ctx);
+        reverse_poses(rt->v2[v], rt->ctx);
+    }
+    if (v & 1) {
+        mirror_poses(rt->v1[v], rt->ctx);
+        mirror_poses(rt->v2[v], rt->ctx);
+    }
+}
+
 static int rate_ok(double rate)
 {
     return rate > 0.0 && isfinite(rate) && rate < 1e6;
@@ -422,31 +466,34 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
         return pnb_err_set(err, "connect: x1's last pose is degenerate (leg length %g cm)", leg);
 
     /* 3. Features, standardised, and the pinning target of each view; 3b.
-     * the mirror view; the connector on both in one batch. */
-    int nv = rt->mirror ? 2 : 1;
-    if (prepare_view(rt, 0, P1, P2, leg, err) < 0) return pnb_err_prefix(err, "connect");
-    if (nv == 2) {
-        memcpy(rt->m1, P1, (size_t)ctx * NJ3 * sizeof *rt->m1);
-        memcpy(rt->m2, P2, (size_t)ctx * NJ3 * sizeof *rt->m2);
-        mirror_poses(rt->m1, ctx);
-        mirror_poses(rt->m2, ctx);
-        if (prepare_view(rt, 1, rt->m1, rt->m2, leg, err) < 0)
+     * the mirror and backwards views; the connector on all in one batch. */
+    int views[NN_VIEWS], nv = 0;
+    for (int v = 0; v < NN_VIEWS; v++)
+        if ((!(v & 1) || rt->mirror) && (!(v & 2) || rt->reverse)) views[nv++] = v;
+    const float *s1[NN_VIEWS], *s2[NN_VIEWS], *roots[NN_VIEWS];
+    float *zs[NN_VIEWS];
+    for (int i = 0; i < nv; i++) {
+        int v = views[i];
+        make_view(rt, v, P1, P2);
+        if (prepare_view(rt, v, rt->v1[v], rt->v2[v], leg, err) < 0)
             return pnb_err_prefix(err, "connect");
+        s1[i] = rt->s1[v], s2[i] = rt->s2[v], roots[i] = rt->root[v];
+        zs[i] = rt->zf[v] + NN_FEAT;
     }
-    const float *s1[2] = {rt->s1[0], rt->s1[1]}, *s2[2] = {rt->s2[0], rt->s2[1]};
-    const float *roots[2] = {rt->root[0], rt->root[1]};
-    float *zs[2] = {rt->zf[0] + NN_FEAT, rt->zf[1] + NN_FEAT};
     if (nn_connector_infer_batch(&rt->c, nv, s1, s2, nz, roots, zs, err) < 0)
         return pnb_err_prefix(err, "connect");
-    /* 4. Each view back to positions, the mirror view mirrored back, and
-     * the two averaged. */
-    if (finish_view(rt, 0, P1, P2, nz, leg, Pz, err) < 0) return pnb_err_prefix(err, "connect");
-    if (nv == 2) {
-        if (finish_view(rt, 1, rt->m1, rt->m2, nz, leg, rt->mz, err) < 0)
+    /* 4. Each view back to positions, turned back to the motion's own
+     * time and side, and the views averaged. */
+    memset(Pz, 0, (size_t)nz * NJ3 * sizeof *Pz);
+    for (int i = 0; i < nv; i++) {
+        int v = views[i];
+        if (finish_view(rt, v, rt->v1[v], rt->v2[v], nz, leg, rt->vz, err) < 0)
             return pnb_err_prefix(err, "connect");
-        mirror_poses(rt->mz, nz);
-        for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] = 0.5f * (Pz[q] + rt->mz[q]);
+        if (v & 1) mirror_poses(rt->vz, nz);
+        if (v & 2) reverse_poses(rt->vz, nz);
+        for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] += rt->vz[q];
     }
+    for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] *= 1.0f / (float)nv;
     /* 4b. The residual over the cubic Hermite of the positions, smoothed. */
     if (rt->passes > 0 || rt->taper > 0) {
         nn_hermite_gap(P1, P2, ctx, nz, NJ3, rt->hp);

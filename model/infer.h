@@ -27,7 +27,13 @@
  *     Z unstandardised.
  *  3b. With mirror averaging (nn_runtime_set_mirror, on by default) the
  *     same for the mirror image of X1 and X2, in the same batch; after
- *     step 4 its gap is mirrored back and the two are averaged.
+ *     step 4 its gap is mirrored back and the two are averaged.  With
+ *     reverse averaging (nn_runtime_set_reverse, on by default for a model
+ *     trained with `pnbridge train --reverse`) also for the window played
+ *     backwards (X2 reversed before the gap, X1 reversed after it) and,
+ *     with mirror averaging, its mirror image: up to four views in one
+ *     batch, each gap turned back to the motion's side and time before
+ *     the mean.
  *  4. [X1 last, Z, X2 first] integrated back to positions from X1's last
  *     hip and heading, with the root pinned to X2's first hip and heading:
  *     the root's drift is corrected in shares that follow a smoothstep
@@ -50,8 +56,8 @@
  *     never overshoots it.  The stretch is at most half a model frame
  *     (17 ms) once nz >= 4, i.e. for gaps of 4 / R seconds or more.
  *
- * Memory: nn_runtime_load allocates the connector (two windows, for the
- * mirror averaging) and every buffer for the model's largest gap;
+ * Memory: nn_runtime_load allocates the connector (four windows, for the
+ * mirror and reverse averaging) and every buffer for the model's largest gap;
  * nn_runtime_connect never allocates, for any rate.  Not thread-safe: one runtime per thread.  The OpenBLAS
  * thread count is the caller's (nn_set_threads, model/nn.h).
  */
@@ -133,6 +139,13 @@ void nn_runtime_smoothing_at(const nn_runtime *rt, int nz, int *passes, int *tap
  * mirror image of the output. */
 void nn_runtime_set_mirror(nn_runtime *rt, int on);
 int nn_runtime_mirror(const nn_runtime *rt);
+
+/* Reverse averaging: with on, the window played backwards (X2 reversed
+ * as the context before the gap, X1 reversed as the one after) is filled
+ * too, and its mirror image when mirror averaging is on, all in the same
+ * batch; the gaps, turned back, are averaged. */
+void nn_runtime_set_reverse(nn_runtime *rt, int on);
+int nn_runtime_reverse(const nn_runtime *rt);
 
 /* Fills a gap: x1 (n1, 63) the frames before the switch (x1[n1-1] the last
  * known pose), x2 (n2, 63) the frames after it (x2[0] the first frame

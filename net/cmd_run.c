@@ -48,6 +48,9 @@ static const char usage[] =
     "  --mirror on|off          on (default): the connector also fills the mirror\n"
     "                           image of the window and averages the two (better\n"
     "                           transitions, about 0.6 ms more per transition)\n"
+    "  --reverse auto|on|off    also fill the window played backwards and average\n"
+    "                           (auto, the default: when the model was trained\n"
+    "                           with --reverse; twice the connector's time)\n"
     "  --arm SEGMENT            detect this segment live; repeatable\n"
     "  --schedule SECONDS:SEGMENT[@AVATAR]\n"
     "                           cue at a time after the first frame; repeatable\n"
@@ -58,7 +61,7 @@ static const char usage[] =
 
 enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
-    OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR
+    OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE
 };
 
 static const struct option opts[] = {
@@ -80,6 +83,7 @@ static const struct option opts[] = {
     {"lookahead-ms", required_argument, NULL, OPT_LOOKAHEAD},
     {"transition-start", required_argument, NULL, OPT_START},
     {"mirror", required_argument, NULL, OPT_MIRROR},
+    {"reverse", required_argument, NULL, OPT_REVERSE},
     {"arm", required_argument, NULL, OPT_ARM},
     {"schedule", required_argument, NULL, OPT_SCHEDULE},
     {"schedule-repeat", required_argument, NULL, OPT_REPEAT},
@@ -106,6 +110,7 @@ static const char *key_for(int c)
     case OPT_LOOKAHEAD: return "lookahead_ms";
     case OPT_START: return "transition_start";
     case OPT_MIRROR: return "mirror";
+    case OPT_REVERSE: return "reverse";
     case OPT_ARM: return "arm";
     case OPT_SCHEDULE: return "schedule";
     case OPT_REPEAT: return "schedule_repeat";

@@ -70,6 +70,7 @@ struct net_splicer {
     char model_path[PNB_PATH_MAX];
     char library_path[PNB_PATH_MAX];
     nn_runtime *rt;
+    int reverse_on;       /* the runtime's reverse averaging, as loaded */
     pnb_library lib;
     int lib_loaded;
     pnb_jointmap map;
@@ -184,6 +185,9 @@ static int load_all(net_splicer *s, pnb_err *err)
         return 0;
     }
     nn_runtime_set_mirror(s->rt, !s->cfg.no_mirror);
+    if (s->cfg.reverse != PNB_REVERSE_AUTO)
+        nn_runtime_set_reverse(s->rt, s->cfg.reverse == PNB_REVERSE_ON);
+    s->reverse_on = nn_runtime_reverse(s->rt);
     char mp[PNB_PATH_MAX];
     if (nn_map_find("pn", NULL, mp, sizeof mp, &e) != 0 || pnb_jointmap_load(mp, &s->map, &e)) {
         passthrough(s, e.msg);
@@ -620,6 +624,7 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
     cJSON_AddNumberToObject(o, "blend_ms", s->cfg.blend_ms);
     cJSON_AddNumberToObject(o, "lookahead_ms", s->cfg.lookahead_ms);
     cJSON_AddBoolToObject(o, "mirror", !s->cfg.no_mirror);
+    cJSON_AddBoolToObject(o, "reverse", s->reverse_on);
     cJSON_AddNumberToObject(o, "failures", (double)s->failures);
     cJSON *tr = cJSON_AddArrayToObject(o, "transitions");
     int n = 0;

@@ -240,6 +240,13 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
         else return pnb_err_set(err, "mirror: bad value '%s' (on or off)", v);
         return 0;
     }
+    if (strcmp(key, "reverse") == 0) {
+        if (strcmp(v, "auto") == 0) c->reverse = PNB_REVERSE_AUTO;
+        else if (strcmp(v, "on") == 0) c->reverse = PNB_REVERSE_ON;
+        else if (strcmp(v, "off") == 0) c->reverse = PNB_REVERSE_OFF;
+        else return pnb_err_set(err, "reverse: bad value '%s' (auto, on or off)", v);
+        return 0;
+    }
     if (strcmp(key, "arm") == 0) {
         if (!segment_name_ok(v)) return pnb_err_set(err, "arm: bad segment name '%s'", v);
         if (c->narm >= PNB_CONFIG_MAX_ARM)
@@ -272,7 +279,8 @@ static int is_known_key(const char *k)
     static const char *keys[] = {"upstream", "listen", "control", "control_token", "http",
                                  "ring_seconds", "log_level", "max_clients", "record_dir",
                                  "control_token_set", "model", "library", "gap_ms",
-                                 "blend_ms", "lookahead_ms", "transition_start", "mirror", "arm",
+                                 "blend_ms", "lookahead_ms", "transition_start", "mirror", "reverse",
+                                 "arm",
                                  "schedule", "schedule_repeat"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
         if (strcmp(k, keys[i]) == 0) return 1;
@@ -479,6 +487,9 @@ char *pnb_config_to_json(const pnb_config *c)
     cJSON_AddNumberToObject(o, "lookahead_ms", c->lookahead_ms);
     cJSON_AddStringToObject(o, "transition_start", c->start_on_tick ? "tick" : "ready");
     cJSON_AddStringToObject(o, "mirror", c->no_mirror ? "off" : "on");
+    cJSON_AddStringToObject(o, "reverse", c->reverse == PNB_REVERSE_ON    ? "on"
+                                          : c->reverse == PNB_REVERSE_OFF ? "off"
+                                                                          : "auto");
     cJSON *arm = cJSON_AddArrayToObject(o, "arm");
     for (int i = 0; i < c->narm; i++) cJSON_AddItemToArray(arm, cJSON_CreateString(c->arm[i]));
     cJSON *sch = cJSON_AddArrayToObject(o, "schedule");

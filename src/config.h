@@ -16,6 +16,9 @@
 
 typedef enum pnb_listen_kind { PNB_LISTEN_TEXT = 0, PNB_LISTEN_BINARY = 1 } pnb_listen_kind;
 
+/* pnb_config.reverse. */
+enum { PNB_REVERSE_AUTO = 0, PNB_REVERSE_ON = 1, PNB_REVERSE_OFF = 2 };
+
 typedef struct pnb_endpoint {
     int enabled;               /* 0 when the setting is "off" */
     char host[PNB_HOST_MAX];
@@ -69,6 +72,9 @@ typedef struct pnb_config {
                                   the input frame it stood in for sends nothing */
     int no_mirror;             /* 1: the connector fills the window alone; 0 (default):
                                   with mirror averaging (model/infer.h) */
+    int reverse;               /* reverse averaging (model/infer.h): PNB_REVERSE_AUTO
+                                  (0, the default: on when the model was trained with
+                                  --reverse), PNB_REVERSE_ON or PNB_REVERSE_OFF */
     int narm;                  /* segments armed for the detector at start */
     char arm[PNB_CONFIG_MAX_ARM][PNB_SEGMENT_NAME_MAX];
     int nschedule;             /* cues at set times */

@@ -192,7 +192,9 @@ static void test_round_trip(void)
 
     /* A pinning connector keeps its flag, and loads with its statistics. */
     CHECK_INT(d.cfg.pin_root, 0);
+    CHECK_INT(d.cfg.trained_reversed, 0);
     c.cfg.pin_root = 1;
+    c.cfg.trained_reversed = 1;
     char pin[1200];
     path_of(pin, sizeof pin, "pin.pnm");
     nn_sidecar_set_metric(&sc, "bad", 0.0, &err);
@@ -201,6 +203,7 @@ static void test_round_trip(void)
     CHECK_MSG(nn_model_load(pin, 1, &e, &sp, &err) == 0, "%s", err.msg);
     if (e.mem) {
         CHECK_INT(e.cfg.pin_root, 1);
+        CHECK_INT(e.cfg.trained_reversed, 1);
         CHECK(e.stats_set && e.rmean[2] == sc.mean[2] && e.rstd[3] == sc.std[3]);
         const float root[4] = {0.2f, 0.0f, 1.5f, 0.3f};
         CHECK(nn_connector_infer_pinned(&e, x1, x2, 12, root, z2, &err) == 0);

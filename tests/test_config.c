@@ -141,6 +141,15 @@ int main(void)
     CHECK_INT(c.no_mirror, 1);
     CHECK(pnb_config_set(&c, "mirror", "maybe", &err) != 0);
     CHECK(strstr(err.msg, "mirror") != NULL);
+    CHECK_INT(c.reverse, PNB_REVERSE_AUTO);
+    CHECK_INT(pnb_config_set(&c, "reverse", "on", &err), 0);
+    CHECK_INT(c.reverse, PNB_REVERSE_ON);
+    CHECK_INT(pnb_config_set(&c, "reverse", "auto", &err), 0);
+    CHECK_INT(c.reverse, PNB_REVERSE_AUTO);
+    CHECK_INT(pnb_config_set(&c, "reverse", "off", &err), 0);
+    CHECK_INT(c.reverse, PNB_REVERSE_OFF);
+    CHECK(pnb_config_set(&c, "reverse", "both", &err) != 0);
+    CHECK(strstr(err.msg, "reverse: bad value 'both'") != NULL);
     CHECK_INT(pnb_config_set(&c, "model", "none", &err), 0);
     /* Printing and reading back gives the same settings. */
     char *txt = pnb_config_to_json(&c);
@@ -156,6 +165,7 @@ int main(void)
     CHECK_NEAR(back.lookahead_ms, 900, 0);
     CHECK_INT(back.start_on_tick, 1);
     CHECK_INT(back.no_mirror, 1);
+    CHECK_INT(back.reverse, PNB_REVERSE_OFF);
     CHECK_STR(back.model, "none");
     free(txt);
     expect_error("{\"schedule\":[{\"at\":1}]}", "schedule: expected objects");

@@ -108,6 +108,38 @@ static void test_train_share(void)
     }
 }
 
+/* --reverse: every speed and mirror copy also played backwards, so the
+ * pose of frame t is the original's at T - 1 - t and the yaw rate changes
+ * sign; validation stays as recorded. */
+static void test_reverse(void)
+{
+    nn_dataset ds;
+    nn_data_opts o = nn_data_defaults();
+    o.reverse = 1;
+    if (load(&ds, 6, &o) != 0) return;
+    CHECK_INT(ds.n_train, 60); /* 5 files x 3 speeds x 2 mirrors x 2 directions */
+    CHECK_INT(ds.n_val, 1);
+    CHECK(!ds.val[0].reversed);
+    const nn_seq *a = &ds.train[0], *m = &ds.train[1], *r = &ds.train[2], *rm = &ds.train[3];
+    CHECK(!a->reversed && !a->mirrored && !m->reversed && m->mirrored);
+    CHECK(r->reversed && !r->mirrored && rm->reversed && rm->mirrored);
+    CHECK(a->speed == r->speed && ds.train[4].speed != a->speed);
+    CHECK_INT(r->T, a->T);
+    int T = a->T, rh = PNB_FEAT_SLOT(PNB_MJ_RIGHT_HAND, 1), lf = PNB_FEAT_SLOT(PNB_MJ_LEFT_FOOT, 2);
+    double worst = 0.0;
+    for (int t = 1; t < T; t++) {
+        const float *f = a->feat + (size_t)(T - 1 - t) * NN_FEAT, *g = r->feat + (size_t)t * NN_FEAT;
+        const float *fn = a->feat + (size_t)(T - t) * NN_FEAT;
+        double d[3] = {f[rh] - g[rh], f[lf] - g[lf], fn[3] + g[3]};
+        for (int k = 0; k < 3; k++) worst = fmax(worst, fabs(d[k]));
+    }
+    CHECK_NEAR(worst, 0.0, 1e-5);
+    long sum = 0;
+    for (int i = 0; i < ds.n_train; i++) sum += ds.train[i].T;
+    CHECK_INT(ds.train_frames, sum);
+    nn_dataset_free(&ds);
+}
+
 static void test_pipeline(void)
 {
     nn_dataset ds;
@@ -307,6 +339,7 @@ int main(void)
     test_split_rule();
     test_list();
     test_pipeline();
+    test_reverse();
     test_train_share();
     test_too_few_files();
     test_pin_and_mpjpe();

@@ -34,7 +34,7 @@ cd "$tmp" || exit 1
 "$bin" eval --help >help.txt 2>err.txt
 check "--help exits 0" [ $? -eq 0 ]
 for opt in --model --data --map --split --gaps --context --json --plots --smooth \
-    --inertialization --halflife-ms --blend-ms; do
+    --inertialization --halflife-ms --blend-ms --mirror --reverse; do
     check "--help names $opt" grep -q -- "$opt" help.txt
 done
 check "--help writes nothing on stderr" [ ! -s err.txt ]
@@ -65,6 +65,8 @@ usage_error "--smooth" --model none --data "$kata" --smooth 4,x
 usage_error "--inertialization" --model none --data "$kata" --inertialization cubic
 usage_error "--halflife-ms" --model none --data "$kata" --halflife-ms 0
 usage_error "--blend-ms" --model none --data "$kata" --blend-ms -1
+usage_error "--mirror must be on or off" --model none --data "$kata" --mirror maybe
+usage_error "--reverse must be on or off" --model none --data "$kata" --reverse both
 
 # Failures: exit 1 and one line that names the cause.
 failure() { # failure WORD ARGS...
@@ -165,6 +167,24 @@ p = json.load(open("raw.json"))["protocol"]
 assert p["smooth_passes"] == 0 and p["smooth_taper_frames"] == 0, p
 assert p["inertialization"] == "quintic" and p["blend_ms"] == "the whole gap", p
 assert "halflife_ms" not in p, p'
+
+# --reverse flips the runtime's reverse averaging: the connector rows change,
+# the JSON records it, and the default is what the model was trained for.
+default_rev=$(python3 -c 'import json; print(json.load(open("all.json"))["protocol"]["reverse_averaging"])')
+flip=on
+[ "$default_rev" = True ] && flip=off
+"$bin" eval --model "$model" --data "$kata" --map pn --split all --reverse $flip \
+    --json rev.json >rev.md 2>err.txt
+check "--reverse $flip exits 0" [ $? -eq 0 ]
+check "  ... says so on stderr" grep -q "reverse averaging $flip" err.txt
+check "  ... the connector rows differ from the default's" \
+    bash -c '! cmp -s <(grep "^| connector" rev.md) <(grep "^| connector" all.md)'
+check "  ... the baseline rows are the same" \
+    bash -c "cmp -s <(grep '$others' rev.md) <(grep '$others' all.md)"
+check "  ... and the JSON records it" python3 -c '
+import json, sys
+p = json.load(open("rev.json"))["protocol"]
+assert p["reverse_averaging"] == (sys.argv[1] == "on"), p' $flip
 
 echo "eval_cli: $pass passed, $fail failed"
 [ "$fail" -eq 0 ]

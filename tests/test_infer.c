@@ -8,7 +8,8 @@
  * residual smoothing: nn_residual_smooth on known inputs, the runtime's
  * option, and on the Bandai-Namco windows that the default lowers the
  * jerk of the raw connector and keeps it ahead of linear.  Mirror
- * averaging: a mirrored window gets the mirrored fill.
+ * averaging: a mirrored window gets the mirrored fill.  Reverse
+ * averaging: a window played backwards gets the fill played backwards.
  */
 #include "model/infer.h"
 #include "tests/check.h"
@@ -327,6 +328,48 @@ static void test_mirror(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
     free(zom);
 }
 
+/* Reverse averaging: with it on, the fill of the window played backwards,
+ * reversed, is the fill (every view of the one is a view of the other);
+ * off, the two single fills differ. */
+static void test_reverse(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
+{
+    double rate = 30;
+    int T = 180, st = 70, gap = 15, C = nn_runtime_context_frames(rt, rate);
+    int rst = T - st - gap; /* the gap's start in the reversed clip */
+    size_t n = (size_t)gap * NJ3;
+    float *pos = falloc((size_t)T * NJ3), *rpos = falloc((size_t)T * NJ3);
+    float *z = falloc(n), *zr = falloc(n);
+    synth_walk(s, map, rate, T, pos);
+    for (int f = 0; f < T; f++)
+        memcpy(rpos + (size_t)f * NJ3, pos + (size_t)(T - 1 - f) * NJ3, NJ3 * sizeof *rpos);
+    pnb_err err = {{0}};
+    CHECK_INT(nn_runtime_reverse(rt), 0);
+    double worst[2] = {0.0, 0.0};
+    for (int on = 1; on >= 0; on--) {
+        nn_runtime_set_reverse(rt, on);
+        CHECK_INT(nn_runtime_reverse(rt), on);
+        CHECK_INT(nn_runtime_connect(rt, pos + (size_t)(st - C) * NJ3, C,
+                                     pos + (size_t)(st + gap) * NJ3, C, rate, gap, z, &err), 0);
+        CHECK_INT(nn_runtime_connect(rt, rpos + (size_t)(rst - C) * NJ3, C,
+                                     rpos + (size_t)(rst + gap) * NJ3, C, rate, gap, zr, &err),
+                  0);
+        for (int k = 0; k < gap; k++)
+            for (int q = 0; q < NJ3; q++) {
+                double d = fabs((double)z[(size_t)k * NJ3 + q]
+                                - (double)zr[(size_t)(gap - 1 - k) * NJ3 + q]);
+                worst[on] = fmax(worst[on], d);
+            }
+    }
+    printf("reverse averaging on: a reversed window's fill, reversed, differs by %.2g cm; "
+           "off, by %.3f cm\n", worst[1], worst[0]);
+    CHECK_MSG(worst[1] < 1e-3, "reversed fill off by %g cm", worst[1]);
+    CHECK_MSG(worst[0] > 1e-3, "single fills of reversed windows agree to %g cm", worst[0]);
+    free(pos);
+    free(rpos);
+    free(z);
+    free(zr);
+}
+
 /* Mean over frames and joints of |third difference| (cm / frame^3) of the
  * stream pos with gap frames [s, s + gap) replaced by z, over frames s - 3
  * .. s + gap + 1 (every difference touching a gap frame). */
@@ -547,6 +590,7 @@ int main(void)
     test_residual_smooth();
     test_smoothing_option(rt);
     test_mirror(rt, &s, &map);
+    test_reverse(rt, &s, &map);
     test_synthetic(rt, &s, &map);
     test_bandai_namco(rt);
     test_timing(rt, &s, &map);
