@@ -135,17 +135,22 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
  *    fixed taper.  The passes stay fixed: scaling them too put gap 5
  *    behind Hermite (0.42 cm against its 0.41); fixed, it is 0.39.
  * MPJPE cm, L2P, jerk m/s^3 per gap 5 | 15 | 30, by passes and taper
- * (the session 4 model, positions loss, mirror averaging on):
- *    0  0  0.48 .247 146 | 1.92 .985 104 | 4.36 1.705 71
- *    8  6  0.40 .208  66 | 1.88 .999  35 | 4.33 1.719 21
- *   12  8  0.39 .206  63 | 1.89 1.022 31 | 4.34 1.741 18
- *   16  6  0.39 .208  61 | 1.91 1.035 31 | 4.36 1.741 18
- *   16  8  0.39 .208  61 | 1.91 1.040 30 | 4.35 1.751 16  (the default)
- *   16 10  0.39 .209  60 | 1.90 1.048 29 | 4.36 1.770 15
- *   16 12  0.39 .209  60 | 1.91 1.062 27 | 4.39 1.797 14
- * The MPJPE hardly moves (1.87 to 1.92 cm at gap 15 over the grid); the
- * jerk does.  16,8 keeps a clear jerk margin at gap 30 (16 against 21; on
- * every clip, --split all, 33 / 19 against 49 / 24) for little L2P. */
+ * (the session 5 model, trained with --reverse; mirror and reverse
+ * averaging on):
+ *    0  0  0.42 .210 156 | 1.69 .896 106 | 3.83 1.564 71
+ *    4  6  0.39 .200  67 | 1.69 .915  37 | 3.87 1.604 25
+ *    6  6  0.39 .200  65 | 1.70 .926  34 | 3.87 1.607 21
+ *    8  6  0.38 .201  64 | 1.71 .937  32 | 3.88 1.612 19  (the default)
+ *    8  8  0.38 .201  64 | 1.72 .946  31 | 3.91 1.639 18
+ *   12  6  0.38 .204  62 | 1.74 .962  30 | 3.90 1.626 17
+ *   12  8  0.38 .204  62 | 1.75 .969  29 | 3.92 1.649 16
+ *   16  8  0.39 .208  60 | 1.77 .992  28 | 3.94 1.660 15  (session 4's)
+ *   16 10  0.39 .210  59 | 1.79 1.005 27 | 3.99 1.691 14
+ * Averaging four views already smooths the fill, so less filtering is
+ * needed than for the single model of session 4 (16,8 then).  8,6 is the
+ * lightest setting whose jerk stays below linear's at gap 30 with a margin
+ * (19 against 21; on every clip, --split all, 21 against 24, and 35 / 49
+ * at gap 15); every lighter one costs jerk for at most 0.02 cm. */
 void nn_residual_smooth(float *z, const float *base, int n, int C, int passes, int taper,
                         float *scratch)
 {

@@ -100,8 +100,8 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
  * clips as a setting whose jerk is below linear interpolation's at gaps
  * 15 and 30 with MPJPE and L2P below every baseline's (the grid is in
  * model/infer.c). */
-#define NN_RUNTIME_SMOOTH_PASSES 16
-#define NN_RUNTIME_TAPER_FRAMES 8
+#define NN_RUNTIME_SMOOTH_PASSES 8
+#define NN_RUNTIME_TAPER_FRAMES 6
 #define NN_RUNTIME_MAX_SMOOTH 16 /* upper limit of both */
 #define NN_RUNTIME_SMOOTH_GAP 30 /* the gap, in model frames, the taper is given for */
 

@@ -94,6 +94,18 @@ done
 check "--root-weight with --loss features: needs --loss positions" \
     grep -q "needs --loss positions" "$tmp/err"
 
+# The splicer's averaging switches: run --mirror and --reverse reach the
+# settings, and a bad value is one line naming the key.
+expect 0 "run --reverse off --mirror off --print-config" -- \
+    "$bin" run --reverse off --mirror off --print-config
+check "--print-config shows reverse off" grep -q '"reverse":[[:space:]]*"off"' "$tmp/out"
+check "--print-config shows mirror off" grep -q '"mirror":[[:space:]]*"off"' "$tmp/out"
+expect 0 "run --print-config" -- "$bin" run --print-config
+check "reverse is auto by default" grep -q '"reverse":[[:space:]]*"auto"' "$tmp/out"
+expect 2 "run --reverse sideways" -- "$bin" run --reverse sideways
+check "run --reverse sideways: one line naming the key" \
+    sh -c "head -1 '$tmp/err' | grep -q 'reverse: bad value .sideways. (auto, on or off)'"
+
 # The core never includes libuv (DESIGN §8).
 src=${PNB_SOURCE_DIR:-.}
 check "src/ has no libuv" test -z "$(grep -l 'include <uv.h>\|include "uv.h"' "$src"/src/*.[ch] 2>/dev/null)"

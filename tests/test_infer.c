@@ -343,7 +343,8 @@ static void test_reverse(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointm
     for (int f = 0; f < T; f++)
         memcpy(rpos + (size_t)f * NJ3, pos + (size_t)(T - 1 - f) * NJ3, NJ3 * sizeof *rpos);
     pnb_err err = {{0}};
-    CHECK_INT(nn_runtime_reverse(rt), 0);
+    /* The shipped model is trained with --reverse, so it is on by default. */
+    CHECK_INT(nn_runtime_reverse(rt), 1);
     double worst[2] = {0.0, 0.0};
     for (int on = 1; on >= 0; on--) {
         nn_runtime_set_reverse(rt, on);
@@ -364,6 +365,7 @@ static void test_reverse(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointm
            "off, by %.3f cm\n", worst[1], worst[0]);
     CHECK_MSG(worst[1] < 1e-3, "reversed fill off by %g cm", worst[1]);
     CHECK_MSG(worst[0] > 1e-3, "single fills of reversed windows agree to %g cm", worst[0]);
+    nn_runtime_set_reverse(rt, 1);
     free(pos);
     free(rpos);
     free(z);

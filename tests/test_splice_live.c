@@ -281,9 +281,12 @@ int main(void)
     cJSON *st = cJSON_Parse(status);
     cJSON *tr = st ? cJSON_GetObjectItem(cJSON_GetObjectItem(st, "status"), "transitions") : NULL;
     CHECK(cJSON_IsArray(tr));
-    /* The connector runs with mirror averaging, the default. */
+    /* The connector runs with mirror averaging, the default, and reverse
+     * averaging, on by default for the shipped model (trained with
+     * --reverse). */
     cJSON *spl = st ? cJSON_GetObjectItem(cJSON_GetObjectItem(st, "status"), "splice") : NULL;
     CHECK(cJSON_IsTrue(cJSON_GetObjectItem(spl, "mirror")));
+    CHECK(cJSON_IsTrue(cJSON_GetObjectItem(spl, "reverse")));
     int ncue_ev = 0;
     for (cJSON *e = tr ? tr->child : NULL; e; e = e->next) {
         cJSON *ms = cJSON_GetObjectItem(e, "connector_ms");

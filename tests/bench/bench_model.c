@@ -5,7 +5,8 @@
  *       frames at 30 fps), batch 1; ours includes laying out the canvas and
  *       the Hermite fill, the peer's is the network alone; and the same
  *       for two windows in one pass (batch 2), what the runtime runs with
- *       mirror averaging (model/infer.h);
+ *       mirror averaging, and four (batch 4), with mirror and reverse
+ *       averaging (model/infer.h);
  *   (b) one autoencoder training step (dropout, forward, backward, Adam)
  *       at batch 16 with 64-frame windows;
  *   (c) one connector training step at batch 16, 30-frame gaps.
@@ -114,6 +115,9 @@ static int write_peer(FILE *f, const nn_conn_config *c, const nn_ae_config *a)
             "x2 = torch.randn(2, 64, T); mk2 = mk.expand(2, 1, T).contiguous()\n"
             "def infer2():\n"
             "    with torch.no_grad(): net(x2, mk2)\n"
+            "x4 = torch.randn(4, 64, T); mk4 = mk.expand(4, 1, T).contiguous()\n"
+            "def infer4():\n"
+            "    with torch.no_grad(): net(x4, mk4)\n"
             "xb = torch.randn(B, 64, T); mkb = torch.zeros(B, 1, T); mkb[:, :, ctx:ctx + gap] = 1\n"
             "tg = torch.randn(B, 64, T); wt = mkb.expand(B, 64, T)\n"
             "opt = torch.optim.Adam([q for q in net.parameters() if q.requires_grad], lr=1e-3)\n"
@@ -134,7 +138,7 @@ static int write_peer(FILE *f, const nn_conn_config *c, const nn_ae_config *a)
             "    y = F.conv_transpose1d(h - b[None, :, None], W, padding=pad)\n"
             "    loss = ((y - xa) ** 2).mean() + alpha * W.abs().mean()\n"
             "    loss.backward(); opt2.step()\n"
-            "fns = {'infer': infer, 'infer2': infer2, 'ae': ae, 'conn': conn}\n"
+            "fns = {'infer': infer, 'infer2': infer2, 'infer4': infer4, 'ae': ae, 'conn': conn}\n"
             "print('ready', flush=True)\n"
             "for line in sys.stdin:\n"
             "    kind, n = line.split()\n"
@@ -230,9 +234,9 @@ static void peer_stop(peer *p)
 /* ---- our side ---------------------------------------------------------------------- */
 
 typedef struct ours {
-    nn_connector ic, cc, ic2;
+    nn_connector ic, cc, ic4; /* ic4 holds up to four windows */
     nn_ae ae;
-    float x1[10 * NN_FEAT * 4], x2[10 * NN_FEAT * 4], z[GAP * NN_FEAT], z2[GAP * NN_FEAT];
+    float x1[10 * NN_FEAT * 4], x2[10 * NN_FEAT * 4], z[4][GAP * NN_FEAT];
     const float *awin[B], *cwin[B];
     int nz[B];
     float *buf;
@@ -242,12 +246,12 @@ static double run_ours(ours *o, const char *kind)
 {
     pnb_err err = {""};
     double t0 = now_ms();
-    if (strcmp(kind, "infer2") == 0) {
-        const float *x1s[2] = {o->x1, o->x2}, *x2s[2] = {o->x2, o->x1};
-        float *zs[2] = {o->z, o->z2};
-        nn_connector_infer_batch(&o->ic2, 2, x1s, x2s, GAP, NULL, zs, &err);
+    if (strcmp(kind, "infer2") == 0 || strcmp(kind, "infer4") == 0) {
+        const float *x1s[4] = {o->x1, o->x2, o->x1, o->x2}, *x2s[4] = {o->x2, o->x1, o->x2, o->x1};
+        float *zs[4] = {o->z[0], o->z[1], o->z[2], o->z[3]};
+        nn_connector_infer_batch(&o->ic4, kind[5] - '0', x1s, x2s, GAP, NULL, zs, &err);
     } else if (kind[0] == 'i')
-        nn_connector_infer(&o->ic, o->x1, o->x2, GAP, o->z, &err);
+        nn_connector_infer(&o->ic, o->x1, o->x2, GAP, o->z[0], &err);
     else if (kind[0] == 'a')
         nn_ae_train_step(&o->ae, o->awin, B, AE_T, NULL, &err);
     else
@@ -279,13 +283,13 @@ int main(int argc, char **argv)
     nn_rng_seed(&rng, 1);
 
     static ours o;
-    nn_conn_config icfg = nn_conn_defaults(), ccfg, icfg2;
+    nn_conn_config icfg = nn_conn_defaults(), ccfg, icfg4;
     icfg.max_batch = 1; /* a runtime-sized connector for inference */
     icfg.freeze_first = freeze;
     ccfg = icfg;
     ccfg.max_batch = B;
-    icfg2 = icfg;
-    icfg2.max_batch = 2; /* the runtime's, with mirror averaging */
+    icfg4 = icfg;
+    icfg4.max_batch = 4; /* the runtime's, with mirror and reverse averaging */
     nn_ae_config acfg = nn_ae_defaults();
     acfg.max_batch = B;
     acfg.max_frames = AE_T;
@@ -295,14 +299,14 @@ int main(int argc, char **argv)
     double *tp2 = malloc(sizeof(double) * MAX_SAMPLES);
     if (!o.buf || !tu || !tp || !tp2 || nn_connector_create(&o.ic, &icfg, &err) < 0
         || nn_connector_create(&o.cc, &ccfg, &err) < 0 || nn_ae_create(&o.ae, &acfg, &err) < 0
-        || nn_connector_create(&o.ic2, &icfg2, &err) < 0) {
+        || nn_connector_create(&o.ic4, &icfg4, &err) < 0) {
         fprintf(stderr, "bench_model: %s\n", err.msg[0] ? err.msg : "out of memory");
         return 1;
     }
     nn_connector_init(&o.ic, 1);
     /* non-zero everywhere, so that no layer is trivially zero */
     nn_fill_uniform(o.ic.p.params, o.ic.p.total, 0.05f, &rng);
-    memcpy(o.ic2.p.params, o.ic.p.params, o.ic.p.total * sizeof(float));
+    memcpy(o.ic4.p.params, o.ic.p.params, o.ic.p.total * sizeof(float));
     nn_connector_init(&o.cc, 1);
     nn_ae_init(&o.ae, 1);
     nn_fill_uniform(o.x1, (size_t)ctx * NN_FEAT, 1.0f, &rng);
@@ -324,11 +328,13 @@ int main(int argc, char **argv)
         peer_stop(&pr);
         have_peer = 0;
     }
-    const char *kinds[4] = {"infer", "infer2", "ae", "conn"};
-    int per_round[4] = {INFER_RUNS / ROUNDS, INFER_RUNS / ROUNDS, steps / ROUNDS, steps / ROUNDS};
-    int warm[4] = {100, 100, 3, 3};
-    double med_us[4], med_them[4], med_them2[4];
-    for (int k = 0; k < 4; k++) {
+    enum { NK = 5 };
+    const char *kinds[NK] = {"infer", "infer2", "infer4", "ae", "conn"};
+    int per_round[NK] = {INFER_RUNS / ROUNDS, INFER_RUNS / ROUNDS, INFER_RUNS / ROUNDS,
+                         steps / ROUNDS, steps / ROUNDS};
+    int warm[NK] = {100, 100, 100, 3, 3};
+    double med_us[NK], med_them[NK], med_them2[NK];
+    for (int k = 0; k < NK; k++) {
         int nu = 0, np = 0, np2 = 0;
         for (int i = 0; i < warm[k]; i++) run_ours(&o, kinds[k]);
         if (have_peer && (peer_run(&pr, kinds[k], warm[k], NULL, &np) < 0 ||
@@ -373,20 +379,22 @@ int main(int argc, char **argv)
     row(name, med_us[0], nn_connector_flops(&icfg, 1, T), med_them[0], med_them2[0], have_peer);
     snprintf(name, sizeof name, "  two windows at once (mirror)");
     row(name, med_us[1], nn_connector_flops(&icfg, 2, T), med_them[1], med_them2[1], have_peer);
+    snprintf(name, sizeof name, "  four at once (mirror, reverse)");
+    row(name, med_us[2], nn_connector_flops(&icfg, 4, T), med_them[2], med_them2[2], have_peer);
     snprintf(name, sizeof name, "autoencoder step B=%d T=%d", B, AE_T);
-    row(name, med_us[2], ae_flop, med_them[2], med_them2[2], have_peer);
+    row(name, med_us[3], ae_flop, med_them[3], med_them2[3], have_peer);
     snprintf(name, sizeof name, "connector step B=%d T=%d", B, T);
-    row(name, med_us[3], conn_train_flops(&ccfg, B, T), med_them[3], med_them2[3], have_peer);
+    row(name, med_us[4], conn_train_flops(&ccfg, B, T), med_them[4], med_them2[4], have_peer);
     if (!have_peer) printf("(peer unavailable: /usr/bin/python3 with torch not found)\n");
     printf("medians over %d rounds: %d inference passes and %d training steps per side; "
            "ratio = torch ms / ours (> 1: ours is faster); torch: PyTorch as it comes "
            "(oneDNN on the widest vector unit), AVX2: the same held to AVX2 "
            "(DNNL_MAX_CPU_ISA), the kernels OpenBLAS runs here\n", ROUNDS, INFER_RUNS,
-           per_round[2] * ROUNDS);
+           per_round[3] * ROUNDS);
 
     nn_connector_free(&o.ic);
     nn_connector_free(&o.cc);
-    nn_connector_free(&o.ic2);
+    nn_connector_free(&o.ic4);
     nn_ae_free(&o.ae);
     free(o.buf);
     free(tu);

@@ -7,10 +7,11 @@
  * plain forward of live frames (play -> bridge -> client against play ->
  * client) as the peer, and reads the connector's own time from /status.
  *
- *   build/bench/bench_splice [CUES [ready|tick [on|off]]]
+ *   build/bench/bench_splice [CUES [ready|tick [on|off [auto|on|off]]]]
  *     CUES: default 40, one every 1.5 s; ready (default) or tick: the
  *     bridge's --transition-start (tick waits for the next upstream frame);
- *     on (default) or off: its --mirror (the connector's mirror averaging)
+ *     on (default) or off: its --mirror (the connector's mirror averaging);
+ *     auto (default), on or off: its --reverse (reverse averaging)
  * Run from the source folder (it reads model/ and recordings/). */
 #include <cjson/cJSON.h>
 #include <math.h>
@@ -73,9 +74,12 @@ int main(int argc, char **argv)
     int ncues = argc > 1 ? atoi(argv[1]) : 40;
     const char *start = argc > 2 ? argv[2] : "ready";
     const char *mirror = argc > 3 ? argv[3] : "on";
+    const char *reverse = argc > 4 ? argv[4] : "auto";
     if (ncues < 1 || (strcmp(start, "ready") != 0 && strcmp(start, "tick") != 0)
-        || (strcmp(mirror, "on") != 0 && strcmp(mirror, "off") != 0)) {
-        fprintf(stderr, "usage: bench_splice [CUES [ready|tick [on|off]]]\n");
+        || (strcmp(mirror, "on") != 0 && strcmp(mirror, "off") != 0)
+        || (strcmp(reverse, "auto") != 0 && strcmp(reverse, "on") != 0
+            && strcmp(reverse, "off") != 0)) {
+        fprintf(stderr, "usage: bench_splice [CUES [ready|tick [on|off [auto|on|off]]]]\n");
         return 2;
     }
     const char *take = "recordings/performance.bvh";
@@ -102,7 +106,7 @@ int main(int argc, char **argv)
     const char *rargs[] = {"run", "--upstream", up, "--listen", lst, "--control", ctl, "--http",
                            "off", "--model", "model/default.pnm", "--library",
                            "recordings/kata", "--transition-start", start, "--mirror",
-                           mirror, NULL};
+                           mirror, "--reverse", reverse, NULL};
     pc_spawn(&run, "bench_splice_run", rargs, 0);
     int fb = -1;
     for (int i = 0; i < 500 && fb < 0; i++) {
@@ -190,8 +194,8 @@ int main(int argc, char **argv)
     for (int i = 0; i < NCLIENTS; i++)
         if (others[i] >= 0 && recv(others[i], sink, 1, MSG_DONTWAIT | MSG_PEEK) != 0) open_clients++;
     printf("bench_splice: %d cues with %d clients connected (%d still open), %d missed, "
-           "--transition-start %s, --mirror %s\n", nlat + misses, NCLIENTS + 1, open_clients,
-           misses, start, mirror);
+           "--transition-start %s, --mirror %s, --reverse %s\n", nlat + misses, NCLIENTS + 1,
+           open_clients, misses, start, mirror, reverse);
     printf("  cue -> first transition frame on the wire: p50 %.2f ms, p99 %.2f ms, max %.2f ms "
            "(target p99 <= 8.33 ms)\n", pct(lat, nlat, 0.5), pct(lat, nlat, 0.99),
            pct(lat, nlat, 1.0));
