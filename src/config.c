@@ -234,17 +234,12 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
         else return pnb_err_set(err, "transition_start: bad value '%s' (ready or tick)", v);
         return 0;
     }
-    if (strcmp(key, "mirror") == 0) {
-        if (strcmp(v, "on") == 0) c->no_mirror = 0;
-        else if (strcmp(v, "off") == 0) c->no_mirror = 1;
-        else return pnb_err_set(err, "mirror: bad value '%s' (on or off)", v);
-        return 0;
-    }
-    if (strcmp(key, "reverse") == 0) {
-        if (strcmp(v, "auto") == 0) c->reverse = PNB_REVERSE_AUTO;
-        else if (strcmp(v, "on") == 0) c->reverse = PNB_REVERSE_ON;
-        else if (strcmp(v, "off") == 0) c->reverse = PNB_REVERSE_OFF;
-        else return pnb_err_set(err, "reverse: bad value '%s' (auto, on or off)", v);
+    if (strcmp(key, "mirror") == 0 || strcmp(key, "reverse") == 0) {
+        int *m = key[0] == 'm' ? &c->mirror : &c->reverse;
+        if (strcmp(v, "auto") == 0) *m = PNB_AVG_AUTO;
+        else if (strcmp(v, "on") == 0) *m = PNB_AVG_ON;
+        else if (strcmp(v, "off") == 0) *m = PNB_AVG_OFF;
+        else return pnb_err_set(err, "%s: bad value '%s' (auto, on or off)", key, v);
         return 0;
     }
     if (strcmp(key, "arm") == 0) {
@@ -458,6 +453,11 @@ static void add_endpoint(cJSON *o, const char *key, const pnb_endpoint *e)
     cJSON_AddStringToObject(o, key, buf);
 }
 
+static const char *avg_name(int mode)
+{
+    return mode == PNB_AVG_ON ? "on" : mode == PNB_AVG_OFF ? "off" : "auto";
+}
+
 char *pnb_config_to_json(const pnb_config *c)
 {
     cJSON *o = cJSON_CreateObject();
@@ -486,10 +486,8 @@ char *pnb_config_to_json(const pnb_config *c)
     cJSON_AddNumberToObject(o, "blend_ms", c->blend_ms);
     cJSON_AddNumberToObject(o, "lookahead_ms", c->lookahead_ms);
     cJSON_AddStringToObject(o, "transition_start", c->start_on_tick ? "tick" : "ready");
-    cJSON_AddStringToObject(o, "mirror", c->no_mirror ? "off" : "on");
-    cJSON_AddStringToObject(o, "reverse", c->reverse == PNB_REVERSE_ON    ? "on"
-                                          : c->reverse == PNB_REVERSE_OFF ? "off"
-                                                                          : "auto");
+    cJSON_AddStringToObject(o, "mirror", avg_name(c->mirror));
+    cJSON_AddStringToObject(o, "reverse", avg_name(c->reverse));
     cJSON *arm = cJSON_AddArrayToObject(o, "arm");
     for (int i = 0; i < c->narm; i++) cJSON_AddItemToArray(arm, cJSON_CreateString(c->arm[i]));
     cJSON *sch = cJSON_AddArrayToObject(o, "schedule");

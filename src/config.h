@@ -16,8 +16,8 @@
 
 typedef enum pnb_listen_kind { PNB_LISTEN_TEXT = 0, PNB_LISTEN_BINARY = 1 } pnb_listen_kind;
 
-/* pnb_config.reverse. */
-enum { PNB_REVERSE_AUTO = 0, PNB_REVERSE_ON = 1, PNB_REVERSE_OFF = 2 };
+/* pnb_config.mirror and .reverse. */
+enum { PNB_AVG_AUTO = 0, PNB_AVG_ON = 1, PNB_AVG_OFF = 2 };
 
 typedef struct pnb_endpoint {
     int enabled;               /* 0 when the setting is "off" */
@@ -70,11 +70,16 @@ typedef struct pnb_config {
     int start_on_tick;         /* 1: a transition's first frame waits for the next input
                                   frame; 0 (default): it goes out when Z is ready, and
                                   the input frame it stood in for sends nothing */
-    int no_mirror;             /* 1: the connector fills the window alone; 0 (default):
-                                  with mirror averaging (model/infer.h) */
-    int reverse;               /* reverse averaging (model/infer.h): PNB_REVERSE_AUTO
-                                  (0, the default: on when the model was trained with
-                                  --reverse), PNB_REVERSE_ON or PNB_REVERSE_OFF */
+    /* The connector's views (model/infer.h).  By default (both auto) the
+     * splicer fills two: the window and the window played backwards for a
+     * model trained with --reverse, else the window and its mirror image.
+     * on for both gives four, twice the connector's time. */
+    int reverse;               /* reverse averaging: PNB_AVG_AUTO (0, the default: on
+                                  when the model was trained with --reverse),
+                                  PNB_AVG_ON or PNB_AVG_OFF */
+    int mirror;                /* mirror averaging: PNB_AVG_AUTO (0, the default: on
+                                  when reverse averaging is off), PNB_AVG_ON or
+                                  PNB_AVG_OFF */
     int narm;                  /* segments armed for the detector at start */
     char arm[PNB_CONFIG_MAX_ARM][PNB_SEGMENT_NAME_MAX];
     int nschedule;             /* cues at set times */

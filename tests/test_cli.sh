@@ -102,6 +102,7 @@ check "--print-config shows reverse off" grep -q '"reverse":[[:space:]]*"off"' "
 check "--print-config shows mirror off" grep -q '"mirror":[[:space:]]*"off"' "$tmp/out"
 expect 0 "run --print-config" -- "$bin" run --print-config
 check "reverse is auto by default" grep -q '"reverse":[[:space:]]*"auto"' "$tmp/out"
+check "mirror is auto by default" grep -q '"mirror":[[:space:]]*"auto"' "$tmp/out"
 expect 2 "run --reverse sideways" -- "$bin" run --reverse sideways
 check "run --reverse sideways: one line naming the key" \
     sh -c "head -1 '$tmp/err' | grep -q 'reverse: bad value .sideways. (auto, on or off)'"

@@ -281,11 +281,10 @@ int main(void)
     cJSON *st = cJSON_Parse(status);
     cJSON *tr = st ? cJSON_GetObjectItem(cJSON_GetObjectItem(st, "status"), "transitions") : NULL;
     CHECK(cJSON_IsArray(tr));
-    /* The connector runs with mirror averaging, the default, and reverse
-     * averaging, on by default for the shipped model (trained with
-     * --reverse). */
+    /* The splicer's default views for the shipped model (trained with
+     * --reverse): the window and the window played backwards, no mirror. */
     cJSON *spl = st ? cJSON_GetObjectItem(cJSON_GetObjectItem(st, "status"), "splice") : NULL;
-    CHECK(cJSON_IsTrue(cJSON_GetObjectItem(spl, "mirror")));
+    CHECK(cJSON_IsFalse(cJSON_GetObjectItem(spl, "mirror")));
     CHECK(cJSON_IsTrue(cJSON_GetObjectItem(spl, "reverse")));
     int ncue_ev = 0;
     for (cJSON *e = tr ? tr->child : NULL; e; e = e->next) {

@@ -17,9 +17,10 @@
  * Prints ms, GFLOP/s (multiply-adds x 2 of the convolution GEMMs) and the
  * ratio torch / ours (> 1: ours is faster), for two peers: PyTorch as it
  * comes, whose oneDNN convolutions use the widest vector unit (AVX-512
- * here), and the same process held to AVX2 (DNNL_MAX_CPU_ISA=AVX2), the
- * vector width of the OpenBLAS kernels this machine runs (its environment
- * sets OPENBLAS_CORETYPE=Haswell).
+ * where there is one), and the same process held to AVX2
+ * (DNNL_MAX_CPU_ISA=AVX2), the widest vector unit OpenBLAS uses on an
+ * AVX2 machine or one whose environment sets OPENBLAS_CORETYPE=Haswell.
+ * The first line printed names the OpenBLAS kernel family in use.
  *
  * Usage: bench_model [training steps [frozen|fine-tuned]]
  *   (default 30 steps per side, and the default first layer)
@@ -319,9 +320,9 @@ int main(int argc, char **argv)
     }
 
     /* Two peers: PyTorch as it comes (oneDNN picks the widest vector
-     * unit, AVX-512 on this machine), and PyTorch held to AVX2, the
-     * kernels OpenBLAS runs here (the machine sets OPENBLAS_CORETYPE, which
-     * the project leaves alone). */
+     * unit), and PyTorch held to AVX2, the width of the kernels OpenBLAS
+     * runs on an AVX2 machine or under OPENBLAS_CORETYPE=Haswell (which
+     * the project leaves alone where it is set). */
     peer pr, pr2;
     int have_peer = peer_start(&pr, &icfg, &acfg, NULL) == 0;
     if (have_peer && peer_start(&pr2, &icfg, &acfg, "AVX2") != 0) {

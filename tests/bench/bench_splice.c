@@ -7,11 +7,11 @@
  * plain forward of live frames (play -> bridge -> client against play ->
  * client) as the peer, and reads the connector's own time from /status.
  *
- *   build/bench/bench_splice [CUES [ready|tick [on|off [auto|on|off]]]]
+ *   build/bench/bench_splice [CUES [ready|tick [MIRROR [REVERSE]]]]
  *     CUES: default 40, one every 1.5 s; ready (default) or tick: the
  *     bridge's --transition-start (tick waits for the next upstream frame);
- *     on (default) or off: its --mirror (the connector's mirror averaging);
- *     auto (default), on or off: its --reverse (reverse averaging)
+ *     MIRROR and REVERSE auto (default), on or off: its --mirror and
+ *     --reverse (the connector's mirror and reverse averaging)
  * Run from the source folder (it reads model/ and recordings/). */
 #include <cjson/cJSON.h>
 #include <math.h>
@@ -69,17 +69,20 @@ static void drain(int fd, pnb_axis_decoder *d, pc_stream *s, int ms)
     }
 }
 
+static int avg_ok(const char *v)
+{
+    return strcmp(v, "auto") == 0 || strcmp(v, "on") == 0 || strcmp(v, "off") == 0;
+}
+
 int main(int argc, char **argv)
 {
     int ncues = argc > 1 ? atoi(argv[1]) : 40;
     const char *start = argc > 2 ? argv[2] : "ready";
-    const char *mirror = argc > 3 ? argv[3] : "on";
+    const char *mirror = argc > 3 ? argv[3] : "auto";
     const char *reverse = argc > 4 ? argv[4] : "auto";
     if (ncues < 1 || (strcmp(start, "ready") != 0 && strcmp(start, "tick") != 0)
-        || (strcmp(mirror, "on") != 0 && strcmp(mirror, "off") != 0)
-        || (strcmp(reverse, "auto") != 0 && strcmp(reverse, "on") != 0
-            && strcmp(reverse, "off") != 0)) {
-        fprintf(stderr, "usage: bench_splice [CUES [ready|tick [on|off [auto|on|off]]]]\n");
+        || !avg_ok(mirror) || !avg_ok(reverse)) {
+        fprintf(stderr, "usage: bench_splice [CUES [ready|tick [auto|on|off [auto|on|off]]]]\n");
         return 2;
     }
     const char *take = "recordings/performance.bvh";
