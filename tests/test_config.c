@@ -136,22 +136,24 @@ int main(void)
     CHECK(pnb_config_set(&c, "transition_start", "soon", &err) != 0);
     CHECK(strstr(err.msg, "transition_start") != NULL);
     CHECK_INT(pnb_config_set(&c, "transition_start", "tick", &err), 0);
-    CHECK_INT(c.mirror, PNB_AVG_AUTO);
-    CHECK_INT(pnb_config_set(&c, "mirror", "on", &err), 0);
-    CHECK_INT(c.mirror, PNB_AVG_ON);
-    CHECK_INT(pnb_config_set(&c, "mirror", "off", &err), 0);
-    CHECK_INT(c.mirror, PNB_AVG_OFF);
-    CHECK(pnb_config_set(&c, "mirror", "maybe", &err) != 0);
-    CHECK(strstr(err.msg, "mirror: bad value 'maybe'") != NULL);
-    CHECK_INT(c.reverse, PNB_AVG_AUTO);
-    CHECK_INT(pnb_config_set(&c, "reverse", "on", &err), 0);
-    CHECK_INT(c.reverse, PNB_AVG_ON);
-    CHECK_INT(pnb_config_set(&c, "reverse", "auto", &err), 0);
-    CHECK_INT(c.reverse, PNB_AVG_AUTO);
-    CHECK_INT(pnb_config_set(&c, "reverse", "off", &err), 0);
-    CHECK_INT(c.reverse, PNB_AVG_OFF);
-    CHECK(pnb_config_set(&c, "reverse", "both", &err) != 0);
-    CHECK(strstr(err.msg, "reverse: bad value 'both'") != NULL);
+    /* The connector's two averaging switches, auto by default; each ends
+     * off for the round trip below. */
+    const char *avg_key[2] = {"mirror", "reverse"};
+    int *avg_field[2] = {&c.mirror, &c.reverse};
+    for (int k = 0; k < 2; k++) {
+        static const char *val[3] = {"on", "auto", "off"};
+        static const int want[3] = {PNB_AVG_ON, PNB_AVG_AUTO, PNB_AVG_OFF};
+        CHECK_INT(*avg_field[k], PNB_AVG_AUTO);
+        for (int v = 0; v < 3; v++) {
+            CHECK_INT(pnb_config_set(&c, avg_key[k], val[v], &err), 0);
+            CHECK_INT(*avg_field[k], want[v]);
+        }
+        CHECK(pnb_config_set(&c, avg_key[k], "both", &err) != 0);
+        char msg[64];
+        snprintf(msg, sizeof msg, "%s: bad value 'both' (auto, on or off)", avg_key[k]);
+        CHECK_MSG(strstr(err.msg, msg) != NULL, "%s", err.msg);
+        CHECK_INT(*avg_field[k], PNB_AVG_OFF);
+    }
     CHECK_INT(pnb_config_set(&c, "model", "none", &err), 0);
     /* Printing and reading back gives the same settings. */
     char *txt = pnb_config_to_json(&c);
