@@ -105,6 +105,12 @@ static int parse_smooth(const char *s, int *passes, int *taper)
     return 0;
 }
 
+/* 1 for "on", 0 for "off", -1 for anything else. */
+static int on_off(const char *s)
+{
+    return strcmp(s, "on") == 0 ? 1 : strcmp(s, "off") == 0 ? 0 : -1;
+}
+
 static int parse_args(int argc, char **argv, eval_args *a)
 {
     enum { O_MODEL = 256, O_DATA, O_MAP, O_SPLIT, O_GAPS, O_CTX, O_JSON, O_PLOTS, O_HL,
@@ -174,14 +180,10 @@ static int parse_args(int argc, char **argv, eval_args *a)
                       XSTR(NN_RUNTIME_MAX_SMOOTH);
             break;
         case O_MIRROR:
-            if (strcmp(optarg, "on") == 0) a->mirror = 1;
-            else if (strcmp(optarg, "off") == 0) a->mirror = 0;
-            else bad = "--mirror must be on or off";
+            if ((a->mirror = on_off(optarg)) < 0) bad = "--mirror must be on or off";
             break;
         case O_REVERSE:
-            if (strcmp(optarg, "on") == 0) a->reverse = 1;
-            else if (strcmp(optarg, "off") == 0) a->reverse = 0;
-            else bad = "--reverse must be on or off";
+            if ((a->reverse = on_off(optarg)) < 0) bad = "--reverse must be on or off";
             break;
         case 'h': fputs(usage, stdout); return 1;
         default: return pnb_cli_usage_error(CMD, usage, "unknown option '%s'", argv[optind - 1]);

@@ -12,6 +12,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include "model/window.h"
 #include "src/bvh.h"
 #include "src/features.h"
 #include "src/resample.h"
@@ -219,17 +220,6 @@ done:
     return rc;
 }
 
-/* Reverses T frames of n floats each in place. */
-static void reverse_frames(float *p, int T, int n)
-{
-    for (int a = 0, b = T - 1; a < b; a++, b--)
-        for (int k = 0; k < n; k++) {
-            float t = p[(size_t)a * n + k];
-            p[(size_t)a * n + k] = p[(size_t)b * n + k];
-            p[(size_t)b * n + k] = t;
-        }
-}
-
 /* One sequence from a file's positions (T, 21, 3) at rate: resampled as
  * played speed times as fast, mirrored and played backwards when asked,
  * then features. */
@@ -253,7 +243,7 @@ static int make_seq(const float *pos, int T, double rate, double leg, float spee
         return -1;
     }
     if (mirror) pnb_jointmap_mirror(map, p, Tn);
-    if (reversed) reverse_frames(p, Tn, NJ3);
+    if (reversed) nn_reverse_frames(p, Tn, NJ3);
     if (pnb_features_from_positions(p, Tn, leg, f, err) < 0) {
         free(p);
         free(f);
@@ -394,8 +384,8 @@ int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_j
             }
         } else {
             for (int k = 0; k < o->n_speeds && rc == 0; k++)
-                for (int v = 0; v < (o->mirror ? 2 : 1) * (o->reverse ? 2 : 1) && rc == 0; v++) {
-                    int mi = o->mirror ? v % 2 : 0, rev = o->reverse ? v / (o->mirror ? 2 : 1) : 0;
+                for (int rev = 0; rev <= (o->reverse ? 1 : 0) && rc == 0; rev++)
+                for (int mi = 0; mi <= (o->mirror ? 1 : 0) && rc == 0; mi++) {
                     nn_seq *s = &ds->train[ds->n_train];
                     rc = make_seq(pos, T, rate, leg, o->speeds[k], mi, rev, map, o, 0, s, err);
                     if (rc == 0) {

@@ -361,17 +361,6 @@ static void mirror_poses(float *pos, int T)
     }
 }
 
-/* T poses (T, 63) in reverse order, in place. */
-static void reverse_poses(float *pos, int T)
-{
-    float t[NJ3];
-    for (int a = 0, b = T - 1; a < b; a++, b--) {
-        memcpy(t, pos + (size_t)a * NJ3, sizeof t);
-        memcpy(pos + (size_t)a * NJ3, pos + (size_t)b * NJ3, sizeof t);
-        memcpy(pos + (size_t)b * NJ3, t, sizeof t);
-    }
-}
-
 /* View v's X1 and X2 (step 3b) from the motion's P1 and P2 (ctx frames
  * each): played backwards, X1 is P2 reversed and X2 is P1 reversed. */
 static void make_view(nn_runtime *rt, int v, const float *P1, const float *P2)
@@ -380,8 +369,8 @@ static void make_view(nn_runtime *rt, int v, const float *P1, const float *P2)
     memcpy(rt->v1[v], v & 2 ? P2 : P1, n);
     memcpy(rt->v2[v], v & 2 ? P1 : P2, n);
     if (v & 2) {
-        reverse_poses(rt->v1[v], rt->ctx);
-        reverse_poses(rt->v2[v], rt->ctx);
+        nn_reverse_frames(rt->v1[v], rt->ctx, NJ3);
+        nn_reverse_frames(rt->v2[v], rt->ctx, NJ3);
     }
     if (v & 1) {
         mirror_poses(rt->v1[v], rt->ctx);
@@ -495,7 +484,7 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
         if (finish_view(rt, v, rt->v1[v], rt->v2[v], nz, leg, rt->vz, err) < 0)
             return pnb_err_prefix(err, "connect");
         if (v & 1) mirror_poses(rt->vz, nz);
-        if (v & 2) reverse_poses(rt->vz, nz);
+        if (v & 2) nn_reverse_frames(rt->vz, nz, NJ3);
         for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] += rt->vz[q];
     }
     for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] *= 1.0f / (float)nv;

@@ -33,6 +33,16 @@ static void hermite_core(const float *a0, const float *a1, const float *b0,
     }
 }
 
+void nn_reverse_frames(float *p, int T, int n)
+{
+    for (int a = 0, b = T - 1; a < b; a++, b--)
+        for (int k = 0; k < n; k++) {
+            float t = p[(size_t)a * (size_t)n + (size_t)k];
+            p[(size_t)a * (size_t)n + (size_t)k] = p[(size_t)b * (size_t)n + (size_t)k];
+            p[(size_t)b * (size_t)n + (size_t)k] = t;
+        }
+}
+
 void nn_hermite_gap(const float *x1, const float *x2, int ctx, int nz, int C,
                     float *z)
 {

@@ -28,6 +28,11 @@
 
 #define NN_FEAT 64 /* feature channels, = PNB_FEATURES */
 
+/* Reverses the order of T frames of n floats each, in place: the motion
+ * played backwards (the training copies of --reverse, model/dataset.c, and
+ * the runtime's backwards views, model/infer.c). */
+void nn_reverse_frames(float *p, int T, int n);
+
 /* ---- cubic Hermite gap filling ------------------------------------------ */
 
 /* The smoothstep S(x) = 3 x^2 - 2 x^3 on [0, 1]: 0 and 1 at the ends with

@@ -70,7 +70,6 @@ struct net_splicer {
     char model_path[PNB_PATH_MAX];
     char library_path[PNB_PATH_MAX];
     nn_runtime *rt;
-    int reverse_on, mirror_on; /* the runtime's averaging, as set at load */
     pnb_library lib;
     int lib_loaded;
     pnb_jointmap map;
@@ -192,8 +191,6 @@ static int load_all(net_splicer *s, pnb_err *err)
     int mir = s->cfg.mirror == PNB_AVG_AUTO ? !rev : s->cfg.mirror == PNB_AVG_ON;
     nn_runtime_set_reverse(s->rt, rev);
     nn_runtime_set_mirror(s->rt, mir);
-    s->reverse_on = rev;
-    s->mirror_on = mir;
     char mp[PNB_PATH_MAX];
     if (nn_map_find("pn", NULL, mp, sizeof mp, &e) != 0 || pnb_jointmap_load(mp, &s->map, &e)) {
         passthrough(s, e.msg);
@@ -629,8 +626,9 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
     cJSON_AddNumberToObject(o, "gap_ms", s->cfg.gap_ms);
     cJSON_AddNumberToObject(o, "blend_ms", s->cfg.blend_ms);
     cJSON_AddNumberToObject(o, "lookahead_ms", s->cfg.lookahead_ms);
-    cJSON_AddBoolToObject(o, "mirror", s->mirror_on);
-    cJSON_AddBoolToObject(o, "reverse", s->reverse_on);
+    /* Set once at load, never by the pool's job: safe to read here. */
+    cJSON_AddBoolToObject(o, "mirror", s->rt && nn_runtime_mirror(s->rt));
+    cJSON_AddBoolToObject(o, "reverse", s->rt && nn_runtime_reverse(s->rt));
     cJSON_AddNumberToObject(o, "failures", (double)s->failures);
     cJSON *tr = cJSON_AddArrayToObject(o, "transitions");
     int n = 0;

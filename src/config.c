@@ -235,7 +235,7 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
         return 0;
     }
     if (strcmp(key, "mirror") == 0 || strcmp(key, "reverse") == 0) {
-        int *m = key[0] == 'm' ? &c->mirror : &c->reverse;
+        int *m = strcmp(key, "mirror") == 0 ? &c->mirror : &c->reverse;
         if (strcmp(v, "auto") == 0) *m = PNB_AVG_AUTO;
         else if (strcmp(v, "on") == 0) *m = PNB_AVG_ON;
         else if (strcmp(v, "off") == 0) *m = PNB_AVG_OFF;
