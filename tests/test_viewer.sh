@@ -70,15 +70,15 @@ rng = random.Random(6455)
 
 class WS:
     """A minimal RFC 6455 client: masked frames out, frames in."""
-    def __init__(self, port, extra=b"", rcvbuf=None, answer_pings=True):
+    def __init__(self, port, extra=b"", rcvbuf=None, answer_pings=True, path=b"/ws"):
         self.s = socket.socket()
         if rcvbuf: self.s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         self.s.settimeout(5)
         self.s.connect(("127.0.0.1", port))
         self.key = base64.b64encode(bytes(rng.randrange(256) for _ in range(16)))
-        self.s.sendall(b"GET /ws HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nUpgrade: websocket\r\n"
+        self.s.sendall(b"GET %s HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nUpgrade: websocket\r\n"
                        b"Connection: Upgrade\r\nSec-WebSocket-Key: %s\r\n"
-                       b"Sec-WebSocket-Version: 13\r\n%s\r\n" % (port, self.key, extra))
+                       b"Sec-WebSocket-Version: 13\r\n%s\r\n" % (path, port, self.key, extra))
         self.buf = b""
         while b"\r\n\r\n" not in self.buf:
             d = self.s.recv(4096)
@@ -416,15 +416,18 @@ if [ -z "$chrome" ]; then
     skipped_browser=1
 else
     skipped_browser=0
-    flags=(--headless --no-sandbox --disable-gpu --hide-scrollbars --no-first-run
-           --user-data-dir="$tmp/chrome" --window-size=1100,700 --virtual-time-budget=4000)
-    "$chrome" "${flags[@]}" --screenshot="$tmp/shot.png" "http://127.0.0.1:$http/" \
-        >"$tmp/chrome1.log" 2>&1
-    "$chrome" "${flags[@]}" --dump-dom "http://127.0.0.1:$http/" >"$tmp/dom.html" \
-        2>"$tmp/chrome2.log"
-    python3 - "$tmp/shot.png" "$tmp/dom.html" "$http" "$tmp" >"$tmp/py3.out" <<'EOF'
-import re, struct, sys, zlib
-sys.path.insert(0, sys.argv[4])
+    # One browser, driven over the DevTools protocol in real time: the
+    # page is read until it has shown frames (at most 20 s), then captured.
+    # (--virtual-time-budget ran the page's clock ahead of the WebSocket,
+    # so a dump could come before the first frame did.)
+    "$chrome" --headless --no-sandbox --disable-gpu --hide-scrollbars --no-first-run \
+        --user-data-dir="$tmp/chrome" --window-size=1100,700 --remote-debugging-port=0 \
+        "http://127.0.0.1:$http/" >"$tmp/chrome.log" 2>&1 &
+    chrome_pid=$!
+    pids+=($chrome_pid)
+    python3 - "$tmp/chrome" "$http" "$tmp" >"$tmp/py3.out" <<'EOF'
+import base64, struct, sys, zlib
+sys.path.insert(0, sys.argv[3])
 from wslib import *
 def png_rgb(path):
     """Width, height and rows of (r, g, b) from a PNG: 8-bit RGB or RGBA,
@@ -458,8 +461,61 @@ def png_rgb(path):
         prev = line
     return w, h, [[tuple(r[x * bpp:x * bpp + 3]) for x in range(w)] for r in rows]
 
+class DevTools:
+    """The page's DevTools target, over the WebSocket client above."""
+    def __init__(self, profile, url, deadline):
+        port = None
+        while port is None and time.time() < deadline:
+            try: port = int(open(profile + "/DevToolsActivePort").readline())
+            except (OSError, ValueError): time.sleep(0.1)
+        if port is None: raise RuntimeError("Chromium gave no DevTools port")
+        page = None
+        while page is None and time.time() < deadline:
+            try:
+                r, body = get(port, "/json/list")
+                page = next((t for t in json.loads(body)
+                             if t.get("type") == "page" and t.get("url", "").startswith(url)), None)
+            except OSError: pass
+            if page is None: time.sleep(0.1)
+        if page is None: raise RuntimeError("no page target for " + url)
+        path = page["webSocketDebuggerUrl"].split(str(port), 1)[1]
+        self.ws, self.id = WS(port, path=path.encode()), 0
+        if self.ws.status != 101: raise RuntimeError("DevTools upgrade: %d" % self.ws.status)
+        self.ws.s.settimeout(10)
+    def call(self, method, **params):
+        self.id += 1
+        self.ws.send(1, json.dumps({"id": self.id, "method": method, "params": params}).encode())
+        while True:
+            op, p = self.ws.next(1)
+            if op == 8: raise EOFError("DevTools closed")
+            m = json.loads(p)
+            if m.get("id") == self.id:
+                if "error" in m: raise RuntimeError("%s: %s" % (method, m["error"]))
+                return m["result"]
+
+IDS = ["up-state", "fps", "source-Alpha", "source-Beta", "ws-state", "frames"]
+READ = "JSON.stringify(Object.fromEntries(%s.map(i => [i, (document.getElementById(i) || {}).textContent])))" % json.dumps(IDS)
+panel, png = {}, None
+deadline = time.time() + 20
 try:
-    w, h, px = png_rgb(sys.argv[1])
+    dt = DevTools(sys.argv[1], "http://127.0.0.1:%s/" % sys.argv[2], deadline)
+    while time.time() < deadline:
+        panel = json.loads(dt.call("Runtime.evaluate", expression=READ, returnByValue=True)["result"]["value"])
+        try: shown = int(panel.get("frames") or 0)
+        except ValueError: shown = 0
+        if shown > 0 and panel.get("up-state") == "receiving" and panel.get("ws-state") == "open":
+            break
+        time.sleep(0.2)
+    # Let the panel's once-a-second figures settle on the stream's rate.
+    time.sleep(1.5)
+    panel = json.loads(dt.call("Runtime.evaluate", expression=READ, returnByValue=True)["result"]["value"])
+    png = base64.b64decode(dt.call("Page.captureScreenshot", format="png")["data"])
+    open(sys.argv[3] + "/shot.png", "wb").write(png)
+except Exception as e:
+    check(False, "Chromium over DevTools: %s: %s" % (type(e).__name__, e))
+
+try:
+    w, h, px = png_rgb(sys.argv[3] + "/shot.png")
 except Exception as e:
     w, h, px = 0, 0, []
     check(False, "screenshot readable: %s" % e)
@@ -479,12 +535,9 @@ if px:
               "the figure is in the view")
     bg = sum(1 for y in range(0, h, 7) for x in range(0, w - 300, 7) if px[y][x] == (0x12, 0x16, 0x1c))
     check(bg > 0.3 * (h // 7) * ((w - 300) // 7), "mostly background around it (%d)" % bg)
-dom = open(sys.argv[2], encoding="utf-8", errors="replace").read()
-def span(i):
-    m = re.search(r'id="%s"[^>]*>([^<]*)<' % re.escape(i), dom)
-    return m.group(1) if m else None
+def span(i): return panel.get(i)
 check(span("up-state") == "receiving", "panel upstream: %r" % span("up-state"))
-r, body = get(int(sys.argv[3]), "/status")
+r, body = get(int(sys.argv[2]), "/status")
 fps = json.loads(body)["upstream"]["fps"]
 try: shown = float(span("fps"))
 except (TypeError, ValueError): shown = -1
@@ -498,6 +551,8 @@ check(nframes > 0, "the page counted frames: %r" % span("frames"))
 done()
 EOF
     addpy "$tmp/py3.out"
+    kill "$chrome_pid"
+    wait "$chrome_pid" 2>/dev/null
 fi
 
 # ---- 4. the displacement + reference layout (354 + 6 values) -----------------
