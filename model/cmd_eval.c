@@ -45,13 +45,9 @@ static const char usage[] =
     "                      quintic (Bollo's quintic decay of the offset)\n"
     "  --halflife-ms X     the spring's half-life (default 100)\n"
     "  --blend-ms X        the quintic's blend time (default 0: the whole gap)\n"
-    "  --smooth P,T        the connector's smoothing of its residual over Hermite:\n"
-    "                      a taper of T frames at each join (at a gap of "
-    XSTR(NN_RUNTIME_SMOOTH_GAP) ",\n"
-    "                      in proportion at others), then P passes of\n"
-    "                      [1 2 1]/4, 0.." XSTR(NN_RUNTIME_MAX_SMOOTH)
-    " each (default: the runtime's, " XSTR(NN_RUNTIME_SMOOTH_PASSES) ","
-    XSTR(NN_RUNTIME_TAPER_FRAMES) ")\n"
+    "  --smooth X          the weight of the connector's smoothing against jerk\n"
+    "                      (model/infer.c), 0 (none) to 1e6 (default: the\n"
+    "                      runtime's, " XSTR(NN_RUNTIME_JERK_WEIGHT) ")\n"
     "  --mirror on|off     the connector's mirror averaging: the mean of its fills\n"
     "                      of the window and of the window's mirror image\n"
     "                      (default on, as the runtime runs it)\n"
@@ -68,7 +64,7 @@ typedef struct eval_args {
     const char *model, *map, *json, *plots;
     const char **data;
     int n_data;
-    int smooth_passes, smooth_taper; /* -1: the runtime's defaults */
+    double smooth; /* -1: the runtime's default */
     int mirror;                      /* -1: the runtime's default */
     int reverse;                     /* -1: the runtime's default */
     nn_eval_opts o;
@@ -86,23 +82,6 @@ static int parse_gaps(const char *s, nn_eval_opts *o)
         o->gaps[o->n_gaps++] = (int)v;
     }
     return o->n_gaps > 0 ? 0 : -1;
-}
-
-/* "PASSES,TAPER", each 0..NN_RUNTIME_MAX_SMOOTH. */
-static int parse_smooth(const char *s, int *passes, int *taper)
-{
-    const char *comma = strchr(s, ',');
-    char buf[32];
-    long p, t;
-    if (!comma || (size_t)(comma - s) >= sizeof buf) return -1;
-    memcpy(buf, s, (size_t)(comma - s));
-    buf[comma - s] = '\0';
-    if (pnb_parse_int(buf, 0, NN_RUNTIME_MAX_SMOOTH, &p) != 0
-        || pnb_parse_int(comma + 1, 0, NN_RUNTIME_MAX_SMOOTH, &t) != 0)
-        return -1;
-    *passes = (int)p;
-    *taper = (int)t;
-    return 0;
 }
 
 /* 1 for "on", 0 for "off", -1 for anything else. */
@@ -175,9 +154,10 @@ static int parse_args(int argc, char **argv, eval_args *a)
             else bad = "--contact-speed must be a number in 0..1000";
             break;
         case O_SMOOTH:
-            if (parse_smooth(optarg, &a->smooth_passes, &a->smooth_taper) < 0)
-                bad = "--smooth must be PASSES,TAPER, each an integer in 0.."
-                      XSTR(NN_RUNTIME_MAX_SMOOTH);
+            if (pnb_parse_double(optarg, 0.0, NN_RUNTIME_MAX_JERK_WEIGHT, &x) == 0)
+                a->smooth = x;
+            else
+                bad = "--smooth must be a number in 0..1e6";
             break;
         case O_MIRROR:
             if ((a->mirror = on_off(optarg)) < 0) bad = "--mirror must be on or off";
@@ -244,9 +224,7 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
     cJSON_AddNumberToObject(pr, "contact_speed_cm_s", o->p.contact_speed_cms);
     cJSON_AddStringToObject(pr, "connector_root", "pinned to the first frame after the gap");
     if (r->has_connector) {
-        cJSON_AddNumberToObject(pr, "smooth_passes", r->smooth_passes);
-        cJSON_AddNumberToObject(pr, "smooth_taper_frames", r->smooth_taper);
-        cJSON_AddNumberToObject(pr, "smooth_taper_at_gap", NN_RUNTIME_SMOOTH_GAP);
+        cJSON_AddNumberToObject(pr, "smooth_jerk_weight", r->smooth_weight);
         cJSON_AddBoolToObject(pr, "mirror_averaging", r->mirror);
         cJSON_AddBoolToObject(pr, "reverse_averaging", r->reverse);
     }
@@ -488,7 +466,7 @@ int nn_cmd_eval(int argc, char **argv)
     eval_args a;
     memset(&a, 0, sizeof a);
     a.map = "pn";
-    a.smooth_passes = a.smooth_taper = -1;
+    a.smooth = -1.0;
     a.mirror = -1;
     a.reverse = -1;
     a.o = nn_eval_defaults();
@@ -517,8 +495,7 @@ int nn_cmd_eval(int argc, char **argv)
     a.o.p.feet[0] = map.feet[0];
     a.o.p.feet[1] = map.feet[1];
     if (strcmp(a.model, "none") != 0 && nn_runtime_load(&rt, a.model, &err) < 0) goto fail;
-    if (rt && a.smooth_passes >= 0
-        && nn_runtime_set_smoothing(rt, a.smooth_passes, a.smooth_taper, &err) < 0)
+    if (rt && a.smooth >= 0 && nn_runtime_set_smoothing(rt, a.smooth, &err) < 0)
         goto fail;
     if (rt && a.mirror >= 0) nn_runtime_set_mirror(rt, a.mirror);
     if (rt && a.reverse >= 0) nn_runtime_set_reverse(rt, a.reverse);
@@ -530,9 +507,8 @@ int nn_cmd_eval(int argc, char **argv)
             "%ld frames), %.2f s", res.n_clips, res.n_eval_clips, a.o.all ? "all" : "val",
             res.n_train_clips ? res.n_train_clips : res.n_clips, res.stats_frames, res.seconds);
     if (rt)
-        fprintf(stderr, "; connector smoothing %d,%d (taper at a %d-frame gap), mirror "
-                "averaging %s, reverse averaging %s", res.smooth_passes, res.smooth_taper,
-                NN_RUNTIME_SMOOTH_GAP, nn_runtime_mirror(rt) ? "on" : "off",
+        fprintf(stderr, "; connector smoothing %g, mirror averaging %s, reverse averaging %s",
+                res.smooth_weight, nn_runtime_mirror(rt) ? "on" : "off",
                 nn_runtime_reverse(rt) ? "on" : "off");
     fputc('\n', stderr);
     print_table(&res);

@@ -388,7 +388,7 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
     res->o = *o;
     res->has_connector = rt != NULL;
     if (rt) {
-        nn_runtime_smoothing(rt, &res->smooth_passes, &res->smooth_taper);
+        res->smooth_weight = nn_runtime_smoothing(rt);
         res->mirror = nn_runtime_mirror(rt);
         res->reverse = nn_runtime_reverse(rt);
     }

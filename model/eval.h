@@ -162,7 +162,7 @@ typedef struct nn_eval_sample {
 typedef struct nn_eval_result {
     nn_eval_opts o;
     int has_connector;
-    int smooth_passes, smooth_taper; /* the runtime's residual smoothing
+    double smooth_weight;            /* the runtime's jerk smoothing weight
                                         (nn_runtime_smoothing), 0 without one */
     int mirror;                      /* nn_runtime_mirror, 0 without one */
     int reverse;                     /* nn_runtime_reverse, 0 without one */

@@ -36,9 +36,8 @@ struct nn_runtime {
     float *vz;            /* (max_gap, 63) a view's gap, turned back */
     int mirror;           /* 1: average with the mirror view (the default) */
     int reverse;          /* 1: average with the backwards views */
-    float *hp;            /* (max_gap, 63) the cubic Hermite of the gap positions */
-    float *sm;            /* (2, 63) nn_residual_smooth scratch */
-    int passes, taper;    /* residual smoothing, nn_runtime_set_smoothing */
+    double jerk_weight;   /* step 4b, nn_runtime_set_smoothing */
+    double *js;           /* NN_JERK_SCRATCH(max_gap, 63) doubles, owned */
     float *mem;           /* the one block behind the buffers, owned */
 };
 
@@ -48,6 +47,7 @@ void nn_runtime_free(nn_runtime *rt)
     nn_connector_free(&rt->c);
     nn_sidecar_free(&rt->sc);
     free(rt->mem);
+    free(rt->js);
     free(rt);
 }
 
@@ -67,7 +67,7 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     rt->ctx = cfg->context;
     rt->min_gap = cfg->min_gap < 1 ? 1 : cfg->min_gap;
     rt->max_gap = cfg->max_gap;
-    if (!(rt->R > 0.0) || rt->ctx < 2 || rt->max_gap < rt->min_gap) {
+    if (!(rt->R > 0.0) || rt->ctx < 3 || rt->max_gap < rt->min_gap) {
         pnb_err_set(err, "%s: model rate %d, context %d or gaps %d..%d unusable", pnm_path,
                     cfg->rate, cfg->context, cfg->min_gap, cfg->max_gap);
         nn_runtime_free(rt);
@@ -76,9 +76,10 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     size_t W = (size_t)(2 * rt->ctx + rt->max_gap), G = (size_t)(rt->max_gap + 2);
     size_t nc = (size_t)rt->ctx * NN_FEAT;
     size_t n = W * NJ3 + NN_VIEWS * (4 * nc + G * NN_FEAT + G * NJ3 + 2 * (size_t)rt->ctx * NJ3)
-               + 2 * (size_t)rt->max_gap * NJ3 + 2 * NJ3;
+               + (size_t)rt->max_gap * NJ3;
     rt->mem = malloc(n * sizeof *rt->mem);
-    if (!rt->mem) {
+    rt->js = malloc(NN_JERK_SCRATCH(rt->max_gap, NJ3) * sizeof *rt->js);
+    if (!rt->mem || !rt->js) {
         nn_runtime_free(rt);
         return pnb_err_set(err, "%s: out of memory", pnm_path);
     }
@@ -94,11 +95,8 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
         rt->v1[v] = p, p += (size_t)rt->ctx * NJ3;
         rt->v2[v] = p, p += (size_t)rt->ctx * NJ3;
     }
-    rt->vz = p, p += (size_t)rt->max_gap * NJ3;
-    rt->hp = p, p += (size_t)rt->max_gap * NJ3;
-    rt->sm = p;
-    rt->passes = NN_RUNTIME_SMOOTH_PASSES;
-    rt->taper = NN_RUNTIME_TAPER_FRAMES;
+    rt->vz = p;
+    rt->jerk_weight = NN_RUNTIME_JERK_WEIGHT;
     rt->mirror = 1;
     rt->reverse = cfg->trained_reversed != 0;
     *out = rt;
@@ -114,100 +112,48 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
     if (max_gap) *max_gap = rt->max_gap;
 }
 
-/* Why the output is smoothed, and where (steps 4 and 4b, model/infer.h).
- * The raw connector wiggles from frame to frame.  Figures from `pnbridge
- * eval --model model/default.pnm --data <bandai-namco-1>/data --map
- * bandai-namco --smooth P,T` (34 validation clips, 30 fps, gaps 5 / 15 /
- * 30; linear's jerk 100 / 45 / 21 m/s^3, Hermite's MPJPE 0.41 / 2.50 /
- * 5.90 cm, L2P .228 / 1.450 / 2.609, the truth's jerk 88 / 84 / 82).
- *  - First the residual was smoothed in feature space, over the Hermite
- *    fill of the features, with the root pinned in equal shares: no
- *    setting up to 16 passes and taper 10 got the jerk at gap 30 under
- *    25.  Half of it sat on the two joins: the equal-share pin adds a
- *    constant velocity to the gap, so a velocity jump at both joins.
- *  - The smoothstep pin takes the error down at every gap; the residual
- *    is now taken in positions, over the cubic Hermite of the positions,
- *    which is C1 with the context at both joins, so the taper fades the
- *    output into the context's own motion.
- *  - The taper was a fixed number of frames, which at gap 15 covered the
- *    whole gap; it is now given at a 30-frame gap and scaled to the gap
- *    (nn_runtime_smoothing_at): at gap 15, 1.91 cm against 1.95 with the
- *    fixed taper.  The passes stay fixed: scaling them too put gap 5
- *    behind Hermite (0.42 cm against its 0.41); fixed, it is 0.39.
- * MPJPE cm, L2P, jerk m/s^3 per gap 5 | 15 | 30, by passes and taper
- * (the session 5 model, trained with --reverse; mirror and reverse
- * averaging on):
- *    0  0  0.42 .210 156 | 1.69 .896 106 | 3.83 1.564 71
- *    4  6  0.39 .200  67 | 1.69 .915  37 | 3.87 1.604 25
- *    6  6  0.39 .200  65 | 1.70 .926  34 | 3.87 1.607 21
- *    8  6  0.38 .201  64 | 1.71 .937  32 | 3.88 1.612 19  (the default)
- *    8  8  0.38 .201  64 | 1.72 .946  31 | 3.91 1.639 18
- *   12  6  0.38 .204  62 | 1.74 .962  30 | 3.90 1.626 17
- *   12  8  0.38 .204  62 | 1.75 .969  29 | 3.92 1.649 16
- *   16  8  0.39 .208  60 | 1.77 .992  28 | 3.94 1.660 15  (session 4's)
- *   16 10  0.39 .210  59 | 1.79 1.005 27 | 3.99 1.691 14
- * Averaging four views already smooths the fill, so less filtering is
- * needed than for the single model of session 4 (16,8 then).  8,6 is the
- * lightest setting whose jerk stays below linear's at gap 30 with a margin
- * (19 against 21; on every clip, --split all, 21 against 24, and 35 / 49
- * at gap 15); every lighter one costs jerk for at most 0.02 cm. */
-void nn_residual_smooth(float *z, const float *base, int n, int C, int passes, int taper,
-                        float *scratch)
+/* Why the output is smoothed, and how (step 4b, model/infer.h).  The raw
+ * connector wiggles from frame to frame: without smoothing its jerk is 156
+ * / 106 / 71 m/s^3 at gaps 5 / 15 / 30, against linear interpolation's 100
+ * / 45 / 21 (the truth's: 88 / 84 / 82).  Figures from `pnbridge eval
+ * --model model/default.pnm --data <bandai-namco-1>/data --map
+ * bandai-namco --smooth X` (34 validation clips, 30 fps; Hermite's MPJPE
+ * 0.41 / 2.50 / 5.90 cm).
+ *  - Sessions 3 to 5 filtered the residual over the cubic Hermite of the
+ *    positions: a taper to zero over the frames next to each join, then
+ *    passes of [1 2 1] / 4.  The lightest setting whose jerk stayed below
+ *    linear's at gap 30, 8 passes with a 6-frame taper, cost MPJPE at
+ *    every gap: 0.38 / 1.71 / 3.88 cm, against 0.42 / 1.69 / 3.83 raw.  A
+ *    fixed filter cannot tell where the fill is smooth already.
+ *  - Now the fill is the nearest curve, in the least-squares sense, to
+ *    the averaged output, with a penalty on its third differences over the
+ *    gap and both joins (nn_jerk_smooth); the context frames stay fixed.
+ *    MPJPE cm and jerk m/s^3 at gaps 5 | 15 | 30 by the weight (the
+ *    session 5 model, mirror and reverse averaging on):
+ *       0     0.42 156 | 1.69 106 | 3.83 71
+ *       1     0.37  56 | 1.67  45 | 3.82 30
+ *      10     0.32  50 | 1.65  35 | 3.82 23
+ *      30     0.32  49 | 1.65  31 | 3.81 21
+ *      60     0.32  49 | 1.65  29 | 3.81 19   (the default)
+ *     100     0.32  49 | 1.66  28 | 3.81 18
+ *     300     0.32  48 | 1.73  25 | 3.83 16
+ *    1000     0.32  48 | 1.93  23 | 3.91 15
+ *    At 60 the jerk at gap 30 is as far below linear's as the old filter's
+ *    was (19 against 21), and the MPJPE is lower at every gap: the penalty
+ *    smooths only where the fill wiggles, and at the joins it bends the
+ *    fill into the context's motion instead of fading it to Hermite. */
+int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err)
 {
-    if (n < 1 || (passes <= 0 && taper <= 0)) return;
-    size_t N = (size_t)n * (size_t)C;
-    for (size_t j = 0; j < N; j++) z[j] -= base[j];
-    /* The taper first: the residual fades in from each join, towards the
-     * base's join velocity (Hermite: the context's own); the filter then
-     * rounds the window's corners off. */
-    for (int i = 0; i < n && taper > 0; i++) {
-        int d = i + 1 < n - i ? i + 1 : n - i;
-        if (d > taper) continue;
-        double s = sin(M_PI * (double)d / (2.0 * (double)(taper + 1)));
-        float w = (float)(s * s);
-        float *r = z + (size_t)i * (size_t)C;
-        for (int c = 0; c < C; c++) r[c] *= w;
-    }
-    /* [1 2 1] / 4 in place, one frame at a time: prev keeps the frame
-     * before i as it was before this pass, the zero residual at the first
-     * join to start with. */
-    float *prev = scratch, *cur = scratch + C;
-    for (int p = 0; p < passes; p++) {
-        memset(prev, 0, (size_t)C * sizeof *prev);
-        for (int i = 0; i < n; i++) {
-            float *r = z + (size_t)i * (size_t)C;
-            const float *next = i + 1 < n ? r + C : NULL;
-            memcpy(cur, r, (size_t)C * sizeof *cur);
-            for (int c = 0; c < C; c++)
-                r[c] = 0.25f * prev[c] + 0.5f * cur[c] + (next ? 0.25f * next[c] : 0.0f);
-            float *t = prev;
-            prev = cur, cur = t;
-        }
-    }
-    for (size_t j = 0; j < N; j++) z[j] += base[j];
-}
-
-int nn_runtime_set_smoothing(nn_runtime *rt, int passes, int taper, pnb_err *err)
-{
-    if (passes < 0 || passes > NN_RUNTIME_MAX_SMOOTH || taper < 0
-        || taper > NN_RUNTIME_MAX_SMOOTH)
-        return pnb_err_set(err, "smoothing: passes %d and taper %d must be in 0..%d", passes,
-                           taper, NN_RUNTIME_MAX_SMOOTH);
-    rt->passes = passes;
-    rt->taper = taper;
+    if (!(lam >= 0.0 && lam <= NN_RUNTIME_MAX_JERK_WEIGHT))
+        return pnb_err_set(err, "smoothing: weight %g must be in 0..%g", lam,
+                           NN_RUNTIME_MAX_JERK_WEIGHT);
+    rt->jerk_weight = lam;
     return 0;
 }
 
-void nn_runtime_smoothing(const nn_runtime *rt, int *passes, int *taper)
+double nn_runtime_smoothing(const nn_runtime *rt)
 {
-    if (passes) *passes = rt->passes;
-    if (taper) *taper = rt->taper;
-}
-
-void nn_runtime_smoothing_at(const nn_runtime *rt, int nz, int *passes, int *taper)
-{
-    if (passes) *passes = rt->passes;
-    if (taper) *taper = (int)lround((double)rt->taper * (double)nz / (double)NN_RUNTIME_SMOOTH_GAP);
+    return rt->jerk_weight;
 }
 
 void nn_runtime_set_mirror(nn_runtime *rt, int on)
@@ -488,13 +434,8 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
         for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] += rt->vz[q];
     }
     for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] *= 1.0f / (float)nv;
-    /* 4b. The residual over the cubic Hermite of the positions, smoothed. */
-    if (rt->passes > 0 || rt->taper > 0) {
-        nn_hermite_gap(P1, P2, ctx, nz, NJ3, rt->hp);
-        int passes, taper;
-        nn_runtime_smoothing_at(rt, nz, &passes, &taper);
-        nn_residual_smooth(Pz, rt->hp, nz, NJ3, passes, taper, rt->sm);
-    }
+    /* 4b. Smoothed against jerk, the three context frames each side fixed. */
+    nn_jerk_smooth(Pz, P1 + (size_t)(ctx - 3) * NJ3, P2, nz, NJ3, rt->jerk_weight, rt->js);
     if (first_bad(Pz, (size_t)nz * NJ3) >= 0)
         return pnb_err_set(err, "connect: the model produced a non-finite pose");
 

@@ -39,13 +39,12 @@
  *     the root's drift is corrected in shares that follow a smoothstep
  *     over the gap (zero at both joins, so no velocity jump there), and
  *     the curve meets X2 exactly.
- *  4b. The residual of the gap positions over the cubic Hermite H of the
- *     positions between X1 and X2 (nn_hermite_gap, model/window.h; C1 with
- *     the context at both joins) is smoothed along time
- *     (nn_residual_smooth below, with the runtime's passes and taper,
- *     nn_runtime_set_smoothing, scaled to the gap: nn_runtime_smoothing_at),
- *     so Z = H + smoothed residual: the net's frame-to-frame wiggle goes
- *     and the joins fade into the context's own motion.
+ *  4b. The gap is smoothed against jerk (nn_jerk_smooth, model/window.h):
+ *     its positions become the curve nearest the averaged fill whose
+ *     third differences, across both joins and inside the gap, are small,
+ *     with the weight nn_runtime_set_smoothing sets.  The three context
+ *     frames on each side are fixed, so the joins fade into the context's
+ *     own motion and the net's frame-to-frame wiggle goes.
  *  5. The joined curve X1, Z, X2 (2 ctx + nz model frames) is sampled by
  *     Catmull-Rom at the gap's stream times: z[k] is the pose at
  *     (k + 1) / r after x1's last frame, k = 0 .. gap-1.  The model gap
@@ -89,45 +88,22 @@ int nn_runtime_max_gap(const nn_runtime *rt, double rate);
 void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int *min_gap,
                      int *max_gap);
 
-/* Residual smoothing of step 4b, in model frames, so the same at every
- * stream rate.  The taper is given for a gap of NN_RUNTIME_SMOOTH_GAP
- * model frames: a gap of nz frames gets a taper of round(taper nz / 30)
- * frames, the same share of every gap (nn_runtime_smoothing_at); the
- * passes are the same at every gap.  Defaults: a taper over the
- * NN_RUNTIME_TAPER_FRAMES frames next to each join at a 30-frame gap,
- * then NN_RUNTIME_SMOOTH_PASSES passes of [1 2 1] / 4;
- * chosen with `pnbridge eval --smooth` on the Bandai-Namco validation
- * clips as a setting whose jerk is below linear interpolation's at gaps
- * 15 and 30 with MPJPE and L2P below every baseline's (the grid is in
- * model/infer.c). */
-#define NN_RUNTIME_SMOOTH_PASSES 8
-#define NN_RUNTIME_TAPER_FRAMES 6
-#define NN_RUNTIME_MAX_SMOOTH 16 /* upper limit of both */
-#define NN_RUNTIME_SMOOTH_GAP 30 /* the gap, in model frames, the taper is given for */
+/* Smoothing of step 4b, at the model rate, so the same at every stream
+ * rate: the weight lam of nn_jerk_smooth.  The default was chosen with
+ * `pnbridge eval --smooth` on the Bandai-Namco validation clips: the
+ * lowest MPJPE at gaps 15 and 30 whose jerk stays below linear
+ * interpolation's at gap 30 with a margin (the grid is in model/infer.c). */
+#define NN_RUNTIME_JERK_WEIGHT 60.0
+#define NN_RUNTIME_MAX_JERK_WEIGHT 1e6
 
-/* In place on z (n, C) frame-major, base (n, C) the curve it is a residual
- * over (both caller owned): r = z - base is multiplied at gap frame i by
- * the taper weight w(d) = sin^2(pi d / (2 (taper + 1))), d = min(i + 1,
- * n - i) the frames to the nearer join, for d <= taper (1 further in),
- * then filtered passes times with [1 2 1] / 4 along the n frames per
- * channel, r taken as 0 on the frame before and the frame after (the
- * joins, where the base meets the context); z = base + r.  passes = 0
- * and taper = 0 leave z untouched.  scratch holds 2 C floats, caller
- * owned. */
-void nn_residual_smooth(float *z, const float *base, int n, int C, int passes, int taper,
-                        float *scratch);
+/* Sets the smoothing weight, 0 (the connector's averaged output as it is)
+ * to NN_RUNTIME_MAX_JERK_WEIGHT; nn_runtime_load sets the default above.
+ * Returns 0, or -1 with a message for a value out of range or not finite
+ * (unchanged). */
+int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err);
 
-/* Sets the runtime's residual smoothing (passes and taper as in
- * nn_residual_smooth, each 0 .. NN_RUNTIME_MAX_SMOOTH; 0 and 0 give the
- * connector's raw output).  nn_runtime_load sets the defaults above.
- * Returns 0, or -1 with a message for a value out of range (unchanged). */
-int nn_runtime_set_smoothing(nn_runtime *rt, int passes, int taper, pnb_err *err);
-
-/* The current passes and taper; either pointer may be NULL. */
-void nn_runtime_smoothing(const nn_runtime *rt, int *passes, int *taper);
-
-/* The passes and taper used for a gap of nz model frames (above). */
-void nn_runtime_smoothing_at(const nn_runtime *rt, int nz, int *passes, int *taper);
+/* The current smoothing weight. */
+double nn_runtime_smoothing(const nn_runtime *rt);
 
 /* Mirror averaging (step 3b): with on (the default after nn_runtime_load)
  * the connector also fills the mirror image of the window (x negated,

@@ -67,6 +67,71 @@ void nn_hermite_fill_cm(float *x, int ld, int ctx, int nz, int C)
     hermite_core(a0, a1, b0, b1, x + ctx, nz, C, 1, ld);
 }
 
+/* ---- jerk-penalised smoothing ------------------------------------------- */
+
+void nn_jerk_smooth(float *z, const float *before, const float *after, int n, int C,
+                    double lam, double *scratch)
+{
+    if (n < 1 || !(lam > 0.0)) return;
+    static const double cf[4] = {-1.0, 3.0, -3.0, 1.0}; /* D3 on x_f .. x_f+3 */
+    double *M = scratch, *rhs = M + (size_t)n * (size_t)n, *y = rhs + (size_t)n * (size_t)C;
+    memset(M, 0, (size_t)n * (size_t)n * sizeof *M);
+    for (int i = 0; i < n; i++) M[(size_t)i * (size_t)n + (size_t)i] = 1.0;
+    for (size_t q = 0; q < (size_t)n * (size_t)C; q++) rhs[q] = (double)z[q];
+    /* Difference f covers x frames f .. f+3; x frame k is gap frame k - 3,
+     * so before holds x frames 0..2 and after x frames n+3 .. n+5.  Its
+     * gap terms go into the normal matrix, its known terms into the
+     * right-hand side: rhs_i -= lam c_i sum_known c_k x_k. */
+    for (int f = 0; f < n + 3; f++) {
+        int gi[4], ng = 0;
+        double gc[4];
+        for (int u = 0; u < 4; u++) {
+            int g = f + u - 3;
+            if (g >= 0 && g < n) gi[ng] = g, gc[ng++] = cf[u];
+        }
+        for (int a = 0; a < ng; a++)
+            for (int b = 0; b < ng; b++)
+                M[(size_t)gi[a] * (size_t)n + (size_t)gi[b]] += lam * gc[a] * gc[b];
+        for (int u = 0; u < 4; u++) {
+            int g = f + u - 3;
+            if (g >= 0 && g < n) continue;
+            const float *kx = g < 0 ? before + (size_t)(3 + g) * (size_t)C
+                                    : after + (size_t)(g - n) * (size_t)C;
+            for (int a = 0; a < ng; a++) {
+                double w = lam * gc[a] * cf[u];
+                double *r = rhs + (size_t)gi[a] * (size_t)C;
+                for (int c = 0; c < C; c++) r[c] -= w * (double)kx[c];
+            }
+        }
+    }
+    /* Cholesky, M = L L^T, L in the lower triangle. */
+    for (int j = 0; j < n; j++) {
+        double *Lj = M + (size_t)j * (size_t)n, d = Lj[j];
+        for (int k = 0; k < j; k++) d -= Lj[k] * Lj[k];
+        d = sqrt(d);
+        Lj[j] = d;
+        for (int i = j + 1; i < n; i++) {
+            double *Li = M + (size_t)i * (size_t)n, v = Li[j];
+            for (int k = 0; k < j; k++) v -= Li[k] * Lj[k];
+            Li[j] = v / d;
+        }
+    }
+    for (int c = 0; c < C; c++) {
+        for (int i = 0; i < n; i++) { /* L y = rhs */
+            const double *Li = M + (size_t)i * (size_t)n;
+            double v = rhs[(size_t)i * (size_t)C + (size_t)c];
+            for (int k = 0; k < i; k++) v -= Li[k] * y[k];
+            y[i] = v / Li[i];
+        }
+        for (int i = n - 1; i >= 0; i--) { /* L^T z = y */
+            double v = y[i];
+            for (int k = i + 1; k < n; k++) v -= M[(size_t)k * (size_t)n + (size_t)i] * y[k];
+            y[i] = v / M[(size_t)i * (size_t)n + (size_t)i];
+        }
+        for (int i = 0; i < n; i++) z[(size_t)i * (size_t)C + (size_t)c] = (float)y[i];
+    }
+}
+
 /* ---- layout --------------------------------------------------------------- */
 
 void nn_pack_window(float *dst, const float *src, int T, int C, int Tc)

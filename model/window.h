@@ -57,6 +57,27 @@ static inline double nn_smoothstep(double x)
 void nn_hermite_gap(const float *x1, const float *x2, int ctx, int nz, int C,
                     float *z);
 
+/* ---- jerk-penalised smoothing of a gap --------------------------------- */
+
+/* Doubles of scratch nn_jerk_smooth needs for n gap frames of C channels. */
+#define NN_JERK_SCRATCH(n, C) ((size_t)(n) * (size_t)(n) + (size_t)(n) * (size_t)(C) + (size_t)(n))
+
+/* Smooths the n gap frames z (n, C), frame-major, in place: with y the z
+ * given and x = [before, z, after] the joined curve (before: the 3 frames
+ * just before the gap, (3, C), the last one next to it; after: the 3 just
+ * after, (3, C), the first one next to it), z becomes the minimiser of
+ *     sum_i |z_i - y_i|^2 + lam sum_f |D3 x_f|^2
+ * where D3 x_f = x_{f+3} - 3 x_{f+2} + 3 x_{f+1} - x_f runs over the n + 3
+ * third differences of x that touch a gap frame.  Each channel is solved
+ * on its own, all with one Cholesky factor of the n x n matrix I + lam
+ * A^T A (symmetric, at least I, so always positive definite).  lam = 0
+ * leaves z as given; as lam grows z tends to the gap's least-jerk curve
+ * between the two sides (a quadratic through all six context frames, when
+ * they lie on one, is kept exactly at any lam).  n >= 1; scratch holds
+ * NN_JERK_SCRATCH(n, C) doubles, caller owned; nothing allocates. */
+void nn_jerk_smooth(float *z, const float *before, const float *after, int n, int C,
+                    double lam, double *scratch);
+
 /* The same fill in place on one whole window win (2*ctx + nz, C),
  * frame-major: overwrites frames [ctx, ctx + nz). */
 void nn_hermite_fill(float *win, int ctx, int nz, int C);

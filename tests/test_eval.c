@@ -11,6 +11,7 @@
 #include "model/dataset.h"
 #include "model/eval.h"
 #include "model/infer.h"
+#include "model/nn.h"
 #include "model/train.h"
 #include "src/features.h"
 #include "src/jointmap.h"
@@ -338,6 +339,11 @@ static void test_shared(void)
 
 int main(void)
 {
+    /* One OpenBLAS thread, as pnbridge eval, run and connect set it: with
+     * more, a loaded machine parks the threads between the small products
+     * (88 s for this test's eval with two trainings running, 3.7 s with
+     * one thread). */
+    nn_set_threads(1);
     test_baselines_1d();
     test_metrics();
     test_shared();

@@ -59,9 +59,9 @@ usage_error "--split" --model none --data "$kata" --split test
 usage_error "--gaps" --model none --data "$kata" --gaps 5,0
 usage_error "--gaps" --model none --data "$kata" --gaps 1,2,3,4,5,6,7,8,9
 usage_error "--context" --model none --data "$kata" --context 1
-usage_error "--smooth" --model none --data "$kata" --smooth 17,0
-usage_error "--smooth" --model none --data "$kata" --smooth 4
-usage_error "--smooth" --model none --data "$kata" --smooth 4,x
+usage_error "--smooth" --model none --data "$kata" --smooth -1
+usage_error "--smooth" --model none --data "$kata" --smooth 2e6
+usage_error "--smooth" --model none --data "$kata" --smooth 4,6
 usage_error "--inertialization" --model none --data "$kata" --inertialization cubic
 usage_error "--halflife-ms" --model none --data "$kata" --halflife-ms 0
 usage_error "--blend-ms" --model none --data "$kata" --blend-ms -1
@@ -120,7 +120,7 @@ assert by_gap == {5: methods, 15: methods, 30: methods}, by_gap
 assert p["split"] == "all" and p["map"] == "pn" and p["context"] == 10, p
 assert p["rate_fps"] == 30 and p["clips"] == 9 and p["eval_clips"] == 9, p
 assert p["inertialization"] == "spring" and p["halflife_ms"] == 100, p
-assert p["smooth_passes"] >= 0 and p["smooth_taper_frames"] >= 0, p
+assert p["smooth_jerk_weight"] == 60, p
 assert len(p["l2p_std"]) == 63 and min(p["l2p_std"]) > 0, p
 EOF
 check "--plots writes mpjpe.svg" [ -s plots/mpjpe.svg ]
@@ -150,9 +150,9 @@ for path in svgs:
 EOF
 
 # --smooth reaches the runtime: the connector's row changes, the JSON says so.
-"$bin" eval --model "$model" --data "$kata" --map pn --split all --smooth 0,0 \
+"$bin" eval --model "$model" --data "$kata" --map pn --split all --smooth 0 \
     --inertialization quintic --json raw.json >raw.md 2>err.txt
-check "--smooth 0,0 --inertialization quintic exits 0" [ $? -eq 0 ]
+check "--smooth 0 --inertialization quintic exits 0" [ $? -eq 0 ]
 check "  ... the connector rows differ from the default smoothing's" \
     bash -c '! cmp -s <(grep "^| connector" raw.md) <(grep "^| connector" all.md)'
 check "  ... the inertialization rows differ from the spring's" \
@@ -164,7 +164,7 @@ check "  ... and the same" \
 check "  ... and the JSON records both" python3 -c '
 import json, sys
 p = json.load(open("raw.json"))["protocol"]
-assert p["smooth_passes"] == 0 and p["smooth_taper_frames"] == 0, p
+assert p["smooth_jerk_weight"] == 0, p
 assert p["inertialization"] == "quintic" and p["blend_ms"] == "the whole gap", p
 assert "halflife_ms" not in p, p'
 

@@ -5,19 +5,21 @@
  * than linear interpolation by more than a stated margin; on Bandai-Namco
  * validation clips (when ../shared/data is present) the MPJPE against
  * linear at 30 fps; and the time of one 0.5 s gap at 120 fps.  The
- * residual smoothing: nn_residual_smooth on known inputs, the runtime's
+ * jerk smoothing: nn_jerk_smooth on known inputs, the runtime's
  * option, and on the Bandai-Namco windows that the default lowers the
  * jerk of the raw connector and keeps it ahead of linear.  Mirror
  * averaging: a mirrored window gets the mirrored fill.  Reverse
  * averaging: a window played backwards gets the fill played backwards.
  */
 #include "model/infer.h"
+#include "model/nn.h"
 #include "tests/check.h"
 
 #include <dirent.h>
 #include <time.h>
 
 #include "model/dataset.h"
+#include "model/window.h"
 #include "src/bvh.h"
 #include "src/features.h"
 #include "src/jointmap.h"
@@ -189,83 +191,114 @@ static void check_cut(nn_runtime *rt, const float *pos, int s, double rate, int 
     free(lin);
 }
 
-/* nn_residual_smooth on hand-computed cases. */
-static void test_residual_smooth(void)
+/* The objective nn_jerk_smooth minimises, for channel c. */
+static double jerk_objective(const float *z, const float *y, const float *before,
+                             const float *after, int n, int C, int c, double lam)
 {
-    enum { N = 10, C = 3 };
-    float z[N * C], base[N * C], z0[N * C], sc[2 * C];
-    for (int i = 0; i < N * C; i++) base[i] = (float)(i % 7) - 2.5f;
-    /* 0 and 0: untouched, bit for bit. */
-    for (int i = 0; i < N * C; i++) z[i] = z0[i] = base[i] + (float)(i % 5);
-    nn_residual_smooth(z, base, N, C, 0, 0, sc);
-    CHECK(memcmp(z, z0, sizeof z) == 0);
-    /* A frame-to-frame wiggle (+1, -1, ...) on channel 0 is gone inside
-     * after one pass; the end frames see the zero residual of the joins.
-     * A constant residual 2 on channel 1 keeps its value inside and drops
-     * to 3/4 of it next to each join. */
-    for (int i = 0; i < N; i++) {
-        z[i * C + 0] = base[i * C + 0] + (i % 2 ? -1.0f : 1.0f);
-        z[i * C + 1] = base[i * C + 1] + 2.0f;
-        z[i * C + 2] = base[i * C + 2];
+    double fit = 0.0, jk = 0.0;
+    for (int i = 0; i < n; i++) {
+        double d = (double)z[i * C + c] - (double)y[i * C + c];
+        fit += d * d;
     }
-    nn_residual_smooth(z, base, N, C, 1, 0, sc);
-    CHECK_NEAR(z[0] - base[0], 0.25, 1e-5);
-    for (int i = 1; i < N - 1; i++) CHECK_NEAR(z[i * C] - base[i * C], 0.0, 1e-5);
-    CHECK_NEAR(z[(N - 1) * C] - base[(N - 1) * C], -0.25, 1e-5);
-    CHECK_NEAR(z[1] - base[1], 1.5, 1e-5);
-    CHECK_NEAR(z[5 * C + 1] - base[5 * C + 1], 2.0, 1e-5);
-    CHECK_NEAR(z[(N - 1) * C + 1] - base[(N - 1) * C + 1], 1.5, 1e-5);
-    for (int i = 0; i < N; i++) CHECK_NEAR(z[i * C + 2], base[i * C + 2], 1e-6);
-    /* Two passes: [1 4 6 4 1] / 16 inside, so the constant stays 2 from
-     * frame 2 on; the joins are zero again before the second pass, so
-     * frame 0 gets (2 * 3/4 + 1) / 4 of it = 5/8 (not [1 4 6 4 1]'s 11/16)
-     * and frame 1 (3/4 + 2 + 1) / 4 = 15/16. */
-    for (int i = 0; i < N; i++) z[i * C + 1] = base[i * C + 1] + 2.0f;
-    nn_residual_smooth(z, base, N, C, 2, 0, sc);
-    CHECK_NEAR(z[1] - base[1], 2.0 * 5.0 / 8.0, 1e-5);
-    CHECK_NEAR(z[C + 1] - base[C + 1], 2.0 * 15.0 / 16.0, 1e-5);
-    CHECK_NEAR(z[3 * C + 1] - base[3 * C + 1], 2.0, 1e-5);
-    /* Taper 3 alone: sin^2(pi d / 8) for d = 1, 2, 3 frames from a join. */
-    for (int i = 0; i < N; i++) z[i * C + 1] = base[i * C + 1] + 2.0f;
-    nn_residual_smooth(z, base, N, C, 0, 3, sc);
-    for (int i = 0; i < N; i++) {
-        int d = i + 1 < N - i ? i + 1 : N - i;
-        double w = d > 3 ? 1.0 : pow(sin(PI * d / 8.0), 2.0);
-        CHECK_NEAR(z[i * C + 1] - base[i * C + 1], 2.0 * w, 1e-5);
+    for (int f = 0; f < n + 3; f++) {
+        double v[4];
+        for (int u = 0; u < 4; u++) {
+            int k = f + u - 3;
+            v[u] = k < 0 ? before[(3 + k) * C + c] : k >= n ? after[(k - n) * C + c] : z[k * C + c];
+        }
+        double d3 = v[3] - 3.0 * v[2] + 3.0 * v[1] - v[0];
+        jk += d3 * d3;
     }
+    return fit + lam * jk;
 }
 
-/* The runtime's option: defaults, limits. */
+/* nn_jerk_smooth on hand-computed cases, and its result is the minimiser. */
+static void test_jerk_smooth(void)
+{
+    enum { N = 12, C = 3 };
+    float z[N * C], y[N * C], before[3 * C], after[3 * C];
+    double sc[NN_JERK_SCRATCH(N, C)];
+    nn_rng rng;
+    nn_rng_seed(&rng, 77);
+    for (int i = 0; i < N * C; i++) y[i] = 10.0f * nn_rng_uniform(&rng) - 5.0f;
+    for (int i = 0; i < 3 * C; i++) {
+        before[i] = nn_rng_uniform(&rng);
+        after[i] = nn_rng_uniform(&rng);
+    }
+    /* Weight 0: untouched, bit for bit. */
+    memcpy(z, y, sizeof z);
+    nn_jerk_smooth(z, before, after, N, C, 0.0, sc);
+    CHECK(memcmp(z, y, sizeof z) == 0);
+    /* One gap frame between zeros: it sits in four differences with
+     * coefficients 1, -3, 3, -1, so z = y / (1 + 20 lam). */
+    float z1[1] = {1.0f}, zero[3] = {0};
+    double sc1[NN_JERK_SCRATCH(1, 1)];
+    nn_jerk_smooth(z1, zero, zero, 1, 1, 0.5, sc1);
+    CHECK_NEAR(z1[0], 1.0 / 11.0, 1e-6);
+    /* The result is the minimiser: each frame moved by +-eps raises the
+     * objective, for every channel, at three weights; and more weight
+     * gives less jerk and a worse fit. */
+    double last_jk = INFINITY, last_fit = -1.0;
+    for (int li = 0; li < 3; li++) {
+        double lam = li == 0 ? 1.0 : li == 1 ? 10.0 : 100.0;
+        memcpy(z, y, sizeof z);
+        nn_jerk_smooth(z, before, after, N, C, lam, sc);
+        double fit = 0.0, jk = 0.0;
+        for (int c = 0; c < C; c++) {
+            double j0 = jerk_objective(z, y, before, after, N, C, c, lam);
+            for (int i = 0; i < N; i++) {
+                float keep = z[i * C + c];
+                z[i * C + c] = keep + 1e-2f;
+                double jp = jerk_objective(z, y, before, after, N, C, c, lam);
+                z[i * C + c] = keep - 1e-2f;
+                double jm = jerk_objective(z, y, before, after, N, C, c, lam);
+                z[i * C + c] = keep;
+                CHECK_MSG(jp > j0 && jm > j0, "lam %g channel %d frame %d: %.9g %.9g %.9g", lam,
+                          c, i, jm, j0, jp);
+            }
+            double f0 = jerk_objective(z, y, before, after, N, C, c, 0.0);
+            fit += f0;
+            jk += (j0 - f0) / lam;
+        }
+        CHECK_MSG(jk < last_jk && fit > last_fit, "lam %g: jerk %g (before %g), fit %g (%g)",
+                  lam, jk, last_jk, fit, last_fit);
+        last_jk = jk, last_fit = fit;
+    }
+    /* A quadratic through the context and the gap has no third difference:
+     * kept at any weight.  With noise in the gap and a huge weight, the
+     * gap goes to that quadratic, the least-jerk curve between the sides. */
+    for (int k = 0; k < N + 6; k++)
+        for (int c = 0; c < C; c++) {
+            double t = (double)k, v = (c + 1) * 0.05 * t * t - 0.7 * t + c;
+            float *dst = k < 3 ? before + k * C : k >= N + 3 ? after + (k - N - 3) * C
+                                                              : z + (k - 3) * C;
+            dst[c] = (float)v;
+            if (k >= 3 && k < N + 3) y[(k - 3) * C + c] = (float)v;
+        }
+    nn_jerk_smooth(z, before, after, N, C, 1e3, sc);
+    double worst = 0.0;
+    for (int i = 0; i < N * C; i++) worst = fmax(worst, fabs((double)z[i] - (double)y[i]));
+    CHECK_MSG(worst < 1e-4, "quadratic moved by %g", worst);
+    for (int i = 0; i < N * C; i++) z[i] = y[i] + nn_rng_uniform(&rng) - 0.5f;
+    nn_jerk_smooth(z, before, after, N, C, 1e6, sc);
+    worst = 0.0;
+    for (int i = 0; i < N * C; i++) worst = fmax(worst, fabs((double)z[i] - (double)y[i]));
+    CHECK_MSG(worst < 0.02, "noisy gap %g from the quadratic at weight 1e6", worst);
+}
+
+/* The runtime's option: default, limits. */
 static void test_smoothing_option(nn_runtime *rt)
 {
     pnb_err err = {{0}};
-    int p = -1, t = -1;
-    nn_runtime_smoothing(rt, &p, &t);
-    CHECK_INT(p, NN_RUNTIME_SMOOTH_PASSES);
-    CHECK_INT(t, NN_RUNTIME_TAPER_FRAMES);
-    CHECK_INT(nn_runtime_set_smoothing(rt, -1, 0, &err), -1);
+    CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT, 0.0);
+    CHECK_INT(nn_runtime_set_smoothing(rt, -1.0, &err), -1);
     CHECK(strstr(err.msg, "smoothing") != NULL);
-    CHECK_INT(nn_runtime_set_smoothing(rt, 0, NN_RUNTIME_MAX_SMOOTH + 1, &err), -1);
-    nn_runtime_smoothing(rt, &p, &t);
-    CHECK_INT(p, NN_RUNTIME_SMOOTH_PASSES);
-    CHECK_INT(t, NN_RUNTIME_TAPER_FRAMES);
-    /* The taper is given at a 30-frame gap and scales with the gap. */
-    nn_runtime_smoothing_at(rt, NN_RUNTIME_SMOOTH_GAP, &p, &t);
-    CHECK_INT(p, NN_RUNTIME_SMOOTH_PASSES);
-    CHECK_INT(t, NN_RUNTIME_TAPER_FRAMES);
-    CHECK_INT(nn_runtime_set_smoothing(rt, 12, 8, &err), 0);
-    nn_runtime_smoothing_at(rt, 15, &p, &t);
-    CHECK_INT(p, 12);
-    CHECK_INT(t, 4);
-    nn_runtime_smoothing_at(rt, 4, &p, &t);
-    CHECK_INT(t, 1); /* round(8 * 4 / 30) */
-    nn_runtime_smoothing_at(rt, 60, NULL, &t);
-    CHECK_INT(t, 16);
-    CHECK_INT(nn_runtime_set_smoothing(rt, 0, 0, &err), 0);
-    nn_runtime_smoothing(rt, &p, NULL);
-    CHECK_INT(p, 0);
-    CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_SMOOTH_PASSES, NN_RUNTIME_TAPER_FRAMES,
-                                       &err), 0);
+    CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_MAX_JERK_WEIGHT * 2.0, &err), -1);
+    CHECK_INT(nn_runtime_set_smoothing(rt, NAN, &err), -1);
+    CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT, 0.0);
+    CHECK_INT(nn_runtime_set_smoothing(rt, 0.0, &err), 0);
+    CHECK_NEAR(nn_runtime_smoothing(rt), 0.0, 0.0);
+    CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_JERK_WEIGHT, &err), 0);
 }
 
 /* Mirror averaging: the fill of a mirrored window is the mirror image of
@@ -496,12 +529,12 @@ static void test_bandai_namco(nn_runtime *rt)
             const float *x1 = pos + (size_t)(s - C) * NJ3, *x2 = pos + (size_t)(s + gap) * NJ3;
             if (nn_runtime_connect(rt, x1, C, x2, C, 30, gap, z, &err) == 0)
                 js += jerk3(pos, s, gap, z);
-            nn_runtime_set_smoothing(rt, 0, 0, &err);
+            nn_runtime_set_smoothing(rt, 0.0, &err);
             if (nn_runtime_connect(rt, x1, C, x2, C, 30, gap, z, &err) == 0) {
                 jr += jerk3(pos, s, gap, z);
                 cr += mpjpe(z, pos + (size_t)s * NJ3, gap);
             }
-            nn_runtime_set_smoothing(rt, NN_RUNTIME_SMOOTH_PASSES, NN_RUNTIME_TAPER_FRAMES, &err);
+            nn_runtime_set_smoothing(rt, NN_RUNTIME_JERK_WEIGHT, &err);
         }
         free(z);
         if (w) printf("%s: %d windows, MPJPE connector %.2f cm, linear %.2f cm\n", names[i], w,
@@ -568,6 +601,11 @@ static void test_timing(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
 
 int main(void)
 {
+    /* One OpenBLAS thread, as pnbridge eval, run and connect set it: with
+     * more, a loaded machine parks the threads between the small products
+     * (88 s for this test's eval with two trainings running, 3.7 s with
+     * one thread). */
+    nn_set_threads(1);
     const char *src = getenv("PNB_SOURCE_DIR");
     if (!src || !*src) src = ".";
     char path[4096], mpath[4096];
@@ -589,7 +627,7 @@ int main(void)
         CHECK_MSG(0, "%s", err.msg);
         return check_summary("test_infer");
     }
-    test_residual_smooth();
+    test_jerk_smooth();
     test_smoothing_option(rt);
     test_mirror(rt, &s, &map);
     test_reverse(rt, &s, &map);
