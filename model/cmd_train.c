@@ -74,6 +74,9 @@ static const char usage[] =
     "                      channels (hip velocity, yaw rate; default 1)\n"
     "  --hidden LIST       the connector's hidden layers, comma-separated\n"
     "                      WIDTH:KERNEL:DILATION (default 128:5:2,128:5:4)\n"
+    "  --ema D             connector: validate and keep a running average of the\n"
+    "                      weights, updated by D after every step (e.g. 0.999;\n"
+    "                      default 0: the weights as trained)\n"
     "  --init MODEL.pnm    with --stage connector: start from this model's filters\n"
     "                      and feature statistics (else from random filters)\n"
     "  -q, --quiet         no progress on stderr\n"
@@ -212,7 +215,7 @@ static int parse_args(int argc, char **argv, train_args *a)
     enum { O_DATA = 256, O_MAP, O_STAGE, O_EPOCHS, O_PATIENCE, O_BATCH, O_LR, O_SEED,
            O_THREADS, O_STEPS, O_FILTERS, O_WIDTH, O_ALPHA, O_SPEEDS, O_NOMIRROR, O_INIT, O_AE_EPOCHS, O_CONN_EPOCHS, O_CANVAS, O_ROOT_LOSS,
            O_LOSS, O_HIDDEN, O_SHARE, O_ROOT_W,
-           O_ROOT_PIN, O_REVERSE };
+           O_ROOT_PIN, O_REVERSE, O_EMA };
     static const struct option opts[] = {
         {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP},
@@ -241,6 +244,7 @@ static int parse_args(int argc, char **argv, train_args *a)
         {"train-share", required_argument, NULL, O_SHARE},
         {"root-weight", required_argument, NULL, O_ROOT_W},
         {"root-loss-pinned", no_argument, NULL, O_ROOT_PIN},
+        {"ema", required_argument, NULL, O_EMA},
         {"quiet", no_argument, NULL, 'q'},
         {"help", no_argument, NULL, 'h'},
         {NULL, 0, NULL, 0},
@@ -334,6 +338,10 @@ static int parse_args(int argc, char **argv, train_args *a)
             else bad = "--loss must be features or positions";
             break;
         case O_ROOT_PIN: a->root_loss_pinned = 1; break;
+        case O_EMA:
+            if (pnb_parse_double(optarg, 0.0, 0.99999, &x) == 0) a->t.ema_decay = (float)x;
+            else bad = "--ema must be a number in [0, 0.99999]";
+            break;
         case O_ROOT_W:
             if (pnb_parse_double(optarg, 0.0, 1e3, &x) == 0) a->root_weight = (float)x;
             else bad = "--root-weight must be a number in [0, 1000]";
@@ -437,6 +445,8 @@ static int fill_sidecar(nn_sidecar *sc, const train_args *a, const nn_dataset *d
          * features), which the command line leaves implicit by default. */
         m[n].name = "connector_loss_positions", m[n++].v = a->loss_pos;
         if (a->loss_pos) m[n].name = "connector_root_weight", m[n++].v = a->root_weight;
+        /* The weight average the stage validated and kept (--ema; 0: none). */
+        m[n].name = "connector_ema_decay", m[n++].v = a->t.ema_decay;
     }
     char names[2][7][48]; /* nn_sidecar_set_metric copies the names */
     for (int i = 0; i < n_mp && i < 2; i++) {

@@ -316,6 +316,22 @@ int nn_train_connector(nn_connector *c, const nn_dataset *ds, const nn_train_opt
         nn_winlist_free(&wl);
         return -1;
     }
+    /* The weight average (opts.ema_decay), and room to park the live
+     * weights while it is validated. */
+    float *ema = NULL, *live = NULL;
+    size_t np = c->p.total;
+    if (o->ema_decay > 0.0f) {
+        ema = malloc(np * sizeof *ema);
+        live = malloc(np * sizeof *live);
+        if (!ema || !live) {
+            free(ema);
+            free(live);
+            free(pl.best_params);
+            nn_winlist_free(&wl);
+            return pnb_err_set(err, "out of memory for the weight average");
+        }
+        memcpy(ema, c->p.params, np * sizeof *ema);
+    }
     double frames = 0.0, last_val = v0, train_at_best = NAN;
     long total_steps = (long)steps * o->epochs, done = 0;
     const float *win[NN_CONN_MAX_BATCH];
@@ -335,6 +351,10 @@ int nn_train_connector(nn_connector *c, const nn_dataset *ds, const nn_train_opt
                                  "(try a lower --lr)", ep, s);
                 break;
             }
+            if (ema) {
+                const float d = o->ema_decay, e = 1.0f - d;
+                for (size_t q = 0; q < np; q++) ema[q] = d * ema[q] + e * c->p.params[q];
+            }
             sum += (double)l;
             frames += (double)B * (2 * ctx + nz[0]);
             done++;
@@ -345,13 +365,19 @@ int nn_train_connector(nn_connector *c, const nn_dataset *ds, const nn_train_opt
         }
         if (rc < 0) break;
         double val;
-        if (conn_validate(c, ds, &wl, B, &val, NULL, err) < 0) {
+        if (ema) { /* validate (and keep, if best) the average */
+            memcpy(live, c->p.params, np * sizeof *live);
+            memcpy(c->p.params, ema, np * sizeof *ema);
+        }
+        int vrc = conn_validate(c, ds, &wl, B, &val, NULL, err);
+        int imp = vrc < 0 ? 0 : plateau_update(&pl, &c->p, ep, val, o->min_delta);
+        if (ema) memcpy(c->p.params, live, np * sizeof *live);
+        if (vrc < 0) {
             rc = -1;
             break;
         }
         last_val = val;
         double train = sum / steps;
-        int imp = plateau_update(&pl, &c->p, ep, val, o->min_delta);
         if (imp) train_at_best = train;
         if (log_add(log, NN_STAGE_CONNECTOR, ep, train, val, c->cfg.adam.lr, err) < 0) rc = -1;
         st->epochs_run = ep;
@@ -369,6 +395,8 @@ int nn_train_connector(nn_connector *c, const nn_dataset *ds, const nn_train_opt
             c->cfg.adam.lr *= 0.5f;
     }
     plateau_restore(&pl, &c->p);
+    free(ema);
+    free(live);
     nn_winlist_free(&wl);
     st->best_epoch = pl.best_epoch;
     st->best_val = pl.best;

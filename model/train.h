@@ -63,6 +63,11 @@ typedef struct nn_train_opts {
     int ae_frames;       /* autoencoder window, frames */
     int steps_per_epoch; /* 0: derived from the data as above */
     int val_stride;      /* stride of the validation windows, frames */
+    /* Connector stage: with ema_decay in (0, 1), a running average of the
+     * weights, avg = d avg + (1 - d) w after every step, is what each
+     * epoch validates and what the stage keeps; 0 validates the weights
+     * as they are. */
+    float ema_decay;
     /* Called after every step and at the end of every epoch; may be NULL. */
     void (*progress)(void *ud, const nn_train_progress *p);
     void *progress_ud;

@@ -2,7 +2,8 @@
  * clips written into PNB_TEST_TMP): two runs with the same seed and
  * thread count write byte-identical model files, another seed does not;
  * every output file exists and the checkpoint loads with its sidecar;
- * the stages run alone; bad options exit 2 and bad data exits 1 with one
+ * the stages run alone; --ema keeps the training and validates the
+ * running average; bad options exit 2 and bad data exits 1 with one
  * line on stderr. */
 #include "model/checkpoint.h"
 #include "tests/check.h"
@@ -230,6 +231,65 @@ static void test_stages(void)
     }
 }
 
+/* Reads the train_loss and val_loss columns of NAME.train.csv's connector
+ * rows 1..n into tr and va; returns the rows read. */
+static int conn_losses(const char *name, double *tr, double *va, int n)
+{
+    char p[2300];
+    out_path(p, sizeof p, name, ".train.csv");
+    FILE *f = fopen(p, "r");
+    if (!f) return 0;
+    char line[512];
+    int k = 0, ep;
+    double t, v;
+    while (k < n && fgets(line, sizeof line, f))
+        if (sscanf(line, "%d,connector,%lf,%lf", &ep, &t, &v) == 3 && ep == k + 1)
+            tr[k] = t, va[k] = v, k++;
+    fclose(f);
+    return k;
+}
+
+/* --ema: the stage validates and keeps a running average of the weights.
+ * Training itself is the same (the same train loss, epoch by epoch); what
+ * is validated and kept is not; the sidecar records the decay. */
+static void test_ema(void)
+{
+    char init[2300], oa[2200], ob[2200];
+    out_path(init, sizeof init, "ae_only", ".pnm");
+    out_path(oa, sizeof oa, "plain", "");
+    out_path(ob, sizeof ob, "ema", "");
+    const char *a[] = {"train", "--data", g_data, "--map", "pn", "-o", oa, "--stage", "connector",
+                       "--init", init, "--epochs", "3", "--steps", "20", "--patience", "0",
+                       "--seed", "7", SMALL, NULL};
+    const char *b[] = {"train", "--data", g_data, "--map", "pn", "-o", ob, "--stage", "connector",
+                       "--init", init, "--epochs", "3", "--steps", "20", "--patience", "0",
+                       "--seed", "7", "--ema", "0.9", SMALL, NULL};
+    CHECK_INT(run(a), 0);
+    CHECK_INT(run(b), 0);
+    double ta[3], va[3], tb[3], vb[3];
+    CHECK_INT(conn_losses("plain", ta, va, 3), 3);
+    CHECK_INT(conn_losses("ema", tb, vb, 3), 3);
+    int same_val = 1;
+    for (int i = 0; i < 3; i++) {
+        CHECK_MSG(ta[i] == tb[i], "epoch %d: train loss %.9g without --ema, %.9g with", i + 1,
+                  ta[i], tb[i]);
+        same_val &= va[i] == vb[i];
+    }
+    CHECK_MSG(!same_val, "--ema validated the same weights");
+    nn_connector c;
+    nn_sidecar sc;
+    pnb_err err = {{0}};
+    char pb[2300];
+    out_path(pb, sizeof pb, "ema", ".pnm");
+    if (nn_model_load(pb, 4, &c, &sc, &err) == 0) {
+        CHECK_NEAR(nn_sidecar_metric(&sc, "connector_ema_decay"), 0.9, 1e-6);
+        nn_connector_free(&c);
+        nn_sidecar_free(&sc);
+    } else {
+        CHECK_MSG(0, "load: %s", err.msg);
+    }
+}
+
 static void test_errors(void)
 {
     char o[2200], miss[2200], empty[2200], few[2200];
@@ -245,6 +305,8 @@ static void test_errors(void)
         {"train", "--data", g_data, "-o", o, "--speeds", "1,x", NULL},
         {"train", "--data", g_data, "-o", o, "--init", "x.pnm", NULL},
         {"train", "--data", g_data, "-o", o, "--frobnicate", NULL},
+        {"train", "--data", g_data, "-o", o, "--ema", "1", NULL},
+        {"train", "--data", g_data, "-o", o, "--ema", "fast", NULL},
         {"train", "-o", o, NULL},
         {"train", "--data", g_data, NULL},
         {"train", "--data", NULL},
@@ -312,6 +374,7 @@ int main(void)
     }
     test_determinism_and_outputs();
     test_stages();
+    test_ema();
     test_errors();
     if (check_fail_count == 0) fixture_remove(g_dir);
     return check_summary("test_train");
