@@ -54,6 +54,8 @@ static const char usage[] =
     "  --reverse on|off    the connector's reverse averaging: also the mean with its\n"
     "                      fills of the window played backwards (default: on for\n"
     "                      a model trained with --reverse, as the runtime runs it)\n"
+    "  --bones on|off      the connector's bone fit: its gap poses given the\n"
+    "                      context's bone lengths (default on, as the runtime runs it)\n"
     "  --contact-height CM foot contact: height above the clip's floor (default 5)\n"
     "  --contact-speed CMS foot contact: speed in cm/s (default 30)\n"
     "  --json OUT.json     write every figure and the protocol parameters\n"
@@ -67,6 +69,7 @@ typedef struct eval_args {
     double smooth; /* -1: the runtime's default */
     int mirror;                      /* -1: the runtime's default */
     int reverse;                     /* -1: the runtime's default */
+    int bones;                       /* -1: the runtime's default */
     nn_eval_opts o;
 } eval_args;
 
@@ -93,7 +96,7 @@ static int on_off(const char *s)
 static int parse_args(int argc, char **argv, eval_args *a)
 {
     enum { O_MODEL = 256, O_DATA, O_MAP, O_SPLIT, O_GAPS, O_CTX, O_JSON, O_PLOTS, O_HL,
-           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE };
+           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE, O_BONES };
     static const struct option opts[] = {
         {"model", required_argument, NULL, O_MODEL}, {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP}, {"split", required_argument, NULL, O_SPLIT},
@@ -107,6 +110,7 @@ static int parse_args(int argc, char **argv, eval_args *a)
         {"blend-ms", required_argument, NULL, O_BLEND},
         {"mirror", required_argument, NULL, O_MIRROR},
         {"reverse", required_argument, NULL, O_REVERSE},
+        {"bones", required_argument, NULL, O_BONES},
         {"help", no_argument, NULL, 'h'}, {NULL, 0, NULL, 0},
     };
     int c;
@@ -164,6 +168,9 @@ static int parse_args(int argc, char **argv, eval_args *a)
             break;
         case O_REVERSE:
             if ((a->reverse = on_off(optarg)) < 0) bad = "--reverse must be on or off";
+            break;
+        case O_BONES:
+            if ((a->bones = on_off(optarg)) < 0) bad = "--bones must be on or off";
             break;
         case 'h': fputs(usage, stdout); return 1;
         default: return pnb_cli_usage_error(CMD, usage, "unknown option '%s'", argv[optind - 1]);
@@ -227,6 +234,7 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
         cJSON_AddNumberToObject(pr, "smooth_jerk_weight", r->smooth_weight);
         cJSON_AddBoolToObject(pr, "mirror_averaging", r->mirror);
         cJSON_AddBoolToObject(pr, "reverse_averaging", r->reverse);
+        cJSON_AddBoolToObject(pr, "bone_fit", r->bone_fit);
     }
     cJSON_AddNumberToObject(pr, "clips", r->n_clips);
     cJSON_AddNumberToObject(pr, "eval_clips", r->n_eval_clips);
@@ -469,6 +477,7 @@ int nn_cmd_eval(int argc, char **argv)
     a.smooth = -1.0;
     a.mirror = -1;
     a.reverse = -1;
+    a.bones = -1;
     a.o = nn_eval_defaults();
     a.data = calloc((size_t)argc + 1, sizeof *a.data);
     if (!a.data) return pnb_cli_fail(CMD, "out of memory");
@@ -499,6 +508,7 @@ int nn_cmd_eval(int argc, char **argv)
         goto fail;
     if (rt && a.mirror >= 0) nn_runtime_set_mirror(rt, a.mirror);
     if (rt && a.reverse >= 0) nn_runtime_set_reverse(rt, a.reverse);
+    if (rt && a.bones >= 0) nn_runtime_set_bone_fit(rt, a.bones);
     if (nn_eval_load_clips((const char *const *)files, n_files, &map, a.o.p.rate, &clips,
                            &err) < 0)
         goto fail;
@@ -507,9 +517,9 @@ int nn_cmd_eval(int argc, char **argv)
             "%ld frames), %.2f s", res.n_clips, res.n_eval_clips, a.o.all ? "all" : "val",
             res.n_train_clips ? res.n_train_clips : res.n_clips, res.stats_frames, res.seconds);
     if (rt)
-        fprintf(stderr, "; connector smoothing %g, mirror averaging %s, reverse averaging %s",
-                res.smooth_weight, nn_runtime_mirror(rt) ? "on" : "off",
-                nn_runtime_reverse(rt) ? "on" : "off");
+        fprintf(stderr, "; connector smoothing %g, mirror averaging %s, reverse averaging %s, "
+                "bone fit %s", res.smooth_weight, nn_runtime_mirror(rt) ? "on" : "off",
+                nn_runtime_reverse(rt) ? "on" : "off", nn_runtime_bone_fit(rt) ? "on" : "off");
     fputc('\n', stderr);
     print_table(&res);
     if (a.json && write_json(a.json, &res, a.model, a.map, &err) < 0) goto fail;

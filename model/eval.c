@@ -391,6 +391,7 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
         res->smooth_weight = nn_runtime_smoothing(rt);
         res->mirror = nn_runtime_mirror(rt);
         res->reverse = nn_runtime_reverse(rt);
+        res->bone_fit = nn_runtime_bone_fit(rt);
     }
     double t0 = nn_now_s();
     int ctx = o->context, maxg = 0;

@@ -37,6 +37,7 @@ struct nn_runtime {
     int mirror;           /* 1: average with the mirror view (the default) */
     int reverse;          /* 1: average with the backwards views */
     double jerk_weight;   /* step 4b, nn_runtime_set_smoothing */
+    int bone_fit;         /* step 4b, nn_runtime_set_bone_fit */
     double *js;           /* NN_JERK_SCRATCH(max_gap, 63) doubles, owned */
     float *mem;           /* the one block behind the buffers, owned */
 };
@@ -97,6 +98,7 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     }
     rt->vz = p;
     rt->jerk_weight = NN_RUNTIME_JERK_WEIGHT;
+    rt->bone_fit = 1;
     rt->mirror = 1;
     rt->reverse = cfg->trained_reversed != 0;
     *out = rt;
@@ -154,6 +156,16 @@ int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err)
 double nn_runtime_smoothing(const nn_runtime *rt)
 {
     return rt->jerk_weight;
+}
+
+void nn_runtime_set_bone_fit(nn_runtime *rt, int on)
+{
+    rt->bone_fit = on != 0;
+}
+
+int nn_runtime_bone_fit(const nn_runtime *rt)
+{
+    return rt->bone_fit;
 }
 
 void nn_runtime_set_mirror(nn_runtime *rt, int on)
@@ -361,6 +373,14 @@ static long first_bad(const float *v, size_t n)
     return -1;
 }
 
+/* Step 4b's bone fit on the nz gap poses, when it is on. */
+static void fit_gap_bones(const nn_runtime *rt, float *Pz, int nz,
+                          const double len[PNB_MODEL_NJOINTS])
+{
+    for (int f = 0; f < nz && rt->bone_fit; f++)
+        pnb_model_fit_bones(Pz + (size_t)f * NJ3, len, NN_RUNTIME_BONE_PASSES);
+}
+
 int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2, int n2,
                        double rate, int gap, float *z, pnb_err *err)
 {
@@ -434,8 +454,17 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
         for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] += rt->vz[q];
     }
     for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] *= 1.0f / (float)nv;
-    /* 4b. Smoothed against jerk, the three context frames each side fixed. */
+    /* 4b. The bone lengths of the context, the mean of X1's last pose's
+     * and X2's first's, restored in every gap pose; the gap smoothed
+     * against jerk, the three context frames each side fixed; the lengths
+     * restored once more (the smoothing shortens bones that turn fast). */
+    double len[PNB_MODEL_NJOINTS], len2[PNB_MODEL_NJOINTS];
+    pnb_model_bone_lengths(last, len);
+    pnb_model_bone_lengths(P2, len2);
+    for (int j = 0; j < PNB_MODEL_NJOINTS; j++) len[j] = 0.5 * (len[j] + len2[j]);
+    fit_gap_bones(rt, Pz, nz, len);
     nn_jerk_smooth(Pz, P1 + (size_t)(ctx - 3) * NJ3, P2, nz, NJ3, rt->jerk_weight, rt->js);
+    fit_gap_bones(rt, Pz, nz, len);
     if (first_bad(Pz, (size_t)nz * NJ3) >= 0)
         return pnb_err_set(err, "connect: the model produced a non-finite pose");
 

@@ -39,12 +39,18 @@
  *     the root's drift is corrected in shares that follow a smoothstep
  *     over the gap (zero at both joins, so no velocity jump there), and
  *     the curve meets X2 exactly.
- *  4b. The gap is smoothed against jerk (nn_jerk_smooth, model/window.h):
+ *  4b. Every gap pose gets the context's bone lengths back (the mean of
+ *     X1's last pose's and X2's first's; pnb_model_fit_bones, src/jointmap.h,
+ *     NN_RUNTIME_BONE_PASSES sweeps, the hip left where it is): the
+ *     network predicts each joint on its own, so its bones stretch.  Then
+ *     the gap is smoothed against jerk (nn_jerk_smooth, model/window.h):
  *     its positions become the curve nearest the averaged fill whose
  *     third differences, across both joins and inside the gap, are small,
  *     with the weight nn_runtime_set_smoothing sets.  The three context
  *     frames on each side are fixed, so the joins fade into the context's
- *     own motion and the net's frame-to-frame wiggle goes.
+ *     own motion and the net's frame-to-frame wiggle goes.  The bone
+ *     lengths are then fitted once more: the smoothing, a linear filter on
+ *     positions, shortens bones that turn fast.
  *  5. The joined curve X1, Z, X2 (2 ctx + nz model frames) is sampled by
  *     Catmull-Rom at the gap's stream times: z[k] is the pose at
  *     (k + 1) / r after x1's last frame, k = 0 .. gap-1.  The model gap
@@ -94,6 +100,8 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
  * lowest MPJPE at gaps 15 and 30 whose jerk stays below linear
  * interpolation's at gap 30 with a margin (the grid is in model/infer.c). */
 #define NN_RUNTIME_JERK_WEIGHT 60.0
+/* Sweeps of step 4b's bone-length fit (the figures are in model/infer.c). */
+#define NN_RUNTIME_BONE_PASSES 8
 #define NN_RUNTIME_MAX_JERK_WEIGHT 1e6
 
 /* Sets the smoothing weight, 0 (the connector's averaged output as it is)
@@ -104,6 +112,11 @@ int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err);
 
 /* The current smoothing weight. */
 double nn_runtime_smoothing(const nn_runtime *rt);
+
+/* Step 4b's bone-length fit: on (the default after nn_runtime_load) or
+ * off (the averaged poses as they are, then the smoothing). */
+void nn_runtime_set_bone_fit(nn_runtime *rt, int on);
+int nn_runtime_bone_fit(const nn_runtime *rt);
 
 /* Mirror averaging (step 3b): with on (the default after nn_runtime_load)
  * the connector also fills the mirror image of the window (x negated,

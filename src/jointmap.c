@@ -43,6 +43,47 @@ int pnb_model_joint_parent(int i)
     return i >= 0 && i < PNB_MODEL_NJOINTS ? model_parents[i] : -1;
 }
 
+void pnb_model_bone_lengths(const float *pose, double len[PNB_MODEL_NJOINTS])
+{
+    len[0] = 0.0;
+    for (int j = 1; j < PNB_MODEL_NJOINTS; j++) {
+        const float *c = pose + 3 * j, *p = pose + 3 * model_parents[j];
+        double dx = (double)c[0] - (double)p[0], dy = (double)c[1] - (double)p[1];
+        double dz = (double)c[2] - (double)p[2];
+        len[j] = sqrt(dx * dx + dy * dy + dz * dz);
+    }
+}
+
+void pnb_model_fit_bones(float *pose, const double len[PNB_MODEL_NJOINTS], int passes)
+{
+    for (int it = 0; it < passes; it++) {
+        /* Every bone's correction from the same positions, then applied
+         * at once, each joint by the mean of the corrections it gets, so
+         * the order of the bones does not matter (a mirrored pose gets the
+         * mirrored fit). */
+        double acc[PNB_MODEL_NJOINTS][3] = {{0}};
+        int cnt[PNB_MODEL_NJOINTS] = {0};
+        for (int j = 1; j < PNB_MODEL_NJOINTS; j++) {
+            int pj = model_parents[j];
+            const float *c = pose + 3 * j, *p = pose + 3 * pj;
+            double d[3] = {(double)c[0] - (double)p[0], (double)c[1] - (double)p[1],
+                           (double)c[2] - (double)p[2]};
+            double l = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+            if (!(l > 1e-9)) continue;
+            /* The child takes the whole error when the parent is the Hips. */
+            double share = pj == PNB_MJ_HIPS ? 1.0 : 0.5, k = (l - len[j]) / l;
+            for (int q = 0; q < 3; q++) acc[j][q] -= share * k * d[q];
+            cnt[j]++;
+            if (pj != PNB_MJ_HIPS) {
+                for (int q = 0; q < 3; q++) acc[pj][q] += (1.0 - share) * k * d[q];
+                cnt[pj]++;
+            }
+        }
+        for (int j = 1; j < PNB_MODEL_NJOINTS; j++)
+            for (int q = 0; q < 3 && cnt[j]; q++) pose[3 * j + q] += (float)(acc[j][q] / cnt[j]);
+    }
+}
+
 /* ---- problem lists ------------------------------------------------------
  *
  * Validation goes on after the first problem so that the user sees them

@@ -46,6 +46,21 @@ int pnb_model_joint_find(const char *name);
 /* Parent of model joint i in the model skeleton (-1 for Hips). */
 int pnb_model_joint_parent(int i);
 
+/* Bone lengths of one pose of the model joints (63 floats, cm): len[j] is
+ * the distance of joint j from its parent, len[0] (Hips) 0. */
+void pnb_model_bone_lengths(const float *pose, double len[PNB_MODEL_NJOINTS]);
+
+/* Moves the joints of one pose (63 floats, in place) towards the bone
+ * lengths len (as pnb_model_bone_lengths gives them), in `passes` sweeps.
+ * A sweep asks of each bone that its two ends move apart or together along
+ * it by equal halves of its length's error (the Hips' end not at all: the
+ * root path stays as it is, the child takes the whole error), all from the
+ * same positions, and then moves each joint by the mean of what its bones
+ * asked; so the result does not depend on the order of the bones, and the
+ * mirror image of a pose gets the mirror image of its fit.  A pose that
+ * already has those lengths is kept; a bone of zero length is left alone. */
+void pnb_model_fit_bones(float *pose, const double len[PNB_MODEL_NJOINTS], int passes);
+
 /* One model joint's source: the point from + t * (to - from) of two source
  * joints' global positions; a direct joint has to[0] == 0 and t == 0. */
 typedef struct pnb_jointmap_src {

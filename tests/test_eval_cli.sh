@@ -3,8 +3,8 @@
 # (recordings/kata, --map pn) so that it runs without ../shared: --help,
 # usage errors (exit 2: one line naming the problem, then the usage),
 # failures (exit 1, one line), baselines only with --model none, the JSON
-# with every method and the protocol, the SVG plots, and that --smooth and
-# --inertialization reach the figures.
+# with every method and the protocol, the SVG plots, and that --smooth,
+# --bones, --mirror, --reverse and --inertialization reach the figures.
 set -u
 bin=${PNB_BINARY:?PNB_BINARY not set}
 src=${PNB_SOURCE_DIR:?PNB_SOURCE_DIR not set}
@@ -34,7 +34,7 @@ cd "$tmp" || exit 1
 "$bin" eval --help >help.txt 2>err.txt
 check "--help exits 0" [ $? -eq 0 ]
 for opt in --model --data --map --split --gaps --context --json --plots --smooth \
-    --inertialization --halflife-ms --blend-ms --mirror --reverse; do
+    --inertialization --halflife-ms --blend-ms --mirror --reverse --bones; do
     check "--help names $opt" grep -q -- "$opt" help.txt
 done
 check "--help writes nothing on stderr" [ ! -s err.txt ]
@@ -67,6 +67,7 @@ usage_error "--halflife-ms" --model none --data "$kata" --halflife-ms 0
 usage_error "--blend-ms" --model none --data "$kata" --blend-ms -1
 usage_error "--mirror must be on or off" --model none --data "$kata" --mirror maybe
 usage_error "--reverse must be on or off" --model none --data "$kata" --reverse both
+usage_error "--bones must be on or off" --model none --data "$kata" --bones maybe
 
 # Failures: exit 1 and one line that names the cause.
 failure() { # failure WORD ARGS...
@@ -185,6 +186,21 @@ check "  ... and the JSON records it" python3 -c '
 import json, sys
 p = json.load(open("rev.json"))["protocol"]
 assert p["reverse_averaging"] == (sys.argv[1] == "on"), p' $flip
+
+# --bones off turns the bone fit off: the connector rows change (the bone
+# spread most), the JSON records it; on is the default.
+"$bin" eval --model "$model" --data "$kata" --map pn --split all --bones off \
+    --json bones.json >bones.md 2>err.txt
+check "--bones off exits 0" [ $? -eq 0 ]
+check "  ... says so on stderr" grep -q "bone fit off" err.txt
+check "  ... the connector rows differ from the default's" \
+    bash -c '! cmp -s <(grep "^| connector" bones.md) <(grep "^| connector" all.md)'
+check "  ... the baseline rows are the same" \
+    bash -c "cmp -s <(grep '$others' bones.md) <(grep '$others' all.md)"
+check "  ... and the JSON records it, on by default" python3 -c '
+import json
+assert json.load(open("bones.json"))["protocol"]["bone_fit"] is False
+assert json.load(open("all.json"))["protocol"]["bone_fit"] is True'
 
 echo "eval_cli: $pass passed, $fail failed"
 [ "$fail" -eq 0 ]

@@ -159,6 +159,20 @@ static void test_validation(nn_runtime *rt, const float *pos)
 
 /* One cut of a stream at rate: frames [s - C, s) are x1, the gap frames
  * [s, s + gap), x2 from s + gap.  Checks and prints the errors. */
+/* Mean distance of the gap's bone lengths from the context's (the mean
+ * of last's and x2's), cm. */
+static double bone_error(const float *z, const float *last, const float *x2, int gap)
+{
+    double lc[NJ], l2[NJ], lz[NJ], e = 0.0;
+    pnb_model_bone_lengths(last, lc);
+    pnb_model_bone_lengths(x2, l2);
+    for (int f = 0; f < gap; f++) {
+        pnb_model_bone_lengths(z + (size_t)f * NJ3, lz);
+        for (int j = 1; j < NJ; j++) e += fabs(lz[j] - 0.5 * (lc[j] + l2[j]));
+    }
+    return e / ((double)gap * (NJ - 1));
+}
+
 static void check_cut(nn_runtime *rt, const float *pos, int s, double rate, int gap,
                       const char *what, double *conn_cm, double *lin_cm)
 {
@@ -181,12 +195,22 @@ static void check_cut(nn_runtime *rt, const float *pos, int s, double rate, int 
               d0, t0);
     CHECK_MSG(d1 <= t1 + 3.0, "%s: last gap frame %.2f cm from x2's first (true %.2f)", what,
               d1, t1);
+    /* The bone fit (step 4b) keeps the bones nearer the context's lengths
+     * than the fill without it: less than half as far off on average, or
+     * within 0.05 cm (the smoothing after it bends them a little). */
+    double bone = bone_error(z, last, x2, gap), raw = bone;
+    nn_runtime_set_bone_fit(rt, 0);
+    if (nn_runtime_connect(rt, pos + (size_t)(s - C) * NJ3, C, x2, C, rate, gap, lin, &err) == 0)
+        raw = bone_error(lin, last, x2, gap);
+    nn_runtime_set_bone_fit(rt, 1);
+    CHECK_MSG(bone < 0.5 * raw || bone < 0.05, "%s: bones %.3f cm off the context's with the "
+              "fit, %.3f without", what, bone, raw);
     linear_gap(last, x2, gap, lin);
     *conn_cm = mpjpe(z, truth, gap);
     *lin_cm = mpjpe(lin, truth, gap);
     printf("%s: gap %d frames at %g fps: MPJPE connector %.2f cm, linear %.2f cm; join "
-           "%.2f / %.2f cm (true step %.2f / %.2f)\n",
-           what, gap, rate, *conn_cm, *lin_cm, d0, d1, t0, t1);
+           "%.2f / %.2f cm (true step %.2f / %.2f); bones %.3f cm off (%.3f without the fit)\n",
+           what, gap, rate, *conn_cm, *lin_cm, d0, d1, t0, t1, bone, raw);
     free(z);
     free(lin);
 }
@@ -335,6 +359,10 @@ static void test_mirror(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
     printf("mirror averaging on: a mirrored window's fill, mirrored back, differs by %.2g cm\n",
            worst);
     CHECK_MSG(worst < 1e-3, "mirrored fill off by %g cm", worst);
+    /* Without the bone fit (not linear in the poses), the average of the
+     * two fills lies between them. */
+    nn_runtime_set_bone_fit(rt, 0);
+    CHECK_INT(nn_runtime_connect(rt, x1, C, x2, C, rate, gap, z, &err), 0);
     nn_runtime_set_mirror(rt, 0);
     CHECK_INT(nn_runtime_mirror(rt), 0);
     CHECK_INT(nn_runtime_connect(rt, x1, C, x2, C, rate, gap, zo, &err), 0);
@@ -353,6 +381,7 @@ static void test_mirror(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
     CHECK_MSG(isfinite(d_avg) && d_avg > 1e-3, "single fill vs average: %g cm", d_avg);
     CHECK_MSG(d_mir > 1e-3, "single fills of mirrored windows agree to %g cm", d_mir);
     nn_runtime_set_mirror(rt, 1);
+    nn_runtime_set_bone_fit(rt, 1);
     free(pos);
     free(mpos);
     free(z);

@@ -381,11 +381,55 @@ static void test_load_bound_file(void)
     pnb_skeleton_free(&pn);
 }
 
+/* Bone lengths and the bone fit on a pose of the model joints. */
+static void test_fit_bones(void)
+{
+    float pose[PNB_MODEL_NJOINTS * 3], keep[PNB_MODEL_NJOINTS * 3];
+    /* A pose with every bone along its own direction: joint j at its
+     * parent plus (j, 10 + j, -j) / 10 cm, so bone j's length is known. */
+    double want[PNB_MODEL_NJOINTS], len[PNB_MODEL_NJOINTS];
+    pose[0] = 1.0f, pose[1] = 90.0f, pose[2] = -3.0f;
+    for (int j = 1; j < PNB_MODEL_NJOINTS; j++) {
+        int p = pnb_model_joint_parent(j);
+        double d[3] = {j / 10.0, (10 + j) / 10.0, -j / 10.0};
+        for (int q = 0; q < 3; q++) pose[3 * j + q] = pose[3 * p + q] + (float)(5.0 * d[q]);
+        want[j] = 5.0 * sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+    }
+    pnb_model_bone_lengths(pose, len);
+    CHECK_NEAR(len[0], 0.0, 0.0);
+    for (int j = 1; j < PNB_MODEL_NJOINTS; j++) CHECK_NEAR(len[j], want[j], 1e-4);
+    /* Its own lengths: kept. */
+    memcpy(keep, pose, sizeof pose);
+    pnb_model_fit_bones(pose, len, 4);
+    for (int i = 0; i < PNB_MODEL_NJOINTS * 3; i++) CHECK_NEAR(pose[i], keep[i], 1e-4);
+    /* Every joint moved by up to 0.5 cm (the network's error in bone
+     * length is about that): eight sweeps, as the runtime runs, take the
+     * length error down by more than five times; the hip does not move. */
+    uint32_t rng = 12345;
+    for (int i = 3; i < PNB_MODEL_NJOINTS * 3; i++) {
+        rng = rng * 1664525u + 1013904223u;
+        pose[i] = keep[i] + (float)((double)(rng >> 8) / 16777216.0 - 0.5);
+    }
+    double got[PNB_MODEL_NJOINTS], e0 = 0.0, e1 = 0.0;
+    pnb_model_bone_lengths(pose, got);
+    for (int j = 1; j < PNB_MODEL_NJOINTS; j++) e0 += fabs(got[j] - want[j]);
+    pnb_model_fit_bones(pose, len, 8);
+    pnb_model_bone_lengths(pose, got);
+    for (int j = 1; j < PNB_MODEL_NJOINTS; j++) e1 += fabs(got[j] - want[j]);
+    CHECK_MSG(e1 < 0.2 * e0, "length error %.4f cm before, %.4f after", e0, e1);
+    for (int q = 0; q < 3; q++) CHECK_NEAR(pose[q], keep[q], 0.0);
+    /* A bone of zero length is left alone, without a NaN. */
+    for (int q = 0; q < 3; q++) pose[3 * PNB_MJ_HEAD + q] = pose[3 * PNB_MJ_NECK + q];
+    pnb_model_fit_bones(pose, len, 2);
+    for (int i = 0; i < PNB_MODEL_NJOINTS * 3; i++) CHECK(isfinite(pose[i]));
+}
+
 int main(void)
 {
     const char *src = getenv("PNB_SOURCE_DIR");
     snprintf(maps_dir, sizeof maps_dir, "%s/model/maps", src && *src ? src : ".");
     test_model_skeleton();
+    test_fit_bones();
     test_paths();
     check_builtin("pn", PNB_SKEL_PN);
     check_builtin("axis-studio", PNB_SKEL_AXIS_STUDIO);
