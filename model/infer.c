@@ -36,7 +36,7 @@ struct nn_runtime {
     float *vz;            /* (max_gap, 63) a view's gap, turned back */
     int mirror;           /* 1: average with the mirror view (the default) */
     int reverse;          /* 1: average with the backwards views */
-    double jerk_weight;   /* step 4b, nn_runtime_set_smoothing */
+    double jerk_weight;   /* step 4b, nn_runtime_set_smoothing; < 0: by the views */
     int bone_fit;         /* step 4b, nn_runtime_set_bone_fit */
     double *js;           /* NN_JERK_SCRATCH(max_gap, 63) doubles, owned */
     float *mem;           /* the one block behind the buffers, owned */
@@ -97,7 +97,7 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
         rt->v2[v] = p, p += (size_t)rt->ctx * NJ3;
     }
     rt->vz = p;
-    rt->jerk_weight = NN_RUNTIME_JERK_WEIGHT;
+    rt->jerk_weight = NN_RUNTIME_SMOOTH_AUTO;
     rt->bone_fit = 1;
     rt->mirror = 1;
     rt->reverse = cfg->trained_reversed != 0;
@@ -115,38 +115,44 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
 }
 
 /* Why the output is smoothed, and how (step 4b, model/infer.h).  The raw
- * connector wiggles from frame to frame: without smoothing its jerk is 156
- * / 106 / 71 m/s^3 at gaps 5 / 15 / 30, against linear interpolation's 100
- * / 45 / 21 (the truth's: 88 / 84 / 82).  Figures from `pnbridge eval
+ * connector wiggles from frame to frame.  Figures from `pnbridge eval
  * --model model/default.pnm --data <bandai-namco-1>/data --map
- * bandai-namco --smooth X` (34 validation clips, 30 fps; Hermite's MPJPE
- * 0.41 / 2.50 / 5.90 cm).
+ * bandai-namco --smooth X [--mirror off]` (34 validation clips, 30 fps;
+ * linear interpolation's jerk 100 / 45 / 21 m/s^3 at gaps 5 / 15 / 30, the
+ * truth's 88 / 84 / 82; Hermite's MPJPE 0.41 / 2.50 / 5.90 cm).
  *  - Sessions 3 to 5 filtered the residual over the cubic Hermite of the
  *    positions: a taper to zero over the frames next to each join, then
- *    passes of [1 2 1] / 4.  The lightest setting whose jerk stayed below
- *    linear's at gap 30, 8 passes with a 6-frame taper, cost MPJPE at
- *    every gap: 0.38 / 1.71 / 3.88 cm, against 0.42 / 1.69 / 3.83 raw.  A
- *    fixed filter cannot tell where the fill is smooth already.
+ *    passes of [1 2 1] / 4.  On the session 5 model its lightest setting
+ *    whose jerk stayed below linear's at gap 30 (8 passes, a 6-frame
+ *    taper) gave 0.38 / 1.71 / 3.88 cm, against 0.42 / 1.69 / 3.83 raw:
+ *    a fixed filter cannot tell where the fill is smooth already.
  *  - Now the fill is the nearest curve, in the least-squares sense, to
  *    the averaged output, with a penalty on its third differences over the
  *    gap and both joins (nn_jerk_smooth); the context frames stay fixed.
- *    MPJPE cm and jerk m/s^3 at gaps 5 | 15 | 30 by the weight (the
- *    session 5 model, mirror and reverse averaging on):
- *       0     0.42 156 | 1.69 106 | 3.83 71
- *       1     0.37  56 | 1.67  45 | 3.82 30
- *      10     0.32  50 | 1.65  35 | 3.82 23
- *      30     0.32  49 | 1.65  31 | 3.81 21
- *      60     0.32  49 | 1.65  29 | 3.81 19   (the default)
- *     100     0.32  49 | 1.66  28 | 3.81 18
- *     300     0.32  48 | 1.73  25 | 3.83 16
- *    1000     0.32  48 | 1.93  23 | 3.91 15
- *    At 60 the jerk at gap 30 is as far below linear's as the old filter's
- *    was (19 against 21), and the MPJPE is lower at every gap: the penalty
- *    smooths only where the fill wiggles, and at the joins it bends the
- *    fill into the context's motion instead of fading it to Hermite. */
+ *    On the same model: 0.32 / 1.65 / 3.81 cm at weight 60, the jerk at
+ *    gap 30 as far below linear's as the old filter's (19 against 21).
+ *  - The bone fit then took it to 0.31 / 1.61 / 3.76 (model/README.md).
+ * MPJPE cm and jerk m/s^3 at gaps 5 | 15 | 30 by the weight, on the
+ * session 6 model (bone fit on), all four views | two (--mirror off, as
+ * the live splicer runs):
+ *       0   0.40 160 | 1.62 115 | 3.72 83    0.41 175 | 1.70 139 | 3.95 106
+ *       1   0.35  57 | 1.61  46 | 3.71 31    0.35  58 | 1.67  50 | 3.94  36
+ *      10   0.31  51 | 1.59  37 | 3.71 24    0.31  51 | 1.65  38 | 3.93  27
+ *      30   0.31  51 | 1.59  33 | 3.71 22    0.31  51 | 1.64  34 | 3.92  23
+ *      60   0.31  51 | 1.59  31 | 3.71 20    0.31  51 | 1.64  31 | 3.92  21
+ *     100   0.31  51 | 1.61  30 | 3.71 19    0.31  51 | 1.65  30 | 3.92  20
+ *     150   0.31  50 | 1.62  29 | 3.72 18    0.31  50 | 1.66  29 | 3.92  19
+ *     300   0.31  50 | 1.68  28 | 3.74 17    0.31  50 | 1.70  28 | 3.93  18
+ *    1000   0.31  50 | 1.87  27 | 3.83 16    0.31  50 | 1.87  27 | 3.99  16
+ * With four views 60 is the lightest weight whose jerk at gap 30 is below
+ * linear's with a margin (20 against 21; 30 gives 21.5); two views wiggle
+ * more, and 60 leaves them at 21.1, so they get 100 (19.9).  At gap 5 the
+ * weight hardly matters past 10: the fill is then mostly the least-jerk
+ * curve through the six context frames, which beats Hermite's one-frame
+ * tangents. */
 int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err)
 {
-    if (!(lam >= 0.0 && lam <= NN_RUNTIME_MAX_JERK_WEIGHT))
+    if (!(lam >= 0.0 && lam <= NN_RUNTIME_MAX_JERK_WEIGHT) && lam != NN_RUNTIME_SMOOTH_AUTO)
         return pnb_err_set(err, "smoothing: weight %g must be in 0..%g", lam,
                            NN_RUNTIME_MAX_JERK_WEIGHT);
     rt->jerk_weight = lam;
@@ -155,7 +161,8 @@ int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err)
 
 double nn_runtime_smoothing(const nn_runtime *rt)
 {
-    return rt->jerk_weight;
+    if (rt->jerk_weight >= 0.0) return rt->jerk_weight;
+    return rt->mirror && rt->reverse ? NN_RUNTIME_JERK_WEIGHT : NN_RUNTIME_JERK_WEIGHT_FEW;
 }
 
 void nn_runtime_set_bone_fit(nn_runtime *rt, int on)
@@ -463,7 +470,8 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     pnb_model_bone_lengths(P2, len2);
     for (int j = 0; j < PNB_MODEL_NJOINTS; j++) len[j] = 0.5 * (len[j] + len2[j]);
     fit_gap_bones(rt, Pz, nz, len);
-    nn_jerk_smooth(Pz, P1 + (size_t)(ctx - 3) * NJ3, P2, nz, NJ3, rt->jerk_weight, rt->js);
+    nn_jerk_smooth(Pz, P1 + (size_t)(ctx - 3) * NJ3, P2, nz, NJ3, nn_runtime_smoothing(rt),
+                   rt->js);
     fit_gap_bones(rt, Pz, nz, len);
     if (first_bad(Pz, (size_t)nz * NJ3) >= 0)
         return pnb_err_set(err, "connect: the model produced a non-finite pose");

@@ -95,22 +95,28 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
                      int *max_gap);
 
 /* Smoothing of step 4b, at the model rate, so the same at every stream
- * rate: the weight lam of nn_jerk_smooth.  The default was chosen with
- * `pnbridge eval --smooth` on the Bandai-Namco validation clips: the
- * lowest MPJPE at gaps 15 and 30 whose jerk stays below linear
- * interpolation's at gap 30 with a margin (the grid is in model/infer.c). */
+ * rate: the weight lam of nn_jerk_smooth.  By default it follows the views
+ * averaged (step 3b): NN_RUNTIME_JERK_WEIGHT with all four, whose mean
+ * wiggles least, NN_RUNTIME_JERK_WEIGHT_FEW with fewer (the live
+ * splicer's two).  Both were chosen with `pnbridge eval --smooth` on the
+ * Bandai-Namco validation clips: the lowest MPJPE at gaps 15 and 30 whose
+ * jerk stays below linear interpolation's at gap 30 with a margin (the
+ * grid is in model/infer.c). */
 #define NN_RUNTIME_JERK_WEIGHT 60.0
+#define NN_RUNTIME_JERK_WEIGHT_FEW 100.0
+#define NN_RUNTIME_MAX_JERK_WEIGHT 1e6
 /* Sweeps of step 4b's bone-length fit (the figures are in model/infer.c). */
 #define NN_RUNTIME_BONE_PASSES 8
-#define NN_RUNTIME_MAX_JERK_WEIGHT 1e6
 
 /* Sets the smoothing weight, 0 (the connector's averaged output as it is)
- * to NN_RUNTIME_MAX_JERK_WEIGHT; nn_runtime_load sets the default above.
- * Returns 0, or -1 with a message for a value out of range or not finite
- * (unchanged). */
+ * to NN_RUNTIME_MAX_JERK_WEIGHT, or NN_RUNTIME_SMOOTH_AUTO for the default
+ * above (what nn_runtime_load sets).  Returns 0, or -1 with a message for
+ * a value out of range or not finite (unchanged). */
+#define NN_RUNTIME_SMOOTH_AUTO (-1.0)
 int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err);
 
-/* The current smoothing weight. */
+/* The smoothing weight a connect would use now (the default resolved for
+ * the current mirror and reverse settings). */
 double nn_runtime_smoothing(const nn_runtime *rt);
 
 /* Step 4b's bone-length fit: on (the default after nn_runtime_load) or

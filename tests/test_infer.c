@@ -310,19 +310,32 @@ static void test_jerk_smooth(void)
     CHECK_MSG(worst < 0.02, "noisy gap %g from the quadratic at weight 1e6", worst);
 }
 
-/* The runtime's option: default, limits. */
+/* The runtime's option: defaults by the views, limits. */
 static void test_smoothing_option(nn_runtime *rt)
 {
     pnb_err err = {{0}};
+    /* The shipped model averages all four views: the lighter default. */
+    CHECK_INT(nn_runtime_mirror(rt) && nn_runtime_reverse(rt), 1);
     CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT, 0.0);
-    CHECK_INT(nn_runtime_set_smoothing(rt, -1.0, &err), -1);
+    nn_runtime_set_mirror(rt, 0);
+    CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT_FEW, 0.0);
+    nn_runtime_set_mirror(rt, 1);
+    nn_runtime_set_reverse(rt, 0);
+    CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT_FEW, 0.0);
+    nn_runtime_set_reverse(rt, 1);
+    CHECK_INT(nn_runtime_set_smoothing(rt, -2.0, &err), -1);
     CHECK(strstr(err.msg, "smoothing") != NULL);
     CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_MAX_JERK_WEIGHT * 2.0, &err), -1);
     CHECK_INT(nn_runtime_set_smoothing(rt, NAN, &err), -1);
     CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT, 0.0);
+    /* A weight set is kept whatever the views. */
     CHECK_INT(nn_runtime_set_smoothing(rt, 0.0, &err), 0);
     CHECK_NEAR(nn_runtime_smoothing(rt), 0.0, 0.0);
-    CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_JERK_WEIGHT, &err), 0);
+    nn_runtime_set_mirror(rt, 0);
+    CHECK_NEAR(nn_runtime_smoothing(rt), 0.0, 0.0);
+    nn_runtime_set_mirror(rt, 1);
+    CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_SMOOTH_AUTO, &err), 0);
+    CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT, 0.0);
 }
 
 /* Mirror averaging: the fill of a mirrored window is the mirror image of
@@ -359,9 +372,11 @@ static void test_mirror(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
     printf("mirror averaging on: a mirrored window's fill, mirrored back, differs by %.2g cm\n",
            worst);
     CHECK_MSG(worst < 1e-3, "mirrored fill off by %g cm", worst);
-    /* Without the bone fit (not linear in the poses), the average of the
-     * two fills lies between them. */
+    /* Without the bone fit (not linear in the poses) and with one
+     * smoothing weight for all (the default follows the views), the
+     * average of the two fills lies between them. */
     nn_runtime_set_bone_fit(rt, 0);
+    CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_JERK_WEIGHT, &err), 0);
     CHECK_INT(nn_runtime_connect(rt, x1, C, x2, C, rate, gap, z, &err), 0);
     nn_runtime_set_mirror(rt, 0);
     CHECK_INT(nn_runtime_mirror(rt), 0);
@@ -382,6 +397,7 @@ static void test_mirror(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
     CHECK_MSG(d_mir > 1e-3, "single fills of mirrored windows agree to %g cm", d_mir);
     nn_runtime_set_mirror(rt, 1);
     nn_runtime_set_bone_fit(rt, 1);
+    CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_SMOOTH_AUTO, &err), 0);
     free(pos);
     free(mpos);
     free(z);
@@ -563,7 +579,7 @@ static void test_bandai_namco(nn_runtime *rt)
                 jr += jerk3(pos, s, gap, z);
                 cr += mpjpe(z, pos + (size_t)s * NJ3, gap);
             }
-            nn_runtime_set_smoothing(rt, NN_RUNTIME_JERK_WEIGHT, &err);
+            nn_runtime_set_smoothing(rt, NN_RUNTIME_SMOOTH_AUTO, &err);
         }
         free(z);
         if (w) printf("%s: %d windows, MPJPE connector %.2f cm, linear %.2f cm\n", names[i], w,
