@@ -169,38 +169,41 @@ assert p["smooth_jerk_weight"] == 0, p
 assert p["inertialization"] == "quintic" and p["blend_ms"] == "the whole gap", p
 assert "halflife_ms" not in p, p'
 
-# --reverse flips the runtime's reverse averaging: the connector rows change,
-# the JSON records it, and the default is what the model was trained for.
+# switch NAME SAYS ARGS...: eval with ARGS (and --json NAME.json) exits 0,
+# says SAYS on stderr, and changes the connector rows and no other.
+switch() {
+    local name=$1 says=$2
+    shift 2
+    "$bin" eval --model "$model" --data "$kata" --map pn --split all "$@" \
+        --json "$name.json" >"$name.md" 2>err.txt
+    check "$* exits 0" [ $? -eq 0 ]
+    check "  ... says so on stderr" grep -q "$says" err.txt
+    check "  ... the connector rows differ from the default's" \
+        bash -c "! cmp -s <(grep '^| connector' $name.md) <(grep '^| connector' all.md)"
+    check "  ... the baseline rows are the same" \
+        bash -c "cmp -s <(grep '$others' $name.md) <(grep '$others' all.md)"
+}
+
+# --reverse flips the runtime's reverse averaging, and the JSON records it;
+# the default is what the model was trained for.
 default_rev=$(python3 -c 'import json; print(json.load(open("all.json"))["protocol"]["reverse_averaging"])')
 flip=on
 [ "$default_rev" = True ] && flip=off
-"$bin" eval --model "$model" --data "$kata" --map pn --split all --reverse $flip \
-    --json rev.json >rev.md 2>err.txt
-check "--reverse $flip exits 0" [ $? -eq 0 ]
-check "  ... says so on stderr" grep -q "reverse averaging $flip" err.txt
-check "  ... the connector rows differ from the default's" \
-    bash -c '! cmp -s <(grep "^| connector" rev.md) <(grep "^| connector" all.md)'
-check "  ... the baseline rows are the same" \
-    bash -c "cmp -s <(grep '$others' rev.md) <(grep '$others' all.md)"
+switch rev "reverse averaging $flip" --reverse $flip
 check "  ... and the JSON records it" python3 -c '
 import json, sys
 p = json.load(open("rev.json"))["protocol"]
 assert p["reverse_averaging"] == (sys.argv[1] == "on"), p' $flip
 
-# --bones off turns the bone fit off: the connector rows change (the bone
-# spread most), the JSON records it; on is the default.
-"$bin" eval --model "$model" --data "$kata" --map pn --split all --bones off \
-    --json bones.json >bones.md 2>err.txt
-check "--bones off exits 0" [ $? -eq 0 ]
-check "  ... says so on stderr" grep -q "bone fit off" err.txt
-check "  ... the connector rows differ from the default's" \
-    bash -c '! cmp -s <(grep "^| connector" bones.md) <(grep "^| connector" all.md)'
-check "  ... the baseline rows are the same" \
-    bash -c "cmp -s <(grep '$others' bones.md) <(grep '$others' all.md)"
-check "  ... and the JSON records it, on by default" python3 -c '
+# --mirror off and --bones off likewise; both are on by default.
+switch mirror "mirror averaging off" --mirror off
+switch bones "bone fit off" --bones off
+check "  ... and the JSON records both, on by default" python3 -c '
 import json
-assert json.load(open("bones.json"))["protocol"]["bone_fit"] is False
-assert json.load(open("all.json"))["protocol"]["bone_fit"] is True'
+p, d = (json.load(open(f + ".json"))["protocol"] for f in ("mirror", "all"))
+assert p["mirror_averaging"] is False and d["mirror_averaging"] is True
+p = json.load(open("bones.json"))["protocol"]
+assert p["bone_fit"] is False and d["bone_fit"] is True'
 
 echo "eval_cli: $pass passed, $fail failed"
 [ "$fail" -eq 0 ]
