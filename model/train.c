@@ -351,9 +351,9 @@ int nn_train_connector(nn_connector *c, const nn_dataset *ds, const nn_train_opt
                                  "(try a lower --lr)", ep, s);
                 break;
             }
-            if (ema) {
-                const float d = o->ema_decay, e = 1.0f - d;
-                for (size_t q = 0; q < np; q++) ema[q] = d * ema[q] + e * c->p.params[q];
+            if (ema) { /* as a step towards the weights: exact for frozen ones */
+                const float e = 1.0f - o->ema_decay;
+                for (size_t q = 0; q < np; q++) ema[q] += e * (c->p.params[q] - ema[q]);
             }
             sum += (double)l;
             frames += (double)B * (2 * ctx + nz[0]);

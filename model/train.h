@@ -64,9 +64,10 @@ typedef struct nn_train_opts {
     int steps_per_epoch; /* 0: derived from the data as above */
     int val_stride;      /* stride of the validation windows, frames */
     /* Connector stage: with ema_decay in (0, 1), a running average of the
-     * weights, avg = d avg + (1 - d) w after every step, is what each
-     * epoch validates and what the stage keeps; 0 validates the weights
-     * as they are. */
+     * weights, avg += (1 - d) (w - avg) after every step (so a weight that
+     * does not train, like the frozen first layer, stays bit for bit), is
+     * what each epoch validates and what the stage keeps; 0 validates the
+     * weights as they are. */
     float ema_decay;
     /* Called after every step and at the end of every epoch; may be NULL. */
     void (*progress)(void *ud, const nn_train_progress *p);

@@ -258,12 +258,19 @@ static void test_ema(void)
     out_path(init, sizeof init, "ae_only", ".pnm");
     out_path(oa, sizeof oa, "plain", "");
     out_path(ob, sizeof ob, "ema", "");
-    const char *a[] = {"train", "--data", g_data, "--map", "pn", "-o", oa, "--stage", "connector",
-                       "--init", init, "--epochs", "3", "--steps", "20", "--patience", "0",
-                       "--seed", "7", SMALL, NULL};
-    const char *b[] = {"train", "--data", g_data, "--map", "pn", "-o", ob, "--stage", "connector",
-                       "--init", init, "--epochs", "3", "--steps", "20", "--patience", "0",
-                       "--seed", "7", "--ema", "0.9", SMALL, NULL};
+    /* On the project's kata recordings, where the connector beats the
+     * Hermite fill within a few steps (on the synthetic clips it never
+     * does, so the stage would keep epoch 0); SMALL's --steps 3 is
+     * overridden for the same reason. */
+    const char *src = getenv("PNB_SOURCE_DIR");
+    char kata[2200];
+    snprintf(kata, sizeof kata, "%s/recordings/kata", src && *src ? src : ".");
+    const char *a[] = {"train", "--data", kata, "--map", "pn", "-o", oa, "--stage", "connector",
+                       "--init", init, "--epochs", "3", "--patience", "0", "--seed", "7",
+                       SMALL, "--steps", "80", NULL};
+    const char *b[] = {"train", "--data", kata, "--map", "pn", "-o", ob, "--stage", "connector",
+                       "--init", init, "--epochs", "3", "--patience", "0", "--seed", "7",
+                       "--ema", "0.9", SMALL, "--steps", "80", NULL};
     CHECK_INT(run(a), 0);
     CHECK_INT(run(b), 0);
     double ta[3], va[3], tb[3], vb[3];
@@ -281,8 +288,24 @@ static void test_ema(void)
     pnb_err err = {{0}};
     char pb[2300];
     out_path(pb, sizeof pb, "ema", ".pnm");
+    nn_connector ci;
     if (nn_model_load(pb, 4, &c, &sc, &err) == 0) {
         CHECK_NEAR(nn_sidecar_metric(&sc, "connector_ema_decay"), 0.9, 1e-6);
+        /* It kept a trained average, not epoch 0's network. */
+        CHECK_MSG(nn_sidecar_metric(&sc, "connector_best_epoch") >= 1, "kept epoch %g",
+                  nn_sidecar_metric(&sc, "connector_best_epoch"));
+        /* What never trains, the autoencoder's filter bank (ae.w0, ae.b0,
+         * the detector's) and the frozen first layer (l0.w, l0.b), is the
+         * same bit for bit in the average as in the init model. */
+        if (nn_model_load(init, 4, &ci, NULL, &err) == 0) {
+            for (int t = 0; t < 4; t++)
+                CHECK_MSG(memcmp(nn_params_get(&c.p, t), nn_params_get(&ci.p, t),
+                                 c.p.t[t].size * sizeof(float)) == 0,
+                          "tensor %s moved under --ema", c.p.t[t].name);
+            nn_connector_free(&ci);
+        } else {
+            CHECK_MSG(0, "load: %s", err.msg);
+        }
         nn_connector_free(&c);
         nn_sidecar_free(&sc);
     } else {
