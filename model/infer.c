@@ -133,22 +133,24 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
  *    gap 30 as far below linear's as the old filter's (19 against 21).
  *  - The bone fit then took it to 0.31 / 1.61 / 3.76 (model/README.md).
  * MPJPE cm and jerk m/s^3 at gaps 5 | 15 | 30 by the weight, on the
- * session 6 model (bone fit on), all four views | two (--mirror off, as
- * the live splicer runs):
- *       0   0.40 160 | 1.62 115 | 3.72 83    0.41 175 | 1.70 139 | 3.95 106
- *       1   0.35  57 | 1.61  46 | 3.71 31    0.35  58 | 1.67  50 | 3.94  36
- *      10   0.31  51 | 1.59  37 | 3.71 24    0.31  51 | 1.65  38 | 3.93  27
- *      30   0.31  51 | 1.59  33 | 3.71 22    0.31  51 | 1.64  34 | 3.92  23
- *      60   0.31  51 | 1.59  31 | 3.71 20    0.31  51 | 1.64  31 | 3.92  21
- *     100   0.31  51 | 1.61  30 | 3.71 19    0.31  51 | 1.65  30 | 3.92  20
- *     150   0.31  50 | 1.62  29 | 3.72 18    0.31  50 | 1.66  29 | 3.92  19
- *     300   0.31  50 | 1.68  28 | 3.74 17    0.31  50 | 1.70  28 | 3.93  18
- *    1000   0.31  50 | 1.87  27 | 3.83 16    0.31  50 | 1.87  27 | 3.99  16
- * With four views 60 is the lightest weight whose jerk at gap 30 is below
- * linear's with a margin (20 against 21; 30 gives 21.5); two views wiggle
- * more, and 60 leaves them at 21.1, so they get 100 (19.9).  At gap 5 the
- * weight hardly matters past 10: the fill is then mostly the least-jerk
- * curve through the six context frames, which beats Hermite's one-frame
+ * shipped model (session 6, seed 2; bone fit on), all four views | two
+ * (--mirror off, as the live splicer runs):
+ *       0   0.39 149 | 1.63 114 | 3.67 90    0.40 161 | 1.71 138 | 3.82 112
+ *       1   0.35  56 | 1.61  46 | 3.66 31    0.35  56 | 1.69  49 | 3.81  36
+ *      10   0.31  51 | 1.60  37 | 3.66 25    0.31  51 | 1.67  38 | 3.80  27
+ *      30   0.31  51 | 1.60  33 | 3.65 22    0.31  51 | 1.66  34 | 3.79  23
+ *      60   0.31  50 | 1.60  31 | 3.66 20    0.31  50 | 1.66  32 | 3.79  22
+ *     100   0.31  50 | 1.61  30 | 3.66 19    0.31  50 | 1.66  30 | 3.79  20
+ *     150   0.31  50 | 1.63  29 | 3.67 19    0.31  50 | 1.67  29 | 3.79  20
+ *     300   0.31  50 | 1.68  28 | 3.69 17    0.31  50 | 1.71  28 | 3.80  18
+ *    1000   0.31  50 | 1.87  27 | 3.77 16    0.31  50 | 1.88  27 | 3.87  16
+ * The default is the lightest weight whose jerk at gap 30 is at least 1.5
+ * below linear's 21.2: 100 with four views (19.3; 60 gives 20.3, and on
+ * every clip, --split all, 24.0 against linear's 24.3), 150 with two
+ * (19.5; 100 gives 20.4).  Each costs at most 0.03 cm against the
+ * lightest weight at gap 15 and nothing at gap 30.  At gap 5 the weight
+ * hardly matters past 10: the fill is then mostly the least-jerk curve
+ * through the six context frames, which beats Hermite's one-frame
  * tangents. */
 int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err)
 {

@@ -99,11 +99,11 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
  * averaged (step 3b): NN_RUNTIME_JERK_WEIGHT with all four, whose mean
  * wiggles least, NN_RUNTIME_JERK_WEIGHT_FEW with fewer (the live
  * splicer's two).  Both were chosen with `pnbridge eval --smooth` on the
- * Bandai-Namco validation clips: the lowest MPJPE at gaps 15 and 30 whose
- * jerk stays below linear interpolation's at gap 30 with a margin (the
- * grid is in model/infer.c). */
-#define NN_RUNTIME_JERK_WEIGHT 60.0
-#define NN_RUNTIME_JERK_WEIGHT_FEW 100.0
+ * Bandai-Namco validation clips: the lightest weight whose jerk at gap 30
+ * stays below linear interpolation's by at least 1.5 m/s^3 (the grid is in
+ * model/infer.c). */
+#define NN_RUNTIME_JERK_WEIGHT 100.0
+#define NN_RUNTIME_JERK_WEIGHT_FEW 150.0
 #define NN_RUNTIME_MAX_JERK_WEIGHT 1e6
 /* Sweeps of step 4b's bone-length fit (the figures are in model/infer.c). */
 #define NN_RUNTIME_BONE_PASSES 8

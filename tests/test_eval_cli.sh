@@ -121,7 +121,7 @@ assert by_gap == {5: methods, 15: methods, 30: methods}, by_gap
 assert p["split"] == "all" and p["map"] == "pn" and p["context"] == 10, p
 assert p["rate_fps"] == 30 and p["clips"] == 9 and p["eval_clips"] == 9, p
 assert p["inertialization"] == "spring" and p["halflife_ms"] == 100, p
-assert p["smooth_jerk_weight"] == 60, p
+assert p["smooth_jerk_weight"] == 100, p
 assert len(p["l2p_std"]) == 63 and min(p["l2p_std"]) > 0, p
 EOF
 check "--plots writes mpjpe.svg" [ -s plots/mpjpe.svg ]
