@@ -382,7 +382,13 @@ static long first_bad(const float *v, size_t n)
     return -1;
 }
 
-/* Step 4b's bone fit on the nz gap poses, when it is on. */
+/* Step 4b's bone fit on the nz gap poses, when it is on.  How many sweeps
+ * (`pnbridge eval` as in the smoothing grid above, session 5's model,
+ * jerk weight 60, the fit before the smoothing only; MPJPE cm at gaps
+ * 15 / 30, bone spread cm): none 1.65 / 3.81, 0.709 / 1.400; 4 sweeps
+ * 1.61 / 3.76, 0.356 / 0.378; 8 sweeps 1.61 / 3.76, 0.336 / 0.321; 16
+ * sweeps 1.62 / 3.76, 0.331 / 0.308.  Eight, with the fit repeated after
+ * the smoothing: 1.61 / 3.76, 0.015 / 0.024. */
 static void fit_gap_bones(const nn_runtime *rt, float *Pz, int nz,
                           const double len[PNB_MODEL_NJOINTS])
 {
