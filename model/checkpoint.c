@@ -44,6 +44,7 @@ enum {
     OFF_KERNEL = 64, OFF_DIL = 88, OFF_OUTK = 112, OFF_OUTD = 116, OFF_RATE = 120,
     OFF_CTX = 124, OFF_MINGAP = 128, OFF_MAXGAP = 132, OFF_FREEZE = 136,
     OFF_COUNT = 140, OFF_BBYTES = 144, OFF_BCRC = 152, OFF_PIN = 156, OFF_REV = 160,
+    OFF_HINT = 164,
     OFF_HCRC = 252
 };
 enum { T_NAME = 0, T_NDIM = 48, T_SHAPE = 52, T_OFFSET = 68, T_SIZE = 76 };
@@ -115,6 +116,7 @@ static void encode_header(unsigned char *head, const nn_connector *c)
     put32(head, OFF_FREEZE, g->freeze_first ? 1u : 0u);
     put32(head, OFF_PIN, g->pin_root ? 1u : 0u); /* 0 in files from before it */
     put32(head, OFF_REV, g->trained_reversed ? 1u : 0u); /* likewise */
+    put32(head, OFF_HINT, g->root_hint ? 1u : 0u);       /* likewise */
     put32(head, OFF_COUNT, count);
     put64(head, OFF_BBYTES, (uint64_t)p->total * sizeof(float));
     put32(head, OFF_BCRC, nn_crc32(0, p->params, p->total * sizeof(float)));
@@ -156,6 +158,7 @@ static void decode_header(const unsigned char *head, nn_model_header *h)
     g->freeze_first = (int)get32(head, OFF_FREEZE);
     g->pin_root = (int)get32(head, OFF_PIN);
     g->trained_reversed = (int)get32(head, OFF_REV);
+    g->root_hint = (int)get32(head, OFF_HINT);
     h->tensor_count = get32(head, OFF_COUNT);
     h->header_bytes = get32(head, OFF_HBYTES);
     h->block_bytes = get64(head, OFF_BBYTES);

@@ -26,7 +26,8 @@
  *   156     4  u32 the canvas's root pinned (0 / 1; cfg.pin_root)
  *   160     4  u32 trained on reversed copies too (0 / 1;
  *              cfg.trained_reversed)
- *   164    88  zero
+ *   164     4  u32 root hint channels (0 / 1; cfg.root_hint)
+ *   168    84  zero
  *   252     4  u32 CRC-32 of bytes [0, 252) and the tensor table
  *   256  96xN  tensor table: char name[48] (NUL padded), u32 ndim,
  *              u32 shape[4], u64 offset and u64 size in floats, 12 zero

@@ -59,9 +59,12 @@ static const char usage[] =
     "  --train-share X     use this share (0..1] of the training files, spread\n"
     "                      evenly over them; the validation files stay the same\n"
     "                      (default 1: all of them)\n"
-    "  --canvas KIND       the connector's gap fill: hermite (default) or pinned\n"
-    "                      (the Hermite fill with its root corrected to reach X2's\n"
-    "                      hip and heading; see model/README.md)\n"
+    "  --canvas KIND       the connector's input: hint (the default: the Hermite\n"
+    "                      fill, and four more channels with the root's mean\n"
+    "                      velocity from X1's last frame to X2's first), hermite\n"
+    "                      (the Hermite fill alone, as before session 7) or\n"
+    "                      pinned (the Hermite fill with its root corrected to\n"
+    "                      reach X2's hip and heading); see model/README.md\n"
     "  --root-loss X       weight of a root drift term in the connector's loss\n"
     "                      (default 0: the gap mse alone; see model/README.md)\n"
     "  --loss KIND         the connector's loss: positions (default; the joint\n"
@@ -91,7 +94,7 @@ typedef struct train_args {
     const char *out;
     const char *init;
     int stage_ae, stage_conn;
-    int threads, m, w0, mirror, quiet, pin_root, loss_pos;
+    int threads, m, w0, mirror, quiet, pin_root, root_hint, loss_pos;
     int n_hidden; /* -1: the default shape */
     int root_loss_pinned;
     int hidden[NN_CONN_MAX_HIDDEN][3];
@@ -328,9 +331,10 @@ static int parse_args(int argc, char **argv, train_args *a)
             else bad = "--root-loss must be a number in [0, 1000]";
             break;
         case O_CANVAS:
-            if (strcmp(optarg, "pinned") == 0) a->pin_root = 1;
-            else if (strcmp(optarg, "hermite") == 0) a->pin_root = 0;
-            else bad = "--canvas must be pinned or hermite";
+            a->pin_root = strcmp(optarg, "pinned") == 0;
+            a->root_hint = strcmp(optarg, "hint") == 0;
+            if (!a->pin_root && !a->root_hint && strcmp(optarg, "hermite") != 0)
+                bad = "--canvas must be hermite, pinned or hint";
             break;
         case O_LOSS:
             if (strcmp(optarg, "positions") == 0) a->loss_pos = 1;
@@ -519,6 +523,7 @@ int nn_cmd_train(int argc, char **argv)
     a.m = 256;
     a.w0 = 25;
     a.pin_root = 0;
+    a.root_hint = 1;
     a.root_loss = 0.0f;
     a.n_hidden = -1;
     a.loss_pos = 1;
@@ -602,6 +607,7 @@ int nn_cmd_train(int argc, char **argv)
     cc.rate = (int)lround(a.d.rate);
     cc.max_batch = a.t.batch;
     cc.pin_root = a.pin_root;
+    cc.root_hint = a.root_hint;
     cc.trained_reversed = a.d.reverse;
     cc.root_loss = a.root_loss;
     cc.root_loss_pinned = a.root_loss_pinned;

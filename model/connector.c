@@ -15,6 +15,8 @@
  */
 #include "model/connector.h"
 
+#include "src/features.h"
+
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -43,6 +45,16 @@ nn_conn_config nn_conn_defaults(void)
     c.freeze_first = 1;
     c.adam = nn_adam_defaults();
     return c;
+}
+
+int nn_conn_mask_channels(const nn_conn_config *cfg)
+{
+    return cfg->root_hint ? 1 + NN_CONN_HINTS : 1;
+}
+
+int nn_connector_needs_root(const nn_connector *c)
+{
+    return c->cfg.pin_root || c->cfg.root_hint;
 }
 
 static size_t align16(size_t n)
@@ -104,7 +116,8 @@ int nn_connector_create(nn_connector *c, const nn_conn_config *cfg, pnb_err *err
     nn_params *p = &c->p;
     nn_params_init(p);
 
-    int sw[3] = {cfg->m, NN_FEAT, cfg->w0}, sb[1] = {cfg->m}, sm[3] = {cfg->m, 1, cfg->w0};
+    int sw[3] = {cfg->m, NN_FEAT, cfg->w0}, sb[1] = {cfg->m};
+    int sm[3] = {cfg->m, nn_conn_mask_channels(cfg), cfg->w0};
     if (nn_params_add(p, "ae.w0", 3, sw, err) < 0 || nn_params_add(p, "ae.b0", 1, sb, err) < 0)
         goto fail;
     int cin = NN_FEAT;
@@ -143,7 +156,8 @@ int nn_connector_create(nn_connector *c, const nn_conn_config *cfg, pnb_err *err
                                          L->K);
         if (w > work) work = w;
     }
-    size_t n64 = align16(bt * NN_FEAT), n1 = align16(bt), nm = align16(bt * (size_t)cfg->m);
+    size_t n64 = align16(bt * NN_FEAT), n1 = align16(bt * (size_t)nn_conn_mask_channels(cfg));
+    size_t nm = align16(bt * (size_t)cfg->m);
     size_t np = align16(4 * (size_t)c->max_frames);
     size_t nd = align16(bt * (size_t)wmax), total = 4 * n64 + n1 + nm + 2 * nd
                                                     + align16(work) + np;
@@ -195,7 +209,7 @@ size_t nn_connector_param_count(const nn_connector *c)
 
 double nn_connector_flops(const nn_conn_config *cfg, int B, int T)
 {
-    double macs = (double)cfg->m * (NN_FEAT + 1) * cfg->w0;
+    double macs = (double)cfg->m * (NN_FEAT + nn_conn_mask_channels(cfg)) * cfg->w0;
     int cin = cfg->m;
     for (int i = 0; i < cfg->n_hidden; i++) {
         macs += (double)cfg->hidden_width[i] * cin * cfg->hidden_kernel[i];
@@ -363,10 +377,28 @@ static void pin_gap(nn_connector *c, int b, int nz, const float root[4])
                 (float)(((double)v[k][t] - (double)c->rmean[k]) / (double)c->rstd[k]);
 }
 
+/* The hint channels of window b (cfg.root_hint, connector.h): the root's
+ * mean velocity over the nz + 1 steps from X1's last frame to X2's first
+ * (root / (nz + 1), the heading wrapped), standardised as the root
+ * channels are; on the gap frames of the mask rows 1..4. */
+static void hint_gap(nn_connector *c, int b, int nz, const float root[4])
+{
+    int ctx = c->cfg.context;
+    size_t T_ = (size_t)c->T;
+    float *mk = c->mk + (size_t)b * (size_t)nn_conn_mask_channels(&c->cfg) * T_;
+    for (int k = 0; k < NN_CONN_HINTS; k++) {
+        double r = k == 3 ? pnb_wrap_angle((double)root[3]) : (double)root[k];
+        float h = (float)((r / (nz + 1) - (double)c->rmean[k]) / (double)c->rstd[k]);
+        float *row = mk + (size_t)(k + 1) * T_;
+        for (int t = 0; t < c->T; t++) row[t] = (t >= ctx && t < ctx + nz) ? h : 0.0f;
+    }
+}
+
 /* Lays out window b of the current canvas (T frames): x1 (ctx, 64) and x2
  * (ctx, 64) frame-major on both sides of a gap of nz frames filled by
  * Hermite; mid (nz, 64) is the truth or NULL (inference: no target); root
- * the pinning target or NULL (pin_root off). */
+ * the root target (nn_connector_root_target) or NULL when the canvas needs
+ * none (nn_connector_needs_root). */
 static void layout_window(nn_connector *c, int b, const float *x1, const float *x2,
                           const float *mid, int nz, const float *root)
 {
@@ -382,8 +414,9 @@ static void layout_window(nn_connector *c, int b, const float *x1, const float *
         if (T > len) memset(row + len, 0, (size_t)(T - len) * sizeof *row);
     }
     nn_hermite_fill_cm(x, T, ctx, nz, NN_FEAT);
-    if (root) pin_gap(c, b, nz, root);
-    float *mk = c->mk + (size_t)b * T_;
+    if (root && c->cfg.root_hint) hint_gap(c, b, nz, root);
+    if (root && c->cfg.pin_root) pin_gap(c, b, nz, root);
+    float *mk = c->mk + (size_t)b * (size_t)nn_conn_mask_channels(&c->cfg) * T_;
     for (int t = 0; t < T; t++) mk[t] = (t >= ctx && t < ctx + nz) ? 1.0f : 0.0f;
     c->len[b] = len;
     c->gap[b] = nz;
@@ -411,16 +444,17 @@ int nn_connector_set_batch(nn_connector *c, const float *const *win, const int *
                                b, nz[b], c->cfg.max_gap);
         if (nz[b] > maxnz) maxnz = nz[b];
     }
-    if (c->cfg.pin_root && !c->stats_set)
-        return pnb_err_set(err, "connector: root pinning needs the feature statistics");
+    int need = nn_connector_needs_root(c);
+    if (need && !c->stats_set)
+        return pnb_err_set(err, "connector: the root target needs the feature statistics");
     c->B = B;
     c->T = 2 * ctx + maxnz;
     for (int b = 0; b < B; b++) {
         const float *w = win[b];
         float root[4];
-        if (c->cfg.pin_root) nn_connector_root_target(c, w, nz[b], root);
+        if (need) nn_connector_root_target(c, w, nz[b], root);
         layout_window(c, b, w, w + (size_t)(ctx + nz[b]) * NN_FEAT, w + (size_t)ctx * NN_FEAT,
-                      nz[b], c->cfg.pin_root ? root : NULL);
+                      nz[b], need ? root : NULL);
     }
     return 0;
 }
@@ -508,7 +542,8 @@ static void forward_net(nn_connector *c)
     size_t n0 = (size_t)B * (size_t)m * (size_t)T;
     nn_conv1d_forward(L0->a, c->x, nn_params_get(p, L0->iw), nn_params_get(p, L0->ib), B,
                       NN_FEAT, T, m, L0->K, 1, c->work);
-    nn_conv1d_forward(c->tmp, c->mk, nn_params_get(p, c->iwm), NULL, B, 1, T, m, L0->K, 1,
+    int nmk = nn_conn_mask_channels(&c->cfg);
+    nn_conv1d_forward(c->tmp, c->mk, nn_params_get(p, c->iwm), NULL, B, nmk, T, m, L0->K, 1,
                       c->work);
     add_relu(L0->a, c->tmp, n0);
     zero_padding(c, L0->a, m);
@@ -524,7 +559,7 @@ static void forward_net(nn_connector *c)
     }
     const float *r = c->L[c->n_layers - 1].a;
     for (int b = 0; b < B; b++) {
-        const float *mk = c->mk + (size_t)b * (size_t)T;
+        const float *mk = c->mk + (size_t)b * (size_t)nmk * (size_t)T;
         for (int ch = 0; ch < NN_FEAT; ch++) {
             size_t off = ((size_t)b * NN_FEAT + (size_t)ch) * (size_t)T;
             masked_residual(c->pred + off, c->x + off, mk, r + off, T);
@@ -619,7 +654,8 @@ void nn_connector_backward(nn_connector *c)
                            c->x, nn_params_get(p, L0->iw), B, NN_FEAT, T, L0->cout, L0->K, 1,
                            c->work);
     nn_conv1d_backward(NULL, nn_params_grad(p, c->iwm), NULL, dcur, c->mk,
-                       nn_params_get(p, c->iwm), B, 1, T, L0->cout, L0->K, 1, c->work);
+                       nn_params_get(p, c->iwm), B, nn_conn_mask_channels(&c->cfg), T, L0->cout,
+                       L0->K, 1, c->work);
 }
 
 int nn_connector_train_step(nn_connector *c, const float *const *win, const int *nz,
@@ -671,16 +707,17 @@ int nn_connector_infer_batch(nn_connector *c, int n, const float *const *x1,
         return pnb_err_set(err, "connector: %d windows at once (1..%d)", n, c->cfg.max_batch);
     if (nz < 1 || nz > c->cfg.max_gap)
         return pnb_err_set(err, "connector: gap of %d frames (1..%d)", nz, c->cfg.max_gap);
-    if (c->cfg.pin_root && (!root || !c->stats_set))
-        return pnb_err_set(err, "connector: this model pins the root and needs %s",
+    int need = nn_connector_needs_root(c);
+    if (need && (!root || !c->stats_set))
+        return pnb_err_set(err, "connector: this model's canvas needs %s",
                            root ? "the feature statistics" : "the root target");
-    for (int b = 0; c->cfg.pin_root && b < n; b++)
-        if (!root[b]) return pnb_err_set(err, "connector: this model pins the root and needs "
-                                         "the root target");
+    for (int b = 0; need && b < n; b++)
+        if (!root[b]) return pnb_err_set(err, "connector: this model's canvas needs the root "
+                                         "target");
     c->B = n;
     c->T = 2 * c->cfg.context + nz;
     for (int b = 0; b < n; b++)
-        layout_window(c, b, x1[b], x2[b], NULL, nz, c->cfg.pin_root ? root[b] : NULL);
+        layout_window(c, b, x1[b], x2[b], NULL, nz, need ? root[b] : NULL);
     forward_net(c);
     for (int b = 0; b < n; b++)
         nn_unpack_window(z[b], c->pred + (size_t)b * NN_FEAT * (size_t)c->T, c->cfg.context, nz,

@@ -8,9 +8,10 @@
  * channel, the mask, is 1 in the gap and 0 on the context.
  *
  * Network, on (B, C, T) activations:
- *   l0   A0 = ReLU(X * W0 + M * Wm + b0)   X (B, 64, T), M (B, 1, T),
+ *   l0   A0 = ReLU(X * W0 + M * Wm + b0)   X (B, 64, T), M (B, 1, T) (or
+ *                                          (B, 5, T) with the root hint),
  *        W0 (m, 64, w0) and b0 (m) are the autoencoder's encoder (kept
- *        fixed by default, see freeze_first), Wm (m, 1, w0) starts at 0,
+ *        fixed by default, see freeze_first), Wm (m, 1 or 5, w0) starts at 0,
  *        so l0 starts as the autoencoder's H;
  *   l1.. Ai = ReLU(A(i-1) * Wi + bi)       hidden widths, kernels and
  *                                          dilations from the config;
@@ -86,6 +87,21 @@
  * the positions (model/infer.c).  It needs the standardisation of those
  * channels (nn_connector_set_stats).
  *
+ * Root hint (cfg.root_hint).  The same target, given to the net instead of
+ * folded into the canvas: the plain Hermite canvas, and four more input
+ * channels beside the mask, on the gap frames only, holding the root's
+ * mean velocity from X1's last frame to X2's first, target / (nz + 1) (x,
+ * y, z in X1's heading frame, the heading wrapped to +-pi), standardised
+ * as the root channels are.  l0's mask filters Wm grow to (m, 5, w0),
+ * starting at 0, so a new hint connector starts as the Hermite fill too.
+ * Without it, the runtime's pin (model/infer.h, step 4) moves each view's
+ * hip by 8 cm on average at the end of a 15-frame gap and 20 cm at 30
+ * (the shipped model of session 6 on the Bandai-Namco validation clips):
+ * the net guesses how far the performer goes, and the pin bends its guess.
+ * (A first form held the miss of the Hermite canvas's own root instead;
+ * its heavy tail, up to 14 standard deviations where the feature cubic
+ * overshoots, slowed training.)
+ *
  * Root drift loss (cfg.root_loss = lambda > 0, training only).  An error
  * in the root channels (hip velocity, yaw rate) accumulates over the gap
  * when they are integrated, and the mse sees it frame by frame, at 4 / 64
@@ -117,6 +133,8 @@
 #include "model/window.h"
 
 #define NN_CONN_MAX_HIDDEN 6
+/* Input channels of the root hint (cfg.root_hint): x, y, z, heading. */
+#define NN_CONN_HINTS 4
 #define NN_CONN_MAX_BATCH 256
 /* l0, the hidden layers and out */
 #define NN_CONN_MAX_LAYERS (NN_CONN_MAX_HIDDEN + 2)
@@ -143,6 +161,9 @@ typedef struct nn_conn_config {
     int pin_root;         /* 1: the canvas's gap carries where the root must go
                              (see "Root pinning" above); 0 (the default here,
                              and every model from before it): plain Hermite */
+    int root_hint;        /* 1: four more input channels tell the net where the
+                             root must go (see "Root hint" above); 0 in
+                             every model from before it */
     int trained_reversed; /* 1: the training data held every copy played
                              backwards too (pnbridge train --reverse), so the
                              runtime averages over the reversed window as
@@ -153,6 +174,8 @@ typedef struct nn_conn_config {
 
 /* The defaults in the comments above. */
 nn_conn_config nn_conn_defaults(void);
+/* Channels of l0's mask input: the mask, and the hints with root_hint. */
+int nn_conn_mask_channels(const nn_conn_config *cfg);
 
 /* One convolution of the stack, index 0 = l0, n_hidden + 1 = out. */
 typedef struct nn_conn_layer {
@@ -175,7 +198,8 @@ typedef struct nn_connector {
     int len[NN_CONN_MAX_BATCH]; /* per window: T_b = 2*ctx + nz_b */
     int gap[NN_CONN_MAX_BATCH]; /* per window: nz_b */
     float *x;             /* (B, 64, T) canvas: context + Hermite gap */
-    float *mk;            /* (B, 1, T) gap mask */
+    float *mk;            /* (B, 1, T) gap mask; (B, 5, T) with the root
+                             hint, rows 1..4 the hint channels */
     float *tgt;           /* (B, 64, T) true frames */
     float *wt;            /* (B, 64, T) loss weight: the mask per channel */
     float *pred;          /* (B, 64, T) Z = x + mk .* out */
@@ -261,8 +285,13 @@ int nn_connector_infer_batch(nn_connector *c, int n, const float *const *x1,
                              const float *const *x2, int nz, const float *const *root,
                              float *const *z, pnb_err *err);
 
+/* 1 when the canvas needs the root target (pin_root or root_hint): then
+ * set_batch computes it from the truth, and inference must be given it. */
+int nn_connector_needs_root(const nn_connector *c);
+
 /* The feature statistics (64 each, as nn_standardise takes them) a
- * pinning connector needs; only the root's four are kept. */
+ * connector that needs the root target (pin_root, root_hint) needs; only
+ * the root's four are kept. */
 void nn_connector_set_stats(nn_connector *c, const float *mean, const float *std);
 
 /* Loss weights per feature channel (64, each >= 0, not all 0), for

@@ -158,6 +158,7 @@ static int key_sizes(const nn_model_header *h, key_size *k)
     KS("max_gap", g->max_gap);
     if (g->pin_root) KS("pin_root", 1); /* absent in sidecars from before it */
     if (g->trained_reversed) KS("trained_reversed", 1); /* likewise */
+    if (g->root_hint) KS("root_hint", 1);               /* likewise */
     KS("tensors", h->tensor_count);
     KS("block_bytes", h->block_bytes);
     KS("block_crc32", h->block_crc);

@@ -126,9 +126,10 @@ int nn_eval_mpjpe(nn_connector *c, const nn_dataset *ds, int gap, int stride, nn
         /* The connector, then Hermite on the features; each integrated
          * from the start pose, free and pinned. */
         float root[4];
-        if (c->cfg.pin_root) nn_connector_root_target(c, win, gap, root);
+        int need = nn_connector_needs_root(c);
+        if (need) nn_connector_root_target(c, win, gap, root);
         if (nn_connector_infer_pinned(c, win, win + (size_t)(ctx + gap) * NN_FEAT, gap,
-                                      c->cfg.pin_root ? root : NULL, z, err) < 0) {
+                                      need ? root : NULL, z, err) < 0) {
             rc = -1;
             goto done;
         }

@@ -51,9 +51,10 @@ static int write_all(const char *path, const void *b, long n)
 }
 
 /* A small connector with random weights and a filled-in sidecar. */
-static void make_model(nn_connector *c, nn_sidecar *sc, uint64_t seed)
+static void make_model_hint(nn_connector *c, nn_sidecar *sc, uint64_t seed, int root_hint)
 {
     nn_conn_config cfg = nn_conn_defaults();
+    cfg.root_hint = root_hint;
     cfg.m = 8;
     cfg.w0 = 5;
     cfg.hidden_width[0] = 6;
@@ -81,6 +82,11 @@ static void make_model(nn_connector *c, nn_sidecar *sc, uint64_t seed)
     nn_sidecar_set_metric(sc, "connector_val_mse", 1.0 / 3.0, &err);
     const char *argv[] = {"pnbridge", "train", "--out", "model/x y.pnm", "--note=it's"};
     nn_sidecar_set_command(sc, 5, argv, &err);
+}
+
+static void make_model(nn_connector *c, nn_sidecar *sc, uint64_t seed)
+{
+    make_model_hint(c, sc, seed, 0);
 }
 
 /* ---- CRC-32, paths ----------------------------------------------------------------- */
@@ -212,6 +218,33 @@ static void test_round_trip(void)
     }
     nn_connector_free(&c);
     nn_connector_free(&d);
+    nn_sidecar_free(&sc);
+
+    /* A root-hint connector keeps its flag and its wider mask filters, and
+     * connects as saved, given its target. */
+    make_model_hint(&c, &sc, 4, 1);
+    CHECK_INT(c.p.t[c.iwm].shape[1], 1 + NN_CONN_HINTS);
+    char hint[1200];
+    path_of(hint, sizeof hint, "hint.pnm");
+    CHECK_MSG(nn_model_save(hint, &c, &sc, &err) == 0, "%s", err.msg);
+    nn_sidecar sh;
+    CHECK_MSG(nn_model_load(hint, 1, &d, &sh, &err) == 0, "%s", err.msg);
+    if (d.mem) {
+        CHECK_INT(d.cfg.root_hint, 1);
+        CHECK_INT(d.cfg.pin_root, 0);
+        CHECK_INT(d.p.t[d.iwm].shape[1], 1 + NN_CONN_HINTS);
+        CHECK(memcmp(d.p.params, c.p.params, c.p.total * sizeof(float)) == 0);
+        nn_connector_set_stats(&c, sc.mean, sc.std);
+        const float root[4] = {0.2f, 0.0f, 1.5f, 0.3f};
+        CHECK(nn_connector_infer_pinned(&c, x1, x2, 12, root, z1, &err) == 0);
+        CHECK(nn_connector_infer_pinned(&d, x1, x2, 12, root, z2, &err) == 0);
+        CHECK(memcmp(z1, z2, sizeof z1) == 0);
+        CHECK(nn_connector_infer(&d, x1, x2, 12, z2, &err) < 0);
+        CHECK(strstr(err.msg, "root target") != NULL);
+        nn_connector_free(&d);
+        nn_sidecar_free(&sh);
+    }
+    nn_connector_free(&c);
     nn_sidecar_free(&sc);
     nn_sidecar_free(&sd);
 }

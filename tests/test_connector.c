@@ -9,6 +9,7 @@
  * must beat Hermite interpolation on held-out windows.
  */
 #include "model/connector.h"
+#include "src/features.h"
 #include "tests/check.h"
 
 #include <stdint.h>
@@ -254,10 +255,20 @@ static void random_windows(float *buf, const float **win, const int *nz, int B, 
     }
 }
 
-static void check_gradient(int freeze, float root_loss, int weighted, int pinned)
+/* Feature statistics for the connectors that need a root target. */
+static void some_stats(float *mean, float *sd)
+{
+    for (int k = 0; k < NN_FEAT; k++) {
+        mean[k] = 0.01f * (float)k;
+        sd[k] = 0.5f + 0.02f * (float)k;
+    }
+}
+
+static void check_gradient(int freeze, float root_loss, int weighted, int pinned, int hint)
 {
     nn_conn_config cfg = tiny_config();
     cfg.freeze_first = freeze;
+    cfg.root_hint = hint;
     cfg.root_loss = root_loss;
     cfg.root_loss_pinned = pinned;
     nn_connector c;
@@ -267,6 +278,11 @@ static void check_gradient(int freeze, float root_loss, int weighted, int pinned
         float w[NN_FEAT];
         for (int ch = 0; ch < NN_FEAT; ch++) w[ch] = 0.25f + (float)(ch % 5);
         nn_connector_set_loss_weights(&c, w);
+    }
+    if (hint) {
+        float mean[NN_FEAT], sd[NN_FEAT];
+        some_stats(mean, sd);
+        nn_connector_set_stats(&c, mean, sd);
     }
     nn_rng rng;
     nn_rng_seed(&rng, 77);
@@ -320,10 +336,11 @@ static void check_gradient(int freeze, float root_loss, int weighted, int pinned
             bad++;
         }
     }
-    printf("connector gradient (%s first layer, root drift weight %g%s%s): %d of %zu "
+    printf("connector gradient (%s first layer, root drift weight %g%s%s%s): %d of %zu "
            "components tested, %d skipped at kinks, worst rel %.3g\n",
            freeze ? "frozen" : "fine-tuned", (double)root_loss, pinned ? ", after the pin" : "",
-           weighted ? ", channel weights" : "", tested, c.p.total, skipped, worst);
+           weighted ? ", channel weights" : "", hint ? ", root hint" : "", tested, c.p.total,
+           skipped, worst);
     CHECK_INT(bad, 0);
     CHECK_INT(frozen_bad, 0);
     CHECK(tested > (int)(c.p.total - (freeze ? l0_end - first_trained : 0)) * 3 / 4);
@@ -333,11 +350,12 @@ static void check_gradient(int freeze, float root_loss, int weighted, int pinned
 
 static void test_gradient(void)
 {
-    check_gradient(0, 0.0f, 0, 0);
-    check_gradient(1, 0.0f, 0, 0);
-    check_gradient(1, 2.0f, 0, 0);
-    check_gradient(1, 0.0f, 1, 0); /* channel loss weights */
-    check_gradient(1, 2.0f, 0, 1); /* the drift taken after the pin */
+    check_gradient(0, 0.0f, 0, 0, 0);
+    check_gradient(1, 0.0f, 0, 0, 0);
+    check_gradient(1, 2.0f, 0, 0, 0);
+    check_gradient(1, 0.0f, 1, 0, 0); /* channel loss weights */
+    check_gradient(1, 2.0f, 0, 1, 0); /* the drift taken after the pin */
+    check_gradient(0, 0.0f, 0, 0, 1); /* the root hint's mask filters */
 }
 
 /* ---- batch semantics ----------------------------------------------------------- */
@@ -734,10 +752,7 @@ static void test_pin_root(void)
     nn_connector_init(&plain, 3);
     nn_connector_init(&pin, 3);
     float mean[NN_FEAT], sd[NN_FEAT];
-    for (int k = 0; k < NN_FEAT; k++) {
-        mean[k] = 0.01f * (float)k;
-        sd[k] = 0.5f + 0.02f * (float)k;
-    }
+    some_stats(mean, sd);
     nn_rng rng;
     nn_rng_seed(&rng, 9);
     enum { B = 3 };
@@ -792,6 +807,76 @@ static void test_pin_root(void)
     nn_connector_free(&pin);
 }
 
+/* The root hint: the canvas is the plain one; rows 1..4 of the mask hold
+ * the target's mean velocity over the gap, standardised, on the gap frames
+ * only; the net's output follows the hint once its filters are not 0;
+ * inference without the target is refused. */
+static void test_root_hint(void)
+{
+    nn_conn_config cfg = tiny_config();
+    nn_connector plain, hint;
+    pnb_err err = {""};
+    CHECK(nn_connector_create(&plain, &cfg, &err) == 0);
+    cfg.root_hint = 1;
+    CHECK_INT(nn_conn_mask_channels(&cfg), 1 + NN_CONN_HINTS);
+    CHECK(nn_connector_create(&hint, &cfg, &err) == 0);
+    CHECK_INT(hint.p.t[hint.iwm].shape[1], 1 + NN_CONN_HINTS);
+    CHECK(nn_connector_needs_root(&hint) && !nn_connector_needs_root(&plain));
+    nn_connector_init(&plain, 3);
+    nn_connector_init(&hint, 3);
+    float mean[NN_FEAT], sd[NN_FEAT];
+    some_stats(mean, sd);
+    nn_rng rng;
+    nn_rng_seed(&rng, 9);
+    enum { B = 3 };
+    int nz[B] = {5, 2, 4};
+    float *buf = falloc((size_t)B * (2 * 3 + 5) * NN_FEAT);
+    const float *win[B];
+    random_windows(buf, win, nz, B, cfg.context, &rng);
+    CHECK(nn_connector_set_batch(&hint, win, nz, B, &err) < 0);
+    CHECK(strstr(err.msg, "statistics") != NULL);
+    nn_connector_set_stats(&hint, mean, sd);
+    CHECK(nn_connector_set_batch(&hint, win, nz, B, &err) == 0);
+    CHECK(nn_connector_set_batch(&plain, win, nz, B, &err) == 0);
+    int ctx = cfg.context, T = hint.T, nmk = 1 + NN_CONN_HINTS;
+    CHECK(memcmp(hint.x, plain.x, (size_t)B * NN_FEAT * (size_t)T * sizeof(float)) == 0);
+    double worst = 0;
+    int outside = 0, mask_same = 1;
+    for (int b = 0; b < B; b++) {
+        float root[4];
+        nn_connector_root_target(&hint, win[b], nz[b], root);
+        const float *mk = hint.mk + (size_t)b * (size_t)nmk * (size_t)T;
+        for (int t = 0; t < T; t++)
+            if (mk[t] != plain.mk[(size_t)b * (size_t)T + (size_t)t]) mask_same = 0;
+        for (int k = 0; k < NN_CONN_HINTS; k++) {
+            double r = k == 3 ? pnb_wrap_angle((double)root[3]) : (double)root[k];
+            double want = (r / (nz[b] + 1) - (double)mean[k]) / (double)sd[k];
+            for (int t = 0; t < T; t++) {
+                float v = mk[(size_t)(k + 1) * (size_t)T + (size_t)t];
+                if (t >= ctx && t < ctx + nz[b]) worst = fmax(worst, fabs((double)v - want));
+                else if (v != 0.0f) outside++;
+            }
+        }
+    }
+    printf("root hint: the hint channels hold the target's mean velocity within %.2e\n", worst);
+    CHECK(worst < 1e-5);
+    CHECK_INT(outside, 0);
+    CHECK(mask_same);
+    /* With filters on the hint, another target gives another fill. */
+    nn_fill_uniform(hint.p.params, hint.p.total, 0.4f, &rng);
+    float z1[5 * NN_FEAT], z2[5 * NN_FEAT];
+    const float *x2 = win[0] + (size_t)(ctx + 5) * NN_FEAT;
+    float ra[4] = {0.1f, 0.0f, 0.4f, 0.2f}, rb[4] = {0.1f, 0.0f, 0.9f, 0.2f};
+    CHECK(nn_connector_infer_pinned(&hint, win[0], x2, 5, ra, z1, &err) == 0);
+    CHECK(nn_connector_infer_pinned(&hint, win[0], x2, 5, rb, z2, &err) == 0);
+    CHECK(memcmp(z1, z2, sizeof z1) != 0);
+    CHECK(nn_connector_infer(&hint, win[0], x2, 5, z1, &err) < 0);
+    CHECK(strstr(err.msg, "root target") != NULL);
+    free(buf);
+    nn_connector_free(&plain);
+    nn_connector_free(&hint);
+}
+
 int main(void)
 {
     nn_set_threads(1);
@@ -806,5 +891,6 @@ int main(void)
     test_config_errors();
     test_smoke();
     test_pin_root();
+    test_root_hint();
     return check_summary("test_connector");
 }

@@ -185,6 +185,9 @@ static void test_determinism_and_outputs(void)
         CHECK_INT(c.cfg.m, 8);
         CHECK_INT(c.cfg.w0, 5);
         CHECK_INT(c.cfg.context, 10);
+        /* The default canvas: the root hint, not the pinned fill. */
+        CHECK_INT(c.cfg.root_hint, 1);
+        CHECK_INT(c.cfg.pin_root, 0);
         CHECK_STR(sc.joint_map, "pn");
         CHECK_INT(sc.n_data, 5); /* 6 files, the 5th held out */
         for (int i = 0; i < sc.n_data; i++) CHECK(strstr(sc.data[i], "clip_04") == NULL);
@@ -330,6 +333,7 @@ static void test_errors(void)
         {"train", "--data", g_data, "-o", o, "--frobnicate", NULL},
         {"train", "--data", g_data, "-o", o, "--ema", "1", NULL},
         {"train", "--data", g_data, "-o", o, "--ema", "fast", NULL},
+        {"train", "--data", g_data, "-o", o, "--canvas", "free", NULL},
         {"train", "-o", o, NULL},
         {"train", "--data", g_data, NULL},
         {"train", "--data", NULL},
