@@ -46,9 +46,11 @@ static const char usage[] =
     "  --halflife-ms X     the spring's half-life (default 100)\n"
     "  --blend-ms X        the quintic's blend time (default 0: the whole gap)\n"
     "  --smooth X          the weight of the connector's smoothing against jerk\n"
-    "                      (model/infer.c), 0 (none) to 1e6 (default: the\n"
-    "                      runtime's, " XSTR(NN_RUNTIME_JERK_WEIGHT) " with all four views averaged, else\n"
-    "                      " XSTR(NN_RUNTIME_JERK_WEIGHT_FEW) ")\n"
+    "                      (model/infer.h), 0 (none) to 1e6, at every gap (default:\n"
+    "                      the runtime's, " XSTR(NN_RUNTIME_JERK_WEIGHT_SHORT) " up to "
+    XSTR(NN_RUNTIME_JERK_KNEE) " frames, rising\n"
+    "                      to " XSTR(NN_RUNTIME_JERK_WEIGHT_LONG) " at " XSTR(NN_RUNTIME_JERK_FULL)
+    " frames)\n"
     "  --mirror on|off     the connector's mirror averaging: the mean of its fills\n"
     "                      of the window and of the window's mirror image\n"
     "                      (default on, as the runtime runs it)\n"
@@ -232,7 +234,12 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
     cJSON_AddNumberToObject(pr, "contact_speed_cm_s", o->p.contact_speed_cms);
     cJSON_AddStringToObject(pr, "connector_root", "pinned to the first frame after the gap");
     if (r->has_connector) {
-        cJSON_AddNumberToObject(pr, "smooth_jerk_weight", r->smooth_weight);
+        cJSON *sw = cJSON_AddObjectToObject(pr, "smooth_jerk_weight");
+        for (int g = 0; sw && g < o->n_gaps; g++) {
+            char key[16];
+            snprintf(key, sizeof key, "%d", o->gaps[g]);
+            cJSON_AddNumberToObject(sw, key, r->smooth_weight[g]);
+        }
         cJSON_AddBoolToObject(pr, "mirror_averaging", r->mirror);
         cJSON_AddBoolToObject(pr, "reverse_averaging", r->reverse);
         cJSON_AddBoolToObject(pr, "bone_fit", r->bone_fit);
@@ -517,10 +524,14 @@ int nn_cmd_eval(int argc, char **argv)
     fprintf(stderr, "eval: %d clips (%d evaluated, %s split; L2P statistics from %d clips, "
             "%ld frames), %.2f s", res.n_clips, res.n_eval_clips, a.o.all ? "all" : "val",
             res.n_train_clips ? res.n_train_clips : res.n_clips, res.stats_frames, res.seconds);
-    if (rt)
-        fprintf(stderr, "; connector smoothing %g, mirror averaging %s, reverse averaging %s, "
-                "bone fit %s", res.smooth_weight, nn_runtime_mirror(rt) ? "on" : "off",
+    if (rt) {
+        fprintf(stderr, "; connector smoothing (gap: weight)");
+        for (int g = 0; g < a.o.n_gaps; g++)
+            fprintf(stderr, " %d: %g", a.o.gaps[g], res.smooth_weight[g]);
+        fprintf(stderr, ", mirror averaging %s, reverse averaging %s, bone fit %s",
+                nn_runtime_mirror(rt) ? "on" : "off",
                 nn_runtime_reverse(rt) ? "on" : "off", nn_runtime_bone_fit(rt) ? "on" : "off");
+    }
     fputc('\n', stderr);
     print_table(&res);
     if (a.json && write_json(a.json, &res, a.model, a.map, &err) < 0) goto fail;

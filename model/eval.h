@@ -162,8 +162,9 @@ typedef struct nn_eval_sample {
 typedef struct nn_eval_result {
     nn_eval_opts o;
     int has_connector;
-    double smooth_weight;            /* the runtime's jerk smoothing weight
-                                        (nn_runtime_smoothing), 0 without one */
+    double smooth_weight[NN_EVAL_MAX_GAPS]; /* per gap: the runtime's jerk
+                                        smoothing weight (nn_runtime_smoothing
+                                        at that model gap), 0 without one */
     int mirror;                      /* nn_runtime_mirror, 0 without one */
     int reverse;                     /* nn_runtime_reverse, 0 without one */
     int bone_fit;                    /* nn_runtime_bone_fit, 0 without one */

@@ -30,13 +30,13 @@ struct nn_runtime {
     float *s1[NN_VIEWS], *s2[NN_VIEWS]; /* (ctx, 64) the same standardised */
     float *zf[NN_VIEWS];  /* (max_gap + 2, 64) X1 last, Z, X2 first, raw */
     float *zp[NN_VIEWS];  /* (max_gap + 2, 63) their positions */
-    float root[NN_VIEWS][4]; /* the pinning target of each view */
+    float root[NN_VIEWS][4]; /* the root target of each view */
     double th0[NN_VIEWS], th1[NN_VIEWS]; /* X1's last and X2's first heading */
     float *v1[NN_VIEWS], *v2[NN_VIEWS]; /* (ctx, 63) each view's X1 and X2 */
     float *vz;            /* (max_gap, 63) a view's gap, turned back */
     int mirror;           /* 1: average with the mirror view (the default) */
     int reverse;          /* 1: average with the backwards views */
-    double jerk_weight;   /* step 4b, nn_runtime_set_smoothing; < 0: by the views */
+    double jerk_weight;   /* step 4b, nn_runtime_set_smoothing; < 0: by the gap */
     int bone_fit;         /* step 4b, nn_runtime_set_bone_fit */
     double *js;           /* NN_JERK_SCRATCH(max_gap, 63) doubles, owned */
     float *mem;           /* the one block behind the buffers, owned */
@@ -132,26 +132,34 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
  *    On the same model: 0.32 / 1.65 / 3.81 cm at weight 60, the jerk at
  *    gap 30 as far below linear's as the old filter's (19 against 21).
  *  - The bone fit then took it to 0.31 / 1.61 / 3.76 (model/README.md).
- * MPJPE cm and jerk m/s^3 at gaps 5 | 15 | 30 by the weight, on the
- * shipped model (session 6, seed 2; bone fit on), all four views | two
- * (--mirror off, as the live splicer runs):
- *       0   0.39 149 | 1.63 114 | 3.67 90    0.40 161 | 1.71 138 | 3.82 112
- *       1   0.35  56 | 1.61  46 | 3.66 31    0.35  56 | 1.69  49 | 3.81  36
- *      10   0.31  51 | 1.60  37 | 3.66 25    0.31  51 | 1.67  38 | 3.80  27
- *      30   0.31  51 | 1.60  33 | 3.65 22    0.31  51 | 1.66  34 | 3.79  23
- *      60   0.31  50 | 1.60  31 | 3.66 20    0.31  50 | 1.66  32 | 3.79  22
- *     100   0.31  50 | 1.61  30 | 3.66 19    0.31  50 | 1.66  30 | 3.79  20
- *     150   0.31  50 | 1.63  29 | 3.67 19    0.31  50 | 1.67  29 | 3.79  20
- *     300   0.31  50 | 1.68  28 | 3.69 17    0.31  50 | 1.71  28 | 3.80  18
- *    1000   0.31  50 | 1.87  27 | 3.77 16    0.31  50 | 1.88  27 | 3.87  16
- * The default is the lightest weight whose jerk at gap 30 is at least 1.5
- * below linear's 21.2: 100 with four views (19.3; 60 gives 20.3, and on
- * every clip, --split all, 24.0 against linear's 24.3), 150 with two
- * (19.5; 100 gives 20.4).  Each costs at most 0.03 cm against the
- * lightest weight at gap 15 and nothing at gap 30.  At gap 5 the weight
- * hardly matters past 10: the fill is then mostly the least-jerk curve
- * through the six context frames, which beats Hermite's one-frame
- * tangents. */
+ * MPJPE cm and jerk m/s^3 at gaps 5 | 15 | 30 by one weight at every gap
+ * (--smooth X), on the shipped model (session 7: the root hint, seed 4;
+ * bone fit on, the two directions of time cross-faded), all four views |
+ * two (--mirror off, as the live splicer runs):
+ *       0  0.39 133 | 1.57 125 | 3.50 101    0.40 143 | 1.64 156 | 3.64 132
+ *      10  0.31  51 | 1.54  38 | 3.49  27    0.31  51 | 1.60  39 | 3.61  30
+ *      20  0.31  51 | 1.54  35 | 3.48  25    0.31  51 | 1.60  36 | 3.61  27
+ *      40  0.31  51 | 1.55  33 | 3.48  23    0.31  51 | 1.60  34 | 3.60  25
+ *      60  0.31  51 | 1.55  31 | 3.48  22    0.31  51 | 1.60  32 | 3.60  23
+ *     100  0.31  50 | 1.57  30 | 3.49  21    0.31  50 | 1.61  31 | 3.59  22
+ *     150  0.31  50 | 1.59  29 | 3.49  20    0.31  50 | 1.63  30 | 3.59  21
+ *     300  0.31  50 | 1.65  28 | 3.50  19    0.31  50 | 1.68  28 | 3.60  19
+ *     600  0.31  50 | 1.75  27 | 3.54  18    0.31  50 | 1.77  27 | 3.62  18
+ * One weight cannot serve both ends: the fill at gap 15 is best with
+ * little smoothing, while at gap 30, where linear interpolation's jerk is
+ * low and the error hardly moves with the weight, only 300 keeps the jerk
+ * 1.5 below linear's (19.1 and 19.4 against 21.2).  So the default follows
+ * the gap (model/infer.h): 20 up to 15 frames (10 and 20 tie at gap 15;
+ * 20 has the less jerk), rising linearly to 300 at 30.  With it, the jerk
+ * at gaps 10, 20 and 25 is 38, 27 and 24 against linear's 62, 33 and 27.
+ * Session 6 used one weight per view count (100 with four, 150 with two).
+ * The heavier weights guard motion unlike the training data: on the
+ * synthetic PN walk of tests/test_infer.c, 0.5 s gaps at 120 fps were 1.94
+ * cm off at 20, 1.74 at 100; session 7's seed 2 connector (not shipped)
+ * gave 4.24 at 20 and 3.64 at 100 there, against linear's 3.76.  At gap 5
+ * the weight hardly matters past 10: the fill is then mostly the
+ * least-jerk curve through the six context frames, which beats Hermite's
+ * one-frame tangents. */
 int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err)
 {
     if (!(lam >= 0.0 && lam <= NN_RUNTIME_MAX_JERK_WEIGHT) && lam != NN_RUNTIME_SMOOTH_AUTO)
@@ -161,10 +169,14 @@ int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err)
     return 0;
 }
 
-double nn_runtime_smoothing(const nn_runtime *rt)
+double nn_runtime_smoothing(const nn_runtime *rt, int nz)
 {
     if (rt->jerk_weight >= 0.0) return rt->jerk_weight;
-    return rt->mirror && rt->reverse ? NN_RUNTIME_JERK_WEIGHT : NN_RUNTIME_JERK_WEIGHT_FEW;
+    const double lo = NN_RUNTIME_JERK_WEIGHT_SHORT, hi = NN_RUNTIME_JERK_WEIGHT_LONG;
+    double u = (double)(nz - NN_RUNTIME_JERK_KNEE)
+               / (double)(NN_RUNTIME_JERK_FULL - NN_RUNTIME_JERK_KNEE);
+    u = u < 0.0 ? 0.0 : u > 1.0 ? 1.0 : u;
+    return lo + u * (hi - lo);
 }
 
 void nn_runtime_set_bone_fit(nn_runtime *rt, int on)
@@ -249,7 +261,8 @@ static void pin_root_smooth(float *zf, int n, double leg, const double h0[3], do
 
 /* Step 3 for view v: the features of P1 and P2 (ctx model frames each),
  * standardised, and where P2 starts relative to P1's end, for a connector
- * that pins its canvas's root: P1's last heading frame, leg lengths. */
+ * that reads the root target (the root hint, or a pinned canvas): in P1's
+ * last heading frame and leg lengths. */
 static int prepare_view(nn_runtime *rt, int v, const float *P1, const float *P2, double leg,
                         pnb_err *err)
 {
@@ -294,6 +307,24 @@ static int finish_view(nn_runtime *rt, int v, const float *P1, const float *P2, 
         return -1;
     memcpy(Pz, rt->zp[v] + NJ3, (size_t)nz * NJ3 * sizeof *Pz);
     return 0;
+}
+
+/* Weight of view v in the mean of step 4 at gap frame k of nz, so that
+ * the weights of the views filled sum to their count at every frame.
+ * Each view is integrated from its own X1 (for a view played backwards,
+ * the motion's X2), so its root is nearest the truth there and drifts
+ * until the pin pulls it onto its X2.  With reverse averaging, the views
+ * forwards in time therefore weigh 2 (1 - u) and those played backwards
+ * 2 u, u = (k + 1) / (nz + 1): each direction counts most next to the
+ * context it starts from, and the two count equally in the middle.
+ * Without it every view weighs 1.  (model/README.md: on session 6's model
+ * at its weight of 100, the root error fell from 1.21 to 1.19 cm at gap 15
+ * and from 2.77 to 2.75 at gap 30.) */
+static float view_weight(const nn_runtime *rt, int v, int k, int nz)
+{
+    if (!rt->reverse) return 1.0f;
+    double u = (double)(k + 1) / (double)(nz + 1);
+    return (float)(2.0 * ((v & 2) ? u : 1.0 - u));
 }
 
 /* The mirror image of T poses (T, 63) in place: x negated, left and right
@@ -458,7 +489,8 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     if (nn_connector_infer_batch(&rt->c, nv, s1, s2, nz, roots, zs, err) < 0)
         return pnb_err_prefix(err, "connect");
     /* 4. Each view back to positions, turned back to the motion's own
-     * time and side, and the views averaged. */
+     * time and side, and the views averaged, the two directions of time
+     * cross-faded (view_weight). */
     memset(Pz, 0, (size_t)nz * NJ3 * sizeof *Pz);
     for (int i = 0; i < nv; i++) {
         int v = views[i];
@@ -466,9 +498,13 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
             return pnb_err_prefix(err, "connect");
         if (v & 1) mirror_poses(rt->vz, nz);
         if (v & 2) nn_reverse_frames(rt->vz, nz, NJ3);
-        for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] += rt->vz[q];
+        for (int k = 0; k < nz; k++) {
+            float w = view_weight(rt, v, k, nz) / (float)nv;
+            float *dst = Pz + (size_t)k * NJ3;
+            const float *src = rt->vz + (size_t)k * NJ3;
+            for (int q = 0; q < NJ3; q++) dst[q] += w * src[q];
+        }
     }
-    for (size_t q = 0; q < (size_t)nz * NJ3; q++) Pz[q] *= 1.0f / (float)nv;
     /* 4b. The bone lengths of the context, the mean of X1's last pose's
      * and X2's first's, restored in every gap pose; the gap smoothed
      * against jerk, the three context frames each side fixed; the lengths
@@ -478,7 +514,7 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     pnb_model_bone_lengths(P2, len2);
     for (int j = 0; j < PNB_MODEL_NJOINTS; j++) len[j] = 0.5 * (len[j] + len2[j]);
     fit_gap_bones(rt, Pz, nz, len);
-    nn_jerk_smooth(Pz, P1 + (size_t)(ctx - 3) * NJ3, P2, nz, NJ3, nn_runtime_smoothing(rt),
+    nn_jerk_smooth(Pz, P1 + (size_t)(ctx - 3) * NJ3, P2, nz, NJ3, nn_runtime_smoothing(rt, nz),
                    rt->js);
     fit_gap_bones(rt, Pz, nz, len);
     if (first_bad(Pz, (size_t)nz * NJ3) >= 0)

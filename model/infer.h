@@ -23,8 +23,10 @@
  *     accepted gap in stream frames.
  *  3. Features of X1 and of X2 (each on its own, so X2's first velocity
  *     is the one of its second frame: the frame before X2 is unknown),
- *     standardised with the sidecar's mean and std, nn_connector_infer,
- *     Z unstandardised.
+ *     standardised with the sidecar's mean and std, and where X2's first
+ *     hip and heading are relative to X1's last (the root target, which a
+ *     model trained with the root hint reads, connector.h),
+ *     nn_connector_infer_batch, Z unstandardised.
  *  3b. With mirror averaging (nn_runtime_set_mirror, on by default) the
  *     same for the mirror image of X1 and X2, in the same batch; after
  *     step 4 its gap is mirrored back and the two are averaged.  With
@@ -33,7 +35,10 @@
  *     backwards (X2 reversed before the gap, X1 reversed after it) and,
  *     with mirror averaging, its mirror image: up to four views in one
  *     batch, each gap turned back to the motion's side and time before
- *     the mean.
+ *     the mean.  The two directions of time are cross-faded: at gap frame
+ *     k the views forwards weigh 1 - u and those backwards u, u = (k + 1)
+ *     / (nz + 1), each counting most next to the context it was integrated
+ *     from (model/infer.c, view_weight).
  *  4. [X1 last, Z, X2 first] integrated back to positions from X1's last
  *     hip and heading, with the root pinned to X2's first hip and heading:
  *     the root's drift is corrected in shares that follow a smoothstep
@@ -95,15 +100,21 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
                      int *max_gap);
 
 /* Smoothing of step 4b, at the model rate, so the same at every stream
- * rate: the weight lam of nn_jerk_smooth.  By default it follows the views
- * averaged (step 3b): NN_RUNTIME_JERK_WEIGHT with all four, whose mean
- * wiggles least, NN_RUNTIME_JERK_WEIGHT_FEW with fewer (the live
- * splicer's two).  Both were chosen with `pnbridge eval --smooth` on the
- * Bandai-Namco validation clips: the lightest weight whose jerk at gap 30
- * stays below linear interpolation's by at least 1.5 m/s^3 (the grid is in
- * model/infer.c). */
-#define NN_RUNTIME_JERK_WEIGHT 100.0
-#define NN_RUNTIME_JERK_WEIGHT_FEW 150.0
+ * rate: the weight lam of nn_jerk_smooth.  By default it follows the
+ * model gap nz: NN_RUNTIME_JERK_WEIGHT_SHORT up to NN_RUNTIME_JERK_KNEE
+ * frames, rising linearly to NN_RUNTIME_JERK_WEIGHT_LONG at
+ * NN_RUNTIME_JERK_FULL frames and beyond.  Short gaps are filled best
+ * with little smoothing; over long ones linear interpolation's jerk is
+ * low (21 m/s^3 at a second, against 100 at 5 frames) and the fill's
+ * error hardly depends on the weight.  Chosen with `pnbridge eval
+ * --smooth` on the Bandai-Namco validation clips (the grid is in
+ * model/infer.c): the weight with the lowest MPJPE at gap 15, and at gap
+ * 30 the lightest whose jerk stays below linear's by at least 1.5 m/s^3,
+ * with four views and with two. */
+#define NN_RUNTIME_JERK_WEIGHT_SHORT 20
+#define NN_RUNTIME_JERK_WEIGHT_LONG 300
+#define NN_RUNTIME_JERK_KNEE 15
+#define NN_RUNTIME_JERK_FULL 30
 #define NN_RUNTIME_MAX_JERK_WEIGHT 1e6
 /* Sweeps of step 4b's bone-length fit (the figures are in model/infer.c). */
 #define NN_RUNTIME_BONE_PASSES 8
@@ -115,9 +126,9 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
 #define NN_RUNTIME_SMOOTH_AUTO (-1.0)
 int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err);
 
-/* The smoothing weight a connect would use now (the default resolved for
- * the current mirror and reverse settings). */
-double nn_runtime_smoothing(const nn_runtime *rt);
+/* The smoothing weight a connect with a model gap of nz frames would use
+ * now (the default resolved for that gap, or the weight set). */
+double nn_runtime_smoothing(const nn_runtime *rt, int nz);
 
 /* Step 4b's bone-length fit: on (the default after nn_runtime_load) or
  * off (the averaged poses as they are, then the smoothing). */

@@ -741,37 +741,67 @@ static void test_smoke(void)
  * last frame with X2's first as it is, lands on the target; the body
  * channels and the context are the plain canvas's; a pinning connector
  * refuses inference without its target or statistics. */
-static void test_pin_root(void)
+/* Two tiny connectors with the same seed, plain and with a root target
+ * (pin_root or root_hint), and one batch of random windows laid out on
+ * both; the second refuses the batch until it has its statistics. */
+enum { RP_B = 3 };
+typedef struct root_pair {
+    nn_connector plain, rt;
+    int nz[3];
+    float *buf;
+    const float *win[3];
+    float mean[NN_FEAT], sd[NN_FEAT];
+    nn_rng rng;
+} root_pair;
+
+static void root_pair_setup(root_pair *r, int pin, int hint)
 {
     nn_conn_config cfg = tiny_config();
-    nn_connector plain, pin;
     pnb_err err = {""};
-    CHECK(nn_connector_create(&plain, &cfg, &err) == 0);
-    cfg.pin_root = 1;
-    CHECK(nn_connector_create(&pin, &cfg, &err) == 0);
-    nn_connector_init(&plain, 3);
-    nn_connector_init(&pin, 3);
-    float mean[NN_FEAT], sd[NN_FEAT];
-    some_stats(mean, sd);
-    nn_rng rng;
-    nn_rng_seed(&rng, 9);
-    enum { B = 3 };
-    int nz[B] = {5, 2, 4};
-    float *buf = falloc((size_t)B * (2 * 3 + 5) * NN_FEAT);
-    const float *win[B];
-    random_windows(buf, win, nz, B, cfg.context, &rng);
-    CHECK(nn_connector_set_batch(&pin, win, nz, B, &err) < 0); /* no statistics yet */
+    CHECK(nn_connector_create(&r->plain, &cfg, &err) == 0);
+    cfg.pin_root = pin;
+    cfg.root_hint = hint;
+    CHECK(nn_connector_create(&r->rt, &cfg, &err) == 0);
+    nn_connector_init(&r->plain, 3);
+    nn_connector_init(&r->rt, 3);
+    some_stats(r->mean, r->sd);
+    nn_rng_seed(&r->rng, 9);
+    const int nz[RP_B] = {5, 2, 4};
+    memcpy(r->nz, nz, sizeof nz);
+    r->buf = falloc((size_t)RP_B * (2 * 3 + 5) * NN_FEAT);
+    random_windows(r->buf, r->win, r->nz, RP_B, cfg.context, &r->rng);
+    CHECK(nn_connector_set_batch(&r->rt, r->win, r->nz, RP_B, &err) < 0);
     CHECK(strstr(err.msg, "statistics") != NULL);
-    nn_connector_set_stats(&pin, mean, sd);
-    CHECK(nn_connector_set_batch(&pin, win, nz, B, &err) == 0);
-    CHECK(nn_connector_set_batch(&plain, win, nz, B, &err) == 0);
-    int ctx = cfg.context, T = pin.T, body_same = 1;
+    nn_connector_set_stats(&r->rt, r->mean, r->sd);
+    CHECK(nn_connector_set_batch(&r->rt, r->win, r->nz, RP_B, &err) == 0);
+    CHECK(nn_connector_set_batch(&r->plain, r->win, r->nz, RP_B, &err) == 0);
+}
+
+static void root_pair_free(root_pair *r)
+{
+    free(r->buf);
+    nn_connector_free(&r->plain);
+    nn_connector_free(&r->rt);
+}
+
+static void test_pin_root(void)
+{
+    root_pair rp;
+    root_pair_setup(&rp, 1, 0);
+    nn_connector *pin = &rp.rt, *plain = &rp.plain;
+    const float *const *win = rp.win;
+    const int *nz = rp.nz;
+    const float *mean = rp.mean, *sd = rp.sd;
+    enum { B = RP_B };
+    pnb_err err = {""};
+    const nn_conn_config cfg = pin->cfg;
+    int ctx = cfg.context, T = pin->T, body_same = 1;
     double worst = 0;
     for (int b = 0; b < B; b++) {
         float root[4];
-        nn_connector_root_target(&pin, win[b], nz[b], root);
-        const float *x = pin.x + (size_t)b * NN_FEAT * (size_t)T;
-        const float *y = plain.x + (size_t)b * NN_FEAT * (size_t)T;
+        nn_connector_root_target(pin, win[b], nz[b], root);
+        const float *x = pin->x + (size_t)b * NN_FEAT * (size_t)T;
+        const float *y = plain->x + (size_t)b * NN_FEAT * (size_t)T;
         double h[3] = {0, 0, 0}, th = 0;
         for (int t = ctx; t <= ctx + nz[b]; t++) {
             double v[4];
@@ -797,14 +827,12 @@ static void test_pin_root(void)
     CHECK(worst < 1e-4);
     CHECK(body_same);
     float z[5 * NN_FEAT];
-    CHECK(nn_connector_infer(&pin, win[0], win[0] + (size_t)(ctx + 5) * NN_FEAT, 5, z, &err) < 0);
+    CHECK(nn_connector_infer(pin, win[0], win[0] + (size_t)(ctx + 5) * NN_FEAT, 5, z, &err) < 0);
     CHECK(strstr(err.msg, "root target") != NULL);
     float root[4] = {0.1f, 0.0f, 0.4f, 0.2f};
-    CHECK(nn_connector_infer_pinned(&pin, win[0], win[0] + (size_t)(ctx + 5) * NN_FEAT, 5, root,
+    CHECK(nn_connector_infer_pinned(pin, win[0], win[0] + (size_t)(ctx + 5) * NN_FEAT, 5, root,
                                     z, &err) == 0);
-    free(buf);
-    nn_connector_free(&plain);
-    nn_connector_free(&pin);
+    root_pair_free(&rp);
 }
 
 /* The root hint: the canvas is the plain one; rows 1..4 of the mask hold
@@ -813,41 +841,28 @@ static void test_pin_root(void)
  * inference without the target is refused. */
 static void test_root_hint(void)
 {
-    nn_conn_config cfg = tiny_config();
-    nn_connector plain, hint;
+    root_pair rp;
+    root_pair_setup(&rp, 0, 1);
+    nn_connector *hint = &rp.rt, *plain = &rp.plain;
+    const float *const *win = rp.win;
+    const int *nz = rp.nz;
+    const float *mean = rp.mean, *sd = rp.sd;
+    enum { B = RP_B };
     pnb_err err = {""};
-    CHECK(nn_connector_create(&plain, &cfg, &err) == 0);
-    cfg.root_hint = 1;
+    const nn_conn_config cfg = hint->cfg;
     CHECK_INT(nn_conn_mask_channels(&cfg), 1 + NN_CONN_HINTS);
-    CHECK(nn_connector_create(&hint, &cfg, &err) == 0);
-    CHECK_INT(hint.p.t[hint.iwm].shape[1], 1 + NN_CONN_HINTS);
-    CHECK(nn_connector_needs_root(&hint) && !nn_connector_needs_root(&plain));
-    nn_connector_init(&plain, 3);
-    nn_connector_init(&hint, 3);
-    float mean[NN_FEAT], sd[NN_FEAT];
-    some_stats(mean, sd);
-    nn_rng rng;
-    nn_rng_seed(&rng, 9);
-    enum { B = 3 };
-    int nz[B] = {5, 2, 4};
-    float *buf = falloc((size_t)B * (2 * 3 + 5) * NN_FEAT);
-    const float *win[B];
-    random_windows(buf, win, nz, B, cfg.context, &rng);
-    CHECK(nn_connector_set_batch(&hint, win, nz, B, &err) < 0);
-    CHECK(strstr(err.msg, "statistics") != NULL);
-    nn_connector_set_stats(&hint, mean, sd);
-    CHECK(nn_connector_set_batch(&hint, win, nz, B, &err) == 0);
-    CHECK(nn_connector_set_batch(&plain, win, nz, B, &err) == 0);
-    int ctx = cfg.context, T = hint.T, nmk = 1 + NN_CONN_HINTS;
-    CHECK(memcmp(hint.x, plain.x, (size_t)B * NN_FEAT * (size_t)T * sizeof(float)) == 0);
+    CHECK_INT(hint->p.t[hint->iwm].shape[1], 1 + NN_CONN_HINTS);
+    CHECK(nn_connector_needs_root(hint) && !nn_connector_needs_root(plain));
+    int ctx = cfg.context, T = hint->T, nmk = 1 + NN_CONN_HINTS;
+    CHECK(memcmp(hint->x, plain->x, (size_t)B * NN_FEAT * (size_t)T * sizeof(float)) == 0);
     double worst = 0;
     int outside = 0, mask_same = 1;
     for (int b = 0; b < B; b++) {
         float root[4];
-        nn_connector_root_target(&hint, win[b], nz[b], root);
-        const float *mk = hint.mk + (size_t)b * (size_t)nmk * (size_t)T;
+        nn_connector_root_target(hint, win[b], nz[b], root);
+        const float *mk = hint->mk + (size_t)b * (size_t)nmk * (size_t)T;
         for (int t = 0; t < T; t++)
-            if (mk[t] != plain.mk[(size_t)b * (size_t)T + (size_t)t]) mask_same = 0;
+            if (mk[t] != plain->mk[(size_t)b * (size_t)T + (size_t)t]) mask_same = 0;
         for (int k = 0; k < NN_CONN_HINTS; k++) {
             double r = k == 3 ? pnb_wrap_angle((double)root[3]) : (double)root[k];
             double want = (r / (nz[b] + 1) - (double)mean[k]) / (double)sd[k];
@@ -863,18 +878,16 @@ static void test_root_hint(void)
     CHECK_INT(outside, 0);
     CHECK(mask_same);
     /* With filters on the hint, another target gives another fill. */
-    nn_fill_uniform(hint.p.params, hint.p.total, 0.4f, &rng);
+    nn_fill_uniform(hint->p.params, hint->p.total, 0.4f, &rp.rng);
     float z1[5 * NN_FEAT], z2[5 * NN_FEAT];
     const float *x2 = win[0] + (size_t)(ctx + 5) * NN_FEAT;
     float ra[4] = {0.1f, 0.0f, 0.4f, 0.2f}, rb[4] = {0.1f, 0.0f, 0.9f, 0.2f};
-    CHECK(nn_connector_infer_pinned(&hint, win[0], x2, 5, ra, z1, &err) == 0);
-    CHECK(nn_connector_infer_pinned(&hint, win[0], x2, 5, rb, z2, &err) == 0);
+    CHECK(nn_connector_infer_pinned(hint, win[0], x2, 5, ra, z1, &err) == 0);
+    CHECK(nn_connector_infer_pinned(hint, win[0], x2, 5, rb, z2, &err) == 0);
     CHECK(memcmp(z1, z2, sizeof z1) != 0);
-    CHECK(nn_connector_infer(&hint, win[0], x2, 5, z1, &err) < 0);
+    CHECK(nn_connector_infer(hint, win[0], x2, 5, z1, &err) < 0);
     CHECK(strstr(err.msg, "root target") != NULL);
-    free(buf);
-    nn_connector_free(&plain);
-    nn_connector_free(&hint);
+    root_pair_free(&rp);
 }
 
 int main(void)

@@ -121,7 +121,8 @@ assert by_gap == {5: methods, 15: methods, 30: methods}, by_gap
 assert p["split"] == "all" and p["map"] == "pn" and p["context"] == 10, p
 assert p["rate_fps"] == 30 and p["clips"] == 9 and p["eval_clips"] == 9, p
 assert p["inertialization"] == "spring" and p["halflife_ms"] == 100, p
-assert p["smooth_jerk_weight"] == 100, p
+w = p["smooth_jerk_weight"]  # the runtime's default follows the gap
+assert set(w) == {"5", "15", "30"} and w["5"] == w["15"] < w["30"], w
 assert len(p["l2p_std"]) == 63 and min(p["l2p_std"]) > 0, p
 EOF
 check "--plots writes mpjpe.svg" [ -s plots/mpjpe.svg ]
@@ -165,7 +166,7 @@ check "  ... and the same" \
 check "  ... and the JSON records both" python3 -c '
 import json, sys
 p = json.load(open("raw.json"))["protocol"]
-assert p["smooth_jerk_weight"] == 0, p
+assert p["smooth_jerk_weight"] == {"5": 0, "15": 0, "30": 0}, p
 assert p["inertialization"] == "quintic" and p["blend_ms"] == "the whole gap", p
 assert "halflife_ms" not in p, p'
 

@@ -310,32 +310,39 @@ static void test_jerk_smooth(void)
     CHECK_MSG(worst < 0.02, "noisy gap %g from the quadratic at weight 1e6", worst);
 }
 
-/* The runtime's option: defaults by the views, limits. */
+/* The runtime's option: the default by the model gap, the same whatever
+ * the views; limits; a weight set is kept at every gap. */
 static void test_smoothing_option(nn_runtime *rt)
 {
     pnb_err err = {{0}};
-    /* The shipped model averages all four views: the lighter default. */
-    CHECK_INT(nn_runtime_mirror(rt) && nn_runtime_reverse(rt), 1);
-    CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT, 0.0);
+    const double S = NN_RUNTIME_JERK_WEIGHT_SHORT, L = NN_RUNTIME_JERK_WEIGHT_LONG;
+    const int K = NN_RUNTIME_JERK_KNEE, F = NN_RUNTIME_JERK_FULL;
+    CHECK(S < L && K < F);
+    CHECK_NEAR(nn_runtime_smoothing(rt, 4), S, 0.0);
+    CHECK_NEAR(nn_runtime_smoothing(rt, K), S, 0.0);
+    CHECK_NEAR(nn_runtime_smoothing(rt, F), L, 0.0);
+    CHECK_NEAR(nn_runtime_smoothing(rt, F + 10), L, 0.0);
+    int mid = (K + F) / 2;
+    CHECK_NEAR(nn_runtime_smoothing(rt, mid), S + (L - S) * (mid - K) / (double)(F - K), 1e-9);
+    for (int nz = K; nz < F; nz++)
+        CHECK(nn_runtime_smoothing(rt, nz) < nn_runtime_smoothing(rt, nz + 1));
     nn_runtime_set_mirror(rt, 0);
-    CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT_FEW, 0.0);
+    CHECK_NEAR(nn_runtime_smoothing(rt, F), L, 0.0);
     nn_runtime_set_mirror(rt, 1);
-    nn_runtime_set_reverse(rt, 0);
-    CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT_FEW, 0.0);
-    nn_runtime_set_reverse(rt, 1);
     CHECK_INT(nn_runtime_set_smoothing(rt, -2.0, &err), -1);
     CHECK(strstr(err.msg, "smoothing") != NULL);
     CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_MAX_JERK_WEIGHT * 2.0, &err), -1);
     CHECK_INT(nn_runtime_set_smoothing(rt, NAN, &err), -1);
-    CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT, 0.0);
-    /* A weight set is kept whatever the views. */
+    CHECK_NEAR(nn_runtime_smoothing(rt, F), L, 0.0);
+    /* A weight set is kept at every gap and whatever the views. */
     CHECK_INT(nn_runtime_set_smoothing(rt, 0.0, &err), 0);
-    CHECK_NEAR(nn_runtime_smoothing(rt), 0.0, 0.0);
+    CHECK_NEAR(nn_runtime_smoothing(rt, 4), 0.0, 0.0);
+    CHECK_NEAR(nn_runtime_smoothing(rt, F), 0.0, 0.0);
     nn_runtime_set_mirror(rt, 0);
-    CHECK_NEAR(nn_runtime_smoothing(rt), 0.0, 0.0);
+    CHECK_NEAR(nn_runtime_smoothing(rt, F), 0.0, 0.0);
     nn_runtime_set_mirror(rt, 1);
     CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_SMOOTH_AUTO, &err), 0);
-    CHECK_NEAR(nn_runtime_smoothing(rt), NN_RUNTIME_JERK_WEIGHT, 0.0);
+    CHECK_NEAR(nn_runtime_smoothing(rt, F), L, 0.0);
 }
 
 /* Mirror averaging: the fill of a mirrored window is the mirror image of
@@ -372,11 +379,10 @@ static void test_mirror(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
     printf("mirror averaging on: a mirrored window's fill, mirrored back, differs by %.2g cm\n",
            worst);
     CHECK_MSG(worst < 1e-3, "mirrored fill off by %g cm", worst);
-    /* Without the bone fit (not linear in the poses) and with one
-     * smoothing weight for all (the default follows the views), the
-     * average of the two fills lies between them. */
+    /* Without the bone fit (not linear in the poses), the average of the
+     * two fills lies between them. */
     nn_runtime_set_bone_fit(rt, 0);
-    CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_JERK_WEIGHT, &err), 0);
+    CHECK_INT(nn_runtime_set_smoothing(rt, 100.0, &err), 0);
     CHECK_INT(nn_runtime_connect(rt, x1, C, x2, C, rate, gap, z, &err), 0);
     nn_runtime_set_mirror(rt, 0);
     CHECK_INT(nn_runtime_mirror(rt), 0);
@@ -408,7 +414,10 @@ static void test_mirror(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
 
 /* Reverse averaging: with it on, the fill of the window played backwards,
  * reversed, is the fill (every view of the one is a view of the other);
- * off, the two single fills differ. */
+ * off, the two single fills differ.  Without the bone fit and the
+ * smoothing (both nonlinear in the views or spread over frames), the fill
+ * with it on is the cross-fade of the two single fills, the forward one
+ * weighing 1 - u at gap frame k, u = (k + 1) / (gap + 1). */
 static void test_reverse(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
 {
     double rate = 30;
@@ -443,6 +452,39 @@ static void test_reverse(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointm
            "off, by %.3f cm\n", worst[1], worst[0]);
     CHECK_MSG(worst[1] < 1e-3, "reversed fill off by %g cm", worst[1]);
     CHECK_MSG(worst[0] > 1e-3, "single fills of reversed windows agree to %g cm", worst[0]);
+
+    float *zf = falloc(n);
+    nn_runtime_set_bone_fit(rt, 0);
+    nn_runtime_set_mirror(rt, 0);
+    CHECK_INT(nn_runtime_set_smoothing(rt, 0.0, &err), 0);
+    for (int on = 0; on <= 1; on++) {
+        nn_runtime_set_reverse(rt, on);
+        float *dst = on ? zf : z;
+        CHECK_INT(nn_runtime_connect(rt, pos + (size_t)(st - C) * NJ3, C,
+                                     pos + (size_t)(st + gap) * NJ3, C, rate, gap, dst, &err), 0);
+        if (on) continue;
+        CHECK_INT(nn_runtime_connect(rt, rpos + (size_t)(rst - C) * NJ3, C,
+                                     rpos + (size_t)(rst + gap) * NJ3, C, rate, gap, zr, &err),
+                  0);
+    }
+    double fade = 0.0, mean = 0.0;
+    for (int k = 0; k < gap; k++) {
+        double u = (double)(k + 1) / (double)(gap + 1);
+        for (int q = 0; q < NJ3; q++) {
+            double f = (double)z[(size_t)k * NJ3 + q], b = (double)zr[(size_t)(gap - 1 - k) * NJ3 + q];
+            double got = (double)zf[(size_t)k * NJ3 + q];
+            fade = fmax(fade, fabs(got - ((1.0 - u) * f + u * b)));
+            mean = fmax(mean, fabs(got - 0.5 * (f + b)));
+        }
+    }
+    printf("reverse averaging: the fill is the cross-fade of the two single fills within %.2g "
+           "cm, and %.3f cm from their plain mean\n", fade, mean);
+    CHECK_MSG(fade < 1e-3, "cross-fade off by %g cm", fade);
+    CHECK_MSG(mean > 1e-2, "the fill is the plain mean (%g cm)", mean);
+    free(zf);
+    nn_runtime_set_bone_fit(rt, 1);
+    nn_runtime_set_mirror(rt, 1);
+    CHECK_INT(nn_runtime_set_smoothing(rt, NN_RUNTIME_SMOOTH_AUTO, &err), 0);
     nn_runtime_set_reverse(rt, 1);
     free(pos);
     free(rpos);
