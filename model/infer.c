@@ -471,7 +471,7 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     if (!(leg > 1e-3))
         return pnb_err_set(err, "connect: x1's last pose is degenerate (leg length %g cm)", leg);
 
-    /* 3. Features, standardised, and the pinning target of each view; 3b.
+    /* 3. Features, standardised, and the root target of each view; 3b.
      * the mirror and backwards views; the connector on all in one batch. */
     int views[NN_VIEWS], nv = 0;
     for (int v = 0; v < NN_VIEWS; v++)
