@@ -70,8 +70,9 @@
  *   nn_sidecar_* (stats, joint map, data, metrics, argv) and
  *   nn_model_save.
  * and at run time: nn_model_load(path, 1, ...), nn_standardise copies of
- * X1 and X2 with the sidecar's mean and std, nn_connector_infer,
- * nn_unstandardise Z.
+ * X1 and X2 with the sidecar's mean and std, nn_connector_infer (or, when
+ * nn_connector_needs_root, nn_connector_infer_pinned or _batch with the
+ * root target), nn_unstandardise Z.
  *
  * Root pinning (cfg.pin_root).  The features are body-relative: X1 and X2
  * alone do not say how far the performer travels or turns over the gap,
@@ -162,8 +163,9 @@ typedef struct nn_conn_config {
                              (see "Root pinning" above); 0 (the default here,
                              and every model from before it): plain Hermite */
     int root_hint;        /* 1: four more input channels tell the net where the
-                             root must go (see "Root hint" above); 0 in
-                             every model from before it */
+                             root must go (see "Root hint" above); 0 here and
+                             in every model from before it, 1 by default in
+                             pnbridge train since session 7 */
     int trained_reversed; /* 1: the training data held every copy played
                              backwards too (pnbridge train --reverse), so the
                              runtime averages over the reversed window as
