@@ -388,13 +388,9 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
     res->o = *o;
     res->has_connector = rt != NULL;
     if (rt) {
-        /* The protocol's rate is the model's, so a gap is its model gap
-         * (raised to the model's shortest, as nn_runtime_connect does). */
-        int min_gap;
-        nn_runtime_info(rt, NULL, NULL, &min_gap, NULL);
         for (int g = 0; g < o->n_gaps && g < NN_EVAL_MAX_GAPS; g++)
             res->smooth_weight[g] =
-                nn_runtime_smoothing(rt, o->gaps[g] < min_gap ? min_gap : o->gaps[g]);
+                nn_runtime_smoothing(rt, nn_runtime_model_gap(rt, o->gaps[g], o->p.rate));
         res->mirror = nn_runtime_mirror(rt);
         res->reverse = nn_runtime_reverse(rt);
         res->bone_fit = nn_runtime_bone_fit(rt);

@@ -2,6 +2,7 @@
  * around the connector (model/infer.h for the steps and their reasons). */
 #include "model/infer.h"
 
+#include <limits.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -395,6 +396,13 @@ static long model_gap(const nn_runtime *rt, int gap, double rate)
     return lround((double)gap * rt->R / rate);
 }
 
+int nn_runtime_model_gap(const nn_runtime *rt, int gap, double rate)
+{
+    if (!rate_ok(rate) || gap < 1) return -1;
+    long nz = model_gap(rt, gap, rate);
+    return nz < rt->min_gap ? rt->min_gap : nz > INT_MAX ? INT_MAX : (int)nz;
+}
+
 int nn_runtime_max_gap(const nn_runtime *rt, double rate)
 {
     if (!rate_ok(rate)) return -1;
@@ -451,8 +459,7 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
         return pnb_err_set(err, "connect: non-finite value in x2 frame %ld", bad / NJ3);
 
     const int ctx = rt->ctx;
-    long nzl = model_gap(rt, gap, rate);
-    int nz = nzl < rt->min_gap ? rt->min_gap : (int)nzl;
+    int nz = nn_runtime_model_gap(rt, gap, rate);
     const double step = rate / rt->R; /* stream frames per model frame */
 
     /* 1. X1 and X2 at the model rate into the joined curve's ends. */

@@ -94,6 +94,11 @@ int nn_runtime_context_frames(const nn_runtime *rt, double rate);
  * (its model gap is at most max_gap), or -1 for a bad rate. */
 int nn_runtime_max_gap(const nn_runtime *rt, double rate);
 
+/* The model gap nz a connect of `gap` stream frames at this rate fills
+ * (step 2: round(gap * R / rate), raised to min_gap), or -1 for a bad rate
+ * or a gap below 1.  nn_runtime_smoothing takes it. */
+int nn_runtime_model_gap(const nn_runtime *rt, int gap, double rate);
+
 /* The model's rate (fps), context, min_gap and max_gap (model frames);
  * any pointer may be NULL. */
 void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int *min_gap,

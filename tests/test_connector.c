@@ -747,9 +747,9 @@ static void test_smoke(void)
 enum { RP_B = 3 };
 typedef struct root_pair {
     nn_connector plain, rt;
-    int nz[3];
+    int nz[RP_B];
     float *buf;
-    const float *win[3];
+    const float *win[RP_B];
     float mean[NN_FEAT], sd[NN_FEAT];
     nn_rng rng;
 } root_pair;

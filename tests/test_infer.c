@@ -315,6 +315,12 @@ static void test_jerk_smooth(void)
 static void test_smoothing_option(nn_runtime *rt)
 {
     pnb_err err = {{0}};
+    /* The model gap the weight is taken at (30 fps model, min_gap 4). */
+    CHECK_INT(nn_runtime_model_gap(rt, 60, 120.0), 15);
+    CHECK_INT(nn_runtime_model_gap(rt, 15, 30.0), 15);
+    CHECK_INT(nn_runtime_model_gap(rt, 1, 120.0), 4);
+    CHECK_INT(nn_runtime_model_gap(rt, 0, 30.0), -1);
+    CHECK_INT(nn_runtime_model_gap(rt, 15, 0.0), -1);
     const double S = NN_RUNTIME_JERK_WEIGHT_SHORT, L = NN_RUNTIME_JERK_WEIGHT_LONG;
     const int K = NN_RUNTIME_JERK_KNEE, F = NN_RUNTIME_JERK_FULL;
     CHECK(S < L && K < F);
