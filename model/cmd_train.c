@@ -77,6 +77,10 @@ static const char usage[] =
     "                      channels (hip velocity, yaw rate; default 1)\n"
     "  --hidden LIST       the connector's hidden layers, comma-separated\n"
     "                      WIDTH:KERNEL:DILATION (default 128:5:2,128:5:4)\n"
+    "  --l0-lr X           fine-tune the connector's first layer (the autoencoder's\n"
+    "                      filters, which it starts from) at X times the learning\n"
+    "                      rate (default 0: kept fixed); the kata detector keeps\n"
+    "                      the filters as trained\n"
     "  --ema D             connector: validate and keep a running average of the\n"
     "                      weights, updated by D after every step (e.g. 0.999;\n"
     "                      default 0: the weights as trained)\n"
@@ -100,6 +104,7 @@ typedef struct train_args {
     int hidden[NN_CONN_MAX_HIDDEN][3];
     int ae_epochs, conn_epochs; /* 0: opts.epochs */
     float alpha, root_loss, root_weight;
+    float l0_lr; /* 0: l0 frozen (the default); > 0: fine-tuned at this share */
     nn_train_opts t;
     nn_data_opts d;
 } train_args;
@@ -218,7 +223,7 @@ static int parse_args(int argc, char **argv, train_args *a)
     enum { O_DATA = 256, O_MAP, O_STAGE, O_EPOCHS, O_PATIENCE, O_BATCH, O_LR, O_SEED,
            O_THREADS, O_STEPS, O_FILTERS, O_WIDTH, O_ALPHA, O_SPEEDS, O_NOMIRROR, O_INIT, O_AE_EPOCHS, O_CONN_EPOCHS, O_CANVAS, O_ROOT_LOSS,
            O_LOSS, O_HIDDEN, O_SHARE, O_ROOT_W,
-           O_ROOT_PIN, O_REVERSE, O_EMA };
+           O_ROOT_PIN, O_REVERSE, O_EMA, O_L0_LR };
     static const struct option opts[] = {
         {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP},
@@ -246,6 +251,7 @@ static int parse_args(int argc, char **argv, train_args *a)
         {"hidden", required_argument, NULL, O_HIDDEN},
         {"train-share", required_argument, NULL, O_SHARE},
         {"root-weight", required_argument, NULL, O_ROOT_W},
+        {"l0-lr", required_argument, NULL, O_L0_LR},
         {"root-loss-pinned", no_argument, NULL, O_ROOT_PIN},
         {"ema", required_argument, NULL, O_EMA},
         {"quiet", no_argument, NULL, 'q'},
@@ -350,6 +356,10 @@ static int parse_args(int argc, char **argv, train_args *a)
             if (pnb_parse_double(optarg, 0.0, 1e3, &x) == 0) a->root_weight = (float)x;
             else bad = "--root-weight must be a number in [0, 1000]";
             break;
+        case O_L0_LR:
+            if (pnb_parse_double(optarg, 0.0, 10.0, &x) == 0) a->l0_lr = (float)x;
+            else bad = "--l0-lr must be a number in [0, 10]";
+            break;
         case O_HIDDEN:
             if (parse_hidden(optarg, a) != 0)
                 bad = "--hidden must be 1 to 6 comma-separated WIDTH:KERNEL:DILATION, "
@@ -451,6 +461,9 @@ static int fill_sidecar(nn_sidecar *sc, const train_args *a, const nn_dataset *d
         if (a->loss_pos) m[n].name = "connector_root_weight", m[n++].v = a->root_weight;
         /* The weight average the stage validated and kept (--ema; 0: none). */
         m[n].name = "connector_ema_decay", m[n++].v = a->t.ema_decay;
+        /* A fine-tuned first layer's share of the rate (--l0-lr; the
+         * header's first_layer says frozen or not). */
+        if (a->l0_lr > 0.0f) m[n].name = "connector_l0_lr", m[n++].v = a->l0_lr;
     }
     char names[2][7][48]; /* nn_sidecar_set_metric copies the names */
     for (int i = 0; i < n_mp && i < 2; i++) {
@@ -610,6 +623,8 @@ int nn_cmd_train(int argc, char **argv)
     cc.root_hint = a.root_hint;
     cc.trained_reversed = a.d.reverse;
     cc.root_loss = a.root_loss;
+    cc.freeze_first = !(a.l0_lr > 0.0f);
+    cc.first_lr_scale = a.l0_lr > 0.0f ? a.l0_lr : 1.0f;
     cc.root_loss_pinned = a.root_loss_pinned;
     if (a.n_hidden > 0) {
         cc.n_hidden = a.n_hidden;

@@ -43,6 +43,7 @@ nn_conn_config nn_conn_defaults(void)
     c.rate = 30;
     c.max_batch = 16;
     c.freeze_first = 1;
+    c.first_lr_scale = 1.0f;
     c.adam = nn_adam_defaults();
     return c;
 }
@@ -670,7 +671,16 @@ int nn_connector_train_step(nn_connector *c, const float *const *win, const int 
     float l = nn_connector_forward(c);
     nn_connector_backward(c);
     p->step++;
-    nn_adam_step(p->params + a, p->grads + a, p->m + a, p->v + a, p->total - a, &c->cfg.adam,
+    /* A fine-tuned l0 (W0, b0, the block from a up to l0.wm) may step at
+     * its own rate; l0.wm and the rest at Adam's. */
+    size_t w = a;
+    if (!c->cfg.freeze_first && c->cfg.first_lr_scale != 1.0f) {
+        nn_adam first = c->cfg.adam;
+        first.lr *= c->cfg.first_lr_scale;
+        w = p->t[c->iwm].offset;
+        nn_adam_step(p->params + a, p->grads + a, p->m + a, p->v + a, w - a, &first, p->step);
+    }
+    nn_adam_step(p->params + w, p->grads + w, p->m + w, p->v + w, p->total - w, &c->cfg.adam,
                  p->step);
     if (loss) *loss = l;
     return 0;

@@ -155,6 +155,8 @@ typedef struct nn_conn_config {
                              (Wm still trains); 0: fine-tuned with the
                              same Adam settings.  Frozen measured better on
                              real motion (see the comment at the top) */
+    float first_lr_scale; /* training only, with freeze_first 0: W0 and b0
+                             train at this times Adam's rate (1 by default) */
     float root_loss;      /* training only: weight of the root drift term (see
                              "Root drift loss" above); 0: the mse alone */
     int root_loss_pinned; /* training only: 1: the drift term is taken after

@@ -617,6 +617,57 @@ static void test_freeze(void)
     nn_ae_free(&ae);
 }
 
+/* The largest |change| of tensor i between before (a copy of the block)
+ * and now. */
+static double max_step(const nn_connector *c, const float *before, int i)
+{
+    const nn_tensor *t = &c->p.t[i];
+    double m = 0.0;
+    for (size_t q = 0; q < t->size; q++) {
+        double d = fabs((double)c->p.params[t->offset + q] - (double)before[t->offset + q]);
+        m = d > m ? d : m;
+    }
+    return m;
+}
+
+/* A fine-tuned l0 steps at first_lr_scale times Adam's rate (pnbridge
+ * train --l0-lr), the rest at the rate.  Adam's first step moves every
+ * weight with a clear gradient by the rate itself (m / sqrt(v) = +-1), so
+ * the largest step of each tensor is its rate. */
+static void test_first_layer_rate(void)
+{
+    nn_conn_config cfg = small_config();
+    cfg.freeze_first = 0;
+    const float scales[] = {1.0f, 0.1f};
+    for (int k = 0; k < 2; k++) {
+        cfg.first_lr_scale = scales[k];
+        nn_connector c;
+        pnb_err err = {""};
+        CHECK(nn_connector_create(&c, &cfg, &err) == 0);
+        nn_connector_init(&c, 3);
+        /* A nonzero output layer, so that every layer gets a gradient. */
+        float *ow = nn_params_get(&c.p, c.L[c.n_layers - 1].iw);
+        for (size_t q = 0; q < c.p.t[c.L[c.n_layers - 1].iw].size; q++)
+            ow[q] = 0.01f * (float)((int)(q % 7) - 3);
+        float *before = falloc(c.p.total);
+        memcpy(before, c.p.params, c.p.total * sizeof *before);
+        CHECK(train_steps(&c, 0, 1) > 0.0f);
+        double lr = (double)cfg.adam.lr;
+        double w0 = max_step(&c, before, c.L[0].iw), b0 = max_step(&c, before, c.L[0].ib);
+        double wm = max_step(&c, before, c.iwm), w1 = max_step(&c, before, c.L[1].iw);
+        CHECK_MSG(fabs(w0 / lr - (double)scales[k]) < 0.02 * (double)scales[k], "l0.w step %g, rate %g x %g",
+                  w0, lr, (double)scales[k]);
+        CHECK_MSG(b0 <= 1.0001 * (double)scales[k] * lr && b0 > 0.5 * (double)scales[k] * lr,
+                  "l0.b step %g, rate %g x %g", b0, lr, (double)scales[k]);
+        CHECK_MSG(fabs(wm / lr - 1.0) < 0.02 && fabs(w1 / lr - 1.0) < 0.02,
+                  "l0.wm step %g, l1.w step %g, rate %g", wm, w1, lr);
+        /* ae.* never moves */
+        CHECK(max_step(&c, before, 0) == 0.0 && max_step(&c, before, 1) == 0.0);
+        free(before);
+        nn_connector_free(&c);
+    }
+}
+
 static void test_no_alloc_and_determinism(void)
 {
     nn_conn_config cfg = small_config();
@@ -900,6 +951,7 @@ int main(void)
     test_mixed_batch_and_inference();
     test_loss_weights();
     test_freeze();
+    test_first_layer_rate();
     test_no_alloc_and_determinism();
     test_config_errors();
     test_smoke();
