@@ -44,7 +44,7 @@ enum {
     OFF_KERNEL = 64, OFF_DIL = 88, OFF_OUTK = 112, OFF_OUTD = 116, OFF_RATE = 120,
     OFF_CTX = 124, OFF_MINGAP = 128, OFF_MAXGAP = 132, OFF_FREEZE = 136,
     OFF_COUNT = 140, OFF_BBYTES = 144, OFF_BCRC = 152, OFF_PIN = 156, OFF_REV = 160,
-    OFF_HINT = 164,
+    OFF_HINT = 164, OFF_MEMBERS = 168,
     OFF_HCRC = 252
 };
 enum { T_NAME = 0, T_NDIM = 48, T_SHAPE = 52, T_OFFSET = 68, T_SIZE = 76 };
@@ -86,15 +86,18 @@ static uint32_t header_crc(const unsigned char *head, uint32_t count)
     return nn_crc32(crc, head + NN_MODEL_FIXED_BYTES, (size_t)NN_MODEL_TENSOR_BYTES * count);
 }
 
-/* Encodes c's header and tensor table into head (header_size bytes,
- * zeroed by the caller). */
-static void encode_header(unsigned char *head, const nn_connector *c)
+/* Encodes the header and tensor table of n members (n >= 1, all of cs[0]'s
+ * shape, checked by the caller) into head (header_size bytes, zeroed by
+ * the caller).  One member is written as every file before members were:
+ * version 1 and 0 at OFF_MEMBERS, so those files stay byte for byte. */
+static void encode_header(unsigned char *head, const nn_connector *const *cs, int n)
 {
+    const nn_connector *c = cs[0];
     const nn_conn_config *g = &c->cfg;
     const nn_params *p = &c->p;
     uint32_t count = (uint32_t)p->count;
     memcpy(head + OFF_MAGIC, NN_MODEL_MAGIC, 8);
-    put32(head, OFF_VERSION, NN_MODEL_VERSION);
+    put32(head, OFF_VERSION, n > 1 ? NN_MODEL_VERSION_MEMBERS : NN_MODEL_VERSION);
     put32(head, OFF_BOM, NN_MODEL_BOM);
     put32(head, OFF_HBYTES, header_size(count));
     put32(head, OFF_KIND, NN_MODEL_KIND_CONNECTOR);
@@ -117,9 +120,12 @@ static void encode_header(unsigned char *head, const nn_connector *c)
     put32(head, OFF_PIN, g->pin_root ? 1u : 0u); /* 0 in files from before it */
     put32(head, OFF_REV, g->trained_reversed ? 1u : 0u); /* likewise */
     put32(head, OFF_HINT, g->root_hint ? 1u : 0u);       /* likewise */
+    put32(head, OFF_MEMBERS, n > 1 ? (uint32_t)n : 0u);
     put32(head, OFF_COUNT, count);
-    put64(head, OFF_BBYTES, (uint64_t)p->total * sizeof(float));
-    put32(head, OFF_BCRC, nn_crc32(0, p->params, p->total * sizeof(float)));
+    put64(head, OFF_BBYTES, (uint64_t)n * p->total * sizeof(float));
+    uint32_t crc = 0;
+    for (int k = 0; k < n; k++) crc = nn_crc32(crc, cs[k]->p.params, p->total * sizeof(float));
+    put32(head, OFF_BCRC, crc);
     for (uint32_t i = 0; i < count; i++) {
         unsigned char *e = head + NN_MODEL_FIXED_BYTES + (size_t)NN_MODEL_TENSOR_BYTES * i;
         const nn_tensor *t = &p->t[i];
@@ -159,6 +165,7 @@ static void decode_header(const unsigned char *head, nn_model_header *h)
     g->pin_root = (int)get32(head, OFF_PIN);
     g->trained_reversed = (int)get32(head, OFF_REV);
     g->root_hint = (int)get32(head, OFF_HINT);
+    h->members = h->version >= NN_MODEL_VERSION_MEMBERS ? get32(head, OFF_MEMBERS) : 1u;
     h->tensor_count = get32(head, OFF_COUNT);
     h->header_bytes = get32(head, OFF_HBYTES);
     h->block_bytes = get64(head, OFF_BBYTES);
@@ -212,10 +219,10 @@ static int read_head(const char *path, FILE **fp, unsigned char **head, nn_model
         return pnb_err_set(err, "%s: wrong byte order: mark 0x%08x, expected 0x%08x", path,
                            bom, NN_MODEL_BOM);
     }
-    if (version != NN_MODEL_VERSION) {
+    if (version != NN_MODEL_VERSION && version != NN_MODEL_VERSION_MEMBERS) {
         fclose(f);
-        return pnb_err_set(err, "%s: unsupported format version %u (this build reads %u)",
-                           path, version, NN_MODEL_VERSION);
+        return pnb_err_set(err, "%s: unsupported format version %u (this build reads %u and %u)",
+                           path, version, NN_MODEL_VERSION, NN_MODEL_VERSION_MEMBERS);
     }
     if (want < NN_MODEL_FIXED_BYTES) {
         fclose(f);
@@ -256,12 +263,16 @@ static int read_head(const char *path, FILE **fp, unsigned char **head, nn_model
     const char *bad = NULL;
     if (h->kind != NN_MODEL_KIND_CONNECTOR) bad = "model kind is not a connector";
     else if (h->feat != NN_FEAT) bad = "feature channel count is not 64";
-    else if (h->block_bytes == 0 || h->block_bytes % sizeof(float) != 0
+    else if (h->members < 1 || h->members > NN_MODEL_MAX_MEMBERS
+             || (h->version == NN_MODEL_VERSION_MEMBERS && h->members < 2))
+        bad = "member count";
+    else if (h->block_bytes == 0 || h->block_bytes % ((uint64_t)h->members * sizeof(float)) != 0
              || h->block_bytes > ((uint64_t)1 << 36))
         bad = "float block size";
     if (bad) {
-        pnb_err_set(err, "%s: bad header: %s (kind %u, %u features, %llu block bytes)", path,
-                    bad, h->kind, h->feat, (unsigned long long)h->block_bytes);
+        pnb_err_set(err, "%s: bad header: %s (kind %u, %u features, %u members, %llu block "
+                    "bytes)", path, bad, h->kind, h->feat, h->members,
+                    (unsigned long long)h->block_bytes);
         free(hd);
         fclose(f);
         return -1;
@@ -314,35 +325,60 @@ static int check_table(const char *path, const unsigned char *head, const nn_mod
                                "architecture has '%s' (%d x %d x %d)", path, i, name, t->name,
                                t->shape[0], t->shape[1], t->shape[2]);
     }
-    if (h->block_bytes != (uint64_t)p->total * sizeof(float))
-        return pnb_err_set(err, "%s: tensor table does not match: %llu block bytes for %zu "
-                           "floats", path, (unsigned long long)h->block_bytes, p->total);
+    if (h->block_bytes != (uint64_t)h->members * p->total * sizeof(float))
+        return pnb_err_set(err, "%s: tensor table does not match: %llu block bytes for %u "
+                           "members of %zu floats", path, (unsigned long long)h->block_bytes,
+                           h->members, p->total);
     return 0;
 }
 
-int nn_model_load(const char *path, int max_batch, nn_connector *c, nn_sidecar *sc,
-                  pnb_err *err)
+/* Loads the first `want` members into cs[0 .. want) (want <= the file's
+ * count) and passes the rest through the block's CRC. */
+static int load_members(const char *path, int max_batch, nn_connector *cs, int want, int *got,
+                        nn_sidecar *sc, pnb_err *err)
 {
-    memset(c, 0, sizeof *c);
+    for (int k = 0; k < want; k++) memset(&cs[k], 0, sizeof cs[k]);
+    if (got) *got = 0;
     if (sc) nn_sidecar_init(sc);
     FILE *f;
     unsigned char *head;
     nn_model_header h;
     if (read_head(path, &f, &head, &h, err) < 0) return -1;
+    if (want <= 0 || (uint32_t)want > h.members) want = (int)h.members;
     nn_conn_config cfg = h.cfg;
     cfg.max_batch = max_batch;
-    pnb_err cerr = {""};
-    if (nn_connector_create(c, &cfg, &cerr) < 0) {
-        pnb_err_set(err, "%s: bad header: %s", path, cerr.msg);
-        goto fail;
+    int made = 0;
+    uint32_t crc = 0;
+    for (; made < want; made++) {
+        nn_connector *c = &cs[made];
+        pnb_err cerr = {""};
+        if (nn_connector_create(c, &cfg, &cerr) < 0) {
+            pnb_err_set(err, "%s: bad header: %s", path, cerr.msg);
+            goto fail;
+        }
+        if (made == 0 && check_table(path, head, &h, c, err) < 0) {
+            made++;
+            goto fail;
+        }
+        size_t n = c->p.total;
+        if (fread(c->p.params, sizeof(float), n, f) != n) {
+            pnb_err_set(err, "%s: truncated: read error in the float block", path);
+            made++;
+            goto fail;
+        }
+        crc = nn_crc32(crc, c->p.params, n * sizeof(float));
     }
-    if (check_table(path, head, &h, c, err) < 0) goto fail;
-    size_t n = c->p.total;
-    if (fread(c->p.params, sizeof(float), n, f) != n) {
-        pnb_err_set(err, "%s: truncated: read error in the float block", path);
-        goto fail;
+    /* Members not wanted: through the CRC only. */
+    for (uint64_t left = h.block_bytes - (uint64_t)want * cs[0].p.total * sizeof(float); left;) {
+        unsigned char buf[1 << 14];
+        size_t n = left < sizeof buf ? (size_t)left : sizeof buf;
+        if (fread(buf, 1, n, f) != n) {
+            pnb_err_set(err, "%s: truncated: read error in the float block", path);
+            goto fail;
+        }
+        crc = nn_crc32(crc, buf, n);
+        left -= n;
     }
-    uint32_t crc = nn_crc32(0, c->p.params, n * sizeof(float));
     if (crc != h.block_crc) {
         pnb_err_set(err, "%s: checksum mismatch: the float block has CRC 0x%08x, the header "
                     "says 0x%08x", path, crc, h.block_crc);
@@ -359,30 +395,94 @@ int nn_model_load(const char *path, int max_batch, nn_connector *c, nn_sidecar *
             goto fail;
         }
         if (nn_sidecar_read(json, &h, sc, err) < 0) goto fail;
-        nn_connector_set_stats(c, sc->mean, sc->std);
+        for (int k = 0; k < want; k++) nn_connector_set_stats(&cs[k], sc->mean, sc->std);
     }
+    if (got) *got = want;
     return 0;
 
 fail:
     free(head);
     if (f) fclose(f);
-    nn_connector_free(c);
+    for (int k = 0; k < made; k++) nn_connector_free(&cs[k]);
     if (sc) nn_sidecar_free(sc);
     return -1;
 }
 
+int nn_model_load(const char *path, int max_batch, nn_connector *c, nn_sidecar *sc,
+                  pnb_err *err)
+{
+    return load_members(path, max_batch, c, 1, NULL, sc, err);
+}
+
+int nn_model_load_members(const char *path, int max_batch, nn_connector *cs, int cap, int *n,
+                          nn_sidecar *sc, pnb_err *err)
+{
+    nn_model_header h;
+    if (nn_model_read_header(path, &h, err) < 0) return -1;
+    if (h.members > (uint32_t)cap)
+        return pnb_err_set(err, "%s: bad header: %u members, at most %d here", path, h.members,
+                           cap);
+    return load_members(path, max_batch, cs, (int)h.members, n, sc, err);
+}
+
 /* ---- writing ------------------------------------------------------------------------ */
+
+/* Why b cannot be a member of a model beside a, or NULL: the same
+ * header and tensor table but for the block's size and CRCs and whether
+ * l0 was fine-tuned (so the same shape, rate, gaps and canvas), and the
+ * same autoencoder filter bank. */
+static const char *member_mismatch(const nn_connector *a, const nn_connector *b)
+{
+    if (a->p.count != b->p.count || a->p.total != b->p.total) return "another shape";
+    uint32_t hbytes = header_size((uint32_t)a->p.count);
+    unsigned char *ha = calloc(hbytes, 1), *hb = calloc(hbytes, 1);
+    const char *why = NULL;
+    if (!ha || !hb) {
+        why = "out of memory";
+    } else {
+        encode_header(ha, &a, 1);
+        encode_header(hb, &b, 1);
+        for (unsigned char *h = ha; h; h = h == ha ? hb : NULL) {
+            memset(h + OFF_BBYTES, 0, OFF_PIN - OFF_BBYTES); /* block bytes and CRC */
+            memset(h + OFF_FREEZE, 0, 4); /* how l0 trained: member 0's is kept */
+            memset(h + OFF_HCRC, 0, 4);
+        }
+        if (memcmp(ha, hb, hbytes) != 0) why = "another shape, rate, gap range or canvas";
+    }
+    free(ha);
+    free(hb);
+    if (why) return why;
+    /* ae.w0 and ae.b0, the first two tensors: the kata detector's filters,
+     * and so what the features mean to l0. */
+    size_t nf = a->p.t[0].size + a->p.t[1].size;
+    if (memcmp(a->p.params, b->p.params, nf * sizeof(float)) != 0)
+        return "another autoencoder filter bank";
+    return NULL;
+}
 
 int nn_model_save(const char *path, const nn_connector *c, const nn_sidecar *sc,
                   pnb_err *err)
 {
+    return nn_model_save_members(path, &c, 1, sc, err);
+}
+
+int nn_model_save_members(const char *path, const nn_connector *const *cs, int n,
+                          const nn_sidecar *sc, pnb_err *err)
+{
     char json[4096], tmp[4200];
+    if (n < 1 || n > NN_MODEL_MAX_MEMBERS)
+        return pnb_err_set(err, "%s: %d members (1..%d)", path, n, NN_MODEL_MAX_MEMBERS);
+    for (int k = 1; k < n; k++) {
+        const char *why = member_mismatch(cs[0], cs[k]);
+        if (why) return pnb_err_set(err, "%s: member %d does not match member 0: %s", path, k, why);
+    }
     if (nn_sidecar_path(path, json, sizeof json) < 0)
         return pnb_err_set(err, "%s: path too long", path);
+    const nn_connector *c = cs[0];
     uint32_t hbytes = header_size((uint32_t)c->p.count);
     unsigned char *head = calloc(hbytes, 1);
     if (!head) return pnb_err_set(err, "%s: out of memory", path);
-    encode_header(head, c);
+    encode_header(head, cs, n);
     nn_model_header h;
     decode_header(head, &h);
 
@@ -398,8 +498,9 @@ int nn_model_save(const char *path, const nn_connector *c, const nn_sidecar *sc,
         free(head);
         return pnb_err_set(err, "%s: cannot create: %s", tmp, strerror(errno));
     }
-    size_t n = c->p.total;
-    int ok = fwrite(head, 1, hbytes, f) == hbytes && fwrite(c->p.params, sizeof(float), n, f) == n;
+    size_t nf = c->p.total;
+    int ok = fwrite(head, 1, hbytes, f) == hbytes;
+    for (int k = 0; k < n && ok; k++) ok = fwrite(cs[k]->p.params, sizeof(float), nf, f) == nf;
     ok = fflush(f) == 0 && ok;
     ok = fsync(fileno(f)) == 0 && ok;
     ok = fclose(f) == 0 && ok;

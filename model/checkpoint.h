@@ -1,6 +1,7 @@
 /* The model file (DESIGN §5): NAME.pnm, a fixed header, a tensor table
  * and one contiguous float32 block (the connector's nn_params block, read
- * in one go), plus the JSON sidecar NAME.json with what the weights need
+ * in one go, or several such blocks back to back: the members of an
+ * ensemble, below), plus the JSON sidecar NAME.json with what the weights need
  * around them: the joint map, the feature standardisation, the training
  * data, the final losses and the exact command that made the model.
  *
@@ -8,7 +9,8 @@
  * tells a reader of the other order to stop):
  *   off  size
  *     0     8  magic "PNBMODEL"
- *     8     4  u32 format version (NN_MODEL_VERSION)
+ *     8     4  u32 format version (NN_MODEL_VERSION: one connector;
+ *              NN_MODEL_VERSION_MEMBERS: an ensemble)
  *    12     4  u32 byte-order mark 0x01020304
  *    16     4  u32 header bytes = offset of the float block (fixed part,
  *              tensor table, zero padding to a multiple of 64)
@@ -19,19 +21,29 @@
  *    40    72  u32 widths[6], kernels[6], dilations[6] (unused slots 0)
  *   112     8  u32 output kernel, output dilation
  *   120    16  u32 rate (fps), context n/2, min gap, max gap (frames)
- *   136     4  u32 first layer frozen during training (0 / 1)
+ *   136     4  u32 first layer frozen during training (0 / 1; member 0's)
  *   140     4  u32 tensor count
- *   144     8  u64 block bytes (4 x floats)
- *   152     4  u32 CRC-32 of the float block
+ *   144     8  u64 block bytes (4 x floats, all members)
+ *   152     4  u32 CRC-32 of the float block (all members)
  *   156     4  u32 the canvas's root pinned (0 / 1; cfg.pin_root)
  *   160     4  u32 trained on reversed copies too (0 / 1;
  *              cfg.trained_reversed)
  *   164     4  u32 root hint channels (0 / 1; cfg.root_hint)
- *   168    84  zero
+ *   168     4  u32 members: 2..NN_MODEL_MAX_MEMBERS in version 2, 0 in
+ *              version 1 (one)
+ *   172    80  zero
  *   252     4  u32 CRC-32 of bytes [0, 252) and the tensor table
  *   256  96xN  tensor table: char name[48] (NUL padded), u32 ndim,
  *              u32 shape[4], u64 offset and u64 size in floats, 12 zero
  *   ...        zero padding, then the float block
+ * Members.  An ensemble is K connectors of one shape, canvas and rate on
+ * one autoencoder filter bank and one feature standardisation (so one
+ * sidecar), trained apart (other seeds); the runtime averages their fills
+ * (model/infer.h).  The tensor table describes one member, with offsets
+ * inside its block; member k's block starts k x (block bytes / K) into
+ * the float block.  A file of one connector is written as version 1, so
+ * files from before ensembles are read and written byte for byte; an
+ * older build refuses an ensemble as an unsupported version.
  * The CRC is CRC-32/IEEE (reflected polynomial 0xEDB88320, the one of zip
  * and PNG).  Adam's moments are not saved: a file holds an inference
  * model, and training from it restarts Adam.
@@ -55,7 +67,8 @@
  *              "max_gap", "tensors", "block_bytes", "block_crc32"},
  *   "joint_map": "...", "features": {"mean": [64], "std": [64]},
  *   "training_data": ["..."], "metrics": {"name": number},
- *   "command": "..."
+ *   "command": "...", and for an ensemble "member_commands": ["..."] (the
+ *   command that trained each member) and header.members
  * Every key size must equal the .pnm header's, the block CRC included, so
  * a sidecar is tied to one exact weight file.
  * Sizes come from fstat before any read, so a damaged file is never read
@@ -71,6 +84,8 @@
 
 #define NN_MODEL_MAGIC "PNBMODEL"
 #define NN_MODEL_VERSION 1u
+#define NN_MODEL_VERSION_MEMBERS 2u
+#define NN_MODEL_MAX_MEMBERS 8
 #define NN_MODEL_BOM 0x01020304u
 #define NN_MODEL_KIND_CONNECTOR 2u
 #define NN_MODEL_FIXED_BYTES 256
@@ -95,6 +110,9 @@ typedef struct nn_sidecar {
     char **data;              /* training data list (n_data), owned */
     int n_data;
     char *command;            /* the exact command line, owned; may be NULL */
+    char **member_command;    /* an ensemble's: the command that trained each
+                                 member (n_members), owned */
+    int n_members;
     int n_metrics;
     nn_metric metric[NN_SIDECAR_MAX_METRICS]; /* e.g. final losses */
 } nn_sidecar;
@@ -105,6 +123,8 @@ void nn_sidecar_init(nn_sidecar *s);
 void nn_sidecar_free(nn_sidecar *s);
 /* Appends a copy of one training data entry (a path or a description). */
 int nn_sidecar_add_data(nn_sidecar *s, const char *entry, pnb_err *err);
+/* Appends a copy of the command that trained one member of an ensemble. */
+int nn_sidecar_add_member(nn_sidecar *s, const char *command, pnb_err *err);
 /* Sets the command from argv, quoting arguments with shell-special
  * characters so the line can be pasted back; copies. */
 int nn_sidecar_set_command(nn_sidecar *s, int argc, const char *const *argv, pnb_err *err);
@@ -123,7 +143,8 @@ typedef struct nn_model_header {
     uint32_t version, kind, feat;
     nn_conn_config cfg;       /* architecture, rate, context, gaps, freeze;
                                  max_batch and adam are defaults */
-    uint32_t tensor_count;
+    uint32_t members;         /* connectors in the file, 1 .. NN_MODEL_MAX_MEMBERS */
+    uint32_t tensor_count;    /* of one member */
     uint32_t header_bytes;    /* offset of the float block */
     uint64_t block_bytes;
     uint32_t block_crc;
@@ -151,12 +172,26 @@ int nn_sidecar_read(const char *json_path, const nn_model_header *h, nn_sidecar 
 int nn_model_save(const char *path, const nn_connector *c, const nn_sidecar *sc,
                   pnb_err *err);
 
+/* As nn_model_save, for n members (1..NN_MODEL_MAX_MEMBERS) of one model:
+ * each must have cs[0]'s header but for how l0 trained, and its ae.w0 and
+ * ae.b0 bit for bit, else nothing is written and the message names the
+ * member and what differs.  One member writes what nn_model_save does. */
+int nn_model_save_members(const char *path, const nn_connector *const *cs, int n,
+                          const nn_sidecar *sc, pnb_err *err);
+
 /* Loads path and its sidecar: creates *c (free with nn_connector_free)
  * with the file's architecture and buffers for max_batch windows, reads
  * the weights, and fills *sc (free with nn_sidecar_free).  On any problem
  * returns -1 with the one-line message above, and c and sc are left empty.
- * sc may be NULL to load the weights alone (no sidecar checks). */
+ * sc may be NULL to load the weights alone (no sidecar checks).  Of an
+ * ensemble it loads member 0 (the whole block is still checked). */
 int nn_model_load(const char *path, int max_batch, nn_connector *c, nn_sidecar *sc,
                   pnb_err *err);
+
+/* As nn_model_load, every member: cs[0 .. *n), *n the file's member count
+ * (a file of more than cap members is refused).  Free each with
+ * nn_connector_free. */
+int nn_model_load_members(const char *path, int max_batch, nn_connector *cs, int cap, int *n,
+                          nn_sidecar *sc, pnb_err *err);
 
 #endif

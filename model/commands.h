@@ -10,6 +10,9 @@ int nn_cmd_train(int argc, char **argv);
 /* pnbridge eval: the connector against the standard transition baselines. */
 int nn_cmd_eval(int argc, char **argv);
 
+/* pnbridge ensemble: connectors trained apart, joined into one model. */
+int nn_cmd_ensemble(int argc, char **argv);
+
 /* pnbridge connect: A, the connector's transition, then B, offline. */
 int nn_cmd_connect(int argc, char **argv);
 

@@ -18,7 +18,9 @@
 #define NN_VIEWS 4
 
 struct nn_runtime {
-    nn_connector c;
+    nn_connector c[NN_MODEL_MAX_MEMBERS]; /* the model's members (one, or an
+                                             ensemble's), each run on every view */
+    int nm;
     nn_sidecar sc;
     double R;             /* model rate, fps */
     int ctx, min_gap, max_gap;
@@ -46,7 +48,7 @@ struct nn_runtime {
 void nn_runtime_free(nn_runtime *rt)
 {
     if (!rt) return;
-    nn_connector_free(&rt->c);
+    for (int k = 0; k < rt->nm; k++) nn_connector_free(&rt->c[k]);
     nn_sidecar_free(&rt->sc);
     free(rt->mem);
     free(rt->js);
@@ -60,11 +62,12 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     if (!rt) return pnb_err_set(err, "%s: out of memory", pnm_path);
     /* A batch of up to four: the motion, its mirror image and both played
      * backwards, in one pass. */
-    if (nn_model_load(pnm_path, NN_VIEWS, &rt->c, &rt->sc, err) < 0) {
+    if (nn_model_load_members(pnm_path, NN_VIEWS, rt->c, NN_MODEL_MAX_MEMBERS, &rt->nm, &rt->sc,
+                              err) < 0) {
         free(rt);
         return -1;
     }
-    const nn_conn_config *cfg = &rt->c.cfg;
+    const nn_conn_config *cfg = &rt->c[0].cfg;
     rt->R = (double)cfg->rate;
     rt->ctx = cfg->context;
     rt->min_gap = cfg->min_gap < 1 ? 1 : cfg->min_gap;
@@ -403,6 +406,11 @@ int nn_runtime_model_gap(const nn_runtime *rt, int gap, double rate)
     return nz < rt->min_gap ? rt->min_gap : nz > INT_MAX ? INT_MAX : (int)nz;
 }
 
+int nn_runtime_members(const nn_runtime *rt)
+{
+    return rt->nm;
+}
+
 int nn_runtime_max_gap(const nn_runtime *rt, double rate)
 {
     if (!rate_ok(rate)) return -1;
@@ -479,7 +487,7 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
         return pnb_err_set(err, "connect: x1's last pose is degenerate (leg length %g cm)", leg);
 
     /* 3. Features, standardised, and the root target of each view; 3b.
-     * the mirror and backwards views; the connector on all in one batch. */
+     * the mirror and backwards views. */
     int views[NN_VIEWS], nv = 0;
     for (int v = 0; v < NN_VIEWS; v++)
         if ((!(v & 1) || rt->mirror) && (!(v & 2) || rt->reverse)) views[nv++] = v;
@@ -493,23 +501,26 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
         s1[i] = rt->s1[v], s2[i] = rt->s2[v], roots[i] = rt->root[v];
         zs[i] = rt->zf[v] + NN_FEAT;
     }
-    if (nn_connector_infer_batch(&rt->c, nv, s1, s2, nz, roots, zs, err) < 0)
-        return pnb_err_prefix(err, "connect");
-    /* 4. Each view back to positions, turned back to the motion's own
-     * time and side, and the views averaged, the two directions of time
-     * cross-faded (view_weight). */
+    /* 4. Each member on all views in one batch; each view back to
+     * positions, turned back to the motion's own time and side; the mean
+     * over members and views, the two directions of time cross-faded
+     * (view_weight). */
     memset(Pz, 0, (size_t)nz * NJ3 * sizeof *Pz);
-    for (int i = 0; i < nv; i++) {
-        int v = views[i];
-        if (finish_view(rt, v, rt->v1[v], rt->v2[v], nz, leg, rt->vz, err) < 0)
+    for (int k = 0; k < rt->nm; k++) {
+        if (nn_connector_infer_batch(&rt->c[k], nv, s1, s2, nz, roots, zs, err) < 0)
             return pnb_err_prefix(err, "connect");
-        if (v & 1) mirror_poses(rt->vz, nz);
-        if (v & 2) nn_reverse_frames(rt->vz, nz, NJ3);
-        for (int k = 0; k < nz; k++) {
-            float w = view_weight(rt, v, k, nz) / (float)nv;
-            float *dst = Pz + (size_t)k * NJ3;
-            const float *src = rt->vz + (size_t)k * NJ3;
-            for (int q = 0; q < NJ3; q++) dst[q] += w * src[q];
+        for (int i = 0; i < nv; i++) {
+            int v = views[i];
+            if (finish_view(rt, v, rt->v1[v], rt->v2[v], nz, leg, rt->vz, err) < 0)
+                return pnb_err_prefix(err, "connect");
+            if (v & 1) mirror_poses(rt->vz, nz);
+            if (v & 2) nn_reverse_frames(rt->vz, nz, NJ3);
+            for (int f = 0; f < nz; f++) {
+                float w = view_weight(rt, v, f, nz) / (float)(nv * rt->nm);
+                float *dst = Pz + (size_t)f * NJ3;
+                const float *src = rt->vz + (size_t)f * NJ3;
+                for (int q = 0; q < NJ3; q++) dst[q] += w * src[q];
+            }
         }
     }
     /* 4b. The bone lengths of the context, the mean of X1's last pose's

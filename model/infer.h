@@ -39,6 +39,9 @@
  *     k the views forwards weigh 1 - u and those backwards u, u = (k + 1)
  *     / (nz + 1), each counting most next to the context it was integrated
  *     from (model/infer.c, view_weight).
+ *  3c. A model with several members (an ensemble, model/checkpoint.h)
+ *     runs each on all the views, one batch per member, and the mean of
+ *     step 4 is over every member's views alike.
  *  4. [X1 last, Z, X2 first] integrated back to positions from X1's last
  *     hip and heading, with the root pinned to X2's first hip and heading:
  *     the root's drift is corrected in shares that follow a smoothstep
@@ -66,8 +69,8 @@
  *     never overshoots it.  The stretch is at most half a model frame
  *     (17 ms) once nz >= 4, i.e. for gaps of 4 / R seconds or more.
  *
- * Memory: nn_runtime_load allocates the connector (four windows, for the
- * mirror and reverse averaging) and every buffer for the model's largest gap;
+ * Memory: nn_runtime_load allocates the connectors (four windows each, for
+ * the mirror and reverse averaging) and every buffer for the model's largest gap;
  * nn_runtime_connect never allocates, for any rate.  Not thread-safe: one runtime per thread.  The OpenBLAS
  * thread count is the caller's (nn_set_threads, model/nn.h).
  */
@@ -89,6 +92,9 @@ void nn_runtime_free(nn_runtime *rt);
 /* Minimum n1 and n2 of nn_runtime_connect at this stream rate (fps), or
  * -1 when rate is not positive and finite. */
 int nn_runtime_context_frames(const nn_runtime *rt, double rate);
+
+/* Connectors the model holds: 1, or an ensemble's members (step 3c). */
+int nn_runtime_members(const nn_runtime *rt);
 
 /* Longest gap in stream frames nn_runtime_connect accepts at this rate
  * (its model gap is at most max_gap), or -1 for a bad rate. */

@@ -25,6 +25,8 @@ void nn_sidecar_free(nn_sidecar *s)
 {
     for (int i = 0; i < s->n_data; i++) free(s->data[i]);
     free(s->data);
+    for (int i = 0; i < s->n_members; i++) free(s->member_command[i]);
+    free(s->member_command);
     free(s->command);
     nn_sidecar_init(s);
 }
@@ -37,14 +39,25 @@ static char *dup_str(const char *s)
     return d;
 }
 
+/* Appends a copy of entry to the list (*list, *n). */
+static int add_string(char ***list, int *n, const char *entry, pnb_err *err)
+{
+    char **d = realloc(*list, (size_t)(*n + 1) * sizeof *d);
+    if (!d) return pnb_err_set(err, "sidecar: out of memory");
+    *list = d;
+    if (!(d[*n] = dup_str(entry))) return pnb_err_set(err, "sidecar: out of memory");
+    (*n)++;
+    return 0;
+}
+
 int nn_sidecar_add_data(nn_sidecar *s, const char *entry, pnb_err *err)
 {
-    char **d = realloc(s->data, (size_t)(s->n_data + 1) * sizeof *d);
-    if (!d) return pnb_err_set(err, "sidecar: out of memory");
-    s->data = d;
-    if (!(d[s->n_data] = dup_str(entry))) return pnb_err_set(err, "sidecar: out of memory");
-    s->n_data++;
-    return 0;
+    return add_string(&s->data, &s->n_data, entry, err);
+}
+
+int nn_sidecar_add_member(nn_sidecar *s, const char *command, pnb_err *err)
+{
+    return add_string(&s->member_command, &s->n_members, command, err);
 }
 
 /* Characters that need no quoting in a POSIX shell word. */
@@ -159,6 +172,7 @@ static int key_sizes(const nn_model_header *h, key_size *k)
     if (g->pin_root) KS("pin_root", 1); /* absent in sidecars from before it */
     if (g->trained_reversed) KS("trained_reversed", 1); /* likewise */
     if (g->root_hint) KS("root_hint", 1);               /* likewise */
+    if (h->members > 1) KS("members", h->members); /* absent for one */
     KS("tensors", h->tensor_count);
     KS("block_bytes", h->block_bytes);
     KS("block_crc32", h->block_crc);
@@ -185,7 +199,8 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
     cJSON *root = cJSON_CreateObject(), *hd = cJSON_CreateObject();
     cJSON *feat = cJSON_CreateObject(), *data = cJSON_CreateArray(), *met = cJSON_CreateObject();
     cJSON *mean = cJSON_CreateArray(), *sd = cJSON_CreateArray();
-    int ok = root && hd && feat && data && met && mean && sd;
+    cJSON *mem = sc && sc->n_members ? cJSON_CreateArray() : NULL;
+    int ok = root && hd && feat && data && met && mean && sd && (mem || !sc || !sc->n_members);
     if (!ok) {
         cJSON_Delete(root);
         cJSON_Delete(hd);
@@ -194,6 +209,7 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
         cJSON_Delete(met);
         cJSON_Delete(mean);
         cJSON_Delete(sd);
+        cJSON_Delete(mem);
         return pnb_err_set(err, "%s: out of memory", json_path);
     }
     ok = cJSON_AddStringToObject(root, "format", SIDECAR_FORMAT) != NULL;
@@ -206,6 +222,7 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
     cJSON_AddItemToObject(feat, "std", sd);
     cJSON_AddItemToObject(root, "training_data", data);
     cJSON_AddItemToObject(root, "metrics", met);
+    if (mem) cJSON_AddItemToObject(root, "member_commands", mem);
     ok = ok && cJSON_AddStringToObject(hd, "kind", "connector") != NULL;
     ok = ok && cJSON_AddStringToObject(hd, "first_layer",
                                        h->cfg.freeze_first ? "frozen" : "fine-tuned") != NULL;
@@ -230,6 +247,11 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
     }
     for (int i = 0; ok && sc && i < sc->n_metrics; i++)
         ok = cJSON_AddNumberToObject(met, sc->metric[i].name, sc->metric[i].value) != NULL;
+    for (int i = 0; ok && mem && i < sc->n_members; i++) {
+        cJSON *e = cJSON_CreateString(sc->member_command[i]);
+        ok = e != NULL;
+        if (e) cJSON_AddItemToArray(mem, e);
+    }
     char *text = ok ? cJSON_Print(root) : NULL;
     cJSON_Delete(root);
     if (!text) return pnb_err_set(err, "%s: out of memory", json_path);
@@ -315,6 +337,21 @@ static int read_stats(const char *path, const cJSON *feat, const char *name, flo
     return 0;
 }
 
+/* The optional array of strings root.NAME into the list (*list, *n). */
+static int read_strings(const char *path, const cJSON *root, const char *name, char ***list,
+                        int *n, pnb_err *err)
+{
+    const cJSON *a = cJSON_GetObjectItemCaseSensitive(root, name), *e;
+    if (a && !cJSON_IsArray(a)) return pnb_err_set(err, "%s: sidecar has a bad field: %s", path, name);
+    cJSON_ArrayForEach(e, a)
+    {
+        if (!cJSON_IsString(e))
+            return pnb_err_set(err, "%s: sidecar has a bad field: %s", path, name);
+        if (add_string(list, n, e->valuestring, err) < 0) return -1;
+    }
+    return 0;
+}
+
 static int read_fields(const char *path, const cJSON *root, const nn_model_header *h,
                        nn_sidecar *sc, pnb_err *err)
 {
@@ -350,15 +387,11 @@ static int read_fields(const char *path, const cJSON *root, const nn_model_heade
             return pnb_err_set(err, "%s: sidecar has a bad field: joint_map", path);
         snprintf(sc->joint_map, sizeof sc->joint_map, "%s", jm->valuestring);
     }
-    const cJSON *data = cJSON_GetObjectItemCaseSensitive(root, "training_data"), *e;
-    if (data && !cJSON_IsArray(data))
-        return pnb_err_set(err, "%s: sidecar has a bad field: training_data", path);
-    cJSON_ArrayForEach(e, data)
-    {
-        if (!cJSON_IsString(e))
-            return pnb_err_set(err, "%s: sidecar has a bad field: training_data", path);
-        if (nn_sidecar_add_data(sc, e->valuestring, err) < 0) return -1;
-    }
+    if (read_strings(path, root, "training_data", &sc->data, &sc->n_data, err) < 0
+        || read_strings(path, root, "member_commands", &sc->member_command, &sc->n_members,
+                        err) < 0)
+        return -1;
+    const cJSON *e;
     const cJSON *met = cJSON_GetObjectItemCaseSensitive(root, "metrics");
     if (met && !cJSON_IsObject(met))
         return pnb_err_set(err, "%s: sidecar has a bad field: metrics", path);

@@ -23,6 +23,7 @@ static const command commands[] = {
     {"run", net_cmd_run, "the bridge: re-serve the Axis stream to many clients"},
     {"train", nn_cmd_train, "train the motion autoencoder and connector"},
     {"eval", nn_cmd_eval, "the connector against the standard transition baselines"},
+    {"ensemble", nn_cmd_ensemble, "join connectors trained apart into one model"},
     {"synth", pnb_cmd_synth, "make the synthetic kata library (recordings/)"},
     {"connect", nn_cmd_connect, "join two clips (or every pair in a folder) with the connector"},
 };

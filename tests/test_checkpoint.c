@@ -89,6 +89,124 @@ static void make_model(nn_connector *c, nn_sidecar *sc, uint64_t seed)
     make_model_hint(c, sc, seed, 0);
 }
 
+/* ---- ensembles ------------------------------------------------------------------------- */
+
+/* Weights bit for bit, from the layer after ae.* on. */
+static int same_weights(const nn_connector *a, const nn_connector *b)
+{
+    return a->p.total == b->p.total
+           && memcmp(a->p.params, b->p.params, a->p.total * sizeof(float)) == 0;
+}
+
+/* Members: three connectors on one filter bank round-trip as one file
+ * (version 2, a members count, the CRC over all), nn_model_load takes
+ * member 0, one member is written as before, and a member of another
+ * shape or filter bank, a damaged member or a sidecar of another member
+ * count is refused. */
+static void test_members(void)
+{
+    nn_connector c[3], d[NN_MODEL_MAX_MEMBERS], e, odd;
+    nn_sidecar sc, sd, tmp;
+    pnb_err err = {""};
+    for (int k = 0; k < 3; k++) {
+        make_model(&c[k], k ? &tmp : &sc, 10 + (uint64_t)k);
+        if (k) nn_sidecar_free(&tmp);
+        /* the filter bank of member 0 */
+        size_t nf = c[0].p.t[0].size + c[0].p.t[1].size;
+        memcpy(c[k].p.params, c[0].p.params, nf * sizeof(float));
+    }
+    CHECK(nn_sidecar_add_member(&sc, "pnbridge train --seed 10", &err) == 0);
+    CHECK(nn_sidecar_add_member(&sc, "pnbridge train --seed 11", &err) == 0);
+    CHECK(nn_sidecar_add_member(&sc, "pnbridge train --seed 12", &err) == 0);
+    const nn_connector *cs[3] = {&c[0], &c[1], &c[2]};
+    char path[1200], one[1200];
+    path_of(path, sizeof path, "members.pnm");
+    path_of(one, sizeof one, "one.pnm");
+    CHECK_MSG(nn_model_save_members(path, cs, 3, &sc, &err) == 0, "%s", err.msg);
+    nn_model_header h;
+    CHECK(nn_model_read_header(path, &h, &err) == 0);
+    CHECK_INT(h.version, NN_MODEL_VERSION_MEMBERS);
+    CHECK_INT(h.members, 3);
+    CHECK(h.block_bytes == 3 * (uint64_t)c[0].p.total * sizeof(float));
+    CHECK(file_size(path) == (long)(h.header_bytes + h.block_bytes));
+
+    int n = 0;
+    CHECK_MSG(nn_model_load_members(path, 2, d, NN_MODEL_MAX_MEMBERS, &n, &sd, &err) == 0, "%s",
+              err.msg);
+    CHECK_INT(n, 3);
+    for (int k = 0; k < n && k < 3; k++) {
+        CHECK_MSG(same_weights(&c[k], &d[k]), "member %d not bit for bit", k);
+        CHECK_INT(d[k].cfg.max_batch, 2);
+        CHECK(memcmp(d[k].rmean, sd.mean, sizeof d[k].rmean) == 0);
+        nn_connector_free(&d[k]);
+    }
+    CHECK_INT(sd.n_members, 3);
+    if (sd.n_members == 3) CHECK_STR(sd.member_command[2], "pnbridge train --seed 12");
+    nn_sidecar_free(&sd);
+    CHECK(nn_model_load_members(path, 2, d, 2, &n, NULL, &err) < 0);
+    CHECK(strstr(err.msg, "3 members, at most 2") != NULL);
+    CHECK_MSG(nn_model_load(path, 1, &e, NULL, &err) == 0, "%s", err.msg);
+    CHECK(same_weights(&c[0], &e));
+    nn_connector_free(&e);
+
+    /* One member: version 1, byte for byte what nn_model_save writes. */
+    CHECK(nn_model_save_members(one, cs, 1, &sc, &err) == 0);
+    long n1, n2;
+    unsigned char *b1 = read_all(one, &n1);
+    CHECK(nn_model_save(one, &c[0], &sc, &err) == 0);
+    unsigned char *b2 = read_all(one, &n2);
+    CHECK(b1 && b2 && n1 == n2 && memcmp(b1, b2, (size_t)n1) == 0);
+    CHECK(b1 && b1[8] == 1 && b1[168] == 0);
+    free(b1);
+    free(b2);
+    CHECK(nn_model_read_header(one, &h, &err) == 0 && h.members == 1 && h.version == 1);
+
+    /* Refused members: another filter bank, another shape. */
+    c[1].p.params[0] += 1.0f;
+    CHECK(nn_model_save_members(path, cs, 3, &sc, &err) < 0);
+    CHECK(strstr(err.msg, "member 1 does not match member 0: another autoencoder filter bank")
+          != NULL);
+    c[1].p.params[0] -= 1.0f;
+    make_model_hint(&odd, &tmp, 13, 1);
+    nn_sidecar_free(&tmp);
+    const nn_connector *cs2[2] = {&c[0], &odd};
+    CHECK(nn_model_save_members(path, cs2, 2, &sc, &err) < 0);
+    CHECK(strstr(err.msg, "member 1 does not match member 0: another shape") != NULL);
+    nn_connector_free(&odd);
+    CHECK(nn_model_save_members(path, cs, 0, &sc, &err) < 0);
+
+    /* A damaged last member fails the block's CRC, also for member 0 alone. */
+    CHECK(nn_model_save_members(path, cs, 3, &sc, &err) == 0);
+    long nb;
+    unsigned char *b = read_all(path, &nb);
+    if (b) {
+        b[nb - 3] ^= 0x40;
+        write_all(path, b, nb);
+        CHECK(nn_model_load(path, 1, &e, NULL, &err) < 0);
+        CHECK(strstr(err.msg, "checksum mismatch") != NULL);
+        /* a member count changed after writing fails the header CRC */
+        b[nb - 3] ^= 0x40;
+        memcpy(b + 168, &(uint32_t){1}, 4);
+        write_all(path, b, nb);
+        CHECK(nn_model_read_header(path, &h, &err) < 0);
+        CHECK(strstr(err.msg, "header checksum mismatch") != NULL);
+        free(b);
+    }
+    /* The sidecar of the three-member file beside a one-member model. */
+    CHECK(nn_model_save_members(path, cs, 3, &sc, &err) == 0);
+    char json3[1200], json1[1200];
+    path_of(json3, sizeof json3, "members.json");
+    path_of(json1, sizeof json1, "one.json");
+    long nj;
+    unsigned char *j = read_all(json3, &nj);
+    if (j) write_all(json1, j, nj);
+    free(j);
+    CHECK(nn_model_load(one, 1, &e, &sd, &err) < 0);
+    CHECK(strstr(err.msg, "sidecar does not match its model") != NULL);
+    for (int k = 0; k < 3; k++) nn_connector_free(&c[k]);
+    nn_sidecar_free(&sc);
+}
+
 /* ---- CRC-32, paths ----------------------------------------------------------------- */
 
 static void test_crc_and_paths(void)
@@ -335,9 +453,9 @@ static void test_damaged_model(void)
     put_pnm((const unsigned char *)"{\"json\": true}\n", 15);
     EXPECT_PNM("not a pnbridge model (bad magic)");
     restore(b);
-    set_u32(b, 8, 2);
+    set_u32(b, 8, 3);
     put_pnm(b, n);
-    EXPECT_PNM("unsupported format version 2");
+    EXPECT_PNM("unsupported format version 3");
     restore(b);
     set_u32(b, 12, 0x04030201u);
     put_pnm(b, n);
@@ -516,6 +634,7 @@ int main(void)
 
     test_crc_and_paths();
     test_round_trip();
+    test_members();
     char good[1200], good_json[1200];
     path_of(good, sizeof good, "good.pnm");
     path_of(good_json, sizeof good_json, "good.json");

@@ -107,8 +107,43 @@ expect 2 "run --reverse sideways" -- "$bin" run --reverse sideways
 check "run --reverse sideways: one line naming the key" \
     sh -c "head -1 '$tmp/err' | grep -q 'reverse: bad value .sideways. (auto, on or off)'"
 
-# The core never includes libuv (DESIGN §8).
+# ensemble: joins models into one of several members; usage errors exit 2,
+# a missing file or a model of other statistics exits 1 with one line.
 src=${PNB_SOURCE_DIR:-.}
+model=$src/model/default.pnm
+expect 2 "ensemble without -o" -- "$bin" ensemble "$model" "$model"
+expect 2 "ensemble of one model" -- "$bin" ensemble -o "$tmp/e" "$model"
+check "ensemble of one: says two or more" sh -c "head -1 '$tmp/err' | grep -q 'two models or more'"
+expect 1 "ensemble of a missing file" -- "$bin" ensemble -o "$tmp/e" "$model" "$tmp/none.pnm"
+check "ensemble missing file: one line naming it" \
+    sh -c "test \$(wc -l <'$tmp/err') -eq 1 && grep -q 'none.pnm: cannot open' '$tmp/err'"
+if [ -f "$model" ] && command -v python3 >/dev/null; then
+    expect 0 "ensemble of the default model twice" -- "$bin" ensemble -o "$tmp/e2" "$model" "$model"
+    check "ensemble says 2 members" grep -q "e2.pnm: 2 members" "$tmp/out"
+    expect 0 "ensemble of that and the model again" -- "$bin" ensemble -o "$tmp/e3" "$tmp/e2.pnm" "$model"
+    check "the sidecar has 3 members, their commands and losses" python3 -c "
+import json, sys
+d = json.load(open(sys.argv[1]))
+assert d['header']['members'] == 3, d['header']
+assert len(d['member_commands']) == 3 and 'train' in d['member_commands'][2]
+assert set(d['metrics']) == {'member%d_connector_val_loss' % k for k in range(3)}
+assert d['command'].startswith('pnbridge ensemble -o')
+" "$tmp/e3.json"
+    one=$(stat -c %s "$model") three=$(stat -c %s "$tmp/e3.pnm")
+    check "three members, three blocks" test "$three" -gt $((3 * one - one / 10))
+    cp "$model" "$tmp/other.pnm"
+    python3 -c "
+import json, sys
+d = json.load(open(sys.argv[1])); d['features']['mean'][5] += 0.5
+json.dump(d, open(sys.argv[2], 'w'))" "${model%.pnm}.json" "$tmp/other.json"
+    expect 1 "ensemble of models with other statistics" -- "$bin" ensemble -o "$tmp/e" "$model" "$tmp/other.pnm"
+    check "other statistics: one line" test "$(wc -l <"$tmp/err")" -eq 1
+    check "other statistics: named" grep -q "other.pnm: not a member of the same model as the first: other feature statistics" "$tmp/err"
+else
+    echo "SKIP: no model/default.pnm or python3; ensemble of real models not checked"
+fi
+
+# The core never includes libuv (DESIGN §8).
 check "src/ has no libuv" test -z "$(grep -l 'include <uv.h>\|include "uv.h"' "$src"/src/*.[ch] 2>/dev/null)"
 
 echo "test_cli: $pass passed, $fail failed"

@@ -10,6 +10,7 @@
  * jerk of the raw connector and keeps it ahead of linear.  Mirror
  * averaging: a mirrored window gets the mirrored fill.  Reverse
  * averaging: a window played backwards gets the fill played backwards.
+ * Members: an ensemble's fill is the mean of its members' fills.
  */
 #include "model/infer.h"
 #include "model/nn.h"
@@ -18,6 +19,9 @@
 #include <dirent.h>
 #include <time.h>
 
+#include <sys/stat.h>
+
+#include "model/checkpoint.h"
 #include "model/dataset.h"
 #include "model/window.h"
 #include "src/bvh.h"
@@ -498,6 +502,71 @@ static void test_reverse(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointm
     free(zr);
 }
 
+/* An ensemble (model/checkpoint.h, members) of the shipped connector and
+ * a second one (its output layer halved) fills a gap with the mean of the
+ * two single models' fills: every step after the views' mean is linear in
+ * it, once the bone fit (nonlinear) is off. */
+static void test_members(nn_runtime *rt, const char *model, const pnb_skeleton *s,
+                         const pnb_jointmap *map)
+{
+    const char *tmp = getenv("PNB_TEST_TMP");
+    char dir[1024], one[1100], two[1100];
+    snprintf(dir, sizeof dir, "%s/test_infer", tmp && *tmp ? tmp : "/tmp");
+    if (tmp && *tmp) mkdir(tmp, 0777);
+    mkdir(dir, 0777);
+    snprintf(one, sizeof one, "%s/half.pnm", dir);
+    snprintf(two, sizeof two, "%s/pair.pnm", dir);
+    nn_connector a, b;
+    nn_sidecar sc;
+    pnb_err err = {{0}};
+    CHECK_INT(nn_model_load(model, 1, &a, &sc, &err), 0);
+    CHECK_INT(nn_model_load(model, 1, &b, NULL, &err), 0);
+    const nn_tensor *t = &b.p.t[b.L[b.n_layers - 1].iw];
+    for (size_t q = 0; q < t->size; q++) b.p.params[t->offset + q] *= 0.5f;
+    const nn_connector *cs[2] = {&a, &b};
+    CHECK_MSG(nn_model_save(one, &b, &sc, &err) == 0, "%s", err.msg);
+    CHECK_MSG(nn_model_save_members(two, cs, 2, &sc, &err) == 0, "%s", err.msg);
+    nn_connector_free(&a);
+    nn_connector_free(&b);
+    nn_sidecar_free(&sc);
+    nn_runtime *rh = NULL, *rp = NULL;
+    CHECK_MSG(nn_runtime_load(&rh, one, &err) == 0, "%s", err.msg);
+    CHECK_MSG(nn_runtime_load(&rp, two, &err) == 0, "%s", err.msg);
+    if (!rh || !rp) {
+        nn_runtime_free(rh);
+        nn_runtime_free(rp);
+        return;
+    }
+    CHECK_INT(nn_runtime_members(rt), 1);
+    CHECK_INT(nn_runtime_members(rp), 2);
+    double rate = 60;
+    int T = 240, st = 100, gap = 24, C = nn_runtime_context_frames(rt, rate);
+    size_t n = (size_t)gap * NJ3;
+    float *pos = falloc((size_t)T * NJ3), *z[3] = {falloc(n), falloc(n), falloc(n)};
+    synth_walk(s, map, rate, T, pos);
+    nn_runtime *r[3] = {rt, rh, rp};
+    for (int i = 0; i < 3; i++) {
+        nn_runtime_set_bone_fit(r[i], 0);
+        CHECK_INT(nn_runtime_connect(r[i], pos + (size_t)(st - C) * NJ3, C,
+                                     pos + (size_t)(st + gap) * NJ3, C, rate, gap, z[i], &err),
+                  0);
+    }
+    nn_runtime_set_bone_fit(rt, 1);
+    double off = 0.0, apart = 0.0;
+    for (size_t q = 0; q < n; q++) {
+        off = fmax(off, fabs((double)z[2][q] - 0.5 * ((double)z[0][q] + (double)z[1][q])));
+        apart = fmax(apart, fabs((double)z[0][q] - (double)z[1][q]));
+    }
+    printf("members: the pair's fill is the mean of the two within %.2g cm (the two %.2f cm "
+           "apart)\n", off, apart);
+    CHECK_MSG(off < 1e-3, "the ensemble's fill is %g cm from the members' mean", off);
+    CHECK_MSG(apart > 0.1, "the members' fills agree to %g cm", apart);
+    nn_runtime_free(rh);
+    nn_runtime_free(rp);
+    free(pos);
+    for (int i = 0; i < 3; i++) free(z[i]);
+}
+
 /* Mean over frames and joints of |third difference| (cm / frame^3) of the
  * stream pos with gap frames [s, s + gap) replaced by z, over frames s - 3
  * .. s + gap + 1 (every difference touching a gap frame). */
@@ -724,6 +793,7 @@ int main(void)
     test_smoothing_option(rt);
     test_mirror(rt, &s, &map);
     test_reverse(rt, &s, &map);
+    test_members(rt, path, &s, &map);
     test_synthetic(rt, &s, &map);
     test_bandai_namco(rt);
     test_timing(rt, &s, &map);
