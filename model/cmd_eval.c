@@ -243,6 +243,7 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
         cJSON_AddBoolToObject(pr, "mirror_averaging", r->mirror);
         cJSON_AddBoolToObject(pr, "reverse_averaging", r->reverse);
         cJSON_AddBoolToObject(pr, "bone_fit", r->bone_fit);
+        cJSON_AddNumberToObject(pr, "members", r->members);
     }
     cJSON_AddNumberToObject(pr, "clips", r->n_clips);
     cJSON_AddNumberToObject(pr, "eval_clips", r->n_eval_clips);
@@ -528,9 +529,10 @@ int nn_cmd_eval(int argc, char **argv)
         fprintf(stderr, "; connector smoothing (gap: weight)");
         for (int g = 0; g < a.o.n_gaps; g++)
             fprintf(stderr, " %d: %g", a.o.gaps[g], res.smooth_weight[g]);
-        fprintf(stderr, ", mirror averaging %s, reverse averaging %s, bone fit %s",
+        fprintf(stderr, ", mirror averaging %s, reverse averaging %s, bone fit %s, %d member%s",
                 nn_runtime_mirror(rt) ? "on" : "off",
-                nn_runtime_reverse(rt) ? "on" : "off", nn_runtime_bone_fit(rt) ? "on" : "off");
+                nn_runtime_reverse(rt) ? "on" : "off", nn_runtime_bone_fit(rt) ? "on" : "off",
+                nn_runtime_members(rt), nn_runtime_members(rt) == 1 ? "" : "s");
     }
     fputc('\n', stderr);
     print_table(&res);

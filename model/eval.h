@@ -168,6 +168,7 @@ typedef struct nn_eval_result {
     int mirror;                      /* nn_runtime_mirror, 0 without one */
     int reverse;                     /* nn_runtime_reverse, 0 without one */
     int bone_fit;                    /* nn_runtime_bone_fit, 0 without one */
+    int members;                     /* nn_runtime_members, 0 without one */
     int n_clips, n_eval_clips, n_train_clips;
     long stats_frames;               /* frames behind the L2P statistics */
     float l2p_mean[NN_EVAL_D], l2p_std[NN_EVAL_D];
