@@ -502,20 +502,21 @@ static void test_reverse(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointm
     free(zr);
 }
 
-/* An ensemble (model/checkpoint.h, members) of the shipped connector and
- * a second one (its output layer halved) fills a gap with the mean of the
- * two single models' fills: every step after the views' mean is linear in
- * it, once the bone fit (nonlinear) is off. */
-static void test_members(nn_runtime *rt, const char *model, const pnb_skeleton *s,
-                         const pnb_jointmap *map)
+/* An ensemble (model/checkpoint.h, members) of the shipped connector
+ * (its first member) and a second one (the same, its output layer halved)
+ * fills a gap with the mean of the two single models' fills: every step
+ * after the views' mean is linear in it, once the bone fit (nonlinear) is
+ * off. */
+static void test_members(const char *model, const pnb_skeleton *s, const pnb_jointmap *map)
 {
     const char *tmp = getenv("PNB_TEST_TMP");
-    char dir[1024], one[1100], two[1100];
+    char dir[1024], path[3][1100];
     snprintf(dir, sizeof dir, "%s/test_infer", tmp && *tmp ? tmp : "/tmp");
     if (tmp && *tmp) mkdir(tmp, 0777);
     mkdir(dir, 0777);
-    snprintf(one, sizeof one, "%s/half.pnm", dir);
-    snprintf(two, sizeof two, "%s/pair.pnm", dir);
+    snprintf(path[0], sizeof path[0], "%s/first.pnm", dir);
+    snprintf(path[1], sizeof path[1], "%s/half.pnm", dir);
+    snprintf(path[2], sizeof path[2], "%s/pair.pnm", dir);
     nn_connector a, b;
     nn_sidecar sc;
     pnb_err err = {{0}};
@@ -524,47 +525,42 @@ static void test_members(nn_runtime *rt, const char *model, const pnb_skeleton *
     const nn_tensor *t = &b.p.t[b.L[b.n_layers - 1].iw];
     for (size_t q = 0; q < t->size; q++) b.p.params[t->offset + q] *= 0.5f;
     const nn_connector *cs[2] = {&a, &b};
-    CHECK_MSG(nn_model_save(one, &b, &sc, &err) == 0, "%s", err.msg);
-    CHECK_MSG(nn_model_save_members(two, cs, 2, &sc, &err) == 0, "%s", err.msg);
+    CHECK_MSG(nn_model_save(path[0], &a, &sc, &err) == 0, "%s", err.msg);
+    CHECK_MSG(nn_model_save(path[1], &b, &sc, &err) == 0, "%s", err.msg);
+    CHECK_MSG(nn_model_save_members(path[2], cs, 2, &sc, &err) == 0, "%s", err.msg);
     nn_connector_free(&a);
     nn_connector_free(&b);
     nn_sidecar_free(&sc);
-    nn_runtime *rh = NULL, *rp = NULL;
-    CHECK_MSG(nn_runtime_load(&rh, one, &err) == 0, "%s", err.msg);
-    CHECK_MSG(nn_runtime_load(&rp, two, &err) == 0, "%s", err.msg);
-    if (!rh || !rp) {
-        nn_runtime_free(rh);
-        nn_runtime_free(rp);
-        return;
+    nn_runtime *r[3] = {NULL, NULL, NULL};
+    for (int i = 0; i < 3; i++) CHECK_MSG(nn_runtime_load(&r[i], path[i], &err) == 0, "%s", err.msg);
+    if (r[0] && r[1] && r[2]) {
+        CHECK_INT(nn_runtime_members(r[0]), 1);
+        CHECK_INT(nn_runtime_members(r[2]), 2);
+        double rate = 60;
+        int T = 240, st = 100, gap = 24, C = nn_runtime_context_frames(r[0], rate);
+        size_t n = (size_t)gap * NJ3;
+        float *pos = falloc((size_t)T * NJ3), *z[3] = {falloc(n), falloc(n), falloc(n)};
+        synth_walk(s, map, rate, T, pos);
+        for (int i = 0; i < 3; i++) {
+            nn_runtime_set_bone_fit(r[i], 0);
+            CHECK_INT(nn_runtime_connect(r[i], pos + (size_t)(st - C) * NJ3, C,
+                                         pos + (size_t)(st + gap) * NJ3, C, rate, gap, z[i],
+                                         &err),
+                      0);
+        }
+        double off = 0.0, apart = 0.0;
+        for (size_t q = 0; q < n; q++) {
+            off = fmax(off, fabs((double)z[2][q] - 0.5 * ((double)z[0][q] + (double)z[1][q])));
+            apart = fmax(apart, fabs((double)z[0][q] - (double)z[1][q]));
+        }
+        printf("members: the pair's fill is the mean of the two within %.2g cm (the two %.2f "
+               "cm apart)\n", off, apart);
+        CHECK_MSG(off < 1e-3, "the ensemble's fill is %g cm from the members' mean", off);
+        CHECK_MSG(apart > 0.1, "the members' fills agree to %g cm", apart);
+        free(pos);
+        for (int i = 0; i < 3; i++) free(z[i]);
     }
-    CHECK_INT(nn_runtime_members(rt), 1);
-    CHECK_INT(nn_runtime_members(rp), 2);
-    double rate = 60;
-    int T = 240, st = 100, gap = 24, C = nn_runtime_context_frames(rt, rate);
-    size_t n = (size_t)gap * NJ3;
-    float *pos = falloc((size_t)T * NJ3), *z[3] = {falloc(n), falloc(n), falloc(n)};
-    synth_walk(s, map, rate, T, pos);
-    nn_runtime *r[3] = {rt, rh, rp};
-    for (int i = 0; i < 3; i++) {
-        nn_runtime_set_bone_fit(r[i], 0);
-        CHECK_INT(nn_runtime_connect(r[i], pos + (size_t)(st - C) * NJ3, C,
-                                     pos + (size_t)(st + gap) * NJ3, C, rate, gap, z[i], &err),
-                  0);
-    }
-    nn_runtime_set_bone_fit(rt, 1);
-    double off = 0.0, apart = 0.0;
-    for (size_t q = 0; q < n; q++) {
-        off = fmax(off, fabs((double)z[2][q] - 0.5 * ((double)z[0][q] + (double)z[1][q])));
-        apart = fmax(apart, fabs((double)z[0][q] - (double)z[1][q]));
-    }
-    printf("members: the pair's fill is the mean of the two within %.2g cm (the two %.2f cm "
-           "apart)\n", off, apart);
-    CHECK_MSG(off < 1e-3, "the ensemble's fill is %g cm from the members' mean", off);
-    CHECK_MSG(apart > 0.1, "the members' fills agree to %g cm", apart);
-    nn_runtime_free(rh);
-    nn_runtime_free(rp);
-    free(pos);
-    for (int i = 0; i < 3; i++) free(z[i]);
+    for (int i = 0; i < 3; i++) nn_runtime_free(r[i]);
 }
 
 /* Mean over frames and joints of |third difference| (cm / frame^3) of the
@@ -793,7 +789,7 @@ int main(void)
     test_smoothing_option(rt);
     test_mirror(rt, &s, &map);
     test_reverse(rt, &s, &map);
-    test_members(rt, path, &s, &map);
+    test_members(path, &s, &map);
     test_synthetic(rt, &s, &map);
     test_bandai_namco(rt);
     test_timing(rt, &s, &map);
