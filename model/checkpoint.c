@@ -427,11 +427,7 @@ int nn_model_load_members(const char *path, int max_batch, nn_connector *cs, int
 
 /* ---- writing ------------------------------------------------------------------------ */
 
-/* Why b cannot be a member of a model beside a, or NULL: the same
- * header and tensor table but for the block's size and CRCs and whether
- * l0 was fine-tuned (so the same shape, rate, gaps and canvas), and the
- * same autoencoder filter bank. */
-static const char *member_mismatch(const nn_connector *a, const nn_connector *b)
+const char *nn_model_member_mismatch(const nn_connector *a, const nn_connector *b)
 {
     if (a->p.count != b->p.count || a->p.total != b->p.total) return "another shape";
     uint32_t hbytes = header_size((uint32_t)a->p.count);
@@ -442,10 +438,11 @@ static const char *member_mismatch(const nn_connector *a, const nn_connector *b)
     } else {
         encode_header(ha, &a, 1);
         encode_header(hb, &b, 1);
-        for (unsigned char *h = ha; h; h = h == ha ? hb : NULL) {
-            memset(h + OFF_BBYTES, 0, OFF_PIN - OFF_BBYTES); /* block bytes and CRC */
-            memset(h + OFF_FREEZE, 0, 4); /* how l0 trained: member 0's is kept */
-            memset(h + OFF_HCRC, 0, 4);
+        unsigned char *hs[2] = {ha, hb};
+        for (int i = 0; i < 2; i++) {
+            memset(hs[i] + OFF_BBYTES, 0, OFF_PIN - OFF_BBYTES); /* block bytes and CRC */
+            memset(hs[i] + OFF_FREEZE, 0, 4); /* how l0 trained: member 0's is kept */
+            memset(hs[i] + OFF_HCRC, 0, 4);
         }
         if (memcmp(ha, hb, hbytes) != 0) why = "another shape, rate, gap range or canvas";
     }
@@ -473,7 +470,7 @@ int nn_model_save_members(const char *path, const nn_connector *const *cs, int n
     if (n < 1 || n > NN_MODEL_MAX_MEMBERS)
         return pnb_err_set(err, "%s: %d members (1..%d)", path, n, NN_MODEL_MAX_MEMBERS);
     for (int k = 1; k < n; k++) {
-        const char *why = member_mismatch(cs[0], cs[k]);
+        const char *why = nn_model_member_mismatch(cs[0], cs[k]);
         if (why) return pnb_err_set(err, "%s: member %d does not match member 0: %s", path, k, why);
     }
     if (nn_sidecar_path(path, json, sizeof json) < 0)

@@ -172,10 +172,17 @@ int nn_sidecar_read(const char *json_path, const nn_model_header *h, nn_sidecar 
 int nn_model_save(const char *path, const nn_connector *c, const nn_sidecar *sc,
                   pnb_err *err);
 
+/* Why b cannot be a member of a model beside a, or NULL when it can: a
+ * member needs a's header and tensor table but for the block's size and
+ * CRCs and whether l0 was fine-tuned (so the same shape, rate, gaps and
+ * canvas), and a's autoencoder filter bank (ae.w0, ae.b0) bit for bit. */
+const char *nn_model_member_mismatch(const nn_connector *a, const nn_connector *b);
+
 /* As nn_model_save, for n members (1..NN_MODEL_MAX_MEMBERS) of one model:
  * each must have cs[0]'s header but for how l0 trained, and its ae.w0 and
  * ae.b0 bit for bit, else nothing is written and the message names the
- * member and what differs.  One member writes what nn_model_save does. */
+ * member and what differs (nn_model_member_mismatch).  One member writes
+ * what nn_model_save does. */
 int nn_model_save_members(const char *path, const nn_connector *const *cs, int n,
                           const nn_sidecar *sc, pnb_err *err);
 

@@ -36,8 +36,9 @@ typedef struct ens_state {
     nn_sidecar first, out;
 } ens_state;
 
-/* Adds the members of path (one, or an ensemble's) to s; its sidecar must
- * agree with the first model's on the joint map and the statistics. */
+/* Adds the members of path (one, or an ensemble's) to s; each must fit
+ * beside the first model's (nn_model_member_mismatch), and its sidecar
+ * agree with the first's on the joint map and the statistics. */
 static int add_model(ens_state *s, const char *path, pnb_err *err)
 {
     nn_model_header h;
@@ -53,7 +54,9 @@ static int add_model(ens_state *s, const char *path, pnb_err *err)
     int first = s->n == 0;
     s->n += got;
     const char *why = NULL;
-    if (!first && strcmp(sc.joint_map, s->first.joint_map) != 0)
+    for (int k = s->n - got; k < s->n && !first && !why; k++)
+        why = nn_model_member_mismatch(&s->c[0], &s->c[k]);
+    if (!why && !first && strcmp(sc.joint_map, s->first.joint_map) != 0)
         why = "another joint map";
     else if (!first && (memcmp(sc.mean, s->first.mean, sizeof sc.mean) != 0
                         || memcmp(sc.std, s->first.std, sizeof sc.std) != 0))

@@ -49,7 +49,13 @@
  * against 0.233 (fine-tuned) and 0.195 (frozen) from the autoencoder.  So
  * the filter bank helps, and keeping it fixed helps more (Adam at the full
  * rate drifts the 410k filter weights), and a frozen step skips l0's
- * weight gradient (about 30% of a step).  Frozen is the default.
+ * weight gradient (about 30% of a step).  Frozen is the default.  At a
+ * tenth of the rate (first_lr_scale, pnbridge train --l0-lr 0.1) and a
+ * full run, fine-tuning wins on the validation loss (session 8, the root
+ * hint, seed 4, EMA: 0.0669 against 0.0758 frozen), and in `pnbridge
+ * eval` at gap 30 (3.33 against 3.50 cm), not at gap 15 (1.55 against
+ * 1.54); model/README.md has the figures and where the shipped model
+ * uses it.
  *
  * The parameter block also carries the autoencoder's filter bank as
  * trained, "ae.w0" and "ae.b0", which the connector never changes: the
@@ -153,8 +159,10 @@ typedef struct nn_conn_config {
     int max_batch;        /* buffer capacity in windows: 16 */
     int freeze_first;     /* 1 (default): W0, b0 of l0 stay as initialised
                              (Wm still trains); 0: fine-tuned with the
-                             same Adam settings.  Frozen measured better on
-                             real motion (see the comment at the top) */
+                             same Adam settings (at first_lr_scale times
+                             the rate).  Frozen measured better at the full
+                             rate on real motion (see the comment at the
+                             top) */
     float first_lr_scale; /* training only, with freeze_first 0: W0 and b0
                              train at this times Adam's rate (1 by default) */
     float root_loss;      /* training only: weight of the root drift term (see
