@@ -137,7 +137,7 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
  *    gap 30 as far below linear's as the old filter's (19 against 21).
  *  - The bone fit then took it to 0.31 / 1.61 / 3.76 (model/README.md).
  * MPJPE cm and jerk m/s^3 at gaps 5 | 15 | 30 by one weight at every gap
- * (--smooth X), on the shipped model (session 7: the root hint, seed 4;
+ * (--smooth X), on session 7's shipped model (one connector: the root hint, seed 4;
  * bone fit on, the two directions of time cross-faded), all four views |
  * two (--mirror off, as the live splicer runs):
  *       0  0.39 133 | 1.57 125 | 3.50 101    0.40 143 | 1.64 156 | 3.64 132
@@ -157,6 +157,10 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
  * 20 has the less jerk), rising linearly to 300 at 30.  With it, the jerk
  * at gaps 10, 20 and 25 is 38, 27 and 24 against linear's 62, 33 and 27.
  * Session 6 used one weight per view count (100 with four, 150 with two).
+ * Rerun on session 8's ensemble of two connectors (four views; MPJPE cm
+ * and jerk at gaps 15 | 30): 10 1.48 37 | 3.15 27, 20 1.48 35 | 3.16 26,
+ * 60 1.50 31 | 3.16 23, 150 1.54 29 | 3.17 21, 300 1.61 28 | 3.20 19: the
+ * same choice (linear's jerk 45 | 21).
  * The heavier weights guard motion unlike the training data: on the
  * synthetic PN walk of tests/test_infer.c, 0.5 s gaps at 120 fps were 1.94
  * cm off at 20, 1.74 at 100; session 7's seed 2 connector (not shipped)

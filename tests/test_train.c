@@ -232,6 +232,7 @@ static void test_stages(void)
     } else {
         CHECK_MSG(0, "load: %s", err.msg);
     }
+
 }
 
 /* Reads the train_loss and val_loss columns of NAME.train.csv's connector
@@ -250,6 +251,52 @@ static int conn_losses(const char *name, double *tr, double *va, int n)
             tr[k] = t, va[k] = v, k++;
     fclose(f);
     return k;
+}
+
+/* --l0-lr: the first layer trains, from the filters, while the filter
+ * bank (ae.*) stays bit for bit; the header and the sidecar say so.
+ * Without it (the ae_only init's own connector) l0 is the filter bank.  On
+ * the kata recordings, where a trained epoch is kept (see test_ema). */
+static void test_l0_lr(void)
+{
+    char init[2300], of[2200], pf[2300], kata[2200];
+    out_path(init, sizeof init, "ae_only", ".pnm");
+    out_path(of, sizeof of, "conn_l0", "");
+    out_path(pf, sizeof pf, "conn_l0", ".pnm");
+    const char *src = getenv("PNB_SOURCE_DIR");
+    snprintf(kata, sizeof kata, "%s/recordings/kata", src && *src ? src : ".");
+    const char *f[] = {"train", "--data", kata, "--map", "pn", "-o", of, "--stage", "connector",
+                       "--init", init, "--epochs", "1", "--patience", "0", "--seed", "7",
+                       "--l0-lr", "0.1", SMALL, "--steps", "80", NULL};
+    CHECK_INT(run(f), 0);
+    nn_connector ci, cf;
+    nn_sidecar sf;
+    pnb_err err = {{0}};
+    if (nn_model_load(init, 4, &ci, NULL, &err) != 0) {
+        CHECK_MSG(0, "load: %s", err.msg);
+        return;
+    }
+    if (nn_model_load(pf, 4, &cf, &sf, &err) == 0) {
+        size_t nw = ci.p.t[0].size * sizeof(float);
+        CHECK_INT(ci.cfg.freeze_first, 1);
+        CHECK_INT(cf.cfg.freeze_first, 0);
+        CHECK(memcmp(nn_params_get(&ci.p, ci.L[0].iw), nn_params_get(&ci.p, 0), nw) == 0);
+        CHECK(memcmp(nn_params_get(&cf.p, 0), nn_params_get(&ci.p, 0), nw) == 0);
+        CHECK(memcmp(nn_params_get(&cf.p, 1), nn_params_get(&ci.p, 1),
+                     ci.p.t[1].size * sizeof(float)) == 0);
+        CHECK_MSG(nn_sidecar_metric(&sf, "connector_best_epoch") >= 1, "kept epoch %g",
+                  nn_sidecar_metric(&sf, "connector_best_epoch"));
+        CHECK_MSG(memcmp(nn_params_get(&cf.p, cf.L[0].iw), nn_params_get(&cf.p, 0), nw) != 0,
+                  "--l0-lr: l0.w did not train");
+        CHECK_NEAR(nn_sidecar_metric(&sf, "connector_l0_lr"), 0.1, 1e-6);
+        nn_connector_free(&cf);
+        nn_sidecar_free(&sf);
+    } else {
+        CHECK_MSG(0, "load: %s", err.msg);
+    }
+    nn_connector_free(&ci);
+    const char *bad[] = {"train", "--data", kata, "-o", of, "--l0-lr", "-1", NULL};
+    CHECK_INT(run(bad), 2);
 }
 
 /* --ema: the stage validates and keeps a running average of the weights.
@@ -402,6 +449,7 @@ int main(void)
     test_determinism_and_outputs();
     test_stages();
     test_ema();
+    test_l0_lr();
     test_errors();
     if (check_fail_count == 0) fixture_remove(g_dir);
     return check_summary("test_train");
