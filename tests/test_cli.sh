@@ -118,19 +118,23 @@ expect 1 "ensemble of a missing file" -- "$bin" ensemble -o "$tmp/e" "$model" "$
 check "ensemble missing file: one line naming it" \
     sh -c "test \$(wc -l <'$tmp/err') -eq 1 && grep -q 'none.pnm: cannot open' '$tmp/err'"
 if [ -f "$model" ] && command -v python3 >/dev/null; then
-    expect 0 "ensemble of the default model twice" -- "$bin" ensemble -o "$tmp/e2" "$model" "$model"
-    check "ensemble says 2 members" grep -q "e2.pnm: 2 members" "$tmp/out"
-    expect 0 "ensemble of that and the model again" -- "$bin" ensemble -o "$tmp/e3" "$tmp/e2.pnm" "$model"
-    check "the sidecar has 3 members, their commands and losses" python3 -c "
+    # The shipped model may be an ensemble itself: m members.
+    m=$(python3 -c "
 import json, sys
-d = json.load(open(sys.argv[1]))
-assert d['header']['members'] == 3, d['header']
-assert len(d['member_commands']) == 3 and 'train' in d['member_commands'][2]
-assert set(d['metrics']) == {'member%d_connector_val_loss' % k for k in range(3)}
+print(json.load(open(sys.argv[1]))['header'].get('members', 1))" "${model%.pnm}.json")
+    expect 0 "ensemble of the default model twice" -- "$bin" ensemble -o "$tmp/e2" "$model" "$model"
+    check "ensemble says $((2 * m)) members" grep -q "e2.pnm: $((2 * m)) members" "$tmp/out"
+    expect 0 "ensemble of that and the model again" -- "$bin" ensemble -o "$tmp/e3" "$tmp/e2.pnm" "$model"
+    check "the sidecar has $((3 * m)) members, their commands and losses" python3 -c "
+import json, sys
+d, n = json.load(open(sys.argv[1])), 3 * int(sys.argv[2])
+assert d['header']['members'] == n, d['header']
+assert len(d['member_commands']) == n and 'train' in d['member_commands'][n - 1]
+assert set(d['metrics']) == {'member%d_connector_val_loss' % k for k in range(n)}
 assert d['command'].startswith('pnbridge ensemble -o')
-" "$tmp/e3.json"
+" "$tmp/e3.json" "$m"
     one=$(stat -c %s "$model") three=$(stat -c %s "$tmp/e3.pnm")
-    check "three members, three blocks" test "$three" -gt $((3 * one - one / 10))
+    check "three times the members, three times the blocks" test "$three" -gt $((3 * one - one / 10))
     cp "$model" "$tmp/other.pnm"
     python3 -c "
 import json, sys

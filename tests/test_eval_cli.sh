@@ -206,18 +206,20 @@ assert p["mirror_averaging"] is False and d["mirror_averaging"] is True
 p = json.load(open("bones.json"))["protocol"]
 assert p["bone_fit"] is False and d["bone_fit"] is True'
 
-# An ensemble of the model with itself: the JSON records two members, and
-# two equal members fill as the model alone (the same figures).
+# An ensemble of the model with itself: the JSON records twice the model's
+# members, and a second copy of every member fills as the model alone
+# (the same figures).
 "$bin" ensemble -o pair "$model" "$model" >/dev/null 2>ens.err
 check "ensemble of the model twice" [ $? -eq 0 ]
 "$bin" eval --model pair.pnm --data "$kata" --map pn --gaps 15 --json pair.json >/dev/null 2>pair.err
 check "eval of the pair exits 0" [ $? -eq 0 ]
-check "  ... its stderr says 2 members" grep -q "2 members" pair.err
 "$bin" eval --model "$model" --data "$kata" --map pn --gaps 15 --json single.json >/dev/null 2>&1
-check "  ... the JSON records them, and the figures are the single model's" python3 -c '
+m=$(python3 -c 'import json; print(json.load(open("single.json"))["protocol"]["members"])')
+check "  ... its stderr says $((2 * m)) members" grep -q "$((2 * m)) members" pair.err
+check "  ... the JSON records them, and the figures are the model's" python3 -c '
 import json
 p, s = (json.load(open(f + ".json")) for f in ("pair", "single"))
-assert p["protocol"]["members"] == 2 and s["protocol"]["members"] == 1, p["protocol"]
+assert p["protocol"]["members"] == 2 * s["protocol"]["members"] >= 2, p["protocol"]
 c = [[r for r in d["results"] if r["method"] == "connector"][0] for d in (p, s)]
 assert abs(c[0]["mpjpe_cm"] - c[1]["mpjpe_cm"]) < 1e-6 * max(1, c[1]["mpjpe_cm"]), c'
 
