@@ -342,7 +342,8 @@ static int read_strings(const char *path, const cJSON *root, const char *name, c
                         int *n, pnb_err *err)
 {
     const cJSON *a = cJSON_GetObjectItemCaseSensitive(root, name), *e;
-    if (a && !cJSON_IsArray(a)) return pnb_err_set(err, "%s: sidecar has a bad field: %s", path, name);
+    if (a && !cJSON_IsArray(a))
+        return pnb_err_set(err, "%s: sidecar has a bad field: %s", path, name);
     cJSON_ArrayForEach(e, a)
     {
         if (!cJSON_IsString(e))

@@ -655,10 +655,10 @@ static void test_first_layer_rate(void)
         double lr = (double)cfg.adam.lr;
         double w0 = max_step(&c, before, c.L[0].iw), b0 = max_step(&c, before, c.L[0].ib);
         double wm = max_step(&c, before, c.iwm), w1 = max_step(&c, before, c.L[1].iw);
-        CHECK_MSG(fabs(w0 / lr - (double)scales[k]) < 0.02 * (double)scales[k], "l0.w step %g, rate %g x %g",
-                  w0, lr, (double)scales[k]);
-        CHECK_MSG(b0 <= 1.0001 * (double)scales[k] * lr && b0 > 0.5 * (double)scales[k] * lr,
-                  "l0.b step %g, rate %g x %g", b0, lr, (double)scales[k]);
+        double sk = (double)scales[k];
+        CHECK_MSG(fabs(w0 / lr - sk) < 0.02 * sk, "l0.w step %g, rate %g x %g", w0, lr, sk);
+        CHECK_MSG(b0 <= 1.0001 * sk * lr && b0 > 0.5 * sk * lr, "l0.b step %g, rate %g x %g",
+                  b0, lr, sk);
         CHECK_MSG(fabs(wm / lr - 1.0) < 0.02 && fabs(w1 / lr - 1.0) < 0.02,
                   "l0.wm step %g, l1.w step %g, rate %g", wm, w1, lr);
         /* ae.* never moves */

@@ -532,7 +532,8 @@ static void test_members(const char *model, const pnb_skeleton *s, const pnb_joi
     nn_connector_free(&b);
     nn_sidecar_free(&sc);
     nn_runtime *r[3] = {NULL, NULL, NULL};
-    for (int i = 0; i < 3; i++) CHECK_MSG(nn_runtime_load(&r[i], path[i], &err) == 0, "%s", err.msg);
+    for (int i = 0; i < 3; i++)
+        CHECK_MSG(nn_runtime_load(&r[i], path[i], &err) == 0, "%s", err.msg);
     if (r[0] && r[1] && r[2]) {
         CHECK_INT(nn_runtime_members(r[0]), 1);
         CHECK_INT(nn_runtime_members(r[2]), 2);
