@@ -449,8 +449,8 @@ const char *nn_model_member_mismatch(const nn_connector *a, const nn_connector *
     free(ha);
     free(hb);
     if (why) return why;
-    /* ae.w0 and ae.b0, the first two tensors: the kata detector's filters,
-     * and so what the features mean to l0. */
+    /* ae.w0 and ae.b0, the first two tensors: the autoencoder's filter
+     * bank, which every member's l0 starts from. */
     size_t nf = a->p.t[0].size + a->p.t[1].size;
     if (memcmp(a->p.params, b->p.params, nf * sizeof(float)) != 0)
         return "another autoencoder filter bank";
