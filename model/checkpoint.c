@@ -332,19 +332,26 @@ static int check_table(const char *path, const unsigned char *head, const nn_mod
     return 0;
 }
 
-/* Loads the first `want` members into cs[0 .. want) (want <= the file's
- * count) and passes the rest through the block's CRC. */
-static int load_members(const char *path, int max_batch, nn_connector *cs, int want, int *got,
-                        nn_sidecar *sc, pnb_err *err)
+/* Loads member 0 (all 0) or every member (all 1, at most cap of them)
+ * into cs, and passes the members not loaded through the block's CRC. */
+static int load_members(const char *path, int max_batch, nn_connector *cs, int cap, int all,
+                        int *got, nn_sidecar *sc, pnb_err *err)
 {
-    for (int k = 0; k < want; k++) memset(&cs[k], 0, sizeof cs[k]);
     if (got) *got = 0;
     if (sc) nn_sidecar_init(sc);
+    memset(&cs[0], 0, sizeof cs[0]); /* left empty on any failure */
     FILE *f;
     unsigned char *head;
     nn_model_header h;
     if (read_head(path, &f, &head, &h, err) < 0) return -1;
-    if (want <= 0 || (uint32_t)want > h.members) want = (int)h.members;
+    if (all && h.members > (uint32_t)cap) {
+        free(head);
+        fclose(f);
+        return pnb_err_set(err, "%s: bad header: %u members, at most %d here", path, h.members,
+                           cap);
+    }
+    int want = all ? (int)h.members : 1;
+    for (int k = 1; k < want; k++) memset(&cs[k], 0, sizeof cs[k]);
     nn_conn_config cfg = h.cfg;
     cfg.max_batch = max_batch;
     int made = 0;
@@ -411,18 +418,13 @@ fail:
 int nn_model_load(const char *path, int max_batch, nn_connector *c, nn_sidecar *sc,
                   pnb_err *err)
 {
-    return load_members(path, max_batch, c, 1, NULL, sc, err);
+    return load_members(path, max_batch, c, 1, 0, NULL, sc, err);
 }
 
 int nn_model_load_members(const char *path, int max_batch, nn_connector *cs, int cap, int *n,
                           nn_sidecar *sc, pnb_err *err)
 {
-    nn_model_header h;
-    if (nn_model_read_header(path, &h, err) < 0) return -1;
-    if (h.members > (uint32_t)cap)
-        return pnb_err_set(err, "%s: bad header: %u members, at most %d here", path, h.members,
-                           cap);
-    return load_members(path, max_batch, cs, (int)h.members, n, sc, err);
+    return load_members(path, max_batch, cs, cap, 1, n, sc, err);
 }
 
 /* ---- writing ------------------------------------------------------------------------ */
