@@ -1,9 +1,18 @@
 cmake_minimum_required(VERSION 3.18)
 project(pnbridge VERSION 0.1.0 LANGUAGES C)
 
-# Layout (DESIGN §8): src/ is the core and never includes libuv, model/ is
-# the network on OpenBLAS, net/ is every piece of I/O on libuv.  Sources are
-# picked up by glob so that a new module is one new file, not a build edit.
+# Layers (DESIGN.md, "Layers"), each one static library, linked one way:
+#
+#   pnbcore   src/{base,bvh,axis,proto,splice,synth}   no libuv, no BLAS
+#   pnbmodel  model/        the network, on OpenBLAS   -> pnbcore
+#   pnbnet    net/          every socket, on libuv     -> pnbcore
+#   pnbapp    src/cli/      the commands, on top       -> all three
+#   pnbridge  src/cli/main.c, the dispatch             -> pnbapp
+#
+# Each layer also compiles against an include root of its own (build/layers/)
+# that holds only the folders it may see, so an include against the grain
+# fails to compile, not just to link.  Sources are picked up by glob so that
+# a new module is one new file, not a build edit.
 
 option(PNB_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(PNB_WERROR "Turn compiler warnings into errors (CI does)" OFF)
@@ -46,32 +55,50 @@ pkg_check_modules(OPENBLAS REQUIRED IMPORTED_TARGET openblas)
 find_library(MATH_LIB m)
 find_package(Threads REQUIRED)
 
-file(GLOB PNB_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/*.c)
-list(REMOVE_ITEM PNB_CORE_SOURCES ${CMAKE_SOURCE_DIR}/src/main.c)
+set(PNB_CORE_DIRS base bvh axis proto splice synth)
+set(PNB_CORE_SOURCES "")
+foreach(d ${PNB_CORE_DIRS})
+  file(GLOB s CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/${d}/*.c)
+  list(APPEND PNB_CORE_SOURCES ${s})
+endforeach()
 file(GLOB PNB_MODEL_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/model/*.c)
 file(GLOB PNB_NET_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/net/*.c)
+file(GLOB PNB_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/cli/*.c)
 
+# pnb_include_root(NAME DIR...): build/layers/NAME/ with a link to each of
+# the source folders DIR (relative to the source tree) and nothing else.
+function(pnb_include_root name)
+  set(root ${CMAKE_BINARY_DIR}/layers/${name})
+  file(REMOVE_RECURSE ${root})
+  foreach(d ${ARGN})
+    get_filename_component(parent ${root}/${d} DIRECTORY)
+    file(MAKE_DIRECTORY ${parent})
+    file(CREATE_LINK ${CMAKE_SOURCE_DIR}/${d} ${root}/${d} SYMBOLIC)
+  endforeach()
+  set(PNB_ROOT_${name} ${root} PARENT_SCOPE)
+endfunction()
+set(PNB_CORE_ROOT_DIRS "")
+foreach(d ${PNB_CORE_DIRS})
+  list(APPEND PNB_CORE_ROOT_DIRS src/${d})
+endforeach()
+pnb_include_root(core ${PNB_CORE_ROOT_DIRS})
+pnb_include_root(model ${PNB_CORE_ROOT_DIRS} model)
+pnb_include_root(net ${PNB_CORE_ROOT_DIRS} net model)
+pnb_include_root(app ${PNB_CORE_ROOT_DIRS} src/cli model net tests)
+
+# A target's own include root is PRIVATE: what a layer may see is its own
+# business, and a layer above gets the wider root of its own.
 add_library(pnbcore STATIC ${PNB_CORE_SOURCES})
-target_include_directories(pnbcore PUBLIC ${CMAKE_SOURCE_DIR})
+target_include_directories(pnbcore PRIVATE ${PNB_ROOT_core})
 target_link_libraries(pnbcore PUBLIC PkgConfig::CJSON ${MATH_LIB})
 
-# A layer with no sources yet is an interface library, so the build works
-# at every step of the project's growth.
-function(pnb_layer name sources)
-  if(sources)
-    add_library(${name} STATIC ${sources})
-    set(${name}_scope PUBLIC PARENT_SCOPE)
-  else()
-    add_library(${name} INTERFACE)
-    set(${name}_scope INTERFACE PARENT_SCOPE)
-  endif()
-endfunction()
+add_library(pnbmodel STATIC ${PNB_MODEL_SOURCES})
+target_include_directories(pnbmodel PRIVATE ${PNB_ROOT_model})
+target_link_libraries(pnbmodel PUBLIC pnbcore PkgConfig::OPENBLAS)
 
-pnb_layer(pnbmodel "${PNB_MODEL_SOURCES}")
-target_link_libraries(pnbmodel ${pnbmodel_scope} pnbcore PkgConfig::OPENBLAS)
-
-pnb_layer(pnbnet "${PNB_NET_SOURCES}")
-target_link_libraries(pnbnet ${pnbnet_scope} pnbmodel pnbcore PkgConfig::LIBUV Threads::Threads)
+add_library(pnbnet STATIC ${PNB_NET_SOURCES})
+target_include_directories(pnbnet PRIVATE ${PNB_ROOT_net})
+target_link_libraries(pnbnet PUBLIC pnbmodel pnbcore PkgConfig::LIBUV Threads::Threads)
 
 # The viewer's page (net/www/*) is compiled into pnbnet, so the binary serves
 # it with no files at run time; regenerated whenever a file there changes.
@@ -84,8 +111,13 @@ add_custom_command(OUTPUT ${PNB_WWW_C}
   COMMENT "Embedding the viewer's files (net/www)" VERBATIM)
 target_sources(pnbnet PRIVATE ${PNB_WWW_C})
 
-add_executable(pnbridge src/main.c)
-target_link_libraries(pnbridge PRIVATE pnbnet pnbmodel pnbcore)
+list(REMOVE_ITEM PNB_CLI_SOURCES ${CMAKE_SOURCE_DIR}/src/cli/main.c)
+add_library(pnbapp STATIC ${PNB_CLI_SOURCES})
+target_include_directories(pnbapp PUBLIC ${PNB_ROOT_app})
+target_link_libraries(pnbapp PUBLIC pnbnet pnbmodel pnbcore)
+
+add_executable(pnbridge src/cli/main.c)
+target_link_libraries(pnbridge PRIVATE pnbapp)
 set_target_properties(pnbridge PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR})
 
 enable_testing()

@@ -15,7 +15,7 @@
  */
 #include "model/connector.h"
 
-#include "src/features.h"
+#include "src/bvh/features.h"
 
 #include <math.h>
 #include <stdio.h>

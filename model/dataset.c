@@ -13,9 +13,9 @@
 #include <unistd.h>
 
 #include "model/window.h"
-#include "src/bvh.h"
-#include "src/features.h"
-#include "src/resample.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/features.h"
+#include "src/bvh/resample.h"
 
 #define NJ3 (PNB_MODEL_NJOINTS * 3)
 

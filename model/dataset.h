@@ -42,8 +42,8 @@
 
 #include "model/nn.h"
 #include "model/window.h"
-#include "src/common.h"
-#include "src/jointmap.h"
+#include "src/base/common.h"
+#include "src/bvh/jointmap.h"
 
 #define NN_SPLIT_MOD 5 /* file i (sorted) is validation when i % 5 == 4 */
 #define NN_SPLIT_VAL 4

@@ -9,8 +9,8 @@
 #include "model/dataset.h"
 #include "model/train.h"
 #include "model/window.h"
-#include "src/features.h"
-#include "src/resample.h"
+#include "src/bvh/features.h"
+#include "src/bvh/resample.h"
 
 #define NJ PNB_MODEL_NJOINTS
 #define D3 NN_EVAL_D

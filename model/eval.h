@@ -27,8 +27,8 @@
 #define PNB_MODEL_EVAL_H
 
 #include "model/infer.h"
-#include "src/common.h"
-#include "src/jointmap.h"
+#include "src/base/common.h"
+#include "src/bvh/jointmap.h"
 
 #define NN_EVAL_D (PNB_MODEL_NJOINTS * 3)
 #define NN_EVAL_MAX_GAPS 8

@@ -10,9 +10,9 @@
 #include "model/checkpoint.h"
 #include "model/connector.h"
 #include "model/window.h"
-#include "src/features.h"
-#include "src/jointmap.h"
-#include "src/resample.h"
+#include "src/bvh/features.h"
+#include "src/bvh/jointmap.h"
+#include "src/bvh/resample.h"
 
 #define NJ3 (PNB_MODEL_NJOINTS * 3)
 #define NN_VIEWS 4

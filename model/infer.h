@@ -77,7 +77,7 @@
 #ifndef PNB_MODEL_INFER_H
 #define PNB_MODEL_INFER_H
 
-#include "src/common.h"
+#include "src/base/common.h"
 
 typedef struct nn_runtime nn_runtime;
 

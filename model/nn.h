@@ -26,7 +26,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#include "src/common.h"
+#include "src/base/common.h"
 
 /* ---- threads --------------------------------------------------------- */
 

@@ -20,7 +20,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "src/features.h"
+#include "src/bvh/features.h"
 
 #define NJ PNB_MODEL_NJOINTS
 #define NJ3 (PNB_MODEL_NJOINTS * 3)

@@ -24,7 +24,7 @@
 #include <stdint.h>
 
 #include "model/nn.h"
-#include "src/common.h"
+#include "src/base/common.h"
 
 #define NN_FEAT 64 /* feature channels, = PNB_FEATURES */
 

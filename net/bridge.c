@@ -16,9 +16,9 @@
 #include "net/splicer.h"
 #include "net/upstream.h"
 #include "net/viewer.h"
-#include "src/recorder.h"
-#include "src/ring.h"
-#include "src/skeleton.h"
+#include "src/splice/recorder.h"
+#include "src/splice/ring.h"
+#include "src/bvh/skeleton.h"
 
 const double net_latency_bounds_s[NET_LAT_NBOUNDS] = {
     10e-6, 25e-6, 50e-6, 100e-6, 250e-6, 500e-6, 1e-3, 2.5e-3, 5e-3, 10e-3, 25e-3, 100e-3};

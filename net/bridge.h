@@ -15,8 +15,8 @@
 #include <stdint.h>
 #include <uv.h>
 
-#include "src/common.h"
-#include "src/config.h"
+#include "src/base/common.h"
+#include "src/base/config.h"
 
 typedef enum net_up_state {
     NET_UP_DISCONNECTED = 0,

@@ -26,7 +26,7 @@
 #include <string.h>
 
 #include "net/listen.h"
-#include "src/ctlproto.h"
+#include "src/proto/ctlproto.h"
 
 #define CTL_MAX_CONNS 16
 #define CTL_IDLE_MS (5u * 60u * 1000u)

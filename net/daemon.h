@@ -5,8 +5,8 @@
 #include <stdint.h>
 
 #include "net/bridge.h"
-#include "src/axis.h"
-#include "src/config.h"
+#include "src/axis/axis.h"
+#include "src/base/config.h"
 
 /* Optional hooks into the daemon's loop (all may be NULL). */
 typedef struct net_daemon_hooks {

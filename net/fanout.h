@@ -22,8 +22,8 @@
 #include <uv.h>
 
 #include "net/bridge.h"
-#include "src/axis.h"
-#include "src/config.h"
+#include "src/axis/axis.h"
+#include "src/base/config.h"
 
 #define NET_FANOUT_MAX_LAG 2                 /* frames a client may fall behind */
 #define NET_FANOUT_BACKLOG_LIMIT (1u << 20)  /* unsent bytes that close a client */

@@ -37,8 +37,8 @@
 #include "net/listen.h"
 #include "net/viewer.h"
 #include "net/ws.h"
-#include "src/httpreq.h"
-#include "src/wsproto.h"
+#include "src/proto/httpreq.h"
+#include "src/proto/wsproto.h"
 
 #define HTTP_MAX_CONNS 64
 #define HTTP_HEAD_TIMEOUT_MS 10000u

@@ -7,8 +7,8 @@
 #include <stdint.h>
 #include <uv.h>
 
-#include "src/common.h"
-#include "src/config.h"
+#include "src/base/common.h"
+#include "src/base/config.h"
 
 /* Initialises tcp on loop, binds it to host:port (an IPv4 or IPv6 literal,
  * or a name resolved once, now) and listens with backlog 128.  addr (cap

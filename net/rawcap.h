@@ -27,7 +27,7 @@
 #include <stdint.h>
 #include <stdio.h>
 
-#include "src/common.h"
+#include "src/base/common.h"
 
 #define NET_RAWCAP_MAGIC "PNBRAW1\n"
 #define NET_RAWCAP_MAGIC_LEN 8

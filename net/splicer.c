@@ -13,11 +13,11 @@
 #include "model/dataset.h"
 #include "model/infer.h"
 #include "model/nn.h"
-#include "src/cli.h"
-#include "src/detect.h"
-#include "src/jointmap.h"
-#include "src/library.h"
-#include "src/ring.h"
+#include "src/base/parse.h"
+#include "src/splice/detect.h"
+#include "src/bvh/jointmap.h"
+#include "src/splice/library.h"
+#include "src/splice/ring.h"
 
 #define TIMER_MS 2          /* stall and schedule checks */
 /* Silence, in frame periods, before ticks begin: long enough that the

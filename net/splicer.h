@@ -21,9 +21,9 @@
 #include <uv.h>
 
 #include "net/bridge.h"
-#include "src/axis.h"
-#include "src/config.h"
-#include "src/splice.h"
+#include "src/axis/axis.h"
+#include "src/base/config.h"
+#include "src/splice/splice.h"
 
 typedef struct net_splicer net_splicer;
 

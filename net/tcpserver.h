@@ -25,7 +25,7 @@
 #include <stdint.h>
 #include <uv.h>
 
-#include "src/common.h"
+#include "src/base/common.h"
 
 #define NET_TCPSERVER_DEFAULT_CAP (1u << 20) /* bytes queued per client */
 

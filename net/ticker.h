@@ -17,7 +17,7 @@
 #include <stdint.h>
 #include <uv.h>
 
-#include "src/common.h"
+#include "src/base/common.h"
 
 typedef enum net_ticker_kind {
     NET_TICKER_AUTO = 0,     /* timerfd where available, else uv_timer */

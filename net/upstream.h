@@ -8,7 +8,7 @@
 #include <uv.h>
 
 #include "net/bridge.h"
-#include "src/axis.h"
+#include "src/axis/axis.h"
 
 typedef struct net_upstream net_upstream;
 

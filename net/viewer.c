@@ -8,7 +8,7 @@
 #include <string.h>
 
 #include "net/ws.h"
-#include "src/wsproto.h"
+#include "src/proto/wsproto.h"
 
 #define FRAME_KIND 1
 #define FRAME_FIXED 13          /* bytes before the name */

@@ -37,8 +37,8 @@
 #include <stdint.h>
 
 #include "net/bridge.h"
-#include "src/rotation.h"
-#include "src/skeleton.h"
+#include "src/bvh/rotation.h"
+#include "src/bvh/skeleton.h"
 
 #define NET_VIEWER_MAX_FPS 60
 #define NET_VIEWER_EVENTS 20   /* transitions replayed to a new browser */

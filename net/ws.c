@@ -7,7 +7,7 @@
 #include <string.h>
 
 #include "net/listen.h"
-#include "src/wsproto.h"
+#include "src/proto/wsproto.h"
 
 #define TICK_MIN_MS 50u
 #define TICK_MAX_MS 1000u

@@ -10,7 +10,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "src/axis.h"
+#include "src/axis/axis.h"
 #include "tests/check.h"
 
 static inline uint64_t rng_next(uint64_t *s)

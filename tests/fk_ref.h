@@ -8,7 +8,7 @@
 #include <math.h>
 #include <string.h>
 
-#include "src/skeleton.h"
+#include "src/bvh/skeleton.h"
 
 static void ref_axis_matrix(int axis, double deg, double m[3][3])
 {

@@ -24,7 +24,7 @@
 #include <time.h>
 #include <unistd.h>
 
-#include "src/axis.h"
+#include "src/axis/axis.h"
 
 extern char **environ;
 

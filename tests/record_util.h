@@ -19,8 +19,8 @@
 #include <time.h>
 #include <unistd.h>
 
-#include "src/bvh.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/skeleton.h"
 #include "tests/check.h"
 
 static const char *ru_bin;     /* the pnbridge executable */

@@ -9,8 +9,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "src/bvh.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/skeleton.h"
 
 /* Fills frame f of a take with style `style` (different styles move
  * differently): small rotations on every joint, a walk of the hips. */

@@ -8,7 +8,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "src/axis.h"
+#include "src/axis/axis.h"
 #include "tests/check.h"
 
 /* Counting allocator: interposes malloc so that a test can prove the decode

@@ -5,8 +5,8 @@
  * churn leaks no descriptors. */
 #include <dirent.h>
 
-#include "src/bvh.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/skeleton.h"
 #include "tests/check.h"
 #include "tests/play_client.h"
 

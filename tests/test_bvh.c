@@ -10,8 +10,8 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
-#include "src/bvh.h"
-#include "src/numparse.h"
+#include "src/bvh/bvh.h"
+#include "src/base/numparse.h"
 #include "tests/check.h"
 
 /* ---- Input buffers with nothing readable after them ----------------------

@@ -10,7 +10,7 @@
 #include <string.h>
 #include <sys/stat.h>
 
-#include "src/bvh.h"
+#include "src/bvh/bvh.h"
 #include "tests/check.h"
 
 static char *slurp(const char *path, size_t *len)

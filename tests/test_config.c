@@ -2,7 +2,7 @@
  * the key, and printing that round-trips. */
 #include <stdlib.h>
 
-#include "src/config.h"
+#include "src/base/config.h"
 #include "tests/check.h"
 
 static int parse(pnb_config *c, const char *json, pnb_err *err)

@@ -9,7 +9,7 @@
  * must beat Hermite interpolation on held-out windows.
  */
 #include "model/connector.h"
-#include "src/features.h"
+#include "src/bvh/features.h"
 #include "tests/check.h"
 
 #include <stdint.h>

@@ -4,7 +4,7 @@
  * JSON) against a fake bridge. */
 #include <stdint.h>
 
-#include "src/ctlproto.h"
+#include "src/proto/ctlproto.h"
 #include "tests/check.h"
 
 /* ---- framing ----------------------------------------------------------- */

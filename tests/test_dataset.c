@@ -5,8 +5,8 @@
  * PNB_TEST_TMP. */
 #include "model/dataset.h"
 #include "model/train.h"
-#include "src/features.h"
-#include "src/resample.h"
+#include "src/bvh/features.h"
+#include "src/bvh/resample.h"
 #include "tests/check.h"
 #include "tests/train_fixture.h"
 

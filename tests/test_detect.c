@@ -15,8 +15,8 @@
  * design: every buffer is taken in pnb_detect_create). */
 #include <malloc.h>
 
-#include "src/detect.h"
-#include "src/jointmap.h"
+#include "src/splice/detect.h"
+#include "src/bvh/jointmap.h"
 #include "tests/check.h"
 
 #define NV (PNB_MODEL_NJOINTS * 3)

@@ -9,7 +9,7 @@
 #include <string.h>
 #include <sys/stat.h>
 
-#include "src/bvh.h"
+#include "src/bvh/bvh.h"
 #include "tests/check.h"
 #include "tests/play_client.h"
 #include "tests/bridge_client.h"

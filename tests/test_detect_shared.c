@@ -36,9 +36,9 @@
 #include <time.h>
 
 #include "model/dataset.h"
-#include "src/detect.h"
-#include "src/features.h"
-#include "src/resample.h"
+#include "src/splice/detect.h"
+#include "src/bvh/features.h"
+#include "src/bvh/resample.h"
 #include "tests/check.h"
 
 #define NV (PNB_MODEL_NJOINTS * 3)

@@ -13,8 +13,8 @@
 #include "model/infer.h"
 #include "model/nn.h"
 #include "model/train.h"
-#include "src/features.h"
-#include "src/jointmap.h"
+#include "src/bvh/features.h"
+#include "src/bvh/jointmap.h"
 
 #define D3 NN_EVAL_D
 #define MAXW 64

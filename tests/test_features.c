@@ -4,10 +4,10 @@
 #include <dirent.h>
 #include <time.h>
 
-#include "src/bvh.h"
-#include "src/features.h"
-#include "src/jointmap.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/features.h"
+#include "src/bvh/jointmap.h"
+#include "src/bvh/skeleton.h"
 #include "tests/check.h"
 
 #define NJ PNB_MODEL_NJOINTS

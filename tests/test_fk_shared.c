@@ -4,8 +4,8 @@
 #include <dirent.h>
 #include <stdlib.h>
 
-#include "src/bvh.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/skeleton.h"
 #include "tests/check.h"
 #include "tests/fk_ref.h"
 

@@ -3,8 +3,8 @@
  * refusal of garbage, the size limits, and the header helpers. */
 #include <stdlib.h>
 
-#include "src/common.h"
-#include "src/httpreq.h"
+#include "src/base/common.h"
+#include "src/proto/httpreq.h"
 #include "tests/check.h"
 
 typedef struct good_case {

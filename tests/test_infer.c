@@ -24,10 +24,10 @@
 #include "model/checkpoint.h"
 #include "model/dataset.h"
 #include "model/window.h"
-#include "src/bvh.h"
-#include "src/features.h"
-#include "src/jointmap.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/features.h"
+#include "src/bvh/jointmap.h"
+#include "src/bvh/skeleton.h"
 
 #define NJ PNB_MODEL_NJOINTS
 #define NJ3 (PNB_MODEL_NJOINTS * 3)

@@ -3,9 +3,9 @@
  * definition puts them. */
 #include <stdint.h>
 
-#include "src/bvh.h"
-#include "src/jointmap.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/jointmap.h"
+#include "src/bvh/skeleton.h"
 #include "tests/check.h"
 
 static char maps_dir[2048];

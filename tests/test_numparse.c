@@ -11,8 +11,8 @@
 #include <sys/mman.h>
 #include <unistd.h>
 
-#include "src/common.h"
-#include "src/numparse.h"
+#include "src/base/common.h"
+#include "src/base/numparse.h"
 #include "tests/check.h"
 
 static uint64_t rng_state = 0x2545f4914f6cdd1du;

@@ -9,8 +9,8 @@
 #include "tests/play_client.h"
 
 #include "net/rawcap.h"
-#include "src/bvh.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/skeleton.h"
 #include "tests/check.h"
 
 #define SALT_B 10000 /* second avatar: root Xposition = frame + SALT_B */

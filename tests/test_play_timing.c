@@ -19,8 +19,8 @@
  */
 #include "tests/play_client.h"
 
-#include "src/bvh.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/skeleton.h"
 #include "tests/check.h"
 
 #define RATE 120.0

@@ -5,8 +5,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "src/jointmap.h"
-#include "src/pose.h"
+#include "src/bvh/jointmap.h"
+#include "src/bvh/pose.h"
 #include "tests/check.h"
 #include "tests/splice_fixture.h"
 

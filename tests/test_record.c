@@ -16,7 +16,7 @@
 #include <cjson/cJSON.h>
 
 #include "net/rawcap.h"
-#include "src/axis.h"
+#include "src/axis/axis.h"
 #include "tests/record_util.h"
 
 static char port_s[16];

@@ -14,7 +14,7 @@
 #include <poll.h>
 #include <pthread.h>
 
-#include "src/axis.h"
+#include "src/axis/axis.h"
 #include "tests/record_util.h"
 
 typedef struct proxy {

@@ -10,9 +10,9 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
-#include "src/bvh.h"
-#include "src/recorder.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/splice/recorder.h"
+#include "src/bvh/skeleton.h"
 #include "tests/check.h"
 
 #define MS 1000000LL

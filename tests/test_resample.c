@@ -1,9 +1,9 @@
 /* Resampling: the frame count rule, identity at equal rates, sines at 120,
  * 60 and 30 fps against their analytic values, exactness for linear
  * motion, and 120 -> 30 -> 120 on smooth and real motion. */
-#include "src/bvh.h"
-#include "src/jointmap.h"
-#include "src/resample.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/jointmap.h"
+#include "src/bvh/resample.h"
 #include "tests/check.h"
 
 #define PI 3.14159265358979323846

@@ -1,7 +1,7 @@
 /* The frame ring: wrap-around, overwritten and future sequence numbers,
  * independent avatars, a full avatar table, oversize frames, the last-n
  * helpers across the wrap point, and no allocation after create. */
-#include "src/ring.h"
+#include "src/splice/ring.h"
 
 #include "tests/check.h"
 

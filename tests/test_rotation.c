@@ -1,8 +1,8 @@
 /* Rotations: Euler round trips in all six orders (also at gimbal lock),
  * Euler matrices against an independent product of axis matrices, quaternion
  * and matrix agreement, slerp, between, swing-twist. */
-#include "src/common.h"
-#include "src/rotation.h"
+#include "src/base/common.h"
+#include "src/bvh/rotation.h"
 
 #include "tests/check.h"
 

@@ -2,7 +2,7 @@
  * matrix implementation. */
 #include <stdint.h>
 
-#include "src/skeleton.h"
+#include "src/bvh/skeleton.h"
 #include "tests/check.h"
 #include "tests/fk_ref.h"
 

@@ -12,9 +12,9 @@
 #include <string.h>
 #include <sys/stat.h>
 
-#include "src/bvh.h"
-#include "src/library.h"
-#include "src/splice.h"
+#include "src/bvh/bvh.h"
+#include "src/splice/library.h"
+#include "src/splice/splice.h"
 #include "tests/check.h"
 #include "tests/splice_fixture.h"
 

@@ -20,10 +20,10 @@
 #include <string.h>
 #include <sys/stat.h>
 
-#include "src/axis.h"
-#include "src/bvh.h"
-#include "src/jointmap.h"
-#include "src/library.h"
+#include "src/axis/axis.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/jointmap.h"
+#include "src/splice/library.h"
 #include "tests/check.h"
 #include "tests/play_client.h"
 #include "tests/bridge_client.h"

@@ -20,9 +20,9 @@
 #include <string.h>
 #include <sys/stat.h>
 
-#include "src/axis.h"
-#include "src/bvh.h"
-#include "src/jointmap.h"
+#include "src/axis/axis.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/jointmap.h"
 #include "tests/check.h"
 #include "tests/play_client.h"
 #include "tests/bridge_client.h"

@@ -7,9 +7,10 @@
 #include <stdint.h>
 #include <unistd.h>
 
-#include "src/bvh.h"
-#include "src/skeleton.h"
-#include "src/synth.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/skeleton.h"
+#include "src/cli/commands.h"
+#include "src/synth/synth.h"
 #include "tests/check.h"
 
 /* Limits of the checks (cm, cm/s, deg). */

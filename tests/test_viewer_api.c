@@ -18,7 +18,7 @@
 
 #include "net/daemon.h"
 #include "net/viewer.h"
-#include "src/wsproto.h"
+#include "src/proto/wsproto.h"
 #include "tests/check.h"
 
 #define NAV 9                /* one more than the viewer shows */

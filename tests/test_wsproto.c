@@ -8,7 +8,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "src/wsproto.h"
+#include "src/proto/wsproto.h"
 #include "tests/check.h"
 
 static void hex(const uint8_t *d, size_t n, char *out)

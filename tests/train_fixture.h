@@ -12,8 +12,8 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
-#include "src/bvh.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/bvh/skeleton.h"
 
 /* Writes clip k (seeds the frequencies and phases) of frames frames at
  * rate fps with the PN skeleton (no displacement) to path.  Returns 0. */

@@ -12,7 +12,7 @@
 #include <string.h>
 #include <time.h>
 
-#include "src/axis.h"
+#include "src/axis/axis.h"
 
 #define NVAL 354
 #define CHUNK 1500

@@ -14,7 +14,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
-#include "src/bvh.h"
+#include "src/bvh/bvh.h"
 
 #define RUNS 15
 

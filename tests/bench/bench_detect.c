@@ -19,8 +19,8 @@
 #include <string.h>
 #include <time.h>
 
-#include "src/detect.h"
-#include "src/jointmap.h"
+#include "src/splice/detect.h"
+#include "src/bvh/jointmap.h"
 
 #define NV (PNB_MODEL_NJOINTS * 3)
 #define STREAM_S 60.0

@@ -15,9 +15,9 @@
 #include <time.h>
 #include <unistd.h>
 
-#include "src/bvh.h"
-#include "src/recorder.h"
-#include "src/skeleton.h"
+#include "src/bvh/bvh.h"
+#include "src/splice/recorder.h"
+#include "src/bvh/skeleton.h"
 
 #define FRAMES_PER_FLUSH 6
 #define NVAL 180

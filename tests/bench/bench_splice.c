@@ -19,8 +19,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "src/axis.h"
-#include "src/bvh.h"
+#include "src/axis/axis.h"
+#include "src/bvh/bvh.h"
 #include "tests/play_client.h"
 #include "tests/bridge_client.h"
 

@@ -9,7 +9,7 @@
 #include <sys/stat.h>
 
 #include "model/checkpoint.h"
-#include "src/axis.h"
+#include "src/axis/axis.h"
 
 static const char *root;
 

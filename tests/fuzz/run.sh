@@ -15,8 +15,8 @@ cc=${CC:-clang}
 targets=("$@")
 [ ${#targets[@]} -eq 0 ] && targets=(bvh axis ctl http model ws)
 
-srcs=(src/common.c src/numparse.c src/skeleton.c src/rotation.c src/bvh.c
-      src/axis.c src/axis_encode.c src/ctlproto.c src/httpreq.c src/wsproto.c
+srcs=(src/base/common.c src/base/parse.c src/base/numparse.c src/bvh/skeleton.c src/bvh/rotation.c src/bvh/bvh.c
+      src/axis/axis.c src/axis/axis_encode.c src/proto/ctlproto.c src/proto/httpreq.c src/proto/wsproto.c
       model/nn.c model/autoencoder.c model/window.c model/connector.c
       model/checkpoint.c model/sidecar.c tests/fuzz/targets.c)
 flags=(-g -O1 -fno-omit-frame-pointer -fsanitize=fuzzer,address,undefined

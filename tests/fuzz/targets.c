@@ -15,10 +15,10 @@
 #include <unistd.h>
 
 #include "model/checkpoint.h"
-#include "src/axis.h"
-#include "src/bvh.h"
-#include "src/ctlproto.h"
-#include "src/httpreq.h"
+#include "src/axis/axis.h"
+#include "src/bvh/bvh.h"
+#include "src/proto/ctlproto.h"
+#include "src/proto/httpreq.h"
 
 #define FUZZ_CHECK(cond)                                                     \
     do {                                                                     \

@@ -16,7 +16,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "src/wsproto.h"
+#include "src/proto/wsproto.h"
 
 /* RFC 3629's table of well-formed sequences, byte range by byte range: a
  * second opinion on pnb_utf8_valid, which decodes code points instead. */

@@ -1,0 +1,505 @@
+/* The daemon's settings: defaults, JSON file, overrides, validation. */
+#include "src/base/config.h"
+
+#include <arpa/inet.h>
+#include <cjson/cJSON.h>
+#include <ctype.h>
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "src/base/parse.h"
+
+static void set_endpoint(pnb_endpoint *e, const char *host, int port)
+{
+    e->enabled = 1;
+    snprintf(e->host, sizeof e->host, "%s", host);
+    e->port = port;
+}
+
+void pnb_config_defaults(pnb_config *c)
+{
+    memset(c, 0, sizeof *c);
+    set_endpoint(&c->upstream, "127.0.0.1", 7001);
+    c->nlisten = 2;
+    c->listen[0] = (pnb_listen){PNB_LISTEN_TEXT, "0.0.0.0", 7002};
+    c->listen[1] = (pnb_listen){PNB_LISTEN_BINARY, "0.0.0.0", 7003};
+    set_endpoint(&c->control, "127.0.0.1", 7010);
+    set_endpoint(&c->http, "127.0.0.1", 7080);
+    c->ring_seconds = 10.0;
+    c->log_level = PNB_LOG_WARN;
+    c->max_clients = 1024;
+    snprintf(c->record_dir, sizeof c->record_dir, ".");
+    c->gap_ms = 500.0;
+    c->blend_ms = 500.0;
+}
+
+static int segment_name_ok(const char *s)
+{
+    size_t n = strlen(s);
+    if (n < 1 || n >= PNB_SEGMENT_NAME_MAX) return 0;
+    for (size_t i = 0; i < n; i++)
+        if (!(islower((unsigned char)s[i]) || isdigit((unsigned char)s[i]) || s[i] == '-' ||
+              s[i] == '_'))
+            return 0;
+    return 1;
+}
+
+/* "AT:SEGMENT" or "AT:SEGMENT@AVATAR", AT in seconds. */
+static int parse_cue_at(pnb_config *c, const char *v, pnb_err *err)
+{
+    if (c->nschedule >= PNB_CONFIG_MAX_SCHEDULE)
+        return pnb_err_set(err, "schedule: at most %d cues", PNB_CONFIG_MAX_SCHEDULE);
+    const char *colon = strchr(v, ':');
+    char num[64], seg[PNB_SEGMENT_NAME_MAX + 1] = "", av[PNB_SEGMENT_NAME_MAX + 1] = "";
+    double at;
+    if (!colon || (size_t)(colon - v) >= sizeof num) goto bad;
+    memcpy(num, v, (size_t)(colon - v));
+    num[colon - v] = 0;
+    if (pnb_parse_double(num, 0.0, 86400.0, &at) != 0) goto bad;
+    const char *atsign = strchr(colon + 1, '@');
+    size_t sl = atsign ? (size_t)(atsign - colon - 1) : strlen(colon + 1);
+    if (sl >= sizeof seg) goto bad;
+    memcpy(seg, colon + 1, sl);
+    seg[sl] = 0;
+    if (!segment_name_ok(seg)) goto bad;
+    if (atsign) {
+        if (strlen(atsign + 1) < 1 || strlen(atsign + 1) >= PNB_SEGMENT_NAME_MAX) goto bad;
+        snprintf(av, sizeof av, "%s", atsign + 1);
+    }
+    pnb_cue_at *q = &c->schedule[c->nschedule++];
+    q->at_s = at;
+    snprintf(q->segment, sizeof q->segment, "%s", seg);
+    snprintf(q->avatar, sizeof q->avatar, "%s", av);
+    return 0;
+bad:
+    return pnb_err_set(err, "schedule: bad cue '%s' (expected SECONDS:SEGMENT or "
+                            "SECONDS:SEGMENT@AVATAR)", v);
+}
+
+/* A host is an IPv4 or IPv6 literal or a DNS name. */
+static int host_ok(const char *h)
+{
+    unsigned char buf[16];
+    if (inet_pton(AF_INET, h, buf) == 1 || inet_pton(AF_INET6, h, buf) == 1) return 1;
+    size_t n = strlen(h);
+    if (n == 0 || n > 253 || h[0] == '-' || h[0] == '.') return 0;
+    int all_digits_dots = 1;
+    for (size_t i = 0; i < n; i++) {
+        unsigned char ch = (unsigned char)h[i];
+        if (!(isalnum(ch) || ch == '-' || ch == '.')) return 0;
+        if (!(isdigit(ch) || ch == '.')) all_digits_dots = 0;
+    }
+    /* "300.1.2.3" looks like an address but is not one. */
+    return !all_digits_dots;
+}
+
+int pnb_host_is_loopback(const char *host)
+{
+    unsigned char a[16];
+    if (strcmp(host, "localhost") == 0) return 1;
+    if (inet_pton(AF_INET, host, a) == 1) return a[0] == 127;
+    if (inet_pton(AF_INET6, host, a) == 1) {
+        static const unsigned char lo[16] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1};
+        return memcmp(a, lo, 16) == 0;
+    }
+    return 0;
+}
+
+static int parse_endpoint(const char *key, const char *v, int allow_off, pnb_endpoint *out,
+                          pnb_err *err)
+{
+    if (allow_off && strcmp(v, "off") == 0) {
+        out->enabled = 0;
+        return 0;
+    }
+    char host[PNB_HOST_MAX];
+    int port;
+    if (pnb_parse_hostport(v, host, sizeof host, &port) != 0 || !host_ok(host))
+        return pnb_err_set(err, "%s: bad address '%s' (expected HOST:PORT%s)", key, v,
+                           allow_off ? " or off" : "");
+    set_endpoint(out, host, port);
+    return 0;
+}
+
+static int parse_listen(pnb_config *c, const char *v, pnb_err *err)
+{
+    if (strcmp(v, "off") == 0) {
+        c->nlisten = 0;
+        c->listen_set = 1;
+        return 0;
+    }
+    pnb_listen_kind kind;
+    const char *rest;
+    if (strncmp(v, "text:", 5) == 0) {
+        kind = PNB_LISTEN_TEXT;
+        rest = v + 5;
+    } else if (strncmp(v, "binary:", 7) == 0) {
+        kind = PNB_LISTEN_BINARY;
+        rest = v + 7;
+    } else {
+        return pnb_err_set(err, "listen: bad value '%s' (expected text:HOST:PORT, "
+                                "binary:HOST:PORT or off)", v);
+    }
+    pnb_endpoint e;
+    if (parse_endpoint("listen", rest, 0, &e, err) != 0) return -1;
+    if (!c->listen_set) {
+        c->nlisten = 0;
+        c->listen_set = 1;
+    }
+    if (c->nlisten >= PNB_CONFIG_MAX_LISTEN)
+        return pnb_err_set(err, "listen: at most %d listeners", PNB_CONFIG_MAX_LISTEN);
+    pnb_listen *l = &c->listen[c->nlisten++];
+    l->kind = kind;
+    snprintf(l->host, sizeof l->host, "%s", e.host);
+    l->port = e.port;
+    return 0;
+}
+
+static const char *level_names[] = {"error", "warn", "info", "debug"};
+
+const char *pnb_log_level_name(pnb_log_level l)
+{
+    return (unsigned)l < PNB_ARRAY_LEN(level_names) ? level_names[l] : "?";
+}
+
+int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
+{
+    if (strcmp(key, "upstream") == 0) return parse_endpoint(key, v, 0, &c->upstream, err);
+    if (strcmp(key, "control") == 0) return parse_endpoint(key, v, 1, &c->control, err);
+    if (strcmp(key, "http") == 0) return parse_endpoint(key, v, 1, &c->http, err);
+    if (strcmp(key, "listen") == 0) return parse_listen(c, v, err);
+    if (strcmp(key, "control_token") == 0) {
+        size_t n = strlen(v);
+        if (n >= sizeof c->control_token)
+            return pnb_err_set(err, "control_token: longer than %d bytes", PNB_TOKEN_MAX - 1);
+        memcpy(c->control_token, v, n + 1);
+        return 0;
+    }
+    if (strcmp(key, "ring_seconds") == 0) {
+        double s;
+        if (pnb_parse_double(v, 0.5, 600.0, &s) != 0)
+            return pnb_err_set(err, "ring_seconds: bad value '%s' (0.5 to 600)", v);
+        c->ring_seconds = s;
+        return 0;
+    }
+    if (strcmp(key, "max_clients") == 0) {
+        long n;
+        if (pnb_parse_int(v, 1, 100000, &n) != 0)
+            return pnb_err_set(err, "max_clients: bad value '%s' (1 to 100000)", v);
+        c->max_clients = (int)n;
+        return 0;
+    }
+    if (strcmp(key, "log_level") == 0) {
+        for (size_t i = 0; i < PNB_ARRAY_LEN(level_names); i++)
+            if (strcmp(v, level_names[i]) == 0) {
+                c->log_level = (pnb_log_level)i;
+                return 0;
+            }
+        return pnb_err_set(err, "log_level: bad value '%s' (error, warn, info or debug)", v);
+    }
+    if (strcmp(key, "record_dir") == 0) {
+        size_t n = strlen(v);
+        if (n == 0 || n >= sizeof c->record_dir)
+            return pnb_err_set(err, "record_dir: bad path");
+        memcpy(c->record_dir, v, n + 1);
+        return 0;
+    }
+    if (strcmp(key, "model") == 0 || strcmp(key, "library") == 0) {
+        char *dst = key[0] == 'm' ? c->model : c->library;
+        size_t n = strlen(v);
+        if (n == 0 || n >= PNB_PATH_MAX) return pnb_err_set(err, "%s: bad path", key);
+        memcpy(dst, v, n + 1);
+        return 0;
+    }
+    if (strcmp(key, "gap_ms") == 0 || strcmp(key, "blend_ms") == 0) {
+        double ms;
+        double hi = key[0] == 'g' ? 1000.0 : 2000.0;
+        if (pnb_parse_double(v, 20.0, hi, &ms) != 0)
+            return pnb_err_set(err, "%s: bad value '%s' (20 to %.0f)", key, v, hi);
+        *(key[0] == 'g' ? &c->gap_ms : &c->blend_ms) = ms;
+        return 0;
+    }
+    if (strcmp(key, "lookahead_ms") == 0) {
+        double ms;
+        if (pnb_parse_double(v, 0.0, 2000.0, &ms) != 0)
+            return pnb_err_set(err, "lookahead_ms: bad value '%s' (0 to 2000)", v);
+        c->lookahead_ms = ms;
+        return 0;
+    }
+    if (strcmp(key, "transition_start") == 0) {
+        if (strcmp(v, "ready") == 0) c->start_on_tick = 0;
+        else if (strcmp(v, "tick") == 0) c->start_on_tick = 1;
+        else return pnb_err_set(err, "transition_start: bad value '%s' (ready or tick)", v);
+        return 0;
+    }
+    if (strcmp(key, "mirror") == 0 || strcmp(key, "reverse") == 0) {
+        int *m = strcmp(key, "mirror") == 0 ? &c->mirror : &c->reverse;
+        if (strcmp(v, "auto") == 0) *m = PNB_AVG_AUTO;
+        else if (strcmp(v, "on") == 0) *m = PNB_AVG_ON;
+        else if (strcmp(v, "off") == 0) *m = PNB_AVG_OFF;
+        else return pnb_err_set(err, "%s: bad value '%s' (auto, on or off)", key, v);
+        return 0;
+    }
+    if (strcmp(key, "arm") == 0) {
+        if (!segment_name_ok(v)) return pnb_err_set(err, "arm: bad segment name '%s'", v);
+        if (c->narm >= PNB_CONFIG_MAX_ARM)
+            return pnb_err_set(err, "arm: at most %d segments", PNB_CONFIG_MAX_ARM);
+        snprintf(c->arm[c->narm++], PNB_SEGMENT_NAME_MAX, "%s", v);
+        return 0;
+    }
+    if (strcmp(key, "schedule") == 0) return parse_cue_at(c, v, err);
+    if (strcmp(key, "schedule_repeat") == 0) {
+        double s;
+        if (pnb_parse_double(v, 0.0, 86400.0, &s) != 0)
+            return pnb_err_set(err, "schedule_repeat: bad value '%s' (0 to 86400 seconds)", v);
+        c->schedule_repeat_s = s;
+        return 0;
+    }
+    return pnb_err_set(err, "unknown setting '%s'", key);
+}
+
+/* Keys whose JSON value is a number; the rest are strings (listen is an
+ * array of strings or "off"). */
+static int is_number_key(const char *k)
+{
+    return strcmp(k, "ring_seconds") == 0 || strcmp(k, "max_clients") == 0 ||
+           strcmp(k, "gap_ms") == 0 || strcmp(k, "blend_ms") == 0 ||
+           strcmp(k, "lookahead_ms") == 0 || strcmp(k, "schedule_repeat") == 0;
+}
+
+static int is_known_key(const char *k)
+{
+    static const char *keys[] = {"upstream", "listen", "control", "control_token", "http",
+                                 "ring_seconds", "log_level", "max_clients", "record_dir",
+                                 "control_token_set", "model", "library", "gap_ms",
+                                 "blend_ms", "lookahead_ms", "transition_start", "mirror", "reverse",
+                                 "arm",
+                                 "schedule", "schedule_repeat"};
+    for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
+        if (strcmp(k, keys[i]) == 0) return 1;
+    return 0;
+}
+
+int pnb_config_parse_json(pnb_config *c, const char *text, size_t len, const char *name,
+                          pnb_err *err)
+{
+    cJSON *root = cJSON_ParseWithLength(text, len);
+    if (!root) {
+        const char *at = cJSON_GetErrorPtr();
+        long off = at && at >= text && at <= text + len ? (long)(at - text) : -1;
+        return pnb_err_set(err, "%s: invalid JSON%s%ld", name, off >= 0 ? " near byte " : "",
+                           off >= 0 ? off : 0L);
+    }
+    int rc = 0;
+    if (!cJSON_IsObject(root)) {
+        rc = pnb_err_set(err, "%s: the configuration must be a JSON object", name);
+        goto done;
+    }
+    for (const cJSON *it = root->child; it; it = it->next) {
+        const char *k = it->string;
+        char buf[64];
+        if (!is_known_key(k)) {
+            rc = pnb_err_set(err, "%s: unknown key '%s'", name, k);
+            goto done;
+        }
+        if (strcmp(k, "control_token_set") == 0) {
+            /* Printed by --print-config in place of the secret; a file made
+             * from that output carries it, and it sets nothing. */
+            if (!cJSON_IsBool(it)) {
+                rc = pnb_err_set(err, "%s: control_token_set: expected true or false", name);
+                goto done;
+            }
+            continue;
+        }
+        if (strcmp(k, "arm") == 0 || strcmp(k, "schedule") == 0) {
+            if (!cJSON_IsArray(it)) {
+                rc = pnb_err_set(err, "%s: %s: expected an array", name, k);
+                goto done;
+            }
+            if (k[0] == 'a') c->narm = 0;
+            else c->nschedule = 0;
+            for (const cJSON *e = it->child; e && rc == 0; e = e->next) {
+                char cue[256];
+                const cJSON *at = cJSON_GetObjectItemCaseSensitive(e, "at");
+                const cJSON *sg = cJSON_GetObjectItemCaseSensitive(e, "segment");
+                const cJSON *av = cJSON_GetObjectItemCaseSensitive(e, "avatar");
+                if (k[0] == 'a' && cJSON_IsString(e)) {
+                    rc = pnb_config_set(c, k, e->valuestring, err);
+                } else if (k[0] == 's' && cJSON_IsObject(e) && cJSON_IsNumber(at) &&
+                           cJSON_IsString(sg) && (!av || cJSON_IsString(av)) &&
+                           cJSON_GetArraySize(e) == 2 + (av != NULL)) {
+                    snprintf(cue, sizeof cue, "%.17g:%.64s%s%.64s", at->valuedouble,
+                             sg->valuestring, av ? "@" : "", av ? av->valuestring : "");
+                    rc = pnb_config_set(c, k, cue, err);
+                } else {
+                    rc = pnb_err_set(err, "%s: %s", k,
+                                     k[0] == 'a' ? "expected an array of segment names"
+                                                 : "expected objects {\"at\": SECONDS, "
+                                                   "\"segment\": NAME, \"avatar\": NAME}");
+                }
+            }
+        } else if (strcmp(k, "listen") == 0) {
+            if (cJSON_IsString(it)) {
+                if (strcmp(it->valuestring, "off") != 0) {
+                    rc = pnb_err_set(err, "%s: listen: expected an array of strings or \"off\"",
+                                     name);
+                    goto done;
+                }
+                rc = pnb_config_set(c, k, "off", err);
+            } else if (cJSON_IsArray(it)) {
+                c->nlisten = 0;
+                c->listen_set = 1;
+                for (const cJSON *e = it->child; e && rc == 0; e = e->next) {
+                    if (!cJSON_IsString(e)) {
+                        rc = pnb_err_set(err, "%s: listen: expected strings in the array", name);
+                        goto done;
+                    }
+                    rc = pnb_config_set(c, k, e->valuestring, err);
+                }
+            } else {
+                rc = pnb_err_set(err, "%s: listen: expected an array of strings or \"off\"",
+                                 name);
+                goto done;
+            }
+        } else if (is_number_key(k)) {
+            if (!cJSON_IsNumber(it)) {
+                rc = pnb_err_set(err, "%s: %s: expected a number", name, k);
+                goto done;
+            }
+            snprintf(buf, sizeof buf, strcmp(k, "max_clients") == 0 ? "%.0f" : "%.17g",
+                     it->valuedouble);
+            if (strcmp(k, "max_clients") == 0 && it->valuedouble != (double)(long)it->valuedouble) {
+                rc = pnb_err_set(err, "%s: max_clients: expected a whole number", name);
+                goto done;
+            }
+            rc = pnb_config_set(c, k, buf, err);
+        } else {
+            if (!cJSON_IsString(it)) {
+                rc = pnb_err_set(err, "%s: %s: expected a string", name, k);
+                goto done;
+            }
+            rc = pnb_config_set(c, k, it->valuestring, err);
+        }
+        if (rc != 0) {
+            pnb_err_prefix(err, "%s", name);
+            goto done;
+        }
+    }
+done:
+    cJSON_Delete(root);
+    return rc;
+}
+
+int pnb_config_load_file(pnb_config *c, const char *path, pnb_err *err)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f) return pnb_err_set(err, "%s: %s", path, strerror(errno));
+    char *buf = NULL;
+    size_t len = 0, cap = 0;
+    int rc = 0;
+    for (;;) {
+        if (len + 4096 > cap) {
+            if (cap > (1u << 24)) {
+                rc = pnb_err_set(err, "%s: larger than 16 MiB", path);
+                break;
+            }
+            size_t ncap = cap ? cap * 2 : 8192;
+            char *nb = realloc(buf, ncap);
+            if (!nb) {
+                rc = pnb_err_set(err, "%s: out of memory", path);
+                break;
+            }
+            buf = nb;
+            cap = ncap;
+        }
+        size_t n = fread(buf + len, 1, cap - len, f);
+        len += n;
+        if (n == 0) {
+            if (ferror(f)) rc = pnb_err_set(err, "%s: read error", path);
+            break;
+        }
+    }
+    fclose(f);
+    if (rc == 0) rc = pnb_config_parse_json(c, buf, len, path, err);
+    free(buf);
+    return rc;
+}
+
+int pnb_config_validate(const pnb_config *c, pnb_err *err)
+{
+    if (c->control.enabled && !c->control_token[0] && !pnb_host_is_loopback(c->control.host))
+        return pnb_err_set(err, "control: binding to %s (not loopback) needs control_token",
+                           c->control.host);
+    for (int i = 0; i < c->nlisten; i++)
+        for (int j = i + 1; j < c->nlisten; j++)
+            if (c->listen[i].port == c->listen[j].port &&
+                strcmp(c->listen[i].host, c->listen[j].host) == 0)
+                return pnb_err_set(err, "listen: %s:%d is given twice", c->listen[i].host,
+                                   c->listen[i].port);
+    return 0;
+}
+
+static void add_endpoint(cJSON *o, const char *key, const pnb_endpoint *e)
+{
+    char buf[PNB_HOST_MAX + 16];
+    if (!e->enabled) {
+        cJSON_AddStringToObject(o, key, "off");
+        return;
+    }
+    if (strchr(e->host, ':')) snprintf(buf, sizeof buf, "[%s]:%d", e->host, e->port);
+    else snprintf(buf, sizeof buf, "%s:%d", e->host, e->port);
+    cJSON_AddStringToObject(o, key, buf);
+}
+
+static const char *avg_name(int mode)
+{
+    return mode == PNB_AVG_ON ? "on" : mode == PNB_AVG_OFF ? "off" : "auto";
+}
+
+char *pnb_config_to_json(const pnb_config *c)
+{
+    cJSON *o = cJSON_CreateObject();
+    if (!o) return NULL;
+    add_endpoint(o, "upstream", &c->upstream);
+    cJSON *l = cJSON_AddArrayToObject(o, "listen");
+    for (int i = 0; i < c->nlisten; i++) {
+        char buf[PNB_HOST_MAX + 32];
+        const pnb_listen *x = &c->listen[i];
+        const char *kind = x->kind == PNB_LISTEN_TEXT ? "text" : "binary";
+        if (strchr(x->host, ':')) snprintf(buf, sizeof buf, "%s:[%s]:%d", kind, x->host, x->port);
+        else snprintf(buf, sizeof buf, "%s:%s:%d", kind, x->host, x->port);
+        cJSON_AddItemToArray(l, cJSON_CreateString(buf));
+    }
+    add_endpoint(o, "control", &c->control);
+    /* The token itself is a secret: show only whether one is set. */
+    cJSON_AddBoolToObject(o, "control_token_set", c->control_token[0] != '\0');
+    add_endpoint(o, "http", &c->http);
+    cJSON_AddNumberToObject(o, "ring_seconds", c->ring_seconds);
+    cJSON_AddStringToObject(o, "log_level", pnb_log_level_name(c->log_level));
+    cJSON_AddNumberToObject(o, "max_clients", c->max_clients);
+    cJSON_AddStringToObject(o, "record_dir", c->record_dir);
+    cJSON_AddStringToObject(o, "model", c->model[0] ? c->model : PNB_DEFAULT_MODEL);
+    cJSON_AddStringToObject(o, "library", c->library[0] ? c->library : PNB_DEFAULT_LIBRARY);
+    cJSON_AddNumberToObject(o, "gap_ms", c->gap_ms);
+    cJSON_AddNumberToObject(o, "blend_ms", c->blend_ms);
+    cJSON_AddNumberToObject(o, "lookahead_ms", c->lookahead_ms);
+    cJSON_AddStringToObject(o, "transition_start", c->start_on_tick ? "tick" : "ready");
+    cJSON_AddStringToObject(o, "mirror", avg_name(c->mirror));
+    cJSON_AddStringToObject(o, "reverse", avg_name(c->reverse));
+    cJSON *arm = cJSON_AddArrayToObject(o, "arm");
+    for (int i = 0; i < c->narm; i++) cJSON_AddItemToArray(arm, cJSON_CreateString(c->arm[i]));
+    cJSON *sch = cJSON_AddArrayToObject(o, "schedule");
+    for (int i = 0; i < c->nschedule; i++) {
+        cJSON *q = cJSON_CreateObject();
+        cJSON_AddNumberToObject(q, "at", c->schedule[i].at_s);
+        cJSON_AddStringToObject(q, "segment", c->schedule[i].segment);
+        if (c->schedule[i].avatar[0]) cJSON_AddStringToObject(q, "avatar", c->schedule[i].avatar);
+        cJSON_AddItemToArray(sch, q);
+    }
+    cJSON_AddNumberToObject(o, "schedule_repeat", c->schedule_repeat_s);
+    char *s = cJSON_Print(o);
+    cJSON_Delete(o);
+    return s;
+}

@@ -1,0 +1,120 @@
+/* The bridge daemon's settings (`pnbridge run`): defaults, a JSON config
+ * file, command-line overrides, validation, and printing as JSON.
+ *
+ * The command line wins over the file: the CLI loads the file first, then
+ * applies each option with pnb_config_set.  Every error names the key.
+ */
+#ifndef PNB_CONFIG_H
+#define PNB_CONFIG_H
+
+#include "src/base/common.h"
+
+#define PNB_CONFIG_MAX_LISTEN 16
+#define PNB_HOST_MAX 256
+#define PNB_TOKEN_MAX 256
+#define PNB_PATH_MAX 4096
+
+typedef enum pnb_listen_kind { PNB_LISTEN_TEXT = 0, PNB_LISTEN_BINARY = 1 } pnb_listen_kind;
+
+/* pnb_config.mirror and .reverse. */
+enum { PNB_AVG_AUTO = 0, PNB_AVG_ON = 1, PNB_AVG_OFF = 2 };
+
+typedef struct pnb_endpoint {
+    int enabled;               /* 0 when the setting is "off" */
+    char host[PNB_HOST_MAX];
+    int port;
+} pnb_endpoint;
+
+typedef struct pnb_listen {
+    pnb_listen_kind kind;
+    char host[PNB_HOST_MAX];
+    int port;
+} pnb_listen;
+
+typedef enum pnb_log_level {
+    PNB_LOG_ERROR = 0, PNB_LOG_WARN = 1, PNB_LOG_INFO = 2, PNB_LOG_DEBUG = 3
+} pnb_log_level;
+
+#define PNB_DEFAULT_MODEL "model/default.pnm"
+#define PNB_DEFAULT_LIBRARY "recordings/kata"
+#define PNB_CONFIG_MAX_ARM 16
+#define PNB_CONFIG_MAX_SCHEDULE 64
+#define PNB_SEGMENT_NAME_MAX 64
+
+/* One scheduled cue: segment at `at_s` seconds after the first upstream
+ * frame, on avatar (or the first avatar when ""). */
+typedef struct pnb_cue_at {
+    double at_s;
+    char segment[PNB_SEGMENT_NAME_MAX];
+    char avatar[PNB_SEGMENT_NAME_MAX];
+} pnb_cue_at;
+
+typedef struct pnb_config {
+    pnb_endpoint upstream;     /* default 127.0.0.1:7001, never "off" */
+    int nlisten;               /* 0 turns every downstream listener off */
+    pnb_listen listen[PNB_CONFIG_MAX_LISTEN];
+    int listen_set;            /* 1 once a file or option set the list */
+    pnb_endpoint control;      /* default 127.0.0.1:7010 */
+    char control_token[PNB_TOKEN_MAX]; /* "" for none */
+    pnb_endpoint http;         /* default 127.0.0.1:7080 */
+    double ring_seconds;       /* default 10 */
+    pnb_log_level log_level;   /* default warn: quiet */
+    int max_clients;           /* per listener, default 1024 */
+    char record_dir[PNB_PATH_MAX]; /* where control `record` may write; default "." */
+    /* Splicing (DESIGN §6). */
+    char model[PNB_PATH_MAX];  /* connector model; "" the shipped one; "none" no splicing */
+    char library[PNB_PATH_MAX]; /* kata library folder; "" recordings/kata */
+    double gap_ms;             /* transition into a clip, default 500 */
+    double blend_ms;           /* inertialization back to live, default 500 */
+    double lookahead_ms;       /* output delay for connector-made returns; default 0 */
+    int start_on_tick;         /* 1: a transition's first frame waits for the next input
+                                  frame; 0 (default): it goes out when Z is ready, and
+                                  the input frame it stood in for sends nothing */
+    /* The connector's views (model/infer.h).  By default (both auto) the
+     * splicer fills two: the window and the window played backwards for a
+     * model trained with --reverse, else the window and its mirror image.
+     * on for both gives four, twice the connector's time. */
+    int reverse;               /* reverse averaging: PNB_AVG_AUTO (0, the default: on
+                                  when the model was trained with --reverse),
+                                  PNB_AVG_ON or PNB_AVG_OFF */
+    int mirror;                /* mirror averaging: PNB_AVG_AUTO (0, the default: on
+                                  when reverse averaging is off), PNB_AVG_ON or
+                                  PNB_AVG_OFF */
+    int narm;                  /* segments armed for the detector at start */
+    char arm[PNB_CONFIG_MAX_ARM][PNB_SEGMENT_NAME_MAX];
+    int nschedule;             /* cues at set times */
+    pnb_cue_at schedule[PNB_CONFIG_MAX_SCHEDULE];
+    double schedule_repeat_s;  /* > 0: the schedule starts over every so many seconds */
+} pnb_config;
+
+/* Fills c with the defaults of DESIGN §7: text on 0.0.0.0:7002, binary on
+ * 0.0.0.0:7003, control 127.0.0.1:7010, HTTP 127.0.0.1:7080. */
+void pnb_config_defaults(pnb_config *c);
+
+/* Sets one key from its string form, as the command line gives it
+ * ("upstream" "HOST:PORT", "listen" "text:HOST:PORT", "control" "off", ...).
+ * "listen" appends (the first explicit listen replaces the defaults);
+ * "listen" "off" clears the list.  Errors name the key. */
+int pnb_config_set(pnb_config *c, const char *key, const char *value, pnb_err *err);
+
+/* Applies a JSON object held in text (len bytes; name for messages).  An
+ * unknown key, a wrong type or a bad value is an error naming the key. */
+int pnb_config_parse_json(pnb_config *c, const char *text, size_t len, const char *name,
+                          pnb_err *err);
+/* Reads a file and applies it with pnb_config_parse_json. */
+int pnb_config_load_file(pnb_config *c, const char *path, pnb_err *err);
+
+/* Cross-field checks: a control channel on a non-loopback address needs a
+ * token; ports of enabled listeners differ. */
+int pnb_config_validate(const pnb_config *c, pnb_err *err);
+
+/* The effective settings as a JSON text (the token shown only as set or
+ * not).  The caller frees the string with free(). NULL on out of memory. */
+char *pnb_config_to_json(const pnb_config *c);
+
+/* 1 when host is a loopback address (127.0.0.0/8, ::1, localhost). */
+int pnb_host_is_loopback(const char *host);
+
+const char *pnb_log_level_name(pnb_log_level l);
+
+#endif

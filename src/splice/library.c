@@ -1,0 +1,298 @@
+/* The kata library: index.json, its clips and their model positions. */
+#include "src/splice/library.h"
+
+#include <cjson/cJSON.h>
+#include <errno.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "src/bvh/bvh.h"
+#include "src/bvh/features.h"
+
+#define INDEX_MAX_BYTES (4u << 20)
+
+static int add_problem(pnb_library *lib, const char *fmt, ...) PNB_PRINTF(2, 3);
+static int add_problem(pnb_library *lib, const char *fmt, ...)
+{
+    char line[PNB_ERR_MAX];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(line, sizeof line, fmt, ap);
+    va_end(ap);
+    char **np = realloc(lib->problems, (size_t)(lib->nproblems + 1) * sizeof *np);
+    if (!np) return -1;
+    lib->problems = np;
+    if (!(np[lib->nproblems] = strdup(line))) return -1;
+    lib->nproblems++;
+    return 0;
+}
+
+static int name_ok(const char *s)
+{
+    size_t n = strlen(s);
+    if (n < 1 || n > 63) return 0;
+    for (size_t i = 0; i < n; i++) {
+        char c = s[i];
+        if (!((c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '-' || c == '_')) return 0;
+    }
+    return 1;
+}
+
+static int file_ok(const char *s)
+{
+    if (!*s || s[0] == '/' || strlen(s) > 500) return 0;
+    /* No ".." component anywhere. */
+    for (const char *p = s; *p;) {
+        const char *e = strchr(p, '/');
+        size_t n = e ? (size_t)(e - p) : strlen(p);
+        if (n == 2 && p[0] == '.' && p[1] == '.') return 0;
+        if (!e) break;
+        p = e + 1;
+    }
+    return 1;
+}
+
+static char *read_text(const char *path, size_t *len, pnb_err *err)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f) return pnb_err_set(err, "%s: %s", path, strerror(errno)), NULL;
+    char *buf = malloc(INDEX_MAX_BYTES + 1);
+    if (!buf) {
+        fclose(f);
+        return pnb_err_set(err, "%s: out of memory", path), NULL;
+    }
+    size_t n = fread(buf, 1, INDEX_MAX_BYTES + 1, f);
+    int bad = ferror(f);
+    fclose(f);
+    if (bad || n > INDEX_MAX_BYTES) {
+        free(buf);
+        return pnb_err_set(err, "%s: %s", path, bad ? "read error" : "larger than 4 MiB"), NULL;
+    }
+    buf[n] = 0;
+    *len = n;
+    return buf;
+}
+
+/* The clip for file (read on first use); its index, or -1 with a reason. */
+static int clip_for(pnb_library *lib, const char *file, const char *map_name,
+                    pnb_map_resolver resolve, void *user, pnb_err *err)
+{
+    char path[PNB_LIBRARY_PATH_MAX];
+    if (strlen(lib->dir) + strlen(file) + 2 > sizeof path)
+        return pnb_err_set(err, "%s: path too long", file);
+    if (lib->dir[0]) snprintf(path, sizeof path, "%.500s/%.500s", lib->dir, file);
+    else snprintf(path, sizeof path, "%.1000s", file);
+    for (int i = 0; i < lib->nclips; i++)
+        if (strcmp(lib->clips[i].path, path) == 0) return i;
+    pnb_library_clip c;
+    memset(&c, 0, sizeof c);
+    snprintf(c.path, sizeof c.path, "%s", path);
+    if (pnb_bvh_read(path, &c.motion, NULL, err) != 0) return -1;
+    char mname[PNB_NAME_MAX];
+    if (map_name) {
+        snprintf(mname, sizeof mname, "%s", map_name);
+    } else {
+        int b = pnb_skeleton_recognise(&c.motion.skel);
+        if (b < 0) {
+            pnb_motion_free(&c.motion);
+            return pnb_err_set(err, "%s: skeleton not recognised; give its joint map (\"map\")",
+                               file);
+        }
+        snprintf(mname, sizeof mname, "%s", pnb_builtin_name((pnb_builtin)b));
+    }
+    char mpath[PNB_LIBRARY_PATH_MAX];
+    int rc = -1;
+    if (!resolve) {
+        pnb_err_set(err, "no joint map search for map \"%s\"", mname);
+    } else if (resolve(user, mname, mpath, sizeof mpath, err) == 0 &&
+               pnb_jointmap_load_bound(mpath, &c.motion.skel, &c.map, err) == 0) {
+        if (c.motion.nframes < 2 || !(c.motion.rate > 0)) {
+            pnb_err_set(err, "%s: needs at least 2 frames and a frame rate", file);
+        } else if (!(c.pos = malloc((size_t)c.motion.nframes * PNB_MODEL_NJOINTS * 3 *
+                                    sizeof *c.pos))) {
+            pnb_err_set(err, "%s: out of memory", file);
+        } else if (pnb_jointmap_apply_motion(&c.map, &c.motion, c.pos, err) == 0) {
+            c.leg = pnb_leg_length(c.pos);
+            rc = c.leg > 0 ? 0 : pnb_err_set(err, "%s: the legs have no length", file);
+        }
+    }
+    pnb_library_clip *nc = rc == 0 ? realloc(lib->clips, (size_t)(lib->nclips + 1) * sizeof *nc)
+                                   : NULL;
+    if (!nc) {
+        if (rc == 0) pnb_err_set(err, "%s: out of memory", file);
+        free(c.pos);
+        pnb_motion_free(&c.motion);
+        return -1;
+    }
+    lib->clips = nc;
+    lib->clips[lib->nclips] = c;
+    return lib->nclips++;
+}
+
+static int int_field(const cJSON *e, const char *key, int *out, int def)
+{
+    const cJSON *v = cJSON_GetObjectItemCaseSensitive(e, key);
+    if (!v) {
+        *out = def;
+        return 0;
+    }
+    if (!cJSON_IsNumber(v) || v->valuedouble != (double)(int)v->valuedouble) return -1;
+    *out = (int)v->valuedouble;
+    return 0;
+}
+
+static int parse_segment(pnb_library *lib, const cJSON *e, int k, pnb_map_resolver resolve,
+                         void *user, pnb_err *err)
+{
+    static const char *const keys[] = {"name", "file", "start", "end", "tags", "map",
+                                       "description"};
+    if (!cJSON_IsObject(e)) return pnb_err_set(err, "segment %d: not an object", k);
+    for (const cJSON *it = e->child; it; it = it->next) {
+        int known = 0;
+        for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
+            if (strcmp(it->string, keys[i]) == 0) known = 1;
+        if (!known) return pnb_err_set(err, "segment %d: unknown key \"%s\"", k, it->string);
+    }
+    const cJSON *jn = cJSON_GetObjectItemCaseSensitive(e, "name");
+    const cJSON *jf = cJSON_GetObjectItemCaseSensitive(e, "file");
+    const cJSON *jm = cJSON_GetObjectItemCaseSensitive(e, "map");
+    const cJSON *jt = cJSON_GetObjectItemCaseSensitive(e, "tags");
+    if (!cJSON_IsString(jn) || !name_ok(jn->valuestring))
+        return pnb_err_set(err, "segment %d: \"name\" must be 1-63 of [a-z0-9_-]", k);
+    const char *name = jn->valuestring;
+    if (pnb_library_find(lib, name) >= 0)
+        return pnb_err_set(err, "segment \"%s\": the name is used twice", name);
+    if (!cJSON_IsString(jf) || !file_ok(jf->valuestring))
+        return pnb_err_set(err, "segment \"%s\": \"file\" must be a relative path inside the "
+                           "library", name);
+    if (jm && !cJSON_IsString(jm))
+        return pnb_err_set(err, "segment \"%s\": \"map\" must be a string", name);
+    if (jt && (!cJSON_IsArray(jt) || cJSON_GetArraySize(jt) > PNB_LIBRARY_MAX_TAGS))
+        return pnb_err_set(err, "segment \"%s\": \"tags\" must be an array of at most %d "
+                           "strings", name, PNB_LIBRARY_MAX_TAGS);
+    pnb_library_segment s;
+    memset(&s, 0, sizeof s);
+    snprintf(s.name, sizeof s.name, "%s", name);
+    snprintf(s.file, sizeof s.file, "%s", jf->valuestring);
+    for (const cJSON *t = jt ? jt->child : NULL; t; t = t->next) {
+        if (!cJSON_IsString(t) || strlen(t->valuestring) >= sizeof s.tags[0])
+            return pnb_err_set(err, "segment \"%s\": tags must be strings under 32 bytes", name);
+        snprintf(s.tags[s.ntags++], sizeof s.tags[0], "%s", t->valuestring);
+    }
+    int start, end;
+    if (int_field(e, "start", &start, 0) != 0 || int_field(e, "end", &end, -1) != 0)
+        return pnb_err_set(err, "segment \"%s\": \"start\" and \"end\" must be whole frame "
+                           "numbers", name);
+    pnb_err cerr = {{0}};
+    int c = clip_for(lib, s.file, jm ? jm->valuestring : NULL, resolve, user, &cerr);
+    if (c < 0) return pnb_err_set(err, "segment \"%s\": %s", name, cerr.msg);
+    int n = lib->clips[c].motion.nframes;
+    if (end < 0) end = n;
+    if (start < 0 || end > n || end - start < 2)
+        return pnb_err_set(err, "segment \"%s\": frames [%d, %d) are not a range of at least 2 "
+                           "in %s (%d frames)", name, start, end, s.file, n);
+    s.clip = c;
+    s.start = start;
+    s.end = end;
+    lib->segments[lib->nsegments++] = s;
+    return 0;
+}
+
+int pnb_library_load(pnb_library *lib, const char *dir, pnb_map_resolver resolve, void *user,
+                     pnb_err *err)
+{
+    memset(lib, 0, sizeof *lib);
+    if (!dir || !*dir || strlen(dir) > 500)
+        return pnb_err_set(err, "kata library: no folder given");
+    snprintf(lib->dir, sizeof lib->dir, "%s", dir);
+    char path[PNB_LIBRARY_PATH_MAX];
+    snprintf(path, sizeof path, "%.500s/index.json", dir);
+    size_t len = 0;
+    char *text = read_text(path, &len, err);
+    if (!text) return -1;
+    cJSON *root = cJSON_ParseWithLength(text, len);
+    free(text);
+    if (!root) return pnb_err_set(err, "%s: not valid JSON", path);
+    int rc = -1;
+    const cJSON *ver = cJSON_GetObjectItemCaseSensitive(root, "version");
+    const cJSON *segs = cJSON_GetObjectItemCaseSensitive(root, "segments");
+    if (!cJSON_IsObject(root)) {
+        pnb_err_set(err, "%s: not a JSON object", path);
+    } else if (!cJSON_IsNumber(ver) || ver->valuedouble != 1) {
+        pnb_err_set(err, "%s: \"version\" must be 1", path);
+    } else if (!cJSON_IsArray(segs)) {
+        pnb_err_set(err, "%s: \"segments\" must be an array", path);
+    } else if (cJSON_GetArraySize(segs) > PNB_LIBRARY_MAX_SEGMENTS) {
+        pnb_err_set(err, "%s: more than %d segments", path, PNB_LIBRARY_MAX_SEGMENTS);
+    } else if (!(lib->segments = calloc(PNB_LIBRARY_MAX_SEGMENTS, sizeof *lib->segments))) {
+        pnb_err_set(err, "%s: out of memory", path);
+    } else {
+        rc = 0;
+        for (const cJSON *it = root->child; it; it = it->next)
+            if (strcmp(it->string, "version") && strcmp(it->string, "segments") &&
+                strcmp(it->string, "description"))
+                add_problem(lib, "%s: unknown key \"%s\" (ignored)", path, it->string);
+        int k = 0;
+        for (const cJSON *e = segs->child; e; e = e->next, k++) {
+            pnb_err serr = {{0}};
+            if (parse_segment(lib, e, k, resolve, user, &serr) != 0 &&
+                add_problem(lib, "%s: %s", path, serr.msg) != 0) {
+                rc = pnb_err_set(err, "%s: out of memory", path);
+                break;
+            }
+        }
+    }
+    cJSON_Delete(root);
+    return rc;
+}
+
+void pnb_library_free(pnb_library *lib)
+{
+    if (!lib) return;
+    for (int i = 0; i < lib->nclips; i++) {
+        free(lib->clips[i].pos);
+        pnb_motion_free(&lib->clips[i].motion);
+    }
+    free(lib->clips);
+    free(lib->segments);
+    for (int i = 0; i < lib->nproblems; i++) free(lib->problems[i]);
+    free(lib->problems);
+    memset(lib, 0, sizeof *lib);
+}
+
+int pnb_library_add(pnb_library *lib, const char *path, const char *name, const char *map,
+                    pnb_map_resolver resolve, void *user, pnb_err *err)
+{
+    if (!name_ok(name)) return pnb_err_set(err, "%s: segment name must be 1-63 of [a-z0-9_-]", name);
+    if (pnb_library_find(lib, name) >= 0) return pnb_err_set(err, "%s: the name is used twice", name);
+    if (strlen(path) > 1000) return pnb_err_set(err, "path too long");
+    if (!lib->segments && !(lib->segments = calloc(PNB_LIBRARY_MAX_SEGMENTS, sizeof *lib->segments)))
+        return pnb_err_set(err, "out of memory");
+    if (lib->nsegments >= PNB_LIBRARY_MAX_SEGMENTS)
+        return pnb_err_set(err, "more than %d segments", PNB_LIBRARY_MAX_SEGMENTS);
+    int c = clip_for(lib, path, map, resolve, user, err);
+    if (c < 0) return -1;
+    pnb_library_segment *s = &lib->segments[lib->nsegments];
+    memset(s, 0, sizeof *s);
+    snprintf(s->name, sizeof s->name, "%s", name);
+    snprintf(s->file, sizeof s->file, "%s", path);
+    s->clip = c;
+    s->start = 0;
+    s->end = lib->clips[c].motion.nframes;
+    return lib->nsegments++;
+}
+
+int pnb_library_find(const pnb_library *lib, const char *name)
+{
+    for (int i = 0; i < lib->nsegments; i++)
+        if (strcmp(lib->segments[i].name, name) == 0) return i;
+    return -1;
+}
+
+const pnb_library_clip *pnb_library_segment_clip(const pnb_library *lib, int seg)
+{
+    if (seg < 0 || seg >= lib->nsegments) return NULL;
+    return &lib->clips[lib->segments[seg].clip];
+}

@@ -1,0 +1,86 @@
+/* The kata library (DESIGN §6): a folder of BVH clips and an index.json
+ * naming the segments the splicer can switch to.
+ *
+ * index.json:
+ *   {"version": 1, "description": "...",
+ *    "segments": [{"name": "men-uchi", "file": "men-uchi.bvh",
+ *                  "start": 0, "end": 300, "tags": ["strike", "men"],
+ *                  "map": "pn", "description": "..."}]}
+ *  - name: unique, [a-z0-9_-], 1..63 characters;
+ *  - file: relative to the index's folder, no "..", no absolute path;
+ *  - start, end: the frame range [start, end) in the file (defaults: the
+ *    whole file); at least 2 frames;
+ *  - tags: strings (optional); map: the joint map's name (optional: a PN
+ *    or Axis Studio skeleton is recognised, any other needs one).
+ *
+ * Loading validates everything.  A bad entry (unknown key, bad name, a
+ * file that does not read, a range outside the file, a skeleton with no
+ * joint map) is listed with its reason and left out; the others still
+ * load.  Only an index that is missing or not JSON fails the whole load.
+ * Each file is read once however many segments use it, and its 21 model
+ * joint positions are computed once for all its frames.
+ */
+#ifndef PNB_LIBRARY_H
+#define PNB_LIBRARY_H
+
+#include "src/base/common.h"
+#include "src/bvh/jointmap.h"
+#include "src/bvh/skeleton.h"
+
+#define PNB_LIBRARY_DEFAULT_DIR "recordings/kata"
+#define PNB_LIBRARY_MAX_SEGMENTS 256
+#define PNB_LIBRARY_MAX_TAGS 8
+#define PNB_LIBRARY_PATH_MAX 1024  /* library folder and clip paths */
+
+typedef struct pnb_library_clip {
+    char path[PNB_LIBRARY_PATH_MAX];
+    pnb_motion motion;         /* owned */
+    pnb_jointmap map;          /* bound to motion.skel */
+    float *pos;                /* (motion.nframes, 63) model positions, owned */
+    double leg;                /* leg length, cm */
+} pnb_library_clip;
+
+typedef struct pnb_library_segment {
+    char name[64];
+    char file[PNB_LIBRARY_PATH_MAX];   /* as written in the index */
+    int clip;                  /* index into clips */
+    int start, end;            /* frames [start, end) of the clip */
+    int ntags;
+    char tags[PNB_LIBRARY_MAX_TAGS][32];
+} pnb_library_segment;
+
+/* Resolves a joint map name to a file path (the daemon passes the model
+ * layer's search, nn_map_find); returns 0 or -1 with err. */
+typedef int (*pnb_map_resolver)(void *user, const char *name, char *path, size_t cap,
+                                pnb_err *err);
+
+typedef struct pnb_library {
+    char dir[PNB_LIBRARY_PATH_MAX];
+    int nclips, nsegments;
+    pnb_library_clip *clips;          /* (nclips), owned */
+    pnb_library_segment *segments;    /* (nsegments), owned */
+    int nproblems;
+    char **problems;                  /* (nproblems) one line each, owned */
+} pnb_library;
+
+/* Loads dir/index.json into lib (zeroed first; free with
+ * pnb_library_free, also after a failure).  Returns 0, with any bad
+ * entries in lib->problems, or -1 when the index itself cannot be used. */
+int pnb_library_load(pnb_library *lib, const char *dir, pnb_map_resolver resolve, void *user,
+                     pnb_err *err);
+void pnb_library_free(pnb_library *lib);
+
+/* Adds the whole file at path (as given; lib->dir is not prefixed when it
+ * is "") as segment `name` to lib (zeroed or loaded), with joint map `map`
+ * (NULL: recognised).  For `pnbridge connect`.  Returns the segment's
+ * index, or -1 with err. */
+int pnb_library_add(pnb_library *lib, const char *path, const char *name, const char *map,
+                    pnb_map_resolver resolve, void *user, pnb_err *err);
+
+/* Index of the segment called name, or -1. */
+int pnb_library_find(const pnb_library *lib, const char *name);
+
+/* The segment's clip. */
+const pnb_library_clip *pnb_library_segment_clip(const pnb_library *lib, int seg);
+
+#endif

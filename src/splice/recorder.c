@@ -1,0 +1,650 @@
+/* The crash-safe BVH recorder: see recorder.h for the file shape, the flush
+ * order and what a kill or a full disk leaves behind.
+ *
+ * Bookkeeping.  end_off is the file size after the last good flush (always
+ * the end of a complete frame line); on_disk frames lie before it and the
+ * Frames: field says on_disk after every flush.  Buffered frames live in
+ * buf, with the end offset of each frame in ends[] so that a short write
+ * can be cut back to the last frame that made it whole.  The Frame Time:
+ * field is ft_width bytes at ft_off, fixed at open; frame_time holds its
+ * text without the padding.
+ */
+#include "src/splice/recorder.h"
+
+#include <cjson/cJSON.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "src/bvh/bvh.h"
+#include "src/base/numparse.h"
+
+#define MAX_BUFFERED_BYTES (1u << 20) /* flush early rather than buffer more */
+
+typedef struct gap_rec {
+    pnb_rec_gap g;
+    long long frames_before;
+} gap_rec;
+
+typedef struct note_rec {
+    char key[64];
+    double value;
+} note_rec;
+
+struct pnb_recorder {
+    int fd;
+    char *path, *sidecar;
+    int nch;                 /* values per frame */
+    double rate;
+    char frame_time[PNB_FMT_MAX];
+    size_t ft_width;         /* bytes of the Frame Time: field */
+    off_t ft_off;            /* byte offset of the Frame Time: field */
+    off_t count_off;         /* byte offset of the Frames: digits */
+    off_t end_off;           /* file size after the last good flush */
+    int64_t flush_ns;
+    int sync;
+
+    char *buf;               /* formatted frames not yet written */
+    size_t len, cap;
+    size_t *ends;            /* (nends) end offset in buf of each buffered frame */
+    size_t nends, ends_cap;
+    int64_t oldest_ns;       /* arrival of the first buffered frame */
+
+    int failed;              /* sticky after a write error */
+    char fail_msg[PNB_ERR_MAX];
+
+    pnb_recorder_stats st;
+    int64_t start_wall_ns;
+
+    /* Sidecar contents. */
+    char *format, *avatar, *skeleton, *upstream, *raw_path;
+    pnb_rec_info info;       /* numbers only; strings above */
+    gap_rec *gaps;
+    size_t ngaps;
+    note_rec *notes;
+    size_t nnotes;
+};
+
+static int64_t clock_ns(clockid_t id)
+{
+    struct timespec ts;
+    clock_gettime(id, &ts);
+    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+static char *dup_or_null(const char *s, int *oom)
+{
+    if (!s) return NULL;
+    char *d = strdup(s);
+    if (!d) *oom = 1;
+    return d;
+}
+
+/* Writes all of buf; *done gets the bytes that did reach the file.  Returns
+ * 0 or the errno of the failure. */
+static int write_all(int fd, const char *buf, size_t len, size_t *done)
+{
+    size_t o = 0;
+    while (o < len) {
+        ssize_t n = write(fd, buf + o, len - o);
+        if (n < 0) {
+            if (errno == EINTR) continue;
+            *done = o;
+            return errno;
+        }
+        if (n == 0) {
+            *done = o;
+            return EIO;
+        }
+        o += (size_t)n;
+    }
+    *done = o;
+    return 0;
+}
+
+/* One pwrite of a header field (a few bytes inside one page, so a kill
+ * leaves the old bytes or the new ones).  Returns 0 or an errno. */
+static int patch_field(int fd, const char *bytes, size_t len, off_t off)
+{
+    for (;;) {
+        ssize_t n = pwrite(fd, bytes, len, off);
+        if (n >= 0 && (size_t)n == len) return 0;
+        if (n < 0 && errno == EINTR) continue;
+        return n < 0 ? errno : EIO;
+    }
+}
+
+static int patch_count(pnb_recorder *r)
+{
+    char digits[PNB_REC_COUNT_DIGITS + 1];
+    snprintf(digits, sizeof digits, "%0*lld", PNB_REC_COUNT_DIGITS, r->st.frames_on_disk);
+    return patch_field(r->fd, digits, PNB_REC_COUNT_DIGITS, r->count_off);
+}
+
+/* The Frame Time text pnb_bvh_write uses: 1/rate with 8 decimals when that
+ * reads back as the same true rate, else the shortest exact 1/rate. */
+static int format_frame_time(char *buf, size_t cap, double rate)
+{
+    double t;
+    int n = snprintf(buf, cap, "%.8f", 1.0 / rate);
+    if (n > 0 && (size_t)n < cap && pnb_scan_f64(buf, buf + n, &t) == (size_t)n &&
+        pnb_true_rate(t) == rate)
+        return 0;
+    return pnb_fmt_f64(buf, cap, 1.0 / rate) < 0 ? -1 : 0;
+}
+
+/* ---- Sidecar --------------------------------------------------------------- */
+
+static void add_time(cJSON *o, const char *key, int64_t wall_ns)
+{
+    char iso[64], name[80];
+    time_t secs = (time_t)(wall_ns / 1000000000LL);
+    struct tm tm;
+    gmtime_r(&secs, &tm);
+    size_t n = strftime(iso, sizeof iso, "%Y-%m-%dT%H:%M:%S", &tm);
+    snprintf(iso + n, sizeof iso - n, ".%03dZ", (int)(wall_ns % 1000000000LL / 1000000));
+    snprintf(name, sizeof name, "%s_wall", key);
+    cJSON_AddStringToObject(o, name, iso);
+    snprintf(name, sizeof name, "%s_unix_s", key);
+    cJSON_AddNumberToObject(o, name, (double)wall_ns / 1e9);
+}
+
+static void add_str(cJSON *o, const char *key, const char *v)
+{
+    if (v) cJSON_AddStringToObject(o, key, v);
+}
+
+static cJSON *sidecar_json(const pnb_recorder *r, int complete)
+{
+    cJSON *o = cJSON_CreateObject();
+    if (!o) return NULL;
+    const char *base = strrchr(r->path, '/');
+    cJSON_AddStringToObject(o, "file", base ? base + 1 : r->path);
+    cJSON_AddBoolToObject(o, "complete", complete);
+    add_str(o, "format", r->format);
+    if (r->info.wire_values) cJSON_AddNumberToObject(o, "wire_values", r->info.wire_values);
+    cJSON_AddBoolToObject(o, "with_displacement", r->info.with_disp);
+    cJSON_AddBoolToObject(o, "with_reference", r->info.with_reference);
+    /* The wire's reference floats are not skeleton channels: they are left
+     * out of the BVH (see recorder.h). */
+    cJSON_AddBoolToObject(o, "reference_dropped", r->info.with_reference);
+    cJSON_AddNumberToObject(o, "channels", r->nch);
+    cJSON_AddNumberToObject(o, "rate", r->rate);
+    cJSON_AddStringToObject(o, "frame_time", r->frame_time);
+    cJSON_AddBoolToObject(o, "rate_estimated", r->info.rate_estimated);
+    if (r->info.rate_measured > 0)
+        cJSON_AddNumberToObject(o, "rate_measured", r->info.rate_measured);
+    add_str(o, "avatar", r->avatar);
+    if (r->avatar) cJSON_AddNumberToObject(o, "avatar_index", r->info.avatar_index);
+    add_str(o, "skeleton", r->skeleton);
+    add_str(o, "upstream", r->upstream);
+    add_str(o, "raw", r->raw_path);
+    add_time(o, "started", r->start_wall_ns);
+    if (complete) add_time(o, "ended", clock_ns(CLOCK_REALTIME));
+    cJSON_AddNumberToObject(o, "frames", (double)r->st.frames_on_disk);
+    cJSON_AddNumberToObject(o, "duration_s", (double)r->st.frames_on_disk / r->rate);
+    cJSON *gaps = cJSON_AddArrayToObject(o, "gaps");
+    for (size_t i = 0; gaps && i < r->ngaps; i++) {
+        const gap_rec *g = &r->gaps[i];
+        cJSON *e = cJSON_CreateObject();
+        if (!e) break;
+        cJSON_AddStringToObject(e, "kind", g->g.disconnected ? "disconnect" : "stall");
+        cJSON_AddNumberToObject(e, "frames_before", (double)g->frames_before);
+        add_time(e, "start", g->g.start_wall_ns);
+        add_time(e, "end", g->g.end_wall_ns);
+        cJSON_AddNumberToObject(e, "start_mono_s", (double)g->g.start_mono_ns / 1e9);
+        cJSON_AddNumberToObject(e, "end_mono_s", (double)g->g.end_mono_ns / 1e9);
+        cJSON_AddNumberToObject(e, "duration_s",
+                                (double)(g->g.end_mono_ns - g->g.start_mono_ns) / 1e9);
+        cJSON_AddNumberToObject(e, "reconnects", g->g.reconnects);
+        cJSON_AddItemToArray(gaps, e);
+    }
+    cJSON *notes = cJSON_AddObjectToObject(o, "notes");
+    for (size_t i = 0; notes && i < r->nnotes; i++)
+        cJSON_AddNumberToObject(notes, r->notes[i].key, r->notes[i].value);
+    if (r->failed) cJSON_AddStringToObject(o, "error", r->fail_msg);
+    return o;
+}
+
+/* Replaces the sidecar atomically: a reader (or a crash) sees the old or
+ * the new one, never half of either. */
+static int write_sidecar(const pnb_recorder *r, int complete, pnb_err *err)
+{
+    if (!r->sidecar) return 0;
+    cJSON *o = sidecar_json(r, complete);
+    char *text = o ? cJSON_Print(o) : NULL;
+    cJSON_Delete(o);
+    if (!text) return pnb_err_set(err, "%s: out of memory", r->sidecar);
+    size_t tl = strlen(r->sidecar) + 5;
+    char *tmp = malloc(tl);
+    if (!tmp) {
+        free(text);
+        return pnb_err_set(err, "%s: out of memory", r->sidecar);
+    }
+    snprintf(tmp, tl, "%s.tmp", r->sidecar);
+    int rc = 0, fd = open(tmp, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    size_t done, n = strlen(text);
+    text[n] = '\n'; /* replaces the NUL: the buffer is not used as a string again */
+    int e = fd < 0 ? errno : write_all(fd, text, n + 1, &done);
+    if (fd >= 0 && close(fd) != 0 && !e) e = errno;
+    if (!e && rename(tmp, r->sidecar) != 0) e = errno;
+    if (e) {
+        if (fd >= 0) unlink(tmp);
+        rc = pnb_err_set(err, "%s: %s", r->sidecar, strerror(e));
+    }
+    free(tmp);
+    free(text);
+    return rc;
+}
+
+/* ---- Open, append, flush, close -------------------------------------------- */
+
+int pnb_recorder_sidecar_for(const char *path, char *buf, size_t cap)
+{
+    size_t n = strlen(path);
+    if (n >= 4 && strcmp(path + n - 4, ".bvh") == 0) n -= 4;
+    int k = snprintf(buf, cap, "%.*s.json", (int)n, path);
+    return k < 0 || (size_t)k >= cap ? -1 : 0;
+}
+
+static void recorder_free(pnb_recorder *r)
+{
+    free(r->path);
+    free(r->sidecar);
+    free(r->buf);
+    free(r->ends);
+    free(r->format);
+    free(r->avatar);
+    free(r->skeleton);
+    free(r->upstream);
+    free(r->raw_path);
+    free(r->gaps);
+    free(r->notes);
+    free(r);
+}
+
+/* The whole header as one block, so that it goes out in one write. */
+static char *build_header(const pnb_recorder *r, const pnb_skeleton *skel, size_t *len,
+                          off_t *count_off, off_t *ft_off, pnb_err *err)
+{
+    char *text = NULL;
+    size_t n = 0;
+    FILE *f = open_memstream(&text, &n);
+    if (!f) {
+        pnb_err_set(err, "out of memory");
+        return NULL;
+    }
+    if (pnb_bvh_write_hierarchy(f, skel, err) != 0) {
+        fclose(f);
+        free(text);
+        return NULL;
+    }
+    fputs("MOTION\nFrames: ", f);
+    fflush(f);
+    *count_off = (off_t)n;
+    fprintf(f, "%0*d\nFrame Time: ", PNB_REC_COUNT_DIGITS, 0);
+    fflush(f);
+    *ft_off = (off_t)n;
+    fprintf(f, "%-*s\n", (int)r->ft_width, r->frame_time);
+    if (ferror(f) | fclose(f)) {
+        free(text);
+        pnb_err_set(err, "out of memory");
+        return NULL;
+    }
+    *len = n;
+    return text;
+}
+
+int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *skel,
+                      const pnb_recorder_opts *opts, pnb_err *err)
+{
+    *out = NULL;
+    if (!(opts->rate > 0) || !isfinite(opts->rate))
+        return pnb_err_set(err, "%s: bad rate %g", path, opts->rate);
+    if (skel->nchannels <= 0) return pnb_err_set(err, "%s: skeleton has no channels", path);
+    pnb_recorder *r = calloc(1, sizeof *r);
+    if (!r) return pnb_err_set(err, "out of memory");
+    r->fd = -1;
+    int oom = 0;
+    r->path = dup_or_null(path, &oom);
+    r->format = dup_or_null(opts->info.format, &oom);
+    r->avatar = dup_or_null(opts->info.avatar, &oom);
+    r->skeleton = dup_or_null(opts->info.skeleton, &oom);
+    r->upstream = dup_or_null(opts->info.upstream, &oom);
+    r->raw_path = dup_or_null(opts->info.raw_path, &oom);
+    r->info = opts->info;
+    r->nch = skel->nchannels;
+    r->rate = opts->rate;
+    r->flush_ns = opts->flush_ns > 0 ? opts->flush_ns : PNB_REC_DEFAULT_FLUSH_NS;
+    r->sync = opts->sync;
+    r->start_wall_ns = clock_ns(CLOCK_REALTIME);
+    if (!opts->no_sidecar) {
+        size_t cap = strlen(path) + 8;
+        r->sidecar = malloc(cap);
+        if (!r->sidecar || pnb_recorder_sidecar_for(path, r->sidecar, cap) != 0) oom = 1;
+    }
+    if (oom) {
+        recorder_free(r);
+        return pnb_err_set(err, "out of memory");
+    }
+    if (format_frame_time(r->frame_time, sizeof r->frame_time, r->rate) != 0) {
+        recorder_free(r);
+        return pnb_err_set(err, "%s: bad rate %g", path, r->rate);
+    }
+    r->st.rate = r->rate;
+    r->ft_width = strlen(r->frame_time);
+    if (r->ft_width < PNB_REC_FRAME_TIME_WIDTH) r->ft_width = PNB_REC_FRAME_TIME_WIDTH;
+    if (r->sidecar && !opts->force && access(r->sidecar, F_OK) == 0) {
+        pnb_err_set(err, "%s exists (use --force to replace it)", r->sidecar);
+        recorder_free(r);
+        return -1;
+    }
+
+    size_t hlen;
+    char *header = build_header(r, skel, &hlen, &r->count_off, &r->ft_off, err);
+    if (!header) {
+        pnb_err_prefix(err, "%s", path);
+        recorder_free(r);
+        return -1;
+    }
+    /* Only a file this call created is removed again on failure (with
+     * --force the path may be a device or someone's file). */
+    int created = !opts->force || access(path, F_OK) != 0;
+    int flags = O_WRONLY | O_CREAT | O_CLOEXEC | (opts->force ? O_TRUNC : O_EXCL);
+    r->fd = open(path, flags, 0644);
+    if (r->fd < 0) {
+        if (errno == EEXIST)
+            pnb_err_set(err, "%s exists (use --force to replace it)", path);
+        else
+            pnb_err_set(err, "%s: %s", path, strerror(errno));
+        free(header);
+        recorder_free(r);
+        return -1;
+    }
+    size_t done;
+    int e = write_all(r->fd, header, hlen, &done);
+    free(header);
+    if (e) {
+        pnb_err_set(err, "%s: writing the header: %s", path, strerror(e));
+        goto fail;
+    }
+    r->end_off = (off_t)hlen;
+    r->st.bytes = (long long)hlen;
+    if (write_sidecar(r, 0, err) != 0) goto fail;
+    *out = r;
+    return 0;
+fail:
+    close(r->fd);
+    if (created) unlink(path);
+    recorder_free(r);
+    return -1;
+}
+
+static int failed(const pnb_recorder *r, pnb_err *err)
+{
+    return pnb_err_set(err, "%s", r->fail_msg);
+}
+
+int pnb_recorder_flush(pnb_recorder *r, pnb_err *err)
+{
+    if (r->failed) return failed(r, err);
+    if (r->nends == 0) return 0;
+    int64_t t0 = clock_ns(CLOCK_MONOTONIC);
+    size_t done;
+    int e = write_all(r->fd, r->buf, r->len, &done);
+    if (e) {
+        /* Keep the frames that reached the file whole, cut the rest so that
+         * the file ends on a complete line, and count what is left. */
+        size_t k = 0;
+        while (k < r->nends && r->ends[k] <= done) k++;
+        off_t keep = r->end_off + (off_t)(k ? r->ends[k - 1] : 0);
+        int te = ftruncate(r->fd, keep) == 0 ? 0 : errno;
+        r->st.frames_on_disk += (long long)k;
+        r->end_off = keep;
+        int pe = patch_count(r);
+        r->failed = 1;
+        snprintf(r->fail_msg, sizeof r->fail_msg,
+                 "%s: %s after %lld frames; the file %s", r->path, strerror(e),
+                 r->st.frames_on_disk,
+                 pe || te ? "holds them but needs a lenient read (info --lenient)"
+                          : "holds them and stays readable");
+        r->len = r->nends = 0;
+        r->st.bytes = (long long)r->end_off;
+        write_sidecar(r, 0, NULL);
+        return failed(r, err);
+    }
+    r->end_off += (off_t)r->len;
+    r->st.frames_on_disk += (long long)r->nends;
+    r->len = r->nends = 0;
+    e = patch_count(r);
+    if (!e && r->sync && fdatasync(r->fd) != 0) e = errno;
+    if (e) {
+        r->failed = 1;
+        snprintf(r->fail_msg, sizeof r->fail_msg,
+                 "%s: %s updating the frame count after %lld frames; the file needs a "
+                 "lenient read (info --lenient)", r->path, strerror(e), r->st.frames_on_disk);
+        return failed(r, err);
+    }
+    int64_t dt = clock_ns(CLOCK_MONOTONIC) - t0;
+    r->st.flushes++;
+    r->st.flush_ns_total += dt;
+    if (dt > r->st.flush_ns_max) r->st.flush_ns_max = dt;
+    r->st.bytes = (long long)r->end_off;
+    return 0;
+}
+
+int pnb_recorder_poll(pnb_recorder *r, int64_t now_ns, pnb_err *err)
+{
+    if (r->failed) return failed(r, err);
+    if (r->nends && now_ns - r->oldest_ns >= r->flush_ns) return pnb_recorder_flush(r, err);
+    return 0;
+}
+
+static int reserve(pnb_recorder *r, size_t need_bytes, pnb_err *err)
+{
+    if (r->len + need_bytes > r->cap) {
+        size_t ncap = r->cap ? r->cap : 1 << 16;
+        while (ncap < r->len + need_bytes) ncap *= 2;
+        char *nb = realloc(r->buf, ncap);
+        if (!nb) return pnb_err_set(err, "%s: out of memory buffering frames", r->path);
+        r->buf = nb;
+        r->cap = ncap;
+    }
+    if (r->nends == r->ends_cap) {
+        size_t ncap = r->ends_cap ? r->ends_cap * 2 : 64;
+        size_t *ne = realloc(r->ends, ncap * sizeof *ne);
+        if (!ne) return pnb_err_set(err, "%s: out of memory buffering frames", r->path);
+        r->ends = ne;
+        r->ends_cap = ncap;
+    }
+    return 0;
+}
+
+int pnb_recorder_append(pnb_recorder *r, const float *values, int64_t now_ns, pnb_err *err)
+{
+    if (r->failed) return failed(r, err);
+    /* The widest float pnb_fmt_f32 writes, a separator each, the LF and NUL. */
+    size_t need = (size_t)r->nch * (PNB_FMT_MAX + 1) + 2;
+    if (reserve(r, need, err) != 0) return -1;
+    int n = pnb_bvh_format_frame(r->buf + r->len, r->cap - r->len, values, r->nch);
+    if (n < 0) {
+        pnb_err_set(err, "%s: frame %lld has a NaN or infinite value; left out", r->path,
+                    r->st.frames + 1);
+        return -2;
+    }
+    if (r->nends == 0) r->oldest_ns = now_ns;
+    r->len += (size_t)n;
+    r->ends[r->nends++] = r->len;
+    r->st.frames++;
+    if (r->len >= MAX_BUFFERED_BYTES) return pnb_recorder_flush(r, err);
+    return pnb_recorder_poll(r, now_ns, err);
+}
+
+int pnb_recorder_set_rate(pnb_recorder *r, double rate, pnb_err *err)
+{
+    if (r->failed) return failed(r, err);
+    char text[PNB_FMT_MAX], field[PNB_FMT_MAX + 1];
+    if (!(rate > 0) || !isfinite(rate) || format_frame_time(text, sizeof text, rate) != 0)
+        return pnb_err_set(err, "%s: bad rate %g", r->path, rate);
+    size_t n = strlen(text);
+    if (n > r->ft_width)
+        return pnb_err_set(err, "%s: rate %.17g has the Frame Time %s of %zu characters; "
+                           "the file's field has %zu", r->path, rate, text, n, r->ft_width);
+    snprintf(field, sizeof field, "%-*s", (int)r->ft_width, text);
+    int e = patch_field(r->fd, field, r->ft_width, r->ft_off);
+    if (!e && r->sync && fdatasync(r->fd) != 0) e = errno;
+    if (e) {
+        r->failed = 1;
+        snprintf(r->fail_msg, sizeof r->fail_msg,
+                 "%s: %s updating the Frame Time to %s after %lld frames; the header may "
+                 "be damaged", r->path, strerror(e), text, r->st.frames_on_disk);
+        return failed(r, err);
+    }
+    r->rate = rate;
+    r->st.rate = rate;
+    memcpy(r->frame_time, text, n + 1);
+    return write_sidecar(r, 0, err);
+}
+
+void pnb_recorder_set_measured(pnb_recorder *r, double measured)
+{
+    r->info.rate_estimated = 1;
+    r->info.rate_measured = measured > 0 && isfinite(measured) ? measured : 0;
+}
+
+int pnb_recorder_gap(pnb_recorder *r, const pnb_rec_gap *gap, pnb_err *err)
+{
+    gap_rec *ng = realloc(r->gaps, (r->ngaps + 1) * sizeof *ng);
+    if (!ng) return pnb_err_set(err, "out of memory noting a gap");
+    r->gaps = ng;
+    r->gaps[r->ngaps].g = *gap;
+    r->gaps[r->ngaps].frames_before = r->st.frames;
+    r->ngaps++;
+    return write_sidecar(r, 0, err);
+}
+
+int pnb_recorder_note(pnb_recorder *r, const char *key, double value, pnb_err *err)
+{
+    for (size_t i = 0; i < r->nnotes; i++)
+        if (strcmp(r->notes[i].key, key) == 0) {
+            r->notes[i].value = value;
+            return 0;
+        }
+    note_rec *nn = realloc(r->notes, (r->nnotes + 1) * sizeof *nn);
+    if (!nn) return pnb_err_set(err, "out of memory noting %s", key);
+    r->notes = nn;
+    snprintf(nn[r->nnotes].key, sizeof nn[r->nnotes].key, "%s", key);
+    nn[r->nnotes].value = value;
+    r->nnotes++;
+    return 0;
+}
+
+const pnb_recorder_stats *pnb_recorder_get_stats(const pnb_recorder *r)
+{
+    return &r->st;
+}
+
+const char *pnb_recorder_sidecar_path(const pnb_recorder *r)
+{
+    return r->sidecar ? r->sidecar : "";
+}
+
+int pnb_recorder_close(pnb_recorder *r, pnb_err *err)
+{
+    if (!r) return 0;
+    int rc = pnb_recorder_flush(r, err);
+    /* One sync at the end is cheap and makes a finished take survive a
+     * power cut, not only a crash of this process. */
+    if (rc == 0 && fdatasync(r->fd) != 0 && errno != EINVAL)
+        rc = pnb_err_set(err, "%s: %s", r->path, strerror(errno));
+    if (close(r->fd) != 0 && rc == 0) rc = pnb_err_set(err, "%s: %s", r->path, strerror(errno));
+    pnb_err side = {{0}};
+    if (write_sidecar(r, !r->failed, &side) != 0 && rc == 0)
+        rc = pnb_err_set(err, "%s", side.msg);
+    recorder_free(r);
+    return rc;
+}
+
+/* ---- Helpers ---------------------------------------------------------------- */
+
+/* The rotation channels of j in its order, or YXZ when it has not three. */
+static void rotation_order(const pnb_joint *j, uint8_t rot[3])
+{
+    int k = 0;
+    for (int c = 0; c < j->nch && k < 3; c++)
+        if (j->ch[c] >= PNB_CH_XROT) rot[k++] = j->ch[c];
+    if (k != 3 || rot[0] == rot[1] || rot[1] == rot[2] || rot[0] == rot[2]) {
+        rot[0] = PNB_CH_YROT;
+        rot[1] = PNB_CH_XROT;
+        rot[2] = PNB_CH_ZROT;
+    }
+}
+
+int pnb_recorder_skeleton(pnb_skeleton *out, const pnb_skeleton *base, int with_disp,
+                          pnb_err *err)
+{
+    memset(out, 0, sizeof *out);
+    if (base->njoints != 59)
+        return pnb_err_set(err, "the skeleton has %d joints; the Axis stream carries 59",
+                           base->njoints);
+    if (pnb_skeleton_copy(out, base, err) != 0) return -1;
+    for (int i = 0; i < out->njoints; i++) {
+        pnb_joint *j = &out->joints[i];
+        uint8_t rot[3];
+        rotation_order(j, rot);
+        int n = 0;
+        if (with_disp || i == 0) {
+            j->ch[n++] = PNB_CH_XPOS;
+            j->ch[n++] = PNB_CH_YPOS;
+            j->ch[n++] = PNB_CH_ZPOS;
+        }
+        memcpy(j->ch + n, rot, 3);
+        j->nch = n + 3;
+    }
+    pnb_skeleton_layout(out);
+    return 0;
+}
+
+static int cmp_i64(const void *a, const void *b)
+{
+    int64_t x = *(const int64_t *)a, y = *(const int64_t *)b;
+    return (x > y) - (x < y);
+}
+
+double pnb_recorder_estimate_rate(const int64_t *arrival_ns, int n, double *measured)
+{
+    static const int rates[] = {24, 25, 30, 50, 60, 90, 100, 120};
+    if (measured) *measured = 0;
+    if (n < 2) return 0;
+    int64_t *d = malloc((size_t)(n - 1) * sizeof *d);
+    if (!d) return 0;
+    for (int i = 0; i + 1 < n; i++) d[i] = arrival_ns[i + 1] - arrival_ns[i];
+    qsort(d, (size_t)(n - 1), sizeof *d, cmp_i64);
+    int m = n - 1;
+    double med = m % 2 ? (double)d[m / 2] : 0.5 * ((double)d[m / 2 - 1] + (double)d[m / 2]);
+    free(d);
+    /* The median interval: TCP bursts move single intervals a lot but the
+     * median little.  (The mean over the window and the slope between the
+     * least-late frames were both tried: a re-chunking proxy that queues at
+     * the start skews them by 2-4 %, the median by about 2 %.) */
+    double period = med;
+    if (!(period > 0)) return 0;
+    double fps = 1e9 / period, best = 0, best_err = 0.03;
+    if (measured) *measured = fps;
+    /* 3%, the nearest standard rate winning: 24 and 25 are 4% apart, and
+     * a median taken over half a second of bursty TCP can be 2% off. */
+    for (size_t i = 0; i < PNB_ARRAY_LEN(rates); i++) {
+        double e = fabs(fps / rates[i] - 1.0);
+        if (e <= best_err) {
+            best = rates[i];
+            best_err = e;
+        }
+    }
+    return best > 0 ? best : fps;
+}

@@ -1,0 +1,188 @@
+/* A crash-safe BVH recording: frames go to the file as they arrive, and the
+ * file is a valid BVH at every moment a flush has finished.
+ *
+ * File shape.  HIERARCHY (pnb_bvh_write_hierarchy), then
+ *     MOTION
+ *     Frames: 0000000042          <- fixed width (10 digits, zero-padded)
+ *     Frame Time: 0.00833333      <- 1 / true rate, fixed width (see below)
+ *     v0 v1 ... vN                <- one line per frame
+ * The Frames: field has a fixed width so that it can be rewritten in place
+ * with pwrite while the frames grow behind it.  So has the Frame Time:
+ * field, so that pnb_recorder_set_rate can correct the rate once the caller
+ * has measured it, with frames already in the file: the field is
+ * PNB_REC_FRAME_TIME_WIDTH characters (or the opening rate's text, when
+ * that is wider), and a shorter text is padded with trailing spaces, which
+ * BVH readers (src/bvh.c's, strict or lenient) skip as whitespace.  "%.8f" of 1 / rate, the text of
+ * every rate above 1 fps whose 1 / rate reads back from 8 decimals (all the
+ * standard ones), is exactly 10 characters, so those files carry no
+ * padding at all.
+ *
+ * Flush order: the buffered frames are written (write, appending) first and
+ * the Frames: field is patched (pwrite) second.  A process killed between
+ * the two leaves more frame lines than Frames: says, which a lenient read
+ * (pnbridge info --lenient, pnb_bvh_opts.lenient) accepts, keeping every
+ * complete frame; a kill inside the write leaves a partial last line, which
+ * the lenient reader drops.  Outside that window the file reads strictly.
+ * SIGKILL needs the data in the page cache only, so fdatasync is off by
+ * default (opts.sync turns it on for power-loss safety at a cost, see
+ * tests/bench/bench_recorder.c); close always syncs once.
+ *
+ * Time is the caller's: every call that may flush takes now_ns, a monotonic
+ * clock in nanoseconds.  A frame appended at time t is in the file, with
+ * the count patched, by the first append or poll at or after
+ * t + flush_ns (default 50 ms, so that with a poll every 25 ms a frame is
+ * never more than ~75 ms from the file: a kill loses at most the last
+ * 100 ms).
+ *
+ * Write errors (ENOSPC, EFBIG, EIO, ...) stop the recording: the file is
+ * truncated back to the last complete frame, the count is patched to the
+ * frames that made it, and the recorder refuses further frames, returning
+ * the first error again.
+ *
+ * The sidecar (OUT.json next to OUT.bvh) describes the recording: format,
+ * layout, rate, avatar, gaps.  It is replaced atomically (write + rename)
+ * when the recording starts, on every gap, and at close.
+ *
+ * No libuv here: the `record` command and the daemon's control channel
+ * share this module.
+ */
+#ifndef PNB_RECORDER_H
+#define PNB_RECORDER_H
+
+#include <stdint.h>
+
+#include "src/base/common.h"
+#include "src/bvh/skeleton.h"
+
+#define PNB_REC_COUNT_DIGITS 10                  /* width of the Frames: field */
+#define PNB_REC_FRAME_TIME_WIDTH 10              /* least width of the Frame Time: field */
+#define PNB_REC_DEFAULT_FLUSH_NS 50000000LL      /* 50 ms */
+
+/* What the sidecar says about the stream; every string is copied at open
+ * and may be NULL (left out of the sidecar). */
+typedef struct pnb_rec_info {
+    const char *format;     /* "text", "binary", "binary-old" */
+    int wire_values;        /* 180, 186, 354 or 360: values per frame on the wire */
+    int with_disp;          /* 1: 6 channels on every bone */
+    int with_reference;     /* 1: the wire's 6 leading reference floats (dropped) */
+    const char *avatar;     /* avatar name recorded */
+    int avatar_index;       /* its index in the first frame recorded */
+    const char *skeleton;   /* "pn", "axis-studio" or the FILE.bvh path */
+    const char *upstream;   /* "HOST:PORT" */
+    const char *raw_path;   /* the --raw capture, or NULL */
+    int rate_estimated;     /* 1: rate measured from arrival times */
+    double rate_measured;   /* fps before snapping (0 when not measured) */
+} pnb_rec_info;
+
+typedef struct pnb_recorder_opts {
+    int force;              /* 1: replace an existing file (and sidecar) */
+    double rate;            /* true rate in fps, > 0; Frame Time = 1 / rate */
+    int64_t flush_ns;       /* oldest buffered frame age that triggers a
+                               flush; 0 = PNB_REC_DEFAULT_FLUSH_NS */
+    int sync;               /* 1: fdatasync after every flush */
+    int no_sidecar;         /* 1: write no OUT.json */
+    pnb_rec_info info;      /* for the sidecar */
+} pnb_recorder_opts;
+
+/* One gap in the stream: the time between the last frame before it and the
+ * first frame after it.  Wall times are nanoseconds since the Unix epoch,
+ * monotonic ones on the caller's clock. */
+typedef struct pnb_rec_gap {
+    int64_t start_mono_ns, end_mono_ns;
+    int64_t start_wall_ns, end_wall_ns;
+    int disconnected;       /* 1: the connection dropped, 0: a stall */
+    int reconnects;         /* connections made during the gap */
+} pnb_rec_gap;
+
+typedef struct pnb_recorder_stats {
+    long long frames;          /* frames appended */
+    long long frames_on_disk;  /* frames written and counted in Frames: */
+    long long flushes;
+    long long bytes;           /* file size after the last flush */
+    int64_t flush_ns_max;      /* slowest flush (write + patch [+ sync]) */
+    int64_t flush_ns_total;
+    double rate;               /* fps the header says now (pnb_recorder_set_rate) */
+} pnb_recorder_stats;
+
+/* Opaque recorder. */
+typedef struct pnb_recorder pnb_recorder;
+
+/* Creates path (O_EXCL unless opts->force: an existing file is refused with
+ * err, and so is an existing sidecar), writes the header for skel (whose
+ * nchannels is the value count of every frame) and the first sidecar, and
+ * returns the recorder in *out (the caller ends it with pnb_recorder_close).
+ * skel and opts are only read during the call.  On failure nothing is left
+ * behind (a file this call created is removed). */
+int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *skel,
+                      const pnb_recorder_opts *opts, pnb_err *err);
+
+/* Appends one frame (nchannels floats, only read during the call) and
+ * flushes when the oldest buffered frame is flush_ns old.  Returns 0; -2
+ * when the frame holds a NaN or infinity (it is left out, the recording
+ * goes on); -1 after a write error (then and on every later call, with the
+ * first error's message). */
+int pnb_recorder_append(pnb_recorder *r, const float *values, int64_t now_ns, pnb_err *err);
+
+/* Flushes if a buffered frame is due; for a timer when frames stop. */
+int pnb_recorder_poll(pnb_recorder *r, int64_t now_ns, pnb_err *err);
+
+/* Writes every buffered frame and patches Frames: now. */
+int pnb_recorder_flush(pnb_recorder *r, pnb_err *err);
+
+/* Notes a gap (frames_before = frames appended so far) and rewrites the
+ * sidecar; a sidecar error is reported but leaves the BVH recording on. */
+int pnb_recorder_gap(pnb_recorder *r, const pnb_rec_gap *gap, pnb_err *err);
+
+/* Adds key = value to the sidecar's "notes" object (copied); e.g. counts of
+ * frames dropped for another layout.  Written at the next sidecar update. */
+int pnb_recorder_note(pnb_recorder *r, const char *key, double value, pnb_err *err);
+
+/* Sets the true rate after the fact: rewrites the Frame Time: field in
+ * place (one pwrite, so a kill leaves the old text or the new one; fdatasync
+ * after it with opts.sync), makes rate the one of the stats and the sidecar,
+ * and rewrites the sidecar.  Returns 0; -1 with nothing changed when rate is
+ * not positive and finite or its Frame Time text is wider than the field
+ * (see the top of this file: any rate above 1 fps whose 1 / rate has 8
+ * exact decimals fits every file); -1 after a sidecar error (the BVH has the
+ * new rate, the recording goes on); -1 when the pwrite fails, which stops
+ * the recording as a write error does. */
+int pnb_recorder_set_rate(pnb_recorder *r, double rate, pnb_err *err);
+
+/* Sets the sidecar's "rate_measured" (fps before snapping, 0 leaves it out)
+ * and "rate_estimated": true; written at the next sidecar update. */
+void pnb_recorder_set_measured(pnb_recorder *r, double measured);
+
+/* Counters; the pointer lives as long as the recorder. */
+const pnb_recorder_stats *pnb_recorder_get_stats(const pnb_recorder *r);
+/* The sidecar path ("" with no_sidecar); lives as long as the recorder. */
+const char *pnb_recorder_sidecar_path(const pnb_recorder *r);
+
+/* Finishes the file: flush, patch, fdatasync, close, final sidecar
+ * ("complete": true), and frees r (even on error).  Returns 0, or -1 when
+ * some step failed (the frames already written stay readable). */
+int pnb_recorder_close(pnb_recorder *r, pnb_err *err);
+
+/* ---- helpers for the callers ------------------------------------------- */
+
+/* Builds the hierarchy a stream is recorded under into out (caller frees
+ * with pnb_skeleton_free): base's joints and offsets, with the stream's
+ * channel layout: with_disp, Xposition Yposition Zposition then the three
+ * rotations on every joint; otherwise positions on the root only.  Each
+ * joint keeps base's rotation order (YXZ where base has none).  base must
+ * have 59 joints (the Axis stream's bone count). */
+int pnb_recorder_skeleton(pnb_skeleton *out, const pnb_skeleton *base, int with_disp,
+                          pnb_err *err);
+
+/* The true rate of a stream from its frames' arrival times (n monotonic
+ * nanosecond stamps, n >= 2, increasing): the median interval, snapped to
+ * the nearest standard rate within 3% (24, 25, 30, 50, 60, 90, 100, 120;
+ * the rates pnb_true_rate recognises), else 1 / median.  *measured (may be
+ * NULL) gets 1 / median.  Returns 0 when n < 2 or the median is not
+ * positive. */
+double pnb_recorder_estimate_rate(const int64_t *arrival_ns, int n, double *measured);
+
+/* The sidecar path for a BVH path: "X.bvh" -> "X.json", else path + ".json";
+ * into buf of cap bytes.  Returns 0 or -1 when it does not fit. */
+int pnb_recorder_sidecar_for(const char *path, char *buf, size_t cap);
+
+#endif
