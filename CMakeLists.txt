@@ -17,6 +17,7 @@ project(pnbridge VERSION 0.1.0 LANGUAGES C)
 option(PNB_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(PNB_WERROR "Turn compiler warnings into errors (CI does)" OFF)
 option(PNB_BENCH "Build the benchmarks in tests/bench" ON)
+option(PNB_FUZZ "Build the libFuzzer targets in tests/fuzz instead of the tests (clang only)" OFF)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
@@ -42,7 +43,12 @@ add_compile_options(${PNB_WARNINGS})
 add_compile_definitions(_POSIX_C_SOURCE=200809L _DEFAULT_SOURCE
   PNB_VERSION="${PROJECT_VERSION}")
 
-if(PNB_SANITIZE)
+if(PNB_FUZZ)
+  # Coverage for every library object; the fuzz targets add libFuzzer's main.
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer
+    -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+elseif(PNB_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer
     -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
@@ -120,5 +126,9 @@ add_executable(pnbridge src/cli/main.c)
 target_link_libraries(pnbridge PRIVATE pnbapp)
 set_target_properties(pnbridge PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR})
 
+if(PNB_FUZZ)
+  add_subdirectory(tests/fuzz)
+  return()
+endif()
 enable_testing()
 add_subdirectory(tests)

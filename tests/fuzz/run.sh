@@ -4,8 +4,7 @@
 # non-zero when a target crashes (the crashing input is left in
 # BUILD/crashes/<target>/) or does not build.
 #   tests/fuzz/run.sh [SECONDS] [TARGET...]
-# Environment: PNB_FUZZ_BUILD (default <repo>/build-fuzz), CC (clang),
-# PNB_FUZZ_JOBS (parallel targets, default 1).
+# Environment: PNB_FUZZ_BUILD (default <repo>/build-fuzz), CC (clang).
 set -u
 secs=${1:-60}
 [ $# -gt 0 ] && shift
@@ -13,49 +12,31 @@ root=$(cd "$(dirname "$0")/../.." && pwd)
 out=${PNB_FUZZ_BUILD:-$root/build-fuzz}
 cc=${CC:-clang}
 targets=("$@")
-[ ${#targets[@]} -eq 0 ] && targets=(bvh axis ctl http model ws)
 
-srcs=(src/base/common.c src/base/parse.c src/base/numparse.c src/bvh/skeleton.c src/bvh/rotation.c src/bvh/bvh.c
-      src/axis/axis.c src/axis/axis_encode.c src/proto/ctlproto.c src/proto/httpreq.c src/proto/wsproto.c
-      model/nn.c model/autoencoder.c model/window.c model/connector.c
-      model/checkpoint.c model/sidecar.c tests/fuzz/targets.c)
-flags=(-g -O1 -fno-omit-frame-pointer -fsanitize=fuzzer,address,undefined
-       -fno-sanitize-recover=undefined -I"$root" -D_POSIX_C_SOURCE=200809L
-       -D_DEFAULT_SOURCE -DPNB_VERSION=\"fuzz\")
-mkdir -p "$out/obj" "$out/crashes" "$out/logs"
-
-# The library sources once, as objects with coverage but without a main
-# (-fsanitize=fuzzer-no-link), then one link per target.  An object is
-# rebuilt when its source, this script, a header or a file targets.c
-# includes (tests/fuzz/targets_ws.c) is newer.
-stale() { # stale OBJECT SOURCE
-  [ ! -e "$1" ] || [ "$2" -nt "$1" ] || [ "$0" -nt "$1" ] ||
-    [ -n "$(find "$root/src" "$root/model" "$root/tests/fuzz" -maxdepth 1 \
-              \( -name '*.h' -o -name 'targets_ws.c' \) -newer "$1" -print -quit)" ]
-}
-objs=()
-for s in "${srcs[@]}"; do
-  o="$out/obj/$(echo "$s" | tr / _).o"
-  if stale "$o" "$root/$s"; then
-    "$cc" "${flags[@]/-fsanitize=fuzzer,/-fsanitize=fuzzer-no-link,}" -c "$root/$s" -o "$o" ||
-      { echo "run.sh: $s does not build" >&2; exit 2; }
-  fi
-  objs+=("$o")
-done
+# The targets are built by CMake from the project's own libraries
+# (tests/fuzz/CMakeLists.txt), with clang, libFuzzer, ASan and UBSan.
+mkdir -p "$out"
+command -v "$cc" >/dev/null 2>&1 || { echo "run.sh: no $cc (apt-get install clang libclang-rt-14-dev)" >&2; exit 2; }
+CC="$cc" cmake -S "$root" -B "$out" -DPNB_FUZZ=ON -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+  -DCMAKE_C_FLAGS_RELWITHDEBINFO="-O1 -g" >"$out/cmake.log" 2>&1 ||
+  { cat "$out/cmake.log" >&2; echo "run.sh: the fuzz build does not configure" >&2; exit 2; }
+[ ${#targets[@]} -eq 0 ] && read -r -a targets < <(tr ';' ' ' < "$out/fuzz_targets.txt")
+bins=()
+for t in "${targets[@]}"; do bins+=("fuzz_$t"); done
+[ "$secs" = "--seeds" ] && bins=(fuzz_make_seeds)
+cmake --build "$out" -j"$(nproc)" --target "${bins[@]}" >"$out/build.log" 2>&1 ||
+  { tail -30 "$out/build.log" >&2; echo "run.sh: the fuzz targets do not build" >&2; exit 2; }
+mkdir -p "$out/crashes" "$out/logs"
 
 if [ "$secs" = "--seeds" ]; then
   mkdir -p "$root/tests/fuzz/corpus" "$out/seedtmp"
-  "$cc" -g -O1 -I"$root" -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE -DPNB_VERSION=\"fuzz\" \
-    "$root/tests/fuzz/make_seeds.c" "${srcs[@]/#/$root/}" -lcjson -lopenblas -lm \
-    -o "$out/make_seeds" && "$out/make_seeds" "$root" "$out/seedtmp"
+  "$out/fuzz_make_seeds" "$root" "$out/seedtmp"
   exit $?
 fi
 
 status=0
 for t in "${targets[@]}"; do
   bin="$out/fuzz_$t"
-  "$cc" "${flags[@]}" -DFUZZ_TARGET="fuzz_$t" "$root/tests/fuzz/fuzz_main.c" "${objs[@]}" \
-    -lcjson -lopenblas -lm -o "$bin" || { echo "run.sh: fuzz_$t does not link" >&2; exit 2; }
   # Fuzz on a working copy so that the tracked seed corpus stays small.
   work="$out/corpus/$t"
   mkdir -p "$work" "$out/crashes/$t"
