@@ -1,6 +1,8 @@
 # Every tests/test_*.c is one test executable, and every tests/test_*.sh one
 # shell test; both are registered with CTest under their file's stem.  They
 # find the shared data and the pnbridge binary through the environment.
+# What the C tests share (tests/support) is compiled once, into pnbtest;
+# what the shell tests share is tests/lib.sh and tests/driver.py.
 
 set(PNB_SHARED_DATA "${CMAKE_SOURCE_DIR}/../shared/data" CACHE PATH
   "Folder with the shared motion capture (tests skip where it is absent)")
@@ -10,11 +12,15 @@ set(PNB_TEST_ENV
   "PNB_BINARY=$<TARGET_FILE:pnbridge>"
   "PNB_TEST_TMP=${CMAKE_BINARY_DIR}/test-tmp")
 
+file(GLOB PNB_TEST_SUPPORT CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/support/*.c)
+add_library(pnbtest STATIC ${PNB_TEST_SUPPORT})
+target_link_libraries(pnbtest PUBLIC pnbapp)
+
 file(GLOB PNB_C_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.c)
 foreach(src ${PNB_C_TESTS})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
-    target_link_libraries(${name} PRIVATE pnbapp)
+  target_link_libraries(${name} PRIVATE pnbtest)
   add_dependencies(${name} pnbridge)
   add_test(NAME ${name} COMMAND ${name})
   set_tests_properties(${name} PROPERTIES ENVIRONMENT "${PNB_TEST_ENV}"
@@ -34,7 +40,7 @@ if(PNB_BENCH)
   foreach(src ${PNB_BENCHES})
     get_filename_component(name ${src} NAME_WE)
     add_executable(${name} ${src})
-      target_link_libraries(${name} PRIVATE pnbapp)
+    target_link_libraries(${name} PRIVATE pnbtest)
     set_target_properties(${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bench)
   endforeach()
 endif()

@@ -7,22 +7,13 @@
  * signal whose held-out reconstruction error must fall by a clear factor.
  */
 #include "model/autoencoder.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
+#include "tests/support/util.h"
 
 #include <stdint.h>
 #if defined(__GLIBC__)
 #include <malloc.h>
 #endif
-
-static float *falloc(size_t n)
-{
-    float *p = calloc(n ? n : 1, sizeof *p);
-    if (!p) {
-        fprintf(stderr, "out of memory\n");
-        exit(2);
-    }
-    return p;
-}
 
 /* Smooth synthetic motion-like features: per channel a sum of three sines
  * with fixed frequencies (0.1 .. 1.5 Hz at 30 fps) and per-sequence random
@@ -68,7 +59,7 @@ static void test_forward_reference(void)
     nn_ae_init(&ae, 7);
     nn_rng rng;
     nn_rng_seed(&rng, 99);
-    float *seq = falloc((size_t)B * T * NN_FEAT);
+    float *seq = tu_falloc((size_t)B * T * NN_FEAT);
     nn_fill_uniform(seq, (size_t)B * T * NN_FEAT, 1.0f, &rng);
     const float *win[B] = {seq, seq + (size_t)T * NN_FEAT};
     CHECK(nn_ae_set_input(&ae, win, B, T, &err) == 0);
@@ -125,7 +116,7 @@ static void test_forward_reference(void)
     CHECK_NEAR(ae.loss, rec + l1, 1e-5 * (rec + l1));
 
     /* encode = the code of a dropout-free forward */
-    float *hc = falloc((size_t)M * T);
+    float *hc = tu_falloc((size_t)M * T);
     nn_ae_forward(&ae, 1, T, 0);
     CHECK(nn_ae_encode(&ae, win[0], T, hc, &err) == 0);
     int bad_e = 0;
@@ -175,7 +166,7 @@ static void test_gradient(void)
     nn_ae_init(&ae, 3);
     nn_rng rng;
     nn_rng_seed(&rng, 5);
-    float *seq = falloc((size_t)B * T * NN_FEAT);
+    float *seq = tu_falloc((size_t)B * T * NN_FEAT);
     nn_fill_uniform(seq, (size_t)B * T * NN_FEAT, 1.0f, &rng);
     /* Larger biases, so that the H - b0 shift matters and some units are
      * off. */
@@ -266,7 +257,7 @@ static void test_no_alloc_and_determinism(void)
     CHECK(nn_ae_create(&b, &cfg, &err) == 0);
     nn_rng rng;
     nn_rng_seed(&rng, 11);
-    float *seq = falloc((size_t)LEN * NN_FEAT);
+    float *seq = tu_falloc((size_t)LEN * NN_FEAT);
     synth_sequence(seq, LEN, &rng);
 
     nn_ae_init(&a, 42);
@@ -343,7 +334,7 @@ static void test_smoke(void)
     nn_rng_seed(&rng, 2024);
     /* Every window is a fresh draw of amplitudes and phases, so the model
      * must learn the family of signals, not one trajectory. */
-    float *train = falloc((size_t)B * T * NN_FEAT), *held = falloc((size_t)HELD * T * NN_FEAT);
+    float *train = tu_falloc((size_t)B * T * NN_FEAT), *held = tu_falloc((size_t)HELD * T * NN_FEAT);
     const float *hw[HELD], *win[B];
     for (int i = 0; i < HELD; i++) {
         synth_sequence(held + (size_t)i * T * NN_FEAT, T, &rng);

@@ -9,7 +9,7 @@
 #include <string.h>
 
 #include "src/axis/axis.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 /* Counting allocator: interposes malloc so that a test can prove the decode
  * path allocates nothing.  Not under AddressSanitizer, which owns malloc. */
@@ -27,7 +27,7 @@ void *realloc(void *p, size_t n) { alloc_calls++; return __libc_realloc(p, n); }
 static unsigned long alloc_calls;
 #endif
 
-#include "tests/axis_fixture.h"
+#include "tests/support/axis_fixture.h"
 
 /* ---- the tests --------------------------------------------------------- */
 

@@ -9,8 +9,8 @@
 #include <string.h>
 
 #include "src/axis/axis.h"
-#include "tests/check.h"
-#include "tests/axis_fixture.h"
+#include "tests/support/check.h"
+#include "tests/support/axis_fixture.h"
 
 static void fill_simple(pnb_axis_frame *f, float *v, int n, uint32_t idx, const char *name)
 {

@@ -7,8 +7,8 @@
 
 #include "src/bvh/bvh.h"
 #include "src/bvh/skeleton.h"
-#include "tests/check.h"
-#include "tests/play_client.h"
+#include "tests/support/check.h"
+#include "tests/support/play_client.h"
 
 #define RATE 120.0
 
@@ -16,23 +16,6 @@
  * and definite leaks make it exit 99), and the checks that measure time
  * are relaxed or left out: valgrind runs the bridge tens of times slower. */
 static int vg;
-
-static int free_port(void)
-{
-    int fd = socket(AF_INET, SOCK_STREAM, 0);
-    struct sockaddr_in a;
-    memset(&a, 0, sizeof a);
-    a.sin_family = AF_INET;
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    socklen_t len = sizeof a;
-    if (bind(fd, (struct sockaddr *)&a, sizeof a) != 0 ||
-        getsockname(fd, (struct sockaddr *)&a, &len) != 0) {
-        close(fd);
-        return -1;
-    }
-    close(fd);
-    return ntohs(a.sin_port);
-}
 
 /* A smooth synthetic PN take at 120 fps. */
 static int write_take(const char *path, int frames)
@@ -302,7 +285,6 @@ static int spawn_valgrind(pc_proc *p, const char *tag, const char *const *args)
 
 int main(void)
 {
-    (void)pc_collect;
     const char *vgenv = getenv("PNB_VALGRIND");
     vg = vgenv && *vgenv;
     if (vg) printf("valgrind mode: the bridge runs under memcheck; timing is not judged\n");
@@ -319,7 +301,8 @@ int main(void)
     int direct = pc_connect(up_port, 0);
     CHECK(direct >= 0);
 
-    int tport = free_port(), bport = free_port();
+    int tport = pc_free_port(NULL), bport = pc_free_port(NULL);
+    pc_release_ports();
     snprintf(upstream, sizeof upstream, "127.0.0.1:%d", up_port);
     snprintf(ltext, sizeof ltext, "text:127.0.0.1:%d", tport);
     snprintf(lbin, sizeof lbin, "binary:127.0.0.1:%d", bport);

@@ -13,8 +13,8 @@
  * checked value for value against what was sent. */
 #include <cjson/cJSON.h>
 
-#include "tests/check.h"
-#include "tests/play_client.h"
+#include "tests/support/check.h"
+#include "tests/support/play_client.h"
 
 #define RATE_HZ 120
 #define MAXSEQ 16384
@@ -51,26 +51,6 @@ static float gen(int seq, int k, int nv)
     if (k == 1) return (float)nv;
     /* Quarter steps in [-250, 250): exact in float and in %.6g. */
     return (float)((seq * 31 + k * 7) % 2000) * 0.25f - 250.0f;
-}
-
-static int free_port(int *keep_fd)
-{
-    int fd = socket(AF_INET, SOCK_STREAM, 0);
-    struct sockaddr_in a;
-    memset(&a, 0, sizeof a);
-    a.sin_family = AF_INET;
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    socklen_t len = sizeof a;
-    int one = 1;
-    setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
-    if (bind(fd, (struct sockaddr *)&a, sizeof a) != 0 ||
-        getsockname(fd, (struct sockaddr *)&a, &len) != 0) {
-        close(fd);
-        return -1;
-    }
-    if (keep_fd) *keep_fd = fd;
-    else close(fd);
-    return ntohs(a.sin_port);
 }
 
 /* ---- clients ----------------------------------------------------------- */
@@ -432,15 +412,15 @@ static int wait_run_ready(pc_proc *p)
 
 int main(void)
 {
-    (void)pc_collect;
     signal(SIGPIPE, SIG_IGN);
     pnb_axis_encoder_init(&enc_text, PNB_AXIS_TEXT);
     pnb_axis_encoder_init(&enc_bin, PNB_AXIS_BINARY);
 
-    int up_port = free_port(&up_listen_fd);
+    int up_port = pc_free_port(&up_listen_fd);
     if (up_port <= 0 || listen(up_listen_fd, 4) != 0) return 1;
-    int tport = free_port(NULL), bport = free_port(NULL);
-    http_port = free_port(NULL);
+    int tport = pc_free_port(NULL), bport = pc_free_port(NULL);
+    http_port = pc_free_port(NULL);
+    pc_release_ports();
     char upstream[64], ltext[64], lbin[64], http[64];
     snprintf(upstream, sizeof upstream, "127.0.0.1:%d", up_port);
     snprintf(ltext, sizeof ltext, "text:127.0.0.1:%d", tport);

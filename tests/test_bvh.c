@@ -12,7 +12,7 @@
 
 #include "src/bvh/bvh.h"
 #include "src/base/numparse.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 /* ---- Input buffers with nothing readable after them ----------------------
  * The parser is given len bytes that end right before a PROT_NONE page, so

@@ -11,32 +11,15 @@
 #include <sys/stat.h>
 
 #include "src/bvh/bvh.h"
-#include "tests/check.h"
-
-static char *slurp(const char *path, size_t *len)
-{
-    FILE *f = fopen(path, "rb");
-    if (!f) return NULL;
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    char *buf = malloc((size_t)n + 1);
-    if (buf && fread(buf, 1, (size_t)n, f) != (size_t)n) {
-        free(buf);
-        buf = NULL;
-    }
-    fclose(f);
-    if (buf) buf[n] = '\0';
-    *len = (size_t)n;
-    return buf;
-}
+#include "tests/support/check.h"
+#include "tests/support/util.h"
 
 /* An independent reading of the motion values: everything after the
  * "Frame Time:" line, through strtof. */
 static void check_values_against_strtof(const char *path, const pnb_motion *m)
 {
     size_t len;
-    char *text = slurp(path, &len);
+    char *text = tu_slurp(path, &len);
     if (!text) {
         CHECK_MSG(0, "cannot read %s", path);
         return;

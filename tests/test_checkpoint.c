@@ -5,7 +5,8 @@
  * "PATH: <problem>" of checkpoint.h.  The files live in PNB_TEST_TMP.
  */
 #include "model/checkpoint.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
+#include "tests/support/util.h"
 
 #include <cjson/cJSON.h>
 #include <errno.h>
@@ -19,26 +20,11 @@ static void path_of(char *out, size_t cap, const char *name)
     snprintf(out, cap, "%s/%s", g_dir, name);
 }
 
-static long file_size(const char *path)
-{
-    struct stat st;
-    return stat(path, &st) == 0 ? (long)st.st_size : -1;
-}
-
 static unsigned char *read_all(const char *path, long *n)
 {
-    *n = file_size(path);
-    FILE *f = fopen(path, "rb");
-    if (!f || *n < 0) {
-        if (f) fclose(f);
-        return NULL;
-    }
-    unsigned char *b = malloc((size_t)*n + 1);
-    if (b && fread(b, 1, (size_t)*n, f) != (size_t)*n) {
-        free(b);
-        b = NULL;
-    }
-    fclose(f);
+    size_t len = 0;
+    unsigned char *b = (unsigned char *)tu_slurp(path, &len);
+    *n = b ? (long)len : -1;
     return b;
 }
 
@@ -128,7 +114,7 @@ static void test_members(void)
     CHECK_INT(h.version, NN_MODEL_VERSION_MEMBERS);
     CHECK_INT(h.members, 3);
     CHECK(h.block_bytes == 3 * (uint64_t)c[0].p.total * sizeof(float));
-    CHECK(file_size(path) == (long)(h.header_bytes + h.block_bytes));
+    CHECK(tu_file_size(path) == (long)(h.header_bytes + h.block_bytes));
 
     int n = 0;
     CHECK_MSG(nn_model_load_members(path, 2, d, NN_MODEL_MAX_MEMBERS, &n, &sd, &err) == 0, "%s",
@@ -291,7 +277,7 @@ static void test_round_trip(void)
     CHECK(nn_model_read_header(path, &h, &err) == 0);
     CHECK_INT(h.tensor_count, (uint32_t)c.p.count);
     CHECK_INT(h.block_bytes, c.p.total * sizeof(float));
-    CHECK_INT(file_size(path), (long)h.header_bytes + (long)h.block_bytes);
+    CHECK_INT(tu_file_size(path), (long)h.header_bytes + (long)h.block_bytes);
     CHECK_INT(h.header_bytes % 64, 0);
 
     /* Non-finite statistics are refused before anything is written. */
@@ -307,7 +293,7 @@ static void test_round_trip(void)
     nn_sidecar_set_metric(&sc, "bad", (double)INFINITY, &err);
     CHECK(nn_model_save(nanp, &c, &sc, &err) < 0);
     CHECK(strstr(err.msg, "metric bad") != NULL);
-    CHECK(file_size(nanp) < 0 && file_size(nanj) < 0);
+    CHECK(tu_file_size(nanp) < 0 && tu_file_size(nanj) < 0);
 
     /* weights alone, without a sidecar */
     nn_connector e;

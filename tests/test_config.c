@@ -3,7 +3,7 @@
 #include <stdlib.h>
 
 #include "src/base/config.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 static int parse(pnb_config *c, const char *json, pnb_err *err)
 {

@@ -10,22 +10,13 @@
  */
 #include "model/connector.h"
 #include "src/bvh/features.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
+#include "tests/support/util.h"
 
 #include <stdint.h>
 #if defined(__GLIBC__)
 #include <malloc.h>
 #endif
-
-static float *falloc(size_t n)
-{
-    float *p = calloc(n ? n : 1, sizeof *p);
-    if (!p) {
-        fprintf(stderr, "out of memory\n");
-        exit(2);
-    }
-    return p;
-}
 
 /* A tiny configuration for gradient checks: every layer kind present. */
 static nn_conn_config tiny_config(void)
@@ -144,7 +135,7 @@ static void test_stats(void)
 static void test_sampling(void)
 {
     enum { C = NN_FEAT };
-    float *a = falloc(10 * C), *b = falloc(30 * C);
+    float *a = tu_falloc(10 * C), *b = tu_falloc(30 * C);
     const float *seq[3] = {a, b, a};
     int len[3] = {10, 30, 4}; /* the third is too short for any window */
     nn_rng rng;
@@ -291,7 +282,7 @@ static void check_gradient(int freeze, float root_loss, int weighted, int pinned
     nn_fill_uniform(c.p.params, c.p.total, 0.4f, &rng);
     enum { B = 3 };
     int nz[B] = {5, 2, 3};
-    float *buf = falloc((size_t)B * (2 * 3 + 5) * NN_FEAT);
+    float *buf = tu_falloc((size_t)B * (2 * 3 + 5) * NN_FEAT);
     const float *win[B];
     random_windows(buf, win, nz, B, cfg.context, &rng);
     CHECK(nn_connector_set_batch(&c, win, nz, B, &err) == 0);
@@ -373,7 +364,7 @@ static void test_mixed_batch_and_inference(void)
     /* Untrained, the connector is the Hermite fill, bit for bit. */
     enum { B = 3 };
     int nz[B] = {2, 5, 4};
-    float *buf = falloc((size_t)B * 11 * NN_FEAT);
+    float *buf = tu_falloc((size_t)B * 11 * NN_FEAT);
     const float *win[B];
     random_windows(buf, win, nz, B, cfg.context, &rng);
     float z[5 * NN_FEAT], zh[5 * NN_FEAT];
@@ -389,7 +380,7 @@ static void test_mixed_batch_and_inference(void)
     nn_fill_uniform(c.p.params, c.p.total, 0.4f, &rng);
     nn_connector_set_batch(&c, win, nz, B, &err);
     nn_connector_forward(&c);
-    float *mixed = falloc((size_t)B * NN_FEAT * (size_t)c.T);
+    float *mixed = tu_falloc((size_t)B * NN_FEAT * (size_t)c.T);
     memcpy(mixed, c.pred, (size_t)B * NN_FEAT * (size_t)c.T * sizeof *mixed);
     int Tm = c.T;
     double worst = 0.0;
@@ -464,7 +455,7 @@ static void test_loss_weights(void)
     nn_connector_set_loss_weights(&c, w);
     enum { B = 2 };
     int nz[B] = {3, 5};
-    float *buf = falloc((size_t)B * 11 * NN_FEAT);
+    float *buf = tu_falloc((size_t)B * 11 * NN_FEAT);
     const float *win[B];
     random_windows(buf, win, nz, B, cfg.context, &rng);
     CHECK(nn_connector_set_batch(&c, win, nz, B, &err) == 0);
@@ -547,7 +538,7 @@ static float train_steps(nn_connector *c, int first, int steps)
 {
     int B = c->cfg.max_batch, ctx = c->cfg.context;
     size_t wl = (size_t)(2 * ctx + c->cfg.max_gap) * NN_FEAT;
-    float *buf = falloc((size_t)B * wl), loss = 0.0f;
+    float *buf = tu_falloc((size_t)B * wl), loss = 0.0f;
     const float *win[NN_CONN_MAX_BATCH];
     int nz[NN_CONN_MAX_BATCH];
     pnb_err err = {""};
@@ -649,7 +640,7 @@ static void test_first_layer_rate(void)
         float *ow = nn_params_get(&c.p, c.L[c.n_layers - 1].iw);
         for (size_t q = 0; q < c.p.t[c.L[c.n_layers - 1].iw].size; q++)
             ow[q] = 0.01f * (float)((int)(q % 7) - 3);
-        float *before = falloc(c.p.total);
+        float *before = tu_falloc(c.p.total);
         memcpy(before, c.p.params, c.p.total * sizeof *before);
         CHECK(train_steps(&c, 0, 1) > 0.0f);
         double lr = (double)cfg.adam.lr;
@@ -682,7 +673,7 @@ static void test_no_alloc_and_determinism(void)
     /* The batch generator allocates, so count around the steps alone. */
     int B = cfg.max_batch, ctx = cfg.context;
     size_t wl = (size_t)(2 * ctx + cfg.max_gap) * NN_FEAT;
-    float *buf = falloc((size_t)B * wl);
+    float *buf = tu_falloc((size_t)B * wl);
     const float *win[16];
     int nz[16];
     nn_rng rng;
@@ -763,7 +754,7 @@ static void test_smoke(void)
     enum { STEPS = 400, HELD = 16 };
     int ctx = cfg.context;
     size_t wl = (size_t)(2 * ctx + cfg.max_gap) * NN_FEAT;
-    float *held = falloc((size_t)HELD * wl);
+    float *held = tu_falloc((size_t)HELD * wl);
     const float *hw[HELD];
     int hz[HELD];
     nn_rng rng;
@@ -819,7 +810,7 @@ static void root_pair_setup(root_pair *r, int pin, int hint)
     nn_rng_seed(&r->rng, 9);
     const int nz[RP_B] = {5, 2, 4};
     memcpy(r->nz, nz, sizeof nz);
-    r->buf = falloc((size_t)RP_B * (2 * 3 + 5) * NN_FEAT);
+    r->buf = tu_falloc((size_t)RP_B * (2 * 3 + 5) * NN_FEAT);
     random_windows(r->buf, r->win, r->nz, RP_B, cfg.context, &r->rng);
     CHECK(nn_connector_set_batch(&r->rt, r->win, r->nz, RP_B, &err) < 0);
     CHECK(strstr(err.msg, "statistics") != NULL);

@@ -5,7 +5,7 @@
 #include <stdint.h>
 
 #include "src/proto/ctlproto.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 /* ---- framing ----------------------------------------------------------- */
 

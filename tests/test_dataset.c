@@ -7,8 +7,8 @@
 #include "model/train.h"
 #include "src/bvh/features.h"
 #include "src/bvh/resample.h"
-#include "tests/check.h"
-#include "tests/train_fixture.h"
+#include "tests/support/check.h"
+#include "tests/support/train_fixture.h"
 
 static char g_dir[2048], g_map[4096];
 

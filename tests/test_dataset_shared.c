@@ -5,7 +5,7 @@
  * six sequences per training file, and the statistics are usable. */
 #include "model/dataset.h"
 #include "model/train.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 int main(void)
 {

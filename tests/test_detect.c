@@ -17,7 +17,7 @@
 
 #include "src/splice/detect.h"
 #include "src/bvh/jointmap.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #define NV (PNB_MODEL_NJOINTS * 3)
 #define PI 3.14159265358979323846

@@ -10,10 +10,10 @@
 #include <sys/stat.h>
 
 #include "src/bvh/bvh.h"
-#include "tests/check.h"
-#include "tests/play_client.h"
-#include "tests/bridge_client.h"
-#include "tests/splice_fixture.h"
+#include "tests/support/check.h"
+#include "tests/support/play_client.h"
+#include "tests/support/bridge_client.h"
+#include "tests/support/splice_fixture.h"
 
 #define RATE 120.0
 
@@ -44,7 +44,7 @@ static int write_take(const char *path, const char *kata_b)
 static int count(int cport, const char *trigger, const char *segment)
 {
     char st[65536];
-    if (control(cport, "{\"cmd\":\"status\"}", st, sizeof st) != 0) return -1;
+    if (bc_control(cport, "{\"cmd\":\"status\"}", st, sizeof st) != 0) return -1;
     cJSON *j = cJSON_Parse(st);
     cJSON *tr = cJSON_GetObjectItem(cJSON_GetObjectItem(j, "status"), "transitions");
     int n = 0;
@@ -79,21 +79,21 @@ int main(void)
     if (pc_spawn(&play, "detect_play", pargs, 1) != 0) return check_summary("detect_live");
     char up[64], ctl[64], lst[64];
     snprintf(up, sizeof up, "127.0.0.1:%d", play.port);
-    int cport = free_port();
+    int cport = pc_free_port(NULL);
     snprintf(ctl, sizeof ctl, "127.0.0.1:%d", cport);
-    snprintf(lst, sizeof lst, "binary:127.0.0.1:%d", free_port());
-    free_ports_release();
+    snprintf(lst, sizeof lst, "binary:127.0.0.1:%d", pc_free_port(NULL));
+    pc_release_ports();
     const char *rargs[] = {"run", "--upstream", up, "--listen", lst, "--control", ctl, "--http",
                            "off", "--model", model, "--library", dir, "--log-level", "info",
                            NULL};
     pc_spawn(&run, "detect_run", rargs, 0);
-    CHECK(wait_run(&run) > 0);
+    CHECK(bc_wait_run(&run) > 0);
     pc_sleep_ms(500);
     char rep[4096];
-    CHECK_INT(control(cport, "{\"cmd\":\"arm\",\"segments\":[\"kata-b\",\"nope\"]}", rep,
+    CHECK_INT(bc_control(cport, "{\"cmd\":\"arm\",\"segments\":[\"kata-b\",\"nope\"]}", rep,
                       sizeof rep), 0);
     CHECK_MSG(strstr(rep, "no segment") != NULL, "arming an unknown segment: %s", rep);
-    CHECK_INT(control(cport, "{\"cmd\":\"arm\",\"segments\":[\"kata-b\"]}", rep, sizeof rep), 0);
+    CHECK_INT(bc_control(cport, "{\"cmd\":\"arm\",\"segments\":[\"kata-b\"]}", rep, sizeof rep), 0);
     CHECK_MSG(strstr(rep, "\"armed\":[\"kata-b\"]") != NULL, "arm: %s", rep);
     /* Two passes of the take: kata-b is performed twice. */
     pc_sleep_ms((int)(2 * cycle * 1000) + 500);
@@ -101,7 +101,7 @@ int main(void)
     printf("kata-b detected %d times in two passes of the take\n", hits);
     CHECK(hits >= 1 && hits <= 2);
     CHECK_INT(count(cport, "detect", "kata-a"), 0);
-    CHECK_INT(control(cport, "{\"cmd\":\"disarm\"}", rep, sizeof rep), 0);
+    CHECK_INT(bc_control(cport, "{\"cmd\":\"disarm\"}", rep, sizeof rep), 0);
     CHECK_MSG(strstr(rep, "\"ok\":true") != NULL, "disarm: %s", rep);
     int before = count(cport, "detect", NULL);
     pc_sleep_ms((int)(cycle * 1000) + 500);

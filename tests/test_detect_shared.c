@@ -39,7 +39,7 @@
 #include "src/splice/detect.h"
 #include "src/bvh/features.h"
 #include "src/bvh/resample.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #define NV (PNB_MODEL_NJOINTS * 3)
 #define CLIP_RATE 30.0

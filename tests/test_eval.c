@@ -7,7 +7,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "check.h"
+#include "tests/support/check.h"
 #include "model/dataset.h"
 #include "model/eval.h"
 #include "model/infer.h"

@@ -8,7 +8,7 @@
 #include "src/bvh/features.h"
 #include "src/bvh/jointmap.h"
 #include "src/bvh/skeleton.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #define NJ PNB_MODEL_NJOINTS
 #define PI 3.14159265358979323846

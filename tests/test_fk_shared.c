@@ -6,8 +6,8 @@
 
 #include "src/bvh/bvh.h"
 #include "src/bvh/skeleton.h"
-#include "tests/check.h"
-#include "tests/fk_ref.h"
+#include "tests/support/check.h"
+#include "tests/support/fk_ref.h"
 
 typedef struct take_stats {
     double max_fk_diff;     /* cm, ours against the reference */

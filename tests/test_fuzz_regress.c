@@ -7,7 +7,7 @@
  */
 #include <dirent.h>
 
-#include "tests/check.h"
+#include "tests/support/check.h"
 #include "tests/fuzz/targets.c"
 
 static int read_all(const char *path, size_t size, uint8_t **out)

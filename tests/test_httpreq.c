@@ -5,7 +5,7 @@
 
 #include "src/base/common.h"
 #include "src/proto/httpreq.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 typedef struct good_case {
     const char *text;     /* the head, maybe followed by bytes that are not part of it */

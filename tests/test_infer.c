@@ -14,7 +14,8 @@
  */
 #include "model/infer.h"
 #include "model/nn.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
+#include "tests/support/util.h"
 
 #include <dirent.h>
 #include <time.h>
@@ -32,16 +33,6 @@
 #define NJ PNB_MODEL_NJOINTS
 #define NJ3 (PNB_MODEL_NJOINTS * 3)
 #define PI 3.14159265358979323846
-
-static float *falloc(size_t n)
-{
-    float *p = calloc(n ? n : 1, sizeof *p);
-    if (!p) {
-        fprintf(stderr, "out of memory\n");
-        exit(2);
-    }
-    return p;
-}
 
 /* Mean over the 21 joints of the distance between two poses, cm. */
 static double pose_dist(const float *a, const float *b)
@@ -93,7 +84,7 @@ static void set_rot(const pnb_skeleton *s, float *frame, const char *name, doubl
 static void synth_walk(const pnb_skeleton *s, const pnb_jointmap *map, double rate, int T,
                        float *pos)
 {
-    float *frame = falloc((size_t)s->nchannels);
+    float *frame = tu_falloc((size_t)s->nchannels);
     pnb_vec3 *g = malloc((size_t)s->njoints * sizeof *g);
     pnb_quat *q = malloc((size_t)s->njoints * sizeof *q);
     for (int f = 0; f < T; f++) {
@@ -143,7 +134,7 @@ static void test_validation(nn_runtime *rt, const float *pos)
     CHECK_INT(nn_runtime_connect(rt, pos, 10, x2, 10, 30, 31, z, &err), -1);
     CHECK(strstr(err.msg, "gap too long") != NULL);
     CHECK_INT(nn_runtime_connect(rt, pos, 10, x2, 10, 30, 0, z, &err), -1);
-    float *bad = falloc(40 * NJ3);
+    float *bad = tu_falloc(40 * NJ3);
     memcpy(bad, pos, 40 * NJ3 * sizeof *bad);
     bad[39 * NJ3 + 7] = INFINITY;
     CHECK_INT(nn_runtime_connect(rt, bad, 40, x2, 10, 30, 5, z, &err), -1);
@@ -182,7 +173,7 @@ static void check_cut(nn_runtime *rt, const float *pos, int s, double rate, int 
 {
     pnb_err err = {{0}};
     int C = nn_runtime_context_frames(rt, rate);
-    float *z = falloc((size_t)gap * NJ3), *lin = falloc((size_t)gap * NJ3);
+    float *z = tu_falloc((size_t)gap * NJ3), *lin = tu_falloc((size_t)gap * NJ3);
     const float *last = pos + (size_t)(s - 1) * NJ3, *truth = pos + (size_t)s * NJ3;
     const float *x2 = truth + (size_t)gap * NJ3;
     int rc = nn_runtime_connect(rt, pos + (size_t)(s - C) * NJ3, C, x2, C, rate, gap, z, &err);
@@ -363,8 +354,8 @@ static void test_mirror(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
     double rate = 30;
     int T = 180, st = 70, gap = 15, C = nn_runtime_context_frames(rt, rate);
     size_t n = (size_t)gap * NJ3;
-    float *pos = falloc((size_t)T * NJ3), *mpos = falloc((size_t)T * NJ3);
-    float *z = falloc(n), *zm = falloc(n), *zo = falloc(n), *zom = falloc(n);
+    float *pos = tu_falloc((size_t)T * NJ3), *mpos = tu_falloc((size_t)T * NJ3);
+    float *z = tu_falloc(n), *zm = tu_falloc(n), *zo = tu_falloc(n), *zom = tu_falloc(n);
     synth_walk(s, map, rate, T, pos);
     memcpy(mpos, pos, (size_t)T * NJ3 * sizeof *mpos);
     /* Turned away from the axes first, so the mirror is not a symmetry of
@@ -434,8 +425,8 @@ static void test_reverse(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointm
     int T = 180, st = 70, gap = 15, C = nn_runtime_context_frames(rt, rate);
     int rst = T - st - gap; /* the gap's start in the reversed clip */
     size_t n = (size_t)gap * NJ3;
-    float *pos = falloc((size_t)T * NJ3), *rpos = falloc((size_t)T * NJ3);
-    float *z = falloc(n), *zr = falloc(n);
+    float *pos = tu_falloc((size_t)T * NJ3), *rpos = tu_falloc((size_t)T * NJ3);
+    float *z = tu_falloc(n), *zr = tu_falloc(n);
     synth_walk(s, map, rate, T, pos);
     for (int f = 0; f < T; f++)
         memcpy(rpos + (size_t)f * NJ3, pos + (size_t)(T - 1 - f) * NJ3, NJ3 * sizeof *rpos);
@@ -463,7 +454,7 @@ static void test_reverse(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointm
     CHECK_MSG(worst[1] < 1e-3, "reversed fill off by %g cm", worst[1]);
     CHECK_MSG(worst[0] > 1e-3, "single fills of reversed windows agree to %g cm", worst[0]);
 
-    float *zf = falloc(n);
+    float *zf = tu_falloc(n);
     nn_runtime_set_bone_fit(rt, 0);
     nn_runtime_set_mirror(rt, 0);
     CHECK_INT(nn_runtime_set_smoothing(rt, 0.0, &err), 0);
@@ -540,7 +531,7 @@ static void test_members(const char *model, const pnb_skeleton *s, const pnb_joi
         double rate = 60;
         int T = 240, st = 100, gap = 24, C = nn_runtime_context_frames(r[0], rate);
         size_t n = (size_t)gap * NJ3;
-        float *pos = falloc((size_t)T * NJ3), *z[3] = {falloc(n), falloc(n), falloc(n)};
+        float *pos = tu_falloc((size_t)T * NJ3), *z[3] = {tu_falloc(n), tu_falloc(n), tu_falloc(n)};
         synth_walk(s, map, rate, T, pos);
         for (int i = 0; i < 3; i++) {
             nn_runtime_set_bone_fit(r[i], 0);
@@ -594,7 +585,7 @@ static void test_synthetic(nn_runtime *rt, const pnb_skeleton *s, const pnb_join
     for (int r = 0; r < 3; r++) {
         double rate = rates[r];
         int T = (int)(6 * rate);
-        float *pos = falloc((size_t)T * NJ3);
+        float *pos = tu_falloc((size_t)T * NJ3);
         synth_walk(s, map, rate, T, pos);
         if (r == 2) test_validation(rt, pos);
         /* Gaps of 0.25 s and 0.5 s (and 0.8 s), at several phases. */
@@ -672,12 +663,12 @@ static void test_bandai_namco(nn_runtime *rt)
             pnb_motion_free(&mo);
             continue;
         }
-        float *pos = falloc((size_t)mo.nframes * NJ3);
+        float *pos = tu_falloc((size_t)mo.nframes * NJ3);
         CHECK_INT(pnb_jointmap_apply_motion(&m, &mo, pos, &err), 0);
         int C = nn_runtime_context_frames(rt, 30), gap = 15;
         double cc = 0, cl = 0;
         int w = 0;
-        float *z = falloc((size_t)gap * NJ3);
+        float *z = tu_falloc((size_t)gap * NJ3);
         for (int s = C; s + gap + C <= mo.nframes; s += 20) {
             double c, l;
             check_cut(rt, pos, s, 30, gap, names[i], &c, &l);
@@ -736,7 +727,7 @@ static void test_timing(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
 {
     double rate = 120;
     int T = 720, gap = 60, C = nn_runtime_context_frames(rt, rate);
-    float *pos = falloc((size_t)T * NJ3), *z = falloc((size_t)gap * NJ3);
+    float *pos = tu_falloc((size_t)T * NJ3), *z = tu_falloc((size_t)gap * NJ3);
     synth_walk(s, map, rate, T, pos);
     pnb_err err = {{0}};
     double ms[100];

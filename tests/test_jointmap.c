@@ -6,7 +6,7 @@
 #include "src/bvh/bvh.h"
 #include "src/bvh/jointmap.h"
 #include "src/bvh/skeleton.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 static char maps_dir[2048];
 

@@ -11,7 +11,8 @@
  * passes when |fd - analytic| <= FD_RTOL * max(|fd|, |analytic|, FD_FLOOR).
  */
 #include "model/nn.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
+#include "tests/support/util.h"
 
 #define FD_EPS 1e-3f
 /* Convolutions are linear in each of x, w and b separately, so their
@@ -23,16 +24,6 @@
 #define FD_FLOOR 1e-1
 /* Gradient outputs are pre-filled with this, to check they accumulate. */
 #define PREFILL 0.5f
-
-static float *falloc(size_t n)
-{
-    float *p = calloc(n ? n : 1, sizeof *p);
-    if (!p) {
-        fprintf(stderr, "out of memory\n");
-        exit(2);
-    }
-    return p;
-}
 
 static void fill(float *x, size_t n, float bound, nn_rng *rng)
 {
@@ -169,10 +160,10 @@ static void test_conv_case(const conv_case *q, int transpose, nn_rng *rng)
     size_t ny = (size_t)q->B * (size_t)cout * (size_t)q->T;
     size_t nw = (size_t)q->OC * (size_t)q->C * (size_t)q->K;
     size_t nb = (size_t)cout;
-    float *x = falloc(nx), *w = falloc(nw), *b = falloc(nb), *g = falloc(ny);
-    float *y = falloc(ny), *dx = falloc(nx), *dw = falloc(nw), *db = falloc(nb);
-    float *dx2 = falloc(nx), *dw2 = falloc(nw), *db2 = falloc(nb);
-    float *work = falloc(nn_conv1d_work_floats(q->B, q->C, q->T, q->OC, q->K));
+    float *x = tu_falloc(nx), *w = tu_falloc(nw), *b = tu_falloc(nb), *g = tu_falloc(ny);
+    float *y = tu_falloc(ny), *dx = tu_falloc(nx), *dw = tu_falloc(nw), *db = tu_falloc(nb);
+    float *dx2 = tu_falloc(nx), *dw2 = tu_falloc(nw), *db2 = tu_falloc(nb);
+    float *work = tu_falloc(nn_conv1d_work_floats(q->B, q->C, q->T, q->OC, q->K));
     double *ref = calloc(ny, sizeof *ref);
     double *fd = calloc(nx + nw + nb, sizeof *fd);
     fill(x, nx, 1.0f, rng);
@@ -285,9 +276,9 @@ static void test_adjoint(void)
         size_t nx = (size_t)q->B * (size_t)q->C * (size_t)q->T;
         size_t ny = (size_t)q->B * (size_t)q->OC * (size_t)q->T;
         size_t nw = (size_t)q->OC * (size_t)q->C * (size_t)q->K;
-        float *x = falloc(nx), *y = falloc(ny), *w = falloc(nw);
-        float *cx = falloc(ny), *ty = falloc(nx);
-        float *work = falloc(nn_conv1d_work_floats(q->B, q->C, q->T, q->OC, q->K));
+        float *x = tu_falloc(nx), *y = tu_falloc(ny), *w = tu_falloc(nw);
+        float *cx = tu_falloc(ny), *ty = tu_falloc(nx);
+        float *work = tu_falloc(nn_conv1d_work_floats(q->B, q->C, q->T, q->OC, q->K));
         fill(x, nx, 1.0f, &rng);
         fill(y, ny, 1.0f, &rng);
         fill(w, nw, 1.0f, &rng);
@@ -491,10 +482,10 @@ static void test_chain(void)
     nn_rng rng;
     nn_rng_seed(&rng, 2024);
     c.alpha = 0.01f;
-    c.x = falloc(nx); c.w = falloc(nw); c.b1 = falloc((size_t)q->OC);
-    c.b2 = falloc((size_t)q->C); c.mask = falloc(nh); c.h = falloc(nh);
-    c.hr = falloc(nh); c.hd = falloc(nh); c.y = falloc(nx);
-    c.work = falloc(nn_conv1d_work_floats(q->B, q->C, q->T, q->OC, q->K));
+    c.x = tu_falloc(nx); c.w = tu_falloc(nw); c.b1 = tu_falloc((size_t)q->OC);
+    c.b2 = tu_falloc((size_t)q->C); c.mask = tu_falloc(nh); c.h = tu_falloc(nh);
+    c.hr = tu_falloc(nh); c.hd = tu_falloc(nh); c.y = tu_falloc(nx);
+    c.work = tu_falloc(nn_conv1d_work_floats(q->B, q->C, q->T, q->OC, q->K));
     fill(c.x, nx, 1.0f, &rng);
     fill(c.w, nw, 0.3f, &rng);
     fill(c.b1, (size_t)q->OC, 0.2f, &rng);
@@ -502,9 +493,9 @@ static void test_chain(void)
     nn_dropout_mask(c.mask, nh, 0.2f, &rng);
 
     /* Analytic gradients, in reverse order; w gets three contributions. */
-    float *dx = falloc(nx), *dw = falloc(nw), *db1 = falloc((size_t)q->OC);
-    float *db2 = falloc((size_t)q->C), *dy = falloc(nx), *dhd = falloc(nh);
-    float *dhr = falloc(nh), *dh = falloc(nh);
+    float *dx = tu_falloc(nx), *dw = tu_falloc(nw), *db1 = tu_falloc((size_t)q->OC);
+    float *db2 = tu_falloc((size_t)q->C), *dy = tu_falloc(nx), *dhd = tu_falloc(nh);
+    float *dhr = tu_falloc(nh), *dh = tu_falloc(nh);
     unsigned char *pat0 = malloc(nh), *patp = malloc(nh), *patm = malloc(nh);
     chain_loss(&c, pat0);
     set_all(dx, nx, PREFILL);
@@ -693,8 +684,8 @@ static void test_determinism(void)
 {
     const int B = 4, C = 64, T = 64, OC = 256, K = 25, d = 1;
     size_t nx = (size_t)B * C * T, ny = (size_t)B * OC * T, nw = (size_t)OC * C * K;
-    float *x = falloc(nx), *w = falloc(nw), *g = falloc(ny);
-    float *work = falloc(nn_conv1d_work_floats(B, C, T, OC, K));
+    float *x = tu_falloc(nx), *w = tu_falloc(nw), *g = tu_falloc(ny);
+    float *work = tu_falloc(nn_conv1d_work_floats(B, C, T, OC, K));
     float *y[2], *dx[2], *dw[2];
     nn_rng rng;
     nn_rng_seed(&rng, 4242);
@@ -704,9 +695,9 @@ static void test_determinism(void)
     int old = nn_get_threads();
     nn_set_threads(2);
     for (int r = 0; r < 2; r++) {
-        y[r] = falloc(ny);
-        dx[r] = falloc(nx);
-        dw[r] = falloc(nw);
+        y[r] = tu_falloc(ny);
+        dx[r] = tu_falloc(nx);
+        dw[r] = tu_falloc(nw);
         nn_conv1d_forward(y[r], x, w, NULL, B, C, T, OC, K, d, work);
         nn_conv1d_backward(dx[r], dw[r], NULL, g, x, w, B, C, T, OC, K, d, work);
     }

@@ -10,7 +10,7 @@
  * not against its own tiny magnitude.
  */
 #include "model/nn.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #include <stdint.h>
 

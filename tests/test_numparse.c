@@ -13,7 +13,7 @@
 
 #include "src/base/common.h"
 #include "src/base/numparse.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 static uint64_t rng_state = 0x2545f4914f6cdd1du;
 static uint64_t rng(void)

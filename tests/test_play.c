@@ -6,12 +6,12 @@
  * the generator sets to the frame number, exact in any format), so a client
  * that joins mid-take still knows which file frame each one is.
  */
-#include "tests/play_client.h"
+#include "tests/support/play_client.h"
 
 #include "net/rawcap.h"
 #include "src/bvh/bvh.h"
 #include "src/bvh/skeleton.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #define SALT_B 10000 /* second avatar: root Xposition = frame + SALT_B */
 

@@ -17,11 +17,11 @@
  * (residuals from the fitted line) are printed, not judged: they carry the
  * machine's load.
  */
-#include "tests/play_client.h"
+#include "tests/support/play_client.h"
 
 #include "src/bvh/bvh.h"
 #include "src/bvh/skeleton.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #define RATE 120.0
 

@@ -7,8 +7,8 @@
 
 #include "src/bvh/jointmap.h"
 #include "src/bvh/pose.h"
-#include "tests/check.h"
-#include "tests/splice_fixture.h"
+#include "tests/support/check.h"
+#include "tests/support/splice_fixture.h"
 
 static double angle_diff(double a, double b)
 {

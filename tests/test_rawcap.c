@@ -7,7 +7,7 @@
 #include <sys/stat.h>
 
 #include "net/rawcap.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 static char path[1024];
 

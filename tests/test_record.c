@@ -17,7 +17,7 @@
 
 #include "net/rawcap.h"
 #include "src/axis/axis.h"
-#include "tests/record_util.h"
+#include "tests/support/record_util.h"
 
 static char port_s[16];
 
@@ -53,7 +53,7 @@ static int check_frame_time(const char *path, double rate)
 {
     char want[64];
     snprintf(want, sizeof want, "\nFrame Time: %.8f\n", 1.0 / rate);
-    char *text = ru_slurp(path);
+    char *text = tu_slurp(path, NULL);
     int ok = text && strstr(text, want) != NULL;
     free(text);
     return ok;
@@ -172,7 +172,7 @@ static void test_reference_raw_force(void)
     const char *play_extra[] = {"--format", "binary", "--reference", NULL};
     const char *rec_extra[] = {"--force", "--raw", raw, "--quiet", NULL};
     roundtrip("ref", syn, play_extra, rec_extra, -1);
-    char *side = ru_slurp(ru_path("ref.json"));
+    char *side = tu_slurp(ru_path("ref.json"), NULL);
     cJSON *j = side ? cJSON_Parse(side) : NULL;
     free(side);
     CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "wire_values")), 186);
@@ -238,7 +238,7 @@ static void test_avatar(void)
         pnb_motion mb;
         CHECK_INT(rec.nframes, 60);
         CHECK_MSG(ru_match_loop(&rec, 0, rec.nframes, &ma, -1) >= 0, "not Alice's frames");
-        char *side = ru_slurp(ru_path("av.json"));
+        char *side = tu_slurp(ru_path("av.json"), NULL);
         CHECK(side && strstr(side, "\"avatar\":\t\"Alice\""));
         free(side);
         if (ru_read(b, &mb, 0) == 0) {
@@ -283,7 +283,7 @@ static void test_reconnect(void)
     stop_play(play);
     CHECK_INT(rc, 0);
     pnb_motion src, rec;
-    char *side = ru_slurp(ru_path("reconnect.json"));
+    char *side = tu_slurp(ru_path("reconnect.json"), NULL);
     cJSON *j = side ? cJSON_Parse(side) : NULL;
     free(side);
     if (rc != 0 || !j || ru_read(out, &rec, 0) != 0 || ru_read(syn, &src, 0) != 0) {
@@ -348,7 +348,7 @@ static void test_disk_full(void)
     int rc = ru_wait(rec_pid, 20);
     stop_play(play);
     CHECK_INT(rc, 1);
-    char *log = ru_slurp(rlog);
+    char *log = tu_slurp(rlog, NULL);
     CHECK_MSG(log && strstr(log, "File too large") && strstr(log, "stays readable"),
               "disk full message: %s", log ? log : "(none)");
     free(log);
@@ -397,7 +397,7 @@ static void test_usage(void)
         argv[n] = NULL;
         const char *log = ru_path("usage%zu.log", i);
         int rc = ru_run(argv, log, 10);
-        char *text = ru_slurp(log);
+        char *text = tu_slurp(log, NULL);
         CHECK_MSG(rc == 2 && text && strstr(text, cases[i].reason),
                   "case %zu (%s): exit %d, stderr: %.200s", i, cases[i].reason, rc,
                   text ? text : "");
@@ -420,7 +420,7 @@ static void test_usage(void)
         const char *argv[] = {ru_bin, "record", "-o", out, "--skeleton", skel59, NULL};
         const char *log = ru_path("usage-skel.log");
         int rc = ru_run(argv, log, 10);
-        char *text = ru_slurp(log);
+        char *text = tu_slurp(log, NULL);
         CHECK_MSG(rc == 2 && text && strstr(text, "21 joints"), "21-joint skeleton: %d %s", rc,
                   text ? text : "");
         free(text);
@@ -435,7 +435,7 @@ static void test_usage(void)
         const char *argv[] = {ru_bin, "record", "-o", out, "--raw", ru_path("usage.raw"), NULL};
         const char *log = ru_path("usage-exists.log");
         int rc = ru_run(argv, log, 10);
-        char *text = ru_slurp(log), *content = ru_slurp(exists[i]);
+        char *text = tu_slurp(log, NULL), *content = tu_slurp(exists[i], NULL);
         int lines = 0;
         for (char *p = text; p && *p; p++) lines += *p == '\n';
         CHECK_MSG(rc == 1 && lines == 1 && strstr(text, "exists"), "existing %s: exit %d: %s",

@@ -15,7 +15,7 @@
 #include <pthread.h>
 
 #include "src/axis/axis.h"
-#include "tests/record_util.h"
+#include "tests/support/record_util.h"
 
 typedef struct proxy {
     int listen_fd, port, up_port;
@@ -317,7 +317,7 @@ static void test_torture(const char *name, const char *src, const char *format, 
            "%lld garbage bytes\n", name, rec.nframes, r.px.chunks, r.px.small_chunks,
            r.px.big_chunks, r.px.garbage_bytes);
     if (garbage) {
-        char *side = ru_slurp(ru_path("%s.json", name));
+        char *side = tu_slurp(ru_path("%s.json", name), NULL);
         cJSON *j = side ? cJSON_Parse(side) : NULL;
         cJSON *notes = cJSON_GetObjectItem(j, "notes");
         CHECK(cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")));
@@ -348,7 +348,7 @@ static void test_kill(const char *name, const char *src, const char *format, int
     int rc = ru_wait(r.rec, 10);
     run_end(&r);
     CHECK_INT(rc, 128 + SIGKILL);
-    char *log = ru_slurp(r.rlog);
+    char *log = tu_slurp(r.rlog, NULL);
     int measured = log && strstr(log, "record: rate: ") != NULL;
     free(log);
     CHECK_MSG(measured == !measuring, "%s: killed %s the rate was measured", name,

@@ -13,7 +13,8 @@
 #include "src/bvh/bvh.h"
 #include "src/splice/recorder.h"
 #include "src/bvh/skeleton.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
+#include "tests/support/util.h"
 
 #define MS 1000000LL
 
@@ -45,24 +46,6 @@ static void make_frame(float *v, int n, int k)
         s ^= s << 5;
         v[i] = (float)((double)(s % 2000001u) / 1000.0 - 1000.0) / (float)(1 + i % 7);
     }
-}
-
-static char *slurp(const char *path, size_t *len)
-{
-    FILE *f = fopen(path, "rb");
-    if (!f) return NULL;
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    char *d = malloc((size_t)n + 1);
-    if (d && fread(d, 1, (size_t)n, f) != (size_t)n) {
-        free(d);
-        d = NULL;
-    }
-    fclose(f);
-    if (d) d[n] = '\0';
-    *len = (size_t)n;
-    return d;
 }
 
 /* Frames that a strict read of path finds (-1 when it does not read). */
@@ -107,7 +90,7 @@ static void test_roundtrip(void)
 
     /* Fixed-width count, exact Frame Time text. */
     size_t len;
-    char *text = slurp(path, &len);
+    char *text = tu_slurp(path, &len);
     CHECK(text && strstr(text, "MOTION\nFrames: 0000000250\nFrame Time: 0.00833333\n"));
     free(text);
 
@@ -123,7 +106,7 @@ static void test_roundtrip(void)
     /* A finished sidecar. */
     char side[4096];
     pnb_recorder_sidecar_for(path, side, sizeof side);
-    text = slurp(side, &len);
+    text = tu_slurp(side, &len);
     cJSON *j = text ? cJSON_Parse(text) : NULL;
     CHECK(j != NULL);
     CHECK(cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")));
@@ -190,7 +173,7 @@ static void test_flush_and_kill_shapes(void)
     /* A snapshot of the file as a kill would leave it: two more frame
      * lines than Frames: says, then a partial line. */
     size_t len;
-    char *text = slurp(path, &len);
+    char *text = tu_slurp(path, &len);
     char line[354 * 40];
     int n = pnb_bvh_format_frame(line, sizeof line, v, 354);
     const char *copy = tmp_path("killed.bvh");
@@ -274,7 +257,7 @@ static void test_write_error(void)
     char side[4096];
     size_t len;
     pnb_recorder_sidecar_for(path, side, sizeof side);
-    char *text = slurp(side, &len);
+    char *text = tu_slurp(side, &len);
     cJSON *j = text ? cJSON_Parse(text) : NULL;
     CHECK(cJSON_IsFalse(cJSON_GetObjectItem(j, "complete")));
     CHECK(cJSON_GetStringValue(cJSON_GetObjectItem(j, "error")) != NULL);
@@ -322,7 +305,7 @@ static void test_gaps_sidecar(void)
     size_t len;
     pnb_recorder_sidecar_for(path, side, sizeof side);
     CHECK_STR(pnb_recorder_sidecar_path(r), side);
-    char *text = slurp(side, &len);
+    char *text = tu_slurp(side, &len);
     cJSON *j = text ? cJSON_Parse(text) : NULL;
     free(text);
     CHECK(cJSON_IsFalse(cJSON_GetObjectItem(j, "complete")));
@@ -338,7 +321,7 @@ static void test_gaps_sidecar(void)
     cJSON_Delete(j);
     for (int k = 0; k < 5; k++) pnb_recorder_append(r, v, 1200 * MS + k * 16 * MS, &err);
     CHECK_INT(pnb_recorder_close(r, &err), 0);
-    text = slurp(side, &len);
+    text = tu_slurp(side, &len);
     j = text ? cJSON_Parse(text) : NULL;
     free(text);
     CHECK(cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")));
@@ -401,7 +384,7 @@ static void test_set_rate(void)
     }
     CHECK_INT(pnb_recorder_flush(r, &err), 0);
     size_t len0, len1;
-    char *before = slurp(path, &len0);
+    char *before = tu_slurp(path, &len0);
     double rate = 0;
     CHECK_INT(strict_rate(path, &rate, NULL), 40);
     CHECK_NEAR(rate, 60, 0);
@@ -410,7 +393,7 @@ static void test_set_rate(void)
     /* The patch: same size, only the Frame Time bytes differ, no padding
      * for a standard rate, and the sidecar follows at once. */
     CHECK_INT(pnb_recorder_set_rate(r, 120, &err), 0);
-    char *after = slurp(path, &len1);
+    char *after = tu_slurp(path, &len1);
     CHECK_INT(len1, len0);
     int diff = 0;
     for (size_t i = 0; before && after && i < len0 && i < len1; i++) diff += before[i] != after[i];
@@ -427,7 +410,7 @@ static void test_set_rate(void)
     char side[4096];
     size_t len;
     pnb_recorder_sidecar_for(path, side, sizeof side);
-    char *text = slurp(side, &len);
+    char *text = tu_slurp(side, &len);
     cJSON *j = text ? cJSON_Parse(text) : NULL;
     free(text);
     CHECK_NEAR(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "rate")), 120, 0);
@@ -468,7 +451,7 @@ static void test_set_rate(void)
     CHECK_NEAR(rate, 120, 0);
     CHECK(got && memcmp(got, vals, sizeof vals) == 0);
     free(got);
-    text = slurp(side, &len);
+    text = tu_slurp(side, &len);
     j = text ? cJSON_Parse(text) : NULL;
     free(text);
     CHECK(cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")));
@@ -488,7 +471,7 @@ static void test_set_rate(void)
     CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), 0);
     if (!r) return;
     CHECK_INT(pnb_recorder_set_rate(r, 120, &err), 0);
-    text = slurp(path, &len);
+    text = tu_slurp(path, &len);
     CHECK(text && strstr(text, "\nFrame Time: 0.00833333          \n") != NULL);
     free(text);
     CHECK_INT(strict_rate(path, &rate, NULL), 0);

@@ -4,7 +4,7 @@
 #include "src/bvh/bvh.h"
 #include "src/bvh/jointmap.h"
 #include "src/bvh/resample.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #define PI 3.14159265358979323846
 #define D 3

@@ -3,7 +3,7 @@
  * helpers across the wrap point, and no allocation after create. */
 #include "src/splice/ring.h"
 
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #include <stdint.h>
 

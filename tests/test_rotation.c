@@ -4,7 +4,7 @@
 #include "src/base/common.h"
 #include "src/bvh/rotation.h"
 
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #include <stdint.h>
 

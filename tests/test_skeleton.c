@@ -3,8 +3,8 @@
 #include <stdint.h>
 
 #include "src/bvh/skeleton.h"
-#include "tests/check.h"
-#include "tests/fk_ref.h"
+#include "tests/support/check.h"
+#include "tests/support/fk_ref.h"
 
 static const char *pn_order[59] = {
     "Hips", "RightUpLeg", "RightLeg", "RightFoot", "LeftUpLeg", "LeftLeg", "LeftFoot",

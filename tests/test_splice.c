@@ -15,8 +15,8 @@
 #include "src/bvh/bvh.h"
 #include "src/splice/library.h"
 #include "src/splice/splice.h"
-#include "tests/check.h"
-#include "tests/splice_fixture.h"
+#include "tests/support/check.h"
+#include "tests/support/splice_fixture.h"
 
 #define RATE 120.0
 #define CTX 37

@@ -24,10 +24,10 @@
 #include "src/bvh/bvh.h"
 #include "src/bvh/jointmap.h"
 #include "src/splice/library.h"
-#include "tests/check.h"
-#include "tests/play_client.h"
-#include "tests/bridge_client.h"
-#include "tests/splice_fixture.h"
+#include "tests/support/check.h"
+#include "tests/support/play_client.h"
+#include "tests/support/bridge_client.h"
+#include "tests/support/splice_fixture.h"
 
 #define RATE 120.0
 #define NV 180
@@ -160,14 +160,14 @@ int main(void)
             snprintf(req, sizeof req, "{\"cmd\":\"cue\",\"segment\":\"%s\",\"avatar\":\"Avatar00\"}",
                      cues[next].segment);
             cues[next].sent_ns = pc_now_ns();
-            CHECK_INT(control(r.cport, req, rep, sizeof rep), 0);
+            CHECK_INT(bc_control(r.cport, req, rep, sizeof rep), 0);
             CHECK_MSG(strstr(rep, "\"ok\":true") != NULL, "cue %s: %s", cues[next].segment, rep);
             next++;
         }
         splice_rig_pump(&r, 5);
     }
     char status[65536];
-    CHECK_INT(control(r.cport, "{\"cmd\":\"status\"}", status, sizeof status), 0);
+    CHECK_INT(bc_control(r.cport, "{\"cmd\":\"status\"}", status, sizeof status), 0);
     CHECK_INT(splice_rig_stop(&r), 0);
     CHECK_INT(pc_stop(&play, SIGTERM, 5000), 0);
     const pc_stream sb = r.sb, sd = r.sd; /* read only from here; freed with r */

@@ -23,10 +23,10 @@
 #include "src/axis/axis.h"
 #include "src/bvh/bvh.h"
 #include "src/bvh/jointmap.h"
-#include "tests/check.h"
-#include "tests/play_client.h"
-#include "tests/bridge_client.h"
-#include "tests/splice_fixture.h"
+#include "tests/support/check.h"
+#include "tests/support/play_client.h"
+#include "tests/support/bridge_client.h"
+#include "tests/support/splice_fixture.h"
 
 #define RATE 120.0
 #define NV 180
@@ -127,7 +127,7 @@ int main(void)
     /* A cue; 0.9 s on (past the 0.5 s transition, inside the 2 s clip)
      * play stops again. */
     char rep[1024];
-    CHECK_INT(control(r.cport, "{\"cmd\":\"cue\",\"segment\":\"kata-a\"}", rep, sizeof rep), 0);
+    CHECK_INT(bc_control(r.cport, "{\"cmd\":\"cue\",\"segment\":\"kata-a\"}", rep, sizeof rep), 0);
     CHECK_MSG(strstr(rep, "\"ok\":true") != NULL, "cue: %s", rep);
     splice_rig_pump(&r, 900);
     uint64_t stop2 = pc_now_ns();

@@ -11,7 +11,8 @@
 #include "src/bvh/skeleton.h"
 #include "src/cli/commands.h"
 #include "src/synth/synth.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
+#include "tests/support/util.h"
 
 /* Limits of the checks (cm, cm/s, deg). */
 #define BONE_TOL 1e-3
@@ -38,29 +39,11 @@ static int run_synth(int n, char **args)
     return pnb_cmd_synth(n + 1, argv);
 }
 
-static char *slurp(const char *path, size_t *len)
-{
-    FILE *f = fopen(path, "rb");
-    if (!f) return NULL;
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    char *buf = malloc((size_t)n + 1);
-    if (buf && fread(buf, 1, (size_t)n, f) != (size_t)n) {
-        free(buf);
-        buf = NULL;
-    }
-    fclose(f);
-    if (buf) buf[n] = '\0';
-    *len = (size_t)n;
-    return buf;
-}
-
 /* 1 when both files exist with the same bytes. */
 static int same_file(const char *a, const char *b)
 {
     size_t la, lb;
-    char *x = slurp(a, &la), *y = slurp(b, &lb);
+    char *x = tu_slurp(a, &la), *y = tu_slurp(b, &lb);
     int same = x && y && la == lb && memcmp(x, y, la) == 0;
     free(x);
     free(y);
@@ -179,7 +162,7 @@ static int check_index(const char *dir, const char *json, int library)
     char path[4096];
     snprintf(path, sizeof path, "%s/%s", dir, json);
     size_t len;
-    char *text = slurp(path, &len);
+    char *text = tu_slurp(path, &len);
     CHECK_MSG(text != NULL, "%s missing", path);
     if (!text) return 0;
     cJSON *root = cJSON_ParseWithLength(text, len);
@@ -268,10 +251,10 @@ static void test_cli(void)
     char index[2400], before[2400];
     snprintf(index, sizeof index, "%s/index.json", dir);
     size_t n0, n1;
-    char *a = slurp(index, &n0);
+    char *a = tu_slurp(index, &n0);
     char *again[] = {"-o", dir, "--seed", "9"};
     CHECK_INT(run_synth(4, again), 1);
-    char *b = slurp(index, &n1);
+    char *b = tu_slurp(index, &n1);
     CHECK(a && b && n0 == n1 && memcmp(a, b, n0) == 0);
     free(a);
     free(b);

@@ -9,7 +9,7 @@
 #include <uv.h>
 
 #include "net/tcpserver.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #define MSG_LEN 1000
 #define NMSG 12000     /* 12 MB in all, far beyond the kernel buffers plus the cap */

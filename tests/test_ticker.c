@@ -8,7 +8,7 @@
 #include <uv.h>
 
 #include "net/ticker.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #define NTICKS 120
 #define PERIOD_NS 3333333ull /* 300 Hz: not a whole number of milliseconds */

@@ -6,8 +6,9 @@
  * running average; bad options exit 2 and bad data exits 1 with one
  * line on stderr. */
 #include "model/checkpoint.h"
-#include "tests/check.h"
-#include "tests/train_fixture.h"
+#include "tests/support/check.h"
+#include "tests/support/train_fixture.h"
+#include "tests/support/util.h"
 
 #include <fcntl.h>
 #include <sys/wait.h>
@@ -42,27 +43,11 @@ static int run(const char *const *args)
     return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
 }
 
-static long file_size(const char *path)
-{
-    struct stat st;
-    return stat(path, &st) == 0 ? (long)st.st_size : -1;
-}
-
 static unsigned char *slurp(const char *path, long *n)
 {
-    *n = file_size(path);
-    FILE *f = fopen(path, "rb");
-    if (!f || *n < 0) {
-        if (f) fclose(f);
-        return NULL;
-    }
-    unsigned char *b = malloc((size_t)*n + 1);
-    if (b && fread(b, 1, (size_t)*n, f) != (size_t)*n) {
-        free(b);
-        b = NULL;
-    }
-    if (b) b[*n] = 0;
-    fclose(f);
+    size_t len = 0;
+    unsigned char *b = (unsigned char *)tu_slurp(path, &len);
+    *n = b ? (long)len : -1;
     return b;
 }
 
@@ -152,7 +137,7 @@ static void test_determinism_and_outputs(void)
     for (size_t i = 0; i < PNB_ARRAY_LEN(exts); i++) {
         char p[2300];
         out_path(p, sizeof p, "m1", exts[i]);
-        CHECK_MSG(file_size(p) > 0, "%s missing or empty", p);
+        CHECK_MSG(tu_file_size(p) > 0, "%s missing or empty", p);
     }
     /* The CSV: header, 2 autoencoder epochs, connector epochs 0..2. */
     char pc[2300];

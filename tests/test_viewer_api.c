@@ -19,7 +19,8 @@
 #include "net/daemon.h"
 #include "net/viewer.h"
 #include "src/proto/wsproto.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
+#include "tests/support/play_client.h"
 
 #define NAV 9                /* one more than the viewer shows */
 #define GEN_MS 2             /* a frame of every avatar each 2 ms: 500 Hz */
@@ -38,22 +39,6 @@ typedef struct app {
     atomic_int events_made;
     cJSON *final_status;     /* the viewer's counters at the stop */
 } app;
-
-static int free_port(void)
-{
-    int fd = socket(AF_INET, SOCK_STREAM, 0);
-    struct sockaddr_in a;
-    memset(&a, 0, sizeof a);
-    a.sin_family = AF_INET;
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    socklen_t len = sizeof a;
-    int port = -1;
-    if (bind(fd, (struct sockaddr *)&a, sizeof a) == 0 &&
-        getsockname(fd, (struct sockaddr *)&a, &len) == 0)
-        port = ntohs(a.sin_port);
-    close(fd);
-    return port;
-}
 
 /* ---- the loop side ----------------------------------------------------------- */
 
@@ -358,13 +343,15 @@ int main(void)
 {
     test_static();
     static app a;
-    a.port = free_port();
+    a.port = pc_free_port(NULL);
+    int up_port = pc_free_port(NULL);
+    pc_release_ports();
     CHECK(a.port > 0);
     pnb_config cfg;
     pnb_config_defaults(&cfg);
     pnb_err err = {{0}};
     char up[32];
-    snprintf(up, sizeof up, "127.0.0.1:%d", free_port());
+    snprintf(up, sizeof up, "127.0.0.1:%d", up_port);
     /* No upstream on purpose: the frames come from the test's timer. */
     CHECK(pnb_config_set(&cfg, "upstream", up, &err) == 0);
     CHECK(pnb_config_set(&cfg, "listen", "off", &err) == 0);

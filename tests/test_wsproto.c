@@ -9,7 +9,7 @@
 #include <string.h>
 
 #include "src/proto/wsproto.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 static void hex(const uint8_t *d, size_t n, char *out)
 {

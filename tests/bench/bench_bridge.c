@@ -42,7 +42,7 @@
 #include <time.h>
 #include <unistd.h>
 
-#include "tests/play_client.h"
+#include "tests/support/play_client.h"
 
 extern char **environ;
 
@@ -62,17 +62,6 @@ static void sleep_ms(int ms)
 {
     struct timespec ts = {ms / 1000, (long)(ms % 1000) * 1000000L};
     nanosleep(&ts, NULL);
-}
-
-static int free_port(void)
-{
-    int fd = socket(AF_INET, SOCK_STREAM, 0);
-    struct sockaddr_in a = {.sin_family = AF_INET, .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
-    socklen_t len = sizeof a;
-    bind(fd, (struct sockaddr *)&a, sizeof a);
-    getsockname(fd, (struct sockaddr *)&a, &len);
-    close(fd);
-    return ntohs(a.sin_port);
 }
 
 static int connect_to(int port)
@@ -136,19 +125,6 @@ static double cpu_s(pid_t pid)
         }
     }
     return (double)(ut + st) / (double)sysconf(_SC_CLK_TCK);
-}
-
-static long rss_kb(pid_t pid)
-{
-    char path[64], line[256];
-    snprintf(path, sizeof path, "/proc/%d/status", (int)pid);
-    FILE *f = fopen(path, "r");
-    long kb = -1;
-    if (!f) return -1;
-    while (fgets(line, sizeof line, f))
-        if (strncmp(line, "VmRSS:", 6) == 0) kb = atol(line + 6);
-    fclose(f);
-    return kb;
 }
 
 typedef struct client {
@@ -326,7 +302,8 @@ static void floor_main(int up_port, int lfd)
 static int measure(const char *relay, const char *bin, int n, int readers, int pin, double s,
                    result *r)
 {
-    int up_port = free_port(), down_port = free_port();
+    int up_port = pc_free_port(NULL), down_port = pc_free_port(NULL);
+    pc_release_ports();
     int lfd = -1, src = -1, dfd = -1;
     pid_t pid;
     char upstream[64], listen_arg[64], dport[16];
@@ -430,7 +407,7 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
     }
     sleep_ms(200);
     double cpu1 = cpu_s(pid);
-    r->rss_kb = rss_kb(pid);
+    r->rss_kb = pc_rss_kb(pid);
     r->cpu_pct = 100.0 * (cpu1 - cpu0) / ((double)(now_ns() - t0) * 1e-9);
     sh->stop = 1;
     for (int i = 0; i < readers; i++) waitpid(rpid[i], NULL, 0);

@@ -15,6 +15,7 @@
 #include <unistd.h>
 
 #include "src/bvh/bvh.h"
+#include "tests/support/util.h"
 
 #define RUNS 15
 
@@ -126,24 +127,6 @@ static long plain_read(const char *text, size_t len, float **out)
 
 /* ---- Driver ----------------------------------------------------------------- */
 
-static char *load(const char *path, size_t *len)
-{
-    FILE *f = fopen(path, "rb");
-    if (!f) return NULL;
-    fseek(f, 0, SEEK_END);
-    long n = ftell(f);
-    fseek(f, 0, SEEK_SET);
-    char *buf = malloc((size_t)n + 1);
-    if (buf && fread(buf, 1, (size_t)n, f) != (size_t)n) {
-        free(buf);
-        buf = NULL;
-    }
-    fclose(f);
-    if (buf) buf[n] = '\0'; /* for the strtod peer only; pnb_bvh_parse is given len */
-    *len = (size_t)n;
-    return buf;
-}
-
 /* One read by pnbridge (who 0) or the strtod peer (who 1), result freed;
  * returns the seconds taken, or -1. */
 static double time_read(int who, const char *text, size_t len)
@@ -197,7 +180,7 @@ int main(int argc, char **argv)
                  d && *d ? d : "../shared/data");
     }
     size_t len;
-    char *text = load(path, &len);
+    char *text = tu_slurp(path, &len);
     if (!text) {
         printf("SKIP: %s not found (give a BVH path or set PNB_SHARED_DATA)\n", path);
         return 0;

@@ -21,8 +21,8 @@
 
 #include "src/axis/axis.h"
 #include "src/bvh/bvh.h"
-#include "tests/play_client.h"
-#include "tests/bridge_client.h"
+#include "tests/support/play_client.h"
+#include "tests/support/bridge_client.h"
 
 #define NCLIENTS 100
 
@@ -102,10 +102,10 @@ int main(int argc, char **argv)
     if (pc_spawn(&play, "bench_splice_play", pargs, 1) != 0) return 1;
     char up[64], ctl[64], lst[64];
     snprintf(up, sizeof up, "127.0.0.1:%d", play.port);
-    int cport = free_port(), bport = free_port();
+    int cport = pc_free_port(NULL), bport = pc_free_port(NULL);
     snprintf(ctl, sizeof ctl, "127.0.0.1:%d", cport);
     snprintf(lst, sizeof lst, "binary:127.0.0.1:%d", bport);
-    free_ports_release();
+    pc_release_ports();
     const char *rargs[] = {"run", "--upstream", up, "--listen", lst, "--control", ctl, "--http",
                            "off", "--model", "model/default.pnm", "--library",
                            "recordings/kata", "--transition-start", start, "--mirror",
@@ -143,7 +143,7 @@ int main(int argc, char **argv)
         snprintf(req, sizeof req, "{\"cmd\":\"cue\",\"segment\":\"%s\"}", segs[c % 5]);
         size_t from = sb.n;
         uint64_t sent = pc_now_ns();
-        if (control(cport, req, rep, sizeof rep) != 0 || !strstr(rep, "\"ok\":true")) {
+        if (bc_control(cport, req, rep, sizeof rep) != 0 || !strstr(rep, "\"ok\":true")) {
             t_next = pc_now_ns() + 100000000ull; /* busy: try again shortly */
             continue;
         }
@@ -168,7 +168,7 @@ int main(int argc, char **argv)
         t_next = pc_now_ns() + 1500000000ull + (rng >> 33) % 8333333ull;
     }
     char status[1 << 16];
-    control(cport, "{\"cmd\":\"status\"}", status, sizeof status);
+    bc_control(cport, "{\"cmd\":\"status\"}", status, sizeof status);
     /* The peer: live frames forwarded, matched by content with the direct stream. */
     double *fwd = calloc(sd.n + 1, sizeof *fwd);
     int nfwd = 0;

@@ -2,7 +2,8 @@
  * counts it; a test's main ends with `return check_summary("name");`,
  * which prints "N passed, N failed" and exits non-zero on any failure.
  * A test that cannot run (missing shared data) returns CHECK_SKIP (77),
- * which CTest reports as skipped.
+ * which CTest reports as skipped.  The counters are the process's own (one
+ * test is one executable), defined in tests/support/check.c.
  */
 #ifndef PNB_TESTS_CHECK_H
 #define PNB_TESTS_CHECK_H
@@ -14,7 +15,7 @@
 
 #define CHECK_SKIP 77
 
-static int check_pass_count, check_fail_count;
+extern int check_pass_count, check_fail_count;
 
 #define CHECK_FAIL_AT(...)                                                   \
     do {                                                                     \
@@ -61,27 +62,11 @@ static int check_pass_count, check_fail_count;
                            check_b_ ? check_b_ : "(null)");                  \
     } while (0)
 
-static inline int check_summary(const char *name)
-{
-    printf("%s: %d passed, %d failed\n", name, check_pass_count, check_fail_count);
-    return check_fail_count ? 1 : 0;
-}
+/* Prints "name: N passed, N failed"; returns 1 on any failure, else 0. */
+int check_summary(const char *name);
 
-/* Path under the shared data folder, or NULL (with a skip message printed)
- * when the folder is absent. */
-static inline const char *check_shared_data(void)
-{
-    const char *d = getenv("PNB_SHARED_DATA");
-    static char buf[4096];
-    if (!d || !*d) d = "../shared/data";
-    snprintf(buf, sizeof buf, "%s/README.md", d);
-    FILE *f = fopen(buf, "r");
-    if (!f) {
-        printf("SKIP: shared data not found at %s\n", d);
-        return NULL;
-    }
-    fclose(f);
-    return d;
-}
+/* The shared data folder ($PNB_SHARED_DATA, else ../shared/data), or NULL
+ * (with a skip message printed) when it is absent.  The string is static. */
+const char *check_shared_data(void);
 
 #endif

@@ -1,20 +1,6 @@
-/* Synthetic PN motion and kata libraries for the splice tests: smooth
- * sinusoidal takes on the built-in PN skeleton, written as BVH, and an
- * index.json over them.  Header-only; each test includes it once. */
-#ifndef PNB_TESTS_SPLICE_FIXTURE_H
-#define PNB_TESTS_SPLICE_FIXTURE_H
+#include "tests/support/splice_fixture.h"
 
-#include <math.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-
-#include "src/bvh/bvh.h"
-#include "src/bvh/skeleton.h"
-
-/* Fills frame f of a take with style `style` (different styles move
- * differently): small rotations on every joint, a walk of the hips. */
-static inline void sf_frame(const pnb_skeleton *s, int f, double rate, int style, float *v)
+void sf_frame(const pnb_skeleton *s, int f, double rate, int style, float *v)
 {
     double t = f / rate, k = 1.0 + 0.37 * style;
     memset(v, 0, (size_t)s->nchannels * sizeof *v);
@@ -36,8 +22,7 @@ static inline void sf_frame(const pnb_skeleton *s, int f, double rate, int style
     }
 }
 
-/* Writes a take of `frames` frames at `rate` to path; 0 or -1. */
-static inline int sf_write_take(const char *path, int frames, double rate, int style, pnb_layout layout)
+int sf_write_take(const char *path, int frames, double rate, int style, pnb_layout layout)
 {
     pnb_motion m;
     memset(&m, 0, sizeof m);
@@ -56,11 +41,7 @@ static inline int sf_write_take(const char *path, int frames, double rate, int s
     return rc;
 }
 
-/* A library in dir: clips "kata-a" (240 frames, style 1) and "kata-b"
- * (180 frames, style 2) at 120 fps, segment kata-a-part = frames [30, 200)
- * of kata-a, plus whatever extra JSON entries `extra` holds (may be "",
- * else starts with a comma). */
-static inline int sf_write_library(const char *dir, const char *extra)
+int sf_write_library(const char *dir, const char *extra)
 {
     char p[1024];
     snprintf(p, sizeof p, "%.900s/a.bvh", dir);
@@ -78,9 +59,7 @@ static inline int sf_write_library(const char *dir, const char *extra)
     return fclose(f) == 0 ? 0 : -1;
 }
 
-/* Largest bone-length error of a frame on skeleton s (no position
- * channels below the root), cm. */
-static inline double sf_bone_error(const pnb_skeleton *s, const float *v)
+double sf_bone_error(const pnb_skeleton *s, const float *v)
 {
     pnb_vec3 pos[PNB_MAX_JOINTS];
     pnb_quat rot[PNB_MAX_JOINTS];
@@ -95,8 +74,7 @@ static inline double sf_bone_error(const pnb_skeleton *s, const float *v)
     return worst;
 }
 
-/* Resolver for pnb_library_load: NAME -> $PNB_SOURCE_DIR/model/maps/NAME.json. */
-static inline int sf_resolve(void *user, const char *name, char *path, size_t cap, pnb_err *err)
+int sf_resolve(void *user, const char *name, char *path, size_t cap, pnb_err *err)
 {
     (void)user;
     const char *src = getenv("PNB_SOURCE_DIR");
@@ -106,5 +84,3 @@ static inline int sf_resolve(void *user, const char *name, char *path, size_t ca
     fclose(f);
     return 0;
 }
-
-#endif

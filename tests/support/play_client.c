@@ -1,48 +1,19 @@
-/* Helpers for the end-to-end tests of `pnbridge play`: start the binary
- * with its stderr in a file, find the port it listens on from its startup
- * line, connect plain blocking sockets, and collect decoded frames with
- * their arrival times.  Everything is static: each test includes it once.
- */
-#ifndef PNB_TESTS_PLAY_CLIENT_H
-#define PNB_TESTS_PLAY_CLIENT_H
+#include "tests/support/play_client.h"
 
-#include <arpa/inet.h>
-#include <errno.h>
-#include <fcntl.h>
-#include <netinet/in.h>
-#include <netinet/tcp.h>
-#include <poll.h>
-#include <signal.h>
-#include <spawn.h>
-#include <stdint.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include <sys/socket.h>
-#include <sys/stat.h>
-#include <sys/wait.h>
-#include <time.h>
-#include <unistd.h>
-
-#include "src/axis/axis.h"
-
-extern char **environ;
-
-static inline uint64_t pc_now_ns(void)
+uint64_t pc_now_ns(void)
 {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (uint64_t)ts.tv_sec * 1000000000u + (uint64_t)ts.tv_nsec;
 }
 
-static inline void pc_sleep_ms(int ms)
+void pc_sleep_ms(int ms)
 {
     struct timespec ts = {ms / 1000, (long)(ms % 1000) * 1000000L};
     nanosleep(&ts, NULL);
 }
 
-/* The scratch folder for this test (created), from PNB_TEST_TMP. */
-static inline const char *pc_tmpdir(void)
+const char *pc_tmpdir(void)
 {
     static char dir[1024];
     const char *t = getenv("PNB_TEST_TMP");
@@ -51,8 +22,7 @@ static inline const char *pc_tmpdir(void)
     return dir;
 }
 
-/* The resident set of a process in kB (VmRSS), or -1. */
-static inline long pc_rss_kb(pid_t pid)
+long pc_rss_kb(pid_t pid)
 {
     char path[64], line[256];
     snprintf(path, sizeof path, "/proc/%d/status", (int)pid);
@@ -65,22 +35,13 @@ static inline long pc_rss_kb(pid_t pid)
     return kb;
 }
 
-static inline const char *pc_binary(void)
+const char *pc_binary(void)
 {
     const char *b = getenv("PNB_BINARY");
     return b && *b ? b : "./pnbridge";
 }
 
-typedef struct pc_proc {
-    pid_t pid;
-    char errpath[1200];   /* the child's stderr */
-    int port;             /* from the startup line, or 0 */
-    int status;           /* wait status once reaped */
-    int reaped;
-} pc_proc;
-
-/* Reads the child's stderr file into buf (NUL-terminated). */
-static inline size_t pc_read_stderr(const pc_proc *p, char *buf, size_t cap)
+size_t pc_read_stderr(const pc_proc *p, char *buf, size_t cap)
 {
     FILE *f = fopen(p->errpath, "rb");
     size_t n = 0;
@@ -92,11 +53,7 @@ static inline size_t pc_read_stderr(const pc_proc *p, char *buf, size_t cap)
     return n;
 }
 
-/* Starts `pnbridge ARGS...` (args NULL-terminated, without the binary) with
- * stderr in TMP/tag.err.  With wait_port, waits up to 10 s for the
- * "play: serving ... on HOST:PORT" line and parses the port; returns 0 when
- * it came (or when not waiting), -1 otherwise. */
-static inline int pc_spawn(pc_proc *p, const char *tag, const char *const *args, int wait_port)
+int pc_spawn(pc_proc *p, const char *tag, const char *const *args, int wait_port)
 {
     memset(p, 0, sizeof *p);
     snprintf(p->errpath, sizeof p->errpath, "%s/%s.err", pc_tmpdir(), tag);
@@ -140,9 +97,7 @@ static inline int pc_spawn(pc_proc *p, const char *tag, const char *const *args,
     return -1;
 }
 
-/* Waits up to timeout_ms for the child to exit; returns its exit code, or
- * -1 if it is still running (then it is killed) or died by a signal. */
-static inline int pc_wait(pc_proc *p, int timeout_ms)
+int pc_wait(pc_proc *p, int timeout_ms)
 {
     if (!p->pid) return -1;
     for (int waited = 0; !p->reaped; waited += 10) {
@@ -162,27 +117,51 @@ static inline int pc_wait(pc_proc *p, int timeout_ms)
     return WIFEXITED(p->status) ? WEXITSTATUS(p->status) : -1;
 }
 
-static inline int pc_stop(pc_proc *p, int sig, int timeout_ms)
+int pc_stop(pc_proc *p, int sig, int timeout_ms)
 {
     if (p->pid && !p->reaped) kill(p->pid, sig);
     return pc_wait(p, timeout_ms);
 }
 
-/* A blocking TCP connection to 127.0.0.1:port, or -1.  rcvbuf > 0 shrinks
- * the receive buffer (a slow client). */
-/* Asks the kernel to stamp each received chunk on fd (SO_TIMESTAMPNS), for
- * pc_recv_stamped.  Returns 0 or -1. */
-static inline int pc_stamp_receives(int fd)
+/* The sockets pc_free_port keeps bound; more than this many are left bound
+ * (still distinct ports) until the process ends. */
+static int held[16], nheld;
+
+int pc_free_port(int *fd)
+{
+    int s = socket(AF_INET, SOCK_STREAM, 0);
+    if (s < 0) return -1;
+    if (fd) {
+        int one = 1;
+        setsockopt(s, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+    }
+    struct sockaddr_in a;
+    memset(&a, 0, sizeof a);
+    a.sin_family = AF_INET;
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    socklen_t len = sizeof a;
+    if (bind(s, (struct sockaddr *)&a, sizeof a) != 0 ||
+        getsockname(s, (struct sockaddr *)&a, &len) != 0) {
+        close(s);
+        return -1;
+    }
+    if (fd) *fd = s;
+    else if (nheld < (int)PNB_ARRAY_LEN(held)) held[nheld++] = s;
+    return ntohs(a.sin_port);
+}
+
+void pc_release_ports(void)
+{
+    while (nheld) close(held[--nheld]);
+}
+
+int pc_stamp_receives(int fd)
 {
     int on = 1;
     return setsockopt(fd, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
 }
 
-/* recv() into buf (cap bytes); *at gets the kernel's receive time of the
- * chunk in ns (CLOCK_REALTIME) when fd stamps receives, else the time of
- * the call's return.  A reader that is itself late to read then still
- * sees when the bytes arrived.  Returns recv's result. */
-static inline ssize_t pc_recv_stamped(int fd, void *buf, size_t cap, uint64_t *at)
+ssize_t pc_recv_stamped(int fd, void *buf, size_t cap, uint64_t *at)
 {
     struct iovec iov = {buf, cap};
     union {
@@ -204,7 +183,7 @@ static inline ssize_t pc_recv_stamped(int fd, void *buf, size_t cap, uint64_t *a
     return r;
 }
 
-static inline int pc_connect(int port, int rcvbuf)
+int pc_connect(int port, int rcvbuf)
 {
     int fd = socket(AF_INET, SOCK_STREAM, 0);
     if (fd < 0) return -1;
@@ -221,28 +200,7 @@ static inline int pc_connect(int port, int rcvbuf)
     return fd;
 }
 
-/* One received frame, copied out of the decoder. */
-typedef struct pc_frame {
-    uint64_t t_ns;            /* arrival of the read that completed it */
-    pnb_axis_format format;
-    uint32_t avatar_index, frame_index;
-    int has_frame_index, with_disp, with_ref, nvalues;
-    char name[PNB_AXIS_NAME_MAX];
-    float *values;            /* (nvalues) owned */
-    uint8_t header[PNB_AXIS_HEADER_SIZE]; /* binary frames: the raw header */
-} pc_frame;
-
-typedef struct pc_stream {
-    pc_frame *f;
-    size_t n, cap;
-    uint64_t bytes;
-    uint64_t t_now;           /* arrival time of the chunk being decoded */
-    uint64_t nul_bytes;       /* NUL bytes seen anywhere in text streams */
-    int eof;                  /* the server closed the connection */
-    size_t max_frames;        /* stop after this many (0: no limit) */
-} pc_stream;
-
-static inline int pc_on_frame(void *user, const pnb_axis_frame *fr)
+int pc_on_frame(void *user, const pnb_axis_frame *fr)
 {
     pc_stream *s = user;
     if (s->n == s->cap) {
@@ -272,9 +230,7 @@ static inline int pc_on_frame(void *user, const pnb_axis_frame *fr)
     return 0;
 }
 
-/* Reads from fd into s until EOF, until max_frames frames, or until
- * timeout_ms passes without data.  Returns 0, or -1 on a decoder error. */
-static inline int pc_collect(int fd, pnb_axis_decoder *d, pc_stream *s, int timeout_ms)
+int pc_collect(int fd, pnb_axis_decoder *d, pc_stream *s, int timeout_ms)
 {
     static uint8_t buf[65536];
     pnb_err err = {{0}};
@@ -298,11 +254,8 @@ static inline int pc_collect(int fd, pnb_axis_decoder *d, pc_stream *s, int time
     }
 }
 
-/* One poll over n sockets (up to 8): whatever each has is read and decoded
- * into its stream, stamped with the read's time.  Waits at most
- * timeout_ms for the first data. */
-static inline void pc_pump(int n, const int *fds, pnb_axis_decoder *const *ds, pc_stream *const *ss,
-                           int timeout_ms)
+void pc_pump(int n, const int *fds, pnb_axis_decoder *const *ds, pc_stream *const *ss,
+             int timeout_ms)
 {
     static uint8_t buf[65536];
     struct pollfd pf[8];
@@ -320,11 +273,9 @@ static inline void pc_pump(int n, const int *fds, pnb_axis_decoder *const *ds, p
     }
 }
 
-static inline void pc_stream_free(pc_stream *s)
+void pc_stream_free(pc_stream *s)
 {
     for (size_t i = 0; i < s->n; i++) free(s->f[i].values);
     free(s->f);
     memset(s, 0, sizeof *s);
 }
-
-#endif

@@ -1,14 +1,7 @@
-/* An independent forward kinematics for the tests: 4x4-free, matrix-only,
- * written from the BVH definition without the quaternion code under test.
- * Local transform = translate(offset, with position channels replacing its
- * components) * R(ch1) * R(ch2) * ... in listed order. */
-#ifndef PNB_TESTS_FK_REF_H
-#define PNB_TESTS_FK_REF_H
+#include "tests/support/fk_ref.h"
 
 #include <math.h>
 #include <string.h>
-
-#include "src/bvh/skeleton.h"
 
 static void ref_axis_matrix(int axis, double deg, double m[3][3])
 {
@@ -32,8 +25,7 @@ static void ref_matmul(const double a[3][3], const double b[3][3], double out[3]
     memcpy(out, t, sizeof t);
 }
 
-/* pos: (njoints, 3) in cm; gm: (njoints) global rotation matrices. */
-static void ref_fk(const pnb_skeleton *s, const float *frame, double (*pos)[3],
+void ref_fk(const pnb_skeleton *s, const float *frame, double (*pos)[3],
                    double (*gm)[3][3])
 {
     for (int i = 0; i < s->njoints; i++) {
@@ -62,5 +54,3 @@ static void ref_fk(const pnb_skeleton *s, const float *frame, double (*pos)[3],
         }
     }
 }
-
-#endif

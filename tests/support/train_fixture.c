@@ -1,19 +1,4 @@
-/* Shared by the training tests: small synthetic PN clips written as BVH
- * files, with smooth motion (a walk along a curve, joints swinging), so
- * the whole pipeline BVH -> FK -> map -> features runs on files the
- * project makes itself. */
-#ifndef PNB_TESTS_TRAIN_FIXTURE_H
-#define PNB_TESTS_TRAIN_FIXTURE_H
-
-#include <math.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include <sys/stat.h>
-#include <unistd.h>
-
-#include "src/bvh/bvh.h"
-#include "src/bvh/skeleton.h"
+#include "tests/support/train_fixture.h"
 
 /* Writes clip k (seeds the frequencies and phases) of frames frames at
  * rate fps with the PN skeleton (no displacement) to path.  Returns 0. */
@@ -61,9 +46,7 @@ static int fixture_write_clip(const char *path, int k, int frames, double rate)
     return rc;
 }
 
-/* Makes dir (and its parent, PNB_TEST_TMP) and writes n clips
- * dir/clip_00.bvh ... of frames[i % nf] frames at 30 fps. */
-static int fixture_write_set(const char *dir, int n, const int *frames, int nf)
+int fixture_write_set(const char *dir, int n, const int *frames, int nf)
 {
     char path[4096];
     const char *tmp = getenv("PNB_TEST_TMP");
@@ -76,20 +59,16 @@ static int fixture_write_set(const char *dir, int n, const int *frames, int nf)
     return 0;
 }
 
-/* The test's scratch folder: $PNB_TEST_TMP/name.pid (or /tmp/...). */
-static void fixture_dir(char *out, size_t cap, const char *name)
+void fixture_dir(char *out, size_t cap, const char *name)
 {
     const char *tmp = getenv("PNB_TEST_TMP");
     snprintf(out, cap, "%s/%s.%ld", tmp && *tmp ? tmp : "/tmp", name, (long)getpid());
 }
 
-/* Removes the scratch folder (best effort). */
-static void fixture_remove(const char *dir)
+void fixture_remove(const char *dir)
 {
     char cmd[4200];
     if (strchr(dir, '\'')) return;
     snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
     if (system(cmd) != 0) fprintf(stderr, "note: could not remove %s\n", dir);
 }
-
-#endif

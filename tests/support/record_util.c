@@ -1,48 +1,25 @@
-/* Helpers for the end-to-end tests of `pnbridge record` (test_record.c,
- * test_record_torture.c): child processes, free loopback ports, synthetic
- * takes, and comparing a recording with the take that was played. */
-#ifndef PNB_TESTS_RECORD_UTIL_H
-#define PNB_TESTS_RECORD_UTIL_H
+#include "tests/support/record_util.h"
 
-#include <arpa/inet.h>
-#include <dirent.h>
-#include <errno.h>
-#include <fcntl.h>
-#include <netinet/in.h>
-#include <signal.h>
-#include <stdarg.h>
-#include <stdint.h>
-#include <sys/resource.h>
-#include <sys/socket.h>
-#include <sys/stat.h>
-#include <sys/wait.h>
-#include <time.h>
-#include <unistd.h>
+#include <math.h>
 
-#include "src/bvh/bvh.h"
-#include "src/bvh/skeleton.h"
-#include "tests/check.h"
+const char *ru_bin;
+char ru_tmp[2048];
 
-static const char *ru_bin;     /* the pnbridge executable */
-static char ru_tmp[2048];      /* this test's scratch folder */
-
-static inline int64_t ru_now_ns(void)
+int64_t ru_now_ns(void)
 {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
 }
 
-static inline void ru_sleep_ms(int ms)
+void ru_sleep_ms(int ms)
 {
     struct timespec ts = {ms / 1000, (long)(ms % 1000) * 1000000L};
     while (nanosleep(&ts, &ts) != 0 && errno == EINTR) {
     }
 }
 
-/* A path in the scratch folder (a few rotating buffers). */
-static const char *ru_path(const char *fmt, ...) PNB_PRINTF(1, 2);
-static const char *ru_path(const char *fmt, ...)
+const char *ru_path(const char *fmt, ...)
 {
     static char bufs[64][4096];
     static int k;
@@ -56,8 +33,7 @@ static const char *ru_path(const char *fmt, ...)
     return bufs[k];
 }
 
-/* Sets up ru_bin and ru_tmp; returns 0, or CHECK_SKIP without a binary. */
-static inline int ru_init(const char *name)
+int ru_init(const char *name)
 {
     ru_bin = getenv("PNB_BINARY");
     if (!ru_bin || access(ru_bin, X_OK) != 0) {
@@ -73,9 +49,7 @@ static inline int ru_init(const char *name)
     return 0;
 }
 
-/* Removes the scratch folder when every check passed (kept otherwise, with
- * the children's logs, to see what went wrong). */
-static inline void ru_cleanup(void)
+void ru_cleanup(void)
 {
     if (check_fail_count || !ru_tmp[0]) return;
     DIR *d = opendir(ru_tmp);
@@ -91,16 +65,11 @@ static inline void ru_cleanup(void)
     rmdir(ru_tmp);
 }
 
-/* The port `pnbridge play --port 0` bound, from its "serving ... on
- * HOST:PORT" line in errlog; -1 when it does not appear within timeout_s.
- * (Letting play pick the port avoids the race of choosing a free port for
- * it while other tests run.) */
-static char *ru_slurp(const char *path);
-static inline int ru_play_port(const char *errlog, double timeout_s)
+int ru_play_port(const char *errlog, double timeout_s)
 {
     int64_t end = ru_now_ns() + (int64_t)(timeout_s * 1e9);
     while (ru_now_ns() < end) {
-        char *t = ru_slurp(errlog);
+        char *t = tu_slurp(errlog, NULL);
         char *line = t ? strstr(t, "play: serving ") : NULL;
         char *nl = line ? strchr(line, '\n') : NULL;
         if (nl) {
@@ -116,9 +85,7 @@ static inline int ru_play_port(const char *errlog, double timeout_s)
     return -1;
 }
 
-/* Runs argv (NULL-terminated; argv[0] a path) with stderr into errlog and
- * stdout into /dev/null; fsize_limit > 0 sets RLIMIT_FSIZE in the child. */
-static inline pid_t ru_spawn(const char *const argv[], const char *errlog, long fsize_limit)
+pid_t ru_spawn(const char *const argv[], const char *errlog, long fsize_limit)
 {
     pid_t pid = fork();
     if (pid != 0) return pid;
@@ -141,9 +108,7 @@ static inline pid_t ru_spawn(const char *const argv[], const char *errlog, long 
     _exit(127);
 }
 
-/* Waits for pid: its exit code, 128 + signal, or -1 after timeout_s (the
- * child is then killed). */
-static inline int ru_wait(pid_t pid, double timeout_s)
+int ru_wait(pid_t pid, double timeout_s)
 {
     int64_t end = ru_now_ns() + (int64_t)(timeout_s * 1e9);
     for (;;) {
@@ -164,44 +129,20 @@ static inline int ru_wait(pid_t pid, double timeout_s)
     }
 }
 
-/* Runs argv to the end: its exit code (see ru_wait). */
-static inline int ru_run(const char *const argv[], const char *errlog, double timeout_s)
+int ru_run(const char *const argv[], const char *errlog, double timeout_s)
 {
     pid_t pid = ru_spawn(argv, errlog, 0);
     return pid < 0 ? -1 : ru_wait(pid, timeout_s);
 }
 
-static char *ru_slurp(const char *path)
+void ru_show_log(const char *what, const char *errlog)
 {
-    FILE *f = fopen(path, "rb");
-    if (!f) return NULL;
-    char *d = NULL;
-    size_t cap = 0, n = 0;
-    for (;;) {
-        if (n + 4096 + 1 > cap) {
-            cap = cap ? cap * 2 : 8192;
-            char *nd = realloc(d, cap);
-            if (!nd) break;
-            d = nd;
-        }
-        size_t got = fread(d + n, 1, cap - n - 1, f);
-        n += got;
-        if (got == 0) break;
-    }
-    fclose(f);
-    if (d) d[n] = '\0';
-    return d;
-}
-
-/* Prints a child's log after a failure, to see why. */
-static inline void ru_show_log(const char *what, const char *errlog)
-{
-    char *t = ru_slurp(errlog);
+    char *t = tu_slurp(errlog, NULL);
     fprintf(stderr, "---- %s (%s)\n%s----\n", what, errlog, t ? t : "(none)\n");
     free(t);
 }
 
-static inline int ru_wait_file(const char *path, double timeout_s)
+int ru_wait_file(const char *path, double timeout_s)
 {
     int64_t end = ru_now_ns() + (int64_t)(timeout_s * 1e9);
     while (access(path, F_OK) != 0) {
@@ -211,10 +152,7 @@ static inline int ru_wait_file(const char *path, double timeout_s)
     return 0;
 }
 
-/* A synthetic take on the built-in PN skeleton: smooth values different in
- * every frame and channel, in a range where float32 text matters. */
-static inline int ru_write_synthetic(const char *path, pnb_layout layout, double rate, int frames,
-                              int seed)
+int ru_write_synthetic(const char *path, pnb_layout layout, double rate, int frames, int seed)
 {
     pnb_motion m;
     pnb_err err = {{0}};
@@ -236,8 +174,7 @@ static inline int ru_write_synthetic(const char *path, pnb_layout layout, double
     return rc;
 }
 
-/* Reads a BVH (lenient when asked); -1 with the message printed. */
-static inline int ru_read(const char *path, pnb_motion *m, int lenient)
+int ru_read(const char *path, pnb_motion *m, int lenient)
 {
     pnb_err err = {{0}};
     pnb_bvh_opts o = {.lenient = lenient, .warning = {0}};
@@ -248,9 +185,7 @@ static inline int ru_read(const char *path, pnb_motion *m, int lenient)
     return 0;
 }
 
-/* Equality of one frame: bit for bit (rel_tol < 0), or within rel_tol of the
- * source value's magnitude (text at N digits). */
-static inline int ru_frame_eq(const float *a, const float *src, int n, double rel_tol)
+int ru_frame_eq(const float *a, const float *src, int n, double rel_tol)
 {
     if (rel_tol < 0) return memcmp(a, src, (size_t)n * sizeof *a) == 0;
     for (int i = 0; i < n; i++)
@@ -259,11 +194,8 @@ static inline int ru_frame_eq(const float *a, const float *src, int n, double re
     return 1;
 }
 
-/* The recording's frames [from, to) are consecutive frames of the looping
- * source: rec[from + j] == src[(off + j) % N] for one offset off.  Returns
- * the offset, or -1 (printing the first mismatch). */
-static inline int ru_match_loop(const pnb_motion *rec, int from, int to, const pnb_motion *src,
-                         double rel_tol)
+int ru_match_loop(const pnb_motion *rec, int from, int to, const pnb_motion *src,
+                  double rel_tol)
 {
     const int C = src->skel.nchannels, N = src->nframes;
     if (rec->skel.nchannels != C) {
@@ -288,5 +220,3 @@ static inline int ru_match_loop(const pnb_motion *rec, int from, int to, const p
             to, best, best_len);
     return -1;
 }
-
-#endif

@@ -1,34 +1,26 @@
-/* Shared by the Axis codec tests: a seeded generator, realistic frames,
- * streams built from them (with varied terminators and optional garbage,
- * recording each frame's raw span) and a chunked decode that compares every
- * frame with what was encoded. */
-#ifndef PNB_TESTS_AXIS_FIXTURE_H
-#define PNB_TESTS_AXIS_FIXTURE_H
+#include "tests/support/axis_fixture.h"
 
-#include <stdint.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
+#include <math.h>
 
-#include "src/axis/axis.h"
-#include "tests/check.h"
-
-static inline uint64_t rng_next(uint64_t *s)
+uint64_t rng_next(uint64_t *s)
 {
     uint64_t z = (*s += 0x9E3779B97F4A7C15ull);
     z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
     z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
     return z ^ (z >> 31);
 }
-static inline double rng_unit(uint64_t *s) { return (double)(rng_next(s) >> 11) * 0x1p-53; }
-static inline size_t rng_range(uint64_t *s, size_t lo, size_t hi) /* inclusive */
+
+static double rng_unit(uint64_t *s)
+{
+    return (double)(rng_next(s) >> 11) * 0x1p-53;
+}
+
+size_t rng_range(uint64_t *s, size_t lo, size_t hi)
 {
     return lo + (size_t)(rng_next(s) % (hi - lo + 1));
 }
 
-/* A value as Axis prints it: cm for positions, degrees for angles, with 2..6
- * decimals. */
-static inline float realistic_value(uint64_t *s, int is_pos)
+float realistic_value(uint64_t *s, int is_pos)
 {
     double span = is_pos ? 300.0 : 180.0;
     int dec = (int)rng_range(s, 2, 6);
@@ -37,20 +29,7 @@ static inline float realistic_value(uint64_t *s, int is_pos)
     return (float)v;
 }
 
-/* ---- expected frames and stream building ------------------------------ */
-
-typedef struct tframe {
-    pnb_axis_format fmt;
-    uint32_t idx;
-    char name[PNB_AXIS_NAME_MAX];
-    int disp, ref, n, digits;
-    uint32_t fi;             /* FrameIndex written (current binary) */
-    float v[360];            /* what was encoded */
-    float expect[360];       /* what decoding must give (text: the printed value) */
-    size_t off, len;         /* raw span in the stream */
-} tframe;
-
-static inline void fill_frame(tframe *t, uint64_t *s, pnb_axis_format fmt, int disp, int ref)
+void fill_frame(tframe *t, uint64_t *s, pnb_axis_format fmt, int disp, int ref)
 {
     static const struct { uint32_t idx; const char *name; } avatars[3] = {
         {0, "Avatar00"}, {1, "Performer_B"}, {7, "Third-Suit_with_31_bytes_name_x"},
@@ -77,7 +56,7 @@ static inline void fill_frame(tframe *t, uint64_t *s, pnb_axis_format fmt, int d
     }
 }
 
-static inline pnb_axis_frame as_frame(const tframe *t)
+pnb_axis_frame as_frame(const tframe *t)
 {
     pnb_axis_frame f = {0};
     f.avatar_index = t->idx;
@@ -89,10 +68,7 @@ static inline pnb_axis_frame as_frame(const tframe *t)
     return f;
 }
 
-/* Random garbage with no whitespace or NUL (so every byte counts as
- * skipped) whose last byte is not a digit (so it cannot glue onto a
- * following IDX). */
-static inline size_t make_garbage(uint64_t *s, uint8_t *o, size_t maxlen)
+size_t make_garbage(uint64_t *s, uint8_t *o, size_t maxlen)
 {
     size_t n = rng_range(s, 1, maxlen);
     for (size_t i = 0; i < n; i++) {
@@ -105,10 +81,8 @@ static inline size_t make_garbage(uint64_t *s, uint8_t *o, size_t maxlen)
     return n;
 }
 
-/* Encodes frames into out with varied terminators and optional garbage in
- * between; records each frame's raw span.  Returns the stream length. */
-static inline size_t build_stream(tframe *fr, int nf, uint8_t *out, size_t cap, uint64_t *s,
-                           int garbage, uint64_t *garbage_bytes)
+size_t build_stream(tframe *fr, int nf, uint8_t *out, size_t cap, uint64_t *s, int garbage,
+                    uint64_t *garbage_bytes)
 {
     pnb_axis_encoder text, bin, old;
     pnb_axis_encoder_init(&text, PNB_AXIS_TEXT);
@@ -150,20 +124,13 @@ static inline size_t build_stream(tframe *fr, int nf, uint8_t *out, size_t cap, 
     return o;
 }
 
-/* ---- decoding with a chunker and comparing --------------------------- */
-
-typedef struct run_result {
-    int frames, mismatches;
-    char first_bad[200];
-} run_result;
-
-static inline void note_bad(run_result *r, const char *what, int k)
+static void note_bad(run_result *r, const char *what, int k)
 {
     if (r->mismatches++ == 0) snprintf(r->first_bad, sizeof r->first_bad, "frame %d: %s", k, what);
 }
 
-static inline void compare_frame(run_result *r, const pnb_axis_frame *f, const tframe *t,
-                          const uint8_t *stream, int k)
+void compare_frame(run_result *r, const pnb_axis_frame *f, const tframe *t,
+                   const uint8_t *stream, int k)
 {
     if (f->format != t->fmt) note_bad(r, "format", k);
     else if (f->avatar_index != t->idx) note_bad(r, "avatar index", k);
@@ -178,12 +145,8 @@ static inline void compare_frame(run_result *r, const pnb_axis_frame *f, const t
         note_bad(r, "raw bytes", k);
 }
 
-/* chunk == 0: random sizes 1..4000 from seed; else fixed size.  Each chunk
- * is copied into its own allocation of exactly its size, scribbled over and
- * freed once drained, so a decoder that read past a chunk (AddressSanitizer
- * builds) or kept a pointer into an old one would be caught. */
-static inline run_result decode_stream(pnb_axis_decoder *d, const uint8_t *stream, size_t n,
-                                size_t chunk, uint64_t seed, const tframe *exp, int nexp)
+run_result decode_stream(pnb_axis_decoder *d, const uint8_t *stream, size_t n, size_t chunk,
+                         uint64_t seed, const tframe *exp, int nexp)
 {
     run_result r = {0};
     size_t pos = 0;
@@ -205,20 +168,10 @@ static inline run_result decode_stream(pnb_axis_decoder *d, const uint8_t *strea
     return r;
 }
 
-static inline pnb_axis_decoder *new_decoder(void)
+pnb_axis_decoder *new_decoder(void)
 {
     pnb_err err = {{0}};
     pnb_axis_decoder *d = pnb_axis_decoder_create(NULL, &err);
     CHECK_MSG(d != NULL, "create: %s", err.msg);
     return d;
 }
-
-#define CHECK_RUN(r, nexp, label)                                                 \
-    do {                                                                          \
-        CHECK_MSG((r).frames == (nexp), "%s: %d frames, expected %d", label,      \
-                  (r).frames, (int)(nexp));                                       \
-        CHECK_MSG((r).mismatches == 0, "%s: %d mismatches, first %s", label,      \
-                  (r).mismatches, (r).first_bad);                                 \
-    } while (0)
-
-#endif

@@ -1,0 +1,35 @@
+/* Synthetic PN motion and kata libraries for the splice tests: smooth
+ * sinusoidal takes on the built-in PN skeleton, written as BVH, and an
+ * index.json over them.  Part of the pnbtest library (tests/support). */
+#ifndef PNB_TESTS_SPLICE_FIXTURE_H
+#define PNB_TESTS_SPLICE_FIXTURE_H
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "src/bvh/bvh.h"
+#include "src/bvh/skeleton.h"
+
+/* Fills frame f of a take with style `style` (different styles move
+ * differently): small rotations on every joint, a walk of the hips. */
+void sf_frame(const pnb_skeleton *s, int f, double rate, int style, float *v);
+
+/* Writes a take of `frames` frames at `rate` to path; 0 or -1. */
+int sf_write_take(const char *path, int frames, double rate, int style, pnb_layout layout);
+
+/* A library in dir: clips "kata-a" (240 frames, style 1) and "kata-b"
+ * (180 frames, style 2) at 120 fps, segment kata-a-part = frames [30, 200)
+ * of kata-a, plus whatever extra JSON entries `extra` holds (may be "",
+ * else starts with a comma). */
+int sf_write_library(const char *dir, const char *extra);
+
+/* Largest bone-length error of a frame on skeleton s (no position
+ * channels below the root), cm. */
+double sf_bone_error(const pnb_skeleton *s, const float *v);
+
+/* Resolver for pnb_library_load: NAME -> $PNB_SOURCE_DIR/model/maps/NAME.json. */
+int sf_resolve(void *user, const char *name, char *path, size_t cap, pnb_err *err);
+
+#endif
