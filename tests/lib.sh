@@ -5,6 +5,9 @@
 #   check WHAT CMD...     counts a pass or a fail
 #   free_ports N          N free loopback ports, held at once so they differ
 #   wait_port PORT        until PORT accepts, at most 10 s
+#   add_counts FILE       adds the counts a check of tests/driver.py wrote
+#   $driver               tests/driver.py, run as: python3 "$driver" SUBCOMMAND ...
+driver=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)/driver.py
 mkdir -p "$tmp"
 pids=()
 pass=0 fail=0
@@ -20,24 +23,14 @@ check() { # check DESCRIPTION CONDITION...
     shift
     if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
 }
-free_ports() {
-    python3 - "$1" <<'PY'
-import socket, sys
-s = [socket.socket() for _ in range(int(sys.argv[1]))]
-for x in s: x.bind(("127.0.0.1", 0))
-print(*[x.getsockname()[1] for x in s])
-PY
-}
-wait_port() {
-    python3 - "$1" <<'PY'
-import socket, sys, time
-end = time.time() + 10
-while time.time() < end:
-    try:
-        socket.create_connection(("127.0.0.1", int(sys.argv[1])), 0.5).close()
-        sys.exit(0)
-    except OSError:
-        time.sleep(0.05)
-sys.exit(1)
-PY
+free_ports() { python3 "$driver" free-ports "$1"; }
+wait_port() { python3 "$driver" wait-port "$1"; }
+add_counts() {
+    local p f
+    if read -r p f <"$1" 2>/dev/null; then
+        pass=$((pass + p)) fail=$((fail + f))
+    else
+        fail=$((fail + 1))
+        echo "FAIL: $1 gave no counts" >&2
+    fi
 }

@@ -4,9 +4,7 @@
 set -u
 bin=${PNB_BINARY:?PNB_BINARY not set}
 tmp=${PNB_TEST_TMP:-/tmp}/cli.$$
-mkdir -p "$tmp"
-trap 'rm -rf "$tmp"' EXIT
-pass=0 fail=0
+. "$(dirname "$0")/lib.sh"
 
 expect() { # expect CODE DESCRIPTION -- command...
     local want=$1 what=$2
@@ -20,11 +18,6 @@ expect() { # expect CODE DESCRIPTION -- command...
         echo "FAIL: $what: exit $got, expected $want: $*" >&2
         head -5 "$tmp/err" >&2
     fi
-}
-check() { # check DESCRIPTION CONDITION...
-    local what=$1
-    shift
-    if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
 }
 
 expect 0 "--help" -- "$bin" --help
@@ -119,27 +112,16 @@ check "ensemble missing file: one line naming it" \
     sh -c "test \$(wc -l <'$tmp/err') -eq 1 && grep -q 'none.pnm: cannot open' '$tmp/err'"
 if [ -f "$model" ] && command -v python3 >/dev/null; then
     # The shipped model may be an ensemble itself: m members.
-    m=$(python3 -c "
-import json, sys
-print(json.load(open(sys.argv[1]))['header'].get('members', 1))" "${model%.pnm}.json")
+    m=$(python3 "$driver" members "${model%.pnm}.json")
     expect 0 "ensemble of the default model twice" -- "$bin" ensemble -o "$tmp/e2" "$model" "$model"
     check "ensemble says $((2 * m)) members" grep -q "e2.pnm: $((2 * m)) members" "$tmp/out"
     expect 0 "ensemble of that and the model again" -- "$bin" ensemble -o "$tmp/e3" "$tmp/e2.pnm" "$model"
-    check "the sidecar has $((3 * m)) members, their commands and losses" python3 -c "
-import json, sys
-d, n = json.load(open(sys.argv[1])), 3 * int(sys.argv[2])
-assert d['header']['members'] == n, d['header']
-assert len(d['member_commands']) == n and 'train' in d['member_commands'][n - 1]
-assert set(d['metrics']) == {'member%d_connector_val_loss' % k for k in range(n)}
-assert d['command'].startswith('pnbridge ensemble -o')
-" "$tmp/e3.json" "$m"
+    check "the sidecar has $((3 * m)) members, their commands and losses" \
+        python3 "$driver" ensemble-sidecar "$tmp/e3.json" $((3 * m))
     one=$(stat -c %s "$model") three=$(stat -c %s "$tmp/e3.pnm")
     check "three times the members, three times the blocks" test "$three" -gt $((3 * one - one / 10))
     cp "$model" "$tmp/other.pnm"
-    python3 -c "
-import json, sys
-d = json.load(open(sys.argv[1])); d['features']['mean'][5] += 0.5
-json.dump(d, open(sys.argv[2], 'w'))" "${model%.pnm}.json" "$tmp/other.json"
+    python3 "$driver" other-stats "${model%.pnm}.json" "$tmp/other.json"
     expect 1 "ensemble of models with other statistics" -- "$bin" ensemble -o "$tmp/e" "$model" "$tmp/other.pnm"
     check "other statistics: one line" test "$(wc -l <"$tmp/err")" -eq 1
     check "other statistics: named" grep -q "other.pnm: not a member of the same model as the first: other feature statistics" "$tmp/err"

@@ -8,21 +8,14 @@ bin=${PNB_BINARY:?PNB_BINARY not set}
 src=${PNB_SOURCE_DIR:?PNB_SOURCE_DIR not set}
 kata=$src/recordings/kata
 tmp=${PNB_TEST_TMP:-/tmp}/connect.$$
-mkdir -p "$tmp"
-trap 'rm -rf "$tmp"' EXIT
-pass=0 fail=0
+. "$(dirname "$0")/lib.sh"
 if [ ! -f "$src/model/default.pnm" ] || [ ! -f "$kata/index.json" ]; then
     echo "SKIP: no model/default.pnm or recordings/kata in $src"
     exit 77
 fi
 
-check() { # check DESCRIPTION CONDITION...
-    local what=$1
-    shift
-    if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
-}
-frames_of() { "$bin" info --json "$1" | python3 -c 'import json,sys; print(json.load(sys.stdin)["frames"])'; }
-rate_of() { "$bin" info --json "$1" | python3 -c 'import json,sys; print(json.load(sys.stdin)["rate"])'; }
+frames_of() { "$bin" info --json "$1" | python3 "$driver" json - frames; }
+rate_of() { "$bin" info --json "$1" | python3 "$driver" json - rate; }
 
 a=$kata/men-uchi.bvh b=$kata/chudan-no-kamae.bvh
 cd "$tmp" || exit 1

@@ -6,15 +6,8 @@ set -u
 bin=${PNB_BINARY:?PNB_BINARY not set}
 src=${PNB_SOURCE_DIR:?PNB_SOURCE_DIR not set}
 tmp=${PNB_TEST_TMP:-/tmp}/demo.$$
-mkdir -p "$tmp"
-trap 'rm -rf "$tmp"' EXIT
-pass=0 fail=0
-check() { # check DESCRIPTION CONDITION...
-    local what=$1
-    shift
-    if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
-}
-busy() { python3 -c "import socket,sys; s=socket.socket(); sys.exit(0 if s.connect_ex(('127.0.0.1',$1))==0 else 1)"; }
+. "$(dirname "$0")/lib.sh"
+busy() { python3 "$driver" port-open "$1"; }
 for p in 7001 7002 7003 7010 7080; do
     if busy $p; then echo "SKIP: port $p is in use; the demo needs the default ports"; exit 77; fi
 done
@@ -29,12 +22,12 @@ check "it prints the engine ports" grep -q "text 7002, binary 7003" "$tmp/out.tx
 check "demo-out.bvh is written in the current folder" [ -s "$tmp/demo-out.bvh" ]
 "$bin" info --json "$tmp/demo-out.bvh" >"$tmp/info.json" 2>&1
 check "pnbridge info reads it" [ $? -eq 0 ]
-frames=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["frames"])' "$tmp/info.json")
+frames=$(python3 "$driver" json "$tmp/info.json" frames)
 check "about 10 s at 120 fps ($frames frames)" [ "$frames" -gt 900 ]
 check "at least one transition into a kata" grep -q '| schedule | ' "$tmp/out.txt"
 
 # A busy port: one line saying what to do.
-python3 -c "import socket,time; s=socket.socket(); s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1); s.bind(('0.0.0.0',7002)); s.listen(); time.sleep(8)" &
+python3 "$driver" hold-port 7002 8 &
 holder=$!
 for i in $(seq 100); do busy 7002 && break; sleep 0.1; done
 (cd "$tmp" && "$bin" demo --duration 3 >out2.txt 2>err2.txt)

@@ -11,9 +11,7 @@ src=${PNB_SOURCE_DIR:?PNB_SOURCE_DIR not set}
 kata=$src/recordings/kata
 model=$src/model/default.pnm
 tmp=${PNB_TEST_TMP:-/tmp}/eval_cli.$$
-mkdir -p "$tmp"
-trap 'rm -rf "$tmp"' EXIT
-pass=0 fail=0
+. "$(dirname "$0")/lib.sh"
 if [ ! -f "$model" ] || [ ! -f "$kata/index.json" ]; then
     echo "SKIP: no model/default.pnm or recordings/kata in $src"
     exit 77
@@ -23,11 +21,6 @@ if ! command -v python3 >/dev/null; then
     exit 77
 fi
 
-check() { # check DESCRIPTION CONDITION...
-    local what=$1
-    shift
-    if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
-}
 cd "$tmp" || exit 1
 
 # --help: the usage on stdout, exit 0, naming the options of the issue.
@@ -101,55 +94,14 @@ done
     --plots plots >all.md 2>err.txt
 check "eval with the model exits 0" [ $? -eq 0 ]
 check "  ... a connector row per gap" [ "$(grep -c '^| connector' all.md)" -eq 3 ]
-check "the JSON parses, has every method at every gap and the protocol" python3 - all.json <<'EOF'
-import json, math, sys
-d = json.load(open(sys.argv[1]))
-p = d["protocol"]
-methods = {"zero-velocity", "linear", "hermite", "inertialization", "dead-blending",
-           "connector", "truth"}
-keys = ("windows", "mpjpe_cm", "l2p", "foot_skate_cm", "jerk_m_s3", "join_cm_per_frame",
-        "bone_spread_cm", "root_cm", "pose_cm")
-by_gap = {}
-for r in d["results"]:
-    by_gap.setdefault(r["gap"], set()).add(r["method"])
-    assert all(isinstance(r[k], (int, float)) and math.isfinite(r[k]) for k in keys), r
-    if r["method"] == "truth":
-        assert r["mpjpe_cm"] == 0 and r["l2p"] == 0, r
-    else:
-        assert r["mpjpe_cm"] > 0, r
-assert by_gap == {5: methods, 15: methods, 30: methods}, by_gap
-assert p["split"] == "all" and p["map"] == "pn" and p["context"] == 10, p
-assert p["rate_fps"] == 30 and p["clips"] == 9 and p["eval_clips"] == 9, p
-assert p["inertialization"] == "spring" and p["halflife_ms"] == 100, p
-w = p["smooth_jerk_weight"]  # the runtime's default follows the gap
-assert set(w) == {"5", "15", "30"} and w["5"] == w["15"] < w["30"], w
-assert len(p["l2p_std"]) == 63 and min(p["l2p_std"]) > 0, p
-EOF
+check "the JSON parses, has every method at every gap and the protocol" \
+    python3 "$driver" eval-json all.json
 check "--plots writes mpjpe.svg" [ -s plots/mpjpe.svg ]
 check "  ... and trajectory plots for every gap" \
     [ "$(ls plots/trajectories_gap5_*.svg plots/trajectories_gap15_*.svg \
         plots/trajectories_gap30_*.svg 2>/dev/null | wc -l)" -ge 3 ]
 check "the SVGs are well-formed, the trajectories with height and top view" \
-    python3 - plots <<'EOF'
-import glob, sys, xml.etree.ElementTree as ET
-ns = "{http://www.w3.org/2000/svg}"
-svgs = sorted(glob.glob(sys.argv[1] + "/*.svg"))
-assert svgs
-for path in svgs:
-    root = ET.parse(path).getroot()
-    text = " ".join(t.text or "" for t in root.iter(ns + "text"))
-    if "trajectories" in path:
-        lines = root.findall(".//" + ns + "polyline")
-        # Truth, linear, inertialization and the connector in each of
-        # 3 joints x 2 views.
-        assert len(lines) == 4 * 3 * 2, (path, len(lines))
-        for j in ("Head", "RightHand", "LeftHand"):
-            assert j + ": height" in text and j + ": top view" in text, (path, j)
-        for m in ("truth", "linear", "inertialization", "connector"):
-            assert m in text, (path, m)
-    else:
-        assert len(root.findall(".//" + ns + "rect")) > 3 * 6, path
-EOF
+    python3 "$driver" eval-svg plots
 
 # --smooth reaches the runtime: the connector's row changes, the JSON says so.
 "$bin" eval --model "$model" --data "$kata" --map pn --split all --smooth 0 \
@@ -163,12 +115,7 @@ others='^| \(zero-velocity\|linear\|hermite\|dead-blending\|truth\) '
 check "  ... the other rows are there" [ "$(grep -c "$others" raw.md)" -eq 15 ]
 check "  ... and the same" \
     bash -c "cmp -s <(grep '$others' raw.md) <(grep '$others' all.md)"
-check "  ... and the JSON records both" python3 -c '
-import json, sys
-p = json.load(open("raw.json"))["protocol"]
-assert p["smooth_jerk_weight"] == {"5": 0, "15": 0, "30": 0}, p
-assert p["inertialization"] == "quintic" and p["blend_ms"] == "the whole gap", p
-assert "halflife_ms" not in p, p'
+check "  ... and the JSON records both" python3 "$driver" eval-raw raw.json
 
 # switch NAME SAYS ARGS...: eval with ARGS (and --json NAME.json) exits 0,
 # says SAYS on stderr, and changes the connector rows and no other.
@@ -187,24 +134,17 @@ switch() {
 
 # --reverse flips the runtime's reverse averaging, and the JSON records it;
 # the default is what the model was trained for.
-default_rev=$(python3 -c 'import json; print(json.load(open("all.json"))["protocol"]["reverse_averaging"])')
+default_rev=$(python3 "$driver" json all.json protocol reverse_averaging)
 flip=on
 [ "$default_rev" = True ] && flip=off
 switch rev "reverse averaging $flip" --reverse $flip
-check "  ... and the JSON records it" python3 -c '
-import json, sys
-p = json.load(open("rev.json"))["protocol"]
-assert p["reverse_averaging"] == (sys.argv[1] == "on"), p' $flip
+check "  ... and the JSON records it" python3 "$driver" eval-reverse rev.json $flip
 
 # --mirror off and --bones off likewise; both are on by default.
 switch mirror "mirror averaging off" --mirror off
 switch bones "bone fit off" --bones off
-check "  ... and the JSON records both, on by default" python3 -c '
-import json
-p, d = (json.load(open(f + ".json"))["protocol"] for f in ("mirror", "all"))
-assert p["mirror_averaging"] is False and d["mirror_averaging"] is True
-p = json.load(open("bones.json"))["protocol"]
-assert p["bone_fit"] is False and d["bone_fit"] is True'
+check "  ... and the JSON records both, on by default" \
+    python3 "$driver" eval-switches mirror.json bones.json all.json
 
 # An ensemble of the model with itself: the JSON records twice the model's
 # members, and a second copy of every member fills as the model alone
@@ -214,14 +154,10 @@ check "ensemble of the model twice" [ $? -eq 0 ]
 "$bin" eval --model pair.pnm --data "$kata" --map pn --gaps 15 --json pair.json >/dev/null 2>pair.err
 check "eval of the pair exits 0" [ $? -eq 0 ]
 "$bin" eval --model "$model" --data "$kata" --map pn --gaps 15 --json single.json >/dev/null 2>&1
-m=$(python3 -c 'import json; print(json.load(open("single.json"))["protocol"]["members"])')
+m=$(python3 "$driver" json single.json protocol members)
 check "  ... its stderr says $((2 * m)) members" grep -q "$((2 * m)) members" pair.err
-check "  ... the JSON records them, and the figures are the model's" python3 -c '
-import json
-p, s = (json.load(open(f + ".json")) for f in ("pair", "single"))
-assert p["protocol"]["members"] == 2 * s["protocol"]["members"] >= 2, p["protocol"]
-c = [[r for r in d["results"] if r["method"] == "connector"][0] for d in (p, s)]
-assert abs(c[0]["mpjpe_cm"] - c[1]["mpjpe_cm"]) < 1e-6 * max(1, c[1]["mpjpe_cm"]), c'
+check "  ... the JSON records them, and the figures are the model's" \
+    python3 "$driver" eval-pair pair.json single.json
 
 echo "eval_cli: $pass passed, $fail failed"
 [ "$fail" -eq 0 ]

@@ -5,9 +5,7 @@
 set -u
 bin=${PNB_BINARY:?PNB_BINARY not set}
 tmp=${PNB_TEST_TMP:-/tmp}/play_sh.$$
-mkdir -p "$tmp"
-trap 'rm -rf "$tmp"' EXIT
-pass=0 fail=0
+. "$(dirname "$0")/lib.sh"
 
 expect() { # expect CODE DESCRIPTION PATTERN -- command...
     local want=$1 what=$2 pattern=$3

@@ -13,36 +13,19 @@ test_splice_live under ASan).  The estimate is now a median.
 Exits 0 when every check holds, 1 otherwise.  Runs from the repository
 root (the shipped model and kata library are the defaults).  About 10 s.
 """
-import json, os, socket, subprocess, sys, threading, time
+import os, socket, subprocess, sys, threading, time
 
-import axisbin
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import driver  # tests/driver.py
 
-root = axisbin.ROOT
-p = axisbin.parser(__doc__)
+root = driver.ROOT
+p = driver.soak_options(__doc__)
 p.add_argument("--pair", type=int, default=5)
 p.add_argument("--seconds", type=float, default=6.0)
 a = p.parse_args()
 
 
-def free_port():
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    n = s.getsockname()[1]
-    s.close()
-    return n
-
-
-def connect(port, until):
-    while True:
-        try:
-            return socket.create_connection(("127.0.0.1", port), 1)
-        except OSError:
-            if time.time() > until:
-                raise
-            time.sleep(0.05)
-
-
-up, proxy_port, binp, ctl = free_port(), free_port(), free_port(), free_port()
+up, proxy_port, binp, ctl = driver.free_ports(4)
 play = subprocess.Popen([a.bin, "play", "--port", str(up), "--loop", "--format", "binary",
                          os.path.join(root, "recordings", "performance.bvh")],
                         stderr=subprocess.DEVNULL)
@@ -57,13 +40,13 @@ def proxy():
     held back and sent with the next."""
     down, _ = lsock.accept()
     down.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    src = connect(up, time.time() + 10)
+    src = driver.connect(up, wait=10.0)
     buf, held, n = b"", b"", 0
     while True:
         d = src.recv(65536)
         if not d:
             return
-        frames, buf = axisbin.split_frames(buf + d)
+        frames, buf = driver.split_frames(buf + d)
         for frame in frames:
             n += 1
             if n % a.pair == 0:
@@ -83,23 +66,15 @@ run = subprocess.Popen([a.bin, "run", "--upstream", "127.0.0.1:%d" % proxy_port,
                        stderr=subprocess.DEVNULL)
 fails = 0
 try:
-    c = connect(ctl, time.time() + 10)
-    c.settimeout(5)
-    f = c.makefile("rwb")
-
-    def status():
-        f.write(b'{"cmd":"status"}\n')
-        f.flush()
-        return json.loads(f.readline())["status"]
-
+    c = driver.Conn(ctl, wait=10.0)
     frames = [0]
-    connect(binp, time.time() + 10).close()  # the listener is up
-    threading.Thread(target=axisbin.count_frames, args=(binp, frames), daemon=True).start()
+    driver.connect(binp, wait=10.0).close()  # the listener is up
+    threading.Thread(target=driver.count_frames, args=(binp, frames), daemon=True).start()
     time.sleep(2.0)
     rates, end = [], time.time() + a.seconds
     n0, t0 = frames[0], time.time()
     while time.time() < end:
-        av = status().get("avatars") or [{}]
+        av = c.status().get("avatars") or [{}]
         rates.append(av[0].get("rate"))
         time.sleep(0.2)
     out = (frames[0] - n0) / (time.time() - t0)

@@ -12,22 +12,18 @@ the splicer's period estimate down (net/splicer.c), and it never recovered.
 Exits 0 when every check holds, 1 otherwise.  Runs from the repository
 root (the shipped model and kata library are the defaults).  About 15 s.
 """
-import json, os, signal, socket, subprocess, sys, threading, time
+import os, signal, subprocess, sys, threading, time
 
-import axisbin
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import driver  # tests/driver.py
 
-root = axisbin.ROOT
-p = axisbin.parser(__doc__)
+root = driver.ROOT
+p = driver.soak_options(__doc__)
 p.add_argument("--pauses", type=int, default=4)
 p.add_argument("--pause-s", type=float, default=0.4)
 a = p.parse_args()
 
-socks = [socket.socket() for _ in range(3)]
-for s in socks:
-    s.bind(("127.0.0.1", 0))
-up, binp, ctl = [s.getsockname()[1] for s in socks]
-for s in socks:
-    s.close()
+up, binp, ctl = driver.free_ports(3)
 play = subprocess.Popen([a.bin, "play", "--port", str(up), "--loop", "--format", "binary",
                          os.path.join(root, "recordings", "performance.bvh")],
                         stderr=subprocess.DEVNULL)
@@ -36,34 +32,18 @@ run = subprocess.Popen([a.bin, "run", "--upstream", "127.0.0.1:%d" % up,
                         "--http", "off"], cwd=root, stderr=subprocess.DEVNULL)
 fails = 0
 try:
-    end = time.time() + 10
-    while True:
-        try:
-            c = socket.create_connection(("127.0.0.1", ctl), 1)
-            break
-        except OSError:
-            if time.time() > end:
-                raise
-            time.sleep(0.1)
-    c.settimeout(5)
-    f = c.makefile("rwb")
-
-    def req(o):
-        f.write((json.dumps(o) + "\n").encode())
-        f.flush()
-        return json.loads(f.readline())
-
+    c = driver.Conn(ctl, wait=10.0)
     frames = [0]
-    threading.Thread(target=axisbin.count_frames, args=(binp, frames), daemon=True).start()
+    threading.Thread(target=driver.count_frames, args=(binp, frames), daemon=True).start()
     time.sleep(2.0)
 
     def check(what):
         global fails
-        rate = req({"cmd": "status"})["status"]["avatars"][0]["rate"]
+        rate = c.status()["avatars"][0]["rate"]
         n0 = frames[0]
         time.sleep(1.0)
         out = frames[0] - n0
-        cue = req({"cmd": "cue", "segment": "men-uchi"})
+        cue = c.req({"cmd": "cue", "segment": "men-uchi"})
         ok = abs(rate - 120) < 1 and 110 <= out <= 130 and cue.get("ok") is True
         fails += not ok
         print("%-24s avatar rate %-9.4g output %4d frames/s  cue: %-40s %s" % (

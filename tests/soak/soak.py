@@ -32,33 +32,10 @@ Deterministic seed (random.Random(9)) for the churn; timing is real.
 import argparse, json, os, random, selectors, signal, socket, struct, subprocess, sys, threading
 import time
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+import driver  # tests/driver.py
+
 SEGMENTS = ["men-uchi", "kote-uchi", "do-uchi", "tsuki", "sune-uchi"]
-HEADER = 64
-
-
-def free_ports(n):
-    socks = [socket.socket() for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
-def connect(port, timeout=2.0):
-    return socket.create_connection(("127.0.0.1", port), timeout)
-
-
-def rss_kb(pid):
-    try:
-        with open("/proc/%d/status" % pid) as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return None
 
 
 class Soak:
@@ -67,7 +44,7 @@ class Soak:
         self.t0 = time.time()
         self.stop = threading.Event()
         self.lock = threading.Lock()
-        self.up, self.text, self.binary, self.ctl, self.http = free_ports(5)
+        self.up, self.text, self.binary, self.ctl, self.http = driver.free_ports(5)
         self.kills = []          # (kill time, restart time) of every upstream restart
         self.rss = []            # (t, kB)
         self.crash = None
@@ -107,8 +84,8 @@ class Soak:
         end = time.time() + 15
         while time.time() < end:
             try:
-                connect(self.ctl).close()
-                connect(self.binary).close()
+                driver.connect(self.ctl, timeout=2.0).close()
+                driver.connect(self.binary, timeout=2.0).close()
                 return
             except OSError:
                 time.sleep(0.1)
@@ -141,7 +118,7 @@ class Soak:
             if not self.alive():
                 break
             if self.now() >= nxt:
-                kb = rss_kb(self.run.pid)
+                kb = driver.rss_kb(self.run.pid)
                 if kb is not None:
                     self.rss.append((round(self.now(), 1), kb))
                 nxt += 10.0
@@ -154,7 +131,7 @@ class Soak:
             tick += 1
             try:
                 if c is None:
-                    c = connect(self.ctl, 5.0)
+                    c = driver.connect(self.ctl)
                     f = c.makefile("rwb")
                 reqs = [{"cmd": "status"}]
                 if tick % 2 == 0:
@@ -206,7 +183,7 @@ class Soak:
             tick += 1
             path = "/metrics" if tick % 5 == 0 else "/status"
             try:
-                s = connect(self.http, 5.0)
+                s = driver.connect(self.http)
                 s.settimeout(5.0)
                 s.sendall(("GET %s HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
                            % path).encode())
@@ -253,9 +230,9 @@ class Soak:
                     break
                 buf += chunk
                 at = 0
-                while len(buf) - at >= HEADER:
+                while len(buf) - at >= driver.AXIS_HEADER:
                     tok, count = struct.unpack_from("<HxxxxH", buf, at)
-                    end = at + HEADER + 4 * count
+                    end = at + driver.AXIS_HEADER + 4 * count
                     if tok != 0xDDFF or struct.unpack_from("<H", buf, at + 62)[0] != 0xEEFF:
                         st["bad"] += 1  # desynchronised: counted, then a new connection
                         synced = False
@@ -365,7 +342,7 @@ class Soak:
                 print("soak: %4.0f s, RSS %s kB, cues %d/%d, steady frames %d" % (
                     self.now(), self.rss[-1][1] if self.rss else "?", self.cues["ok"],
                     self.cues["sent"], self.steady[0]["frames"]), flush=True)
-        kb = rss_kb(self.run.pid)
+        kb = driver.rss_kb(self.run.pid)
         if kb is not None:
             self.rss.append((round(self.now(), 1), kb))
         self.stop.set()
