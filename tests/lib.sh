@@ -6,6 +6,8 @@
 #   free_ports N          N free loopback ports, held at once so they differ
 #   wait_port PORT        until PORT accepts, at most 10 s
 #   add_counts FILE       adds the counts a check of tests/driver.py wrote
+#   report NAME [LOG]     prints the counts (and LOG's tail on a failure);
+#                         its status is the test's: 0 when nothing failed
 #   $driver               tests/driver.py, run as: python3 "$driver" SUBCOMMAND ...
 driver=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)/driver.py
 mkdir -p "$tmp"
@@ -33,4 +35,12 @@ add_counts() {
         fail=$((fail + 1))
         echo "FAIL: $1 gave no counts" >&2
     fi
+}
+report() {
+    echo "$1: $pass passed, $fail failed"
+    if [ "$fail" -ne 0 ] && [ -n "${2:-}" ]; then
+        echo "--- daemon log (tail)" >&2
+        tail -20 "$2" >&2
+    fi
+    [ "$fail" -eq 0 ]
 }

@@ -42,25 +42,6 @@ static int write_take(const char *path, int frames)
     return rc;
 }
 
-/* Waits for "run: " on the bridge's stderr. */
-static int wait_run_ready(pc_proc *p)
-{
-    char buf[8192];
-    for (int i = 0; i < (vg ? 6000 : 500); i++) {
-        pc_read_stderr(p, buf, sizeof buf);
-        if (strstr(buf, "run: upstream")) return 0;
-        int st;
-        if (waitpid(p->pid, &st, WNOHANG) == p->pid) {
-            p->reaped = 1;
-            p->status = st;
-            fprintf(stderr, "run exited early:\n%s\n", buf);
-            return -1;
-        }
-        pc_sleep_ms(10);
-    }
-    return -1;
-}
-
 /* Raw bytes of one connection. */
 typedef struct rawbuf {
     uint8_t *p;
@@ -313,7 +294,7 @@ int main(void)
                            "--model", "none", NULL};
     int spawned = vg ? spawn_valgrind(&run, "bridge-run-vg", rargs)
                      : pc_spawn(&run, "bridge-run", rargs, 0);
-    if (spawned != 0 || wait_run_ready(&run) != 0) {
+    if (spawned != 0 || pc_wait_line(&run, "run: upstream", vg ? 60000 : 5000) != 0) {
         pc_stop(&play, SIGTERM, 2000);
         return 1;
     }

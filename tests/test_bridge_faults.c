@@ -392,24 +392,6 @@ static void after_fault_lossy(const char *what, int from, int allow_missing)
 
 static void after_fault(const char *what, int from) { after_fault_lossy(what, from, 0); }
 
-static int wait_run_ready(pc_proc *p)
-{
-    char buf[8192];
-    for (int i = 0; i < 500; i++) {
-        pc_read_stderr(p, buf, sizeof buf);
-        if (strstr(buf, "run: upstream")) return 0;
-        int st;
-        if (waitpid(p->pid, &st, WNOHANG) == p->pid) {
-            p->reaped = 1;
-            p->status = st;
-            fprintf(stderr, "run exited early:\n%s\n", buf);
-            return -1;
-        }
-        pc_sleep_ms(10);
-    }
-    return -1;
-}
-
 int main(void)
 {
     signal(SIGPIPE, SIG_IGN);
@@ -431,7 +413,7 @@ int main(void)
                            /* the relay alone: with a model, stalls are bridged by
                               held frames (tests/test_splice.c) */
                            "--model", "none", NULL};
-    if (pc_spawn(&run, "bridge-faults", rargs, 0) != 0 || wait_run_ready(&run) != 0) return 1;
+    if (pc_spawn(&run, "bridge-faults", rargs, 0) != 0 || pc_wait_line(&run, "run: upstream", 5000) != 0) return 1;
     CHECK(up_accept(5000) == 0);
     client_open(&cl[0], tport, 0, PNB_AXIS_TEXT, "text");
     client_open(&cl[1], bport, 0, PNB_AXIS_BINARY, "binary");

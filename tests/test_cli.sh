@@ -132,5 +132,4 @@ fi
 # The core never includes libuv (DESIGN §8).
 check "src/ has no libuv" test -z "$(grep -l 'include <uv.h>\|include "uv.h"' "$src"/src/*.[ch] 2>/dev/null)"
 
-echo "test_cli: $pass passed, $fail failed"
-[ "$fail" -eq 0 ]
+report test_cli

@@ -60,5 +60,4 @@ check "--all prints the summary" grep -q "9 connections written" table.txt
 nt=$(frames_of all/tsuki__men-uchi.bvh)
 check "tsuki -> men-uchi has the expected frames" [ "$nt" -eq $(($(frames_of three/tsuki.bvh) + 60 + na)) ]
 
-echo "connect: $pass passed, $fail failed"
-[ "$fail" -eq 0 ]
+report connect

@@ -83,9 +83,4 @@ wait "$run2"
 check "the token daemon exits 0 on SIGTERM" test $? -eq 0
 check "no handle left open" bash -c "! grep -q 'left open' '$tmp/run.err' '$tmp/run2.err'"
 
-echo "test_control: $pass passed, $fail failed"
-if [ "$fail" -ne 0 ]; then
-    echo "--- daemon log (tail)" >&2
-    tail -20 "$tmp/run.err" >&2
-fi
-[ "$fail" -eq 0 ]
+report test_control "$tmp/run.err"

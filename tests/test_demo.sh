@@ -41,5 +41,4 @@ check "  ... that says what to do" grep -q "stop" "$tmp/err2.txt"
 check "a missing model fails with 1" [ $? -eq 1 ]
 check "  ... in one line" [ "$(wc -l <"$tmp/err3.txt")" -eq 1 ]
 
-echo "demo: $pass passed, $fail failed"
-[ "$fail" -eq 0 ]
+report demo

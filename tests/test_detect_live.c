@@ -59,13 +59,8 @@ static int count(int cport, const char *trigger, const char *segment)
 
 int main(void)
 {
-    const char *src = getenv("PNB_SOURCE_DIR");
     char model[1024], dir[1024], take[1200], kb[1200];
-    snprintf(model, sizeof model, "%s/model/default.pnm", src ? src : ".");
-    if (access(model, R_OK) != 0) {
-        printf("SKIP: no model at %s\n", model);
-        return CHECK_SKIP;
-    }
+    if (sf_model_path(model, sizeof model) != 0) return CHECK_SKIP;
     snprintf(dir, sizeof dir, "%.900s/detect_live", pc_tmpdir());
     mkdir(dir, 0755);
     CHECK_INT(sf_write_library(dir, ""), 0);

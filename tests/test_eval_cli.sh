@@ -159,5 +159,4 @@ check "  ... its stderr says $((2 * m)) members" grep -q "$((2 * m)) members" pa
 check "  ... the JSON records them, and the figures are the model's" \
     python3 "$driver" eval-pair pair.json single.json
 
-echo "eval_cli: $pass passed, $fail failed"
-[ "$fail" -eq 0 ]
+report eval_cli

@@ -39,9 +39,4 @@ wait "$run_pid"
 check "the daemon exits 0 on SIGTERM" test $? -eq 0
 check "no handle left open" bash -c "! grep -q 'left open' '$tmp/run.err'"
 
-echo "test_http: $pass passed, $fail failed"
-if [ "$fail" -ne 0 ]; then
-    echo "--- daemon log (tail)" >&2
-    tail -20 "$tmp/run.err" >&2
-fi
-[ "$fail" -eq 0 ]
+report test_http "$tmp/run.err"

@@ -131,5 +131,4 @@ else
     echo "SKIP: shared data not found; real takes not checked"
 fi
 
-echo "test_play_cli: $pass passed, $fail failed"
-[ "$fail" -eq 0 ]
+report test_play_cli

@@ -110,23 +110,15 @@ typedef struct cue {
 
 int main(void)
 {
-    const char *src = getenv("PNB_SOURCE_DIR");
     char model[1024], dir[1024], p[1200], pb[1200];
-    snprintf(model, sizeof model, "%s/model/default.pnm", src ? src : ".");
-    if (access(model, R_OK) != 0) {
-        printf("SKIP: no model at %s\n", model);
-        return CHECK_SKIP;
-    }
+    if (sf_model_path(model, sizeof model) != 0) return CHECK_SKIP;
     const char *env_s = getenv("PNB_SPLICE_SECONDS");
     double seconds = env_s ? atof(env_s) : 60.0;
     if (seconds < 20) seconds = 20;
     snprintf(dir, sizeof dir, "%.900s/splice_live", pc_tmpdir());
     mkdir(dir, 0755);
     pnb_err err = {{0}};
-    CHECK_INT(pnb_skeleton_builtin(&g_skel, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err), 0);
-    char mp[1024];
-    sf_resolve(NULL, "pn", mp, sizeof mp, &err);
-    CHECK_INT(pnb_jointmap_load_bound(mp, &g_skel, &g_map, &err), 0);
+    CHECK_MSG(sf_pn_map(&g_skel, &g_map, &err) == 0, "pn map: %s", err.msg);
     CHECK_INT(sf_write_library(dir, ""), 0);
     pnb_library lib;
     CHECK_INT(pnb_library_load(&lib, dir, sf_resolve, NULL, &err), 0);

@@ -106,12 +106,7 @@ wait "$py5"
 add_counts "$tmp/py5.out"
 check "no handle left open" bash -c "! grep -q 'left open' '$tmp/run.err' '$tmp/run2.err'"
 
-echo "test_viewer: $pass passed, $fail failed"
-if [ "$fail" -ne 0 ]; then
-    echo "--- daemon log (tail)" >&2
-    tail -20 "$tmp/run.err" >&2
-fi
-[ "$fail" -eq 0 ] || exit 1
+report test_viewer "$tmp/run.err" || exit 1
 if [ "$skipped_browser" -eq 1 ]; then
     echo "SKIP: chromium not found; everything else passed"
     exit 77

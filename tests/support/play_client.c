@@ -74,17 +74,24 @@ int pc_spawn(pc_proc *p, const char *tag, const char *const *args, int wait_port
         return -1;
     }
     if (!wait_port) return 0;
+    if (pc_wait_line(p, "play: serving ", 10000) != 0) return -1;
     char buf[8192];
-    for (int tries = 0; tries < 1000; tries++) {
+    pc_read_stderr(p, buf, sizeof buf);
+    const char *line = strstr(buf, "play: serving ");
+    const char *colon = line ? strchr(line, '\n') : NULL;
+    if (!colon) return -1;
+    while (colon > line && *colon != ':') colon--;
+    p->port = atoi(colon + 1);
+    return p->port > 0 ? 0 : -1;
+}
+
+int pc_wait_line(pc_proc *p, const char *needle, int timeout_ms)
+{
+    char buf[8192];
+    for (int waited = 0; waited <= timeout_ms; waited += 10) {
         pc_read_stderr(p, buf, sizeof buf);
-        const char *line = strstr(buf, "play: serving ");
-        const char *nl = line ? strchr(line, '\n') : NULL;
-        if (nl) {
-            const char *colon = nl;
-            while (colon > line && *colon != ':') colon--;
-            p->port = atoi(colon + 1);
-            return p->port > 0 ? 0 : -1;
-        }
+        const char *at = strstr(buf, needle);
+        if (at && strchr(at, '\n')) return 0;
         int st;
         if (waitpid(p->pid, &st, WNOHANG) == p->pid) {
             p->reaped = 1;

@@ -60,6 +60,11 @@ size_t pc_read_stderr(const pc_proc *p, char *buf, size_t cap);
  * it came (or when not waiting), -1 otherwise. */
 int pc_spawn(pc_proc *p, const char *tag, const char *const *args, int wait_port);
 
+/* Waits up to timeout_ms for a whole line holding needle on the child's
+ * stderr: 0 when it came, -1 when the child exited first (its stderr is
+ * printed then) or the time ran out. */
+int pc_wait_line(pc_proc *p, const char *needle, int timeout_ms);
+
 /* Waits up to timeout_ms for the child to exit; returns its exit code, or
  * -1 if it is still running (then it is killed) or died by a signal. */
 int pc_wait(pc_proc *p, int timeout_ms);

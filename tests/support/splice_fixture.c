@@ -1,5 +1,7 @@
 #include "tests/support/splice_fixture.h"
 
+#include <unistd.h>
+
 void sf_frame(const pnb_skeleton *s, int f, double rate, int style, float *v)
 {
     double t = f / rate, k = 1.0 + 0.37 * style;
@@ -83,4 +85,22 @@ int sf_resolve(void *user, const char *name, char *path, size_t cap, pnb_err *er
     if (!f) return pnb_err_set(err, "no joint map %s", path);
     fclose(f);
     return 0;
+}
+
+int sf_model_path(char *path, size_t cap)
+{
+    const char *src = getenv("PNB_SOURCE_DIR");
+    snprintf(path, cap, "%s/model/default.pnm", src ? src : ".");
+    if (access(path, R_OK) == 0) return 0;
+    printf("SKIP: no model at %s\n", path);
+    return -1;
+}
+
+int sf_pn_map(pnb_skeleton *skel, pnb_jointmap *map, pnb_err *err)
+{
+    char mp[1024];
+    if (pnb_skeleton_builtin(skel, PNB_SKEL_PN, PNB_LAYOUT_NODISP, err) != 0 ||
+        sf_resolve(NULL, "pn", mp, sizeof mp, err) != 0)
+        return -1;
+    return pnb_jointmap_load_bound(mp, skel, map, err);
 }

@@ -10,6 +10,7 @@
 #include <string.h>
 
 #include "src/bvh/bvh.h"
+#include "src/bvh/jointmap.h"
 #include "src/bvh/skeleton.h"
 
 /* Fills frame f of a take with style `style` (different styles move
@@ -31,5 +32,13 @@ double sf_bone_error(const pnb_skeleton *s, const float *v);
 
 /* Resolver for pnb_library_load: NAME -> $PNB_SOURCE_DIR/model/maps/NAME.json. */
 int sf_resolve(void *user, const char *name, char *path, size_t cap, pnb_err *err);
+
+/* The shipped model, $PNB_SOURCE_DIR/model/default.pnm, into path: 0, or
+ * -1 with a SKIP line printed when it cannot be read (the test then skips). */
+int sf_model_path(char *path, size_t cap);
+
+/* The built-in PN skeleton (no displacement) and the pn joint map bound to
+ * it; 0, or -1 with the reason in err. */
+int sf_pn_map(pnb_skeleton *skel, pnb_jointmap *map, pnb_err *err);
 
 #endif
