@@ -242,26 +242,13 @@ static unsigned rnd(unsigned n)
 static int spawn_valgrind(pc_proc *p, const char *tag, const char *const *args)
 {
     static char logopt[1400];
-    memset(p, 0, sizeof *p);
-    snprintf(p->errpath, sizeof p->errpath, "%s/%s.err", pc_tmpdir(), tag);
     snprintf(logopt, sizeof logopt, "--log-file=%s/%s.valgrind", pc_tmpdir(), tag);
     const char *argv[64] = {"valgrind", "--quiet", "--error-exitcode=99", "--leak-check=full",
                             "--errors-for-leak-kinds=definite", logopt, pc_binary()};
     int n = 7;
     for (int i = 0; args[i] && n < 63; i++) argv[n++] = args[i];
     argv[n] = NULL;
-    posix_spawn_file_actions_t fa;
-    posix_spawn_file_actions_init(&fa);
-    posix_spawn_file_actions_addopen(&fa, 1, "/dev/null", O_WRONLY, 0);
-    posix_spawn_file_actions_addopen(&fa, 2, p->errpath, O_WRONLY | O_CREAT | O_TRUNC, 0644);
-    int rc = posix_spawnp(&p->pid, "valgrind", &fa, NULL, (char *const *)(void *)argv, environ);
-    posix_spawn_file_actions_destroy(&fa);
-    if (rc != 0) {
-        fprintf(stderr, "cannot spawn valgrind: %s\n", strerror(rc));
-        p->pid = 0;
-        return -1;
-    }
-    return 0;
+    return pc_spawn_argv(p, tag, argv);
 }
 
 int main(void)

@@ -53,26 +53,33 @@ size_t pc_read_stderr(const pc_proc *p, char *buf, size_t cap)
     return n;
 }
 
-int pc_spawn(pc_proc *p, const char *tag, const char *const *args, int wait_port)
+int pc_spawn_argv(pc_proc *p, const char *tag, const char *const *argv)
 {
     memset(p, 0, sizeof *p);
     snprintf(p->errpath, sizeof p->errpath, "%s/%s.err", pc_tmpdir(), tag);
-    const char *argv[64];
-    int n = 0;
-    argv[n++] = pc_binary();
-    for (int i = 0; args[i] && n < 63; i++) argv[n++] = args[i];
-    argv[n] = NULL;
     posix_spawn_file_actions_t fa;
     posix_spawn_file_actions_init(&fa);
     posix_spawn_file_actions_addopen(&fa, 1, "/dev/null", O_WRONLY, 0);
     posix_spawn_file_actions_addopen(&fa, 2, p->errpath, O_WRONLY | O_CREAT | O_TRUNC, 0644);
-    int rc = posix_spawn(&p->pid, argv[0], &fa, NULL, (char *const *)(void *)argv, environ);
+    /* posix_spawnp's prototype predates const; it does not write argv. */
+    int rc = posix_spawnp(&p->pid, argv[0], &fa, NULL, (char *const *)(uintptr_t)argv, environ);
     posix_spawn_file_actions_destroy(&fa);
     if (rc != 0) {
         fprintf(stderr, "cannot spawn %s: %s\n", argv[0], strerror(rc));
         p->pid = 0;
         return -1;
     }
+    return 0;
+}
+
+int pc_spawn(pc_proc *p, const char *tag, const char *const *args, int wait_port)
+{
+    const char *argv[64];
+    int n = 0;
+    argv[n++] = pc_binary();
+    for (int i = 0; args[i] && n < 63; i++) argv[n++] = args[i];
+    argv[n] = NULL;
+    if (pc_spawn_argv(p, tag, argv) != 0) return -1;
     if (!wait_port) return 0;
     if (pc_wait_line(p, "play: serving ", 10000) != 0) return -1;
     char buf[8192];

@@ -54,6 +54,11 @@ typedef struct pc_proc {
 /* Reads the child's stderr file into buf (NUL-terminated). */
 size_t pc_read_stderr(const pc_proc *p, char *buf, size_t cap);
 
+/* Starts argv (NULL-terminated; argv[0] looked up on PATH unless it holds
+ * a slash) with stdout on /dev/null and stderr in TMP/tag.err; 0, or -1
+ * with the reason printed. */
+int pc_spawn_argv(pc_proc *p, const char *tag, const char *const *argv);
+
 /* Starts `pnbridge ARGS...` (args NULL-terminated, without the binary) with
  * stderr in TMP/tag.err.  With wait_port, waits up to 10 s for the
  * "play: serving ... on HOST:PORT" line and parses the port; returns 0 when
