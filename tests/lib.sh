@@ -5,6 +5,7 @@
 #   check WHAT CMD...     counts a pass or a fail
 #   free_ports N          N free loopback ports, held at once so they differ
 #   wait_port PORT        until PORT accepts, at most 10 s
+#   need WHY CMD...       skips the test (exit 77, "SKIP: WHY") unless CMD succeeds
 #   add_counts FILE       adds the counts a check of tests/driver.py wrote
 #   report NAME [LOG]     prints the counts (and LOG's tail on a failure);
 #                         its status is the test's: 0 when nothing failed
@@ -27,6 +28,11 @@ check() { # check DESCRIPTION CONDITION...
 }
 free_ports() { python3 "$driver" free-ports "$1"; }
 wait_port() { python3 "$driver" wait-port "$1"; }
+need() {
+    local why=$1
+    shift
+    "$@" >/dev/null 2>&1 || { echo "SKIP: $why"; exit 77; }
+}
 add_counts() {
     local p f
     if read -r p f <"$1" 2>/dev/null; then

@@ -20,17 +20,11 @@ set -u
 bin=${PNB_BINARY:?PNB_BINARY not set}
 src=${PNB_SOURCE_DIR:-$(cd "$(dirname "$0")/.." && pwd)}
 perf=$src/recordings/performance.bvh
-if ! command -v python3 >/dev/null; then
-    echo "SKIP: python3 not found"
-    exit 77
-fi
-if [ ! -f "$perf" ]; then
-    echo "SKIP: $perf not found"
-    exit 77
-fi
 tmp=${PNB_TEST_TMP:-/tmp}/diskfull.$$
 mnt=$tmp/rec
 . "$(dirname "$0")/lib.sh"
+need "python3 not found" command -v python3
+need "$perf not found" test -f "$perf"
 mkdir -p "$mnt"
 mounted=0
 cleanup_extra() {

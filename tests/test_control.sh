@@ -8,16 +8,10 @@
 # echoed), and, with the shared data, a recording checked with `info`.
 set -u
 bin=${PNB_BINARY:?PNB_BINARY not set}
-if ! "$bin" run --help >/dev/null 2>&1; then
-    echo "SKIP: 'pnbridge run' is not available in $bin"
-    exit 77
-fi
-if ! command -v python3 >/dev/null; then
-    echo "SKIP: python3 not found"
-    exit 77
-fi
 tmp=${PNB_TEST_TMP:-/tmp}/control.$$
 . "$(dirname "$0")/lib.sh"
+need "'pnbridge run' is not available in $bin" "$bin" run --help
+need "python3 not found" command -v python3
 mkdir -p "$tmp/rec"
 
 # Free ports, all held at once so that they differ.

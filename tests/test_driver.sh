@@ -4,12 +4,9 @@
 # for, json reads a field (from a file and from stdin) and fails on a
 # missing one, and add_counts adds a checker's counts or counts a failure.
 set -u
-if ! command -v python3 >/dev/null; then
-    echo "SKIP: python3 not found"
-    exit 77
-fi
 tmp=${PNB_TEST_TMP:-/tmp}/driver.$$
 . "$(dirname "$0")/lib.sh"
+need "python3 not found" command -v python3
 
 read -r -a ports < <(free_ports 5)
 check "free_ports 5 gives 5 ports" [ "${#ports[@]}" -eq 5 ]

@@ -10,16 +10,13 @@ bin=${PNB_BINARY:?PNB_BINARY not set}
 src=${PNB_SOURCE_DIR:?PNB_SOURCE_DIR not set}
 kata=$src/recordings/kata
 model=$src/model/default.pnm
-tmp=${PNB_TEST_TMP:-/tmp}/eval_cli.$$
-. "$(dirname "$0")/lib.sh"
 if [ ! -f "$model" ] || [ ! -f "$kata/index.json" ]; then
     echo "SKIP: no model/default.pnm or recordings/kata in $src"
     exit 77
 fi
-if ! command -v python3 >/dev/null; then
-    echo "SKIP: python3 is needed to read the JSON and the SVG"
-    exit 77
-fi
+tmp=${PNB_TEST_TMP:-/tmp}/eval_cli.$$
+. "$(dirname "$0")/lib.sh"
+need "python3 is needed to read the JSON and the SVG" command -v python3
 
 cd "$tmp" || exit 1
 

@@ -12,17 +12,11 @@
 # and the panel showing "receiving" and the stream's fps.
 set -u
 bin=${PNB_BINARY:?PNB_BINARY not set}
-if ! command -v python3 >/dev/null; then
-    echo "SKIP: python3 not found"
-    exit 77
-fi
-take=${PNB_SHARED_DATA:-../shared/data}/axis-neuron/goldnotch-take-120fps-nodisp.bvh
-if [ ! -f "$take" ]; then
-    echo "SKIP: shared data not found ($take)"
-    exit 77
-fi
 tmp=${PNB_TEST_TMP:-/tmp}/viewer.$$
 . "$(dirname "$0")/lib.sh"
+need "python3 not found" command -v python3
+take=${PNB_SHARED_DATA:-../shared/data}/axis-neuron/goldnotch-take-120fps-nodisp.bvh
+need "shared data not found ($take)" test -f "$take"
 
 read -r up http http2 < <(free_ports 3)
 
