@@ -470,7 +470,7 @@ static packet *make_packet(net_fanout *f, const pnb_axis_frame *fr, pnb_listen_k
          * NULL); a frame index the source gave is kept. */
         pnb_axis_encoder *e = kind == PNB_LISTEN_TEXT ? &f->enc_text : &f->enc_bin;
         if (fr->has_frame_index) e->frame_index = fr->frame_index;
-        size_t bound = pnb_axis_encode_bound(e, fr->nvalues);
+        size_t bound = pnb_axis_encode_frame_bound(e, fr);
         if (!(p = packet_new(f, bound))) return NULL;
         long n = pnb_axis_encode(e, fr, p->data, p->cap);
         if (n < 0) {

@@ -60,13 +60,13 @@ static void test_formats_and_counts(void)
 
     /* Binary is bit-exact, text within the printed precision. */
     for (int i = 0; i < 12; i++) {
-        double tol = fr[i].fmt == PNB_AXIS_TEXT ? 0.5 * pow(10.0, 1 - fr[i].digits) : 0;
+        double tol = fr[i].fmt == PNB_AXIS_TEXT ? 0.5 * pow(10.0, -fr[i].decimals) : 0;
         int bad = 0;
         for (int j = 0; j < fr[i].n; j++) {
             double a = fr[i].v[j], b = fr[i].expect[j];
-            if (fabs(a - b) > tol * fabs(a) * (1 + 1e-9)) bad++;
+            if (fabs(a - b) > tol * (1 + 1e-6)) bad++;
         }
-        CHECK_MSG(bad == 0, "frame %d (%s): %d values off by more than %g relative", i,
+        CHECK_MSG(bad == 0, "frame %d (%s): %d values off by more than %g", i,
                   pnb_axis_format_name(fr[i].fmt), bad, tol);
     }
 }
@@ -222,6 +222,8 @@ static void test_truncated_frames(void)
     }
 }
 
+static int is_sep(uint8_t c) { return c == 0 || c == ' ' || (c >= '\t' && c <= '\r'); }
+
 static void test_rejects(void)
 {
     static tframe fr[3];
@@ -244,22 +246,29 @@ static void test_rejects(void)
     fr[1].off = n;
     f = as_frame(&fr[1]);
     te.term = PNB_AXIS_TERM_NONE;
-    te.digits = fr[1].digits;
+    te.decimals = fr[1].decimals;
     l = pnb_axis_encode(&te, &f, buf + n, sizeof buf - n);
     fr[1].len = (size_t)l;
     n += (size_t)l;
+    /* A rejected binary header is dropped alone and its payload scanned
+     * as garbage (a bogus count must not hide what follows). */
+    uint64_t payload_garbage = 0;
     f = as_frame(&fr[0]);
     f.nvalues = 200;
     l = pnb_axis_encode(&be, &f, buf + n, sizeof buf - n);
-    rej_bytes += (size_t)l;
+    rej_bytes += PNB_AXIS_HEADER_SIZE;
+    for (long k = PNB_AXIS_HEADER_SIZE; k < l; k++) payload_garbage += !is_sep(buf[n + (size_t)k]);
     n += (size_t)l;
     f.nvalues = 354;
     l = pnb_axis_encode(&be, &f, buf + n, sizeof buf - n);
-    rej_bytes += (size_t)l;
+    rej_bytes += PNB_AXIS_HEADER_SIZE;
+    for (long k = PNB_AXIS_HEADER_SIZE; k < l; k++) payload_garbage += !is_sep(buf[n + (size_t)k]);
     n += (size_t)l;
+    /* Garbage before a text frame needs a separator (an IDX may be a word). */
+    buf[n++] = '\n';
     fr[2].off = n;
     f = as_frame(&fr[2]);
-    te.digits = fr[2].digits;
+    te.decimals = fr[2].decimals;
     l = pnb_axis_encode(&te, &f, buf + n, sizeof buf - n);
     fr[2].len = (size_t)l;
     n += (size_t)l;
@@ -270,7 +279,7 @@ static void test_rejects(void)
         CHECK_RUN(r, 2, "rejected frames skipped");
         CHECK_INT(pnb_axis_decoder_stats(d)->rejected_frames, 3);
         CHECK_INT(pnb_axis_decoder_stats(d)->rejected_bytes, rej_bytes);
-        CHECK_INT(pnb_axis_decoder_stats(d)->skipped_bytes, 0);
+        CHECK_INT(pnb_axis_decoder_stats(d)->skipped_bytes, payload_garbage);
         pnb_axis_decoder_destroy(d);
     }
     /* Registering a count makes such frames acceptable. */
@@ -511,7 +520,9 @@ static void test_no_allocation(void)
         CHECK(pnb_axis_encode(&e, &f, scratch, 4000) > 0);
     }
     CHECK_INT(alloc_calls - before, 0);
-    CHECK_INT(frames, 3 * (NF + 1));
+    /* The last frame's nan, -inf and 1e39 make it invalid, every pass. */
+    CHECK_INT(frames, 3 * NF);
+    CHECK_INT(pnb_axis_decoder_stats(d)->invalid_frames, 3);
     pnb_axis_decoder_destroy(d);
     free(fr);
     free(buf);

@@ -221,12 +221,31 @@ static void test_text_encoding(void)
     pnb_axis_encoder_init(&e, PNB_AXIS_TEXT);
     long l = pnb_axis_encode(&e, &f, buf, sizeof buf);
     buf[l < 0 ? 0 : l] = 0;
-    CHECK_STR(buf, "0 Avatar00 1.5 -2 0.1 123457 -0 1e-07 ||\r\n");
+    /* Fixed decimals, 6 by default, never an exponent; 123456.789f is
+     * 123456.7890625, a true tie at 6 decimals, which goes to even. */
+    CHECK_STR(buf, "0 Avatar00 1.500000 -2.000000 0.100000 123456.789062 -0.000000 0.000000 ||\r\n");
     e.term = PNB_AXIS_TERM_LF;
-    e.digits = 2;
+    e.decimals = 2;
     l = pnb_axis_encode(&e, &f, buf, sizeof buf);
     buf[l < 0 ? 0 : l] = 0;
-    CHECK_STR(buf, "0 Avatar00 1.5 -2 0.1 1.2e+05 -0 1e-07 ||\n");
+    CHECK_STR(buf, "0 Avatar00 1.50 -2.00 0.10 123456.79 -0.00 0.00 ||\n");
+    /* A frame's own decimals win over the encoder's. */
+    f.decimals = 0;
+    f.has_decimals = 1;
+    l = pnb_axis_encode(&e, &f, buf, sizeof buf);
+    buf[l < 0 ? 0 : l] = 0;
+    CHECK_STR(buf, "0 Avatar00 2 -2 0 123457 -0 0 ||\n");
+    f.decimals = PNB_AXIS_MAX_DECIMALS + 1;
+    CHECK_INT(pnb_axis_encode(&e, &f, buf, sizeof buf), -1);
+    f.has_decimals = 0;
+    /* An IDX word is written in place of the number. */
+    snprintf(f.avatar_id, sizeof f.avatar_id, "mock_ID");
+    l = pnb_axis_encode(&e, &f, buf, sizeof buf);
+    buf[l < 0 ? 0 : l] = 0;
+    CHECK_STR(buf, "mock_ID Avatar00 1.50 -2.00 0.10 123456.79 -0.00 0.00 ||\n");
+    snprintf(f.avatar_id, sizeof f.avatar_id, "a|b");
+    CHECK_INT(pnb_axis_encode(&e, &f, buf, sizeof buf), -1);
+    f.avatar_id[0] = 0;
     e.term = PNB_AXIS_TERM_NONE;
     l = pnb_axis_encode(&e, &f, buf, sizeof buf);
     CHECK(l > 2 && buf[l - 1] == '|' && buf[l - 2] == '|');
@@ -257,22 +276,31 @@ static void test_text_encoding(void)
     snprintf(f.avatar_name, sizeof f.avatar_name, "%s", "N123456789012345678901234567890");
     f.avatar_index = 4000000000u;
     pnb_axis_encoder_init(&e, PNB_AXIS_TEXT);
-    e.digits = 9;
+    e.decimals = PNB_AXIS_MAX_DECIMALS;
     l = pnb_axis_encode(&e, &f, big, sizeof big);
+    CHECK(l > 0 && (size_t)l <= pnb_axis_encode_frame_bound(&e, &f));
+    for (int i = 0; i < 360; i++) worst[i] = (i & 1 ? -3.4028235e38f : 9.999999e14f) / (float)(1 + i % 3);
+    static char huge[32768];
+    l = pnb_axis_encode(&e, &f, huge, sizeof huge);
     CHECK(l > 0 && (size_t)l <= pnb_axis_encode_bound(&e, 360));
-    /* NaN and infinities are written and read back. */
+    CHECK(l > 0 && (size_t)l <= pnb_axis_encode_frame_bound(&e, &f));
+    CHECK(pnb_axis_encode_bound(&e, 360) >= pnb_axis_encode_frame_bound(&e, &f));
+    /* Realistic frames get a far tighter bound, one the fan-out's 8 KB
+     * packets hold. */
+    for (int i = 0; i < 360; i++) worst[i] = -179.999999f + (float)i;
+    CHECK(pnb_axis_encode_frame_bound(&e, &f) < 8192);
+    l = pnb_axis_encode(&e, &f, huge, sizeof huge);
+    CHECK(l > 0 && (size_t)l <= pnb_axis_encode_frame_bound(&e, &f));
+    /* NaN and infinities cannot be written as text (no decoder takes them). */
     float odd[180];
     for (int i = 0; i < 180; i++) odd[i] = (float)i;
-    odd[0] = NAN, odd[1] = INFINITY, odd[2] = -INFINITY;
     f.values = odd;
     f.nvalues = 180;
-    l = pnb_axis_encode(&e, &f, big, sizeof big);
-    pnb_axis_decoder *d = new_decoder();
-    pnb_axis_frame g;
-    CHECK_INT(decode_one(d, (uint8_t *)big, (size_t)l, &g), 1);
-    CHECK(isnan(g.values[0]) && g.values[1] == INFINITY && g.values[2] == -INFINITY);
-    CHECK_NEAR(g.values[179], 179, 0);
-    pnb_axis_decoder_destroy(d);
+    CHECK(pnb_axis_encode(&e, &f, big, sizeof big) > 0);
+    odd[7] = NAN;
+    CHECK_INT(pnb_axis_encode(&e, &f, big, sizeof big), -1);
+    odd[7] = -INFINITY;
+    CHECK_INT(pnb_axis_encode(&e, &f, big, sizeof big), -1);
 }
 
 /* An exact midpoint between two floats of [2^17, 2^20), written with all
@@ -342,7 +370,7 @@ static void test_parse_float(void)
         tok[l] = 0;
         char *end;
         float want = strtof(tok, &end), got = 0;
-        int wok = l > 0 && end == tok + l;
+        int wok = l > 0 && end == tok + l && isfinite(want); /* overflow is refused */
         int gok = pnb_axis_parse_float(tok, (size_t)l, &got) == 0;
         if (gok != wok || (gok && memcmp(&got, &want, 4))) {
             if (bad++ < 5) CHECK_FAIL_AT("token \"%s\": got %d %.9g, strtof %d %.9g", tok, gok,
@@ -352,15 +380,19 @@ static void test_parse_float(void)
     CHECK_INT(bad, 0);
     static const char *const cases[] = {"-0", "0", "1e", ".", "-", "+.5", "1.5.2", "nan", "inf",
                                         "-inf", "1e39", "1e-50", "0x10", "7.", "-.25e+2", "1e400",
+                                        "nan(123)", "0x1p3", "-0X1.8P-3", "infinity", "INF",
                                         "8388608.5", "8388609.5", "16777217", "0.1", "-179.99"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(cases); i++) {
         char *end;
         float want = strtof(cases[i], &end), got = 0;
         int wok = *end == 0;
-        int gok = pnb_axis_parse_float(cases[i], strlen(cases[i]), &got) == 0;
-        int same = !gok || memcmp(&got, &want, 4) == 0 || (isnan(got) && isnan(want));
-        CHECK_MSG(gok == wok && same,
-                  "case \"%s\": got %d %g, strtof %d %g", cases[i], gok, (double)got, wok,
+        /* strtof's own NaN, infinities, hex and overflow are numbers the
+         * decoder refuses (-2): they make a frame invalid. */
+        int odd = wok && (!isfinite(want) || strpbrk(cases[i], "xXnNiI") != NULL);
+        int rc = pnb_axis_parse_float(cases[i], strlen(cases[i]), &got);
+        int same = rc != 0 || memcmp(&got, &want, 4) == 0;
+        CHECK_MSG(rc == (odd ? -2 : wok ? 0 : -1) && same,
+                  "case \"%s\": got %d %g, strtof %d %g", cases[i], rc, (double)got, wok,
                   (double)want);
     }
     /* The same shapes inside frames, separated by tabs rather than spaces,
@@ -401,37 +433,45 @@ static void test_parse_float(void)
     CHECK(z == 0 && signbit(z));
 }
 
-/* The formatter prints exactly what printf "%.*g" prints, so its decimal
- * is within 0.5 * 10^(1 - digits) relative, and 9 digits round-trip. */
+/* The formatter prints exactly what printf "%.*f" prints, for floats of
+ * every magnitude, and a value read from a decimal with at most d decimals
+ * comes back from d decimals bit-identical. */
 static void test_format_float(void)
 {
     uint64_t s = 17;
-    long mismatch = 0, far = 0, rt = 0;
+    long mismatch = 0, rt = 0;
     for (int i = 0; i < 150000; i++) {
         uint32_t u = (uint32_t)rng_next(&s);
         float v;
         memcpy(&v, &u, 4);
         if (!isfinite(v)) continue;
         if (i & 1) v = realistic_value(&s, i & 2);
-        for (int d = 1; d <= 9; d++) {
-            char a[32], b[64];
+        if (i % 7 == 0) v = (float)((double)rng_range(&s, 0, 2000000) / 8.0 - 125000.0);
+        for (int d = 0; d <= PNB_AXIS_MAX_DECIMALS; d++) {
+            char a[PNB_AXIS_VALUE_MAX + 1], b[128];
             int la = pnb_axis_format_float(a, v, d);
-            a[la] = 0;
-            snprintf(b, sizeof b, "%.*g", d, (double)v);
+            a[la < 0 ? 0 : la] = 0;
+            snprintf(b, sizeof b, "%.*f", d, (double)v);
             if (strcmp(a, b) && mismatch++ < 5)
-                CHECK_FAIL_AT("%.9g at %d digits: \"%s\", printf \"%s\"", (double)v, d, a, b);
-            double back = strtod(a, NULL);
-            if (fabs(back - (double)v) > 0.5 * pow(10.0, 1 - d) * fabs((double)v) * (1 + 1e-12))
-                far++;
-            if (d == 9) {
-                float r = strtof(a, NULL);
-                rt += memcmp(&r, &v, 4) != 0;
-            }
+                CHECK_FAIL_AT("%.9g at %d decimals: \"%s\", printf \"%s\"", (double)v, d, a, b);
         }
+        /* Decimals as written: "%.*f" at k, read back, printed at d >= k. */
+        int k = (int)rng_range(&s, 0, 6);
+        char src[64], out[PNB_AXIS_VALUE_MAX + 1];
+        snprintf(src, sizeof src, "%.*f", k, (double)realistic_value(&s, i & 4));
+        float x = strtof(src, NULL), back;
+        for (int d = k; d <= PNB_AXIS_MAX_DECIMALS; d++) {
+            int l = pnb_axis_format_float(out, x, d);
+            rt += pnb_axis_parse_float(out, (size_t)l, &back) != 0 || memcmp(&back, &x, 4) != 0;
+        }
+        CHECK(pnb_axis_decimals_needed(&x, 1, 0) <= k);
     }
     CHECK_INT(mismatch, 0);
-    CHECK_INT(far, 0);
     CHECK_INT(rt, 0);
+    char a[PNB_AXIS_VALUE_MAX];
+    CHECK_INT(pnb_axis_format_float(a, NAN, 2), -1);
+    CHECK_INT(pnb_axis_format_float(a, -INFINITY, 2), -1);
+    CHECK_INT(pnb_axis_format_float(a, -3.4028235e38f, 9), 50);
 }
 
 int main(void)

@@ -77,9 +77,11 @@ int pnb_axis_parse_float(const char *s, size_t len, float *out)
     memset(tmp + len, ' ', sizeof tmp - len);
     for (size_t k = 0; k < len; k++)
         if (cls[tmp[k]] & (C_WS | C_NUL | C_PIPE)) return -1;
-    size_t te;
-    float v;
-    if (parse_value(tmp, 0, sizeof tmp, sizeof tmp - 24, &v, &te) < 1 || te != len) return -1;
+    size_t te = 0;
+    float v = 0;
+    int dec, r = parse_value(tmp, 0, sizeof tmp, sizeof tmp - 24, &v, &dec, &te);
+    if (te != len) return -1;
+    if (r < 1) return r == -2 ? -2 : -1;
     *out = v;
     return 0;
 }
@@ -100,9 +102,6 @@ struct pnb_axis_decoder {
     size_t appended;       /* buf's last `appended` bytes are in[in_pos - appended, in_pos) */
     size_t drop;           /* an emitted frame at buf's front, removed on the next call */
     int fresh;             /* 1: step buf again before appending more */
-    uint64_t discard;      /* payload of a rejected binary frame still to drop */
-    int skip_digits;       /* a failed IDX's digit run reached the window's end:
-                              its rest, in the next window, is skipped too */
     const uint8_t *in;     /* the chunk being decoded (borrowed) */
     size_t in_len, in_pos;
     float *vals;           /* (PNB_AXIS_MAX_VALUES) decoded values */
@@ -114,6 +113,9 @@ struct pnb_axis_decoder {
     size_t tpos;           /* text: where tokenising resumes */
     size_t tprev;          /* text: start of the last complete token */
     int ntok, nv;          /* text: tokens and values read */
+    int maxdec;            /* text: most decimals among the values read */
+    int invalid;           /* text: a value was NaN, inf, hex or out of range */
+    int brk;               /* text: C_BRK when a line-splitting separator was seen */
     size_t bin_total;      /* binary: frame size once the header is known */
     pnb_axis_frame fr;     /* the frame being filled */
     pnb_axis_stats st;
@@ -124,6 +126,7 @@ static void attempt_reset(pnb_axis_decoder *d)
     d->kind = K_NONE;
     d->tpos = d->tprev = 0;
     d->ntok = d->nv = 0;
+    d->maxdec = d->invalid = d->brk = 0;
     d->bin_total = 0;
 }
 
@@ -131,7 +134,7 @@ static void attempt_reset(pnb_axis_decoder *d)
 static uint64_t count_garbage(const uint8_t *p, size_t n)
 {
     uint64_t c = 0;
-    for (size_t i = 0; i < n; i++) c += !(cls[p[i]] & (C_WS | C_NUL));
+    for (size_t i = 0; i < n; i++) c += !(cls[p[i]] & C_WS);
     return c;
 }
 
@@ -156,52 +159,58 @@ static int accepts_binary(const pnb_axis_decoder *d, uint32_t n, uint32_t disp, 
  * frame that begins earlier than the token before it would have to take the
  * failing token as a value: the only candidate left is the previous token
  * (as IDX, with the failing token as NAME).  Everything before it is
- * garbage.  For failures at IDX or NAME the attempt start itself is out. */
-static int text_fail(pnb_axis_decoder *d, const uint8_t *p, size_t lim, size_t ts,
-                     size_t *adv)
+ * garbage.  An IDX fails only at a byte it may not hold (restart there:
+ * that byte is garbage or a binary header); a NAME only when it starts with
+ * '|' (restart at the NAME). */
+static int text_fail(pnb_axis_decoder *d, const uint8_t *p, size_t ts, size_t *adv)
 {
-    size_t restart;
-    if (d->ntok == 0) {
-        restart = 1;
-        while (restart < lim && (cls[p[restart]] & C_DIG)) restart++;
-        /* The run may go on past the window (a chunk boundary): without
-         * this its tail would start a new IDX, so that where the chunks
-         * were cut would change what is decoded. */
-        d->skip_digits = restart == lim;
-    } else if (d->ntok == 1) {
-        restart = ts;
-    } else {
-        restart = d->tprev;
-    }
+    size_t restart = d->ntok < 2 ? ts : d->tprev;
     d->st.skipped_bytes += count_garbage(p, restart);
     attempt_reset(d);
     *adv = restart;
     return R_SKIP;
 }
 
+/* IDX as a number: decimal digits only, below 2^32; else 0 and id = the
+ * token (cut to the name size). */
+static void set_index(pnb_axis_frame *f, const uint8_t *s, size_t len)
+{
+    uint64_t idx = 0;
+    size_t k = 0;
+    while (k < len && k < 11 && (cls[s[k]] & C_DIG)) idx = idx * 10 + (uint64_t)(s[k++] - '0');
+    if (k == len && idx <= UINT32_MAX) {
+        f->avatar_index = (uint32_t)idx;
+        f->avatar_id[0] = 0;
+        return;
+    }
+    size_t n = len < PNB_AXIS_NAME_MAX - 1 ? len : PNB_AXIS_NAME_MAX - 1;
+    f->avatar_index = 0;
+    memcpy(f->avatar_id, s, n);
+    f->avatar_id[n] = 0;
+}
+
 static int step_text(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv)
 {
     size_t lim = n < d->cap ? n : d->cap;
     size_t i = d->tpos, ts = 0;
+    int brk = d->brk;
     /* IDX and NAME. */
     while (d->ntok < 2) {
-        while (i < lim && (cls[p[i]] & C_WS)) i++;
+        while (i < lim && (cls[p[i]] & C_WS)) brk |= cls[p[i++]];
         if (i >= lim) goto more;
         ts = i;
         size_t te = i;
         if (d->ntok == 0) {
-            /* IDX: decimal u32, then whitespace. */
-            uint64_t idx = 0;
-            while (te < lim && (cls[p[te]] & C_DIG) && te - i < 11)
-                idx = idx * 10 + (p[te++] - '0');
+            /* IDX: a run of C_ID bytes that a separator ends. */
+            while (te < lim && (cls[p[te]] & C_ID)) te++;
             if (te >= lim) goto more;
-            if (!(cls[p[te]] & C_WS) || idx > UINT32_MAX) return text_fail(d, p, lim, ts, adv);
-            d->fr.avatar_index = (uint32_t)idx;
+            if (!(cls[p[te]] & C_WS)) return text_fail(d, p, te > i ? te : i + 1, adv);
+            set_index(&d->fr, p + i, te - i);
         } else {
             /* NAME: any run of non-space, non-NUL bytes not starting "|". */
-            while (te < lim && !(cls[p[te]] & (C_WS | C_NUL))) te++;
+            while (te < lim && !(cls[p[te]] & C_WS)) te++;
             if (te >= lim) goto more;
-            if (te == i || p[i] == '|') return text_fail(d, p, lim, ts, adv);
+            if (p[i] == '|') return text_fail(d, p, ts, adv);
             size_t nl = te - i < PNB_AXIS_NAME_MAX - 1 ? te - i : PNB_AXIS_NAME_MAX - 1;
             memcpy(d->fr.avatar_name, p + i, nl);
             d->fr.avatar_name[nl] = 0;
@@ -213,28 +222,36 @@ static int step_text(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *ad
 
     /* Values until "||": the hot loop, with its state in locals. */
     float *vals = d->vals;
-    int nv = d->nv;
+    int nv = d->nv, maxdec = d->maxdec, invalid = d->invalid;
     size_t tprev = d->tprev;
     /* Below fast_lim the SWAR parser may read its 17 bytes unchecked. */
     size_t fast_lim = lim > 24 ? lim - 24 : 0;
     enum { T_MORE, T_END, T_FAIL } why = T_MORE;
     for (;;) {
-        while (i < lim && (cls[p[i]] & C_WS)) i++;
+        while (i < lim && (cls[p[i]] & C_WS)) brk |= cls[p[i++]];
         if (i >= lim) break;
         ts = i;
         if (p[i] == '|') {
             if (i + 1 < lim) why = p[i + 1] == '|' ? T_END : T_FAIL;
             break;
         }
-        float v;
-        size_t te;
-        int r = parse_value(p, i, lim, fast_lim, &v, &te);
+        float v = 0;
+        int dec = 0;
+        size_t te = i;
+        int r = parse_value(p, i, lim, fast_lim, &v, &dec, &te);
         if (r == 0) break;
-        if (r < 0) {
+        if (r == -1) {
             why = T_FAIL;
             break;
         }
+        if (r == -2) {
+            /* A number, but not one a pose can hold: the frame still runs
+             * to its "||" (so resync is not needed), then is dropped. */
+            invalid = 1;
+            dec = 0;
+        }
         if (nv < PNB_AXIS_MAX_VALUES) vals[nv] = v;
+        if (dec > maxdec) maxdec = dec;
         nv++;
         tprev = ts;
         i = te + (r == 2); /* step over a known space */
@@ -242,14 +259,18 @@ static int step_text(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *ad
     d->nv = nv;
     d->ntok = nv + 2;
     d->tprev = tprev;
-    if (why == T_FAIL) return text_fail(d, p, lim, ts, adv);
+    d->maxdec = maxdec;
+    d->invalid = invalid;
+    d->brk = brk;
+    if (why == T_FAIL) return text_fail(d, p, ts, adv);
     if (why == T_MORE) goto more;
 
     /* "||" at ts ends the frame. */
     size_t end = ts + 2;
     const count_entry *ce = lookup_count(d, nv);
-    if (!ce) {
-        d->st.rejected_frames++;
+    if (!ce || invalid) {
+        if (ce) d->st.invalid_frames++;
+        else d->st.rejected_frames++;
         d->st.rejected_bytes += end;
         attempt_reset(d);
         *adv = end;
@@ -262,8 +283,11 @@ static int step_text(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *ad
     d->fr.with_reference = ce->ref;
     d->fr.nvalues = nv;
     d->fr.values = vals;
+    d->fr.decimals = maxdec < PNB_AXIS_MAX_DECIMALS ? maxdec : PNB_AXIS_MAX_DECIMALS;
+    d->fr.has_decimals = 1;
     d->fr.raw = p;
     d->fr.raw_len = end;
+    d->fr.raw_breaks = (brk & C_BRK) != 0;
     d->st.frames++;
     d->st.text_frames++;
     attempt_reset(d);
@@ -271,6 +295,7 @@ static int step_text(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *ad
     return R_FRAME;
 
 more:
+    d->brk = brk;
     if (n >= d->cap) {
         /* No "||" within the cap: the frame cannot be kept.  Skipping the
          * whole window bounds memory; a real frame that began inside it
@@ -387,6 +412,18 @@ static size_t embedded_header(const uint8_t *p, size_t total)
     return 0;
 }
 
+/* 1 when none of the n float32 LE at p is a NaN or an infinity (exponent
+ * bits all ones). */
+static int all_finite(const uint8_t *p, size_t n)
+{
+    uint32_t bad = 0;
+    for (size_t i = 0; i < n; i++) {
+        uint32_t u = ld32(p + 4 * i);
+        bad |= (uint32_t)((u & 0x7F800000u) == 0x7F800000u);
+    }
+    return !bad;
+}
+
 static int step_bin(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv)
 {
     if (n < 2) return R_MORE;
@@ -398,14 +435,14 @@ static int step_bin(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv
     if (ok < 0) goto not_header;
     size_t total = PNB_AXIS_HEADER_SIZE + 4 * (size_t)h.count;
     if (!ok) {
-        /* Both tokens are there, so this is a frame: drop all of it. */
-        /* Count only bytes that arrived: the rest is counted as the
-         * discard drops it, and never if the stream ends or resets first. */
+        /* Both tokens are there, but the count is not one we take.  Its
+         * payload is not trusted: a bogus count would hide whatever
+         * follows, so only the header is dropped and decoding resumes after
+         * it (a real frame of another layout then passes as garbage). */
         d->st.rejected_frames++;
-        *adv = total <= n ? total : n;
-        d->st.rejected_bytes += *adv;
-        d->discard = total - *adv;
+        d->st.rejected_bytes += PNB_AXIS_HEADER_SIZE;
         attempt_reset(d);
+        *adv = PNB_AXIS_HEADER_SIZE;
         return R_REJECT;
     }
     if (n < total) {
@@ -419,9 +456,17 @@ static int step_bin(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv
         *adv = cut;
         return R_SKIP;
     }
+    if (!all_finite(p + PNB_AXIS_HEADER_SIZE, h.count)) {
+        d->st.invalid_frames++;
+        d->st.rejected_bytes += total;
+        attempt_reset(d);
+        *adv = total;
+        return R_REJECT;
+    }
     pnb_axis_frame *f = &d->fr;
     f->format = h.format;
     f->avatar_index = h.idx;
+    f->avatar_id[0] = 0;
     size_t k = 0;
     while (k < PNB_AXIS_NAME_MAX - 1 && h.name[k]) {
         f->avatar_name[k] = (char)h.name[k];
@@ -435,8 +480,11 @@ static int step_bin(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv
     f->nvalues = (int)h.count;
     load_f32le(d->vals, p + PNB_AXIS_HEADER_SIZE, h.count);
     f->values = d->vals;
+    f->decimals = 0;
+    f->has_decimals = 0;
     f->raw = p;
     f->raw_len = total;
+    f->raw_breaks = 0;
     d->st.frames++;
     d->st.binary_frames++;
     attempt_reset(d);
@@ -456,23 +504,15 @@ not_header:
 static int step(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv)
 {
     if (d->kind == K_NONE) {
+        /* A frame begins at a byte an IDX may hold or at 0xFF. */
         size_t i = 0;
-        if (d->skip_digits) {
-            while (i < n && (cls[p[i]] & C_DIG)) i++;
-            d->skip_digits = i == n;
-            if (i > 0) {
-                d->st.skipped_bytes += i;
-                *adv = i;
-                return R_SKIP;
-            }
-        }
-        while (i < n && !(cls[p[i]] & (C_DIG | C_FF))) i++;
+        while (i < n && !(cls[p[i]] & (C_ID | C_FF))) i++;
         if (i > 0) {
             d->st.skipped_bytes += count_garbage(p, i);
             *adv = i;
             return R_SKIP;
         }
-        d->kind = (cls[p[0]] & C_DIG) ? K_TEXT : K_BIN;
+        d->kind = (cls[p[0]] & C_FF) ? K_BIN : K_TEXT;
     }
     return d->kind == K_TEXT ? step_text(d, p, n, adv) : step_bin(d, p, n, adv);
 }
@@ -611,14 +651,6 @@ int pnb_axis_decoder_next(pnb_axis_decoder *d, pnb_axis_frame *out)
     for (;;) {
         size_t avail = d->in_len - d->in_pos, adv = 0;
         int r;
-        if (d->discard) {
-            size_t take = avail < d->discard ? avail : (size_t)d->discard;
-            d->in_pos += take;
-            d->discard -= take;
-            d->st.rejected_bytes += take;
-            if (d->discard) return drained(d);
-            continue;
-        }
         if (d->len == 0) {
             /* In place, on the caller's chunk. */
             if (avail == 0) return drained(d);
@@ -692,8 +724,6 @@ void pnb_axis_decoder_reset(pnb_axis_decoder *d)
     attempt_reset(d);
     d->len = d->drop = 0;
     d->fresh = 0;
-    d->discard = 0;
-    d->skip_digits = 0;
     drained(d);
 }
 

@@ -19,21 +19,36 @@
  * Longer names are truncated to 31 bytes, both when decoded (the raw bytes
  * still carry the full name) and when encoded.
  *
- * What the decoder takes as a text frame: IDX (decimal, at most 10 digits,
- * < 2^32), NAME (any bytes but whitespace and NUL, not starting with '|'),
- * then values (tokens strtof reads whole, nan and inf included, at most 127
- * bytes), then "||" (it may follow a value directly).  Tokens are separated
- * by any run of space, tab, CR, LF, VT or FF.  Floats are read in the C
- * locale.  Between frames, whitespace and NUL are separators; anything else
- * is garbage, skipped and counted.
+ * What the decoder takes as a text frame: IDX, NAME, values, then "||" (it
+ * may follow a value directly).  IDX is any run of printable or non-ASCII
+ * bytes but '|' and 0xFF (Axis sends a decimal avatar index; some senders a
+ * word such as "mock_ID"); NAME is any bytes but whitespace and NUL, not
+ * starting with '|'.  Values are decimal numbers ([sign] digits [. digits]
+ * [e [sign] digits], what strtof reads whole, at most 127 bytes) that are
+ * finite as float32.  Tokens are separated by any run of space, tab, CR,
+ * LF, VT, FF and NUL (a sender that writes "0 Name \0", the values, then
+ * " ||\r\n\0" is read as it meant).  Floats are read in the C locale.
+ * Between frames, the same bytes are separators; anything else that cannot
+ * begin a frame is garbage, skipped and counted.  A value spelled as NaN,
+ * an infinity, a hex float or beyond float range ("nan(1)", "-inf",
+ * "0x1p3", "1e39") makes the whole frame invalid: it is dropped and counted
+ * apart from garbage (invalid_frames), as is a binary frame holding a NaN
+ * or infinity.
  *
  * Resync.  A text attempt that fails restarts at the token before the one
  * that failed (the only place a frame can still begin), so garbage costs
- * linear time.  A binary header needs FF DD at 0 and FF EE at 62.  A binary
- * frame cut short (its sender restarted) would swallow the next frame: when
- * a full next-header signature (FF DD 00 00 01 01 ... FF EE) appears inside
- * its payload, the cut frame is skipped and decoding resumes there; only a
- * cut within 63 bytes of the expected end goes unseen.
+ * linear time.  A binary header needs FF DD at 0 and FF EE at 62.  A header
+ * whose count or flags are not accepted is dropped alone (64 bytes), and
+ * decoding goes on right after it: its declared payload is not trusted (a
+ * bogus DataCount of 65535 must not hide the 262 KB that follow), so the
+ * bytes of a real frame of another layout are then skipped as garbage
+ * until the next frame begins.  A binary frame cut short (its sender
+ * restarted) would swallow the next frame: when a full next-header
+ * signature (FF DD 00 00 01 01 ... FF EE) appears inside its payload, the
+ * cut frame is skipped and decoding resumes there; only a cut within 63
+ * bytes of the expected end goes unseen.  Since IDX may be a word, garbage
+ * that runs into a frame's IDX with no separator between becomes part of
+ * that IDX (the frame is then decoded with the longer IDX).
  */
 #ifndef PNB_AXIS_H
 #define PNB_AXIS_H
@@ -50,7 +65,9 @@
 #define PNB_AXIS_MAX_COUNTS 32          /* entries in a decoder's accept table */
 #define PNB_AXIS_DEFAULT_MAX_FRAME (1u << 20) /* decoder buffer cap, bytes */
 #define PNB_AXIS_MIN_MAX_FRAME 4096u    /* smallest cap a decoder accepts */
-#define PNB_AXIS_DEFAULT_DIGITS 6       /* text encoder significant digits */
+#define PNB_AXIS_MAX_DECIMALS 9         /* text: most decimals written or reported */
+#define PNB_AXIS_DEFAULT_DECIMALS 6     /* text encoder, for frames that carry none */
+#define PNB_AXIS_VALUE_MAX 50           /* longest text value: sign, 39 digits, point, 9 */
 
 typedef enum pnb_axis_format {
     PNB_AXIS_TEXT = 0,        /* "IDX NAME v0 ... vN ||" */
@@ -72,7 +89,12 @@ int pnb_axis_layout_count(int with_disp, int with_reference);
  * values from it (and ignore the rest). */
 typedef struct pnb_axis_frame {
     pnb_axis_format format;
-    uint32_t avatar_index;
+    uint32_t avatar_index;    /* text: IDX when it is a decimal below 2^32, else 0 */
+    /* Text: the IDX token as received when it is not such a number (e.g.
+     * "mock_ID"), NUL-terminated, at most 31 bytes; "" otherwise and for
+     * binary.  When set, the text encoder writes it instead of
+     * avatar_index, so a re-encoded frame keeps the upstream's index. */
+    char avatar_id[PNB_AXIS_NAME_MAX];
     char avatar_name[PNB_AXIS_NAME_MAX]; /* NUL-terminated, at most 31 bytes */
     uint32_t frame_index;     /* current binary header only, else 0 */
     int has_frame_index;      /* 1 for PNB_AXIS_BINARY */
@@ -80,12 +102,27 @@ typedef struct pnb_axis_frame {
     int with_reference;       /* likewise */
     int nvalues;              /* value count, one the decoder accepts */
     const float *values;      /* (nvalues) borrowed, see pnb_axis_decoder_next */
+    /* Text: the precision the upstream wrote, the most decimals among the
+     * frame's values (a token with an exponent counts its fraction digits
+     * minus the exponent: "1e-06" has 6, "2.5e3" 0), at most
+     * PNB_AXIS_MAX_DECIMALS; has_decimals is then 1.  Binary frames carry
+     * none (has_decimals 0).  The text encoder writes a frame that has
+     * decimals at that precision, so values the splicer blends into a
+     * copy of a live frame go out as the live ones came. */
+    int decimals;
+    int has_decimals;
     /* The frame's bytes exactly as received, borrowed.  Binary: header and
-     * payload.  Text: from the first digit of IDX through "||"; the
+     * payload.  Text: from the first byte of IDX through "||"; the
      * terminator (CR/LF/NUL) is not included because it may not have
      * arrived yet, so a forwarder appends its own. */
     const uint8_t *raw;
     size_t raw_len;
+    /* Text: 1 when a separator inside raw is a NUL, CR, LF, VT or FF (the
+     * sender split its frame with them): forwarding raw then passes those
+     * bytes on, which a client reading one frame per line cannot take, so
+     * a forwarder that wants Axis's own shape re-encodes such a frame
+     * (exact values, same IDX, NAME and decimals).  0 for binary. */
+    int raw_breaks;
 } pnb_axis_frame;
 
 /* ---- decoder ---------------------------------------------------------- */
@@ -114,7 +151,14 @@ typedef struct pnb_axis_stats {
      * that are not whitespace/NUL. */
     uint64_t skipped_bytes;
     uint64_t rejected_frames;  /* well-formed frames whose count is not accepted */
-    uint64_t rejected_bytes;   /* their bytes (not in skipped_bytes) */
+    /* Their bytes (not in skipped_bytes): a rejected text frame's through
+     * "||", a rejected binary header's 64 (its payload is scanned as
+     * garbage, see Resync above), and those of invalid frames. */
+    uint64_t rejected_bytes;
+    /* Frames dropped for a value that is not a finite decimal: text NaN,
+     * inf, hex or out-of-range tokens, binary NaN or infinity.  Not in
+     * rejected_frames, so that a bridge can count them on their own. */
+    uint64_t invalid_frames;
     uint64_t oversize;         /* times a text frame outgrew the cap and was skipped */
 } pnb_axis_stats;
 
@@ -186,50 +230,69 @@ typedef enum pnb_axis_term {
 } pnb_axis_term;
 
 /* Plain data, no allocation: set it up with pnb_axis_encoder_init, then
- * change fields as wanted.  A zeroed struct is a valid text encoder. */
+ * change fields as wanted. */
 typedef struct pnb_axis_encoder {
     pnb_axis_format format;
-    /* Text: significant digits per value, 1..9 (0 = PNB_AXIS_DEFAULT_DIGITS).
-     * Each value is written exactly as printf("%.*g", digits, v) writes it
-     * (rounded half to even, trailing zeros dropped, exponent form below
-     * 1e-4 or from 10^digits), so the printed decimal is within
-     * 0.5 * 10^(1 - digits) relative of v: 5e-6 at the default 6, and
-     * reading it back as float32 adds at most 6e-8 more.  At 9 digits
-     * values read back bit-identical.  NaN and infinities are written
-     * "nan", "inf", "-inf" (which this decoder reads back). */
-    int digits;
+    /* Text: decimals per value, 0..PNB_AXIS_MAX_DECIMALS, for a frame that
+     * carries none (has_decimals 0); a frame that does is written at its
+     * own.  Each value is written exactly as printf("%.*f", decimals, v)
+     * writes it: fixed point, never an exponent, rounded to nearest (ties
+     * to even on the exact binary value), "-" kept on negative values that
+     * round to zero.  A value read from a decimal with at most that many
+     * decimals reads back bit-identical; it is written as that very
+     * decimal (up to trailing zeros) where float32 holds that many
+     * decimals at its magnitude (4 below 512, 6 below 8), else as the
+     * nearest decimal to the float, which reads back as the same float. */
+    int decimals;
     pnb_axis_term term;       /* text: what follows "||" */
     uint32_t frame_index;     /* current binary header: FrameIndex of the next
                                  frame; +1 after each frame written */
 } pnb_axis_encoder;
 
-/* Sets *e to format with default digits, CRLF, frame_index 0. */
+/* Sets *e to format with PNB_AXIS_DEFAULT_DECIMALS, CRLF, frame_index 0. */
 void pnb_axis_encoder_init(pnb_axis_encoder *e, pnb_axis_format format);
 
-/* Largest number of bytes pnb_axis_encode can write for nvalues values. */
+/* Largest number of bytes pnb_axis_encode can write for any frame of
+ * nvalues values (text: each value at PNB_AXIS_VALUE_MAX). */
 size_t pnb_axis_encode_bound(const pnb_axis_encoder *e, int nvalues);
+/* Largest number of bytes pnb_axis_encode can write for f itself, from its
+ * decimals and its largest value: for realistic frames about a third of
+ * pnb_axis_encode_bound. */
+size_t pnb_axis_encode_frame_bound(const pnb_axis_encoder *e, const pnb_axis_frame *f);
 
-/* Encodes f (avatar_index, avatar_name, with_disp, with_reference, nvalues,
- * values) into buf of cap bytes in e->format.  Binary headers have zeroed
- * reserved bytes and a NUL-padded name; the current header takes
- * FrameIndex from e->frame_index, which then counts up by one (only on
- * success).  Text requires a non-empty name without whitespace, NUL or
- * control bytes.  Returns the length written, or -1 when it does not fit,
- * nvalues is outside 0..PNB_AXIS_MAX_VALUES, or the name is unusable.
- * Never allocates and writes no NUL after the frame. */
+/* Encodes f (avatar_index or avatar_id, avatar_name, with_disp,
+ * with_reference, nvalues, values, and decimals when has_decimals) into buf
+ * of cap bytes in e->format.  Binary headers have zeroed reserved bytes and
+ * a NUL-padded name; the current header takes FrameIndex from
+ * e->frame_index, which then counts up by one (only on success).  Text
+ * requires a non-empty name without whitespace, NUL or control bytes (and
+ * an avatar_id, when set, with no '|' or 0xFF either), and finite values.
+ * Returns the length written, or -1 when it does not fit, nvalues is
+ * outside 0..PNB_AXIS_MAX_VALUES, or the name, id, decimals or a value is
+ * unusable.  Never allocates and writes no NUL after the frame. */
 long pnb_axis_encode(pnb_axis_encoder *e, const pnb_axis_frame *f, void *buf, size_t cap);
 
-/* The decoder's value parser on one token s[0..len): returns 0 and *out,
- * or -1 if strtof would not consume exactly the token.  The result always
- * equals strtof's (C locale): the fast paths (8 digits per step; integer
- * mantissa and power of ten, exact when m <= 2^53 and |e| <= 22) prove
- * their rounding or hand the token to strtof, e.g. when the double lands on
- * a float midpoint.  Exported for tests and benchmarks. */
+/* The decoder's value parser on one token s[0..len): returns 0 and *out
+ * for a finite decimal, -2 for a number that is not one (NaN, inf, hex,
+ * beyond float range: what makes a frame invalid), -1 for anything else.
+ * The result always equals strtof's (C locale): the fast paths (8 digits
+ * per step; integer mantissa and power of ten, exact when m <= 2^53 and
+ * |e| <= 22) prove their rounding or hand the token to strtof, e.g. when
+ * the double lands on a float midpoint.  Exported for tests and
+ * benchmarks. */
 int pnb_axis_parse_float(const char *s, size_t len, float *out);
 
-/* Formats v with digits significant digits (1..9, clamped) as the text
- * encoder does, identical to printf "%.*g" for finite values, into buf (at
- * least 16 bytes); returns the length, no NUL written. */
-int pnb_axis_format_float(char *buf, float v, int digits);
+/* Formats v with decimals (0..PNB_AXIS_MAX_DECIMALS, clamped) digits after
+ * the point, identical to printf "%.*f", into buf (at least
+ * PNB_AXIS_VALUE_MAX bytes); returns the length, no NUL written, or -1 for
+ * NaN and infinities. */
+int pnb_axis_format_float(char *buf, float v, int decimals);
+
+/* The fewest decimals, from `from` up to PNB_AXIS_MAX_DECIMALS, at which
+ * every value of v[0..n) is written so that it reads back bit-identical:
+ * for values read from a file with D decimals, at most D (fewer only when
+ * every value ends in zeros).  PNB_AXIS_MAX_DECIMALS when some value needs
+ * more (or is not finite). */
+int pnb_axis_decimals_needed(const float *v, size_t n, int from);
 
 #endif

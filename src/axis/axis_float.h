@@ -18,14 +18,45 @@
 
 /* ---- byte classes -------------------------------------------------------- */
 
-enum { C_WS = 1, C_NUL = 2, C_DIG = 4, C_FF = 8, C_PIPE = 16 };
+/* C_WS: a separator (space, tab, CR, LF, VT, FF, NUL); C_BRK: one that
+ * splits lines (all but space and tab); C_ID: a byte an IDX may hold
+ * (printable or non-ASCII, but not '|' or 0xFF). */
+enum { C_WS = 1, C_NUL = 2, C_DIG = 4, C_FF = 8, C_PIPE = 16, C_ID = 32, C_BRK = 64 };
 
+#define Z (C_WS | C_NUL | C_BRK)
+#define S C_WS
+#define B (C_WS | C_BRK)
+#define F C_FF
+#define P C_PIPE
+#define D (C_DIG | C_ID)
+#define I C_ID
+#define _ 0
 static const uint8_t cls[256] = {
-    [' '] = C_WS, ['\t'] = C_WS, ['\r'] = C_WS, ['\n'] = C_WS, ['\v'] = C_WS,
-    ['\f'] = C_WS, [0] = C_NUL, ['|'] = C_PIPE, [0xFF] = C_FF,
-    ['0'] = C_DIG, ['1'] = C_DIG, ['2'] = C_DIG, ['3'] = C_DIG, ['4'] = C_DIG,
-    ['5'] = C_DIG, ['6'] = C_DIG, ['7'] = C_DIG, ['8'] = C_DIG, ['9'] = C_DIG,
+    Z, _, _, _, _, _, _, _, _, S, B, B, B, B, _, _, /* 00 */
+    _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, _, /* 10 */
+    S, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* 20 */
+    D, D, D, D, D, D, D, D, D, D, I, I, I, I, I, I, /* 30 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* 40 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* 50 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* 60 */
+    I, I, I, I, I, I, I, I, I, I, I, I, P, I, I, _, /* 70 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* 80 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* 90 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* A0 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* B0 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* C0 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* D0 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, /* E0 */
+    I, I, I, I, I, I, I, I, I, I, I, I, I, I, I, F, /* F0 */
 };
+#undef Z
+#undef S
+#undef B
+#undef F
+#undef P
+#undef D
+#undef I
+#undef _
 
 /* The per-value path must be inlined into the token loop. */
 #if defined(__GNUC__)
@@ -55,9 +86,10 @@ static const double pow10_exact[23] = {
  * two floats while the decimal was not; those (about 1 in 2^29) go to
  * strtof, as does everything else the fast path does not cover.  The results
  * never leave the normal float range (1e-22 .. 9e37).  Sets *end to the
- * first byte not read; returns 1 with *out set, 0 for "ask strtof". */
+ * first byte not read; returns 1 with *out and *dec (the decimals the token
+ * is written with) set, 0 for "ask strtof". */
 static inline int fast_float(const uint8_t *p, const uint8_t *lim, float *out,
-                             const uint8_t **end)
+                             const uint8_t **end, int *dec)
 {
     int neg = 0;
     if (p < lim && (*p == '-' || *p == '+')) {
@@ -88,6 +120,7 @@ static inline int fast_float(const uint8_t *p, const uint8_t *lim, float *out,
         if (p == es || (p < lim && (unsigned)(*p - '0') < 10)) return 0;
         e += eneg ? -x : x;
     }
+    *dec = e < 0 ? (int)-e : 0;
     if (m == 0) {
         *out = neg ? -0.0f : 0.0f;
         return 1;
@@ -157,9 +190,9 @@ static const double inv_pow10[8] = {1, 1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7}
  * 3e-15 relative away from every midpoint, so d rounds to the same float as
  * x unless x is a midpoint; then d's low 29 bits are within 2 of the
  * midpoint pattern, and the exact divide (giving x itself, which (float)
- * rounds half to even as strtof does) is used.  Returns 1 with *out and
- * *end set, or -1 when the token has another shape (use fast_float). */
-HOT_INLINE int swar_float(const uint8_t *p, float *out, const uint8_t **end)
+ * rounds half to even as strtof does) is used.  Returns 1 with *out, *end
+ * and *dec set, or -1 when the token has another shape (use fast_float). */
+HOT_INLINE int swar_float(const uint8_t *p, float *out, const uint8_t **end, int *dec)
 {
     int neg = *p == '-';
     p += neg | (*p == '+');
@@ -178,6 +211,7 @@ HOT_INLINE int swar_float(const uint8_t *p, float *out, const uint8_t **end)
     }
     if (ni + nf == 0 || (*p | 0x20) == 'e') return -1;
     *end = p;
+    *dec = nf;
     double d = (double)(int64_t)m * inv_pow10[nf];
     uint64_t bits;
     memcpy(&bits, &d, sizeof bits);
@@ -191,8 +225,8 @@ HOT_INLINE int swar_float(const uint8_t *p, float *out, const uint8_t **end)
  * given the 16 bytes x at p (24 readable).  Sign, point and digits come
  * from parallel byte compares rather than one scan after another, so the
  * work on consecutive tokens overlaps.  Same rounding argument as
- * swar_float.  Returns 1 with *out, or -1 for any other shape. */
-HOT_INLINE int sse_float(__m128i x, const uint8_t *p, unsigned tl, float *out)
+ * swar_float.  Returns 1 with *out and *dec, or -1 for any other shape. */
+HOT_INLINE int sse_float(__m128i x, const uint8_t *p, unsigned tl, float *out, int *dec)
 {
     unsigned in = (1u << tl) - 1;
     unsigned dig = (unsigned)_mm_movemask_epi8(_mm_and_si128(
@@ -204,6 +238,7 @@ HOT_INLINE int sse_float(__m128i x, const uint8_t *p, unsigned tl, float *out)
     unsigned dp = dot ? (unsigned)__builtin_ctz(dot) : tl;
     int ni = (int)(dp - neg), nf = dot ? (int)(tl - dp - 1) : 0;
     if (ni > 7 || nf > 7) return -1;
+    *dec = nf;
     uint64_t m, t = ld64le(p + neg) ^ 0x3030303030303030ull;
     if (ni + nf <= 8) {
         /* One conversion: close the gap of the point by moving the
@@ -230,7 +265,32 @@ HOT_INLINE int sse_float(__m128i x, const uint8_t *p, unsigned tl, float *out)
 #define PNB_AXIS_SWAR 0
 #endif
 
-/* strtof on a NUL-terminated copy of the token; -1 unless it reads all. */
+/* The decimals a decimal token is written with: its fraction digits
+ * minus its exponent, 0 when that is negative (saturates well above any
+ * precision a frame reports). */
+static int token_decimals(const uint8_t *s, size_t len)
+{
+    size_t k = 0;
+    long nf = 0, x = 0;
+    while (k < len && *s != '.' && (*s | 0x20) != 'e') s++, k++;
+    if (k < len && *s == '.')
+        for (s++, k++; k < len && (unsigned)(*s - '0') < 10; s++, k++) nf++;
+    if (k < len && (*s | 0x20) == 'e') {
+        int neg = 0;
+        s++, k++;
+        if (k < len && (*s == '-' || *s == '+')) neg = *s == '-', s++, k++;
+        for (; k < len && (unsigned)(*s - '0') < 10; s++, k++)
+            if (x < 100000) x = x * 10 + (*s - '0');
+        if (neg) x = -x;
+    }
+    long d = nf - x;
+    return d < 0 ? 0 : d > 100000 ? 100000 : (int)d;
+}
+
+/* strtof on a NUL-terminated copy of the token: 0 for a finite decimal
+ * read whole, -2 for a number strtof reads whole that is not one (NaN,
+ * infinities, hex, or beyond float range: letters other than e), -1
+ * otherwise. */
 static int slow_float(const uint8_t *s, size_t len, float *out)
 {
     char tmp[128];
@@ -240,57 +300,68 @@ static int slow_float(const uint8_t *s, size_t len, float *out)
     char *end;
     float f = strtof(tmp, &end);
     if (end != tmp + len) return -1;
+    for (size_t k = 0; k < len; k++)
+        if ((unsigned)((tmp[k] | 0x20) - 'a') < 26 && (tmp[k] | 0x20) != 'e') return -2;
+    if (!(f - f == 0)) return -2; /* inf (NaN has letters) */
     *out = f;
     return 0;
 }
 
 /* One value token at p[i], with lim the end of the data and fast_lim the
- * limit below which swar_float may run.  Returns 1 with *v and *te (the
- * token's end, a whitespace, NUL or '|' byte before lim), 2 likewise when
- * p[*te] is known to be a space; 0 when the token
- * may continue past lim; -1 when it is not a number strtof reads whole.
- * v and e stay in registers: only copies reach the out-of-line fallbacks. */
+ * limit below which swar_float may run.  Returns 1 with *v, *dec (its
+ * decimals) and *te (the token's end, a separator or '|' byte before lim),
+ * 2 likewise when p[*te] is known to be a space; 0 when the token may
+ * continue past lim; -2 (with *te) when it is a number that is not a finite
+ * decimal (NaN, inf, hex, out of range); -1 when it is not a number strtof
+ * reads whole.  v and e stay in registers: only copies reach the
+ * out-of-line fallbacks. */
 HOT_INLINE int parse_value(const uint8_t *p, size_t i, size_t lim, size_t fast_lim,
-                              float *v, size_t *te)
+                           float *v, int *dec, size_t *te)
 {
     const uint8_t *e = p;
     float f = 0;
-    int ok = -1;
+    int ok = -1, nd = 0;
 #if PNB_AXIS_SWAR
 #if PNB_AXIS_SSE2
     if (i < fast_lim) {
         __m128i x = _mm_loadu_si128((const __m128i *)(const void *)(p + i));
         unsigned sp = (unsigned)_mm_movemask_epi8(_mm_cmpeq_epi8(x, _mm_set1_epi8(' ')));
-        if (sp && sse_float(x, p + i, (unsigned)__builtin_ctz(sp), &f) == 1) {
+        if (sp && sse_float(x, p + i, (unsigned)__builtin_ctz(sp), &f, &nd) == 1) {
             *v = f;
+            *dec = nd;
             *te = i + (size_t)__builtin_ctz(sp);
             return 2; /* and p[*te] is a space */
         }
     }
 #endif
-    if (i < fast_lim) ok = swar_float(p + i, &f, &e);
+    if (i < fast_lim) ok = swar_float(p + i, &f, &e, &nd);
 #else
     (void)fast_lim;
 #endif
     if (ok < 0) {
         const uint8_t *e2;
         float f2 = 0;
-        ok = fast_float(p + i, p + lim, &f2, &e2);
+        int nd2 = 0;
+        ok = fast_float(p + i, p + lim, &f2, &e2, &nd2);
         f = f2;
         e = e2;
+        nd = nd2;
     }
     if (ok && e < p + lim && (cls[*e] & (C_WS | C_PIPE))) {
         *v = f;
+        *dec = nd;
         *te = (size_t)(e - p);
         return 1;
     }
     size_t k = i;
-    while (k < lim && !(cls[p[k]] & (C_WS | C_NUL | C_PIPE))) k++;
+    while (k < lim && !(cls[p[k]] & (C_WS | C_PIPE))) k++;
     if (k >= lim) return 0;
     float f3;
-    if (slow_float(p + i, k - i, &f3) < 0) return -1;
-    *v = f3;
+    int r = slow_float(p + i, k - i, &f3);
     *te = k;
+    if (r < 0) return r;
+    *v = f3;
+    *dec = token_decimals(p + i, k - i);
     return 1;
 }
 

@@ -71,8 +71,8 @@ static const char usage[] =
     "  --raw CAPTURE.bin    replay the bytes of a `record --raw` capture with\n"
     "                       their original timing (scaled by --speed) instead of\n"
     "                       a BVH; --loop repeats it\n"
-    "  --digits N           text: significant digits per value, 1 to 9 (default 6;\n"
-    "                       9 reads back bit-identical)\n"
+    "  --decimals N         text: decimals per value, 0 to 9 (default: as many as\n"
+    "                       the file's values need to read back exactly, at most 9)\n"
     "  --timer T            auto, timerfd or uv: the wakeup clock (default auto)\n"
     "  --verbose            log one line per event to stderr\n"
     "  -h, --help           show this help\n"
@@ -464,7 +464,7 @@ static int valid_avatar_name(const char *s)
 typedef struct play_opts {
     const char *host;
     long port;
-    int format, looping, with_ref, verbose, digits;
+    int format, looping, with_ref, verbose, decimals, has_decimals;
     double speed, rate;
     const char *names[MAX_AVATARS];
     int nnames;
@@ -493,7 +493,7 @@ static int parse_args(int argc, char **argv, play_opts *o)
         {"reference", no_argument, NULL, 'R'},
         {"multi", required_argument, NULL, 'm'},
         {"raw", required_argument, NULL, 'w'},
-        {"digits", required_argument, NULL, 'g'},
+        {"decimals", required_argument, NULL, 'g'},
         {"timer", required_argument, NULL, 't'},
         {"verbose", no_argument, NULL, 'v'},
         {"help", no_argument, NULL, 'h'},
@@ -559,10 +559,11 @@ static int parse_args(int argc, char **argv, play_opts *o)
             break;
         case 'w': o->raw = optarg; break;
         case 'g':
-            if (pnb_parse_int(optarg, 1, 9, &v) != 0)
-                return pnb_cli_usage_error("play", usage, "--digits must be 1 to 9, not '%s'",
-                                           optarg);
-            o->digits = (int)v;
+            if (pnb_parse_int(optarg, 0, PNB_AXIS_MAX_DECIMALS, &v) != 0)
+                return pnb_cli_usage_error("play", usage, "--decimals must be 0 to %d, not '%s'",
+                                           PNB_AXIS_MAX_DECIMALS, optarg);
+            o->decimals = (int)v;
+            o->has_decimals = 1;
             break;
         case 't':
             if (strcmp(optarg, "auto") == 0) o->timer = NET_TICKER_AUTO;
@@ -583,11 +584,11 @@ static int parse_args(int argc, char **argv, play_opts *o)
         if (optind != argc)
             return pnb_cli_usage_error("play", usage, "--raw takes no FILE.bvh");
         if (o->nfiles > 1 || o->nnames || o->with_ref || o->disp != DISP_AUTO || o->rate > 0 ||
-            o->format != PNB_AXIS_TEXT || o->digits || o->index)
+            o->format != PNB_AXIS_TEXT || o->has_decimals || o->index)
             return pnb_cli_usage_error("play", usage,
                                        "--raw replays bytes as they are: it takes no --multi, "
                                        "--avatar, --index, --format, --displacement, "
-                                       "--reference, --rate or --digits");
+                                       "--reference, --rate or --decimals");
         o->nfiles = 0;
         return 0;
     }
@@ -631,6 +632,22 @@ static int setup_bvh(player *p, const play_opts *o, pnb_err *err)
                                    a->name);
         if (a->m.nframes > p->length) p->length = a->m.nframes;
         p->buf_cap += pnb_axis_encode_bound(&p->enc, a->nvalues);
+    }
+    if (o->has_decimals) {
+        p->enc.decimals = o->decimals;
+    } else {
+        /* The file's own precision: the fewest decimals at which every
+         * value it sends reads back as read (a take written at 6 decimals
+         * goes out at 6), so nothing is rounded on the way. */
+        int dec = 0;
+        for (int i = 0; i < p->nav; i++) {
+            const avatar *a = &p->av[i];
+            size_t nv = (size_t)a->m.nframes * (size_t)a->m.skel.nchannels;
+            dec = pnb_axis_decimals_needed(a->m.values, nv, dec);
+            dec = pnb_axis_decimals_needed(a->konst, (size_t)a->nout, dec);
+            if (a->with_ref) dec = pnb_axis_decimals_needed(a->ref, 6, dec);
+        }
+        p->enc.decimals = dec;
     }
     p->buf = malloc(p->buf_cap);
     if (!p->buf) return pnb_err_set(err, "out of memory");
@@ -700,7 +717,6 @@ int pnb_cmd_play(int argc, char **argv)
     p->speed = o.speed;
     p->raw_path = o.raw;
     pnb_axis_encoder_init(&p->enc, (pnb_axis_format)o.format);
-    if (o.digits) p->enc.digits = o.digits;
 
     pnb_err err = {{0}};
     int loop_open = 0;
@@ -739,6 +755,8 @@ int pnb_cmd_play(int argc, char **argv)
 
     startup_line(p, &o);
     plog(p, "timer: %s", net_ticker_kind_name(p->ticker.kind));
+    if (!p->raw_path && p->enc.format == PNB_AXIS_TEXT)
+        plog(p, "text values with %d decimals", p->enc.decimals);
     p->t0 = uv_hrtime();
     if (p->raw_path) {
         if (raw_advance(p) <= 0) {

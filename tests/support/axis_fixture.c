@@ -42,12 +42,12 @@ void fill_frame(tframe *t, uint64_t *s, pnb_axis_format fmt, int disp, int ref)
     t->disp = disp;
     t->ref = ref;
     t->n = pnb_axis_layout_count(disp, ref);
-    t->digits = (rng_next(s) & 3) == 0 ? 9 : PNB_AXIS_DEFAULT_DIGITS;
+    t->decimals = (rng_next(s) & 3) == 0 ? 9 : PNB_AXIS_DEFAULT_DECIMALS;
     for (int i = 0; i < t->n; i++) t->v[i] = realistic_value(s, i < 3 || (disp && i % 6 < 3));
     for (int i = 0; i < t->n; i++) {
         if (fmt == PNB_AXIS_TEXT) {
-            char tmp[32];
-            int l = pnb_axis_format_float(tmp, t->v[i], t->digits);
+            char tmp[PNB_AXIS_VALUE_MAX + 1];
+            int l = pnb_axis_format_float(tmp, t->v[i], t->decimals);
             tmp[l] = 0;
             t->expect[i] = strtof(tmp, NULL);
         } else {
@@ -74,8 +74,7 @@ size_t make_garbage(uint64_t *s, uint8_t *o, size_t maxlen)
     for (size_t i = 0; i < n; i++) {
         uint8_t c;
         do c = (uint8_t)rng_next(s);
-        while (c == 0 || c == ' ' || (c >= '\t' && c <= '\r') ||
-               (i == n - 1 && c >= '0' && c <= '9'));
+        while (c == 0 || c == ' ' || (c >= '\t' && c <= '\r'));
         o[i] = c;
     }
     return n;
@@ -97,6 +96,7 @@ size_t build_stream(tframe *fr, int nf, uint8_t *out, size_t cap, uint64_t *s, i
             size_t g = make_garbage(s, out + o, 40);
             o += g;
             *garbage_bytes += g;
+            if (fr[k].fmt == PNB_AXIS_TEXT) out[o++] = (rng_next(s) & 1) ? '\n' : '\0';
         }
         tframe *t = &fr[k];
         pnb_axis_frame f = as_frame(t);
@@ -104,7 +104,7 @@ size_t build_stream(tframe *fr, int nf, uint8_t *out, size_t cap, uint64_t *s, i
                               : t->fmt == PNB_AXIS_BINARY ? &bin
                                                           : &old;
         e->term = PNB_AXIS_TERM_NONE;
-        e->digits = t->digits;
+        e->decimals = t->decimals;
         t->fi = t->fmt == PNB_AXIS_BINARY ? bin.frame_index : 0;
         long l = pnb_axis_encode(e, &f, out + o, cap - o);
         if (l < 0) {

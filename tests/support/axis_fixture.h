@@ -29,7 +29,7 @@ typedef struct tframe {
     pnb_axis_format fmt;
     uint32_t idx;
     char name[PNB_AXIS_NAME_MAX];
-    int disp, ref, n, digits;
+    int disp, ref, n, decimals;
     uint32_t fi;             /* FrameIndex written (current binary) */
     float v[360];            /* what was encoded */
     float expect[360];       /* what decoding must give (text: the printed value) */
@@ -44,8 +44,8 @@ void fill_frame(tframe *t, uint64_t *s, pnb_axis_format fmt, int disp, int ref);
 pnb_axis_frame as_frame(const tframe *t);
 
 /* Random garbage with no whitespace or NUL (so every byte counts as
- * skipped) whose last byte is not a digit (so it cannot glue onto a
- * following IDX). */
+ * skipped).  Before a text frame build_stream ends it with a separator, as
+ * an IDX may be any word and garbage would glue onto it. */
 size_t make_garbage(uint64_t *s, uint8_t *o, size_t maxlen);
 
 /* Encodes frames into out with varied terminators and optional garbage in
