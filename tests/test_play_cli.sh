@@ -62,7 +62,7 @@ expect 2 "--avatar too long" "--avatar must be 1 to 31 bytes" -- \
     "$bin" play --avatar "$(printf 'A%.0s' $(seq 32))" "$good"
 expect 2 "--avatar with a leading |" "--avatar must be 1 to 31 bytes" -- \
     "$bin" play --avatar "|x" "$good"
-expect 2 "--digits 0" "--digits must be 1 to 9" -- "$bin" play --digits 0 "$good"
+expect 2 "--decimals 10" "--decimals must be 0 to 9" -- "$bin" play --decimals 10 "$good"
 expect 2 "--timer bogus" "--timer must be auto, timerfd or uv" -- \
     "$bin" play --timer bogus "$good"
 expect 2 "--rate 0" "--rate must be" -- "$bin" play --rate 0 "$good"

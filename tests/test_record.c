@@ -115,19 +115,36 @@ static const char *trimmed(const char *src, int frames, const char *name)
     return rc == 0 ? out : NULL;
 }
 
+/* Rounds a BVH's values to dec decimals in place, as a take written by
+ * Axis holds them: text then goes out at those decimals and reads back
+ * bit-identical. */
+static int quantize(const char *path, int dec)
+{
+    pnb_motion m;
+    pnb_err err = {{0}};
+    if (ru_read(path, &m, 0) != 0) return -1;
+    double scale = pow(10.0, dec);
+    size_t n = (size_t)m.nframes * (size_t)m.skel.nchannels;
+    for (size_t i = 0; i < n; i++) m.values[i] = (float)(round((double)m.values[i] * scale) / scale);
+    int rc = pnb_bvh_write_file(path, &m, &err);
+    pnb_motion_free(&m);
+    return rc;
+}
+
 static void test_roundtrips(void)
 {
     const char *syn = ru_path("synthetic180.bvh");
     const char *syn354 = ru_path("synthetic354.bvh");
     CHECK_INT(ru_write_synthetic(syn, PNB_LAYOUT_NODISP, 120, 120, 1), 0);
     CHECK_INT(ru_write_synthetic(syn354, PNB_LAYOUT_DISP, 60, 60, 2), 0);
+    CHECK_INT(quantize(syn354, 6), 0);
     const char *bin[] = {"--format", "binary", NULL};
     const char *old[] = {"--format", "binary-old", NULL};
     const char *text[] = {"--format", "text", NULL};
-    const char *text9[] = {"--format", "text", "--digits", "9", NULL};
+    const char *text6[] = {"--format", "text", NULL}; /* the file's 6 decimals */
     const char *quiet[] = {NULL}; /* logs go to a file, kept when a check fails */
     roundtrip("syn-binary-180", syn, bin, quiet, -1);
-    roundtrip("syn-text9-354", syn354, text9, quiet, -1);
+    roundtrip("syn-text6-354", syn354, text6, quiet, -1);
 
     const char *data = check_shared_data();
     if (!data) return;
@@ -220,7 +237,9 @@ static void test_avatar(void)
     const char *a = ru_path("av-a.bvh"), *b = ru_path("av-b.bvh");
     CHECK_INT(ru_write_synthetic(a, PNB_LAYOUT_NODISP, 60, 60, 4), 0);
     CHECK_INT(ru_write_synthetic(b, PNB_LAYOUT_NODISP, 60, 60, 5), 0);
-    const char *play_extra[] = {"--format", "text", "--digits", "9", "--avatar", "Bob",
+    CHECK_INT(quantize(a, 5), 0);
+    CHECK_INT(quantize(b, 5), 0);
+    const char *play_extra[] = {"--format", "text", "--avatar", "Bob",
                                 "--avatar", "Alice", "--multi", a, NULL};
     const char *rec_extra[] = {"--avatar", "Alice", "--quiet", NULL};
     /* play's main file b is Bob, the --multi file a is Alice. */

@@ -239,7 +239,7 @@ static int run_start(run *r, const char *name, const char *src, const char *form
     r->rlog = ru_path("%s.rec.log", name);
     r->out = ru_path("%s.bvh", name);
     const char *pargv[] = {ru_bin, "play", "--port", "0", "--loop", "--format", format,
-                           "--digits", "9", src, NULL};
+                           "--decimals", "9", src, NULL};
     r->play = ru_spawn(pargv, r->plog, 0);
     int port = ru_play_port(r->plog, 10);
     if (port < 0) return -1;
