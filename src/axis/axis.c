@@ -29,16 +29,37 @@ static uint32_t ld32(const uint8_t *p)
     return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
 }
 
-static void load_f32le(float *dst, const uint8_t *src, size_t n)
+/* Copies n float32 LE from src to dst and returns 1 when none is a NaN or
+ * an infinity.  An exponent of all ones is the only one that carries into
+ * bit 31 when its lowest bit is added: the test is branch-free, and with
+ * SSE2 it runs over the copy (in L1 by then) 16 values a step, in four
+ * accumulators so that the ORs do not wait on each other. */
+static int load_f32le(float *dst, const uint8_t *src, size_t n)
 {
+    uint32_t acc = 0;
+    size_t i = 0;
     if (PNB_AXIS_LE_HOST) {
         memcpy(dst, src, n * 4);
-        return;
+#if PNB_AXIS_SSE2
+        const __m128i em = _mm_set1_epi32(0x7F800000), lo = _mm_set1_epi32(0x00800000);
+        __m128i a0 = _mm_setzero_si128(), a1 = a0, a2 = a0, a3 = a0;
+        for (; i + 16 <= n; i += 16) {
+            const __m128i *q = (const __m128i *)(const void *)(dst + i);
+            a0 = _mm_or_si128(a0, _mm_add_epi32(_mm_and_si128(_mm_loadu_si128(q), em), lo));
+            a1 = _mm_or_si128(a1, _mm_add_epi32(_mm_and_si128(_mm_loadu_si128(q + 1), em), lo));
+            a2 = _mm_or_si128(a2, _mm_add_epi32(_mm_and_si128(_mm_loadu_si128(q + 2), em), lo));
+            a3 = _mm_or_si128(a3, _mm_add_epi32(_mm_and_si128(_mm_loadu_si128(q + 3), em), lo));
+        }
+        __m128i all = _mm_or_si128(_mm_or_si128(a0, a1), _mm_or_si128(a2, a3));
+        acc = _mm_movemask_ps(_mm_castsi128_ps(all)) ? 0x80000000u : 0;
+#endif
     }
-    for (size_t i = 0; i < n; i++) {
+    for (; i < n; i++) {
         uint32_t u = ld32(src + 4 * i);
         memcpy(&dst[i], &u, 4);
+        acc |= (u & 0x7F800000u) + 0x00800000u;
     }
+    return !(acc & 0x80000000u);
 }
 
 /* ---- names and layouts ------------------------------------------------- */
@@ -412,18 +433,6 @@ static size_t embedded_header(const uint8_t *p, size_t total)
     return 0;
 }
 
-/* 1 when none of the n float32 LE at p is a NaN or an infinity (exponent
- * bits all ones). */
-static int all_finite(const uint8_t *p, size_t n)
-{
-    uint32_t bad = 0;
-    for (size_t i = 0; i < n; i++) {
-        uint32_t u = ld32(p + 4 * i);
-        bad |= (uint32_t)((u & 0x7F800000u) == 0x7F800000u);
-    }
-    return !bad;
-}
-
 static int step_bin(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv)
 {
     if (n < 2) return R_MORE;
@@ -456,13 +465,6 @@ static int step_bin(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv
         *adv = cut;
         return R_SKIP;
     }
-    if (!all_finite(p + PNB_AXIS_HEADER_SIZE, h.count)) {
-        d->st.invalid_frames++;
-        d->st.rejected_bytes += total;
-        attempt_reset(d);
-        *adv = total;
-        return R_REJECT;
-    }
     pnb_axis_frame *f = &d->fr;
     f->format = h.format;
     f->avatar_index = h.idx;
@@ -478,7 +480,13 @@ static int step_bin(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv
     f->with_disp = (int)h.disp;
     f->with_reference = (int)h.ref;
     f->nvalues = (int)h.count;
-    load_f32le(d->vals, p + PNB_AXIS_HEADER_SIZE, h.count);
+    if (!load_f32le(d->vals, p + PNB_AXIS_HEADER_SIZE, h.count)) {
+        d->st.invalid_frames++;
+        d->st.rejected_bytes += total;
+        attempt_reset(d);
+        *adv = total;
+        return R_REJECT;
+    }
     f->values = d->vals;
     f->decimals = 0;
     f->has_decimals = 0;

@@ -147,8 +147,9 @@ typedef struct pnb_axis_stats {
     uint64_t binary_frames;    /* both headers */
     /* Bytes outside any frame that are not separators.  Whitespace and NUL
      * between frames are separators and never counted, so after garbage is
-     * injected between frames this is exactly the number of injected bytes
-     * that are not whitespace/NUL. */
+     * injected between frames (and ended by a separator before a text
+     * frame, see Resync) this is exactly the number of injected bytes that
+     * are not whitespace/NUL. */
     uint64_t skipped_bytes;
     uint64_t rejected_frames;  /* well-formed frames whose count is not accepted */
     /* Their bytes (not in skipped_bytes): a rejected text frame's through

@@ -260,8 +260,8 @@ int main(int argc, char **argv)
     double bo, bp, to, tp;
     compare("binary", bin, bn, NB, runs, d, &p, decode_memcpy, "memcpy simple", &bo, &bp);
     compare("text", txt, tn, NT, runs, d, &p, decode_strtof, "strtof simple", &to, &tp);
-    printf("encode: binary %.0f frames/s, text %.0f frames/s (6 significant digits)\n", enc_bin,
-           enc_txt);
+    printf("encode: binary %.0f frames/s, text %.0f frames/s (%d decimals)\n", enc_bin,
+           enc_txt, PNB_AXIS_DEFAULT_DECIMALS);
     printf("targets: binary >= 1000000 f/s: %s; text >= 150000 f/s: %s; text >= 2x strtof: %s "
            "(%.2fx)\n",
            bo >= 1e6 ? "met" : "MISSED", to >= 150000 ? "met" : "MISSED",

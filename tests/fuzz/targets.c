@@ -8,6 +8,7 @@
 
 #include <cjson/cJSON.h>
 #include <limits.h>
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -129,6 +130,35 @@ static uint64_t mix(uint64_t h, const void *p, size_t n)
     return h;
 }
 
+/* A text frame written back at its own decimals reads back as the same
+ * values, IDX and name (when its name can be written at all: the decoder
+ * takes control bytes in names, the encoder does not). */
+static pnb_axis_decoder *axis_create(uint8_t o);
+
+static void axis_reencode(const pnb_axis_frame *f)
+{
+    static pnb_axis_decoder *d;
+    static uint8_t buf[PNB_AXIS_MAX_VALUES * 12 + 256];
+    if (f->decimals == PNB_AXIS_MAX_DECIMALS) return; /* may have been cut to 9 */
+    pnb_axis_encoder e;
+    pnb_axis_encoder_init(&e, PNB_AXIS_TEXT);
+    if (pnb_axis_encode_frame_bound(&e, f) > sizeof buf) return;
+    long l = pnb_axis_encode(&e, f, buf, sizeof buf);
+    if (l < 0) return;
+    pnb_err err = {""};
+    if (!d) d = axis_create(0); /* the same counts as every target decoder */
+    pnb_axis_decoder_reset(d);
+    FUZZ_CHECK(pnb_axis_decoder_feed(d, buf, (size_t)l, &err) == 0);
+    pnb_axis_frame g;
+    FUZZ_CHECK(pnb_axis_decoder_next(d, &g) == 1);
+    FUZZ_CHECK(g.nvalues == f->nvalues && g.decimals <= f->decimals);
+    FUZZ_CHECK(memcmp(g.values, f->values, (size_t)f->nvalues * sizeof(float)) == 0);
+    FUZZ_CHECK(g.avatar_index == f->avatar_index && !strcmp(g.avatar_id, f->avatar_id) &&
+               !strcmp(g.avatar_name, f->avatar_name));
+    while (pnb_axis_decoder_next(d, &g) == 1) {
+    }
+}
+
 static void axis_check_frame(const pnb_axis_decoder *d, const pnb_axis_frame *f,
                              axis_digest *dg)
 {
@@ -144,10 +174,21 @@ static void axis_check_frame(const pnb_axis_decoder *d, const pnb_axis_frame *f,
         FUZZ_CHECK(f->raw[0] == 0xFF && f->raw[1] == 0xDD);
         FUZZ_CHECK(f->has_frame_index == (f->format == PNB_AXIS_BINARY));
     }
+    FUZZ_CHECK(memchr(f->avatar_id, 0, PNB_AXIS_NAME_MAX) != NULL);
+    for (int i = 0; i < f->nvalues; i++) FUZZ_CHECK(isfinite(f->values[i]));
+    if (f->format == PNB_AXIS_TEXT) {
+        FUZZ_CHECK(f->has_decimals && f->decimals >= 0 && f->decimals <= PNB_AXIS_MAX_DECIMALS);
+        axis_reencode(f);
+    } else {
+        FUZZ_CHECK(!f->has_decimals && !f->raw_breaks && !f->avatar_id[0]);
+    }
     /* Reads every value and raw byte, so ASan sees a bad pointer. */
     uint64_t h = dg->hash;
     h = mix(h, &f->format, sizeof f->format);
     h = mix(h, &f->avatar_index, sizeof f->avatar_index);
+    h = mix(h, f->avatar_id, strlen(f->avatar_id));
+    h = mix(h, &f->decimals, sizeof f->decimals);
+    h = mix(h, &f->raw_breaks, sizeof f->raw_breaks);
     h = mix(h, f->avatar_name, strlen(f->avatar_name));
     h = mix(h, &f->frame_index, sizeof f->frame_index);
     h = mix(h, &f->nvalues, sizeof f->nvalues);
@@ -224,6 +265,7 @@ static pnb_axis_stats axis_delta(const pnb_axis_stats *now, const pnb_axis_stats
     d.skipped_bytes = now->skipped_bytes - then->skipped_bytes;
     d.rejected_frames = now->rejected_frames - then->rejected_frames;
     d.rejected_bytes = now->rejected_bytes - then->rejected_bytes;
+    d.invalid_frames = now->invalid_frames - then->invalid_frames;
     d.oversize = now->oversize - then->oversize;
     return d;
 }
@@ -276,7 +318,8 @@ int fuzz_axis(const uint8_t *data, size_t size)
     const pnb_axis_stats *sw = &whole;
     if (a.frames != b.frames || a.hash != b.hash ||
         chunked.skipped_bytes != sw->skipped_bytes ||
-        chunked.rejected_frames != sw->rejected_frames) {
+        chunked.rejected_frames != sw->rejected_frames ||
+        chunked.invalid_frames != sw->invalid_frames) {
         fprintf(stderr,
                 "chunked: %llu frames, %llu skipped, %llu rejected; "
                 "whole: %llu frames, %llu skipped, %llu rejected\n",
