@@ -11,7 +11,7 @@
 #include <string.h>
 
 #include "src/axis/axis.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #define NV 180
 #define MAXF 16
