@@ -11,6 +11,7 @@
 #include <string.h>
 
 #include "src/axis/axis.h"
+#include "tests/support/axis_fixture.h"
 #include "tests/support/check.h"
 
 #define NV 180
@@ -82,14 +83,6 @@ static size_t motion_line(char *o, size_t cap, float *v, int seed, int dec, cons
 static int values_equal(const float *a, const float *b, int n)
 {
     return memcmp(a, b, (size_t)n * sizeof *a) == 0;
-}
-
-static pnb_axis_decoder *new_decoder(void)
-{
-    pnb_err err = {{0}};
-    pnb_axis_decoder *d = pnb_axis_decoder_create(NULL, &err);
-    CHECK_MSG(d != NULL, "create: %s", err.msg);
-    return d;
 }
 
 /* ---- "0 Avatarname \0", the line, " ||\r\n\0" --------------------------- */
