@@ -170,6 +170,40 @@ int nn_map_find(const char *name, const char *exe, char *path, size_t cap, pnb_e
                        env && *env ? env : "", env && *env ? ", " : "");
 }
 
+/* ---- sources ------------------------------------------------------------------ */
+
+int nn_source_parse(const char *arg, int allow_split, nn_source *src, pnb_err *err)
+{
+    struct stat st;
+    const char *c2 = strrchr(arg, ':');
+    if (!c2 || stat(arg, &st) == 0) return 0;
+    size_t n = strlen(arg);
+    if (n >= sizeof src->path) return pnb_err_set(err, "--data %.40s...: too long", arg);
+    char buf[sizeof src->path];
+    memcpy(buf, arg, n + 1);
+    int split = -1;
+    char *c = strrchr(buf, ':');
+    if (strcmp(c + 1, "val") == 0 || strcmp(c + 1, "all") == 0) {
+        if (!allow_split)
+            return pnb_err_set(err, "--data %s: a split (:%s) is for pnbridge eval only", arg,
+                               c + 1);
+        split = strcmp(c + 1, "all") == 0;
+        *c = '\0';
+        if (!(c = strrchr(buf, ':')))
+            return pnb_err_set(err, "--data %s: no joint map before the split (PATH:MAP:%s)",
+                               arg, split ? "all" : "val");
+    }
+    *c = '\0';
+    if (buf[0] == '\0') return pnb_err_set(err, "--data %s: no path before the map", arg);
+    if (c[1] == '\0') return pnb_err_set(err, "--data %s: no joint map after the colon", arg);
+    if (strlen(c + 1) >= sizeof src->map)
+        return pnb_err_set(err, "--data %s: joint map name too long", arg);
+    snprintf(src->path, sizeof src->path, "%s", buf);
+    snprintf(src->map, sizeof src->map, "%s", c + 1);
+    src->split = split;
+    return 1;
+}
+
 /* ---- clips ------------------------------------------------------------------- */
 
 int nn_clip_read(const char *path, const pnb_jointmap *map, float **pos, int *T, double *rate,

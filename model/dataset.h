@@ -71,6 +71,27 @@ void nn_data_list_free(char **files, int n_files);
  * path (cap bytes); returns 0, or -1 naming the places searched. */
 int nn_map_find(const char *name, const char *exe, char *path, size_t cap, pnb_err *err);
 
+/* ---- sources ------------------------------------------------------------------ */
+
+/* One source of clips: a directory or file with its own joint map, as
+ * `--data PATH:MAP[:SPLIT]` gives it (pnbridge train and eval). */
+#define NN_SOURCE_MAX 8
+typedef struct nn_source {
+    char path[4096];
+    char map[256];  /* a map name or .json path (nn_map_find) */
+    int split;      /* -1: the command's own, 0: validation split, 1: all */
+} nn_source;
+
+/* Parses one --data argument.  An argument that names an existing file or
+ * directory is a plain path: returns 0 and leaves *src untouched (the
+ * caller groups plain paths into one source with its --map).  Otherwise
+ * PATH:MAP, or PATH:MAP:val / PATH:MAP:all when allow_split, split at the
+ * last colons: returns 1 with *src filled (PATH need not exist yet; the
+ * listing reports it).  An argument with no colon is returned as a plain
+ * path (0).  -1 with one line for an empty PATH or MAP, a map name too
+ * long, or a split suffix where none is allowed. */
+int nn_source_parse(const char *arg, int allow_split, nn_source *src, pnb_err *err);
+
 /* ---- clips ---------------------------------------------------------------- */
 
 /* Reads one BVH file and maps it to model positions at its own rate:

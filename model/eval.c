@@ -238,10 +238,39 @@ void nn_eval_window(const float *truth, const float *pred, int ctx, int gap,
 
 /* ---- clips ---------------------------------------------------------------------- */
 
+/* Marks the eval frames (Tn at rate) near a glitch of the recorded pos (T
+ * at r fps), NN_EVAL_GLITCH_CMS; returns how many, or -1 when out of
+ * memory. */
+static int mark_glitches(const float *pos, int T, double r, int Tn, double rate,
+                         unsigned char **out)
+{
+    unsigned char *g = calloc((size_t)(Tn > 0 ? Tn : 1), 1);
+    if (!g) return -1;
+    double lim = NN_EVAL_GLITCH_CMS / r;
+    int n = 0;
+    for (int f = 1; f < T; f++) {
+        double worst = 0.0;
+        for (int j = 0; j < NJ; j++)
+            worst = fmax(worst, dist3(pos + (size_t)f * D3 + 3 * j,
+                                      pos + (size_t)(f - 1) * D3 + 3 * j));
+        if (worst <= lim) continue;
+        /* Frames f - 1 and f, and two recorded frames either side: the
+         * cubic resampling reads a neighbour on each side. */
+        double t0 = (double)(f - 3) / r, t1 = (double)(f + 2) / r;
+        for (long t = lround(ceil(t0 * rate)); t <= lround(floor(t1 * rate)); t++)
+            if (t >= 0 && t < Tn && !g[t]) g[t] = 1, n++;
+    }
+    *out = g;
+    return n;
+}
+
 void nn_eval_clips_free(nn_eval_clip *clips, int n)
 {
     if (!clips) return;
-    for (int i = 0; i < n; i++) free(clips[i].pos);
+    for (int i = 0; i < n; i++) {
+        free(clips[i].pos);
+        free(clips[i].glitch);
+    }
     free(clips);
 }
 
@@ -264,13 +293,18 @@ int nn_eval_load_clips(const char *const *files, int n, const pnb_jointmap *map,
             free(pos);
             goto fail;
         }
+        c[i].n_glitch = mark_glitches(pos, T, r, Tn, rate, &c[i].glitch);
         free(pos);
         c[i].pos = p;
         c[i].T = Tn;
+        if (c[i].n_glitch < 0) {
+            pnb_err_set(err, "%s: out of memory", files[i]);
+            goto fail;
+        }
         c[i].val = nn_data_is_val(i);
         double fl = INFINITY;
         for (int f = 0; f < Tn; f++)
-            for (int k = 0; k < 2; k++) {
+            for (int k = 0; k < 2 && !c[i].glitch[f]; k++) {
                 int j = k ? map->feet[1] : map->feet[0];
                 double y = p[(size_t)f * D3 + 3 * (size_t)j + 1];
                 fl = y < fl ? y : fl;
@@ -314,7 +348,15 @@ void nn_eval_result_free(nn_eval_result *res)
             }
 }
 
-/* Per-dimension mean and std of re-centred training windows. */
+static int touches_glitch(const nn_eval_clip *c, int st, int Tw)
+{
+    for (int f = st; c->n_glitch > 0 && f < st + Tw; f++)
+        if (c->glitch[f]) return 1;
+    return 0;
+}
+
+/* Per-dimension mean and std of re-centred training windows (none over a
+ * glitch). */
 static int l2p_stats(const nn_eval_clip *clips, int n, int ctx, int gap, int any,
                      nn_eval_result *res, pnb_err *err)
 {
@@ -330,6 +372,7 @@ static int l2p_stats(const nn_eval_clip *clips, int n, int ctx, int gap, int any
     for (int i = 0; i < n; i++) {
         if (clips[i].val && !any) continue;
         for (int st = 0; st + Tw <= clips[i].T; st += ctx + gap) {
+            if (touches_glitch(&clips[i], st, Tw)) continue;
             memcpy(w, clips[i].pos + (size_t)st * D3, (size_t)Tw * D3 * sizeof *w);
             pnb_reroot(w, Tw, ctx - 1, 0.0, 0.0, 0.0, NULL);
             for (int f = 0; f < Tw; f++)
@@ -440,6 +483,10 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
             if (!o->all && !clips[i].val) continue;
             ord++;
             for (int st = 0; st + Tw <= clips[i].T; st += ctx + gap) {
+                if (touches_glitch(&clips[i], st, Tw)) {
+                    res->skipped[g]++;
+                    continue;
+                }
                 memcpy(truth, clips[i].pos + (size_t)st * D3, wbytes);
                 pnb_reroot(truth, Tw, ctx - 1, 0.0, 0.0, 0.0, NULL);
                 float *z = pred + (size_t)ctx * D3;

@@ -134,7 +134,18 @@ typedef struct nn_eval_clip {
     int T;
     int val;       /* 1: validation split */
     double floor_y; /* lowest foot-joint height of the clip, cm */
+    unsigned char *glitch; /* (T) 1 where the recording jumps (NN_EVAL_GLITCH_CMS),
+                              owned; windows over such frames are skipped */
+    int n_glitch;  /* frames marked */
 } nn_eval_clip;
+
+/* A joint faster than this between two recorded frames is a glitch of the
+ * recording, not motion: 15 m/s, half the speed of the single-frame jumps
+ * the CMU conversions carry (30 to 70 cm between 60 fps frames,
+ * ../shared/data/cmu/README.md) and above a fist's.  Both frames of such
+ * a step and the eval frames within two recorded frames of them are
+ * marked, and nn_eval_run skips every window that touches one. */
+#define NN_EVAL_GLITCH_CMS 1500.0
 
 /* Inertialization decays, nn_eval_opts.inertial. */
 enum { NN_EVAL_SPRING = 0, NN_EVAL_QUINTIC };
@@ -173,6 +184,7 @@ typedef struct nn_eval_result {
     long stats_frames;               /* frames behind the L2P statistics */
     float l2p_mean[NN_EVAL_D], l2p_std[NN_EVAL_D];
     int windows[NN_EVAL_MAX_GAPS];
+    int skipped[NN_EVAL_MAX_GAPS];   /* windows left out over a glitch */
     nn_eval_metrics m[NN_EVAL_MAX_GAPS][NN_EVAL_NMETHODS];
     int n_samples[NN_EVAL_MAX_GAPS];
     nn_eval_sample sample[NN_EVAL_MAX_GAPS][NN_EVAL_SAMPLES];

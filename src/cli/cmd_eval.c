@@ -24,6 +24,7 @@
 
 static const char usage[] =
     "Usage: pnbridge eval --model M.pnm --data DIR|FILE [FILE...] [OPTIONS]\n"
+    "       pnbridge eval --model M.pnm --data DIR:MAP[:SPLIT] [--data ...] [OPTIONS]\n"
     "\n"
     "Fills gaps of context+gap+context windows cut back to back from BVH clips\n"
     "(at 30 fps, re-centred on the last context frame) with zero-velocity, linear\n"
@@ -35,10 +36,15 @@ static const char usage[] =
     "Options:\n"
     "  --model M.pnm       the model (with its .json sidecar); 'none': baselines only\n"
     "  --data PATH         a directory of .bvh files or a .bvh file; repeatable,\n"
-    "                      and further arguments are more data files\n"
-    "  --map NAME          joint map: pn, axis-studio, bandai-namco or a .json path\n"
-    "                      (default pn)\n"
-    "  --split S           val (every 5th file by name, the default) or all\n"
+    "                      and further arguments are more data files: together\n"
+    "                      one source, read with --map\n"
+    "  --data PATH:MAP[:SPLIT]  a source of its own with its own joint map and,\n"
+    "                      optionally, split (val or all; default --split);\n"
+    "                      repeatable (up to " XSTR(NN_SOURCE_MAX) "); one table per source\n"
+    "  --map NAME          joint map: pn, axis-studio, bandai-namco, cc-base or a\n"
+    "                      .json path (default pn)\n"
+    "  --split S           val (every 5th file by name, the default) or all; the\n"
+    "                      split is made within each source\n"
     "  --gaps LIST         gap lengths in frames, comma-separated (default 5,15,30)\n"
     "  --context N         context frames on each side (default 10)\n"
     "  --inertialization K spring (a critically damped spring, the default) or\n"
@@ -67,8 +73,11 @@ static const char usage[] =
 
 typedef struct eval_args {
     const char *model, *map, *json, *plots;
-    const char **data;
+    const char **data; /* plain paths: one source with --map */
     int n_data;
+    nn_source src[NN_SOURCE_MAX]; /* PATH:MAP[:SPLIT] sources */
+    const char *src_paths[NN_SOURCE_MAX]; /* src[k].path, as a list of one */
+    int n_src;
     double smooth; /* -1: the runtime's default */
     int mirror;                      /* -1: the runtime's default */
     int reverse;                     /* -1: the runtime's default */
@@ -123,7 +132,16 @@ static int parse_args(int argc, char **argv, eval_args *a)
         const char *bad = NULL;
         switch (c) {
         case O_MODEL: a->model = optarg; break;
-        case O_DATA: a->data[a->n_data++] = optarg; break;
+        case O_DATA: {
+            pnb_err e = {{0}};
+            int k = a->n_src < NN_SOURCE_MAX ? nn_source_parse(optarg, 1, &a->src[a->n_src], &e)
+                                             : 1;
+            if (k < 0) return pnb_cli_usage_error(CMD, usage, "%s", e.msg);
+            if (k == 0) a->data[a->n_data++] = optarg;
+            else if (a->n_src++ == NN_SOURCE_MAX) bad = "at most " XSTR(NN_SOURCE_MAX)
+                                                        " --data PATH:MAP sources";
+            break;
+        }
         case O_MAP: a->map = optarg; break;
         case O_JSON: a->json = optarg; break;
         case O_PLOTS: a->plots = optarg; break;
@@ -182,7 +200,8 @@ static int parse_args(int argc, char **argv, eval_args *a)
     }
     for (int i = optind; i < argc; i++) a->data[a->n_data++] = argv[i];
     if (!a->model) return pnb_cli_usage_error(CMD, usage, "--model is required");
-    if (a->n_data == 0) return pnb_cli_usage_error(CMD, usage, "--data is required");
+    if (a->n_data == 0 && a->n_src == 0)
+        return pnb_cli_usage_error(CMD, usage, "--data is required");
     return 0;
 }
 
@@ -203,19 +222,21 @@ static void print_table(const nn_eval_result *r)
         }
 }
 
-static int write_json(const char *path, const nn_eval_result *r, const char *model,
-                      const char *map, pnb_err *err)
+/* The protocol, time and rows of one source's run into root (an object).
+ * -1 when out of memory. */
+static int source_json(cJSON *root, const nn_eval_result *r, const char *model,
+                       const char *const *data, int n_data, const char *map)
 {
-    cJSON *root = cJSON_CreateObject(), *pr = cJSON_CreateObject(), *rows = cJSON_CreateArray();
-    if (!root || !pr || !rows) {
-        cJSON_Delete(root);
+    cJSON *pr = cJSON_CreateObject(), *rows = cJSON_CreateArray();
+    if (!pr || !rows) {
         cJSON_Delete(pr);
         cJSON_Delete(rows);
-        return pnb_err_set(err, "out of memory");
+        return -1;
     }
     const nn_eval_opts *o = &r->o;
     cJSON_AddItemToObject(root, "protocol", pr);
     cJSON_AddStringToObject(pr, "model", model);
+    cJSON_AddItemToObject(pr, "data", cJSON_CreateStringArray(data, n_data));
     cJSON_AddStringToObject(pr, "map", map);
     cJSON_AddStringToObject(pr, "split", o->all ? "all" : "val");
     cJSON_AddNumberToObject(pr, "rate_fps", o->p.rate);
@@ -249,6 +270,12 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
     cJSON_AddNumberToObject(pr, "eval_clips", r->n_eval_clips);
     cJSON_AddNumberToObject(pr, "l2p_stats_clips", r->n_train_clips);
     cJSON_AddNumberToObject(pr, "l2p_stats_frames", (double)r->stats_frames);
+    cJSON *sk = cJSON_AddObjectToObject(pr, "glitch_windows_skipped");
+    for (int g = 0; sk && g < o->n_gaps; g++) {
+        char key[16];
+        snprintf(key, sizeof key, "%d", o->gaps[g]);
+        cJSON_AddNumberToObject(sk, key, r->skipped[g]);
+    }
     cJSON_AddItemToObject(pr, "l2p_mean", cJSON_CreateFloatArray(r->l2p_mean, NN_EVAL_D));
     cJSON_AddItemToObject(pr, "l2p_std", cJSON_CreateFloatArray(r->l2p_std, NN_EVAL_D));
     cJSON_AddNumberToObject(root, "seconds", r->seconds);
@@ -271,7 +298,39 @@ static int write_json(const char *path, const nn_eval_result *r, const char *mod
             cJSON_AddNumberToObject(row, "pose_cm", e->pose_cm);
             cJSON_AddItemToArray(rows, row);
         }
-    char *txt = cJSON_Print(root);
+    return 0;
+}
+
+/* One eval source: where its clips are, its map, and its run. */
+typedef struct eval_source {
+    const char *const *paths;
+    int n_paths;
+    const char *map;
+    int all;
+    nn_eval_result res;
+} eval_source;
+
+/* The JSON of n sources: one source as the protocol and rows at the top,
+ * several as a "sources" array of those objects. */
+static int write_json(const char *path, const eval_source *src, int n, const char *model,
+                      pnb_err *err)
+{
+    cJSON *root = cJSON_CreateObject(), *arr = n > 1 ? cJSON_CreateArray() : NULL;
+    int bad = !root || (n > 1 && !arr);
+    if (!bad && n > 1) {
+        cJSON_AddStringToObject(root, "model", model);
+        cJSON_AddItemToObject(root, "sources", arr);
+    }
+    for (int k = 0; k < n && !bad; k++) {
+        cJSON *o = n > 1 ? cJSON_CreateObject() : root;
+        if (!o) {
+            bad = 1;
+            break;
+        }
+        if (n > 1) cJSON_AddItemToArray(arr, o);
+        bad = source_json(o, &src[k].res, model, src[k].paths, src[k].n_paths, src[k].map) < 0;
+    }
+    char *txt = bad ? NULL : cJSON_Print(root);
     cJSON_Delete(root);
     if (!txt) return pnb_err_set(err, "out of memory");
     FILE *f = fopen(path, "w");
@@ -478,6 +537,57 @@ static int write_plots(const char *dir, const nn_eval_result *r, pnb_err *err)
 
 /* ---- the command ---------------------------------------------------------------- */
 
+/* Loads one source's clips with its map, runs the protocol on them with rt
+ * and prints its table (under a heading naming it when several run). */
+static int run_source(const eval_args *a, nn_runtime *rt, eval_source *s, int heading, int first,
+                      pnb_err *err)
+{
+    char map_path[4096];
+    pnb_jointmap map;
+    char **files = NULL;
+    int n_files = 0, rc = -1;
+    nn_eval_clip *clips = NULL;
+    nn_eval_opts o = a->o;
+    o.all = s->all;
+    if (nn_map_find(s->map, NULL, map_path, sizeof map_path, err) < 0
+        || pnb_jointmap_load(map_path, &map, err) < 0
+        || nn_data_list(s->paths, s->n_paths, &files, &n_files, err) < 0)
+        goto done;
+    o.p.feet[0] = map.feet[0];
+    o.p.feet[1] = map.feet[1];
+    if (nn_eval_load_clips((const char *const *)files, n_files, &map, o.p.rate, &clips, err) < 0
+        || nn_eval_run(rt, clips, n_files, &o, &s->res, err) < 0)
+        goto done;
+    const nn_eval_result *r = &s->res;
+    int skipped = 0;
+    for (int g = 0; g < o.n_gaps; g++) skipped += r->skipped[g];
+    fprintf(stderr, "eval: %s%s%d clips (%d evaluated, %s split; L2P statistics from %d clips, "
+            "%ld frames), %.2f s", heading ? s->paths[0] : "",
+            heading ? (s->n_paths > 1 ? " and more: " : ": ") : "", r->n_clips,
+            r->n_eval_clips, o.all ? "all" : "val",
+            r->n_train_clips ? r->n_train_clips : r->n_clips, r->stats_frames, r->seconds);
+    if (skipped) fprintf(stderr, "; %d windows over a recording glitch skipped", skipped);
+    if (rt) {
+        fprintf(stderr, "; connector smoothing (gap: weight)");
+        for (int g = 0; g < o.n_gaps; g++)
+            fprintf(stderr, " %d: %g", o.gaps[g], r->smooth_weight[g]);
+        fprintf(stderr, ", mirror averaging %s, reverse averaging %s, bone fit %s, %d member%s",
+                nn_runtime_mirror(rt) ? "on" : "off",
+                nn_runtime_reverse(rt) ? "on" : "off", nn_runtime_bone_fit(rt) ? "on" : "off",
+                nn_runtime_members(rt), nn_runtime_members(rt) == 1 ? "" : "s");
+    }
+    fputc('\n', stderr);
+    if (heading)
+        printf("%s## %s%s (map %s, %s split)\n\n", first ? "" : "\n", s->paths[0],
+               s->n_paths > 1 ? " and more" : "", s->map, o.all ? "all" : "val");
+    print_table(r);
+    rc = 0;
+done:
+    nn_eval_clips_free(clips, n_files);
+    nn_data_list_free(files, n_files);
+    return rc;
+}
+
 int pnb_cmd_eval(int argc, char **argv)
 {
     eval_args a;
@@ -496,57 +606,51 @@ int pnb_cmd_eval(int argc, char **argv)
         return rc == 1 ? PNB_EXIT_OK : rc;
     }
     pnb_err err = {{0}};
-    char map_path[4096];
-    pnb_jointmap map;
-    char **files = NULL;
-    int n_files = 0;
-    nn_eval_clip *clips = NULL;
+    eval_source src[NN_SOURCE_MAX + 1];
+    int ns = 0;
+    memset(src, 0, sizeof src);
+    if (a.n_data > 0)
+        src[ns++] = (eval_source){.paths = (const char *const *)a.data, .n_paths = a.n_data,
+                                  .map = a.map, .all = a.o.all};
+    for (int k = 0; k < a.n_src; k++) {
+        const char *const *one = (const char *const *)&a.src_paths[k];
+        a.src_paths[k] = a.src[k].path;
+        src[ns++] = (eval_source){.paths = one, .n_paths = 1, .map = a.src[k].map,
+                                  .all = a.src[k].split >= 0 ? a.src[k].split : a.o.all};
+    }
     nn_runtime *rt = NULL;
-    nn_eval_result res;
-    memset(&res, 0, sizeof res);
     rc = PNB_EXIT_FAIL;
     nn_set_threads(1);
-    if (nn_map_find(a.map, NULL, map_path, sizeof map_path, &err) < 0
-        || pnb_jointmap_load(map_path, &map, &err) < 0
-        || nn_data_list(a.data, a.n_data, &files, &n_files, &err) < 0)
-        goto fail;
-    a.o.p.feet[0] = map.feet[0];
-    a.o.p.feet[1] = map.feet[1];
     if (strcmp(a.model, "none") != 0 && nn_runtime_load(&rt, a.model, &err) < 0) goto fail;
     if (rt && a.smooth >= 0 && nn_runtime_set_smoothing(rt, a.smooth, &err) < 0)
         goto fail;
     if (rt && a.mirror >= 0) nn_runtime_set_mirror(rt, a.mirror);
     if (rt && a.reverse >= 0) nn_runtime_set_reverse(rt, a.reverse);
     if (rt && a.bones >= 0) nn_runtime_set_bone_fit(rt, a.bones);
-    if (nn_eval_load_clips((const char *const *)files, n_files, &map, a.o.p.rate, &clips,
-                           &err) < 0)
-        goto fail;
-    if (nn_eval_run(rt, clips, n_files, &a.o, &res, &err) < 0) goto fail;
-    fprintf(stderr, "eval: %d clips (%d evaluated, %s split; L2P statistics from %d clips, "
-            "%ld frames), %.2f s", res.n_clips, res.n_eval_clips, a.o.all ? "all" : "val",
-            res.n_train_clips ? res.n_train_clips : res.n_clips, res.stats_frames, res.seconds);
-    if (rt) {
-        fprintf(stderr, "; connector smoothing (gap: weight)");
-        for (int g = 0; g < a.o.n_gaps; g++)
-            fprintf(stderr, " %d: %g", a.o.gaps[g], res.smooth_weight[g]);
-        fprintf(stderr, ", mirror averaging %s, reverse averaging %s, bone fit %s, %d member%s",
-                nn_runtime_mirror(rt) ? "on" : "off",
-                nn_runtime_reverse(rt) ? "on" : "off", nn_runtime_bone_fit(rt) ? "on" : "off",
-                nn_runtime_members(rt), nn_runtime_members(rt) == 1 ? "" : "s");
+    for (int k = 0; k < ns; k++) {
+        if (run_source(&a, rt, &src[k], ns > 1, k == 0, &err) < 0) goto fail;
+        if (a.plots) {
+            char dir[3072];
+            if (ns > 1) {
+                if (mkdir(a.plots, 0777) != 0 && errno != EEXIST) {
+                    pnb_err_set(&err, "%s: %s", a.plots, strerror(errno));
+                    goto fail;
+                }
+                snprintf(dir, sizeof dir, "%.3000s/source-%d", a.plots, k + 1);
+            } else {
+                snprintf(dir, sizeof dir, "%.3000s", a.plots);
+            }
+            if (write_plots(dir, &src[k].res, &err) < 0) goto fail;
+        }
     }
-    fputc('\n', stderr);
-    print_table(&res);
-    if (a.json && write_json(a.json, &res, a.model, a.map, &err) < 0) goto fail;
-    if (a.plots && write_plots(a.plots, &res, &err) < 0) goto fail;
+    if (a.json && write_json(a.json, src, ns, a.model, &err) < 0) goto fail;
     rc = PNB_EXIT_OK;
     goto done;
 fail:
     pnb_cli_fail(CMD, "%s", err.msg);
 done:
-    nn_eval_result_free(&res);
+    for (int k = 0; k < ns; k++) nn_eval_result_free(&src[k].res);
     nn_runtime_free(rt);
-    nn_eval_clips_free(clips, n_files);
-    nn_data_list_free(files, n_files);
     free(a.data);
     return rc;
 }
