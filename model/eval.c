@@ -348,6 +348,55 @@ void nn_eval_result_free(nn_eval_result *res)
             }
 }
 
+#define GATE_STEPS 10 /* the dump's shares: 0, 0.1, ..., 1 */
+
+const char *nn_eval_gate_dump_header(void)
+{
+    static char h[1024];
+    if (h[0]) return h;
+    size_t n = (size_t)snprintf(h, sizeof h, "tag,clip,start,gap,novelty,spread_root,spread_pose,"
+                                "resid_root,resid_pose,motion_root,motion_pose,turn");
+    static const char *const kind[4] = {"mpjpe", "skate", "root", "pose"};
+    for (int k = 0; k < 4; k++)
+        for (int i = 0; i <= GATE_STEPS; i++)
+            n += (size_t)snprintf(h + n, sizeof h - n, ",%s_%d", kind[k], i);
+    snprintf(h + n, sizeof h - n, "\n");
+    return h;
+}
+
+/* One gate dump row: the connector's window pred (its network fill) and
+ * the Hermite fill blended at every share, both gates together (MPJPE,
+ * foot skate), the root's alone and the pose's alone. */
+static void gate_dump_row(nn_runtime *rt, const float *truth, const float *pred, float *tmp,
+                          int clip, int st, int ctx, int gap, const float *l2p_std,
+                          double floor_y, const nn_eval_opts *o)
+{
+    size_t wb = (size_t)(2 * ctx + gap) * D3 * sizeof(float);
+    float *H = tmp + (size_t)(2 * ctx + gap) * D3;
+    nn_fill_hermite(truth, ctx, gap, D3, H);
+    nn_gate_info gi;
+    nn_runtime_gate_info(rt, &gi);
+    fprintf(o->gate_dump, "%s,%d,%d,%d,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g",
+            o->gate_tag ? o->gate_tag : "", clip, st, gap, gi.novelty, gi.spread_root,
+            gi.spread_pose, gi.resid_root, gi.resid_pose, gi.motion_root, gi.motion_pose,
+            gi.turn);
+    double v[4][GATE_STEPS + 1];
+    for (int k = 0; k < 3; k++)
+        for (int i = 0; i <= GATE_STEPS; i++) {
+            double g = (double)i / GATE_STEPS;
+            memcpy(tmp, pred, wb);
+            nn_gate_blend(tmp + (size_t)ctx * D3, H, gap, k == 2 ? 1.0 : g, k == 1 ? 1.0 : g);
+            nn_eval_metrics m;
+            nn_eval_window(truth, tmp, ctx, gap, l2p_std, floor_y, &o->p, &m);
+            if (k == 0) v[0][i] = m.mpjpe_cm, v[1][i] = m.skate_cm;
+            if (k == 1) v[2][i] = m.root_cm;
+            if (k == 2) v[3][i] = m.pose_cm;
+        }
+    for (int k = 0; k < 4; k++)
+        for (int i = 0; i <= GATE_STEPS; i++) fprintf(o->gate_dump, ",%.5g", v[k][i]);
+    fputc('\n', o->gate_dump);
+}
+
 static int touches_glitch(const nn_eval_clip *c, int st, int Tw)
 {
     for (int f = st; c->n_glitch > 0 && f < st + Tw; f++)
@@ -437,6 +486,7 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
         res->mirror = nn_runtime_mirror(rt);
         res->reverse = nn_runtime_reverse(rt);
         res->bone_fit = nn_runtime_bone_fit(rt);
+        res->gate = nn_runtime_gate(rt);
         res->members = nn_runtime_members(rt);
     }
     double t0 = nn_now_s();
@@ -465,9 +515,11 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
     int Tmax = 2 * ctx + maxg;
     float *truth = malloc((size_t)Tmax * D3 * sizeof *truth);
     float *pred = malloc((size_t)Tmax * D3 * sizeof *pred);
-    if (!truth || !pred) {
+    float *tmp = malloc(2 * (size_t)Tmax * D3 * sizeof *tmp);
+    if (!truth || !pred || !tmp) {
         free(truth);
         free(pred);
+        free(tmp);
         return pnb_err_set(err, "out of memory");
     }
     double hl = o->halflife_ms * 1e-3 * o->p.rate, bt = o->blend_ms * 1e-3 * o->p.rate;
@@ -512,6 +564,9 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
                         if (nn_runtime_connect(rt, truth, ctx, truth + (size_t)(ctx + gap) * D3,
                                                ctx, o->p.rate, gap, z, err) < 0)
                             rc = -1;
+                        else if (o->gate_dump)
+                            gate_dump_row(rt, truth, pred, tmp, i, st, ctx, gap, res->l2p_std,
+                                          clips[i].floor_y, o);
                         break;
                     default: break;
                     }
@@ -547,6 +602,7 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
     }
     free(truth);
     free(pred);
+    free(tmp);
     res->seconds = nn_now_s() - t0;
     if (rc < 0) nn_eval_result_free(res);
     return rc;

@@ -26,6 +26,8 @@
 #ifndef PNB_MODEL_EVAL_H
 #define PNB_MODEL_EVAL_H
 
+#include <stdio.h>
+
 #include "model/infer.h"
 #include "src/base/common.h"
 #include "src/bvh/jointmap.h"
@@ -159,7 +161,16 @@ typedef struct nn_eval_opts {
     double blend_ms;               /* the quintic's blend time; 0 (the default):
                                       the whole gap, to x2's first frame */
     nn_eval_params p;
+    /* A diagnostic for fitting the gate (model/gate.h): when set, one CSV
+     * row per connector window (nn_eval_gate_dump_header), tagged
+     * gate_tag.  Run with the gate off, so the connector's fill is the
+     * network's whole. */
+    FILE *gate_dump;
+    const char *gate_tag;
 } nn_eval_opts;
+
+/* The gate dump's CSV header line (with its newline). */
+const char *nn_eval_gate_dump_header(void);
 
 /* Defaults above, feet the model's RightFoot and LeftFoot. */
 nn_eval_opts nn_eval_defaults(void);
@@ -179,6 +190,7 @@ typedef struct nn_eval_result {
     int mirror;                      /* nn_runtime_mirror, 0 without one */
     int reverse;                     /* nn_runtime_reverse, 0 without one */
     int bone_fit;                    /* nn_runtime_bone_fit, 0 without one */
+    int gate;                        /* nn_runtime_gate, 0 without one */
     int members;                     /* nn_runtime_members, 0 without one */
     int n_clips, n_eval_clips, n_train_clips;
     long stats_frames;               /* frames behind the L2P statistics */

@@ -9,6 +9,7 @@
 
 #include "model/checkpoint.h"
 #include "model/connector.h"
+#include "model/gate.h"
 #include "model/window.h"
 #include "src/bvh/features.h"
 #include "src/bvh/jointmap.h"
@@ -41,6 +42,11 @@ struct nn_runtime {
     int reverse;          /* 1: average with the backwards views */
     double jerk_weight;   /* step 4b, nn_runtime_set_smoothing; < 0: by the gap */
     int bone_fit;         /* step 4b, nn_runtime_set_bone_fit */
+    int gate;             /* step 4c, nn_runtime_set_gate */
+    nn_gate_info gi;      /* the last connect's gate */
+    float *hz;            /* (max_gap, 63) the Hermite fill, step 4c */
+    float *acc1, *acc2;   /* (max_gap, 63) the spread sums over the fills */
+    float *gw;            /* nn_gate_novelty_floats scratch */
     double *js;           /* NN_JERK_SCRATCH(max_gap, 63) doubles, owned */
     float *mem;           /* the one block behind the buffers, owned */
 };
@@ -82,7 +88,8 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     size_t nc = (size_t)rt->ctx * NN_FEAT;
     size_t n = W * NJ3 + NN_VIEWS * (4 * nc + G * NN_FEAT + G * NJ3 + 2 * (size_t)rt->ctx * NJ3)
                + (size_t)rt->max_gap * NJ3;
-    rt->mem = malloc(n * sizeof *rt->mem);
+    size_t ng = 3 * (size_t)rt->max_gap * NJ3 + nn_gate_novelty_floats(cfg->m, cfg->w0, rt->ctx);
+    rt->mem = malloc((n + ng) * sizeof *rt->mem);
     rt->js = malloc(NN_JERK_SCRATCH(rt->max_gap, NJ3) * sizeof *rt->js);
     if (!rt->mem || !rt->js) {
         nn_runtime_free(rt);
@@ -100,7 +107,12 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
         rt->v1[v] = p, p += (size_t)rt->ctx * NJ3;
         rt->v2[v] = p, p += (size_t)rt->ctx * NJ3;
     }
-    rt->vz = p;
+    rt->vz = p, p += (size_t)rt->max_gap * NJ3;
+    rt->hz = p, p += (size_t)rt->max_gap * NJ3;
+    rt->acc1 = p, p += (size_t)rt->max_gap * NJ3;
+    rt->acc2 = p, p += (size_t)rt->max_gap * NJ3;
+    rt->gw = p;
+    rt->gate = 1;
     rt->jerk_weight = NN_RUNTIME_SMOOTH_AUTO;
     rt->bone_fit = 1;
     rt->mirror = 1;
@@ -447,6 +459,41 @@ static void fit_gap_bones(const nn_runtime *rt, float *Pz, int nz,
         pnb_model_fit_bones(Pz + (size_t)f * NJ3, len, NN_RUNTIME_BONE_PASSES);
 }
 
+/* Step 4c: the gate's signals, its shares and the gated fill in Pz
+ * (model/gate.h).  The connector's standardised contexts of view 0 (the
+ * motion as given) are the autoencoder's input. */
+static void gate_fill(nn_runtime *rt, const float *P1, const float *P2, float *Pz, int nz,
+                      int fills, double leg)
+{
+    nn_gate_info *gi = &rt->gi;
+    const nn_connector *c = &rt->c[0];
+    nn_hermite_gap(P1, P2, rt->ctx, nz, NJ3, rt->hz);
+    gi->novelty = nn_gate_novelty(nn_params_get(&c->p, 0), nn_params_get(&c->p, 1), c->cfg.m,
+                                  c->cfg.w0, rt->s1[0], rt->s2[0], rt->ctx, rt->gw);
+    nn_gate_spread(rt->acc1, rt->acc2, fills, nz, leg, &gi->spread_root, &gi->spread_pose);
+    nn_gate_residual(Pz, rt->hz, nz, leg, &gi->resid_root, &gi->resid_pose);
+    nn_gate_motion(P1, P2, rt->ctx, rt->R, leg, &gi->motion_root, &gi->motion_pose);
+    gi->turn = nn_gate_turn(rt->f1[0], rt->f2[0], rt->ctx, rt->R);
+    gi->g_root = gi->g_pose = 1.0;
+    if (rt->gate) nn_gate_decide(gi);
+    if (gi->g_root < 1.0 || gi->g_pose < 1.0) nn_gate_blend(Pz, rt->hz, nz, gi->g_root, gi->g_pose);
+}
+
+void nn_runtime_set_gate(nn_runtime *rt, int on)
+{
+    rt->gate = on != 0;
+}
+
+int nn_runtime_gate(const nn_runtime *rt)
+{
+    return rt->gate;
+}
+
+void nn_runtime_gate_info(const nn_runtime *rt, nn_gate_info *out)
+{
+    *out = rt->gi;
+}
+
 int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2, int n2,
                        double rate, int gap, float *z, pnb_err *err)
 {
@@ -510,6 +557,8 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
      * over members and views, the two directions of time cross-faded
      * (view_weight). */
     memset(Pz, 0, (size_t)nz * NJ3 * sizeof *Pz);
+    memset(rt->acc1, 0, (size_t)nz * NJ3 * sizeof *rt->acc1);
+    memset(rt->acc2, 0, (size_t)nz * NJ3 * sizeof *rt->acc2);
     for (int k = 0; k < rt->nm; k++) {
         if (nn_connector_infer_batch(&rt->c[k], nv, s1, s2, nz, roots, zs, err) < 0)
             return pnb_err_prefix(err, "connect");
@@ -519,6 +568,7 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
                 return pnb_err_prefix(err, "connect");
             if (v & 1) mirror_poses(rt->vz, nz);
             if (v & 2) nn_reverse_frames(rt->vz, nz, NJ3);
+            nn_gate_spread_add(rt->acc1, rt->acc2, rt->vz, nz);
             for (int f = 0; f < nz; f++) {
                 float w = view_weight(rt, v, f, nz) / (float)(nv * rt->nm);
                 float *dst = Pz + (size_t)f * NJ3;
@@ -541,6 +591,7 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     fit_gap_bones(rt, Pz, nz, len);
     if (first_bad(Pz, (size_t)nz * NJ3) >= 0)
         return pnb_err_set(err, "connect: the model produced a non-finite pose");
+    gate_fill(rt, P1, P2, Pz, nz, nv * rt->nm, leg);
 
     /* 5. The gap's stream times on the joined curve, stretched from the
      * model gap's nz + 1 steps to the stream gap's gap + 1. */

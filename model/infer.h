@@ -59,6 +59,13 @@
  *     own motion and the net's frame-to-frame wiggle goes.  The bone
  *     lengths are then fitted once more: the smoothing, a linear filter on
  *     positions, shortens bones that turn fast.
+ *  4c. The gate (model/gate.h, nn_runtime_set_gate): the cubic Hermite
+ *     fill of the joint positions between X1 and X2 at the model rate,
+ *     and the share of the network's fill over it to keep, for the root
+ *     and for the body relative to it, from the window's novelty to the
+ *     autoencoder, the fills' spread, the residual and the contexts'
+ *     motion (nn_gate_decide); the gap becomes the Hermite fill plus
+ *     those shares of the residual.
  *  5. The joined curve X1, Z, X2 (2 ctx + nz model frames) is sampled by
  *     Catmull-Rom at the gap's stream times: z[k] is the pose at
  *     (k + 1) / r after x1's last frame, k = 0 .. gap-1.  The model gap
@@ -77,6 +84,7 @@
 #ifndef PNB_MODEL_INFER_H
 #define PNB_MODEL_INFER_H
 
+#include "model/gate.h"
 #include "src/base/common.h"
 
 typedef struct nn_runtime nn_runtime;
@@ -163,6 +171,17 @@ int nn_runtime_mirror(const nn_runtime *rt);
  * batch; the gaps, turned back, are averaged. */
 void nn_runtime_set_reverse(nn_runtime *rt, int on);
 int nn_runtime_reverse(const nn_runtime *rt);
+
+/* The gate (step 4c, model/gate.h): with on (the default after
+ * nn_runtime_load) each connect keeps the share of the network's fill
+ * over the Hermite fill that nn_gate_decide gives from the window's
+ * signals; off keeps the network's fill whole (the signals are still
+ * measured). */
+void nn_runtime_set_gate(nn_runtime *rt, int on);
+int nn_runtime_gate(const nn_runtime *rt);
+/* The signals and shares of the last successful connect (zero before the
+ * first). */
+void nn_runtime_gate_info(const nn_runtime *rt, nn_gate_info *out);
 
 /* Fills a gap: x1 (n1, 63) the frames before the switch (x1[n1-1] the last
  * known pose), x2 (n2, 63) the frames after it (x2[0] the first frame

@@ -58,6 +58,7 @@ usage_error "--blend-ms" --model none --data "$kata" --blend-ms -1
 usage_error "--mirror must be on or off" --model none --data "$kata" --mirror maybe
 usage_error "--reverse must be on or off" --model none --data "$kata" --reverse both
 usage_error "--bones must be on or off" --model none --data "$kata" --bones maybe
+usage_error "--gate must be on or off" --model none --data "$kata" --gate half
 
 # Failures: exit 1 and one line that names the cause.
 failure() { # failure WORD ARGS...
@@ -87,7 +88,11 @@ for m in zero-velocity linear hermite inertialization dead-blending truth; do
 done
 
 # With the model: JSON with every method and the protocol, and the plots.
-"$bin" eval --model "$model" --data "$kata" --map pn --split all --json all.json \
+# The kata are on the PN skeleton, far from the model's training data, so
+# the gate (model/gate.h) keeps none of the network there: the option
+# checks below turn it off to see the network's fill, and the gate's own
+# checks come after them.
+"$bin" eval --model "$model" --data "$kata" --map pn --split all --gate off --json all.json \
     --plots plots >all.md 2>err.txt
 check "eval with the model exits 0" [ $? -eq 0 ]
 check "  ... a connector row per gap" [ "$(grep -c '^| connector' all.md)" -eq 3 ]
@@ -101,7 +106,7 @@ check "the SVGs are well-formed, the trajectories with height and top view" \
     python3 "$driver" eval-svg plots
 
 # --smooth reaches the runtime: the connector's row changes, the JSON says so.
-"$bin" eval --model "$model" --data "$kata" --map pn --split all --smooth 0 \
+"$bin" eval --model "$model" --data "$kata" --map pn --split all --gate off --smooth 0 \
     --inertialization quintic --json raw.json >raw.md 2>err.txt
 check "--smooth 0 --inertialization quintic exits 0" [ $? -eq 0 ]
 check "  ... the connector rows differ from the default smoothing's" \
@@ -119,7 +124,7 @@ check "  ... and the JSON records both" python3 "$driver" eval-raw raw.json
 switch() {
     local name=$1 says=$2
     shift 2
-    "$bin" eval --model "$model" --data "$kata" --map pn --split all "$@" \
+    "$bin" eval --model "$model" --data "$kata" --map pn --split all --gate off "$@" \
         --json "$name.json" >"$name.md" 2>err.txt
     check "$* exits 0" [ $? -eq 0 ]
     check "  ... says so on stderr" grep -q "$says" err.txt
@@ -148,12 +153,49 @@ check "  ... and the JSON records both, on by default" \
 # (the same figures).
 "$bin" ensemble -o pair "$model" "$model" >/dev/null 2>ens.err
 check "ensemble of the model twice" [ $? -eq 0 ]
-"$bin" eval --model pair.pnm --data "$kata" --map pn --gaps 15 --json pair.json >/dev/null 2>pair.err
+"$bin" eval --model pair.pnm --data "$kata" --map pn --gaps 15 --gate off --json pair.json \
+    >/dev/null 2>pair.err
 check "eval of the pair exits 0" [ $? -eq 0 ]
-"$bin" eval --model "$model" --data "$kata" --map pn --gaps 15 --json single.json >/dev/null 2>&1
+"$bin" eval --model "$model" --data "$kata" --map pn --gaps 15 --gate off --json single.json \
+    >/dev/null 2>&1
 m=$(python3 "$driver" json single.json protocol members)
 check "  ... its stderr says $((2 * m)) members" grep -q "$((2 * m)) members" pair.err
 check "  ... the JSON records them, and the figures are the model's" \
     python3 "$driver" eval-pair pair.json single.json
+
+# The gate, on by default: on the kata it falls back to the Hermite fill,
+# so the connector's rows are Hermite's figures, and the JSON says so.
+"$bin" eval --model "$model" --data "$kata" --map pn --split all --json gate.json >gate.md \
+    2>err.txt
+check "eval with the gate (the default) exits 0" [ $? -eq 0 ]
+check "  ... says the gate is on" grep -q "gate on" err.txt
+check "  ... the connector's rows are the Hermite fill's figures" \
+    bash -c "cmp -s <(grep '^| connector' gate.md | cut -d'|' -f3-) \
+                    <(grep '^| hermite' gate.md | cut -d'|' -f3-)"
+check "  ... and the JSON records the gate, off in all.json" python3 -c '
+import json
+g, a = (json.load(open(f + ".json"))["protocol"] for f in ("gate", "all"))
+assert g["gate"] is True and a["gate"] is False, (g["gate"], a["gate"])'
+
+# Several sources: one table each under a heading, the split per source,
+# and a sources array in the JSON whose first entry has the figures of
+# the same source run alone.
+"$bin" eval --model "$model" --gate off --data "$kata:pn:all" --data "$kata:pn:val" \
+    --json multi.json >multi.md 2>err.txt
+check "eval with two PATH:MAP:SPLIT sources exits 0" [ $? -eq 0 ]
+check "  ... two headed tables" [ "$(grep -c '^## ' multi.md)" -eq 2 ]
+check "  ... the first one's rows are the single source's" \
+    bash -c "cmp -s <(grep '^| ' multi.md | head -n \$(grep -c '^| ' all.md)) <(grep '^| ' all.md)"
+check "  ... the JSON has both, with their splits" python3 -c '
+import json
+d = json.load(open("multi.json"))
+s = d["sources"]
+assert len(s) == 2 and "results" not in d, d.keys()
+assert [x["protocol"]["split"] for x in s] == ["all", "val"], s
+assert [x["protocol"]["map"] for x in s] == ["pn", "pn"], s
+assert s[1]["protocol"]["eval_clips"] == 1 and s[0]["protocol"]["eval_clips"] == 9, s'
+usage_error "no joint map after the colon" --model none --data "$kata:"
+usage_error "no path before the map" --model none --data ":pn"
+usage_error "no joint map before the split" --model none --data "missing:all"
 
 report eval_cli

@@ -535,6 +535,7 @@ static void test_members(const char *model, const pnb_skeleton *s, const pnb_joi
         synth_walk(s, map, rate, T, pos);
         for (int i = 0; i < 3; i++) {
             nn_runtime_set_bone_fit(r[i], 0);
+            nn_runtime_set_gate(r[i], 0); /* the members' own fills */
             CHECK_INT(nn_runtime_connect(r[i], pos + (size_t)(st - C) * NJ3, C,
                                          pos + (size_t)(st + gap) * NJ3, C, rate, gap, z[i],
                                          &err),
@@ -749,6 +750,161 @@ static void test_timing(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
     free(z);
 }
 
+/* ---- the gate (model/gate.h) --------------------------------------------------- */
+
+/* Rotates frames [0, T) of pos about the vertical axis through (cx, cz)
+ * by w * t radians at frame t of rate fps: the motion as a fast spin. */
+static void spin(float *pos, int T, double rate, double w, double cx, double cz)
+{
+    for (int t = 0; t < T; t++) {
+        double a = w * t / rate, c = cos(a), sn = sin(a);
+        for (int j = 0; j < NJ; j++) {
+            float *q = pos + (size_t)t * NJ3 + 3 * j;
+            double x = (double)q[0] - cx, z = (double)q[2] - cz;
+            q[0] = (float)(cx + c * x + sn * z);
+            q[2] = (float)(cz - sn * x + c * z);
+        }
+    }
+}
+
+/* Connects the 30 fps window win (2 ctx + gap frames) with the gate on:
+ * *gi its gate, and how far (cm, the largest coordinate) the fill is
+ * from the Hermite fill and from the network's own (the gate off). */
+static void gate_window(nn_runtime *rt, const float *win, int ctx, int gap, nn_gate_info *gi,
+                        double *from_hermite, double *from_net)
+{
+    pnb_err err = {{0}};
+    float z[30 * NJ3], zn[30 * NJ3], h[30 * NJ3];
+    const float *x2 = win + (size_t)(ctx + gap) * NJ3;
+    nn_runtime_set_gate(rt, 0);
+    int ok = nn_runtime_connect(rt, win, ctx, x2, ctx, 30, gap, zn, &err) == 0;
+    nn_runtime_set_gate(rt, 1);
+    ok &= nn_runtime_connect(rt, win, ctx, x2, ctx, 30, gap, z, &err) == 0;
+    CHECK_MSG(ok, "%s", err.msg);
+    nn_runtime_gate_info(rt, gi);
+    CHECK(gi->g_root <= gi->g_pose + 1e-12 && gi->g_root >= 0.0 && gi->g_pose <= 1.0);
+    nn_hermite_gap(win, x2, ctx, gap, NJ3, h);
+    double dh = 0.0, dn = 0.0;
+    for (size_t i = 0; i < (size_t)gap * NJ3; i++) {
+        dh = fmax(dh, fabs((double)z[i] - (double)h[i]));
+        dn = fmax(dn, fabs((double)z[i] - (double)zn[i]));
+    }
+    *from_hermite = dh;
+    *from_net = dn;
+}
+
+/* Far from the training data the gate falls back to the Hermite fill.
+ * Windows of 10 + 15 + 10 frames at 30 fps: a performer held still (a
+ * pose with 1 mm of sway), the motion spun about the vertical at two
+ * turns a second, and the motion as recorded, whose windows that move
+ * (motion_pose at least NN_GATE_STILL_HI) are counted into *moving_sum
+ * and those of them that keep the network whole into *kept_sum. */
+static void check_gate(nn_runtime *rt, const float *pos, int T, const char *what,
+                       int *moving_sum, int *kept_sum)
+{
+    const int ctx = 10, gap = 15, W = 2 * ctx + gap;
+    float *win = falloc((size_t)W * NJ3);
+    int n = 0, kept = 0, moving = 0;
+    double worst_still = 0.0, worst_spin = 0.0, worst_kept = 0.0;
+    for (int s = 0; s + W <= T; s += W, n++) {
+        nn_gate_info gi;
+        double dh, dn;
+        /* Still: the window's first pose, swaying 1 mm over two seconds. */
+        for (int f = 0; f < W; f++)
+            for (int q = 0; q < NJ3; q++)
+                win[(size_t)f * NJ3 + q] = pos[(size_t)s * NJ3 + q]
+                                           + (float)(0.1 * sin(M_PI * f / 30.0 + q));
+        gate_window(rt, win, ctx, gap, &gi, &dh, &dn);
+        CHECK_MSG(gi.g_pose == 0.0, "%s, still at %d: the gate keeps %.3f of the network", what,
+                  s, gi.g_pose);
+        worst_still = fmax(worst_still, dh);
+        /* Spun at 4 pi rad/s about its hip. */
+        memcpy(win, pos + (size_t)s * NJ3, (size_t)W * NJ3 * sizeof *win);
+        spin(win, W, 30, 4.0 * M_PI, win[0], win[2]);
+        gate_window(rt, win, ctx, gap, &gi, &dh, &dn);
+        CHECK_MSG(gi.g_pose == 0.0, "%s, spinning at %d: the gate keeps %.3f of the network",
+                  what, s, gi.g_pose);
+        worst_spin = fmax(worst_spin, dh);
+        /* As recorded. */
+        memcpy(win, pos + (size_t)s * NJ3, (size_t)W * NJ3 * sizeof *win);
+        gate_window(rt, win, ctx, gap, &gi, &dh, &dn);
+        if (gi.g_pose == 1.0) worst_kept = fmax(worst_kept, dn);
+        if (gi.motion_pose >= NN_GATE_STILL_HI) {
+            moving++;
+            kept += gi.g_pose == 1.0;
+        }
+    }
+    CHECK(n > 0);
+    CHECK_MSG(worst_still < 1e-3 && worst_spin < 1e-3, "%s: still %.2g cm, spinning %.2g cm "
+              "from the Hermite fill", what, worst_still, worst_spin);
+    CHECK_MSG(worst_kept < 1e-4, "%s: where the gate keeps all, %.2g cm from the network's fill",
+              what, worst_kept);
+    printf("gate, %s: %d windows; still and spinning all Hermite (%.1g, %.1g cm off it); as "
+           "recorded, %d moving, the network kept whole in %d of them\n", what, n, worst_still,
+           worst_spin, moving, kept);
+    *moving_sum += moving;
+    *kept_sum += kept;
+    free(win);
+}
+
+static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
+{
+    CHECK_INT(nn_runtime_gate(rt), 1); /* the default after nn_runtime_load */
+    /* A synthetic walk on the PN skeleton, which the shipped model never
+     * saw: still and spinning fall back, and so does the walk itself (the
+     * skeleton's proportions are novel to the filters). */
+    int T = 180, moving = 0, kept = 0;
+    float *pos = falloc((size_t)T * NJ3);
+    synth_walk(s, map, 30, T, pos);
+    check_gate(rt, pos, T, "synthetic PN walk", &moving, &kept);
+    CHECK_MSG(moving > 0 && kept == 0, "the PN walk: the network kept in %d of %d", kept, moving);
+    free(pos);
+    const char *shared = check_shared_data();
+    if (!shared) {
+        printf("SKIP: the gate on Bandai-Namco (shared data absent)\n");
+        return;
+    }
+    char dir[4096], mpath[4096];
+    snprintf(dir, sizeof dir, "%s/bandai-namco-1/data", shared);
+    const char *src = getenv("PNB_SOURCE_DIR");
+    snprintf(mpath, sizeof mpath, "%s/model/maps/bandai-namco.json", src && *src ? src : ".");
+    const char *paths[1] = {dir};
+    char **files = NULL;
+    int nf = 0;
+    pnb_err err = {{0}};
+    pnb_jointmap m;
+    if (nn_data_list(paths, 1, &files, &nf, &err) < 0 || pnb_jointmap_load(mpath, &m, &err) < 0) {
+        CHECK_MSG(0, "%s", err.msg);
+        nn_data_list_free(files, nf);
+        return;
+    }
+    /* Eight validation clips (never trained on), as recorded at 30 fps:
+     * where they move, the network is kept whole in nine windows of ten
+     * or more (the novelty bound is the 99th percentile of the training
+     * windows'). */
+    moving = kept = 0;
+    for (int i = 0, used = 0; i < nf && used < 8; i++) {
+        if (!nn_data_is_val(i)) continue;
+        float *p;
+        int Tc;
+        double rate, leg;
+        if (nn_clip_read(files[i], &m, &p, &Tc, &rate, &leg, &err) < 0) {
+            CHECK_MSG(0, "%s", err.msg);
+            continue;
+        }
+        if (fabs(rate - 30.0) < 1e-6) {
+            check_gate(rt, p, Tc, strrchr(files[i], '/') + 1, &moving, &kept);
+            used++;
+        }
+        free(p);
+    }
+    nn_data_list_free(files, nf);
+    printf("gate, Bandai-Namco validation: the network kept whole in %d of %d moving windows\n",
+           kept, moving);
+    CHECK_MSG(moving >= 20 && kept >= (9 * moving) / 10, "Bandai-Namco: the network kept in %d "
+              "of %d moving windows", kept, moving);
+}
+
 int main(void)
 {
     /* One OpenBLAS thread, as pnbridge eval, run and connect set it: with
@@ -777,6 +933,11 @@ int main(void)
         CHECK_MSG(0, "%s", err.msg);
         return check_summary("test_infer");
     }
+    test_gate(rt, &s, &map);
+    /* The checks below are of the network's own fill: with the gate on,
+     * the PN walks they use (a skeleton the shipped model never saw) would
+     * get the Hermite fill. */
+    nn_runtime_set_gate(rt, 0);
     test_jerk_smooth();
     test_smoothing_option(rt);
     test_mirror(rt, &s, &map);

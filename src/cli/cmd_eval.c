@@ -65,6 +65,13 @@ static const char usage[] =
     "                      a model trained with --reverse, as the runtime runs it)\n"
     "  --bones on|off      the connector's bone fit: its gap poses given the\n"
     "                      context's bone lengths (default on, as the runtime runs it)\n"
+    "  --gate on|off       the connector's gate (model/gate.h): the share of the\n"
+    "                      network's fill over the Hermite fill kept per window\n"
+    "                      (default on, as the runtime runs it)\n"
+    "  --gate-dump OUT.csv one row per connector window: the gate's signals and\n"
+    "                      the errors of the fill blended with the Hermite fill\n"
+    "                      at shares 0, 0.1, ..., 1 (for fitting the gate; run\n"
+    "                      with --gate off)\n"
     "  --contact-height CM foot contact: height above the clip's floor (default 5)\n"
     "  --contact-speed CMS foot contact: speed in cm/s (default 30)\n"
     "  --json OUT.json     write every figure and the protocol parameters\n"
@@ -82,6 +89,8 @@ typedef struct eval_args {
     int mirror;                      /* -1: the runtime's default */
     int reverse;                     /* -1: the runtime's default */
     int bones;                       /* -1: the runtime's default */
+    int gate;                        /* -1: the runtime's default */
+    const char *gate_dump;           /* --gate-dump CSV path */
     nn_eval_opts o;
 } eval_args;
 
@@ -108,7 +117,7 @@ static int on_off(const char *s)
 static int parse_args(int argc, char **argv, eval_args *a)
 {
     enum { O_MODEL = 256, O_DATA, O_MAP, O_SPLIT, O_GAPS, O_CTX, O_JSON, O_PLOTS, O_HL,
-           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE, O_BONES };
+           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE, O_BONES, O_GATE, O_GATE_DUMP };
     static const struct option opts[] = {
         {"model", required_argument, NULL, O_MODEL}, {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP}, {"split", required_argument, NULL, O_SPLIT},
@@ -123,6 +132,8 @@ static int parse_args(int argc, char **argv, eval_args *a)
         {"mirror", required_argument, NULL, O_MIRROR},
         {"reverse", required_argument, NULL, O_REVERSE},
         {"bones", required_argument, NULL, O_BONES},
+        {"gate", required_argument, NULL, O_GATE},
+        {"gate-dump", required_argument, NULL, O_GATE_DUMP},
         {"help", no_argument, NULL, 'h'}, {NULL, 0, NULL, 0},
     };
     int c;
@@ -193,6 +204,10 @@ static int parse_args(int argc, char **argv, eval_args *a)
         case O_BONES:
             if ((a->bones = on_off(optarg)) < 0) bad = "--bones must be on or off";
             break;
+        case O_GATE:
+            if ((a->gate = on_off(optarg)) < 0) bad = "--gate must be on or off";
+            break;
+        case O_GATE_DUMP: a->gate_dump = optarg; break;
         case 'h': fputs(usage, stdout); return 1;
         default: return pnb_cli_usage_error(CMD, usage, "unknown option '%s'", argv[optind - 1]);
         }
@@ -264,6 +279,7 @@ static int source_json(cJSON *root, const nn_eval_result *r, const char *model,
         cJSON_AddBoolToObject(pr, "mirror_averaging", r->mirror);
         cJSON_AddBoolToObject(pr, "reverse_averaging", r->reverse);
         cJSON_AddBoolToObject(pr, "bone_fit", r->bone_fit);
+        cJSON_AddBoolToObject(pr, "gate", r->gate);
         cJSON_AddNumberToObject(pr, "members", r->members);
     }
     cJSON_AddNumberToObject(pr, "clips", r->n_clips);
@@ -549,6 +565,7 @@ static int run_source(const eval_args *a, nn_runtime *rt, eval_source *s, int he
     nn_eval_clip *clips = NULL;
     nn_eval_opts o = a->o;
     o.all = s->all;
+    o.gate_tag = s->paths[0];
     if (nn_map_find(s->map, NULL, map_path, sizeof map_path, err) < 0
         || pnb_jointmap_load(map_path, &map, err) < 0
         || nn_data_list(s->paths, s->n_paths, &files, &n_files, err) < 0)
@@ -571,10 +588,11 @@ static int run_source(const eval_args *a, nn_runtime *rt, eval_source *s, int he
         fprintf(stderr, "; connector smoothing (gap: weight)");
         for (int g = 0; g < o.n_gaps; g++)
             fprintf(stderr, " %d: %g", o.gaps[g], r->smooth_weight[g]);
-        fprintf(stderr, ", mirror averaging %s, reverse averaging %s, bone fit %s, %d member%s",
-                nn_runtime_mirror(rt) ? "on" : "off",
+        fprintf(stderr, ", mirror averaging %s, reverse averaging %s, bone fit %s, gate %s, "
+                "%d member%s", nn_runtime_mirror(rt) ? "on" : "off",
                 nn_runtime_reverse(rt) ? "on" : "off", nn_runtime_bone_fit(rt) ? "on" : "off",
-                nn_runtime_members(rt), nn_runtime_members(rt) == 1 ? "" : "s");
+                nn_runtime_gate(rt) ? "on" : "off", nn_runtime_members(rt),
+                nn_runtime_members(rt) == 1 ? "" : "s");
     }
     fputc('\n', stderr);
     if (heading)
@@ -597,6 +615,7 @@ int pnb_cmd_eval(int argc, char **argv)
     a.mirror = -1;
     a.reverse = -1;
     a.bones = -1;
+    a.gate = -1;
     a.o = nn_eval_defaults();
     a.data = calloc((size_t)argc + 1, sizeof *a.data);
     if (!a.data) return pnb_cli_fail(CMD, "out of memory");
@@ -619,6 +638,7 @@ int pnb_cmd_eval(int argc, char **argv)
                                   .all = a.src[k].split >= 0 ? a.src[k].split : a.o.all};
     }
     nn_runtime *rt = NULL;
+    FILE *dump = NULL;
     rc = PNB_EXIT_FAIL;
     nn_set_threads(1);
     if (strcmp(a.model, "none") != 0 && nn_runtime_load(&rt, a.model, &err) < 0) goto fail;
@@ -627,6 +647,18 @@ int pnb_cmd_eval(int argc, char **argv)
     if (rt && a.mirror >= 0) nn_runtime_set_mirror(rt, a.mirror);
     if (rt && a.reverse >= 0) nn_runtime_set_reverse(rt, a.reverse);
     if (rt && a.bones >= 0) nn_runtime_set_bone_fit(rt, a.bones);
+    if (rt && a.gate >= 0) nn_runtime_set_gate(rt, a.gate);
+    if (a.gate_dump) {
+        if (!rt) {
+            pnb_err_set(&err, "--gate-dump needs a model");
+            goto fail;
+        }
+        if (!(dump = fopen(a.gate_dump, "w")) || fputs(nn_eval_gate_dump_header(), dump) < 0) {
+            pnb_err_set(&err, "%s: %s", a.gate_dump, strerror(errno));
+            goto fail;
+        }
+        a.o.gate_dump = dump;
+    }
     for (int k = 0; k < ns; k++) {
         if (run_source(&a, rt, &src[k], ns > 1, k == 0, &err) < 0) goto fail;
         if (a.plots) {
@@ -644,12 +676,21 @@ int pnb_cmd_eval(int argc, char **argv)
         }
     }
     if (a.json && write_json(a.json, src, ns, a.model, &err) < 0) goto fail;
+    if (dump) {
+        int bad = fclose(dump) != 0;
+        dump = NULL;
+        if (bad) {
+            pnb_err_set(&err, "%s: %s", a.gate_dump, strerror(errno));
+            goto fail;
+        }
+    }
     rc = PNB_EXIT_OK;
     goto done;
 fail:
     pnb_cli_fail(CMD, "%s", err.msg);
 done:
     for (int k = 0; k < ns; k++) nn_eval_result_free(&src[k].res);
+    if (dump) fclose(dump);
     nn_runtime_free(rt);
     free(a.data);
     return rc;
