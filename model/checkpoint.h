@@ -102,8 +102,23 @@ typedef struct nn_metric {
     double value;
 } nn_metric;
 
+/* One source of the training data (pnbridge train --data PATH:MAP): where
+ * it is, its joint map, its licence, its share of the training windows
+ * and the trained connector's validation loss on it alone. */
+#define NN_SIDECAR_MAX_SOURCES 9
+typedef struct nn_sidecar_source {
+    char path[1024], map[256];
+    char licence[1024];   /* the licence file found beside the data, or a note */
+    int train_files, val_files;
+    double train_frames;  /* at the model rate, after augmentation */
+    double share;         /* of the training windows, by the mixing rule */
+    double val_loss, val_loss_hermite; /* NAN when not measured */
+} nn_sidecar_source;
+
 /* What the sidecar holds beside the header's sizes. */
 typedef struct nn_sidecar {
+    nn_sidecar_source source[NN_SIDECAR_MAX_SOURCES]; /* "sources", when trained so */
+    int n_sources;
     char joint_map[256];      /* map name or path, e.g. "bandai-namco" */
     float mean[NN_FEAT];      /* feature standardisation, see window.h */
     float std[NN_FEAT];       /* all > 0 */

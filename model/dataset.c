@@ -366,32 +366,25 @@ static int make_views(const nn_seq *s, int n, const float ***feat, int **len, pn
 int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_jointmap *map,
                     const nn_data_opts *o, pnb_err *err)
 {
-    memset(ds, 0, sizeof *ds);
-    if (check_opts(o, err) < 0) return -1;
-    if (n < 1) return pnb_err_set(err, "no data files");
-    int n_val_files = 0;
-    for (int i = 0; i < n; i++) n_val_files += nn_data_is_val(i);
-    if (n_val_files == 0)
-        return pnb_err_set(err, "%d data file%s: at least %d are needed, since every %dth "
-                           "file (sorted by name) is held out for validation", n,
-                           n == 1 ? "" : "s", NN_SPLIT_VAL + 1, NN_SPLIT_MOD);
-    int per_train = o->n_speeds * (o->mirror ? 2 : 1) * (o->reverse ? 2 : 1);
-    ds->files = calloc((size_t)n, sizeof *ds->files);
-    ds->file_frames = calloc((size_t)n, sizeof *ds->file_frames);
-    ds->train = calloc((size_t)(n - n_val_files) * (size_t)per_train, sizeof *ds->train);
-    ds->val = calloc((size_t)n_val_files, sizeof *ds->val);
-    if (!ds->files || !ds->file_frames || !ds->train || !ds->val) {
-        nn_dataset_free(ds);
-        return pnb_err_set(err, "out of memory for %d files", n);
-    }
-    ds->n_files = n;
-    for (int i = 0; i < n; i++) {
-        if (!(ds->files[i] = strdup(files[i]))) {
-            nn_dataset_free(ds);
-            return pnb_err_set(err, "out of memory");
-        }
-    }
+    nn_source_files one = {"", map->name, files, n, map};
+    return nn_dataset_load_sources(ds, &one, 1, o, err);
+}
+
+/* Loads source k's files (its sorted list) into ds, after what is there. */
+static int load_source(nn_dataset *ds, int k, const nn_source_files *sf, const nn_data_opts *o,
+                       pnb_err *err)
+{
+    nn_data_source *src = &ds->src[k];
+    snprintf(src->name, sizeof src->name, "%s", sf->name ? sf->name : "");
+    snprintf(src->map, sizeof src->map, "%s", sf->map_name ? sf->map_name : "");
+    src->first_file = ds->n_files;
+    src->first_train = ds->n_train;
+    src->first_val = ds->n_val;
+    const int n = sf->n;
     for (int i = 0, kt = 0; i < n; i++) {
+        const char *file = sf->files[i];
+        int fi = ds->n_files++;
+        if (!(ds->files[fi] = strdup(file))) return pnb_err_set(err, "out of memory");
         float *pos;
         int T;
         double rate, leg;
@@ -400,47 +393,87 @@ int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_j
             int use = floor((double)(kt + 1) * sh) > floor((double)kt * sh);
             kt++;
             if (!use) {
-                if (o->progress) o->progress(o->progress_ud, i + 1, n, files[i]);
+                if (o->progress) o->progress(o->progress_ud, fi + 1, ds->cap_files, file);
                 continue;
             }
         }
-        if (nn_clip_read(files[i], map, &pos, &T, &rate, &leg, err) < 0) goto fail;
-        ds->file_frames[i] = T;
+        if (nn_clip_read(file, sf->map, &pos, &T, &rate, &leg, err) < 0) return -1;
+        ds->file_frames[fi] = T;
         int rc = 0;
         if (nn_data_is_val(i)) {
             nn_seq *s = &ds->val[ds->n_val];
-            rc = make_seq(pos, T, rate, leg, 1.0f, 0, 0, map, o, o->keep_positions, s, err);
+            rc = make_seq(pos, T, rate, leg, 1.0f, 0, 0, sf->map, o, o->keep_positions, s, err);
             if (rc == 0) {
-                s->file = i;
+                s->file = fi;
+                s->source = k;
                 ds->n_val++;
                 ds->n_val_files++;
+                src->n_val_files++;
                 ds->val_frames += s->T;
+                src->val_frames += s->T;
             }
         } else {
-            for (int k = 0; k < o->n_speeds && rc == 0; k++)
+            for (int sp = 0; sp < o->n_speeds && rc == 0; sp++)
                 for (int rev = 0; rev <= (o->reverse ? 1 : 0) && rc == 0; rev++)
                 for (int mi = 0; mi <= (o->mirror ? 1 : 0) && rc == 0; mi++) {
                     nn_seq *s = &ds->train[ds->n_train];
-                    rc = make_seq(pos, T, rate, leg, o->speeds[k], mi, rev, map, o, 0, s, err);
+                    rc = make_seq(pos, T, rate, leg, o->speeds[sp], mi, rev, sf->map, o, 0, s,
+                                  err);
                     if (rc == 0) {
-                        s->file = i;
+                        s->file = fi;
+                        s->source = k;
                         ds->n_train++;
                         ds->train_frames += s->T;
+                        src->train_frames += s->T;
                     }
                 }
             ds->n_train_files++;
+            src->n_train_files++;
         }
         free(pos);
-        if (rc < 0) {
-            pnb_err_prefix(err, "%s", files[i]);
-            goto fail;
-        }
-        if (o->progress) o->progress(o->progress_ud, i + 1, n, files[i]);
+        if (rc < 0) return pnb_err_prefix(err, "%s", file);
+        if (o->progress) o->progress(o->progress_ud, fi + 1, ds->cap_files, file);
     }
-    if (ds->n_train == 0) {
-        pnb_err_set(err, "no training files");
-        goto fail;
+    src->n_files = ds->n_files - src->first_file;
+    src->n_train = ds->n_train - src->first_train;
+    src->n_val = ds->n_val - src->first_val;
+    if (src->n_train == 0) return pnb_err_set(err, "%s: no training files", src->name);
+    return 0;
+}
+
+int nn_dataset_load_sources(nn_dataset *ds, const nn_source_files *src, int n_src,
+                            const nn_data_opts *o, pnb_err *err)
+{
+    memset(ds, 0, sizeof *ds);
+    if (check_opts(o, err) < 0) return -1;
+    if (n_src < 1 || n_src > NN_SOURCE_MAX + 1)
+        return pnb_err_set(err, "%d sources (1..%d)", n_src, NN_SOURCE_MAX + 1);
+    int per_train = o->n_speeds * (o->mirror ? 2 : 1) * (o->reverse ? 2 : 1);
+    int n = 0, n_val_files = 0;
+    for (int k = 0; k < n_src; k++) {
+        int v = 0;
+        for (int i = 0; i < src[k].n; i++) v += nn_data_is_val(i);
+        if (src[k].n < 1) return pnb_err_set(err, "%s: no data files", src[k].name);
+        if (v == 0)
+            return pnb_err_set(err, "%s%s%d data file%s: at least %d are needed, since every "
+                               "%dth file (sorted by name) is held out for validation",
+                               src[k].name, *src[k].name ? ": " : "", src[k].n,
+                               src[k].n == 1 ? "" : "s", NN_SPLIT_VAL + 1, NN_SPLIT_MOD);
+        n += src[k].n;
+        n_val_files += v;
     }
+    ds->files = calloc((size_t)n, sizeof *ds->files);
+    ds->file_frames = calloc((size_t)n, sizeof *ds->file_frames);
+    ds->train = calloc((size_t)(n - n_val_files) * (size_t)per_train, sizeof *ds->train);
+    ds->val = calloc((size_t)n_val_files, sizeof *ds->val);
+    if (!ds->files || !ds->file_frames || !ds->train || !ds->val) {
+        nn_dataset_free(ds);
+        return pnb_err_set(err, "out of memory for %d files", n);
+    }
+    ds->cap_files = n;
+    ds->n_sources = n_src;
+    for (int k = 0; k < n_src; k++)
+        if (load_source(ds, k, &src[k], o, err) < 0) goto fail;
     if (make_views(ds->train, ds->n_train, &ds->train_feat, &ds->train_len, err) < 0
         || make_views(ds->val, ds->n_val, &ds->val_feat, &ds->val_len, err) < 0)
         goto fail;
@@ -497,6 +530,54 @@ int nn_data_conn_batch(const float *const *seq, const int *len, int n, int ctx, 
             return pnb_err_set(err, "no training sequence has %d frames (context %d, gap %d)",
                                2 * ctx + nz, ctx, nz);
     }
+    return 0;
+}
+
+/* A window of T frames from a source drawn uniformly, redrawn while the
+ * drawn one has no sequence that long; NULL when none has. */
+static const float *mixed_pick(const nn_dataset *ds, int T, nn_rng *rng)
+{
+    int left = ds->n_sources, tried[NN_SOURCE_MAX + 1] = {0};
+    while (left > 0) {
+        int k = (int)nn_rng_below(rng, (uint32_t)ds->n_sources);
+        if (tried[k]) continue;
+        const nn_data_source *s = &ds->src[k];
+        const float *w = nn_window_pick(ds->train_feat + s->first_train,
+                                        ds->train_len + s->first_train, s->n_train, NN_FEAT, T,
+                                        rng);
+        if (w) return w;
+        tried[k] = 1;
+        left--;
+    }
+    return NULL;
+}
+
+int nn_data_mixed_conn_batch(const nn_dataset *ds, int ctx, int min_gap, int max_gap, int B,
+                             const float **win, int *nzs, nn_rng *rng, pnb_err *err)
+{
+    if (ds->n_sources <= 1)
+        return nn_data_conn_batch(ds->train_feat, ds->train_len, ds->n_train, ctx, min_gap,
+                                  max_gap, B, win, nzs, rng, err);
+    if (min_gap < 1 || max_gap < min_gap)
+        return pnb_err_set(err, "gap range %d..%d frames", min_gap, max_gap);
+    int nz = min_gap + (int)nn_rng_below(rng, (uint32_t)(max_gap - min_gap + 1));
+    for (int b = 0; b < B; b++) {
+        nzs[b] = nz;
+        if (!(win[b] = mixed_pick(ds, 2 * ctx + nz, rng)))
+            return pnb_err_set(err, "no training sequence has %d frames (context %d, gap %d)",
+                               2 * ctx + nz, ctx, nz);
+    }
+    return 0;
+}
+
+int nn_data_mixed_ae_batch(const nn_dataset *ds, int T, int B, const float **win, nn_rng *rng,
+                           pnb_err *err)
+{
+    if (ds->n_sources <= 1)
+        return nn_data_ae_batch(ds->train_feat, ds->train_len, ds->n_train, T, B, win, rng, err);
+    for (int b = 0; b < B; b++)
+        if (!(win[b] = mixed_pick(ds, T, rng)))
+            return pnb_err_set(err, "no training sequence has %d frames", T);
     return 0;
 }
 

@@ -104,6 +104,7 @@ int nn_clip_read(const char *path, const pnb_jointmap *map, float **pos, int *T,
 /* One sequence of the dataset at the model rate. */
 typedef struct nn_seq {
     int file;       /* index into nn_dataset.files */
+    int source;     /* index into nn_dataset.src */
     int mirrored;   /* 1: mirrored left/right */
     int reversed;   /* 1: played backwards */
     float speed;    /* playback speed factor; 1 = as recorded */
@@ -135,8 +136,30 @@ typedef struct nn_data_opts {
 /* Defaults: 30 fps, mirroring on, speeds {1, 0.9, 1.1}, positions kept. */
 nn_data_opts nn_data_defaults(void);
 
+/* One source of a dataset: its files are ds->files[first_file ..
+ * first_file + n_files), its sequences ds->train[first_train ..
+ * first_train + n_train) and ds->val[first_val .. first_val + n_val). */
+typedef struct nn_data_source {
+    char name[4096];    /* the path it was given as */
+    char map[256];      /* its joint map's name or path */
+    int first_file, n_files;
+    int first_train, n_train, first_val, n_val;
+    int n_train_files, n_val_files;
+    long train_frames, val_frames;
+} nn_data_source;
+
+/* A source to load: a sorted file list (nn_data_list) and its map. */
+typedef struct nn_source_files {
+    const char *name, *map_name;
+    const char *const *files;
+    int n;
+    const pnb_jointmap *map;    /* unbound */
+} nn_source_files;
+
 typedef struct nn_dataset {
-    int n_files;
+    int n_sources;
+    nn_data_source src[NN_SOURCE_MAX + 1];
+    int n_files, cap_files; /* files loaded so far, and of all sources */
     char **files;       /* sorted paths, owned */
     int *file_frames;   /* (n_files) frames as recorded */
     int n_train, n_val; /* sequences */
@@ -158,6 +181,13 @@ typedef struct nn_dataset {
  * failure ds is left empty. */
 int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_jointmap *map,
                     const nn_data_opts *opts, pnb_err *err);
+/* The same for several sources, each split on its own (file i of a
+ * source validates when nn_data_is_val(i)), their sequences one after the
+ * other in source order.  Every source needs a training and a validation
+ * file.  With several sources, training windows are drawn by
+ * nn_data_mixed_conn_batch and nn_data_mixed_ae_batch. */
+int nn_dataset_load_sources(nn_dataset *ds, const nn_source_files *src, int n_src,
+                            const nn_data_opts *opts, pnb_err *err);
 /* Frees everything ds owns; safe on a zeroed dataset. */
 void nn_dataset_free(nn_dataset *ds);
 
@@ -182,6 +212,18 @@ int nn_data_ae_batch(const float *const *seq, const int *len, int n, int T, int 
 int nn_data_conn_batch(const float *const *seq, const int *len, int n, int ctx, int min_gap,
                        int max_gap, int B, const float **win, int *nzs, nn_rng *rng,
                        pnb_err *err);
+
+/* The rule that mixes sources: each window of a batch draws its source
+ * uniformly among the sources (so each gets an equal share of the
+ * training windows, whatever its size), then its start uniformly over the
+ * training frames of that source, as nn_data_conn_batch does over all.  A
+ * source with no sequence long enough is redrawn.  With one source these
+ * are nn_data_conn_batch and nn_data_ae_batch on the whole training set,
+ * window for window. */
+int nn_data_mixed_conn_batch(const nn_dataset *ds, int ctx, int min_gap, int max_gap, int B,
+                             const float **win, int *nzs, nn_rng *rng, pnb_err *err);
+int nn_data_mixed_ae_batch(const nn_dataset *ds, int T, int B, const float **win, nn_rng *rng,
+                           pnb_err *err);
 
 /* A fixed window list: window k starts at frame start[k] of sequence
  * seq[k] and has gap[k] (0 for autoencoder windows). */

@@ -182,6 +182,29 @@ static int key_sizes(const nn_model_header *h, key_size *k)
 
 /* ---- writing ------------------------------------------------------------------------ */
 
+/* The sources array; 0 when out of memory. */
+static int add_sources(cJSON *root, const nn_sidecar *sc)
+{
+    cJSON *arr = cJSON_AddArrayToObject(root, "sources");
+    for (int i = 0; arr && i < sc->n_sources; i++) {
+        const nn_sidecar_source *s = &sc->source[i];
+        cJSON *o = cJSON_CreateObject();
+        if (!o) return 0;
+        cJSON_AddItemToArray(arr, o);
+        cJSON_AddStringToObject(o, "path", s->path);
+        cJSON_AddStringToObject(o, "map", s->map);
+        cJSON_AddStringToObject(o, "licence", s->licence);
+        cJSON_AddNumberToObject(o, "train_files", s->train_files);
+        cJSON_AddNumberToObject(o, "val_files", s->val_files);
+        cJSON_AddNumberToObject(o, "train_frames", s->train_frames);
+        cJSON_AddNumberToObject(o, "share", s->share);
+        if (isfinite(s->val_loss)) cJSON_AddNumberToObject(o, "val_loss", s->val_loss);
+        if (isfinite(s->val_loss_hermite))
+            cJSON_AddNumberToObject(o, "val_loss_hermite", s->val_loss_hermite);
+    }
+    return arr != NULL;
+}
+
 int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_sidecar *sc,
                      pnb_err *err)
 {
@@ -223,6 +246,7 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
     cJSON_AddItemToObject(root, "training_data", data);
     cJSON_AddItemToObject(root, "metrics", met);
     if (mem) cJSON_AddItemToObject(root, "member_commands", mem);
+    if (ok && sc && sc->n_sources > 0) ok = add_sources(root, sc);
     ok = ok && cJSON_AddStringToObject(hd, "kind", "connector") != NULL;
     ok = ok && cJSON_AddStringToObject(hd, "first_layer",
                                        h->cfg.freeze_first ? "frozen" : "fine-tuned") != NULL;
@@ -353,6 +377,41 @@ static int read_strings(const char *path, const cJSON *root, const char *name, c
     return 0;
 }
 
+/* The number at o's key, or dflt when it is missing or not a number. */
+static double num_or(const cJSON *o, const char *key, double dflt)
+{
+    const cJSON *v = cJSON_GetObjectItemCaseSensitive(o, key);
+    return cJSON_IsNumber(v) ? v->valuedouble : dflt;
+}
+
+/* The optional sources array back into sc. */
+static int read_sources(const char *path, const cJSON *root, nn_sidecar *sc, pnb_err *err)
+{
+    const cJSON *arr = cJSON_GetObjectItemCaseSensitive(root, "sources"), *e;
+    if (!arr) return 0;
+    if (!cJSON_IsArray(arr) || cJSON_GetArraySize(arr) > NN_SIDECAR_MAX_SOURCES)
+        return pnb_err_set(err, "%s: sidecar has a bad field: sources", path);
+    cJSON_ArrayForEach(e, arr)
+    {
+        nn_sidecar_source *s = &sc->source[sc->n_sources++];
+        const cJSON *p = cJSON_GetObjectItemCaseSensitive(e, "path");
+        const cJSON *m = cJSON_GetObjectItemCaseSensitive(e, "map");
+        const cJSON *l = cJSON_GetObjectItemCaseSensitive(e, "licence");
+        if (!cJSON_IsString(p) || !cJSON_IsString(m) || !cJSON_IsString(l))
+            return pnb_err_set(err, "%s: sidecar has a bad field: sources", path);
+        snprintf(s->path, sizeof s->path, "%s", p->valuestring);
+        snprintf(s->map, sizeof s->map, "%s", m->valuestring);
+        snprintf(s->licence, sizeof s->licence, "%s", l->valuestring);
+        s->train_files = (int)num_or(e, "train_files", 0.0);
+        s->val_files = (int)num_or(e, "val_files", 0.0);
+        s->train_frames = num_or(e, "train_frames", 0.0);
+        s->share = num_or(e, "share", 0.0);
+        s->val_loss = num_or(e, "val_loss", (double)NAN);
+        s->val_loss_hermite = num_or(e, "val_loss_hermite", (double)NAN);
+    }
+    return 0;
+}
+
 static int read_fields(const char *path, const cJSON *root, const nn_model_header *h,
                        nn_sidecar *sc, pnb_err *err)
 {
@@ -402,6 +461,7 @@ static int read_fields(const char *path, const cJSON *root, const nn_model_heade
             return pnb_err_set(err, "%s: sidecar has a bad field: metrics", path);
         if (nn_sidecar_set_metric(sc, e->string, e->valuedouble, err) < 0) return -1;
     }
+    if (read_sources(path, root, sc, err) < 0) return -1;
     const cJSON *cmd = cJSON_GetObjectItemCaseSensitive(root, "command");
     if (cmd) {
         if (!cJSON_IsString(cmd))

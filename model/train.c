@@ -194,8 +194,7 @@ int nn_train_ae(nn_ae *ae, const nn_dataset *ds, const nn_train_opts *o, nn_trai
         double sum = 0.0;
         for (int s = 1; s <= steps; s++) {
             float l;
-            if (nn_data_ae_batch(ds->train_feat, ds->train_len, ds->n_train, T, B, win, &rng,
-                                 err) < 0
+            if (nn_data_mixed_ae_batch(ds, T, B, win, &rng, err) < 0
                 || nn_ae_train_step(ae, win, B, T, &l, err) < 0) {
                 rc = -1;
                 break;
@@ -250,8 +249,8 @@ int nn_train_ae(nn_ae *ae, const nn_dataset *ds, const nn_train_opts *o, nn_trai
 
 /* ---- connector ------------------------------------------------------------------- */
 
-static int conn_validate(nn_connector *c, const nn_dataset *ds, const nn_winlist *wl, int B,
-                         double *val, double *hermite, pnb_err *err)
+static int conn_validate(nn_connector *c, const nn_dataset *ds, int first, const nn_winlist *wl,
+                         int B, double *val, double *hermite, pnb_err *err)
 {
     const float *win[NN_CONN_MAX_BATCH];
     int nz[NN_CONN_MAX_BATCH];
@@ -259,7 +258,7 @@ static int conn_validate(nn_connector *c, const nn_dataset *ds, const nn_winlist
     for (int k0 = 0; k0 < wl->n; k0 += B) {
         int nb = wl->n - k0 < B ? wl->n - k0 : B, gsum = 0;
         for (int b = 0; b < nb; b++) {
-            win[b] = ds->val_feat[wl->seq[k0 + b]] + (size_t)wl->start[k0 + b] * NN_FEAT;
+            win[b] = ds->val_feat[first + wl->seq[k0 + b]] + (size_t)wl->start[k0 + b] * NN_FEAT;
             nz[b] = wl->gap[k0 + b];
             gsum += nz[b];
         }
@@ -304,7 +303,7 @@ int nn_train_connector(nn_connector *c, const nn_dataset *ds, const nn_train_opt
     memset(st, 0, sizeof *st);
     st->ran = 1;
     double t_stage = nn_now_s(), v0, h0;
-    if (conn_validate(c, ds, &wl, B, &v0, &h0, err) < 0) {
+    if (conn_validate(c, ds, 0, &wl, B, &v0, &h0, err) < 0) {
         nn_winlist_free(&wl);
         return -1;
     }
@@ -340,8 +339,8 @@ int nn_train_connector(nn_connector *c, const nn_dataset *ds, const nn_train_opt
         double sum = 0.0;
         for (int s = 1; s <= steps; s++) {
             float l;
-            if (nn_data_conn_batch(ds->train_feat, ds->train_len, ds->n_train, ctx, cf->min_gap,
-                                   cf->max_gap, B, win, nz, &rng, err) < 0
+            if (nn_data_mixed_conn_batch(ds, ctx, cf->min_gap, cf->max_gap, B, win, nz, &rng,
+                                         err) < 0
                 || nn_connector_train_step(c, win, nz, B, &l, err) < 0) {
                 rc = -1;
                 break;
@@ -369,7 +368,7 @@ int nn_train_connector(nn_connector *c, const nn_dataset *ds, const nn_train_opt
             memcpy(live, c->p.params, np * sizeof *live);
             memcpy(c->p.params, ema, np * sizeof *ema);
         }
-        int vrc = conn_validate(c, ds, &wl, B, &val, NULL, err);
+        int vrc = conn_validate(c, ds, 0, &wl, B, &val, NULL, err);
         int imp = vrc < 0 ? 0 : plateau_update(&pl, &c->p, ep, val, o->min_delta);
         if (ema) memcpy(c->p.params, live, np * sizeof *live);
         if (vrc < 0) {
@@ -402,5 +401,21 @@ int nn_train_connector(nn_connector *c, const nn_dataset *ds, const nn_train_opt
     st->best_val = pl.best;
     st->final_train = train_at_best;
     st->seconds = nn_now_s() - t_stage;
+    return rc;
+}
+
+int nn_connector_source_val(nn_connector *c, const nn_dataset *ds, int k, const nn_train_opts *o,
+                            double *val, double *hermite, pnb_err *err)
+{
+    const nn_conn_config *cf = &c->cfg;
+    const nn_data_source *src = &ds->src[k];
+    int gaps[64], ng = 0;
+    for (int g = cf->min_gap; g <= cf->max_gap && ng < 64; g++) gaps[ng++] = g;
+    nn_winlist wl;
+    if (nn_data_enum_windows(ds->val_len + src->first_val, src->n_val, cf->context, gaps, ng,
+                             o->val_stride, &wl, err) < 0)
+        return pnb_err_prefix(err, "%s: validation", src->name);
+    int rc = conn_validate(c, ds, src->first_val, &wl, o->batch, val, hermite, err);
+    nn_winlist_free(&wl);
     return rc;
 }

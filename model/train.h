@@ -125,6 +125,12 @@ int nn_train_ae(nn_ae *ae, const nn_dataset *ds, const nn_train_opts *o, nn_trai
 int nn_train_connector(nn_connector *c, const nn_dataset *ds, const nn_train_opts *o,
                        nn_train_log *log, pnb_err *err);
 
+/* The connector's validation loss (and the Hermite fill's) over source k
+ * of ds alone, on the same kind of fixed windows as the stage's
+ * validation (every gap, o->val_stride apart).  -1 when no window fits. */
+int nn_connector_source_val(nn_connector *c, const nn_dataset *ds, int k, const nn_train_opts *o,
+                            double *val, double *hermite, pnb_err *err);
+
 /* ---- validation MPJPE (train_eval.c) ---------------------------------------- */
 
 typedef struct nn_mpjpe {

@@ -326,6 +326,93 @@ static void test_near_zero(void)
     CHECK_NEAR(nn_near_zero_share(w, 10, 1e-2), 0.5, 1e-12);
 }
 
+/* --data PATH:MAP[:SPLIT]: an existing path is plain, whatever its
+ * colons; otherwise the map (and split) are cut off at the last colons. */
+static void test_source_parse(void)
+{
+    nn_source s;
+    pnb_err err = {{0}};
+    memset(&s, 0, sizeof s);
+    CHECK_INT(nn_source_parse(g_dir, 1, &s, &err), 0);
+    CHECK_INT(nn_source_parse("no/colon/here", 1, &s, &err), 0);
+    CHECK_INT(nn_source_parse("some/dir:bandai-namco", 0, &s, &err), 1);
+    CHECK(strcmp(s.path, "some/dir") == 0 && strcmp(s.map, "bandai-namco") == 0 && s.split == -1);
+    CHECK_INT(nn_source_parse("a:b/c:maps/x.json:all", 1, &s, &err), 1);
+    CHECK(strcmp(s.path, "a:b/c") == 0 && strcmp(s.map, "maps/x.json") == 0 && s.split == 1);
+    CHECK_INT(nn_source_parse("d:pn:val", 1, &s, &err), 1);
+    CHECK(strcmp(s.path, "d") == 0 && strcmp(s.map, "pn") == 0 && s.split == 0);
+    CHECK_INT(nn_source_parse("d:pn:val", 0, &s, &err), -1);
+    CHECK_MSG(strstr(err.msg, "eval only") != NULL, "got '%s'", err.msg);
+    CHECK_INT(nn_source_parse("d:", 0, &s, &err), -1);
+    CHECK_MSG(strstr(err.msg, "no joint map") != NULL, "got '%s'", err.msg);
+    CHECK_INT(nn_source_parse(":pn", 0, &s, &err), -1);
+    CHECK_MSG(strstr(err.msg, "no path") != NULL, "got '%s'", err.msg);
+    CHECK_INT(nn_source_parse("d:all", 1, &s, &err), -1);
+    CHECK_MSG(strstr(err.msg, "no joint map before the split") != NULL, "got '%s'", err.msg);
+    /* A path with a colon that exists stays a plain path. */
+    char q[4096];
+    snprintf(q, sizeof q, "%s/odd:name", g_dir);
+    CHECK_INT(mkdir(q, 0777), 0);
+    CHECK_INT(nn_source_parse(q, 1, &s, &err), 0);
+    rmdir(q);
+}
+
+/* Two sources: each split on its own, its sequences in its range, and the
+ * mixing rule gives each an equal share of the windows however unequal
+ * the sources are. */
+static void test_sources(void)
+{
+    char **f;
+    int n;
+    pnb_err err = {{0}};
+    const char *one[1] = {g_dir};
+    pnb_jointmap map;
+    if (nn_data_list(one, 1, &f, &n, &err) != 0 || pnb_jointmap_load(g_map, &map, &err) != 0) {
+        CHECK_MSG(0, "setup: %s", err.msg);
+        return;
+    }
+    /* Source A: all six files; source B: the first five (one validates
+     * in each, the sorted index 4 of each). */
+    nn_source_files sf[2] = {{"A", "pn", (const char *const *)f, n, &map},
+                             {"B", "pn", (const char *const *)f, 5, &map}};
+    nn_data_opts o = nn_data_defaults();
+    o.n_speeds = 1;
+    o.mirror = 0;
+    nn_dataset ds;
+    CHECK_MSG(nn_dataset_load_sources(&ds, sf, 2, &o, &err) == 0, "%s", err.msg);
+    CHECK_INT(ds.n_sources, 2);
+    CHECK_INT(ds.src[0].n_train_files, 5);
+    CHECK_INT(ds.src[0].n_val_files, 1);
+    CHECK_INT(ds.src[1].n_train_files, 4);
+    CHECK_INT(ds.src[1].n_val_files, 1);
+    CHECK_INT(ds.src[1].first_train, ds.src[0].n_train);
+    CHECK_INT(ds.n_train, ds.src[0].n_train + ds.src[1].n_train);
+    for (int i = 0; i < ds.n_train; i++)
+        CHECK_INT(ds.train[i].source, i < ds.src[0].n_train ? 0 : 1);
+    CHECK(strcmp(ds.src[1].name, "B") == 0);
+    /* Windows of 20 frames: count where they come from. */
+    nn_rng rng;
+    nn_rng_seed(&rng, 7);
+    const float *win[16];
+    int from[2] = {0, 0};
+    for (int k = 0; k < 200; k++) {
+        CHECK_INT(nn_data_mixed_ae_batch(&ds, 20, 16, win, &rng, &err), 0);
+        for (int b = 0; b < 16; b++)
+            for (int i = 0; i < ds.n_train; i++)
+                if (win[b] >= ds.train[i].feat &&
+                    win[b] < ds.train[i].feat + (size_t)ds.train[i].T * NN_FEAT)
+                    from[ds.train[i].source]++;
+    }
+    CHECK_INT(from[0] + from[1], 3200);
+    CHECK_MSG(abs(from[0] - from[1]) < 200, "windows per source %d / %d", from[0], from[1]);
+    nn_dataset_free(&ds);
+    /* A source with too few files to split names itself. */
+    sf[1].n = 3;
+    CHECK_INT(nn_dataset_load_sources(&ds, sf, 2, &o, &err), -1);
+    CHECK_MSG(strstr(err.msg, "B: 3 data files") != NULL, "got '%s'", err.msg);
+    nn_data_list_free(f, n);
+}
+
 int main(void)
 {
     const char *src = getenv("PNB_SOURCE_DIR");
@@ -344,6 +431,8 @@ int main(void)
     test_too_few_files();
     test_pin_and_mpjpe();
     test_near_zero();
+    test_source_parse();
+    test_sources();
     if (check_fail_count == 0) fixture_remove(g_dir);
     return check_summary("test_dataset");
 }

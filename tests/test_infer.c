@@ -724,28 +724,43 @@ static int cmp_double(const void *a, const void *b)
     return (x > y) - (x < y);
 }
 
+static double connect_ms(nn_runtime *rt, const float *pos, int st, int C, int gap, double rate,
+                         float *z, int *ok)
+{
+    pnb_err err = {{0}};
+    struct timespec a, b;
+    clock_gettime(CLOCK_MONOTONIC, &a);
+    *ok &= nn_runtime_connect(rt, pos + (size_t)(st - C) * NJ3, C, pos + (size_t)(st + gap) * NJ3,
+                              C, rate, gap, z, &err) == 0;
+    clock_gettime(CLOCK_MONOTONIC, &b);
+    return (double)(b.tv_sec - a.tv_sec) * 1e3 + (double)(b.tv_nsec - a.tv_nsec) * 1e-6;
+}
+
+/* One connect's time, with the gate (step 4c) and without it, interleaved
+ * so that a load that comes and goes hits both alike. */
 static void test_timing(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
 {
     double rate = 120;
     int T = 720, gap = 60, C = nn_runtime_context_frames(rt, rate);
     float *pos = tu_falloc((size_t)T * NJ3), *z = tu_falloc((size_t)gap * NJ3);
     synth_walk(s, map, rate, T, pos);
-    pnb_err err = {{0}};
-    double ms[100];
-    int ok = 1;
+    double on[100], off[100];
+    int ok = 1, was = nn_runtime_gate(rt);
     for (int i = 0; i < 100; i++) {
         int st = 200 + 3 * i;
-        struct timespec a, b;
-        clock_gettime(CLOCK_MONOTONIC, &a);
-        ok &= nn_runtime_connect(rt, pos + (size_t)(st - C) * NJ3, C, pos + (size_t)(st + gap) * NJ3,
-                                 C, rate, gap, z, &err) == 0;
-        clock_gettime(CLOCK_MONOTONIC, &b);
-        ms[i] = (double)(b.tv_sec - a.tv_sec) * 1e3 + (double)(b.tv_nsec - a.tv_nsec) * 1e-6;
+        nn_runtime_set_gate(rt, 1);
+        on[i] = connect_ms(rt, pos, st, C, gap, rate, z, &ok);
+        nn_runtime_set_gate(rt, 0);
+        off[i] = connect_ms(rt, pos, st, C, gap, rate, z, &ok);
     }
+    nn_runtime_set_gate(rt, was);
     CHECK(ok);
-    qsort(ms, 100, sizeof *ms, cmp_double);
+    qsort(on, 100, sizeof *on, cmp_double);
+    qsort(off, 100, sizeof *off, cmp_double);
     printf("timing: one connect at 120 fps, 0.5 s gap (60 frames, 15 model frames): median "
-           "%.3f ms of 100 (min %.3f, max %.3f)\n", (ms[49] + ms[50]) / 2, ms[0], ms[99]);
+           "%.3f ms of 100 (min %.3f, max %.3f) with the gate, %.3f ms (min %.3f, max %.3f) "
+           "without\n", (on[49] + on[50]) / 2, on[0], on[99], (off[49] + off[50]) / 2, off[0],
+           off[99]);
     free(pos);
     free(z);
 }

@@ -1,11 +1,13 @@
 /* pnbridge train: the data pipeline, both training stages, the model file
  * and its reports (model/dataset.h, model/train.h, model/checkpoint.h). */
+#include <dirent.h>
 #include <errno.h>
 #include <getopt.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -18,6 +20,7 @@
 
 static const char usage[] =
     "Usage: pnbridge train --data DIR|FILE [FILE...] -o NAME [OPTIONS]\n"
+    "       pnbridge train --data DIR:MAP [--data DIR:MAP ...] -o NAME [OPTIONS]\n"
     "\n"
     "Trains the motion autoencoder on BVH clips, then the connector on its\n"
     "filters, and writes NAME.pnm (the model), NAME.json (its sidecar: joint map,\n"
@@ -33,9 +36,16 @@ static const char usage[] =
     "\n"
     "Options:\n"
     "  --data PATH         a directory of .bvh files or a .bvh file; repeatable,\n"
-    "                      and further arguments are more data files\n"
-    "  --map NAME          joint map: pn, axis-studio, bandai-namco or a .json path\n"
-    "                      (default pn)\n"
+    "                      and further arguments are more data files: together\n"
+    "                      one source, read with --map\n"
+    "  --data PATH:MAP     a source of its own with its own joint map; repeatable.\n"
+    "                      Each source is split on its own, and each window of a\n"
+    "                      batch draws its source uniformly (an equal share of\n"
+    "                      the training windows per source, whatever its size);\n"
+    "                      the sidecar records every source, its map, licence,\n"
+    "                      share and validation loss\n"
+    "  --map NAME          joint map: pn, axis-studio, bandai-namco, cc-base or a\n"
+    "                      .json path (default pn)\n"
     "  -o, --output NAME   output path without extension, e.g. model/default\n"
     "  --stage STAGE       ae, connector or all (default all)\n"
     "  --epochs N          most epochs per stage (default 30)\n"
@@ -92,8 +102,11 @@ static const char usage[] =
 #define CMD "train"
 
 typedef struct train_args {
-    const char **data;
+    const char **data; /* plain paths: one source with --map */
     int n_data;
+    nn_source src[NN_SOURCE_MAX]; /* PATH:MAP sources */
+    const char *src_paths[NN_SOURCE_MAX]; /* src[k].path, as a list of one */
+    int n_src;
     const char *map;
     const char *out;
     const char *init;
@@ -264,7 +277,15 @@ static int parse_args(int argc, char **argv, train_args *a)
     while ((c = getopt_long(argc, argv, "o:qh", opts, NULL)) != -1) {
         const char *bad = NULL;
         switch (c) {
-        case O_DATA: a->data[a->n_data++] = optarg; break;
+        case O_DATA: {
+            pnb_err e = {{0}};
+            int k = a->n_src < NN_SOURCE_MAX ? nn_source_parse(optarg, 0, &a->src[a->n_src], &e)
+                                             : 1;
+            if (k < 0) return pnb_cli_usage_error(CMD, usage, "%s", e.msg);
+            if (k == 0) a->data[a->n_data++] = optarg;
+            else if (a->n_src++ == NN_SOURCE_MAX) bad = "too many --data PATH:MAP sources";
+            break;
+        }
         case O_MAP: a->map = optarg; break;
         case 'o': a->out = optarg; break;
         case O_STAGE:
@@ -374,7 +395,7 @@ static int parse_args(int argc, char **argv, train_args *a)
         if (bad) return pnb_cli_usage_error(CMD, usage, "%s (got '%s')", bad, optarg);
     }
     for (int i = optind; i < argc; i++) a->data[a->n_data++] = argv[i];
-    if (a->n_data == 0) return pnb_cli_usage_error(CMD, usage, "missing --data");
+    if (a->n_data == 0 && a->n_src == 0) return pnb_cli_usage_error(CMD, usage, "missing --data");
     if (!a->out || !*a->out) return pnb_cli_usage_error(CMD, usage, "missing -o NAME");
     if (a->root_loss_pinned && !(a->root_loss > 0.0f))
         return pnb_cli_usage_error(CMD, usage, "--root-loss-pinned needs --root-loss X > 0");
@@ -420,12 +441,99 @@ static int make_paths(const char *out, out_paths *p, pnb_err *err)
     return 0;
 }
 
+/* One training source: its paths and map as given, and its file list. */
+typedef struct train_source {
+    const char *name, *map;
+    const char **paths;
+    int n_paths;
+    char **files;
+    int n_files;
+    pnb_jointmap jm;
+} train_source;
+
+/* Lists every source's files, loads its map and the whole dataset. */
+static int load_sources(nn_dataset *ds, train_source *ts, int n, const nn_data_opts *d,
+                        pnb_err *err)
+{
+    nn_source_files sf[NN_SOURCE_MAX + 1];
+    for (int k = 0; k < n; k++) {
+        char map_path[4096];
+        if (nn_map_find(ts[k].map, NULL, map_path, sizeof map_path, err) < 0
+            || pnb_jointmap_load(map_path, &ts[k].jm, err) < 0
+            || nn_data_list(ts[k].paths, ts[k].n_paths, &ts[k].files, &ts[k].n_files, err) < 0)
+            return -1;
+        sf[k] = (nn_source_files){ts[k].name, ts[k].map, (const char *const *)ts[k].files,
+                                  ts[k].n_files, &ts[k].jm};
+    }
+    return nn_dataset_load_sources(ds, sf, n, d, err);
+}
+
+/* The licence of a source: the first LICENSE* or README.md file (sorted
+ * by name) in the folder of its path or the folder above, or a note. */
+static void find_licence(const char *path, char *out, size_t cap)
+{
+    char dir[2][1024];
+    struct stat st;
+    snprintf(dir[0], sizeof dir[0], "%s", path);
+    if (stat(path, &st) == 0 && !S_ISDIR(st.st_mode)) {
+        char *sl = strrchr(dir[0], '/');
+        if (sl) *sl = '\0';
+        else snprintf(dir[0], sizeof dir[0], ".");
+    }
+    snprintf(dir[1], sizeof dir[1], "%.1000s/..", dir[0]);
+    for (int d = 0; d < 2; d++) {
+        char best[256] = "";
+        DIR *dh = opendir(dir[d]);
+        struct dirent *e;
+        while (dh && (e = readdir(dh)) != NULL) {
+            int lic = strncasecmp(e->d_name, "LICENSE", 7) == 0 || strcmp(e->d_name, "README.md") == 0;
+            if (lic && (!best[0] || strcmp(e->d_name, best) < 0))
+                snprintf(best, sizeof best, "%s", e->d_name);
+        }
+        if (dh) closedir(dh);
+        if (best[0]) {
+            snprintf(out, cap, "%.700s/%.250s", dir[d], best);
+            return;
+        }
+    }
+    snprintf(out, cap, "no LICENSE or README.md beside the data");
+}
+
+/* The sources into the sidecar, with their validation loss (c trained on
+ * ds; a source with no window long enough gets a note and none), and a
+ * line for each on stdout. */
+static void fill_sources(nn_sidecar *sc, nn_connector *c, const nn_dataset *ds,
+                         const nn_train_opts *t, int trained)
+{
+    for (int k = 0; k < ds->n_sources && k < NN_SIDECAR_MAX_SOURCES; k++) {
+        const nn_data_source *s = &ds->src[k];
+        nn_sidecar_source *o = &sc->source[sc->n_sources++];
+        snprintf(o->path, sizeof o->path, "%s", s->name[0] ? s->name : ds->files[s->first_file]);
+        snprintf(o->map, sizeof o->map, "%s", s->map);
+        find_licence(o->path, o->licence, sizeof o->licence);
+        o->train_files = s->n_train_files;
+        o->val_files = s->n_val_files;
+        o->train_frames = (double)s->train_frames;
+        o->share = 1.0 / ds->n_sources; /* nn_data_mixed_conn_batch's rule */
+        o->val_loss = o->val_loss_hermite = NAN;
+        pnb_err e2 = {{0}};
+        if (trained && nn_connector_source_val(c, ds, k, t, &o->val_loss, &o->val_loss_hermite,
+                                               &e2) < 0)
+            fprintf(stderr, "pnbridge train: note: %s\n", e2.msg);
+        printf("source %d: %s (map %s): %d train / %d validation files, %.0f training frames, "
+               "share %.3f; connector validation loss %.5f (Hermite %.5f); licence %s\n", k + 1,
+               o->path, o->map, o->train_files, o->val_files, o->train_frames, o->share,
+               o->val_loss, o->val_loss_hermite, o->licence);
+    }
+}
+
 /* Fills the sidecar: map, statistics, training files, metrics, command. */
 static int fill_sidecar(nn_sidecar *sc, const train_args *a, const nn_dataset *ds,
                         const nn_train_log *log, const nn_mpjpe *mp, int n_mp, double near_zero,
                         int argc, char **argv, pnb_err *err)
 {
-    snprintf(sc->joint_map, sizeof sc->joint_map, "%s", a->map);
+    /* The first source's map (every source's is in "sources"). */
+    snprintf(sc->joint_map, sizeof sc->joint_map, "%s", ds->src[0].map);
     memcpy(sc->mean, ds->mean, sizeof sc->mean);
     memcpy(sc->std, ds->std, sizeof sc->std);
     for (int i = 0; i < ds->n_files; i++)
@@ -558,9 +666,9 @@ int pnb_cmd_train(int argc, char **argv)
 
     pnb_err err = {{0}};
     out_paths paths;
-    char map_path[4096], **files = NULL;
-    int n_files = 0;
-    pnb_jointmap map;
+    train_source ts[NN_SOURCE_MAX + 1];
+    int nts = 0;
+    memset(ts, 0, sizeof ts);
     nn_dataset ds;
     nn_ae ae;
     nn_connector conn, init;
@@ -578,14 +686,16 @@ int pnb_cmd_train(int argc, char **argv)
     int n_mp = 0;
     double near_zero = NAN;
 
-    if (make_paths(a.out, &paths, &err) < 0 || nn_map_find(a.map, NULL, map_path,
-                                                           sizeof map_path, &err) < 0
-        || pnb_jointmap_load(map_path, &map, &err) < 0
-        || nn_data_list(a.data, a.n_data, &files, &n_files, &err) < 0)
-        goto fail;
+    if (make_paths(a.out, &paths, &err) < 0) goto fail;
+    if (a.n_data > 0) ts[nts++] = (train_source){.name = a.data[0], .map = a.map,
+                                                 .paths = a.data, .n_paths = a.n_data};
+    for (int k = 0; k < a.n_src; k++) {
+        a.src_paths[k] = a.src[k].path;
+        ts[nts++] = (train_source){.name = a.src[k].path, .map = a.src[k].map,
+                                   .paths = &a.src_paths[k], .n_paths = 1};
+    }
+    if (load_sources(&ds, ts, nts, &a.d, &err) < 0) goto fail;
     if (a.init && nn_model_load(a.init, a.t.batch, &init, &init_sc, &err) < 0) goto fail;
-    if (nn_dataset_load(&ds, (const char *const *)files, n_files, &map, &a.d, &err) < 0)
-        goto fail;
     if (!a.quiet)
         fprintf(stderr, "%sdata: %d files (%d train, %d validation), %ld training frames "
                 "at %g fps after augmentation (%d speeds%s%s), %ld validation frames\n",
@@ -661,6 +771,7 @@ int pnb_cmd_train(int argc, char **argv)
     }
     const float *w0 = nn_params_get(&conn.p, 0);
     near_zero = nn_near_zero_share(w0, conn.p.t[0].size, 1e-3);
+    fill_sources(&sc, &conn, &ds, &a.t, a.stage_conn);
     if (fill_sidecar(&sc, &a, &ds, &log, mp, n_mp, near_zero, argc, argv, &err) < 0
         || nn_model_save(paths.pnm, &conn, &sc, &err) < 0
         || nn_write_train_csv(paths.csv, &log, &err) < 0
@@ -682,7 +793,7 @@ done:
     nn_connector_free(&init);
     nn_ae_free(&ae);
     nn_dataset_free(&ds);
-    nn_data_list_free(files, n_files);
+    for (int k = 0; k < nts; k++) nn_data_list_free(ts[k].files, ts[k].n_files);
     free(a.data);
     return rc;
 }
