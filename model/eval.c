@@ -355,7 +355,7 @@ const char *nn_eval_gate_dump_header(void)
     static char h[1024];
     if (h[0]) return h;
     size_t n = (size_t)snprintf(h, sizeof h, "tag,clip,start,gap,novelty,spread_root,spread_pose,"
-                                "resid_root,resid_pose,motion_root,motion_pose,turn");
+                                "resid_root,resid_pose,motion_root,motion_pose,turn,g_root,g_pose");
     static const char *const kind[4] = {"mpjpe", "skate", "root", "pose"};
     for (int k = 0; k < 4; k++)
         for (int i = 0; i <= GATE_STEPS; i++)
@@ -376,10 +376,12 @@ static void gate_dump_row(nn_runtime *rt, const float *truth, const float *pred,
     nn_fill_hermite(truth, ctx, gap, D3, H);
     nn_gate_info gi;
     nn_runtime_gate_info(rt, &gi);
-    fprintf(o->gate_dump, "%s,%d,%d,%d,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g",
+    /* The shares the rule gives, whether or not the runtime applied them. */
+    nn_gate_decide(&gi);
+    fprintf(o->gate_dump, "%s,%d,%d,%d,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.4g,%.4g",
             o->gate_tag ? o->gate_tag : "", clip, st, gap, gi.novelty, gi.spread_root,
             gi.spread_pose, gi.resid_root, gi.resid_pose, gi.motion_root, gi.motion_pose,
-            gi.turn);
+            gi.turn, gi.g_root, gi.g_pose);
     double v[4][GATE_STEPS + 1];
     for (int k = 0; k < 3; k++)
         for (int i = 0; i <= GATE_STEPS; i++) {
