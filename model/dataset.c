@@ -204,6 +204,22 @@ int nn_source_parse(const char *arg, int allow_split, nn_source *src, pnb_err *e
     return 1;
 }
 
+int nn_source_add(const char *arg, int allow_split, nn_source *src, int *n_src,
+                  const char **plain, int *n_plain, pnb_err *err)
+{
+    nn_source one;
+    int k = nn_source_parse(arg, allow_split, &one, err);
+    if (k < 0) return -1;
+    if (k == 0) {
+        plain[(*n_plain)++] = arg;
+        return 0;
+    }
+    if (*n_src == NN_SOURCE_MAX)
+        return pnb_err_set(err, "--data %s: at most %d PATH:MAP sources", arg, NN_SOURCE_MAX);
+    src[(*n_src)++] = one;
+    return 0;
+}
+
 /* ---- clips ------------------------------------------------------------------- */
 
 int nn_clip_read(const char *path, const pnb_jointmap *map, float **pos, int *T, double *rate,

@@ -92,6 +92,12 @@ typedef struct nn_source {
  * long, or a split suffix where none is allowed. */
 int nn_source_parse(const char *arg, int allow_split, nn_source *src, pnb_err *err);
 
+/* One --data argument of a command: a PATH:MAP source into src[*n_src]
+ * (at most NN_SOURCE_MAX), or a plain path into plain[*n_plain] (the
+ * caller sizes plain for every argument).  0, or -1 with one line. */
+int nn_source_add(const char *arg, int allow_split, nn_source *src, int *n_src,
+                  const char **plain, int *n_plain, pnb_err *err);
+
 /* ---- clips ---------------------------------------------------------------- */
 
 /* Reads one BVH file and maps it to model positions at its own rate:

@@ -60,17 +60,25 @@ static void test_list(void)
     CHECK(f == NULL && n == 0);
 }
 
+/* The fixture's files, sorted, and the PN map; -1 after a failed check. */
+static int fixture_files(char ***f, int *n, pnb_jointmap *map)
+{
+    pnb_err err = {{0}};
+    const char *one[1] = {g_dir};
+    if (nn_data_list(one, 1, f, n, &err) != 0 || pnb_jointmap_load(g_map, map, &err) != 0) {
+        CHECK_MSG(0, "setup: %s", err.msg);
+        return -1;
+    }
+    return 0;
+}
+
 static int load(nn_dataset *ds, int n_files, nn_data_opts *o)
 {
     char **f;
     int n;
     pnb_err err = {{0}};
-    const char *one[1] = {g_dir};
     pnb_jointmap map;
-    if (nn_data_list(one, 1, &f, &n, &err) != 0 || pnb_jointmap_load(g_map, &map, &err) != 0) {
-        CHECK_MSG(0, "setup: %s", err.msg);
-        return -1;
-    }
+    if (fixture_files(&f, &n, &map) < 0) return -1;
     int rc = nn_dataset_load(ds, (const char *const *)f, n_files < n ? n_files : n, &map, o, &err);
     if (rc != 0) CHECK_MSG(0, "load: %s", err.msg);
     nn_data_list_free(f, n);
@@ -365,12 +373,8 @@ static void test_sources(void)
     char **f;
     int n;
     pnb_err err = {{0}};
-    const char *one[1] = {g_dir};
     pnb_jointmap map;
-    if (nn_data_list(one, 1, &f, &n, &err) != 0 || pnb_jointmap_load(g_map, &map, &err) != 0) {
-        CHECK_MSG(0, "setup: %s", err.msg);
-        return;
-    }
+    if (fixture_files(&f, &n, &map) < 0) return;
     /* Source A: all six files; source B: the first five (one validates
      * in each, the sorted index 4 of each). */
     nn_source_files sf[2] = {{"A", "pn", (const char *const *)f, n, &map},

@@ -145,12 +145,8 @@ static int parse_args(int argc, char **argv, eval_args *a)
         case O_MODEL: a->model = optarg; break;
         case O_DATA: {
             pnb_err e = {{0}};
-            int k = a->n_src < NN_SOURCE_MAX ? nn_source_parse(optarg, 1, &a->src[a->n_src], &e)
-                                             : 1;
-            if (k < 0) return pnb_cli_usage_error(CMD, usage, "%s", e.msg);
-            if (k == 0) a->data[a->n_data++] = optarg;
-            else if (a->n_src++ == NN_SOURCE_MAX) bad = "at most " XSTR(NN_SOURCE_MAX)
-                                                        " --data PATH:MAP sources";
+            if (nn_source_add(optarg, 1, a->src, &a->n_src, a->data, &a->n_data, &e) < 0)
+                return pnb_cli_usage_error(CMD, usage, "%s", e.msg);
             break;
         }
         case O_MAP: a->map = optarg; break;
