@@ -489,6 +489,7 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
         res->reverse = nn_runtime_reverse(rt);
         res->bone_fit = nn_runtime_bone_fit(rt);
         res->gate = nn_runtime_gate(rt);
+        res->contact = nn_runtime_contact(rt);
         res->members = nn_runtime_members(rt);
     }
     double t0 = nn_now_s();

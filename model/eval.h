@@ -9,9 +9,10 @@
  *  - Windows: ctx + gap + ctx frames, starts 0, ctx + gap, 2 (ctx + gap),
  *    ... of every evaluated clip (back to back: the second context of one
  *    window is the first context of the next); a window that does not fit
- *    is dropped.  Each window is re-centred on its last context frame
- *    (frame ctx - 1): hip x, z -> 0 and the heading (pnb_heading, from
- *    hips and shoulders) facing +Z (pnb_reroot).
+ *    is dropped, and so is one that touches a glitch of the recording
+ *    (NN_EVAL_GLITCH_CMS, below).  Each window is re-centred on its last
+ *    context frame (frame ctx - 1): hip x, z -> 0 and the heading
+ *    (pnb_heading, from hips and shoulders) facing +Z (pnb_reroot).
  *  - Methods fill the gap frames [ctx, ctx + gap) from both contexts
  *    (nn_fill_*, below; the connector through nn_runtime_connect, whose
  *    root is pinned to the first frame after the gap, model/infer.h).
@@ -191,6 +192,7 @@ typedef struct nn_eval_result {
     int reverse;                     /* nn_runtime_reverse, 0 without one */
     int bone_fit;                    /* nn_runtime_bone_fit, 0 without one */
     int gate;                        /* nn_runtime_gate, 0 without one */
+    int contact;                     /* nn_runtime_contact, 0 without one */
     int members;                     /* nn_runtime_members, 0 without one */
     int n_clips, n_eval_clips, n_train_clips;
     long stats_frames;               /* frames behind the L2P statistics */

@@ -9,6 +9,7 @@
 
 #include "model/checkpoint.h"
 #include "model/connector.h"
+#include "model/contact.h"
 #include "model/gate.h"
 #include "model/window.h"
 #include "src/bvh/features.h"
@@ -43,6 +44,7 @@ struct nn_runtime {
     double jerk_weight;   /* step 4b, nn_runtime_set_smoothing; < 0: by the gap */
     int bone_fit;         /* step 4b, nn_runtime_set_bone_fit */
     int gate;             /* step 4c, nn_runtime_set_gate */
+    int contact;          /* step 4d, nn_runtime_set_contact */
     nn_gate_info gi;      /* the last connect's gate */
     float *hz;            /* (max_gap, 63) the Hermite fill, step 4c */
     float *acc1, *acc2;   /* (max_gap, 63) the spread sums over the fills */
@@ -113,6 +115,7 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     rt->acc2 = p, p += (size_t)rt->max_gap * NJ3;
     rt->gw = p;
     rt->gate = 1;
+    rt->contact = 1;
     rt->jerk_weight = NN_RUNTIME_SMOOTH_AUTO;
     rt->bone_fit = 1;
     rt->mirror = 1;
@@ -489,6 +492,16 @@ int nn_runtime_gate(const nn_runtime *rt)
     return rt->gate;
 }
 
+void nn_runtime_set_contact(nn_runtime *rt, int on)
+{
+    rt->contact = on != 0;
+}
+
+int nn_runtime_contact(const nn_runtime *rt)
+{
+    return rt->contact;
+}
+
 void nn_runtime_gate_info(const nn_runtime *rt, nn_gate_info *out)
 {
     *out = rt->gi;
@@ -592,6 +605,7 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     if (first_bad(Pz, (size_t)nz * NJ3) >= 0)
         return pnb_err_set(err, "connect: the model produced a non-finite pose");
     gate_fill(rt, P1, P2, Pz, nz, nv * rt->nm, leg);
+    if (rt->contact) nn_contact_pin(P1, P2, ctx, rt->R, leg, Pz, nz);
 
     /* 5. The gap's stream times on the joined curve, stretched from the
      * model gap's nz + 1 steps to the stream gap's gap + 1. */

@@ -66,6 +66,9 @@
  *     autoencoder, the fills' spread, the residual and the contexts'
  *     motion (nn_gate_decide); the gap becomes the Hermite fill plus
  *     those shares of the residual.
+ *  4d. Feet planted at both joins on one spot stay planted through the
+ *     gap, the knee placed again by two-bone inverse kinematics
+ *     (model/contact.h, nn_runtime_set_contact).
  *  5. The joined curve X1, Z, X2 (2 ctx + nz model frames) is sampled by
  *     Catmull-Rom at the gap's stream times: z[k] is the pose at
  *     (k + 1) / r after x1's last frame, k = 0 .. gap-1.  The model gap
@@ -179,6 +182,12 @@ int nn_runtime_reverse(const nn_runtime *rt);
  * measured). */
 void nn_runtime_set_gate(nn_runtime *rt, int on);
 int nn_runtime_gate(const nn_runtime *rt);
+/* Step 4d, the foot contact (model/contact.h): with on (the default after
+ * nn_runtime_load), feet planted at both joins on the same spot stay
+ * planted through the gap; off leaves the feet of step 4c. */
+void nn_runtime_set_contact(nn_runtime *rt, int on);
+int nn_runtime_contact(const nn_runtime *rt);
+
 /* The signals and shares of the last successful connect (zero before the
  * first). */
 void nn_runtime_gate_info(const nn_runtime *rt, nn_gate_info *out);

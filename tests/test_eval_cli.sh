@@ -59,6 +59,7 @@ usage_error "--mirror must be on or off" --model none --data "$kata" --mirror ma
 usage_error "--reverse must be on or off" --model none --data "$kata" --reverse both
 usage_error "--bones must be on or off" --model none --data "$kata" --bones maybe
 usage_error "--gate must be on or off" --model none --data "$kata" --gate half
+usage_error "--contact must be on or off" --model none --data "$kata" --contact half
 
 # Failures: exit 1 and one line that names the cause.
 failure() { # failure WORD ARGS...
@@ -164,9 +165,10 @@ check "  ... the JSON records them, and the figures are the model's" \
     python3 "$driver" eval-pair pair.json single.json
 
 # The gate, on by default: on the kata it falls back to the Hermite fill,
-# so the connector's rows are Hermite's figures, and the JSON says so.
-"$bin" eval --model "$model" --data "$kata" --map pn --split all --json gate.json >gate.md \
-    2>err.txt
+# so without the foot contact step the connector's rows are Hermite's
+# figures, and the JSON says so.
+"$bin" eval --model "$model" --data "$kata" --map pn --split all --contact off --json gate.json \
+    >gate.md 2>err.txt
 check "eval with the gate (the default) exits 0" [ $? -eq 0 ]
 check "  ... says the gate is on" grep -q "gate on" err.txt
 check "  ... the connector's rows are the Hermite fill's figures" \
@@ -176,6 +178,20 @@ check "  ... and the JSON records the gate, off in all.json" python3 -c '
 import json
 g, a = (json.load(open(f + ".json"))["protocol"] for f in ("gate", "all"))
 assert g["gate"] is True and a["gate"] is False, (g["gate"], a["gate"])'
+
+# The foot contact step, on by default: on the kata's held kamae it keeps
+# the planted feet, so the connector skates less than without it.
+"$bin" eval --model "$model" --data "$kata" --map pn --split all --json contact.json \
+    >contact.md 2>err.txt
+check "eval with the foot contact step (the default) exits 0" [ $? -eq 0 ]
+check "  ... says so" grep -q "foot contact on" err.txt
+check "  ... skates less than without it at some gap, never more" python3 -c '
+import json
+on, off = ({(r["gap"]): r for r in json.load(open(f + ".json"))["results"]
+            if r["method"] == "connector"} for f in ("contact", "gate"))
+assert all(on[g]["foot_skate_cm"] <= off[g]["foot_skate_cm"] + 1e-9 for g in on), (on, off)
+assert any(on[g]["foot_skate_cm"] < off[g]["foot_skate_cm"] for g in on), (on, off)
+assert json.load(open("contact.json"))["protocol"]["foot_contact"] is True'
 
 # Several sources: one table each under a heading, the split per source,
 # and a sources array in the JSON whose first entry has the figures of

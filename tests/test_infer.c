@@ -765,6 +765,74 @@ static void test_timing(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
     free(z);
 }
 
+/* ---- the foot contact step (model/contact.h) ---------------------------------- */
+
+/* Standing on one foot with the upper body swaying, the network's fill
+ * (the gate off) keeps that foot where it stands, with the leg bones'
+ * lengths; a walk, whose feet leave the ground, is left as it was. */
+static void test_contact(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
+{
+    const int ctx = 10, gap = 20, W = 2 * ctx + gap;
+    float *pos = falloc((size_t)W * NJ3), *walk = falloc(180 * NJ3);
+    float z[30 * NJ3], zoff[30 * NJ3];
+    synth_walk(s, map, 30, 180, walk);
+    pnb_err err = {{0}};
+    nn_runtime_set_gate(rt, 0);
+    /* A pose of the walk lowered onto its lower foot, the arms and spine
+     * swinging 10 cm over the window, the legs still. */
+    for (int f = 0; f < W; f++)
+        for (int j = 0; j < NJ; j++)
+            for (int c = 0; c < 3; c++) {
+                int upper = j >= PNB_MJ_SPINE;
+                pos[(size_t)f * NJ3 + 3 * j + c] =
+                    walk[60 * NJ3 + 3 * j + c]
+                    + (upper && c == 0 ? (float)(10.0 * sin(2.0 * M_PI * f / W)) : 0.0f);
+            }
+    const float *x2 = pos + (size_t)(ctx + gap) * NJ3;
+    CHECK_INT(nn_runtime_contact(rt), 1); /* the default */
+    CHECK_MSG(nn_runtime_connect(rt, pos, ctx, x2, ctx, 30, gap, z, &err) == 0, "%s", err.msg);
+    nn_runtime_set_contact(rt, 0);
+    CHECK_MSG(nn_runtime_connect(rt, pos, ctx, x2, ctx, 30, gap, zoff, &err) == 0, "%s", err.msg);
+    nn_runtime_set_contact(rt, 1);
+    double slide = 0.0, slide_off = 0.0, bone = 0.0;
+    static const int feet[2] = {PNB_MJ_RIGHT_FOOT, PNB_MJ_LEFT_FOOT};
+    static const int knees[2] = {PNB_MJ_RIGHT_LEG, PNB_MJ_LEFT_LEG};
+    const float *last = pos + (size_t)(ctx - 1) * NJ3;
+    /* The foot on the ground (the walk's other foot is in the air). */
+    int down = last[3 * feet[0] + 1] < last[3 * feet[1] + 1] ? 0 : 1;
+    for (int f = 0; f < gap; f++)
+        for (int k = down; k == down; k++) {
+            const float *a = z + (size_t)f * NJ3, *b = zoff + (size_t)f * NJ3;
+            const float *q = last + 3 * feet[k];
+            slide = fmax(slide, hypot((double)a[3 * feet[k]] - (double)q[0],
+                                      (double)a[3 * feet[k] + 2] - (double)q[2]));
+            slide_off = fmax(slide_off, hypot((double)b[3 * feet[k]] - (double)q[0],
+                                              (double)b[3 * feet[k] + 2] - (double)q[2]));
+            double lz[NJ], l0[NJ];
+            pnb_model_bone_lengths(a, lz);
+            pnb_model_bone_lengths(b, l0);
+            bone = fmax(bone, fmax(fabs(lz[feet[k]] - l0[feet[k]]),
+                                   fabs(lz[knees[k]] - l0[knees[k]])));
+        }
+    printf("contact: standing, the feet slide %.3f cm with the step, %.3f without; leg bones "
+           "changed by %.2g cm\n", slide, slide_off, bone);
+    CHECK_MSG(slide < 1e-3, "the planted feet slide %.3f cm", slide);
+    CHECK_MSG(bone < 0.5, "the leg bones change by %.3g cm", bone);
+    /* Walking, a gap of a second: longer than a foot stays on the ground,
+     * so no foot is planted on one spot at both joins. */
+    const float *w2 = walk + (size_t)(60 + ctx + 30) * NJ3;
+    CHECK_MSG(nn_runtime_connect(rt, walk + 60 * NJ3, ctx, w2, ctx, 30, 30, z, &err) == 0, "%s",
+              err.msg);
+    nn_runtime_set_contact(rt, 0);
+    CHECK_MSG(nn_runtime_connect(rt, walk + 60 * NJ3, ctx, w2, ctx, 30, 30, zoff, &err) == 0,
+              "%s", err.msg);
+    nn_runtime_set_contact(rt, 1);
+    CHECK(memcmp(z, zoff, 30 * NJ3 * sizeof *z) == 0);
+    nn_runtime_set_gate(rt, 1);
+    free(pos);
+    free(walk);
+}
+
 /* ---- the gate (model/gate.h) --------------------------------------------------- */
 
 /* Rotates frames [0, T) of pos about the vertical axis through (cx, cz)
@@ -865,6 +933,9 @@ static void check_gate(nn_runtime *rt, const float *pos, int T, const char *what
 static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
 {
     CHECK_INT(nn_runtime_gate(rt), 1); /* the default after nn_runtime_load */
+    /* The fill of step 4c itself: the foot contact step after it moves
+     * planted feet of the Hermite fill too. */
+    nn_runtime_set_contact(rt, 0);
     /* A synthetic walk on the PN skeleton, which the shipped model never
      * saw: still and spinning fall back, and so does the walk itself (the
      * skeleton's proportions are novel to the filters). */
@@ -877,6 +948,7 @@ static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap 
     const char *shared = check_shared_data();
     if (!shared) {
         printf("SKIP: the gate on Bandai-Namco (shared data absent)\n");
+        nn_runtime_set_contact(rt, 1);
         return;
     }
     char dir[4096], mpath[4096];
@@ -891,6 +963,7 @@ static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap 
     if (nn_data_list(paths, 1, &files, &nf, &err) < 0 || pnb_jointmap_load(mpath, &m, &err) < 0) {
         CHECK_MSG(0, "%s", err.msg);
         nn_data_list_free(files, nf);
+        nn_runtime_set_contact(rt, 1);
         return;
     }
     /* Eight validation clips (never trained on), as recorded at 30 fps:
@@ -914,6 +987,7 @@ static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap 
         free(p);
     }
     nn_data_list_free(files, nf);
+    nn_runtime_set_contact(rt, 1);
     printf("gate, Bandai-Namco validation: the network kept whole in %d of %d moving windows\n",
            kept, moving);
     CHECK_MSG(moving >= 20 && kept >= (9 * moving) / 10, "Bandai-Namco: the network kept in %d "
@@ -949,10 +1023,13 @@ int main(void)
         return check_summary("test_infer");
     }
     test_gate(rt, &s, &map);
+    test_contact(rt, &s, &map);
     /* The checks below are of the network's own fill: with the gate on,
      * the PN walks they use (a skeleton the shipped model never saw) would
-     * get the Hermite fill. */
+     * get the Hermite fill, and the foot contact step moves feet after the
+     * averaging they check. */
     nn_runtime_set_gate(rt, 0);
+    nn_runtime_set_contact(rt, 0);
     test_jerk_smooth();
     test_smoothing_option(rt);
     test_mirror(rt, &s, &map);

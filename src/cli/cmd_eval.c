@@ -31,7 +31,8 @@ static const char usage[] =
     "and cubic Hermite interpolation, inertialization, dead blending and the\n"
     "connector (root pinned to the frame after the gap), and prints a Markdown\n"
     "table of MPJPE, L2P, foot skating, jerk, join discontinuity and bone-length\n"
-    "spread per method and gap.\n"
+    "spread per method and gap, one table per source.  Windows over a recording\n"
+    "glitch (a joint faster than 15 m/s between recorded frames) are skipped.\n"
     "\n"
     "Options:\n"
     "  --model M.pnm       the model (with its .json sidecar); 'none': baselines only\n"
@@ -72,6 +73,9 @@ static const char usage[] =
     "                      the errors of the fill blended with the Hermite fill\n"
     "                      at shares 0, 0.1, ..., 1 (for fitting the gate; run\n"
     "                      with --gate off)\n"
+    "  --contact on|off    the connector's foot contact step (model/contact.h):\n"
+    "                      feet planted at both joins on one spot stay planted\n"
+    "                      (default on, as the runtime runs it)\n"
     "  --contact-height CM foot contact: height above the clip's floor (default 5)\n"
     "  --contact-speed CMS foot contact: speed in cm/s (default 30)\n"
     "  --json OUT.json     write every figure and the protocol parameters\n"
@@ -90,6 +94,7 @@ typedef struct eval_args {
     int reverse;                     /* -1: the runtime's default */
     int bones;                       /* -1: the runtime's default */
     int gate;                        /* -1: the runtime's default */
+    int contact;                     /* -1: the runtime's default */
     const char *gate_dump;           /* --gate-dump CSV path */
     nn_eval_opts o;
 } eval_args;
@@ -117,7 +122,7 @@ static int on_off(const char *s)
 static int parse_args(int argc, char **argv, eval_args *a)
 {
     enum { O_MODEL = 256, O_DATA, O_MAP, O_SPLIT, O_GAPS, O_CTX, O_JSON, O_PLOTS, O_HL,
-           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE, O_BONES, O_GATE, O_GATE_DUMP };
+           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE, O_BONES, O_GATE, O_GATE_DUMP, O_CONTACT };
     static const struct option opts[] = {
         {"model", required_argument, NULL, O_MODEL}, {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP}, {"split", required_argument, NULL, O_SPLIT},
@@ -134,6 +139,7 @@ static int parse_args(int argc, char **argv, eval_args *a)
         {"bones", required_argument, NULL, O_BONES},
         {"gate", required_argument, NULL, O_GATE},
         {"gate-dump", required_argument, NULL, O_GATE_DUMP},
+        {"contact", required_argument, NULL, O_CONTACT},
         {"help", no_argument, NULL, 'h'}, {NULL, 0, NULL, 0},
     };
     int c;
@@ -204,6 +210,9 @@ static int parse_args(int argc, char **argv, eval_args *a)
             if ((a->gate = on_off(optarg)) < 0) bad = "--gate must be on or off";
             break;
         case O_GATE_DUMP: a->gate_dump = optarg; break;
+        case O_CONTACT:
+            if ((a->contact = on_off(optarg)) < 0) bad = "--contact must be on or off";
+            break;
         case 'h': fputs(usage, stdout); return 1;
         default: return pnb_cli_usage_error(CMD, usage, "unknown option '%s'", argv[optind - 1]);
         }
@@ -276,6 +285,7 @@ static int source_json(cJSON *root, const nn_eval_result *r, const char *model,
         cJSON_AddBoolToObject(pr, "reverse_averaging", r->reverse);
         cJSON_AddBoolToObject(pr, "bone_fit", r->bone_fit);
         cJSON_AddBoolToObject(pr, "gate", r->gate);
+        cJSON_AddBoolToObject(pr, "foot_contact", r->contact);
         cJSON_AddNumberToObject(pr, "members", r->members);
     }
     cJSON_AddNumberToObject(pr, "clips", r->n_clips);
@@ -585,9 +595,10 @@ static int run_source(const eval_args *a, nn_runtime *rt, eval_source *s, int he
         for (int g = 0; g < o.n_gaps; g++)
             fprintf(stderr, " %d: %g", o.gaps[g], r->smooth_weight[g]);
         fprintf(stderr, ", mirror averaging %s, reverse averaging %s, bone fit %s, gate %s, "
-                "%d member%s", nn_runtime_mirror(rt) ? "on" : "off",
+                "foot contact %s, %d member%s", nn_runtime_mirror(rt) ? "on" : "off",
                 nn_runtime_reverse(rt) ? "on" : "off", nn_runtime_bone_fit(rt) ? "on" : "off",
-                nn_runtime_gate(rt) ? "on" : "off", nn_runtime_members(rt),
+                nn_runtime_gate(rt) ? "on" : "off", nn_runtime_contact(rt) ? "on" : "off",
+                nn_runtime_members(rt),
                 nn_runtime_members(rt) == 1 ? "" : "s");
     }
     fputc('\n', stderr);
@@ -612,6 +623,7 @@ int pnb_cmd_eval(int argc, char **argv)
     a.reverse = -1;
     a.bones = -1;
     a.gate = -1;
+    a.contact = -1;
     a.o = nn_eval_defaults();
     a.data = calloc((size_t)argc + 1, sizeof *a.data);
     if (!a.data) return pnb_cli_fail(CMD, "out of memory");
@@ -644,6 +656,7 @@ int pnb_cmd_eval(int argc, char **argv)
     if (rt && a.reverse >= 0) nn_runtime_set_reverse(rt, a.reverse);
     if (rt && a.bones >= 0) nn_runtime_set_bone_fit(rt, a.bones);
     if (rt && a.gate >= 0) nn_runtime_set_gate(rt, a.gate);
+    if (rt && a.contact >= 0) nn_runtime_set_contact(rt, a.contact);
     if (a.gate_dump) {
         if (!rt) {
             pnb_err_set(&err, "--gate-dump needs a model");
