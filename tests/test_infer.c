@@ -773,7 +773,7 @@ static void test_timing(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
 static void test_contact(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
 {
     const int ctx = 10, gap = 20, W = 2 * ctx + gap;
-    float *pos = falloc((size_t)W * NJ3), *walk = falloc(180 * NJ3);
+    float *pos = tu_falloc((size_t)W * NJ3), *walk = tu_falloc(180 * NJ3);
     float z[30 * NJ3], zoff[30 * NJ3];
     synth_walk(s, map, 30, 180, walk);
     pnb_err err = {{0}};
@@ -886,7 +886,7 @@ static void check_gate(nn_runtime *rt, const float *pos, int T, const char *what
                        int *moving_sum, int *kept_sum)
 {
     const int ctx = 10, gap = 15, W = 2 * ctx + gap;
-    float *win = falloc((size_t)W * NJ3);
+    float *win = tu_falloc((size_t)W * NJ3);
     int n = 0, kept = 0, moving = 0;
     double worst_still = 0.0, worst_spin = 0.0, worst_kept = 0.0;
     for (int s = 0; s + W <= T; s += W, n++) {
@@ -940,7 +940,7 @@ static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap 
      * saw: still and spinning fall back, and so does the walk itself (the
      * skeleton's proportions are novel to the filters). */
     int T = 180, moving = 0, kept = 0;
-    float *pos = falloc((size_t)T * NJ3);
+    float *pos = tu_falloc((size_t)T * NJ3);
     synth_walk(s, map, 30, T, pos);
     check_gate(rt, pos, T, "synthetic PN walk", &moving, &kept);
     CHECK_MSG(moving > 0 && kept == 0, "the PN walk: the network kept in %d of %d", kept, moving);
