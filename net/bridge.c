@@ -61,6 +61,7 @@ struct net_bridge {
     avatar_info avatars[MAX_AVATARS];
     recording recs;           /* recs.rec != NULL while recording */
     uv_signal_t sigint, sigterm;
+    uv_signal_t keep[3];      /* SIGHUP, SIGUSR1, SIGUSR2: handled, not fatal */
     uv_timer_t poll;
     uint64_t started_ns;
     int stopping;
@@ -254,7 +255,10 @@ int net_bridge_record_start(net_bridge *b, const char *path, const char *avatar,
         return pnb_err_set(err, "avatar '%s' streams %d values, not a PN layout", r->avatar,
                            r->nvalues);
     }
-    rc = pnb_recorder_open(&r->rec, r->path, &skel, &o, err);
+    /* Every file of it beneath record_dir, no symlink followed: a name
+     * planted there by anyone (a link out, a FIFO) is refused, not used. */
+    o.beneath = b->cfg.record_dir;
+    rc = pnb_recorder_open(&r->rec, path, &skel, &o, err);
     pnb_skeleton_free(&skel);
     if (rc != 0) {
         r->rec = NULL;
@@ -617,6 +621,10 @@ void net_bridge_stop(net_bridge *b)
         b->pending += 2;
         uv_close((uv_handle_t *)&b->sigint, on_handle_closed);
         uv_close((uv_handle_t *)&b->sigterm, on_handle_closed);
+        for (size_t i = 0; i < PNB_ARRAY_LEN(b->keep); i++) {
+            b->pending++;
+            uv_close((uv_handle_t *)&b->keep[i], on_handle_closed);
+        }
         b->signals_open = 0;
     }
 }
@@ -626,6 +634,42 @@ static void on_signal(uv_signal_t *s, int signum)
     net_bridge *b = s->data;
     net_bridge_log(b, PNB_LOG_INFO, "signal %d", signum);
     net_bridge_stop(b);
+}
+
+static const int keep_signals[] = {SIGHUP, SIGUSR1, SIGUSR2};
+
+/* One line of what an operator asks first: the upstream, the rate, the
+ * clients and the recording. */
+static void log_status_line(net_bridge *b)
+{
+    uint64_t now = uv_hrtime();
+    double fps = 0;
+    for (int i = 0; i < pnb_ring_avatar_count(b->ring) && i < MAX_AVATARS; i++)
+        fps += avatar_fps(b, i, now);
+    net_up_state st = b->up ? net_upstream_state(b->up) : NET_UP_DISCONNECTED;
+    char rec[PNB_PATH_MAX + 64] = "not recording";
+    if (b->recs.rec)
+        snprintf(rec, sizeof rec, "recording %s (%lld frames)", b->recs.path,
+                 pnb_recorder_get_stats(b->recs.rec)->frames);
+    net_bridge_log(b, PNB_LOG_INFO,
+                   "status: upstream %s:%d %s, %g fps, %llu frames in, %d clients, %s",
+                   b->cfg.upstream.host, b->cfg.upstream.port, net_up_state_name(st), fps,
+                   (unsigned long long)b->stats.frames_in, net_fanout_clients(b->fan, -1), rec);
+}
+
+/* The signals a terminal, logrotate or an operator send that must not end
+ * the show.  The log is stderr, so SIGHUP has no file to reopen, and the
+ * kata library has no reload yet: it is logged and the bridge runs on. */
+static void on_keep_signal(uv_signal_t *s, int signum)
+{
+    net_bridge *b = s->data;
+    if (signum == SIGUSR1)
+        log_status_line(b);
+    else if (signum == SIGHUP)
+        net_bridge_log(b, PNB_LOG_INFO, "SIGHUP: nothing to reload (the log is stderr, the "
+                                        "kata library is read at start); running on");
+    else
+        net_bridge_log(b, PNB_LOG_INFO, "signal %d ignored; running on", signum);
 }
 
 static void on_poll(uv_timer_t *t)
@@ -652,6 +696,9 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
     if (hooks) b->hooks = *hooks;
     b->started_ns = uv_hrtime();
     signal(SIGPIPE, SIG_IGN);
+    /* A file-size limit makes the recording's write fail with EFBIG, which
+     * ends that recording with an error; the signal would end everything. */
+    signal(SIGXFSZ, SIG_IGN);
     if (uv_loop_init(&b->loop) != 0) {
         free(b);
         return pnb_err_set(err, "cannot start the event loop");
@@ -669,6 +716,11 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
     b->signals_open = 1;
     uv_signal_start(&b->sigint, on_signal, SIGINT);
     uv_signal_start(&b->sigterm, on_signal, SIGTERM);
+    for (size_t i = 0; i < PNB_ARRAY_LEN(b->keep); i++) {
+        uv_signal_init(&b->loop, &b->keep[i]);
+        b->keep[i].data = b;
+        uv_signal_start(&b->keep[i], on_keep_signal, keep_signals[i]);
+    }
 
     if (net_fanout_start(&b->fan, &b->loop, &b->cfg, &b->stats, fanout_log, b, err) != 0)
         goto fail;

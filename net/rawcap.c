@@ -2,8 +2,12 @@
 #include "net/rawcap.h"
 
 #include <errno.h>
+#include <fcntl.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
+
+#include "src/base/fsbeneath.h"
 
 static void put_u64le(uint8_t *p, uint64_t v)
 {
@@ -34,8 +38,17 @@ static uint32_t get_u32le(const uint8_t *p)
 int net_rawcap_writer_open(net_rawcap_writer *w, const char *path, pnb_err *err)
 {
     memset(w, 0, sizeof *w);
-    FILE *f = fopen(path, "wb");
-    if (!f) return pnb_err_set(err, "%s: cannot create: %s", path, strerror(errno));
+    /* Opened never blocking (a FIFO under the name is refused), and only
+     * a regular file is written. */
+    pnb_err oe = {{0}};
+    int fd = pnb_fsb_open(AT_FDCWD, path, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644, 0, &oe);
+    if (fd < 0) return pnb_err_set(err, "cannot create %s", oe.msg);
+    FILE *f = fdopen(fd, "wb");
+    if (!f) {
+        int e = errno;
+        close(fd);
+        return pnb_err_set(err, "%s: cannot create: %s", path, strerror(e));
+    }
     if (fwrite(NET_RAWCAP_MAGIC, 1, NET_RAWCAP_MAGIC_LEN, f) != NET_RAWCAP_MAGIC_LEN) {
         int e = errno;
         fclose(f);

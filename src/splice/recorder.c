@@ -9,6 +9,7 @@
  * field is ft_width bytes at ft_off, fixed at open; frame_time holds its
  * text without the padding.
  */
+#define _GNU_SOURCE /* O_PATH */
 #include "src/splice/recorder.h"
 
 #include <cjson/cJSON.h>
@@ -23,6 +24,7 @@
 #include <unistd.h>
 
 #include "src/bvh/bvh.h"
+#include "src/base/fsbeneath.h"
 #include "src/base/numparse.h"
 
 #define MAX_BUFFERED_BYTES (1u << 20) /* flush early rather than buffer more */
@@ -39,7 +41,10 @@ typedef struct note_rec {
 
 struct pnb_recorder {
     int fd;
-    char *path, *sidecar;
+    char *path, *sidecar;    /* as messages name them (beneath's path joined) */
+    int dirfd;               /* the folder that holds both files */
+    const char *leaf, *side_leaf; /* their names in it (inside path, sidecar) */
+    unsigned how;            /* PNB_FSB_BENEATH for a record folder, else 0 */
     int nch;                 /* values per frame */
     double rate;
     char frame_time[PNB_FMT_MAX];
@@ -160,8 +165,12 @@ static void add_str(cJSON *o, const char *key, const char *v)
     if (v) cJSON_AddStringToObject(o, key, v);
 }
 
-static cJSON *sidecar_json(const pnb_recorder *r, int complete)
+/* final: the recording has ended (closed).  It is complete when it also
+ * ended without an error; either way the final sidecar says when it ended,
+ * and after an error, why ("error") and what the file holds ("frames"). */
+static cJSON *sidecar_json(const pnb_recorder *r, int final)
 {
+    int complete = final && !r->failed;
     cJSON *o = cJSON_CreateObject();
     if (!o) return NULL;
     const char *base = strrchr(r->path, '/');
@@ -186,7 +195,7 @@ static cJSON *sidecar_json(const pnb_recorder *r, int complete)
     add_str(o, "upstream", r->upstream);
     add_str(o, "raw", r->raw_path);
     add_time(o, "started", r->start_wall_ns);
-    if (complete) add_time(o, "ended", clock_ns(CLOCK_REALTIME));
+    if (final) add_time(o, "ended", clock_ns(CLOCK_REALTIME));
     cJSON_AddNumberToObject(o, "frames", (double)r->st.frames_on_disk);
     cJSON_AddNumberToObject(o, "duration_s", (double)r->st.frames_on_disk / r->rate);
     cJSON *gaps = cJSON_AddArrayToObject(o, "gaps");
@@ -213,29 +222,35 @@ static cJSON *sidecar_json(const pnb_recorder *r, int complete)
 }
 
 /* Replaces the sidecar atomically: a reader (or a crash) sees the old or
- * the new one, never half of either. */
-static int write_sidecar(const pnb_recorder *r, int complete, pnb_err *err)
+ * the new one, never half of either.  The temporary file is opened as the
+ * recording is (beneath the record folder, a regular file only), so a
+ * symlink or FIFO planted under its name is refused, not written through. */
+static int write_sidecar(const pnb_recorder *r, int final, pnb_err *err)
 {
     if (!r->sidecar) return 0;
-    cJSON *o = sidecar_json(r, complete);
+    cJSON *o = sidecar_json(r, final);
     char *text = o ? cJSON_Print(o) : NULL;
     cJSON_Delete(o);
     if (!text) return pnb_err_set(err, "%s: out of memory", r->sidecar);
-    size_t tl = strlen(r->sidecar) + 5;
+    size_t tl = strlen(r->side_leaf) + 5;
     char *tmp = malloc(tl);
     if (!tmp) {
         free(text);
         return pnb_err_set(err, "%s: out of memory", r->sidecar);
     }
-    snprintf(tmp, tl, "%s.tmp", r->sidecar);
-    int rc = 0, fd = open(tmp, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    snprintf(tmp, tl, "%s.tmp", r->side_leaf);
+    pnb_err oe = {{0}};
+    int rc = 0, fd = pnb_fsb_open(r->dirfd, tmp, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644,
+                                  r->how, &oe);
     size_t done, n = strlen(text);
     text[n] = '\n'; /* replaces the NUL: the buffer is not used as a string again */
     int e = fd < 0 ? errno : write_all(fd, text, n + 1, &done);
     if (fd >= 0 && close(fd) != 0 && !e) e = errno;
-    if (!e && rename(tmp, r->sidecar) != 0) e = errno;
-    if (e) {
-        if (fd >= 0) unlink(tmp);
+    if (!e && renameat(r->dirfd, tmp, r->dirfd, r->side_leaf) != 0) e = errno;
+    if (fd < 0) /* oe is "TMP: why"; the message names the whole path */
+        rc = pnb_err_set(err, "%s.tmp%s", r->sidecar, oe.msg + strlen(tmp));
+    else if (e) {
+        unlinkat(r->dirfd, tmp, 0);
         rc = pnb_err_set(err, "%s: %s", r->sidecar, strerror(e));
     }
     free(tmp);
@@ -255,6 +270,7 @@ int pnb_recorder_sidecar_for(const char *path, char *buf, size_t cap)
 
 static void recorder_free(pnb_recorder *r)
 {
+    if (r->dirfd >= 0) close(r->dirfd);
     free(r->path);
     free(r->sidecar);
     free(r->buf);
@@ -267,6 +283,52 @@ static void recorder_free(pnb_recorder *r)
     free(r->gaps);
     free(r->notes);
     free(r);
+}
+
+/* The last component of p (p itself without a slash). */
+static const char *leaf_of(const char *p)
+{
+    const char *s = strrchr(p, '/');
+    return s ? s + 1 : p;
+}
+
+/* Opens the folder both files go in as r->dirfd, so that every later name
+ * is looked up in it and nowhere else: beneath (the record folder, itself
+ * the operator's and resolved as given) plus path's folder, no symlink
+ * followed; or, without beneath, path's folder as open() resolves it. */
+static int open_folder(pnb_recorder *r, const char *beneath, const char *path, pnb_err *err)
+{
+    r->leaf = leaf_of(r->path);
+    r->side_leaf = r->sidecar ? leaf_of(r->sidecar) : "";
+    if (!*r->leaf) return pnb_err_set(err, "%s: names a folder, not a file", r->path);
+    size_t dlen = (size_t)(leaf_of(path) - path);
+    char *dir = malloc(dlen + 2);
+    if (!dir) return pnb_err_set(err, "out of memory");
+    if (dlen) memcpy(dir, path, dlen);
+    else dir[dlen++] = '.';
+    dir[dlen] = '\0';
+    int dirflags = O_PATH | O_DIRECTORY | O_CLOEXEC;
+    if (beneath) {
+        r->how = PNB_FSB_BENEATH;
+        int root = pnb_fsb_open(AT_FDCWD, beneath, dirflags, 0, 0, err);
+        if (root >= 0) {
+            r->dirfd = pnb_fsb_open(root, dir, dirflags, 0, r->how, err);
+            close(root);
+            if (r->dirfd < 0) pnb_err_prefix(err, "%s", beneath);
+        }
+    } else {
+        r->dirfd = pnb_fsb_open(AT_FDCWD, dir, dirflags, 0, 0, err);
+    }
+    free(dir);
+    return r->dirfd < 0 ? -1 : 0;
+}
+
+/* Whether name is taken in the recording's folder: by anything, a dangling
+ * symlink included, when the folder is a record folder. */
+static int exists(const pnb_recorder *r, const char *name)
+{
+    struct stat st;
+    return fstatat(r->dirfd, name, &st, (r->how & PNB_FSB_BENEATH) ? AT_SYMLINK_NOFOLLOW : 0) == 0;
 }
 
 /* The whole header as one block, so that it goes out in one write. */
@@ -310,9 +372,16 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     if (skel->nchannels <= 0) return pnb_err_set(err, "%s: skeleton has no channels", path);
     pnb_recorder *r = calloc(1, sizeof *r);
     if (!r) return pnb_err_set(err, "out of memory");
-    r->fd = -1;
+    r->fd = r->dirfd = -1;
     int oom = 0;
-    r->path = dup_or_null(path, &oom);
+    if (opts->beneath) {
+        size_t cap = strlen(opts->beneath) + strlen(path) + 2;
+        r->path = malloc(cap);
+        if (r->path) snprintf(r->path, cap, "%s/%s", opts->beneath, path);
+        else oom = 1;
+    } else {
+        r->path = dup_or_null(path, &oom);
+    }
     r->format = dup_or_null(opts->info.format, &oom);
     r->avatar = dup_or_null(opts->info.avatar, &oom);
     r->skeleton = dup_or_null(opts->info.skeleton, &oom);
@@ -324,14 +393,18 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     r->flush_ns = opts->flush_ns > 0 ? opts->flush_ns : PNB_REC_DEFAULT_FLUSH_NS;
     r->sync = opts->sync;
     r->start_wall_ns = clock_ns(CLOCK_REALTIME);
-    if (!opts->no_sidecar) {
-        size_t cap = strlen(path) + 8;
+    if (!opts->no_sidecar && !oom) {
+        size_t cap = strlen(r->path) + 8;
         r->sidecar = malloc(cap);
-        if (!r->sidecar || pnb_recorder_sidecar_for(path, r->sidecar, cap) != 0) oom = 1;
+        if (!r->sidecar || pnb_recorder_sidecar_for(r->path, r->sidecar, cap) != 0) oom = 1;
     }
     if (oom) {
         recorder_free(r);
         return pnb_err_set(err, "out of memory");
+    }
+    if (open_folder(r, opts->beneath, path, err) != 0) {
+        recorder_free(r);
+        return -1;
     }
     if (format_frame_time(r->frame_time, sizeof r->frame_time, r->rate) != 0) {
         recorder_free(r);
@@ -340,7 +413,7 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     r->st.rate = r->rate;
     r->ft_width = strlen(r->frame_time);
     if (r->ft_width < PNB_REC_FRAME_TIME_WIDTH) r->ft_width = PNB_REC_FRAME_TIME_WIDTH;
-    if (r->sidecar && !opts->force && access(r->sidecar, F_OK) == 0) {
+    if (r->sidecar && !opts->force && exists(r, r->side_leaf)) {
         pnb_err_set(err, "%s exists (use --force to replace it)", r->sidecar);
         recorder_free(r);
         return -1;
@@ -355,14 +428,15 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     }
     /* Only a file this call created is removed again on failure (with
      * --force the path may be a device or someone's file). */
-    int created = !opts->force || access(path, F_OK) != 0;
+    int created = !opts->force || !exists(r, r->leaf);
     int flags = O_WRONLY | O_CREAT | O_CLOEXEC | (opts->force ? O_TRUNC : O_EXCL);
-    r->fd = open(path, flags, 0644);
+    pnb_err oe = {{0}};
+    r->fd = pnb_fsb_open(r->dirfd, r->leaf, flags, 0644, r->how, &oe);
     if (r->fd < 0) {
         if (errno == EEXIST)
-            pnb_err_set(err, "%s exists (use --force to replace it)", path);
-        else
-            pnb_err_set(err, "%s: %s", path, strerror(errno));
+            pnb_err_set(err, "%s exists (use --force to replace it)", r->path);
+        else /* oe is "LEAF: why"; the message names the whole path */
+            pnb_err_set(err, "%s%s", r->path, oe.msg + strlen(r->leaf));
         free(header);
         recorder_free(r);
         return -1;
@@ -371,7 +445,7 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     int e = write_all(r->fd, header, hlen, &done);
     free(header);
     if (e) {
-        pnb_err_set(err, "%s: writing the header: %s", path, strerror(e));
+        pnb_err_set(err, "%s: writing the header: %s", r->path, strerror(e));
         goto fail;
     }
     r->end_off = (off_t)hlen;
@@ -381,7 +455,7 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     return 0;
 fail:
     close(r->fd);
-    if (created) unlink(path);
+    if (created) unlinkat(r->dirfd, r->leaf, 0);
     recorder_free(r);
     return -1;
 }
@@ -565,7 +639,7 @@ int pnb_recorder_close(pnb_recorder *r, pnb_err *err)
         rc = pnb_err_set(err, "%s: %s", r->path, strerror(errno));
     if (close(r->fd) != 0 && rc == 0) rc = pnb_err_set(err, "%s: %s", r->path, strerror(errno));
     pnb_err side = {{0}};
-    if (write_sidecar(r, !r->failed, &side) != 0 && rc == 0)
+    if (write_sidecar(r, 1, &side) != 0 && rc == 0)
         rc = pnb_err_set(err, "%s", side.msg);
     recorder_free(r);
     return rc;

@@ -76,6 +76,7 @@ typedef struct pnb_rec_info {
 
 typedef struct pnb_recorder_opts {
     int force;              /* 1: replace an existing file (and sidecar) */
+    const char *beneath;    /* a record folder, or NULL: see pnb_recorder_open */
     double rate;            /* true rate in fps, > 0; Frame Time = 1 / rate */
     int64_t flush_ns;       /* oldest buffered frame age that triggers a
                                flush; 0 = PNB_REC_DEFAULT_FLUSH_NS */
@@ -112,7 +113,14 @@ typedef struct pnb_recorder pnb_recorder;
  * nchannels is the value count of every frame) and the first sidecar, and
  * returns the recorder in *out (the caller ends it with pnb_recorder_close).
  * skel and opts are only read during the call.  On failure nothing is left
- * behind (a file this call created is removed). */
+ * behind (a file this call created is removed).
+ *
+ * With opts->beneath, path is relative to that folder and every file of
+ * the recording (the BVH, the sidecar and its .tmp) is opened beneath it
+ * with no symlink followed, at any component (src/base/fsbeneath.h);
+ * messages name beneath/path.  Without it path is taken as given.  Either
+ * way only regular files are written, and a FIFO or device under one of
+ * the names is refused without blocking. */
 int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *skel,
                       const pnb_recorder_opts *opts, pnb_err *err);
 
