@@ -1129,35 +1129,44 @@ def cmd_viewer_shutdown(port, ready):
 
 # ---- test_bridge_diskfull.sh ----------------------------------------------
 
+class TextReader(threading.Thread):
+    """A downstream text client, connected at once and read all along (it
+    starts itself): frames end with "||"; the arrival time of each is
+    kept."""
+
+    def __init__(self, port):
+        super().__init__(daemon=True)
+        self.s = connect(port, wait=10.0)
+        self.s.settimeout(None)
+        self.times, self.eof = [], False
+        self.start()
+
+    def run(self):
+        tail = b""
+        while True:
+            try:
+                chunk = self.s.recv(65536)
+            except OSError:
+                chunk = b""
+            if not chunk:
+                self.eof = True
+                return
+            n = (tail + chunk).count(b"||")
+            tail = (tail + chunk)[-1:]
+            now = time.time()
+            self.times.extend([now] * n)
+
+    def since(self, t):
+        return sum(1 for x in self.times if x >= t)
+
+
 def cmd_diskfull(down, ctl, http_port, mnt, log):
     """diskfull DOWN CTL HTTP MNT LOG: a recording to the full tmpfs MNT ends
     and the relay goes on; the frames the error line in LOG gives go to
     MNT/../frames.txt."""
     down, ctl, http_port = int(down), int(ctl), int(http_port)
-    # A downstream client, connected before everything and read all along:
-    # frames end with "||"; the arrival time of each is kept.
-    class Reader(threading.Thread):
-        def __init__(self):
-            super().__init__(daemon=True)
-            self.s = connect(down, wait=10.0)
-            self.s.settimeout(None)
-            self.times, self.eof = [], False
-        def run(self):
-            tail = b""
-            while True:
-                try: chunk = self.s.recv(65536)
-                except OSError: chunk = b""
-                if not chunk:
-                    self.eof = True
-                    return
-                n = (tail + chunk).count(b"||")
-                tail = (tail + chunk)[-1:]
-                now = time.time()
-                self.times.extend([now] * n)
-        def since(self, t): return sum(1 for x in self.times if x >= t)
-
-    rd = Reader()
-    rd.start()
+    # A downstream client, connected before everything and read all along.
+    rd = TextReader(down)
     c = Conn(ctl, wait=10.0)
     st = wait_receiving(c)
     check(st.get("upstream", {}).get("state") == "receiving",
@@ -1214,6 +1223,160 @@ def cmd_diskfull(down, ctl, http_port, mnt, log):
     with open(os.path.join(os.path.dirname(mnt), "frames.txt"), "w") as f:
         f.write("%s\n" % (m.group(1) if m else "-1"))
     c.s.close()
+    done()
+
+
+# ---- test_bridge_hostile.sh -----------------------------------------------
+
+def alive(pid):
+    """Whether process pid exists (and is not a zombie)."""
+    try:
+        with open("/proc/%d/stat" % pid) as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def sidecar(path):
+    """The parsed sidecar at path, or {}."""
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return {}
+
+
+def cmd_signals(down, ctl, pid, rec, log):
+    """signals DOWN CTL PID REC LOG: SIGHUP, SIGUSR1 and SIGUSR2 to the daemon
+    PID leave it running, its client receiving and its recording going; the
+    take in REC finishes with its frames; LOG has a line for each."""
+    import signal
+    pid = int(pid)
+    rd = TextReader(int(down))
+    c = Conn(int(ctl), wait=10.0)
+    st = wait_receiving(c)
+    check(st.get("upstream", {}).get("state") == "receiving", "upstream receiving")
+    r = c.req({"cmd": "record", "action": "start", "path": "sig.bvh"})
+    check(r and r.get("ok"), "record start: %r" % r)
+    for sig in (signal.SIGHUP, signal.SIGUSR1, signal.SIGUSR2):
+        os.kill(pid, sig)
+        t = time.time()
+        time.sleep(1.0)
+        name = signal.Signals(sig).name
+        check(alive(pid), "alive after %s" % name)
+        n = rd.since(t + 0.2)
+        check(not rd.eof and n >= 60, "%s: the client got %d frames in 0.8 s (120 fps)" % (name, n))
+        st = c.req({"cmd": "status"})
+        rec_st = st and st.get("status", {}).get("recording")
+        check(rec_st is not None and rec_st.get("path", "").endswith("sig.bvh"),
+              "%s: still recording: %r" % (name, rec_st))
+    r = c.req({"cmd": "record", "action": "stop"})
+    frames = r.get("frames", 0) if r else 0
+    check(r and r.get("ok") and frames > 300, "record stop after the signals: %r" % r)
+    side = sidecar(os.path.join(rec, "sig.json"))
+    check(side.get("complete") is True and side.get("frames") == frames,
+          "sidecar complete with the %d frames: %r" % (frames, {k: side.get(k) for k in ("complete", "frames")}))
+    with open(log) as f:
+        text = f.read()
+    check("SIGHUP" in text, "a log line for SIGHUP")
+    m = re.search(r"status: upstream \S+ (\w+), ([\d.]+) fps, \d+ frames in, (\d+) clients, "
+                  r"recording \S+sig\.bvh \((\d+) frames\)", text)
+    check(m is not None and m.group(1) == "receiving" and float(m.group(2)) > 100
+          and int(m.group(3)) >= 1, "the SIGUSR1 status line: %r" % (m and m.group(0)))
+    check("signal %d ignored" % signal.SIGUSR2 in text, "a log line for SIGUSR2")
+    c.close()
+    done()
+
+
+def cmd_filesize(down, ctl, pid, rec, log):
+    """filesize DOWN CTL PID REC LOG: a recording that meets the daemon's
+    file-size limit (ulimit -f) ends with an error, honest in its sidecar;
+    the daemon, its client and the next recording go on."""
+    pid = int(pid)
+    rd = TextReader(int(down))
+    c = Conn(int(ctl), wait=10.0)
+    wait_receiving(c)
+    r = c.req({"cmd": "record", "action": "start", "path": "big.bvh"})
+    check(r and r.get("ok"), "record start: %r" % r)
+    t0, ended = time.time(), None
+    while time.time() - t0 < 30:
+        st = c.req({"cmd": "status"})
+        if st is None or st["status"].get("recording") is None:
+            ended = time.time()
+            break
+        time.sleep(0.1)
+    check(ended is not None and st is not None, "the recording ends at the limit")
+    time.sleep(1.2)
+    check(alive(pid), "the daemon is alive after the limit")
+    n = rd.since((ended or time.time()) + 0.2)
+    check(not rd.eof and n >= 100, "the client got %d frames in the second after (120 fps)" % n)
+    side = sidecar(os.path.join(rec, "big.json"))
+    err = side.get("error", "")
+    check("File too large" in err and side.get("complete") is False and "ended_wall" in side,
+          "the sidecar says it ended and why: %r" % {k: side.get(k) for k in ("complete", "error", "ended_wall")})
+    with open(log) as f:
+        lines = [l for l in f.read().splitlines() if " error " in l and "big.bvh" in l]
+    check(len(lines) == 1 and "File too large" in lines[0], "one error line: %r" % lines)
+    m = re.search(r"after (\d+) frames", err)
+    check(m is not None and side.get("frames") == int(m.group(1)) > 0,
+          "the sidecar's frames are the error's: %r" % side.get("frames"))
+    os.unlink(os.path.join(rec, "big.bvh"))
+    r = c.req({"cmd": "record", "action": "start", "path": "small.bvh"})
+    time.sleep(0.5)
+    r2 = c.req({"cmd": "record", "action": "stop"})
+    check(r and r.get("ok") and r2 and r2.get("ok") and r2.get("frames", 0) > 30,
+          "a recording after it works: %r %r" % (r, r2))
+    c.close()
+    done()
+
+
+def cmd_recdir(down, ctl, rec, outside):
+    """recdir DOWN CTL REC OUTSIDE: names planted in the record folder REC (a
+    link to the folder OUTSIDE, links to files in it, a FIFO) are refused
+    over the control channel, nothing outside is written, and the FIFO
+    stalls neither the stream nor the control channel."""
+    rd = TextReader(int(down))
+    c = Conn(int(ctl), wait=10.0)
+    wait_receiving(c)
+    c.s.settimeout(3.0)
+    before = {n: open(os.path.join(outside, n), "rb").read() for n in os.listdir(outside)}
+    cases = [("linkdir/evil.bvh", False, "a linked folder"),
+             ("x.bvh", False, "x.json.tmp linked out"),
+             ("link.bvh", True, "a linked .bvh with force")]
+    for path, force, what in cases:
+        r = c.req({"cmd": "record", "action": "start", "path": path, "force": force})
+        check(r and r.get("ok") is False and "symbolic link" in r.get("error", ""),
+              "%s refused: %r" % (what, r))
+        if r and r.get("ok"):
+            c.req({"cmd": "record", "action": "stop"})
+    after = {n: open(os.path.join(outside, n), "rb").read() for n in os.listdir(outside)}
+    check(after == before, "nothing written outside: %r" % sorted(set(after) ^ set(before)))
+    check(not os.path.lexists(os.path.join(rec, "x.bvh")), "no x.bvh left")
+
+    # A FIFO under the sidecar's temporary name: refused at once, the
+    # client's rate kept.
+    t = time.time()
+    r = c.req({"cmd": "record", "action": "start", "path": "f.bvh"})
+    dt = time.time() - t
+    check(r and r.get("ok") is False and "not a regular file" in r.get("error", ""),
+          "the FIFO refused: %r" % r)
+    check(dt < 1.0, "refused in %.3f s" % dt)
+    time.sleep(1.2)
+    n = rd.since(t + 0.2)
+    check(not rd.eof and n >= 100, "the client got %d frames in the second after (120 fps)" % n)
+    # On code that blocks on the FIFO, a reader lets its open go on, so the
+    # daemon can still be stopped.
+    try:
+        os.close(os.open(os.path.join(rec, "f.json.tmp"), os.O_RDONLY | os.O_NONBLOCK))
+    except OSError:
+        pass
+    c.s.settimeout(5.0)
+    r = c.req({"cmd": "record", "action": "start", "path": "ok.bvh"})
+    time.sleep(0.5)
+    r2 = c.req({"cmd": "record", "action": "stop"})
+    check(r and r.get("ok") and r2 and r2.get("ok") and r2.get("frames", 0) > 30,
+          "a plain take still works: %r %r" % (r, r2))
+    c.close()
     done()
 
 
