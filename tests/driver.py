@@ -1228,6 +1228,17 @@ def cmd_diskfull(down, ctl, http_port, mnt, log):
 
 # ---- test_bridge_hostile.sh -----------------------------------------------
 
+def short_take(c, path, seconds=0.5, frames=30):
+    """Records path over the control connection c for seconds; returns
+    whether start and stop succeeded with more than frames frames, and
+    their replies."""
+    a = c.req({"cmd": "record", "action": "start", "path": path})
+    time.sleep(seconds)
+    b = c.req({"cmd": "record", "action": "stop"})
+    ok = bool(a and a.get("ok") and b and b.get("ok") and b.get("frames", 0) > frames)
+    return ok, (a, b)
+
+
 def alive(pid):
     """Whether process pid exists (and is not a zombie)."""
     try:
@@ -1321,11 +1332,8 @@ def cmd_filesize(down, ctl, pid, rec, log):
     check(m is not None and side.get("frames") == int(m.group(1)) > 0,
           "the sidecar's frames are the error's: %r" % side.get("frames"))
     os.unlink(os.path.join(rec, "big.bvh"))
-    r = c.req({"cmd": "record", "action": "start", "path": "small.bvh"})
-    time.sleep(0.5)
-    r2 = c.req({"cmd": "record", "action": "stop"})
-    check(r and r.get("ok") and r2 and r2.get("ok") and r2.get("frames", 0) > 30,
-          "a recording after it works: %r %r" % (r, r2))
+    ok, replies = short_take(c, "small.bvh")
+    check(ok, "a recording after it works: %r" % (replies,))
     c.close()
     done()
 
@@ -1371,11 +1379,8 @@ def cmd_recdir(down, ctl, rec, outside):
     except OSError:
         pass
     c.s.settimeout(5.0)
-    r = c.req({"cmd": "record", "action": "start", "path": "ok.bvh"})
-    time.sleep(0.5)
-    r2 = c.req({"cmd": "record", "action": "stop"})
-    check(r and r.get("ok") and r2 and r2.get("ok") and r2.get("frames", 0) > 30,
-          "a plain take still works: %r %r" % (r, r2))
+    ok, replies = short_take(c, "ok.bvh")
+    check(ok, "a plain take still works: %r" % (replies,))
     c.close()
     done()
 
@@ -1383,11 +1388,8 @@ def cmd_recdir(down, ctl, rec, outside):
 def cmd_record_again(ctl):
     """record-again CTL: a recording of a second starts and stops with its
     frames; prints "ok", or "bad" and the replies."""
-    c = Conn(int(ctl))
-    a = c.req({"cmd": "record", "action": "start", "path": "take3.bvh"})
-    time.sleep(1.0)
-    b = c.req({"cmd": "record", "action": "stop"})
-    print("ok" if a.get("ok") and b.get("ok") and b.get("frames", 0) > 60 else "bad %r %r" % (a, b))
+    ok, replies = short_take(Conn(int(ctl)), "take3.bvh", 1.0, 60)
+    print("ok" if ok else "bad %r %r" % replies)
 
 
 # ---- test_eval_cli.sh -----------------------------------------------------
