@@ -1,7 +1,8 @@
 /* Opening beneath a folder (src/base/fsbeneath.c) and the recorder's use of
  * it: a symlinked folder, a symlinked file, a symlink or FIFO under the
  * sidecar's temporary name, each planted in the record folder, must leave
- * everything outside it as it was, and nothing may block.  Both resolvers
+ * everything outside it as it was, and nothing may block, not even for
+ * `pnbridge record`'s own paths (the recorder and the raw capture).  Both resolvers
  * are run: the kernel's openat2 and the component walk.  An alarm turns a
  * blocked open into a failed test instead of a hung one. */
 #define _GNU_SOURCE /* O_PATH */
@@ -12,6 +13,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include "net/rawcap.h"
 #include "src/base/fsbeneath.h"
 #include "src/splice/recorder.h"
 #include "src/bvh/skeleton.h"
@@ -186,6 +188,15 @@ static void test_recorder(void)
         CHECK(side && strstr(side, "\"complete\":\ttrue") && strstr(side, "\"frames\":\t10"));
         free(side);
     }
+
+    /* `pnbridge record` names its own paths (no record folder): a FIFO
+     * there is refused at once too, for the take and the raw capture. */
+    pnb_recorder_opts plain = {.rate = 60, .force = 1};
+    CHECK_INT(pnb_recorder_open(&r, at(root, "fifo"), &skel, &plain, &err), -1);
+    CHECK_MSG(strstr(err.msg, "not a regular file") != NULL, "%s", err.msg);
+    net_rawcap_writer w;
+    CHECK_INT(net_rawcap_writer_open(&w, at(root, "fifo"), &err), -1);
+    CHECK_MSG(strstr(err.msg, "not a regular file") != NULL, "%s", err.msg);
     pnb_skeleton_free(&skel);
     pnb_skeleton_free(&pn);
 }
