@@ -651,10 +651,11 @@ static void log_status_line(net_bridge *b)
     if (b->recs.rec)
         snprintf(rec, sizeof rec, "recording %s (%lld frames)", b->recs.path,
                  pnb_recorder_get_stats(b->recs.rec)->frames);
+    int clients = b->fan ? net_fanout_clients(b->fan, -1) : 0;
     net_bridge_log(b, PNB_LOG_INFO,
                    "status: upstream %s:%d %s, %g fps, %llu frames in, %d clients, %s",
                    b->cfg.upstream.host, b->cfg.upstream.port, net_up_state_name(st), fps,
-                   (unsigned long long)b->stats.frames_in, net_fanout_clients(b->fan, -1), rec);
+                   (unsigned long long)b->stats.frames_in, clients, rec);
 }
 
 /* The signals a terminal, logrotate or an operator send that must not end
