@@ -89,7 +89,7 @@ foreach(d ${PNB_CORE_DIRS})
 endforeach()
 pnb_include_root(core ${PNB_CORE_ROOT_DIRS})
 pnb_include_root(model ${PNB_CORE_ROOT_DIRS} model)
-pnb_include_root(net ${PNB_CORE_ROOT_DIRS} net model)
+pnb_include_root(net ${PNB_CORE_ROOT_DIRS} net)
 pnb_include_root(app ${PNB_CORE_ROOT_DIRS} src/cli model net tests)
 
 # A target's own include root is PRIVATE: what a layer may see is its own
@@ -104,7 +104,7 @@ target_link_libraries(pnbmodel PUBLIC pnbcore PkgConfig::OPENBLAS)
 
 add_library(pnbnet STATIC ${PNB_NET_SOURCES})
 target_include_directories(pnbnet PRIVATE ${PNB_ROOT_net})
-target_link_libraries(pnbnet PUBLIC pnbmodel pnbcore PkgConfig::LIBUV Threads::Threads)
+target_link_libraries(pnbnet PUBLIC pnbcore PkgConfig::LIBUV Threads::Threads)
 
 # The viewer's page (net/www/*) is compiled into pnbnet, so the binary serves
 # it with no files at run time; regenerated whenever a file there changes.

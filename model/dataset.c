@@ -4,13 +4,11 @@
 
 #include <dirent.h>
 #include <errno.h>
-#include <limits.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
 #include <sys/stat.h>
-#include <unistd.h>
 
 #include "model/window.h"
 #include "src/bvh/bvh.h"
@@ -127,47 +125,6 @@ int nn_data_list(const char *const *paths, int n, char ***files, int *n_files, p
 fail:
     nn_data_list_free(s.v, s.n);
     return -1;
-}
-
-/* ---- joint map lookup --------------------------------------------------------- */
-
-static int readable(const char *p)
-{
-    return access(p, R_OK) == 0;
-}
-
-int nn_map_find(const char *name, const char *exe, char *path, size_t cap, pnb_err *err)
-{
-    size_t n = strlen(name);
-    if (n == 0) return pnb_err_set(err, "empty joint map name");
-    if (strchr(name, '/') || (n > 5 && strcmp(name + n - 5, ".json") == 0)) {
-        if ((size_t)snprintf(path, cap, "%s", name) >= cap)
-            return pnb_err_set(err, "joint map path too long");
-        return 0;
-    }
-    char dirs[4][PATH_MAX];
-    int nd = 0;
-    const char *env = getenv("PNB_MAPS_DIR");
-    if (env && *env) snprintf(dirs[nd++], PATH_MAX, "%s", env);
-    snprintf(dirs[nd++], PATH_MAX, "model/maps");
-    char self[PATH_MAX] = "";
-    ssize_t k = readlink("/proc/self/exe", self, sizeof self - 1);
-    if (k > 0) self[k] = '\0';
-    else if (exe) snprintf(self, sizeof self, "%s", exe);
-    char *slash = strrchr(self, '/');
-    if (slash) {
-        *slash = '\0';
-        snprintf(dirs[nd++], PATH_MAX, "%.3000s/model/maps", self);
-        snprintf(dirs[nd++], PATH_MAX, "%.3000s/../model/maps", self);
-    }
-    for (int i = 0; i < nd; i++) {
-        if (pnb_jointmap_path(dirs[i], name, path, cap, err) < 0) return -1;
-        if (readable(path)) return 0;
-    }
-    return pnb_err_set(err, "joint map '%s' not found (looked for %s.json in %s%s%s"
-                       "./model/maps and the executable's model/maps; give a path to a "
-                       ".json file instead)", name, name, env && *env ? "$PNB_MAPS_DIR=" : "",
-                       env && *env ? env : "", env && *env ? ", " : "");
 }
 
 /* ---- sources ------------------------------------------------------------------ */

@@ -63,14 +63,6 @@ int nn_data_list(const char *const *paths, int n, char ***files, int *n_files, p
 /* Frees a list from nn_data_list. */
 void nn_data_list_free(char **files, int n_files);
 
-/* Resolves a joint map name ("pn", "bandai-namco") to a file path: a name
- * with '/' or ending in ".json" is a path as it is; otherwise
- * NAME.json is searched in $PNB_MAPS_DIR, ./model/maps, then model/maps
- * next to or one level above the directory of the executable exe (argv[0]
- * or /proc/self/exe; may be NULL).  Writes the first that exists into
- * path (cap bytes); returns 0, or -1 naming the places searched. */
-int nn_map_find(const char *name, const char *exe, char *path, size_t cap, pnb_err *err);
-
 /* ---- sources ------------------------------------------------------------------ */
 
 /* One source of clips: a directory or file with its own joint map, as
@@ -78,7 +70,7 @@ int nn_map_find(const char *name, const char *exe, char *path, size_t cap, pnb_e
 #define NN_SOURCE_MAX 8
 typedef struct nn_source {
     char path[4096];
-    char map[256];  /* a map name or .json path (nn_map_find) */
+    char map[256];  /* a map name or .json path (pnb_jointmap_find) */
     int split;      /* -1: the command's own, 0: validation split, 1: all */
 } nn_source;
 

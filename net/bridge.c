@@ -725,7 +725,8 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
 
     if (net_fanout_start(&b->fan, &b->loop, &b->cfg, &b->stats, fanout_log, b, err) != 0)
         goto fail;
-    if (net_splicer_start(&b->splice, b, &b->loop, &b->cfg, on_tick_frame, b, err) != 0) {
+    if (net_splicer_start(&b->splice, b, &b->loop, &b->cfg, b->hooks.connector, on_tick_frame,
+                          b, err) != 0) {
         b->splice = NULL;
         goto fail;
     }

@@ -7,10 +7,14 @@
 #include "net/bridge.h"
 #include "src/axis/axis.h"
 #include "src/base/config.h"
+#include "src/splice/connector_api.h"
 
-/* Optional hooks into the daemon's loop (all may be NULL). */
+/* What the application plugs into the daemon (all may be NULL). */
 typedef struct net_daemon_hooks {
     void *user;
+    /* The connector the splice runs (model/runtime_api.h's table); NULL
+     * leaves the bridge in passthrough, saying so in /status. */
+    const pnb_connector_api *connector;
     /* The bridge is listening and connecting upstream. */
     void (*on_ready)(void *user, net_bridge *b);
     /* After each upstream frame has been fanned out. */

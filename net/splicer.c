@@ -10,10 +10,8 @@
 #include <time.h>
 #include <unistd.h>
 
-#include "model/dataset.h"
-#include "model/infer.h"
-#include "model/nn.h"
 #include "src/base/parse.h"
+#include "src/splice/connector_api.h"
 #include "src/splice/detect.h"
 #include "src/bvh/jointmap.h"
 #include "src/splice/library.h"
@@ -69,7 +67,8 @@ struct net_splicer {
     char reason[512];
     char model_path[PNB_PATH_MAX];
     char library_path[PNB_PATH_MAX];
-    nn_runtime *rt;
+    const pnb_connector_api *api;   /* the model behind the connector; NULL: none */
+    pnb_connector *rt;
     pnb_library lib;
     int lib_loaded;
     pnb_jointmap map;
@@ -103,7 +102,7 @@ struct net_splicer {
 static int resolve_map(void *user, const char *name, char *path, size_t cap, pnb_err *err)
 {
     (void)user;
-    return nn_map_find(name, NULL, path, cap, err);
+    return pnb_jointmap_find(name, path, cap, err);
 }
 
 static double snap_rate(double r)
@@ -146,12 +145,12 @@ static void warm_up(net_splicer *s)
 {
     const pnb_library_clip *c = &s->lib.clips[s->lib.segments[0].clip];
     double rate = c->motion.rate;
-    int ctx = nn_runtime_context_frames(s->rt, rate), gap = nn_runtime_max_gap(s->rt, rate);
+    int ctx = s->api->context_frames(s->rt, rate), gap = s->api->max_gap(s->rt, rate);
     if (gap > 8) gap = 8;
     if (ctx < 1 || gap < 1 || c->motion.nframes < 2 * ctx) return;
     float *z = malloc((size_t)gap * 63 * sizeof *z);
     pnb_err e = {{0}};
-    if (z && nn_runtime_connect(s->rt, c->pos, ctx, c->pos + (size_t)ctx * 63, ctx, rate, gap, z,
+    if (z && s->api->connect(s->rt, c->pos, ctx, c->pos + (size_t)ctx * 63, ctx, rate, gap, z,
                                 &e) != 0)
         net_bridge_log(s->b, PNB_LOG_WARN, "connector warm-up: %s", e.msg);
     free(z);
@@ -173,26 +172,30 @@ static int load_all(net_splicer *s, pnb_err *err)
         snprintf(s->reason, sizeof s->reason, "model is \"none\"");
         return 0;
     }
+    if (!s->api) {
+        passthrough(s, "no connector implementation was given to the bridge");
+        return 0;
+    }
     if (pnb_find_shipped(model, s->model_path, sizeof s->model_path) != 0) {
         char m[600];
         snprintf(m, sizeof m, "model %.500s: not found", model);
         passthrough(s, m);
         return 0;
     }
-    if (nn_runtime_load(&s->rt, s->model_path, &e) != 0) {
+    if (s->api->load(&s->rt, s->model_path, &e) != 0) {
         passthrough(s, e.msg);
         return 0;
     }
     /* Two views by default (src/config.h): the runtime's own default, four
      * for a model trained with --reverse, takes about twice as long, and
      * cue to wire then passes a frame period at p99 (README, "Splicing"). */
-    int rev = s->cfg.reverse == PNB_AVG_AUTO ? nn_runtime_reverse(s->rt)
+    int rev = s->cfg.reverse == PNB_AVG_AUTO ? s->api->reverse(s->rt)
                                              : s->cfg.reverse == PNB_AVG_ON;
     int mir = s->cfg.mirror == PNB_AVG_AUTO ? !rev : s->cfg.mirror == PNB_AVG_ON;
-    nn_runtime_set_reverse(s->rt, rev);
-    nn_runtime_set_mirror(s->rt, mir);
+    s->api->set_reverse(s->rt, rev);
+    s->api->set_mirror(s->rt, mir);
     char mp[PNB_PATH_MAX];
-    if (nn_map_find("pn", NULL, mp, sizeof mp, &e) != 0 || pnb_jointmap_load(mp, &s->map, &e)) {
+    if (pnb_jointmap_find("pn", mp, sizeof mp, &e) != 0 || pnb_jointmap_load(mp, &s->map, &e)) {
         passthrough(s, e.msg);
         return 0;
     }
@@ -235,7 +238,7 @@ static int load_all(net_splicer *s, pnb_err *err)
     s->reason[0] = 0;
     /* The connector runs on one pool thread: OpenBLAS must not start its
      * own threads next to the loop. */
-    nn_set_threads(1);
+    s->api->set_threads(1);
     warm_up(s);
     net_bridge_log(s->b, PNB_LOG_INFO, "splice on: model %s, library %s (%d segments)",
                    s->model_path, s->library_path, s->lib.nsegments);
@@ -243,11 +246,13 @@ static int load_all(net_splicer *s, pnb_err *err)
 }
 
 int net_splicer_start(net_splicer **out, net_bridge *b, uv_loop_t *loop, const pnb_config *cfg,
-                      net_splice_publish_fn publish, void *user, pnb_err *err)
+                      const pnb_connector_api *api, net_splice_publish_fn publish, void *user,
+                      pnb_err *err)
 {
     net_splicer *s = calloc(1, sizeof *s);
     if (!s) return pnb_err_set(err, "out of memory");
     s->b = b;
+    s->api = api;
     s->loop = loop;
     s->cfg = *cfg;
     s->publish = publish;
@@ -291,7 +296,7 @@ static void work_cb(uv_work_t *w)
     pnb_err e = {{0}};
     struct timespec a, b;
     clock_gettime(CLOCK_MONOTONIC, &a);
-    int rc = nn_runtime_connect(s->rt, j->x1, j->n1, j->x2, j->n2, j->rate, j->gap, j->z, &e);
+    int rc = s->api->connect(s->rt, j->x1, j->n1, j->x2, j->n2, j->rate, j->gap, j->z, &e);
     clock_gettime(CLOCK_MONOTONIC, &b);
     j->connector_ms = (double)(b.tv_sec - a.tv_sec) * 1e3 + (double)(b.tv_nsec - a.tv_nsec) * 1e-6;
     j->ok = rc == 0;
@@ -347,7 +352,7 @@ static int cue_at(net_splicer *s, int seg, int id, double phase_frames, pnb_trig
     if (s->working || s->closing)
         return pnb_err_set(err, "a transition is being computed; try again");
     double rate = s->av[id].rate;
-    int ctx = nn_runtime_context_frames(s->rt, rate), max_gap = nn_runtime_max_gap(s->rt, rate);
+    int ctx = s->api->context_frames(s->rt, rate), max_gap = s->api->max_gap(s->rt, rate);
     if (ctx < 0 || max_gap < 1)
         return pnb_err_set(err, "the stream's rate (%.1f fps) is outside what the connector "
                            "takes", rate);
@@ -461,7 +466,7 @@ static void detect(net_splicer *s, int id, av_clock *c)
     if (seg < 0) return;
     /* The clip takes over where the performer will be when the transition
      * ends: the matched phase plus the gap, at the performer's speed. */
-    int max_gap = nn_runtime_max_gap(s->rt, c->rate);
+    int max_gap = s->api->max_gap(s->rt, c->rate);
     double gap = pnb_splice_gap_frames(s->sp, c->rate, max_gap);
     double phase = hit.phase + gap * (hit.speed > 0 ? hit.speed : 1.0);
     if (cue_at(s, seg, id, phase, PNB_TRIGGER_DETECT, &e) != 0)
@@ -627,8 +632,8 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
     cJSON_AddNumberToObject(o, "blend_ms", s->cfg.blend_ms);
     cJSON_AddNumberToObject(o, "lookahead_ms", s->cfg.lookahead_ms);
     /* Set once at load, never by the pool's job: safe to read here. */
-    cJSON_AddBoolToObject(o, "mirror", s->rt && nn_runtime_mirror(s->rt));
-    cJSON_AddBoolToObject(o, "reverse", s->rt && nn_runtime_reverse(s->rt));
+    cJSON_AddBoolToObject(o, "mirror", s->rt && s->api->mirror(s->rt));
+    cJSON_AddBoolToObject(o, "reverse", s->rt && s->api->reverse(s->rt));
     cJSON_AddNumberToObject(o, "failures", (double)s->failures);
     cJSON *tr = cJSON_AddArrayToObject(o, "transitions");
     int n = 0;
@@ -710,7 +715,7 @@ static void free_all(net_splicer *s)
     for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++) pnb_detect_free(s->av[i].det);
     pnb_splice_free(s->sp);
     if (s->lib_loaded) pnb_library_free(&s->lib);
-    nn_runtime_free(s->rt);
+    if (s->rt) s->api->release(s->rt);
     free(s);
     if (done) done(arg);
 }

@@ -23,6 +23,7 @@
 #include "net/bridge.h"
 #include "src/axis/axis.h"
 #include "src/base/config.h"
+#include "src/splice/connector_api.h"
 #include "src/splice/splice.h"
 
 typedef struct net_splicer net_splicer;
@@ -32,11 +33,13 @@ typedef struct net_splicer net_splicer;
 typedef void (*net_splice_publish_fn)(void *user, int id, const float *values, int nvalues,
                                       pnb_splice_state st, uint64_t now_ns);
 
-/* Loads the model, the joint map and the library named by cfg (falling back
- * to passthrough with the reason when one cannot be loaded) and starts the
- * timer.  Returns 0, or -1 only when out of memory. */
+/* Loads the model named by cfg through api (the connector's table, kept
+ * for the splicer's life; NULL: passthrough), the joint map and the library
+ * (falling back to passthrough with the reason when one cannot be loaded)
+ * and starts the timer.  Returns 0, or -1 only when out of memory. */
 int net_splicer_start(net_splicer **out, net_bridge *b, uv_loop_t *loop, const pnb_config *cfg,
-                      net_splice_publish_fn publish, void *user, pnb_err *err);
+                      const pnb_connector_api *api, net_splice_publish_fn publish, void *user,
+                      pnb_err *err);
 
 /* 1 when splicing is on (model and library loaded). */
 int net_splicer_active(const net_splicer *s);

@@ -16,6 +16,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "model/runtime_api.h"
 #include "net/daemon.h"
 #include "net/viewer.h"
 #include "src/proto/wsproto.h"
@@ -362,6 +363,7 @@ int main(void)
     net_daemon_hooks hooks;
     memset(&hooks, 0, sizeof hooks);
     hooks.user = &a;
+    hooks.connector = &nn_connector_api;
     hooks.on_ready = on_ready;
     hooks.on_stop = on_stop;
     pthread_t th;

@@ -4,11 +4,13 @@
 
 #include <cjson/cJSON.h>
 #include <errno.h>
+#include <limits.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #define MAP_FILE_MAX (1 << 20) /* bytes; a map is a few hundred */
 
@@ -519,6 +521,39 @@ int pnb_jointmap_path(const char *maps_dir, const char *name, char *buf, size_t 
     }
     if (w < 0 || (size_t)w >= cap) return pnb_err_set(err, "joint map path too long: %s", name);
     return 0;
+}
+
+int pnb_jointmap_find(const char *name, char *path, size_t cap, pnb_err *err)
+{
+    size_t n = strlen(name);
+    if (n == 0) return pnb_err_set(err, "empty joint map name");
+    if (strchr(name, '/') || (n > 5 && strcmp(name + n - 5, ".json") == 0)) {
+        if ((size_t)snprintf(path, cap, "%s", name) >= cap)
+            return pnb_err_set(err, "joint map path too long");
+        return 0;
+    }
+    char dirs[4][PATH_MAX];
+    int nd = 0;
+    const char *env = getenv("PNB_MAPS_DIR");
+    if (env && *env) snprintf(dirs[nd++], PATH_MAX, "%s", env);
+    snprintf(dirs[nd++], PATH_MAX, "model/maps");
+    char self[PATH_MAX] = "";
+    ssize_t k = readlink("/proc/self/exe", self, sizeof self - 1);
+    if (k > 0) self[k] = '\0';
+    char *slash = strrchr(self, '/');
+    if (slash) {
+        *slash = '\0';
+        snprintf(dirs[nd++], PATH_MAX, "%.3000s/model/maps", self);
+        snprintf(dirs[nd++], PATH_MAX, "%.3000s/../model/maps", self);
+    }
+    for (int i = 0; i < nd; i++) {
+        if (pnb_jointmap_path(dirs[i], name, path, cap, err) < 0) return -1;
+        if (access(path, R_OK) == 0) return 0;
+    }
+    return pnb_err_set(err, "joint map '%s' not found (looked for %s.json in %s%s%s"
+                       "./model/maps and the executable's model/maps; give a path to a "
+                       ".json file instead)", name, name, env && *env ? "$PNB_MAPS_DIR=" : "",
+                       env && *env ? env : "", env && *env ? ", " : "");
 }
 
 int pnb_jointmap_load_named(const char *maps_dir, const char *name, pnb_jointmap *out,

@@ -114,6 +114,14 @@ int pnb_jointmap_load_bound(const char *path, const pnb_skeleton *skel, pnb_join
 int pnb_jointmap_path(const char *maps_dir, const char *name, char *buf, size_t cap,
                       pnb_err *err);
 
+/* Finds the map called name among the ones the project ships: a name with
+ * '/' or ending in ".json" is a path as it is; otherwise NAME.json is
+ * searched in $PNB_MAPS_DIR, ./model/maps, then model/maps next to or one
+ * level above the folder of the running executable.  Writes the first that
+ * exists into path (cap bytes); returns 0, or -1 naming the places searched.
+ * A file search only: the daemon, the trainer and the tools all use it. */
+int pnb_jointmap_find(const char *name, char *path, size_t cap, pnb_err *err);
+
 /* pnb_jointmap_path then pnb_jointmap_load. */
 int pnb_jointmap_load_named(const char *maps_dir, const char *name, pnb_jointmap *out,
                             pnb_err *err);

@@ -21,6 +21,7 @@
 #include "model/infer.h"
 #include "model/nn.h"
 #include "src/bvh/bvh.h"
+#include "src/bvh/jointmap.h"
 #include "src/cli/cli.h"
 #include "src/splice/library.h"
 #include "src/splice/splice.h"
@@ -65,7 +66,7 @@ typedef struct conn_result {
 static int resolve(void *user, const char *name, char *path, size_t cap, pnb_err *err)
 {
     (void)user;
-    return nn_map_find(name, NULL, path, cap, err);
+    return pnb_jointmap_find(name, path, cap, err);
 }
 
 static int find_model(const char *given, char *out, size_t cap)
@@ -259,7 +260,7 @@ int pnb_cmd_connect(int argc, char **argv)
     memset(&lib, 0, sizeof lib);
     char **files = NULL;
     int nfiles = 0, rc = PNB_EXIT_FAIL;
-    if (nn_map_find("pn", NULL, mp, sizeof mp, &err) != 0 || pnb_jointmap_load(mp, &pn, &err)) {
+    if (pnb_jointmap_find("pn", mp, sizeof mp, &err) != 0 || pnb_jointmap_load(mp, &pn, &err)) {
         pnb_cli_fail(CMD, "%s", err.msg);
         goto done;
     }

@@ -15,6 +15,7 @@
 #include <unistd.h>
 
 #include "src/cli/commands.h"
+#include "model/runtime_api.h"
 #include "net/daemon.h"
 #include "src/cli/cli.h"
 #include "src/base/config.h"
@@ -289,7 +290,8 @@ int pnb_cmd_demo(int argc, char **argv)
         return pnb_cli_fail(CMD, "port %d is in use (Axis Neuron or another pnbridge?): stop it "
                                  "and run the demo again", cfg->upstream.port);
     d.tty = isatty(STDOUT_FILENO);
-    net_daemon_hooks hooks = {&d, on_ready, on_frame, on_stop};
+    net_daemon_hooks hooks = {.user = &d, .connector = &nn_connector_api, .on_ready = on_ready,
+                              .on_frame = on_frame, .on_stop = on_stop};
     pnb_err err = {{0}};
     int rc = net_daemon_run(cfg, &hooks, &err);
     kill(child, SIGTERM);

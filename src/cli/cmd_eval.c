@@ -16,6 +16,7 @@
 #include "model/eval.h"
 #include "model/infer.h"
 #include "model/nn.h"
+#include "src/bvh/jointmap.h"
 #include "src/cli/cli.h"
 
 #define CMD "eval"
@@ -572,7 +573,7 @@ static int run_source(const eval_args *a, nn_runtime *rt, eval_source *s, int he
     nn_eval_opts o = a->o;
     o.all = s->all;
     o.gate_tag = s->paths[0];
-    if (nn_map_find(s->map, NULL, map_path, sizeof map_path, err) < 0
+    if (pnb_jointmap_find(s->map, map_path, sizeof map_path, err) < 0
         || pnb_jointmap_load(map_path, &map, err) < 0
         || nn_data_list(s->paths, s->n_paths, &files, &n_files, err) < 0)
         goto done;

@@ -5,6 +5,7 @@
 #include <string.h>
 
 #include "src/cli/commands.h"
+#include "model/runtime_api.h"
 #include "net/daemon.h"
 #include "src/cli/cli.h"
 #include "src/base/config.h"
@@ -184,7 +185,7 @@ int pnb_cmd_run(int argc, char **argv)
         free(json);
         return PNB_EXIT_OK;
     }
-    net_daemon_hooks hooks = {.user = &cfg, .on_ready = on_ready};
+    net_daemon_hooks hooks = {.user = &cfg, .connector = &nn_connector_api, .on_ready = on_ready};
     if (net_daemon_run(&cfg, &hooks, &err) != 0) return pnb_cli_fail("run", "%s", err.msg);
     return PNB_EXIT_OK;
 }

@@ -16,6 +16,7 @@
 #include "model/dataset.h"
 #include "model/train.h"
 #include "src/cli/cli.h"
+#include "src/bvh/jointmap.h"
 #include "src/bvh/resample.h"
 
 static const char usage[] =
@@ -455,7 +456,7 @@ static int load_sources(nn_dataset *ds, train_source *ts, int n, const nn_data_o
     nn_source_files sf[NN_SOURCE_MAX + 1];
     for (int k = 0; k < n; k++) {
         char map_path[4096];
-        if (nn_map_find(ts[k].map, NULL, map_path, sizeof map_path, err) < 0
+        if (pnb_jointmap_find(ts[k].map, map_path, sizeof map_path, err) < 0
             || pnb_jointmap_load(map_path, &ts[k].jm, err) < 0
             || nn_data_list(ts[k].paths, ts[k].n_paths, &ts[k].files, &ts[k].n_files, err) < 0)
             return -1;

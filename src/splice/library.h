@@ -49,8 +49,8 @@ typedef struct pnb_library_segment {
     char tags[PNB_LIBRARY_MAX_TAGS][32];
 } pnb_library_segment;
 
-/* Resolves a joint map name to a file path (the daemon passes the model
- * layer's search, nn_map_find); returns 0 or -1 with err. */
+/* Resolves a joint map name to a file path (the daemon and the tools pass
+ * pnb_jointmap_find, src/bvh/jointmap.h); returns 0 or -1 with err. */
 typedef int (*pnb_map_resolver)(void *user, const char *name, char *path, size_t cap,
                                 pnb_err *err);
 
