@@ -16,12 +16,11 @@
 
 #include "src/cli/commands.h"
 #include "model/runtime_api.h"
-#include "net/daemon.h"
+#include "net/demo.h"
 #include "src/cli/cli.h"
 #include "src/base/config.h"
 
 #define CMD "demo"
-#define STATUS_MS 500
 #define RECORD_AFTER 64   /* frames seen before the recording starts (rate measured) */
 
 static const char usage[] =
@@ -51,15 +50,8 @@ typedef struct demo {
     pnb_config cfg;
     const char *output;
     double duration;
-    net_bridge *b;
-    uv_timer_t timer;
-    int timer_open;
-    uint64_t t0;
-    uint64_t frames;
-    int recording;
     int tty;
-    char record_error[256];
-    cJSON *final;            /* /status at the stop */
+    net_demo_result res;
 } demo;
 
 static double num(const cJSON *o, const char *k)
@@ -68,15 +60,13 @@ static double num(const cJSON *o, const char *k)
     return cJSON_IsNumber(v) ? v->valuedouble : 0;
 }
 
-static void print_status(demo *d)
+static void print_status(void *user, const cJSON *st, double elapsed_s)
 {
-    cJSON *st = net_bridge_status_json(d->b);
-    if (!st) return;
+    demo *d = user;
     const cJSON *up = cJSON_GetObjectItem(st, "upstream");
     char line[512];
     size_t n = (size_t)snprintf(line, sizeof line, "%5.1f s  upstream %s  %3.0f fps  clients %.0f",
-                                (double)(uv_hrtime() - d->t0) * 1e-9,
-                                cJSON_GetStringValue(cJSON_GetObjectItem(up, "state")),
+                                elapsed_s, cJSON_GetStringValue(cJSON_GetObjectItem(up, "state")),
                                 num(up, "fps"), num(st, "clients"));
     const cJSON *av = cJSON_GetObjectItem(st, "avatars");
     for (const cJSON *a = av ? av->child : NULL; a && n < sizeof line; a = a->next) {
@@ -98,75 +88,25 @@ static void print_status(demo *d)
     if (d->tty) fprintf(stdout, "\r%-150.150s", line);
     else fprintf(stdout, "%s\n", line);
     fflush(stdout);
-    cJSON_Delete(st);
 }
 
-static void on_timer(uv_timer_t *t)
-{
-    demo *d = t->data;
-    uint64_t now = uv_hrtime();
-    if (!d->recording && d->frames >= RECORD_AFTER) {
-        pnb_err err = {{0}};
-        d->recording = 1;
-        if (net_bridge_record_start(d->b, d->output, NULL, 1, &err) != 0)
-            snprintf(d->record_error, sizeof d->record_error, "%.250s", err.msg);
-    }
-    static uint64_t last_print;
-    if (now - last_print >= (d->tty ? 500000000ull : 5000000000ull)) {
-        last_print = now;
-        print_status(d);
-    }
-    if (d->duration > 0 && (double)(now - d->t0) * 1e-9 >= d->duration) net_bridge_stop(d->b);
-}
-
-static void on_timer_closed(uv_handle_t *h)
-{
-    demo *d = h->data;
-    d->timer_open = 0;
-}
-
-static void on_ready(void *user, net_bridge *b)
+static void on_ready(void *user, int text_port, int binary_port)
 {
     demo *d = user;
-    d->b = b;
-    d->t0 = uv_hrtime();
     printf("pnbridge demo: the viewer is at http://%s:%d/\n", d->cfg.http.host, d->cfg.http.port);
     printf("  Axis Neuron stand-in on %s:%d; engines connect to text %d, binary %d; control "
-           "%s:%d\n", d->cfg.upstream.host, d->cfg.upstream.port, net_bridge_listen_port(b, 0),
-           net_bridge_listen_port(b, 1), d->cfg.control.host, d->cfg.control.port);
+           "%s:%d\n", d->cfg.upstream.host, d->cfg.upstream.port, text_port, binary_port,
+           d->cfg.control.host, d->cfg.control.port);
     printf("  a kata is cued every %.0f s; the output goes to %s%s\n",
            d->cfg.nschedule > 1 ? d->cfg.schedule[1].at_s - d->cfg.schedule[0].at_s : 0,
            d->output, d->duration > 0 ? "" : "; Ctrl-C to stop");
     fflush(stdout);
-    uv_timer_init(net_bridge_loop(b), &d->timer);
-    d->timer.data = d;
-    d->timer_open = 1;
-    uv_timer_start(&d->timer, on_timer, 50, 50);
-}
-
-static void on_frame(void *user, const pnb_axis_frame *f, uint64_t arrival_ns)
-{
-    (void)f;
-    (void)arrival_ns;
-    demo *d = user;
-    d->frames++;
-}
-
-static void on_stop(void *user)
-{
-    demo *d = user;
-    if (!d->b) return; /* stopped before it was ready (a port in use) */
-    if (!d->final) d->final = net_bridge_status_json(d->b);
-    if (d->timer_open && !uv_is_closing((uv_handle_t *)&d->timer)) {
-        uv_timer_stop(&d->timer);
-        uv_close((uv_handle_t *)&d->timer, on_timer_closed);
-    }
 }
 
 static void summary(const demo *d)
 {
     if (d->tty) printf("\n");
-    const cJSON *st = d->final;
+    const cJSON *st = d->res.final;
     if (!st) return;
     const cJSON *up = cJSON_GetObjectItem(st, "upstream");
     const cJSON *tr = cJSON_GetObjectItem(st, "transitions");
@@ -192,8 +132,8 @@ static void summary(const demo *d)
     if (cJSON_IsObject(rec))
         printf("recorded %.0f frames to %s\n", num(rec, "frames"),
                cJSON_GetStringValue(cJSON_GetObjectItem(rec, "path")));
-    else if (d->record_error[0])
-        printf("not recorded: %s\n", d->record_error);
+    else if (d->res.record_error[0])
+        printf("not recorded: %s\n", d->res.record_error);
 }
 
 int pnb_cmd_demo(int argc, char **argv)
@@ -290,20 +230,29 @@ int pnb_cmd_demo(int argc, char **argv)
         return pnb_cli_fail(CMD, "port %d is in use (Axis Neuron or another pnbridge?): stop it "
                                  "and run the demo again", cfg->upstream.port);
     d.tty = isatty(STDOUT_FILENO);
-    net_daemon_hooks hooks = {.user = &d, .connector = &nn_connector_api, .on_ready = on_ready,
-                              .on_frame = on_frame, .on_stop = on_stop};
+    net_demo_opts o = {
+        .cfg = cfg,
+        .connector = &nn_connector_api,
+        .output = d.output,
+        .record_after = RECORD_AFTER,
+        .duration_s = d.duration,
+        .status_every_ms = d.tty ? 500 : 5000,
+        .user = &d,
+        .on_ready = on_ready,
+        .on_status = print_status,
+    };
     pnb_err err = {{0}};
-    int rc = net_daemon_run(cfg, &hooks, &err);
+    int rc = net_demo_run(&o, &d.res, &err);
     kill(child, SIGTERM);
     waitpid(child, &status, 0);
     if (rc != 0) {
-        cJSON_Delete(d.final);
+        cJSON_Delete(d.res.final);
         if (strstr(err.msg, "in use"))
             return pnb_cli_fail(CMD, "%s: stop what uses the port (another pnbridge?) and run "
                                      "the demo again", err.msg);
         return pnb_cli_fail(CMD, "%s", err.msg);
     }
     summary(&d);
-    cJSON_Delete(d.final);
+    cJSON_Delete(d.res.final);
     return PNB_EXIT_OK;
 }
