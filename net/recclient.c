@@ -96,7 +96,10 @@ typedef struct rec_client {
     int reconnects_in_gap;
 
     /* Counters for the sidecar and the summary. */
-    long long other_avatar, wrong_layout, bad_values, missing_by_index;
+    long long other_avatar, wrong_layout, bad_values;
+    long long missing_by_index;  /* frames a FrameIndex jump forward skipped */
+    long long repeated_index;    /* frames with the last frame's FrameIndex again */
+    long long index_restarts;    /* FrameIndex went back */
     int status_shown, stopping;
     int failed;                  /* stopped by a failure (logged) */
     uint64_t last_status_ns;
@@ -310,6 +313,33 @@ static void note_gap(rec_client *c, int64_t now, int64_t now_wall)
     if (c->rec && pnb_recorder_gap(c->rec, &gap, &err) != 0) logf_(c, 1, "%s", err.msg);
 }
 
+/* FrameIndex i after the connection's last one: one more is the stream as
+ * it should be (also across the 32-bit wrap); a jump forward counts the
+ * frames it skipped; the same index again is a repeat; a lower one is a
+ * restart (a looping upstream, Axis starting its playback again), counted
+ * and listed in the sidecar.  None of them adds to another's count. */
+static void note_index(rec_client *c, uint32_t i)
+{
+    uint32_t last = c->last_index;
+    if (i == last + 1u) return;
+    if (i > last) {
+        c->missing_by_index += (long long)(i - last - 1u);
+        return;
+    }
+    if (i == last) {
+        c->repeated_index++;
+        return;
+    }
+    c->index_restarts++;
+    pnb_rec_restart rs = {.from_index = last, .to_index = i, .wall_ns = wall_ns()};
+    pnb_err err = {{0}};
+    int rc = c->rec ? pnb_recorder_restart(c->rec, &rs, &err) : 1;
+    if (rc < 0) logf_(c, 1, "%s", err.msg);
+    else if (rc == 0)
+        logf_(c, 0, "FrameIndex went back from %u to %u after %lld frames: the upstream "
+              "restarted", (unsigned)last, (unsigned)i, frames_recorded(c));
+}
+
 static int on_frame(void *user, const pnb_axis_frame *f)
 {
     rec_client *c = user;
@@ -343,8 +373,7 @@ static int on_frame(void *user, const pnb_axis_frame *f)
         return 0;
     }
     if (f->has_frame_index) {
-        if (c->last_index_valid && f->frame_index != c->last_index + 1)
-            c->missing_by_index += (long long)(uint32_t)(f->frame_index - c->last_index - 1);
+        if (c->last_index_valid) note_index(c, f->frame_index);
         c->last_index = f->frame_index;
         c->last_index_valid = 1;
     }
@@ -568,6 +597,8 @@ static void finish(rec_client *c)
         pnb_recorder_note(c->rec, "frames_other_layout", (double)c->wrong_layout, NULL);
         pnb_recorder_note(c->rec, "frames_bad_values", (double)c->bad_values, NULL);
         pnb_recorder_note(c->rec, "frames_missing_by_index", (double)c->missing_by_index, NULL);
+        pnb_recorder_note(c->rec, "frames_repeated_index", (double)c->repeated_index, NULL);
+        pnb_recorder_note(c->rec, "index_restarts", (double)c->index_restarts, NULL);
         pnb_recorder_note(c->rec, "garbage_bytes_skipped",
                           (double)pnb_axis_decoder_stats(c->dec)->skipped_bytes, NULL);
         pnb_recorder_note(c->rec, "connections", c->connections, NULL);

@@ -319,6 +319,25 @@ static void test_gaps_sidecar(void)
               "2023-11-14T22:13:20.000Z");
     CHECK_NEAR(cJSON_GetNumberValue(cJSON_GetObjectItem(g0, "end_mono_s")), 1.144, 1e-9);
     cJSON_Delete(j);
+    /* FrameIndex restarts: listed at once, up to the cap, then only refused. */
+    pnb_rec_restart rs = {.from_index = 9, .to_index = 0, .wall_ns = 1700000002000000000LL};
+    CHECK_INT(pnb_recorder_restart(r, &rs, &err), 0);
+    text = tu_slurp(side, &len);
+    j = text ? cJSON_Parse(text) : NULL;
+    free(text);
+    cJSON *rl = cJSON_GetObjectItem(j, "restarts");
+    CHECK_INT(cJSON_GetArraySize(rl), 1);
+    cJSON *r0 = cJSON_GetArrayItem(rl, 0);
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(r0, "from_index")), 9);
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(r0, "to_index")), 0);
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(r0, "frames_before")), 10);
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(r0, "at_wall")),
+              "2023-11-14T22:13:22.000Z");
+    cJSON_Delete(j);
+    int listed = 1;
+    while (listed < PNB_REC_MAX_RESTARTS && pnb_recorder_restart(r, &rs, &err) == 0) listed++;
+    CHECK_INT(listed, PNB_REC_MAX_RESTARTS);
+    CHECK_INT(pnb_recorder_restart(r, &rs, &err), 1);
     for (int k = 0; k < 5; k++) pnb_recorder_append(r, v, 1200 * MS + k * 16 * MS, &err);
     CHECK_INT(pnb_recorder_close(r, &err), 0);
     text = tu_slurp(side, &len);
@@ -333,6 +352,7 @@ static void test_gaps_sidecar(void)
     cJSON *notes = cJSON_GetObjectItem(j, "notes");
     CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(notes, "frames_other_avatars")), 7);
     CHECK(cJSON_GetObjectItem(j, "ended_wall") != NULL);
+    CHECK_INT(cJSON_GetArraySize(cJSON_GetObjectItem(j, "restarts")), PNB_REC_MAX_RESTARTS);
     cJSON_Delete(j);
     CHECK_INT(strict_frames(path), 15);
     remove_outputs(path);

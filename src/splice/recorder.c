@@ -34,6 +34,11 @@ typedef struct gap_rec {
     long long frames_before;
 } gap_rec;
 
+typedef struct restart_rec {
+    pnb_rec_restart rs;
+    long long frames_before;
+} restart_rec;
+
 typedef struct note_rec {
     char key[64];
     double value;
@@ -72,6 +77,8 @@ struct pnb_recorder {
     pnb_rec_info info;       /* numbers only; strings above */
     gap_rec *gaps;
     size_t ngaps;
+    restart_rec *restarts;
+    size_t nrestarts;
     note_rec *notes;
     size_t nnotes;
 };
@@ -214,6 +221,17 @@ static cJSON *sidecar_json(const pnb_recorder *r, int final)
         cJSON_AddNumberToObject(e, "reconnects", g->g.reconnects);
         cJSON_AddItemToArray(gaps, e);
     }
+    cJSON *restarts = cJSON_AddArrayToObject(o, "restarts");
+    for (size_t i = 0; restarts && i < r->nrestarts; i++) {
+        const restart_rec *x = &r->restarts[i];
+        cJSON *e = cJSON_CreateObject();
+        if (!e) break;
+        cJSON_AddNumberToObject(e, "frames_before", (double)x->frames_before);
+        cJSON_AddNumberToObject(e, "from_index", x->rs.from_index);
+        cJSON_AddNumberToObject(e, "to_index", x->rs.to_index);
+        add_time(e, "at", x->rs.wall_ns);
+        cJSON_AddItemToArray(restarts, e);
+    }
     cJSON *notes = cJSON_AddObjectToObject(o, "notes");
     for (size_t i = 0; notes && i < r->nnotes; i++)
         cJSON_AddNumberToObject(notes, r->notes[i].key, r->notes[i].value);
@@ -281,6 +299,7 @@ static void recorder_free(pnb_recorder *r)
     free(r->upstream);
     free(r->raw_path);
     free(r->gaps);
+    free(r->restarts);
     free(r->notes);
     free(r);
 }
@@ -600,6 +619,18 @@ int pnb_recorder_gap(pnb_recorder *r, const pnb_rec_gap *gap, pnb_err *err)
     r->gaps[r->ngaps].g = *gap;
     r->gaps[r->ngaps].frames_before = r->st.frames;
     r->ngaps++;
+    return write_sidecar(r, 0, err);
+}
+
+int pnb_recorder_restart(pnb_recorder *r, const pnb_rec_restart *rs, pnb_err *err)
+{
+    if (r->nrestarts >= PNB_REC_MAX_RESTARTS) return 1;
+    restart_rec *nr = realloc(r->restarts, (r->nrestarts + 1) * sizeof *nr);
+    if (!nr) return pnb_err_set(err, "out of memory noting a FrameIndex restart");
+    r->restarts = nr;
+    r->restarts[r->nrestarts].rs = *rs;
+    r->restarts[r->nrestarts].frames_before = r->st.frames;
+    r->nrestarts++;
     return write_sidecar(r, 0, err);
 }
 

@@ -40,7 +40,7 @@
  * the first error again.
  *
  * The sidecar (OUT.json next to OUT.bvh) describes the recording: format,
- * layout, rate, avatar, gaps.  It is replaced atomically (write + rename)
+ * layout, rate, avatar, gaps, FrameIndex restarts.  It is replaced atomically (write + rename)
  * when the recording starts, on every gap, and at close.
  *
  * No libuv here: the `record` command and the daemon's control channel
@@ -95,6 +95,18 @@ typedef struct pnb_rec_gap {
     int reconnects;         /* connections made during the gap */
 } pnb_rec_gap;
 
+/* A restart of the upstream's FrameIndex: it went back (a looping
+ * upstream, Axis starting its playback again) from from_index, the last
+ * frame's, to to_index, the next frame's, at wall_ns (ns since the Unix
+ * epoch). */
+typedef struct pnb_rec_restart {
+    uint32_t from_index, to_index;
+    int64_t wall_ns;
+} pnb_rec_restart;
+
+/* Restarts the sidecar lists; later ones are only counted by the caller. */
+#define PNB_REC_MAX_RESTARTS 256
+
 typedef struct pnb_recorder_stats {
     long long frames;          /* frames appended */
     long long frames_on_disk;  /* frames written and counted in Frames: */
@@ -140,6 +152,12 @@ int pnb_recorder_flush(pnb_recorder *r, pnb_err *err);
 /* Notes a gap (frames_before = frames appended so far) and rewrites the
  * sidecar; a sidecar error is reported but leaves the BVH recording on. */
 int pnb_recorder_gap(pnb_recorder *r, const pnb_rec_gap *gap, pnb_err *err);
+
+/* Notes a restart of the FrameIndex before the next frame appended
+ * (frames_before = frames appended so far) and rewrites the sidecar, as
+ * pnb_recorder_gap does; past PNB_REC_MAX_RESTARTS it returns 1 and
+ * lists nothing. */
+int pnb_recorder_restart(pnb_recorder *r, const pnb_rec_restart *rs, pnb_err *err);
 
 /* Adds key = value to the sidecar's "notes" object (copied); e.g. counts of
  * frames dropped for another layout.  Written at the next sidecar update. */
