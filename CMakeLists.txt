@@ -100,7 +100,10 @@ target_link_libraries(pnbcore PUBLIC PkgConfig::CJSON ${MATH_LIB})
 
 add_library(pnbmodel STATIC ${PNB_MODEL_SOURCES})
 target_include_directories(pnbmodel PRIVATE ${PNB_ROOT_model})
-target_link_libraries(pnbmodel PUBLIC pnbcore PkgConfig::OPENBLAS)
+# OpenBLAS's headers are the model's alone (PRIVATE: its include folder is
+# not passed on), so <cblas.h> from any other layer fails to compile; the
+# library is still linked into whatever links pnbmodel.
+target_link_libraries(pnbmodel PUBLIC pnbcore PRIVATE PkgConfig::OPENBLAS)
 
 add_library(pnbnet STATIC ${PNB_NET_SOURCES})
 target_include_directories(pnbnet PRIVATE ${PNB_ROOT_net})

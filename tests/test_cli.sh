@@ -129,7 +129,6 @@ else
     echo "SKIP: no model/default.pnm or python3; ensemble of real models not checked"
 fi
 
-# The core never includes libuv (DESIGN §8).
-check "src/ has no libuv" test -z "$(grep -l 'include <uv.h>\|include "uv.h"' "$src"/src/*.[ch] 2>/dev/null)"
+# The layers (no libuv in src/, ...) are test_layers.sh's.
 
 report test_cli
