@@ -389,7 +389,7 @@ static int raw_open(player *p, pnb_err *err)
     return 0;
 }
 
-/* ---- signals and the command ------------------------------------------ */
+/* ---- signals, setup and the run ------------------------------------------ */
 
 static void on_signal(uv_signal_t *h, int signum)
 {

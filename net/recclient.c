@@ -20,7 +20,9 @@
  *    Time), is the rate, and the Frame Time is rewritten in place
  *    (pnb_recorder_set_rate).  --duration counts frames at that final rate.
  * 5. A lost connection is retried; the recording goes on in the same file
- *    and the sidecar OUT.json lists each gap.
+ *    and the sidecar OUT.json lists each gap.  The binary FrameIndex is
+ *    followed per connection: skipped and repeated indices are counted, and
+ *    an index that goes back is a restart of the upstream, listed there too.
  * 6. SIGINT/SIGTERM, --duration or the end of the disk end it: the file is
  *    flushed, its count patched and it is closed.
  */

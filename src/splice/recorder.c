@@ -77,7 +77,7 @@ struct pnb_recorder {
     pnb_rec_info info;       /* numbers only; strings above */
     gap_rec *gaps;
     size_t ngaps;
-    restart_rec *restarts;
+    restart_rec restarts[PNB_REC_MAX_RESTARTS];  /* the first ones; later ones are not listed */
     size_t nrestarts;
     note_rec *notes;
     size_t nnotes;
@@ -299,7 +299,6 @@ static void recorder_free(pnb_recorder *r)
     free(r->upstream);
     free(r->raw_path);
     free(r->gaps);
-    free(r->restarts);
     free(r->notes);
     free(r);
 }
@@ -625,9 +624,6 @@ int pnb_recorder_gap(pnb_recorder *r, const pnb_rec_gap *gap, pnb_err *err)
 int pnb_recorder_restart(pnb_recorder *r, const pnb_rec_restart *rs, pnb_err *err)
 {
     if (r->nrestarts >= PNB_REC_MAX_RESTARTS) return 1;
-    restart_rec *nr = realloc(r->restarts, (r->nrestarts + 1) * sizeof *nr);
-    if (!nr) return pnb_err_set(err, "out of memory noting a FrameIndex restart");
-    r->restarts = nr;
     r->restarts[r->nrestarts].rs = *rs;
     r->restarts[r->nrestarts].frames_before = r->st.frames;
     r->nrestarts++;
