@@ -484,7 +484,7 @@ static void startup_line(player *p, const net_play_opts *o)
     if (o->looping && ne < sizeof extra) snprintf(extra + ne, sizeof extra - ne, ", loop");
     double rate = o->rate > 0 ? o->rate : p->av[0].m.rate;
     fprintf(stderr, "play: serving %s (%d frames, %g fps, %s, %s values%s) on %s\n", files,
-            p->length, rate, pnb_axis_format_name((pnb_axis_format)o->format), values, extra,
+            p->length, rate, pnb_axis_format_name(o->format), values, extra,
             net_tcpserver_address(p->srv));
 }
 
@@ -514,7 +514,7 @@ int net_play(const net_play_opts *o, pnb_err *err)
     p->looping = o->looping;
     p->speed = o->speed;
     p->raw_path = o->raw;
-    pnb_axis_encoder_init(&p->enc, (pnb_axis_format)o->format);
+    pnb_axis_encoder_init(&p->enc, o->format);
 
     int loop_open = 0;
     int rc = p->raw_path ? raw_open(p, err) : setup_bvh(p, o, err);

@@ -14,6 +14,7 @@
 #ifndef NET_PLAYER_H
 #define NET_PLAYER_H
 
+#include "src/axis/axis.h"
 #include "src/base/common.h"
 
 #define NET_PLAY_MAX_AVATARS 16
@@ -35,7 +36,7 @@ typedef enum net_play_timer {
 typedef struct net_play_opts {
     const char *host;        /* address to listen on */
     int port;                /* 0: any free port */
-    int format;              /* a pnb_axis_format */
+    pnb_axis_format format;  /* on the wire */
     int looping;             /* start again at the end, for ever */
     int with_ref;            /* 6 reference values in front of each frame */
     int verbose;             /* one line per event on stderr */

@@ -105,11 +105,12 @@ static int parse_args(int argc, char **argv, net_play_opts *o)
             o->port = (int)v;
             break;
         case 'f':
-            o->format = pnb_axis_format_from_name(optarg);
-            if (o->format < 0)
+            v = pnb_axis_format_from_name(optarg);
+            if (v < 0)
                 return pnb_cli_usage_error("play", usage,
                                            "--format must be text, binary or binary-old, "
                                            "not '%s'", optarg);
+            o->format = (pnb_axis_format)v;
             break;
         case 'l': o->looping = 1; break;
         case 's':
