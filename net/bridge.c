@@ -11,17 +11,16 @@
 #include <sys/stat.h>
 #include <time.h>
 
+#include "net/control.h"
 #include "net/daemon.h"
 #include "net/fanout.h"
+#include "net/http.h"
 #include "net/splicer.h"
 #include "net/upstream.h"
 #include "net/viewer.h"
 #include "src/splice/recorder.h"
 #include "src/splice/ring.h"
 #include "src/bvh/skeleton.h"
-
-const double net_latency_bounds_s[NET_LAT_NBOUNDS] = {
-    10e-6, 25e-6, 50e-6, 100e-6, 250e-6, 500e-6, 1e-3, 2.5e-3, 5e-3, 10e-3, 25e-3, 100e-3};
 
 #define MAX_AVATARS 8
 #define RING_MAX_RATE 120.0   /* the ring is sized for the fastest Axis rate */
@@ -70,21 +69,6 @@ struct net_bridge {
     net_daemon_hooks hooks;
 };
 
-/* ---- names ---------------------------------------------------------------- */
-
-const char *net_up_state_name(net_up_state s)
-{
-    static const char *names[] = {"disconnected", "connecting", "receiving", "stalled"};
-    return (unsigned)s < PNB_ARRAY_LEN(names) ? names[s] : "?";
-}
-
-const char *net_disc_reason_name(net_disc_reason r)
-{
-    static const char *names[] = {"closed", "backlog", "timeout", "input",
-                                  "error", "limit", "shutdown"};
-    return (unsigned)r < PNB_ARRAY_LEN(names) ? names[r] : "?";
-}
-
 /* ---- logging -------------------------------------------------------------- */
 
 static void vlog(const pnb_config *cfg, pnb_log_level level, const char *fmt, va_list ap)
@@ -110,7 +94,8 @@ void net_bridge_log(net_bridge *b, pnb_log_level level, const char *fmt, ...)
     va_end(ap);
 }
 
-static void fanout_log(void *user, pnb_log_level level, const char *msg)
+/* The logger handed to the modules that do not know the bridge. */
+static void bridge_log_line(void *user, pnb_log_level level, const char *msg)
 {
     net_bridge_log(user, level, "%s", msg);
 }
@@ -723,18 +708,20 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
         uv_signal_start(&b->keep[i], on_keep_signal, keep_signals[i]);
     }
 
-    if (net_fanout_start(&b->fan, &b->loop, &b->cfg, &b->stats, fanout_log, b, err) != 0)
-        goto fail;
+    net_logger lg = {bridge_log_line, b};
+    net_bridge_api api = net_bridge_api_of(b);
+    if (net_fanout_start(&b->fan, &b->loop, &b->cfg, &b->stats, lg, err) != 0) goto fail;
     if (net_splicer_start(&b->splice, b, &b->loop, &b->cfg, on_tick_frame, b, err) != 0) {
         b->splice = NULL;
         goto fail;
     }
     if (b->cfg.control.enabled &&
-        net_control_start(&b->ctl, b, &b->cfg.control, b->cfg.control_token, err) != 0) {
+        net_control_start(&b->ctl, &b->loop, &api, &b->cfg.control, b->cfg.control_token,
+                          err) != 0) {
         b->ctl = NULL;
         goto fail;
     }
-    if (b->cfg.http.enabled && net_http_start(&b->http, b, &b->cfg.http, err) != 0) {
+    if (b->cfg.http.enabled && net_http_start(&b->http, &b->loop, &api, &b->cfg.http, err) != 0) {
         b->http = NULL;
         goto fail;
     }
@@ -790,4 +777,41 @@ cJSON *net_bridge_armed_json(net_bridge *b) { return net_splicer_armed_json(b->s
 uint16_t net_bridge_listen_port(const net_bridge *b, int i)
 {
     return (uint16_t)net_fanout_port(b->fan, i);
+}
+
+/* ---- the table control and HTTP reach the bridge through ------------------- */
+
+static cJSON *op_status(void *u) { return net_bridge_status_json(u); }
+static cJSON *op_clients(void *u) { return net_bridge_clients_json(u); }
+static int op_record_start(void *u, const char *path, const char *avatar, int force,
+                           pnb_err *err)
+{
+    return net_bridge_record_start(u, path, avatar, force, err);
+}
+static int op_record_stop(void *u, long long *frames, pnb_err *err)
+{
+    return net_bridge_record_stop(u, frames, err);
+}
+static int op_cue(void *u, const char *segment, const char *avatar, char *used, size_t cap,
+                  pnb_err *err)
+{
+    return net_bridge_cue(u, segment, avatar, used, cap, err);
+}
+static int op_arm(void *u, const char *const *segments, int n, pnb_err *err)
+{
+    return net_bridge_arm(u, segments, n, err);
+}
+static cJSON *op_armed(void *u) { return net_bridge_armed_json(u); }
+static char *op_metrics(void *u) { return net_bridge_metrics_text(u); }
+
+static const net_bridge_ops bridge_ops = {
+    {op_status, op_clients, op_record_start, op_record_stop, op_cue, op_arm, op_armed},
+    op_metrics,
+    bridge_log_line,
+};
+
+net_bridge_api net_bridge_api_of(net_bridge *b)
+{
+    net_bridge_api api = {&bridge_ops, b};
+    return api;
 }

@@ -6,6 +6,12 @@
  * steady state, several after an upstream hiccup or when the bridge fell
  * behind, so the syscalls per client never exceed one per turn.
  *
+ * Each listener is one net_listener of the connection layer (net/conn.h),
+ * whose invariants hold here: one write in flight per client, a frame
+ * encoded once per format and shared by reference, every closing counted
+ * (in net_bridge_stats.disconnects) by reason.  The limits below are the
+ * listeners' net_conn_limits.
+ *
  * Slow clients.  A batch goes to the kernel at once when the client's
  * socket takes it (uv_try_write); what it cannot take becomes the client's
  * one write in flight, and frames that arrive meanwhile are gathered and go
@@ -13,6 +19,9 @@
  * write in flight skips to the newest frame (its drops are counted).  A
  * client whose unsent data passes 1 MB, or whose write has not finished
  * within 5 s, is closed; every closing is counted by reason.
+ *
+ * Ownership: the daemon (net/bridge.c) owns the fan-out and calls it on the
+ * loop thread only; stats is the daemon's and must outlive the fan-out.
  */
 #ifndef NET_FANOUT_H
 #define NET_FANOUT_H
@@ -21,7 +30,8 @@
 #include <stdint.h>
 #include <uv.h>
 
-#include "net/bridge.h"
+#include "net/conn.h"
+#include "net/types.h"
 #include "src/axis/axis.h"
 #include "src/base/config.h"
 
@@ -33,15 +43,13 @@
 
 typedef struct net_fanout net_fanout;
 
-/* Logging hook: the daemon's logger. */
-typedef void (*net_log_fn)(void *user, pnb_log_level level, const char *msg);
-
 /* Opens every listener of cfg (its listen list and max_clients) on loop.
- * Counters go to stats (owned by the caller, alive until close is done).
+ * Counters go to stats (owned by the caller, alive until close is done);
+ * log lines go to log.
  * Returns 0, or -1 with err naming the listener that failed ("cannot listen
  * on 0.0.0.0:7002: address already in use"); nothing is left open then. */
 int net_fanout_start(net_fanout **out, uv_loop_t *loop, const pnb_config *cfg,
-                     net_bridge_stats *stats, net_log_fn log, void *log_user, pnb_err *err);
+                     net_bridge_stats *stats, net_logger log, pnb_err *err);
 
 /* Sends one frame to every client.  A frame whose format matches a
  * listener's is forwarded byte for byte (text gets CRLF after "||");

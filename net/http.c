@@ -1,181 +1,89 @@
-/* The HTTP server (DESIGN §7): GET and HEAD of /status, /metrics, /healthz,
- * the viewer page (/ and its files, embedded from net/www/), and the
- * viewer's WebSocket at /ws, on the daemon's loop.  Request heads are parsed
- * by src/httpreq.c, WebSocket handshakes checked by src/wsproto.c.
- *
- * Behaviour:
- * - HTTP/1.1 keep-alive (and HTTP/1.0 with "Connection: keep-alive"); the
- *   response says "Connection: close" and the server closes after it when
- *   the client asked so, the request was bad, or it carried a body (bodies
- *   are not read: GET needs none);
- * - pipelined requests are answered in order, one at a time: reading
- *   stops while a response is written;
- * - another method gets 405 with "Allow: GET, HEAD"; an unknown path 404;
- *   a malformed head 400 (505 for another HTTP version); a head over
- *   PNB_HTTP_HEAD_MAX bytes 431 (414 for the request line), then a close;
- * - at most HTTP_MAX_CONNS connections; the next gets 503 and a close;
- * - a head not complete within HTTP_HEAD_TIMEOUT_MS of the connection (or
- *   of the previous response) gets 408 and a close, so slow senders
- *   (slowloris) cannot hold connections; a response not written within
- *   HTTP_WRITE_TIMEOUT_MS closes the connection.  PNB_HTTP_HEAD_TIMEOUT_MS
- *   in the environment, read at start, overrides the first, for tests.
- * Closing after a response shuts down the sending side and discards input
- * until the peer closes (at most HTTP_LINGER_MS), so the response is not
- * lost to a RST caused by unread input.
- *
- * /ws: a valid upgrade gets 101 and the connection leaves HTTP: its bytes
- * go to net/ws.c from then on (the socket stays this file's); a bad
- * handshake gets 400 with the reason, a full viewer list 503.
- */
-#include "net/bridge.h"
+/* The HTTP server on the connection layer: see net/http.h. */
+#include "net/http.h"
 
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
 
-#include "net/listen.h"
+#include "net/conn.h"
 #include "net/viewer.h"
 #include "net/ws.h"
 #include "src/proto/httpreq.h"
 #include "src/proto/wsproto.h"
 
-#define HTTP_MAX_CONNS 64
-#define HTTP_HEAD_TIMEOUT_MS 10000u
-#define HTTP_WRITE_TIMEOUT_MS 10000u
-#define HTTP_LINGER_MS 2000u
+#define HTTP_TICK_MS 100u
 #define HTTP_READ_BUF 4096
 
 enum { PH_HEAD = 0, PH_WRITE = 1, PH_LINGER = 2, PH_WS = 3 };
 
 typedef struct hconn {
-    uv_tcp_t tcp;              /* freed once both handles are closed */
-    uv_timer_t timer;          /* the deadline of the current phase */
-    uv_write_t wreq;
-    uv_shutdown_t sreq;
-    net_http *srv;
-    struct hconn *prev, *next;
+    net_conn conn;             /* first: the connection layer allocates the whole */
     int phase;
     int keep;                  /* keep the connection after this response */
-    int closing, shut, eof, reading;
-    int handles;
     int upgrade;               /* the response in flight is a 101 for /ws */
     net_ws_conn *ws;           /* after the upgrade; freed with the connection */
-    char *body;                /* a large response body in flight (malloc'd), or NULL */
     char *pending;             /* bytes read after a head, for the next request */
     size_t pending_len;
     unsigned long long requests;
-    char peer[64];
-    char out[2048];            /* the response head in flight, and a small body */
-    char rbuf[HTTP_READ_BUF];
+    const char *why;           /* how the coming close is logged, or NULL */
+    char out[2048];            /* a response head, and a small body */
     pnb_httpreq req;
 } hconn;
 
 struct net_http {
-    net_bridge *b;
-    uv_loop_t *loop;
-    uv_tcp_t listener;
-    int listener_open;
-    char addr[96];
+    net_bridge_api api;
+    net_logger log;
+    net_listener *l;
     uint64_t head_timeout_ms;
-    hconn *conns;
-    size_t nactive;
-    int refusing;
     int closing;
     net_viewer *viewer;        /* NULL when out of memory at start, or closing */
     int upgrading;             /* 101s in flight: they hold a viewer's place */
-    int viewer_open;           /* the viewer is still closing */
+    int pending;               /* the listener and the viewer, still closing */
     void (*done)(void *arg);
     void *done_arg;
 };
 
-/* ---- closing ----------------------------------------------------------- */
-
-static void http_check_done(net_http *h)
+static net_http *server_of(const net_conn *c)
 {
-    if (!h->closing || h->listener_open || h->conns || h->refusing || h->viewer_open) return;
-    void (*done)(void *) = h->done;
-    void *arg = h->done_arg;
-    free(h);
-    if (done) done(arg);
-}
-
-static void on_listener_closed(uv_handle_t *hd)
-{
-    net_http *h = hd->data;
-    h->listener_open = 0;
-    http_check_done(h);
-}
-
-static void on_conn_handle_closed(uv_handle_t *hd)
-{
-    hconn *c = hd->data;
-    if (--c->handles > 0) return;
-    net_http *h = c->srv;
-    net_ws_conn_free(c->ws);
-    free(c->body);
-    free(c->pending);
-    if (c->prev) c->prev->next = c->next;
-    else h->conns = c->next;
-    if (c->next) c->next->prev = c->prev;
-    free(c);
-    http_check_done(h);
-}
-
-static void conn_close(hconn *c, pnb_log_level level, const char *why)
-{
-    if (c->closing) return;
-    c->closing = 1;
-    net_http *h = c->srv;
-    h->nactive--;
-    if (c->upgrade) h->upgrading--; /* its 101 never finished */
-    c->upgrade = 0;
-    net_ws_conn_detach(c->ws);
-    if (why) net_bridge_log(h->b, level, "http: %s %s", c->peer, why);
-    uv_close((uv_handle_t *)&c->tcp, on_conn_handle_closed);
-    uv_close((uv_handle_t *)&c->timer, on_conn_handle_closed);
+    return net_listener_user(net_conn_listener(c));
 }
 
 static void respond(hconn *c, int status, const char *ctype, const char *text, char *body,
                     size_t blen, int head_only, const char *extra);
-static void start_reading(hconn *c);
-static void become_ws(hconn *c);
-static void write_out(hconn *c, size_t n, const char *body, size_t blen);
 static void feed(hconn *c, const char *data, size_t len);
 
-static void on_timer(uv_timer_t *t)
-{
-    hconn *c = t->data;
-    if (c->phase == PH_HEAD && c->req.head_len > 0) {
-        /* Part of a head came, the rest did not: tell the client why. */
-        c->keep = 0;
-        net_bridge_log(c->srv->b, PNB_LOG_INFO, "http: %s: request head timed out", c->peer);
-        respond(c, 408, "text/plain; charset=utf-8", "request timeout\n", NULL, 16, 0, NULL);
-        return;
-    }
-    conn_close(c, PNB_LOG_DEBUG,
-               c->phase == PH_WRITE ? "closed: write timed out" : "closed");
-}
+/* ---- the end of a connection ---------------------------------------------- */
 
-static void on_shutdown(uv_shutdown_t *req, int status)
+static void close_why(hconn *c, net_disc_reason why, const char *text)
 {
-    hconn *c = pnb_container_of(req, hconn, sreq);
-    if (c->closing) return;
-    if (status < 0 || c->eof) conn_close(c, PNB_LOG_DEBUG, NULL);
+    if (!c->why) c->why = text;
+    net_conn_close(&c->conn, why);
 }
 
 /* After the last response: our FIN, then input discarded until the peer's. */
 static void conn_finish(hconn *c)
 {
-    if (c->shut || c->closing) return;
-    c->shut = 1;
     c->phase = PH_LINGER;
-    uv_timer_start(&c->timer, on_timer, HTTP_LINGER_MS, 0);
-    if (uv_shutdown(&c->sreq, (uv_stream_t *)&c->tcp, on_shutdown) < 0) {
-        conn_close(c, PNB_LOG_DEBUG, NULL);
-        return;
-    }
-    start_reading(c);
+    net_conn_finish(&c->conn, NET_HTTP_LINGER_MS);
+}
+
+static void on_close(net_conn *conn, net_disc_reason why)
+{
+    hconn *c = (hconn *)conn;
+    net_http *h = server_of(conn);
+    if (c->upgrade) h->upgrading--; /* its 101 never finished */
+    c->upgrade = 0;
+    if (c->ws) net_ws_conn_closed(c->ws, why);
+    else if (!c->why && why == NET_DISC_TIMEOUT) c->why = "closed: write timed out";
+    if (c->why) net_log(&h->log, PNB_LOG_DEBUG, "http: %s %s", net_conn_peer(conn), c->why);
+}
+
+static void on_free(net_conn *conn)
+{
+    hconn *c = (hconn *)conn;
+    net_ws_conn_free(c->ws);
+    free(c->pending);
 }
 
 /* ---- WebSocket --------------------------------------------------------- */
@@ -187,27 +95,27 @@ static void ws_end(void *owner, int graceful)
     hconn *c = owner;
     net_ws_conn_detach(c->ws);
     if (graceful) conn_finish(c);
-    else conn_close(c, PNB_LOG_DEBUG, NULL);
+    else net_conn_close(&c->conn, NET_DISC_CLOSED);
 }
 
 /* The 101 is out: the connection is a viewer client from now on. */
 static void become_ws(hconn *c)
 {
-    net_http *h = c->srv;
+    net_http *h = server_of(&c->conn);
     c->upgrade = 0;
     h->upgrading--;
     c->keep = 0;
     c->phase = PH_WS;
-    uv_timer_stop(&c->timer);
-    if (c->eof) {
-        conn_close(c, PNB_LOG_DEBUG, "closed: gone before the upgrade");
+    net_conn_set_deadline(&c->conn, 0);
+    if (net_conn_eof(&c->conn)) {
+        close_why(c, NET_DISC_CLOSED, "closed: gone before the upgrade");
         return;
     }
-    c->ws = h->viewer ? net_ws_conn_open(net_viewer_hub(h->viewer), (uv_stream_t *)&c->tcp,
-                                         c->peer, ws_end, c)
-                      : NULL;
+    c->ws = h->viewer ? net_ws_conn_open(net_viewer_hub(h->viewer), &c->conn, ws_end, c) : NULL;
     if (!c->ws) {
-        conn_close(c, PNB_LOG_WARN, "closed: no room for another viewer");
+        net_log(&h->log, PNB_LOG_WARN, "http: %s closed: no room for another viewer",
+                net_conn_peer(&c->conn));
+        net_conn_close(&c->conn, NET_DISC_LIMIT);
         return;
     }
     /* Frames the client sent right behind its handshake. */
@@ -217,19 +125,17 @@ static void become_ws(hconn *c)
     c->pending_len = 0;
     if (n) net_ws_conn_read(c->ws, p, n);
     free(p);
-    if (!c->closing) start_reading(c);
+    net_conn_read_start(&c->conn);
 }
 
 /* ---- requests ---------------------------------------------------------- */
 
-static void on_write(uv_write_t *req, int status)
+/* A write finished and nothing waits: the response is out. */
+static void on_drain(net_conn *conn)
 {
-    hconn *c = pnb_container_of(req, hconn, wreq);
-    free(c->body);
-    c->body = NULL;
-    if (c->closing) return;
-    if (status < 0) {
-        conn_close(c, PNB_LOG_DEBUG, "closed: write failed");
+    hconn *c = (hconn *)conn;
+    if (c->phase == PH_WS) {
+        net_ws_conn_drained(c->ws);
         return;
     }
     if (c->upgrade) {
@@ -244,14 +150,14 @@ static void on_write(uv_write_t *req, int status)
      * the socket. */
     pnb_httpreq_init(&c->req, 0);
     c->phase = PH_HEAD;
-    uv_timer_start(&c->timer, on_timer, c->srv->head_timeout_ms, 0);
+    net_conn_set_deadline(conn, server_of(conn)->head_timeout_ms);
     char *p = c->pending;
     size_t n = c->pending_len;
     c->pending = NULL;
     c->pending_len = 0;
     if (n) feed(c, p, n);
     free(p);
-    if (!c->closing && c->phase == PH_HEAD) start_reading(c);
+    if (!net_conn_is_closing(conn) && c->phase == PH_HEAD) net_conn_read_start(conn);
 }
 
 static void imf_date(char *buf, size_t cap)
@@ -266,12 +172,35 @@ static void imf_date(char *buf, size_t cap)
              months[tm.tm_mon % 12], tm.tm_year + 1900, tm.tm_hour, tm.tm_min, tm.tm_sec);
 }
 
+/* Writes c->out[0..n) and then body (NULL: none; the reference is taken).
+ * Reading pauses until the write is done: requests are answered one at a
+ * time. */
+static void write_out(hconn *c, size_t n, net_msg *body)
+{
+    net_conn_read_stop(&c->conn);
+    c->phase = PH_WRITE;
+    net_conn_set_deadline(&c->conn, 0);
+    net_msg *head = net_msg_new(n);
+    if (!head) {
+        net_msg_unref(body);
+        close_why(c, NET_DISC_ERROR, "closed: out of memory");
+        return;
+    }
+    memcpy(head->data, c->out, n);
+    head->len = n;
+    net_conn_send(&c->conn, head);
+    net_msg_unref(head);
+    if (body) {
+        net_conn_send(&c->conn, body);
+        net_msg_unref(body);
+    }
+    net_conn_flush(&c->conn);
+}
+
 /* Writes one response: a body given as text is copied after the head when
  * it fits there, else written from where it is (it must then be static,
  * like the embedded viewer files); a large one given as body (malloc'd) is
- * taken and freed after the write; head_only leaves the body out (HEAD).
- * Reading pauses until the write is done: requests are answered one at a
- * time. */
+ * taken and freed after the write; head_only leaves the body out (HEAD). */
 static void respond(hconn *c, int status, const char *ctype, const char *text, char *body,
                     size_t blen, int head_only, const char *extra)
 {
@@ -284,39 +213,26 @@ static void respond(hconn *c, int status, const char *ctype, const char *text, c
                       status, pnb_http_reason(status), PNB_VERSION, date, ctype, blen,
                       extra ? extra : "", c->keep ? "keep-alive" : "close");
     size_t n = hn > 0 && (size_t)hn < sizeof c->out ? (size_t)hn : 0;
-    const char *second = NULL;
+    net_msg *second = NULL;
     if (text && !head_only) {
         if (blen <= sizeof c->out - n) {
             memcpy(c->out + n, text, blen);
             n += blen;
-        } else {
-            second = text;
+        } else if (!(second = net_msg_static(text, blen))) {
+            free(body);
+            close_why(c, NET_DISC_ERROR, "closed: out of memory");
+            return;
         }
     }
-    c->body = body;
-    if (body && !head_only) second = body;
-    write_out(c, n, second, blen);
-}
-
-/* Writes c->out[0..n) and then body[0..blen) when body is not NULL. */
-static void write_out(hconn *c, size_t n, const char *body, size_t blen)
-{
-    if (c->reading) {
-        uv_read_stop((uv_stream_t *)&c->tcp);
-        c->reading = 0;
+    if (body && !head_only) {
+        if (!(second = net_msg_take(body, blen))) {
+            close_why(c, NET_DISC_ERROR, "closed: out of memory");
+            return;
+        }
+    } else {
+        free(body);
     }
-    c->phase = PH_WRITE;
-    uv_timer_start(&c->timer, on_timer, HTTP_WRITE_TIMEOUT_MS, 0);
-    /* libuv only reads a write's buffers; uv_buf_t just lacks the const. */
-    uv_buf_t bufs[2] = {uv_buf_init(c->out, (unsigned)n),
-                        uv_buf_init((char *)(uintptr_t)body, (unsigned)blen)};
-    unsigned nb = body && blen ? 2 : 1;
-    int rc = uv_write(&c->wreq, (uv_stream_t *)&c->tcp, bufs, nb, on_write);
-    if (rc < 0) {
-        free(c->body);
-        c->body = NULL;
-        conn_close(c, PNB_LOG_DEBUG, "closed: write failed");
-    }
+    write_out(c, n, second);
 }
 
 static void respond_text(hconn *c, int status, const char *text, const char *extra)
@@ -329,13 +245,13 @@ static void respond_text(hconn *c, int status, const char *text, const char *ext
  * is written), or 400 with the reason, or 503 when the viewers are full. */
 static void serve_upgrade(hconn *c)
 {
-    net_http *h = c->srv;
+    net_http *h = server_of(&c->conn);
+    const char *peer = net_conn_peer(&c->conn);
     const char *why = NULL;
     int n = pnb_ws_handshake(&c->req, c->out, sizeof c->out, &why);
     if (n < 0) {
         c->keep = 0;
-        net_bridge_log(h->b, PNB_LOG_INFO, "http: %s: bad WebSocket handshake: %s", c->peer,
-                       why);
+        net_log(&h->log, PNB_LOG_INFO, "http: %s: bad WebSocket handshake: %s", peer, why);
         char text[128];
         snprintf(text, sizeof text, "%s\n", why);
         respond(c, 400, "text/plain; charset=utf-8", text, NULL, strlen(text), 0,
@@ -345,31 +261,32 @@ static void serve_upgrade(hconn *c)
     if (!h->viewer || net_ws_full(net_viewer_hub(h->viewer)) ||
         net_ws_count(net_viewer_hub(h->viewer)) + h->upgrading >= NET_WS_MAX_CLIENTS) {
         c->keep = 0;
-        net_bridge_log(h->b, PNB_LOG_WARN, "http: %s: viewer refused: %d viewers already",
-                       c->peer, NET_WS_MAX_CLIENTS);
+        net_log(&h->log, PNB_LOG_WARN, "http: %s: viewer refused: %d viewers already", peer,
+                NET_WS_MAX_CLIENTS);
         respond_text(c, 503, "too many viewers\n", "Retry-After: 5\r\n");
         return;
     }
     c->upgrade = 1;
     h->upgrading++;
-    write_out(c, (size_t)n, NULL, 0);
+    write_out(c, (size_t)n, NULL);
 }
 
 static void serve(hconn *c)
 {
-    net_http *h = c->srv;
+    net_http *h = server_of(&c->conn);
+    const char *peer = net_conn_peer(&c->conn);
     const pnb_httpreq *r = &c->req;
     const net_www_asset *asset;
     c->requests++;
     int head = strcmp(r->method, "HEAD") == 0;
     if (!head && strcmp(r->method, "GET") != 0) {
-        net_bridge_log(h->b, PNB_LOG_DEBUG, "http: %s: %s %s: 405", c->peer, r->method, r->path);
+        net_log(&h->log, PNB_LOG_DEBUG, "http: %s: %s %s: 405", peer, r->method, r->path);
         respond_text(c, 405, "method not allowed\n", "Allow: GET, HEAD\r\n");
         return;
     }
-    net_bridge_log(h->b, PNB_LOG_DEBUG, "http: %s: %s %s", c->peer, r->method, r->path);
+    net_log(&h->log, PNB_LOG_DEBUG, "http: %s: %s %s", peer, r->method, r->path);
     if (strcmp(r->path, "/status") == 0) {
-        cJSON *o = net_bridge_status_json(h->b);
+        cJSON *o = h->api.ops->ctl.status(h->api.ctx);
         char *text = o ? cJSON_Print(o) : NULL;
         cJSON_Delete(o);
         size_t n = text ? strlen(text) : 0;
@@ -385,7 +302,7 @@ static void serve(hconn *c)
         cJSON_free(text);
         respond(c, 200, "application/json", NULL, body, n + 1, head, NULL);
     } else if (strcmp(r->path, "/metrics") == 0) {
-        char *text = net_bridge_metrics_text(h->b);
+        char *text = h->api.ops->metrics_text(h->api.ctx);
         if (!text) {
             respond_text(c, 500, "out of memory\n", NULL);
             return;
@@ -413,15 +330,16 @@ static void feed(hconn *c, const char *data, size_t len)
     if (res == PNB_HTTP_NEED_MORE) return;
     if (res != PNB_HTTP_COMPLETE) {
         c->keep = 0;
-        net_bridge_log(c->srv->b, PNB_LOG_INFO, "http: %s: bad request: %s (%d)", c->peer,
-                       c->req.error, c->req.error_status);
+        net_log(&server_of(&c->conn)->log, PNB_LOG_INFO, "http: %s: bad request: %s (%d)",
+                net_conn_peer(&c->conn), c->req.error, c->req.error_status);
         char text[96];
         snprintf(text, sizeof text, "%s\n", c->req.error);
         respond(c, c->req.error_status, "text/plain; charset=utf-8", text, NULL, strlen(text), 0,
                 NULL);
         return;
     }
-    c->keep = pnb_httpreq_keep_alive(&c->req) && pnb_httpreq_has_body(&c->req) == 0 && !c->eof;
+    c->keep = pnb_httpreq_keep_alive(&c->req) && pnb_httpreq_has_body(&c->req) == 0 &&
+              !net_conn_eof(&c->conn);
     if (c->keep && used < len) {
         c->pending = malloc(len - used);
         if (!c->pending) c->keep = 0;
@@ -433,167 +351,128 @@ static void feed(hconn *c, const char *data, size_t len)
     serve(c);
 }
 
-static void on_alloc(uv_handle_t *hd, size_t suggested, uv_buf_t *buf)
+static void on_read(net_conn *conn, const char *data, size_t len)
 {
-    hconn *c = hd->data;
-    (void)suggested;
-    *buf = uv_buf_init(c->rbuf, sizeof c->rbuf);
+    hconn *c = (hconn *)conn;
+    if (c->phase == PH_WS) net_ws_conn_read(c->ws, data, len);
+    else if (c->phase == PH_HEAD) feed(c, data, len);
 }
 
-static void on_read(uv_stream_t *st, ssize_t nread, const uv_buf_t *buf)
+/* EOF before a whole head, or after the last response: done.  A response
+ * being written still goes out (keep is off now). */
+static void on_eof(net_conn *conn)
 {
-    hconn *c = st->data;
-    if (c->closing) return;
-    if (nread < 0) {
-        c->eof = 1;
-        uv_read_stop(st);
-        c->reading = 0;
-        if (c->phase == PH_WS) {
-            conn_close(c, PNB_LOG_DEBUG, nread == UV_EOF ? NULL : "closed: read failed");
-            return;
-        }
-        /* EOF before a whole head, or after the last response: done.  A
-         * response being written still goes out (keep is off now). */
-        if (c->phase == PH_WRITE) c->keep = 0;
-        else conn_close(c, PNB_LOG_DEBUG, nread == UV_EOF ? NULL : "closed: read failed");
-        return;
-    }
-    if (nread == 0 || c->phase == PH_LINGER) return; /* lingering: discard */
-    if (c->phase == PH_WS) net_ws_conn_read(c->ws, buf->base, (size_t)nread);
-    else feed(c, buf->base, (size_t)nread);
+    hconn *c = (hconn *)conn;
+    if (c->phase == PH_WRITE) c->keep = 0;
+    else net_conn_close(conn, NET_DISC_CLOSED);
 }
 
-static void start_reading(hconn *c)
+static void on_deadline(net_conn *conn)
 {
-    if (c->reading || c->eof || c->closing) return;
-    int rc = uv_read_start((uv_stream_t *)&c->tcp, on_alloc, on_read);
-    if (rc < 0) conn_close(c, PNB_LOG_DEBUG, "closed: cannot read");
-    else c->reading = 1;
+    hconn *c = (hconn *)conn;
+    if (c->phase == PH_HEAD && c->req.head_len > 0) {
+        /* Part of a head came, the rest did not: tell the client why. */
+        c->keep = 0;
+        net_log(&server_of(conn)->log, PNB_LOG_INFO, "http: %s: request head timed out",
+                net_conn_peer(conn));
+        respond(c, 408, "text/plain; charset=utf-8", "request timeout\n", NULL, 16, 0, NULL);
+        return;
+    }
+    close_why(c, NET_DISC_TIMEOUT, "closed: idle");
 }
 
-/* ---- accepting --------------------------------------------------------- */
-
-typedef struct refused {
-    uv_tcp_t tcp;
-    net_http *srv;
-} refused;
-
-static void on_refused_closed(uv_handle_t *hd)
+/* Viewers send nothing but pongs: one over the WebSocket input cap is
+ * closed with a policy close (net/ws.c). */
+static void on_flood(net_conn *conn)
 {
-    refused *r = hd->data;
-    net_http *h = r->srv;
-    free(r);
-    h->refusing--;
-    http_check_done(h);
+    hconn *c = (hconn *)conn;
+    if (c->ws) net_ws_conn_flood(c->ws);
+    else net_conn_close(conn, NET_DISC_INPUT);
 }
 
-static void refuse(net_http *h, uv_stream_t *server)
+static void on_open(net_conn *conn)
 {
-    static char busy[] = "HTTP/1.1 503 Service Unavailable\r\nContent-Type: text/plain\r\n"
-                         "Content-Length: 5\r\nConnection: close\r\nRetry-After: 1\r\n\r\nbusy\n";
-    refused *r = calloc(1, sizeof *r);
-    if (!r) return;
-    r->srv = h;
-    if (uv_tcp_init(h->loop, &r->tcp) < 0) {
-        free(r);
-        return;
-    }
-    r->tcp.data = r;
-    h->refusing++;
-    if (uv_accept(server, (uv_stream_t *)&r->tcp) == 0) {
-        char peer[64];
-        net_peer_name(&r->tcp, peer, sizeof peer);
-        net_bridge_log(h->b, PNB_LOG_WARN, "http: %s refused: %d connections already", peer,
-                       HTTP_MAX_CONNS);
-        uv_buf_t b = uv_buf_init(busy, sizeof busy - 1);
-        (void)uv_try_write((uv_stream_t *)&r->tcp, &b, 1);
-    }
-    uv_close((uv_handle_t *)&r->tcp, on_refused_closed);
-}
-
-static void on_connection(uv_stream_t *server, int status)
-{
-    net_http *h = server->data;
-    if (status < 0) {
-        net_bridge_log(h->b, PNB_LOG_WARN, "http: accept failed: %s", uv_strerror(status));
-        return;
-    }
-    if (h->closing) return;
-    if (h->nactive >= HTTP_MAX_CONNS) {
-        refuse(h, server);
-        return;
-    }
-    hconn *c = calloc(1, sizeof *c);
-    if (!c) {
-        net_bridge_log(h->b, PNB_LOG_ERROR, "http: accept failed: out of memory");
-        return;
-    }
-    c->srv = h;
-    if (uv_tcp_init(h->loop, &c->tcp) < 0) {
-        free(c);
-        return;
-    }
-    c->tcp.data = c;
-    c->timer.data = c;
-    uv_timer_init(h->loop, &c->timer);
-    c->handles = 2;
-    c->next = h->conns;
-    if (h->conns) h->conns->prev = c;
-    h->conns = c;
-    h->nactive++;
-    if (uv_accept(server, (uv_stream_t *)&c->tcp) < 0) {
-        conn_close(c, PNB_LOG_WARN, "accept failed");
-        return;
-    }
-    net_peer_name(&c->tcp, c->peer, sizeof c->peer);
+    hconn *c = (hconn *)conn;
     pnb_httpreq_init(&c->req, 0);
     c->phase = PH_HEAD;
-    uv_timer_start(&c->timer, on_timer, h->head_timeout_ms, 0);
-    start_reading(c);
+    net_conn_set_deadline(conn, server_of(conn)->head_timeout_ms);
 }
+
+static void on_refuse(net_listener *l, const char *peer, const char *why)
+{
+    net_http *h = net_listener_user(l);
+    (void)why;
+    net_log(&h->log, PNB_LOG_WARN, "http: %s refused: %d connections already", peer,
+            NET_HTTP_MAX_CONNS);
+}
+
+static const net_conn_ops http_ops = {
+    .on_open = on_open,
+    .on_read = on_read,
+    .on_eof = on_eof,
+    .on_drain = on_drain,
+    .on_deadline = on_deadline,
+    .on_flood = on_flood,
+    .on_close = on_close,
+    .on_free = on_free,
+    .on_refuse = on_refuse,
+};
 
 /* ---- start and close --------------------------------------------------- */
 
-static void on_failed_listener_closed(uv_handle_t *hd)
+int net_http_start(net_http **out, uv_loop_t *loop, const net_bridge_api *api,
+                   const pnb_endpoint *ep, pnb_err *err)
 {
-    free(hd->data);
-}
-
-int net_http_start(net_http **out, net_bridge *b, const pnb_endpoint *ep, pnb_err *err)
-{
+    static const char busy[] =
+        "HTTP/1.1 503 Service Unavailable\r\nContent-Type: text/plain\r\n"
+        "Content-Length: 5\r\nConnection: close\r\nRetry-After: 1\r\n\r\nbusy\n";
     *out = NULL;
     if (!ep->enabled) return 0;
     net_http *h = calloc(1, sizeof *h);
     if (!h) return pnb_err_set(err, "out of memory");
-    h->b = b;
-    h->loop = net_bridge_loop(b);
-    h->head_timeout_ms = net_env_ms("PNB_HTTP_HEAD_TIMEOUT_MS", HTTP_HEAD_TIMEOUT_MS);
-    h->listener.data = h;
-    int inited = 0;
-    if (net_listen_tcp(h->loop, &h->listener, ep->host, ep->port, on_connection, h->addr,
-                       sizeof h->addr, &inited, err) < 0) {
+    h->api = *api;
+    h->log = net_bridge_api_logger(api);
+    h->head_timeout_ms = net_env_ms("PNB_HTTP_HEAD_TIMEOUT_MS", NET_HTTP_HEAD_TIMEOUT_MS);
+    net_listener_opts lo = {
+        .host = ep->host,
+        .port = ep->port,
+        .resolve = 1,
+        .lim = {.max_conns = NET_HTTP_MAX_CONNS,
+                .write_timeout_ms = NET_HTTP_WRITE_TIMEOUT_MS,
+                .tick_ms = HTTP_TICK_MS},
+        .refusal = busy,
+        .refusal_len = sizeof busy - 1,
+        .ops = &http_ops,
+        .user = h,
+        .conn_size = sizeof(hconn),
+        .read_buf = HTTP_READ_BUF,
+    };
+    if (net_listener_start(&h->l, loop, &lo, err) != 0) {
         pnb_err_prefix(err, "HTTP server");
-        if (inited) uv_close((uv_handle_t *)&h->listener, on_failed_listener_closed);
-        else free(h);
+        free(h);
         return -1;
     }
-    h->listener_open = 1;
-    net_bridge_log(b, PNB_LOG_INFO, "http: listening on http://%s/", h->addr);
+    net_log(&h->log, PNB_LOG_INFO, "http: listening on http://%s/", net_listener_address(h->l));
     /* Without it the server still runs; /ws then answers 503. */
-    h->viewer = net_viewer_new(b);
-    if (!h->viewer) net_bridge_log(b, PNB_LOG_ERROR, "http: viewer not started: out of memory");
+    h->viewer = net_viewer_new(loop, h->log);
+    if (!h->viewer) net_log(&h->log, PNB_LOG_ERROR, "http: viewer not started: out of memory");
     *out = h;
     return 0;
 }
 
-static void on_viewer_closed(void *arg)
-{
-    net_http *h = arg;
-    h->viewer_open = 0;
-    http_check_done(h);
-}
+int net_http_port(const net_http *h) { return h ? net_listener_port(h->l) : -1; }
 
 net_viewer *net_http_viewer(const net_http *h) { return h ? h->viewer : NULL; }
+
+static void on_part_closed(void *arg)
+{
+    net_http *h = arg;
+    if (--h->pending > 0) return;
+    void (*done)(void *) = h->done;
+    void *darg = h->done_arg;
+    free(h);
+    if (done) done(darg);
+}
 
 void net_http_close(net_http *h, void (*done)(void *arg), void *arg)
 {
@@ -605,14 +484,11 @@ void net_http_close(net_http *h, void (*done)(void *arg), void *arg)
     h->closing = 1;
     h->done = done;
     h->done_arg = arg;
+    h->pending = 2;
     /* The viewers get their close frames before their connections close. */
     net_viewer *v = h->viewer;
     h->viewer = NULL;
-    if (v) {
-        h->viewer_open = 1;
-        net_viewer_close(v, on_viewer_closed, h);
-    }
-    uv_close((uv_handle_t *)&h->listener, on_listener_closed);
-    for (hconn *c = h->conns; c; c = c->next) conn_close(c, PNB_LOG_DEBUG, NULL);
-    http_check_done(h);
+    if (v) net_viewer_close(v, on_part_closed, h);
+    else h->pending--;
+    net_listener_close(h->l, NET_DISC_SHUTDOWN, 0, on_part_closed, h);
 }

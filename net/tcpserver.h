@@ -5,7 +5,8 @@
  * daemon's downstream listeners, with per-listener formats and the
  * bridge's counters, are net/fanout.h.)
  *
- * Policy for slow clients (after h2o and Redis, STYLE.md):
+ * Built on net/conn.h, whose invariants hold here.  Policy for slow clients
+ * (after h2o and Redis, STYLE.md):
  * - one write in flight per client; messages that arrive meanwhile wait in
  *   that client's queue, and the next write gathers all of them (writev);
  * - a message is a unit (a frame, or one tick's frames): it is queued,
@@ -25,14 +26,10 @@
 #include <stdint.h>
 #include <uv.h>
 
+#include "net/conn.h"
 #include "src/base/common.h"
 
 #define NET_TCPSERVER_DEFAULT_CAP (1u << 20) /* bytes queued per client */
-
-typedef enum net_overflow {
-    NET_OVERFLOW_DROP_OLDEST = 0, /* drop the oldest whole queued messages */
-    NET_OVERFLOW_CLOSE = 1        /* close the client */
-} net_overflow;
 
 /* Receives one log line (no newline) per event: connections, drops,
  * closes.  NULL means quiet. */
@@ -42,7 +39,7 @@ typedef struct net_tcpserver_opts {
     const char *host;       /* IPv4 or IPv6 literal to bind */
     int port;               /* 0..65535; 0 picks a free port */
     size_t pending_cap;     /* per client; 0 = NET_TCPSERVER_DEFAULT_CAP */
-    net_overflow overflow;
+    net_overflow overflow;  /* NET_OVERFLOW_DROP_OLDEST or NET_OVERFLOW_CLOSE */
     int max_clients;        /* further connections are refused; 0 = no limit */
     net_tcpserver_log_fn log;         /* may be NULL */
     void *log_user;
@@ -55,12 +52,12 @@ typedef struct net_tcpserver_stats {
     uint64_t slow_closed;       /* closed by NET_OVERFLOW_CLOSE */
     uint64_t messages;          /* broadcasts made */
     uint64_t dropped_messages;  /* (client, message) pairs dropped for slowness */
-    uint64_t bytes_sent;        /* bytes whose write completed */
+    uint64_t bytes_sent;        /* bytes handed to the kernel */
 } net_tcpserver_stats;
 
 typedef struct net_tcpserver net_tcpserver;
 
-/* Binds and listens on loop.  On success *out is the server (freed by
+/* Binds and listens on loop (one thread: every call here is on the loop's).  On success *out is the server (freed by
  * net_tcpserver_close).  On failure err reads e.g. "cannot listen on
  * 127.0.0.1:7001: address already in use", *out is NULL, and a handle may
  * still be closing: run the loop (uv_run) before uv_loop_close so that it

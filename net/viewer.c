@@ -33,7 +33,7 @@ typedef struct fk_cache {
 } fk_cache;
 
 struct net_viewer {
-    net_bridge *b;
+    net_logger log;
     uv_loop_t *loop;
     net_ws_hub *hub;
     uv_timer_t flush;           /* sends held frames when no newer one came */
@@ -150,8 +150,8 @@ static int avatar_slot(net_viewer *v, const char *name)
     }
     if (!v->overflow_logged) {
         v->overflow_logged = 1;
-        net_bridge_log(v->b, PNB_LOG_WARN, "viewer: more than %d avatars; '%s' is not shown",
-                       NET_WS_SLOTS, name);
+        net_log(&v->log, PNB_LOG_WARN, "viewer: more than %d avatars; '%s' is not shown",
+                NET_WS_SLOTS, name);
     }
     return -1;
 }
@@ -221,7 +221,7 @@ void net_viewer_event(net_http *h, const char *json)
     int ok = cJSON_IsObject(o);
     cJSON_Delete(o);
     if (!ok) {
-        net_bridge_log(v->b, PNB_LOG_WARN, "viewer: event is not a JSON object: %.80s", json);
+        net_log(&v->log, PNB_LOG_WARN, "viewer: event is not a JSON object: %.80s", json);
         return;
     }
     size_t n = strlen(json) + 40;
@@ -320,13 +320,13 @@ int net_viewer_pn_fk(net_http *h, int with_disp, net_viewer_fk *out)
 
 /* ---- life cycle ------------------------------------------------------------------------ */
 
-net_viewer *net_viewer_new(net_bridge *b)
+net_viewer *net_viewer_new(uv_loop_t *loop, net_logger log)
 {
     net_viewer *v = calloc(1, sizeof *v);
     if (!v) return NULL;
-    v->b = b;
-    v->loop = net_bridge_loop(b);
-    v->hub = net_ws_hub_new(b, on_join, v);
+    v->log = log;
+    v->loop = loop;
+    v->hub = net_ws_hub_new(loop, log, on_join, v);
     if (!v->hub) {
         free(v);
         return NULL;

@@ -36,7 +36,10 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#include "net/bridge.h"
+#include <uv.h>
+
+#include "net/http.h"
+#include "net/types.h"
 #include "src/bvh/rotation.h"
 #include "src/bvh/skeleton.h"
 
@@ -82,8 +85,9 @@ typedef struct net_ws_hub net_ws_hub;
 /* The viewer of an HTTP server (net/http.c); NULL when it has none. */
 net_viewer *net_http_viewer(const net_http *h);
 
-/* A viewer with its WebSocket hub on b's loop; NULL when out of memory. */
-net_viewer *net_viewer_new(net_bridge *b);
+/* A viewer with its WebSocket hub on loop, logging to log; NULL when out of
+ * memory.  The HTTP server owns it (net_viewer_close). */
+net_viewer *net_viewer_new(uv_loop_t *loop, net_logger log);
 /* The hub that /ws upgrades join. */
 net_ws_hub *net_viewer_hub(net_viewer *v);
 /* Closes the hub and the viewer's timer; done(arg) runs once v is freed. */

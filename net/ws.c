@@ -6,50 +6,37 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "net/listen.h"
 #include "src/proto/wsproto.h"
 
 #define TICK_MIN_MS 50u
 #define TICK_MAX_MS 1000u
-/* Control frames that may wait beside the data: a pong, a ping, a close. */
-#define MAX_BUFS (3 + NET_WS_QUEUE + NET_WS_SLOTS)
-
-struct net_ws_msg {
-    int refs;
-    size_t len;         /* header and payload */
-    size_t hdr_len;
-    uint8_t data[];
-};
 
 struct net_ws_conn {
     net_ws_hub *hub;
     net_ws_conn *prev, *next;
-    uv_stream_t *stream;         /* the owner's */
+    net_conn *conn;              /* the owner's */
     net_ws_end_fn end;
     void *owner;
-    uv_write_t wreq;
-    net_ws_msg *inflight[MAX_BUFS];
-    int ninflight, inflight_data; /* data messages among them */
-    int inflight_close;          /* the close frame is in this write */
+    int writing;                 /* a batch is with the connection, not yet drained */
+    int inflight_data;           /* data messages in that batch */
+    int inflight_close;          /* the close frame is in that batch */
     net_ws_msg *slot[NET_WS_SLOTS];
     net_ws_msg *queue[NET_WS_QUEUE];
     int qhead, qlen;
     net_ws_msg *pong, *ping, *close_msg;
-    int writing;
     int closing;                 /* a close is queued or sent: no more data, no more input */
     int ended;                   /* the owner has been told to end */
     int detached;
     int awaiting_pong;
-    uint64_t write_start_ns, ping_ns;
-    uint64_t in_window_ns, in_window_bytes; /* input in the current second */
-    char peer[64];
+    uint64_t ping_ns;
+    char peer[NET_CONN_PEER_MAX];
     char why[128];               /* why it ends, for its one log line */
     pnb_ws_decoder dec;
     uint8_t msgbuf[NET_WS_MSG_MAX];
 };
 
 struct net_ws_hub {
-    net_bridge *b;
+    net_logger log;
     uv_loop_t *loop;
     uv_timer_t tick;
     net_ws_conn *conns;
@@ -69,28 +56,26 @@ net_ws_msg *net_ws_msg_new(int opcode, size_t len)
 {
     uint8_t hdr[PNB_WS_HEADER_MAX];
     size_t hn = pnb_ws_frame_header(hdr, opcode, 1, len);
-    if (len > SIZE_MAX - sizeof(net_ws_msg) - hn) return NULL;
-    net_ws_msg *m = malloc(sizeof *m + hn + len);
+    if (len > SIZE_MAX - sizeof(net_msg) - hn) return NULL;
+    net_msg *m = net_msg_new(hn + len);
     if (!m) return NULL;
-    m->refs = 1;
     m->len = hn + len;
-    m->hdr_len = hn;
     memcpy(m->data, hdr, hn);
     return m;
 }
 
-uint8_t *net_ws_msg_payload(net_ws_msg *m) { return m->data + m->hdr_len; }
-
-void net_ws_msg_unref(net_ws_msg *m)
+/* A server frame is unmasked: its header is 2, 4 or 10 bytes, by the
+ * length code in its second byte. */
+uint8_t *net_ws_msg_payload(net_ws_msg *m)
 {
-    if (m && --m->refs == 0) free(m);
+    unsigned code = (unsigned char)m->data[1] & 0x7fu;
+    size_t hn = code == 127 ? 10 : code == 126 ? 4 : 2;
+    return (uint8_t *)m->data + hn;
 }
 
-static net_ws_msg *msg_ref(net_ws_msg *m)
-{
-    m->refs++;
-    return m;
-}
+void net_ws_msg_unref(net_ws_msg *m) { net_msg_unref(m); }
+
+static net_ws_msg *msg_ref(net_ws_msg *m) { return net_msg_ref(m); }
 
 static net_ws_msg *control_msg(int opcode, const uint8_t *payload, size_t len)
 {
@@ -132,25 +117,14 @@ static void drop_pending(net_ws_conn *c)
     c->pong = c->ping = NULL;
 }
 
-static void release_inflight(net_ws_conn *c)
-{
-    for (int i = 0; i < c->ninflight; i++) net_ws_msg_unref(c->inflight[i]);
-    c->ninflight = c->inflight_data = c->inflight_close = 0;
-}
-
 static void conn_flush(net_ws_conn *c);
 
-static void on_write(uv_write_t *req, int status)
+void net_ws_conn_drained(net_ws_conn *c)
 {
-    net_ws_conn *c = pnb_container_of(req, net_ws_conn, wreq);
     int data = c->inflight_data, was_close = c->inflight_close;
-    release_inflight(c);
     c->writing = 0;
-    if (c->detached) return; /* cancelled by the owner's close */
-    if (status < 0) {
-        conn_end(c, 0, "write failed");
-        return;
-    }
+    c->inflight_data = c->inflight_close = 0;
+    if (c->detached) return;
     c->hub->stats.messages += (uint64_t)data;
     if (was_close) {
         conn_end(c, 1, NULL);
@@ -159,43 +133,38 @@ static void on_write(uv_write_t *req, int status)
     conn_flush(c);
 }
 
-static void take(net_ws_conn *c, net_ws_msg **from, uv_buf_t *bufs, int *n, int is_data)
+static void take(net_ws_conn *c, net_ws_msg **from, int *n, int is_data)
 {
     net_ws_msg *m = *from;
     if (!m) return;
     *from = NULL;
-    bufs[*n] = uv_buf_init((char *)m->data, (unsigned)m->len);
-    c->inflight[(*n)++] = m;
+    net_conn_send(c->conn, m);
+    net_msg_unref(m);
+    (*n)++;
     c->inflight_data += is_data;
 }
 
-/* Everything waiting goes out in one write: control frames first, then the
- * queue in order, then the newest frame of each slot, a close last. */
+/* Everything waiting goes to the connection in one batch (one write):
+ * control frames first, then the queue in order, then the newest frame of
+ * each slot, a close last.  The next batch gathers until it drains. */
 static void conn_flush(net_ws_conn *c)
 {
     if (c->writing || c->detached || c->ended) return;
-    uv_buf_t bufs[MAX_BUFS];
     int n = 0;
-    take(c, &c->pong, bufs, &n, 0);
-    take(c, &c->ping, bufs, &n, 0);
+    take(c, &c->pong, &n, 0);
+    take(c, &c->ping, &n, 0);
     for (; c->qlen > 0; c->qlen--, c->qhead = (c->qhead + 1) % NET_WS_QUEUE)
-        take(c, &c->queue[c->qhead], bufs, &n, 1);
+        take(c, &c->queue[c->qhead], &n, 1);
     c->qhead = 0;
-    for (int i = 0; i < NET_WS_SLOTS; i++) take(c, &c->slot[i], bufs, &n, 1);
+    for (int i = 0; i < NET_WS_SLOTS; i++) take(c, &c->slot[i], &n, 1);
     if (c->close_msg) {
-        take(c, &c->close_msg, bufs, &n, 0);
+        take(c, &c->close_msg, &n, 0);
         c->inflight_close = 1;
     }
-    c->ninflight = n;
     if (n == 0) return;
-    int rc = uv_write(&c->wreq, c->stream, bufs, (unsigned)n, on_write);
-    if (rc < 0) {
-        release_inflight(c);
-        conn_end(c, 0, "write failed");
-        return;
-    }
     c->writing = 1;
-    c->write_start_ns = uv_hrtime();
+    /* A failing write closes the connection, whose on_close detaches c. */
+    net_conn_flush(c->conn);
 }
 
 void net_ws_send(net_ws_conn *c, net_ws_msg *m, int slot)
@@ -264,18 +233,6 @@ void net_ws_conn_read(net_ws_conn *c, const void *data, size_t len)
     const uint8_t *p = data;
     net_ws_hub *h = c->hub;
     if (c->detached || c->closing) return;
-    uint64_t now = uv_hrtime();
-    if (now - c->in_window_ns >= 1000000000ull) {
-        c->in_window_ns = now;
-        c->in_window_bytes = 0;
-    }
-    c->in_window_bytes += len;
-    if (c->in_window_bytes > NET_WS_INPUT_LIMIT) {
-        h->stats.protocol_errors++;
-        set_why(c, "input over %d bytes/s (%d)", NET_WS_INPUT_LIMIT, PNB_WS_CLOSE_POLICY);
-        start_close(c, PNB_WS_CLOSE_POLICY, "input over the limit");
-        return;
-    }
     while (len > 0 && !c->detached && !c->closing) {
         size_t used = 0;
         pnb_ws_event ev = pnb_ws_decoder_feed(&c->dec, p, len, &used);
@@ -286,8 +243,8 @@ void net_ws_conn_read(net_ws_conn *c, const void *data, size_t len)
             break;
         case PNB_WS_MESSAGE:
             /* The viewer protocol has no client messages yet: read, ignored. */
-            net_bridge_log(h->b, PNB_LOG_DEBUG, "ws: %s: %zu-byte message ignored", c->peer,
-                           c->dec.msg_len);
+            net_log(&h->log, PNB_LOG_DEBUG, "ws: %s: %zu-byte message ignored", c->peer,
+                    c->dec.msg_len);
             break;
         case PNB_WS_PING:
             on_pong_needed(c);
@@ -311,10 +268,17 @@ void net_ws_conn_read(net_ws_conn *c, const void *data, size_t len)
     }
 }
 
+void net_ws_conn_flood(net_ws_conn *c)
+{
+    if (c->detached || c->closing) return;
+    c->hub->stats.protocol_errors++;
+    set_why(c, "input over %d bytes/s (%d)", NET_WS_INPUT_LIMIT, PNB_WS_CLOSE_POLICY);
+    start_close(c, PNB_WS_CLOSE_POLICY, "input over the limit");
+}
+
 /* ---- life cycle ---------------------------------------------------------------- */
 
-net_ws_conn *net_ws_conn_open(net_ws_hub *h, uv_stream_t *stream, const char *peer,
-                              net_ws_end_fn end, void *owner)
+net_ws_conn *net_ws_conn_open(net_ws_hub *h, net_conn *conn, net_ws_end_fn end, void *owner)
 {
     if (h->closing || net_ws_full(h)) {
         h->stats.refused++;
@@ -323,23 +287,23 @@ net_ws_conn *net_ws_conn_open(net_ws_hub *h, uv_stream_t *stream, const char *pe
     net_ws_conn *c = calloc(1, sizeof *c);
     if (!c) return NULL;
     c->hub = h;
-    c->stream = stream;
+    c->conn = conn;
     c->end = end;
     c->owner = owner;
     c->ping_ns = uv_hrtime();
-    snprintf(c->peer, sizeof c->peer, "%s", peer ? peer : "?");
+    snprintf(c->peer, sizeof c->peer, "%s", net_conn_peer(conn));
     /* A small kernel buffer keeps a slow browser's backlog short (the
      * kernel doubles it): what it cannot take waits in the slots, where a
      * newer frame replaces it. */
-    int sndbuf = NET_WS_SNDBUF;
-    (void)uv_send_buffer_size((uv_handle_t *)stream, &sndbuf);
+    net_conn_set_sndbuf(conn, NET_WS_SNDBUF);
+    net_conn_set_input_limit(conn, NET_WS_INPUT_LIMIT);
     pnb_ws_decoder_init(&c->dec, c->msgbuf, sizeof c->msgbuf);
     c->next = h->conns;
     if (h->conns) h->conns->prev = c;
     h->conns = c;
     h->nconns++;
     h->stats.accepted++;
-    net_bridge_log(h->b, PNB_LOG_INFO, "ws: %s: viewer connected (%d now)", c->peer, h->nconns);
+    net_log(&h->log, PNB_LOG_INFO, "ws: %s: viewer connected (%d now)", c->peer, h->nconns);
     if (h->on_join) h->on_join(h->join_user, c);
     return c;
 }
@@ -358,15 +322,26 @@ void net_ws_conn_detach(net_ws_conn *c)
     c->prev = c->next = NULL;
     h->nconns--;
     h->stats.closed++;
-    net_bridge_log(h->b, PNB_LOG_INFO, "ws: %s: viewer gone: %s (%d left)", c->peer,
-                   c->why[0] ? c->why : "connection lost", h->nconns);
+    net_log(&h->log, PNB_LOG_INFO, "ws: %s: viewer gone: %s (%d left)", c->peer,
+            c->why[0] ? c->why : "connection lost", h->nconns);
+}
+
+void net_ws_conn_closed(net_ws_conn *c, net_disc_reason why)
+{
+    if (!c || c->detached) return;
+    if (why == NET_DISC_TIMEOUT) {
+        c->hub->stats.timeouts++;
+        set_why(c, "write timed out");
+    } else if (why == NET_DISC_ERROR) {
+        set_why(c, "socket error");
+    }
+    net_ws_conn_detach(c);
 }
 
 void net_ws_conn_free(net_ws_conn *c)
 {
     if (!c) return;
     net_ws_conn_detach(c);
-    release_inflight(c);
     free(c);
 }
 
@@ -378,11 +353,6 @@ static void on_tick(uv_timer_t *t)
     for (net_ws_conn *c = h->conns, *next; c; c = next) {
         next = c->next;
         if (c->ended) continue;
-        if (c->writing && now - c->write_start_ns > NET_WS_WRITE_TIMEOUT_MS * 1000000ull) {
-            h->stats.timeouts++;
-            conn_end(c, 0, "write timed out");
-            continue;
-        }
         if (c->closing || now - c->ping_ns < h->ping_ns) continue;
         if (c->awaiting_pong) {
             h->stats.timeouts++;
@@ -400,12 +370,12 @@ static void on_tick(uv_timer_t *t)
     net_ws_msg_unref(ping);
 }
 
-net_ws_hub *net_ws_hub_new(net_bridge *b, net_ws_join_fn on_join, void *user)
+net_ws_hub *net_ws_hub_new(uv_loop_t *loop, net_logger log, net_ws_join_fn on_join, void *user)
 {
     net_ws_hub *h = calloc(1, sizeof *h);
     if (!h) return NULL;
-    h->b = b;
-    h->loop = net_bridge_loop(b);
+    h->log = log;
+    h->loop = loop;
     h->on_join = on_join;
     h->join_user = user;
     uint64_t ping_ms = net_env_ms("PNB_WS_PING_MS", NET_WS_PING_MS);
@@ -447,8 +417,8 @@ void net_ws_hub_close(net_ws_hub *h, void (*done)(void *arg), void *arg)
     h->done_arg = arg;
     /* A parting close frame, where the socket takes it now; the owner
      * closes the connection right after, so nothing waits for it.  With a
-     * write still in flight libuv refuses (EAGAIN) unless that write has
-     * reached the kernel whole, so a frame is never cut by it. */
+     * write in flight or queued it is not sent at all, so a frame is never
+     * cut by it. */
     uint8_t frame[PNB_WS_HEADER_MAX + PNB_WS_CONTROL_MAX], p[PNB_WS_CONTROL_MAX];
     size_t pn = pnb_ws_close_payload(p, PNB_WS_CLOSE_GOING_AWAY, "bridge stopping");
     size_t fn = pnb_ws_encode(frame, sizeof frame, PNB_WS_OP_CLOSE, p, pn);
@@ -456,8 +426,7 @@ void net_ws_hub_close(net_ws_hub *h, void (*done)(void *arg), void *arg)
         set_why(c, "bridge stopping");
         if (c->closing) continue;
         c->closing = 1;
-        uv_buf_t b = uv_buf_init((char *)frame, (unsigned)fn);
-        (void)uv_try_write(c->stream, &b, 1);
+        (void)net_conn_try_send(c->conn, frame, fn);
     }
     uv_timer_stop(&h->tick);
     uv_close((uv_handle_t *)&h->tick, on_hub_closed);

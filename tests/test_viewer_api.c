@@ -16,7 +16,9 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "net/bridge.h"
 #include "net/daemon.h"
+#include "net/http.h"
 #include "net/viewer.h"
 #include "src/proto/wsproto.h"
 #include "tests/support/check.h"
@@ -107,7 +109,8 @@ static void on_ready(void *user, net_bridge *b)
     snprintf(ep.host, sizeof ep.host, "127.0.0.1");
     ep.port = a->port;
     pnb_err err = {{0}};
-    if (net_http_start(&a->h, b, &ep, &err) != 0) {
+    net_bridge_api api = net_bridge_api_of(b);
+    if (net_http_start(&a->h, net_bridge_loop(b), &api, &ep, &err) != 0) {
         fprintf(stderr, "cannot start the HTTP server: %s\n", err.msg);
         net_bridge_stop(b);
         return;

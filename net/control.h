@@ -1,0 +1,54 @@
+/* The control channel (DESIGN §7): newline-delimited JSON over TCP, on one
+ * libuv loop.  The protocol (framing, validation, the token, the commands)
+ * is src/proto/ctlproto.c; the sockets are the connection layer's
+ * (net/conn.h); the bridge is reached only through the net_bridge_api
+ * given at start, so a test can hand it a fake.
+ *
+ * Limits, all per connection unless said (the listener's net_conn_limits):
+ * - at most NET_CONTROL_MAX_CONNS connections in all; the next one gets an
+ *   error line ("too many control connections") and is closed;
+ * - a request line over PNB_CTL_LINE_MAX bytes gets an error and a close;
+ * - replies go out in order, one write in flight, the replies made
+ *   meanwhile gathered into the next; a client whose replies not yet taken
+ *   by the kernel pass NET_CONTROL_BACKLOG (it sends requests but does not
+ *   read them) is closed at once.  Counting only what the kernel refused
+ *   means a client that pipelines many requests and reads is never hit;
+ * - a connection with no request for NET_CONTROL_IDLE_MS is closed.  The
+ *   environment variable PNB_CONTROL_IDLE_MS, read at start, overrides that
+ *   for tests.
+ * A connection that must close after a reply (auth failed, line too long)
+ * sends it, shuts down its side, and reads and discards until the peer
+ * closes or NET_CONTROL_LINGER_MS pass: closing with unread input would send
+ * a RST that can destroy the reply before the peer reads it.
+ *
+ * Threads and ownership: everything runs on the loop's thread.  The caller
+ * owns the net_control until close's done runs; api (and what it points
+ * to) and token are read until then (token is copied).
+ */
+#ifndef NET_CONTROL_H
+#define NET_CONTROL_H
+
+#include <uv.h>
+
+#include "net/types.h"
+#include "src/base/config.h"
+
+#define NET_CONTROL_MAX_CONNS 16
+#define NET_CONTROL_IDLE_MS (5u * 60u * 1000u)
+#define NET_CONTROL_LINGER_MS 2000u
+#define NET_CONTROL_BACKLOG (1u << 20)   /* bytes of replies not yet written */
+
+typedef struct net_control net_control;
+
+/* Listens on ep (nothing when ep->enabled is 0: *out stays NULL, returns 0).
+ * token "" or NULL: no auth.  Returns 0, or -1 with err ("control channel:
+ * cannot listen on HOST:PORT: why"). */
+int net_control_start(net_control **out, uv_loop_t *loop, const net_bridge_api *api,
+                      const pnb_endpoint *ep, const char *token, pnb_err *err);
+/* The bound port (for ep->port 0). */
+int net_control_port(const net_control *c);
+/* Stops listening and closes every connection; done(arg) runs once every
+ * handle is closed and c is freed (at once when c is NULL). */
+void net_control_close(net_control *c, void (*done)(void *arg), void *arg);
+
+#endif

@@ -1,0 +1,64 @@
+/* The HTTP server (DESIGN §7): GET and HEAD of /status, /metrics, /healthz,
+ * the viewer page (/ and its files, embedded from net/www/), and the
+ * viewer's WebSocket at /ws, on one libuv loop.  Request heads are parsed by
+ * src/proto/httpreq.c, WebSocket handshakes checked by src/proto/wsproto.c;
+ * the sockets are the connection layer's (net/conn.h); the bridge is reached
+ * only through the net_bridge_api given at start.
+ *
+ * Behaviour:
+ * - HTTP/1.1 keep-alive (and HTTP/1.0 with "Connection: keep-alive"); the
+ *   response says "Connection: close" and the server closes after it when
+ *   the client asked so, the request was bad, or it carried a body (bodies
+ *   are not read: GET needs none);
+ * - pipelined requests are answered in order, one at a time: reading
+ *   stops while a response is written;
+ * - another method gets 405 with "Allow: GET, HEAD"; an unknown path 404;
+ *   a malformed head 400 (505 for another HTTP version); a head over
+ *   PNB_HTTP_HEAD_MAX bytes 431 (414 for the request line), then a close;
+ * - at most NET_HTTP_MAX_CONNS connections; the next gets 503 and a close;
+ * - a head not complete within NET_HTTP_HEAD_TIMEOUT_MS of the connection
+ *   (or of the previous response) gets 408 and a close, so slow senders
+ *   (slowloris) cannot hold connections; a write not finished within
+ *   NET_HTTP_WRITE_TIMEOUT_MS closes the connection (viewers too).
+ *   PNB_HTTP_HEAD_TIMEOUT_MS in the environment, read at start, overrides
+ *   the first, for tests.
+ * Closing after a response shuts down the sending side and discards input
+ * until the peer closes (at most NET_HTTP_LINGER_MS), so the response is not
+ * lost to a RST caused by unread input.
+ *
+ * /ws: a valid upgrade gets 101 and the connection leaves HTTP: its bytes
+ * go to net/ws.c from then on (the connection stays this file's); a bad
+ * handshake gets 400 with the reason, a full viewer list 503.
+ *
+ * Threads and ownership: everything runs on the loop's thread.  The caller
+ * owns the net_http until close's done runs; api is copied, what it points
+ * to is read until then.
+ */
+#ifndef NET_HTTP_H
+#define NET_HTTP_H
+
+#include <uv.h>
+
+#include "net/types.h"
+#include "src/base/config.h"
+
+#define NET_HTTP_MAX_CONNS 64
+#define NET_HTTP_HEAD_TIMEOUT_MS 10000u
+#define NET_HTTP_WRITE_TIMEOUT_MS 10000u
+#define NET_HTTP_LINGER_MS 2000u
+
+typedef struct net_http net_http;
+
+/* Listens on ep (nothing when ep->enabled is 0: *out stays NULL, returns 0)
+ * and starts the viewer.  Returns 0, or -1 with err ("HTTP server: cannot
+ * listen on HOST:PORT: why"). */
+int net_http_start(net_http **out, uv_loop_t *loop, const net_bridge_api *api,
+                   const pnb_endpoint *ep, pnb_err *err);
+/* The bound port (for ep->port 0). */
+int net_http_port(const net_http *h);
+/* Closes the viewers (each gets a close frame), stops listening and closes
+ * every connection; done(arg) runs once every handle is closed and h is
+ * freed (at once when h is NULL). */
+void net_http_close(net_http *h, void (*done)(void *arg), void *arg);
+
+#endif
