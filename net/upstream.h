@@ -7,7 +7,7 @@
 #include <stdint.h>
 #include <uv.h>
 
-#include "net/bridge.h"
+#include "net/types.h"
 #include "src/axis/axis.h"
 
 typedef struct net_upstream net_upstream;
