@@ -23,8 +23,7 @@ struct net_listener {
     int handles;                  /* open handles: listener, timer, connections */
     int closing, tick_open;
     net_disc_reason close_why;
-    void (*done)(void *arg);
-    void *done_arg;
+    net_done done;
     char *refusal;
     char addr[96];
     int port;
@@ -207,12 +206,11 @@ static void listener_check_done(net_listener *l)
 {
     if (!l->closing || l->handles > 0) return;
     assert(l->conns == NULL && l->nactive == 0);
-    void (*done)(void *) = l->done;
-    void *arg = l->done_arg;
+    net_done done = l->done;
     free(l->refusal);
     free(l->rbuf);
     free(l);
-    if (done) done(arg);
+    net_done_run(done);
 }
 
 static void on_listener_handle_closed(uv_handle_t *h)
@@ -788,11 +786,8 @@ int net_listener_start(net_listener **out, uv_loop_t *loop, const net_listener_o
 void net_listener_close(net_listener *l, net_disc_reason why, unsigned flush_ms,
                         void (*done)(void *arg), void *arg)
 {
-    if (l->closing) return;
-    l->closing = 1;
+    if (!net_close_begin(&l->closing, &l->done, done, arg)) return;
     l->close_why = why;
-    l->done = done;
-    l->done_arg = arg;
     uv_close((uv_handle_t *)&l->tcp, on_listener_handle_closed);
     uv_timer_stop(&l->tick);
     for (net_conn *c = l->conns, *next; c; c = next) {

@@ -26,8 +26,7 @@ struct net_control {
     char token[PNB_TOKEN_MAX];
     uint64_t idle_ms;
     int closing;
-    void (*done)(void *arg);
-    void *done_arg;
+    net_done done;
 };
 
 static net_control *control_of(const net_conn *c)
@@ -240,21 +239,13 @@ int net_control_port(const net_control *c) { return c ? net_listener_port(c->l) 
 static void on_listener_done(void *arg)
 {
     net_control *c = arg;
-    void (*done)(void *) = c->done;
-    void *darg = c->done_arg;
+    net_done done = c->done;
     free(c);
-    if (done) done(darg);
+    net_done_run(done);
 }
 
 void net_control_close(net_control *c, void (*done)(void *arg), void *arg)
 {
-    if (!c) {
-        if (done) done(arg);
-        return;
-    }
-    if (c->closing) return;
-    c->closing = 1;
-    c->done = done;
-    c->done_arg = arg;
+    if (!net_close_begin(c ? &c->closing : NULL, c ? &c->done : NULL, done, arg)) return;
     net_listener_close(c->l, NET_DISC_SHUTDOWN, 0, on_listener_done, c);
 }

@@ -37,8 +37,7 @@ struct net_fanout {
     net_msg_pool *pool;
     int closing;
     int open_handles;       /* the two flush handles and the open listeners */
-    void (*done)(void *arg);
-    void *done_arg;
+    net_done done;
 };
 
 static listener *listener_of(const net_conn *c)
@@ -217,11 +216,10 @@ static void maybe_finish(net_fanout *f)
 {
     if (!f->closing || f->open_handles > 0) return;
     net_msg_pool_free(f->pool);
-    void (*done)(void *) = f->done;
-    void *arg = f->done_arg;
+    net_done done = f->done;
     free(f->ls);
     free(f);
-    if (done) done(arg);
+    net_done_run(done);
 }
 
 static void on_listener_done(void *arg)
@@ -306,10 +304,7 @@ int net_fanout_start(net_fanout **out, uv_loop_t *loop, const pnb_config *cfg,
 
 void net_fanout_close(net_fanout *f, void (*done)(void *arg), void *arg)
 {
-    if (f->closing) return;
-    f->closing = 1;
-    f->done = done;
-    f->done_arg = arg;
+    if (!net_close_begin(&f->closing, &f->done, done, arg)) return;
     uv_close((uv_handle_t *)&f->flush_check, on_own_handle_closed);
     uv_close((uv_handle_t *)&f->flush_idle, on_own_handle_closed);
     for (int i = 0; i < f->nlisten; i++)

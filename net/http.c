@@ -40,8 +40,7 @@ struct net_http {
     net_viewer *viewer;        /* NULL when out of memory at start, or closing */
     int upgrading;             /* 101s in flight: they hold a viewer's place */
     int pending;               /* the listener and the viewer, still closing */
-    void (*done)(void *arg);
-    void *done_arg;
+    net_done done;
 };
 
 static net_http *server_of(const net_conn *c)
@@ -468,22 +467,14 @@ static void on_part_closed(void *arg)
 {
     net_http *h = arg;
     if (--h->pending > 0) return;
-    void (*done)(void *) = h->done;
-    void *darg = h->done_arg;
+    net_done done = h->done;
     free(h);
-    if (done) done(darg);
+    net_done_run(done);
 }
 
 void net_http_close(net_http *h, void (*done)(void *arg), void *arg)
 {
-    if (!h) {
-        if (done) done(arg);
-        return;
-    }
-    if (h->closing) return;
-    h->closing = 1;
-    h->done = done;
-    h->done_arg = arg;
+    if (!net_close_begin(h ? &h->closing : NULL, h ? &h->done : NULL, done, arg)) return;
     h->pending = 2;
     /* The viewers get their close frames before their connections close. */
     net_viewer *v = h->viewer;

@@ -14,8 +14,7 @@ struct net_tcpserver {
     net_tcpserver_opts opts;
     char host[64];
     int closing, flushing;
-    void (*done)(void *arg);
-    void *done_arg;
+    net_done done;
     net_tcpserver_stats stats;
 };
 
@@ -172,19 +171,15 @@ int net_tcpserver_broadcast(net_tcpserver *s, const void *data, size_t len)
 static void on_listener_done(void *arg)
 {
     net_tcpserver *s = arg;
-    void (*done)(void *) = s->done;
-    void *darg = s->done_arg;
+    net_done done = s->done;
     free(s);
-    if (done) done(darg);
+    net_done_run(done);
 }
 
 void net_tcpserver_close(net_tcpserver *s, unsigned flush_ms, void (*done)(void *arg),
                          void *arg)
 {
-    if (s->closing) return;
-    s->closing = 1;
+    if (!net_close_begin(&s->closing, &s->done, done, arg)) return;
     s->flushing = flush_ms > 0;
-    s->done = done;
-    s->done_arg = arg;
     net_listener_close(s->l, NET_DISC_SHUTDOWN, flush_ms, on_listener_done, s);
 }

@@ -65,6 +65,36 @@ typedef struct net_bridge_stats {
     double latency_sum_s;
 } net_bridge_stats;
 
+/* ---- completions -----------------------------------------------------------
+ *
+ * Every module closes asynchronously (its handles close on the loop):
+ * close(x, done, arg) runs done(arg) once, after x is freed. */
+typedef struct net_done {
+    void (*fn)(void *arg);          /* NULL: nothing to run */
+    void *arg;
+} net_done;
+
+static inline void net_done_run(net_done d)
+{
+    if (d.fn) d.fn(d.arg);
+}
+
+/* The start of a module's close: 1 when the caller goes on closing (the
+ * flag is set and done kept in slot); 0 when closing is NULL (no module:
+ * done runs now) or the module is closing already. */
+static inline int net_close_begin(int *closing, net_done *slot, void (*fn)(void *arg),
+                                  void *arg)
+{
+    if (!closing) {
+        net_done_run((net_done){fn, arg});
+        return 0;
+    }
+    if (*closing) return 0;
+    *closing = 1;
+    *slot = (net_done){fn, arg};
+    return 1;
+}
+
 /* ---- logging -------------------------------------------------------------
  *
  * A module logs through the logger it was given: one line (no newline) at a

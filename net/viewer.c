@@ -47,8 +47,7 @@ struct net_viewer {
     int fk_cap;
     uint64_t frames_sent, frames_skipped, events_sent;
     int pending;                /* handles and modules still closing */
-    void (*done)(void *arg);
-    void *done_arg;
+    net_done done;
 };
 
 /* ---- the embedded page ------------------------------------------------------ */
@@ -350,10 +349,9 @@ static void viewer_check_done(net_viewer *v)
     }
     free(v->fk_pos);
     free(v->fk_rot);
-    void (*done)(void *) = v->done;
-    void *arg = v->done_arg;
+    net_done done = v->done;
     free(v);
-    if (done) done(arg);
+    net_done_run(done);
 }
 
 static void on_hub_closed(void *arg) { viewer_check_done(arg); }
@@ -363,11 +361,10 @@ static void on_flush_closed(uv_handle_t *hd) { viewer_check_done(hd->data); }
 void net_viewer_close(net_viewer *v, void (*done)(void *arg), void *arg)
 {
     if (!v) {
-        if (done) done(arg);
+        net_done_run((net_done){done, arg});
         return;
     }
-    v->done = done;
-    v->done_arg = arg;
+    v->done = (net_done){done, arg};
     v->pending = 2;
     uv_timer_stop(&v->flush);
     uv_close((uv_handle_t *)&v->flush, on_flush_closed);

@@ -46,8 +46,7 @@ struct net_ws_hub {
     net_ws_join_fn on_join;
     void *join_user;
     int closing;
-    void (*done)(void *arg);
-    void *done_arg;
+    net_done done;
 };
 
 /* ---- messages ------------------------------------------------------------- */
@@ -399,22 +398,14 @@ static void on_hub_closed(uv_handle_t *hd)
     /* Owners detach their conns as they close them; any still here must
      * not point at a freed hub. */
     while (h->conns) net_ws_conn_detach(h->conns);
-    void (*done)(void *) = h->done;
-    void *arg = h->done_arg;
+    net_done done = h->done;
     free(h);
-    if (done) done(arg);
+    net_done_run(done);
 }
 
 void net_ws_hub_close(net_ws_hub *h, void (*done)(void *arg), void *arg)
 {
-    if (!h) {
-        if (done) done(arg);
-        return;
-    }
-    if (h->closing) return;
-    h->closing = 1;
-    h->done = done;
-    h->done_arg = arg;
+    if (!net_close_begin(h ? &h->closing : NULL, h ? &h->done : NULL, done, arg)) return;
     /* A parting close frame, where the socket takes it now; the owner
      * closes the connection right after, so nothing waits for it.  With a
      * write in flight or queued it is not sent at all, so a frame is never
