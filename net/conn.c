@@ -306,15 +306,14 @@ static void start_shutdown(net_conn *c)
 
 size_t net_conn_unsent(const net_conn *c)
 {
-    return c->qbytes + c->fly_bytes +
-           uv_stream_get_write_queue_size((const uv_stream_t *)&c->tcp);
+    /* libuv's count is what the write in flight has not written yet. */
+    return c->qbytes + uv_stream_get_write_queue_size((const uv_stream_t *)&c->tcp);
 }
 
 static void release_fly(net_conn *c)
 {
     for (int i = 0; i < c->nfly; i++) net_msg_unref(c->fly[i]);
     c->nfly = 0;
-    c->fly_bytes = 0;
 }
 
 static void on_write(uv_write_t *req, int status)
@@ -395,8 +394,6 @@ void net_conn_flush(net_conn *c)
         bufs[first].base += done;
         bufs[first].len -= done;
     }
-    c->fly_bytes = 0;
-    for (int i = first; i < n; i++) c->fly_bytes += bufs[i].len;
     c->writing = 1;
     c->write_start_ns = uv_hrtime();
     int rc = uv_write(&c->wreq, (uv_stream_t *)&c->tcp, bufs + first, (unsigned)(n - first),

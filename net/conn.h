@@ -100,7 +100,7 @@ typedef struct net_conn_limits {
     size_t queue_max;             /* messages waiting behind the write in flight */
     size_t queue_bytes;           /* bytes waiting behind the write in flight */
     net_overflow overflow;        /* what passing queue_max or queue_bytes does */
-    size_t backlog_bytes;         /* unsent bytes (queued, in flight, in libuv) that close */
+    size_t backlog_bytes;         /* unsent bytes (net_conn_unsent) that close */
     uint64_t write_timeout_ms;    /* a write in flight longer closes (timeout) */
     uint64_t input_per_s;         /* bytes a second the peer may send (then on_flood) */
     uint64_t auth_ms;             /* from accept until net_conn_authed, else closed (timeout) */
@@ -204,7 +204,6 @@ struct net_conn {
     size_t qcap, qhead, qlen, qbytes;
     net_msg *fly[NET_CONN_GATHER];/* the write in flight */
     int nfly;
-    size_t fly_bytes;
     uint64_t write_start_ns;
     uint64_t deadline_ns, auth_deadline_ns, linger_ns;
     uint64_t in_window_ns, in_window_bytes, input_per_s;
@@ -227,7 +226,8 @@ int net_conn_eof(const net_conn *c);
 int net_conn_writing(const net_conn *c);
 /* Messages queued behind the write in flight. */
 size_t net_conn_queued(const net_conn *c);
-/* Bytes not yet taken by the kernel: queued, in flight, and in libuv. */
+/* Bytes not yet taken by the kernel: queued, and what the write in flight
+ * has left. */
 size_t net_conn_unsent(const net_conn *c);
 uint64_t net_conn_connected_ns(const net_conn *c);
 /* Messages and bytes handed to the kernel, and messages dropped. */

@@ -11,7 +11,8 @@
  *
  * Then the connection layer alone (net/conn.h): a listener whose client
  * stops reading skips to the newest message, and one past its backlog is
- * closed and counted. */
+ * closed and counted; a per-address cap refuses a second connection, and
+ * an authentication deadline closes the one that never authenticates. */
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <poll.h>
@@ -498,9 +499,92 @@ static void test_layer(void)
     free(x);
 }
 
+/* Admission: one connection per address, and 200 ms to authenticate. */
+typedef struct afix {
+    uv_loop_t loop;
+    uv_timer_t timer;
+    net_listener *l;
+    int opened, refused_ip, timeouts, authed_alive, ticks, done;
+    int auth_next;            /* the next connection authenticates at once */
+    int fd;                   /* the test's side of that connection */
+} afix;
+
+static void af_open(net_conn *c)
+{
+    afix *x = net_listener_user(net_conn_listener(c));
+    x->opened++;
+    if (x->auth_next) net_conn_authed(c);
+}
+
+static void af_close(net_conn *c, net_disc_reason why)
+{
+    afix *x = net_listener_user(net_conn_listener(c));
+    (void)c;
+    if (why == NET_DISC_TIMEOUT) x->timeouts++;
+}
+
+static void af_refuse(net_listener *l, const char *peer, const char *why)
+{
+    afix *x = net_listener_user(l);
+    (void)peer;
+    if (strcmp(why, "max_per_ip") == 0) x->refused_ip++;
+}
+
+static void af_done(void *arg) { ((afix *)arg)->done = 1; }
+
+static const net_conn_ops af_ops = {
+    .on_open = af_open, .on_close = af_close, .on_refuse = af_refuse};
+
+static void af_tick(uv_timer_t *t)
+{
+    afix *x = t->data;
+    x->ticks++;
+    if (x->ticks == 300) {
+        /* The first is gone (its deadline passed): an authenticated one. */
+        x->auth_next = 1;
+        x->fd = dial(net_listener_port(x->l));
+    }
+    if (x->ticks == 700) {
+        x->authed_alive = net_listener_count(x->l);
+        uv_timer_stop(t);
+        uv_close((uv_handle_t *)t, NULL);
+        net_listener_close(x->l, NET_DISC_SHUTDOWN, 0, af_done, x);
+    }
+}
+
+static void test_admission(void)
+{
+    afix *x = calloc(1, sizeof *x);
+    CHECK_INT(uv_loop_init(&x->loop), 0);
+    net_listener_opts o = {.host = "127.0.0.1",
+                           .lim = {.max_per_ip = 1, .auth_ms = 200, .tick_ms = 20},
+                           .ops = &af_ops,
+                           .user = x,
+                           .conn_size = sizeof(net_conn)};
+    pnb_err err = {{0}};
+    CHECK_INT(net_listener_start(&x->l, &x->loop, &o, &err), 0);
+    if (!x->l) return;
+    int a = dial(net_listener_port(x->l)), b = dial(net_listener_port(x->l));
+    uv_timer_init(&x->loop, &x->timer);
+    x->timer.data = x;
+    uv_timer_start(&x->timer, af_tick, 1, 1);
+    uv_run(&x->loop, UV_RUN_DEFAULT);
+    CHECK_INT(x->opened, 2);       /* the first, then the authenticated one */
+    CHECK_INT(x->refused_ip, 1);   /* the second from the same address */
+    CHECK_INT(x->timeouts, 1);     /* the first never authenticated */
+    CHECK_INT(x->authed_alive, 1); /* the authenticated one outlived 200 ms */
+    CHECK_INT(x->done, 1);
+    CHECK_INT(uv_loop_close(&x->loop), 0);
+    close(a);
+    close(b);
+    close(x->fd);
+    free(x);
+}
+
 int main(void)
 {
     test_fake_bridge();
     test_layer();
+    test_admission();
     return check_summary("test_conn");
 }
