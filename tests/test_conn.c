@@ -26,7 +26,7 @@
 #include "net/conn.h"
 #include "net/control.h"
 #include "net/http.h"
-#include "tests/check.h"
+#include "tests/support/check.h"
 
 #define TOKEN "s3cret"
 
