@@ -27,6 +27,7 @@
 #include "net/control.h"
 #include "net/http.h"
 #include "tests/support/check.h"
+#include "tests/support/play_client.h"
 
 #define TOKEN "s3cret"
 
@@ -165,21 +166,6 @@ static void *loop_main(void *arg)
 
 /* ---- blocking clients on the test thread -------------------------------------------- */
 
-static int dial(int port)
-{
-    int fd = socket(AF_INET, SOCK_STREAM, 0);
-    struct sockaddr_in sa;
-    memset(&sa, 0, sizeof sa);
-    sa.sin_family = AF_INET;
-    sa.sin_port = htons((uint16_t)port);
-    sa.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    if (connect(fd, (struct sockaddr *)&sa, sizeof sa) != 0) {
-        close(fd);
-        return -1;
-    }
-    return fd;
-}
-
 static void send_all(int fd, const char *s)
 {
     size_t n = strlen(s), off = 0;
@@ -241,14 +227,14 @@ static void test_control(int port, fake *f)
 {
     char buf[8192];
     /* A request before auth: refused, then closed. */
-    int fd = dial(port);
+    int fd = pc_connect(port, 0);
     CHECK(fd >= 0);
     CHECK(ctl_req(fd, "{\"cmd\":\"status\"}\n", buf, sizeof buf));
     CHECK_MSG(strstr(buf, "\"ok\":false") != NULL, "before auth: %s", buf);
     CHECK(closed_soon(fd, 3000));
     close(fd);
     /* A wrong token: the same. */
-    fd = dial(port);
+    fd = pc_connect(port, 0);
     CHECK(ctl_req(fd, "{\"cmd\":\"auth\",\"token\":\"wrong\"}\n", buf, sizeof buf));
     CHECK_MSG(strstr(buf, "\"ok\":false") != NULL, "wrong token: %s", buf);
     CHECK(closed_soon(fd, 3000));
@@ -258,7 +244,7 @@ static void test_control(int port, fake *f)
     pthread_mutex_unlock(&f->mu);
 
     /* The right token, then a status answered from the fake, then cues. */
-    fd = dial(port);
+    fd = pc_connect(port, 0);
     CHECK(ctl_req(fd, "{\"cmd\":\"auth\",\"token\":\"" TOKEN "\"}\n", buf, sizeof buf));
     CHECK_MSG(strstr(buf, "\"ok\":true") != NULL, "auth: %s", buf);
     CHECK(ctl_req(fd, "{\"cmd\":\"status\",\"id\":7}\n", buf, sizeof buf));
@@ -284,10 +270,10 @@ static void test_control(int port, fake *f)
     /* Full: with 16 open (this one and 15 more), the 17th is told and closed. */
     int more[NET_CONTROL_MAX_CONNS];
     for (int i = 0; i < NET_CONTROL_MAX_CONNS - 1; i++) {
-        more[i] = dial(port);
+        more[i] = pc_connect(port, 0);
         CHECK(ctl_req(more[i], "{\"cmd\":\"auth\",\"token\":\"" TOKEN "\"}\n", buf, sizeof buf));
     }
-    int extra = dial(port);
+    int extra = pc_connect(port, 0);
     CHECK(ctl_req(extra, "", buf, sizeof buf));
     CHECK_MSG(strstr(buf, "too many control connections") != NULL, "17th: %s", buf);
     CHECK(closed_soon(extra, 3000));
@@ -299,7 +285,7 @@ static void test_control(int port, fake *f)
     shutdown(more[0], SHUT_WR);
     CHECK(closed_soon(more[0], 3000));
     close(more[0]);
-    int again = dial(port);
+    int again = pc_connect(port, 0);
     CHECK(ctl_req(again, "{\"cmd\":\"auth\",\"token\":\"" TOKEN "\"}\n", buf, sizeof buf));
     CHECK_MSG(strstr(buf, "\"ok\":true") != NULL, "a freed slot: %s", buf);
     close(again);
@@ -311,7 +297,7 @@ static void test_http(int port, fake *f)
 {
     char buf[8192];
     int eof = 0;
-    int fd = dial(port);
+    int fd = pc_connect(port, 0);
     send_all(fd, "GET /status HTTP/1.1\r\nHost: a\r\n\r\n");
     read_until(fd, buf, sizeof buf, "}\n", 3000, &eof);
     CHECK_MSG(strncmp(buf, "HTTP/1.1 200", 12) == 0 && strstr(buf, "\"bridge\":\t\"fake\""),
@@ -329,12 +315,12 @@ static void test_http(int port, fake *f)
 
     /* Full: the 65th connection gets 503 and a close. */
     int conns[NET_HTTP_MAX_CONNS];
-    for (int i = 0; i < NET_HTTP_MAX_CONNS; i++) conns[i] = dial(port);
+    for (int i = 0; i < NET_HTTP_MAX_CONNS; i++) conns[i] = pc_connect(port, 0);
     /* Every one is accepted once one request on the last is answered. */
     send_all(conns[NET_HTTP_MAX_CONNS - 1], "GET /healthz HTTP/1.1\r\nHost: a\r\n\r\n");
     read_until(conns[NET_HTTP_MAX_CONNS - 1], buf, sizeof buf, "ok\n", 3000, &eof);
     CHECK_MSG(strstr(buf, "200 OK") != NULL, "the 64th: %.80s", buf);
-    int extra = dial(port);
+    int extra = pc_connect(port, 0);
     read_until(extra, buf, sizeof buf, NULL, 3000, &eof);
     CHECK_MSG(strncmp(buf, "HTTP/1.1 503", 12) == 0 && eof, "the 65th: %.80s", buf);
     close(extra);
@@ -458,15 +444,8 @@ static void run_listener(lfix *x, size_t queue_max, net_overflow policy, size_t 
     pnb_err err = {{0}};
     CHECK_INT(net_listener_start(&x->l, &x->loop, &o, &err), 0);
     if (!x->l) return;
-    int fd = socket(AF_INET, SOCK_STREAM, 0);
-    int rcv = 4096;
-    setsockopt(fd, SOL_SOCKET, SO_RCVBUF, &rcv, sizeof rcv);
-    struct sockaddr_in sa;
-    memset(&sa, 0, sizeof sa);
-    sa.sin_family = AF_INET;
-    sa.sin_port = htons((uint16_t)net_listener_port(x->l));
-    sa.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    CHECK_INT(connect(fd, (struct sockaddr *)&sa, sizeof sa), 0);
+    int fd = pc_connect(net_listener_port(x->l), 4096);
+    CHECK(fd >= 0);
     uv_timer_init(&x->loop, &x->timer);
     x->timer.data = x;
     uv_timer_start(&x->timer, lf_tick, 5, 1);
@@ -542,7 +521,7 @@ static void af_tick(uv_timer_t *t)
     if (x->ticks == 300) {
         /* The first is gone (its deadline passed): an authenticated one. */
         x->auth_next = 1;
-        x->fd = dial(net_listener_port(x->l));
+        x->fd = pc_connect(net_listener_port(x->l), 0);
     }
     if (x->ticks == 700) {
         x->authed_alive = net_listener_count(x->l);
@@ -564,7 +543,7 @@ static void test_admission(void)
     pnb_err err = {{0}};
     CHECK_INT(net_listener_start(&x->l, &x->loop, &o, &err), 0);
     if (!x->l) return;
-    int a = dial(net_listener_port(x->l)), b = dial(net_listener_port(x->l));
+    int a = pc_connect(net_listener_port(x->l), 0), b = pc_connect(net_listener_port(x->l), 0);
     uv_timer_init(&x->loop, &x->timer);
     x->timer.data = x;
     uv_timer_start(&x->timer, af_tick, 1, 1);
