@@ -22,6 +22,7 @@ struct net_listener {
     int nactive;                  /* counted: accepted and not closing */
     int handles;                  /* open handles: listener, timer, connections */
     int closing, tick_open;
+    int timed;                    /* the limits need the tick while connections exist */
     net_disc_reason close_why;
     net_done done;
     char *refusal;
@@ -252,6 +253,7 @@ static void on_conn_closed(uv_handle_t *h)
     free(c);
     l->handles--;
     if (l->closing && !l->conns) close_tick(l);
+    else if (!l->closing && !l->conns) uv_timer_stop(&l->tick);
     listener_check_done(l);
 }
 
@@ -650,6 +652,8 @@ static void on_connection(uv_stream_t *server, int status)
         net_conn_close(c, NET_DISC_LIMIT);
         return;
     }
+    if (l->timed && !uv_is_active((uv_handle_t *)&l->tick))
+        uv_timer_start(&l->tick, on_tick, lim->tick_ms, lim->tick_ms);
     c->counted = 1;
     l->nactive++;
     l->stats.accepted++;
@@ -771,11 +775,11 @@ int net_listener_start(net_listener **out, uv_loop_t *loop, const net_listener_o
     } else {
         snprintf(l->addr, sizeof l->addr, "%s%s%s:%d", lb, host, rb, opts->port);
     }
-    /* Only a listener with something to time needs the tick. */
+    /* Only a listener with something to time needs the tick, and only
+     * while it has connections (an idle listener does not wake the loop). */
     const net_conn_limits *lim = &l->o.lim;
-    if (lim->write_timeout_ms || lim->auth_ms || lim->backlog_bytes || opts->ops->on_deadline) {
-        uv_timer_start(&l->tick, on_tick, lim->tick_ms, lim->tick_ms);
-    }
+    l->timed = lim->write_timeout_ms || lim->auth_ms || lim->backlog_bytes ||
+               opts->ops->on_deadline;
     *out = l;
     return 0;
 }

@@ -31,7 +31,8 @@
  *   owner, only on_refuse.
  * - Deadlines (a write timeout, the owner's deadline, a pre-authentication
  *   deadline, the linger of a graceful close) are checked by one timer per
- *   listener every tick_ms, so they hold to within that tick.
+ *   listener every tick_ms, so they hold to within that tick; the timer
+ *   runs only while the listener has connections.
  * - Everything runs on the loop thread; nothing here blocks or allocates per
  *   write beyond the queue's growth.
  */
