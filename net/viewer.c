@@ -33,7 +33,7 @@ typedef struct fk_cache {
 } fk_cache;
 
 struct net_viewer {
-    net_bridge *b;
+    net_logger log;
     uv_loop_t *loop;
     net_ws_hub *hub;
     uv_timer_t flush;           /* sends held frames when no newer one came */
@@ -47,8 +47,7 @@ struct net_viewer {
     int fk_cap;
     uint64_t frames_sent, frames_skipped, events_sent;
     int pending;                /* handles and modules still closing */
-    void (*done)(void *arg);
-    void *done_arg;
+    net_done done;
 };
 
 /* ---- the embedded page ------------------------------------------------------ */
@@ -150,8 +149,8 @@ static int avatar_slot(net_viewer *v, const char *name)
     }
     if (!v->overflow_logged) {
         v->overflow_logged = 1;
-        net_bridge_log(v->b, PNB_LOG_WARN, "viewer: more than %d avatars; '%s' is not shown",
-                       NET_WS_SLOTS, name);
+        net_log(&v->log, PNB_LOG_WARN, "viewer: more than %d avatars; '%s' is not shown",
+                NET_WS_SLOTS, name);
     }
     return -1;
 }
@@ -221,7 +220,7 @@ void net_viewer_event(net_http *h, const char *json)
     int ok = cJSON_IsObject(o);
     cJSON_Delete(o);
     if (!ok) {
-        net_bridge_log(v->b, PNB_LOG_WARN, "viewer: event is not a JSON object: %.80s", json);
+        net_log(&v->log, PNB_LOG_WARN, "viewer: event is not a JSON object: %.80s", json);
         return;
     }
     size_t n = strlen(json) + 40;
@@ -320,13 +319,13 @@ int net_viewer_pn_fk(net_http *h, int with_disp, net_viewer_fk *out)
 
 /* ---- life cycle ------------------------------------------------------------------------ */
 
-net_viewer *net_viewer_new(net_bridge *b)
+net_viewer *net_viewer_new(uv_loop_t *loop, net_logger log)
 {
     net_viewer *v = calloc(1, sizeof *v);
     if (!v) return NULL;
-    v->b = b;
-    v->loop = net_bridge_loop(b);
-    v->hub = net_ws_hub_new(b, on_join, v);
+    v->log = log;
+    v->loop = loop;
+    v->hub = net_ws_hub_new(loop, log, on_join, v);
     if (!v->hub) {
         free(v);
         return NULL;
@@ -350,10 +349,9 @@ static void viewer_check_done(net_viewer *v)
     }
     free(v->fk_pos);
     free(v->fk_rot);
-    void (*done)(void *) = v->done;
-    void *arg = v->done_arg;
+    net_done done = v->done;
     free(v);
-    if (done) done(arg);
+    net_done_run(done);
 }
 
 static void on_hub_closed(void *arg) { viewer_check_done(arg); }
@@ -363,11 +361,10 @@ static void on_flush_closed(uv_handle_t *hd) { viewer_check_done(hd->data); }
 void net_viewer_close(net_viewer *v, void (*done)(void *arg), void *arg)
 {
     if (!v) {
-        if (done) done(arg);
+        net_done_run((net_done){done, arg});
         return;
     }
-    v->done = done;
-    v->done_arg = arg;
+    v->done = (net_done){done, arg};
     v->pending = 2;
     uv_timer_stop(&v->flush);
     uv_close((uv_handle_t *)&v->flush, on_flush_closed);
