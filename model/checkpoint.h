@@ -61,6 +61,8 @@
  *   field".
  * The sidecar (cJSON, written by nn_sidecar_write) is an object:
  *   "format": "pnbridge-model-sidecar", "version": 1,
+ *   "model_format_version": the .pnm header's format version,
+ *   "model_version": "1.0" (only when set: a released model's name),
  *   "header": {"kind", "first_layer", and the key sizes "features", "m",
  *              "w0", "hidden_layers", "hiddenN_width/_kernel/_dilation",
  *              "out_kernel", "out_dilation", "rate", "context", "min_gap",
@@ -120,6 +122,8 @@ typedef struct nn_sidecar {
     nn_sidecar_source source[NN_SIDECAR_MAX_SOURCES]; /* "sources", when trained so */
     int n_sources;
     char joint_map[256];      /* map name or path, e.g. "bandai-namco" */
+    char model_version[32];   /* the name a released model goes by, e.g.
+                                 "1.0"; "" (not written) for the others */
     float mean[NN_FEAT];      /* feature standardisation, see window.h */
     float std[NN_FEAT];       /* all > 0 */
     char **data;              /* training data list (n_data), owned */

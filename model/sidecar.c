@@ -237,6 +237,9 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
     }
     ok = cJSON_AddStringToObject(root, "format", SIDECAR_FORMAT) != NULL;
     ok = ok && cJSON_AddNumberToObject(root, "version", 1) != NULL;
+    ok = ok && cJSON_AddNumberToObject(root, "model_format_version", h->version) != NULL;
+    if (ok && sc && sc->model_version[0])
+        ok = cJSON_AddStringToObject(root, "model_version", sc->model_version) != NULL;
     if (ok && sc && sc->command) ok = cJSON_AddStringToObject(root, "command", sc->command) != NULL;
     ok = ok && cJSON_AddStringToObject(root, "joint_map", sc ? sc->joint_map : "") != NULL;
     cJSON_AddItemToObject(root, "header", hd);
@@ -441,6 +444,17 @@ static int read_fields(const char *path, const cJSON *root, const nn_model_heade
         || read_stats(path, feat, "std", sc->std, 1, err) < 0)
         return -1;
 
+    /* Both are absent in sidecars written before them. */
+    const cJSON *fv = cJSON_GetObjectItemCaseSensitive(root, "model_format_version");
+    if (fv && (!cJSON_IsNumber(fv) || fv->valuedouble != (double)h->version))
+        return pnb_err_set(err, "%s: sidecar does not match its model: model_format_version is "
+                           "not the model's %u", path, h->version);
+    const cJSON *mv = cJSON_GetObjectItemCaseSensitive(root, "model_version");
+    if (mv) {
+        if (!cJSON_IsString(mv) || strlen(mv->valuestring) >= sizeof sc->model_version)
+            return pnb_err_set(err, "%s: sidecar has a bad field: model_version", path);
+        snprintf(sc->model_version, sizeof sc->model_version, "%s", mv->valuestring);
+    }
     const cJSON *jm = cJSON_GetObjectItemCaseSensitive(root, "joint_map");
     if (jm) {
         if (!cJSON_IsString(jm) || strlen(jm->valuestring) >= sizeof sc->joint_map)

@@ -36,6 +36,21 @@ static int write_all(const char *path, const void *b, long n)
     return fclose(f) == 0 && ok ? 0 : -1;
 }
 
+/* The number at key of the sidecar of model path, or -1. */
+static int json_number(const char *model_path, const char *key)
+{
+    char json[1200];
+    long n;
+    if (nn_sidecar_path(model_path, json, sizeof json) < 0) return -1;
+    unsigned char *b = read_all(json, &n);
+    cJSON *root = b ? cJSON_ParseWithLength((const char *)b, (size_t)n) : NULL;
+    const cJSON *v = cJSON_GetObjectItemCaseSensitive(root, key);
+    int r = cJSON_IsNumber(v) ? v->valueint : -1;
+    cJSON_Delete(root);
+    free(b);
+    return r;
+}
+
 /* A small connector with random weights and a filled-in sidecar. */
 static void make_model_hint(nn_connector *c, nn_sidecar *sc, uint64_t seed, int root_hint)
 {
@@ -58,6 +73,7 @@ static void make_model_hint(nn_connector *c, nn_sidecar *sc, uint64_t seed, int 
     nn_fill_uniform(c->p.params, c->p.total, 0.5f, &rng);
     nn_sidecar_init(sc);
     snprintf(sc->joint_map, sizeof sc->joint_map, "bandai-namco");
+    snprintf(sc->model_version, sizeof sc->model_version, "1.0");
     for (int i = 0; i < NN_FEAT; i++) {
         sc->mean[i] = 0.1f * (float)i - 1.3f;
         sc->std[i] = 0.01f + 0.37f * (float)i;
@@ -128,6 +144,7 @@ static void test_members(void)
     }
     CHECK_INT(sd.n_members, 3);
     if (sd.n_members == 3) CHECK_STR(sd.member_command[2], "pnbridge train --seed 12");
+    CHECK_INT(json_number(path, "model_format_version"), NN_MODEL_VERSION_MEMBERS);
     nn_sidecar_free(&sd);
     CHECK(nn_model_load_members(path, 2, d, 2, &n, NULL, &err) < 0);
     CHECK(strstr(err.msg, "3 members, at most 2") != NULL);
@@ -250,6 +267,8 @@ static void test_round_trip(void)
     CHECK_INT(d.cfg.freeze_first, 1);
     CHECK_INT(d.cfg.max_batch, 1);
     CHECK_STR(sd.joint_map, "bandai-namco");
+    CHECK_STR(sd.model_version, "1.0");
+    CHECK_INT(json_number(path, "model_format_version"), NN_MODEL_VERSION);
     CHECK(memcmp(sd.mean, sc.mean, sizeof sc.mean) == 0);
     CHECK(memcmp(sd.std, sc.std, sizeof sc.std) == 0);
     CHECK_INT(sd.n_data, 2);
@@ -552,6 +571,14 @@ static void ed_bad_data(cJSON *r)
 {
     cJSON_ReplaceItemInObject(r, "training_data", cJSON_CreateNumber(3));
 }
+static void ed_format_version(cJSON *r)
+{
+    cJSON_ReplaceItemInObject(r, "model_format_version", cJSON_CreateNumber(2));
+}
+static void ed_model_version(cJSON *r)
+{
+    cJSON_ReplaceItemInObject(r, "model_version", cJSON_CreateNumber(1));
+}
 
 static void test_damaged_sidecar(void)
 {
@@ -586,6 +613,10 @@ static void test_damaged_sidecar(void)
     EXPECT_JSON("sidecar feature statistics are bad: std[5] is not a finite number");
     put_json(ed_bad_data);
     EXPECT_JSON("sidecar has a bad field: training_data");
+    put_json(ed_format_version);
+    EXPECT_JSON("sidecar does not match its model: model_format_version");
+    put_json(ed_model_version);
+    EXPECT_JSON("sidecar has a bad field: model_version");
 
     /* The sidecar of another model (same architecture, other weights). */
     nn_connector c;
