@@ -1,7 +1,7 @@
 cmake_minimum_required(VERSION 3.18)
 project(pnbridge VERSION 0.1.0 LANGUAGES C)
 
-# Layers (DESIGN.md, "Layers"), each one static library, linked one way:
+# Layers (DESIGN.md §2), each one static library, linked one way:
 #
 #   pnbcore   src/{base,bvh,axis,proto,splice,synth}   no libuv, no BLAS
 #   pnbmodel  model/        the network, on OpenBLAS   -> pnbcore

@@ -1,7 +1,7 @@
 /* The motion autoencoder (paper eq. 1-3; Kato, Manabe and Yata, after
  * Holden, Saito and Komura 2016): one temporal convolution and its tied
  * transpose, whose filter bank W0 becomes the connector's first layer and
- * the kata detector's features (DESIGN §5, §6).
+ * stays in every model file as trained (DESIGN §5.1).
  *
  *   encoder  H = ReLU(X * W0 + b0)          X (B, 64, T), H (B, m, T)
  *   decoder  Y = (H - b0) *^T W0             the transposed convolution

@@ -1,4 +1,4 @@
-/* The model file (DESIGN §5): NAME.pnm, a fixed header, a tensor table
+/* The model file (DESIGN §10.1-10.2): NAME.pnm, a fixed header, a tensor table
  * and one contiguous float32 block (the connector's nn_params block, read
  * in one go, or several such blocks back to back: the members of an
  * ensemble, below), plus the JSON sidecar NAME.json with what the weights need

@@ -1,4 +1,4 @@
-/* The connector (paper eq. 4-5, DESIGN §5 default shape): a fully
+/* The connector (paper eq. 4-5, DESIGN §5.2 "Default shape"): a fully
  * convolutional network that fills the gap between X1 (the last ctx frames
  * before a switch) and X2 (the first ctx frames after it).
  *
@@ -51,15 +51,15 @@
  * rate drifts the 410k filter weights), and a frozen step skips l0's
  * weight gradient (about 30% of a step).  Frozen is the default.  At a
  * tenth of the rate (first_lr_scale, pnbridge train --l0-lr 0.1) and a
- * full run, fine-tuning wins on the validation loss (session 8, the root
- * hint, seed 4, EMA: 0.0669 against 0.0758 frozen), and in `pnbridge
+ * full run, fine-tuning wins on the validation loss (the root hint, seed
+ * 4, EMA: 0.0669 against 0.0758 frozen, model 0.5), and in `pnbridge
  * eval` at gap 30 (3.33 against 3.50 cm), not at gap 15 (1.55 against
  * 1.54); model/README.md has the figures and where the shipped model
  * uses it.
  *
  * The parameter block also carries the autoencoder's filter bank as
  * trained, "ae.w0" and "ae.b0", which the connector never changes: the
- * model file is then self-contained for the kata detector (DESIGN §6).
+ * model file gives the autoencoder back (nn_ae_from_connector, DESIGN §5.1).
  * Adam runs over the block from l0 on (or from l0.wm on when the first
  * layer is frozen), so frozen tensors stay bit-identical.
  *
@@ -103,7 +103,7 @@
  * starting at 0, so a new hint connector starts as the Hermite fill too.
  * Without it, the runtime's pin (model/infer.h, step 4) moves each view's
  * hip by 8 cm on average at the end of a 15-frame gap and 20 cm at 30
- * (the shipped model of session 6 on the Bandai-Namco validation clips):
+ * (model 0.4, which has no hint, on the Bandai-Namco validation clips):
  * the net guesses how far the performer goes, and the pin bends its guess.
  * (A first form held the miss of the Hermite canvas's own root instead;
  * its heavy tail, up to 14 standard deviations where the feature cubic
@@ -175,7 +175,7 @@ typedef struct nn_conn_config {
     int root_hint;        /* 1: four more input channels tell the net where the
                              root must go (see "Root hint" above); 0 here and
                              in every model from before it, 1 by default in
-                             pnbridge train since session 7 */
+                             pnbridge train (model 0.5 was the first) */
     int trained_reversed; /* 1: the training data held every copy played
                              backwards too (pnbridge train --reverse), so the
                              runtime averages over the reversed window as

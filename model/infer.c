@@ -133,56 +133,14 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
     if (max_gap) *max_gap = rt->max_gap;
 }
 
-/* Why the output is smoothed, and how (step 4b, model/infer.h).  The raw
- * connector wiggles from frame to frame.  Figures from `pnbridge eval
- * --model model/default.pnm --data <bandai-namco-1>/data --map
- * bandai-namco --smooth X [--mirror off]` (34 validation clips, 30 fps;
- * linear interpolation's jerk 100 / 45 / 21 m/s^3 at gaps 5 / 15 / 30, the
- * truth's 88 / 84 / 82; Hermite's MPJPE 0.41 / 2.50 / 5.90 cm).
- *  - Sessions 3 to 5 filtered the residual over the cubic Hermite of the
- *    positions: a taper to zero over the frames next to each join, then
- *    passes of [1 2 1] / 4.  On the session 5 model its lightest setting
- *    whose jerk stayed below linear's at gap 30 (8 passes, a 6-frame
- *    taper) gave 0.38 / 1.71 / 3.88 cm, against 0.42 / 1.69 / 3.83 raw:
- *    a fixed filter cannot tell where the fill is smooth already.
- *  - Now the fill is the nearest curve, in the least-squares sense, to
- *    the averaged output, with a penalty on its third differences over the
- *    gap and both joins (nn_jerk_smooth); the context frames stay fixed.
- *    On the same model: 0.32 / 1.65 / 3.81 cm at weight 60, the jerk at
- *    gap 30 as far below linear's as the old filter's (19 against 21).
- *  - The bone fit then took it to 0.31 / 1.61 / 3.76 (model/README.md).
- * MPJPE cm and jerk m/s^3 at gaps 5 | 15 | 30 by one weight at every gap
- * (--smooth X), on session 7's shipped model (one connector: the root hint, seed 4;
- * bone fit on, the two directions of time cross-faded), all four views |
- * two (--mirror off, as the live splicer runs):
- *       0  0.39 133 | 1.57 125 | 3.50 101    0.40 143 | 1.64 156 | 3.64 132
- *      10  0.31  51 | 1.54  38 | 3.49  27    0.31  51 | 1.60  39 | 3.61  30
- *      20  0.31  51 | 1.54  35 | 3.48  25    0.31  51 | 1.60  36 | 3.61  27
- *      40  0.31  51 | 1.55  33 | 3.48  23    0.31  51 | 1.60  34 | 3.60  25
- *      60  0.31  51 | 1.55  31 | 3.48  22    0.31  51 | 1.60  32 | 3.60  23
- *     100  0.31  50 | 1.57  30 | 3.49  21    0.31  50 | 1.61  31 | 3.59  22
- *     150  0.31  50 | 1.59  29 | 3.49  20    0.31  50 | 1.63  30 | 3.59  21
- *     300  0.31  50 | 1.65  28 | 3.50  19    0.31  50 | 1.68  28 | 3.60  19
- *     600  0.31  50 | 1.75  27 | 3.54  18    0.31  50 | 1.77  27 | 3.62  18
- * One weight cannot serve both ends: the fill at gap 15 is best with
- * little smoothing, while at gap 30, where linear interpolation's jerk is
- * low and the error hardly moves with the weight, only 300 keeps the jerk
- * 1.5 below linear's (19.1 and 19.4 against 21.2).  So the default follows
- * the gap (model/infer.h): 20 up to 15 frames (10 and 20 tie at gap 15;
- * 20 has the less jerk), rising linearly to 300 at 30.  With it, the jerk
- * at gaps 10, 20 and 25 is 38, 27 and 24 against linear's 62, 33 and 27.
- * Session 6 used one weight per view count (100 with four, 150 with two).
- * Rerun on session 8's ensemble of two connectors (four views; MPJPE cm
- * and jerk at gaps 15 | 30): 10 1.48 37 | 3.15 27, 20 1.48 35 | 3.16 26,
- * 60 1.50 31 | 3.16 23, 150 1.54 29 | 3.17 21, 300 1.61 28 | 3.20 19: the
- * same choice (linear's jerk 45 | 21).
- * The heavier weights guard motion unlike the training data: on the
- * synthetic PN walk of tests/test_infer.c, 0.5 s gaps at 120 fps were 1.94
- * cm off at 20, 1.74 at 100; session 7's seed 2 connector (not shipped)
- * gave 4.24 at 20 and 3.64 at 100 there, against linear's 3.76.  At gap 5
- * the weight hardly matters past 10: the fill is then mostly the
- * least-jerk curve through the six context frames, which beats Hermite's
- * one-frame tangents. */
+/* The gap is smoothed against jerk (step 4b, model/infer.h): the raw fill
+ * wiggles from frame to frame.  One weight cannot serve every gap: the fill
+ * at gap 15 is best with little smoothing, while at gap 30 only a heavy
+ * weight keeps the jerk below linear interpolation's.  So the default
+ * (NN_RUNTIME_SMOOTH_AUTO) follows the gap: 20 up to 15 model frames,
+ * rising linearly to 300 at 30.  Model 1.0, `pnbridge eval`, four views:
+ * 1.48 cm and 35 m/s^3 at gap 15, 3.20 cm and 19 m/s^3 at gap 30 (linear:
+ * 45 and 21); the grid of weights is in model/README.md, "Smoothing". */
 int nn_runtime_set_smoothing(nn_runtime *rt, double lam, pnb_err *err)
 {
     if (!(lam >= 0.0 && lam <= NN_RUNTIME_MAX_JERK_WEIGHT) && lam != NN_RUNTIME_SMOOTH_AUTO)
@@ -340,9 +298,8 @@ static int finish_view(nn_runtime *rt, int v, const float *P1, const float *P2, 
  * forwards in time therefore weigh 2 (1 - u) and those played backwards
  * 2 u, u = (k + 1) / (nz + 1): each direction counts most next to the
  * context it starts from, and the two count equally in the middle.
- * Without it every view weighs 1.  (model/README.md: on session 6's model
- * at its weight of 100, the root error fell from 1.21 to 1.19 cm at gap 15
- * and from 2.77 to 2.75 at gap 30.) */
+ * Without it every view weighs 1.  (Against the plain mean, on model 0.4:
+ * the root error 1.19 cm instead of 1.21 at gap 15; model/README.md.) */
 static float view_weight(const nn_runtime *rt, int v, int k, int nz)
 {
     if (!rt->reverse) return 1.0f;
@@ -448,13 +405,9 @@ static long first_bad(const float *v, size_t n)
     return -1;
 }
 
-/* Step 4b's bone fit on the nz gap poses, when it is on.  How many sweeps
- * (`pnbridge eval` as in the smoothing grid above, session 5's model,
- * jerk weight 60, the fit before the smoothing only; MPJPE cm at gaps
- * 15 / 30, bone spread cm): none 1.65 / 3.81, 0.709 / 1.400; 4 sweeps
- * 1.61 / 3.76, 0.356 / 0.378; 8 sweeps 1.61 / 3.76, 0.336 / 0.321; 16
- * sweeps 1.62 / 3.76, 0.331 / 0.308.  Eight, with the fit repeated after
- * the smoothing: 1.61 / 3.76, 0.015 / 0.024. */
+/* Step 4b's bone fit on the nz gap poses, when it is on.  Eight sweeps:
+ * the spread of bone lengths at gap 15 is 0.356 cm after 4, 0.336 after 8
+ * and 0.331 after 16, on model 0.3 (model/README.md, "Bone fit"). */
 static void fit_gap_bones(const nn_runtime *rt, float *Pz, int nz,
                           const double len[PNB_MODEL_NJOINTS])
 {

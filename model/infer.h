@@ -1,4 +1,4 @@
-/* The inference interface of the live splicer (DESIGN §5, issue "Motion
+/* The inference interface of the live splicer (DESIGN §5.3, issue "Motion
  * model in C"): X1 and X2 go in at the stream rate as positions of the 21
  * model joints, Z comes out at the stream rate as positions.  The
  * resampling to and from the model rate, the features, the
@@ -130,7 +130,7 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
  * low (21 m/s^3 at a second, against 100 at 5 frames) and the fill's
  * error hardly depends on the weight.  Chosen with `pnbridge eval
  * --smooth` on the Bandai-Namco validation clips (the grid is in
- * model/infer.c): the weight with the lowest MPJPE at gap 15, and at gap
+ * model/README.md, "Smoothing"): the weight with the lowest MPJPE at gap 15, and at gap
  * 30 the lightest whose jerk stays below linear's by at least 1.5 m/s^3,
  * with four views and with two. */
 #define NN_RUNTIME_JERK_WEIGHT_SHORT 20
@@ -138,7 +138,7 @@ void nn_runtime_info(const nn_runtime *rt, double *model_rate, int *context, int
 #define NN_RUNTIME_JERK_KNEE 15
 #define NN_RUNTIME_JERK_FULL 30
 #define NN_RUNTIME_MAX_JERK_WEIGHT 1e6
-/* Sweeps of step 4b's bone-length fit (the figures are in model/infer.c). */
+/* Sweeps of step 4b's bone-length fit (why eight: model/infer.c). */
 #define NN_RUNTIME_BONE_PASSES 8
 
 /* Sets the smoothing weight, 0 (the connector's averaged output as it is)

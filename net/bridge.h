@@ -1,6 +1,6 @@
 /* The bridge daemon (`pnbridge run`): one upstream, a ring buffer, the
  * downstream fan-out, and the control and HTTP surfaces, all on one libuv
- * loop (DESIGN §6-7).
+ * loop (DESIGN §8).
  *
  * This header is the daemon's face: the functions below answer what the
  * commands (src/cli) and the splicer ask of the bridge.  The types the

@@ -73,7 +73,7 @@ static const char usage[] =
     "  --canvas KIND       the connector's input: hint (the default: the Hermite\n"
     "                      fill, and four more channels with the root's mean\n"
     "                      velocity from X1's last frame to X2's first), hermite\n"
-    "                      (the Hermite fill alone, as before session 7) or\n"
+    "                      (the Hermite fill alone, as models before 0.5) or\n"
     "                      pinned (the Hermite fill with its root corrected to\n"
     "                      reach X2's hip and heading); see model/README.md\n"
     "  --root-loss X       weight of a root drift term in the connector's loss\n"

@@ -1,4 +1,4 @@
-/* The kata library (DESIGN §6): a folder of BVH clips and an index.json
+/* The kata library (DESIGN §10.3): a folder of BVH clips and an index.json
  * naming the segments the splicer can switch to.
  *
  * index.json:
