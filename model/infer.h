@@ -5,7 +5,7 @@
  * standardisation and the root pinning all stay inside.
  *
  * Positions are (frames, 21 * 3) floats, frame-major, global, in cm, +Y
- * up, joints in pnb_model_joint order (src/jointmap.h), as
+ * up, joints in pnb_model_joint order (src/bvh/jointmap.h), as
  * pnb_jointmap_apply gives them.  Stream frame i is at i / rate seconds.
  *
  * One connect, with r the stream rate, R the model rate (30 fps for the
@@ -48,7 +48,7 @@
  *     over the gap (zero at both joins, so no velocity jump there), and
  *     the curve meets X2 exactly.
  *  4b. Every gap pose gets the context's bone lengths back (the mean of
- *     X1's last pose's and X2's first's; pnb_model_fit_bones, src/jointmap.h,
+ *     X1's last pose's and X2's first's; pnb_model_fit_bones, src/bvh/jointmap.h,
  *     NN_RUNTIME_BONE_PASSES sweeps, the hip left where it is): the
  *     network predicts each joint on its own, so its bones stretch.  Then
  *     the gap is smoothed against jerk (nn_jerk_smooth, model/window.h):

@@ -2,7 +2,7 @@
  * training and the runtime hold and the two networks.
  *
  * Layouts.  Feature sequences are frame-major, (T, C) with C = 64: one
- * frame's 64 features are contiguous (src/features.h).  The networks work
+ * frame's 64 features are contiguous (src/bvh/features.h).  The networks work
  * channel-major, (B, C, T) (model/nn.h).  nn_pack_window moves a window
  * across; nothing here allocates.
  *
@@ -122,7 +122,7 @@ int nn_sample_connector_batch(const float *const *seq, const int *len, int n, in
 
 /* std below this is raised to it, so a channel that never moves in the
  * training data is not blown up into noise (features are in leg lengths
- * and radians per frame, see src/features.h). */
+ * and radians per frame, see src/bvh/features.h). */
 #define NN_STD_FLOOR 1e-3f
 
 /* Running per-channel sums over any number of (T, C) sequences, in double.

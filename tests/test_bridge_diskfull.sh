@@ -9,7 +9,7 @@
 #   show none, and `record stop` says "not recording";
 # - a downstream client connected before it all keeps its connection and
 #   keeps getting frames at the stream's rate after the disk filled;
-# - the partial file reads strictly (src/recorder.h promises truncation to
+# - the partial file reads strictly (src/splice/recorder.h promises truncation to
 #   the last complete frame and a patched count on a write error), with
 #   the frame count the error line gave, and also with --lenient;
 # - a new recording on the full disk is refused with the reason and

@@ -1,6 +1,6 @@
 /* `pnbridge play` end to end over loopback: the real binary serves small
  * synthetic PN files written here, and plain socket clients decode what
- * arrives with the src/axis.h decoder.
+ * arrives with the src/axis/axis.h decoder.
  *
  * Frames are told apart by their first value (the root's Xposition, which
  * the generator sets to the frame number, exact in any format), so a client

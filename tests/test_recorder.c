@@ -1,4 +1,4 @@
-/* The crash-safe BVH recorder (src/recorder.c): file shape, flush timing,
+/* The crash-safe BVH recorder (src/splice/recorder.c): file shape, flush timing,
  * what a reader sees mid-recording and after a kill, write errors, the
  * sidecar, patching the rate, the rate estimate and the recording
  * skeleton. */

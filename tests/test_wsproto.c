@@ -1,4 +1,4 @@
-/* The WebSocket protocol core (src/wsproto.c): SHA-1 and base64 vectors,
+/* The WebSocket protocol core (src/proto/wsproto.c): SHA-1 and base64 vectors,
  * the RFC 6455 handshake example and refused handshakes, the encoder's
  * three length classes, and the client-frame decoder: masking, fragments,
  * control frames between fragments, ping, close codes, size caps, UTF-8,

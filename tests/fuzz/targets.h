@@ -33,7 +33,7 @@ int fuzz_http(const uint8_t *data, size_t size);
  * Both are written to files in a private temporary directory (under
  * $PNB_TEST_TMP, $TMPDIR or /tmp), removed at exit. */
 int fuzz_model(const uint8_t *data, size_t size);
-/* pnb_ws_decoder_feed (src/wsproto.h).  Byte 0: bit 0 set, a 4096-byte
+/* pnb_ws_decoder_feed (src/proto/wsproto.h).  Byte 0: bit 0 set, a 4096-byte
  * message buffer (net/ws.c's), else one of byte 0 >> 1 (0..127) bytes;
  * byte 1: chunk seed; the rest is the client's byte stream.  Chunked,
  * whole and an independent reference parse must give the same events. */

@@ -1,4 +1,4 @@
-/* The WebSocket frame decoder's fuzz target (src/wsproto.h), part of
+/* The WebSocket frame decoder's fuzz target (src/proto/wsproto.h), part of
  * targets.c, which #includes this file before its table of targets (so
  * that tests/test_fuzz_regress.c and tests/fuzz/run.sh, which compile
  * targets.c, get it too); it uses targets.c's FUZZ_CHECK, fuzz_fail, mix
@@ -6,7 +6,7 @@
  *
  * The stream is decoded three times: in chunks from the input's chunk
  * seed, whole, and by an independent whole-buffer parser written from
- * RFC 6455 and the rules in src/wsproto.h; the three lists of events
+ * RFC 6455 and the rules in src/proto/wsproto.h; the three lists of events
  * (kind, stream offset, frames so far, close code, content) must be
  * equal.  Every event is checked against the header's promises, every
  * message goes through the server encoder and back, every close payload is
@@ -187,7 +187,7 @@ static void ws_decode(const uint8_t *s, size_t n, size_t cap, fuzz_chunker *ch, 
 }
 
 /* The same stream parsed whole and frame by frame from RFC 6455 §5.2 and
- * the rules in src/wsproto.h, sharing no code with the decoder. */
+ * the rules in src/proto/wsproto.h, sharing no code with the decoder. */
 static void ws_reference(const uint8_t *s, size_t n, size_t cap, ws_evs *out)
 {
     uint8_t *msg = malloc(cap + 1), ctrl[PNB_WS_CONTROL_MAX];
