@@ -32,7 +32,7 @@ static const char usage[] =
     "  --record-dir DIR         where control-channel recordings go (default .)\n"
     "  --log-level LEVEL        error, warn (default), info or debug\n"
     "\n"
-    "Splicing (DESIGN 6):\n"
+    "Splicing (DESIGN.md section 6):\n"
     "  --model M.pnm|none       the connector (default model/default.pnm, also\n"
     "                           found next to the executable); none: passthrough\n"
     "  --library DIR            the kata library with its index.json (default\n"

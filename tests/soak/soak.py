@@ -23,7 +23,7 @@ RSS grows by less than 1 MiB from the sample at 1 min to the last one; no
 steady client loses a frame (a FrameIndex step other than +1) outside an
 upstream gap (from 0.5 s before a kill to 5 s after the restart), none is
 disconnected, and each gets 114 to 126 fps in every 10 s window clear of
-the gaps (one output frame per input frame, DESIGN 6).  Also reported:
+the gaps (one output frame per input frame, DESIGN §6).  Also reported:
 cues accepted and refused (with the first refusal), the avatar rate the
 bridge measures (/status), churn, drops, polls.  Writes OUT/summary.json.
 
@@ -407,7 +407,7 @@ class Soak:
             "control": self.ctl_polls, "http": self.http_polls,
             "churn": self.churn, "steady": steady,
         }
-        # One output frame per input frame (DESIGN 6): 120 fps, +-5%.
+        # One output frame per input frame (DESIGN §6): 120 fps, +-5%.
         ok = (self.crash is None and rc == 0 and growth is not None and growth < 1024 and
               all(s["frames_lost_outside_gaps"] == 0 and s["index_steps_outside_gaps"] == 0 and
                   not s["disconnects"] and s["frames"] > 0 and s["bad_headers"] == 0 and
