@@ -358,7 +358,7 @@ static int load_members(const char *path, int max_batch, nn_connector *cs, int c
     uint32_t crc = 0;
     for (; made < want; made++) {
         nn_connector *c = &cs[made];
-        pnb_err cerr = {""};
+        pnb_err cerr = {0};
         if (nn_connector_create(c, &cfg, &cerr) < 0) {
             pnb_err_set(err, "%s: bad header: %s", path, cerr.msg);
             goto fail;

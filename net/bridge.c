@@ -126,7 +126,7 @@ const net_bridge_stats *net_bridge_get_stats(net_bridge *b)
 static void record_end(net_bridge *b, const char *why, const char *failure)
 {
     if (!b->recs.rec) return;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     /* Close flushes every frame appended, so that is what the file holds
      * unless close itself fails (then the error says so). */
     long long frames = pnb_recorder_get_stats(b->recs.rec)->frames;
@@ -155,7 +155,7 @@ static void record_frame(net_bridge *b, const char *name, const pnb_axis_frame *
         r->dropped_layout++;
         return;
     }
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_recorder_append(r->rec, f->values + r->skip, (int64_t)now, &err) == -1)
         record_end(b, "write error", err.msg);
 }
@@ -330,7 +330,7 @@ static void on_frame(void *user, const pnb_axis_frame *f, uint64_t now)
 {
     net_bridge *b = user;
     b->stats.frames_in++;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int id = pnb_ring_avatar(b->ring, f->avatar_name, 1, &err);
     const float *out = f->values;
     int same = 1;
@@ -662,7 +662,7 @@ static void on_poll(uv_timer_t *t)
 {
     net_bridge *b = t->data;
     if (!b->recs.rec) return;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_recorder_poll(b->recs.rec, (int64_t)uv_hrtime(), &err) == -1)
         record_end(b, "write error", err.msg);
 }

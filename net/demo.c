@@ -26,7 +26,7 @@ static void on_timer(uv_timer_t *t)
     demo *d = t->data;
     uint64_t now = uv_hrtime();
     if (!d->recording && d->frames >= (uint64_t)d->o->record_after) {
-        pnb_err err = {{0}};
+        pnb_err err = {0};
         d->recording = 1;
         if (net_bridge_record_start(d->b, d->o->output, NULL, 1, &err) != 0)
             snprintf(d->res->record_error, sizeof d->res->record_error, "%.250s", err.msg);

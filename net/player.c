@@ -308,7 +308,7 @@ static void on_tick(net_ticker *t)
  * read error (printed). */
 static int raw_advance(player *p)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     uint64_t t;
     int rc = net_rawcap_reader_next(&p->raw, &t, &p->raw_data, &p->raw_len, &err);
     if (rc == 0 && p->looping) {

@@ -40,7 +40,7 @@ int net_rawcap_writer_open(net_rawcap_writer *w, const char *path, pnb_err *err)
     memset(w, 0, sizeof *w);
     /* Opened never blocking (a FIFO under the name is refused), and only
      * a regular file is written. */
-    pnb_err oe = {{0}};
+    pnb_err oe = {0};
     int fd = pnb_fsb_open(AT_FDCWD, path, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644, 0, &oe);
     if (fd < 0) return pnb_err_set(err, "cannot create %s", oe.msg);
     FILE *f = fdopen(fd, "wb");

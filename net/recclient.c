@@ -179,7 +179,7 @@ static void set_target(rec_client *c)
  * measure() corrects. */
 static int open_recording(rec_client *c)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     c->measuring = !(c->o.rate > 0);
     c->rate = c->rate_first = c->measuring ? PROVISIONAL_RATE : c->o.rate;
     if (pnb_recorder_skeleton(&c->skel, c->o.base, c->with_disp, &err) != 0) {
@@ -245,7 +245,7 @@ static double fit_rate(double est)
 static void apply_rate(rec_client *c, double rate)
 {
     if (rate == c->rate) return;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_recorder_set_rate(c->rec, rate, &err) != 0) logf_(c, 1, "%s", err.msg);
     c->rate = pnb_recorder_get_stats(c->rec)->rate;
     set_target(c);
@@ -311,7 +311,7 @@ static void note_gap(rec_client *c, int64_t now, int64_t now_wall)
     };
     logf_(c, 0, "%s of %.3f s after %lld frames", gap.disconnected ? "upstream gap" : "stall",
           (double)(now - c->last_frame_mono) / 1e9, frames_recorded(c));
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (c->rec && pnb_recorder_gap(c->rec, &gap, &err) != 0) logf_(c, 1, "%s", err.msg);
 }
 
@@ -334,7 +334,7 @@ static void note_index(rec_client *c, uint32_t i)
     }
     c->index_restarts++;
     pnb_rec_restart rs = {.from_index = last, .to_index = i, .wall_ns = wall_ns()};
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int rc = c->rec ? pnb_recorder_restart(c->rec, &rs, &err) : 1;
     if (rc < 0) logf_(c, 1, "%s", err.msg);
     else if (rc == 0)
@@ -398,7 +398,7 @@ static int on_frame(void *user, const pnb_axis_frame *f)
         stop(c, 1);
         return 1;
     }
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int rc = pnb_recorder_append(c->rec, v, now, &err);
     if (rc == -2) {
         c->bad_values++;
@@ -470,7 +470,7 @@ static void read_cb(uv_stream_t *s, ssize_t n, const uv_buf_t *buf)
         return;
     }
     if (n == 0 || c->stopping) return;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (c->raw.f) {
         uint64_t t = uv_hrtime() - c->raw_t0;
         if (net_rawcap_writer_append(&c->raw, t, buf->base, (size_t)n, &err) != 0) {
@@ -567,7 +567,7 @@ static void tick_cb(uv_timer_t *t)
     rec_client *c = t->data;
     if (c->stopping) return;
     uint64_t now = uv_hrtime();
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (c->rec && pnb_recorder_poll(c->rec, (int64_t)now, &err) != 0) {
         logf_(c, 1, "%s", err.msg);
         stop(c, 1);
@@ -590,7 +590,7 @@ static void signal_cb(uv_signal_t *s, int signum)
 
 static void finish(rec_client *c)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     /* Stopped within the first 0.5 s: the rate from the frames there are
      * (not after a failure, which may be the recorder's own). */
     if (c->rec && c->measuring && !c->failed) measure(c, 0, 1);

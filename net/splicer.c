@@ -149,7 +149,7 @@ static void warm_up(net_splicer *s)
     if (gap > 8) gap = 8;
     if (ctx < 1 || gap < 1 || c->motion.nframes < 2 * ctx) return;
     float *z = malloc((size_t)gap * 63 * sizeof *z);
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     if (z && s->api->connect(s->rt, c->pos, ctx, c->pos + (size_t)ctx * 63, ctx, rate, gap, z,
                                 &e) != 0)
         net_bridge_log(s->b, PNB_LOG_WARN, "connector warm-up: %s", e.msg);
@@ -165,7 +165,7 @@ static void noop_after(uv_work_t *w, int status)
 
 static int load_all(net_splicer *s, pnb_err *err)
 {
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     const char *model = s->cfg.model[0] ? s->cfg.model : PNB_DEFAULT_MODEL;
     if (strcmp(model, "none") == 0) {
         s->active = 0;
@@ -263,7 +263,7 @@ int net_splicer_start(net_splicer **out, net_bridge *b, uv_loop_t *loop, const p
         return -1;
     }
     if (s->active) {
-        pnb_err e = {{0}};
+        pnb_err e = {0};
         const char *names[PNB_CONFIG_MAX_ARM];
         for (int i = 0; i < cfg->narm; i++) names[i] = cfg->arm[i];
         if (cfg->narm && net_splicer_arm(s, names, cfg->narm, &e) != 0)
@@ -293,7 +293,7 @@ static void work_cb(uv_work_t *w)
 {
     net_splicer *s = w->data;
     pnb_splice_job *j = s->job;
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     struct timespec a, b;
     clock_gettime(CLOCK_MONOTONIC, &a);
     int rc = s->api->connect(s->rt, j->x1, j->n1, j->x2, j->n2, j->rate, j->gap, j->z, &e);
@@ -316,7 +316,7 @@ static void after_work_cb(uv_work_t *w, int status)
         snprintf(j->error, sizeof j->error, "cancelled");
     }
     if (j) {
-        pnb_err e = {{0}};
+        pnb_err e = {0};
         pnb_splice_set_time(s->sp, uv_hrtime());
         const char *seg = j->segment >= 0 && j->segment < s->lib.nsegments
                               ? s->lib.segments[j->segment].name : "live";
@@ -451,7 +451,7 @@ cJSON *net_splicer_armed_json(const net_splicer *s)
 static void detect(net_splicer *s, int id, av_clock *c)
 {
     if (s->narmed == 0) return;
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     if (c->det_armed != s->arm_gen || !c->det) {
         if (arm_detector(s, c, &e) != 0) {
             net_bridge_log(s->b, PNB_LOG_WARN, "detector: %s", e.msg);
@@ -538,7 +538,7 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
     }
     /* With lookahead the splicer asks for its returns to live itself. */
     pnb_splice_job *rj = pnb_splice_take_job(s->sp);
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     if (rj && queue_job(s, rj, &e) != 0)
         net_bridge_log(s->b, PNB_LOG_WARN, "return to live: %s", e.msg);
     /* The detector watches the live performer only; after a splice its
@@ -572,7 +572,7 @@ static void run_schedule(net_splicer *s, uint64_t now)
     } else {
         id = first_avatar(s);
     }
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     int seg = pnb_library_find(&s->lib, q->segment);
     s->sched_next++;
     if (id < 0 || seg < 0 || cue_at(s, seg, id, 0, PNB_TRIGGER_SCHEDULE, &e) != 0)

@@ -289,7 +289,7 @@ int net_viewer_pn_fk(net_http *h, int with_disp, net_viewer_fk *out)
     if (!v) return -1;
     fk_cache *c = &v->fk[with_disp ? 1 : 0];
     if (!c->ready) {
-        pnb_err err = {{0}};
+        pnb_err err = {0};
         if (pnb_skeleton_builtin(&c->skel, PNB_SKEL_PN,
                                  with_disp ? PNB_LAYOUT_DISP : PNB_LAYOUT_NODISP, &err) != 0)
             return -1;

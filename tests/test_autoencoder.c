@@ -54,7 +54,7 @@ static void test_forward_reference(void)
     nn_ae_config cfg = small_config(M, K, B, T);
     cfg.alpha = 0.3f;
     nn_ae ae;
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK_MSG(nn_ae_create(&ae, &cfg, &err) == 0, "%s", err.msg);
     nn_ae_init(&ae, 7);
     nn_rng rng;
@@ -161,7 +161,7 @@ static void test_gradient(void)
     nn_ae_config cfg = small_config(M, K, B, T);
     cfg.alpha = 0.5f; /* large enough that a wrong L1 gradient shows */
     nn_ae ae;
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK_MSG(nn_ae_create(&ae, &cfg, &err) == 0, "%s", err.msg);
     nn_ae_init(&ae, 3);
     nn_rng rng;
@@ -235,7 +235,7 @@ static float train_some(nn_ae *ae, const float *seq, int B, int T, int first, in
 {
     const float *win[16];
     float loss = 0.0f;
-    pnb_err err = {""};
+    pnb_err err = {0};
     for (int s = first; s < first + steps; s++) {
         for (int b = 0; b < B; b++)
             win[b] = seq + (size_t)((s * B + b) % 24) * 8 * NN_FEAT;
@@ -252,7 +252,7 @@ static void test_no_alloc_and_determinism(void)
     enum { B = 8, T = 48, M = 32, K = 9, LEN = 24 * 8 + T };
     nn_ae_config cfg = small_config(M, K, B, T);
     nn_ae a, b;
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK(nn_ae_create(&a, &cfg, &err) == 0);
     CHECK(nn_ae_create(&b, &cfg, &err) == 0);
     nn_rng rng;
@@ -304,7 +304,7 @@ static void test_no_alloc_and_determinism(void)
 static void test_config_errors(void)
 {
     nn_ae ae;
-    pnb_err err = {""};
+    pnb_err err = {0};
     nn_ae_config c = nn_ae_defaults();
     c.m = 0;
     CHECK(nn_ae_create(&ae, &c, &err) < 0);
@@ -327,7 +327,7 @@ static void test_smoke(void)
     nn_ae_config cfg = small_config(M, K, B, T);
     cfg.adam.lr = 3e-3f;
     nn_ae ae;
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK(nn_ae_create(&ae, &cfg, &err) == 0);
     nn_ae_init(&ae, 1);
     nn_rng rng;

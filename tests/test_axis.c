@@ -127,7 +127,7 @@ static void test_chunking(void)
     d = new_decoder();
     push_ctx stop = {fr, buf, NF, {0}, 5};
     CHECK_INT(pnb_axis_decoder_push(d, buf, n, push_cb, &stop, NULL), 5);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(pnb_axis_decoder_feed(d, buf, n, &err), -1); /* not drained */
     pnb_axis_frame f;
     while (pnb_axis_decoder_next(d, &f) == 1) {
@@ -283,7 +283,7 @@ static void test_rejects(void)
         pnb_axis_decoder_destroy(d);
     }
     /* Registering a count makes such frames acceptable. */
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_axis_decoder *d = new_decoder();
     CHECK_INT(pnb_axis_decoder_accept(d, 181, 0, 0, &err), 0);
     CHECK_INT(pnb_axis_decoder_accept(d, 200, 0, 0, &err), 0);
@@ -317,7 +317,7 @@ static void test_accept_skeleton(void)
         j[k].ch[0] = PNB_CH_ZROT, j[k].ch[1] = PNB_CH_XROT, j[k].ch[2] = PNB_CH_YROT;
     }
     pnb_skeleton sk = {3, 12, j};
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_axis_decoder_opts o = {0};
     o.no_default_counts = 1;
     pnb_axis_decoder *d = pnb_axis_decoder_create(&o, &err);

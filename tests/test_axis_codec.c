@@ -143,7 +143,7 @@ static void test_binary_headers(void)
 
     /* Header modes: only-old skips current frames with flags, only-current
      * rejects old frames whose count and flags disagree. */
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_axis_decoder_opts o = {0};
     o.header = PNB_AXIS_HDR_OLD;
     d = pnb_axis_decoder_create(&o, &err);

@@ -164,7 +164,7 @@ static void test_binary_cases(void)
 static void check_bad(const char *text, size_t n, int line, int col, const char *part)
 {
     pnb_motion m;
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     pnb_bvh_opts o = {0};
     char prefix[64];
     memset(&m, 0xab, sizeof m);
@@ -188,7 +188,7 @@ static void test_joint_limit(void)
     size_t before_last = n;
     n += (size_t)sprintf(s + n, "}\nMOTION\nFrames: 1\nFrame Time: 0.01\n5\n");
     pnb_motion m;
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     CHECK_MSG(parse_str(s, n, &m, NULL, &e) == 0, "1024 joints: %s", e.msg);
     CHECK_INT(m.skel.njoints, 1024);
     CHECK_INT(m.skel.joints[1023].parent, 0);
@@ -210,7 +210,7 @@ static void test_name_length(void)
                      "HIERARCHY\nROOT %s\n{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n}\n"
                      "MOTION\nFrames: 1\nFrame Time: 0.01\n5\n", name);
     pnb_motion m;
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     CHECK_MSG(parse_str(s, (size_t)n, &m, NULL, &e) == 0, "63-byte name: %s", e.msg);
     CHECK_INT(strlen(m.skel.joints[0].name), 63);
     pnb_motion_free(&m);
@@ -226,7 +226,7 @@ static void test_truncations(void)
     size_t full = sizeof good - 1, refused = 0;
     for (size_t n = 0; n < full; n++) {
         pnb_motion m;
-        pnb_err e = {{0}};
+        pnb_err e = {0};
         int rc = parse_str(good, n, &m, NULL, &e);
         if (rc < 0 && strncmp(e.msg, "t.bvh:", 6) == 0) refused++;
         /* Cutting the last value "9" to nothing leaves "... 8 " which is
@@ -235,7 +235,7 @@ static void test_truncations(void)
     }
     CHECK_INT(refused, full);
     pnb_motion m;
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     CHECK_MSG(parse_str(good, full, &m, NULL, &e) == 0, "%s", e.msg);
     pnb_motion_free(&m);
 }
@@ -266,7 +266,7 @@ static void test_mutations(const char *good, size_t n)
         }
         for (int lenient = 0; lenient < 2; lenient++) {
             pnb_motion m;
-            pnb_err e = {{0}};
+            pnb_err e = {0};
             pnb_bvh_opts o = {.lenient = lenient};
             long line = 0, col = 0;
             int used = 0;
@@ -322,7 +322,7 @@ static const char *const odd_values[36] = {
 static void test_oddities(void)
 {
     pnb_motion m;
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     pnb_bvh_opts o = {0};
     if (parse_str(odd_file, sizeof odd_file - 1, &m, &o, &e) != 0) {
         CHECK_MSG(0, "odd file refused: %s", e.msg);
@@ -469,7 +469,7 @@ static void test_round_trip(void)
 {
     static const char base[] = MOT FR FR;
     pnb_motion m, back;
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     if (parse_str(base, sizeof base - 1, &m, NULL, &e) != 0) {
         CHECK_MSG(0, "%s", e.msg);
         return;
@@ -557,7 +557,7 @@ static void test_lenient(void)
     static const char bad_middle[] = HIER "MOTION\nFrames: 3\nFrame Time: 0.0333333\n" FR "1 2 x\n" FR;
     pnb_bvh_opts o = {.lenient = 1};
     pnb_motion m;
-    pnb_err e = {{0}};
+    pnb_err e = {0};
 
     CHECK_MSG(parse_str(partial, sizeof partial - 1, &m, &o, &e) == 0, "%s", e.msg);
     CHECK_INT(m.nframes, 2);
@@ -595,7 +595,7 @@ static void test_lenient(void)
 static void test_files(void)
 {
     pnb_motion m;
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     CHECK(pnb_bvh_read("/nonexistent/dir/x.bvh", &m, NULL, &e) < 0);
     CHECK(strstr(e.msg, "/nonexistent/dir/x.bvh: ") == e.msg && strstr(e.msg, "No such file"));
     CHECK(m.values == NULL && m.skel.joints == NULL);

@@ -54,7 +54,7 @@ static int same_motion(const pnb_motion *a, const pnb_motion *b)
 static void check_round_trip(const char *path, const pnb_motion *m, const char *tmp)
 {
     char out[4096];
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     pnb_motion back;
     snprintf(out, sizeof out, "%s/bvh_shared_roundtrip.bvh", tmp);
     if (pnb_bvh_write_file(out, m, &e) != 0) {
@@ -71,7 +71,7 @@ static void check_round_trip(const char *path, const pnb_motion *m, const char *
 
 static int read_ok(const char *path, pnb_motion *m)
 {
-    pnb_err e = {{0}};
+    pnb_err e = {0};
     pnb_bvh_opts o = {0};
     if (pnb_bvh_read(path, m, &o, &e) != 0) {
         CHECK_MSG(0, "%s", e.msg);

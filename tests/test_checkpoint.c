@@ -63,7 +63,7 @@ static void make_model_hint(nn_connector *c, nn_sidecar *sc, uint64_t seed, int 
     cfg.max_gap = 12;
     cfg.max_batch = 2;
     cfg.freeze_first = 1;
-    pnb_err err = {""};
+    pnb_err err = {0};
     if (nn_connector_create(c, &cfg, &err) < 0) {
         fprintf(stderr, "create: %s\n", err.msg);
         exit(2);
@@ -109,7 +109,7 @@ static void test_members(void)
 {
     nn_connector c[3], d[NN_MODEL_MAX_MEMBERS], e, odd;
     nn_sidecar sc, sd, tmp;
-    pnb_err err = {""};
+    pnb_err err = {0};
     for (int k = 0; k < 3; k++) {
         make_model(&c[k], k ? &tmp : &sc, 10 + (uint64_t)k);
         if (k) nn_sidecar_free(&tmp);
@@ -227,7 +227,7 @@ static void test_crc_and_paths(void)
     CHECK(nn_sidecar_path("abcdefgh.pnm", p, 14) == 0);
 
     nn_sidecar s;
-    pnb_err err = {""};
+    pnb_err err = {0};
     nn_sidecar_init(&s);
     const char *argv[] = {"pnbridge", "train", "a b", "it's", "--x=1"};
     CHECK(nn_sidecar_set_command(&s, 5, argv, &err) == 0);
@@ -247,7 +247,7 @@ static void test_round_trip(void)
 {
     nn_connector c, d;
     nn_sidecar sc, sd;
-    pnb_err err = {""};
+    pnb_err err = {0};
     make_model(&c, &sc, 1);
     char path[1200];
     path_of(path, sizeof path, "good.pnm");
@@ -383,7 +383,7 @@ static void expect_fail_at(int line, const char *where, const char *what)
 {
     nn_connector c;
     nn_sidecar sc;
-    pnb_err err = {""};
+    pnb_err err = {0};
     int rc = nn_model_load(g_bad, 1, &c, &sc, &err);
     char want[1400];
     snprintf(want, sizeof want, "%s: %s", where, what);
@@ -621,7 +621,7 @@ static void test_damaged_sidecar(void)
     /* The sidecar of another model (same architecture, other weights). */
     nn_connector c;
     nn_sidecar sc;
-    pnb_err err = {""};
+    pnb_err err = {0};
     make_model(&c, &sc, 2);
     char other[1200], other_json[1200];
     path_of(other, sizeof other, "other.pnm");

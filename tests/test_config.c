@@ -13,7 +13,7 @@ static int parse(pnb_config *c, const char *json, pnb_err *err)
 static void expect_error(const char *json, const char *needle)
 {
     pnb_config c;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_config_defaults(&c);
     int rc = parse(&c, json, &err);
     CHECK_MSG(rc != 0, "accepted: %s", json);
@@ -24,7 +24,7 @@ static void expect_error(const char *json, const char *needle)
 int main(void)
 {
     pnb_config c;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_config_defaults(&c);
     CHECK_STR(c.upstream.host, "127.0.0.1");
     CHECK_INT(c.upstream.port, 7001);

@@ -344,7 +344,7 @@ static void test_fake_bridge(void)
     ep.enabled = 1;
     snprintf(ep.host, sizeof ep.host, "127.0.0.1");
     ep.port = 0;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(net_control_start(&a.ctl, &a.loop, &api, &ep, TOKEN, &err), 0);
     CHECK_INT(net_http_start(&a.http, &a.loop, &api, &ep, &err), 0);
     if (!a.ctl || !a.http) {
@@ -441,7 +441,7 @@ static void run_listener(lfix *x, size_t queue_max, net_overflow policy, size_t 
                            .ops = &lf_ops,
                            .user = x,
                            .conn_size = sizeof(net_conn)};
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(net_listener_start(&x->l, &x->loop, &o, &err), 0);
     if (!x->l) return;
     int fd = pc_connect(net_listener_port(x->l), 4096);
@@ -540,7 +540,7 @@ static void test_admission(void)
                            .ops = &af_ops,
                            .user = x,
                            .conn_size = sizeof(net_conn)};
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(net_listener_start(&x->l, &x->loop, &o, &err), 0);
     if (!x->l) return;
     int a = pc_connect(net_listener_port(x->l), 0), b = pc_connect(net_listener_port(x->l), 0);

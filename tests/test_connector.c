@@ -108,7 +108,7 @@ static void test_stats(void)
         f[t * C + 2] = (float)t;
     }
     nn_stats s;
-    pnb_err err = {""};
+    pnb_err err = {0};
     nn_stats_init(&s, C);
     CHECK(nn_stats_finish(&s, NN_STD_FLOOR, mean, sd, &err) < 0);
     nn_stats_add(&s, f, 60);
@@ -168,7 +168,7 @@ static void test_sampling(void)
     /* batches: gaps in range, windows long enough, a seed replays */
     const float *w1[8], *w2[8];
     int z1[8], z2[8];
-    pnb_err err = {""};
+    pnb_err err = {0};
     nn_rng r1, r2;
     nn_rng_seed(&r1, 5);
     nn_rng_seed(&r2, 5);
@@ -263,7 +263,7 @@ static void check_gradient(int freeze, float root_loss, int weighted, int pinned
     cfg.root_loss = root_loss;
     cfg.root_loss_pinned = pinned;
     nn_connector c;
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK_MSG(nn_connector_create(&c, &cfg, &err) == 0, "%s", err.msg);
     if (weighted) {
         float w[NN_FEAT];
@@ -355,7 +355,7 @@ static void test_mixed_batch_and_inference(void)
 {
     nn_conn_config cfg = tiny_config();
     nn_connector c;
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK(nn_connector_create(&c, &cfg, &err) == 0);
     nn_rng rng;
     nn_rng_seed(&rng, 8);
@@ -444,7 +444,7 @@ static void test_loss_weights(void)
 {
     nn_conn_config cfg = tiny_config();
     nn_connector c;
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK(nn_connector_create(&c, &cfg, &err) == 0);
     nn_rng rng;
     nn_rng_seed(&rng, 21);
@@ -541,7 +541,7 @@ static float train_steps(nn_connector *c, int first, int steps)
     float *buf = tu_falloc((size_t)B * wl), loss = 0.0f;
     const float *win[NN_CONN_MAX_BATCH];
     int nz[NN_CONN_MAX_BATCH];
-    pnb_err err = {""};
+    pnb_err err = {0};
     for (int s = first; s < first + steps; s++) {
         nn_rng rng;
         nn_rng_seed(&rng, 1000u + (uint64_t)s);
@@ -570,7 +570,7 @@ static void test_freeze(void)
     acfg.max_batch = 1;
     acfg.max_frames = 8;
     nn_ae ae;
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK(nn_ae_create(&ae, &acfg, &err) == 0);
     nn_ae_init(&ae, 5);
     size_t nw = (size_t)cfg.m * NN_FEAT * (size_t)cfg.w0, nb = (size_t)cfg.m;
@@ -633,7 +633,7 @@ static void test_first_layer_rate(void)
     for (int k = 0; k < 2; k++) {
         cfg.first_lr_scale = scales[k];
         nn_connector c;
-        pnb_err err = {""};
+        pnb_err err = {0};
         CHECK(nn_connector_create(&c, &cfg, &err) == 0);
         nn_connector_init(&c, 3);
         /* A nonzero output layer, so that every layer gets a gradient. */
@@ -663,7 +663,7 @@ static void test_no_alloc_and_determinism(void)
 {
     nn_conn_config cfg = small_config();
     nn_connector a, b;
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK(nn_connector_create(&a, &cfg, &err) == 0);
     CHECK(nn_connector_create(&b, &cfg, &err) == 0);
     nn_connector_init(&a, 3);
@@ -717,7 +717,7 @@ static void test_no_alloc_and_determinism(void)
 static void test_config_errors(void)
 {
     nn_connector c;
-    pnb_err err = {""};
+    pnb_err err = {0};
     nn_conn_config cfg = nn_conn_defaults();
     cfg.min_gap = 31;
     CHECK(nn_connector_create(&c, &cfg, &err) < 0);
@@ -748,7 +748,7 @@ static void test_smoke(void)
     nn_conn_config cfg = small_config();
     cfg.adam.lr = 1e-3f;
     nn_connector c;
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK(nn_connector_create(&c, &cfg, &err) == 0);
     nn_connector_init(&c, 1);
     enum { STEPS = 400, HELD = 16 };
@@ -799,7 +799,7 @@ typedef struct root_pair {
 static void root_pair_setup(root_pair *r, int pin, int hint)
 {
     nn_conn_config cfg = tiny_config();
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK(nn_connector_create(&r->plain, &cfg, &err) == 0);
     cfg.pin_root = pin;
     cfg.root_hint = hint;
@@ -835,7 +835,7 @@ static void test_pin_root(void)
     const int *nz = rp.nz;
     const float *mean = rp.mean, *sd = rp.sd;
     enum { B = RP_B };
-    pnb_err err = {""};
+    pnb_err err = {0};
     const nn_conn_config cfg = pin->cfg;
     int ctx = cfg.context, T = pin->T, body_same = 1;
     double worst = 0;
@@ -890,7 +890,7 @@ static void test_root_hint(void)
     const int *nz = rp.nz;
     const float *mean = rp.mean, *sd = rp.sd;
     enum { B = RP_B };
-    pnb_err err = {""};
+    pnb_err err = {0};
     const nn_conn_config cfg = hint->cfg;
     CHECK_INT(nn_conn_mask_channels(&cfg), 1 + NN_CONN_HINTS);
     CHECK_INT(hint->p.t[hint->iwm].shape[1], 1 + NN_CONN_HINTS);

@@ -25,7 +25,7 @@ static void test_list(void)
 {
     char **f = NULL, p[4096], q[4096];
     int n = 0;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     /* A directory: only its .bvh files, sorted; a stray file is ignored. */
     snprintf(p, sizeof p, "%s/notes.txt", g_dir);
     FILE *fp = fopen(p, "w");
@@ -63,7 +63,7 @@ static void test_list(void)
 /* The fixture's files, sorted, and the PN map; -1 after a failed check. */
 static int fixture_files(char ***f, int *n, pnb_jointmap *map)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     const char *one[1] = {g_dir};
     if (nn_data_list(one, 1, f, n, &err) != 0 || pnb_jointmap_load(g_map, map, &err) != 0) {
         CHECK_MSG(0, "setup: %s", err.msg);
@@ -76,7 +76,7 @@ static int load(nn_dataset *ds, int n_files, nn_data_opts *o)
 {
     char **f;
     int n;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_jointmap map;
     if (fixture_files(&f, &n, &map) < 0) return -1;
     int rc = nn_dataset_load(ds, (const char *const *)f, n_files < n ? n_files : n, &map, o, &err);
@@ -104,7 +104,7 @@ static void test_train_share(void)
     CHECK(!used[0] && used[1] && !used[2] && used[3] && !used[5]);
     nn_dataset_free(&ds);
     o.train_share = 0.0;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     char **f;
     int n;
     const char *one[1] = {g_dir};
@@ -190,7 +190,7 @@ static void test_pipeline(void)
     /* Leg length: the PN thigh + shin. */
     CHECK(s0->leg > 50.0 && s0->leg < 150.0);
     /* Statistics over the training sequences only. */
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(nn_dataset_stats(&ds, &err), 0);
     double m5 = 0.0, n5 = 0.0;
     for (int i = 0; i < ds.n_train; i++)
@@ -259,7 +259,7 @@ static void test_too_few_files(void)
     nn_data_opts o = nn_data_defaults();
     char **f;
     int n;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     const char *one[1] = {g_dir};
     pnb_jointmap map;
     CHECK_INT(nn_data_list(one, 1, &f, &n, &err), 0);
@@ -274,7 +274,7 @@ static void test_pin_and_mpjpe(void)
     nn_dataset ds;
     nn_data_opts o = nn_data_defaults();
     if (load(&ds, 6, &o) != 0) return;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     const nn_seq *s = &ds.val[0];
     int T = 50, f0 = 9, f1 = 40;
     /* Pinning: disturb the root channels of the gap, pin, integrate: the
@@ -339,7 +339,7 @@ static void test_near_zero(void)
 static void test_source_parse(void)
 {
     nn_source s;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     memset(&s, 0, sizeof s);
     CHECK_INT(nn_source_parse(g_dir, 1, &s, &err), 0);
     CHECK_INT(nn_source_parse("no/colon/here", 1, &s, &err), 0);
@@ -372,7 +372,7 @@ static void test_sources(void)
 {
     char **f;
     int n;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_jointmap map;
     if (fixture_files(&f, &n, &map) < 0) return;
     /* Source A: all six files; source B: the first five (one validates

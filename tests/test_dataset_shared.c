@@ -15,7 +15,7 @@ int main(void)
     char dir[4096], map_path[4096];
     snprintf(dir, sizeof dir, "%s/bandai-namco-1/data", shared);
     snprintf(map_path, sizeof map_path, "%s/model/maps/bandai-namco.json", src && *src ? src : ".");
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     char **files;
     int n;
     const char *paths[1] = {dir};

@@ -288,7 +288,7 @@ static pnb_detector *make_detector(double rate, double refractory, int max_seg)
     pnb_detect_opts o;
     pnb_detect_opts_default(&o, rate);
     o.refractory_s = refractory;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_detector *d = pnb_detect_create(&o, max_seg, &err);
     CHECK_MSG(d != NULL, "create: %s", err.msg);
     return d;
@@ -296,7 +296,7 @@ static pnb_detector *make_detector(double rate, double refractory, int max_seg)
 
 static int arm(pnb_detector *d, const char *name, int style)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int id = pnb_detect_arm(d, name, segment_of(style), 61, 30.0, &err);
     CHECK_MSG(id >= 0, "arm %s: %s", name, err.msg);
     return id;
@@ -467,7 +467,7 @@ static void check_err(const pnb_err *err, const char *word)
 
 static void test_bad_args(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_detect_opts o;
     CHECK(pnb_detect_create(NULL, 4, &err) == NULL);
     check_err(&err, "options");

@@ -111,7 +111,7 @@ static float *resample_new(const float *in, int T, double rin, double rout, int 
 {
     int n = pnb_resample_count(T, rin, rout);
     float *out = malloc((size_t)(n > 0 ? n : 1) * NV * sizeof *out);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (!out || pnb_resample(in, T, NV, rin, rout, PNB_INTERP_CUBIC, out, &err) != n) {
         free(out);
         *Tout = 0;
@@ -194,7 +194,7 @@ static int load_clips(const char *shared, pnb_jointmap *map)
     snprintf(dir, sizeof dir, "%s/bandai-namco-1/data", shared);
     snprintf(map_path, sizeof map_path, "%s/model/maps/bandai-namco.json",
              src && *src ? src : ".");
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_jointmap_load(map_path, map, &err) != 0) {
         printf("SKIP: %s\n", err.msg);
         return -1;
@@ -248,7 +248,7 @@ static const clip *find_clip(const char *name)
 static int onset(const clip *c)
 {
     float *f = malloc((size_t)c->T * PNB_FEATURES * sizeof *f);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int at = -1;
     if (f && pnb_features_from_positions(c->pos, c->T, pnb_leg_length(c->pos), f, &err) == 0) {
         for (int t = 3; t < c->T && at < 0; t++) {
@@ -310,7 +310,7 @@ static pnb_detector *make_detector(double threshold)
         o.threshold = threshold;
         o.release = 1.5 * threshold;
     }
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_detector *d = pnb_detect_create(&o, NSEG, &err);
     CHECK_MSG(d != NULL, "create: %s", err.msg);
     if (!d) return NULL;

@@ -234,7 +234,7 @@ static void test_metrics(void)
     nn_eval_window(truth, pred, C, G, sd, 8.0, &p, &m);
     double before = m.mpjpe_cm;
     CHECK(before > 0.01);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(pnb_reroot(truth, T, C - 1, 12.0, -40.0, 1.1, &err), 0);
     CHECK_INT(pnb_reroot(pred, T, C - 1, 12.0, -40.0, 1.1, &err), 0);
     nn_eval_window(truth, pred, C, G, sd, 8.0, &p, &m);
@@ -274,7 +274,7 @@ static void test_shared(void)
     snprintf(map_path, sizeof map_path, "%s/model/maps/bandai-namco.json",
              src && *src ? src : ".");
     snprintf(model, sizeof model, "%s/model/default.pnm", src && *src ? src : ".");
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_jointmap map;
     char **files = NULL;
     int n = 0;

@@ -19,7 +19,7 @@ static double rest[NJ][3]; /* PN rest pose, hips at (0, 95, 0), cm */
 static void build_rest(void)
 {
     pnb_skeleton s;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     double g[59][3];
     if (pnb_skeleton_builtin(&s, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err) != 0) {
         CHECK_MSG(0, "builtin: %s", err.msg);
@@ -111,7 +111,7 @@ static void test_basics(void)
 
     /* Bent knees do not change the leg length: it is bone lengths. */
     pnb_skeleton s;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(pnb_skeleton_builtin(&s, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err), 0);
     float frame[180] = {0};
     frame[1] = 95.0f;
@@ -147,7 +147,7 @@ static void test_straight_walk(void)
 {
     enum { T = 50 };
     static float pos[T * NJ * 3], feat[T * PNB_FEATURES];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     double theta = 0.7, fwd = 3.0, left = 0.5; /* cm per frame */
     for (int t = 0; t < T; t++) {
         /* Left of a performer facing theta is Ry(theta) (+X). */
@@ -172,7 +172,7 @@ static void check_turn(double theta0, double omega)
 {
     enum { T = 100 };
     static float pos[T * NJ * 3], feat[T * PNB_FEATURES];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     double hip[3] = {30, 90, -40};
     for (int t = 0; t < T; t++) pose(theta0 + omega * t, hip, NULL, pos + t * NJ * 3);
     CHECK_INT(pnb_features_from_positions(pos, T, 85.0, feat, &err), 0);
@@ -208,7 +208,7 @@ static double round_trip(const float *pos, int T, double leg)
 {
     float *feat = malloc((size_t)T * PNB_FEATURES * sizeof *feat);
     float *back = malloc((size_t)T * NJ * 3 * sizeof *back);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     double e = 1e30;
     double hip[3] = {(double)pos[0], (double)pos[1], (double)pos[2]};
     if (feat && back && pnb_features_from_positions(pos, T, leg, feat, &err) == 0 &&
@@ -224,7 +224,7 @@ static void test_invariance_and_round_trip(void)
     enum { T = 300 };
     static float pos[T * NJ * 3], moved[T * NJ * 3];
     static float fa[T * PNB_FEATURES], fb[T * PNB_FEATURES];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     lively(pos, T, 0.01);
     /* The whole motion turned about Y by 2.1 rad and moved. */
     for (int i = 0; i < T * NJ; i++) {
@@ -277,7 +277,7 @@ static void test_reroot(void)
     enum { T = 300, F = 150 };
     static float pos[T * NJ * 3], orig[T * NJ * 3];
     static float fa[T * PNB_FEATURES], fb[T * PNB_FEATURES];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     lively(pos, T, 0.01);
     memcpy(orig, pos, sizeof pos);
     CHECK_INT(pnb_reroot(pos, T, F, 0, 0, 0, &err), 0);
@@ -334,7 +334,7 @@ static void test_bandai_namco(void)
         snprintf(path, sizeof path, "%s/%s", dir, de->d_name);
         pnb_motion mo;
         pnb_jointmap m;
-        pnb_err err = {{0}};
+        pnb_err err = {0};
         if (pnb_bvh_read(path, &mo, NULL, &err) != 0) {
             CHECK_MSG(0, "%s", err.msg);
             failed++;

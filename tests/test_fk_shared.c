@@ -85,7 +85,7 @@ static void analyse(const pnb_motion *m, int with_ref, int skip_root_children, t
 static void test_axis_takes(const char *dir)
 {
     char path[4096];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_motion m;
     take_stats st;
 
@@ -181,7 +181,7 @@ static void test_bandai(const char *dir)
         if (len < 5 || strcmp(e->d_name + len - 4, ".bvh") != 0) continue;
         snprintf(path, sizeof path, "%s/%s", folder, e->d_name);
         pnb_motion m;
-        pnb_err err = {{0}};
+        pnb_err err = {0};
         int rc = pnb_bvh_read(path, &m, NULL, &err);
         CHECK_MSG(rc == 0, "%s", err.msg);
         if (rc != 0) continue;

@@ -69,7 +69,7 @@ static void setup(void)
 
 static void test_open(unsigned how, const char *name)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int dir = open(root, O_PATH | O_DIRECTORY | O_CLOEXEC);
     CHECK(dir >= 0);
     unlink(at(root, "sub/new.bvh"));
@@ -126,7 +126,7 @@ static void test_open(unsigned how, const char *name)
  * would, but still never a FIFO. */
 static void test_plain(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int fd = pnb_fsb_open(AT_FDCWD, "/dev/null", O_WRONLY | O_TRUNC, 0, 0, &err);
     CHECK_MSG(fd >= 0, "/dev/null: %s", err.msg);
     if (fd >= 0) close(fd);
@@ -141,7 +141,7 @@ static void test_plain(void)
  * outside untouched; a plain take beneath still works. */
 static void test_recorder(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_skeleton pn, skel;
     pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err);
     CHECK(pnb_recorder_skeleton(&skel, &pn, 0, &err) == 0);

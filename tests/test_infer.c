@@ -114,7 +114,7 @@ static void synth_walk(const pnb_skeleton *s, const pnb_jointmap *map, double ra
 
 static void test_validation(nn_runtime *rt, const float *pos)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     float z[64 * NJ3];
     CHECK_INT(nn_runtime_context_frames(rt, 120), 37);
     CHECK_INT(nn_runtime_context_frames(rt, 60), 19);
@@ -171,7 +171,7 @@ static double bone_error(const float *z, const float *last, const float *x2, int
 static void check_cut(nn_runtime *rt, const float *pos, int s, double rate, int gap,
                       const char *what, double *conn_cm, double *lin_cm)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int C = nn_runtime_context_frames(rt, rate);
     float *z = tu_falloc((size_t)gap * NJ3), *lin = tu_falloc((size_t)gap * NJ3);
     const float *last = pos + (size_t)(s - 1) * NJ3, *truth = pos + (size_t)s * NJ3;
@@ -309,7 +309,7 @@ static void test_jerk_smooth(void)
  * the views; limits; a weight set is kept at every gap. */
 static void test_smoothing_option(nn_runtime *rt)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     /* The model gap the weight is taken at (30 fps model, min_gap 4). */
     CHECK_INT(nn_runtime_model_gap(rt, 60, 120.0), 15);
     CHECK_INT(nn_runtime_model_gap(rt, 15, 30.0), 15);
@@ -368,7 +368,7 @@ static void test_mirror(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointma
         }
     memcpy(pos, mpos, (size_t)T * NJ3 * sizeof *pos);
     pnb_jointmap_mirror(map, mpos, T);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(nn_runtime_mirror(rt), 1);
     const float *x1 = pos + (size_t)(st - C) * NJ3, *x2 = pos + (size_t)(st + gap) * NJ3;
     const float *m1 = mpos + (size_t)(st - C) * NJ3, *m2 = mpos + (size_t)(st + gap) * NJ3;
@@ -430,7 +430,7 @@ static void test_reverse(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointm
     synth_walk(s, map, rate, T, pos);
     for (int f = 0; f < T; f++)
         memcpy(rpos + (size_t)f * NJ3, pos + (size_t)(T - 1 - f) * NJ3, NJ3 * sizeof *rpos);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     /* The shipped model is trained with --reverse, so it is on by default. */
     CHECK_INT(nn_runtime_reverse(rt), 1);
     double worst[2] = {0.0, 0.0};
@@ -510,7 +510,7 @@ static void test_members(const char *model, const pnb_skeleton *s, const pnb_joi
     snprintf(path[2], sizeof path[2], "%s/pair.pnm", dir);
     nn_connector a, b;
     nn_sidecar sc;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(nn_model_load(model, 1, &a, &sc, &err), 0);
     CHECK_INT(nn_model_load(model, 1, &b, NULL, &err), 0);
     const nn_tensor *t = &b.p.t[b.L[b.n_layers - 1].iw];
@@ -655,7 +655,7 @@ static void test_bandai_namco(nn_runtime *rt)
         snprintf(path, sizeof path, "%s/%s", dir, names[i]);
         pnb_motion mo;
         pnb_jointmap m;
-        pnb_err err = {{0}};
+        pnb_err err = {0};
         if (pnb_bvh_read(path, &mo, NULL, &err) != 0) {
             CHECK_MSG(0, "%s", err.msg);
             continue;
@@ -727,7 +727,7 @@ static int cmp_double(const void *a, const void *b)
 static double connect_ms(nn_runtime *rt, const float *pos, int st, int C, int gap, double rate,
                          float *z, int *ok)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     struct timespec a, b;
     clock_gettime(CLOCK_MONOTONIC, &a);
     *ok &= nn_runtime_connect(rt, pos + (size_t)(st - C) * NJ3, C, pos + (size_t)(st + gap) * NJ3,
@@ -776,7 +776,7 @@ static void test_contact(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointm
     float *pos = tu_falloc((size_t)W * NJ3), *walk = tu_falloc(180 * NJ3);
     float z[30 * NJ3], zoff[30 * NJ3];
     synth_walk(s, map, 30, 180, walk);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     nn_runtime_set_gate(rt, 0);
     /* A pose of the walk lowered onto its lower foot, the arms and spine
      * swinging 10 cm over the window, the legs still. */
@@ -856,7 +856,7 @@ static void spin(float *pos, int T, double rate, double w, double cx, double cz)
 static void gate_window(nn_runtime *rt, const float *win, int ctx, int gap, nn_gate_info *gi,
                         double *from_hermite, double *from_net)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     float z[30 * NJ3], zn[30 * NJ3], h[30 * NJ3];
     const float *x2 = win + (size_t)(ctx + gap) * NJ3;
     nn_runtime_set_gate(rt, 0);
@@ -958,7 +958,7 @@ static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap 
     const char *paths[1] = {dir};
     char **files = NULL;
     int nf = 0;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_jointmap m;
     if (nn_data_list(paths, 1, &files, &nf, &err) < 0 || pnb_jointmap_load(mpath, &m, &err) < 0) {
         CHECK_MSG(0, "%s", err.msg);
@@ -1006,7 +1006,7 @@ int main(void)
     char path[4096], mpath[4096];
     snprintf(path, sizeof path, "%s/model/default.pnm", src);
     snprintf(mpath, sizeof mpath, "%s/model/maps/pn.json", src);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     nn_runtime *rt = NULL;
     CHECK_INT(nn_runtime_load(&rt, "/nonexistent/x.pnm", &err), -1);
     CHECK(rt == NULL);

@@ -45,7 +45,7 @@ static void test_model_skeleton(void)
     CHECK_INT(pnb_model_joint_find("RightHandThumb1"), -1);
     /* Parents follow the PN skeleton's body. */
     pnb_skeleton pn;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err), 0);
     for (int j = 1; j < PNB_MODEL_NJOINTS; j++) {
         int si = pnb_skeleton_find(&pn, pnb_model_joint_name(j));
@@ -61,7 +61,7 @@ static void test_model_skeleton(void)
 static void test_paths(void)
 {
     char buf[256];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(pnb_jointmap_path("/m", "pn", buf, sizeof buf, &err), 0);
     CHECK_STR(buf, "/m/pn.json");
     CHECK_INT(pnb_jointmap_path("/m", "axis-studio", buf, sizeof buf, &err), 0);
@@ -83,7 +83,7 @@ static void test_paths(void)
  * model joint against the map's definition computed here. */
 static void check_builtin(const char *map_name, pnb_builtin which)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_skeleton s;
     pnb_jointmap m;
     CHECK_INT(pnb_skeleton_builtin(&s, which, PNB_LAYOUT_NODISP, &err), 0);
@@ -181,7 +181,7 @@ static void test_bandai_namco(void)
     char path[4096];
     snprintf(path, sizeof path, "%s/bandai-namco-1/data/dataset-1_walk_normal_001.bvh", shared);
     pnb_motion mo;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_bvh_read(path, &mo, NULL, &err) != 0) {
         CHECK_MSG(0, "read %s: %s", path, err.msg);
         return;
@@ -244,7 +244,7 @@ static int parse(const char *text, pnb_jointmap *m, pnb_err *err)
 
 static void test_bad_maps(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_jointmap m;
     char text[4096];
 
@@ -366,7 +366,7 @@ static void test_load_bound_file(void)
     fputs(text, f);
     fclose(f);
     pnb_skeleton pn;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_jointmap m;
     CHECK_INT(pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err), 0);
     CHECK_INT(pnb_jointmap_load_bound(path, &pn, &m, &err), -1);

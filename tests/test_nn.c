@@ -594,7 +594,7 @@ static void test_adam(void)
 static void test_params(void)
 {
     nn_params p;
-    pnb_err err = {""};
+    pnb_err err = {0};
     nn_params_init(&p);
     int iw = nn_params_add(&p, "enc.w", 3, (const int[]){6, 3, 5}, &err);
     int ib = nn_params_add(&p, "enc.b", 1, (const int[]){6}, &err);

@@ -29,7 +29,7 @@ static float gen_value(int f, int c, int salt)
 static int write_pn(const char *path, pnb_layout layout, int nframes, double rate, int salt,
                     pnb_motion *back)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_motion m;
     memset(&m, 0, sizeof m);
     if (pnb_skeleton_builtin(&m.skel, PNB_SKEL_PN, layout, &err) != 0) goto fail;
@@ -542,7 +542,7 @@ static void test_slow_client(void)
  * frames cut across record boundaries. */
 static void test_raw(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     net_rawcap_writer w;
     static uint8_t all[1 << 20];
     size_t total = 0;

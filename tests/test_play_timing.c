@@ -102,7 +102,7 @@ static void analyse(const pc_stream *s, double p_ms, timing *out)
 
 static int write_file(const char *path)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_motion m;
     memset(&m, 0, sizeof m);
     int rc = -1;
@@ -150,7 +150,7 @@ int main(void)
     /* Collect both streams for the whole run. */
     uint64_t end = pc_now_ns() + (uint64_t)(seconds * 1e9);
     static uint8_t buf[65536];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     while (pc_now_ns() < end) {
         struct pollfd pfd[2] = {{fd[0], POLLIN, 0}, {fd[1], POLLIN, 0}};
         if (poll(pfd, 2, 100) < 0) break;

@@ -32,7 +32,7 @@ static double bone_dir_error(const float *a, const float *b)
 
 int main(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     char mp[1024];
     CHECK_INT(sf_resolve(NULL, "pn", mp, sizeof mp, &err), 0);
     for (int layout = 0; layout < 2; layout++) {

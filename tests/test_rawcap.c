@@ -44,7 +44,7 @@ static void truncate_to(const char *p, long n)
 
 static void test_round_trip(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     net_rawcap_writer w;
     tmp_path("rawcap_rt.bin");
     CHECK_INT(net_rawcap_writer_open(&w, path, &err), 0);
@@ -100,7 +100,7 @@ static void test_round_trip(void)
 
 static void test_truncated_and_damaged(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     net_rawcap_writer w;
     tmp_path("rawcap_cut.bin");
     CHECK_INT(net_rawcap_writer_open(&w, path, &err), 0);

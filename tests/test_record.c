@@ -106,7 +106,7 @@ static void roundtrip(const char *name, const char *src_path, const char *const 
 static const char *trimmed(const char *src, int frames, const char *name)
 {
     pnb_motion m;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (ru_read(src, &m, 0) != 0) return NULL;
     if (m.nframes > frames) m.nframes = frames;
     const char *out = ru_path("%s", name);
@@ -121,7 +121,7 @@ static const char *trimmed(const char *src, int frames, const char *name)
 static int quantize(const char *path, int dec)
 {
     pnb_motion m;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (ru_read(path, &m, 0) != 0) return -1;
     double scale = pow(10.0, dec);
     size_t n = (size_t)m.nframes * (size_t)m.skel.nchannels;
@@ -201,7 +201,7 @@ static void test_reference_raw_force(void)
      * after --duration was reached), reference values in front. */
     pnb_motion rec;
     net_rawcap_reader rd;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_axis_decoder *dec = pnb_axis_decoder_create(NULL, &err);
     if (ru_read(out, &rec, 0) != 0 || net_rawcap_reader_open(&rd, raw, &err) != 0 || !dec) {
         CHECK_MSG(0, "raw capture: %s", err.msg);
@@ -429,7 +429,7 @@ static void test_usage(void)
     memset(&m, 0, sizeof m);
     CHECK_INT(ru_write_synthetic(skel59, PNB_LAYOUT_NODISP, 30, 2, 0), 0);
     if (ru_read(skel59, &m, 0) == 0) {
-        pnb_err err = {{0}};
+        pnb_err err = {0};
         m.skel.njoints = 21; /* a skeleton the stream cannot fill */
         pnb_skeleton_layout(&m.skel);
         m.nframes = 0;

@@ -100,7 +100,7 @@ static void log_frame(proxy *p, const pnb_axis_frame *f, long long end_pos)
 static void *proxy_main(void *arg)
 {
     proxy *p = arg;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int cfd = -1, ufd = -1;
     pnb_axis_decoder *dec = pnb_axis_decoder_create(NULL, &err);
     static uint8_t in[65536];
@@ -354,7 +354,7 @@ static void test_kill(const char *name, const char *src, const char *format, int
     CHECK_MSG(measured == !measuring, "%s: killed %s the rate was measured", name,
               measured ? "after" : "before");
     pnb_motion rec;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_bvh_opts o = {.lenient = 1, .warning = {0}};
     if (pnb_bvh_read(r.out, &rec, &o, &err) != 0) {
         CHECK_MSG(0, "%s: the killed recording does not read: %s", name, err.msg);

@@ -52,7 +52,7 @@ static void make_frame(float *v, int n, int k)
 static int strict_frames(const char *path)
 {
     pnb_motion m;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_bvh_read(path, &m, NULL, &err) != 0) {
         fprintf(stderr, "  strict read: %s\n", err.msg);
         return -1;
@@ -64,7 +64,7 @@ static int strict_frames(const char *path)
 
 static void test_roundtrip(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_skeleton pn, skel;
     CHECK_INT(pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err), 0);
     CHECK_INT(pnb_recorder_skeleton(&skel, &pn, 0, &err), 0);
@@ -138,7 +138,7 @@ static void test_roundtrip(void)
  * patched; or a partial last line) reads leniently. */
 static void test_flush_and_kill_shapes(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_skeleton pn, skel;
     pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_DISP, &err);
     CHECK_INT(pnb_recorder_skeleton(&skel, &pn, 1, &err), 0);
@@ -209,7 +209,7 @@ static void test_flush_and_kill_shapes(void)
  * to its last complete frame and counted, so it still reads strictly. */
 static void test_write_error(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_skeleton pn, skel;
     pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err);
     pnb_recorder_skeleton(&skel, &pn, 0, &err);
@@ -241,7 +241,7 @@ static void test_write_error(void)
     long long kept = pnb_recorder_get_stats(r)->frames_on_disk;
     CHECK(kept > 0 && kept < k);
     /* Sticky: the same error again, nothing appended. */
-    pnb_err again = {{0}};
+    pnb_err again = {0};
     CHECK_INT(pnb_recorder_append(r, vals[0], 0, &again), -1);
     CHECK_STR(again.msg, err.msg);
     CHECK_INT(pnb_recorder_set_rate(r, 60, &again), -1); /* and no new rate */
@@ -279,7 +279,7 @@ static void test_write_error(void)
 
 static void test_gaps_sidecar(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_skeleton pn, skel;
     pnb_skeleton_builtin(&pn, PNB_SKEL_AXIS_STUDIO, PNB_LAYOUT_NODISP, &err);
     pnb_recorder_skeleton(&skel, &pn, 0, &err);
@@ -365,7 +365,7 @@ static void test_gaps_sidecar(void)
 static int strict_rate(const char *path, double *rate, float **vals)
 {
     pnb_motion m;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_bvh_read(path, &m, NULL, &err) != 0) {
         fprintf(stderr, "  strict read: %s\n", err.msg);
         return -1;
@@ -385,7 +385,7 @@ static int strict_rate(const char *path, double *rate, float **vals)
  * every frame bit for bit; a shorter text is padded, a wider one refused. */
 static void test_set_rate(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_skeleton pn, skel;
     pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err);
     pnb_recorder_skeleton(&skel, &pn, 0, &err);
@@ -545,7 +545,7 @@ static void test_rate_estimate(void)
 
 static void test_skeleton_layouts(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_skeleton pn, out;
     pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err);
     /* A base with another rotation order on one joint keeps it. */

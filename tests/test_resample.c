@@ -71,7 +71,7 @@ static void test_counts(void)
             }
 
     float x[6] = {1, 2, 3, 4, 5, 6}, y[6];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(pnb_resample(x, 2, 0, 30, 30, PNB_INTERP_CUBIC, y, &err), -1);
     CHECK_INT(pnb_resample(x, 2, 3, 30, 0, PNB_INTERP_CUBIC, y, &err), -1);
     CHECK(strstr(err.msg, "resample") != NULL);
@@ -89,7 +89,7 @@ static void test_identity(void)
 {
     int T = 97;
     float *x = sample(T, 30), *y = malloc((size_t)T * D * sizeof *y);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     for (int m = 0; m < 2; m++) {
         memset(y, 0, (size_t)T * D * sizeof *y);
         CHECK_INT(pnb_resample(x, T, D, 30, 30, (pnb_interp)m, y, &err), T);
@@ -107,7 +107,7 @@ static void check_decimate(double r_in, int factor)
     float *x = sample(T, r_in);
     int n = pnb_resample_count(T, r_in, 30);
     float *y = malloc((size_t)n * D * sizeof *y);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(pnb_resample(x, T, D, r_in, 30, PNB_INTERP_CUBIC, y, &err), 61);
     int same = 1;
     for (int k = 0; k < n; k++) same &= memcmp(y + k * D, x + k * factor * D, D * sizeof *y) == 0;
@@ -140,7 +140,7 @@ static double linear_bound(double A, double wh)
  * analytic signal. */
 static void test_interpolate(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int T = 61; /* 2 s at 30 fps */
     float *x = sample(T, 30);
     int n = pnb_resample_count(T, 30, 120);
@@ -185,7 +185,7 @@ static void test_interpolate(void)
  * back exactly, the others within the cubic's error at 30 fps. */
 static void test_round_trip(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int T = 241;
     float *x = sample(T, 120);
     int n = pnb_resample_count(T, 120, 30);
@@ -222,7 +222,7 @@ static void test_real_120(void)
     snprintf(mpath, sizeof mpath, "%s/model/maps/pn.json", src && *src ? src : ".");
     pnb_motion mo;
     pnb_jointmap map;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_bvh_read(path, &mo, NULL, &err) != 0) {
         CHECK_MSG(0, "%s", err.msg);
         return;

@@ -37,7 +37,7 @@ static int64_t append(pnb_ring *r, int id, int a, int64_t s)
 {
     float buf[MAXV];
     pnb_ring_frame f = make_frame(a, s, buf);
-    pnb_err err = {""};
+    pnb_err err = {0};
     int64_t got = pnb_ring_append(r, id, &f, &err);
     CHECK_MSG(got == s, "append avatar %d: seq %lld, wanted %lld (%s)", a, (long long)got,
               (long long)s, err.msg);
@@ -59,7 +59,7 @@ static int entry_ok(const pnb_ring_entry *e, int a, int64_t s, const char *name)
 
 static void test_create_limits(void)
 {
-    pnb_err err = {""};
+    pnb_err err = {0};
     CHECK(pnb_ring_create(0, 10, 10, &err) == NULL);
     CHECK(strstr(err.msg, "avatars") != NULL);
     CHECK(pnb_ring_create(1, 0, 10, &err) == NULL);
@@ -90,7 +90,7 @@ static void test_wrap(void)
 {
     const int cap = 16;
     const int64_t total = cap * 7 / 2; /* 3.5x capacity: 56 frames */
-    pnb_err err = {""};
+    pnb_err err = {0};
     pnb_ring *r = pnb_ring_create(2, cap, MAXV, &err);
     CHECK_MSG(r != NULL, "%s", err.msg);
     if (!r) return;
@@ -155,7 +155,7 @@ static void test_wrap(void)
 
 static void test_avatars(void)
 {
-    pnb_err err = {""};
+    pnb_err err = {0};
     pnb_ring *r = pnb_ring_create(3, 10, MAXV, &err);
     CHECK_MSG(r != NULL, "%s", err.msg);
     if (!r) return;
@@ -215,7 +215,7 @@ static void test_avatars(void)
 
 static void test_bad_frames(void)
 {
-    pnb_err err = {""};
+    pnb_err err = {0};
     pnb_ring *r = pnb_ring_create(1, 4, MAXV, &err);
     CHECK_MSG(r != NULL, "%s", err.msg);
     if (!r) return;
@@ -253,7 +253,7 @@ static void test_bad_frames(void)
 static void test_last_n(void)
 {
     const int cap = 16;
-    pnb_err err = {""};
+    pnb_err err = {0};
     pnb_ring *r = pnb_ring_create(1, cap, MAXV, &err);
     CHECK_MSG(r != NULL, "%s", err.msg);
     if (!r) return;
@@ -327,7 +327,7 @@ static void test_last_n(void)
 static void test_no_allocation(void)
 {
 #ifdef HAVE_MALLINFO2
-    pnb_err err = {""};
+    pnb_err err = {0};
     pnb_ring *r = pnb_ring_create(PNB_RING_DEFAULT_AVATARS, 1200, PNB_RING_DEFAULT_VALUES, &err);
     CHECK_MSG(r != NULL, "%s", err.msg);
     if (!r) return;

@@ -34,7 +34,7 @@ static double rnd(double lo, double hi)
 
 static void test_builtins(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_skeleton pn, pnd, as;
     CHECK_INT(pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err), 0);
     CHECK_INT(pnb_skeleton_builtin(&pnd, PNB_SKEL_PN, PNB_LAYOUT_DISP, &err), 0);

@@ -48,7 +48,7 @@ static double angle_diff(double a, double b)
 static void test_library(const char *dir)
 {
     pnb_library lib;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(pnb_library_load(&lib, dir, sf_resolve, NULL, &err), 0);
     CHECK_INT(lib.nsegments, 3);
     CHECK_INT(lib.nclips, 2); /* a.bvh is read once for two segments */
@@ -86,7 +86,7 @@ static const float *feed(run *r, int id, pnb_splice_state *st, int *same)
 
 static void test_splice(const pnb_library *lib, const pnb_jointmap *pn, const char *dir)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     run r;
     memset(&r, 0, sizeof r);
     char p[1024];
@@ -275,7 +275,7 @@ static void test_splice(const pnb_library *lib, const pnb_jointmap *pn, const ch
  * the delayed live stream bit for bit. */
 static void test_lookahead(const pnb_library *lib, const pnb_jointmap *pn, const char *dir)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_motion live;
     char p[1024];
     snprintf(p, sizeof p, "%.900s/live.bvh", dir);
@@ -355,7 +355,7 @@ static void test_lookahead(const pnb_library *lib, const pnb_jointmap *pn, const
  * early and the input it stood for sends nothing. */
 static void test_advance(const pnb_library *lib, const pnb_jointmap *pn, const char *dir)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     char p[1024];
     snprintf(p, sizeof p, "%.900s/live.bvh", dir);
     pnb_motion live;
@@ -420,7 +420,7 @@ int main(void)
     snprintf(dir, sizeof dir, "%.900s/splice", tmp ? tmp : "/tmp");
     mkdir(tmp ? tmp : "/tmp", 0755);
     mkdir(dir, 0755);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(pnb_skeleton_builtin(&g_skel, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err), 0);
     const char *bad = ",\n {\"name\": \"Bad Name\", \"file\": \"a.bvh\"},\n"
                       " {\"name\": \"up\", \"file\": \"../a.bvh\"},\n"

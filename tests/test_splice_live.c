@@ -117,7 +117,7 @@ int main(void)
     if (seconds < 20) seconds = 20;
     snprintf(dir, sizeof dir, "%.900s/splice_live", pc_tmpdir());
     mkdir(dir, 0755);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_MSG(sf_pn_map(&g_skel, &g_map, &err) == 0, "pn map: %s", err.msg);
     CHECK_INT(sf_write_library(dir, ""), 0);
     pnb_library lib;

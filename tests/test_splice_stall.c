@@ -89,7 +89,7 @@ int main(void)
     if (sf_model_path(model, sizeof model) != 0) return CHECK_SKIP;
     snprintf(dir, sizeof dir, "%.900s/splice_stall", pc_tmpdir());
     mkdir(dir, 0755);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_MSG(sf_pn_map(&g_skel, &g_map, &err) == 0, "pn map: %s", err.msg);
     CHECK_INT(sf_write_library(dir, ""), 0);
     snprintf(take, sizeof take, "%s/live.bvh", dir);

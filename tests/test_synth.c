@@ -206,7 +206,7 @@ static int check_index(const char *dir, const char *json, int library)
         char bvh[4096];
         snprintf(bvh, sizeof bvh, "%s/%s", dir, file->valuestring);
         pnb_motion m;
-        pnb_err err = {{0}};
+        pnb_err err = {0};
         if (pnb_bvh_read(bvh, &m, NULL, &err) != 0) {
             CHECK_MSG(0, "%s", err.msg);
             continue;
@@ -297,7 +297,7 @@ static void test_library(void)
     for (int i = 0; i < pnb_synth_count(); i++) {
         pnb_motion m;
         pnb_synth_stats st;
-        pnb_err err = {{0}};
+        pnb_err err = {0};
         CHECK_INT(pnb_synth_clip(i, 1, 120, &m, &st, &err), 0);
         CHECK_MSG(st.clamped == 0, "%s: %d frames out of reach", pnb_synth_info_at(i)->name,
                   st.clamped);
@@ -307,7 +307,7 @@ static void test_library(void)
     CHECK_INT(pnb_synth_find("nope"), -1);
     /* Another rate: the same clip at 60 fps, about half the frames. */
     pnb_motion m60, m120;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int men = pnb_synth_find("men-uchi");
     CHECK_INT(pnb_synth_clip(men, 1, 60, &m60, NULL, &err), 0);
     CHECK_INT(pnb_synth_clip(men, 1, 120, &m120, NULL, &err), 0);
@@ -326,7 +326,7 @@ static void test_performance(void)
     char path[2400];
     snprintf(path, sizeof path, "%s/performance.bvh", dir);
     pnb_motion m;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_bvh_read(path, &m, NULL, &err) != 0) {
         CHECK_MSG(0, "%s", err.msg);
         return;

@@ -189,7 +189,7 @@ static net_tcpserver_stats run(fixture *fx, net_overflow policy)
     uv_loop_init(&fx->loop);
     net_tcpserver_opts o = {.host = "127.0.0.1", .port = 0, .pending_cap = 64 * 1024,
                             .overflow = policy, .log = on_log, .log_user = fx};
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(net_tcpserver_start(&fx->loop, &o, &fx->srv, &err), 0);
     if (!fx->srv) return fx->stats;
     CHECK(net_tcpserver_port(fx->srv) > 0);
@@ -263,7 +263,7 @@ static void test_listen_errors(void)
 {
     uv_loop_t loop;
     uv_loop_init(&loop);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     net_tcpserver *a = NULL, *b = NULL;
     net_tcpserver_opts o = {.host = "127.0.0.1", .port = 0};
     CHECK_INT(net_tcpserver_start(&loop, &o, &a, &err), 0);

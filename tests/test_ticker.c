@@ -63,7 +63,7 @@ static void test_kind(net_ticker_kind kind)
     run r;
     memset(&r, 0, sizeof r);
     r.t.data = &r;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(net_ticker_init(&loop, &r.t, kind, on_tick, &err), 0);
     CHECK_INT(r.t.kind, kind);
     /* Tick 0's deadline is already past: it fires on the next iteration.
@@ -116,7 +116,7 @@ int main(void)
     uv_loop_init(&loop);
     net_ticker t;
     memset(&t, 0, sizeof t);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     CHECK_INT(net_ticker_init(&loop, &t, NET_TICKER_AUTO, never, &err), 0);
     CHECK(t.kind != NET_TICKER_AUTO);
     net_ticker_close(&t, NULL);

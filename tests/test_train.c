@@ -163,7 +163,7 @@ static void test_determinism_and_outputs(void)
     /* The checkpoint loads, with the sidecar this run wrote. */
     nn_connector c;
     nn_sidecar sc;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     rc = nn_model_load(p1, 4, &c, &sc, &err);
     CHECK_MSG(rc == 0, "load: %s", err.msg);
     if (rc == 0) {
@@ -202,7 +202,7 @@ static void test_stages(void)
     CHECK_INT(run(b), 0);
     /* The connector stage kept the autoencoder's filter bank. */
     nn_connector ca, cb;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     char pc[2300];
     out_path(pc, sizeof pc, "conn_only", ".pnm");
     if (nn_model_load(init, 4, &ca, NULL, &err) == 0) {
@@ -256,7 +256,7 @@ static void test_l0_lr(void)
     CHECK_INT(run(f), 0);
     nn_connector ci, cf;
     nn_sidecar sf;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (nn_model_load(init, 4, &ci, NULL, &err) != 0) {
         CHECK_MSG(0, "load: %s", err.msg);
         return;
@@ -320,7 +320,7 @@ static void test_ema(void)
     CHECK_MSG(!same_val, "--ema validated the same weights");
     nn_connector c;
     nn_sidecar sc;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     char pb[2300];
     out_path(pb, sizeof pb, "ema", ".pnm");
     nn_connector ci;

@@ -109,7 +109,7 @@ static void on_ready(void *user, net_bridge *b)
     ep.enabled = 1;
     snprintf(ep.host, sizeof ep.host, "127.0.0.1");
     ep.port = a->port;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     net_bridge_api api = net_bridge_api_of(b);
     if (net_http_start(&a->h, net_bridge_loop(b), &api, &ep, &err) != 0) {
         fprintf(stderr, "cannot start the HTTP server: %s\n", err.msg);
@@ -353,7 +353,7 @@ int main(void)
     CHECK(a.port > 0);
     pnb_config cfg;
     pnb_config_defaults(&cfg);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     char up[32];
     snprintf(up, sizeof up, "127.0.0.1:%d", up_port);
     /* No upstream on purpose: the frames come from the test's timer. */

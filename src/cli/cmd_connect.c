@@ -247,7 +247,7 @@ int pnb_cmd_connect(int argc, char **argv)
     conn_args a;
     int pr = parse(argc, argv, &a);
     if (pr != 0) return pr == 1 ? PNB_EXIT_OK : pr;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     char model[4096], mp[4096];
     if (find_model(a.model, model, sizeof model) != 0)
         return pnb_cli_fail(CMD, "no model: model/default.pnm is not here nor next to the "

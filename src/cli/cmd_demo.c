@@ -241,7 +241,7 @@ int pnb_cmd_demo(int argc, char **argv)
         .on_ready = on_ready,
         .on_status = print_status,
     };
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int rc = net_demo_run(&o, &d.res, &err);
     kill(child, SIGTERM);
     waitpid(child, &status, 0);

@@ -115,7 +115,7 @@ int pnb_cmd_ensemble(int argc, char **argv)
     memset(&s, 0, sizeof s);
     nn_sidecar_init(&s.first);
     nn_sidecar_init(&s.out);
-    pnb_err err = {""};
+    pnb_err err = {0};
     int rc = PNB_EXIT_FAIL;
     for (int i = optind; i < argc; i++)
         if (add_model(&s, argv[i], &err) < 0) goto done;

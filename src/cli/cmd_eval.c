@@ -151,7 +151,7 @@ static int parse_args(int argc, char **argv, eval_args *a)
         switch (c) {
         case O_MODEL: a->model = optarg; break;
         case O_DATA: {
-            pnb_err e = {{0}};
+            pnb_err e = {0};
             if (nn_source_add(optarg, 1, a->src, &a->n_src, a->data, &a->n_data, &e) < 0)
                 return pnb_cli_usage_error(CMD, usage, "%s", e.msg);
             break;
@@ -633,7 +633,7 @@ int pnb_cmd_eval(int argc, char **argv)
         free(a.data);
         return rc == 1 ? PNB_EXIT_OK : rc;
     }
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     eval_source src[NN_SOURCE_MAX + 1];
     int ns = 0;
     memset(src, 0, sizeof src);

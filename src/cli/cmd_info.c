@@ -153,7 +153,7 @@ int pnb_cmd_info(int argc, char **argv)
                                        argv[optind - 1]);
         }
     }
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (skel_name) {
         if (optind != argc)
             return pnb_cli_usage_error("info", usage, "--skeleton takes no FILE");

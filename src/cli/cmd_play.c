@@ -215,7 +215,7 @@ int pnb_cmd_play(int argc, char **argv)
     int rc = parse_args(argc, argv, &o);
     if (rc < 0) return PNB_EXIT_OK;
     if (rc != 0) return rc;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     rc = net_play(&o, &err);
     if (rc == -1) return pnb_cli_fail("play", "%s", err.msg);
     return rc == 0 ? PNB_EXIT_OK : PNB_EXIT_FAIL;

@@ -65,7 +65,7 @@ typedef struct rec_args {
  * the usage error's exit code after printing it. */
 static int load_base(rec_args *c)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     int which = pnb_builtin_from_name(c->o.skeleton);
     if (which >= 0) {
         if (pnb_skeleton_builtin(&c->base, (pnb_builtin)which, PNB_LAYOUT_NODISP, &err) != 0)
@@ -185,7 +185,7 @@ int pnb_cmd_record(int argc, char **argv)
     if (rc == 0) rc = load_base(c);
     if (rc == 0) rc = check_outputs(c);
     if (rc == 0) {
-        pnb_err err = {{0}};
+        pnb_err err = {0};
         c->o.host = c->host;
         c->o.base = &c->base;
         c->o.status_line = isatty(STDERR_FILENO);

@@ -147,7 +147,7 @@ static void on_ready(void *user, net_bridge *b)
 int pnb_cmd_run(int argc, char **argv)
 {
     pnb_config cfg;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     const char *config_path = NULL;
     int print = 0, c;
     pnb_config_defaults(&cfg);

@@ -277,7 +277,7 @@ int pnb_cmd_synth(int argc, char **argv)
         if (perf && exists(json))
             return pnb_cli_fail("synth", "%s exists (use --force to overwrite)", json);
     }
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (make_dirs(dir, &err) != 0 || write_library(dir, seed, rate, &err) != 0 ||
         (perf && write_performance(perf, json, seed, rate, seconds, &err) != 0))
         return pnb_cli_fail("synth", "%s", err.msg);

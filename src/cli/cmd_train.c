@@ -279,7 +279,7 @@ static int parse_args(int argc, char **argv, train_args *a)
         const char *bad = NULL;
         switch (c) {
         case O_DATA: {
-            pnb_err e = {{0}};
+            pnb_err e = {0};
             if (nn_source_add(optarg, 0, a->src, &a->n_src, a->data, &a->n_data, &e) < 0)
                 return pnb_cli_usage_error(CMD, usage, "%s", e.msg);
             break;
@@ -514,7 +514,7 @@ static void fill_sources(nn_sidecar *sc, nn_connector *c, const nn_dataset *ds,
         o->train_frames = (double)s->train_frames;
         o->share = 1.0 / ds->n_sources; /* nn_data_mixed_conn_batch's rule */
         o->val_loss = o->val_loss_hermite = NAN;
-        pnb_err e2 = {{0}};
+        pnb_err e2 = {0};
         if (trained && nn_connector_source_val(c, ds, k, t, &o->val_loss, &o->val_loss_hermite,
                                                &e2) < 0)
             fprintf(stderr, "pnbridge train: note: %s\n", e2.msg);
@@ -662,7 +662,7 @@ int pnb_cmd_train(int argc, char **argv)
     a.d.progress_ud = &ps;
     nn_set_threads(a.threads);
 
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     out_paths paths;
     train_source ts[NN_SOURCE_MAX + 1];
     int nts = 0;
@@ -763,7 +763,7 @@ int pnb_cmd_train(int argc, char **argv)
     static const int eval_gaps[2] = {15, 30};
     for (int i = 0; i < 2; i++) {
         if (eval_gaps[i] > conn.cfg.max_gap) continue;
-        pnb_err e2 = {{0}};
+        pnb_err e2 = {0};
         if (nn_eval_mpjpe(&conn, &ds, eval_gaps[i], 5, &mp[n_mp], &e2) == 0) n_mp++;
         else if (!a.quiet) fprintf(stderr, "pnbridge train: note: %s\n", e2.msg);
     }

@@ -320,7 +320,7 @@ static char *do_record(pnb_ctl_session *s, request *req, size_t *len)
     static const char *const start_keys[] = {"action", "path", "avatar", "force", NULL};
     static const char *const stop_keys[] = {"action", NULL};
     const char *action, *path, *avatar;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (get_string(req, "action", 1, &action) < 0) return error_reply(req->error, req->id, len);
     if (strcmp(action, "stop") == 0) {
         if (check_keys(req, stop_keys) < 0) return error_reply(req->error, req->id, len);
@@ -361,7 +361,7 @@ static char *do_splice(pnb_ctl_session *s, request *req, size_t *len)
 {
     static const char *const cue_keys[] = {"segment", "avatar", NULL};
     static const char *const arm_keys[] = {"segments", NULL};
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     cJSON *o;
     if (req->cmd[0] == 'c') {
         const char *seg, *avatar;

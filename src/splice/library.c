@@ -185,7 +185,7 @@ static int parse_segment(pnb_library *lib, const cJSON *e, int k, pnb_map_resolv
     if (int_field(e, "start", &start, 0) != 0 || int_field(e, "end", &end, -1) != 0)
         return pnb_err_set(err, "segment \"%s\": \"start\" and \"end\" must be whole frame "
                            "numbers", name);
-    pnb_err cerr = {{0}};
+    pnb_err cerr = {0};
     int c = clip_for(lib, s.file, jm ? jm->valuestring : NULL, resolve, user, &cerr);
     if (c < 0) return pnb_err_set(err, "segment \"%s\": %s", name, cerr.msg);
     int n = lib->clips[c].motion.nframes;
@@ -236,7 +236,7 @@ int pnb_library_load(pnb_library *lib, const char *dir, pnb_map_resolver resolve
                 add_problem(lib, "%s: unknown key \"%s\" (ignored)", path, it->string);
         int k = 0;
         for (const cJSON *e = segs->child; e; e = e->next, k++) {
-            pnb_err serr = {{0}};
+            pnb_err serr = {0};
             if (parse_segment(lib, e, k, resolve, user, &serr) != 0 &&
                 add_problem(lib, "%s: %s", path, serr.msg) != 0) {
                 rc = pnb_err_set(err, "%s: out of memory", path);

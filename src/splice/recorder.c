@@ -257,7 +257,7 @@ static int write_sidecar(const pnb_recorder *r, int final, pnb_err *err)
         return pnb_err_set(err, "%s: out of memory", r->sidecar);
     }
     snprintf(tmp, tl, "%s.tmp", r->side_leaf);
-    pnb_err oe = {{0}};
+    pnb_err oe = {0};
     int rc = 0, fd = pnb_fsb_open(r->dirfd, tmp, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644,
                                   r->how, &oe);
     size_t done, n = strlen(text);
@@ -448,7 +448,7 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
      * --force the path may be a device or someone's file). */
     int created = !opts->force || !exists(r, r->leaf);
     int flags = O_WRONLY | O_CREAT | O_CLOEXEC | (opts->force ? O_TRUNC : O_EXCL);
-    pnb_err oe = {{0}};
+    pnb_err oe = {0};
     r->fd = pnb_fsb_open(r->dirfd, r->leaf, flags, 0644, r->how, &oe);
     if (r->fd < 0) {
         if (errno == EEXIST)
@@ -665,7 +665,7 @@ int pnb_recorder_close(pnb_recorder *r, pnb_err *err)
     if (rc == 0 && fdatasync(r->fd) != 0 && errno != EINVAL)
         rc = pnb_err_set(err, "%s: %s", r->path, strerror(errno));
     if (close(r->fd) != 0 && rc == 0) rc = pnb_err_set(err, "%s: %s", r->path, strerror(errno));
-    pnb_err side = {{0}};
+    pnb_err side = {0};
     if (write_sidecar(r, 1, &side) != 0 && rc == 0)
         rc = pnb_err_set(err, "%s", side.msg);
     recorder_free(r);

@@ -243,7 +243,7 @@ int main(int argc, char **argv)
     double enc_bin = time_encode(PNB_AXIS_BINARY, vals, NB, bin, bcap, runs, &bn);
     double enc_txt = time_encode(PNB_AXIS_TEXT, vals, NT, txt, tcap, runs, &tn);
 
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_axis_decoder *d = pnb_axis_decoder_create(NULL, &err);
     peer p = {0};
     p.cap = 1u << 20;

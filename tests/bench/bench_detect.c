@@ -90,7 +90,7 @@ static int bench(double rate, double compare_rate, int nseg, int runs, result *r
     pnb_detect_opts o;
     pnb_detect_opts_default(&o, rate);
     o.compare_rate = compare_rate;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_detector *d = pnb_detect_create(&o, nseg, &err);
     if (!stream || !seg || !one || !means || !d) {
         fprintf(stderr, "bench_detect: %s\n", d ? "out of memory" : err.msg);

@@ -245,7 +245,7 @@ typedef struct ours {
 
 static double run_ours(ours *o, const char *kind)
 {
-    pnb_err err = {""};
+    pnb_err err = {0};
     double t0 = now_ms();
     if (strcmp(kind, "infer2") == 0 || strcmp(kind, "infer4") == 0) {
         const float *x1s[4] = {o->x1, o->x2, o->x1, o->x2}, *x2s[4] = {o->x2, o->x1, o->x2, o->x1};
@@ -279,7 +279,7 @@ int main(int argc, char **argv)
     if (argc > 2) freeze = strcmp(argv[2], "fine-tuned") != 0;
     signal(SIGPIPE, SIG_IGN);
     nn_set_threads(1);
-    pnb_err err = {""};
+    pnb_err err = {0};
     nn_rng rng;
     nn_rng_seed(&rng, 1);
 

@@ -81,7 +81,7 @@ int main(int argc, char **argv)
     float *dw = calloc(nw, sizeof *dw), *db = calloc(OC, sizeof *db);
     double *tf = calloc((size_t)runs, sizeof *tf), *tb = calloc((size_t)runs, sizeof *tb);
     nn_workspace ws = {0};
-    pnb_err err = {""};
+    pnb_err err = {0};
     float *work = nn_workspace_reserve(&ws, nn_conv1d_work_floats(B, C, T, OC, K), &err);
     if (!x || !y || !w || !bias || !g || !dx || !dw || !db || !tf || !tb || !work) {
         fprintf(stderr, "bench_nn: out of memory %s\n", err.msg);

@@ -47,7 +47,7 @@ int main(int argc, char **argv)
     const char *dir = argc > 1 ? argv[1] : ".";
     int flushes = argc > 2 ? atoi(argv[2]) : 300;
     if (flushes < 10) flushes = 10;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_skeleton pn, skel;
     if (pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err) != 0 ||
         pnb_recorder_skeleton(&skel, &pn, 0, &err) != 0) {

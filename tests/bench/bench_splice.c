@@ -58,7 +58,7 @@ static double pct(double *v, int n, double p)
 static void drain(int fd, pnb_axis_decoder *d, pc_stream *s, int ms)
 {
     static uint8_t buf[65536];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     struct pollfd p = {fd, POLLIN, 0};
     while (poll(&p, 1, ms) > 0) {
         ssize_t r = read(fd, buf, sizeof buf);
@@ -87,7 +87,7 @@ int main(int argc, char **argv)
     }
     const char *take = "recordings/performance.bvh";
     pnb_motion m;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_bvh_read(take, &m, NULL, &err) != 0) {
         fprintf(stderr, "bench_splice: %s (run from the source folder)\n", err.msg);
         return 1;

@@ -210,7 +210,7 @@ static void model_seeds(const char *tmp)
     cfg.max_gap = 4;
     cfg.max_batch = 1;
     nn_connector c;
-    pnb_err err = {""};
+    pnb_err err = {0};
     if (nn_connector_create(&c, &cfg, &err) < 0) {
         fprintf(stderr, "create: %s\n", err.msg);
         exit(1);

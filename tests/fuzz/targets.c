@@ -62,7 +62,7 @@ static void bvh_roundtrip(const pnb_motion *m)
     size_t len = 0;
     FILE *f = open_memstream(&buf, &len);
     FUZZ_CHECK(f != NULL);
-    pnb_err err = {""};
+    pnb_err err = {0};
     int rc = pnb_bvh_write(f, m, &err);
     FUZZ_CHECK(fclose(f) == 0);
     /* The writer checks that its output reads back, so a refusal is not a
@@ -70,7 +70,7 @@ static void bvh_roundtrip(const pnb_motion *m)
     if (rc == 0) {
         pnb_motion back;
         memset(&back, 0, sizeof back);
-        pnb_err err2 = {""};
+        pnb_err err2 = {0};
         if (pnb_bvh_parse(buf, len, "roundtrip", &back, NULL, &err2) != 0) {
             fprintf(stderr, "re-read failed: %s\n", err2.msg);
             fuzz_fail(__FILE__, __LINE__, "written BVH reads back");
@@ -100,7 +100,7 @@ int fuzz_bvh(const uint8_t *data, size_t size)
         opts.lenient = lenient;
         pnb_motion m;
         memset(&m, 0, sizeof m);
-        pnb_err err = {""};
+        pnb_err err = {0};
         if (pnb_bvh_parse((const char *)data, size, "fuzz", &m, &opts, &err) == 0) {
             FUZZ_CHECK(m.skel.njoints >= 1 && m.skel.nchannels >= 1);
             FUZZ_CHECK(m.nframes >= 0);
@@ -145,7 +145,7 @@ static void axis_reencode(const pnb_axis_frame *f)
     if (pnb_axis_encode_frame_bound(&e, f) > sizeof buf) return;
     long l = pnb_axis_encode(&e, f, buf, sizeof buf);
     if (l < 0) return;
-    pnb_err err = {""};
+    pnb_err err = {0};
     if (!d) d = axis_create(0); /* the same counts as every target decoder */
     pnb_axis_decoder_reset(d);
     FUZZ_CHECK(pnb_axis_decoder_feed(d, buf, (size_t)l, &err) == 0);
@@ -221,7 +221,7 @@ static pnb_axis_decoder *axis_create(uint8_t o)
     opts.header = (pnb_axis_header_mode)(o % 4u % 3u);
     opts.no_default_counts = (o >> 2) & 1;
     opts.max_frame_bytes = (o >> 3) & 1 ? PNB_AXIS_MIN_MAX_FRAME : 0;
-    pnb_err err = {""};
+    pnb_err err = {0};
     pnb_axis_decoder *d = pnb_axis_decoder_create(&opts, &err);
     FUZZ_CHECK(d != NULL);
     /* Small counts, so that short inputs can hold whole frames. */
@@ -279,7 +279,7 @@ int fuzz_axis(const uint8_t *data, size_t size)
     size_t n = size - 2;
     size_t cap = (o >> 3) & 1 ? PNB_AXIS_MIN_MAX_FRAME : PNB_AXIS_DEFAULT_MAX_FRAME;
     int push = (o >> 4) & 1;
-    pnb_err err = {""};
+    pnb_err err = {0};
 
     /* Chunked, pull or callback style. */
     pnb_axis_decoder *d = axis_get(o, 0);
@@ -653,7 +653,7 @@ int fuzz_model(const uint8_t *data, size_t size)
     free(pnm);
 
     nn_model_header h;
-    pnb_err err = {""};
+    pnb_err err = {0};
     int hrc = nn_model_read_header(model_pnm, &h, &err);
     FUZZ_CHECK(hrc == 0 || (hrc < 0 && err.msg[0]));
 
@@ -661,7 +661,7 @@ int fuzz_model(const uint8_t *data, size_t size)
     memset(&c, 0, sizeof c);
     nn_sidecar sc;
     memset(&sc, 0, sizeof sc);
-    pnb_err err2 = {""};
+    pnb_err err2 = {0};
     int rc = nn_model_load(model_pnm, 1, &c, (o & 2u) ? NULL : &sc, &err2);
     if (rc == 0) {
         FUZZ_CHECK(hrc == 0);

@@ -170,7 +170,7 @@ run_result decode_stream(pnb_axis_decoder *d, const uint8_t *stream, size_t n, s
 
 pnb_axis_decoder *new_decoder(void)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_axis_decoder *d = pnb_axis_decoder_create(NULL, &err);
     CHECK_MSG(d != NULL, "create: %s", err.msg);
     return d;

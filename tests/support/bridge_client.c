@@ -61,7 +61,7 @@ int splice_rig_start(splice_rig *r, int play_port, const char *model, const char
     pc_sleep_ms(300);
     r->fb = pc_connect(r->bport, 0);
     r->fd = pc_connect(play_port, 0);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     r->db = pnb_axis_decoder_create(NULL, &err);
     r->dd = pnb_axis_decoder_create(NULL, &err);
     return r->fb >= 0 && r->fd >= 0 && r->db && r->dd ? 0 : -1;

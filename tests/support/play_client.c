@@ -247,7 +247,7 @@ int pc_on_frame(void *user, const pnb_axis_frame *fr)
 int pc_collect(int fd, pnb_axis_decoder *d, pc_stream *s, int timeout_ms)
 {
     static uint8_t buf[65536];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     for (;;) {
         if (s->max_frames && s->n >= s->max_frames) return 0;
         struct pollfd pfd = {fd, POLLIN, 0};
@@ -273,7 +273,7 @@ void pc_pump(int n, const int *fds, pnb_axis_decoder *const *ds, pc_stream *cons
 {
     static uint8_t buf[65536];
     struct pollfd pf[8];
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (n > 8) n = 8;
     for (int k = 0; k < n; k++) pf[k] = (struct pollfd){fds[k], POLLIN, 0};
     if (poll(pf, (nfds_t)n, timeout_ms) <= 0) return;

@@ -155,7 +155,7 @@ int ru_wait_file(const char *path, double timeout_s)
 int ru_write_synthetic(const char *path, pnb_layout layout, double rate, int frames, int seed)
 {
     pnb_motion m;
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     memset(&m, 0, sizeof m);
     if (pnb_skeleton_builtin(&m.skel, PNB_SKEL_PN, layout, &err) != 0) return -1;
     m.nframes = frames;
@@ -176,7 +176,7 @@ int ru_write_synthetic(const char *path, pnb_layout layout, double rate, int fra
 
 int ru_read(const char *path, pnb_motion *m, int lenient)
 {
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     pnb_bvh_opts o = {.lenient = lenient, .warning = {0}};
     if (pnb_bvh_read(path, m, &o, &err) != 0) {
         fprintf(stderr, "  read %s: %s\n", path, err.msg);

@@ -6,7 +6,7 @@ static int fixture_write_clip(const char *path, int k, int frames, double rate)
 {
     pnb_motion m;
     memset(&m, 0, sizeof m);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (pnb_skeleton_builtin(&m.skel, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err) != 0) {
         fprintf(stderr, "fixture: %s\n", err.msg);
         return -1;
