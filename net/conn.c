@@ -755,8 +755,8 @@ int net_listener_start(net_listener **out, uv_loop_t *loop, const net_listener_o
     if (rc == 0) rc = uv_listen((uv_stream_t *)&l->tcp, LISTEN_BACKLOG, on_connection);
     if (rc == 0) rc = uv_timer_init(loop, &l->tick);
     if (rc < 0) {
-        pnb_err_set(err, "cannot listen on %s%s%s:%d: %s", lb, host, rb, opts->port,
-                    uv_strerror(rc));
+        pnb_err_code(err, rc == UV_EADDRINUSE ? PNB_E_INUSE : PNB_E_IO,
+                     "cannot listen on %s%s%s:%d: %s", lb, host, rb, opts->port, uv_strerror(rc));
         uv_close((uv_handle_t *)&l->tcp, on_failed_closed);
         return -1;
     }

@@ -164,8 +164,9 @@ typedef struct net_listener_opts {
 } net_listener_opts;
 
 /* Binds and listens on loop.  On failure err reads "cannot listen on
- * HOST:PORT: why" and *out is NULL; a handle may still be closing, so run
- * the loop before uv_loop_close.  opts is copied (not what ops points to). */
+ * HOST:PORT: why" (code PNB_E_INUSE when the address is taken) and *out
+ * is NULL; a handle may still be closing, so run the loop before
+ * uv_loop_close.  opts is copied (not what ops points to). */
 int net_listener_start(net_listener **out, uv_loop_t *loop, const net_listener_opts *opts,
                        pnb_err *err);
 

@@ -230,7 +230,7 @@ static int load_all(net_splicer *s, pnb_err *err)
     o.blend_ms = s->cfg.blend_ms > 0 ? s->cfg.blend_ms : o.blend_ms;
     o.lookahead_ms = s->cfg.lookahead_ms;
     if (!(s->sp = pnb_splice_create(&s->lib, &s->map, &o, &e))) {
-        if (strstr(e.msg, "memory")) return pnb_err_set(err, "%s", e.msg);
+        if (e.code == PNB_E_NOMEM) return pnb_err_code(err, e.code, "%s", e.msg);
         passthrough(s, e.msg);
         return 0;
     }

@@ -408,7 +408,7 @@ int pnb_config_load_file(pnb_config *c, const char *path, pnb_err *err)
             size_t ncap = cap ? cap * 2 : 8192;
             char *nb = realloc(buf, ncap);
             if (!nb) {
-                rc = pnb_err_set(err, "%s: out of memory", path);
+                rc = pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", path);
                 break;
             }
             buf = nb;

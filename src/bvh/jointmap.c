@@ -351,7 +351,7 @@ static int read_file(const char *path, char **data, size_t *len, pnb_err *err)
     char *buf = malloc(MAP_FILE_MAX + 1);
     if (!buf) {
         fclose(f);
-        return pnb_err_set(err, "%s: out of memory", path);
+        return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", path);
     }
     size_t n = fread(buf, 1, MAP_FILE_MAX + 1, f);
     int bad = ferror(f);
@@ -602,7 +602,7 @@ int pnb_jointmap_apply_motion(const pnb_jointmap *map, const pnb_motion *m, floa
     if (!pos || !rot) {
         free(pos);
         free(rot);
-        return pnb_err_set(err, "out of memory for forward kinematics");
+        return pnb_err_code(err, PNB_E_NOMEM, "out of memory for forward kinematics");
     }
     for (int f = 0; f < m->nframes; f++) {
         pnb_fk(&m->skel, m->values + (size_t)f * (size_t)m->skel.nchannels, pos, rot);

@@ -14,7 +14,7 @@ int pnb_pose_alloc(pnb_pose *p, int n, pnb_err *err)
     p->t = calloc((size_t)n, sizeof *p->t);
     if (!p->q || !p->t) {
         pnb_pose_free(p);
-        return pnb_err_set(err, "pose: out of memory");
+        return pnb_err_code(err, PNB_E_NOMEM, "pose: out of memory");
     }
     for (int i = 0; i < n; i++) p->q[i] = pnb_quat_identity();
     p->njoints = n;
@@ -150,7 +150,7 @@ int pnb_pose_work_alloc(pnb_pose_work *w, int njoints, pnb_err *err)
     w->grot = malloc((size_t)njoints * sizeof *w->grot);
     if (!w->gpos || !w->grot) {
         pnb_pose_work_free(w);
-        return pnb_err_set(err, "pose: out of memory");
+        return pnb_err_code(err, PNB_E_NOMEM, "pose: out of memory");
     }
     w->njoints = njoints;
     return 0;

@@ -27,7 +27,7 @@ int pnb_skeleton_copy(pnb_skeleton *dst, const pnb_skeleton *src, pnb_err *err)
     memset(dst, 0, sizeof *dst);
     if (src->njoints <= 0) return 0;
     dst->joints = malloc((size_t)src->njoints * sizeof *dst->joints);
-    if (!dst->joints) return pnb_err_set(err, "out of memory copying a skeleton");
+    if (!dst->joints) return pnb_err_code(err, PNB_E_NOMEM, "out of memory copying a skeleton");
     memcpy(dst->joints, src->joints, (size_t)src->njoints * sizeof *dst->joints);
     dst->njoints = src->njoints;
     dst->nchannels = src->nchannels;
@@ -221,7 +221,7 @@ int pnb_skeleton_builtin(pnb_skeleton *out, pnb_builtin which, pnb_layout layout
     if (which != PNB_SKEL_PN && which != PNB_SKEL_AXIS_STUDIO)
         return pnb_err_set(err, "unknown built-in skeleton %d", (int)which);
     out->joints = calloc(59, sizeof *out->joints);
-    if (!out->joints) return pnb_err_set(err, "out of memory building a skeleton");
+    if (!out->joints) return pnb_err_code(err, PNB_E_NOMEM, "out of memory building a skeleton");
     builder b = {out, layout};
     const bone_def *torso = which == PNB_SKEL_PN ? torso_pn : torso_as;
     const char *chest = which == PNB_SKEL_PN ? "Spine3" : "Spine2";

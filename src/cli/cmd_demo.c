@@ -247,7 +247,7 @@ int pnb_cmd_demo(int argc, char **argv)
     waitpid(child, &status, 0);
     if (rc != 0) {
         cJSON_Delete(d.res.final);
-        if (strstr(err.msg, "in use"))
+        if (err.code == PNB_E_INUSE)
             return pnb_cli_fail(CMD, "%s: stop what uses the port (another pnbridge?) and run "
                                      "the demo again", err.msg);
         return pnb_cli_fail(CMD, "%s", err.msg);

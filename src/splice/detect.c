@@ -258,7 +258,7 @@ pnb_detector *pnb_detect_create(const pnb_detect_opts *o, int max_segments, pnb_
                            nf * sizeof(float) >> 20), NULL;
 
     pnb_detector *d = calloc(1, sizeof *d);
-    if (!d) return pnb_err_set(err, "detect: out of memory"), NULL;
+    if (!d) return pnb_err_code(err, PNB_E_NOMEM, "detect: out of memory"), NULL;
     d->o = *o;
     d->step = step;
     d->M = M;
@@ -287,7 +287,8 @@ pnb_detector *pnb_detect_create(const pnb_detect_opts *o, int max_segments, pnb_
     if (!d->pool || !d->seg || !d->lo || !d->hi || !d->row_a || !d->row_b || !d->endc ||
         !d->phc) {
         pnb_detect_free(d);
-        return pnb_err_set(err, "detect: out of memory for %d segments", max_segments), NULL;
+        return pnb_err_code(err, PNB_E_NOMEM, "detect: out of memory for %d segments",
+                            max_segments), NULL;
     }
     for (int i = 0; i < max_segments; i++) {
         d->seg[i].tmpl = d->pool + per_seg * (size_t)i;

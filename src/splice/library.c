@@ -61,7 +61,7 @@ static char *read_text(const char *path, size_t *len, pnb_err *err)
     char *buf = malloc(INDEX_MAX_BYTES + 1);
     if (!buf) {
         fclose(f);
-        return pnb_err_set(err, "%s: out of memory", path), NULL;
+        return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", path), NULL;
     }
     size_t n = fread(buf, 1, INDEX_MAX_BYTES + 1, f);
     int bad = ferror(f);
@@ -112,7 +112,7 @@ static int clip_for(pnb_library *lib, const char *file, const char *map_name,
             pnb_err_set(err, "%s: needs at least 2 frames and a frame rate", file);
         } else if (!(c.pos = malloc((size_t)c.motion.nframes * PNB_MODEL_NJOINTS * 3 *
                                     sizeof *c.pos))) {
-            pnb_err_set(err, "%s: out of memory", file);
+            pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", file);
         } else if (pnb_jointmap_apply_motion(&c.map, &c.motion, c.pos, err) == 0) {
             c.leg = pnb_leg_length(c.pos);
             rc = c.leg > 0 ? 0 : pnb_err_set(err, "%s: the legs have no length", file);
@@ -121,7 +121,7 @@ static int clip_for(pnb_library *lib, const char *file, const char *map_name,
     pnb_library_clip *nc = rc == 0 ? realloc(lib->clips, (size_t)(lib->nclips + 1) * sizeof *nc)
                                    : NULL;
     if (!nc) {
-        if (rc == 0) pnb_err_set(err, "%s: out of memory", file);
+        if (rc == 0) pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", file);
         free(c.pos);
         pnb_motion_free(&c.motion);
         return -1;
@@ -227,7 +227,7 @@ int pnb_library_load(pnb_library *lib, const char *dir, pnb_map_resolver resolve
     } else if (cJSON_GetArraySize(segs) > PNB_LIBRARY_MAX_SEGMENTS) {
         pnb_err_set(err, "%s: more than %d segments", path, PNB_LIBRARY_MAX_SEGMENTS);
     } else if (!(lib->segments = calloc(PNB_LIBRARY_MAX_SEGMENTS, sizeof *lib->segments))) {
-        pnb_err_set(err, "%s: out of memory", path);
+        pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", path);
     } else {
         rc = 0;
         for (const cJSON *it = root->child; it; it = it->next)
@@ -239,7 +239,7 @@ int pnb_library_load(pnb_library *lib, const char *dir, pnb_map_resolver resolve
             pnb_err serr = {0};
             if (parse_segment(lib, e, k, resolve, user, &serr) != 0 &&
                 add_problem(lib, "%s: %s", path, serr.msg) != 0) {
-                rc = pnb_err_set(err, "%s: out of memory", path);
+                rc = pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", path);
                 break;
             }
         }
@@ -269,7 +269,7 @@ int pnb_library_add(pnb_library *lib, const char *path, const char *name, const 
     if (pnb_library_find(lib, name) >= 0) return pnb_err_set(err, "%s: the name is used twice", name);
     if (strlen(path) > 1000) return pnb_err_set(err, "path too long");
     if (!lib->segments && !(lib->segments = calloc(PNB_LIBRARY_MAX_SEGMENTS, sizeof *lib->segments)))
-        return pnb_err_set(err, "out of memory");
+        return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
     if (lib->nsegments >= PNB_LIBRARY_MAX_SEGMENTS)
         return pnb_err_set(err, "more than %d segments", PNB_LIBRARY_MAX_SEGMENTS);
     int c = clip_for(lib, path, map, resolve, user, err);

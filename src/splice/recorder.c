@@ -249,12 +249,12 @@ static int write_sidecar(const pnb_recorder *r, int final, pnb_err *err)
     cJSON *o = sidecar_json(r, final);
     char *text = o ? cJSON_Print(o) : NULL;
     cJSON_Delete(o);
-    if (!text) return pnb_err_set(err, "%s: out of memory", r->sidecar);
+    if (!text) return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", r->sidecar);
     size_t tl = strlen(r->side_leaf) + 5;
     char *tmp = malloc(tl);
     if (!tmp) {
         free(text);
-        return pnb_err_set(err, "%s: out of memory", r->sidecar);
+        return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", r->sidecar);
     }
     snprintf(tmp, tl, "%s.tmp", r->side_leaf);
     pnb_err oe = {0};
@@ -321,7 +321,7 @@ static int open_folder(pnb_recorder *r, const char *beneath, const char *path, p
     if (!*r->leaf) return pnb_err_set(err, "%s: names a folder, not a file", r->path);
     size_t dlen = (size_t)(leaf_of(path) - path);
     char *dir = malloc(dlen + 2);
-    if (!dir) return pnb_err_set(err, "out of memory");
+    if (!dir) return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
     if (dlen) memcpy(dir, path, dlen);
     else dir[dlen++] = '.';
     dir[dlen] = '\0';
@@ -357,7 +357,7 @@ static char *build_header(const pnb_recorder *r, const pnb_skeleton *skel, size_
     size_t n = 0;
     FILE *f = open_memstream(&text, &n);
     if (!f) {
-        pnb_err_set(err, "out of memory");
+        pnb_err_code(err, PNB_E_NOMEM, "out of memory");
         return NULL;
     }
     if (pnb_bvh_write_hierarchy(f, skel, err) != 0) {
@@ -374,7 +374,7 @@ static char *build_header(const pnb_recorder *r, const pnb_skeleton *skel, size_
     fprintf(f, "%-*s\n", (int)r->ft_width, r->frame_time);
     if (ferror(f) | fclose(f)) {
         free(text);
-        pnb_err_set(err, "out of memory");
+        pnb_err_code(err, PNB_E_NOMEM, "out of memory");
         return NULL;
     }
     *len = n;
@@ -389,7 +389,7 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
         return pnb_err_set(err, "%s: bad rate %g", path, opts->rate);
     if (skel->nchannels <= 0) return pnb_err_set(err, "%s: skeleton has no channels", path);
     pnb_recorder *r = calloc(1, sizeof *r);
-    if (!r) return pnb_err_set(err, "out of memory");
+    if (!r) return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
     r->fd = r->dirfd = -1;
     int oom = 0;
     if (opts->beneath) {
@@ -418,7 +418,7 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     }
     if (oom) {
         recorder_free(r);
-        return pnb_err_set(err, "out of memory");
+        return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
     }
     if (open_folder(r, opts->beneath, path, err) != 0) {
         recorder_free(r);
@@ -544,14 +544,16 @@ static int reserve(pnb_recorder *r, size_t need_bytes, pnb_err *err)
         size_t ncap = r->cap ? r->cap : 1 << 16;
         while (ncap < r->len + need_bytes) ncap *= 2;
         char *nb = realloc(r->buf, ncap);
-        if (!nb) return pnb_err_set(err, "%s: out of memory buffering frames", r->path);
+        if (!nb)
+            return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory buffering frames", r->path);
         r->buf = nb;
         r->cap = ncap;
     }
     if (r->nends == r->ends_cap) {
         size_t ncap = r->ends_cap ? r->ends_cap * 2 : 64;
         size_t *ne = realloc(r->ends, ncap * sizeof *ne);
-        if (!ne) return pnb_err_set(err, "%s: out of memory buffering frames", r->path);
+        if (!ne)
+            return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory buffering frames", r->path);
         r->ends = ne;
         r->ends_cap = ncap;
     }
@@ -613,7 +615,7 @@ void pnb_recorder_set_measured(pnb_recorder *r, double measured)
 int pnb_recorder_gap(pnb_recorder *r, const pnb_rec_gap *gap, pnb_err *err)
 {
     gap_rec *ng = realloc(r->gaps, (r->ngaps + 1) * sizeof *ng);
-    if (!ng) return pnb_err_set(err, "out of memory noting a gap");
+    if (!ng) return pnb_err_code(err, PNB_E_NOMEM, "out of memory noting a gap");
     r->gaps = ng;
     r->gaps[r->ngaps].g = *gap;
     r->gaps[r->ngaps].frames_before = r->st.frames;
@@ -638,7 +640,7 @@ int pnb_recorder_note(pnb_recorder *r, const char *key, double value, pnb_err *e
             return 0;
         }
     note_rec *nn = realloc(r->notes, (r->nnotes + 1) * sizeof *nn);
-    if (!nn) return pnb_err_set(err, "out of memory noting %s", key);
+    if (!nn) return pnb_err_code(err, PNB_E_NOMEM, "out of memory noting %s", key);
     r->notes = nn;
     snprintf(nn[r->nnotes].key, sizeof nn[r->nnotes].key, "%s", key);
     nn[r->nnotes].value = value;

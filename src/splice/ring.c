@@ -100,8 +100,9 @@ pnb_ring *pnb_ring_create(int max_avatars, int capacity_frames, int max_values, 
 
 fail:
     pnb_ring_free(r);
-    pnb_err_set(err, "ring: out of memory for %d avatars x %d frames x %d values (%zu bytes)",
-                max_avatars, capacity_frames, max_values, value_bytes + entry_bytes);
+    pnb_err_code(err, PNB_E_NOMEM,
+                 "ring: out of memory for %d avatars x %d frames x %d values (%zu bytes)",
+                 max_avatars, capacity_frames, max_values, value_bytes + entry_bytes);
     return NULL;
 }
 
