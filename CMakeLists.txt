@@ -18,6 +18,7 @@ option(PNB_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer"
 option(PNB_WERROR "Turn compiler warnings into errors (CI does)" OFF)
 option(PNB_BENCH "Build the benchmarks in tests/bench" ON)
 option(PNB_FUZZ "Build the libFuzzer targets in tests/fuzz instead of the tests (clang only)" OFF)
+option(PNB_ASSERT "Keep assert() in optimized builds (CI's sanitizer build does)" OFF)
 
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
@@ -31,6 +32,10 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 # -O2 for Release, never -ffast-math: the code checks for NaN and inf.
 set(CMAKE_C_FLAGS_RELEASE "-O2 -DNDEBUG")
 set(CMAKE_C_FLAGS_RELWITHDEBINFO "-O2 -g -DNDEBUG")
+if(PNB_ASSERT)
+  set(CMAKE_C_FLAGS_RELEASE "-O2")
+  set(CMAKE_C_FLAGS_RELWITHDEBINFO "-O2 -g")
+endif()
 
 set(PNB_WARNINGS
   -Wall -Wextra -Wshadow -Wstrict-prototypes -Wmissing-prototypes
