@@ -1,7 +1,17 @@
 /* The splice state machine: live, transition, clip, inertialized return
- * (see splice.h for the behaviour). */
+ * (see splice.h for the behaviour).
+ *
+ * Per avatar: the output history, the live input, the clip playing, the
+ * cue whose job is out, the transition playing, the blend or connector
+ * return back to live, the lookahead's delay line and the stall flags,
+ * each a struct of its own.  step() runs one function per state; a state
+ * function makes the frame or changes the state (always through enter(),
+ * which asserts that the edge is allowed) and has the new state's run on
+ * the same input.  The invariants the comments state are asserted (the
+ * CI's sanitizer build keeps assert on). */
 #include "src/splice/splice.h"
 
+#include <assert.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -35,51 +45,97 @@ typedef struct clipset {
     int *joint;                   /* (live njoints) clip joint per live joint, -1 */
 } clipset;
 
+/* The frames shown, a ring indexed by the avatar's frame count. */
+typedef struct history {
+    float *vals;                  /* (H, MAX_VALUES) */
+    float *pos;                   /* (H, 63) their model positions */
+} history;
+
+/* The live input as it arrives (after the lookahead's delay). */
+typedef struct live_input {
+    float *frame[3];              /* the last three, [0] newest */
+    float pos[NJ3];               /* model positions of frame[0], once pos_ok */
+    int pos_ok;
+} live_input;
+
+/* A cue whose job is out: the clip it leads into, its seam poses and the
+ * buffer the job fills.  job_done swaps them into clip and trans. */
+typedef struct pending_cue {
+    clipset clip;                 /* seg -1 when no cue is pending */
+    float *z;                     /* (PNB_SPLICE_MAX_GAP, 63), the job's */
+    pnb_pose from, to;            /* the last output at the cue, the clip at its phase */
+    uint64_t frames;              /* frames emitted at the cue */
+} pending_cue;
+
+/* The transition playing: Z frames fitted between two seam poses, either
+ * into a clip (TRANSITION_IN, z) or back to live by the connector
+ * (TRANSITION_OUT with ret.playing, ret.z).  0 <= k <= gap. */
+typedef struct transition {
+    float *z;                     /* (PNB_SPLICE_MAX_GAP, 63) the Z of the cue taken */
+    int gap, k;                   /* its frames, and those shown */
+    pnb_pose from, to;            /* seam poses: where it leaves, where it arrives */
+} transition;
+
+/* The return to live by inertialization (TRANSITION_OUT, not playing). */
+typedef struct blend {
+    decay *rot, *move;            /* (live njoints) each: rotation, translation */
+    double elapsed, t1;           /* seconds into it, and its length */
+} blend;
+
+/* A return to live made by the connector (lookahead only). */
+typedef struct conn_return {
+    float *z;                     /* (PNB_SPLICE_MAX_GAP, 63) its Z */
+    float x2[2 * NJ3];            /* the first two live frames after it */
+    int gap;                      /* its length; 0 while none is ready */
+    int issued;                   /* a return job is out or ready for this clip */
+    int playing;                  /* TRANSITION_OUT is playing z through trans */
+    uint64_t start;               /* output frame at which it starts */
+    uint64_t live0;               /* input index of its first live frame (X2[0]) */
+    double ms;                    /* its connector time */
+    int ctx, max_gap;             /* the connector's needs at the last cue */
+} conn_return;
+
+/* Lookahead (opts.lookahead_ms > 0): the output runs `delay` inputs behind. */
+typedef struct lookahead {
+    float *dly;                   /* (DLY, MAX_VALUES) the last inputs, ring by din */
+    uint64_t din;                 /* inputs pushed */
+    int delay;                    /* in frames at the avatar's rate; 0 without lookahead */
+} lookahead;
+
+/* Frames without an input of their own. */
+typedef struct stall {
+    int held;                     /* the last output was a held pose (no input) */
+    int resume;                   /* live is back after a hold; the blend starts next frame */
+    int owed;                     /* frames sent ahead (pnb_splice_advance): as many
+                                     inputs are taken in without a frame of their own */
+} stall;
+
+/* The log line of the running transition. */
+typedef struct event_ref {
+    int slot;                     /* index in the log, -1 for none */
+    int out_pending;              /* measure jump_out at the next clip frame */
+} event_ref;
+
 typedef struct avatar {
     int layout;                /* -1 until the first frame; else 0 nodisp, 1 disp */
     int nvalues, ref;          /* values per frame, leading reference floats */
     double rate;
-    pnb_splice_state state;
+    pnb_splice_state state;    /* changed by enter() only */
     uint64_t frames;           /* output frames emitted */
     uint64_t inputs;           /* live frames seen */
-    float *hvals;              /* (H, MAX_VALUES) output history, ring by frames */
-    float *hpos;               /* (H, 63) their model positions */
-    float *live[3];            /* last three live inputs, [0] newest */
-    float live_pos[NJ3];
-    int live_pos_ok;
     float *out;                /* (MAX_VALUES) the frame handed out */
-    int held;                  /* the last output was a held pose (no input) */
-    /* The clip playing (cur) and the one a job is out for (next). */
-    clipset cur, next;
-    /* The transition. */
-    float *z;                     /* (PNB_SPLICE_MAX_GAP, 63) */
-    int gap, k;
-    uint64_t cue_frames;          /* frames emitted at the cue */
-    pnb_pose A, B;                /* seam poses of cur: last output at the cue, clip's first */
-    pnb_pose NA, NB;              /* ... of next */
-    pnb_pose P, Q;                /* scratch (live skeleton) */
-    /* Inertialization. */
-    decay *rot, *tr;              /* (live njoints) each */
-    double elapsed, t1;
-    int ev;                       /* log slot of the running transition, -1 */
-    int ev_out_pending;           /* measure jump_out at the next clip frame */
-    /* Lookahead (opts.lookahead_ms > 0): the output runs L inputs behind. */
-    float *dly;                   /* (DLY, MAX_VALUES) the last inputs, ring by din */
-    uint64_t din;                 /* inputs pushed */
-    int L;                        /* delay in frames at the avatar's rate */
-    int ctx, max_gap;             /* the connector's needs at the last cue */
-    /* A return to live made by the connector (lookahead only). */
-    float *rz;                    /* (PNB_SPLICE_MAX_GAP, 63) its Z */
-    float rx2[2 * NJ3];           /* the first two live frames after it */
-    int rgap;                     /* its length; 0 while none is ready */
-    int rissued;                  /* a return job is out or ready for this clip */
-    uint64_t rstart;              /* output frame at which it starts */
-    uint64_t rlive;               /* input index of its first live frame (X2[0]) */
-    double rms;                   /* its connector time */
-    int zret;                     /* TRANSITION_OUT is playing rz, not a blend */
-    int resume;                   /* live is back after a hold; the blend starts next frame */
-    int owed;                     /* frames sent ahead (pnb_splice_advance): as many
-                                     inputs are taken in without a frame of their own */
+    history hist;
+    live_input live;
+    clipset clip;              /* the clip playing (TRANSITION_IN and CLIP) */
+    pending_cue cue;
+    transition trans;
+    blend blend;
+    conn_return ret;
+    lookahead look;
+    stall stall;
+    event_ref ev;
+    pnb_pose pose, tmp;        /* scratch (live skeleton): the pose being made, and another */
+    pnb_pose live_pose[2];     /* scratch for the blend's start: live at the last two outputs */
 } avatar;
 
 #define DLY 256                   /* inputs the lookahead keeps: 2.1 s at 120 fps */
@@ -132,49 +188,50 @@ void pnb_splice_opts_default(pnb_splice_opts *o)
 
 static void avatar_free(avatar *a)
 {
-    free(a->hvals);
-    free(a->hpos);
-    for (int i = 0; i < 3; i++) free(a->live[i]);
+    free(a->hist.vals);
+    free(a->hist.pos);
+    for (int i = 0; i < 3; i++) free(a->live.frame[i]);
     free(a->out);
-    free(a->cur.joint);
-    free(a->next.joint);
-    free(a->z);
-    free(a->rz);
-    free(a->dly);
-    pnb_pose_free(&a->A);
-    pnb_pose_free(&a->B);
-    pnb_pose_free(&a->NA);
-    pnb_pose_free(&a->NB);
-    pnb_pose_free(&a->P);
-    pnb_pose_free(&a->Q);
-    free(a->rot);
-    free(a->tr);
+    free(a->clip.joint);
+    free(a->cue.clip.joint);
+    free(a->cue.z);
+    free(a->trans.z);
+    free(a->ret.z);
+    free(a->look.dly);
+    free(a->blend.rot);
+    free(a->blend.move);
+    pnb_pose *poses[] = {&a->cue.from, &a->cue.to, &a->trans.from, &a->trans.to,
+                         &a->pose, &a->tmp, &a->live_pose[0], &a->live_pose[1]};
+    for (size_t i = 0; i < PNB_ARRAY_LEN(poses); i++) pnb_pose_free(poses[i]);
 }
 
 static int avatar_alloc(avatar *a, int nj, pnb_err *err)
 {
     memset(a, 0, sizeof *a);
     a->layout = -1;
-    a->cur.seg = a->next.seg = -1;
-    a->ev = -1;
-    a->hvals = calloc((size_t)H * MAX_VALUES, sizeof *a->hvals);
-    a->hpos = calloc((size_t)H * NJ3, sizeof *a->hpos);
-    for (int i = 0; i < 3; i++) a->live[i] = calloc(MAX_VALUES, sizeof *a->live[i]);
+    a->clip.seg = a->cue.clip.seg = -1;
+    a->ev.slot = -1;
+    a->hist.vals = calloc((size_t)H * MAX_VALUES, sizeof *a->hist.vals);
+    a->hist.pos = calloc((size_t)H * NJ3, sizeof *a->hist.pos);
+    for (int i = 0; i < 3; i++) a->live.frame[i] = calloc(MAX_VALUES, sizeof *a->live.frame[i]);
     a->out = calloc(MAX_VALUES, sizeof *a->out);
-    a->cur.joint = calloc((size_t)nj, sizeof *a->cur.joint);
-    a->next.joint = calloc((size_t)nj, sizeof *a->next.joint);
-    a->z = calloc((size_t)PNB_SPLICE_MAX_GAP * NJ3, sizeof *a->z);
-    a->rz = calloc((size_t)PNB_SPLICE_MAX_GAP * NJ3, sizeof *a->rz);
-    a->dly = calloc((size_t)DLY * MAX_VALUES, sizeof *a->dly);
-    a->rot = calloc((size_t)nj, sizeof *a->rot);
-    a->tr = calloc((size_t)nj, sizeof *a->tr);
-    if (!a->hvals || !a->hpos || !a->live[0] || !a->live[1] || !a->live[2] || !a->out ||
-        !a->cur.joint || !a->next.joint || !a->z || !a->rz || !a->dly || !a->rot || !a->tr)
-        return pnb_err_set(err, "splice: out of memory");
-    if (pnb_pose_alloc(&a->A, nj, err) || pnb_pose_alloc(&a->B, nj, err) ||
-        pnb_pose_alloc(&a->NA, nj, err) || pnb_pose_alloc(&a->NB, nj, err) ||
-        pnb_pose_alloc(&a->P, nj, err) || pnb_pose_alloc(&a->Q, nj, err))
-        return -1;
+    a->clip.joint = calloc((size_t)nj, sizeof *a->clip.joint);
+    a->cue.clip.joint = calloc((size_t)nj, sizeof *a->cue.clip.joint);
+    /* Two Z buffers: a cue's job may fill one while a transition plays the other. */
+    a->cue.z = calloc((size_t)PNB_SPLICE_MAX_GAP * NJ3, sizeof *a->cue.z);
+    a->trans.z = calloc((size_t)PNB_SPLICE_MAX_GAP * NJ3, sizeof *a->trans.z);
+    a->ret.z = calloc((size_t)PNB_SPLICE_MAX_GAP * NJ3, sizeof *a->ret.z);
+    a->look.dly = calloc((size_t)DLY * MAX_VALUES, sizeof *a->look.dly);
+    a->blend.rot = calloc((size_t)nj, sizeof *a->blend.rot);
+    a->blend.move = calloc((size_t)nj, sizeof *a->blend.move);
+    if (!a->hist.vals || !a->hist.pos || !a->live.frame[0] || !a->live.frame[1] ||
+        !a->live.frame[2] || !a->out || !a->clip.joint || !a->cue.clip.joint || !a->cue.z ||
+        !a->trans.z || !a->ret.z || !a->look.dly || !a->blend.rot || !a->blend.move)
+        return pnb_err_code(err, PNB_E_NOMEM, "splice: out of memory");
+    pnb_pose *poses[] = {&a->cue.from, &a->cue.to, &a->trans.from, &a->trans.to,
+                         &a->pose, &a->tmp, &a->live_pose[0], &a->live_pose[1]};
+    for (size_t i = 0; i < PNB_ARRAY_LEN(poses); i++)
+        if (pnb_pose_alloc(poses[i], nj, err) != 0) return -1;
     return 0;
 }
 
@@ -182,14 +239,15 @@ pnb_splicer *pnb_splice_create(const pnb_library *lib, const pnb_jointmap *live_
                                const pnb_splice_opts *opts, pnb_err *err)
 {
     pnb_splicer *sp = calloc(1, sizeof *sp);
-    if (!sp) return pnb_err_set(err, "splice: out of memory"), NULL;
+    if (!sp) return pnb_err_code(err, PNB_E_NOMEM, "splice: out of memory"), NULL;
     sp->lib = lib;
     if (opts) sp->opts = *opts;
     else pnb_splice_opts_default(&sp->opts);
     if (!(sp->opts.gap_ms > 0 && sp->opts.gap_ms <= 5000) ||
         !(sp->opts.blend_ms > 0 && sp->opts.blend_ms <= 5000) ||
         !(sp->opts.lookahead_ms >= 0 && sp->opts.lookahead_ms <= 2000)) {
-        pnb_err_set(err, "splice: gap and blend must be in (0, 5000] ms, lookahead in [0, 2000]");
+        pnb_err_code(err, PNB_E_RANGE,
+                     "splice: gap and blend must be in (0, 5000] ms, lookahead in [0, 2000]");
         goto fail;
     }
     for (int l = 0; l < 2; l++) {
@@ -207,7 +265,7 @@ pnb_splicer *pnb_splice_create(const pnb_library *lib, const pnb_jointmap *live_
     sp->x1 = calloc((size_t)H * NJ3, sizeof *sp->x1);
     sp->x2 = calloc((size_t)H * NJ3, sizeof *sp->x2);
     if (!sp->x1 || !sp->x2) {
-        pnb_err_set(err, "splice: out of memory");
+        pnb_err_code(err, PNB_E_NOMEM, "splice: out of memory");
         goto fail;
     }
     return sp;
@@ -232,14 +290,17 @@ void pnb_splice_free(pnb_splicer *sp)
 
 /* ---- helpers -------------------------------------------------------------- */
 
+/* The output back frames before the newest (0: the newest). */
 static float *hist_vals(avatar *a, uint64_t back)
 {
-    return a->hvals + (size_t)((a->frames - 1 - back) % H) * MAX_VALUES;
+    assert(back < a->frames && back < H);
+    return a->hist.vals + (size_t)((a->frames - 1 - back) % H) * MAX_VALUES;
 }
 
 static float *hist_pos(avatar *a, uint64_t back)
 {
-    return a->hpos + (size_t)((a->frames - 1 - back) % H) * NJ3;
+    assert(back < a->frames && back < H);
+    return a->hist.pos + (size_t)((a->frames - 1 - back) % H) * NJ3;
 }
 
 static int layout_of(int nvalues, int *layout, int *ref)
@@ -251,6 +312,35 @@ static int layout_of(int nvalues, int *layout, int *ref)
     case 360: *layout = 1; *ref = 6; return 0;
     default: return -1;
     }
+}
+
+/* Every change of state goes through here.  The edges allowed:
+ *   LIVE           -> TRANSITION_IN (a cue's job is back), TRANSITION_OUT (live
+ *                     is back after a hold: the blend)
+ *   TRANSITION_IN  -> CLIP (Z shown), TRANSITION_IN (another cue)
+ *   CLIP           -> TRANSITION_OUT (the clip ended), LIVE (it ended in a
+ *                     silence: the resume blends), TRANSITION_IN (another cue)
+ *   TRANSITION_OUT -> LIVE (the offsets are zero, or a silence), TRANSITION_IN
+ * and, for a new stream (no frame shown yet), anything -> LIVE.  A clip is
+ * set up exactly in TRANSITION_IN and CLIP, the connector's return plays
+ * only in TRANSITION_OUT. */
+static void enter(avatar *a, pnb_splice_state to)
+{
+    static const unsigned char allowed[4][4] = {
+        /* to:                       LIVE IN CLIP OUT */
+        [PNB_SPLICE_LIVE] =           {0,  1,  0,  1},
+        [PNB_SPLICE_TRANSITION_IN] =  {0,  1,  1,  0},
+        [PNB_SPLICE_CLIP] =           {1,  1,  0,  1},
+        [PNB_SPLICE_TRANSITION_OUT] = {1,  1,  0,  0},
+    };
+    assert((unsigned)a->state < 4 && (unsigned)to < 4);
+    assert(allowed[a->state][to] || (a->frames == 0 && to == PNB_SPLICE_LIVE));
+    assert((to == PNB_SPLICE_TRANSITION_IN || to == PNB_SPLICE_CLIP) == (a->clip.seg >= 0));
+    assert(!a->ret.playing || to == PNB_SPLICE_TRANSITION_OUT);
+    assert(to != PNB_SPLICE_TRANSITION_IN ||
+           (a->trans.gap >= 1 && a->trans.gap <= PNB_SPLICE_MAX_GAP && a->trans.k <= a->trans.gap));
+    (void)allowed;
+    a->state = to;
 }
 
 /* Largest joint velocity change at the newest output frame, cm/s. */
@@ -276,8 +366,8 @@ static void emit(pnb_splicer *sp, avatar *a, const float *vals)
     a->frames++;
     float *dst = hist_vals(a, 0);
     memcpy(dst, vals, (size_t)a->nvalues * sizeof *dst);
-    pnb_pose_read(&sp->skel[a->layout], vals + a->ref, &a->Q);
-    pnb_pose_model(&sp->skel[a->layout], &sp->map[a->layout], &a->Q, &sp->work, hist_pos(a, 0));
+    pnb_pose_read(&sp->skel[a->layout], vals + a->ref, &a->tmp);
+    pnb_pose_model(&sp->skel[a->layout], &sp->map[a->layout], &a->tmp, &sp->work, hist_pos(a, 0));
     if (vals != a->out) memcpy(a->out, vals, (size_t)a->nvalues * sizeof *dst);
 }
 
@@ -287,7 +377,7 @@ static pnb_splice_event *log_add(pnb_splicer *sp, int id, const char *segment, p
         memmove(sp->log, sp->log + 1, (PNB_SPLICE_LOG - 1) * sizeof *sp->log);
         sp->nlog--;
         for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++)
-            if (sp->av[i].ev >= 0) sp->av[i].ev--;
+            if (sp->av[i].ev.slot >= 0) sp->av[i].ev.slot--;
     }
     pnb_splice_event *e = &sp->log[sp->nlog++];
     memset(e, 0, sizeof *e);
@@ -302,7 +392,7 @@ static pnb_splice_event *log_add(pnb_splicer *sp, int id, const char *segment, p
 
 static pnb_splice_event *cur_event(pnb_splicer *sp, avatar *a)
 {
-    return a->ev >= 0 && a->ev < sp->nlog ? &sp->log[a->ev] : NULL;
+    return a->ev.slot >= 0 && a->ev.slot < sp->nlog ? &sp->log[a->ev.slot] : NULL;
 }
 
 /* Largest velocity change over the last second of output, cm/s. */
@@ -387,8 +477,8 @@ static void clip_pose(pnb_splicer *sp, avatar *a, const clipset *cs, double f,
         int f0 = (int)floor(f), f1 = f0 + 1 < s->end ? f0 + 1 : f0;
         clip_direct_frame(sp, cs, f0, start, out);
         if (f1 != f0 && f > f0) {
-            clip_direct_frame(sp, cs, f1, start, &a->Q);
-            pnb_pose_blend(out, &a->Q, f - f0, out);
+            clip_direct_frame(sp, cs, f1, start, &a->tmp);
+            pnb_pose_blend(out, &a->tmp, f - f0, out);
         }
         pnb_pose_turn(out, cs->yaw, cs->from, cs->to);
     } else {
@@ -504,122 +594,128 @@ static void join_c1(float *z, int n, double rate, const float *before, const flo
 static void start_return(pnb_splicer *sp, avatar *a, int resume)
 {
     const pnb_skeleton *s = &sp->skel[a->layout];
-    int has2 = a->frames >= 2 && !a->held;
-    /* P, Q: the last two outputs; A, B: the live frames at their times. */
-    pnb_pose_read(s, hist_vals(a, 0) + a->ref, &a->P);
-    pnb_pose_read(s, (has2 ? hist_vals(a, 1) : hist_vals(a, 0)) + a->ref, &a->Q);
+    int has2 = a->frames >= 2 && !a->stall.held;
+    /* out0, out1: the last two outputs; live0, live1: the live frames at their times. */
+    pnb_pose *out0 = &a->pose, *out1 = &a->tmp;
+    pnb_pose *live0 = &a->live_pose[0], *live1 = &a->live_pose[1];
+    pnb_pose_read(s, hist_vals(a, 0) + a->ref, out0);
+    pnb_pose_read(s, (has2 ? hist_vals(a, 1) : hist_vals(a, 0)) + a->ref, out1);
     int n = a->inputs >= 3 ? 2 : a->inputs >= 2 ? 1 : 0;
-    pnb_pose_read(s, a->live[n >= 1 ? 1 : 0] + a->ref, &a->A);
-    /* After a hold (upstream was silent) live[2] is from before the
-     * silence: B is the newest frame instead, and the offset's velocity is
-     * minus live's, so the output leaves the held pose from rest. */
-    pnb_pose_read(s, a->live[resume ? 0 : n >= 2 ? 2 : n] + a->ref, &a->B);
+    pnb_pose_read(s, a->live.frame[n >= 1 ? 1 : 0] + a->ref, live0);
+    /* After a hold (upstream was silent) frame[2] is from before the
+     * silence: live1 is the newest frame instead, and the offset's velocity
+     * is minus live's, so the output leaves the held pose from rest. */
+    pnb_pose_read(s, a->live.frame[resume ? 0 : n >= 2 ? 2 : n] + a->ref, live1);
     double t1 = sp->opts.blend_ms * 1e-3, longest = t1;
     for (int j = 0; j < s->njoints; j++) {
-        pnb_vec3 x0 = pnb_quat_log(pnb_quat_mul(a->P.q[j], pnb_quat_conj(a->A.q[j])));
-        pnb_vec3 xm = pnb_quat_log(pnb_quat_mul(a->Q.q[j], pnb_quat_conj(a->B.q[j])));
+        pnb_vec3 x0 = pnb_quat_log(pnb_quat_mul(out0->q[j], pnb_quat_conj(live0->q[j])));
+        pnb_vec3 xm = pnb_quat_log(pnb_quat_mul(out1->q[j], pnb_quat_conj(live1->q[j])));
         /* After a hold, exp(r) live must stand still at the start: r's
          * rate is minus live's turn (left, per frame) through J_r^-1. */
         pnb_vec3 dx = resume ? pnb_so3_jr_inv(x0, pnb_quat_log(pnb_quat_mul(
-                                   a->A.q[j], pnb_quat_conj(a->B.q[j]))))
+                                   live0->q[j], pnb_quat_conj(live1->q[j]))))
                              : pnb_vec3_sub(x0, xm);
-        double l = decay_init(&a->rot[j], x0, pnb_vec3_scale(dx, a->rate), t1, BLEND_ACC_RAD);
+        double l = decay_init(&a->blend.rot[j], x0, pnb_vec3_scale(dx, a->rate), t1,
+                              BLEND_ACC_RAD);
         if (l > longest) longest = l;
-        pnb_vec3 y0 = pnb_vec3_sub(a->P.t[j], a->A.t[j]);
-        pnb_vec3 ym = pnb_vec3_sub(a->Q.t[j], a->B.t[j]);
-        pnb_vec3 dy = resume ? pnb_vec3_sub(a->A.t[j], a->B.t[j]) : pnb_vec3_sub(y0, ym);
-        l = decay_init(&a->tr[j], y0, pnb_vec3_scale(dy, a->rate), t1, BLEND_ACC_CM);
+        pnb_vec3 y0 = pnb_vec3_sub(out0->t[j], live0->t[j]);
+        pnb_vec3 ym = pnb_vec3_sub(out1->t[j], live1->t[j]);
+        pnb_vec3 dy = resume ? pnb_vec3_sub(live0->t[j], live1->t[j]) : pnb_vec3_sub(y0, ym);
+        l = decay_init(&a->blend.move[j], y0, pnb_vec3_scale(dy, a->rate), t1, BLEND_ACC_CM);
         if (l > longest) longest = l;
     }
-    a->elapsed = 0;
-    a->t1 = longest;
-    a->state = PNB_SPLICE_TRANSITION_OUT;
+    a->blend.elapsed = 0;
+    a->blend.t1 = longest;
+    enter(a, PNB_SPLICE_TRANSITION_OUT);
 }
 
 /* One blended frame: live input + decayed offsets, into a->out. */
 static void return_frame(pnb_splicer *sp, avatar *a, const float *in)
 {
     const pnb_skeleton *s = &sp->skel[a->layout];
-    a->elapsed += 1.0 / a->rate;
-    pnb_pose_read(s, in + a->ref, &a->P);
+    a->blend.elapsed += 1.0 / a->rate;
+    pnb_pose_read(s, in + a->ref, &a->pose);
     for (int j = 0; j < s->njoints; j++) {
-        pnb_vec3 r = decay_at(&a->rot[j], a->elapsed);
-        a->P.q[j] = pnb_quat_normalize(pnb_quat_mul(pnb_quat_exp(r), a->P.q[j]));
-        a->P.t[j] = pnb_vec3_add(a->P.t[j], decay_at(&a->tr[j], a->elapsed));
+        pnb_vec3 r = decay_at(&a->blend.rot[j], a->blend.elapsed);
+        a->pose.q[j] = pnb_quat_normalize(pnb_quat_mul(pnb_quat_exp(r), a->pose.q[j]));
+        a->pose.t[j] = pnb_vec3_add(a->pose.t[j], decay_at(&a->blend.move[j], a->blend.elapsed));
     }
     memcpy(a->out, in, (size_t)a->ref * sizeof *in);
-    pnb_pose_write(s, &a->P, a->out + a->ref);
+    pnb_pose_write(s, &a->pose, a->out + a->ref);
 }
 
 /* ---- frames -------------------------------------------------------------------- */
 
 /* The next transition frame (z[k] on the live skeleton, between the seam
- * poses A and B) into a->out. */
+ * poses trans.from and trans.to) into a->out. */
 static void transition_frame(pnb_splicer *sp, avatar *a, const float *z, const float *ref_src)
 {
+    assert(a->trans.k >= 0 && a->trans.k < a->trans.gap && a->trans.gap <= PNB_SPLICE_MAX_GAP);
     const pnb_skeleton *s = &sp->skel[a->layout];
-    double t = (double)(a->k + 1) / (double)(a->gap + 1);
-    pnb_pose_blend(&a->A, &a->B, t, &a->P);
-    pnb_pose_fit(s, &sp->map[a->layout], &a->P, z + (size_t)a->k * NJ3, &sp->work);
+    double t = (double)(a->trans.k + 1) / (double)(a->trans.gap + 1);
+    pnb_pose_blend(&a->trans.from, &a->trans.to, t, &a->pose);
+    pnb_pose_fit(s, &sp->map[a->layout], &a->pose, z + (size_t)a->trans.k * NJ3, &sp->work);
     memcpy(a->out, ref_src, (size_t)a->ref * sizeof *ref_src);
-    pnb_pose_write(s, &a->P, a->out + a->ref);
-    a->k++;
+    pnb_pose_write(s, &a->pose, a->out + a->ref);
+    a->trans.k++;
 }
 
 static void clip_frame(pnb_splicer *sp, avatar *a, const float *ref_src)
 {
     /* Fitted clips start from the previous output, so the parts the model
      * does not cover stay continuous. */
-    pnb_pose_read(&sp->skel[a->layout], hist_vals(a, 0) + a->ref, &a->P);
-    clip_pose(sp, a, &a->cur, a->cur.pos, a->cur.direct ? &a->A : &a->P, &a->P);
+    pnb_pose_read(&sp->skel[a->layout], hist_vals(a, 0) + a->ref, &a->pose);
+    clip_pose(sp, a, &a->clip, a->clip.pos, a->clip.direct ? &a->trans.from : &a->pose, &a->pose);
     memcpy(a->out, ref_src, (size_t)a->ref * sizeof *ref_src);
-    pnb_pose_write(&sp->skel[a->layout], &a->P, a->out + a->ref);
-    a->cur.pos += a->cur.step;
+    pnb_pose_write(&sp->skel[a->layout], &a->pose, a->out + a->ref);
+    a->clip.pos += a->clip.step;
 }
 
 static int clip_over(const pnb_splicer *sp, const avatar *a)
 {
-    return a->cur.pos > seg_of(sp, a->cur.seg)->end - 1 + 1e-9;
+    return a->clip.pos > seg_of(sp, a->clip.seg)->end - 1 + 1e-9;
 }
 
 /* The input frame with index i (inputs counted from 0) from the delay ring. */
 static const float *delayed(const avatar *a, uint64_t i)
 {
-    return a->dly + (size_t)(i % DLY) * MAX_VALUES;
+    assert(i < a->look.din && a->look.din - i <= DLY); /* still in the ring */
+    return a->look.dly + (size_t)(i % DLY) * MAX_VALUES;
 }
 
 static void store_positions(pnb_splicer *sp, avatar *a, const float *frame, float *out63)
 {
-    pnb_pose_read(&sp->skel[a->layout], frame + a->ref, &a->Q);
-    pnb_pose_model(&sp->skel[a->layout], &sp->map[a->layout], &a->Q, &sp->work, out63);
+    pnb_pose_read(&sp->skel[a->layout], frame + a->ref, &a->tmp);
+    pnb_pose_model(&sp->skel[a->layout], &sp->map[a->layout], &a->tmp, &sp->work, out63);
 }
 
 /* With lookahead, a return made by the connector: a few frames before the
  * clip ends, X1 is the last ctx output frames as they will be (the history,
  * then the clip's remaining frames) and X2 the live frames that will follow
- * the transition, already received because the output runs L frames late.
- * The transition (at most gap frames) must end no later than the newest
- * input: (r - 1) + gap + ctx <= L, r the clip frames still to show. */
+ * the transition, already received because the output runs look.delay
+ * frames late.  The transition (at most gap frames) must end no later than
+ * the newest input: (r - 1) + gap + ctx <= delay, r the clip frames still
+ * to show. */
 static void maybe_issue_return(pnb_splicer *sp, avatar *a, int id)
 {
-    const pnb_library_segment *g = seg_of(sp, a->cur.seg);
-    int r = (int)floor((g->end - 1 - a->cur.pos) / a->cur.step + 1e-9) + 1;
-    if (a->rissued || r > RET_AHEAD + 1 || sp->busy || a->ctx < 2) return;
-    int gap = pnb_splice_gap_frames(sp, a->rate, a->max_gap);
-    if (gap > a->L - a->ctx - (r - 1)) gap = a->L - a->ctx - (r - 1);
-    uint64_t o_now = a->frames, i_now = a->din - 1;
+    const pnb_library_segment *g = seg_of(sp, a->clip.seg);
+    int r = (int)floor((g->end - 1 - a->clip.pos) / a->clip.step + 1e-9) + 1;
+    if (a->ret.issued || r > RET_AHEAD + 1 || sp->busy || a->ret.ctx < 2) return;
+    int gap = pnb_splice_gap_frames(sp, a->rate, a->ret.max_gap);
+    if (gap > a->look.delay - a->ret.ctx - (r - 1)) gap = a->look.delay - a->ret.ctx - (r - 1);
+    uint64_t o_now = a->frames, i_now = a->look.din - 1;
     uint64_t te = o_now + (uint64_t)r - 1;
-    int64_t live0 = (int64_t)i_now + r + gap - a->L;
-    a->rissued = 1;
+    int64_t live0 = (int64_t)i_now + r + gap - a->look.delay;
+    a->ret.issued = 1;
     /* Too short a lookahead, or too young a stream: blend instead. */
-    if (gap < 4 || live0 < 0 || o_now < (uint64_t)a->ctx) return;
-    for (int i = 0; i < a->ctx; i++) {
-        uint64_t o = te - (uint64_t)(a->ctx - 1 - i);
+    if (gap < 4 || live0 < 0 || o_now < (uint64_t)a->ret.ctx) return;
+    for (int i = 0; i < a->ret.ctx; i++) {
+        uint64_t o = te - (uint64_t)(a->ret.ctx - 1 - i);
         float *dst = sp->x1 + (size_t)i * NJ3;
         if (o < o_now) memcpy(dst, hist_pos(a, o_now - 1 - o), NJ3 * sizeof *dst);
-        else clip_positions(sp, &a->cur, a->cur.pos + (double)(o - o_now) * a->cur.step, dst);
+        else clip_positions(sp, &a->clip, a->clip.pos + (double)(o - o_now) * a->clip.step, dst);
     }
-    for (int j = 0; j < a->ctx; j++)
+    for (int j = 0; j < a->ret.ctx; j++)
         store_positions(sp, a, delayed(a, (uint64_t)live0 + (uint64_t)j), sp->x2 + (size_t)j * NJ3);
     pnb_splice_job *jb = &sp->job;
     memset(jb, 0, sizeof *jb);
@@ -628,14 +724,17 @@ static void maybe_issue_return(pnb_splicer *sp, avatar *a, int id)
     jb->trigger = PNB_TRIGGER_RETURN;
     jb->rate = a->rate;
     jb->x1 = sp->x1;
-    jb->n1 = a->ctx;
+    jb->n1 = a->ret.ctx;
     jb->x2 = sp->x2;
-    jb->n2 = a->ctx;
+    jb->n2 = a->ret.ctx;
     jb->gap = gap;
-    jb->z = a->rz;
-    a->rstart = te + 1;
-    a->rlive = (uint64_t)live0;
-    a->rgap = 0;
+    jb->z = a->ret.z;
+    a->ret.start = te + 1;
+    a->ret.live0 = (uint64_t)live0;
+    a->ret.gap = 0;
+    /* The transition ends no later than the newest input. */
+    assert(gap <= PNB_SPLICE_MAX_GAP && (r - 1) + gap + a->ret.ctx <= a->look.delay);
+    assert(!sp->busy && !sp->job_new); /* one job in flight */
     sp->busy = 1;
     sp->job_new = 1;
 }
@@ -643,94 +742,137 @@ static void maybe_issue_return(pnb_splicer *sp, avatar *a, int id)
 /* At the clip's end with a connector return ready: start it. */
 static int start_zreturn(pnb_splicer *sp, avatar *a, int id)
 {
-    if (a->rgap <= 0 || a->frames != a->rstart || a->frames < 2) return 0;
+    if (a->ret.gap <= 0 || a->frames != a->ret.start || a->frames < 2) return 0;
+    assert(a->ret.gap <= PNB_SPLICE_MAX_GAP);
     const pnb_skeleton *s = &sp->skel[a->layout];
-    pnb_pose_read(s, hist_vals(a, 0) + a->ref, &a->A);
-    pnb_pose_read(s, delayed(a, a->rlive) + a->ref, &a->B);
-    a->gap = a->rgap;
-    a->k = 0;
-    join_c1(a->rz, a->gap, a->rate, hist_pos(a, 0), hist_pos(a, 1), a->rx2, a->rx2 + NJ3);
+    pnb_pose_read(s, hist_vals(a, 0) + a->ref, &a->trans.from);
+    pnb_pose_read(s, delayed(a, a->ret.live0) + a->ref, &a->trans.to);
+    a->trans.gap = a->ret.gap;
+    a->trans.k = 0;
+    join_c1(a->ret.z, a->trans.gap, a->rate, hist_pos(a, 0), hist_pos(a, 1), a->ret.x2,
+            a->ret.x2 + NJ3);
     pnb_splice_event *e = log_add(sp, id, "", PNB_TRIGGER_RETURN);
     e->ref_jump = ref_jump(a);
-    e->connector_ms = a->rms;
-    e->gap = a->gap;
-    a->ev = sp->nlog - 1;
-    a->ev_out_pending = 1;
-    a->state = PNB_SPLICE_TRANSITION_OUT;
-    a->zret = 1;
-    a->rgap = 0;
+    e->connector_ms = a->ret.ms;
+    e->gap = a->trans.gap;
+    a->ev.slot = sp->nlog - 1;
+    a->ev.out_pending = 1;
+    a->ret.playing = 1;
+    a->ret.gap = 0;
+    enter(a, PNB_SPLICE_TRANSITION_OUT);
     return 1;
+}
+
+/* What a state's step did: made a frame (MADE), passed the input through
+ * (SAME), or changed the state so that the new state's step must run on
+ * the same input (AGAIN). */
+enum { MADE = 0, SAME = 1, AGAIN = 2 };
+
+/* The last output again: a stall (no input) or the first frame back. */
+static int hold(avatar *a, int held)
+{
+    memcpy(a->out, hist_vals(a, 0), (size_t)a->nvalues * sizeof *a->out);
+    if (held) a->stall.held = 1;
+    return MADE;
+}
+
+static int pass(avatar *a, const float *in)
+{
+    memcpy(a->out, in, (size_t)a->nvalues * sizeof *in);
+    return SAME;
+}
+
+static int step_live(pnb_splicer *sp, avatar *a, const float *in)
+{
+    if (!in) return hold(a, 1);
+    if (a->stall.held || a->stall.resume) {
+        /* Live is back after a hold.  The frames before this one are from
+         * before the silence, so live's velocity is not known yet: the held
+         * pose once more, and the blend starts at the next frame. */
+        if (!a->stall.resume) {
+            a->stall.resume = 1;
+            return hold(a, 0);
+        }
+        a->stall.resume = 0;
+        start_return(sp, a, 1);
+        return AGAIN;
+    }
+    return pass(a, in);
+}
+
+static int step_transition_in(pnb_splicer *sp, avatar *a, const float *in)
+{
+    if (a->trans.k < a->trans.gap) {
+        transition_frame(sp, a, a->trans.z, in ? in : hist_vals(a, 0));
+        return MADE;
+    }
+    a->ev.out_pending = 1;
+    enter(a, PNB_SPLICE_CLIP);
+    return AGAIN;
+}
+
+static int step_clip(pnb_splicer *sp, avatar *a, int id, const float *in)
+{
+    if (!clip_over(sp, a)) {
+        if (a->look.delay > 0 && in) maybe_issue_return(sp, a, id);
+        clip_frame(sp, a, in ? in : hist_vals(a, 0));
+        return MADE;
+    }
+    /* No live frame to return to: hold the clip's last pose. */
+    if (!in) return hold(a, 1);
+    a->clip.seg = -1;
+    a->ret.issued = 0;
+    if (a->stall.held || !start_zreturn(sp, a, id)) {
+        pnb_splice_event *e = log_add(sp, id, "", PNB_TRIGGER_RETURN);
+        e->ref_jump = ref_jump(a);
+        a->ev.slot = sp->nlog - 1;
+        if (a->stall.held) enter(a, PNB_SPLICE_LIVE); /* it ended in a silence: live resumes */
+        else start_return(sp, a, 0);
+    }
+    return AGAIN;
+}
+
+static int step_transition_out(pnb_splicer *sp, avatar *a, const float *in)
+{
+    if (a->ret.playing) {
+        if (a->trans.k < a->trans.gap) {
+            transition_frame(sp, a, a->ret.z, in ? in : hist_vals(a, 0));
+            return MADE;
+        }
+        a->ret.playing = 0;
+        enter(a, PNB_SPLICE_LIVE); /* the live frames the connector aimed at */
+        return AGAIN;
+    }
+    if (!in) {
+        /* A tick while returning: hold the last pose; live resumes from it. */
+        enter(a, PNB_SPLICE_LIVE);
+        return hold(a, 1);
+    }
+    if (a->blend.elapsed + 1.0 / a->rate < a->blend.t1 - 1e-9) {
+        return_frame(sp, a, in);
+        return MADE;
+    }
+    enter(a, PNB_SPLICE_LIVE); /* the offsets are zero from here */
+    return pass(a, in);
 }
 
 /* Produces the output for this step into a->out; in is the live input or
  * NULL for a tick.  Returns 1 when the output is the input unchanged. */
 static int step(pnb_splicer *sp, avatar *a, int id, const float *in)
 {
-    const float *ref_src = in ? in : hist_vals(a, 0);
-    if (a->state == PNB_SPLICE_TRANSITION_IN && a->k >= a->gap) {
-        a->state = PNB_SPLICE_CLIP;
-        a->ev_out_pending = 1;
-    }
-    if (a->state == PNB_SPLICE_CLIP && a->L > 0 && in && !clip_over(sp, a))
-        maybe_issue_return(sp, a, id);
-    if (a->state == PNB_SPLICE_CLIP && clip_over(sp, a)) {
-        if (!in) { /* no live frame to return to: hold the clip's last pose */
-            memcpy(a->out, hist_vals(a, 0), (size_t)a->nvalues * sizeof *a->out);
-            a->held = 1;
-            return 0;
+    for (int n = 0;; n++) {
+        /* Each state passes on at most once per frame: LIVE -> TRANSITION_OUT,
+         * TRANSITION_IN -> CLIP -> TRANSITION_OUT -> LIVE -> TRANSITION_OUT. */
+        assert(n < 5);
+        int r = AGAIN;
+        switch (a->state) {
+        case PNB_SPLICE_LIVE: r = step_live(sp, a, in); break;
+        case PNB_SPLICE_TRANSITION_IN: r = step_transition_in(sp, a, in); break;
+        case PNB_SPLICE_CLIP: r = step_clip(sp, a, id, in); break;
+        case PNB_SPLICE_TRANSITION_OUT: r = step_transition_out(sp, a, in); break;
         }
-        if (a->held || !start_zreturn(sp, a, id)) {
-            pnb_splice_event *e = log_add(sp, id, "", PNB_TRIGGER_RETURN);
-            e->ref_jump = ref_jump(a);
-            a->ev = sp->nlog - 1;
-            if (a->held) a->state = PNB_SPLICE_LIVE; /* it ended in a silence: resumed below */
-            else start_return(sp, a, 0);
-        }
-        a->cur.seg = -1;
-        a->rissued = 0;
+        if (r != AGAIN) return r;
     }
-    if (in && a->state == PNB_SPLICE_LIVE && (a->held || a->resume)) {
-        /* Live is back after a hold.  The frames before this one are from
-         * before the silence, so live's velocity is not known yet: the held
-         * pose once more, and the blend starts at the next frame. */
-        if (!a->resume) {
-            a->resume = 1;
-            memcpy(a->out, hist_vals(a, 0), (size_t)a->nvalues * sizeof *a->out);
-            return 0;
-        }
-        a->resume = 0;
-        start_return(sp, a, 1);
-    }
-    if (a->state == PNB_SPLICE_TRANSITION_OUT && a->zret) {
-        if (a->k < a->gap) {
-            transition_frame(sp, a, a->rz, ref_src);
-            return 0;
-        }
-        a->zret = 0;
-        a->state = PNB_SPLICE_LIVE; /* the live frames the connector aimed at */
-    }
-    switch (a->state) {
-    case PNB_SPLICE_TRANSITION_IN: transition_frame(sp, a, a->z, ref_src); return 0;
-    case PNB_SPLICE_CLIP: clip_frame(sp, a, ref_src); return 0;
-    case PNB_SPLICE_TRANSITION_OUT:
-        if (!in) break;
-        if (a->elapsed + 1.0 / a->rate < a->t1 - 1e-9) {
-            return_frame(sp, a, in);
-            return 0;
-        }
-        a->state = PNB_SPLICE_LIVE; /* the offsets are zero from here */
-        memcpy(a->out, in, (size_t)a->nvalues * sizeof *in);
-        return 1;
-    case PNB_SPLICE_LIVE:
-        if (!in) break;
-        memcpy(a->out, in, (size_t)a->nvalues * sizeof *in);
-        return 1;
-    }
-    /* A tick while live or returning: hold the last pose. */
-    memcpy(a->out, hist_vals(a, 0), (size_t)a->nvalues * sizeof *a->out);
-    a->held = 1;
-    if (a->state == PNB_SPLICE_TRANSITION_OUT) a->state = PNB_SPLICE_LIVE;
-    return 0;
 }
 
 static void after_emit(pnb_splicer *sp, avatar *a, pnb_splice_state before)
@@ -741,9 +883,10 @@ static void after_emit(pnb_splicer *sp, avatar *a, pnb_splice_state before)
         e->jump_in = jump_now(a);
         e->first_ns = sp->now_ns;
     }
-    if (a->ev_out_pending && (before == PNB_SPLICE_CLIP || (before == PNB_SPLICE_LIVE && !a->zret))) {
+    if (a->ev.out_pending &&
+        (before == PNB_SPLICE_CLIP || (before == PNB_SPLICE_LIVE && !a->ret.playing))) {
         e->jump_out = jump_now(a);
-        a->ev_out_pending = 0;
+        a->ev.out_pending = 0;
     }
 }
 
@@ -760,46 +903,48 @@ const float *pnb_splice_frame(pnb_splicer *sp, int id, const float *values, int 
         a->layout = layout;
         a->nvalues = nvalues;
         a->ref = ref;
-        a->state = PNB_SPLICE_LIVE;
-        a->frames = a->inputs = a->din = 0;
-        a->cur.seg = a->next.seg = -1;
-        a->held = 0;
-        a->zret = a->rissued = a->rgap = 0;
-        a->owed = a->resume = 0;
+        a->frames = a->inputs = a->look.din = 0;
+        a->clip.seg = a->cue.clip.seg = -1;
+        a->ret.playing = a->ret.issued = a->ret.gap = 0;
+        memset(&a->stall, 0, sizeof a->stall);
+        enter(a, PNB_SPLICE_LIVE);
     }
+    assert(a->stall.owed >= 0 && nvalues <= MAX_VALUES);
     a->rate = rate;
-    a->L = 0;
+    a->look.delay = 0;
     if (sp->opts.lookahead_ms > 0) {
-        /* The output shows the input of L frames ago (the first frame until
-         * there is one that old). */
-        long L = lround(sp->opts.lookahead_ms * 1e-3 * rate);
-        a->L = (int)(L < 1 ? 1 : L > DLY - 1 ? DLY - 1 : L);
-        memcpy(a->dly + (size_t)(a->din % DLY) * MAX_VALUES, values,
+        /* The output shows the input of `delay` frames ago (the first frame
+         * until there is one that old). */
+        long d = lround(sp->opts.lookahead_ms * 1e-3 * rate);
+        a->look.delay = (int)(d < 1 ? 1 : d > DLY - 1 ? DLY - 1 : d);
+        memcpy(a->look.dly + (size_t)(a->look.din % DLY) * MAX_VALUES, values,
                (size_t)nvalues * sizeof *values);
-        a->din++;
-        values = delayed(a, a->din > (uint64_t)a->L ? a->din - 1 - (uint64_t)a->L : 0);
+        a->look.din++;
+        uint64_t shown = a->look.din > (uint64_t)a->look.delay
+                             ? a->look.din - 1 - (uint64_t)a->look.delay : 0;
+        values = delayed(a, shown);
     }
-    float *t = a->live[2];
-    a->live[2] = a->live[1];
-    a->live[1] = a->live[0];
-    a->live[0] = t;
-    memcpy(a->live[0], values, (size_t)nvalues * sizeof *values);
+    float *t = a->live.frame[2];
+    a->live.frame[2] = a->live.frame[1];
+    a->live.frame[1] = a->live.frame[0];
+    a->live.frame[0] = t;
+    memcpy(a->live.frame[0], values, (size_t)nvalues * sizeof *values);
     a->inputs++;
-    a->live_pos_ok = 0;
-    if (a->owed > 0) {
+    a->live.pos_ok = 0;
+    if (a->stall.owed > 0) {
         /* Its frame went out ahead of it: taken in, nothing to send. */
-        a->owed--;
+        a->stall.owed--;
         if (state) *state = a->state;
         if (same) *same = 0;
         return a->out;
     }
     int s = step(sp, a, id, values);
     pnb_splice_state before = a->state;
-    a->held = 0;
+    a->stall.held = 0;
     emit(sp, a, a->out);
     after_emit(sp, a, before);
     if (state) *state = a->state;
-    if (same) *same = s && a->L == 0; /* delayed values are not this input's bytes */
+    if (same) *same = s && a->look.delay == 0; /* delayed values are not this input's bytes */
     return a->out;
 }
 
@@ -810,9 +955,9 @@ const float *pnb_splice_tick(pnb_splicer *sp, int id, pnb_splice_state *state)
     if (a->layout < 0 || a->frames == 0) return NULL;
     step(sp, a, id, NULL);
     pnb_splice_state before = a->state;
-    int held = a->held;
+    int held = a->stall.held;
     emit(sp, a, a->out);
-    a->held = held;
+    a->stall.held = held;
     after_emit(sp, a, before);
     if (state) *state = a->state;
     return a->out;
@@ -821,13 +966,13 @@ const float *pnb_splice_tick(pnb_splicer *sp, int id, pnb_splice_state *state)
 const float *pnb_splice_advance(pnb_splicer *sp, int id, pnb_splice_state *state)
 {
     const float *out = pnb_splice_tick(sp, id, state);
-    if (out) sp->av[id].owed++;
+    if (out) sp->av[id].stall.owed++;
     return out;
 }
 
 int pnb_splice_owes(const pnb_splicer *sp, int id)
 {
-    return id >= 0 && id < PNB_SPLICE_MAX_AVATARS && sp->av[id].owed > 0;
+    return id >= 0 && id < PNB_SPLICE_MAX_AVATARS && sp->av[id].stall.owed > 0;
 }
 
 int pnb_splice_nvalues(const pnb_splicer *sp, int id)
@@ -841,12 +986,12 @@ const float *pnb_splice_live_positions(pnb_splicer *sp, int id)
     if (id < 0 || id >= PNB_SPLICE_MAX_AVATARS) return NULL;
     avatar *a = &sp->av[id];
     if (a->layout < 0 || a->inputs == 0) return NULL;
-    if (!a->live_pos_ok) {
-        pnb_pose_read(&sp->skel[a->layout], a->live[0] + a->ref, &a->Q);
-        pnb_pose_model(&sp->skel[a->layout], &sp->map[a->layout], &a->Q, &sp->work, a->live_pos);
-        a->live_pos_ok = 1;
+    if (!a->live.pos_ok) {
+        pnb_pose_read(&sp->skel[a->layout], a->live.frame[0] + a->ref, &a->tmp);
+        pnb_pose_model(&sp->skel[a->layout], &sp->map[a->layout], &a->tmp, &sp->work, a->live.pos);
+        a->live.pos_ok = 1;
     }
-    return a->live_pos;
+    return a->live.pos;
 }
 
 /* ---- cue and job ------------------------------------------------------------- */
@@ -866,8 +1011,9 @@ pnb_splice_job *pnb_splice_cue(pnb_splicer *sp, int id, int seg, double phase_fr
         return pnb_err_set(err, "no avatar %d", id), NULL;
     avatar *a = &sp->av[id];
     if (!sp->lib || seg < 0 || seg >= sp->lib->nsegments)
-        return pnb_err_set(err, "no such segment"), NULL;
-    if (sp->busy) return pnb_err_set(err, "a transition is being computed; try again"), NULL;
+        return pnb_err_code(err, PNB_E_NOTFOUND, "no such segment"), NULL;
+    if (sp->busy)
+        return pnb_err_code(err, PNB_E_BUSY, "a transition is being computed; try again"), NULL;
     if (a->layout < 0 || a->frames == 0)
         return pnb_err_set(err, "the avatar has no frames yet"), NULL;
     if (ctx < 2 || ctx > H - 4 || (uint64_t)ctx > a->frames)
@@ -885,7 +1031,7 @@ pnb_splice_job *pnb_splice_cue(pnb_splicer *sp, int id, int seg, double phase_fr
                NJ3 * sizeof(float));
     /* The new clip set-up, re-rooted: the clip at the phase onto the
      * performer's hips and heading at the cue. */
-    clipset *n = &a->next;
+    clipset *n = &a->cue.clip;
     const float *last = hist_pos(a, 0);
     n->seg = seg;
     n->step = c->motion.rate / a->rate;
@@ -901,15 +1047,15 @@ pnb_splice_job *pnb_splice_cue(pnb_splicer *sp, int id, int seg, double phase_fr
     /* X2: the clip from the phase on, at the live rate. */
     for (int i = 0; i < ctx; i++)
         clip_positions(sp, n, n->pos + i * n->step, sp->x2 + (size_t)i * NJ3);
-    /* The seam poses: NA the last output, NB the clip at the phase. */
-    pnb_pose_read(&sp->skel[a->layout], hist_vals(a, 0) + a->ref, &a->NA);
+    /* The seam poses: from the last output, to the clip at the phase. */
+    pnb_pose_read(&sp->skel[a->layout], hist_vals(a, 0) + a->ref, &a->cue.from);
     n->direct = map_clip_joints(sp, a, n);
     if (n->direct) {
-        clip_direct_frame(sp, n, (int)floor(n->pos), &a->NA, &a->NB);
-        n->from = a->NB.t[0];
-        n->to = a->NA.t[0];
+        clip_direct_frame(sp, n, (int)floor(n->pos), &a->cue.from, &a->cue.to);
+        n->from = a->cue.to.t[0];
+        n->to = a->cue.from.t[0];
     }
-    clip_pose(sp, a, n, n->pos, &a->NA, &a->NB);
+    clip_pose(sp, a, n, n->pos, &a->cue.from, &a->cue.to);
 
     pnb_splice_job *j = &sp->job;
     memset(j, 0, sizeof *j);
@@ -922,10 +1068,11 @@ pnb_splice_job *pnb_splice_cue(pnb_splicer *sp, int id, int seg, double phase_fr
     j->x2 = sp->x2;
     j->n2 = ctx;
     j->gap = gap;
-    j->z = a->z;
-    a->cue_frames = a->frames;
-    a->ctx = ctx;
-    a->max_gap = max_gap;
+    j->z = a->cue.z;
+    a->cue.frames = a->frames;
+    a->ret.ctx = ctx;
+    a->ret.max_gap = max_gap;
+    assert(!sp->busy && !sp->job_new); /* one job in flight */
     sp->busy = 1;
     return j;
 }
@@ -941,6 +1088,7 @@ int pnb_splice_job_done(pnb_splicer *sp, pnb_splice_job *job, pnb_err *err)
 {
     if (job != &sp->job || !sp->busy) return pnb_err_set(err, "splice: not the job out");
     sp->busy = 0;
+    sp->job_new = 0; /* a job handed back untaken (a failed queue) is not to be taken */
     if (job->avatar < 0) return pnb_err_set(err, "the avatar's stream changed meanwhile");
     avatar *a = &sp->av[job->avatar];
     if (!job->ok)
@@ -948,42 +1096,48 @@ int pnb_splice_job_done(pnb_splicer *sp, pnb_splice_job *job, pnb_err *err)
     if (job->segment < 0) {
         /* A return to live: it starts when the clip ends (unless a cue
          * came first and took the avatar elsewhere). */
-        if (a->state != PNB_SPLICE_CLIP || !a->rissued)
+        if (a->state != PNB_SPLICE_CLIP || !a->ret.issued)
             return pnb_err_set(err, "the return is no longer wanted");
-        memcpy(a->rx2, job->x2, 2 * NJ3 * sizeof(float));
-        a->rgap = job->gap;
-        a->rms = job->connector_ms;
+        assert(job->gap >= 1 && job->gap <= PNB_SPLICE_MAX_GAP && job->z == a->ret.z);
+        memcpy(a->ret.x2, job->x2, 2 * NJ3 * sizeof(float));
+        a->ret.gap = job->gap;
+        a->ret.ms = job->connector_ms;
         return 0;
     }
-    if (a->next.seg != job->segment) return pnb_err_set(err, "splice: the set-up changed");
-    a->rissued = 0;
-    a->rgap = 0;
-    a->zret = 0;
+    if (a->cue.clip.seg != job->segment) return pnb_err_set(err, "splice: the set-up changed");
+    assert(job->gap >= 1 && job->gap <= PNB_SPLICE_MAX_GAP && job->z == a->cue.z);
+    assert(a->frames >= a->cue.frames);
+    a->ret.issued = 0;
+    a->ret.gap = 0;
+    a->ret.playing = 0;
     /* Frames emitted since the cue: the transition is that far along. */
-    uint64_t m = a->frames - a->cue_frames;
-    clipset t = a->cur;
-    a->cur = a->next;
-    a->next = t;
-    a->next.seg = -1;
-    swap_poses(&a->A, &a->NA);
-    swap_poses(&a->B, &a->NB);
-    a->gap = job->gap;
-    a->k = m < (uint64_t)job->gap ? (int)m : job->gap;
+    uint64_t m = a->frames - a->cue.frames;
+    clipset t = a->clip;
+    a->clip = a->cue.clip;
+    a->cue.clip = t;
+    a->cue.clip.seg = -1;
+    swap_poses(&a->trans.from, &a->cue.from);
+    swap_poses(&a->trans.to, &a->cue.to);
+    float *z = a->trans.z;
+    a->trans.z = a->cue.z;
+    a->cue.z = z;
+    a->trans.gap = job->gap;
+    a->trans.k = m < (uint64_t)job->gap ? (int)m : job->gap;
     if (a->frames >= 2 && job->n2 >= 2)
-        join_c1(a->z + (size_t)a->k * NJ3, a->gap - a->k, a->rate, hist_pos(a, 0), hist_pos(a, 1),
-                job->x2, job->x2 + NJ3);
-    if (m > (uint64_t)job->gap) a->cur.pos += (double)(m - (uint64_t)job->gap) * a->cur.step;
-    a->state = PNB_SPLICE_TRANSITION_IN;
-    a->held = 0;
+        join_c1(a->trans.z + (size_t)a->trans.k * NJ3, a->trans.gap - a->trans.k, a->rate,
+                hist_pos(a, 0), hist_pos(a, 1), job->x2, job->x2 + NJ3);
+    if (m > (uint64_t)job->gap) a->clip.pos += (double)(m - (uint64_t)job->gap) * a->clip.step;
+    enter(a, PNB_SPLICE_TRANSITION_IN);
+    a->stall.held = 0;
     pnb_splice_event *e = log_add(sp, job->avatar, seg_of(sp, job->segment)->name, job->trigger);
     const pnb_library_segment *s = seg_of(sp, job->segment);
-    e->phase_s = (a->cur.pos - s->start) / sp->lib->clips[s->clip].motion.rate;
+    e->phase_s = (a->clip.pos - s->start) / sp->lib->clips[s->clip].motion.rate;
     e->connector_ms = job->connector_ms;
     e->gap = job->gap;
     e->ref_jump = ref_jump(a);
     e->frame = a->frames;
-    a->ev = sp->nlog - 1;
-    a->ev_out_pending = 0;
+    a->ev.slot = sp->nlog - 1;
+    a->ev.out_pending = 0;
     return 0;
 }
 
@@ -992,6 +1146,7 @@ int pnb_splice_busy(const pnb_splicer *sp) { return sp->busy; }
 pnb_splice_job *pnb_splice_take_job(pnb_splicer *sp)
 {
     if (!sp->job_new) return NULL;
+    assert(sp->busy);
     sp->job_new = 0;
     return &sp->job;
 }
@@ -1007,7 +1162,7 @@ pnb_splice_state pnb_splice_state_of(const pnb_splicer *sp, int id, int *segment
         return PNB_SPLICE_LIVE;
     }
     const avatar *a = &sp->av[id];
-    if (segment) *segment = a->cur.seg;
+    if (segment) *segment = a->clip.seg;
     if (frames) *frames = a->frames;
     return a->state;
 }
