@@ -39,6 +39,14 @@
 #define RATE_SPAN_NS 1000000000ull
 #define RATE_GAP_NS 100000000ull
 
+/* An avatar's upstream input.  After STALL_PERIODS of silence the avatar
+ * is held: ticks carry a clip on or hold the last pose, one per period on
+ * a clock that starts when the silence is noticed (never a tick for a
+ * period already passed, never two closer than half a period).  cfg.hold_ms
+ * after its last frame it is lost: nothing more is sent for it until
+ * upstream sends it again, and the return is blended as after any hold. */
+typedef enum av_input { INPUT_FLOWING = 0, INPUT_HELD, INPUT_LOST } av_input;
+
 typedef struct av_clock {
     char name[PNB_RING_NAME_MAX];
     int seen;
@@ -50,8 +58,11 @@ typedef struct av_clock {
     uint64_t narr, tail;      /* frames pushed; the oldest inside the last second */
     uint64_t gap_end_ns;      /* the first frame after the last gap (or the first) */
     double rate;              /* snapped rate, fps */
-    uint64_t next_tick_ns;    /* 0 while upstream flows */
-    int debt;                 /* ticks sent in a silence, not yet matched by input */
+    uint64_t next_tick_ns;    /* the next tick's time while the avatar is held */
+    av_input input;           /* flowing, held (ticks) or lost (nothing sent) */
+    int catching_up;          /* ticks were sent in a silence: upstream's catch-up
+                                 frames (back to back) are not sent again */
+    uint64_t last_tick_ns;    /* when the last tick was sent */
     pnb_detector *det;
     int det_armed;            /* the armed set the detector holds (generation) */
     int was_live;             /* the last frame's state was LIVE */
@@ -484,8 +495,14 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
 {
     *same = 1;
     *st = PNB_SPLICE_LIVE;
-    if (!s || !s->active || id < 0 || id >= PNB_SPLICE_MAX_AVATARS) return f->values;
+    if (!s || id < 0 || id >= PNB_SPLICE_MAX_AVATARS) return f->values;
     av_clock *c = &s->av[id];
+    if (!s->active) {
+        /* Passthrough: only when the avatar was last heard of, for /status. */
+        c->seen = 1;
+        c->last_ns = now_ns;
+        return f->values;
+    }
     /* Its frame went out early (the transition started when Z was ready). */
     int absorb = pnb_splice_owes(s->sp, id);
     if (!c->seen) {
@@ -496,17 +513,18 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
     } else if (now_ns >= c->last_ns) {
         double d = (double)(now_ns - c->last_ns);
         /* After a silence covered by ticks, the frames that arrive back to
-         * back are the ones the ticks stood for: they go through the
-         * splicer (its history and the detector see them) but not out, so
-         * the output keeps one frame per input.  A frame at the normal
+         * back are upstream catching up on the time the ticks stood for:
+         * they go through the splicer (its history and the detector see
+         * them) but not out, so the output never bursts, however many
+         * there are; so does the first frame back when a tick went out
+         * less than half a period before it.  A frame at the normal
          * cadence ends the catching up. */
-        if (c->debt > 0 && c->period_ns > 0 && !absorb) {
-            if (d < 0.5 * c->period_ns) {
-                c->debt--;
+        if (c->catching_up && c->period_ns > 0 && !absorb) {
+            if (d < 0.5 * c->period_ns || (now_ns >= c->last_tick_ns &&
+                                           (double)(now_ns - c->last_tick_ns) < 0.5e9 / c->rate))
                 absorb = 1;
-            } else if (d < 3.0 * c->period_ns) {
-                c->debt = 0;
-            }
+            else if (d < 3.0 * c->period_ns)
+                c->catching_up = 0;
         }
         /* Frames read together (under 1 ms apart: more than any real
          * rate) and the gap of a stall or reconnect (over 100 ms: under
@@ -530,6 +548,7 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
     if (c->period_ns > 0) c->rate = snap_rate(1e9 / c->period_ns);
     c->last_ns = now_ns;
     c->next_tick_ns = 0;
+    c->input = INPUT_FLOWING;
     pnb_splice_set_time(s->sp, now_ns);
     const float *out = pnb_splice_frame(s->sp, id, f->values, f->nvalues, c->rate, st, same);
     if (!out) {
@@ -580,30 +599,48 @@ static void run_schedule(net_splicer *s, uint64_t now)
                        q->at_s, id < 0 ? "no such avatar" : seg < 0 ? "no such segment" : e.msg);
 }
 
+/* Moves avatar c's input on from flowing to held to lost as its silence
+ * grows; returns 1 when a tick is due now. */
+static int tick_due(const net_splicer *s, av_clock *c, uint64_t now)
+{
+    double period = 1e9 / c->rate;
+    uint64_t silent = now - c->last_ns;
+    if (c->input == INPUT_LOST) return 0;
+    if (c->input == INPUT_FLOWING && (double)silent < STALL_PERIODS * period) return 0;
+    if ((double)silent >= s->cfg.hold_ms * 1e6) {
+        c->input = INPUT_LOST;
+        c->next_tick_ns = 0;
+        return 0;
+    }
+    if (c->input == INPUT_FLOWING) {
+        c->input = INPUT_HELD;
+        c->next_tick_ns = now; /* the own clock starts now, not where upstream stopped */
+    }
+    return now >= c->next_tick_ns;
+}
+
 static void on_timer(uv_timer_t *t)
 {
     net_splicer *s = t->data;
     uint64_t now = uv_hrtime();
     for (int id = 0; id < PNB_SPLICE_MAX_AVATARS; id++) {
         av_clock *c = &s->av[id];
-        if (!c->seen) continue;
-        double period = 1e9 / c->rate;
-        if (!c->next_tick_ns) {
-            if ((double)(now - c->last_ns) < STALL_PERIODS * period) continue;
-            c->next_tick_ns = c->last_ns + (uint64_t)period;
-        }
-        /* Upstream is silent: frames at the nominal rate, on their own clock. */
-        for (int n = 0; n < 8 && now >= c->next_tick_ns; n++) {
-            pnb_splice_state st;
-            pnb_splice_set_time(s->sp, c->next_tick_ns);
-            const float *out = pnb_splice_tick(s->sp, id, &st);
-            c->next_tick_ns += (uint64_t)period;
-            if (!out) break;
-            c->debt++;
-            /* The layout is the avatar's last: the splicer keeps it. */
-            s->publish(s->user, id, out, pnb_splice_nvalues(s->sp, id), st, now);
-        }
-        if (now >= c->next_tick_ns) c->next_tick_ns = now + (uint64_t)period; /* fell behind */
+        if (!c->seen || !tick_due(s, c, now)) continue;
+        /* Upstream is silent: one frame, at most one per period. */
+        pnb_splice_state st;
+        uint64_t period = (uint64_t)(1e9 / c->rate);
+        pnb_splice_set_time(s->sp, c->next_tick_ns);
+        const float *out = pnb_splice_tick(s->sp, id, &st);
+        /* On the clock while the timer keeps up; a late timer skips the
+         * periods it missed instead of catching up, and never sends two
+         * ticks closer than half a period. */
+        c->next_tick_ns += period;
+        if (c->next_tick_ns < now + period / 2) c->next_tick_ns = now + period / 2;
+        if (!out) continue;
+        c->catching_up = 1;
+        c->last_tick_ns = now;
+        /* The layout is the avatar's last: the splicer keeps it. */
+        s->publish(s->user, id, out, pnb_splice_nvalues(s->sp, id), st, now);
     }
     run_schedule(s, now);
 }
@@ -631,6 +668,7 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
     cJSON_AddNumberToObject(o, "gap_ms", s->cfg.gap_ms);
     cJSON_AddNumberToObject(o, "blend_ms", s->cfg.blend_ms);
     cJSON_AddNumberToObject(o, "lookahead_ms", s->cfg.lookahead_ms);
+    cJSON_AddNumberToObject(o, "hold_ms", s->cfg.hold_ms);
     /* Set once at load, never by the pool's job: safe to read here. */
     cJSON_AddBoolToObject(o, "mirror", s->rt && s->api->mirror(s->rt));
     cJSON_AddBoolToObject(o, "reverse", s->rt && s->api->reverse(s->rt));
@@ -663,14 +701,34 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
     return o;
 }
 
+/* The avatar's input now.  The timer moves it on while splicing; in
+ * passthrough nothing is sent in a silence, so a silent avatar is lost. */
+static av_input input_of(const net_splicer *s, const av_clock *c, uint64_t now)
+{
+    if (s->active) return c->input;
+    if (!c->seen || now < c->last_ns) return INPUT_FLOWING;
+    return (double)(now - c->last_ns) >= STALL_PERIODS * 1e9 / c->rate ? INPUT_LOST
+                                                                       : INPUT_FLOWING;
+}
+
 void net_splicer_avatar_json(const net_splicer *s, int id, cJSON *a)
 {
     int seg = -1;
     pnb_splice_state st = PNB_SPLICE_LIVE;
-    if (s && s->active && id >= 0 && id < PNB_SPLICE_MAX_AVATARS)
-        st = pnb_splice_state_of(s->sp, id, &seg, NULL);
-    cJSON_AddStringToObject(a, "source", pnb_splice_source_name(st));
-    cJSON_AddStringToObject(a, "state", pnb_splice_state_name(st));
+    av_input in = INPUT_FLOWING;
+    if (s && id >= 0 && id < PNB_SPLICE_MAX_AVATARS) {
+        if (s->active) st = pnb_splice_state_of(s->sp, id, &seg, NULL);
+        in = input_of(s, &s->av[id], uv_hrtime());
+    }
+    /* An avatar without live input is never shown as live: its last pose is
+     * held (a clip or transition carries on and shows as such), or nothing
+     * is sent for it any more. */
+    const char *source = pnb_splice_source_name(st), *state = pnb_splice_state_name(st);
+    if (in == INPUT_LOST) source = state = "lost";
+    else if (in == INPUT_HELD && (st == PNB_SPLICE_LIVE || st == PNB_SPLICE_TRANSITION_OUT))
+        source = state = "held";
+    cJSON_AddStringToObject(a, "source", source);
+    cJSON_AddStringToObject(a, "state", state);
     if (seg >= 0) cJSON_AddStringToObject(a, "segment", s->lib.segments[seg].name);
     else cJSON_AddNullToObject(a, "segment");
     if (s && s->active && id >= 0 && id < PNB_SPLICE_MAX_AVATARS && s->av[id].seen)

@@ -5,8 +5,11 @@
  * net_splicer_frame and publishes what comes back.  The connector runs in
  * libuv's thread pool (uv_queue_work), one job at a time; the live stream
  * keeps flowing until its result is back.  A timer carries a clip on, or
- * holds the last pose, while upstream is silent, runs the schedule, and is
- * the only other source of frames (through the publish callback).
+ * holds the last pose, while upstream is silent (one frame per period on a
+ * clock of its own that starts when the silence is noticed, never a burst,
+ * and for at most cfg.hold_ms after the avatar's last frame), runs the
+ * schedule, and is the only other source of frames (through the publish
+ * callback).
  *
  * Passthrough: with model "none", or when the model or the library cannot
  * be loaded (each reason logged once and shown in /status), the bridge
@@ -65,7 +68,9 @@ cJSON *net_splicer_armed_json(const net_splicer *s);
 /* The "splice" object of /status: mode, reason, model, library, armed,
  * and the last transitions. */
 cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns);
-/* Adds "source", "state" and "segment" to avatar id's /status object. */
+/* Adds "source", "state" and "segment" to avatar id's /status object;
+ * source and state are "held" while a silent avatar's last pose is held,
+ * "lost" once nothing is sent for it (hold_ms after its last frame). */
 void net_splicer_avatar_json(const net_splicer *s, int id, cJSON *avatar);
 /* Counters for /metrics: transitions, failures, last connector ms. */
 void net_splicer_counters(const net_splicer *s, uint64_t *transitions, uint64_t *failures,

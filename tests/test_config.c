@@ -112,6 +112,7 @@ int main(void)
     CHECK_NEAR(c.gap_ms, 500, 0);
     CHECK_NEAR(c.blend_ms, 500, 0);
     CHECK_NEAR(c.lookahead_ms, 0, 0);
+    CHECK_NEAR(c.hold_ms, 1000, 0);
     CHECK_INT(c.narm + c.nschedule, 0);
     CHECK_INT(pnb_config_set(&c, "schedule", "2.5:men-uchi", &err), 0);
     CHECK_INT(pnb_config_set(&c, "schedule", "7:tsuki@Avatar01", &err), 0);
@@ -130,6 +131,10 @@ int main(void)
     CHECK(strstr(err.msg, "gap_ms") != NULL);
     CHECK_INT(pnb_config_set(&c, "lookahead_ms", "900", &err), 0);
     CHECK(pnb_config_set(&c, "lookahead_ms", "5000", &err) != 0);
+    CHECK_INT(pnb_config_set(&c, "hold_ms", "250", &err), 0);
+    CHECK(pnb_config_set(&c, "hold_ms", "70000", &err) != 0);
+    CHECK_INT(err.code, PNB_E_RANGE);
+    CHECK(strstr(err.msg, "hold_ms") != NULL);
     CHECK_INT(c.start_on_tick, 0);
     CHECK_INT(pnb_config_set(&c, "transition_start", "tick", &err), 0);
     CHECK_INT(c.start_on_tick, 1);
@@ -167,6 +172,7 @@ int main(void)
     CHECK_INT(back.narm, 1);
     CHECK_STR(back.arm[0], "do-uchi");
     CHECK_NEAR(back.lookahead_ms, 900, 0);
+    CHECK_NEAR(back.hold_ms, 250, 0);
     CHECK_INT(back.start_on_tick, 1);
     CHECK_INT(back.mirror, PNB_AVG_OFF);
     CHECK_INT(back.reverse, PNB_AVG_OFF);

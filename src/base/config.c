@@ -33,6 +33,7 @@ void pnb_config_defaults(pnb_config *c)
     snprintf(c->record_dir, sizeof c->record_dir, ".");
     c->gap_ms = 500.0;
     c->blend_ms = 500.0;
+    c->hold_ms = 1000.0;
 }
 
 static int segment_name_ok(const char *s)
@@ -228,6 +229,13 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
         c->lookahead_ms = ms;
         return 0;
     }
+    if (strcmp(key, "hold_ms") == 0) {
+        double ms;
+        if (pnb_parse_double(v, 0.0, 60000.0, &ms) != 0)
+            return pnb_err_code(err, PNB_E_RANGE, "hold_ms: bad value '%s' (0 to 60000)", v);
+        c->hold_ms = ms;
+        return 0;
+    }
     if (strcmp(key, "transition_start") == 0) {
         if (strcmp(v, "ready") == 0) c->start_on_tick = 0;
         else if (strcmp(v, "tick") == 0) c->start_on_tick = 1;
@@ -266,7 +274,8 @@ static int is_number_key(const char *k)
 {
     return strcmp(k, "ring_seconds") == 0 || strcmp(k, "max_clients") == 0 ||
            strcmp(k, "gap_ms") == 0 || strcmp(k, "blend_ms") == 0 ||
-           strcmp(k, "lookahead_ms") == 0 || strcmp(k, "schedule_repeat") == 0;
+           strcmp(k, "lookahead_ms") == 0 || strcmp(k, "hold_ms") == 0 ||
+           strcmp(k, "schedule_repeat") == 0;
 }
 
 static int is_known_key(const char *k)
@@ -274,9 +283,8 @@ static int is_known_key(const char *k)
     static const char *keys[] = {"upstream", "listen", "control", "control_token", "http",
                                  "ring_seconds", "log_level", "max_clients", "record_dir",
                                  "control_token_set", "model", "library", "gap_ms",
-                                 "blend_ms", "lookahead_ms", "transition_start", "mirror", "reverse",
-                                 "arm",
-                                 "schedule", "schedule_repeat"};
+                                 "blend_ms", "lookahead_ms", "hold_ms", "transition_start",
+                                 "mirror", "reverse", "arm", "schedule", "schedule_repeat"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
         if (strcmp(k, keys[i]) == 0) return 1;
     return 0;
@@ -485,6 +493,7 @@ char *pnb_config_to_json(const pnb_config *c)
     cJSON_AddNumberToObject(o, "gap_ms", c->gap_ms);
     cJSON_AddNumberToObject(o, "blend_ms", c->blend_ms);
     cJSON_AddNumberToObject(o, "lookahead_ms", c->lookahead_ms);
+    cJSON_AddNumberToObject(o, "hold_ms", c->hold_ms);
     cJSON_AddStringToObject(o, "transition_start", c->start_on_tick ? "tick" : "ready");
     cJSON_AddStringToObject(o, "mirror", avg_name(c->mirror));
     cJSON_AddStringToObject(o, "reverse", avg_name(c->reverse));

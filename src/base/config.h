@@ -67,6 +67,9 @@ typedef struct pnb_config {
     double gap_ms;             /* transition into a clip, default 500 */
     double blend_ms;           /* inertialization back to live, default 500 */
     double lookahead_ms;       /* output delay for connector-made returns; default 0 */
+    double hold_ms;            /* a silent avatar's last pose is sent (ticks) until this
+                                  long after its last frame, then nothing until it is
+                                  back; default 1000, 0 to 60000 */
     int start_on_tick;         /* 1: a transition's first frame waits for the next input
                                   frame; 0 (default): it goes out when Z is ready, and
                                   the input frame it stood in for sends nothing */

@@ -41,6 +41,9 @@ static const char usage[] =
     "  --blend-ms MS            blend back to live (default 500)\n"
     "  --lookahead-ms MS        delay the output by MS (0 to 2000, default 0) so that\n"
     "                           returns to live are made by the connector too\n"
+    "  --hold-ms MS             while upstream is silent, send the last pose (or the\n"
+    "                           clip playing) until MS after the avatar's last frame,\n"
+    "                           then nothing until it is back (0 to 60000, default 1000)\n"
     "  --transition-start ready|tick\n"
     "                           ready (default): a transition's first frame goes\n"
     "                           out as soon as the connector is done, and the next\n"
@@ -64,7 +67,7 @@ static const char usage[] =
 
 enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
-    OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE
+    OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE
 };
 
 static const struct option opts[] = {
@@ -84,6 +87,7 @@ static const struct option opts[] = {
     {"gap-ms", required_argument, NULL, OPT_GAP},
     {"blend-ms", required_argument, NULL, OPT_BLEND},
     {"lookahead-ms", required_argument, NULL, OPT_LOOKAHEAD},
+    {"hold-ms", required_argument, NULL, OPT_HOLD},
     {"transition-start", required_argument, NULL, OPT_START},
     {"mirror", required_argument, NULL, OPT_MIRROR},
     {"reverse", required_argument, NULL, OPT_REVERSE},
@@ -111,6 +115,7 @@ static const char *key_for(int c)
     case OPT_GAP: return "gap_ms";
     case OPT_BLEND: return "blend_ms";
     case OPT_LOOKAHEAD: return "lookahead_ms";
+    case OPT_HOLD: return "hold_ms";
     case OPT_START: return "transition_start";
     case OPT_MIRROR: return "mirror";
     case OPT_REVERSE: return "reverse";
