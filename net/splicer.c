@@ -62,7 +62,7 @@ typedef struct av_clock {
     av_input input;           /* flowing, held (ticks) or lost (nothing sent) */
     int catching_up;          /* ticks were sent in a silence: upstream's catch-up
                                  frames (back to back) are not sent again */
-    uint64_t last_tick_ns;    /* when the last tick was sent */
+    uint64_t last_out_ns;     /* when a frame was last sent for the avatar */
     pnb_detector *det;
     int det_armed;            /* the armed set the detector holds (generation) */
     int was_live;             /* the last frame's state was LIVE */
@@ -514,16 +514,15 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
         double d = (double)(now_ns - c->last_ns);
         /* After a silence covered by ticks, the frames that arrive back to
          * back are upstream catching up on the time the ticks stood for:
-         * they go through the splicer (its history and the detector see
-         * them) but not out, so the output never bursts, however many
-         * there are; so does the first frame back when a tick went out
-         * less than half a period before it.  A frame at the normal
-         * cadence ends the catching up. */
+         * one that comes less than half a period after the last frame sent
+         * (a tick, or the first frame back) goes through the splicer (its
+         * history and the detector see it) but not out, so the output
+         * never bursts.  A frame at the normal cadence ends the catching
+         * up. */
         if (c->catching_up && c->period_ns > 0 && !absorb) {
-            if (d < 0.5 * c->period_ns || (now_ns >= c->last_tick_ns &&
-                                           (double)(now_ns - c->last_tick_ns) < 0.5e9 / c->rate))
+            if (now_ns >= c->last_out_ns && (double)(now_ns - c->last_out_ns) < 0.5e9 / c->rate)
                 absorb = 1;
-            else if (d < 3.0 * c->period_ns)
+            else if (d >= 0.5 * c->period_ns && d < 3.0 * c->period_ns)
                 c->catching_up = 0;
         }
         /* Frames read together (under 1 ms apart: more than any real
@@ -565,7 +564,9 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
     if (*st == PNB_SPLICE_LIVE && !c->was_live && c->det) pnb_detect_reset(c->det);
     c->was_live = *st == PNB_SPLICE_LIVE;
     if (*st == PNB_SPLICE_LIVE && !s->working) detect(s, id, c);
-    return absorb ? NULL : out;
+    if (absorb) return NULL;
+    c->last_out_ns = now_ns;
+    return out;
 }
 
 /* ---- timer: stalls and the schedule ------------------------------------------------- */
@@ -638,7 +639,7 @@ static void on_timer(uv_timer_t *t)
         if (c->next_tick_ns < now + period / 2) c->next_tick_ns = now + period / 2;
         if (!out) continue;
         c->catching_up = 1;
-        c->last_tick_ns = now;
+        c->last_out_ns = now;
         /* The layout is the avatar's last: the splicer keeps it. */
         s->publish(s->user, id, out, pnb_splice_nvalues(s->sp, id), st, now);
     }
