@@ -861,9 +861,9 @@ static int step_transition_out(pnb_splicer *sp, avatar *a, const float *in)
 static int step(pnb_splicer *sp, avatar *a, int id, const float *in)
 {
     for (int n = 0;; n++) {
-        /* Each state passes on at most once per frame: LIVE -> TRANSITION_OUT,
-         * TRANSITION_IN -> CLIP -> TRANSITION_OUT -> LIVE -> TRANSITION_OUT. */
-        assert(n < 5);
+        /* A frame passes through four states at the most: TRANSITION_IN ->
+         * CLIP -> TRANSITION_OUT -> LIVE (a blend shorter than a frame). */
+        assert(n < 4);
         int r = AGAIN;
         switch (a->state) {
         case PNB_SPLICE_LIVE: r = step_live(sp, a, in); break;
