@@ -70,7 +70,10 @@
  *   "joint_map": "...", "features": {"mean": [64], "std": [64]},
  *   "training_data": ["..."], "metrics": {"name": number},
  *   "command": "...", and for an ensemble "member_commands": ["..."] (the
- *   command that trained each member) and header.members
+ *   command that trained each member) and header.members, and optionally
+ *   "gate": {"novelty_lo", "novelty_hi", "turn_lo", "turn_hi", "fast_lo",
+ *   "fast_hi", "still_lo", "still_hi", "windows"} (the gate's bounds,
+ *   model/gate.h; without it the runtime uses NN_GATE_*)
  * Every key size must equal the .pnm header's, the block CRC included, so
  * a sidecar is tied to one exact weight file.
  * Sizes come from fstat before any read, so a damaged file is never read
@@ -83,6 +86,7 @@
 #include <stdint.h>
 
 #include "model/connector.h"
+#include "model/gate.h"
 
 #define NN_MODEL_MAGIC "PNBMODEL"
 #define NN_MODEL_VERSION 1u
@@ -134,6 +138,8 @@ typedef struct nn_sidecar {
     int n_members;
     int n_metrics;
     nn_metric metric[NN_SIDECAR_MAX_METRICS]; /* e.g. final losses */
+    int has_gate;             /* 1: "gate" holds the model's own bounds */
+    nn_gate_bounds gate;      /* the gate's bounds (model/gate.h), when has_gate */
 } nn_sidecar;
 
 /* Empties s: no data, no command, no metrics, mean 0 and std 1. */
@@ -182,6 +188,12 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
  * values each, std > 0. */
 int nn_sidecar_read(const char *json_path, const nn_model_header *h, nn_sidecar *sc,
                     pnb_err *err);
+
+/* Reads the sidecar of the model at pnm_path, sets its gate bounds to *b
+ * and writes it to json_out (NULL: the model's own sidecar, in place);
+ * the weights are not touched.  0, or -1 with one line. */
+int nn_sidecar_write_gate(const char *pnm_path, const char *json_out, const nn_gate_bounds *b,
+                          pnb_err *err);
 
 /* Writes the sidecar (first) and the connector's weights to path, each
  * through a temporary file renamed into place, so a crash never leaves a

@@ -3,6 +3,7 @@
 #include "model/eval.h"
 
 #include <math.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -377,7 +378,9 @@ static void gate_dump_row(nn_runtime *rt, const float *truth, const float *pred,
     nn_gate_info gi;
     nn_runtime_gate_info(rt, &gi);
     /* The shares the rule gives, whether or not the runtime applied them. */
-    nn_gate_decide(&gi);
+    nn_gate_bounds gb;
+    nn_runtime_gate_bounds(rt, &gb);
+    nn_gate_decide(&gi, &gb);
     fprintf(o->gate_dump, "%s,%d,%d,%d,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.4g,%.4g",
             o->gate_tag ? o->gate_tag : "", clip, st, gap, gi.novelty, gi.spread_root,
             gi.spread_pose, gi.resid_root, gi.resid_pose, gi.motion_root, gi.motion_pose,
@@ -397,6 +400,37 @@ static void gate_dump_row(nn_runtime *rt, const float *truth, const float *pred,
     for (int k = 0; k < 4; k++)
         for (int i = 0; i <= GATE_STEPS; i++) fprintf(o->gate_dump, ",%.5g", v[k][i]);
     fputc('\n', o->gate_dump);
+}
+
+void nn_gate_samples_free(nn_gate_samples *s)
+{
+    free(s->novelty);
+    free(s->turn);
+    free(s->fast);
+    memset(s, 0, sizeof *s);
+}
+
+/* Appends the last connect's signals to s; -1 when out of memory. */
+static int gate_sample(nn_runtime *rt, nn_gate_samples *s, pnb_err *err)
+{
+    if (s->n == s->cap) {
+        int cap = s->cap ? 2 * s->cap : 1024;
+        double *a = realloc(s->novelty, (size_t)cap * sizeof *a);
+        if (a) s->novelty = a;
+        double *b = a ? realloc(s->turn, (size_t)cap * sizeof *b) : NULL;
+        if (b) s->turn = b;
+        double *c = b ? realloc(s->fast, (size_t)cap * sizeof *c) : NULL;
+        if (!c) return pnb_err_set(err, "out of memory");
+        s->fast = c;
+        s->cap = cap;
+    }
+    nn_gate_info gi;
+    nn_runtime_gate_info(rt, &gi);
+    s->novelty[s->n] = gi.novelty;
+    s->turn[s->n] = gi.turn;
+    s->fast[s->n] = gi.motion_pose;
+    s->n++;
+    return 0;
 }
 
 static int touches_glitch(const nn_eval_clip *c, int st, int Tw)
@@ -567,6 +601,9 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
                         if (nn_runtime_connect(rt, truth, ctx, truth + (size_t)(ctx + gap) * D3,
                                                ctx, o->p.rate, gap, z, err) < 0)
                             rc = -1;
+                        else if (o->gate_samples && !clips[i].val
+                                 && gate_sample(rt, o->gate_samples, err) < 0)
+                            rc = -1;
                         else if (o->gate_dump)
                             gate_dump_row(rt, truth, pred, tmp, i, st, ctx, gap, res->l2p_std,
                                           clips[i].floor_y, o);
@@ -608,5 +645,71 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
     free(tmp);
     res->seconds = nn_now_s() - t0;
     if (rc < 0) nn_eval_result_free(res);
+    return rc;
+}
+
+/* One source's training windows into *gs, the runtime's gate off. */
+static int calibrate_source(nn_runtime *rt, const nn_gate_cal_source *src, const nn_eval_opts *o0,
+                            nn_gate_samples *gs, int verbose, pnb_err *err)
+{
+    char map_path[4096];
+    pnb_jointmap map;
+    char **files = NULL;
+    int n_files = 0, rc = -1, before = gs->n;
+    nn_eval_clip *clips = NULL;
+    nn_eval_result res;
+    memset(&res, 0, sizeof res);
+    nn_eval_opts o = *o0;
+    if (nn_map_find(src->map, NULL, map_path, sizeof map_path, err) < 0
+        || pnb_jointmap_load(map_path, &map, err) < 0
+        || nn_data_list(src->paths, src->n_paths, &files, &n_files, err) < 0)
+        goto done;
+    o.p.feet[0] = map.feet[0];
+    o.p.feet[1] = map.feet[1];
+    if (nn_eval_load_clips((const char *const *)files, n_files, &map, o.p.rate, &clips, err) < 0
+        || nn_eval_run(rt, clips, n_files, &o, &res, err) < 0)
+        goto done;
+    if (verbose)
+        fprintf(stderr, "gate bounds: %s%s (map %s): %d training windows of %d clips\n",
+                src->paths[0], src->n_paths > 1 ? " and more" : "", src->map, gs->n - before,
+                res.n_train_clips);
+    rc = 0;
+done:
+    if (rc < 0 && src->n_paths > 0) pnb_err_prefix(err, "gate bounds, %s", src->paths[0]);
+    nn_eval_result_free(&res);
+    nn_eval_clips_free(clips, n_files);
+    nn_data_list_free(files, n_files);
+    return rc;
+}
+
+int nn_eval_gate_calibrate(const char *pnm_path, const nn_gate_cal_source *src, int n_src,
+                           int verbose, nn_gate_bounds *out, pnb_err *err)
+{
+    if (n_src < 1) return pnb_err_set(err, "gate bounds: no data source");
+    nn_runtime *rt = NULL;
+    if (nn_runtime_load(&rt, pnm_path, err) < 0) return -1;
+    nn_runtime_set_gate(rt, 0);
+    nn_eval_opts o = nn_eval_defaults();
+    o.all = 1;
+    o.n_gaps = 0;
+    const int gaps[NN_GATE_CAL_NGAPS] = NN_GATE_CAL_GAPS;
+    int mg = nn_runtime_max_gap(rt, o.p.rate);
+    for (int g = 0; g < NN_GATE_CAL_NGAPS; g++)
+        if (gaps[g] <= mg) o.gaps[o.n_gaps++] = gaps[g];
+    nn_gate_samples gs;
+    memset(&gs, 0, sizeof gs);
+    o.gate_samples = &gs;
+    int rc = -1;
+    if (o.n_gaps == 0) {
+        pnb_err_set(err, "gate bounds: the model's longest gap, %d frames at %g fps, is below %d",
+                    mg, o.p.rate, gaps[0]);
+        goto done;
+    }
+    for (int k = 0; k < n_src; k++)
+        if (calibrate_source(rt, &src[k], &o, &gs, verbose, err) < 0) goto done;
+    rc = nn_gate_bounds_measure(gs.novelty, gs.turn, gs.fast, gs.n, out, err);
+done:
+    nn_gate_samples_free(&gs);
+    nn_runtime_free(rt);
     return rc;
 }

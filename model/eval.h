@@ -153,6 +153,8 @@ typedef struct nn_eval_clip {
 /* Inertialization decays, nn_eval_opts.inertial. */
 enum { NN_EVAL_SPRING = 0, NN_EVAL_QUINTIC };
 
+struct nn_gate_samples;
+
 typedef struct nn_eval_opts {
     int context;                   /* frames each side: 10 */
     int n_gaps, gaps[NN_EVAL_MAX_GAPS]; /* 5, 15, 30 */
@@ -168,7 +170,36 @@ typedef struct nn_eval_opts {
      * network's whole. */
     FILE *gate_dump;
     const char *gate_tag;
+    /* When set, the gate's signals of every connector window of a non-val
+     * clip are appended here (nn_eval_gate_calibrate). */
+    struct nn_gate_samples *gate_samples;
 } nn_eval_opts;
+
+/* The gate's signals of many windows, grown by nn_eval_run; free with
+ * nn_gate_samples_free. */
+typedef struct nn_gate_samples {
+    double *novelty, *turn, *fast; /* (n) each, owned */
+    int n, cap;
+} nn_gate_samples;
+void nn_gate_samples_free(nn_gate_samples *s);
+
+/* The gaps, in frames at the eval rate with context 10, at which
+ * nn_eval_gate_calibrate measures: those the NN_GATE_* bounds came from. */
+#define NN_GATE_CAL_GAPS {5, 10, 15, 20, 30}
+#define NN_GATE_CAL_NGAPS 5
+
+/* Measures the gate's bounds of the model at pnm_path (nn_gate_bounds_measure)
+ * on the training split (every clip but nn_data_is_val's) of each source
+ * (n_src), with the gate off, at the gaps NN_GATE_CAL_GAPS that fit the
+ * model (at least one must), context 10.  Logs one line per source to
+ * stderr when verbose.  Returns 0 or -1 with one line. */
+typedef struct nn_gate_cal_source {
+    const char *const *paths; /* files or directories (nn_data_list), n_paths */
+    int n_paths;
+    const char *map;          /* a map name or .json path (nn_map_find) */
+} nn_gate_cal_source;
+int nn_eval_gate_calibrate(const char *pnm_path, const nn_gate_cal_source *src, int n_src,
+                           int verbose, nn_gate_bounds *out, pnb_err *err);
 
 /* The gate dump's CSV header line (with its newline). */
 const char *nn_eval_gate_dump_header(void);

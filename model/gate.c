@@ -4,6 +4,7 @@
 #include "model/gate.h"
 
 #include <math.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "model/nn.h"
@@ -154,13 +155,67 @@ static double within(double x, double lo, double hi)
     return isfinite(x) ? 1.0 - ramp(x, lo, hi) : 0.0;
 }
 
-void nn_gate_decide(nn_gate_info *info)
+nn_gate_bounds nn_gate_bounds_default(void)
+{
+    return (nn_gate_bounds){NN_GATE_NOVELTY_LO, NN_GATE_NOVELTY_HI, NN_GATE_TURN_LO,
+                            NN_GATE_TURN_HI,    NN_GATE_FAST_LO,    NN_GATE_FAST_HI,
+                            NN_GATE_STILL_LO,   NN_GATE_STILL_HI,   0};
+}
+
+const char *nn_gate_bounds_check(const nn_gate_bounds *b)
+{
+    const double v[8] = {b->novelty_lo, b->novelty_hi, b->turn_lo,  b->turn_hi,
+                         b->fast_lo,    b->fast_hi,    b->still_lo, b->still_hi};
+    for (int i = 0; i < 8; i++)
+        if (!isfinite(v[i])) return "a bound is not a finite number";
+    if (!(b->novelty_lo > 0.0)) return "novelty_lo must be above 0 (the rule takes its log)";
+    for (int i = 0; i < 8; i += 2)
+        if (!(v[i] < v[i + 1])) return "every lo must be below its hi";
+    if (b->windows < 0) return "windows must not be negative";
+    return NULL;
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* The 99th percentile and the maximum of v (n >= 2 finite values), sorted
+ * in place.  The percentile is an order statistic, not an interpolation
+ * between two, so the bound is a value some training window had. */
+static void upper_pair(double *v, int n, double *lo, double *hi)
+{
+    qsort(v, (size_t)n, sizeof *v, cmp_double);
+    *lo = v[(size_t)(0.99 * (double)(n - 1))];
+    *hi = v[n - 1];
+}
+
+int nn_gate_bounds_measure(double *novelty, double *turn, double *fast, int n,
+                           nn_gate_bounds *out, pnb_err *err)
+{
+    if (n < 2) return pnb_err_set(err, "gate bounds: %d windows measured, at least 2 needed", n);
+    for (int i = 0; i < n; i++)
+        if (!isfinite(novelty[i]) || !isfinite(turn[i]) || !isfinite(fast[i]))
+            return pnb_err_set(err, "gate bounds: window %d has a signal that is not finite", i);
+    nn_gate_bounds b = nn_gate_bounds_default();
+    upper_pair(novelty, n, &b.novelty_lo, &b.novelty_hi);
+    upper_pair(turn, n, &b.turn_lo, &b.turn_hi);
+    upper_pair(fast, n, &b.fast_lo, &b.fast_hi);
+    b.windows = n;
+    const char *why = nn_gate_bounds_check(&b);
+    if (why) return pnb_err_set(err, "gate bounds measured on %d windows: %s", n, why);
+    *out = b;
+    return 0;
+}
+
+void nn_gate_decide(nn_gate_info *info, const nn_gate_bounds *b)
 {
     double nov = info->novelty > 1e-12 ? info->novelty : 1e-12;
-    double known = within(log(nov), log(NN_GATE_NOVELTY_LO), log(NN_GATE_NOVELTY_HI))
-                   * within(info->turn, NN_GATE_TURN_LO, NN_GATE_TURN_HI)
-                   * within(info->motion_pose, NN_GATE_FAST_LO, NN_GATE_FAST_HI);
-    double moving = ramp(info->motion_pose, NN_GATE_STILL_LO, NN_GATE_STILL_HI);
+    double known = within(log(nov), log(b->novelty_lo), log(b->novelty_hi))
+                   * within(info->turn, b->turn_lo, b->turn_hi)
+                   * within(info->motion_pose, b->fast_lo, b->fast_hi);
+    double moving = ramp(info->motion_pose, b->still_lo, b->still_hi);
     double g = known * (isfinite(moving) ? moving : 0.0);
     info->g_pose = g;
     info->g_root = g * g;

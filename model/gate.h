@@ -38,6 +38,8 @@
 
 #include <stddef.h>
 
+#include "src/base/common.h"
+
 typedef struct nn_gate_info {
     double novelty;                /* AE reconstruction error of X1 and X2 */
     double spread_root, spread_pose; /* leg lengths */
@@ -87,39 +89,56 @@ void nn_gate_motion(const float *P1, const float *P2, int ctx, double rate, doub
  * at rate fps). */
 double nn_gate_turn(const float *f1, const float *f2, int ctx, double rate);
 
+/* The bounds of the rule (nn_gate_decide): each signal's pair, lo where
+ * the network's share starts to fall and hi where it is gone.  They
+ * belong to a model (its filters, feature statistics and training data):
+ * `pnbridge train` measures them on its training windows and the sidecar
+ * keeps them ("gate", model/checkpoint.h); `pnbridge eval --gate-calibrate`
+ * measures them for an existing model. */
+typedef struct nn_gate_bounds {
+    double novelty_lo, novelty_hi; /* AE reconstruction error, > 0 */
+    double turn_lo, turn_hi;       /* radians per second */
+    double fast_lo, fast_hi;       /* motion_pose, leg lengths per second */
+    double still_lo, still_hi;     /* motion_pose, leg lengths per second */
+    int windows;                   /* training windows measured; 0: not measured */
+} nn_gate_bounds;
+
 /* The rule, fixed before the acceptance tables were run and fitted on
  * data that is in none of them (model/README.md, "The gate"): the
  * Bandai-Namco 1 training clips, which the shipped model learnt from, and
  * the synthetic Naginata-Do kata of `pnbridge synth` with seeds 2, 3 and
  * 4 on the PN skeleton, which it never saw.  With S(x; lo, hi) the
- * smoothstep from 0 at or below lo to 1 at or above hi:
+ * smoothstep from 0 at or below lo to 1 at or above hi and b the bounds:
  *
- *   known  = (1 - S(log novelty; log NOVELTY_LO, log NOVELTY_HI))
- *            (1 - S(turn; TURN_LO, TURN_HI)) (1 - S(motion_pose; FAST_LO, FAST_HI))
- *   moving = S(motion_pose; STILL_LO, STILL_HI)
+ *   known  = (1 - S(log novelty; log b.novelty_lo, log b.novelty_hi))
+ *            (1 - S(turn; b.turn_lo, b.turn_hi))
+ *            (1 - S(motion_pose; b.fast_lo, b.fast_hi))
+ *   moving = S(motion_pose; b.still_lo, b.still_hi)
  *   g_pose = known moving,  g_root = g_pose^2
  *
  * Each upper pair is the 99th percentile and the maximum of that signal
- * over the shipped model's training windows (`pnbridge eval --gate-dump`
- * on the 140 training clips at gaps 5, 10, 15, 20 and 30: 4,915 windows):
- * the network is kept whole where 99 % of what it learnt from lies, and
- * dropped beyond anything it learnt from.  Novelty alone misses a spin:
- * ReLU filters reconstruct a faster copy of a motion about as well as the
- * motion, so the yaw rate and the joints' speed are bounded too.  A
- * window is still when no joint moves faster than 0.05 leg lengths a
- * second (4 cm/s for a leg of 80 cm) and moving from 0.25 (20 cm/s): the
- * stillest 2 % to 11 % of the training windows, where Hermite is
- * already within 0.15 cm and the network no better, while off its data
- * the network's fill of a still performer moves (the kata's stillest
- * quarter at gap 15: 0.02 cm for Hermite, 0.8 for the network).  The root's share falls faster
- * than the pose's: the root is where the network fails first on a
- * performer it never saw (issue 18: on the PN takes 0.78 cm against
- * Hermite's 0.29, the pose 0.42 against 0.28).  The spread over members
- * and views is measured but not used: on the training clips it grows with
- * how hard the window is, for both fills alike, not with where the
- * network loses.  The bounds belong to the shipped model's filters,
- * feature statistics and data; a model trained on other data needs them
- * measured again. */
+ * over the model's training windows (nn_gate_bounds_measure): the network
+ * is kept whole where 99 % of what it learnt from lies, and dropped beyond
+ * anything it learnt from.  Novelty alone misses a spin: ReLU filters
+ * reconstruct a faster copy of a motion about as well as the motion, so
+ * the yaw rate and the joints' speed are bounded too.  A window is still
+ * when no joint moves faster than 0.05 leg lengths a second (4 cm/s for a
+ * leg of 80 cm) and moving from 0.25 (20 cm/s): on the shipped model's
+ * training windows the stillest 2 % to 11 %, where Hermite is already
+ * within 0.15 cm and the network no better, while off its data the
+ * network's fill of a still performer moves (the kata's stillest quarter
+ * at gap 15: 0.02 cm for Hermite, 0.8 for the network); these two are
+ * fixed, not measured.  The root's share falls faster than the pose's:
+ * the root is where the network fails first on a performer it never saw
+ * (issue 18: on the PN takes 0.78 cm against Hermite's 0.29, the pose
+ * 0.42 against 0.28).  The spread over members and views is measured but
+ * not used: on the training clips it grows with how hard the window is,
+ * for both fills alike, not with where the network loses.
+ *
+ * The NN_GATE_* constants are the shipped model's bounds
+ * (`pnbridge eval --gate-dump` on its 140 training clips at gaps 5, 10,
+ * 15, 20 and 30: 4,915 windows), the fallback for a model whose sidecar
+ * has none (nn_gate_bounds_default). */
 #define NN_GATE_NOVELTY_LO 0.65
 #define NN_GATE_NOVELTY_HI 2.67
 #define NN_GATE_TURN_LO 3.98
@@ -128,7 +147,25 @@ double nn_gate_turn(const float *f1, const float *f2, int ctx, double rate);
 #define NN_GATE_FAST_HI 6.62
 #define NN_GATE_STILL_LO 0.05
 #define NN_GATE_STILL_HI 0.25
-void nn_gate_decide(nn_gate_info *info);
+
+/* The NN_GATE_* bounds, windows 0. */
+nn_gate_bounds nn_gate_bounds_default(void);
+
+/* Why b cannot be used, or NULL when it can: every value finite, the
+ * novelty's above 0, every lo below its hi. */
+const char *nn_gate_bounds_check(const nn_gate_bounds *b);
+
+/* Measures the upper three pairs from n windows' signals, novelty[i],
+ * turn[i] and fast[i] (motion_pose), each array sorted in place: lo the
+ * 99th percentile (the order statistic at rank floor(0.99 (n - 1)),
+ * counting from 0), hi the maximum; still_lo and still_hi stay as
+ * NN_GATE_STILL_*.  Returns 0, or -1 with err set when n < 2 or a signal
+ * is not finite or the bounds fail nn_gate_bounds_check. */
+int nn_gate_bounds_measure(double *novelty, double *turn, double *fast, int n,
+                           nn_gate_bounds *out, pnb_err *err);
+
+/* Sets info's shares from its signals by the rule above with bounds b. */
+void nn_gate_decide(nn_gate_info *info, const nn_gate_bounds *b);
 
 /* Writes the gated fill into N (nz, 63) in place, from N and H (formula
  * at the top); with both shares 0, H itself is copied. */

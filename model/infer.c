@@ -4,6 +4,7 @@
 
 #include <limits.h>
 #include <math.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -46,6 +47,8 @@ struct nn_runtime {
     int gate;             /* step 4c, nn_runtime_set_gate */
     int contact;          /* step 4d, nn_runtime_set_contact */
     nn_gate_info gi;      /* the last connect's gate */
+    nn_gate_bounds gb;    /* the rule's bounds, the sidecar's or NN_GATE_* */
+    char gate_note[320];  /* nn_runtime_gate_note; empty with the model's own */
     float *hz;            /* (max_gap, 63) the Hermite fill, step 4c */
     float *acc1, *acc2;   /* (max_gap, 63) the spread sums over the fills */
     float *gw;            /* nn_gate_novelty_floats scratch */
@@ -115,6 +118,11 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     rt->acc2 = p, p += (size_t)rt->max_gap * NJ3;
     rt->gw = p;
     rt->gate = 1;
+    rt->gb = rt->sc.has_gate ? rt->sc.gate : nn_gate_bounds_default();
+    if (!rt->sc.has_gate)
+        snprintf(rt->gate_note, sizeof rt->gate_note,
+                 "%.200s: no gate bounds in its sidecar; the gate uses the shipped model's "
+                 "(model/gate.h)", pnm_path);
     rt->contact = 1;
     rt->jerk_weight = NN_RUNTIME_SMOOTH_AUTO;
     rt->bone_fit = 1;
@@ -431,7 +439,7 @@ static void gate_fill(nn_runtime *rt, const float *P1, const float *P2, float *P
     nn_gate_motion(P1, P2, rt->ctx, rt->R, leg, &gi->motion_root, &gi->motion_pose);
     gi->turn = nn_gate_turn(rt->f1[0], rt->f2[0], rt->ctx, rt->R);
     gi->g_root = gi->g_pose = 1.0;
-    if (rt->gate) nn_gate_decide(gi);
+    if (rt->gate) nn_gate_decide(gi, &rt->gb);
     if (gi->g_root < 1.0 || gi->g_pose < 1.0) nn_gate_blend(Pz, rt->hz, nz, gi->g_root, gi->g_pose);
 }
 
@@ -443,6 +451,17 @@ void nn_runtime_set_gate(nn_runtime *rt, int on)
 int nn_runtime_gate(const nn_runtime *rt)
 {
     return rt->gate;
+}
+
+int nn_runtime_gate_bounds(const nn_runtime *rt, nn_gate_bounds *out)
+{
+    *out = rt->gb;
+    return rt->sc.has_gate;
+}
+
+const char *nn_runtime_gate_note(const nn_runtime *rt)
+{
+    return rt->gate_note[0] ? rt->gate_note : NULL;
 }
 
 void nn_runtime_set_contact(nn_runtime *rt, int on)

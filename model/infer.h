@@ -182,6 +182,14 @@ int nn_runtime_reverse(const nn_runtime *rt);
  * measured). */
 void nn_runtime_set_gate(nn_runtime *rt, int on);
 int nn_runtime_gate(const nn_runtime *rt);
+/* The gate's bounds (model/gate.h) into *out: the sidecar's "gate" when
+ * it has one (returns 1), else the shipped model's NN_GATE_* (returns 0;
+ * nn_runtime_gate_note then says so). */
+int nn_runtime_gate_bounds(const nn_runtime *rt, nn_gate_bounds *out);
+/* One line for the load messages when the model has no gate bounds of its
+ * own and the gate falls back to NN_GATE_*; NULL when it has them.  Owned
+ * by rt. */
+const char *nn_runtime_gate_note(const nn_runtime *rt);
 /* Step 4d, the foot contact (model/contact.h): with on (the default after
  * nn_runtime_load), feet planted at both joins on the same spot stay
  * planted through the gap; off leaves the feet of step 4c. */

@@ -205,6 +205,27 @@ static int add_sources(cJSON *root, const nn_sidecar *sc)
     return arr != NULL;
 }
 
+/* The gate's bounds, in the order of their JSON names. */
+static const char *const gate_keys[8] = {"novelty_lo", "novelty_hi", "turn_lo",  "turn_hi",
+                                         "fast_lo",    "fast_hi",    "still_lo", "still_hi"};
+
+static double *gate_field(nn_gate_bounds *b, int i)
+{
+    double *f[8] = {&b->novelty_lo, &b->novelty_hi, &b->turn_lo,  &b->turn_hi,
+                    &b->fast_lo,    &b->fast_hi,    &b->still_lo, &b->still_hi};
+    return f[i];
+}
+
+/* The gate object; 0 when out of memory. */
+static int add_gate(cJSON *root, const nn_sidecar *sc)
+{
+    nn_gate_bounds b = sc->gate;
+    cJSON *o = cJSON_AddObjectToObject(root, "gate");
+    for (int i = 0; o && i < 8; i++)
+        if (!cJSON_AddNumberToObject(o, gate_keys[i], *gate_field(&b, i))) return 0;
+    return o && cJSON_AddNumberToObject(o, "windows", b.windows) != NULL;
+}
+
 int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_sidecar *sc,
                      pnb_err *err)
 {
@@ -217,6 +238,8 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
         if (!isfinite(sc->metric[i].value))
             return pnb_err_set(err, "%s: metric %s is not finite", json_path,
                                sc->metric[i].name);
+    const char *why = sc && sc->has_gate ? nn_gate_bounds_check(&sc->gate) : NULL;
+    if (why) return pnb_err_set(err, "%s: gate bounds: %s", json_path, why);
     key_size ks[64];
     int nks = key_sizes(h, ks);
     cJSON *root = cJSON_CreateObject(), *hd = cJSON_CreateObject();
@@ -250,6 +273,7 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
     cJSON_AddItemToObject(root, "metrics", met);
     if (mem) cJSON_AddItemToObject(root, "member_commands", mem);
     if (ok && sc && sc->n_sources > 0) ok = add_sources(root, sc);
+    if (ok && sc && sc->has_gate) ok = add_gate(root, sc);
     ok = ok && cJSON_AddStringToObject(hd, "kind", "connector") != NULL;
     ok = ok && cJSON_AddStringToObject(hd, "first_layer",
                                        h->cfg.freeze_first ? "frozen" : "fine-tuned") != NULL;
@@ -415,6 +439,30 @@ static int read_sources(const char *path, const cJSON *root, nn_sidecar *sc, pnb
     return 0;
 }
 
+/* The optional gate object back into sc: all eight bounds or none. */
+static int read_gate(const char *path, const cJSON *root, nn_sidecar *sc, pnb_err *err)
+{
+    const cJSON *o = cJSON_GetObjectItemCaseSensitive(root, "gate");
+    if (!o) return 0;
+    if (!cJSON_IsObject(o))
+        return pnb_err_set(err, "%s: sidecar has a bad field: gate is not an object", path);
+    nn_gate_bounds b = nn_gate_bounds_default();
+    for (int i = 0; i < 8; i++) {
+        const cJSON *v = cJSON_GetObjectItemCaseSensitive(o, gate_keys[i]);
+        if (!cJSON_IsNumber(v))
+            return pnb_err_set(err, "%s: sidecar has a bad field: gate.%s is missing or not a "
+                               "number", path, gate_keys[i]);
+        *gate_field(&b, i) = v->valuedouble;
+    }
+    double w = num_or(o, "windows", 0.0);
+    b.windows = w >= 0.0 && w < 2e9 ? (int)w : -1;
+    const char *why = nn_gate_bounds_check(&b);
+    if (why) return pnb_err_set(err, "%s: sidecar has a bad field: gate: %s", path, why);
+    sc->gate = b;
+    sc->has_gate = 1;
+    return 0;
+}
+
 static int read_fields(const char *path, const cJSON *root, const nn_model_header *h,
                        nn_sidecar *sc, pnb_err *err)
 {
@@ -475,7 +523,7 @@ static int read_fields(const char *path, const cJSON *root, const nn_model_heade
             return pnb_err_set(err, "%s: sidecar has a bad field: metrics", path);
         if (nn_sidecar_set_metric(sc, e->string, e->valuedouble, err) < 0) return -1;
     }
-    if (read_sources(path, root, sc, err) < 0) return -1;
+    if (read_sources(path, root, sc, err) < 0 || read_gate(path, root, sc, err) < 0) return -1;
     const cJSON *cmd = cJSON_GetObjectItemCaseSensitive(root, "command");
     if (cmd) {
         if (!cJSON_IsString(cmd))
@@ -508,5 +556,22 @@ int nn_sidecar_read(const char *json_path, const nn_model_header *h, nn_sidecar 
     cJSON_Delete(root);
     free(text);
     if (rc < 0) nn_sidecar_free(sc);
+    return rc;
+}
+
+int nn_sidecar_write_gate(const char *pnm_path, const char *json_out, const nn_gate_bounds *b,
+                          pnb_err *err)
+{
+    char json[4096];
+    nn_model_header h;
+    nn_sidecar sc;
+    if (nn_sidecar_path(pnm_path, json, sizeof json) < 0)
+        return pnb_err_set(err, "%s: path too long", pnm_path);
+    if (nn_model_read_header(pnm_path, &h, err) < 0 || nn_sidecar_read(json, &h, &sc, err) < 0)
+        return -1;
+    sc.gate = *b;
+    sc.has_gate = 1;
+    int rc = nn_sidecar_write(json_out ? json_out : json, &h, &sc, err);
+    nn_sidecar_free(&sc);
     return rc;
 }

@@ -24,7 +24,7 @@ cd "$tmp" || exit 1
 "$bin" eval --help >help.txt 2>err.txt
 check "--help exits 0" [ $? -eq 0 ]
 for opt in --model --data --map --split --gaps --context --json --plots --smooth \
-    --inertialization --halflife-ms --blend-ms --mirror --reverse --bones; do
+    --inertialization --halflife-ms --blend-ms --mirror --reverse --bones --gate-calibrate; do
     check "--help names $opt" grep -q -- "$opt" help.txt
 done
 check "--help writes nothing on stderr" [ ! -s err.txt ]
@@ -60,6 +60,10 @@ usage_error "--reverse must be on or off" --model none --data "$kata" --reverse 
 usage_error "--bones must be on or off" --model none --data "$kata" --bones maybe
 usage_error "--gate must be on or off" --model none --data "$kata" --gate half
 usage_error "--contact must be on or off" --model none --data "$kata" --contact half
+usage_error "--gate-calibrate needs a model" --model none --data "$kata" --gate-calibrate g.json
+usage_error "--gate-calibrate needs a file name" --model "$model" --data "$kata" --gate-calibrate ''
+usage_error "--gate-calibrate writes no table" --model "$model" --data "$kata" \
+    --gate-calibrate g.json --json g2.json
 
 # Failures: exit 1 and one line that names the cause.
 failure() { # failure WORD ARGS...
@@ -78,6 +82,38 @@ failure missing.bvh --model none --data missing.bvh
 failure no-such-map --model none --data "$kata" --map no-such-map
 # The shipped model reaches 30 model frames; 31 is more.
 failure "gap 31" --model "$model" --data "$kata" --gaps 31
+
+failure "cannot write there" --model "$model" --data "$kata" --gate-calibrate /nonexistent/g.json
+failure /nonexistent/kata --model "$model" --data /nonexistent/kata --gate-calibrate g.json
+check "  ... and writes no sidecar" [ ! -e g.json ]
+
+# --gate-calibrate: the gate's bounds of a copy of the model, measured on
+# the kata's training split, in its sidecar; the weights untouched, and the
+# copy loads with them (no fallback note), while a sidecar without them
+# loads with the note.
+cp "$model" cal.pnm
+cp "${model%.pnm}.json" cal.json
+"$bin" eval --model cal.pnm --data "$kata:pn" --gate-calibrate cal.json >cal.out 2>err.txt
+check "--gate-calibrate exits 0" [ $? -eq 0 ]
+check "  ... prints the bounds" grep -q "^gate bounds of cal.pnm on [0-9]* training windows" cal.out
+check "  ... says how many windows each source gave" grep -q "kata (map pn): [0-9]* training" err.txt
+check "  ... leaves the weights as they were" cmp -s cal.pnm "$model"
+check "  ... writes the bounds into the sidecar" python3 -c '
+import json
+g = json.load(open("cal.json"))["gate"]
+assert g["windows"] > 10 and 0 < g["novelty_lo"] < g["novelty_hi"], g
+assert g["turn_lo"] < g["turn_hi"] and g["fast_lo"] < g["fast_hi"], g
+assert (g["still_lo"], g["still_hi"]) == (0.05, 0.25), g'
+"$bin" eval --model cal.pnm --data "$kata" --gaps 15 >/dev/null 2>err.txt
+check "the calibrated copy evaluates" [ $? -eq 0 ]
+check "  ... with no fallback note" bash -c '! grep -q "no gate bounds" err.txt'
+python3 -c '
+import json
+s = json.load(open("cal.json")); del s["gate"]; json.dump(s, open("cal.json", "w"))'
+"$bin" eval --model cal.pnm --data "$kata" --gaps 15 >/dev/null 2>err.txt
+check "a sidecar without bounds evaluates" [ $? -eq 0 ]
+check "  ... with one note that the gate falls back" \
+    [ "$(grep -c "note: cal.pnm: no gate bounds in its sidecar" err.txt)" -eq 1 ]
 
 # Baselines only: five methods and the truth per gap, no connector row.
 "$bin" eval --model none --data "$kata" --map pn --split all >none.md 2>err.txt

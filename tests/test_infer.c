@@ -994,6 +994,218 @@ static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap 
               "of %d moving windows", kept, moving);
 }
 
+/* A copy of the shipped model at dir/name.pnm whose sidecar has the gate
+ * bounds *b, or, with b NULL, none (a sidecar as written before models
+ * carried them).  Returns 0 or -1. */
+static int gate_model(const char *model, const char *dir, const char *name,
+                      const nn_gate_bounds *b, char *pnm, size_t cap)
+{
+    char json[1200];
+    snprintf(pnm, cap, "%s/%s.pnm", dir, name);
+    snprintf(json, sizeof json, "%s/%s.json", dir, name);
+    size_t n = 0;
+    char *bytes = tu_slurp(model, &n);
+    FILE *f = bytes ? fopen(pnm, "wb") : NULL;
+    int ok = f && fwrite(bytes, 1, n, f) == n;
+    ok = f && fclose(f) == 0 && ok;
+    free(bytes);
+    pnb_err err = {{0}};
+    if (ok && b) ok = nn_sidecar_write_gate(model, json, b, &err) == 0;
+    if (ok && !b) {
+        char orig[4096];
+        nn_model_header h;
+        nn_sidecar sc;
+        ok = nn_sidecar_path(model, orig, sizeof orig) == 0
+             && nn_model_read_header(model, &h, &err) == 0
+             && nn_sidecar_read(orig, &h, &sc, &err) == 0;
+        if (ok) {
+            sc.has_gate = 0;
+            ok = nn_sidecar_write(json, &h, &sc, &err) == 0;
+            nn_sidecar_free(&sc);
+        }
+    }
+    CHECK_MSG(ok, "%s: %s", pnm, err.msg[0] ? err.msg : "copy failed");
+    return ok ? 0 : -1;
+}
+
+/* 1 when a and b hold the same bounds, bit for bit. */
+static int same_bounds(const nn_gate_bounds *a, const nn_gate_bounds *b)
+{
+    return a->novelty_lo == b->novelty_lo && a->novelty_hi == b->novelty_hi
+           && a->turn_lo == b->turn_lo && a->turn_hi == b->turn_hi && a->fast_lo == b->fast_lo
+           && a->fast_hi == b->fast_hi && a->still_lo == b->still_lo
+           && a->still_hi == b->still_hi && a->windows == b->windows;
+}
+
+/* The gate's share g_pose of the 30 fps window win (10 + 15 + 10 frames)
+ * under rt, the foot contact step off. */
+static double gate_share(nn_runtime *rt, const float *win)
+{
+    nn_gate_info gi;
+    double dh, dn;
+    nn_runtime_set_contact(rt, 0);
+    gate_window(rt, win, 10, 15, &gi, &dh, &dn);
+    return gi.g_pose;
+}
+
+/* The gate's bounds are the model's: they round-trip through the sidecar,
+ * a model with tighter bounds gives the Hermite fill where the shipped
+ * one keeps the network, one with looser bounds keeps it where the shipped
+ * one does not, a sidecar without them loads with NN_GATE_* and a note,
+ * and a bad gate object is refused with one line. */
+static void test_gate_bounds(nn_runtime *rt, const char *model, const pnb_skeleton *s,
+                             const pnb_jointmap *map)
+{
+    const char *tmp = getenv("PNB_TEST_TMP");
+    char dir[1024], pnm[1100];
+    snprintf(dir, sizeof dir, "%s/test_infer", tmp && *tmp ? tmp : "/tmp");
+    if (tmp && *tmp) mkdir(tmp, 0777);
+    mkdir(dir, 0777);
+    pnb_err err = {{0}};
+    nn_gate_bounds shipped, got;
+    int own = nn_runtime_gate_bounds(rt, &shipped);
+    printf("gate bounds of the shipped model: %s, novelty %.4g .. %.4g, turn %.4g .. %.4g, "
+           "fastest joint %.4g .. %.4g, %d windows\n", own ? "its own" : "the fallback",
+           shipped.novelty_lo, shipped.novelty_hi, shipped.turn_lo, shipped.turn_hi,
+           shipped.fast_lo, shipped.fast_hi, shipped.windows);
+    CHECK(nn_gate_bounds_check(&shipped) == NULL);
+
+    /* Round trip: odd values come back bit for bit. */
+    nn_gate_bounds odd = {0.1234567890123, 2.718281828459045, 1.0 / 3.0, 7.0, 4.5, 6.25,
+                          0.01, 0.3, 4321};
+    nn_runtime *r = NULL;
+    if (gate_model(model, dir, "odd", &odd, pnm, sizeof pnm) == 0) {
+        CHECK_MSG(nn_runtime_load(&r, pnm, &err) == 0, "%s", err.msg);
+        if (r) {
+            CHECK_INT(nn_runtime_gate_bounds(r, &got), 1);
+            CHECK(same_bounds(&got, &odd));
+            CHECK(nn_runtime_gate_note(r) == NULL);
+            nn_runtime_free(r);
+            r = NULL;
+        }
+    }
+    /* A sidecar without them: NN_GATE_*, and a note naming the file. */
+    if (gate_model(model, dir, "old", NULL, pnm, sizeof pnm) == 0) {
+        CHECK_MSG(nn_runtime_load(&r, pnm, &err) == 0, "%s", err.msg);
+        if (r) {
+            nn_gate_bounds d = nn_gate_bounds_default();
+            CHECK_INT(nn_runtime_gate_bounds(r, &got), 0);
+            CHECK(same_bounds(&got, &d));
+            const char *note = nn_runtime_gate_note(r);
+            CHECK(note && strstr(note, pnm) && strstr(note, "no gate bounds")
+                  && !strchr(note, '\n'));
+            printf("without bounds: %s\n", note ? note : "(no note)");
+            nn_runtime_free(r);
+            r = NULL;
+        }
+    }
+    /* Bad bounds in the file: one line, no runtime. */
+    nn_gate_bounds bad = shipped;
+    bad.turn_lo = bad.turn_hi + 1.0;
+    char json[1200];
+    snprintf(json, sizeof json, "%s/bad.json", dir);
+    CHECK_INT(nn_sidecar_write_gate(model, json, &bad, &err), -1);
+    CHECK(strstr(err.msg, "lo must be below its hi") != NULL);
+    if (gate_model(model, dir, "bad", &shipped, pnm, sizeof pnm) == 0) {
+        size_t len = 0;
+        char *text = tu_slurp(json, &len);
+        char *at = text ? strstr(text, "\"turn_lo\":") : NULL;
+        CHECK(at != NULL);
+        if (at) {
+            /* turn_lo 99 is above its hi. */
+            char *num = at + strlen("\"turn_lo\":");
+            while (*num == ' ' || *num == '\t') num++;
+            size_t w = strcspn(num, ",\n}");
+            memset(num, ' ', w);
+            memcpy(num, "99", 2);
+            FILE *f = fopen(json, "w");
+            CHECK(f && fputs(text, f) >= 0 && fclose(f) == 0);
+            CHECK_INT(nn_runtime_load(&r, pnm, &err), -1);
+            CHECK(r == NULL);
+            CHECK_MSG(strstr(err.msg, "bad field: gate") && !strchr(err.msg, '\n'), "%s",
+                      err.msg);
+            printf("bad bounds: %s\n", err.msg);
+        }
+        free(text);
+    }
+
+    /* Looser bounds keep the network on the synthetic PN walk, which the
+     * shipped bounds give the Hermite fill (its novelty is above their
+     * hi). */
+    int T = 180;
+    float *pos = tu_falloc((size_t)T * NJ3);
+    synth_walk(s, map, 30, T, pos);
+    nn_gate_bounds loose = shipped;
+    loose.novelty_lo = 100.0;
+    loose.novelty_hi = 1000.0;
+    loose.turn_lo = loose.fast_lo = 100.0;
+    loose.turn_hi = loose.fast_hi = 1000.0;
+    if (gate_model(model, dir, "loose", &loose, pnm, sizeof pnm) == 0
+        && nn_runtime_load(&r, pnm, &err) == 0) {
+        int kept_loose = 0, kept_shipped = 0, n = 0;
+        for (int st = 0; st + 35 <= T; st += 35, n++) {
+            kept_loose += gate_share(r, pos + (size_t)st * NJ3) == 1.0;
+            kept_shipped += gate_share(rt, pos + (size_t)st * NJ3) == 1.0;
+        }
+        printf("gate bounds, PN walk: the network kept whole in %d of %d windows with loose "
+               "bounds, %d with the shipped\n", kept_loose, n, kept_shipped);
+        CHECK_MSG(kept_loose == n && kept_shipped == 0, "PN walk: kept %d / %d loose, %d "
+                  "shipped", kept_loose, n, kept_shipped);
+        nn_runtime_free(r);
+        r = NULL;
+    }
+    free(pos);
+
+    /* Tighter bounds give the Hermite fill on a Bandai-Namco validation
+     * window that the shipped bounds keep whole. */
+    const char *shared = check_shared_data();
+    if (!shared) {
+        printf("SKIP: tighter gate bounds on Bandai-Namco (shared data absent)\n");
+        nn_runtime_set_contact(rt, 1);
+        return;
+    }
+    char path[4096], mpath[4096];
+    snprintf(path, sizeof path, "%s/bandai-namco-1/data", shared);
+    const char *src = getenv("PNB_SOURCE_DIR");
+    snprintf(mpath, sizeof mpath, "%s/model/maps/bandai-namco.json", src && *src ? src : ".");
+    const char *paths[1] = {path};
+    char **files = NULL;
+    int nf = 0;
+    pnb_jointmap m;
+    nn_gate_bounds tight = shipped;
+    tight.novelty_lo = 1e-4;
+    tight.novelty_hi = 2e-4;
+    float *p = NULL;
+    int Tc = 0;
+    double rate = 0.0, leg;
+    int ok = nn_data_list(paths, 1, &files, &nf, &err) == 0
+             && pnb_jointmap_load(mpath, &m, &err) == 0
+             && gate_model(model, dir, "tight", &tight, pnm, sizeof pnm) == 0
+             && nn_runtime_load(&r, pnm, &err) == 0;
+    for (int i = 0; ok && i < nf && !p; i++) {
+        if (!nn_data_is_val(i)) continue;
+        ok = nn_clip_read(files[i], &m, &p, &Tc, &rate, &leg, &err) == 0;
+        if (ok && fabs(rate - 30.0) > 1e-6) {
+            free(p);
+            p = NULL;
+        }
+    }
+    CHECK_MSG(ok && p, "%s", err.msg);
+    int both = 0, n = 0;
+    for (int st = 0; p && st + 35 <= Tc; st += 35) {
+        if (gate_share(rt, p + (size_t)st * NJ3) < 1.0) continue;
+        n++;
+        both += gate_share(r, p + (size_t)st * NJ3) > 0.0;
+    }
+    printf("gate bounds, Bandai-Namco: of %d windows the shipped bounds keep whole, tight "
+           "bounds keep any of the network in %d\n", n, both);
+    CHECK_MSG(n > 0 && both == 0, "tight bounds: %d of %d kept", both, n);
+    free(p);
+    nn_runtime_free(r);
+    nn_data_list_free(files, nf);
+    nn_runtime_set_contact(rt, 1);
+}
+
 int main(void)
 {
     /* One OpenBLAS thread, as pnbridge eval, run and connect set it: with
@@ -1023,6 +1235,7 @@ int main(void)
         return check_summary("test_infer");
     }
     test_gate(rt, &s, &map);
+    test_gate_bounds(rt, path, &s, &map);
     test_contact(rt, &s, &map);
     /* The checks below are of the network's own fill: with the gate on,
      * the PN walks they use (a skeleton the shipped model never saw) would

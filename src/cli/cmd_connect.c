@@ -254,6 +254,8 @@ int pnb_cmd_connect(int argc, char **argv)
                                  "executable; give --model");
     nn_runtime *rt = NULL;
     if (nn_runtime_load(&rt, model, &err) != 0) return pnb_cli_fail(CMD, "%s", err.msg);
+    if (nn_runtime_gate_note(rt))
+        fprintf(stderr, "pnbridge connect: note: %s\n", nn_runtime_gate_note(rt));
     nn_set_threads(1);
     pnb_jointmap pn;
     pnb_library lib;

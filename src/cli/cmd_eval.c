@@ -8,10 +8,12 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include <cjson/cJSON.h>
 
 #include "src/cli/commands.h"
+#include "model/checkpoint.h"
 #include "model/dataset.h"
 #include "model/eval.h"
 #include "model/infer.h"
@@ -74,6 +76,13 @@ static const char usage[] =
     "                      the errors of the fill blended with the Hermite fill\n"
     "                      at shares 0, 0.1, ..., 1 (for fitting the gate; run\n"
     "                      with --gate off)\n"
+    "  --gate-calibrate OUT.json  instead of the table: measure the gate's bounds\n"
+    "                      of the model on the training split of every source\n"
+    "                      (not the validation split, whatever --split says), gate\n"
+    "                      off, context 10, gaps 5, 10, 15, 20 and 30 (those the\n"
+    "                      model fills), and write the model's sidecar with them\n"
+    "                      to OUT.json (the model's own sidecar updates it in\n"
+    "                      place; the .pnm is not touched)\n"
     "  --contact on|off    the connector's foot contact step (model/contact.h):\n"
     "                      feet planted at both joins on one spot stay planted\n"
     "                      (default on, as the runtime runs it)\n"
@@ -97,6 +106,7 @@ typedef struct eval_args {
     int gate;                        /* -1: the runtime's default */
     int contact;                     /* -1: the runtime's default */
     const char *gate_dump;           /* --gate-dump CSV path */
+    const char *gate_cal;            /* --gate-calibrate sidecar path */
     nn_eval_opts o;
 } eval_args;
 
@@ -123,7 +133,8 @@ static int on_off(const char *s)
 static int parse_args(int argc, char **argv, eval_args *a)
 {
     enum { O_MODEL = 256, O_DATA, O_MAP, O_SPLIT, O_GAPS, O_CTX, O_JSON, O_PLOTS, O_HL,
-           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE, O_BONES, O_GATE, O_GATE_DUMP, O_CONTACT };
+           O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE, O_BONES, O_GATE, O_GATE_DUMP, O_GATE_CAL,
+           O_CONTACT };
     static const struct option opts[] = {
         {"model", required_argument, NULL, O_MODEL}, {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP}, {"split", required_argument, NULL, O_SPLIT},
@@ -140,6 +151,7 @@ static int parse_args(int argc, char **argv, eval_args *a)
         {"bones", required_argument, NULL, O_BONES},
         {"gate", required_argument, NULL, O_GATE},
         {"gate-dump", required_argument, NULL, O_GATE_DUMP},
+        {"gate-calibrate", required_argument, NULL, O_GATE_CAL},
         {"contact", required_argument, NULL, O_CONTACT},
         {"help", no_argument, NULL, 'h'}, {NULL, 0, NULL, 0},
     };
@@ -211,6 +223,10 @@ static int parse_args(int argc, char **argv, eval_args *a)
             if ((a->gate = on_off(optarg)) < 0) bad = "--gate must be on or off";
             break;
         case O_GATE_DUMP: a->gate_dump = optarg; break;
+        case O_GATE_CAL:
+            if (!*optarg) bad = "--gate-calibrate needs a file name";
+            a->gate_cal = optarg;
+            break;
         case O_CONTACT:
             if ((a->contact = on_off(optarg)) < 0) bad = "--contact must be on or off";
             break;
@@ -223,6 +239,11 @@ static int parse_args(int argc, char **argv, eval_args *a)
     if (!a->model) return pnb_cli_usage_error(CMD, usage, "--model is required");
     if (a->n_data == 0 && a->n_src == 0)
         return pnb_cli_usage_error(CMD, usage, "--data is required");
+    if (a->gate_cal && strcmp(a->model, "none") == 0)
+        return pnb_cli_usage_error(CMD, usage, "--gate-calibrate needs a model");
+    if (a->gate_cal && (a->gate_dump || a->json || a->plots))
+        return pnb_cli_usage_error(CMD, usage, "--gate-calibrate writes no table: drop "
+                                   "--gate-dump, --json and --plots");
     return 0;
 }
 
@@ -614,6 +635,32 @@ done:
     return rc;
 }
 
+/* --gate-calibrate: the model's gate bounds measured on every source's
+ * training split, written with its sidecar to a.gate_cal, and printed. */
+static int gate_calibrate(const eval_args *a, const eval_source *src, int ns, pnb_err *err)
+{
+    nn_gate_cal_source cs[NN_SOURCE_MAX + 1];
+    for (int k = 0; k < ns; k++)
+        cs[k] = (nn_gate_cal_source){src[k].paths, src[k].n_paths, src[k].map};
+    /* A place the sidecar cannot go is said before the minutes of
+     * measuring, not after. */
+    char dir[4096];
+    snprintf(dir, sizeof dir, "%s", a->gate_cal);
+    char *slash = strrchr(dir, '/');
+    if (slash) slash[slash == dir] = '\0';
+    if (access(slash ? dir : ".", W_OK) != 0)
+        return pnb_err_set(err, "%s: cannot write there: %s", a->gate_cal, strerror(errno));
+    nn_gate_bounds b;
+    if (nn_eval_gate_calibrate(a->model, cs, ns, 1, &b, err) < 0
+        || nn_sidecar_write_gate(a->model, a->gate_cal, &b, err) < 0)
+        return -1;
+    printf("gate bounds of %s on %d training windows, written to %s:\n"
+           "  novelty %.6g .. %.6g, turn %.6g .. %.6g rad/s, fastest joint %.6g .. %.6g leg/s, "
+           "still %.6g .. %.6g leg/s\n", a->model, b.windows, a->gate_cal, b.novelty_lo,
+           b.novelty_hi, b.turn_lo, b.turn_hi, b.fast_lo, b.fast_hi, b.still_lo, b.still_hi);
+    return 0;
+}
+
 int pnb_cmd_eval(int argc, char **argv)
 {
     eval_args a;
@@ -650,7 +697,14 @@ int pnb_cmd_eval(int argc, char **argv)
     FILE *dump = NULL;
     rc = PNB_EXIT_FAIL;
     nn_set_threads(1);
+    if (a.gate_cal) {
+        if (gate_calibrate(&a, src, ns, &err) < 0) goto fail;
+        rc = PNB_EXIT_OK;
+        goto done;
+    }
     if (strcmp(a.model, "none") != 0 && nn_runtime_load(&rt, a.model, &err) < 0) goto fail;
+    if (rt && nn_runtime_gate_note(rt))
+        fprintf(stderr, "pnbridge eval: note: %s\n", nn_runtime_gate_note(rt));
     if (rt && a.smooth >= 0 && nn_runtime_set_smoothing(rt, a.smooth, &err) < 0)
         goto fail;
     if (rt && a.mirror >= 0) nn_runtime_set_mirror(rt, a.mirror);

@@ -14,6 +14,7 @@
 #include "model/checkpoint.h"
 #include "src/cli/commands.h"
 #include "model/dataset.h"
+#include "model/eval.h"
 #include "model/train.h"
 #include "src/cli/cli.h"
 #include "src/bvh/jointmap.h"
@@ -25,9 +26,12 @@ static const char usage[] =
     "\n"
     "Trains the motion autoencoder on BVH clips, then the connector on its\n"
     "filters, and writes NAME.pnm (the model), NAME.json (its sidecar: joint map,\n"
-    "feature statistics, training files, final losses, this command),\n"
-    "NAME.train.csv (one row per epoch), NAME.loss.svg (the loss curves) and\n"
-    "NAME.filters.svg (the learned filters).\n"
+    "feature statistics, training files, final losses, this command, and the\n"
+    "gate's bounds: the 99th percentile and maximum of the autoencoder's novelty,\n"
+    "the yaw rate and the fastest joint's speed over the model's training windows\n"
+    "at gaps 5, 10, 15, 20 and 30, as `pnbridge eval --gate-calibrate` measures\n"
+    "them), NAME.train.csv (one row per epoch), NAME.loss.svg (the loss curves)\n"
+    "and NAME.filters.svg (the learned filters).\n"
     "\n"
     "Data: every .bvh in a directory, or the files given.  They are sorted by\n"
     "path, and every 5th (sorted index % 5 == 4) is held out for validation.\n"
@@ -630,6 +634,31 @@ static void summary(const train_args *a, const out_paths *p, const nn_connector 
     printf("time: %.1f s\n", log->n ? log->row[log->n - 1].elapsed_s : 0.0);
 }
 
+/* The gate's bounds (model/gate.h) measured on the saved model's training
+ * windows and written into its sidecar.  A model the measurement cannot
+ * serve (no gap of 5 frames or more, too few windows) keeps the fallback
+ * bounds, with a note. */
+static int measure_gate(const train_args *a, const out_paths *p, const train_source *ts, int n,
+                        pnb_err *err)
+{
+    nn_gate_cal_source cs[NN_SOURCE_MAX + 1];
+    for (int k = 0; k < n; k++)
+        cs[k] = (nn_gate_cal_source){ts[k].paths, ts[k].n_paths, ts[k].map};
+    nn_gate_bounds b;
+    pnb_err e2 = {{0}};
+    if (nn_eval_gate_calibrate(p->pnm, cs, n, !a->quiet, &b, &e2) < 0) {
+        if (!a->quiet)
+            fprintf(stderr, "pnbridge train: note: the gate's bounds are not measured, the "
+                    "runtime uses the shipped model's: %s\n", e2.msg);
+        return 0;
+    }
+    if (!a->quiet)
+        fprintf(stderr, "gate bounds on %d training windows: novelty %.3g .. %.3g, turn %.3g .. "
+                "%.3g rad/s, fastest joint %.3g .. %.3g leg/s\n", b.windows, b.novelty_lo,
+                b.novelty_hi, b.turn_lo, b.turn_hi, b.fast_lo, b.fast_hi);
+    return nn_sidecar_write_gate(p->pnm, NULL, &b, err);
+}
+
 int pnb_cmd_train(int argc, char **argv)
 {
     train_args a;
@@ -777,6 +806,7 @@ int pnb_cmd_train(int argc, char **argv)
         || nn_write_filters_svg(paths.filters, w0, conn.cfg.m, NN_FEAT, conn.cfg.w0, 16, 1e-3,
                                 NULL, &err) < 0)
         goto fail;
+    if (measure_gate(&a, &paths, ts, nts, &err) < 0) goto fail;
     summary(&a, &paths, &conn, &ds, &log, mp, n_mp, near_zero);
     rc = PNB_EXIT_OK;
     goto done;
