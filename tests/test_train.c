@@ -6,6 +6,7 @@
  * running average; bad options exit 2 and bad data exits 1 with one
  * line on stderr. */
 #include "model/checkpoint.h"
+#include "model/eval.h"
 #include "tests/support/check.h"
 #include "tests/support/train_fixture.h"
 #include "tests/support/util.h"
@@ -183,6 +184,18 @@ static void test_determinism_and_outputs(void)
               <= nn_sidecar_metric(&sc, "connector_val_loss_hermite"));
         CHECK(isfinite(nn_sidecar_metric(&sc, "val_mpjpe_gap15_cm")));
         CHECK_INT(nn_sidecar_metric(&sc, "val_files"), 1);
+        /* The gate's bounds, measured on the training clips' windows:
+         * the same figures as measuring the saved model again. */
+        CHECK(sc.has_gate && sc.gate.windows > 0 && nn_gate_bounds_check(&sc.gate) == NULL);
+        const char *paths[1] = {g_data};
+        nn_gate_cal_source cs = {paths, 1, "pn"};
+        nn_gate_bounds again;
+        CHECK_MSG(nn_eval_gate_calibrate(p1, &cs, 1, 0, &again, &err) == 0, "%s", err.msg);
+        CHECK(again.windows == sc.gate.windows && again.novelty_lo == sc.gate.novelty_lo
+              && again.novelty_hi == sc.gate.novelty_hi && again.turn_hi == sc.gate.turn_hi
+              && again.fast_hi == sc.gate.fast_hi);
+        printf("train: gate bounds on %d training windows, novelty %.3g .. %.3g\n",
+               sc.gate.windows, sc.gate.novelty_lo, sc.gate.novelty_hi);
         nn_connector_free(&c);
         nn_sidecar_free(&sc);
     }
