@@ -660,7 +660,7 @@ static int calibrate_source(nn_runtime *rt, const nn_gate_cal_source *src, const
     nn_eval_result res;
     memset(&res, 0, sizeof res);
     nn_eval_opts o = *o0;
-    if (nn_map_find(src->map, NULL, map_path, sizeof map_path, err) < 0
+    if (pnb_jointmap_find(src->map, map_path, sizeof map_path, err) < 0
         || pnb_jointmap_load(map_path, &map, err) < 0
         || nn_data_list(src->paths, src->n_paths, &files, &n_files, err) < 0)
         goto done;

@@ -196,7 +196,7 @@ void nn_gate_samples_free(nn_gate_samples *s);
 typedef struct nn_gate_cal_source {
     const char *const *paths; /* files or directories (nn_data_list), n_paths */
     int n_paths;
-    const char *map;          /* a map name or .json path (nn_map_find) */
+    const char *map;          /* a map name or .json path (pnb_jointmap_find) */
 } nn_gate_cal_source;
 int nn_eval_gate_calibrate(const char *pnm_path, const nn_gate_cal_source *src, int n_src,
                            int verbose, nn_gate_bounds *out, pnb_err *err);
