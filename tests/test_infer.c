@@ -930,6 +930,32 @@ static void check_gate(nn_runtime *rt, const float *pos, int T, const char *what
     free(win);
 }
 
+/* The sorted Bandai-Namco 1 clips of the shared data and their map:
+ * 1, 0 with a SKIP line naming what (the data absent), -1 with a failed
+ * check. */
+static int bandai_namco(char ***files, int *nf, pnb_jointmap *m, const char *what)
+{
+    const char *shared = check_shared_data();
+    if (!shared) {
+        printf("SKIP: %s (shared data absent)\n", what);
+        return 0;
+    }
+    char dir[4096], mpath[4096];
+    snprintf(dir, sizeof dir, "%s/bandai-namco-1/data", shared);
+    const char *src = getenv("PNB_SOURCE_DIR");
+    snprintf(mpath, sizeof mpath, "%s/model/maps/bandai-namco.json", src && *src ? src : ".");
+    const char *paths[1] = {dir};
+    pnb_err err = {{0}};
+    if (nn_data_list(paths, 1, files, nf, &err) < 0 || pnb_jointmap_load(mpath, m, &err) < 0) {
+        CHECK_MSG(0, "%s", err.msg);
+        nn_data_list_free(*files, *nf);
+        *files = NULL;
+        *nf = 0;
+        return -1;
+    }
+    return 1;
+}
+
 static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap *map)
 {
     CHECK_INT(nn_runtime_gate(rt), 1); /* the default after nn_runtime_load */
@@ -945,24 +971,11 @@ static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap 
     check_gate(rt, pos, T, "synthetic PN walk", &moving, &kept);
     CHECK_MSG(moving > 0 && kept == 0, "the PN walk: the network kept in %d of %d", kept, moving);
     free(pos);
-    const char *shared = check_shared_data();
-    if (!shared) {
-        printf("SKIP: the gate on Bandai-Namco (shared data absent)\n");
-        nn_runtime_set_contact(rt, 1);
-        return;
-    }
-    char dir[4096], mpath[4096];
-    snprintf(dir, sizeof dir, "%s/bandai-namco-1/data", shared);
-    const char *src = getenv("PNB_SOURCE_DIR");
-    snprintf(mpath, sizeof mpath, "%s/model/maps/bandai-namco.json", src && *src ? src : ".");
-    const char *paths[1] = {dir};
     char **files = NULL;
     int nf = 0;
     pnb_err err = {0};
     pnb_jointmap m;
-    if (nn_data_list(paths, 1, &files, &nf, &err) < 0 || pnb_jointmap_load(mpath, &m, &err) < 0) {
-        CHECK_MSG(0, "%s", err.msg);
-        nn_data_list_free(files, nf);
+    if (bandai_namco(&files, &nf, &m, "the gate on Bandai-Namco") <= 0) {
         nn_runtime_set_contact(rt, 1);
         return;
     }
@@ -1158,29 +1171,20 @@ static void test_gate_bounds(nn_runtime *rt, const char *model, const pnb_skelet
 
     /* Tighter bounds give the Hermite fill on a Bandai-Namco validation
      * window that the shipped bounds keep whole. */
-    const char *shared = check_shared_data();
-    if (!shared) {
-        printf("SKIP: tighter gate bounds on Bandai-Namco (shared data absent)\n");
-        nn_runtime_set_contact(rt, 1);
-        return;
-    }
-    char path[4096], mpath[4096];
-    snprintf(path, sizeof path, "%s/bandai-namco-1/data", shared);
-    const char *src = getenv("PNB_SOURCE_DIR");
-    snprintf(mpath, sizeof mpath, "%s/model/maps/bandai-namco.json", src && *src ? src : ".");
-    const char *paths[1] = {path};
     char **files = NULL;
     int nf = 0;
     pnb_jointmap m;
+    if (bandai_namco(&files, &nf, &m, "tighter gate bounds on Bandai-Namco") <= 0) {
+        nn_runtime_set_contact(rt, 1);
+        return;
+    }
     nn_gate_bounds tight = shipped;
     tight.novelty_lo = 1e-4;
     tight.novelty_hi = 2e-4;
     float *p = NULL;
     int Tc = 0;
     double rate = 0.0, leg;
-    int ok = nn_data_list(paths, 1, &files, &nf, &err) == 0
-             && pnb_jointmap_load(mpath, &m, &err) == 0
-             && gate_model(model, dir, "tight", &tight, pnm, sizeof pnm) == 0
+    int ok = gate_model(model, dir, "tight", &tight, pnm, sizeof pnm) == 0
              && nn_runtime_load(&r, pnm, &err) == 0;
     for (int i = 0; ok && i < nf && !p; i++) {
         if (!nn_data_is_val(i)) continue;
