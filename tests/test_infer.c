@@ -945,7 +945,7 @@ static int bandai_namco(char ***files, int *nf, pnb_jointmap *m, const char *wha
     const char *src = getenv("PNB_SOURCE_DIR");
     snprintf(mpath, sizeof mpath, "%s/model/maps/bandai-namco.json", src && *src ? src : ".");
     const char *paths[1] = {dir};
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (nn_data_list(paths, 1, files, nf, &err) < 0 || pnb_jointmap_load(mpath, m, &err) < 0) {
         CHECK_MSG(0, "%s", err.msg);
         nn_data_list_free(*files, *nf);
@@ -1022,7 +1022,7 @@ static int gate_model(const char *model, const char *dir, const char *name,
     int ok = f && fwrite(bytes, 1, n, f) == n;
     ok = f && fclose(f) == 0 && ok;
     free(bytes);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     if (ok && b) ok = nn_sidecar_write_gate(model, json, b, &err) == 0;
     if (ok && !b) {
         char orig[4096];
@@ -1074,7 +1074,7 @@ static void test_gate_bounds(nn_runtime *rt, const char *model, const pnb_skelet
     snprintf(dir, sizeof dir, "%s/test_infer", tmp && *tmp ? tmp : "/tmp");
     if (tmp && *tmp) mkdir(tmp, 0777);
     mkdir(dir, 0777);
-    pnb_err err = {{0}};
+    pnb_err err = {0};
     nn_gate_bounds shipped, got;
     int own = nn_runtime_gate_bounds(rt, &shipped);
     printf("gate bounds of the shipped model: %s, novelty %.4g .. %.4g, turn %.4g .. %.4g, "

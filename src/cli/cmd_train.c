@@ -645,7 +645,7 @@ static int measure_gate(const train_args *a, const out_paths *p, const train_sou
     for (int k = 0; k < n; k++)
         cs[k] = (nn_gate_cal_source){ts[k].paths, ts[k].n_paths, ts[k].map};
     nn_gate_bounds b;
-    pnb_err e2 = {{0}};
+    pnb_err e2 = {0};
     if (nn_eval_gate_calibrate(p->pnm, cs, n, !a->quiet, &b, &e2) < 0) {
         if (!a->quiet)
             fprintf(stderr, "pnbridge train: note: the gate's bounds are not measured, the "
