@@ -356,6 +356,13 @@ static void on_frame(void *user, const pnb_axis_frame *f, uint64_t now)
 static void on_state(void *user, net_up_state from, net_up_state to)
 {
     net_bridge *b = user;
+    if (to == NET_UP_UNDECODABLE) {
+        char why[512];
+        net_upstream_describe_undecodable(b->up, why, sizeof why);
+        net_bridge_log(b, PNB_LOG_WARN, "upstream %s:%d: %s -> %s: %s", b->cfg.upstream.host,
+                       b->cfg.upstream.port, net_up_state_name(from), net_up_state_name(to), why);
+        return;
+    }
     net_bridge_log(b, to == NET_UP_STALLED ? PNB_LOG_WARN : PNB_LOG_INFO,
                    "upstream %s:%d: %s -> %s", b->cfg.upstream.host, b->cfg.upstream.port,
                    net_up_state_name(from), net_up_state_name(to));
@@ -402,6 +409,11 @@ cJSON *net_bridge_status_json(net_bridge *b)
     add_endpoint_str(up, "address", b->cfg.upstream.host, b->cfg.upstream.port);
     net_up_state st = b->up ? net_upstream_state(b->up) : NET_UP_DISCONNECTED;
     cJSON_AddStringToObject(up, "state", net_up_state_name(st));
+    if (st == NET_UP_UNDECODABLE) {
+        char why[512];
+        net_upstream_describe_undecodable(b->up, why, sizeof why);
+        cJSON_AddStringToObject(up, "problem", why);
+    }
     uint64_t last = b->up ? net_upstream_last_frame_ns(b->up) : 0;
     double fps = 0;
     for (int i = 0; i < pnb_ring_avatar_count(b->ring) && i < MAX_AVATARS; i++)
@@ -524,7 +536,8 @@ char *net_bridge_metrics_text(net_bridge *b)
                   net_disc_reason_name((net_disc_reason)r),
                   (unsigned long long)s->disconnects[r]);
     sb_printf(&sb, "# HELP pnb_upstream_state 0 disconnected, 1 connecting, 2 receiving, "
-                   "3 stalled.\n# TYPE pnb_upstream_state gauge\npnb_upstream_state %d\n",
+                   "3 stalled, 4 undecodable.\n# TYPE pnb_upstream_state gauge\n"
+                   "pnb_upstream_state %d\n",
               (int)(b->up ? net_upstream_state(b->up) : NET_UP_DISCONNECTED));
     sb_printf(&sb, "# HELP pnb_upstream_reconnects_total Upstream connections after the "
                    "first.\n# TYPE pnb_upstream_reconnects_total counter\n"

@@ -374,14 +374,26 @@ void net_conn_flush(net_conn *c)
     if (l->o.lim.try_write) {
         /* A peer that keeps up takes the whole batch now, so messages that
          * come together (a burst) do not count as lag.  Only what the
-         * socket cannot take becomes a write request. */
-        int rc = uv_try_write((uv_stream_t *)&c->tcp, bufs, (unsigned)n);
+         * socket cannot take becomes a write request.  One message per
+         * write call: with TCP_NODELAY each then leaves in its own segment,
+         * so a client that reads one frame per recv (as some Axis clients
+         * do) does not get two glued together on a LAN. */
+        size_t done = 0;
+        int rc = 0;
+        for (int i = 0; i < n; i++) {
+            rc = uv_try_write((uv_stream_t *)&c->tcp, &bufs[i], 1);
+            if (rc < 0) break;
+            done += (size_t)rc;
+            if ((size_t)rc < bufs[i].len) {
+                rc = UV_EAGAIN;
+                break;
+            }
+        }
         if (rc < 0 && rc != UV_EAGAIN) {
             release_fly(c);
             close_error(c, rc);
             return;
         }
-        size_t done = rc > 0 ? (size_t)rc : 0;
         while (first < n && done >= bufs[first].len) {
             done -= bufs[first].len;
             first++;

@@ -156,8 +156,11 @@ static net_msg *make_packet(net_fanout *f, const pnb_axis_frame *fr, pnb_listen_
                             uint64_t arrival_ns)
 {
     net_msg *p;
-    if (fr->raw && kind == PNB_LISTEN_TEXT && fr->format == PNB_AXIS_TEXT) {
-        /* The decoder's raw text ends at "||"; Axis ends lines with CRLF. */
+    if (fr->raw && kind == PNB_LISTEN_TEXT && fr->format == PNB_AXIS_TEXT && !fr->raw_breaks) {
+        /* The decoder's raw text ends at "||"; Axis ends lines with CRLF.
+         * A frame whose sender split it with NUL or line breaks is
+         * re-encoded below instead (same values, IDX, name and decimals),
+         * so that a client reading a line per frame gets Axis's shape. */
         if (!(p = net_msg_pool_get(f->pool, fr->raw_len + 2))) return NULL;
         memcpy(p->data, fr->raw, fr->raw_len);
         memcpy(p->data + fr->raw_len, "\r\n", 2);

@@ -9,7 +9,8 @@ const double net_latency_bounds_s[NET_LAT_NBOUNDS] = {
 
 const char *net_up_state_name(net_up_state s)
 {
-    static const char *names[] = {"disconnected", "connecting", "receiving", "stalled"};
+    static const char *names[] = {"disconnected", "connecting", "receiving", "stalled",
+                                   "undecodable"};
     return (unsigned)s < PNB_ARRAY_LEN(names) ? names[s] : "?";
 }
 

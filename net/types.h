@@ -23,10 +23,11 @@ typedef enum net_up_state {
     NET_UP_DISCONNECTED = 0,
     NET_UP_CONNECTING = 1,
     NET_UP_RECEIVING = 2,
-    NET_UP_STALLED = 3      /* connected, but no frame for 10 frame periods */
+    NET_UP_STALLED = 3,     /* connected, but no frame for 10 frame periods */
+    NET_UP_UNDECODABLE = 4  /* connected, bytes arrive, but never a frame */
 } net_up_state;
 
-/* "disconnected", "connecting", "receiving", "stalled". */
+/* "disconnected", "connecting", "receiving", "stalled", "undecodable". */
 const char *net_up_state_name(net_up_state s);
 
 /* Why a connection went away; net/conn.c hands one to every closing, and

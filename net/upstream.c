@@ -1,6 +1,8 @@
 /* The upstream client: connect, decode, detect stalls, reconnect. */
 #include "net/upstream.h"
 
+#include "net/undecodable.h"
+
 #include <stdlib.h>
 #include <string.h>
 
@@ -30,6 +32,12 @@ struct net_upstream {
     uint64_t connections;
     uint64_t last_frame_ns;
     uint64_t frames_this_conn;
+    /* Bytes of this connection, and the first of them, kept until a frame
+     * arrives so that an undecodable stream can be quoted. */
+    uint64_t bytes_this_conn;
+    uint64_t first_byte_ns;
+    uint8_t first[NET_UNDEC_KEEP];
+    size_t first_len;
     double period_ns;        /* smoothed inter-arrival time */
     pnb_axis_format format;
     uint32_t rng;            /* for the backoff jitter */
@@ -98,6 +106,8 @@ static void drop_connection(net_upstream *u)
     pnb_axis_decoder_reset(u->dec);
     if (u->frames_this_conn > 0) u->backoff_ms = BACKOFF_MIN_MS;
     u->frames_this_conn = 0;
+    u->bytes_this_conn = 0;
+    u->first_len = 0;
     set_state(u, NET_UP_DISCONNECTED);
     schedule_retry(u);
 }
@@ -138,6 +148,14 @@ static void on_read(uv_stream_t *s, ssize_t nread, const uv_buf_t *buf)
     }
     if (nread == 0) return;
     uint64_t now = uv_hrtime();
+    if (u->frames_this_conn == 0) {
+        if (u->bytes_this_conn == 0) u->first_byte_ns = now;
+        size_t keep = sizeof u->first - u->first_len;
+        if (keep > (size_t)nread) keep = (size_t)nread;
+        memcpy(u->first + u->first_len, buf->base, keep);
+        u->first_len += keep;
+    }
+    u->bytes_this_conn += (uint64_t)nread;
     void *ctx[2] = {u, &now};
     pnb_err err;
     pnb_axis_decoder_push(u->dec, buf->base, (size_t)nread, on_decoded, ctx, &err);
@@ -216,8 +234,15 @@ static void connect_now(net_upstream *u)
 static void on_check(uv_timer_t *t)
 {
     net_upstream *u = t->data;
-    if (u->state != NET_UP_RECEIVING) return;
     uint64_t now = uv_hrtime();
+    /* Bytes but no frame for a while: something answers that is not an
+     * Axis stream, which deserves its own state rather than "connecting". */
+    if (u->state == NET_UP_CONNECTING && u->frames_this_conn == 0 && u->bytes_this_conn > 0 &&
+        now - u->first_byte_ns >= (uint64_t)NET_UNDEC_AFTER_MS * 1000000u) {
+        set_state(u, NET_UP_UNDECODABLE);
+        return;
+    }
+    if (u->state != NET_UP_RECEIVING) return;
     if ((double)(now - u->last_frame_ns) > STALL_PERIODS * u->period_ns)
         set_state(u, NET_UP_STALLED);
 }
@@ -258,6 +283,12 @@ const pnb_axis_stats *net_upstream_decoder_stats(const net_upstream *u)
 double net_upstream_period_ns(const net_upstream *u) { return u->period_ns; }
 uint64_t net_upstream_last_frame_ns(const net_upstream *u) { return u->last_frame_ns; }
 pnb_axis_format net_upstream_format(const net_upstream *u) { return u->format; }
+
+void net_upstream_describe_undecodable(const net_upstream *u, char *out, size_t cap)
+{
+    net_undecodable_describe(out, cap, u->first, u->first_len, u->bytes_this_conn,
+                             pnb_axis_decoder_stats(u->dec));
+}
 
 void net_upstream_close(net_upstream *u, void (*done)(void *arg), void *arg)
 {

@@ -38,6 +38,9 @@ double net_upstream_period_ns(const net_upstream *u);
 uint64_t net_upstream_last_frame_ns(const net_upstream *u);
 /* The format of the last frame decoded (PNB_AXIS_TEXT before any). */
 pnb_axis_format net_upstream_format(const net_upstream *u);
+/* In state NET_UP_UNDECODABLE: one sentence saying what was expected and
+ * quoting the connection's first bytes (net/undecodable.h), into out. */
+void net_upstream_describe_undecodable(const net_upstream *u, char *out, size_t cap);
 
 /* Stops and closes everything; done(arg) runs once u is freed. */
 void net_upstream_close(net_upstream *u, void (*done)(void *arg), void *arg);
