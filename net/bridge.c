@@ -28,6 +28,7 @@
 
 typedef struct avatar_info {
     int index;                /* the last index the wire gave */
+    char id[PNB_AXIS_NAME_MAX]; /* its word IDX (text "mock_ID"), or "" */
     int nvalues;
     int with_disp, with_reference;
     pnb_axis_format format;
@@ -111,6 +112,7 @@ static void sync_decoder_stats(net_bridge *b)
     const pnb_axis_stats *d = net_upstream_decoder_stats(b->up);
     b->stats.decode_errors = d->rejected_frames + d->oversize;
     b->stats.skipped_bytes = d->skipped_bytes;
+    b->stats.invalid_frames = d->invalid_frames;
 }
 
 const net_bridge_stats *net_bridge_get_stats(net_bridge *b)
@@ -338,6 +340,7 @@ static void on_frame(void *user, const pnb_axis_frame *f, uint64_t now)
     if (id >= 0 && id < MAX_AVATARS) {
         avatar_info *ai = &b->avatars[id];
         ai->index = (int)f->avatar_index;
+        memcpy(ai->id, f->avatar_id, sizeof ai->id);
         ai->nvalues = f->nvalues;
         ai->with_disp = f->with_disp;
         ai->with_reference = f->with_reference;
@@ -415,16 +418,25 @@ cJSON *net_bridge_status_json(net_bridge *b)
         cJSON_AddStringToObject(up, "problem", why);
     }
     uint64_t last = b->up ? net_upstream_last_frame_ns(b->up) : 0;
+    /* Ticks per second: each tick carries one frame per avatar, so the
+     * stream's rate is its fastest avatar's, not the sum (240 for two
+     * avatars at 120).  Each avatar's own rate is beside it. */
     double fps = 0;
-    for (int i = 0; i < pnb_ring_avatar_count(b->ring) && i < MAX_AVATARS; i++)
-        fps += avatar_fps(b, i, now);
+    cJSON *afps = cJSON_CreateObject();
+    for (int i = 0; i < pnb_ring_avatar_count(b->ring) && i < MAX_AVATARS; i++) {
+        double r = avatar_fps(b, i, now);
+        if (r > fps) fps = r;
+        cJSON_AddNumberToObject(afps, pnb_ring_avatar_name(b->ring, i), r);
+    }
     cJSON_AddNumberToObject(up, "fps", fps);
+    cJSON_AddItemToObject(up, "avatar_fps", afps);
     if (last) cJSON_AddNumberToObject(up, "last_frame_age_ms", (double)(now - last) * 1e-6);
     else cJSON_AddNullToObject(up, "last_frame_age_ms");
     cJSON_AddStringToObject(up, "format", pnb_axis_format_name(net_upstream_format(b->up)));
     cJSON_AddNumberToObject(up, "frames", (double)b->stats.frames_in);
     cJSON_AddNumberToObject(up, "reconnects", (double)b->stats.upstream_reconnects);
     cJSON_AddNumberToObject(up, "decode_errors", (double)b->stats.decode_errors);
+    cJSON_AddNumberToObject(up, "invalid_frames", (double)b->stats.invalid_frames);
     cJSON_AddNumberToObject(up, "skipped_bytes", (double)b->stats.skipped_bytes);
 
     cJSON *av = cJSON_AddArrayToObject(o, "avatars");
@@ -433,6 +445,7 @@ cJSON *net_bridge_status_json(net_bridge *b)
         cJSON *a = cJSON_CreateObject();
         cJSON_AddStringToObject(a, "name", pnb_ring_avatar_name(b->ring, i));
         cJSON_AddNumberToObject(a, "index", ai->index);
+        if (ai->id[0]) cJSON_AddStringToObject(a, "id", ai->id);
         cJSON_AddNumberToObject(a, "values", ai->nvalues);
         cJSON_AddNumberToObject(a, "frames", (double)ai->frames);
         cJSON_AddNumberToObject(a, "fps", avatar_fps(b, i, now));
@@ -546,6 +559,10 @@ char *net_bridge_metrics_text(net_bridge *b)
     sb_printf(&sb, "# HELP pnb_decode_errors_total Upstream frames rejected or skipped.\n"
                    "# TYPE pnb_decode_errors_total counter\npnb_decode_errors_total %llu\n",
               (unsigned long long)s->decode_errors);
+    sb_printf(&sb, "# HELP pnb_invalid_frames_total Upstream frames dropped for a NaN, "
+                   "infinite, hex or out-of-range value.\n"
+                   "# TYPE pnb_invalid_frames_total counter\npnb_invalid_frames_total %llu\n",
+              (unsigned long long)s->invalid_frames);
     sb_printf(&sb, "# HELP pnb_forward_latency_seconds Upstream arrival to client write.\n"
                    "# TYPE pnb_forward_latency_seconds histogram\n");
     uint64_t cum = 0;

@@ -61,6 +61,7 @@ typedef struct net_bridge_stats {
     uint64_t upstream_reconnects;  /* connections made after the first */
     uint64_t decode_errors;        /* frames rejected + garbage runs skipped */
     uint64_t skipped_bytes;        /* garbage bytes the decoder skipped */
+    uint64_t invalid_frames;       /* frames with a NaN, inf or hex value */
     uint64_t latency_buckets[NET_LAT_NBOUNDS + 1]; /* non-cumulative counts */
     uint64_t latency_count;
     double latency_sum_s;

@@ -96,6 +96,27 @@ def cmd_nul_server(port, seconds, bvh):
     serve(port, seconds, conn)
 
 
+def cmd_mock_server(port, seconds, bvh):
+    """mock-server PORT SECONDS BVH: the art installation's simulator:
+    "mock_ID mock_name v1 ... ||\n" at the take's rate, with every tenth
+    frame's first value spelled "nan" (a frame that must be dropped)."""
+    _, ft = take(bvh)
+    lines = motion_lines(bvh)
+    def conn(s, end):
+        t0 = time.time()
+        k = 0
+        while time.time() < end:
+            line = lines[k % len(lines)]
+            if k % 10 == 9:
+                line = "nan" + line[line.index(" "):]
+            s.send(b"mock_ID mock_name " + line.encode() + b" ||\n")
+            k += 1
+            delay = t0 + k * ft - time.time()
+            if delay > 0:
+                time.sleep(delay)
+    serve(port, seconds, conn)
+
+
 def cmd_text_client(port, bvh, n):
     """text-client PORT BVH N: reads N frames from a text listener as a
     strict line reader does and checks each: CRLF-terminated, no NUL or

@@ -71,4 +71,49 @@ kill -TERM "$run_pid"
 wait "$run_pid"
 check "the daemon exits 0" test $? -eq 0
 
+# ---- a word IDX and NaN values; two avatars from play --multi
+read -r up http < <(free_ports 2)
+python3 "$peers" mock-server "$up" 30 "$take" &
+pids+=($!)
+wait_port "$up"
+"$bin" run --upstream "127.0.0.1:$up" --listen off --control off \
+    --http "127.0.0.1:$http" --model none 2>"$tmp/mock.err" &
+run_pid=$!
+pids+=($run_pid)
+for _ in $(seq 100); do
+    [ "$(status_field "$http" upstream state)" = receiving ] && break
+    sleep 0.05
+done
+sleep 1.2
+check "/status gives the word IDX" test "$(status_field "$http" avatars 0 id)" = mock_ID
+check "/status counts the NaN frames" test "$(status_field "$http" upstream invalid_frames)" -gt 0
+metric=$(python3 -c '
+import sys, urllib.request
+for l in urllib.request.urlopen("http://127.0.0.1:%s/metrics" % sys.argv[1]).read().decode().splitlines():
+    if l.startswith("pnb_invalid_frames_total "): print(int(l.split()[1]))' "$http")
+check "/metrics counts them (${metric:-none})" test "${metric:-0}" -gt 0
+fps=$(status_field "$http" upstream fps)
+check "the mock's rate is 9 in 10 of 120 fps ($fps)" python3 -c "assert 90 <= $fps <= 115"
+kill -TERM "$run_pid"
+wait "$run_pid"
+
+read -r up http < <(free_ports 2)
+"$bin" play --port "$up" --loop --avatar A --avatar B --multi "$take" "$take" 2>"$tmp/play.err" &
+pids+=($!)
+wait_port "$up"
+"$bin" run --upstream "127.0.0.1:$up" --listen off --control off \
+    --http "127.0.0.1:$http" --model none 2>"$tmp/multi.err" &
+run_pid=$!
+pids+=($run_pid)
+sleep 2
+fps=$(status_field "$http" upstream fps)
+check "upstream.fps counts ticks, not frames of both avatars ($fps)" \
+    python3 -c "assert 105 <= $fps <= 125"
+a=$(status_field "$http" upstream avatar_fps A)
+b=$(status_field "$http" upstream avatar_fps B)
+check "each avatar's rate is beside it ($a, $b)" \
+    python3 -c "assert 105 <= $a <= 125 and 105 <= $b <= 125"
+kill -TERM "$run_pid"
+wait "$run_pid"
+
 report test_peers "$tmp/nul.err"
