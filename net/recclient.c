@@ -38,6 +38,7 @@
 #include <uv.h>
 
 #include "net/rawcap.h"
+#include "net/undecodable.h"
 #include "src/axis/axis.h"
 #include "src/bvh/bvh.h"
 #include "src/splice/recorder.h"
@@ -68,6 +69,8 @@ typedef struct rec_client {
     char read_buf[65536];
 
     pnb_axis_decoder *dec;
+    net_undec_watch watch;       /* the run's bytes until a frame */
+    int undec_warned;            /* the undecodable warning was given */
     net_rawcap_writer raw;
     uint64_t raw_t0;
 
@@ -346,6 +349,7 @@ static int on_frame(void *user, const pnb_axis_frame *f)
 {
     rec_client *c = user;
     if (c->stopping) return 1;
+    c->watch.frames++;
     if (!c->have_avatar) {
         if (c->o.avatar && strcmp(f->avatar_name, c->o.avatar) != 0) {
             c->other_avatar++;
@@ -471,6 +475,7 @@ static void read_cb(uv_stream_t *s, ssize_t n, const uv_buf_t *buf)
     }
     if (n == 0 || c->stopping) return;
     pnb_err err = {0};
+    net_undec_bytes(&c->watch, buf->base, (size_t)n, uv_hrtime());
     if (c->raw.f) {
         uint64_t t = uv_hrtime() - c->raw_t0;
         if (net_rawcap_writer_append(&c->raw, t, buf->base, (size_t)n, &err) != 0) {
@@ -578,6 +583,12 @@ static void tick_cb(uv_timer_t *t)
         stop(c, 1);
         return;
     }
+    if (!c->undec_warned && net_undec_due(&c->watch, now)) {
+        char why[512];
+        net_undec_describe(&c->watch, why, sizeof why, pnb_axis_decoder_stats(c->dec));
+        logf_(c, 1, "upstream %s is undecodable: %s", c->o.upstream, why);
+        c->undec_warned = 1;
+    }
     show_status(c, now);
 }
 
@@ -615,6 +626,12 @@ static void finish(rec_client *c)
         logf_(c, 0, "%s: %lld frames, %.3f s at %g fps (%lld flushes, slowest %.3f ms)",
               c->o.out_path, st.frames_on_disk, (double)st.frames_on_disk / c->rate, c->rate,
               st.flushes, (double)st.flush_ns_max / 1e6);
+    } else if (!c->failed && c->watch.bytes > 0 && c->watch.frames == 0) {
+        char why[512];
+        net_undec_describe(&c->watch, why, sizeof why, pnb_axis_decoder_stats(c->dec));
+        logf_(c, 1, "upstream %s is undecodable: %s; %s not written", c->o.upstream, why,
+              c->o.out_path);
+        c->failed = 1;
     } else if (!c->failed) {
         logf_(c, 1, "no frames arrived from %s; %s not written", c->o.upstream, c->o.out_path);
         c->failed = 1;

@@ -58,3 +58,27 @@ void net_undecodable_describe(char *out, size_t cap, const uint8_t *first, size_
         snprintf(out + o, cap - o, "; %llu bytes skipped as garbage",
                  (unsigned long long)st->skipped_bytes);
 }
+
+void net_undec_reset(net_undec_watch *w) { memset(w, 0, sizeof *w); }
+
+void net_undec_bytes(net_undec_watch *w, const void *data, size_t n, uint64_t now)
+{
+    if (w->bytes == 0) w->first_ns = now;
+    w->bytes += n;
+    size_t keep = sizeof w->first - w->first_len;
+    if (keep > n) keep = n;
+    memcpy(w->first + w->first_len, data, keep);
+    w->first_len += keep;
+}
+
+int net_undec_due(const net_undec_watch *w, uint64_t now)
+{
+    return w->bytes > 0 && w->frames == 0 &&
+           now - w->first_ns >= (uint64_t)NET_UNDEC_AFTER_MS * 1000000u;
+}
+
+void net_undec_describe(const net_undec_watch *w, char *out, size_t cap,
+                        const pnb_axis_stats *st)
+{
+    net_undecodable_describe(out, cap, w->first, w->first_len, w->bytes, st);
+}

@@ -32,12 +32,7 @@ struct net_upstream {
     uint64_t connections;
     uint64_t last_frame_ns;
     uint64_t frames_this_conn;
-    /* Bytes of this connection, and the first of them, kept until a frame
-     * arrives so that an undecodable stream can be quoted. */
-    uint64_t bytes_this_conn;
-    uint64_t first_byte_ns;
-    uint8_t first[NET_UNDEC_KEEP];
-    size_t first_len;
+    net_undec_watch watch;   /* this connection's bytes until a frame */
     double period_ns;        /* smoothed inter-arrival time */
     pnb_axis_format format;
     uint32_t rng;            /* for the backoff jitter */
@@ -106,8 +101,7 @@ static void drop_connection(net_upstream *u)
     pnb_axis_decoder_reset(u->dec);
     if (u->frames_this_conn > 0) u->backoff_ms = BACKOFF_MIN_MS;
     u->frames_this_conn = 0;
-    u->bytes_this_conn = 0;
-    u->first_len = 0;
+    net_undec_reset(&u->watch);
     set_state(u, NET_UP_DISCONNECTED);
     schedule_retry(u);
 }
@@ -133,6 +127,7 @@ static int on_decoded(void *user, const pnb_axis_frame *f)
     }
     u->last_frame_ns = now;
     u->frames_this_conn++;
+    u->watch.frames++;
     u->format = f->format;
     if (u->state != NET_UP_RECEIVING) set_state(u, NET_UP_RECEIVING);
     if (u->cbs.on_frame) u->cbs.on_frame(u->cbs.user, f, now);
@@ -148,14 +143,7 @@ static void on_read(uv_stream_t *s, ssize_t nread, const uv_buf_t *buf)
     }
     if (nread == 0) return;
     uint64_t now = uv_hrtime();
-    if (u->frames_this_conn == 0) {
-        if (u->bytes_this_conn == 0) u->first_byte_ns = now;
-        size_t keep = sizeof u->first - u->first_len;
-        if (keep > (size_t)nread) keep = (size_t)nread;
-        memcpy(u->first + u->first_len, buf->base, keep);
-        u->first_len += keep;
-    }
-    u->bytes_this_conn += (uint64_t)nread;
+    net_undec_bytes(&u->watch, buf->base, (size_t)nread, now);
     void *ctx[2] = {u, &now};
     pnb_err err;
     pnb_axis_decoder_push(u->dec, buf->base, (size_t)nread, on_decoded, ctx, &err);
@@ -237,8 +225,7 @@ static void on_check(uv_timer_t *t)
     uint64_t now = uv_hrtime();
     /* Bytes but no frame for a while: something answers that is not an
      * Axis stream, which deserves its own state rather than "connecting". */
-    if (u->state == NET_UP_CONNECTING && u->frames_this_conn == 0 && u->bytes_this_conn > 0 &&
-        now - u->first_byte_ns >= (uint64_t)NET_UNDEC_AFTER_MS * 1000000u) {
+    if (u->state == NET_UP_CONNECTING && net_undec_due(&u->watch, now)) {
         set_state(u, NET_UP_UNDECODABLE);
         return;
     }
@@ -286,8 +273,7 @@ pnb_axis_format net_upstream_format(const net_upstream *u) { return u->format; }
 
 void net_upstream_describe_undecodable(const net_upstream *u, char *out, size_t cap)
 {
-    net_undecodable_describe(out, cap, u->first, u->first_len, u->bytes_this_conn,
-                             pnb_axis_decoder_stats(u->dec));
+    net_undec_describe(&u->watch, out, cap, pnb_axis_decoder_stats(u->dec));
 }
 
 void net_upstream_close(net_upstream *u, void (*done)(void *arg), void *arg)

@@ -5,7 +5,9 @@
 #   and quotes the first bytes;
 # - the C text server's frames ("0 Avatarname \0", the motion line,
 #   " ||\r\n\0", three writes each) reach a strict line reader as clean
-#   Axis lines with the take's exact values.
+#   Axis lines with the take's exact values;
+# - `pnbridge record` against the garbage warns as it runs and names it at the end;
+# - a word IDX and NaN values are reported; upstream.fps counts ticks.
 set -u
 bin=${PNB_BINARY:?PNB_BINARY not set}
 tmp=${PNB_TEST_TMP:-/tmp}/peers.$$
@@ -53,6 +55,21 @@ check "/status says why" grep -qF 'first bytes "HTTP/1.1' <<<"$problem"
 kill -TERM "$run_pid"
 wait "$run_pid"
 check "the daemon exits 0" test $? -eq 0
+
+# The same for record: a warning while it runs, and the reason at the end.
+"$bin" record --upstream "127.0.0.1:$up" -o "$tmp/garbage.bvh" 2>"$tmp/record.err" &
+rec_pid=$!
+pids+=($rec_pid)
+sleep 1.5
+kill -TERM "$rec_pid"
+wait "$rec_pid"
+check "record exits 1 without a frame" test $? -eq 1
+check "record warns while it runs" \
+    bash -c "grep -v 'not written' '$tmp/record.err' | grep -qF 'is undecodable: '"
+check "record's last word quotes the bytes" \
+    grep -qF 'first bytes "HTTP/1.1 200 OK\r\n' "$tmp/record.err"
+check "record no longer says no frames arrived" bash -c "! grep -q 'no frames arrived' '$tmp/record.err'"
+check "no file is written" test ! -e "$tmp/garbage.bvh"
 
 # ---- NUL-separated text frames, forwarded clean
 read -r up http text < <(free_ports 3)
