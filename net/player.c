@@ -62,6 +62,8 @@ typedef struct player {
     uint8_t *buf;             /* one tick's encoded frames, (buf_cap) */
     size_t buf_cap;
     uint64_t t0, k;           /* schedule origin (ns) and the next tick */
+    int sub;                  /* the next avatar to send within tick k */
+    uint32_t tick_index;      /* FrameIndex of tick k */
     long double period_ns;
     uint32_t frame_counter;   /* FrameIndex of the next tick */
     uint64_t ticks_sent, ticks_skipped, passes;
@@ -210,6 +212,17 @@ static uint64_t tick_deadline(const player *p, uint64_t k)
     return p->t0 + (uint64_t)(p->period_ns * (long double)k + 0.5L);
 }
 
+/* Avatar sub of tick k leaves sub / nav of a period after the tick: with
+ * --multi the frames of one tick are spread over the period instead of
+ * leaving back to back, so a client that reads one frame per recv gets
+ * them one at a time even on loopback, where segments written together
+ * are read together. */
+static uint64_t frame_deadline(const player *p, uint64_t k, int sub)
+{
+    long double at = (long double)k + (long double)sub / (long double)p->nav;
+    return p->t0 + (uint64_t)(p->period_ns * at + 0.5L);
+}
+
 static void on_server_closed(void *arg)
 {
     player *p = arg;
@@ -234,28 +247,25 @@ static void player_stop(player *p, unsigned flush_ms)
     net_tcpserver_close(p->srv, flush_ms, on_server_closed, p);
 }
 
-/* Encodes tick k (one frame per avatar) and broadcasts it as one message,
- * so that a slow client's drops always remove whole ticks. */
-static void send_tick(player *p, uint64_t k)
+/* Encodes avatar i's frame of tick k and broadcasts it as a message of
+ * its own, so that it leaves in a write call of its own; a slow client's
+ * drops remove whole frames. */
+static void send_frame(player *p, uint64_t k, int i)
 {
-    uint32_t fi = p->frame_counter++;
     if (net_tcpserver_nclients(p->srv) == 0) return; /* nobody to encode for */
     uint64_t pos = p->looping ? k % (uint64_t)p->length : k;
-    size_t len = 0;
-    for (int i = 0; i < p->nav; i++) {
-        avatar *a = &p->av[i];
-        int f = pos < (uint64_t)a->m.nframes ? (int)pos : a->m.nframes - 1;
-        pnb_axis_frame fr;
-        avatar_frame(a, f, &fr);
-        p->enc.frame_index = fi;
-        long n = pnb_axis_encode(&p->enc, &fr, p->buf + len, p->buf_cap - len);
-        if (n < 0) { /* cannot happen: buf_cap is the sum of the bounds */
-            plog(p, "frame %llu of avatar %s did not encode", (unsigned long long)k, a->name);
-            return;
-        }
-        len += (size_t)n;
+    avatar *a = &p->av[i];
+    int f = pos < (uint64_t)a->m.nframes ? (int)pos : a->m.nframes - 1;
+    pnb_axis_frame fr;
+    avatar_frame(a, f, &fr);
+    p->enc.frame_index = p->tick_index;
+    long n = pnb_axis_encode(&p->enc, &fr, p->buf, p->buf_cap);
+    if (n < 0) { /* cannot happen: buf_cap is the sum of the bounds */
+        plog(p, "frame %llu of avatar %s did not encode", (unsigned long long)k, a->name);
+        return;
     }
-    if (net_tcpserver_broadcast(p->srv, p->buf, len) != 0) plog(p, "out of memory: tick dropped");
+    if (net_tcpserver_broadcast(p->srv, p->buf, (size_t)n) != 0)
+        plog(p, "out of memory: frame %llu of avatar %s dropped", (unsigned long long)k, a->name);
 }
 
 static void on_tick(net_ticker *t)
@@ -274,17 +284,23 @@ static void on_tick(net_ticker *t)
                  (unsigned long long)(end - p->k));
             p->ticks_skipped += end - p->k;
             p->k = end;
+            p->sub = 0;
         }
     }
-    while ((d = tick_deadline(p, p->k)) <= now) {
-        uint64_t late = now - d;
-        p->late_sum_ns += late;
-        if (late > p->late_max_ns) p->late_max_ns = late;
-        if (p->looping && p->k > 0 && p->k % (uint64_t)p->length == 0) {
-            p->passes++;
-            plog(p, "looping: pass %llu", (unsigned long long)p->passes + 1);
+    while ((d = frame_deadline(p, p->k, p->sub)) <= now) {
+        if (p->sub == 0) {
+            uint64_t late = now - d;
+            p->late_sum_ns += late;
+            if (late > p->late_max_ns) p->late_max_ns = late;
+            if (p->looping && p->k > 0 && p->k % (uint64_t)p->length == 0) {
+                p->passes++;
+                plog(p, "looping: pass %llu", (unsigned long long)p->passes + 1);
+            }
+            p->tick_index = p->frame_counter++;
         }
-        send_tick(p, p->k);
+        send_frame(p, p->k, p->sub);
+        if (++p->sub < p->nav) continue;
+        p->sub = 0;
         p->k++;
         p->ticks_sent++;
         if (!p->looping && p->k >= (uint64_t)p->length) {

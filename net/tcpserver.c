@@ -124,8 +124,11 @@ int net_tcpserver_start(uv_loop_t *loop, const net_tcpserver_opts *opts, net_tcp
                 .queue_bytes = s->opts.pending_cap,
                 .overflow = opts->overflow == NET_OVERFLOW_CLOSE ? NET_OVERFLOW_CLOSE
                                                                  : NET_OVERFLOW_DROP_OLDEST,
-                /* Frames are small and time-critical: no Nagle delay. */
-                .nodelay = 1},
+                /* Frames are small and time-critical: no Nagle delay, and
+                 * each message to the kernel in a write call of its own
+                 * while the socket takes it (net/conn.c). */
+                .nodelay = 1,
+                .try_write = 1},
         .ops = &tcpserver_ops,
         .user = s,
         .conn_size = sizeof(net_conn),

@@ -7,10 +7,13 @@
  *
  * Built on net/conn.h, whose invariants hold here.  Policy for slow clients
  * (after h2o and Redis, STYLE.md):
- * - one write in flight per client; messages that arrive meanwhile wait in
- *   that client's queue, and the next write gathers all of them (writev);
- * - a message is a unit (a frame, or one tick's frames): it is queued,
- *   sent and dropped whole, never cut;
+ * - each message is handed to the kernel in a write call of its own while
+ *   the socket takes it (with TCP_NODELAY it leaves in its own segment);
+ *   when the socket is full, one write is in flight per client, messages
+ *   that arrive meanwhile wait in that client's queue, and the next write
+ *   gathers all of them (writev);
+ * - a message is a unit (a frame): it is queued, sent and dropped whole,
+ *   never cut;
  * - when a client's queue would exceed pending_cap bytes, either the
  *   oldest queued messages are dropped until the newest fits (a live
  *   viewer skips to the newest frames), or the client is closed;

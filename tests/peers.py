@@ -151,6 +151,29 @@ def cmd_text_client(port, bvh, n):
     done()
 
 
+def cmd_recv_client(port, n, min_whole):
+    """recv-client PORT N MIN_WHOLE: the Python binary client that takes
+    each recv(1480) for one frame: N recvs, and the share of them that
+    are exactly one whole binary frame (header signature, DataCount,
+    length) must be at least MIN_WHOLE (0 to 1)."""
+    c = driver.connect(int(port), wait=5)
+    whole = got = 0
+    while got < int(n):
+        d = c.recv(1480)
+        if not d:
+            break
+        got += 1
+        if len(d) >= 64 and d[0:2] == b"\xff\xdd" and d[62:64] == b"\xff\xee":
+            count = struct.unpack_from("<H", d, 6)[0]
+            whole += len(d) == 64 + 4 * count
+    share = whole / got if got else 0
+    check(got == int(n), "recv client made %d of %s recvs" % (got, n))
+    check(share >= float(min_whole), "%.3f of the recvs were one whole frame (want %s)"
+          % (share, min_whole))
+    print("whole %d of %d" % (whole, got), file=sys.stderr)
+    done()
+
+
 COMMANDS = {name[4:].replace("_", "-"): f for name, f in sorted(globals().items())
             if name.startswith("cmd_")}
 

@@ -7,7 +7,9 @@
 #   " ||\r\n\0", three writes each) reach a strict line reader as clean
 #   Axis lines with the take's exact values;
 # - `pnbridge record` against the garbage warns as it runs and names it at the end;
-# - a word IDX and NaN values are reported; upstream.fps counts ticks.
+# - a word IDX and NaN values are reported; upstream.fps counts ticks;
+# - a client that reads one frame per recv(1480) gets whole frames from
+#   play --multi and through the bridge.
 set -u
 bin=${PNB_BINARY:?PNB_BINARY not set}
 tmp=${PNB_TEST_TMP:-/tmp}/peers.$$
@@ -32,9 +34,8 @@ read -r up http text < <(free_ports 3)
 python3 "$peers" garbage-server "$up" 30 &
 pids+=($!)
 wait_port "$up"
-t0=$(date +%s%N)
 "$bin" run --upstream "127.0.0.1:$up" --listen "text:127.0.0.1:$text" --control off \
-    --http "127.0.0.1:$http" --model none --log-level warn 2>"$tmp/garbage.err" &
+    --http "127.0.0.1:$http" --model none --log-level info 2>"$tmp/garbage.err" &
 run_pid=$!
 pids+=($run_pid)
 state=
@@ -43,9 +44,18 @@ for _ in $(seq 100); do
     [ "$state" = undecodable ] && break
     sleep 0.05
 done
-t1=$(date +%s%N)
 check "the state is undecodable (was '$state')" test "$state" = undecodable
-check "within a second of starting ($(((t1 - t0) / 1000000)) ms)" test $(((t1 - t0) / 1000000)) -lt 1500
+# From the log's own stamps: connecting (the bytes follow at once) to the
+# warning.
+ms=$(python3 -c '
+import datetime, sys
+def at(needle):
+    for l in open(sys.argv[1]):
+        if needle in l:
+            return datetime.datetime.strptime(l.split()[0], "%Y-%m-%dT%H:%M:%S.%fZ")
+print(int((at("-> undecodable") - at("-> connecting")).total_seconds() * 1000))' \
+    "$tmp/garbage.err" 2>/dev/null)
+check "the warning came within a second (${ms:-no stamps} ms)" test "${ms:-9999}" -lt 1000
 check "one warning names the state" grep -q "warn upstream .* -> undecodable" "$tmp/garbage.err"
 check "it says what was expected" grep -q "expected Axis BVH data" "$tmp/garbage.err"
 check "it quotes the first bytes, escaped" \
@@ -114,15 +124,23 @@ check "the mock's rate is 9 in 10 of 120 fps ($fps)" python3 -c "assert 90 <= $f
 kill -TERM "$run_pid"
 wait "$run_pid"
 
-read -r up http < <(free_ports 2)
-"$bin" play --port "$up" --loop --avatar A --avatar B --multi "$take" "$take" 2>"$tmp/play.err" &
+read -r up http bin_port < <(free_ports 3)
+"$bin" play --port "$up" --format binary --loop --avatar A --avatar B --multi "$take" "$take" \
+    2>"$tmp/play.err" &
 pids+=($!)
 wait_port "$up"
-"$bin" run --upstream "127.0.0.1:$up" --listen off --control off \
+# A client that takes each recv(1480) for one frame: two avatars' frames
+# of 784 bytes would not fit one, and must not come glued.  A few may under
+# a loaded machine (the reader wakes late); the old code glued every tick.
+python3 "$peers" recv-client "$up" 480 0.95 >"$tmp/recv-play.out" 2>>"$tmp/play.err"
+add_counts "$tmp/recv-play.out"
+"$bin" run --upstream "127.0.0.1:$up" --listen "binary:127.0.0.1:$bin_port" --control off \
     --http "127.0.0.1:$http" --model none 2>"$tmp/multi.err" &
 run_pid=$!
 pids+=($run_pid)
-sleep 2
+wait_port "$bin_port"
+python3 "$peers" recv-client "$bin_port" 480 0.95 >"$tmp/recv-run.out" 2>>"$tmp/multi.err"
+add_counts "$tmp/recv-run.out"
 fps=$(status_field "$http" upstream fps)
 check "upstream.fps counts ticks, not frames of both avatars ($fps)" \
     python3 -c "assert 105 <= $fps <= 125"

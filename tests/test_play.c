@@ -277,9 +277,13 @@ static void test_multi(void)
                           "--multi", path_b, path_a, NULL};
     pc_stream s;
     CHECK_INT(run_play("multi", args, &s, 1, NULL), 0);
-    CHECK_MSG(s.n >= 40 && s.n % 2 == 0, "multi: %zu frames", s.n);
+    /* Each frame is a message of its own, so a client may join between the
+     * two frames of a tick: the ticks start at the first of avatar 0. */
+    size_t start = s.n && s.f[0].avatar_index == 1 ? 1 : 0;
+    CHECK_MSG(s.n - start >= 40 && (s.n - start) % 2 == 0, "multi: %zu frames from %zu", s.n,
+              start);
     int ok = 1;
-    for (size_t i = 0; i + 1 < s.n && ok; i += 2) {
+    for (size_t i = start; i + 1 < s.n && ok; i += 2) {
         const pc_frame *a = &s.f[i], *b = &s.f[i + 1];
         int fa = (int)a->values[0], fb = (int)b->values[0] - SALT_B;
         /* One frame per avatar per tick; the shorter file holds its last. */
@@ -289,7 +293,7 @@ static void test_multi(void)
             (uint32_t)fa != a->frame_index || fb != want_b ||
             memcmp(b->values, file_frame(&mot_b, fb), 180 * sizeof(float)) != 0) {
             CHECK_MSG(0, "multi: tick %zu: avatars %u/%u '%s'/'%s', FrameIndex %u/%u, "
-                         "frames %d/%d (want %d)", i / 2, a->avatar_index, b->avatar_index,
+                         "frames %d/%d (want %d)", (i - start) / 2, a->avatar_index, b->avatar_index,
                       a->name, b->name, a->frame_index, b->frame_index, fa, fb, want_b);
             ok = 0;
         }
