@@ -16,6 +16,7 @@
 #include "net/fanout.h"
 #include "net/http.h"
 #include "net/splicer.h"
+#include "net/udp.h"
 #include "net/upstream.h"
 #include "net/viewer.h"
 #include "src/splice/recorder.h"
@@ -54,6 +55,7 @@ struct net_bridge {
     net_bridge_stats stats;
     net_upstream *up;
     net_fanout *fan;
+    net_udp_out *udp;         /* --send destinations, or NULL */
     net_control *ctl;
     net_http *http;
     net_splicer *splice;
@@ -311,6 +313,7 @@ static void publish_out(net_bridge *b, int id, const pnb_axis_frame *f, const fl
     }
     record_frame(b, o.avatar_name, &o, now);
     net_fanout_publish(b->fan, &o, now);
+    if (b->udp) net_udp_out_send(b->udp, &o);
     viewer_publish(b, &o, pnb_splice_source_name(st), now);
     char ev[512];
     while (net_splicer_next_event(b->splice, ev, sizeof ev)) net_viewer_event(b->http, ev);
@@ -466,6 +469,13 @@ cJSON *net_bridge_status_json(net_bridge *b)
     cJSON_AddItemToObject(o, "listeners", net_fanout_listeners_json(b->fan));
     cJSON_AddNumberToObject(o, "clients", net_fanout_clients(b->fan, -1));
     cJSON_AddNumberToObject(o, "frames_out", (double)b->stats.frames_out);
+    if (b->udp) {
+        const net_udp_out_stats *us = net_udp_out_get_stats(b->udp);
+        cJSON *u = cJSON_AddObjectToObject(o, "udp_out");
+        cJSON_AddNumberToObject(u, "destinations", b->cfg.nsend);
+        cJSON_AddNumberToObject(u, "datagrams", (double)us->datagrams);
+        cJSON_AddNumberToObject(u, "dropped", (double)us->dropped);
+    }
     cJSON_AddNumberToObject(o, "drops", (double)b->stats.client_drops);
     cJSON *d = cJSON_AddObjectToObject(o, "disconnects");
     for (int r = 0; r < NET_DISC_NREASONS; r++)
@@ -612,6 +622,11 @@ void net_bridge_stop(net_bridge *b)
         net_fanout_close(b->fan, on_module_closed, b);
     }
     record_finish(b, "shutdown");
+    if (b->udp) {
+        b->pending++;
+        net_udp_out_close(b->udp, on_module_closed, b);
+        b->udp = NULL;
+    }
     if (b->splice) {
         b->pending++;
         net_splicer_close(b->splice, on_module_closed, b);
@@ -756,9 +771,14 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
         b->http = NULL;
         goto fail;
     }
+    if (b->cfg.nsend > 0 &&
+        net_udp_out_start(&b->udp, &b->loop, b->cfg.send, b->cfg.nsend, err) != 0) {
+        b->udp = NULL;
+        goto fail;
+    }
     net_upstream_cbs cbs = {b, on_frame, on_state, on_connect};
-    if (net_upstream_start(&b->up, &b->loop, b->cfg.upstream.host, b->cfg.upstream.port, &cbs,
-                           err) != 0) {
+    if ((b->cfg.upstream_udp ? net_upstream_start_udp : net_upstream_start)(
+            &b->up, &b->loop, b->cfg.upstream.host, b->cfg.upstream.port, &cbs, err) != 0) {
         b->up = NULL;
         goto fail;
     }

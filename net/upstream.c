@@ -21,6 +21,8 @@ struct net_upstream {
 
     uv_tcp_t tcp;
     int tcp_open;            /* tcp is initialised and not yet closed */
+    uv_udp_t udp;            /* UDP mode: the bound socket, instead of tcp */
+    int udp_mode;
     uv_connect_t connect_req;
     uv_getaddrinfo_t gai_req;
     int gai_busy;
@@ -134,6 +136,18 @@ static int on_decoded(void *user, const pnb_axis_frame *f)
     return u->closing ? 1 : 0;
 }
 
+/* Bytes from the stream, or one datagram: UDP datagrams are decoded as
+ * one stream too, so a frame sent in two (a 1024-byte first datagram and
+ * the rest, as Axis does with large frames) is read whole. */
+static void take_bytes(net_upstream *u, const char *data, size_t n)
+{
+    uint64_t now = uv_hrtime();
+    net_undec_bytes(&u->watch, data, n, now);
+    void *ctx[2] = {u, &now};
+    pnb_err err;
+    pnb_axis_decoder_push(u->dec, data, n, on_decoded, ctx, &err);
+}
+
 static void on_read(uv_stream_t *s, ssize_t nread, const uv_buf_t *buf)
 {
     net_upstream *u = s->data;
@@ -141,12 +155,17 @@ static void on_read(uv_stream_t *s, ssize_t nread, const uv_buf_t *buf)
         drop_connection(u);
         return;
     }
-    if (nread == 0) return;
-    uint64_t now = uv_hrtime();
-    net_undec_bytes(&u->watch, buf->base, (size_t)nread, now);
-    void *ctx[2] = {u, &now};
-    pnb_err err;
-    pnb_axis_decoder_push(u->dec, buf->base, (size_t)nread, on_decoded, ctx, &err);
+    if (nread > 0) take_bytes(u, buf->base, (size_t)nread);
+}
+
+static void on_recv(uv_udp_t *h, ssize_t nread, const uv_buf_t *buf, const struct sockaddr *addr,
+                    unsigned flags)
+{
+    (void)addr;
+    net_upstream *u = h->data;
+    /* A truncated datagram (over READ_BUF) is dropped, not half decoded. */
+    if (nread > 0 && !(flags & UV_UDP_PARTIAL) && !u->closing)
+        take_bytes(u, buf->base, (size_t)nread);
 }
 
 static void on_connected(uv_connect_t *req, int status)
@@ -234,8 +253,8 @@ static void on_check(uv_timer_t *t)
         set_state(u, NET_UP_STALLED);
 }
 
-int net_upstream_start(net_upstream **out, uv_loop_t *loop, const char *host, int port,
-                       const net_upstream_cbs *cbs, pnb_err *err)
+static int upstream_new(net_upstream **out, uv_loop_t *loop, const char *host, int port,
+                        const net_upstream_cbs *cbs, pnb_err *err)
 {
     net_upstream *u = calloc(1, sizeof *u);
     if (!u) return pnb_err_set(err, "out of memory");
@@ -258,7 +277,44 @@ int net_upstream_start(net_upstream **out, uv_loop_t *loop, const char *host, in
     u->open_handles = 2;
     uv_timer_start(&u->check, on_check, CHECK_MS, CHECK_MS);
     *out = u;
-    connect_now(u);
+    return 0;
+}
+
+int net_upstream_start(net_upstream **out, uv_loop_t *loop, const char *host, int port,
+                       const net_upstream_cbs *cbs, pnb_err *err)
+{
+    if (upstream_new(out, loop, host, port, cbs, err) != 0) return -1;
+    connect_now(*out);
+    return 0;
+}
+
+int net_upstream_start_udp(net_upstream **out, uv_loop_t *loop, const char *host, int port,
+                           const net_upstream_cbs *cbs, pnb_err *err)
+{
+    struct sockaddr_storage ss;
+    if (uv_ip4_addr(host, port, (struct sockaddr_in *)&ss) != 0 &&
+        uv_ip6_addr(host, port, (struct sockaddr_in6 *)&ss) != 0)
+        return pnb_err_set(err, "udp upstream: '%s' is not an IP address", host);
+    if (upstream_new(out, loop, host, port, cbs, err) != 0) return -1;
+    net_upstream *u = *out;
+    int rc = uv_udp_init(loop, &u->udp);
+    if (rc == 0) {
+        u->udp_mode = 1;
+        u->udp.data = u;
+        u->open_handles++;
+        rc = uv_udp_bind(&u->udp, (const struct sockaddr *)&ss, UV_UDP_REUSEADDR);
+        if (rc == 0) rc = uv_udp_recv_start(&u->udp, on_alloc, on_recv);
+    }
+    if (rc != 0) {
+        pnb_err_set(err, "cannot receive UDP on %s:%d: %s", host, port, uv_strerror(rc));
+        net_upstream_close(u, NULL, NULL);
+        *out = NULL;
+        return -1;
+    }
+    /* Nothing to connect: waiting for datagrams reads as connecting, and a
+     * sender of anything else becomes undecodable as on TCP. */
+    u->connections = 1;
+    set_state(u, NET_UP_CONNECTING);
     return 0;
 }
 
@@ -285,6 +341,8 @@ void net_upstream_close(net_upstream *u, void (*done)(void *arg), void *arg)
     if (u->gai_busy) uv_cancel((uv_req_t *)&u->gai_req);
     uv_close((uv_handle_t *)&u->retry, on_handle_closed);
     uv_close((uv_handle_t *)&u->check, on_handle_closed);
+    if (u->udp_mode && !uv_is_closing((uv_handle_t *)&u->udp))
+        uv_close((uv_handle_t *)&u->udp, on_handle_closed);
     if (u->tcp_open && !uv_is_closing((uv_handle_t *)&u->tcp))
         uv_close((uv_handle_t *)&u->tcp, on_handle_closed);
 }

@@ -29,6 +29,12 @@ typedef struct net_upstream_cbs {
 int net_upstream_start(net_upstream **out, uv_loop_t *loop, const char *host, int port,
                        const net_upstream_cbs *cbs, pnb_err *err);
 
+/* The same for Axis's UDP broadcast: binds host:port (an IP literal; the
+ * port is shared with other receivers) and decodes what arrives there.
+ * Frames are taken from any sender. */
+int net_upstream_start_udp(net_upstream **out, uv_loop_t *loop, const char *host, int port,
+                           const net_upstream_cbs *cbs, pnb_err *err);
+
 net_up_state net_upstream_state(const net_upstream *u);
 /* The decoder's counters (skipped bytes, rejected frames, ...). */
 const pnb_axis_stats *net_upstream_decoder_stats(const net_upstream *u);

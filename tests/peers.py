@@ -174,6 +174,61 @@ def cmd_recv_client(port, n, min_whole):
     done()
 
 
+def cmd_udp_send(port, bvh, seconds, split):
+    """udp-send PORT BVH SECONDS SPLIT: Axis's UDP broadcast of a text
+    take to 127.0.0.1:PORT at its rate, "0 Avatarname v0 ... ||\r\n" per
+    frame: in one datagram (SPLIT 0), or in two, the first 1024 bytes and
+    the rest (SPLIT 1)."""
+    _, ft = take(bvh)
+    lines = motion_lines(bvh)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    t0 = time.time()
+    k = 0
+    while time.time() < t0 + float(seconds):
+        d = b"0 Avatarname " + lines[k % len(lines)].encode() + b" ||\r\n"
+        if split == "1" and len(d) > 1024:
+            s.sendto(d[:1024], (HOST, int(port)))
+            s.sendto(d[1024:], (HOST, int(port)))
+        else:
+            s.sendto(d, (HOST, int(port)))
+        k += 1
+        delay = t0 + k * ft - time.time()
+        if delay > 0:
+            time.sleep(delay)
+
+
+def cmd_udp_recv(port, bvh, kind, n, ready):
+    """udp-recv PORT BVH KIND N READY: binds 127.0.0.1:PORT (then creates
+    the file READY) and checks N datagrams from the bridge: each exactly
+    one frame of KIND (text or binary), its values one of the take's
+    frames, every value the same float32."""
+    frames, _ = take(bvh)
+    known = {tuple(f32(t) for t in fr) for fr in frames}
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((HOST, int(port)))
+    s.settimeout(10)
+    open(ready, "w").close()
+    got = bad = 0
+    while got < int(n):
+        try:
+            d = s.recv(65536)
+        except socket.timeout:
+            break
+        got += 1
+        if kind == "text":
+            toks = d.decode("latin-1").split(" ")
+            ok = (d.endswith(b" ||\r\n") and d.count(b"\n") == 1 and toks[:2] == ["0", "Avatarname"]
+                  and tuple(f32(t) for t in toks[2:-1]) in known)
+        else:
+            count = struct.unpack_from("<H", d, 6)[0] if len(d) >= 64 else 0
+            ok = (len(d) == 64 + 4 * count and d[0:2] == b"\xff\xdd" and d[62:64] == b"\xff\xee"
+                  and tuple(d[64 + 4 * i:68 + 4 * i] for i in range(count)) in known)
+        bad += not ok
+    check(got == int(n), "udp %s: %d of %s datagrams" % (kind, got, n))
+    check(bad == 0, "udp %s: %d datagrams not one frame of the take" % (kind, bad))
+    done()
+
+
 COMMANDS = {name[4:].replace("_", "-"): f for name, f in sorted(globals().items())
             if name.startswith("cmd_")}
 

@@ -75,6 +75,29 @@ int main(void)
     free(json);
     free(again);
 
+    /* UDP: the upstream's scheme and the send destinations round-trip. */
+    pnb_config u;
+    pnb_config_defaults(&u);
+    CHECK_INT(parse(&u, "{\"upstream\":\"udp://0.0.0.0:7001\",\"send\":[\"udp:10.0.0.255:7001\","
+                        "\"udp:[::1]:9001:binary\"]}", &err), 0);
+    CHECK_INT(u.upstream_udp, 1);
+    CHECK_STR(u.upstream.host, "0.0.0.0");
+    CHECK_INT(u.nsend, 2);
+    CHECK_INT(u.send[0].kind, PNB_LISTEN_TEXT);
+    CHECK_STR(u.send[1].host, "::1");
+    CHECK_INT(u.send[1].kind, PNB_LISTEN_BINARY);
+    char *uj = pnb_config_to_json(&u);
+    CHECK(uj && strstr(uj, "\"udp://0.0.0.0:7001\"") && strstr(uj, "\"udp:[::1]:9001:binary\""));
+    pnb_config u2;
+    pnb_config_defaults(&u2);
+    CHECK_MSG(uj && parse(&u2, uj, &err) == 0, "%s", err.msg);
+    CHECK_INT(u2.nsend, 2);
+    CHECK_INT(u2.upstream_udp, 1);
+    free(uj);
+    expect_error("{\"send\":[\"tcp:1.2.3.4:1\"]}", "send: bad destination");
+    expect_error("{\"send\":[\"udp:1.2.3.4\"]}", "send: bad address");
+    expect_error("{\"send\":\"udp:1.2.3.4:1\"}", "send: expected an array");
+
     /* Errors name the key. */
     expect_error("{\"upstrem\":\"1.2.3.4:1\"}", "unknown key 'upstrem'");
     expect_error("{\"upstream\":7001}", "upstream: expected a string");

@@ -9,7 +9,9 @@
 # - `pnbridge record` against the garbage warns as it runs and names it at the end;
 # - a word IDX and NaN values are reported; upstream.fps counts ticks;
 # - a client that reads one frame per recv(1480) gets whole frames from
-#   play --multi and through the bridge.
+#   play --multi and through the bridge;
+# - UDP in, a frame per datagram and in two (1024 bytes and the rest), and
+#   UDP out to a text and a binary destination, each datagram one frame.
 set -u
 bin=${PNB_BINARY:?PNB_BINARY not set}
 tmp=${PNB_TEST_TMP:-/tmp}/peers.$$
@@ -150,5 +152,34 @@ check "each avatar's rate is beside it ($a, $b)" \
     python3 -c "assert 105 <= $a <= 125 and 105 <= $b <= 125"
 kill -TERM "$run_pid"
 wait "$run_pid"
+
+# ---- UDP in (a frame per datagram, and in two) and UDP out
+for split in 0 1; do
+    read -r up text r1 r2 < <(free_ports 4)
+    rm -f "$tmp/r1.ready" "$tmp/r2.ready"
+    python3 "$peers" udp-recv "$r1" "$take" text 120 "$tmp/r1.ready" >"$tmp/r1.out" 2>&1 &
+    r1_pid=$!
+    python3 "$peers" udp-recv "$r2" "$take" binary 120 "$tmp/r2.ready" >"$tmp/r2.out" 2>&1 &
+    r2_pid=$!
+    pids+=($r1_pid $r2_pid)
+    "$bin" run --upstream "udp://127.0.0.1:$up" --listen "text:127.0.0.1:$text" --control off \
+        --http off --model none --send "udp:127.0.0.1:$r1" --send "udp:127.0.0.1:$r2:binary" \
+        --log-level info 2>"$tmp/udp$split.err" &
+    run_pid=$!
+    pids+=($run_pid)
+    wait_port "$text"
+    for _ in $(seq 100); do [ -e "$tmp/r1.ready" ] && [ -e "$tmp/r2.ready" ] && break; sleep 0.05; done
+    python3 "$peers" udp-send "$up" "$take" 4 "$split" &
+    pids+=($!)
+    python3 "$peers" text-client "$text" "$take" 240 >"$tmp/udp-client.out"
+    add_counts "$tmp/udp-client.out"
+    wait "$r1_pid"
+    add_counts "$tmp/r1.out"
+    wait "$r2_pid"
+    add_counts "$tmp/r2.out"
+    kill -TERM "$run_pid"
+    wait "$run_pid"
+    check "the daemon exits 0 (udp, split $split)" test $? -eq 0
+done
 
 report test_peers "$tmp/nul.err"

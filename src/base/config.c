@@ -158,6 +158,33 @@ static int parse_listen(pnb_config *c, const char *v, pnb_err *err)
     return 0;
 }
 
+/* "udp:HOST:PORT[:binary|text]", text when no kind is given. */
+static int parse_send(pnb_config *c, const char *v, pnb_err *err)
+{
+    if (strncmp(v, "udp:", 4) != 0)
+        return pnb_err_set(err, "send: bad destination '%s' (expected udp:HOST:PORT[:binary|text])",
+                           v);
+    char hp[PNB_HOST_MAX + 16];
+    snprintf(hp, sizeof hp, "%s", v + 4);
+    pnb_listen_kind kind = PNB_LISTEN_TEXT;
+    size_t n = strlen(hp);
+    if (n > 7 && strcmp(hp + n - 7, ":binary") == 0) {
+        kind = PNB_LISTEN_BINARY;
+        hp[n - 7] = '\0';
+    } else if (n > 5 && strcmp(hp + n - 5, ":text") == 0) {
+        hp[n - 5] = '\0';
+    }
+    pnb_endpoint e;
+    if (parse_endpoint("send", hp, 0, &e, err) != 0) return -1;
+    if (c->nsend >= PNB_CONFIG_MAX_SEND)
+        return pnb_err_set(err, "send: at most %d destinations", PNB_CONFIG_MAX_SEND);
+    pnb_listen *d = &c->send[c->nsend++];
+    d->kind = kind;
+    snprintf(d->host, sizeof d->host, "%s", e.host);
+    d->port = e.port;
+    return 0;
+}
+
 static const char *level_names[] = {"error", "warn", "info", "debug"};
 
 const char *pnb_log_level_name(pnb_log_level l)
@@ -167,7 +194,11 @@ const char *pnb_log_level_name(pnb_log_level l)
 
 int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
 {
-    if (strcmp(key, "upstream") == 0) return parse_endpoint(key, v, 0, &c->upstream, err);
+    if (strcmp(key, "upstream") == 0) {
+        c->upstream_udp = strncmp(v, "udp://", 6) == 0;
+        return parse_endpoint(key, c->upstream_udp ? v + 6 : v, 0, &c->upstream, err);
+    }
+    if (strcmp(key, "send") == 0) return parse_send(c, v, err);
     if (strcmp(key, "control") == 0) return parse_endpoint(key, v, 1, &c->control, err);
     if (strcmp(key, "http") == 0) return parse_endpoint(key, v, 1, &c->http, err);
     if (strcmp(key, "listen") == 0) return parse_listen(c, v, err);
@@ -284,7 +315,7 @@ static int is_known_key(const char *k)
                                  "ring_seconds", "log_level", "max_clients", "record_dir",
                                  "control_token_set", "model", "library", "gap_ms",
                                  "blend_ms", "lookahead_ms", "hold_ms", "transition_start",
-                                 "mirror", "reverse", "arm", "schedule", "schedule_repeat"};
+                                 "mirror", "reverse", "arm", "send", "schedule", "schedule_repeat"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
         if (strcmp(k, keys[i]) == 0) return 1;
     return 0;
@@ -348,6 +379,15 @@ int pnb_config_parse_json(pnb_config *c, const char *text, size_t len, const cha
                                                    "\"segment\": NAME, \"avatar\": NAME}");
                 }
             }
+        } else if (strcmp(k, "send") == 0) {
+            if (!cJSON_IsArray(it)) {
+                rc = pnb_err_set(err, "%s: send: expected an array of strings", name);
+                goto done;
+            }
+            c->nsend = 0;
+            for (const cJSON *e = it->child; e && rc == 0; e = e->next)
+                rc = cJSON_IsString(e) ? pnb_config_set(c, k, e->valuestring, err)
+                                       : pnb_err_set(err, "%s: send: expected strings", name);
         } else if (strcmp(k, "listen") == 0) {
             if (cJSON_IsString(it)) {
                 if (strcmp(it->valuestring, "off") != 0) {
@@ -466,20 +506,35 @@ static const char *avg_name(int mode)
     return mode == PNB_AVG_ON ? "on" : mode == PNB_AVG_OFF ? "off" : "auto";
 }
 
+/* "KIND:HOST:PORT" for a listener, "udp:HOST:PORT:KIND" for a UDP
+ * destination, into buf (PNB_HOST_MAX + 32 bytes). */
+static const char *listen_text(const pnb_listen *x, int udp, char *buf)
+{
+    const char *kind = x->kind == PNB_LISTEN_TEXT ? "text" : "binary";
+    const char *l = strchr(x->host, ':') ? "[" : "", *r = *l ? "]" : "";
+    if (udp) snprintf(buf, PNB_HOST_MAX + 32, "udp:%s%s%s:%d:%s", l, x->host, r, x->port, kind);
+    else snprintf(buf, PNB_HOST_MAX + 32, "%s:%s%s%s:%d", kind, l, x->host, r, x->port);
+    return buf;
+}
+
 char *pnb_config_to_json(const pnb_config *c)
 {
     cJSON *o = cJSON_CreateObject();
     if (!o) return NULL;
     add_endpoint(o, "upstream", &c->upstream);
-    cJSON *l = cJSON_AddArrayToObject(o, "listen");
-    for (int i = 0; i < c->nlisten; i++) {
-        char buf[PNB_HOST_MAX + 32];
-        const pnb_listen *x = &c->listen[i];
-        const char *kind = x->kind == PNB_LISTEN_TEXT ? "text" : "binary";
-        if (strchr(x->host, ':')) snprintf(buf, sizeof buf, "%s:[%s]:%d", kind, x->host, x->port);
-        else snprintf(buf, sizeof buf, "%s:%s:%d", kind, x->host, x->port);
-        cJSON_AddItemToArray(l, cJSON_CreateString(buf));
+    if (c->upstream_udp) {
+        cJSON *u = cJSON_GetObjectItemCaseSensitive(o, "upstream");
+        char buf[PNB_HOST_MAX + 24];
+        snprintf(buf, sizeof buf, "udp://%s", u->valuestring);
+        cJSON_SetValuestring(u, buf);
     }
+    char lt[PNB_HOST_MAX + 32];
+    cJSON *l = cJSON_AddArrayToObject(o, "listen");
+    for (int i = 0; i < c->nlisten; i++)
+        cJSON_AddItemToArray(l, cJSON_CreateString(listen_text(&c->listen[i], 0, lt)));
+    cJSON *sd = cJSON_AddArrayToObject(o, "send");
+    for (int i = 0; i < c->nsend; i++)
+        cJSON_AddItemToArray(sd, cJSON_CreateString(listen_text(&c->send[i], 1, lt)));
     add_endpoint(o, "control", &c->control);
     /* The token itself is a secret: show only whether one is set. */
     cJSON_AddBoolToObject(o, "control_token_set", c->control_token[0] != '\0');

@@ -10,6 +10,7 @@
 #include "src/base/common.h"
 
 #define PNB_CONFIG_MAX_LISTEN 16
+#define PNB_CONFIG_MAX_SEND 16
 #define PNB_HOST_MAX 256
 #define PNB_TOKEN_MAX 256
 #define PNB_PATH_MAX 4096
@@ -51,6 +52,9 @@ typedef struct pnb_cue_at {
 
 typedef struct pnb_config {
     pnb_endpoint upstream;     /* default 127.0.0.1:7001, never "off" */
+    int upstream_udp;          /* 1: "udp://HOST:PORT", datagrams received there */
+    int nsend;                 /* UDP destinations ("send" "udp:HOST:PORT[:KIND]") */
+    pnb_listen send[PNB_CONFIG_MAX_SEND];
     int nlisten;               /* 0 turns every downstream listener off */
     pnb_listen listen[PNB_CONFIG_MAX_LISTEN];
     int listen_set;            /* 1 once a file or option set the list */

@@ -18,10 +18,14 @@ static const char usage[] =
     "pnbridge exactly as they would to Axis Neuron.\n"
     "\n"
     "Options (the command line wins over --config):\n"
-    "  --upstream HOST:PORT     Axis Neuron's BVH port (default 127.0.0.1:7001)\n"
+    "  --upstream HOST:PORT     Axis Neuron's BVH port (default 127.0.0.1:7001);\n"
+    "                           udp://HOST:PORT takes its UDP broadcast there\n"
     "  --listen KIND:HOST:PORT  a downstream listener, KIND text or binary;\n"
     "                           repeatable; 'off' for none (default\n"
     "                           text:0.0.0.0:7002 and binary:0.0.0.0:7003)\n"
+    "  --send udp:HOST:PORT[:binary|text]\n"
+    "                           also send each output frame as a UDP datagram\n"
+    "                           there (default text); repeatable\n"
     "  --control HOST:PORT|off  the JSON control channel (default 127.0.0.1:7010)\n"
     "  --control-token TOKEN    require {\"cmd\":\"auth\",\"token\":...} first; needed\n"
     "                           for a control channel off loopback\n"
@@ -67,12 +71,13 @@ static const char usage[] =
 
 enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
-    OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE
+    OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND
 };
 
 static const struct option opts[] = {
     {"upstream", required_argument, NULL, 'u'},
     {"listen", required_argument, NULL, 'l'},
+    {"send", required_argument, NULL, OPT_SEND},
     {"control", required_argument, NULL, 'c'},
     {"control-token", required_argument, NULL, 't'},
     {"http", required_argument, NULL, 'H'},
@@ -103,6 +108,7 @@ static const char *key_for(int c)
     switch (c) {
     case 'u': return "upstream";
     case 'l': return "listen";
+    case OPT_SEND: return "send";
     case 'c': return "control";
     case 't': return "control_token";
     case 'H': return "http";
