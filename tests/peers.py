@@ -38,6 +38,19 @@ def f32(tok):
     return struct.pack("<f", float(tok))
 
 
+def at_rate(ft, end, fn):
+    """Calls fn(k) for k = 0, 1, ... at one call per ft seconds (on an
+    absolute schedule, so it does not drift) until time end."""
+    t0 = time.time()
+    k = 0
+    while time.time() < end:
+        fn(k)
+        k += 1
+        delay = t0 + k * ft - time.time()
+        if delay > 0:
+            time.sleep(delay)
+
+
 def serve(port, seconds, conn_fn):
     """Accepts on HOST:port for seconds, each connection served by
     conn_fn(sock) on a thread of its own."""
@@ -82,18 +95,11 @@ def cmd_nul_server(port, seconds, bvh):
     "0 Avatarname \\0", the motion line verbatim, " ||\\r\\n\\0"."""
     _, ft = take(bvh)
     lines = motion_lines(bvh)
-    def conn(s, end):
-        t0 = time.time()
-        k = 0
-        while time.time() < end:
-            s.send(b"0 Avatarname \0")
-            s.send(lines[k % len(lines)].encode())
-            s.send(b" ||\r\n\0")
-            k += 1
-            delay = t0 + k * ft - time.time()
-            if delay > 0:
-                time.sleep(delay)
-    serve(port, seconds, conn)
+    def frame(s, k):
+        s.send(b"0 Avatarname \0")
+        s.send(lines[k % len(lines)].encode())
+        s.send(b" ||\r\n\0")
+    serve(port, seconds, lambda s, end: at_rate(ft, end, lambda k: frame(s, k)))
 
 
 def cmd_mock_server(port, seconds, bvh):
@@ -102,19 +108,12 @@ def cmd_mock_server(port, seconds, bvh):
     frame's first value spelled "nan" (a frame that must be dropped)."""
     _, ft = take(bvh)
     lines = motion_lines(bvh)
-    def conn(s, end):
-        t0 = time.time()
-        k = 0
-        while time.time() < end:
-            line = lines[k % len(lines)]
-            if k % 10 == 9:
-                line = "nan" + line[line.index(" "):]
-            s.send(b"mock_ID mock_name " + line.encode() + b" ||\n")
-            k += 1
-            delay = t0 + k * ft - time.time()
-            if delay > 0:
-                time.sleep(delay)
-    serve(port, seconds, conn)
+    def frame(s, k):
+        line = lines[k % len(lines)]
+        if k % 10 == 9:
+            line = "nan" + line[line.index(" "):]
+        s.send(b"mock_ID mock_name " + line.encode() + b" ||\n")
+    serve(port, seconds, lambda s, end: at_rate(ft, end, lambda k: frame(s, k)))
 
 
 def cmd_text_client(port, bvh, n):
@@ -170,7 +169,6 @@ def cmd_recv_client(port, n, min_whole):
     check(got == int(n), "recv client made %d of %s recvs" % (got, n))
     check(share >= float(min_whole), "%.3f of the recvs were one whole frame (want %s)"
           % (share, min_whole))
-    print("whole %d of %d" % (whole, got), file=sys.stderr)
     done()
 
 
@@ -182,19 +180,14 @@ def cmd_udp_send(port, bvh, seconds, split):
     _, ft = take(bvh)
     lines = motion_lines(bvh)
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    t0 = time.time()
-    k = 0
-    while time.time() < t0 + float(seconds):
+    def frame(k):
         d = b"0 Avatarname " + lines[k % len(lines)].encode() + b" ||\r\n"
         if split == "1" and len(d) > 1024:
             s.sendto(d[:1024], (HOST, int(port)))
             s.sendto(d[1024:], (HOST, int(port)))
         else:
             s.sendto(d, (HOST, int(port)))
-        k += 1
-        delay = t0 + k * ft - time.time()
-        if delay > 0:
-            time.sleep(delay)
+    at_rate(ft, time.time() + float(seconds), frame)
 
 
 def cmd_udp_recv(port, bvh, kind, n, ready):

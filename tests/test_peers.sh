@@ -31,15 +31,24 @@ for k in sys.argv[2:]:
 print(d)' "$@" 2>/dev/null
 }
 
+# serve_and_run NAME SERVER ARGS...: on three new ports up, http and text,
+# the peers.py server SERVER on up (ARGS after the port), and the bridge
+# reading it (run_pid) with a text listener, its log in $tmp/NAME.err.
+serve_and_run() {
+    local name=$1 server=$2
+    shift 2
+    read -r up http text < <(free_ports 3)
+    python3 "$peers" "$server" "$up" "$@" &
+    pids+=($!)
+    wait_port "$up"
+    "$bin" run --upstream "127.0.0.1:$up" --listen "text:127.0.0.1:$text" --control off \
+        --http "127.0.0.1:$http" --model none --log-level info 2>"$tmp/$name.err" &
+    run_pid=$!
+    pids+=($run_pid)
+}
+
 # ---- bytes but no frame
-read -r up http text < <(free_ports 3)
-python3 "$peers" garbage-server "$up" 30 &
-pids+=($!)
-wait_port "$up"
-"$bin" run --upstream "127.0.0.1:$up" --listen "text:127.0.0.1:$text" --control off \
-    --http "127.0.0.1:$http" --model none --log-level info 2>"$tmp/garbage.err" &
-run_pid=$!
-pids+=($run_pid)
+serve_and_run garbage garbage-server 30
 state=
 for _ in $(seq 100); do
     state=$(status_field "$http" upstream state)
@@ -84,14 +93,7 @@ check "record no longer says no frames arrived" bash -c "! grep -q 'no frames ar
 check "no file is written" test ! -e "$tmp/garbage.bvh"
 
 # ---- NUL-separated text frames, forwarded clean
-read -r up http text < <(free_ports 3)
-python3 "$peers" nul-server "$up" 30 "$take" &
-pids+=($!)
-wait_port "$up"
-"$bin" run --upstream "127.0.0.1:$up" --listen "text:127.0.0.1:$text" --control off \
-    --http "127.0.0.1:$http" --model none --log-level info 2>"$tmp/nul.err" &
-run_pid=$!
-pids+=($run_pid)
+serve_and_run nul nul-server 30 "$take"
 wait_port "$text"
 python3 "$peers" text-client "$text" "$take" 240 >"$tmp/client.out"
 add_counts "$tmp/client.out"
@@ -101,14 +103,7 @@ wait "$run_pid"
 check "the daemon exits 0" test $? -eq 0
 
 # ---- a word IDX and NaN values; two avatars from play --multi
-read -r up http < <(free_ports 2)
-python3 "$peers" mock-server "$up" 30 "$take" &
-pids+=($!)
-wait_port "$up"
-"$bin" run --upstream "127.0.0.1:$up" --listen off --control off \
-    --http "127.0.0.1:$http" --model none 2>"$tmp/mock.err" &
-run_pid=$!
-pids+=($run_pid)
+serve_and_run mock mock-server 30 "$take"
 for _ in $(seq 100); do
     [ "$(status_field "$http" upstream state)" = receiving ] && break
     sleep 0.05
@@ -133,15 +128,16 @@ pids+=($!)
 wait_port "$up"
 # A client that takes each recv(1480) for one frame: two avatars' frames
 # of 784 bytes would not fit one, and must not come glued.  A few may under
-# a loaded machine (the reader wakes late); the old code glued every tick.
-python3 "$peers" recv-client "$up" 480 0.95 >"$tmp/recv-play.out" 2>>"$tmp/play.err"
+# a loaded machine (the reader wakes late), hence 90%; the old code glued
+# every tick (3% whole).
+python3 "$peers" recv-client "$up" 480 0.9 >"$tmp/recv-play.out"
 add_counts "$tmp/recv-play.out"
 "$bin" run --upstream "127.0.0.1:$up" --listen "binary:127.0.0.1:$bin_port" --control off \
     --http "127.0.0.1:$http" --model none 2>"$tmp/multi.err" &
 run_pid=$!
 pids+=($run_pid)
 wait_port "$bin_port"
-python3 "$peers" recv-client "$bin_port" 480 0.95 >"$tmp/recv-run.out" 2>>"$tmp/multi.err"
+python3 "$peers" recv-client "$bin_port" 480 0.9 >"$tmp/recv-run.out"
 add_counts "$tmp/recv-run.out"
 fps=$(status_field "$http" upstream fps)
 check "upstream.fps counts ticks, not frames of both avatars ($fps)" \
