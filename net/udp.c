@@ -51,8 +51,10 @@ int net_udp_out_start(net_udp_out **out, uv_loop_t *loop, const pnb_listen *dest
     o->sock.data = o;
     /* An IPv6 destination needs an IPv6 socket; the first one decides. */
     struct sockaddr_storage any;
-    if (n > 0 && o->d[0].addr.ss_family == AF_INET6) uv_ip6_addr("::", 0, (struct sockaddr_in6 *)&any);
-    else uv_ip4_addr("0.0.0.0", 0, (struct sockaddr_in *)&any);
+    if (n > 0 && o->d[0].addr.ss_family == AF_INET6)
+        uv_ip6_addr("::", 0, (struct sockaddr_in6 *)&any);
+    else
+        uv_ip4_addr("0.0.0.0", 0, (struct sockaddr_in *)&any);
     rc = uv_udp_bind(&o->sock, (const struct sockaddr *)&any, 0);
     if (rc == 0) rc = uv_udp_set_broadcast(&o->sock, 1);
     if (rc != 0) {
