@@ -43,7 +43,8 @@ typedef struct strict {
     pnb_axis_decoder *dec;
     size_t n, cap;
     uint64_t *t;           /* each recv's return time */
-    uint8_t *whole;        /* each recv: 1 when it was exactly one whole frame */
+    uint8_t *whole;        /* each recv: its whole frames (at most 255), 0 when it held
+                            * anything but whole frames */
     size_t decoded;        /* frames the decoder made of the last recv */
     uint64_t t0;           /* when it started */
 } strict;
@@ -83,7 +84,8 @@ static void *strict_main(void *arg)
             if (!nt || !nw) break;
             s->cap = nc;
         }
-        s->whole[s->n] = r == FRAME_BYTES && s->decoded == 1;
+        int whole = s->decoded > 0 && (size_t)r == (size_t)s->decoded * FRAME_BYTES;
+        s->whole[s->n] = (uint8_t)(whole ? (s->decoded < 255 ? s->decoded : 255) : 0);
         s->t[s->n++] = now;
     }
     return NULL;
@@ -96,18 +98,31 @@ static size_t first_after(const uint64_t *t, size_t n, uint64_t at)
     return i;
 }
 
-/* Checks that every recv from a to b (times) was one whole frame. */
-static void check_whole(const strict *s, uint64_t a, uint64_t b, const char *what)
+/* Checks the recvs from a to b (times).  strict: every one was one whole
+ * frame (frames the splicer sends on its own clock).  Otherwise (frames
+ * driven by upstream's, which a loaded machine may send late and then two
+ * together) each held whole frames only, no more than were due since the
+ * recv before: 1 + the periods between them. */
+static void check_recvs(const strict *s, uint64_t a, uint64_t b, int strict_one,
+                        const char *what)
 {
     size_t i0 = first_after(s->t, s->n, a), i1 = first_after(s->t, s->n, b), bad = 0;
     for (size_t i = i0; i < i1; i++) {
-        if (s->whole[i]) continue;
+        double gap_ms = i ? (double)(s->t[i] - s->t[i - 1]) * 1e-6 : 0.0;
+        int due = 1 + (int)(gap_ms * 1e-3 * RATE);
+        if (s->whole[i] == 1 || (!strict_one && s->whole[i] > 0 && s->whole[i] <= due)) continue;
         if (!bad++)
-            printf("%s: a recv at %.3f s (%.2f ms after the one before) was not one whole "
-                   "frame\n", what, (double)(s->t[i] - s->t0) * 1e-9,
-                   i ? (double)(s->t[i] - s->t[i - 1]) * 1e-6 : 0.0);
+            printf("%s: a recv at %.3f s (%.2f ms after the one before) held %d whole frames "
+                   "(0: not whole frames only)\n", what, (double)(s->t[i] - s->t0) * 1e-9,
+                   gap_ms, s->whole[i]);
     }
-    CHECK_MSG(bad == 0, "%s: %zu of %zu recvs were not one whole frame", what, bad, i1 - i0);
+    CHECK_MSG(bad == 0, "%s: %zu of %zu recvs were not %s", what, bad, i1 - i0,
+              strict_one ? "one whole frame" : "whole frames no faster than due");
+}
+
+static void check_whole(const strict *s, uint64_t a, uint64_t b, const char *what)
+{
+    check_recvs(s, a, b, 1, what);
 }
 
 /* "source" of the first avatar in the bridge's status, into out. */
@@ -268,10 +283,11 @@ int main(void)
     CHECK(worst < 0.25 * cut);
     CHECK(live_again);
     CHECK_STR(again, "live");
-    /* The first frames back: the held pose once more, then the blend. */
-    if (st.n > back0) check_whole(&st, st.t[back0], st.t[back0] + 500 * MS, "back");
+    /* The first frames back: the held pose once more, then the blend, on
+     * upstream's clock. */
+    if (st.n > back0) check_recvs(&st, st.t[back0], st.t[back0] + 500 * MS, 0, "back");
     size_t late = 0;
-    for (size_t i = 0; i < st.n; i++) late += !st.whole[i];
+    for (size_t i = 0; i < st.n; i++) late += st.whole[i] != 1;
     printf("recvs not one whole frame over the whole run (live frames included, which a loaded "
            "machine may deliver together): %zu of %zu\n", late, st.n);
 
