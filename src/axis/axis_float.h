@@ -182,6 +182,19 @@ static const uint32_t pow10_u32[8] = {1, 10, 100, 1000, 10000, 100000, 1000000, 
 
 static const double inv_pow10[8] = {1, 1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7};
 
+/* m / 10^nf as the float nearest to it, negated when neg: one multiply by
+ * the double nearest 10^-nf, and the exact division only when that product
+ * lies so close to a float's rounding boundary that its error could matter. */
+HOT_INLINE float scaled_float(uint64_t m, int nf, unsigned neg)
+{
+    double d = (double)(int64_t)m * inv_pow10[nf];
+    uint64_t bits;
+    memcpy(&bits, &d, sizeof bits);
+    if (((bits & 0x1FFFFFFFu) - 0x0FFFFFFCu) <= 8u) d = (double)(int64_t)m / pow10_exact[nf];
+    float f = (float)d;
+    return neg ? -f : f;
+}
+
 /* The common token "[-]ddd[.ddd]" with under 8 digits on each side, read
  * 8 bytes at a time with no bounds checks (the caller guarantees 24 bytes).
  * The value x = m / 10^nf is taken as d = m * 10^-nf, which lies within 2
@@ -212,12 +225,7 @@ HOT_INLINE int swar_float(const uint8_t *p, float *out, const uint8_t **end, int
     if (ni + nf == 0 || (*p | 0x20) == 'e') return -1;
     *end = p;
     *dec = nf;
-    double d = (double)(int64_t)m * inv_pow10[nf];
-    uint64_t bits;
-    memcpy(&bits, &d, sizeof bits);
-    if (((bits & 0x1FFFFFFFu) - 0x0FFFFFFCu) <= 8u) d = (double)(int64_t)m / pow10_exact[nf];
-    float f = (float)d;
-    *out = neg ? -f : f;
+    *out = scaled_float(m, nf, neg);
     return 1;
 }
 #if PNB_AXIS_SSE2
@@ -252,12 +260,7 @@ HOT_INLINE int sse_float(__m128i x, const uint8_t *p, unsigned tl, float *out, i
         m = (uint64_t)digits_value(t, ni) * pow10_u32[nf] +
             digits_value(ld64le(p + dp + 1) ^ 0x3030303030303030ull, nf);
     }
-    double d = (double)(int64_t)m * inv_pow10[nf];
-    uint64_t bits;
-    memcpy(&bits, &d, sizeof bits);
-    if (((bits & 0x1FFFFFFFu) - 0x0FFFFFFCu) <= 8u) d = (double)(int64_t)m / pow10_exact[nf];
-    float f = (float)d;
-    *out = neg ? -f : f;
+    *out = scaled_float(m, nf, neg);
     return 1;
 }
 #endif
