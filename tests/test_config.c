@@ -98,6 +98,37 @@ int main(void)
     expect_error("{\"send\":[\"udp:1.2.3.4\"]}", "send: bad address");
     expect_error("{\"send\":\"udp:1.2.3.4:1\"}", "send: expected an array");
 
+    /* OSC: destinations, rate, format and datagram size round-trip. */
+    pnb_config o;
+    pnb_config_defaults(&o);
+    CHECK_INT(o.nosc, 0);
+    CHECK_INT(o.osc_datagram, 1472);
+    CHECK_INT(parse(&o, "{\"osc\":[\"127.0.0.1:9000\",\"[::1]:9001\"],\"osc_rate\":30,"
+                        "\"osc_format\":\"quat\",\"osc_datagram\":8192}", &err), 0);
+    CHECK_INT(o.nosc, 2);
+    CHECK_STR(o.osc[1].host, "::1");
+    CHECK_INT(o.osc[1].port, 9001);
+    CHECK_NEAR(o.osc_rate, 30, 0);
+    CHECK_INT(o.osc_quat, 1);
+    CHECK_INT(o.osc_datagram, 8192);
+    char *oj = pnb_config_to_json(&o);
+    CHECK(oj && strstr(oj, "\"[::1]:9001\"") && strstr(oj, "\"quat\""));
+    pnb_config o2;
+    pnb_config_defaults(&o2);
+    CHECK_MSG(oj && parse(&o2, oj, &err) == 0, "%s", err.msg);
+    CHECK_INT(o2.nosc, 2);
+    CHECK_INT(o2.osc_datagram, 8192);
+    CHECK_INT(o2.osc_quat, 1);
+    free(oj);
+    CHECK_INT(pnb_config_set(&o2, "osc", "10.0.0.9:9002", &err), 0);
+    CHECK_INT(o2.nosc, 3);
+    expect_error("{\"osc\":[\"1.2.3.4\"]}", "osc: bad address");
+    expect_error("{\"osc\":\"1.2.3.4:1\"}", "osc: expected an array");
+    expect_error("{\"osc_rate\":-1}", "osc_rate: bad value");
+    expect_error("{\"osc_format\":\"matrix\"}", "osc_format: bad value");
+    expect_error("{\"osc_datagram\":100}", "osc_datagram: bad value");
+    expect_error("{\"osc_datagram\":1000.5}", "osc_datagram: expected a whole number");
+
     /* Errors name the key. */
     expect_error("{\"upstrem\":\"1.2.3.4:1\"}", "unknown key 'upstrem'");
     expect_error("{\"upstream\":7001}", "upstream: expected a string");

@@ -34,6 +34,7 @@ void pnb_config_defaults(pnb_config *c)
     c->gap_ms = 500.0;
     c->blend_ms = 500.0;
     c->hold_ms = 1000.0;
+    c->osc_datagram = PNB_OSC_DATAGRAM_DEFAULT;
 }
 
 static int segment_name_ok(const char *s)
@@ -185,6 +186,36 @@ static int parse_send(pnb_config *c, const char *v, pnb_err *err)
     return 0;
 }
 
+/* The OSC keys: "osc" appends a destination, the others set its options. */
+static int set_osc(pnb_config *c, const char *key, const char *v, pnb_err *err)
+{
+    if (strcmp(key, "osc") == 0) {
+        if (c->nosc >= PNB_CONFIG_MAX_OSC)
+            return pnb_err_set(err, "osc: at most %d destinations", PNB_CONFIG_MAX_OSC);
+        if (parse_endpoint(key, v, 0, &c->osc[c->nosc], err) != 0) return -1;
+        c->nosc++;
+        return 0;
+    }
+    if (strcmp(key, "osc_rate") == 0) {
+        double hz;
+        if (pnb_parse_double(v, 0.0, 1000.0, &hz) != 0)
+            return pnb_err_set(err, "osc_rate: bad value '%s' (0 to 1000 Hz, 0 for no cap)", v);
+        c->osc_rate = hz;
+        return 0;
+    }
+    if (strcmp(key, "osc_format") == 0) {
+        if (strcmp(v, "euler") == 0) c->osc_quat = 0;
+        else if (strcmp(v, "quat") == 0) c->osc_quat = 1;
+        else return pnb_err_set(err, "osc_format: bad value '%s' (euler or quat)", v);
+        return 0;
+    }
+    long n;
+    if (pnb_parse_int(v, 512, 65507, &n) != 0)
+        return pnb_err_set(err, "osc_datagram: bad value '%s' (512 to 65507 bytes)", v);
+    c->osc_datagram = (int)n;
+    return 0;
+}
+
 static const char *level_names[] = {"error", "warn", "info", "debug"};
 
 const char *pnb_log_level_name(pnb_log_level l)
@@ -199,6 +230,9 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
         return parse_endpoint(key, c->upstream_udp ? v + 6 : v, 0, &c->upstream, err);
     }
     if (strcmp(key, "send") == 0) return parse_send(c, v, err);
+    if (strcmp(key, "osc") == 0 || strcmp(key, "osc_rate") == 0 ||
+        strcmp(key, "osc_format") == 0 || strcmp(key, "osc_datagram") == 0)
+        return set_osc(c, key, v, err);
     if (strcmp(key, "control") == 0) return parse_endpoint(key, v, 1, &c->control, err);
     if (strcmp(key, "http") == 0) return parse_endpoint(key, v, 1, &c->http, err);
     if (strcmp(key, "listen") == 0) return parse_listen(c, v, err);
@@ -306,7 +340,8 @@ static int is_number_key(const char *k)
     return strcmp(k, "ring_seconds") == 0 || strcmp(k, "max_clients") == 0 ||
            strcmp(k, "gap_ms") == 0 || strcmp(k, "blend_ms") == 0 ||
            strcmp(k, "lookahead_ms") == 0 || strcmp(k, "hold_ms") == 0 ||
-           strcmp(k, "schedule_repeat") == 0;
+           strcmp(k, "schedule_repeat") == 0 || strcmp(k, "osc_rate") == 0 ||
+           strcmp(k, "osc_datagram") == 0;
 }
 
 static int is_known_key(const char *k)
@@ -315,7 +350,8 @@ static int is_known_key(const char *k)
                                  "ring_seconds", "log_level", "max_clients", "record_dir",
                                  "control_token_set", "model", "library", "gap_ms",
                                  "blend_ms", "lookahead_ms", "hold_ms", "transition_start",
-                                 "mirror", "reverse", "arm", "send", "schedule", "schedule_repeat"};
+                                 "mirror", "reverse", "arm", "send", "schedule", "schedule_repeat",
+                                 "osc", "osc_rate", "osc_format", "osc_datagram"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
         if (strcmp(k, keys[i]) == 0) return 1;
     return 0;
@@ -379,15 +415,15 @@ int pnb_config_parse_json(pnb_config *c, const char *text, size_t len, const cha
                                                    "\"segment\": NAME, \"avatar\": NAME}");
                 }
             }
-        } else if (strcmp(k, "send") == 0) {
+        } else if (strcmp(k, "send") == 0 || strcmp(k, "osc") == 0) {
             if (!cJSON_IsArray(it)) {
-                rc = pnb_err_set(err, "%s: send: expected an array of strings", name);
+                rc = pnb_err_set(err, "%s: %s: expected an array of strings", name, k);
                 goto done;
             }
-            c->nsend = 0;
+            *(k[0] == 's' ? &c->nsend : &c->nosc) = 0;
             for (const cJSON *e = it->child; e && rc == 0; e = e->next)
                 rc = cJSON_IsString(e) ? pnb_config_set(c, k, e->valuestring, err)
-                                       : pnb_err_set(err, "%s: send: expected strings", name);
+                                       : pnb_err_set(err, "%s: %s: expected strings", name, k);
         } else if (strcmp(k, "listen") == 0) {
             if (cJSON_IsString(it)) {
                 if (strcmp(it->valuestring, "off") != 0) {
@@ -416,10 +452,10 @@ int pnb_config_parse_json(pnb_config *c, const char *text, size_t len, const cha
                 rc = pnb_err_set(err, "%s: %s: expected a number", name, k);
                 goto done;
             }
-            snprintf(buf, sizeof buf, strcmp(k, "max_clients") == 0 ? "%.0f" : "%.17g",
-                     it->valuedouble);
-            if (strcmp(k, "max_clients") == 0 && it->valuedouble != (double)(long)it->valuedouble) {
-                rc = pnb_err_set(err, "%s: max_clients: expected a whole number", name);
+            int whole = strcmp(k, "max_clients") == 0 || strcmp(k, "osc_datagram") == 0;
+            snprintf(buf, sizeof buf, whole ? "%.0f" : "%.17g", it->valuedouble);
+            if (whole && it->valuedouble != (double)(long)it->valuedouble) {
+                rc = pnb_err_set(err, "%s: %s: expected a whole number", name, k);
                 goto done;
             }
             rc = pnb_config_set(c, k, buf, err);
@@ -489,16 +525,19 @@ int pnb_config_validate(const pnb_config *c, pnb_err *err)
     return 0;
 }
 
+/* "HOST:PORT" ("[HOST]:PORT" for IPv6) or "off", into buf (PNB_HOST_MAX + 16). */
+static const char *endpoint_text(const pnb_endpoint *e, char *buf)
+{
+    if (!e->enabled) return "off";
+    if (strchr(e->host, ':')) snprintf(buf, PNB_HOST_MAX + 16, "[%s]:%d", e->host, e->port);
+    else snprintf(buf, PNB_HOST_MAX + 16, "%s:%d", e->host, e->port);
+    return buf;
+}
+
 static void add_endpoint(cJSON *o, const char *key, const pnb_endpoint *e)
 {
     char buf[PNB_HOST_MAX + 16];
-    if (!e->enabled) {
-        cJSON_AddStringToObject(o, key, "off");
-        return;
-    }
-    if (strchr(e->host, ':')) snprintf(buf, sizeof buf, "[%s]:%d", e->host, e->port);
-    else snprintf(buf, sizeof buf, "%s:%d", e->host, e->port);
-    cJSON_AddStringToObject(o, key, buf);
+    cJSON_AddStringToObject(o, key, endpoint_text(e, buf));
 }
 
 static const char *avg_name(int mode)
@@ -535,6 +574,12 @@ char *pnb_config_to_json(const pnb_config *c)
     cJSON *sd = cJSON_AddArrayToObject(o, "send");
     for (int i = 0; i < c->nsend; i++)
         cJSON_AddItemToArray(sd, cJSON_CreateString(listen_text(&c->send[i], 1, lt)));
+    cJSON *osc = cJSON_AddArrayToObject(o, "osc");
+    for (int i = 0; i < c->nosc; i++)
+        cJSON_AddItemToArray(osc, cJSON_CreateString(endpoint_text(&c->osc[i], lt)));
+    cJSON_AddNumberToObject(o, "osc_rate", c->osc_rate);
+    cJSON_AddStringToObject(o, "osc_format", c->osc_quat ? "quat" : "euler");
+    cJSON_AddNumberToObject(o, "osc_datagram", c->osc_datagram);
     add_endpoint(o, "control", &c->control);
     /* The token itself is a secret: show only whether one is set. */
     cJSON_AddBoolToObject(o, "control_token_set", c->control_token[0] != '\0');

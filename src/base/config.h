@@ -11,6 +11,8 @@
 
 #define PNB_CONFIG_MAX_LISTEN 16
 #define PNB_CONFIG_MAX_SEND 16
+#define PNB_CONFIG_MAX_OSC 16
+#define PNB_OSC_DATAGRAM_DEFAULT 1472 /* a 1500-byte Ethernet MTU less IP and UDP */
 #define PNB_HOST_MAX 256
 #define PNB_TOKEN_MAX 256
 #define PNB_PATH_MAX 4096
@@ -55,6 +57,12 @@ typedef struct pnb_config {
     int upstream_udp;          /* 1: "udp://HOST:PORT", datagrams received there */
     int nsend;                 /* UDP destinations ("send" "udp:HOST:PORT[:KIND]") */
     pnb_listen send[PNB_CONFIG_MAX_SEND];
+    int nosc;                  /* OSC destinations ("osc" "HOST:PORT"), net/osc.h */
+    pnb_endpoint osc[PNB_CONFIG_MAX_OSC];
+    double osc_rate;           /* > 0: at most this many frames a second per avatar and
+                                  destination, the rest dropped; 0 (default) all */
+    int osc_quat;              /* "osc_format": 0 euler (default), 1 quat */
+    int osc_datagram;          /* the largest OSC datagram in bytes (512 to 65507) */
     int nlisten;               /* 0 turns every downstream listener off */
     pnb_listen listen[PNB_CONFIG_MAX_LISTEN];
     int listen_set;            /* 1 once a file or option set the list */
