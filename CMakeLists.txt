@@ -63,6 +63,7 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBUV REQUIRED IMPORTED_TARGET libuv)
 pkg_check_modules(CJSON REQUIRED IMPORTED_TARGET libcjson)
 pkg_check_modules(OPENBLAS REQUIRED IMPORTED_TARGET openblas)
+pkg_check_modules(LIBLO REQUIRED IMPORTED_TARGET liblo)
 find_library(MATH_LIB m)
 find_package(Threads REQUIRED)
 
@@ -113,6 +114,9 @@ target_link_libraries(pnbmodel PUBLIC pnbcore PRIVATE PkgConfig::OPENBLAS)
 add_library(pnbnet STATIC ${PNB_NET_SOURCES})
 target_include_directories(pnbnet PRIVATE ${PNB_ROOT_net})
 target_link_libraries(pnbnet PUBLIC pnbcore PkgConfig::LIBUV Threads::Threads)
+# liblo serialises the OSC output (net/osc.c) and, like OpenBLAS for the
+# model, is net's alone: its headers are not passed on.
+target_link_libraries(pnbnet PRIVATE PkgConfig::LIBLO)
 
 # The viewer's page (net/www/*) is compiled into pnbnet, so the binary serves
 # it with no files at run time; regenerated whenever a file there changes.

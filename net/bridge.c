@@ -15,6 +15,7 @@
 #include "net/daemon.h"
 #include "net/fanout.h"
 #include "net/http.h"
+#include "net/osc.h"
 #include "net/splicer.h"
 #include "net/udp.h"
 #include "net/upstream.h"
@@ -56,6 +57,7 @@ struct net_bridge {
     net_upstream *up;
     net_fanout *fan;
     net_udp_out *udp;         /* --send destinations, or NULL */
+    net_osc *osc;             /* --osc destinations, or NULL */
     net_control *ctl;
     net_http *http;
     net_splicer *splice;
@@ -314,6 +316,7 @@ static void publish_out(net_bridge *b, int id, const pnb_axis_frame *f, const fl
     record_frame(b, o.avatar_name, &o, now);
     net_fanout_publish(b->fan, &o, now);
     if (b->udp) net_udp_out_send(b->udp, &o);
+    if (b->osc) net_osc_send(b->osc, &o, now);
     viewer_publish(b, &o, pnb_splice_source_name(st), now);
     char ev[512];
     while (net_splicer_next_event(b->splice, ev, sizeof ev)) net_viewer_event(b->http, ev);
@@ -476,6 +479,16 @@ cJSON *net_bridge_status_json(net_bridge *b)
         cJSON_AddNumberToObject(u, "datagrams", (double)us->datagrams);
         cJSON_AddNumberToObject(u, "dropped", (double)us->dropped);
     }
+    if (b->osc) {
+        const net_osc_stats *os = net_osc_get_stats(b->osc);
+        cJSON *u = cJSON_AddObjectToObject(o, "osc_out");
+        cJSON_AddNumberToObject(u, "destinations", b->cfg.nosc);
+        cJSON_AddNumberToObject(u, "frames", (double)os->frames);
+        cJSON_AddNumberToObject(u, "datagrams", (double)os->datagrams);
+        cJSON_AddNumberToObject(u, "dropped_rate", (double)os->dropped_rate);
+        cJSON_AddNumberToObject(u, "dropped_send", (double)os->dropped_send);
+        cJSON_AddNumberToObject(u, "skipped", (double)os->skipped);
+    }
     cJSON_AddNumberToObject(o, "drops", (double)b->stats.client_drops);
     cJSON *d = cJSON_AddObjectToObject(o, "disconnects");
     for (int r = 0; r < NET_DISC_NREASONS; r++)
@@ -627,6 +640,11 @@ void net_bridge_stop(net_bridge *b)
         net_udp_out_close(b->udp, on_module_closed, b);
         b->udp = NULL;
     }
+    if (b->osc) {
+        b->pending++;
+        net_osc_close(b->osc, on_module_closed, b);
+        b->osc = NULL;
+    }
     if (b->splice) {
         b->pending++;
         net_splicer_close(b->splice, on_module_closed, b);
@@ -774,6 +792,10 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
     if (b->cfg.nsend > 0 &&
         net_udp_out_start(&b->udp, &b->loop, b->cfg.send, b->cfg.nsend, err) != 0) {
         b->udp = NULL;
+        goto fail;
+    }
+    if (b->cfg.nosc > 0 && net_osc_start(&b->osc, &b->loop, &b->cfg, err) != 0) {
+        b->osc = NULL;
         goto fail;
     }
     net_upstream_cbs cbs = {b, on_frame, on_state, on_connect};

@@ -26,6 +26,14 @@ static const char usage[] =
     "  --send udp:HOST:PORT[:binary|text]\n"
     "                           also send each output frame as a UDP datagram\n"
     "                           there (default text); repeatable\n"
+    "  --osc HOST:PORT          also send each output frame as OSC bundles over\n"
+    "                           UDP there (README \"OSC\"); repeatable\n"
+    "  --osc-rate HZ            at most HZ frames a second per avatar to each OSC\n"
+    "                           destination, the others dropped (default 0: all)\n"
+    "  --osc-format euler|quat  bone rotations as the frame's Euler angles in its\n"
+    "                           channel order (default) or as w, x, y, z\n"
+    "  --osc-datagram BYTES     the largest OSC datagram; a frame is split into\n"
+    "                           more bundles beyond it (512 to 65507, default 1472)\n"
     "  --control HOST:PORT|off  the JSON control channel (default 127.0.0.1:7010)\n"
     "  --control-token TOKEN    require {\"cmd\":\"auth\",\"token\":...} first; needed\n"
     "                           for a control channel off loopback\n"
@@ -71,13 +79,18 @@ static const char usage[] =
 
 enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
-    OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND
+    OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND,
+    OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM
 };
 
 static const struct option opts[] = {
     {"upstream", required_argument, NULL, 'u'},
     {"listen", required_argument, NULL, 'l'},
     {"send", required_argument, NULL, OPT_SEND},
+    {"osc", required_argument, NULL, OPT_OSC},
+    {"osc-rate", required_argument, NULL, OPT_OSC_RATE},
+    {"osc-format", required_argument, NULL, OPT_OSC_FORMAT},
+    {"osc-datagram", required_argument, NULL, OPT_OSC_DATAGRAM},
     {"control", required_argument, NULL, 'c'},
     {"control-token", required_argument, NULL, 't'},
     {"http", required_argument, NULL, 'H'},
@@ -109,6 +122,10 @@ static const char *key_for(int c)
     case 'u': return "upstream";
     case 'l': return "listen";
     case OPT_SEND: return "send";
+    case OPT_OSC: return "osc";
+    case OPT_OSC_RATE: return "osc_rate";
+    case OPT_OSC_FORMAT: return "osc_format";
+    case OPT_OSC_DATAGRAM: return "osc_datagram";
     case 'c': return "control";
     case 't': return "control_token";
     case 'H': return "http";
