@@ -17,6 +17,7 @@
 typedef struct dest {
     uv_udp_t sock;
     struct sockaddr_storage addr;
+    uint64_t period_ns;       /* its rate cap's period; 0 for none */
     int open;                 /* 1 once sock is initialised */
 } dest;
 
@@ -34,7 +35,6 @@ struct net_osc {
     dest d[PNB_CONFIG_MAX_OSC];
     int n;
     int closing;              /* sockets still to close */
-    uint64_t period_ns;       /* 0: no rate cap */
     pnb_osc_rot rot;
     size_t datagram;
     pnb_skeleton skel[2];     /* PN, without and with displacement */
@@ -120,7 +120,6 @@ int net_osc_start(net_osc **out, uv_loop_t *loop, const pnb_config *cfg, pnb_err
     if (cfg->nosc > PNB_CONFIG_MAX_OSC) return pnb_err_set(err, "osc: too many destinations");
     net_osc *o = calloc(1, sizeof *o);
     if (!o) return pnb_err_code(err, PNB_E_NOMEM, "osc: out of memory");
-    o->period_ns = cfg->osc_rate > 0 ? (uint64_t)(1e9 / cfg->osc_rate) : 0;
     o->rot = cfg->osc_quat ? PNB_OSC_QUAT : PNB_OSC_EULER;
     o->datagram = cfg->osc_datagram > DGRAM_MAX ? DGRAM_MAX : (size_t)cfg->osc_datagram;
     if (pnb_skeleton_builtin(&o->skel[0], PNB_SKEL_PN, PNB_LAYOUT_NODISP, err) != 0 ||
@@ -133,11 +132,14 @@ int net_osc_start(net_osc **out, uv_loop_t *loop, const pnb_config *cfg, pnb_err
         pnb_err_code(err, PNB_E_NOMEM, "osc: out of memory");
         goto fail;
     }
-    for (o->n = 0; o->n < cfg->nosc; o->n++)
+    for (o->n = 0; o->n < cfg->nosc; o->n++) {
+        double hz = cfg->osc_dest_rate[o->n] >= 0 ? cfg->osc_dest_rate[o->n] : cfg->osc_rate;
+        o->d[o->n].period_ns = hz > 0 ? (uint64_t)(1e9 / hz) : 0;
         if (open_dest(o, loop, &o->d[o->n], &cfg->osc[o->n], err) != 0) {
             o->n++; /* its socket, if open, is closed with the others */
             goto fail;
         }
+    }
     *out = o;
     return 0;
 fail:
@@ -178,12 +180,12 @@ static avatar *find_avatar(net_osc *o, const char *name, int layout)
  * frames on a jittery clock at a multiple of the cap are not dropped in
  * turn; after a pause the schedule starts again from now, never with a
  * burst. */
-static int rate_allows(const net_osc *o, uint64_t *next, uint64_t now)
+static int rate_allows(uint64_t period, uint64_t *next, uint64_t now)
 {
-    if (o->period_ns == 0) return 1;
-    if (*next != 0 && now + o->period_ns / 8 < *next) return 0;
-    if (*next == 0 || now > *next + o->period_ns) *next = now + o->period_ns;
-    else *next += o->period_ns;
+    if (period == 0) return 1;
+    if (*next != 0 && now + period / 8 < *next) return 0;
+    if (*next == 0 || now > *next + period) *next = now + period;
+    else *next += period;
     return 1;
 }
 
@@ -280,7 +282,7 @@ void net_osc_send(net_osc *o, const pnb_axis_frame *f, uint64_t now_ns)
     a->count++;
     int due[PNB_CONFIG_MAX_OSC], ndue = 0;
     for (int i = 0; i < o->n; i++) {
-        if (rate_allows(o, &a->next_due[i], now_ns)) due[ndue++] = i;
+        if (rate_allows(o->d[i].period_ns, &a->next_due[i], now_ns)) due[ndue++] = i;
         else o->stats.dropped_rate++;
     }
     if (ndue == 0) return;

@@ -13,7 +13,8 @@
  *
  * Nothing is queued: a datagram the socket cannot take at once is dropped
  * and counted, and a frame that comes sooner than a destination's rate
- * cap allows (osc_rate, per avatar and destination) is not built for it.
+ * cap allows (its own from "HOST:PORT@HZ", else osc_rate; per avatar) is
+ * not built for it.
  * The skeleton is the built-in PN one of the frame's layout (180 or 354
  * values, plus 6 reference values or not), as the recorder and the viewer
  * take it; frames of any other length are skipped and counted.

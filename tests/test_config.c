@@ -120,8 +120,15 @@ int main(void)
     CHECK_INT(o2.osc_datagram, 8192);
     CHECK_INT(o2.osc_quat, 1);
     free(oj);
-    CHECK_INT(pnb_config_set(&o2, "osc", "10.0.0.9:9002", &err), 0);
+    CHECK_INT(pnb_config_set(&o2, "osc", "10.0.0.9:9002@12.5", &err), 0);
     CHECK_INT(o2.nosc, 3);
+    CHECK_NEAR(o2.osc_dest_rate[0], -1, 0);
+    CHECK_NEAR(o2.osc_dest_rate[2], 12.5, 0);
+    CHECK_STR(o2.osc[2].host, "10.0.0.9");
+    oj = pnb_config_to_json(&o2);
+    CHECK(oj && strstr(oj, "\"10.0.0.9:9002@12.5\""));
+    free(oj);
+    expect_error("{\"osc\":[\"1.2.3.4:5@fast\"]}", "osc: bad rate in '1.2.3.4:5@fast'");
     expect_error("{\"osc\":[\"1.2.3.4\"]}", "osc: bad address");
     expect_error("{\"osc\":\"1.2.3.4:1\"}", "osc: expected an array");
     expect_error("{\"osc_rate\":-1}", "osc_rate: bad value");

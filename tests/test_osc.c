@@ -4,7 +4,7 @@
  * bundle within --osc-datagram and filled as far as it goes, Euler
  * rotations equal to the file's values, global positions equal to the
  * tests' own FK (tests/support/fk_ref.h), quaternions equal to the local
- * rotations of that FK, the rate cap per destination, and bad options
+ * rotations of that FK, the rate caps per destination, and bad options
  * refused with one line.  Skips without oscdump or the shared data. */
 #include <math.h>
 
@@ -363,14 +363,15 @@ int main(void)
     /* Bad options: one clear line, exit 2. */
     check_refused("--osc", "nohost", "osc: bad address 'nohost'");
     check_refused("--osc", "127.0.0.1:70000", "osc: bad address");
+    check_refused("--osc", "127.0.0.1:9000@-1", "osc: bad rate");
     check_refused("--osc-rate", "-5", "osc_rate: bad value '-5'");
     check_refused("--osc-rate", "fast", "osc_rate: bad value 'fast'");
     check_refused("--osc-format", "matrix", "osc_format: bad value 'matrix'");
     check_refused("--osc-datagram", "100", "osc_datagram: bad value '100'");
 
     /* Two takes upstream; three bridges: Euler at the default datagram
-     * size, quaternions in one bundle a frame, and the 30 Hz cap to two
-     * destinations. */
+     * size, quaternions in one bundle a frame, and two destinations, one
+     * capped at 30 Hz by its own @30, one at --osc-rate's 60 Hz. */
     pc_proc play1, play2, dump_e, dump_q, dump_r1, dump_r2, run_e, run_q, run_r;
     const char *p1[] = {"play", "--port", "0", "--format", "binary", "--loop", "--avatar", AVATAR,
                         nodisp, NULL};
@@ -397,8 +398,10 @@ int main(void)
     const char *ae[] = {RUN_COMMON, "--upstream", up1, "--osc", d[0], NULL};
     const char *aq[] = {RUN_COMMON, "--upstream", up2, "--osc", d[1], "--osc-format", "quat",
                         "--osc-datagram", "65507", NULL};
-    const char *ar[] = {RUN_COMMON, "--upstream", up1, "--osc", d[2], "--osc", d[3],
-                        "--osc-rate", "30", "--osc-datagram", "65507", NULL};
+    char d30[80];
+    snprintf(d30, sizeof d30, "%s@30", d[2]);
+    const char *ar[] = {RUN_COMMON, "--upstream", up1, "--osc", d30, "--osc", d[3],
+                        "--osc-rate", "60", "--osc-datagram", "65507", NULL};
     CHECK_INT(pc_spawn(&run_e, "osc-run-euler", ae, 0), 0);
     CHECK_INT(pc_spawn(&run_q, "osc-run-quat", aq, 0), 0);
     CHECK_INT(pc_spawn(&run_r, "osc-run-rate", ar, 0), 0);
@@ -438,9 +441,9 @@ int main(void)
     CHECK_MSG(single, "quat: a frame that fits in one datagram was split");
     check_quat_values(&dq, &mo_disp);
 
-    check_layout(&dr1, &pn_nodisp, "fff", 65507, "rate 30, first");
-    check_rate(&dr1, 120, 30, "rate 30, first destination");
-    check_rate(&dr2, 120, 30, "rate 30, second destination");
+    check_layout(&dr1, &pn_nodisp, "fff", 65507, "rate 30");
+    check_rate(&dr1, 120, 30, "@30");
+    check_rate(&dr2, 120, 60, "--osc-rate 60");
 
     free(de.b);
     free(dq.b);

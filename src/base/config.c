@@ -189,15 +189,23 @@ static int parse_send(pnb_config *c, const char *v, pnb_err *err)
 /* The OSC keys: "osc" appends a destination, the others set its options. */
 static int set_osc(pnb_config *c, const char *key, const char *v, pnb_err *err)
 {
+    double hz = -1;
     if (strcmp(key, "osc") == 0) {
         if (c->nosc >= PNB_CONFIG_MAX_OSC)
             return pnb_err_set(err, "osc: at most %d destinations", PNB_CONFIG_MAX_OSC);
-        if (parse_endpoint(key, v, 0, &c->osc[c->nosc], err) != 0) return -1;
-        c->nosc++;
+        char hp[PNB_HOST_MAX + 32];
+        snprintf(hp, sizeof hp, "%s", v);
+        char *at = strrchr(hp, '@');
+        if (at) {
+            *at = '\0';
+            if (pnb_parse_double(at + 1, 0.0, 1000.0, &hz) != 0)
+                return pnb_err_set(err, "osc: bad rate in '%s' (HOST:PORT@HZ, 0 to 1000 Hz)", v);
+        }
+        if (parse_endpoint(key, hp, 0, &c->osc[c->nosc], err) != 0) return -1;
+        c->osc_dest_rate[c->nosc++] = hz;
         return 0;
     }
     if (strcmp(key, "osc_rate") == 0) {
-        double hz;
         if (pnb_parse_double(v, 0.0, 1000.0, &hz) != 0)
             return pnb_err_set(err, "osc_rate: bad value '%s' (0 to 1000 Hz, 0 for no cap)", v);
         c->osc_rate = hz;
@@ -575,8 +583,12 @@ char *pnb_config_to_json(const pnb_config *c)
     for (int i = 0; i < c->nsend; i++)
         cJSON_AddItemToArray(sd, cJSON_CreateString(listen_text(&c->send[i], 1, lt)));
     cJSON *osc = cJSON_AddArrayToObject(o, "osc");
-    for (int i = 0; i < c->nosc; i++)
-        cJSON_AddItemToArray(osc, cJSON_CreateString(endpoint_text(&c->osc[i], lt)));
+    for (int i = 0; i < c->nosc; i++) {
+        endpoint_text(&c->osc[i], lt);
+        if (c->osc_dest_rate[i] >= 0)
+            snprintf(lt + strlen(lt), sizeof lt - strlen(lt), "@%.17g", c->osc_dest_rate[i]);
+        cJSON_AddItemToArray(osc, cJSON_CreateString(lt));
+    }
     cJSON_AddNumberToObject(o, "osc_rate", c->osc_rate);
     cJSON_AddStringToObject(o, "osc_format", c->osc_quat ? "quat" : "euler");
     cJSON_AddNumberToObject(o, "osc_datagram", c->osc_datagram);

@@ -57,8 +57,10 @@ typedef struct pnb_config {
     int upstream_udp;          /* 1: "udp://HOST:PORT", datagrams received there */
     int nsend;                 /* UDP destinations ("send" "udp:HOST:PORT[:KIND]") */
     pnb_listen send[PNB_CONFIG_MAX_SEND];
-    int nosc;                  /* OSC destinations ("osc" "HOST:PORT"), net/osc.h */
+    int nosc;                  /* OSC destinations ("osc" "HOST:PORT[@HZ]"), net/osc.h */
     pnb_endpoint osc[PNB_CONFIG_MAX_OSC];
+    double osc_dest_rate[PNB_CONFIG_MAX_OSC]; /* a destination's own cap ("HOST:PORT@HZ"),
+                                  or -1 for osc_rate */
     double osc_rate;           /* > 0: at most this many frames a second per avatar and
                                   destination, the rest dropped; 0 (default) all */
     int osc_quat;              /* "osc_format": 0 euler (default), 1 quat */
