@@ -129,9 +129,10 @@ static int check_layout(const dump *d, const pnb_skeleton *s, const char *rot_ty
                  && strcmp(fm[0].types, "fff") == 0;
         for (int j = 0; ok && j < s->njoints; j++) {
             snprintf(want, sizeof want, "/pnbridge/" AVATAR "/%s/rot", s->joints[j].name);
-            ok = strcmp(fm[1 + 2 * j].addr, want) == 0 && strcmp(fm[1 + 2 * j].types, rot_types) == 0;
+            const osc_line *r = &fm[1 + 2 * j], *p = &fm[2 + 2 * j];
+            ok = strcmp(r->addr, want) == 0 && strcmp(r->types, rot_types) == 0;
             snprintf(want, sizeof want, "/pnbridge/" AVATAR "/%s/pos", s->joints[j].name);
-            ok = ok && strcmp(fm[2 + 2 * j].addr, want) == 0 && strcmp(fm[2 + 2 * j].types, "fff") == 0;
+            ok = ok && strcmp(p->addr, want) == 0 && strcmp(p->types, "fff") == 0;
         }
         if (!ok && bad_addr++ == 0)
             fprintf(stderr, "%s: frame %ld: %d messages, first %s %s\n", what, d->b[i].number, n,
@@ -146,7 +147,8 @@ static int check_layout(const dump *d, const pnb_skeleton *s, const char *rot_ty
             if (p + 1 < d->b[i].parts) {
                 const bundle *r = &d->b[i + p + 1];
                 size_t unit = 4 + msg_size(&r->m[0]);
-                if (r->n > 1 && strstr(r->m[0].addr, "/root/") == NULL) unit += 4 + msg_size(&r->m[1]);
+                if (r->n > 1 && strstr(r->m[0].addr, "/root/") == NULL)
+                    unit += 4 + msg_size(&r->m[1]);
                 if (size + unit <= limit) not_full++;
             }
         }
@@ -157,19 +159,6 @@ static int check_layout(const dump *d, const pnb_skeleton *s, const char *rot_ty
     CHECK_MSG(not_full == 0, "%s: %d bundles that had room for the next bone", what, not_full);
     CHECK_INT(d->stray, 0);
     return whole;
-}
-
-/* The local rotation matrix of joint j from ref_fk's global ones. */
-static void local_matrix(const pnb_skeleton *s, double (*gm)[3][3], int j, double out[3][3])
-{
-    int par = s->joints[j].parent;
-    for (int r = 0; r < 3; r++)
-        for (int c = 0; c < 3; c++) {
-            double sum = 0;
-            for (int i = 0; i < 3; i++)
-                sum += par < 0 ? (r == i) * gm[j][i][c] : gm[par][i][r] * gm[j][i][c];
-            out[r][c] = sum;
-        }
 }
 
 /* Euler mode on a file without displacement: the frame rebuilt from the
@@ -186,7 +175,8 @@ static void check_euler_values(const dump *d, const pnb_motion *mo, const pnb_sk
     double worst_rot = 0, worst_pos = 0;
     for (int i = 0; i < d->n; i++) {
         int n;
-        if (frame_at(d, i, fm, (int)PNB_ARRAY_LEN(fm), &n) != 0 || n != 1 + 2 * pn->njoints) continue;
+        if (frame_at(d, i, fm, (int)PNB_ARRAY_LEN(fm), &n) != 0 || n != 1 + 2 * pn->njoints)
+            continue;
         double got[1024];
         for (int c = 0; c < 3; c++) got[c] = fm[0].v[c];
         for (int j = 0; j < pn->njoints; j++) {
@@ -215,7 +205,8 @@ static void check_euler_values(const dump *d, const pnb_motion *mo, const pnb_sk
         memcpy(frame, mo->values + (size_t)best * (size_t)nc, sizeof *frame * (size_t)nc);
         ref_fk(pn, frame, pos, gm);
         for (int j = 0; j < pn->njoints; j++)
-            for (int c = 0; c < 3; c++) worst_pos = fmax(worst_pos, fabs(fm[2 + 2 * j].v[c] - pos[j][c]));
+            for (int c = 0; c < 3; c++)
+                worst_pos = fmax(worst_pos, fabs(fm[2 + 2 * j].v[c] - pos[j][c]));
         checked++;
     }
     printf("euler: %d frames against the file: rotations within %.3g deg, positions %.3g cm\n",
@@ -250,9 +241,9 @@ static void check_quat_values(const dump *d, const pnb_motion *mo)
         double best_err = 1e30;
         for (int f = 0; f < mo->nframes; f++) {
             double e = 0;
+            const double (*fp)[3] = pos + (size_t)f * (size_t)nj;
             for (int j = 0; j < nj && e < best_err; j++)
-                for (int c = 0; c < 3; c++)
-                    e = fmax(e, fabs(fm[2 + 2 * j].v[c] - pos[(size_t)f * (size_t)nj + (size_t)j][c]));
+                for (int c = 0; c < 3; c++) e = fmax(e, fabs(fm[2 + 2 * j].v[c] - fp[j][c]));
             if (e < best_err) best_err = e, best = f;
         }
         if (best_err > 1e-4) {
@@ -264,15 +255,14 @@ static void check_quat_values(const dump *d, const pnb_motion *mo)
         worst_pos = fmax(worst_pos, best_err);
         for (int j = 0; j < nj; j++) {
             const double *q = fm[1 + 2 * j].v;
-            double w = q[0], x = q[1], y = q[2], z = q[3], m[3][3], want[3][3];
-            m[0][0] = 1 - 2 * (y * y + z * z), m[0][1] = 2 * (x * y - w * z), m[0][2] = 2 * (x * z + w * y);
-            m[1][0] = 2 * (x * y + w * z), m[1][1] = 1 - 2 * (x * x + z * z), m[1][2] = 2 * (y * z - w * x);
-            m[2][0] = 2 * (x * z - w * y), m[2][1] = 2 * (y * z + w * x), m[2][2] = 1 - 2 * (x * x + y * y);
-            local_matrix(s, gm + (size_t)best * (size_t)nj, j, want);
+            double m[3][3], want[3][3];
+            ref_quat_matrix(q[0], q[1], q[2], q[3], m);
+            ref_local_matrix(s, gm + (size_t)best * (size_t)nj, j, want);
             for (int r = 0; r < 3; r++)
                 for (int c = 0; c < 3; c++) worst_q = fmax(worst_q, fabs(m[r][c] - want[r][c]));
-            worst_norm = fmax(worst_norm, fabs(sqrt(w * w + x * x + y * y + z * z) - 1));
-            negative_w += w < 0;
+            double norm = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+            worst_norm = fmax(worst_norm, fabs(norm - 1));
+            negative_w += q[0] < 0;
         }
         checked++;
     }

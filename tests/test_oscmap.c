@@ -22,15 +22,6 @@ static double mat_diff(const double a[3][3], const double b[3][3])
     return worst;
 }
 
-/* The rotation matrix of (w, x, y, z), written out from the definition. */
-static void quat_matrix(const float *q, double m[3][3])
-{
-    double w = q[0], x = q[1], y = q[2], z = q[3];
-    m[0][0] = 1 - 2 * (y * y + z * z), m[0][1] = 2 * (x * y - w * z), m[0][2] = 2 * (x * z + w * y);
-    m[1][0] = 2 * (x * y + w * z), m[1][1] = 1 - 2 * (x * x + z * z), m[1][2] = 2 * (y * z - w * x);
-    m[2][0] = 2 * (x * z - w * y), m[2][1] = 2 * (y * z + w * x), m[2][2] = 1 - 2 * (x * x + y * y);
-}
-
 static void check_layout(pnb_layout layout)
 {
     pnb_err err = {0};
@@ -81,17 +72,9 @@ static void check_layout(pnb_layout layout)
             /* The rotation channels are the last three of each joint. */
             for (int c = 0; c < 3; c++)
                 worst_rot = fmax(worst_rot, fabs(e->v[c] - frame[j->ch_start + j->nch - 3 + c]));
-            /* Local = parent's global transposed times the joint's global. */
             double local[3][3], qm[3][3];
-            for (int r = 0; r < 3; r++)
-                for (int c = 0; c < 3; c++) {
-                    double sum = 0;
-                    for (int i = 0; i < 3; i++)
-                        sum += j->parent < 0 ? (r == i) * gm[e->bone][i][c]
-                                             : gm[j->parent][i][r] * gm[e->bone][i][c];
-                    local[r][c] = sum;
-                }
-            quat_matrix(q->v, qm);
+            ref_local_matrix(&s, gm, e->bone, local);
+            ref_quat_matrix(q->v[0], q->v[1], q->v[2], q->v[3], qm);
             worst_q = fmax(worst_q, mat_diff(local, qm));
             double norm = sqrt(q->v[0] * q->v[0] + q->v[1] * q->v[1] + q->v[2] * q->v[2] +
                                q->v[3] * q->v[3]);

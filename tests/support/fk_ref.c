@@ -54,3 +54,28 @@ void ref_fk(const pnb_skeleton *s, const float *frame, double (*pos)[3],
         }
     }
 }
+
+void ref_local_matrix(const pnb_skeleton *s, double (*gm)[3][3], int j, double out[3][3])
+{
+    int par = s->joints[j].parent;
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++) {
+            double sum = 0;
+            for (int i = 0; i < 3; i++)
+                sum += par < 0 ? (r == i) * gm[j][i][c] : gm[par][i][r] * gm[j][i][c];
+            out[r][c] = sum;
+        }
+}
+
+void ref_quat_matrix(double w, double x, double y, double z, double m[3][3])
+{
+    m[0][0] = 1 - 2 * (y * y + z * z);
+    m[0][1] = 2 * (x * y - w * z);
+    m[0][2] = 2 * (x * z + w * y);
+    m[1][0] = 2 * (x * y + w * z);
+    m[1][1] = 1 - 2 * (x * x + z * z);
+    m[1][2] = 2 * (y * z - w * x);
+    m[2][0] = 2 * (x * z - w * y);
+    m[2][1] = 2 * (y * z + w * x);
+    m[2][2] = 1 - 2 * (x * x + y * y);
+}

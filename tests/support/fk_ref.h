@@ -11,4 +11,12 @@
  * one frame of s, into arrays the caller owns. */
 void ref_fk(const pnb_skeleton *s, const float *frame, double (*pos)[3], double (*gm)[3][3]);
 
+/* Joint j's rotation relative to its parent, from ref_fk's global
+ * matrices gm: the parent's transposed times the joint's. */
+void ref_local_matrix(const pnb_skeleton *s, double (*gm)[3][3], int j, double out[3][3]);
+
+/* The rotation matrix of the quaternion (w, x, y, z), from its definition;
+ * a unit quaternion gives a rotation. */
+void ref_quat_matrix(double w, double x, double y, double z, double out[3][3]);
+
 #endif
