@@ -20,6 +20,7 @@
 #include "src/bvh/bvh.h"
 #include "tests/support/check.h"
 #include "tests/support/play_client.h"
+#include "tests/support/util.h"
 
 #define FPS 120.0
 #define MAX_ROUNDS 64
@@ -53,18 +54,6 @@ static uint64_t thread_cpu_ns(void)
     struct timespec ts;
     clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
     return (uint64_t)ts.tv_sec * 1000000000ull + (uint64_t)ts.tv_nsec;
-}
-
-static int cmp_double(const void *a, const void *b)
-{
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
-}
-
-static double median(double *v, int n)
-{
-    qsort(v, (size_t)n, sizeof *v, cmp_double);
-    return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
 /* A bound, non-blocking UDP socket on loopback; its port in *port. */
@@ -141,7 +130,7 @@ static void in_bridge(const char *take, int rounds, double seconds)
         dgrams += got;
         printf("| %d | %.1f | %.1f | %.1f |\n", r + 1, w[r], wo[r], diff[r]);
     }
-    double mw = median(w, rounds), mwo = median(wo, rounds), md = median(diff, rounds);
+    double mw = tu_median(w, rounds), mwo = tu_median(wo, rounds), md = tu_median(diff, rounds);
     printf("| median | %.1f | %.1f | %.1f |\n", mw, mwo, md);
     printf("%.1f datagrams a frame reached the sink\n",
            (double)dgrams / ((double)rounds * seconds * FPS));
@@ -225,7 +214,7 @@ static void in_process(const pnb_motion *m, int rounds)
                                       (double)net_osc_get_stats(s[c].osc)->frames
                                 : 1.0;
         printf("| %s | %.1f | %.0f |\n", c < NCASES ? cases[c].name : "peer: --send udp binary",
-               median(t[c], rounds), per);
+               tu_median(t[c], rounds), per);
     }
     for (int c = 0; c < NCASES; c++) net_osc_close(s[c].osc, on_closed, NULL);
     net_udp_out_close(s[NCASES].udp, on_closed, NULL);

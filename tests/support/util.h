@@ -1,6 +1,6 @@
 /* Small things several tests need: a whole file in memory, a file's size,
- * and zeroed floats that end the test when memory runs out.  Part of the
- * pnbtest library (tests/support). */
+ * zeroed floats that end the test when memory runs out, and a median.
+ * Part of the pnbtest library (tests/support). */
 #ifndef PNB_TESTS_UTIL_H
 #define PNB_TESTS_UTIL_H
 
@@ -16,5 +16,8 @@ long tu_file_size(const char *path);
 /* n zeroed floats (at least one); exits with 2 when memory runs out, so a
  * test need not check.  The caller frees them. */
 float *tu_falloc(size_t n);
+
+/* The median of v[0..n) (n >= 1), which it sorts in place. */
+double tu_median(double *v, int n);
 
 #endif
