@@ -200,7 +200,7 @@ static void send_datagram(net_osc *o, size_t size, const int *due, int ndue)
     }
 }
 
-/* The messages from *first on that fill one bundle: the root's position
+/* The messages from first on that fill one bundle: the root's position
  * alone, then whole bones, at least one unit.  Returns the end. */
 static int part_end(const net_osc *o, const avatar *a, int first)
 {
