@@ -114,8 +114,9 @@ target_link_libraries(pnbmodel PUBLIC pnbcore PRIVATE PkgConfig::OPENBLAS)
 add_library(pnbnet STATIC ${PNB_NET_SOURCES})
 target_include_directories(pnbnet PRIVATE ${PNB_ROOT_net})
 target_link_libraries(pnbnet PUBLIC pnbcore PkgConfig::LIBUV Threads::Threads)
-# liblo serialises the OSC output (net/osc.c) and, like OpenBLAS for the
-# model, is net's alone: its headers are not passed on.
+# liblo serialises the OSC output (net/osc.c) and is net's alone.  Its
+# headers sit on the system include path, so tests/test_layers.sh, not the
+# include roots, keeps them out of the other layers.
 target_link_libraries(pnbnet PRIVATE PkgConfig::LIBLO)
 
 # The viewer's page (net/www/*) is compiled into pnbnet, so the binary serves

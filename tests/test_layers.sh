@@ -8,6 +8,8 @@
 #   src/    every folder, the application included: no libuv, no BLAS
 #   net/    libuv, never a model/ header or BLAS
 #   model/  BLAS, never a net/ header or libuv
+#   liblo   (OSC) net/ alone: its headers sit on the system include path,
+#           so only this check keeps them out of src/ and model/
 # Each rule prints the offending lines when it fails.
 set -u
 src=${PNB_SOURCE_DIR:?PNB_SOURCE_DIR not set}
@@ -34,6 +36,8 @@ uv_inc='#[[:space:]]*include[[:space:]]*[<"]uv\.h[>"]'
 uv_use='\buv_[a-z_]+[[:space:]]*\(|\buv_[a-z_]+_t\b'
 blas_inc='#[[:space:]]*include[[:space:]]*[<"](cblas|openblas[^>"]*)\.h[>"]'
 blas_use='\bcblas_[a-z_]+[[:space:]]*\(|\bopenblas_[a-z_]+[[:space:]]*\('
+lo_inc='#[[:space:]]*include[[:space:]]*[<"]lo/'
+lo_use='\blo_(message|bundle|address|server|send|timetag)[a-z_]*[[:space:]]*\('
 inc() { echo "#[[:space:]]*include[[:space:]]*\"$1/"; }
 
 core="src/base src/bvh src/axis src/proto src/splice src/synth"
@@ -56,6 +60,8 @@ none "model/ includes net/" "$(inc net)" model
 none "model/ includes libuv" "$uv_inc" model
 none "model/ uses libuv" "$uv_use" model
 none "model/ includes src/cli/" "$(inc src/cli)" model
+none "src/ or model/ includes liblo" "$lo_inc" src model
+none "src/ or model/ uses liblo" "$lo_use" src model
 
 # The include roots the build made: net's and model's see each other not.
 roots="$build/layers"
