@@ -44,7 +44,7 @@ enum {
     OFF_KERNEL = 64, OFF_DIL = 88, OFF_OUTK = 112, OFF_OUTD = 116, OFF_RATE = 120,
     OFF_CTX = 124, OFF_MINGAP = 128, OFF_MAXGAP = 132, OFF_FREEZE = 136,
     OFF_COUNT = 140, OFF_BBYTES = 144, OFF_BCRC = 152, OFF_PIN = 156, OFF_REV = 160,
-    OFF_HINT = 164, OFF_MEMBERS = 168,
+    OFF_HINT = 164, OFF_MEMBERS = 168, OFF_SHARED = 172,
     OFF_HCRC = 252
 };
 enum { T_NAME = 0, T_NDIM = 48, T_SHAPE = 52, T_OFFSET = 68, T_SIZE = 76 };
@@ -86,18 +86,36 @@ static uint32_t header_crc(const unsigned char *head, uint32_t count)
     return nn_crc32(crc, head + NN_MODEL_FIXED_BYTES, (size_t)NN_MODEL_TENSOR_BYTES * count);
 }
 
+/* The floats of the autoencoder's filter bank (ae.w0 and ae.b0, the first
+ * two tensors), which the members of a version-3 file store once. */
+static size_t shared_floats(const nn_params *p)
+{
+    return p->t[0].size + p->t[1].size;
+}
+
+/* Floats member k stores in a file of the given version: all of its block,
+ * or in version 3 all but the shared filter bank for every member after
+ * the first. */
+static size_t member_floats(const nn_params *p, uint32_t version, int k)
+{
+    return version == NN_MODEL_VERSION_SHARED && k > 0 ? p->total - shared_floats(p) : p->total;
+}
+
 /* Encodes the header and tensor table of n members (n >= 1, all of cs[0]'s
- * shape, checked by the caller) into head (header_size bytes, zeroed by
- * the caller).  One member is written as every file before members were:
- * version 1 and 0 at OFF_MEMBERS, so those files stay byte for byte. */
-static void encode_header(unsigned char *head, const nn_connector *const *cs, int n)
+ * shape, checked by the caller) in the given format version (1 when n is
+ * 1, else 2 or 3) into head (header_size bytes, zeroed by the caller).
+ * One member is written as every file before members were: version 1 and
+ * 0 at OFF_MEMBERS, so those files stay byte for byte.  The block's CRC is
+ * over the floats as stored. */
+static void encode_header(unsigned char *head, const nn_connector *const *cs, int n,
+                          uint32_t version)
 {
     const nn_connector *c = cs[0];
     const nn_conn_config *g = &c->cfg;
     const nn_params *p = &c->p;
     uint32_t count = (uint32_t)p->count;
     memcpy(head + OFF_MAGIC, NN_MODEL_MAGIC, 8);
-    put32(head, OFF_VERSION, n > 1 ? NN_MODEL_VERSION_MEMBERS : NN_MODEL_VERSION);
+    put32(head, OFF_VERSION, version);
     put32(head, OFF_BOM, NN_MODEL_BOM);
     put32(head, OFF_HBYTES, header_size(count));
     put32(head, OFF_KIND, NN_MODEL_KIND_CONNECTOR);
@@ -121,10 +139,16 @@ static void encode_header(unsigned char *head, const nn_connector *const *cs, in
     put32(head, OFF_REV, g->trained_reversed ? 1u : 0u); /* likewise */
     put32(head, OFF_HINT, g->root_hint ? 1u : 0u);       /* likewise */
     put32(head, OFF_MEMBERS, n > 1 ? (uint32_t)n : 0u);
+    if (version == NN_MODEL_VERSION_SHARED) put32(head, OFF_SHARED, (uint32_t)shared_floats(p));
     put32(head, OFF_COUNT, count);
-    put64(head, OFF_BBYTES, (uint64_t)n * p->total * sizeof(float));
+    uint64_t floats = 0;
     uint32_t crc = 0;
-    for (int k = 0; k < n; k++) crc = nn_crc32(crc, cs[k]->p.params, p->total * sizeof(float));
+    for (int k = 0; k < n; k++) {
+        size_t nk = member_floats(p, version, k);
+        crc = nn_crc32(crc, cs[k]->p.params + (p->total - nk), nk * sizeof(float));
+        floats += nk;
+    }
+    put64(head, OFF_BBYTES, floats * sizeof(float));
     put32(head, OFF_BCRC, crc);
     for (uint32_t i = 0; i < count; i++) {
         unsigned char *e = head + NN_MODEL_FIXED_BYTES + (size_t)NN_MODEL_TENSOR_BYTES * i;
@@ -166,6 +190,7 @@ static void decode_header(const unsigned char *head, nn_model_header *h)
     g->trained_reversed = (int)get32(head, OFF_REV);
     g->root_hint = (int)get32(head, OFF_HINT);
     h->members = h->version >= NN_MODEL_VERSION_MEMBERS ? get32(head, OFF_MEMBERS) : 1u;
+    h->shared_floats = h->version == NN_MODEL_VERSION_SHARED ? get32(head, OFF_SHARED) : 0u;
     h->tensor_count = get32(head, OFF_COUNT);
     h->header_bytes = get32(head, OFF_HBYTES);
     h->block_bytes = get64(head, OFF_BBYTES);
@@ -219,10 +244,11 @@ static int read_head(const char *path, FILE **fp, unsigned char **head, nn_model
         return pnb_err_set(err, "%s: wrong byte order: mark 0x%08x, expected 0x%08x", path,
                            bom, NN_MODEL_BOM);
     }
-    if (version != NN_MODEL_VERSION && version != NN_MODEL_VERSION_MEMBERS) {
+    if (version != NN_MODEL_VERSION && version != NN_MODEL_VERSION_MEMBERS
+        && version != NN_MODEL_VERSION_SHARED) {
         fclose(f);
-        return pnb_err_set(err, "%s: unsupported format version %u (this build reads %u and %u)",
-                           path, version, NN_MODEL_VERSION, NN_MODEL_VERSION_MEMBERS);
+        return pnb_err_set(err, "%s: unsupported format version %u (this build reads %u to %u)",
+                           path, version, NN_MODEL_VERSION, NN_MODEL_VERSION_SHARED);
     }
     if (want < NN_MODEL_FIXED_BYTES) {
         fclose(f);
@@ -264,11 +290,13 @@ static int read_head(const char *path, FILE **fp, unsigned char **head, nn_model
     if (h->kind != NN_MODEL_KIND_CONNECTOR) bad = "model kind is not a connector";
     else if (h->feat != NN_FEAT) bad = "feature channel count is not 64";
     else if (h->members < 1 || h->members > NN_MODEL_MAX_MEMBERS
-             || (h->version == NN_MODEL_VERSION_MEMBERS && h->members < 2))
+             || (h->version >= NN_MODEL_VERSION_MEMBERS && h->members < 2))
         bad = "member count";
-    else if (h->block_bytes == 0 || h->block_bytes % ((uint64_t)h->members * sizeof(float)) != 0
+    else if (h->block_bytes == 0 || h->block_bytes % sizeof(float) != 0
              || h->block_bytes > ((uint64_t)1 << 36))
         bad = "float block size";
+    else if (h->version == NN_MODEL_VERSION_SHARED && h->shared_floats == 0)
+        bad = "no shared filter bank in a version-3 file";
     if (bad) {
         pnb_err_set(err, "%s: bad header: %s (kind %u, %u features, %u members, %llu block "
                     "bytes)", path, bad, h->kind, h->feat, h->members,
@@ -325,10 +353,18 @@ static int check_table(const char *path, const unsigned char *head, const nn_mod
                                "architecture has '%s' (%d x %d x %d)", path, i, name, t->name,
                                t->shape[0], t->shape[1], t->shape[2]);
     }
-    if (h->block_bytes != (uint64_t)h->members * p->total * sizeof(float))
+    if (h->version == NN_MODEL_VERSION_SHARED && h->shared_floats != shared_floats(p))
+        return pnb_err_set(err, "%s: tensor table does not match: %u shared floats, the "
+                           "filter bank (ae.w0, ae.b0) has %zu", path, h->shared_floats,
+                           shared_floats(p));
+    uint64_t floats = 0;
+    for (int k = 0; k < (int)h->members; k++) floats += member_floats(p, h->version, k);
+    if (h->block_bytes != floats * sizeof(float))
         return pnb_err_set(err, "%s: tensor table does not match: %llu block bytes for %u "
-                           "members of %zu floats", path, (unsigned long long)h->block_bytes,
-                           h->members, p->total);
+                           "members of %zu floats%s", path, (unsigned long long)h->block_bytes,
+                           h->members, p->total,
+                           h->version == NN_MODEL_VERSION_SHARED ? " sharing the filter bank"
+                                                                 : "");
     return 0;
 }
 
@@ -356,6 +392,7 @@ static int load_members(const char *path, int max_batch, nn_connector *cs, int c
     cfg.max_batch = max_batch;
     int made = 0;
     uint32_t crc = 0;
+    uint64_t done = 0; /* bytes of the float block read */
     for (; made < want; made++) {
         nn_connector *c = &cs[made];
         pnb_err cerr = {0};
@@ -367,16 +404,20 @@ static int load_members(const char *path, int max_batch, nn_connector *cs, int c
             made++;
             goto fail;
         }
-        size_t n = c->p.total;
-        if (fread(c->p.params, sizeof(float), n, f) != n) {
+        /* A version-3 member after the first stores all but the filter
+         * bank, which is member 0's (a copy: each member owns its block). */
+        size_t n = member_floats(&c->p, h.version, made), skip = c->p.total - n;
+        if (skip) memcpy(c->p.params, cs[0].p.params, skip * sizeof(float));
+        if (fread(c->p.params + skip, sizeof(float), n, f) != n) {
             pnb_err_set(err, "%s: truncated: read error in the float block", path);
             made++;
             goto fail;
         }
-        crc = nn_crc32(crc, c->p.params, n * sizeof(float));
+        crc = nn_crc32(crc, c->p.params + skip, n * sizeof(float));
+        done += n * sizeof(float);
     }
     /* Members not wanted: through the CRC only. */
-    for (uint64_t left = h.block_bytes - (uint64_t)want * cs[0].p.total * sizeof(float); left;) {
+    for (uint64_t left = h.block_bytes - done; left;) {
         unsigned char buf[1 << 14];
         size_t n = left < sizeof buf ? (size_t)left : sizeof buf;
         if (fread(buf, 1, n, f) != n) {
@@ -438,8 +479,8 @@ const char *nn_model_member_mismatch(const nn_connector *a, const nn_connector *
     if (!ha || !hb) {
         why = "out of memory";
     } else {
-        encode_header(ha, &a, 1);
-        encode_header(hb, &b, 1);
+        encode_header(ha, &a, 1, NN_MODEL_VERSION);
+        encode_header(hb, &b, 1, NN_MODEL_VERSION);
         unsigned char *hs[2] = {ha, hb};
         for (int i = 0; i < 2; i++) {
             memset(hs[i] + OFF_BBYTES, 0, OFF_PIN - OFF_BBYTES); /* block bytes and CRC */
@@ -468,9 +509,20 @@ int nn_model_save(const char *path, const nn_connector *c, const nn_sidecar *sc,
 int nn_model_save_members(const char *path, const nn_connector *const *cs, int n,
                           const nn_sidecar *sc, pnb_err *err)
 {
+    return nn_model_save_format(path, cs, n, n > 1 ? NN_MODEL_VERSION_SHARED : NN_MODEL_VERSION,
+                                sc, err);
+}
+
+int nn_model_save_format(const char *path, const nn_connector *const *cs, int n,
+                         uint32_t version, const nn_sidecar *sc, pnb_err *err)
+{
     char json[4096], tmp[4200];
     if (n < 1 || n > NN_MODEL_MAX_MEMBERS)
         return pnb_err_set(err, "%s: %d members (1..%d)", path, n, NN_MODEL_MAX_MEMBERS);
+    if (n == 1 ? version != NN_MODEL_VERSION
+               : version != NN_MODEL_VERSION_MEMBERS && version != NN_MODEL_VERSION_SHARED)
+        return pnb_err_set(err, "%s: format version %u cannot hold %d member%s", path, version, n,
+                           n == 1 ? "" : "s");
     for (int k = 1; k < n; k++) {
         const char *why = nn_model_member_mismatch(cs[0], cs[k]);
         if (why) return pnb_err_set(err, "%s: member %d does not match member 0: %s", path, k, why);
@@ -481,7 +533,7 @@ int nn_model_save_members(const char *path, const nn_connector *const *cs, int n
     uint32_t hbytes = header_size((uint32_t)c->p.count);
     unsigned char *head = calloc(hbytes, 1);
     if (!head) return pnb_err_set(err, "%s: out of memory", path);
-    encode_header(head, cs, n);
+    encode_header(head, cs, n, version);
     nn_model_header h;
     decode_header(head, &h);
 
@@ -497,9 +549,11 @@ int nn_model_save_members(const char *path, const nn_connector *const *cs, int n
         free(head);
         return pnb_err_set(err, "%s: cannot create: %s", tmp, strerror(errno));
     }
-    size_t nf = c->p.total;
     int ok = fwrite(head, 1, hbytes, f) == hbytes;
-    for (int k = 0; k < n && ok; k++) ok = fwrite(cs[k]->p.params, sizeof(float), nf, f) == nf;
+    for (int k = 0; k < n && ok; k++) {
+        size_t nk = member_floats(&c->p, version, k);
+        ok = fwrite(cs[k]->p.params + (c->p.total - nk), sizeof(float), nk, f) == nk;
+    }
     ok = fflush(f) == 0 && ok;
     ok = fsync(fileno(f)) == 0 && ok;
     ok = fclose(f) == 0 && ok;

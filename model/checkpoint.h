@@ -10,7 +10,9 @@
  *   off  size
  *     0     8  magic "PNBMODEL"
  *     8     4  u32 format version (NN_MODEL_VERSION: one connector;
- *              NN_MODEL_VERSION_MEMBERS: an ensemble)
+ *              NN_MODEL_VERSION_MEMBERS: an ensemble, each member whole;
+ *              NN_MODEL_VERSION_SHARED: an ensemble whose members store
+ *              the autoencoder's filter bank once, below)
  *    12     4  u32 byte-order mark 0x01020304
  *    16     4  u32 header bytes = offset of the float block (fixed part,
  *              tensor table, zero padding to a multiple of 64)
@@ -23,15 +25,17 @@
  *   120    16  u32 rate (fps), context n/2, min gap, max gap (frames)
  *   136     4  u32 first layer frozen during training (0 / 1; member 0's)
  *   140     4  u32 tensor count
- *   144     8  u64 block bytes (4 x floats, all members)
- *   152     4  u32 CRC-32 of the float block (all members)
+ *   144     8  u64 block bytes (4 x floats, all members, as stored)
+ *   152     4  u32 CRC-32 of the float block (all members, as stored)
  *   156     4  u32 the canvas's root pinned (0 / 1; cfg.pin_root)
  *   160     4  u32 trained on reversed copies too (0 / 1;
  *              cfg.trained_reversed)
  *   164     4  u32 root hint channels (0 / 1; cfg.root_hint)
- *   168     4  u32 members: 2..NN_MODEL_MAX_MEMBERS in version 2, 0 in
- *              version 1 (one)
- *   172    80  zero
+ *   168     4  u32 members: 2..NN_MODEL_MAX_MEMBERS in versions 2 and 3,
+ *              0 in version 1 (one)
+ *   172     4  u32 shared floats: in version 3 the floats of ae.w0 and
+ *              ae.b0 (the first two tensors), stored once; 0 before
+ *   176    76  zero
  *   252     4  u32 CRC-32 of bytes [0, 252) and the tensor table
  *   256  96xN  tensor table: char name[48] (NUL padded), u32 ndim,
  *              u32 shape[4], u64 offset and u64 size in floats, 12 zero
@@ -41,9 +45,15 @@
  * sidecar), trained apart (other seeds); the runtime averages their fills
  * (model/infer.h).  The tensor table describes one member, with offsets
  * inside its block; member k's block starts k x (block bytes / K) into
- * the float block.  A file of one connector is written as version 1, so
- * files from before ensembles are read and written byte for byte; an
- * older build refuses an ensemble as an unsupported version.
+ * the float block (version 2).  The members' ae.w0 and ae.b0 are the same
+ * bit for bit (the writer checks), so version 3, what an ensemble is
+ * written as now, stores them once: member 0's whole block, then for each
+ * further member its block without those first two tensors (total minus
+ * shared floats), which the loader copies from member 0.  The shipped
+ * model's two members take 7.3 MB so, not 9.0.  A file of one connector is
+ * written as version 1, so files from before ensembles are read and
+ * written byte for byte; versions 1 and 2 are still read; an older build
+ * refuses a newer version as unsupported.
  * The CRC is CRC-32/IEEE (reflected polynomial 0xEDB88320, the one of zip
  * and PNG).  Adam's moments are not saved: a file holds an inference
  * model, and training from it restarts Adam.
@@ -91,6 +101,7 @@
 #define NN_MODEL_MAGIC "PNBMODEL"
 #define NN_MODEL_VERSION 1u
 #define NN_MODEL_VERSION_MEMBERS 2u
+#define NN_MODEL_VERSION_SHARED 3u
 #define NN_MODEL_MAX_MEMBERS 8
 #define NN_MODEL_BOM 0x01020304u
 #define NN_MODEL_KIND_CONNECTOR 2u
@@ -169,6 +180,7 @@ typedef struct nn_model_header {
     nn_conn_config cfg;       /* architecture, rate, context, gaps, freeze;
                                  max_batch and adam are defaults */
     uint32_t members;         /* connectors in the file, 1 .. NN_MODEL_MAX_MEMBERS */
+    uint32_t shared_floats;   /* version 3: floats of the filter bank stored once */
     uint32_t tensor_count;    /* of one member */
     uint32_t header_bytes;    /* offset of the float block */
     uint64_t block_bytes;
@@ -212,10 +224,18 @@ const char *nn_model_member_mismatch(const nn_connector *a, const nn_connector *
 /* As nn_model_save, for n members (1..NN_MODEL_MAX_MEMBERS) of one model:
  * each must have cs[0]'s header but for how l0 trained, and its ae.w0 and
  * ae.b0 bit for bit, else nothing is written and the message names the
- * member and what differs (nn_model_member_mismatch).  One member writes
- * what nn_model_save does. */
+ * member and what differs (nn_model_member_mismatch).  Several members are
+ * written as version 3 (the filter bank once); one member writes what
+ * nn_model_save does. */
 int nn_model_save_members(const char *path, const nn_connector *const *cs, int n,
                           const nn_sidecar *sc, pnb_err *err);
+
+/* As nn_model_save_members in a chosen format version: NN_MODEL_VERSION
+ * for one member, NN_MODEL_VERSION_MEMBERS or NN_MODEL_VERSION_SHARED for
+ * several; any other pairing is refused.  For tests of the older
+ * formats' reader. */
+int nn_model_save_format(const char *path, const nn_connector *const *cs, int n,
+                         uint32_t version, const nn_sidecar *sc, pnb_err *err);
 
 /* Loads path and its sidecar: creates *c (free with nn_connector_free)
  * with the file's architecture and buffers for max_batch windows, reads

@@ -173,6 +173,7 @@ static int key_sizes(const nn_model_header *h, key_size *k)
     if (g->trained_reversed) KS("trained_reversed", 1); /* likewise */
     if (g->root_hint) KS("root_hint", 1);               /* likewise */
     if (h->members > 1) KS("members", h->members); /* absent for one */
+    if (h->shared_floats) KS("shared_floats", h->shared_floats); /* version 3 only */
     KS("tensors", h->tensor_count);
     KS("block_bytes", h->block_bytes);
     KS("block_crc32", h->block_crc);

@@ -101,7 +101,7 @@ static int same_weights(const nn_connector *a, const nn_connector *b)
 }
 
 /* Members: three connectors on one filter bank round-trip as one file
- * (version 2, a members count, the CRC over all), nn_model_load takes
+ * (version 3, a members count, the CRC over all), nn_model_load takes
  * member 0, one member is written as before, and a member of another
  * shape or filter bank, a damaged member or a sidecar of another member
  * count is refused. */
@@ -127,9 +127,10 @@ static void test_members(void)
     CHECK_MSG(nn_model_save_members(path, cs, 3, &sc, &err) == 0, "%s", err.msg);
     nn_model_header h;
     CHECK(nn_model_read_header(path, &h, &err) == 0);
-    CHECK_INT(h.version, NN_MODEL_VERSION_MEMBERS);
+    CHECK_INT(h.version, NN_MODEL_VERSION_SHARED);
     CHECK_INT(h.members, 3);
-    CHECK(h.block_bytes == 3 * (uint64_t)c[0].p.total * sizeof(float));
+    size_t bank = c[0].p.t[0].size + c[0].p.t[1].size;
+    CHECK(h.block_bytes == (3 * (uint64_t)c[0].p.total - 2 * bank) * sizeof(float));
     CHECK(tu_file_size(path) == (long)(h.header_bytes + h.block_bytes));
 
     int n = 0;
@@ -144,7 +145,7 @@ static void test_members(void)
     }
     CHECK_INT(sd.n_members, 3);
     if (sd.n_members == 3) CHECK_STR(sd.member_command[2], "pnbridge train --seed 12");
-    CHECK_INT(json_number(path, "model_format_version"), NN_MODEL_VERSION_MEMBERS);
+    CHECK_INT(json_number(path, "model_format_version"), NN_MODEL_VERSION_SHARED);
     nn_sidecar_free(&sd);
     CHECK(nn_model_load_members(path, 2, d, 2, &n, NULL, &err) < 0);
     CHECK(strstr(err.msg, "3 members, at most 2") != NULL);
@@ -207,6 +208,98 @@ static void test_members(void)
     CHECK(nn_model_load(one, 1, &e, &sd, &err) < 0);
     CHECK(strstr(err.msg, "sidecar does not match its model") != NULL);
     for (int k = 0; k < 3; k++) nn_connector_free(&c[k]);
+    nn_sidecar_free(&sc);
+}
+
+/* Sets the u32 at off of a model file's bytes and its header CRC again,
+ * so the loader's later checks, not the CRC, meet the change. */
+static void set_header_u32(unsigned char *b, size_t off, uint32_t v)
+{
+    uint32_t count, crc;
+    memcpy(b + off, &v, 4);
+    memcpy(&count, b + 140, 4);
+    crc = nn_crc32(0, b, 252);
+    crc = nn_crc32(crc, b + NN_MODEL_FIXED_BYTES, (size_t)NN_MODEL_TENSOR_BYTES * count);
+    memcpy(b + 252, &crc, 4);
+}
+
+/* The filter bank stored once (version 3): the same members as version 2
+ * in a file smaller by the bank's floats per member after the first, every
+ * member's ae.w0 and ae.b0 member 0's; version 2 files still load; the
+ * shared count must be the bank's; a truncated file is refused. */
+static void test_shared_bank(void)
+{
+    nn_connector c[2], d[NN_MODEL_MAX_MEMBERS];
+    nn_sidecar sc, tmp, sd;
+    pnb_err err = {0};
+    make_model(&c[0], &sc, 20);
+    make_model(&c[1], &tmp, 21);
+    nn_sidecar_free(&tmp);
+    size_t bank = c[0].p.t[0].size + c[0].p.t[1].size;
+    memcpy(c[1].p.params, c[0].p.params, bank * sizeof(float));
+    const nn_connector *cs[2] = {&c[0], &c[1]};
+    char v2[1200], v3[1200];
+    path_of(v2, sizeof v2, "shared-v2.pnm");
+    path_of(v3, sizeof v3, "shared-v3.pnm");
+    CHECK_MSG(nn_model_save_format(v2, cs, 2, NN_MODEL_VERSION_MEMBERS, &sc, &err) == 0, "%s",
+              err.msg);
+    CHECK_MSG(nn_model_save_members(v3, cs, 2, &sc, &err) == 0, "%s", err.msg);
+    CHECK(tu_file_size(v2) - tu_file_size(v3) == (long)(bank * sizeof(float)));
+    nn_model_header h2, h3;
+    CHECK(nn_model_read_header(v2, &h2, &err) == 0 && h2.version == NN_MODEL_VERSION_MEMBERS
+          && h2.shared_floats == 0);
+    CHECK(nn_model_read_header(v3, &h3, &err) == 0 && h3.version == NN_MODEL_VERSION_SHARED
+          && h3.shared_floats == bank && h3.members == 2);
+    const char *paths[2] = {v2, v3};
+    for (int i = 0; i < 2; i++) {
+        int n = 0;
+        CHECK_MSG(nn_model_load_members(paths[i], 1, d, NN_MODEL_MAX_MEMBERS, &n, &sd, &err) == 0,
+                  "%s: %s", paths[i], err.msg);
+        CHECK_INT(n, 2);
+        for (int k = 0; k < n && k < 2; k++) {
+            CHECK_MSG(same_weights(&c[k], &d[k]), "%s: member %d not bit for bit", paths[i], k);
+            nn_connector_free(&d[k]);
+        }
+        CHECK_INT(json_number(paths[i], "model_format_version"), (int)(i ? 3 : 2));
+        nn_sidecar_free(&sd);
+    }
+    /* The bank once written, each loaded member owns its copy of it. */
+    int n = 0;
+    CHECK(nn_model_load_members(v3, 1, d, NN_MODEL_MAX_MEMBERS, &n, NULL, &err) == 0 && n == 2);
+    if (n == 2) {
+        CHECK(d[0].p.params != d[1].p.params);
+        CHECK(memcmp(d[1].p.params, c[0].p.params, bank * sizeof(float)) == 0);
+        for (int k = 0; k < n; k++) nn_connector_free(&d[k]);
+    }
+    /* Formats that cannot hold the members. */
+    CHECK(nn_model_save_format(v3, cs, 1, NN_MODEL_VERSION_SHARED, &sc, &err) < 0);
+    CHECK(strstr(err.msg, "format version 3 cannot hold 1 member") != NULL);
+    CHECK(nn_model_save_format(v3, cs, 2, NN_MODEL_VERSION, &sc, &err) < 0);
+    CHECK(nn_model_save_format(v3, cs, 2, 4u, &sc, &err) < 0);
+
+    /* The shared count must be the bank's, and present. */
+    CHECK(nn_model_save_members(v3, cs, 2, &sc, &err) == 0);
+    long nb;
+    unsigned char *b = read_all(v3, &nb);
+    if (b) {
+        set_header_u32(b, 172, (uint32_t)bank - 1);
+        write_all(v3, b, nb);
+        nn_connector e;
+        CHECK(nn_model_load(v3, 1, &e, NULL, &err) < 0);
+        CHECK_MSG(strstr(err.msg, "tensor table does not match") != NULL
+                  && strstr(err.msg, "shared floats") != NULL, "%s", err.msg);
+        set_header_u32(b, 172, 0);
+        write_all(v3, b, nb);
+        CHECK(nn_model_read_header(v3, &h3, &err) < 0);
+        CHECK_MSG(strstr(err.msg, "bad header: no shared filter bank") != NULL, "%s", err.msg);
+        /* Cut by one float: the header says more. */
+        set_header_u32(b, 172, (uint32_t)bank);
+        write_all(v3, b, nb - 4);
+        CHECK(nn_model_read_header(v3, &h3, &err) < 0);
+        CHECK_MSG(strstr(err.msg, "truncated") != NULL, "%s", err.msg);
+        free(b);
+    }
+    for (int k = 0; k < 2; k++) nn_connector_free(&c[k]);
     nn_sidecar_free(&sc);
 }
 
@@ -458,9 +551,9 @@ static void test_damaged_model(void)
     put_pnm((const unsigned char *)"{\"json\": true}\n", 15);
     EXPECT_PNM("not a pnbridge model (bad magic)");
     restore(b);
-    set_u32(b, 8, 3);
+    set_u32(b, 8, 4);
     put_pnm(b, n);
-    EXPECT_PNM("unsupported format version 3");
+    EXPECT_PNM("unsupported format version 4");
     restore(b);
     set_u32(b, 12, 0x04030201u);
     put_pnm(b, n);
@@ -652,6 +745,7 @@ int main(void)
     test_crc_and_paths();
     test_round_trip();
     test_members();
+    test_shared_bank();
     char good[1200], good_json[1200];
     path_of(good, sizeof good, "good.pnm");
     path_of(good_json, sizeof good_json, "good.json");

@@ -14,6 +14,7 @@
 
 static const char usage[] =
     "Usage: pnbridge ensemble -o NAME MODEL.pnm MODEL.pnm [MODEL.pnm...]\n"
+    "       pnbridge ensemble -o NAME ENSEMBLE.pnm\n"
     "\n"
     "Joins connectors trained apart (pnbridge train --stage connector --init\n"
     "with one model and other seeds) into one model, NAME.pnm and NAME.json.\n"
@@ -24,6 +25,10 @@ static const char usage[] =
     "The sidecar keeps the first member's joint map, statistics and training\n"
     "files, the command that trained each member, and each one's validation\n"
     "loss.\n"
+    "\n"
+    "Given one model that is an ensemble, it writes that model again in the\n"
+    "current format (its members' filter bank stored once), weights bit for\n"
+    "bit and its sidecar kept but for the file's format, size and checksum.\n"
     "\n"
     "Options:\n"
     "  -o, --output NAME  output path without extension, e.g. model/default\n"
@@ -86,6 +91,36 @@ static int add_model(ens_state *s, const char *path, pnb_err *err)
     return rc;
 }
 
+/* Writes the ensemble at in again to NAME.pnm in the current format, with
+ * its own sidecar (nn_model_save_members rewrites only the header's keys). */
+static int rewrite(const char *in, const char *out)
+{
+    static nn_connector c[NN_MODEL_MAX_MEMBERS];
+    const nn_connector *cs[NN_MODEL_MAX_MEMBERS];
+    nn_sidecar sc;
+    pnb_err err = {0};
+    int n = 0, rc = PNB_EXIT_FAIL;
+    char path[4200];
+    if (nn_model_load_members(in, 1, c, NN_MODEL_MAX_MEMBERS, &n, &sc, &err) < 0) {
+        pnb_cli_fail(CMD, "%s", err.msg);
+        return PNB_EXIT_FAIL;
+    }
+    if (n < 2) {
+        pnb_err_set(&err, "%s: one connector, not an ensemble: name two models or more", in);
+        goto done;
+    }
+    snprintf(path, sizeof path, "%s.pnm", out);
+    for (int k = 0; k < n; k++) cs[k] = &c[k];
+    if (nn_model_save_members(path, cs, n, &sc, &err) < 0) goto done;
+    printf("%s: %d members, format version %u\n", path, n, NN_MODEL_VERSION_SHARED);
+    rc = PNB_EXIT_OK;
+done:
+    if (rc != PNB_EXIT_OK) pnb_cli_fail(CMD, "%s", err.msg);
+    for (int k = 0; k < n; k++) nn_connector_free(&c[k]);
+    nn_sidecar_free(&sc);
+    return rc;
+}
+
 int pnb_cmd_ensemble(int argc, char **argv)
 {
     static const struct option opts[] = {
@@ -107,9 +142,9 @@ int pnb_cmd_ensemble(int argc, char **argv)
         }
     }
     if (!out || !*out) return pnb_cli_usage_error(CMD, usage, "missing -o NAME");
-    if (argc - optind < 2)
-        return pnb_cli_usage_error(CMD, usage, "needs two models or more (got %d)",
-                                   argc - optind);
+    if (argc - optind < 1)
+        return pnb_cli_usage_error(CMD, usage, "needs two models or more, or one ensemble");
+    if (argc - optind == 1) return rewrite(argv[optind], out);
 
     static ens_state s; /* eight connectors' worth of structs: not on the stack */
     memset(&s, 0, sizeof s);
