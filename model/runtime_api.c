@@ -39,6 +39,8 @@ static void api_set_mirror(pnb_connector *c, int on) { nn_runtime_set_mirror(rt(
 static int api_mirror(const pnb_connector *c) { return nn_runtime_mirror(crt(c)); }
 static void api_set_reverse(pnb_connector *c, int on) { nn_runtime_set_reverse(rt(c), on); }
 static int api_reverse(const pnb_connector *c) { return nn_runtime_reverse(crt(c)); }
+static void api_set_gate(pnb_connector *c, int on) { nn_runtime_set_gate(rt(c), on); }
+static int api_gate(const pnb_connector *c) { return nn_runtime_gate(crt(c)); }
 
 const pnb_connector_api nn_connector_api = {
     .load = api_load,
@@ -50,5 +52,7 @@ const pnb_connector_api nn_connector_api = {
     .mirror = api_mirror,
     .set_reverse = api_set_reverse,
     .reverse = api_reverse,
+    .set_gate = api_set_gate,
+    .gate = api_gate,
     .set_threads = nn_set_threads,
 };

@@ -205,6 +205,7 @@ static int load_all(net_splicer *s, pnb_err *err)
     int mir = s->cfg.mirror == PNB_AVG_AUTO ? !rev : s->cfg.mirror == PNB_AVG_ON;
     s->api->set_reverse(s->rt, rev);
     s->api->set_mirror(s->rt, mir);
+    s->api->set_gate(s->rt, !s->cfg.gate_off);
     char mp[PNB_PATH_MAX];
     if (pnb_jointmap_find("pn", mp, sizeof mp, &e) != 0 || pnb_jointmap_load(mp, &s->map, &e)) {
         passthrough(s, e.msg);
@@ -673,6 +674,7 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
     /* Set once at load, never by the pool's job: safe to read here. */
     cJSON_AddBoolToObject(o, "mirror", s->rt && s->api->mirror(s->rt));
     cJSON_AddBoolToObject(o, "reverse", s->rt && s->api->reverse(s->rt));
+    cJSON_AddBoolToObject(o, "gate", s->rt && s->api->gate(s->rt));
     cJSON_AddNumberToObject(o, "failures", (double)s->failures);
     cJSON *tr = cJSON_AddArrayToObject(o, "transitions");
     int n = 0;

@@ -220,6 +220,15 @@ int main(void)
         CHECK_MSG(strstr(err.msg, msg) != NULL, "%s", err.msg);
         CHECK_INT(*avg_field[k], PNB_AVG_OFF);
     }
+    /* The gate, on by default; it ends off for the round trip. */
+    CHECK_INT(c.gate_off, 0);
+    CHECK_INT(pnb_config_set(&c, "gate", "off", &err), 0);
+    CHECK_INT(c.gate_off, 1);
+    CHECK_INT(pnb_config_set(&c, "gate", "on", &err), 0);
+    CHECK_INT(c.gate_off, 0);
+    CHECK(pnb_config_set(&c, "gate", "auto", &err) != 0);
+    CHECK_MSG(strstr(err.msg, "gate: bad value 'auto' (on or off)") != NULL, "%s", err.msg);
+    CHECK_INT(pnb_config_set(&c, "gate", "off", &err), 0);
     CHECK_INT(pnb_config_set(&c, "model", "none", &err), 0);
     /* Printing and reading back gives the same settings. */
     char *txt = pnb_config_to_json(&c);
@@ -237,6 +246,7 @@ int main(void)
     CHECK_INT(back.start_on_tick, 1);
     CHECK_INT(back.mirror, PNB_AVG_OFF);
     CHECK_INT(back.reverse, PNB_AVG_OFF);
+    CHECK_INT(back.gate_off, 1);
     CHECK_STR(back.model, "none");
     free(txt);
     expect_error("{\"schedule\":[{\"at\":1}]}", "schedule: expected objects");

@@ -323,6 +323,12 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
         else return pnb_err_set(err, "%s: bad value '%s' (auto, on or off)", key, v);
         return 0;
     }
+    if (strcmp(key, "gate") == 0) {
+        if (strcmp(v, "on") == 0) c->gate_off = 0;
+        else if (strcmp(v, "off") == 0) c->gate_off = 1;
+        else return pnb_err_set(err, "gate: bad value '%s' (on or off)", v);
+        return 0;
+    }
     if (strcmp(key, "arm") == 0) {
         if (!segment_name_ok(v)) return pnb_err_set(err, "arm: bad segment name '%s'", v);
         if (c->narm >= PNB_CONFIG_MAX_ARM)
@@ -358,8 +364,9 @@ static int is_known_key(const char *k)
                                  "ring_seconds", "log_level", "max_clients", "record_dir",
                                  "control_token_set", "model", "library", "gap_ms",
                                  "blend_ms", "lookahead_ms", "hold_ms", "transition_start",
-                                 "mirror", "reverse", "arm", "send", "schedule", "schedule_repeat",
-                                 "osc", "osc_rate", "osc_format", "osc_datagram"};
+                                 "mirror", "reverse", "gate", "arm", "send", "schedule",
+                                 "schedule_repeat", "osc", "osc_rate", "osc_format",
+                                 "osc_datagram"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
         if (strcmp(k, keys[i]) == 0) return 1;
     return 0;
@@ -609,6 +616,7 @@ char *pnb_config_to_json(const pnb_config *c)
     cJSON_AddStringToObject(o, "transition_start", c->start_on_tick ? "tick" : "ready");
     cJSON_AddStringToObject(o, "mirror", avg_name(c->mirror));
     cJSON_AddStringToObject(o, "reverse", avg_name(c->reverse));
+    cJSON_AddStringToObject(o, "gate", c->gate_off ? "off" : "on");
     cJSON *arm = cJSON_AddArrayToObject(o, "arm");
     for (int i = 0; i < c->narm; i++) cJSON_AddItemToArray(arm, cJSON_CreateString(c->arm[i]));
     cJSON *sch = cJSON_AddArrayToObject(o, "schedule");

@@ -97,6 +97,10 @@ typedef struct pnb_config {
     int mirror;                /* mirror averaging: PNB_AVG_AUTO (0, the default: on
                                   when reverse averaging is off), PNB_AVG_ON or
                                   PNB_AVG_OFF */
+    int gate_off;              /* 1: the connector's gate is off (model/gate.h), so
+                                  the network's fill is kept whole however far the
+                                  motion is from its training data; 0 (the
+                                  default): "gate": "on" */
     int narm;                  /* segments armed for the detector at start */
     char arm[PNB_CONFIG_MAX_ARM][PNB_SEGMENT_NAME_MAX];
     int nschedule;             /* cues at set times */

@@ -71,6 +71,10 @@ static const char usage[] =
     "                           window and averages (auto, the default: when\n"
     "                           reverse averaging is off); both on: four views,\n"
     "                           better transitions, twice the connector's time\n"
+    "  --gate on|off            on (the default): keep the network's fill only\n"
+    "                           as far as the motion is like its training data,\n"
+    "                           cubic Hermite beyond (model/README.md, \"The\n"
+    "                           gate\"); off: the network's fill whole\n"
     "  --arm SEGMENT            detect this segment live; repeatable\n"
     "  --schedule SECONDS:SEGMENT[@AVATAR]\n"
     "                           cue at a time after the first frame; repeatable\n"
@@ -82,7 +86,7 @@ static const char usage[] =
 enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
     OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND,
-    OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM
+    OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM, OPT_GATE
 };
 
 static const struct option opts[] = {
@@ -111,6 +115,7 @@ static const struct option opts[] = {
     {"transition-start", required_argument, NULL, OPT_START},
     {"mirror", required_argument, NULL, OPT_MIRROR},
     {"reverse", required_argument, NULL, OPT_REVERSE},
+    {"gate", required_argument, NULL, OPT_GATE},
     {"arm", required_argument, NULL, OPT_ARM},
     {"schedule", required_argument, NULL, OPT_SCHEDULE},
     {"schedule-repeat", required_argument, NULL, OPT_REPEAT},
@@ -144,6 +149,7 @@ static const char *key_for(int c)
     case OPT_START: return "transition_start";
     case OPT_MIRROR: return "mirror";
     case OPT_REVERSE: return "reverse";
+    case OPT_GATE: return "gate";
     case OPT_ARM: return "arm";
     case OPT_SCHEDULE: return "schedule";
     case OPT_REPEAT: return "schedule_repeat";

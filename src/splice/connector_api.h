@@ -40,6 +40,10 @@ typedef struct pnb_connector_api {
     int (*mirror)(const pnb_connector *c);
     void (*set_reverse)(pnb_connector *c, int on);
     int (*reverse)(const pnb_connector *c);
+    /* The gate over the network's fill (model/gate.h): on (the default
+     * after load) or off, and what is set. */
+    void (*set_gate)(pnb_connector *c, int on);
+    int (*gate)(const pnb_connector *c);
     /* Threads the implementation may start for one connect (process-wide);
      * the splicer asks for 1, since connect already runs beside the loop. */
     void (*set_threads)(int n);
