@@ -83,7 +83,10 @@
  *   command that trained each member) and header.members, and optionally
  *   "gate": {"novelty_lo", "novelty_hi", "turn_lo", "turn_hi", "fast_lo",
  *   "fast_hi", "still_lo", "still_hi", "windows"} (the gate's bounds,
- *   model/gate.h; without it the runtime uses NN_GATE_*)
+ *   model/gate.h; without it the runtime uses NN_GATE_*), and optionally
+ *   "skeleton": {"bones": [21], "clips"} (the training skeleton's bone
+ *   lengths in leg lengths, bones[0] 0, model/gate.h; without it the
+ *   runtime does not retarget)
  * Every key size must equal the .pnm header's, the block CRC included, so
  * a sidecar is tied to one exact weight file.
  * Sizes come from fstat before any read, so a damaged file is never read
@@ -97,6 +100,7 @@
 
 #include "model/connector.h"
 #include "model/gate.h"
+#include "model/retarget.h"
 
 #define NN_MODEL_MAGIC "PNBMODEL"
 #define NN_MODEL_VERSION 1u
@@ -151,6 +155,9 @@ typedef struct nn_sidecar {
     nn_metric metric[NN_SIDECAR_MAX_METRICS]; /* e.g. final losses */
     int has_gate;             /* 1: "gate" holds the model's own bounds */
     nn_gate_bounds gate;      /* the gate's bounds (model/gate.h), when has_gate */
+    int has_skeleton;         /* 1: "skeleton" holds the training proportions */
+    nn_skeleton skeleton;     /* the training skeleton's bone lengths in leg
+                                 lengths (model/gate.h), when has_skeleton */
 } nn_sidecar;
 
 /* Empties s: no data, no command, no metrics, mean 0 and std 1. */
@@ -206,6 +213,10 @@ int nn_sidecar_read(const char *json_path, const nn_model_header *h, nn_sidecar 
  * the weights are not touched.  0, or -1 with one line. */
 int nn_sidecar_write_gate(const char *pnm_path, const char *json_out, const nn_gate_bounds *b,
                           pnb_err *err);
+/* As nn_sidecar_write_gate, with the training skeleton sk as well (NULL:
+ * the sidecar's own kept). */
+int nn_sidecar_write_calibration(const char *pnm_path, const char *json_out,
+                                 const nn_gate_bounds *b, const nn_skeleton *sk, pnb_err *err);
 
 /* Writes the sidecar (first) and the connector's weights to path, each
  * through a temporary file renamed into place, so a crash never leaves a

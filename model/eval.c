@@ -524,6 +524,7 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
         res->bone_fit = nn_runtime_bone_fit(rt);
         res->gate = nn_runtime_gate(rt);
         res->contact = nn_runtime_contact(rt);
+        res->retarget = nn_runtime_retarget(rt);
         res->members = nn_runtime_members(rt);
     }
     double t0 = nn_now_s();
@@ -679,6 +680,81 @@ done:
     nn_eval_result_free(&res);
     nn_eval_clips_free(clips, n_files);
     nn_data_list_free(files, n_files);
+    return rc;
+}
+
+/* Appends the proportions of each training clip of src to *per (n of
+ * cap, grown). */
+static int skeleton_source(const nn_gate_cal_source *src, double rate,
+                           double (**per)[PNB_MODEL_NJOINTS], int *n, int *cap, pnb_err *err)
+{
+    char map_path[4096];
+    pnb_jointmap map;
+    char **files = NULL;
+    int n_files = 0, rc = -1;
+    nn_eval_clip *clips = NULL;
+    double *col = NULL;
+    if (pnb_jointmap_find(src->map, map_path, sizeof map_path, err) < 0
+        || pnb_jointmap_load(map_path, &map, err) < 0
+        || nn_data_list(src->paths, src->n_paths, &files, &n_files, err) < 0
+        || nn_eval_load_clips((const char *const *)files, n_files, &map, rate, &clips, err) < 0)
+        goto done;
+    for (int i = 0; i < n_files; i++) {
+        if (clips[i].val || clips[i].T < 1) continue;
+        int m = (clips[i].T + 9) / 10, got = 0;
+        double *c = realloc(col, (size_t)m * PNB_MODEL_NJOINTS * sizeof *c);
+        if (!c) {
+            pnb_err_set(err, "skeleton: out of memory");
+            goto done;
+        }
+        col = c;
+        for (int f = 0; f < clips[i].T; f += 10)
+            if (nn_skeleton_of_pose(clips[i].pos + (size_t)f * D3,
+                                    col + (size_t)got * PNB_MODEL_NJOINTS) == 0)
+                got++;
+        if (got == 0) continue;
+        if (*n == *cap) {
+            int nc = *cap ? 2 * *cap : 256;
+            double (*p)[PNB_MODEL_NJOINTS] = realloc(*per, (size_t)nc * sizeof **per);
+            if (!p) {
+                pnb_err_set(err, "skeleton: out of memory");
+                goto done;
+            }
+            *per = p, *cap = nc;
+        }
+        /* The clip's median pose, bone by bone, through the same median. */
+        nn_skeleton one;
+        if (nn_skeleton_median((double (*)[PNB_MODEL_NJOINTS])col, got, &one, err) < 0) goto done;
+        memcpy((*per)[(*n)++], one.bones, sizeof one.bones);
+    }
+    rc = 0;
+done:
+    if (rc < 0 && src->n_paths > 0) pnb_err_prefix(err, "skeleton, %s", src->paths[0]);
+    free(col);
+    nn_eval_clips_free(clips, n_files);
+    nn_data_list_free(files, n_files);
+    return rc;
+}
+
+int nn_eval_calibrate(const char *pnm_path, const nn_gate_cal_source *src, int n_src,
+                      int verbose, nn_skeleton *out, nn_gate_bounds *bounds, pnb_err *err)
+{
+    double (*per)[PNB_MODEL_NJOINTS] = NULL;
+    int n = 0, cap = 0, rc = -1;
+    if (n_src < 1) return pnb_err_set(err, "skeleton: no data source");
+    for (int k = 0; k < n_src; k++)
+        if (skeleton_source(&src[k], nn_eval_defaults().p.rate, &per, &n, &cap, err) < 0)
+            goto done;
+    if (nn_skeleton_median(per, n, out, err) < 0) goto done;
+    const char *why = nn_skeleton_check(out);
+    if (why) {
+        pnb_err_set(err, "skeleton of %d training clips: %s", n, why);
+        goto done;
+    }
+    if (verbose) fprintf(stderr, "skeleton: the median proportions of %d training clips\n", n);
+    rc = nn_eval_gate_calibrate(pnm_path, src, n_src, verbose, bounds, err);
+done:
+    free(per);
     return rc;
 }
 

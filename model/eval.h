@@ -201,6 +201,15 @@ typedef struct nn_gate_cal_source {
 int nn_eval_gate_calibrate(const char *pnm_path, const nn_gate_cal_source *src, int n_src,
                            int verbose, nn_gate_bounds *out, pnb_err *err);
 
+/* The training skeleton (model/retarget.h) of the same clips as
+ * nn_eval_gate_calibrate (the training split of each source): each clip's
+ * proportions are those of its median pose, bone by bone, over every
+ * tenth frame; *out their median over the clips.  Then
+ * nn_eval_gate_calibrate's bounds into *bounds, the runtime as it runs by
+ * default (the retarget off).  Returns 0 or -1 with one line. */
+int nn_eval_calibrate(const char *pnm_path, const nn_gate_cal_source *src, int n_src,
+                      int verbose, nn_skeleton *out, nn_gate_bounds *bounds, pnb_err *err);
+
 /* The gate dump's CSV header line (with its newline). */
 const char *nn_eval_gate_dump_header(void);
 
@@ -224,6 +233,7 @@ typedef struct nn_eval_result {
     int bone_fit;                    /* nn_runtime_bone_fit, 0 without one */
     int gate;                        /* nn_runtime_gate, 0 without one */
     int contact;                     /* nn_runtime_contact, 0 without one */
+    int retarget;                    /* nn_runtime_retarget, 0 without one */
     int members;                     /* nn_runtime_members, 0 without one */
     int n_clips, n_eval_clips, n_train_clips;
     long stats_frames;               /* frames behind the L2P statistics */

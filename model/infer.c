@@ -12,6 +12,7 @@
 #include "model/connector.h"
 #include "model/contact.h"
 #include "model/gate.h"
+#include "model/retarget.h"
 #include "model/window.h"
 #include "src/bvh/features.h"
 #include "src/bvh/jointmap.h"
@@ -46,6 +47,10 @@ struct nn_runtime {
     int bone_fit;         /* step 4b, nn_runtime_set_bone_fit */
     int gate;             /* step 4c, nn_runtime_set_gate */
     int contact;          /* step 4d, nn_runtime_set_contact */
+    int retarget;         /* steps 1b and 3d, nn_runtime_set_retarget */
+    nn_skeleton sk;       /* the training proportions, when has_sk */
+    int has_sk;
+    float *r1, *r2;       /* (ctx, 63) X1 and X2 in those proportions */
     nn_gate_info gi;      /* the last connect's gate */
     nn_gate_bounds gb;    /* the rule's bounds, the sidecar's or NN_GATE_* */
     char gate_note[320];  /* nn_runtime_gate_note; empty with the model's own */
@@ -92,7 +97,7 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
     size_t W = (size_t)(2 * rt->ctx + rt->max_gap), G = (size_t)(rt->max_gap + 2);
     size_t nc = (size_t)rt->ctx * NN_FEAT;
     size_t n = W * NJ3 + NN_VIEWS * (4 * nc + G * NN_FEAT + G * NJ3 + 2 * (size_t)rt->ctx * NJ3)
-               + (size_t)rt->max_gap * NJ3;
+               + (size_t)rt->max_gap * NJ3 + 2 * (size_t)rt->ctx * NJ3;
     size_t ng = 3 * (size_t)rt->max_gap * NJ3 + nn_gate_novelty_floats(cfg->m, cfg->w0, rt->ctx);
     rt->mem = malloc((n + ng) * sizeof *rt->mem);
     rt->js = malloc(NN_JERK_SCRATCH(rt->max_gap, NJ3) * sizeof *rt->js);
@@ -113,11 +118,16 @@ int nn_runtime_load(nn_runtime **out, const char *pnm_path, pnb_err *err)
         rt->v2[v] = p, p += (size_t)rt->ctx * NJ3;
     }
     rt->vz = p, p += (size_t)rt->max_gap * NJ3;
+    rt->r1 = p, p += (size_t)rt->ctx * NJ3;
+    rt->r2 = p, p += (size_t)rt->ctx * NJ3;
     rt->hz = p, p += (size_t)rt->max_gap * NJ3;
     rt->acc1 = p, p += (size_t)rt->max_gap * NJ3;
     rt->acc2 = p, p += (size_t)rt->max_gap * NJ3;
     rt->gw = p;
     rt->gate = 1;
+    rt->has_sk = rt->sc.has_skeleton;
+    rt->sk = rt->sc.skeleton;
+    rt->retarget = 0; /* off by default: model/README.md, "The retarget" */
     rt->gb = rt->sc.has_gate ? rt->sc.gate : nn_gate_bounds_default();
     if (!rt->sc.has_gate)
         snprintf(rt->gate_note, sizeof rt->gate_note,
@@ -464,6 +474,16 @@ const char *nn_runtime_gate_note(const nn_runtime *rt)
     return rt->gate_note[0] ? rt->gate_note : NULL;
 }
 
+void nn_runtime_set_retarget(nn_runtime *rt, int on)
+{
+    rt->retarget = on != 0 && rt->has_sk;
+}
+
+int nn_runtime_retarget(const nn_runtime *rt)
+{
+    return rt->retarget;
+}
+
 void nn_runtime_set_contact(nn_runtime *rt, int on)
 {
     rt->contact = on != 0;
@@ -522,6 +542,23 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     if (!(leg > 1e-3))
         return pnb_err_set(err, "connect: x1's last pose is degenerate (leg length %g cm)", leg);
 
+    /* The context's bone lengths, the mean of X1's last pose's and X2's
+     * first's: the gap's own (steps 3d and 4b). */
+    double len[PNB_MODEL_NJOINTS], len2[PNB_MODEL_NJOINTS];
+    pnb_model_bone_lengths(last, len);
+    pnb_model_bone_lengths(P2, len2);
+    for (int j = 0; j < PNB_MODEL_NJOINTS; j++) len[j] = 0.5 * (len[j] + len2[j]);
+    /* 1b. X1 and X2 in the training skeleton's proportions at this leg
+     * length (model/retarget.h); the network sees those. */
+    const float *Q1 = P1, *Q2 = P2;
+    if (rt->retarget) {
+        double tl[PNB_MODEL_NJOINTS];
+        for (int j = 0; j < PNB_MODEL_NJOINTS; j++) tl[j] = rt->sk.bones[j] * leg;
+        nn_skeleton_apply(P1, rt->r1, ctx, tl);
+        nn_skeleton_apply(P2, rt->r2, ctx, tl);
+        Q1 = rt->r1, Q2 = rt->r2;
+    }
+
     /* 3. Features, standardised, and the root target of each view; 3b.
      * the mirror and backwards views. */
     int views[NN_VIEWS], nv = 0;
@@ -531,7 +568,7 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     float *zs[NN_VIEWS];
     for (int i = 0; i < nv; i++) {
         int v = views[i];
-        make_view(rt, v, P1, P2);
+        make_view(rt, v, Q1, Q2);
         if (prepare_view(rt, v, rt->v1[v], rt->v2[v], leg, err) < 0)
             return pnb_err_prefix(err, "connect");
         s1[i] = rt->s1[v], s2[i] = rt->s2[v], roots[i] = rt->root[v];
@@ -562,14 +599,13 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
             }
         }
     }
-    /* 4b. The bone lengths of the context, the mean of X1's last pose's
-     * and X2's first's, restored in every gap pose; the gap smoothed
-     * against jerk, the three context frames each side fixed; the lengths
-     * restored once more (the smoothing shortens bones that turn fast). */
-    double len[PNB_MODEL_NJOINTS], len2[PNB_MODEL_NJOINTS];
-    pnb_model_bone_lengths(last, len);
-    pnb_model_bone_lengths(P2, len2);
-    for (int j = 0; j < PNB_MODEL_NJOINTS; j++) len[j] = 0.5 * (len[j] + len2[j]);
+    /* 3d. The fill back in this skeleton's own proportions, the
+     * directions of its bones kept. */
+    if (rt->retarget) nn_skeleton_apply(Pz, Pz, nz, len);
+    /* 4b. The bone lengths of the context restored in every gap pose; the
+     * gap smoothed against jerk, the three context frames each side
+     * fixed; the lengths restored once more (the smoothing shortens bones
+     * that turn fast). */
     fit_gap_bones(rt, Pz, nz, len);
     nn_jerk_smooth(Pz, P1 + (size_t)(ctx - 3) * NJ3, P2, nz, NJ3, nn_runtime_smoothing(rt, nz),
                    rt->js);

@@ -88,6 +88,7 @@
 #define PNB_MODEL_INFER_H
 
 #include "model/gate.h"
+#include "model/retarget.h"
 #include "src/base/common.h"
 
 typedef struct nn_runtime nn_runtime;
@@ -194,6 +195,15 @@ const char *nn_runtime_gate_note(const nn_runtime *rt);
  * nn_runtime_load), feet planted at both joins on the same spot stay
  * planted through the gap; off leaves the feet of step 4c. */
 void nn_runtime_set_contact(nn_runtime *rt, int on);
+/* Steps 1b and 3d, the retarget (model/retarget.h): with on, for a model
+ * whose sidecar has the training skeleton, X1 and X2 reach the network in
+ * the training skeleton's proportions and its fill comes back in the
+ * window's own.  Off by default: on the CMU clips at gap 15 and on the PN
+ * takes it lets the network through the gate where Hermite is better
+ * (model/README.md, "The retarget").  A model without a skeleton stays
+ * off. */
+void nn_runtime_set_retarget(nn_runtime *rt, int on);
+int nn_runtime_retarget(const nn_runtime *rt);
 int nn_runtime_contact(const nn_runtime *rt);
 
 /* The signals and shares of the last successful connect (zero before the

@@ -227,6 +227,23 @@ static int add_gate(cJSON *root, const nn_sidecar *sc)
     return o && cJSON_AddNumberToObject(o, "windows", b.windows) != NULL;
 }
 
+/* The skeleton object; 0 when out of memory. */
+static int add_skeleton(cJSON *root, const nn_sidecar *sc)
+{
+    cJSON *o = cJSON_AddObjectToObject(root, "skeleton");
+    cJSON *a = o ? cJSON_AddArrayToObject(o, "bones") : NULL;
+    for (int j = 0; a && j < PNB_MODEL_NJOINTS; j++) {
+        /* %.17g reads back to the same double; cJSON's own printing keeps
+         * only what its tolerance compares equal. */
+        char num[32];
+        snprintf(num, sizeof num, "%.17g", sc->skeleton.bones[j]);
+        cJSON *v = cJSON_CreateRaw(num);
+        if (!v) return 0;
+        cJSON_AddItemToArray(a, v);
+    }
+    return a && cJSON_AddNumberToObject(o, "clips", sc->skeleton.clips) != NULL;
+}
+
 int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_sidecar *sc,
                      pnb_err *err)
 {
@@ -241,6 +258,8 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
                                sc->metric[i].name);
     const char *why = sc && sc->has_gate ? nn_gate_bounds_check(&sc->gate) : NULL;
     if (why) return pnb_err_set(err, "%s: gate bounds: %s", json_path, why);
+    why = sc && sc->has_skeleton ? nn_skeleton_check(&sc->skeleton) : NULL;
+    if (why) return pnb_err_set(err, "%s: skeleton: %s", json_path, why);
     key_size ks[64];
     int nks = key_sizes(h, ks);
     cJSON *root = cJSON_CreateObject(), *hd = cJSON_CreateObject();
@@ -275,6 +294,7 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
     if (mem) cJSON_AddItemToObject(root, "member_commands", mem);
     if (ok && sc && sc->n_sources > 0) ok = add_sources(root, sc);
     if (ok && sc && sc->has_gate) ok = add_gate(root, sc);
+    if (ok && sc && sc->has_skeleton) ok = add_skeleton(root, sc);
     ok = ok && cJSON_AddStringToObject(hd, "kind", "connector") != NULL;
     ok = ok && cJSON_AddStringToObject(hd, "first_layer",
                                        h->cfg.freeze_first ? "frozen" : "fine-tuned") != NULL;
@@ -464,6 +484,33 @@ static int read_gate(const char *path, const cJSON *root, nn_sidecar *sc, pnb_er
     return 0;
 }
 
+/* The optional skeleton object back into sc: 21 bone lengths or none. */
+static int read_skeleton(const char *path, const cJSON *root, nn_sidecar *sc, pnb_err *err)
+{
+    const cJSON *o = cJSON_GetObjectItemCaseSensitive(root, "skeleton");
+    if (!o) return 0;
+    const cJSON *a = cJSON_IsObject(o) ? cJSON_GetObjectItemCaseSensitive(o, "bones") : NULL;
+    if (!cJSON_IsArray(a) || cJSON_GetArraySize(a) != PNB_MODEL_NJOINTS)
+        return pnb_err_set(err, "%s: sidecar has a bad field: skeleton.bones is not an array of "
+                           "%d numbers", path, PNB_MODEL_NJOINTS);
+    nn_skeleton sk;
+    memset(&sk, 0, sizeof sk);
+    int j = 0;
+    for (const cJSON *v = a->child; v; v = v->next, j++) {
+        if (!cJSON_IsNumber(v))
+            return pnb_err_set(err, "%s: sidecar has a bad field: skeleton.bones[%d] is not a "
+                               "number", path, j);
+        sk.bones[j] = v->valuedouble;
+    }
+    double n = num_or(o, "clips", 0.0);
+    sk.clips = n >= 0.0 && n < 2e9 ? (int)n : -1;
+    const char *why = nn_skeleton_check(&sk);
+    if (why) return pnb_err_set(err, "%s: sidecar has a bad field: skeleton: %s", path, why);
+    sc->skeleton = sk;
+    sc->has_skeleton = 1;
+    return 0;
+}
+
 static int read_fields(const char *path, const cJSON *root, const nn_model_header *h,
                        nn_sidecar *sc, pnb_err *err)
 {
@@ -524,7 +571,9 @@ static int read_fields(const char *path, const cJSON *root, const nn_model_heade
             return pnb_err_set(err, "%s: sidecar has a bad field: metrics", path);
         if (nn_sidecar_set_metric(sc, e->string, e->valuedouble, err) < 0) return -1;
     }
-    if (read_sources(path, root, sc, err) < 0 || read_gate(path, root, sc, err) < 0) return -1;
+    if (read_sources(path, root, sc, err) < 0 || read_gate(path, root, sc, err) < 0
+        || read_skeleton(path, root, sc, err) < 0)
+        return -1;
     const cJSON *cmd = cJSON_GetObjectItemCaseSensitive(root, "command");
     if (cmd) {
         if (!cJSON_IsString(cmd))
@@ -563,6 +612,12 @@ int nn_sidecar_read(const char *json_path, const nn_model_header *h, nn_sidecar 
 int nn_sidecar_write_gate(const char *pnm_path, const char *json_out, const nn_gate_bounds *b,
                           pnb_err *err)
 {
+    return nn_sidecar_write_calibration(pnm_path, json_out, b, NULL, err);
+}
+
+int nn_sidecar_write_calibration(const char *pnm_path, const char *json_out,
+                                 const nn_gate_bounds *b, const nn_skeleton *sk, pnb_err *err)
+{
     char json[4096];
     nn_model_header h;
     nn_sidecar sc;
@@ -572,6 +627,10 @@ int nn_sidecar_write_gate(const char *pnm_path, const char *json_out, const nn_g
         return -1;
     sc.gate = *b;
     sc.has_gate = 1;
+    if (sk) {
+        sc.skeleton = *sk;
+        sc.has_skeleton = 1;
+    }
     int rc = nn_sidecar_write(json_out ? json_out : json, &h, &sc, err);
     nn_sidecar_free(&sc);
     return rc;

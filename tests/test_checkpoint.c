@@ -368,6 +368,30 @@ static void test_round_trip(void)
     if (sd.n_data == 2) CHECK_STR(sd.data[1], "synthetic: 40 kata");
     CHECK_STR(sd.command, sc.command);
     CHECK(nn_sidecar_metric(&sd, "connector_val_mse") == 1.0 / 3.0);
+    CHECK_INT(sd.has_skeleton, 0); /* none written */
+
+    /* The training skeleton round-trips bit for bit; a bad one is not
+     * written. */
+    nn_sidecar sk;
+    nn_sidecar_init(&sk);
+    for (int j = 1; j < PNB_MODEL_NJOINTS; j++) sk.skeleton.bones[j] = 0.1 + 1.0 / (3.0 + j);
+    sk.skeleton.clips = 140;
+    sk.has_skeleton = 1;
+    char skp[1200];
+    path_of(skp, sizeof skp, "skeleton.pnm");
+    CHECK_MSG(nn_model_save(skp, &c, &sk, &err) == 0, "%s", err.msg);
+    nn_connector ek;
+    nn_sidecar se;
+    CHECK_MSG(nn_model_load(skp, 1, &ek, &se, &err) == 0, "%s", err.msg);
+    CHECK_INT(se.has_skeleton, 1);
+    CHECK(memcmp(se.skeleton.bones, sk.skeleton.bones, sizeof sk.skeleton.bones) == 0);
+    CHECK_INT(se.skeleton.clips, 140);
+    nn_sidecar_free(&se);
+    nn_connector_free(&ek);
+    sk.skeleton.bones[PNB_MJ_RIGHT_LEG] = NAN;
+    CHECK(nn_model_save(skp, &c, &sk, &err) < 0);
+    CHECK_MSG(strstr(err.msg, "skeleton: a bone is not finite") != NULL, "%s", err.msg);
+    nn_sidecar_free(&sk);
 
     /* the loaded model connects exactly as the saved one */
     float x1[10 * NN_FEAT], x2[10 * NN_FEAT], z1[12 * NN_FEAT], z2[12 * NN_FEAT];
@@ -673,6 +697,23 @@ static void ed_model_version(cJSON *r)
     cJSON_ReplaceItemInObject(r, "model_version", cJSON_CreateNumber(1));
 }
 
+/* A skeleton of two bones, and one whose leg bone is 0. */
+static void ed_short_skeleton(cJSON *r)
+{
+    const double b[2] = {0, 0.5};
+    cJSON *o = cJSON_AddObjectToObject(r, "skeleton");
+    cJSON_AddItemToObject(o, "bones", cJSON_CreateDoubleArray(b, 2));
+}
+
+static void ed_zero_leg(cJSON *r)
+{
+    double b[PNB_MODEL_NJOINTS];
+    for (int j = 0; j < PNB_MODEL_NJOINTS; j++) b[j] = j ? 0.25 : 0.0;
+    b[PNB_MJ_LEFT_FOOT] = 0.0;
+    cJSON *o = cJSON_AddObjectToObject(r, "skeleton");
+    cJSON_AddItemToObject(o, "bones", cJSON_CreateDoubleArray(b, PNB_MODEL_NJOINTS));
+}
+
 static void test_damaged_sidecar(void)
 {
     write_all(g_bad, g_pnm, g_pnm_n);
@@ -710,6 +751,10 @@ static void test_damaged_sidecar(void)
     EXPECT_JSON("sidecar does not match its model: model_format_version");
     put_json(ed_model_version);
     EXPECT_JSON("sidecar has a bad field: model_version");
+    put_json(ed_short_skeleton);
+    EXPECT_JSON("sidecar has a bad field: skeleton.bones is not an array of 21 numbers");
+    put_json(ed_zero_leg);
+    EXPECT_JSON("sidecar has a bad field: skeleton: a leg bone is 0");
 
     /* The sidecar of another model (same architecture, other weights). */
     nn_connector c;

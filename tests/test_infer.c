@@ -1007,6 +1007,87 @@ static void test_gate(nn_runtime *rt, const pnb_skeleton *s, const pnb_jointmap 
               "of %d moving windows", kept, moving);
 }
 
+/* The retarget (model/retarget.h).  nn_skeleton_apply keeps the hip and
+ * every bone's direction and sets its length, and a pose given its own
+ * lengths is kept.  In the runtime it is off after load; on, the
+ * synthetic PN walk (a skeleton the shipped model never saw) reaches the
+ * network in the training proportions, so its novelty falls from beyond
+ * the gate's upper bound to below its lower one, and the fill comes back
+ * with the walk's own bone lengths. */
+static void test_retarget(nn_runtime *rt, const char *model, const pnb_skeleton *s,
+                          const pnb_jointmap *map)
+{
+    pnb_err err = {0};
+    nn_model_header h;
+    nn_sidecar sc;
+    char json[4200];
+    nn_sidecar_path(model, json, sizeof json);
+    if (nn_model_read_header(model, &h, &err) < 0 || nn_sidecar_read(json, &h, &sc, &err) < 0) {
+        CHECK_MSG(0, "%s", err.msg);
+        return;
+    }
+    CHECK_MSG(sc.has_skeleton, "the shipped sidecar has no training skeleton");
+    const int T = 60, ctx = 10, gap = 15;
+    float *pos = tu_falloc((size_t)T * NJ3), *q = tu_falloc((size_t)T * NJ3);
+    synth_walk(s, map, 30, T, pos);
+    double own[NJ], tl[NJ], got[NJ], leg = pnb_leg_length(pos);
+    pnb_model_bone_lengths(pos, own);
+    nn_skeleton_apply(pos, q, T, own);
+    CHECK_MSG(mpjpe(pos, q, T) < 1e-4, "own lengths: %.2g cm", mpjpe(pos, q, T));
+    for (int j = 0; j < NJ; j++) tl[j] = sc.skeleton.bones[j] * leg;
+    memcpy(q, pos, (size_t)T * NJ3 * sizeof *q);
+    nn_skeleton_apply(q, q, T, tl); /* in place */
+    double worst_len = 0.0, worst_dir = 0.0, worst_hip = 0.0;
+    for (int f = 0; f < T; f++) {
+        const float *a = pos + (size_t)f * NJ3, *b = q + (size_t)f * NJ3;
+        pnb_model_bone_lengths(b, got);
+        for (int c = 0; c < 3; c++) worst_hip = fmax(worst_hip, fabs((double)a[c] - (double)b[c]));
+        for (int j = 1; j < NJ; j++) {
+            int p = pnb_model_joint_parent(j);
+            double da[3], db[3], na = 0, nb = 0, dot = 0;
+            for (int c = 0; c < 3; c++) {
+                da[c] = (double)a[3 * j + c] - (double)a[3 * p + c];
+                db[c] = (double)b[3 * j + c] - (double)b[3 * p + c];
+                na += da[c] * da[c], nb += db[c] * db[c], dot += da[c] * db[c];
+            }
+            worst_len = fmax(worst_len, fabs(got[j] - tl[j]));
+            if (na > 1e-12 && nb > 1e-12) worst_dir = fmax(worst_dir, 1.0 - dot / sqrt(na * nb));
+        }
+    }
+    CHECK_MSG(worst_len < 1e-3 && worst_dir < 1e-6 && worst_hip == 0.0,
+              "retargeted: lengths %.2g cm off, directions %.2g, hip %.2g cm", worst_len,
+              worst_dir, worst_hip);
+
+    CHECK_INT(nn_runtime_retarget(rt), 0); /* off after load */
+    nn_gate_bounds b;
+    nn_runtime_gate_bounds(rt, &b);
+    const float *x2 = pos + (size_t)(ctx + gap) * NJ3;
+    float z[30 * NJ3];
+    nn_gate_info off, on;
+    CHECK(nn_runtime_connect(rt, pos, ctx, x2, ctx, 30, gap, z, &err) == 0);
+    nn_runtime_gate_info(rt, &off);
+    nn_runtime_set_retarget(rt, 1);
+    CHECK_INT(nn_runtime_retarget(rt), 1);
+    CHECK_MSG(nn_runtime_connect(rt, pos, ctx, x2, ctx, 30, gap, z, &err) == 0, "%s", err.msg);
+    nn_runtime_gate_info(rt, &on);
+    nn_runtime_set_retarget(rt, 0);
+    printf("retarget, synthetic PN walk: novelty %.3f off, %.3f on (bounds %.3f .. %.3f)\n",
+           off.novelty, on.novelty, b.novelty_lo, b.novelty_hi);
+    CHECK_MSG(off.novelty > b.novelty_hi && on.novelty < b.novelty_lo,
+              "novelty %.3f off, %.3f on", off.novelty, on.novelty);
+    double ctxlen[NJ], l2[NJ], spread = 0.0;
+    pnb_model_bone_lengths(pos + (size_t)(ctx - 1) * NJ3, ctxlen);
+    pnb_model_bone_lengths(x2, l2);
+    for (int f = 0; f < gap; f++) {
+        pnb_model_bone_lengths(z + (size_t)f * NJ3, got);
+        for (int j = 1; j < NJ; j++) spread = fmax(spread, fabs(got[j] - 0.5 * (ctxlen[j] + l2[j])));
+    }
+    CHECK_MSG(spread < 0.5, "the retargeted fill's bones %.2f cm off the walk's", spread);
+    free(pos);
+    free(q);
+    nn_sidecar_free(&sc);
+}
+
 /* A copy of the shipped model at dir/name.pnm whose sidecar has the gate
  * bounds *b, or, with b NULL, none (a sidecar as written before models
  * carried them).  Returns 0 or -1. */
@@ -1240,6 +1321,7 @@ int main(void)
     }
     test_gate(rt, &s, &map);
     test_gate_bounds(rt, path, &s, &map);
+    test_retarget(rt, path, &s, &map);
     test_contact(rt, &s, &map);
     /* The checks below are of the network's own fill: with the gate on,
      * the PN walks they use (a skeleton the shipped model never saw) would

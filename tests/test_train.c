@@ -196,6 +196,15 @@ static void test_determinism_and_outputs(void)
               && again.fast_hi == sc.gate.fast_hi);
         printf("train: gate bounds on %d training windows, novelty %.3g .. %.3g\n",
                sc.gate.windows, sc.gate.novelty_lo, sc.gate.novelty_hi);
+        /* The training skeleton, measured on the same clips: the median
+         * of the training clips' proportions, each clip's its median pose. */
+        nn_skeleton sk;
+        nn_gate_bounds bk;
+        CHECK(sc.has_skeleton && nn_skeleton_check(&sc.skeleton) == NULL);
+        CHECK_MSG(nn_eval_calibrate(p1, &cs, 1, 0, &sk, &bk, &err) == 0, "%s", err.msg);
+        CHECK(memcmp(sk.bones, sc.skeleton.bones, sizeof sk.bones) == 0
+              && sk.clips == sc.skeleton.clips && sk.clips > 0);
+        CHECK(bk.novelty_hi == sc.gate.novelty_hi);
         nn_connector_free(&c);
         nn_sidecar_free(&sc);
     }

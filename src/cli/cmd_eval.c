@@ -80,12 +80,17 @@ static const char usage[] =
     "                      of the model on the training split of every source\n"
     "                      (not the validation split, whatever --split says), gate\n"
     "                      off, context 10, gaps 5, 10, 15, 20 and 30 (those the\n"
-    "                      model fills), and write the model's sidecar with them\n"
+    "                      model fills), with the training skeleton measured on\n"
+    "                      the same clips (for --retarget), and write the\n"
+    "                      model's sidecar with both\n"
     "                      to OUT.json (the model's own sidecar updates it in\n"
     "                      place; the .pnm is not touched)\n"
     "  --contact on|off    the connector's foot contact step (model/contact.h):\n"
     "                      feet planted at both joins on one spot stay planted\n"
     "                      (default on, as the runtime runs it)\n"
+    "  --retarget on|off   the connector's retarget (model/retarget.h): the network\n"
+    "                      sees the contexts in its training skeleton's proportions\n"
+    "                      (default off; a model without them stays off)\n"
     "  --contact-height CM foot contact: height above the clip's floor (default 5)\n"
     "  --contact-speed CMS foot contact: speed in cm/s (default 30)\n"
     "  --json OUT.json     write every figure and the protocol parameters\n"
@@ -105,6 +110,7 @@ typedef struct eval_args {
     int bones;                       /* -1: the runtime's default */
     int gate;                        /* -1: the runtime's default */
     int contact;                     /* -1: the runtime's default */
+    int retarget;                    /* -1: the runtime's default */
     const char *gate_dump;           /* --gate-dump CSV path */
     const char *gate_cal;            /* --gate-calibrate sidecar path */
     nn_eval_opts o;
@@ -134,7 +140,7 @@ static int parse_args(int argc, char **argv, eval_args *a)
 {
     enum { O_MODEL = 256, O_DATA, O_MAP, O_SPLIT, O_GAPS, O_CTX, O_JSON, O_PLOTS, O_HL,
            O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE, O_BONES, O_GATE, O_GATE_DUMP, O_GATE_CAL,
-           O_CONTACT };
+           O_CONTACT, O_RETARGET };
     static const struct option opts[] = {
         {"model", required_argument, NULL, O_MODEL}, {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP}, {"split", required_argument, NULL, O_SPLIT},
@@ -153,6 +159,7 @@ static int parse_args(int argc, char **argv, eval_args *a)
         {"gate-dump", required_argument, NULL, O_GATE_DUMP},
         {"gate-calibrate", required_argument, NULL, O_GATE_CAL},
         {"contact", required_argument, NULL, O_CONTACT},
+        {"retarget", required_argument, NULL, O_RETARGET},
         {"help", no_argument, NULL, 'h'}, {NULL, 0, NULL, 0},
     };
     int c;
@@ -229,6 +236,9 @@ static int parse_args(int argc, char **argv, eval_args *a)
             break;
         case O_CONTACT:
             if ((a->contact = on_off(optarg)) < 0) bad = "--contact must be on or off";
+            break;
+        case O_RETARGET:
+            if ((a->retarget = on_off(optarg)) < 0) bad = "--retarget must be on or off";
             break;
         case 'h': fputs(usage, stdout); return 1;
         default: return pnb_cli_usage_error(CMD, usage, "unknown option '%s'", argv[optind - 1]);
@@ -308,6 +318,7 @@ static int source_json(cJSON *root, const nn_eval_result *r, const char *model,
         cJSON_AddBoolToObject(pr, "bone_fit", r->bone_fit);
         cJSON_AddBoolToObject(pr, "gate", r->gate);
         cJSON_AddBoolToObject(pr, "foot_contact", r->contact);
+        cJSON_AddBoolToObject(pr, "retarget", r->retarget);
         cJSON_AddNumberToObject(pr, "members", r->members);
     }
     cJSON_AddNumberToObject(pr, "clips", r->n_clips);
@@ -617,9 +628,10 @@ static int run_source(const eval_args *a, nn_runtime *rt, eval_source *s, int he
         for (int g = 0; g < o.n_gaps; g++)
             fprintf(stderr, " %d: %g", o.gaps[g], r->smooth_weight[g]);
         fprintf(stderr, ", mirror averaging %s, reverse averaging %s, bone fit %s, gate %s, "
-                "foot contact %s, %d member%s", nn_runtime_mirror(rt) ? "on" : "off",
+                "foot contact %s, retarget %s, %d member%s", nn_runtime_mirror(rt) ? "on" : "off",
                 nn_runtime_reverse(rt) ? "on" : "off", nn_runtime_bone_fit(rt) ? "on" : "off",
                 nn_runtime_gate(rt) ? "on" : "off", nn_runtime_contact(rt) ? "on" : "off",
+                nn_runtime_retarget(rt) ? "on" : "off",
                 nn_runtime_members(rt),
                 nn_runtime_members(rt) == 1 ? "" : "s");
     }
@@ -651,8 +663,9 @@ static int gate_calibrate(const eval_args *a, const eval_source *src, int ns, pn
     if (access(slash ? dir : ".", W_OK) != 0)
         return pnb_err_set(err, "%s: cannot write there: %s", a->gate_cal, strerror(errno));
     nn_gate_bounds b;
-    if (nn_eval_gate_calibrate(a->model, cs, ns, 1, &b, err) < 0
-        || nn_sidecar_write_gate(a->model, a->gate_cal, &b, err) < 0)
+    nn_skeleton sk;
+    if (nn_eval_calibrate(a->model, cs, ns, 1, &sk, &b, err) < 0
+        || nn_sidecar_write_calibration(a->model, a->gate_cal, &b, &sk, err) < 0)
         return -1;
     printf("gate bounds of %s on %d training windows, written to %s:\n"
            "  novelty %.6g .. %.6g, turn %.6g .. %.6g rad/s, fastest joint %.6g .. %.6g leg/s, "
@@ -672,6 +685,7 @@ int pnb_cmd_eval(int argc, char **argv)
     a.bones = -1;
     a.gate = -1;
     a.contact = -1;
+    a.retarget = -1;
     a.o = nn_eval_defaults();
     a.data = calloc((size_t)argc + 1, sizeof *a.data);
     if (!a.data) return pnb_cli_fail(CMD, "out of memory");
@@ -712,6 +726,7 @@ int pnb_cmd_eval(int argc, char **argv)
     if (rt && a.bones >= 0) nn_runtime_set_bone_fit(rt, a.bones);
     if (rt && a.gate >= 0) nn_runtime_set_gate(rt, a.gate);
     if (rt && a.contact >= 0) nn_runtime_set_contact(rt, a.contact);
+    if (rt && a.retarget >= 0) nn_runtime_set_retarget(rt, a.retarget);
     if (a.gate_dump) {
         if (!rt) {
             pnb_err_set(&err, "--gate-dump needs a model");

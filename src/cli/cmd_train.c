@@ -645,8 +645,9 @@ static int measure_gate(const train_args *a, const out_paths *p, const train_sou
     for (int k = 0; k < n; k++)
         cs[k] = (nn_gate_cal_source){ts[k].paths, ts[k].n_paths, ts[k].map};
     nn_gate_bounds b;
+    nn_skeleton sk;
     pnb_err e2 = {0};
-    if (nn_eval_gate_calibrate(p->pnm, cs, n, !a->quiet, &b, &e2) < 0) {
+    if (nn_eval_calibrate(p->pnm, cs, n, !a->quiet, &sk, &b, &e2) < 0) {
         if (!a->quiet)
             fprintf(stderr, "pnbridge train: note: the gate's bounds are not measured, the "
                     "runtime uses the shipped model's: %s\n", e2.msg);
@@ -656,7 +657,7 @@ static int measure_gate(const train_args *a, const out_paths *p, const train_sou
         fprintf(stderr, "gate bounds on %d training windows: novelty %.3g .. %.3g, turn %.3g .. "
                 "%.3g rad/s, fastest joint %.3g .. %.3g leg/s\n", b.windows, b.novelty_lo,
                 b.novelty_hi, b.turn_lo, b.turn_hi, b.fast_lo, b.fast_hi);
-    return nn_sidecar_write_gate(p->pnm, NULL, &b, err);
+    return nn_sidecar_write_calibration(p->pnm, NULL, &b, &sk, err);
 }
 
 int pnb_cmd_train(int argc, char **argv)
