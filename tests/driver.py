@@ -1460,6 +1460,21 @@ def cmd_ensemble_sidecar(sidecar, n):
     assert d['command'].startswith('pnbridge ensemble -o')
 
 
+def cmd_ensemble_blocks(first, out):
+    """ensemble-blocks FIRST OUT: the ensemble's sidecar OUT stores the
+    filter bank once (format 3: every member's floats but the shared ones
+    after the first), with the members of the model of sidecar FIRST, and
+    keeps FIRST's gate bounds and training skeleton."""
+    a, b = load_json(first), load_json(out)
+    ma, mb = a['header'].get('members', 1), b['header']['members']
+    sa, sb = a['header'].get('shared_floats', 0), b['header']['shared_floats']
+    floats = (a['header']['block_bytes'] // 4 + (ma - 1) * sa) // ma
+    assert b['model_format_version'] == 3 and sb > 0, b['header']
+    assert b['header']['block_bytes'] == 4 * (mb * floats - (mb - 1) * sb), b['header']
+    for key in ('gate', 'skeleton'):
+        assert b.get(key) == a.get(key), key
+
+
 def cmd_other_stats(sidecar, out):
     """other-stats SIDECAR OUT: writes to OUT the sidecar with one feature
     mean moved, a model of other statistics."""

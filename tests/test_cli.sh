@@ -99,14 +99,21 @@ check "mirror is auto by default" grep -q '"mirror":[[:space:]]*"auto"' "$tmp/ou
 expect 2 "run --reverse sideways" -- "$bin" run --reverse sideways
 check "run --reverse sideways: one line naming the key" \
     sh -c "head -1 '$tmp/err' | grep -q 'reverse: bad value .sideways. (auto, on or off)'"
+expect 0 "run --print-config" -- "$bin" run --print-config
+check "the gate is on by default" grep -q '"gate":[[:space:]]*"on"' "$tmp/out"
+expect 0 "run --gate off --print-config" -- "$bin" run --gate off --print-config
+check "--print-config shows the gate off" grep -q '"gate":[[:space:]]*"off"' "$tmp/out"
+expect 2 "run --gate sideways" -- "$bin" run --gate sideways
+check "run --gate sideways: one line naming the key" \
+    sh -c "head -1 '$tmp/err' | grep -q 'gate: bad value .sideways. (on or off)'"
 
 # ensemble: joins models into one of several members; usage errors exit 2,
 # a missing file or a model of other statistics exits 1 with one line.
 src=${PNB_SOURCE_DIR:-.}
 model=$src/model/default.pnm
 expect 2 "ensemble without -o" -- "$bin" ensemble "$model" "$model"
-expect 2 "ensemble of one model" -- "$bin" ensemble -o "$tmp/e" "$model"
-check "ensemble of one: says two or more" sh -c "head -1 '$tmp/err' | grep -q 'two models or more'"
+expect 2 "ensemble of no model" -- "$bin" ensemble -o "$tmp/e"
+check "ensemble of none: says two or more" sh -c "head -1 '$tmp/err' | grep -q 'two models or more'"
 expect 1 "ensemble of a missing file" -- "$bin" ensemble -o "$tmp/e" "$model" "$tmp/none.pnm"
 check "ensemble missing file: one line naming it" \
     sh -c "test \$(wc -l <'$tmp/err') -eq 1 && grep -q 'none.pnm: cannot open' '$tmp/err'"
@@ -118,8 +125,13 @@ if [ -f "$model" ] && command -v python3 >/dev/null; then
     expect 0 "ensemble of that and the model again" -- "$bin" ensemble -o "$tmp/e3" "$tmp/e2.pnm" "$model"
     check "the sidecar has $((3 * m)) members, their commands and losses" \
         python3 "$driver" ensemble-sidecar "$tmp/e3.json" $((3 * m))
-    one=$(stat -c %s "$model") three=$(stat -c %s "$tmp/e3.pnm")
-    check "three times the members, three times the blocks" test "$three" -gt $((3 * one - one / 10))
+    check "the members share one filter bank; the gate and skeleton kept" \
+        python3 "$driver" ensemble-blocks "${model%.pnm}.json" "$tmp/e3.json"
+    # One ensemble alone is written again in the current format with its
+    # own sidecar: the shipped model is in it already, so byte for byte.
+    expect 0 "ensemble of the default model alone" -- "$bin" ensemble -o "$tmp/e1" "$model"
+    check "the default model written again: the same bytes" cmp "$model" "$tmp/e1.pnm"
+    check "the default model written again: the same sidecar" cmp "${model%.pnm}.json" "$tmp/e1.json"
     cp "$model" "$tmp/other.pnm"
     python3 "$driver" other-stats "${model%.pnm}.json" "$tmp/other.json"
     expect 1 "ensemble of models with other statistics" -- "$bin" ensemble -o "$tmp/e" "$model" "$tmp/other.pnm"

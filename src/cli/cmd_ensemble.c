@@ -22,9 +22,9 @@ static const char usage[] =
     "fills, at the cost of one connector per member.  The members must share\n"
     "the shape, rate, gap range and canvas, the autoencoder's filters and the\n"
     "feature statistics; a model that is an ensemble already adds its members.\n"
-    "The sidecar keeps the first member's joint map, statistics and training\n"
-    "files, the command that trained each member, and each one's validation\n"
-    "loss.\n"
+    "The sidecar keeps the first member's joint map, statistics, training\n"
+    "files and sources, its gate bounds and training skeleton, the command\n"
+    "that trained each member, and each one's validation loss.\n"
     "\n"
     "Given one model that is an ensemble, it writes that model again in the\n"
     "current format (its members' filter bank stored once), weights bit for\n"
@@ -162,6 +162,16 @@ int pnb_cmd_ensemble(int argc, char **argv)
     memcpy(s.out.std, s.first.std, sizeof s.out.std);
     for (int i = 0; i < s.first.n_data; i++)
         if (nn_sidecar_add_data(&s.out, s.first.data[i], &err) < 0) goto done;
+    /* The gate's bounds and the training skeleton depend on the filters,
+     * the statistics and the training data, which every member shares
+     * with the first, so the first's hold for the ensemble; so do its
+     * sources. */
+    s.out.has_gate = s.first.has_gate;
+    s.out.gate = s.first.gate;
+    s.out.has_skeleton = s.first.has_skeleton;
+    s.out.skeleton = s.first.skeleton;
+    s.out.n_sources = s.first.n_sources;
+    memcpy(s.out.source, s.first.source, sizeof s.out.source);
     const char *cmd[2 + NN_MODEL_MAX_MEMBERS * 2 + 8];
     if (argc + 1 > (int)PNB_ARRAY_LEN(cmd)) {
         pnb_err_set(&err, "too many arguments");
