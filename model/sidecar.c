@@ -460,6 +460,14 @@ static int read_sources(const char *path, const cJSON *root, nn_sidecar *sc, pnb
     return 0;
 }
 
+/* A count kept beside measured values (windows, clips): 0 when absent, -1
+ * when not a count the int holds. */
+static int count_of(const cJSON *o, const char *key)
+{
+    double n = num_or(o, key, 0.0);
+    return n >= 0.0 && n < 2e9 ? (int)n : -1;
+}
+
 /* The optional gate object back into sc: all eight bounds or none. */
 static int read_gate(const char *path, const cJSON *root, nn_sidecar *sc, pnb_err *err)
 {
@@ -475,8 +483,7 @@ static int read_gate(const char *path, const cJSON *root, nn_sidecar *sc, pnb_er
                                "number", path, gate_keys[i]);
         *gate_field(&b, i) = v->valuedouble;
     }
-    double w = num_or(o, "windows", 0.0);
-    b.windows = w >= 0.0 && w < 2e9 ? (int)w : -1;
+    b.windows = count_of(o, "windows");
     const char *why = nn_gate_bounds_check(&b);
     if (why) return pnb_err_set(err, "%s: sidecar has a bad field: gate: %s", path, why);
     sc->gate = b;
@@ -502,8 +509,7 @@ static int read_skeleton(const char *path, const cJSON *root, nn_sidecar *sc, pn
                                "number", path, j);
         sk.bones[j] = v->valuedouble;
     }
-    double n = num_or(o, "clips", 0.0);
-    sk.clips = n >= 0.0 && n < 2e9 ? (int)n : -1;
+    sk.clips = count_of(o, "clips");
     const char *why = nn_skeleton_check(&sk);
     if (why) return pnb_err_set(err, "%s: sidecar has a bad field: skeleton: %s", path, why);
     sc->skeleton = sk;
