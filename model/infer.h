@@ -17,6 +17,10 @@
  *     frames, ceil((ctx - 1) * r / R) + 1 (37 at 120 fps, 19 at 60, 10 at
  *     30), and x2 the same; only the last C + 2 of x1 and the first C + 2
  *     of x2 are ever read (the two extra give the cubic its neighbours).
+ *  1b. With the retarget on (nn_runtime_set_retarget, off by default),
+ *     X1 and X2 as the network sees them get the training skeleton's
+ *     proportions at X1's last leg length, each bone's direction and the
+ *     hip kept (model/retarget.h); steps 3 to 3c run on those.
  *  2. Model gap nz = round(gap * R / r), raised to the model's min_gap (4)
  *     when shorter.  A gap with nz above max_gap (30, one second) is
  *     refused ("gap too long"); nn_runtime_max_gap gives the longest
@@ -42,6 +46,9 @@
  *  3c. A model with several members (an ensemble, model/checkpoint.h)
  *     runs each on all the views, one batch per member, and the mean of
  *     step 4 is over every member's views alike.
+ *  3d. (After step 4's mean, with the retarget on.)  The averaged fill
+ *     gets the window's own bone lengths again, bone by bone from the
+ *     hip, keeping the directions the network chose.
  *  4. [X1 last, Z, X2 first] integrated back to positions from X1's last
  *     hip and heading, with the root pinned to X2's first hip and heading:
  *     the root's drift is corrected in shares that follow a smoothstep
