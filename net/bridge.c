@@ -875,10 +875,12 @@ static int op_arm(void *u, const char *const *segments, int n, pnb_err *err)
     return net_bridge_arm(u, segments, n, err);
 }
 static cJSON *op_armed(void *u) { return net_bridge_armed_json(u); }
+static cJSON *op_library(void *u) { return net_splicer_library_json(((net_bridge *)u)->splice); }
 static char *op_metrics(void *u) { return net_bridge_metrics_text(u); }
 
 static const net_bridge_ops bridge_ops = {
-    {op_status, op_clients, op_record_start, op_record_stop, op_cue, op_arm, op_armed},
+    {op_status, op_clients, op_record_start, op_record_stop, op_cue, op_arm, op_armed,
+     .library = op_library},
     op_metrics,
     bridge_log_line,
 };

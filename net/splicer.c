@@ -460,6 +460,45 @@ cJSON *net_splicer_armed_json(const net_splicer *s)
     return a;
 }
 
+cJSON *net_splicer_library_json(const net_splicer *s)
+{
+    cJSON *o = cJSON_CreateObject();
+    cJSON *segs = o ? cJSON_AddArrayToObject(o, "segments") : NULL;
+    cJSON *pr = o ? cJSON_AddArrayToObject(o, "problems") : NULL;
+    if (!segs || !pr) goto fail;
+    if (s && !s->active && s->reason[0] && !cJSON_AddStringToObject(o, "reason", s->reason))
+        goto fail;
+    if (!s || !s->lib_loaded) return o;
+    if (!cJSON_AddStringToObject(o, "path", s->library_path) ||
+        !cJSON_AddStringToObject(o, "description", s->lib.description))
+        goto fail;
+    for (int i = 0; i < s->lib.nsegments; i++) {
+        const pnb_library_segment *g = &s->lib.segments[i];
+        const pnb_library_clip *cl = &s->lib.clips[g->clip];
+        cJSON *e = cJSON_CreateObject();
+        if (!e || !cJSON_AddItemToArray(segs, e)) {
+            cJSON_Delete(e);
+            goto fail;
+        }
+        cJSON *tags = cJSON_AddArrayToObject(e, "tags");
+        int armed = 0;
+        for (int k = 0; k < s->narmed; k++) armed |= s->armed[k] == i;
+        for (int t = 0; tags && t < g->ntags; t++)
+            if (!cJSON_AddItemToArray(tags, cJSON_CreateString(g->tags[t]))) goto fail;
+        if (!cJSON_AddStringToObject(e, "name", g->name) || !tags ||
+            !cJSON_AddStringToObject(e, "description", g->description) ||
+            !cJSON_AddNumberToObject(e, "seconds", (g->end - g->start) / cl->motion.rate) ||
+            !cJSON_AddBoolToObject(e, "armed", armed))
+            goto fail;
+    }
+    for (int i = 0; i < s->lib.nproblems; i++)
+        if (!cJSON_AddItemToArray(pr, cJSON_CreateString(s->lib.problems[i]))) goto fail;
+    return o;
+fail:
+    cJSON_Delete(o);
+    return NULL;
+}
+
 static void detect(net_splicer *s, int id, av_clock *c)
 {
     if (s->narmed == 0) return;
@@ -714,6 +753,29 @@ static av_input input_of(const net_splicer *s, const av_clock *c, uint64_t now)
                                                                        : INPUT_FLOWING;
 }
 
+/* The detector's live match of each armed segment, for the console's
+ * meters: "match": {"threshold": T, "costs": {segment: cost or null}}, the
+ * cost the detector's (RMS leg lengths; it fires below T), null while its
+ * window fills or the avatar is not live.  Nothing when nothing is armed. */
+static void add_match_json(const net_splicer *s, int id, cJSON *a)
+{
+    if (!s || !s->active || s->narmed == 0 || id < 0 || id >= PNB_SPLICE_MAX_AVATARS) return;
+    const av_clock *c = &s->av[id];
+    pnb_detect_opts o;
+    pnb_detect_opts_default(&o, c->seen ? c->rate : 60);
+    cJSON *m = cJSON_AddObjectToObject(a, "match");
+    cJSON *costs = m ? cJSON_AddObjectToObject(m, "costs") : NULL;
+    if (!costs) return;
+    cJSON_AddNumberToObject(m, "threshold", o.threshold);
+    int current = c->det && c->det_armed == s->arm_gen;
+    for (int i = 0; i < s->narmed; i++) {
+        double cost = current ? pnb_detect_cost(c->det, i) : (double)INFINITY;
+        const char *name = s->lib.segments[s->armed[i]].name;
+        if (isfinite(cost)) cJSON_AddNumberToObject(costs, name, cost);
+        else cJSON_AddNullToObject(costs, name);
+    }
+}
+
 void net_splicer_avatar_json(const net_splicer *s, int id, cJSON *a)
 {
     int seg = -1;
@@ -736,6 +798,7 @@ void net_splicer_avatar_json(const net_splicer *s, int id, cJSON *a)
     else cJSON_AddNullToObject(a, "segment");
     if (s && s->active && id >= 0 && id < PNB_SPLICE_MAX_AVATARS && s->av[id].seen)
         cJSON_AddNumberToObject(a, "rate", s->av[id].rate);
+    add_match_json(s, id, a);
 }
 
 void net_splicer_counters(const net_splicer *s, uint64_t *transitions, uint64_t *failures,

@@ -64,6 +64,11 @@ int net_splicer_cue(net_splicer *s, const char *segment, int id, pnb_trigger tri
 /* Replaces the armed set (n = 0 disarms). */
 int net_splicer_arm(net_splicer *s, const char *const *segments, int n, pnb_err *err);
 cJSON *net_splicer_armed_json(const net_splicer *s);
+/* The library for the console (GET /api/library): {"path", "description",
+ * "segments":[{"name", "tags", "description", "seconds", "armed"}], "problems"};
+ * the caller owns it, NULL when out of memory.  Without splicing the list is
+ * empty and "reason" says why. */
+cJSON *net_splicer_library_json(const net_splicer *s);
 
 /* The "splice" object of /status: mode, reason, model, library, armed,
  * and the last transitions. */

@@ -216,8 +216,19 @@ static cJSON *fake_armed(void *u)
     return a;
 }
 
-static const pnb_ctl_ops fake_ops = {fake_status, fake_clients, fake_start, fake_stop,
-                                     fake_cue,    fake_arm,     fake_armed};
+static cJSON *fake_library(void *u)
+{
+    (void)u;
+    cJSON *o = cJSON_CreateObject();
+    cJSON *segs = cJSON_AddArrayToObject(o, "segments");
+    cJSON *e = cJSON_CreateObject();
+    cJSON_AddStringToObject(e, "name", "men-uchi");
+    cJSON_AddItemToArray(segs, e);
+    return o;
+}
+
+static const pnb_ctl_ops fake_ops = {fake_status, fake_clients, fake_start,   fake_stop,
+                                     fake_cue,    fake_arm,     fake_armed,   fake_library};
 
 static char last[8192];
 
@@ -270,6 +281,8 @@ static void test_session_open(void)
     CHECK_INT(say(&s, "{\"cmd\":\"disarm\"}"), PNB_CTL_KEEP);
     HAS("{\"ok\":true}");
     CHECK_INT(f.armed, 0);
+    CHECK_INT(say(&s, "{\"cmd\":\"library\",\"id\":\"l\"}"), PNB_CTL_KEEP);
+    HAS("{\"ok\":true,\"id\":\"l\",\"library\":{\"segments\":[{\"name\":\"men-uchi\"}]}}");
 
     /* Bad requests get an error and the connection stays. */
     const char *bad[][2] = {
@@ -292,6 +305,7 @@ static void test_session_open(void)
         {"{\"cmd\":\"arm\",\"segments\":[1]}", "must hold strings"},
         {"{\"cmd\":\"arm\",\"segments\":[\"men-uchi\",\"x\"]}", "no segment \\\"x\\\""},
         {"{\"cmd\":\"disarm\",\"segments\":[]}", "unknown key"},
+        {"{\"cmd\":\"library\",\"segment\":\"x\"}", "unknown key"},
         {"{\"cmd\":\"record\"}", "missing \\\"action\\\""},
         {"{\"cmd\":\"record\",\"action\":\"pause\"}", "\\\"start\\\" or \\\"stop\\\""},
         {"{\"cmd\":\"record\",\"action\":\"start\"}", "missing \\\"path\\\""},

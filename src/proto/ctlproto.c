@@ -464,11 +464,18 @@ int pnb_ctl_session_line(pnb_ctl_session *s, const char *line, size_t len, char 
             out = error_reply("authentication failed", req.id, reply_len);
             rc = PNB_CTL_CLOSE;
         }
-    } else if (strcmp(req.cmd, "status") == 0 || strcmp(req.cmd, "clients") == 0) {
-        int st = req.cmd[0] == 's';
-        if (check_keys(&req, no_keys) < 0) out = error_reply(req.error, req.id, reply_len);
-        else out = ok_with(&req, st ? "status" : "clients",
-                           st ? s->ops->status(s->user) : s->ops->clients(s->user), reply_len);
+    } else if (strcmp(req.cmd, "status") == 0 || strcmp(req.cmd, "clients") == 0 ||
+               strcmp(req.cmd, "library") == 0) {
+        if (check_keys(&req, no_keys) < 0)
+            out = error_reply(req.error, req.id, reply_len);
+        else if (req.cmd[0] == 's')
+            out = ok_with(&req, "status", s->ops->status(s->user), reply_len);
+        else if (req.cmd[0] == 'c')
+            out = ok_with(&req, "clients", s->ops->clients(s->user), reply_len);
+        else if (!s->ops->library) /* a table from before the library command */
+            out = error_reply("no library here", req.id, reply_len);
+        else
+            out = ok_with(&req, "library", s->ops->library(s->user), reply_len);
     } else if (strcmp(req.cmd, "record") == 0) {
         out = do_record(s, &req, reply_len);
     } else if (strcmp(req.cmd, "cue") == 0 || strcmp(req.cmd, "arm") == 0 ||

@@ -18,6 +18,7 @@
  *                                                      -> {"ok":true,"segment":...,"avatar":...}
  *   {"cmd":"arm","segments":["men-uchi",...]}          -> {"ok":true,"armed":[...]}
  *   {"cmd":"disarm"}                                   -> {"ok":true}
+ *   {"cmd":"library"}                                  -> {"ok":true,"library":{...}}
  * A cue is accepted when its transition is handed to the connector; it
  * takes effect within a frame of the connector's result.
  * Errors are {"ok":false,"error":"..."}.  A reply never holds the token.
@@ -75,6 +76,9 @@ typedef struct pnb_ctl_ops {
      * lists armed() afterwards. */
     int (*arm)(void *user, const char *const *segments, int n, pnb_err *err);
     cJSON *(*armed)(void *user);
+    /* The kata library: {"path":..., "segments":[{"name", "tags", ...}]};
+     * NULL when out of memory.  The session frees it. */
+    cJSON *(*library)(void *user);
 } pnb_ctl_ops;
 
 typedef struct pnb_ctl_session {

@@ -193,6 +193,8 @@ static int parse_segment(pnb_library *lib, const cJSON *e, int k, pnb_map_resolv
     if (start < 0 || end > n || end - start < 2)
         return pnb_err_set(err, "segment \"%s\": frames [%d, %d) are not a range of at least 2 "
                            "in %s (%d frames)", name, start, end, s.file, n);
+    const cJSON *jd = cJSON_GetObjectItemCaseSensitive(e, "description");
+    if (cJSON_IsString(jd)) snprintf(s.description, sizeof s.description, "%s", jd->valuestring);
     s.clip = c;
     s.start = start;
     s.end = end;
@@ -230,6 +232,9 @@ int pnb_library_load(pnb_library *lib, const char *dir, pnb_map_resolver resolve
         pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", path);
     } else {
         rc = 0;
+        const cJSON *jd = cJSON_GetObjectItemCaseSensitive(root, "description");
+        if (cJSON_IsString(jd))
+            snprintf(lib->description, sizeof lib->description, "%s", jd->valuestring);
         for (const cJSON *it = root->child; it; it = it->next)
             if (strcmp(it->string, "version") && strcmp(it->string, "segments") &&
                 strcmp(it->string, "description"))

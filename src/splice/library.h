@@ -47,6 +47,7 @@ typedef struct pnb_library_segment {
     int start, end;            /* frames [start, end) of the clip */
     int ntags;
     char tags[PNB_LIBRARY_MAX_TAGS][32];
+    char description[256];     /* "" when the index has none; longer ones are cut */
 } pnb_library_segment;
 
 /* Resolves a joint map name to a file path (the daemon and the tools pass
@@ -56,6 +57,7 @@ typedef int (*pnb_map_resolver)(void *user, const char *name, char *path, size_t
 
 typedef struct pnb_library {
     char dir[PNB_LIBRARY_PATH_MAX];
+    char description[256];            /* the index's, "" when none; cut like a segment's */
     int nclips, nsegments;
     pnb_library_clip *clips;          /* (nclips), owned */
     pnb_library_segment *segments;    /* (nsegments), owned */
