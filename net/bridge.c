@@ -785,7 +785,11 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
         b->ctl = NULL;
         goto fail;
     }
-    if (b->cfg.http.enabled && net_http_start(&b->http, &b->loop, &api, &b->cfg.http, err) != 0) {
+    const char *allow[PNB_CONFIG_MAX_ALLOW_HOST];
+    for (int i = 0; i < b->cfg.nallow_host; i++) allow[i] = b->cfg.allow_host[i];
+    net_http_opts ho = {b->cfg.control_token, allow, b->cfg.nallow_host};
+    if (b->cfg.http.enabled &&
+        net_http_start(&b->http, &b->loop, &api, &b->cfg.http, &ho, err) != 0) {
         b->http = NULL;
         goto fail;
     }

@@ -4,18 +4,24 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 #include <time.h>
 
 #include "net/conn.h"
+#include "net/httpguard.h"
 #include "net/viewer.h"
 #include "net/ws.h"
+#include "src/proto/ctlproto.h"
 #include "src/proto/httpreq.h"
 #include "src/proto/wsproto.h"
 
 #define HTTP_TICK_MS 100u
 #define HTTP_READ_BUF 4096
 
-enum { PH_HEAD = 0, PH_WRITE = 1, PH_LINGER = 2, PH_WS = 3 };
+/* A request goes HEAD, then BODY for a POST with a body, then DELAY when
+ * its token was wrong, then WRITE; LINGER after the last response, WS after
+ * an upgrade. */
+enum { PH_HEAD = 0, PH_WRITE = 1, PH_LINGER = 2, PH_WS = 3, PH_BODY = 4, PH_DELAY = 5 };
 
 typedef struct hconn {
     net_conn conn;             /* first: the connection layer allocates the whole */
@@ -25,6 +31,9 @@ typedef struct hconn {
     net_ws_conn *ws;           /* after the upgrade; freed with the connection */
     char *pending;             /* bytes read after a head, for the next request */
     size_t pending_len;
+    char *body;                /* a POST's body as it comes, body_need bytes */
+    size_t body_len, body_need;
+    unsigned bad_tokens;       /* wrong tokens on this connection */
     unsigned long long requests;
     const char *why;           /* how the coming close is logged, or NULL */
     char out[2048];            /* a response head, and a small body */
@@ -41,6 +50,10 @@ struct net_http {
     int upgrading;             /* 101s in flight: they hold a viewer's place */
     int pending;               /* the listener and the viewer, still closing */
     net_done done;
+    net_http_guard guard;
+    int loopback;              /* bound to a loopback address: no token asked */
+    char token[PNB_TOKEN_MAX];
+    net_http_guard_rate rate_host, rate_origin, rate_token;
 };
 
 static net_http *server_of(const net_conn *c)
@@ -83,6 +96,7 @@ static void on_free(net_conn *conn)
     hconn *c = (hconn *)conn;
     net_ws_conn_free(c->ws);
     free(c->pending);
+    free(c->body);
 }
 
 /* ---- WebSocket --------------------------------------------------------- */
@@ -156,7 +170,8 @@ static void on_drain(net_conn *conn)
     c->pending_len = 0;
     if (n) feed(c, p, n);
     free(p);
-    if (!net_conn_is_closing(conn) && c->phase == PH_HEAD) net_conn_read_start(conn);
+    if (!net_conn_is_closing(conn) && (c->phase == PH_HEAD || c->phase == PH_BODY))
+        net_conn_read_start(conn);
 }
 
 static void imf_date(char *buf, size_t cap)
@@ -208,7 +223,8 @@ static void respond(hconn *c, int status, const char *ctype, const char *text, c
     int hn = snprintf(c->out, sizeof c->out,
                       "HTTP/1.1 %d %s\r\nServer: pnbridge/%s\r\nDate: %s\r\n"
                       "Content-Type: %s\r\nContent-Length: %zu\r\nCache-Control: no-store\r\n"
-                      "X-Content-Type-Options: nosniff\r\n%sConnection: %s\r\n\r\n",
+                      "X-Content-Type-Options: nosniff\r\nX-Frame-Options: DENY\r\n"
+                      "%sConnection: %s\r\n\r\n",
                       status, pnb_http_reason(status), PNB_VERSION, date, ctype, blen,
                       extra ? extra : "", c->keep ? "keep-alive" : "close");
     size_t n = hn > 0 && (size_t)hn < sizeof c->out ? (size_t)hn : 0;
@@ -238,6 +254,196 @@ static void respond_text(hconn *c, int status, const char *text, const char *ext
 {
     respond(c, status, "text/plain; charset=utf-8", text, NULL, strlen(text),
             c->req.method && strcmp(c->req.method, "HEAD") == 0, extra);
+}
+
+/* A control-channel error line ({"ok":false,"error":msg}) as the body. */
+static void respond_json_error(hconn *c, int status, const char *msg, const char *extra)
+{
+    size_t n = 0;
+    char *line = pnb_ctl_error_line(msg, &n);
+    if (!line) {
+        close_why(c, NET_DISC_ERROR, "closed: out of memory");
+        return;
+    }
+    respond(c, status, "application/json", NULL, line, n, strcmp(c->req.method, "HEAD") == 0,
+            extra);
+}
+
+/* Refuses the request with status and msg (the connection closes after
+ * it) and logs why, at most one line a second for each kind of refusal. */
+static void refuse(hconn *c, net_http_guard_rate *rate, int status, const char *msg,
+                   const char *detail)
+{
+    net_http *h = server_of(&c->conn);
+    unsigned left_out = 0;
+    if (net_http_guard_log_due(rate, uv_hrtime(), &left_out))
+        net_log(&h->log, PNB_LOG_WARN, "http: %s: %s %s refused (%d): %s%s%.0u%s",
+                net_conn_peer(&c->conn), c->req.method, c->req.path, status, detail,
+                left_out ? "; " : "", left_out, left_out ? " more refused, not logged" : "");
+    c->keep = 0;
+    respond_json_error(c, status, msg, NULL);
+}
+
+/* ---- the console's commands -------------------------------------------- */
+
+/* 1 when name can be a control command: 1 to 31 of [a-z_]. */
+static int command_name_ok(const char *name)
+{
+    size_t n = strspn(name, "abcdefghijklmnopqrstuvwxyz_");
+    return n > 0 && n < 32 && name[n] == '\0';
+}
+
+/* 1 when the request's media type is application/json (parameters such as
+ * a charset allowed).  Asking for it means a cross-site page cannot send a
+ * command without a CORS preflight, which this server never grants. */
+static int is_json(const char *ctype)
+{
+    if (!ctype || strncasecmp(ctype, "application/json", 16) != 0) return 0;
+    return ctype[16] == '\0' || ctype[16] == ';' || ctype[16] == ' ';
+}
+
+/* The control request for command name: the body's object (none: {}) with
+ * "cmd" added.  NULL with why set when the body is not one. */
+static char *command_line(const hconn *c, const char *name, const char **why)
+{
+    cJSON *o = NULL;
+    const char *end = NULL;
+    if (c->body_len == 0) o = cJSON_CreateObject();
+    else o = cJSON_ParseWithLengthOpts(c->body, c->body_len, &end, 0);
+    for (const char *p = end; o && p && p < c->body + c->body_len; p++) {
+        if (*p != ' ' && *p != '\t' && *p != '\r' && *p != '\n') {
+            cJSON_Delete(o);
+            o = NULL;
+        }
+    }
+    *why = "the body must be one JSON object";
+    if (!cJSON_IsObject(o)) {
+        cJSON_Delete(o);
+        return NULL;
+    }
+    *why = "\"cmd\" is the path's: /api/NAME";
+    if (cJSON_GetObjectItemCaseSensitive(o, "cmd")) {
+        cJSON_Delete(o);
+        return NULL;
+    }
+    *why = "out of memory";
+    char *line = cJSON_AddStringToObject(o, "cmd", name) ? cJSON_PrintUnformatted(o) : NULL;
+    cJSON_Delete(o);
+    return line;
+}
+
+/* Runs command name through the control channel's dispatch, as a session
+ * that is authenticated already (the HTTP checks stand in for "auth"), and
+ * answers with its reply line. */
+static void run_command(hconn *c, const char *name)
+{
+    net_http *h = server_of(&c->conn);
+    const char *why = NULL;
+    char *line = command_line(c, name, &why);
+    if (!line) {
+        respond_json_error(c, 400, why, NULL);
+        return;
+    }
+    pnb_ctl_session s;
+    pnb_ctl_session_init(&s, &h->api.ops->ctl, h->api.ctx, "");
+    char *out = NULL;
+    size_t n = 0;
+    int rc = pnb_ctl_session_line(&s, line, strlen(line), &out, &n);
+    cJSON_free(line);
+    if (rc < 0 || !out) {
+        free(out);
+        respond_json_error(c, 500, "out of memory", NULL);
+        return;
+    }
+    cJSON *reply = cJSON_ParseWithLength(out, n);
+    int ok = cJSON_IsTrue(cJSON_GetObjectItemCaseSensitive(reply, "ok"));
+    cJSON_Delete(reply);
+    net_log(&h->log, PNB_LOG_INFO, "http: %s: /api/%s: %s", net_conn_peer(&c->conn), name,
+            ok ? "ok" : "refused by the bridge");
+    respond(c, ok ? 200 : 400, "application/json", NULL, out, n,
+            strcmp(c->req.method, "HEAD") == 0, NULL);
+}
+
+/* The peer's address without its port. */
+static void peer_ip(const hconn *c, char *ip, size_t cap)
+{
+    const char *peer = net_conn_peer(&c->conn);
+    const char *colon = strrchr(peer, ':');
+    size_t n = colon ? (size_t)(colon - peer) : strlen(peer);
+    if (n >= 2 && peer[0] == '[' && peer[n - 1] == ']') {
+        peer++;
+        n -= 2;
+    }
+    snprintf(ip, cap, "%.*s", (int)n, peer);
+}
+
+/* 1 when the request carries the control token as a Bearer credential;
+ * 0 for a wrong one; -1 when it has none. */
+static int bearer_ok(const net_http *h, const pnb_httpreq *r)
+{
+    const char *a = pnb_httpreq_header(r, "authorization");
+    if (!a || strncasecmp(a, "Bearer ", 7) != 0) return -1;
+    const char *tok = a + 7;
+    while (*tok == ' ') tok++;
+    return pnb_ct_equal(tok, strlen(tok), h->token, strlen(h->token));
+}
+
+/* /api/NAME, its Host, Origin and body already admitted (admit). */
+static void serve_api(hconn *c)
+{
+    net_http *h = server_of(&c->conn);
+    const pnb_httpreq *r = &c->req;
+    const char *name = r->path + 5;
+    int post = strcmp(r->method, "POST") == 0;
+    int get = strcmp(r->method, "GET") == 0 || strcmp(r->method, "HEAD") == 0;
+    if (!command_name_ok(name) || strcmp(name, "auth") == 0) {
+        respond_json_error(c, 404, "no such command", NULL);
+        return;
+    }
+    int readable = strcmp(name, "library") == 0;
+    if (!post && !(get && readable)) {
+        respond_json_error(c, 405, readable ? "use GET or POST" : "use POST",
+                           readable ? "Allow: GET, HEAD, POST\r\n" : "Allow: POST\r\n");
+        return;
+    }
+    if (post && !h->loopback) {
+        if (!h->token[0]) {
+            refuse(c, &h->rate_token, 403,
+                   "commands over HTTP off loopback need a control token (--control-token)",
+                   "no control token set");
+            return;
+        }
+        int ok = bearer_ok(h, r);
+        if (ok < 0) {
+            respond_json_error(c, 401, "authentication required: Authorization: Bearer TOKEN",
+                               "WWW-Authenticate: Bearer realm=\"pnbridge\"\r\n");
+            return;
+        }
+        if (!ok) {
+            /* The answer waits on the connection's deadline, so the loop
+             * goes on; the next request on it waits longer. */
+            char ip[NET_CONN_PEER_MAX];
+            peer_ip(c, ip, sizeof ip);
+            uint64_t now = uv_hrtime();
+            uint64_t ms = net_http_guard_fail(&h->guard, ip, c->bad_tokens++, now);
+            unsigned left_out = 0;
+            if (net_http_guard_log_due(&h->rate_token, now, &left_out))
+                net_log(&h->log, PNB_LOG_WARN,
+                        "http: %s: wrong token for /api/%s, answered in %llu ms%s%.0u%s",
+                        net_conn_peer(&c->conn), name, (unsigned long long)ms,
+                        left_out ? "; " : "", left_out,
+                        left_out ? " more wrong tokens, not logged" : "");
+            c->phase = PH_DELAY;
+            net_conn_read_stop(&c->conn);
+            net_conn_set_deadline(&c->conn, ms);
+            return;
+        }
+    }
+    if (post && c->body_len && !is_json(pnb_httpreq_header(r, "content-type"))) {
+        respond_json_error(c, 415, "the body must be application/json", NULL);
+        return;
+    }
+    run_command(c, name);
 }
 
 /* GET /ws: 101 and the connection becomes a viewer client (once the 101
@@ -277,6 +483,13 @@ static void serve(hconn *c)
     const pnb_httpreq *r = &c->req;
     const net_www_asset *asset;
     c->requests++;
+    if (strncmp(r->path, "/api/", 5) == 0) {
+        serve_api(c);
+        free(c->body);
+        c->body = NULL;
+        c->body_len = c->body_need = 0;
+        return;
+    }
     int head = strcmp(r->method, "HEAD") == 0;
     if (!head && strcmp(r->method, "GET") != 0) {
         net_log(&h->log, PNB_LOG_DEBUG, "http: %s: %s %s: 405", peer, r->method, r->path);
@@ -313,11 +526,72 @@ static void serve(hconn *c)
     } else if (strcmp(r->path, "/ws") == 0) {
         serve_upgrade(c);
     } else if ((asset = net_viewer_asset(r->path)) != NULL) {
+        /* The page runs nothing but its own files, and in no frame. */
+        int page = strncmp(asset->content_type, "text/html", 9) == 0;
         respond(c, 200, asset->content_type, (const char *)asset->data, NULL, asset->len, head,
-                NULL);
+                page ? "Content-Security-Policy: default-src 'self'; frame-ancestors 'none'\r\n"
+                     : NULL);
     } else {
         respond_text(c, 404, "not found\n", NULL);
     }
+}
+
+/* Takes what of data[0..len) belongs to the body; returns how much. */
+static size_t body_take(hconn *c, const char *data, size_t len)
+{
+    size_t take = c->body_need - c->body_len;
+    if (take > len) take = len;
+    memcpy(c->body + c->body_len, data, take);
+    c->body_len += take;
+    return take;
+}
+
+/* The checks a request passes before its body is read or it is served:
+ * Host always, Origin under /api/, and a POST's body's size (its buffer is
+ * made here).  0 when the request goes on; -1 when it was answered. */
+static int admit(hconn *c)
+{
+    net_http *h = server_of(&c->conn);
+    const pnb_httpreq *r = &c->req;
+    const char *host = pnb_httpreq_header(r, "host");
+    c->body_len = c->body_need = 0;
+    if (!net_http_guard_host_ok(&h->guard, host)) {
+        refuse(c, &h->rate_host, 403, "this Host is not served here (see --http-allow-host)",
+               "Host not served here");
+        return -1;
+    }
+    int api = strncmp(r->path, "/api/", 5) == 0;
+    if (api && !net_http_guard_origin_ok(pnb_httpreq_header(r, "origin"), host)) {
+        refuse(c, &h->rate_origin, 403, "cross-origin request refused",
+               "Origin is not the console's own");
+        return -1;
+    }
+    int has_body = pnb_httpreq_has_body(r);
+    if (!api || strcmp(r->method, "POST") != 0) {
+        if (has_body != 0) c->keep = 0; /* not read: the connection ends after this */
+        return 0;
+    }
+    if (pnb_httpreq_header(r, "transfer-encoding")) {
+        c->keep = 0;
+        respond_json_error(c, 411, "send the body with a Content-Length", NULL);
+        return -1;
+    }
+    if (has_body <= 0) return 0;
+    const char *cl = pnb_httpreq_header(r, "content-length");
+    unsigned long long n = strtoull(cl, NULL, 10);
+    if (n > NET_HTTP_BODY_MAX) {
+        c->keep = 0;
+        char msg[64];
+        snprintf(msg, sizeof msg, "the body is over %d bytes", NET_HTTP_BODY_MAX);
+        respond_json_error(c, 413, msg, NULL);
+        return -1;
+    }
+    if (!(c->body = malloc((size_t)n))) {
+        close_why(c, NET_DISC_ERROR, "closed: out of memory");
+        return -1;
+    }
+    c->body_need = (size_t)n;
+    return 0;
 }
 
 /* Parses what came; answers a complete or a bad head.  Bytes after a head
@@ -337,15 +611,26 @@ static void feed(hconn *c, const char *data, size_t len)
                 NULL);
         return;
     }
-    c->keep = pnb_httpreq_keep_alive(&c->req) && pnb_httpreq_has_body(&c->req) == 0 &&
-              !net_conn_eof(&c->conn);
-    if (c->keep && used < len) {
-        c->pending = malloc(len - used);
+    c->keep = pnb_httpreq_keep_alive(&c->req) && !net_conn_eof(&c->conn);
+    if (admit(c) != 0) return;
+    data += used;
+    len -= used;
+    if (c->body_need) {
+        size_t take = body_take(c, data, len);
+        data += take;
+        len -= take;
+    }
+    if (c->keep && len) {
+        c->pending = malloc(len);
         if (!c->pending) c->keep = 0;
         else {
-            memcpy(c->pending, data + used, len - used);
-            c->pending_len = len - used;
+            memcpy(c->pending, data, len);
+            c->pending_len = len;
         }
+    }
+    if (c->body_len < c->body_need) {
+        c->phase = PH_BODY;
+        return;
     }
     serve(c);
 }
@@ -353,8 +638,23 @@ static void feed(hconn *c, const char *data, size_t len)
 static void on_read(net_conn *conn, const char *data, size_t len)
 {
     hconn *c = (hconn *)conn;
-    if (c->phase == PH_WS) net_ws_conn_read(c->ws, data, len);
-    else if (c->phase == PH_HEAD) feed(c, data, len);
+    if (c->phase == PH_WS) {
+        net_ws_conn_read(c->ws, data, len);
+    } else if (c->phase == PH_HEAD) {
+        feed(c, data, len);
+    } else if (c->phase == PH_BODY) {
+        size_t take = body_take(c, data, len);
+        if (c->keep && take < len) {
+            /* A pipelined request behind the body: kept for after the reply. */
+            c->pending = malloc(len - take);
+            if (!c->pending) c->keep = 0;
+            else {
+                memcpy(c->pending, data + take, len - take);
+                c->pending_len = len - take;
+            }
+        }
+        if (c->body_len == c->body_need) serve(c);
+    }
 }
 
 /* EOF before a whole head, or after the last response: done.  A response
@@ -362,14 +662,22 @@ static void on_read(net_conn *conn, const char *data, size_t len)
 static void on_eof(net_conn *conn)
 {
     hconn *c = (hconn *)conn;
-    if (c->phase == PH_WRITE) c->keep = 0;
+    if (c->phase == PH_WRITE || c->phase == PH_DELAY) c->keep = 0;
     else net_conn_close(conn, NET_DISC_CLOSED);
 }
 
 static void on_deadline(net_conn *conn)
 {
     hconn *c = (hconn *)conn;
-    if (c->phase == PH_HEAD && c->req.head_len > 0) {
+    if (c->phase == PH_DELAY) {
+        /* The wrong token's delay is over. */
+        respond_json_error(c, 401, "authentication failed", NULL);
+        free(c->body);
+        c->body = NULL;
+        c->body_len = c->body_need = 0;
+        return;
+    }
+    if ((c->phase == PH_HEAD && c->req.head_len > 0) || c->phase == PH_BODY) {
         /* Part of a head came, the rest did not: tell the client why. */
         c->keep = 0;
         net_log(&server_of(conn)->log, PNB_LOG_INFO, "http: %s: request head timed out",
@@ -420,7 +728,7 @@ static const net_conn_ops http_ops = {
 /* ---- start and close --------------------------------------------------- */
 
 int net_http_start(net_http **out, uv_loop_t *loop, const net_bridge_api *api,
-                   const pnb_endpoint *ep, pnb_err *err)
+                   const pnb_endpoint *ep, const net_http_opts *opts, pnb_err *err)
 {
     static const char busy[] =
         "HTTP/1.1 503 Service Unavailable\r\nContent-Type: text/plain\r\n"
@@ -429,6 +737,13 @@ int net_http_start(net_http **out, uv_loop_t *loop, const net_bridge_api *api,
     if (!ep->enabled) return 0;
     net_http *h = calloc(1, sizeof *h);
     if (!h) return pnb_err_set(err, "out of memory");
+    const char *token = opts && opts->token ? opts->token : "";
+    if (strlen(token) >= sizeof h->token) {
+        free(h);
+        return pnb_err_set(err, "HTTP server: control token too long");
+    }
+    snprintf(h->token, sizeof h->token, "%s", token);
+    h->loopback = pnb_host_is_loopback(ep->host);
     h->api = *api;
     h->log = net_bridge_api_logger(api);
     h->head_timeout_ms = net_env_ms("PNB_HTTP_HEAD_TIMEOUT_MS", NET_HTTP_HEAD_TIMEOUT_MS);
@@ -452,6 +767,15 @@ int net_http_start(net_http **out, uv_loop_t *loop, const net_bridge_api *api,
         return -1;
     }
     net_log(&h->log, PNB_LOG_INFO, "http: listening on http://%s/", net_listener_address(h->l));
+    int left = net_http_guard_init(&h->guard, ep->host, net_listener_port(h->l),
+                                   opts ? opts->allow_hosts : NULL, opts ? opts->nallow : 0);
+    if (left)
+        net_log(&h->log, PNB_LOG_WARN, "http: %d host names left out (at most %d)", left,
+                NET_HTTP_GUARD_HOSTS);
+    if (!h->loopback)
+        net_log(&h->log, PNB_LOG_WARN, "http: not on loopback: %s", h->token[0]
+                ? "the console's commands need the control token"
+                : "the console's commands are refused (no control token)");
     /* Without it the server still runs; /ws then answers 503. */
     h->viewer = net_viewer_new(loop, h->log);
     if (!h->viewer) net_log(&h->log, PNB_LOG_ERROR, "http: viewer not started: out of memory");

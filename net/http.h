@@ -1,6 +1,7 @@
 /* The HTTP server (DESIGN §7): GET and HEAD of /status, /metrics, /healthz,
- * the viewer page (/ and its files, embedded from net/www/), and the
- * viewer's WebSocket at /ws, on one libuv loop.  Request heads are parsed by
+ * the viewer and console page (/ and its files, embedded from net/www/),
+ * the viewer's WebSocket at /ws, and the console's commands at /api/, on
+ * one libuv loop.  Request heads are parsed by
  * src/proto/httpreq.c, WebSocket handshakes checked by src/proto/wsproto.c;
  * the sockets are the connection layer's (net/conn.h); the bridge is reached
  * only through the net_bridge_api given at start.
@@ -8,11 +9,12 @@
  * Behaviour:
  * - HTTP/1.1 keep-alive (and HTTP/1.0 with "Connection: keep-alive"); the
  *   response says "Connection: close" and the server closes after it when
- *   the client asked so, the request was bad, or it carried a body (bodies
- *   are not read: GET needs none);
+ *   the client asked so, the request was bad, or it carried a body that is
+ *   not read (only a POST's is);
  * - pipelined requests are answered in order, one at a time: reading
  *   stops while a response is written;
- * - another method gets 405 with "Allow: GET, HEAD"; an unknown path 404;
+ * - another method gets 405 with "Allow: GET, HEAD" (POST too under /api/);
+ *   an unknown path 404;
  *   a malformed head 400 (505 for another HTTP version); a head over
  *   PNB_HTTP_HEAD_MAX bytes 431 (414 for the request line), then a close;
  * - at most NET_HTTP_MAX_CONNS connections; the next gets 503 and a close;
@@ -25,6 +27,26 @@
  * Closing after a response shuts down the sending side and discards input
  * until the peer closes (at most NET_HTTP_LINGER_MS), so the response is not
  * lost to a RST caused by unread input.
+ *
+ * /api/NAME: the control channel's command NAME, through the control
+ * channel's own dispatch (src/proto/ctlproto.c) on the same net_bridge_api:
+ * POST with a JSON object as body (Content-Type application/json, at most
+ * NET_HTTP_BODY_MAX bytes, none for {}), which is the control request
+ * without "cmd"; GET and HEAD for /api/library only.  The reply is the
+ * control channel's JSON line: 200 when "ok" is true, else 400.
+ *
+ * Security (net/httpguard.h says how each check works):
+ * - every request's Host must be an address this server is reached at, or
+ *   one of opts->allow_hosts: else 403 (DNS rebinding), also for /ws;
+ * - /api/ requests with an Origin that is not the page's own get 403;
+ * - off loopback, every POST needs "Authorization: Bearer TOKEN" with the
+ *   control token: without one 401 at once, a wrong one 401 after a delay
+ *   that grows per connection and per peer address (the connection waits
+ *   on its deadline: the loop never does); with no token set, POSTs are
+ *   refused (403).  GETs stay open.  On loopback no token is asked;
+ * - a body over NET_HTTP_BODY_MAX gets 413 and a close; a POST without
+ *   Content-Length 411;
+ * - refusals are logged at most one line a second per kind.
  *
  * /ws: a valid upgrade gets 101 and the connection leaves HTTP: its bytes
  * go to net/ws.c from then on (the connection stays this file's); a bad
@@ -46,14 +68,22 @@
 #define NET_HTTP_HEAD_TIMEOUT_MS 10000u
 #define NET_HTTP_WRITE_TIMEOUT_MS 10000u
 #define NET_HTTP_LINGER_MS 2000u
+#define NET_HTTP_BODY_MAX 16384
 
 typedef struct net_http net_http;
 
+/* How the console's commands are guarded; everything is copied at start. */
+typedef struct net_http_opts {
+    const char *token;              /* the control token; NULL or "": none */
+    const char *const *allow_hosts; /* more names the Host header may give */
+    int nallow;
+} net_http_opts;
+
 /* Listens on ep (nothing when ep->enabled is 0: *out stays NULL, returns 0)
- * and starts the viewer.  Returns 0, or -1 with err ("HTTP server: cannot
- * listen on HOST:PORT: why"). */
+ * and starts the viewer; opts NULL is no token and no extra names.
+ * Returns 0, or -1 with err ("HTTP server: cannot listen on HOST:PORT: why"). */
 int net_http_start(net_http **out, uv_loop_t *loop, const net_bridge_api *api,
-                   const pnb_endpoint *ep, pnb_err *err);
+                   const pnb_endpoint *ep, const net_http_opts *opts, pnb_err *err);
 /* The bound port (for ep->port 0). */
 int net_http_port(const net_http *h);
 /* Closes the viewers (each gets a close frame), stops listening and closes

@@ -346,7 +346,10 @@ static void test_fake_bridge(void)
     ep.port = 0;
     pnb_err err = {0};
     CHECK_INT(net_control_start(&a.ctl, &a.loop, &api, &ep, TOKEN, &err), 0);
-    CHECK_INT(net_http_start(&a.http, &a.loop, &api, &ep, &err), 0);
+    /* The requests below name the host "a". */
+    const char *const allow[] = {"a"};
+    net_http_opts ho = {NULL, allow, 1};
+    CHECK_INT(net_http_start(&a.http, &a.loop, &api, &ep, &ho, &err), 0);
     if (!a.ctl || !a.http) {
         fprintf(stderr, "start: %s\n", err.msg);
         return;

@@ -18,7 +18,8 @@ read -r up http < <(free_ports 2)
 # "connecting", and the server must answer all the same.
 token="h77p-$$-secret"
 PNB_HTTP_HEAD_TIMEOUT_MS=1500 "$bin" run --upstream "127.0.0.1:$up" --listen off --control off \
-    --control-token "$token" --http "127.0.0.1:$http" --log-level info 2>"$tmp/run.err" &
+    --control-token "$token" --http "127.0.0.1:$http" --http-allow-host a --log-level info \
+    2>"$tmp/run.err" &
 run_pid=$!
 pids+=($run_pid)
 

@@ -111,7 +111,7 @@ static void on_ready(void *user, net_bridge *b)
     ep.port = a->port;
     pnb_err err = {0};
     net_bridge_api api = net_bridge_api_of(b);
-    if (net_http_start(&a->h, net_bridge_loop(b), &api, &ep, &err) != 0) {
+    if (net_http_start(&a->h, net_bridge_loop(b), &api, &ep, NULL, &err) != 0) {
         fprintf(stderr, "cannot start the HTTP server: %s\n", err.msg);
         net_bridge_stop(b);
         return;

@@ -244,6 +244,14 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
     if (strcmp(key, "control") == 0) return parse_endpoint(key, v, 1, &c->control, err);
     if (strcmp(key, "http") == 0) return parse_endpoint(key, v, 1, &c->http, err);
     if (strcmp(key, "listen") == 0) return parse_listen(c, v, err);
+    if (strcmp(key, "http_allow_host") == 0) {
+        if (!host_ok(v) || strchr(v, '/'))
+            return pnb_err_set(err, "http_allow_host: bad host name '%s'", v);
+        if (c->nallow_host >= PNB_CONFIG_MAX_ALLOW_HOST)
+            return pnb_err_set(err, "http_allow_host: at most %d names", PNB_CONFIG_MAX_ALLOW_HOST);
+        snprintf(c->allow_host[c->nallow_host++], sizeof c->allow_host[0], "%s", v);
+        return 0;
+    }
     if (strcmp(key, "control_token") == 0) {
         size_t n = strlen(v);
         if (n >= sizeof c->control_token)
@@ -366,7 +374,7 @@ static int is_known_key(const char *k)
                                  "blend_ms", "lookahead_ms", "hold_ms", "transition_start",
                                  "mirror", "reverse", "gate", "arm", "send", "schedule",
                                  "schedule_repeat", "osc", "osc_rate", "osc_format",
-                                 "osc_datagram"};
+                                 "osc_datagram", "http_allow_host"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
         if (strcmp(k, keys[i]) == 0) return 1;
     return 0;
@@ -430,12 +438,15 @@ int pnb_config_parse_json(pnb_config *c, const char *text, size_t len, const cha
                                                    "\"segment\": NAME, \"avatar\": NAME}");
                 }
             }
-        } else if (strcmp(k, "send") == 0 || strcmp(k, "osc") == 0) {
+        } else if (strcmp(k, "send") == 0 || strcmp(k, "osc") == 0 ||
+                   strcmp(k, "http_allow_host") == 0) {
             if (!cJSON_IsArray(it)) {
                 rc = pnb_err_set(err, "%s: %s: expected an array of strings", name, k);
                 goto done;
             }
-            *(k[0] == 's' ? &c->nsend : &c->nosc) = 0;
+            if (k[0] == 's') c->nsend = 0;
+            else if (k[0] == 'o') c->nosc = 0;
+            else c->nallow_host = 0;
             for (const cJSON *e = it->child; e && rc == 0; e = e->next)
                 rc = cJSON_IsString(e) ? pnb_config_set(c, k, e->valuestring, err)
                                        : pnb_err_set(err, "%s: %s: expected strings", name, k);
@@ -603,6 +614,9 @@ char *pnb_config_to_json(const pnb_config *c)
     /* The token itself is a secret: show only whether one is set. */
     cJSON_AddBoolToObject(o, "control_token_set", c->control_token[0] != '\0');
     add_endpoint(o, "http", &c->http);
+    cJSON *ah = cJSON_AddArrayToObject(o, "http_allow_host");
+    for (int i = 0; i < c->nallow_host; i++)
+        cJSON_AddItemToArray(ah, cJSON_CreateString(c->allow_host[i]));
     cJSON_AddNumberToObject(o, "ring_seconds", c->ring_seconds);
     cJSON_AddStringToObject(o, "log_level", pnb_log_level_name(c->log_level));
     cJSON_AddNumberToObject(o, "max_clients", c->max_clients);

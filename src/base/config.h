@@ -13,6 +13,7 @@
 #define PNB_CONFIG_MAX_SEND 16
 #define PNB_CONFIG_MAX_OSC 16
 #define PNB_OSC_DATAGRAM_DEFAULT 1472 /* a 1500-byte Ethernet MTU less IP and UDP */
+#define PNB_CONFIG_MAX_ALLOW_HOST 16
 #define PNB_HOST_MAX 256
 #define PNB_TOKEN_MAX 256
 #define PNB_PATH_MAX 4096
@@ -71,6 +72,8 @@ typedef struct pnb_config {
     pnb_endpoint control;      /* default 127.0.0.1:7010 */
     char control_token[PNB_TOKEN_MAX]; /* "" for none */
     pnb_endpoint http;         /* default 127.0.0.1:7080 */
+    int nallow_host;           /* more names HTTP's Host header may give ("http_allow_host") */
+    char allow_host[PNB_CONFIG_MAX_ALLOW_HOST][PNB_HOST_MAX];
     double ring_seconds;       /* default 10 */
     pnb_log_level log_level;   /* default warn: quiet */
     int max_clients;           /* per listener, default 1024 */

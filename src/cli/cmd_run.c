@@ -41,6 +41,9 @@ static const char usage[] =
     "                           for a control channel off loopback\n"
     "  --http HOST:PORT|off     /status, /metrics and the viewer (default\n"
     "                           127.0.0.1:7080)\n"
+    "  --http-allow-host NAME   also serve HTTP to this Host name (say the\n"
+    "                           machine's DNS name); repeatable.  Others are\n"
+    "                           refused, against DNS rebinding\n"
     "  --ring-seconds S         history kept per avatar (default 10)\n"
     "  --max-clients N          connections per listener (default 1024)\n"
     "  --record-dir DIR         where control-channel recordings go (default .)\n"
@@ -86,7 +89,7 @@ static const char usage[] =
 enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
     OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND,
-    OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM, OPT_GATE
+    OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM, OPT_GATE, OPT_ALLOW_HOST
 };
 
 static const struct option opts[] = {
@@ -100,6 +103,7 @@ static const struct option opts[] = {
     {"control", required_argument, NULL, 'c'},
     {"control-token", required_argument, NULL, 't'},
     {"http", required_argument, NULL, 'H'},
+    {"http-allow-host", required_argument, NULL, OPT_ALLOW_HOST},
     {"ring-seconds", required_argument, NULL, 'r'},
     {"max-clients", required_argument, NULL, 'm'},
     {"record-dir", required_argument, NULL, 'd'},
@@ -136,6 +140,7 @@ static const char *key_for(int c)
     case 'c': return "control";
     case 't': return "control_token";
     case 'H': return "http";
+    case OPT_ALLOW_HOST: return "http_allow_host";
     case 'r': return "ring_seconds";
     case 'm': return "max_clients";
     case 'd': return "record_dir";
