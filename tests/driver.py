@@ -1053,12 +1053,12 @@ def cmd_viewer_browser(profile, port, outdir):
         w, h, px = 0, 0, []
         check(False, "screenshot readable: %s" % e)
     if px:
-        # The 3D view is the left part (the panel is 300 px wide on the right).
+        # The 3D view is the left part (the panel is 360 px wide on the right).
         # The avatars are drawn in the palette's first colours: #ff8c1a, #3db8ff.
         def avatar(c):
             r, g, b = c
             return (r > 200 and 100 < g < 180 and b < 90) or (r < 110 and 150 < g < 215 and b > 210)
-        hits = [(x, y) for y in range(h) for x in range(w - 300) if avatar(px[y][x])]
+        hits = [(x, y) for y in range(h) for x in range(w - 360) if avatar(px[y][x])]
         check(len(hits) > 400, "the skeleton is drawn: %d avatar pixels" % len(hits))
         if hits:
             xs, ys = [x for x, _ in hits], [y for _, y in hits]
@@ -1066,8 +1066,8 @@ def cmd_viewer_browser(profile, port, outdir):
                   "a figure-sized shape: %dx%d px" % (max(xs) - min(xs), max(ys) - min(ys)))
             check(0.1 * w < sum(xs) / len(xs) < 0.7 * w and 0.1 * h < sum(ys) / len(ys) < 0.9 * h,
                   "the figure is in the view")
-        bg = sum(1 for y in range(0, h, 7) for x in range(0, w - 300, 7) if px[y][x] == (0x12, 0x16, 0x1c))
-        check(bg > 0.3 * (h // 7) * ((w - 300) // 7), "mostly background around it (%d)" % bg)
+        bg = sum(1 for y in range(0, h, 7) for x in range(0, w - 360, 7) if px[y][x] == (0x12, 0x16, 0x1c))
+        check(bg > 0.3 * (h // 7) * ((w - 360) // 7), "mostly background around it (%d)" % bg)
     def span(i): return panel.get(i)
     check(span("up-state") == "receiving", "panel upstream: %r" % span("up-state"))
     r, body = http_get(int(port), "/status")

@@ -2,7 +2,9 @@
 // format is in net/viewer.h), drawn on a 2D canvas with our own perspective
 // projection (no WebGL: it works wherever a canvas does), an orbit camera,
 // a floor grid, the panel from /status once a second, and a timeline of the
-// last transitions coloured by trigger.
+// last transitions coloured by trigger.  Each /status is also handed to
+// the console (console.js) as a "pnbstatus" event; window.pnbPollMs, when
+// the console sets it, is the polling period.
 (function () {
   "use strict";
 
@@ -53,7 +55,7 @@
     let a = avatars.get(name);
     if (!a) {
       a = {name, colour: PALETTE[avatars.size % PALETTE.length], parents: null, pos: null,
-           njoints: 0, source, statusSource: null, last: 0, li: null};
+           njoints: 0, source, statusSource: null, segment: null, last: 0, li: null};
       avatars.set(name, a);
       renderAvatarList();
     }
@@ -146,18 +148,27 @@
         let a = avatars.get(av.name);
         if (!a) {
           a = {name: av.name, colour: PALETTE[avatars.size % PALETTE.length], parents: null,
-               pos: null, njoints: 0, source: av.source, statusSource: null, last: 0, li: null};
+               pos: null, njoints: 0, source: av.source, statusSource: null, segment: null,
+               last: 0, li: null};
           avatars.set(av.name, a);
           renderAvatarList();
         }
         a.statusSource = av.source || null;
+        a.segment = av.segment || null;
         updateAvatarRow(a);
       }
       for (const e of st.transitions || [])
         addTransition(e, typeof e.t_s === "number" ? e.t_s : null);
+      document.dispatchEvent(new CustomEvent("pnbstatus", {detail: st}));
     } catch (e) {
       setState("unknown");
     }
+  }
+
+  // The next poll after this one's answer, so slow answers never pile up.
+  async function pollLoop() {
+    await pollStatus();
+    setTimeout(pollLoop, window.pnbPollMs || 1000);
   }
 
   // The source shown: the frames' own when they flow, else /status's.
@@ -177,6 +188,7 @@
     }
     for (const a of avatars.values()) {
       const li = document.createElement("li");
+      li.dataset.name = a.name;
       const sw = document.createElement("span");
       sw.className = "swatch";
       sw.style.background = a.colour;
@@ -186,11 +198,15 @@
       const src = document.createElement("span");
       src.className = "source";
       src.id = "source-" + a.name.replace(/[^A-Za-z0-9_-]/g, "_");
-      li.append(sw, nm, src);
+      const seg = document.createElement("span");
+      seg.className = "segment";
+      seg.id = "segment-" + a.name.replace(/[^A-Za-z0-9_-]/g, "_");
+      li.append(sw, nm, seg, src);
       ul.appendChild(li);
       a.li = li;
       updateAvatarRow(a);
     }
+    document.dispatchEvent(new CustomEvent("pnbavatars"));
   }
 
   function updateAvatarRow(a) {
@@ -199,6 +215,7 @@
     const src = a.li.querySelector(".source");
     src.textContent = s || "?";
     src.className = "source " + (s || "");
+    a.li.querySelector(".segment").textContent = a.segment && s !== "live" ? a.segment : "";
     a.li.classList.toggle("stale", performance.now() - a.last >= STALE_MS);
   }
 
@@ -435,7 +452,6 @@
 
   window.addEventListener("resize", resize);
   connect();
-  pollStatus();
-  setInterval(pollStatus, 1000);
+  pollLoop();
   requestAnimationFrame(frame);
 })();
