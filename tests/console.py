@@ -328,7 +328,10 @@ def cmd_browser(profile, http, text, play, outdir):
             else: time.sleep(0.01)
         t_stream = first_spliced(bridge, direct, before, "Alpha")
         if not act or t_stream is None or t_status is None:
-            check(False, "%s: transition in /status (%r) and on the stream (%r)" % (how, t_status, t_stream))
+            known = take_frames(direct, "Alpha")
+            runs = "".join("." if v in known else "x" for _, _, v in bridge.since(before, "Alpha"))
+            check(False, "%s: transition in /status (%r) and on the stream (%r): frames after "
+                  "the cue, . the take's, x not: %s" % (how, t_status, t_stream, runs[:600]))
             return None
         lat = t_stream - act["t_ms"] / 1000.0
         tr = transition_seen(seq)[0]
@@ -354,6 +357,10 @@ def cmd_browser(profile, http, text, play, outdir):
     click("#cue-chudan-no-kamae")
     check(wait_for("window.pnbConsole.replies.length > %d && window.pnbConsole.replies[%d].reply.ok"
                    % (n, n)), "a first cue from the page")
+    end = time.time() + 10
+    while time.time() < end and not any(t["segment"] == "chudan-no-kamae" for t in
+                                        json.loads(http_get(http, "/status")[1]).get("transitions", [])):
+        time.sleep(0.1)
     one_cue("click", "men-uchi", lambda: click("#cue-men-uchi"))
     # The clip plays out and Alpha is live again, and has been for a while.
     end = time.time() + 10
@@ -391,6 +398,8 @@ def cmd_browser(profile, http, text, play, outdir):
     st = json.loads(body)
     det = [t for t in st.get("transitions", []) if t["trigger"] == "detect" and t["avatar"] == "Beta"]
     print("the detector fired %d times on Beta" % len(det), file=sys.stderr)
+    js("document.getElementById('panel').scrollTop = 0")
+    time.sleep(0.3)
     png = base64.b64decode(dt.call("Page.captureScreenshot", format="png")["data"])
     open(outdir + "/console.png", "wb").write(png)
     # Space disarms all.
