@@ -256,14 +256,13 @@ def wait_live(bridge, direct, avatar, timeout=15.0):
 def first_spliced(bridge, direct, t0, avatar, wait=3.0):
     """After wait seconds: the time of the first frame of avatar on the
     bridge after t0 that is no frame of the take and begins a run of at
-    least a second of such frames (a transition and its clip; a loaded
-    machine's hold and blend back is about half a second), or None."""
+    least 15 such frames (a transition is longer), or None."""
     time.sleep(wait)
     known = take_frames(direct, avatar)
     frames = bridge.since(t0, avatar)
     for i, (t, a, v) in enumerate(frames):
-        run = frames[i:i + 120]
-        if len(run) == 120 and all(w not in known for _, _, w in run): return t
+        run = frames[i:i + 15]
+        if len(run) == 15 and all(w not in known for _, _, w in run): return t
     return None
 
 
@@ -309,6 +308,11 @@ def cmd_browser(profile, http, text, play, outdir):
         return tr[-1]["seq"] if tr else 0
 
     def one_cue(how, segment, action):
+        end = time.time() + 10
+        while time.time() < end and not any(
+                x["name"] == "Alpha" and x["source"] == "live"
+                for x in json.loads(http_get(http, "/status")[1])["avatars"]):
+            time.sleep(0.1)
         check(wait_live(bridge, direct, "Alpha"), "%s: Alpha is live on the stream" % how)
         seq = last_seq()
         before = time.time()

@@ -31,6 +31,15 @@
 
   function safeId(s) { return s.replace(/[^A-Za-z0-9_-]/g, "_"); }
 
+  // A new element with its class, id and text (each may be left out).
+  function el(tag, cls, id, text) {
+    const e = document.createElement(tag);
+    if (cls) e.className = cls;
+    if (id) e.id = id;
+    if (text != null) e.textContent = text;
+    return e;
+  }
+
   // ---- the command path --------------------------------------------------
 
   async function command(name, body) {
@@ -146,48 +155,26 @@
     const cues = $("cues"), det = $("detect");
     cues.textContent = "";
     det.textContent = "";
-    if (!segments.length) {
-      const n = document.createElement("span");
-      n.className = "none";
-      n.textContent = "the library is empty";
-      cues.appendChild(n);
-    }
+    if (!segments.length) cues.appendChild(el("span", "none", null, "the library is empty"));
     segments.forEach((s, i) => {
-      const b = document.createElement("button");
+      const id = safeId(s.name);
+      const b = el("button", "btn cue", "cue-" + id);
       b.type = "button";
-      b.className = "btn cue";
-      b.id = "cue-" + safeId(s.name);
       b.title = s.description || s.name;
-      if (i < 9) {
-        const k = document.createElement("kbd");
-        k.textContent = String(i + 1);
-        b.appendChild(k);
-      }
+      if (i < 9) b.appendChild(el("kbd", null, null, String(i + 1)));
       b.appendChild(document.createTextNode(" " + s.name));
       b.addEventListener("click", (ev) => cue(s.name, ev, "click"));
       cues.appendChild(b);
 
-      const li = document.createElement("li");
-      const a = document.createElement("button");
+      const a = el("button", "btn arm", "arm-" + id);
       a.type = "button";
-      a.className = "btn arm";
-      a.id = "arm-" + safeId(s.name);
       a.addEventListener("click", () => toggleArm(s.name));
-      const nm = document.createElement("span");
-      nm.className = "name";
-      nm.textContent = s.name;
-      const meter = document.createElement("div");
-      meter.className = "meter";
+      const meter = el("div", "meter");
       meter.setAttribute("role", "meter");
       meter.setAttribute("aria-label", s.name + " live match");
-      const fill = document.createElement("div");
-      fill.className = "fill";
-      fill.id = "meter-" + safeId(s.name);
-      meter.appendChild(fill);
-      const cost = document.createElement("span");
-      cost.className = "cost";
-      cost.id = "cost-" + safeId(s.name);
-      li.append(a, nm, meter, cost);
+      meter.appendChild(el("div", "fill", "meter-" + id));
+      const li = el("li");
+      li.append(a, el("span", "name", null, s.name), meter, el("span", "cost", "cost-" + id));
       det.appendChild(li);
     });
     renderArmed();
