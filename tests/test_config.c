@@ -94,6 +94,21 @@ int main(void)
     CHECK_INT(u2.nsend, 2);
     CHECK_INT(u2.upstream_udp, 1);
     free(uj);
+    /* The names HTTP's Host may give besides the served addresses. */
+    pnb_config h;
+    pnb_config_defaults(&h);
+    CHECK_INT(parse(&h, "{\"http_allow_host\":[\"studio.lan\",\"10.0.0.5\"]}", &err), 0);
+    CHECK_INT(h.nallow_host, 2);
+    CHECK_STR(h.allow_host[1], "10.0.0.5");
+    char *hj = pnb_config_to_json(&h);
+    CHECK(hj && strstr(hj, "\"http_allow_host\"") && strstr(hj, "\"studio.lan\""));
+    pnb_config h2;
+    pnb_config_defaults(&h2);
+    CHECK_MSG(hj && parse(&h2, hj, &err) == 0, "%s", err.msg);
+    CHECK_INT(h2.nallow_host, 2);
+    free(hj);
+    expect_error("{\"http_allow_host\":\"studio.lan\"}", "http_allow_host: expected an array");
+    expect_error("{\"http_allow_host\":[\"a/b\"]}", "http_allow_host: bad host name");
     expect_error("{\"send\":[\"tcp:1.2.3.4:1\"]}", "send: bad destination");
     expect_error("{\"send\":[\"udp:1.2.3.4\"]}", "send: bad address");
     expect_error("{\"send\":\"udp:1.2.3.4:1\"}", "send: expected an array");
