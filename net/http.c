@@ -547,7 +547,8 @@ static size_t body_take(hconn *c, const char *data, size_t len)
 }
 
 /* The checks a request passes before its body is read or it is served:
- * Host always, Origin under /api/ and for /ws, and a POST's body's size (its buffer is
+ * Host always (for /ws too: its handshake then compares Origin with
+ * Host, src/proto/wsproto.c), Origin under /api/, and a POST's body's size (its buffer is
  * made here).  0 when the request goes on; -1 when it was answered. */
 static int admit(hconn *c)
 {
@@ -561,8 +562,7 @@ static int admit(hconn *c)
         return -1;
     }
     int api = strncmp(r->path, "/api/", 5) == 0;
-    if ((api || strcmp(r->path, "/ws") == 0) &&
-        !net_http_guard_origin_ok(pnb_httpreq_header(r, "origin"), host)) {
+    if (api && !net_http_guard_origin_ok(pnb_httpreq_header(r, "origin"), host)) {
         refuse(c, &h->rate_origin, 403, "cross-origin request refused",
                "Origin is not the console's own");
         return -1;

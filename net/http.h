@@ -38,8 +38,8 @@
  * Security (net/httpguard.h says how each check works):
  * - every request's Host must be an address this server is reached at, or
  *   one of opts->allow_hosts: else 403 (DNS rebinding), also for /ws;
- * - /api/ and /ws requests with an Origin that is not the page's own get
- *   403;
+ * - /api/ requests with an Origin that is not the page's own get 403 (a
+ *   WebSocket's handshake compares its Origin with the checked Host: 400);
  * - off loopback, every POST needs "Authorization: Bearer TOKEN" with the
  *   control token: without one 401 at once, a wrong one 401 after a delay
  *   that grows per connection and per peer address (the connection waits

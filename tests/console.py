@@ -126,7 +126,7 @@ def cmd_api(loop_http, ctl, off_http, token, notoken_http, log, off_log):
     r, body = http_get(loop_http, "/status", headers={"Host": "studio.example"})
     check(r.status == 200, "Host given with --http-allow-host: %d" % r.status)
     ws = WS(loop_http, extra=b"Origin: http://rebind.example:%d\r\n" % loop_http)
-    check(ws.status == 403, "a WebSocket from a rebinding page: %r" % ws.status)
+    check(ws.status == 400, "a WebSocket from another page: %r" % ws.status)
     out, _ = http_raw(loop_http, b"GET /ws HTTP/1.1\r\nHost: rebind.example:%d\r\nUpgrade: websocket\r\n"
                       b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
                       b"Sec-WebSocket-Version: 13\r\n\r\n" % loop_http)
