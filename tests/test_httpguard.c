@@ -75,7 +75,8 @@ static void test_rate(void)
     uint64_t s = 1000000000u;
     CHECK(net_http_guard_log_due(&r, 10 * s, &left));
     CHECK_INT((int)left, 0);
-    for (int i = 0; i < 40; i++) CHECK(!net_http_guard_log_due(&r, 10 * s + (uint64_t)i * 1000, &left));
+    for (int i = 0; i < 40; i++)
+        CHECK(!net_http_guard_log_due(&r, 10 * s + (uint64_t)i * 1000, &left));
     CHECK(net_http_guard_log_due(&r, 11 * s + 1, &left));
     CHECK_INT((int)left, 40);
 }
