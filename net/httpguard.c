@@ -111,7 +111,7 @@ int net_http_guard_host_ok(const net_http_guard *g, const char *host)
     /* A fully qualified name may end in a dot. */
     if (n > 1 && name[n - 1] == '.') name[n - 1] = '\0';
     for (int i = 0; i < g->nhosts; i++)
-        if (strcmp(g->hosts[i], name) == 0) return i >= g->nown || p == g->port;
+        if (strcmp(g->hosts[i], name) == 0) return i >= g->nown || !port || p == g->port;
     return 0;
 }
 

@@ -4,7 +4,8 @@
  * - Host: a request's Host header must name an address the server is
  *   reached at (its own address; when bound to a wildcard, every interface
  *   address and the machine's name; on loopback or a wildcard, localhost)
- *   with the server's port (no port means 80), or a name given with
+ *   with the server's port or none (an HTTP/1.0 client may leave it out;
+ *   the name is what a rebinding page cannot fake), or a name given with
  *   --http-allow-host, with any port (a reverse proxy in front may use its
  *   own).  A page on another name that a DNS server rebinds to this
  *   machine sends its own name and is refused.  A request without Host

@@ -10,10 +10,11 @@ static void test_host(void)
     const char *const allow[] = {"Studio.Example"};
     CHECK_INT(net_http_guard_init(&g, "127.0.0.1", 7080, allow, 1), 0);
     const char *ok[] = {NULL, "127.0.0.1:7080", "localhost:7080", "LOCALHOST:7080", "[::1]:7080",
-                        "studio.example", "studio.example:8443", "studio.example.:80"};
+                        "studio.example", "studio.example:8443", "studio.example.:80",
+                        "127.0.0.1", "localhost"};
     for (size_t i = 0; i < sizeof ok / sizeof ok[0]; i++)
         CHECK_MSG(net_http_guard_host_ok(&g, ok[i]), "Host %s refused", ok[i] ? ok[i] : "(none)");
-    const char *bad[] = {"evil.example:7080", "127.0.0.1", "127.0.0.1:7081", "127.0.0.1:", "",
+    const char *bad[] = {"evil.example:7080", "evil.example", "127.0.0.1:7081", "127.0.0.1:", "",
                          "127.0.0.1:7080x", "::1:7080", "[::1", "[::1]x", "localhost:99999",
                          "127.0.0.1.evil.example:7080", "studio.example.evil:80",
                          "localhost:+7080"};
