@@ -434,7 +434,8 @@ def cmd_browser(profile, http, text, play, outdir):
         print("SKIP (part): the bridge could not measure the rate to record: %r" % rep["reply"],
               file=sys.stderr)
     else:
-        check(wait_for("document.getElementById('rec-state').textContent.startsWith('recording console-take.bvh')"),
+        # /status names the file with record_dir before it.
+        check(wait_for("/^recording .*console-take\\.bvh/.test(document.getElementById('rec-state').textContent)"),
               "R started recording: %r" % js("document.getElementById('console-msg').textContent"))
         r, body = http_get(http, "/status")
         rec = json.loads(body)["recording"]
