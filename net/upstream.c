@@ -18,6 +18,7 @@ struct net_upstream {
     int port;
     net_upstream_cbs cbs;
     pnb_axis_decoder *dec;
+    uint64_t push_ns;          /* arrival of the bytes being decoded */
 
     uv_tcp_t tcp;
     int tcp_open;            /* tcp is initialised and not yet closed */
@@ -142,6 +143,7 @@ static int on_decoded(void *user, const pnb_axis_frame *f)
 static void take_bytes(net_upstream *u, const char *data, size_t n)
 {
     uint64_t now = uv_hrtime();
+    u->push_ns = now;
     net_undec_bytes(&u->watch, data, n, now);
     void *ctx[2] = {u, &now};
     pnb_err err;
@@ -253,6 +255,14 @@ static void on_check(uv_timer_t *t)
         set_state(u, NET_UP_STALLED);
 }
 
+/* The decoder's word for an invalid frame, passed on with the arrival
+ * time of the bytes that held it. */
+static void on_invalid_frame(void *user, const char *avatar_name)
+{
+    net_upstream *u = user;
+    if (u->cbs.on_invalid) u->cbs.on_invalid(u->cbs.user, avatar_name, u->push_ns);
+}
+
 static int upstream_new(net_upstream **out, uv_loop_t *loop, const char *host, int port,
                         const net_upstream_cbs *cbs, pnb_err *err)
 {
@@ -266,7 +276,8 @@ static int upstream_new(net_upstream **out, uv_loop_t *loop, const char *host, i
     u->period_ns = 1e9 / 60.0;
     u->rng = (uint32_t)(uv_hrtime() | 1u);
     u->state = NET_UP_DISCONNECTED;
-    u->dec = pnb_axis_decoder_create(NULL, err);
+    pnb_axis_decoder_opts dopts = {.on_invalid = on_invalid_frame, .invalid_user = u};
+    u->dec = pnb_axis_decoder_create(&dopts, err);
     if (!u->dec) {
         free(u);
         return -1;

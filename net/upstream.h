@@ -21,6 +21,9 @@ typedef struct net_upstream_cbs {
     void (*on_state)(void *user, net_up_state from, net_up_state to);
     /* A new connection was made (count includes the first). */
     void (*on_connect)(void *user, uint64_t connections);
+    /* A frame the decoder dropped for a non-finite value, with its avatar
+     * name and arrival time; may be NULL. */
+    void (*on_invalid)(void *user, const char *avatar_name, uint64_t arrival_ns);
 } net_upstream_cbs;
 
 /* Starts connecting to host:port on loop.  The decoder accepts the

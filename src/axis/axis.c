@@ -140,7 +140,16 @@ struct pnb_axis_decoder {
     size_t bin_total;      /* binary: frame size once the header is known */
     pnb_axis_frame fr;     /* the frame being filled */
     pnb_axis_stats st;
+    void (*on_invalid)(void *user, const char *avatar_name);
+    void *invalid_user;
 };
+
+/* A frame dropped for a non-finite value: counted, and told. */
+static void count_invalid(pnb_axis_decoder *d)
+{
+    d->st.invalid_frames++;
+    if (d->on_invalid) d->on_invalid(d->invalid_user, d->fr.avatar_name);
+}
 
 static void attempt_reset(pnb_axis_decoder *d)
 {
@@ -290,7 +299,7 @@ static int step_text(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *ad
     size_t end = ts + 2;
     const count_entry *ce = lookup_count(d, nv);
     if (!ce || invalid) {
-        if (ce) d->st.invalid_frames++;
+        if (ce) count_invalid(d);
         else d->st.rejected_frames++;
         d->st.rejected_bytes += end;
         attempt_reset(d);
@@ -481,7 +490,7 @@ static int step_bin(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv
     f->with_reference = (int)h.ref;
     f->nvalues = (int)h.count;
     if (!load_f32le(d->vals, p + PNB_AXIS_HEADER_SIZE, h.count)) {
-        d->st.invalid_frames++;
+        count_invalid(d);
         d->st.rejected_bytes += total;
         attempt_reset(d);
         *adv = total;
@@ -544,6 +553,8 @@ pnb_axis_decoder *pnb_axis_decoder_create(const pnb_axis_decoder_opts *opts, pnb
     if (!d) goto fail;
     d->cap = o.max_frame_bytes;
     d->hdr = o.header;
+    d->on_invalid = o.on_invalid;
+    d->invalid_user = o.invalid_user;
     d->buf = malloc(d->cap);
     d->vals = malloc(PNB_AXIS_MAX_VALUES * sizeof *d->vals);
     if (!d->buf || !d->vals) goto fail;

@@ -137,6 +137,11 @@ typedef struct pnb_axis_decoder_opts {
     size_t max_frame_bytes;      /* buffer cap; 0 = PNB_AXIS_DEFAULT_MAX_FRAME */
     pnb_axis_header_mode header; /* binary header kinds to accept */
     int no_default_counts;       /* 1: start without 180/186/354/360 */
+    /* Called for each frame dropped as invalid (counted in invalid_frames)
+     * with its avatar name, so that a recording of that avatar can mark the
+     * frame it misses; NULL: not called.  The name lives during the call. */
+    void (*on_invalid)(void *user, const char *avatar_name);
+    void *invalid_user;
 } pnb_axis_decoder_opts;
 
 /* Counters since create (reset never clears them). */
