@@ -102,7 +102,7 @@ pnb_include_root(app ${PNB_CORE_ROOT_DIRS} src/cli model net tests)
 # business, and a layer above gets the wider root of its own.
 add_library(pnbcore STATIC ${PNB_CORE_SOURCES})
 target_include_directories(pnbcore PRIVATE ${PNB_ROOT_core})
-target_link_libraries(pnbcore PUBLIC PkgConfig::CJSON ${MATH_LIB})
+target_link_libraries(pnbcore PUBLIC PkgConfig::CJSON ${MATH_LIB} Threads::Threads)
 
 add_library(pnbmodel STATIC ${PNB_MODEL_SOURCES})
 target_include_directories(pnbmodel PRIVATE ${PNB_ROOT_model})

@@ -26,7 +26,8 @@
 
 #define MAX_AVATARS 8
 #define RING_MAX_RATE 120.0   /* the ring is sized for the fastest Axis rate */
-#define POLL_MS 25            /* recorder flush poll: a kill loses < 100 ms */
+#define POLL_MS 25            /* how soon a recorder's write error or end is seen */
+#define MAX_CLOSING 4         /* recordings whose writer may still be finishing */
 
 typedef struct avatar_info {
     int index;                /* the last index the wire gave */
@@ -48,7 +49,17 @@ typedef struct recording {
     int nvalues;              /* wire values expected per frame */
     int skip;                 /* leading reference floats dropped */
     long long dropped_layout; /* frames of another layout, left out */
+    long long dropping;       /* frames the full queue dropped in a row */
 } recording;
+
+/* A recording that has ended for the loop while its writer thread still
+ * writes what was queued (a slow disk must not hold the loop at stop). */
+typedef struct closing_rec {
+    pnb_recorder *rec;
+    char path[PNB_PATH_MAX];
+    const char *why;          /* static */
+    int failed;               /* its write error was logged already */
+} closing_rec;
 
 struct net_bridge {
     uv_loop_t loop;
@@ -64,6 +75,8 @@ struct net_bridge {
     pnb_ring *ring;
     avatar_info avatars[MAX_AVATARS];
     recording recs;           /* recs.rec != NULL while recording */
+    closing_rec closing[MAX_CLOSING];
+    int nclosing;
     uv_signal_t sigint, sigterm;
     uv_signal_t keep[3];      /* SIGHUP, SIGUSR1, SIGUSR2: handled, not fatal */
     uv_timer_t poll;
@@ -127,27 +140,54 @@ const net_bridge_stats *net_bridge_get_stats(net_bridge *b)
 
 /* ---- recording ------------------------------------------------------------ */
 
-/* Closes the recording.  failure: the write error that stopped it (one
- * line is logged for it, whatever close then says), or NULL. */
+/* Frees a recording whose writer has ended, with its last log line. */
+static void record_reap(net_bridge *b, closing_rec *c)
+{
+    pnb_err err = {0};
+    long long frames = pnb_recorder_get_stats(c->rec)->frames_on_disk;
+    int rc = pnb_recorder_close(c->rec, &err);
+    c->rec = NULL;
+    if (rc != 0 && !c->failed)
+        net_bridge_log(b, PNB_LOG_ERROR, "recording %s: %s", c->path, err.msg);
+    else if (rc == 0)
+        net_bridge_log(b, PNB_LOG_INFO, "recording %s finished (%s): %lld frames", c->path,
+                       c->why, frames);
+}
+
+/* Reaps the recordings whose writers are done; all of them, waiting for
+ * each, when wait is set (the bridge is stopping). */
+static void record_reap_done(net_bridge *b, int wait)
+{
+    int k = 0;
+    for (int i = 0; i < b->nclosing; i++) {
+        if (wait || pnb_recorder_finished(b->closing[i].rec))
+            record_reap(b, &b->closing[i]);
+        else
+            b->closing[k++] = b->closing[i];
+    }
+    b->nclosing = k;
+}
+
+/* Ends the recording for the loop: its writer finishes the file on its own
+ * thread and the poll timer reaps it.  failure: the write error that
+ * stopped it (logged here, once), or NULL. */
 static void record_end(net_bridge *b, const char *why, const char *failure)
 {
     if (!b->recs.rec) return;
-    pnb_err err = {0};
-    /* Close flushes every frame appended, so that is what the file holds
-     * unless close itself fails (then the error says so). */
-    long long frames = pnb_recorder_get_stats(b->recs.rec)->frames;
     if (b->recs.dropped_layout)
         pnb_recorder_note(b->recs.rec, "frames_dropped_other_layout",
                           (double)b->recs.dropped_layout, NULL);
-    int rc = pnb_recorder_close(b->recs.rec, &err);
-    b->recs.rec = NULL;
     if (failure)
         net_bridge_log(b, PNB_LOG_ERROR, "recording %s stopped: %s", b->recs.path, failure);
-    else if (rc != 0)
-        net_bridge_log(b, PNB_LOG_ERROR, "recording %s: %s", b->recs.path, err.msg);
-    else
-        net_bridge_log(b, PNB_LOG_INFO, "recording %s finished (%s): %lld frames", b->recs.path,
-                       why, frames);
+    pnb_recorder_finish(b->recs.rec);
+    if (b->nclosing == MAX_CLOSING) record_reap(b, &b->closing[--b->nclosing]);
+    closing_rec *c = &b->closing[b->nclosing++];
+    c->rec = b->recs.rec;
+    c->why = why;
+    c->failed = failure != NULL;
+    snprintf(c->path, sizeof c->path, "%s", b->recs.path);
+    b->recs.rec = NULL;
+    if (b->stopping) record_reap_done(b, 1);
 }
 
 static void record_finish(net_bridge *b, const char *why) { record_end(b, why, NULL); }
@@ -162,8 +202,30 @@ static void record_frame(net_bridge *b, const char *name, const pnb_axis_frame *
         return;
     }
     pnb_err err = {0};
-    if (pnb_recorder_append(r->rec, f->values + r->skip, (int64_t)now, &err) == -1)
+    int rc = pnb_recorder_append(r->rec, f->values + r->skip, (int64_t)now, &err);
+    if (rc == -1) {
         record_end(b, "write error", err.msg);
+        return;
+    }
+    /* One line when the disk falls behind and one when it catches up; the
+     * sidecar lists each gap. */
+    if (rc == 1 && r->dropping++ == 0)
+        net_bridge_log(b, PNB_LOG_WARN, "recording %s: the disk falls behind; dropping frames "
+                                        "(listed as gaps in the sidecar)", r->path);
+    if (rc == 0 && r->dropping) {
+        net_bridge_log(b, PNB_LOG_WARN, "recording %s: the disk caught up after %lld frames "
+                                        "dropped", r->path, r->dropping);
+        r->dropping = 0;
+    }
+}
+
+/* A frame upstream sent for the recorded avatar that the decoder dropped
+ * (NaN, infinity): the recording marks the gap. */
+static void on_invalid(void *user, const char *avatar_name, uint64_t now)
+{
+    net_bridge *b = user;
+    if (b->recs.rec && strcmp(b->recs.avatar, avatar_name) == 0)
+        pnb_recorder_invalid(b->recs.rec, (int64_t)now);
 }
 
 /* A control-channel path must stay inside record_dir: relative, no "..". */
@@ -188,6 +250,10 @@ int net_bridge_record_start(net_bridge *b, const char *path, const char *avatar,
 {
     if (b->recs.rec)
         return pnb_err_set(err, "already recording to %s", b->recs.path);
+    record_reap_done(b, 0);
+    if (b->nclosing == MAX_CLOSING)
+        return pnb_err_set(err, "%d recordings are still being written (a slow disk); "
+                           "try again later", b->nclosing);
     if (!path || !path_is_safe(path))
         return pnb_err_set(err, "path must be relative to the recording folder, without '..'");
     int id = -1;
@@ -498,7 +564,10 @@ cJSON *net_bridge_status_json(net_bridge *b)
         cJSON *r = cJSON_AddObjectToObject(o, "recording");
         cJSON_AddStringToObject(r, "path", b->recs.path);
         cJSON_AddStringToObject(r, "avatar", b->recs.avatar);
-        cJSON_AddNumberToObject(r, "frames", (double)pnb_recorder_get_stats(b->recs.rec)->frames);
+        const pnb_recorder_stats *rs = pnb_recorder_get_stats(b->recs.rec);
+        cJSON_AddNumberToObject(r, "frames", (double)rs->frames);
+        cJSON_AddNumberToObject(r, "frames_dropped", (double)rs->frames_dropped);
+        cJSON_AddNumberToObject(r, "frames_invalid", (double)rs->frames_invalid);
     } else {
         cJSON_AddNullToObject(o, "recording");
     }
@@ -635,6 +704,7 @@ void net_bridge_stop(net_bridge *b)
         net_fanout_close(b->fan, on_module_closed, b);
     }
     record_finish(b, "shutdown");
+    record_reap_done(b, 1);
     if (b->udp) {
         b->pending++;
         net_udp_out_close(b->udp, on_module_closed, b);
@@ -724,6 +794,7 @@ static void on_keep_signal(uv_signal_t *s, int signum)
 static void on_poll(uv_timer_t *t)
 {
     net_bridge *b = t->data;
+    if (b->nclosing) record_reap_done(b, 0);
     if (!b->recs.rec) return;
     pnb_err err = {0};
     if (pnb_recorder_poll(b->recs.rec, (int64_t)uv_hrtime(), &err) == -1)
@@ -802,7 +873,7 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
         b->osc = NULL;
         goto fail;
     }
-    net_upstream_cbs cbs = {b, on_frame, on_state, on_connect};
+    net_upstream_cbs cbs = {b, on_frame, on_state, on_connect, on_invalid};
     if ((b->cfg.upstream_udp ? net_upstream_start_udp : net_upstream_start)(
             &b->up, &b->loop, b->cfg.upstream.host, b->cfg.upstream.port, &cbs, err) != 0) {
         b->up = NULL;

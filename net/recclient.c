@@ -105,6 +105,7 @@ typedef struct rec_client {
     long long missing_by_index;  /* frames a FrameIndex jump forward skipped */
     long long repeated_index;    /* frames with the last frame's FrameIndex again */
     long long index_restarts;    /* FrameIndex went back */
+    long long dropped_warned;    /* frames the recorder's full queue dropped */
     int status_shown, stopping;
     int failed;                  /* stopped by a failure (logged) */
     uint64_t last_status_ns;
@@ -406,6 +407,11 @@ static int on_frame(void *user, const pnb_axis_frame *f)
     int rc = pnb_recorder_append(c->rec, v, now, &err);
     if (rc == -2) {
         c->bad_values++;
+    } else if (rc == 1) {
+        /* The disk is behind: the recorder dropped it and lists the gap. */
+        if (c->dropped_warned++ == 0)
+            logf_(c, 1, "%s: the disk falls behind; frames are dropped and listed as gaps in "
+                  "the sidecar", c->o.out_path);
     } else if (rc != 0) {
         logf_(c, 1, "%s", err.msg);
         stop(c, 1);
@@ -418,6 +424,15 @@ static int on_frame(void *user, const pnb_axis_frame *f)
         return 1;
     }
     return 0;
+}
+
+/* A frame of the recorded avatar that the decoder dropped (NaN, infinity):
+ * the recording marks the gap. */
+static void on_invalid(void *user, const char *avatar_name)
+{
+    rec_client *c = user;
+    if (c->rec && !c->stopping && strcmp(avatar_name, c->avatar) == 0)
+        pnb_recorder_invalid(c->rec, (int64_t)uv_hrtime());
 }
 
 /* ---- Upstream ------------------------------------------------------------------ */
@@ -673,7 +688,8 @@ int net_record(const net_rec_opts *o, pnb_err *err)
     if (!c) return pnb_err_set(err, "out of memory");
     c->o = *o;
     c->backoff_ms = BACKOFF_MIN_MS;
-    c->dec = pnb_axis_decoder_create(NULL, err);
+    pnb_axis_decoder_opts dopts = {.on_invalid = on_invalid, .invalid_user = c};
+    c->dec = pnb_axis_decoder_create(&dopts, err);
     if (!c->dec || (o->raw_path && net_rawcap_writer_open(&c->raw, o->raw_path, err) != 0)) {
         client_free(c);
         return -1;

@@ -1284,7 +1284,12 @@ def cmd_signals(down, ctl, pid, rec, log):
     r = c.req({"cmd": "record", "action": "stop"})
     frames = r.get("frames", 0) if r else 0
     check(r and r.get("ok") and frames > 300, "record stop after the signals: %r" % r)
-    side = sidecar(os.path.join(rec, "sig.json"))
+    # The writer thread finishes the file after the reply: its final
+    # sidecar follows within moments.
+    side, until = {}, time.time() + 3.0
+    while side.get("complete") is not True and time.time() < until:
+        time.sleep(0.02)
+        side = sidecar(os.path.join(rec, "sig.json"))
     check(side.get("complete") is True and side.get("frames") == frames,
           "sidecar complete with the %d frames: %r" % (frames, {k: side.get(k) for k in ("complete", "frames")}))
     with open(log) as f:

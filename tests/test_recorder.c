@@ -8,6 +8,7 @@
 #include <stdint.h>
 #include <sys/resource.h>
 #include <sys/stat.h>
+#include <time.h>
 #include <unistd.h>
 
 #include "src/bvh/bvh.h"
@@ -133,9 +134,30 @@ static void test_roundtrip(void)
     pnb_skeleton_free(&skel);
 }
 
-/* The file is a strict BVH after every flush, frames reach it within
- * flush_ns of arriving, and the worst kill (frames written, count not yet
- * patched; or a partial last line) reads leniently. */
+static int64_t now_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+/* Waits up to ms for r's frames on disk to reach n; returns the ms it
+ * took, or -1. */
+static int wait_on_disk(pnb_recorder *r, long long n, int ms)
+{
+    int64_t t0 = now_ns();
+    while (pnb_recorder_get_stats(r)->frames_on_disk < n) {
+        if (now_ns() - t0 > (int64_t)ms * MS) return -1;
+        usleep(1000);
+    }
+    return (int)((now_ns() - t0) / MS);
+}
+
+/* The file is a strict BVH after every flush, the writer thread has every
+ * frame in it within 100 ms of the append with nobody asking (its 50 ms
+ * period plus the write), sooner when its queue is half full, and the
+ * worst kill (frames written, count not yet patched; or a partial last
+ * line) reads leniently. */
 static void test_flush_and_kill_shapes(void)
 {
     pnb_err err = {0};
@@ -155,20 +177,18 @@ static void test_flush_and_kill_shapes(void)
     make_frame(v, 354, 1);
     CHECK_INT(pnb_recorder_append(r, v, t0, &err), 0);
     CHECK_INT(pnb_recorder_append(r, v, t0 + 17 * MS, &err), 0);
-    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 0); /* both younger than 50 ms */
-    CHECK_INT(pnb_recorder_poll(r, t0 + 49 * MS, &err), 0);
-    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 0);
-    CHECK_INT(pnb_recorder_poll(r, t0 + 50 * MS, &err), 0);
-    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 2);
+    int took = wait_on_disk(r, 2, 1000);
+    CHECK_MSG(took >= 0 && took <= 100, "2 frames on disk after %d ms", took);
     CHECK_INT(strict_frames(path), 2); /* mid-recording, the file reads */
-    /* The age that counts is the oldest buffered frame's, not the time
-     * since the last flush: a frame after a long silence waits 50 ms. */
+    /* After a silence, the next frames go the same way. */
+    usleep(200000);
     CHECK_INT(pnb_recorder_append(r, v, t0 + 1000 * MS, &err), 0);
-    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 2);
     CHECK_INT(pnb_recorder_append(r, v, t0 + 1050 * MS, &err), 0);
-    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 4);
+    took = wait_on_disk(r, 4, 1000);
+    CHECK_MSG(took >= 0 && took <= 100, "4 frames on disk after %d ms", took);
     CHECK_INT(strict_frames(path), 4);
     CHECK_INT(pnb_recorder_flush(r, &err), 0);
+    CHECK_INT(pnb_recorder_get_stats(r)->frames_on_disk, 4);
 
     /* A snapshot of the file as a kill would leave it: two more frame
      * lines than Frames: says, then a partial line. */
@@ -232,6 +252,8 @@ static void test_write_error(void)
     for (k = 0; k < 200 && rc == 0; k++) {
         make_frame(vals[k], 180, k + 7);
         rc = pnb_recorder_append(r, vals[k], (int64_t)k * 8333333, &err);
+        /* The writer meets the error; flush waits for it to say so. */
+        if (rc == 0) rc = pnb_recorder_flush(r, &err);
     }
     setrlimit(RLIMIT_FSIZE, &old);
     signal(SIGXFSZ, prev);
@@ -277,6 +299,101 @@ static void test_write_error(void)
     pnb_skeleton_free(&skel);
 }
 
+/* The sidecar's gap of kind and frame count at i, checked; frames_before
+ * too. */
+static void check_gap(cJSON *gaps, int i, const char *kind, long long before, long long frames)
+{
+    cJSON *g = cJSON_GetArrayItem(gaps, i);
+    CHECK_MSG(g != NULL, "gap %d missing", i);
+    if (!g) return;
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(g, "kind")), kind);
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(g, "frames_before")), before);
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(g, "frames")), frames);
+    CHECK(cJSON_GetNumberValue(cJSON_GetObjectItem(g, "duration_s")) >= 0);
+    CHECK(cJSON_GetObjectItem(g, "start_wall") && cJSON_GetObjectItem(g, "end_wall"));
+}
+
+/* A slow disk (the writer's test delay of 300 ms a write) behind a queue
+ * of 8 frames: the caller is never held up, a frame that finds the queue
+ * full is dropped and counted, and the run of them is one "dropped" gap
+ * with its frame count; frames left out as invalid (from the decoder, or
+ * NaN values) are "invalid" gaps.  The file holds exactly the frames
+ * queued, in order. */
+static void test_slow_disk_gaps(void)
+{
+    pnb_err err = {0};
+    pnb_skeleton pn, skel;
+    pnb_skeleton_builtin(&pn, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err);
+    pnb_recorder_skeleton(&skel, &pn, 0, &err);
+    const char *path = tmp_path("slow.bvh");
+    remove_outputs(path);
+    pnb_recorder *r;
+    pnb_recorder_opts o = {.rate = 120, .queue_frames = 8, .test_delay_ns = 300 * MS};
+    CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), 0);
+    if (!r) return;
+    static float vals[40][180], kept[40][180];
+    int nkept = 0, k = 0;
+    int64_t t = 1000 * MS, worst = 0;
+    for (k = 0; k < 40; k++) make_frame(vals[k], 180, k + 900);
+#define APPEND(want)                                                            \
+    do {                                                                        \
+        int64_t a_ = now_ns();                                                  \
+        int rc_ = pnb_recorder_append(r, vals[k], t, &err);                     \
+        if (now_ns() - a_ > worst) worst = now_ns() - a_;                       \
+        CHECK_MSG(rc_ == (want), "frame %d: append %d, not %d", k, rc_, want);  \
+        if (rc_ == 0) memcpy(kept[nkept++], vals[k], sizeof vals[k]);           \
+        k++;                                                                    \
+        t += 8333333;                                                           \
+    } while (0)
+    k = 0;
+    /* Half the queue wakes the writer, which takes the 4 and sleeps. */
+    for (int i = 0; i < 4; i++) APPEND(0);
+    int64_t t0 = now_ns();
+    while (pnb_recorder_get_stats(r)->queued > 0 && now_ns() - t0 < 1000 * MS) usleep(1000);
+    CHECK_INT(pnb_recorder_get_stats(r)->queued, 0);
+    for (int i = 0; i < 8; i++) APPEND(0);  /* the queue is full */
+    for (int i = 0; i < 5; i++) APPEND(1);  /* dropped: frames 12..16 */
+    CHECK_INT(pnb_recorder_get_stats(r)->frames_dropped, 5);
+    CHECK_MSG(worst < 20 * MS, "an append took %.3f ms while the disk was slow",
+              (double)worst / 1e6);
+    CHECK_INT(pnb_recorder_flush(r, &err), 0);
+    APPEND(0);                              /* closes the dropped gap */
+    APPEND(0);
+    for (int i = 0; i < 3; i++) pnb_recorder_invalid(r, t + i * MS);
+    APPEND(0);                              /* closes the invalid gap */
+    vals[k][7] = NAN;
+    APPEND(-2);                             /* an invalid gap open at the end */
+#undef APPEND
+    const pnb_recorder_stats *st = pnb_recorder_get_stats(r);
+    CHECK_INT(st->frames, 15);
+    CHECK_INT(st->frames_invalid, 4);
+    CHECK_INT(st->queue_max, 8);
+    CHECK_INT(pnb_recorder_close(r, &err), 0);
+
+    pnb_motion m;
+    CHECK_INT(pnb_bvh_read(path, &m, NULL, &err), 0);
+    CHECK_INT(m.nframes, nkept);
+    CHECK(m.values && memcmp(m.values, kept, (size_t)nkept * sizeof kept[0]) == 0);
+    pnb_motion_free(&m);
+    char side[4096];
+    size_t len;
+    pnb_recorder_sidecar_for(path, side, sizeof side);
+    char *text = tu_slurp(side, &len);
+    cJSON *j = text ? cJSON_Parse(text) : NULL;
+    free(text);
+    cJSON *gaps = cJSON_GetObjectItem(j, "gaps");
+    CHECK_INT(cJSON_GetArraySize(gaps), 3);
+    check_gap(gaps, 0, "dropped", 12, 5);
+    check_gap(gaps, 1, "invalid", 14, 3);
+    check_gap(gaps, 2, "invalid", 15, 1);
+    CHECK(cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")));
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(j, "frames")), 15);
+    cJSON_Delete(j);
+    remove_outputs(path);
+    pnb_skeleton_free(&pn);
+    pnb_skeleton_free(&skel);
+}
+
 static void test_gaps_sidecar(void)
 {
     pnb_err err = {0};
@@ -300,7 +417,9 @@ static void test_gaps_sidecar(void)
                      .reconnects = 1};
     CHECK_INT(pnb_recorder_gap(r, &g, &err), 0);
     CHECK_INT(pnb_recorder_note(r, "frames_other_avatars", 7, &err), 0);
-    /* The sidecar is current before close: a kill keeps the gap list. */
+    /* The sidecar is current before close, once the writer has been
+     * (flush waits for it): a kill keeps the gap list. */
+    CHECK_INT(pnb_recorder_flush(r, &err), 0);
     char side[4096];
     size_t len;
     pnb_recorder_sidecar_for(path, side, sizeof side);
@@ -322,6 +441,7 @@ static void test_gaps_sidecar(void)
     /* FrameIndex restarts: listed at once, up to the cap, then only refused. */
     pnb_rec_restart rs = {.from_index = 9, .to_index = 0, .wall_ns = 1700000002000000000LL};
     CHECK_INT(pnb_recorder_restart(r, &rs, &err), 0);
+    CHECK_INT(pnb_recorder_flush(r, &err), 0);
     text = tu_slurp(side, &len);
     j = text ? cJSON_Parse(text) : NULL;
     free(text);
@@ -413,6 +533,7 @@ static void test_set_rate(void)
     /* The patch: same size, only the Frame Time bytes differ, no padding
      * for a standard rate, and the sidecar follows at once. */
     CHECK_INT(pnb_recorder_set_rate(r, 120, &err), 0);
+    CHECK_INT(pnb_recorder_flush(r, &err), 0); /* the writer's patch done */
     char *after = tu_slurp(path, &len1);
     CHECK_INT(len1, len0);
     int diff = 0;
@@ -454,6 +575,7 @@ static void test_set_rate(void)
     /* A non-standard rate whose 1 / rate has 8 exact decimals fits. */
     double odd = 1.0 / 0.02114165;
     CHECK_INT(pnb_recorder_set_rate(r, odd, &err), 0);
+    CHECK_INT(pnb_recorder_flush(r, &err), 0);
     CHECK_INT(strict_rate(path, &rate, NULL), 40);
     CHECK_NEAR(rate, odd, 0);
 
@@ -491,6 +613,7 @@ static void test_set_rate(void)
     CHECK_INT(pnb_recorder_open(&r, path, &skel, &o, &err), 0);
     if (!r) return;
     CHECK_INT(pnb_recorder_set_rate(r, 120, &err), 0);
+    CHECK_INT(pnb_recorder_flush(r, &err), 0);
     text = tu_slurp(path, &len);
     CHECK(text && strstr(text, "\nFrame Time: 0.00833333          \n") != NULL);
     free(text);
@@ -503,9 +626,11 @@ static void test_set_rate(void)
     CHECK(got && memcmp(got, vals, 10 * sizeof vals[0]) == 0);
     free(got);
     CHECK_INT(pnb_recorder_set_rate(r, 47.3, &err), 0);
+    CHECK_INT(pnb_recorder_flush(r, &err), 0);
     CHECK_INT(strict_rate(path, &rate, NULL), 10);
     CHECK_NEAR(rate, 47.3, 1e-9);
     CHECK_INT(pnb_recorder_set_rate(r, 0.5, &err), 0); /* "2.00000000" */
+    CHECK_INT(pnb_recorder_flush(r, &err), 0);
     CHECK_INT(strict_rate(path, &rate, NULL), 10);
     CHECK_NEAR(rate, 0.5, 0);
     CHECK_INT(pnb_recorder_close(r, &err), 0);
@@ -592,6 +717,7 @@ int main(void)
     mkdir(tmpdir, 0755);
     test_roundtrip();
     test_flush_and_kill_shapes();
+    test_slow_disk_gaps();
     test_write_error();
     test_gaps_sidecar();
     test_set_rate();

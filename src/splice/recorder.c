@@ -1,13 +1,26 @@
 /* The crash-safe BVH recorder: see recorder.h for the file shape, the flush
- * order and what a kill or a full disk leaves behind.
+ * order, the writer thread and what a kill or a full disk leaves behind.
  *
- * Bookkeeping.  end_off is the file size after the last good flush (always
- * the end of a complete frame line); on_disk frames lie before it and the
- * Frames: field says on_disk after every flush.  Buffered frames live in
- * buf, with the end offset of each frame in ends[] so that a short write
- * can be cut back to the last frame that made it whole.  The Frame Time:
- * field is ft_width bytes at ft_off, fixed at open; frame_time holds its
- * text without the padding.
+ * Threads.  The caller's thread (the loop) opens the recording, then only
+ * queues: append copies a frame into the ring q (qcap slots of nch floats;
+ * qlen of them from qtail on are waiting) and the notes change the sidecar
+ * contents, all under mu.  The writer thread takes the waiting slots'
+ * count under mu, formats those slots without it (the loop writes only
+ * free slots), frees them under mu, and writes with mu released, so the
+ * loop waits for a mutex held across memory work only, never across a
+ * system call on the file.  Everything the sidecar says is read under mu
+ * into its text, which is written without it.
+ *
+ * Bookkeeping (the writer's own).  end_off is the file size after the last
+ * good flush (always the end of a complete frame line); on_disk frames lie
+ * before it and the Frames: field says on_disk after every flush.  A batch
+ * lives in buf, with the end offset of each frame in ends[] so that a short
+ * write can be cut back to the last frame that made it whole.  The Frame
+ * Time: field is ft_width bytes at ft_off, fixed at open.
+ *
+ * Gaps the recorder finds itself (frames dropped by a full queue, frames
+ * left out as invalid) are kept open by the loop in miss_* until the next
+ * frame queued, which closes them into gaps[].
  */
 #define _GNU_SOURCE /* O_PATH */
 #include "src/splice/recorder.h"
@@ -16,6 +29,7 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -27,11 +41,15 @@
 #include "src/base/fsbeneath.h"
 #include "src/base/numparse.h"
 
-#define MAX_BUFFERED_BYTES (1u << 20) /* flush early rather than buffer more */
+typedef enum gap_kind { GAP_STALL, GAP_DISCONNECT, GAP_DROPPED, GAP_INVALID } gap_kind;
+
+static const char *const gap_kind_names[] = {"stall", "disconnect", "dropped", "invalid"};
 
 typedef struct gap_rec {
     pnb_rec_gap g;
+    gap_kind kind;
     long long frames_before;
+    long long frames;        /* frames missing (dropped, invalid), else 0 */
 } gap_rec;
 
 typedef struct restart_rec {
@@ -45,35 +63,42 @@ typedef struct note_rec {
 } note_rec;
 
 struct pnb_recorder {
+    /* Fixed at open; read by both threads. */
     int fd;
     char *path, *sidecar;    /* as messages name them (beneath's path joined) */
     int dirfd;               /* the folder that holds both files */
     const char *leaf, *side_leaf; /* their names in it (inside path, sidecar) */
     unsigned how;            /* PNB_FSB_BENEATH for a record folder, else 0 */
     int nch;                 /* values per frame */
-    double rate;
-    char frame_time[PNB_FMT_MAX];
     size_t ft_width;         /* bytes of the Frame Time: field */
     off_t ft_off;            /* byte offset of the Frame Time: field */
     off_t count_off;         /* byte offset of the Frames: digits */
-    off_t end_off;           /* file size after the last good flush */
     int64_t flush_ns;
+    int64_t delay_ns;        /* test knob: sleep before each write of frames */
     int sync;
+    int64_t start_wall_ns;
+    char *format, *avatar, *skeleton, *upstream, *raw_path;
 
-    char *buf;               /* formatted frames not yet written */
-    size_t len, cap;
-    size_t *ends;            /* (nends) end offset in buf of each buffered frame */
-    size_t nends, ends_cap;
-    int64_t oldest_ns;       /* arrival of the first buffered frame */
+    pthread_mutex_t mu;
+    pthread_cond_t wake;     /* the writer waits on it */
+    pthread_cond_t idle;     /* flush and close wait on it */
+    pthread_t thread;
+    int mu_ok, thread_ok;
 
+    /* Under mu. */
+    float *q;                /* (qcap, nch) */
+    int qcap, qtail, qlen;
+    int stop;                /* finish asked */
+    int finished;            /* the writer has ended */
+    long long flush_req, flush_done;
+    int side_dirty;          /* the sidecar is to be rewritten */
+    int rate_dirty;          /* the Frame Time field is to be rewritten */
     int failed;              /* sticky after a write error */
     char fail_msg[PNB_ERR_MAX];
-
+    char close_msg[PNB_ERR_MAX]; /* a failure of the writer's last steps */
     pnb_recorder_stats st;
-    int64_t start_wall_ns;
-
-    /* Sidecar contents. */
-    char *format, *avatar, *skeleton, *upstream, *raw_path;
+    double rate;
+    char frame_time[PNB_FMT_MAX];
     pnb_rec_info info;       /* numbers only; strings above */
     gap_rec *gaps;
     size_t ngaps;
@@ -81,6 +106,20 @@ struct pnb_recorder {
     size_t nrestarts;
     note_rec *notes;
     size_t nnotes;
+
+    /* The loop's own. */
+    pnb_recorder_stats view; /* what get_stats returns */
+    int64_t last_mono;       /* arrival of the last frame queued (0: none yet) */
+    gap_kind miss_kind;      /* of the open gap, when miss_frames > 0 */
+    long long miss_frames, miss_before;
+    int64_t miss_start_mono, miss_last_mono;
+
+    /* The writer's own. */
+    char *buf;               /* formatted frames not yet written */
+    size_t len, cap;
+    size_t *ends;            /* (nends) end offset in buf of each buffered frame */
+    size_t nends, ends_cap;
+    off_t end_off;           /* file size after the last good flush */
 };
 
 static int64_t clock_ns(clockid_t id)
@@ -210,8 +249,10 @@ static cJSON *sidecar_json(const pnb_recorder *r, int final)
         const gap_rec *g = &r->gaps[i];
         cJSON *e = cJSON_CreateObject();
         if (!e) break;
-        cJSON_AddStringToObject(e, "kind", g->g.disconnected ? "disconnect" : "stall");
+        cJSON_AddStringToObject(e, "kind", gap_kind_names[g->kind]);
         cJSON_AddNumberToObject(e, "frames_before", (double)g->frames_before);
+        if (g->kind == GAP_DROPPED || g->kind == GAP_INVALID)
+            cJSON_AddNumberToObject(e, "frames", (double)g->frames);
         add_time(e, "start", g->g.start_wall_ns);
         add_time(e, "end", g->g.end_wall_ns);
         cJSON_AddNumberToObject(e, "start_mono_s", (double)g->g.start_mono_ns / 1e9);
@@ -242,11 +283,15 @@ static cJSON *sidecar_json(const pnb_recorder *r, int final)
 /* Replaces the sidecar atomically: a reader (or a crash) sees the old or
  * the new one, never half of either.  The temporary file is opened as the
  * recording is (beneath the record folder, a regular file only), so a
- * symlink or FIFO planted under its name is refused, not written through. */
-static int write_sidecar(const pnb_recorder *r, int final, pnb_err *err)
+ * symlink or FIFO planted under its name is refused, not written through.
+ * The text is made under mu (what it says is shared with the loop), the
+ * file written without it. */
+static int write_sidecar(pnb_recorder *r, int final, pnb_err *err)
 {
     if (!r->sidecar) return 0;
+    pthread_mutex_lock(&r->mu);
     cJSON *o = sidecar_json(r, final);
+    pthread_mutex_unlock(&r->mu);
     char *text = o ? cJSON_Print(o) : NULL;
     cJSON_Delete(o);
     if (!text) return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", r->sidecar);
@@ -289,6 +334,12 @@ int pnb_recorder_sidecar_for(const char *path, char *buf, size_t cap)
 static void recorder_free(pnb_recorder *r)
 {
     if (r->dirfd >= 0) close(r->dirfd);
+    if (r->mu_ok) {
+        pthread_mutex_destroy(&r->mu);
+        pthread_cond_destroy(&r->wake);
+        pthread_cond_destroy(&r->idle);
+    }
+    free(r->q);
     free(r->path);
     free(r->sidecar);
     free(r->buf);
@@ -349,6 +400,19 @@ static int exists(const pnb_recorder *r, const char *name)
     return fstatat(r->dirfd, name, &st, (r->how & PNB_FSB_BENEATH) ? AT_SYMLINK_NOFOLLOW : 0) == 0;
 }
 
+/* A test knob of recorder.h from the environment: a positive number, or
+ * 0 when unset or anything else. */
+static long env_knob(const char *name)
+{
+    const char *e = getenv(name);
+    if (!e || !*e) return 0;
+    char *end;
+    long v = strtol(e, &end, 10);
+    return *end == '\0' && v > 0 && v < 1000000 ? v : 0;
+}
+
+static void *writer_main(void *arg);
+
 /* The whole header as one block, so that it goes out in one write. */
 static char *build_header(const pnb_recorder *r, const pnb_skeleton *skel, size_t *len,
                           off_t *count_off, off_t *ft_off, pnb_err *err)
@@ -391,6 +455,31 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     pnb_recorder *r = calloc(1, sizeof *r);
     if (!r) return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
     r->fd = r->dirfd = -1;
+    if (pthread_mutex_init(&r->mu, NULL) != 0) {
+        free(r);
+        return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
+    }
+    /* The writer's period is timed on the monotonic clock, which a change
+     * of the wall clock does not move. */
+    pthread_condattr_t ca;
+    int ce = pthread_condattr_init(&ca);
+    if (ce == 0) {
+        ce = pthread_condattr_setclock(&ca, CLOCK_MONOTONIC);
+        if (ce == 0) ce = pthread_cond_init(&r->wake, &ca);
+        pthread_condattr_destroy(&ca);
+    }
+    if (ce != 0) {
+        pthread_mutex_destroy(&r->mu);
+        free(r);
+        return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
+    }
+    if (pthread_cond_init(&r->idle, NULL) != 0) {
+        pthread_cond_destroy(&r->wake);
+        pthread_mutex_destroy(&r->mu);
+        free(r);
+        return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
+    }
+    r->mu_ok = 1;
     int oom = 0;
     if (opts->beneath) {
         size_t cap = strlen(opts->beneath) + strlen(path) + 2;
@@ -409,6 +498,13 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     r->nch = skel->nchannels;
     r->rate = opts->rate;
     r->flush_ns = opts->flush_ns > 0 ? opts->flush_ns : PNB_REC_DEFAULT_FLUSH_NS;
+    r->delay_ns = opts->test_delay_ns > 0 ? opts->test_delay_ns
+                                          : env_knob("PNB_REC_TEST_DELAY_MS") * 1000000LL;
+    r->qcap = opts->queue_frames > 0 ? opts->queue_frames
+                                     : (int)env_knob("PNB_REC_TEST_QUEUE_FRAMES");
+    if (r->qcap <= 0) r->qcap = PNB_REC_DEFAULT_QUEUE_FRAMES;
+    r->q = malloc((size_t)r->qcap * (size_t)r->nch * sizeof *r->q);
+    if (!r->q) oom = 1;
     r->sync = opts->sync;
     r->start_wall_ns = clock_ns(CLOCK_REALTIME);
     if (!opts->no_sidecar && !oom) {
@@ -469,6 +565,11 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
     r->end_off = (off_t)hlen;
     r->st.bytes = (long long)hlen;
     if (write_sidecar(r, 0, err) != 0) goto fail;
+    if (pthread_create(&r->thread, NULL, writer_main, r) != 0) {
+        pnb_err_set(err, "%s: cannot start the writer thread", r->path);
+        goto fail;
+    }
+    r->thread_ok = 1;
     *out = r;
     return 0;
 fail:
@@ -478,179 +579,440 @@ fail:
     return -1;
 }
 
-static int failed(const pnb_recorder *r, pnb_err *err)
+static int failed_locked(const pnb_recorder *r, pnb_err *err)
 {
     return pnb_err_set(err, "%s", r->fail_msg);
 }
 
-int pnb_recorder_flush(pnb_recorder *r, pnb_err *err)
+static int64_t wall_of(int64_t mono_ns)
 {
-    if (r->failed) return failed(r, err);
-    if (r->nends == 0) return 0;
-    int64_t t0 = clock_ns(CLOCK_MONOTONIC);
-    size_t done;
-    int e = write_all(r->fd, r->buf, r->len, &done);
-    if (e) {
-        /* Keep the frames that reached the file whole, cut the rest so that
-         * the file ends on a complete line, and count what is left. */
-        size_t k = 0;
-        while (k < r->nends && r->ends[k] <= done) k++;
-        off_t keep = r->end_off + (off_t)(k ? r->ends[k - 1] : 0);
-        int te = ftruncate(r->fd, keep) == 0 ? 0 : errno;
-        r->st.frames_on_disk += (long long)k;
-        r->end_off = keep;
-        int pe = patch_count(r);
-        r->failed = 1;
-        snprintf(r->fail_msg, sizeof r->fail_msg,
-                 "%s: %s after %lld frames; the file %s", r->path, strerror(e),
-                 r->st.frames_on_disk,
-                 pe || te ? "holds them but needs a lenient read (info --lenient)"
-                          : "holds them and stays readable");
-        r->len = r->nends = 0;
-        r->st.bytes = (long long)r->end_off;
-        write_sidecar(r, 0, NULL);
-        return failed(r, err);
-    }
-    r->end_off += (off_t)r->len;
-    r->st.frames_on_disk += (long long)r->nends;
-    r->len = r->nends = 0;
-    e = patch_count(r);
-    if (!e && r->sync && fdatasync(r->fd) != 0) e = errno;
-    if (e) {
-        r->failed = 1;
-        snprintf(r->fail_msg, sizeof r->fail_msg,
-                 "%s: %s updating the frame count after %lld frames; the file needs a "
-                 "lenient read (info --lenient)", r->path, strerror(e), r->st.frames_on_disk);
-        return failed(r, err);
-    }
-    int64_t dt = clock_ns(CLOCK_MONOTONIC) - t0;
-    r->st.flushes++;
-    r->st.flush_ns_total += dt;
-    if (dt > r->st.flush_ns_max) r->st.flush_ns_max = dt;
-    r->st.bytes = (long long)r->end_off;
-    return 0;
+    return clock_ns(CLOCK_REALTIME) - (clock_ns(CLOCK_MONOTONIC) - mono_ns);
 }
 
-int pnb_recorder_poll(pnb_recorder *r, int64_t now_ns, pnb_err *err)
+/* Makes the first write error the recording's (under mu). */
+static void fail_locked(pnb_recorder *r, const char *msg)
 {
-    if (r->failed) return failed(r, err);
-    if (r->nends && now_ns - r->oldest_ns >= r->flush_ns) return pnb_recorder_flush(r, err);
-    return 0;
+    if (r->failed) return;
+    r->failed = 1;
+    snprintf(r->fail_msg, sizeof r->fail_msg, "%s", msg);
+    r->side_dirty = 1;
 }
 
-static int reserve(pnb_recorder *r, size_t need_bytes, pnb_err *err)
+/* ---- The writer thread ------------------------------------------------------- */
+
+static int reserve(pnb_recorder *r, size_t need_bytes)
 {
     if (r->len + need_bytes > r->cap) {
         size_t ncap = r->cap ? r->cap : 1 << 16;
         while (ncap < r->len + need_bytes) ncap *= 2;
         char *nb = realloc(r->buf, ncap);
-        if (!nb)
-            return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory buffering frames", r->path);
+        if (!nb) return -1;
         r->buf = nb;
         r->cap = ncap;
     }
     if (r->nends == r->ends_cap) {
         size_t ncap = r->ends_cap ? r->ends_cap * 2 : 64;
         size_t *ne = realloc(r->ends, ncap * sizeof *ne);
-        if (!ne)
-            return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory buffering frames", r->path);
+        if (!ne) return -1;
         r->ends = ne;
         r->ends_cap = ncap;
     }
     return 0;
 }
 
-int pnb_recorder_append(pnb_recorder *r, const float *values, int64_t now_ns, pnb_err *err)
+/* Formats n queue slots from first on into buf.  The slots are the
+ * writer's until it frees them: the loop writes only free slots.  Returns
+ * 0 or -1 when out of memory. */
+static int format_slots(pnb_recorder *r, int first, int n)
 {
-    if (r->failed) return failed(r, err);
     /* The widest float pnb_fmt_f32 writes, a separator each, the LF and NUL. */
     size_t need = (size_t)r->nch * (PNB_FMT_MAX + 1) + 2;
-    if (reserve(r, need, err) != 0) return -1;
-    int n = pnb_bvh_format_frame(r->buf + r->len, r->cap - r->len, values, r->nch);
-    if (n < 0) {
-        pnb_err_set(err, "%s: frame %lld has a NaN or infinite value; left out", r->path,
-                    r->st.frames + 1);
-        return -2;
+    for (int k = 0; k < n; k++) {
+        const float *v = r->q + (size_t)((first + k) % r->qcap) * (size_t)r->nch;
+        if (reserve(r, need) != 0) return -1;
+        /* Every value is finite (append checks), so this cannot fail. */
+        int m = pnb_bvh_format_frame(r->buf + r->len, r->cap - r->len, v, r->nch);
+        if (m < 0) return -1;
+        r->len += (size_t)m;
+        r->ends[r->nends++] = r->len;
     }
-    if (r->nends == 0) r->oldest_ns = now_ns;
-    r->len += (size_t)n;
-    r->ends[r->nends++] = r->len;
-    r->st.frames++;
-    if (r->len >= MAX_BUFFERED_BYTES) return pnb_recorder_flush(r, err);
-    return pnb_recorder_poll(r, now_ns, err);
+    return 0;
+}
+
+/* Writes buf and patches Frames:.  On a write error, keeps the frames that
+ * reached the file whole, cuts the rest so that the file ends on a
+ * complete line, counts what is left and fails the recording. */
+static void write_batch(pnb_recorder *r)
+{
+    if (r->nends == 0) return;
+    int64_t t0 = clock_ns(CLOCK_MONOTONIC);
+    size_t done;
+    char msg[PNB_ERR_MAX];
+    int e = write_all(r->fd, r->buf, r->len, &done);
+    if (e) {
+        size_t k = 0;
+        while (k < r->nends && r->ends[k] <= done) k++;
+        off_t keep = r->end_off + (off_t)(k ? r->ends[k - 1] : 0);
+        int te = ftruncate(r->fd, keep) == 0 ? 0 : errno;
+        pthread_mutex_lock(&r->mu);
+        r->st.frames_on_disk += (long long)k;
+        r->st.bytes = (long long)keep;
+        pthread_mutex_unlock(&r->mu);
+        r->end_off = keep;
+        int pe = patch_count(r);
+        snprintf(msg, sizeof msg, "%s: %s after %lld frames; the file %s", r->path, strerror(e),
+                 r->st.frames_on_disk,
+                 pe || te ? "holds them but needs a lenient read (info --lenient)"
+                          : "holds them and stays readable");
+        r->len = r->nends = 0;
+        pthread_mutex_lock(&r->mu);
+        fail_locked(r, msg);
+        pthread_mutex_unlock(&r->mu);
+        return;
+    }
+    long long frames = (long long)r->nends;
+    r->end_off += (off_t)r->len;
+    r->len = r->nends = 0;
+    pthread_mutex_lock(&r->mu);
+    r->st.frames_on_disk += frames;
+    pthread_mutex_unlock(&r->mu);
+    e = patch_count(r);
+    if (!e && r->sync && fdatasync(r->fd) != 0) e = errno;
+    int64_t dt = clock_ns(CLOCK_MONOTONIC) - t0;
+    pthread_mutex_lock(&r->mu);
+    if (e) {
+        snprintf(msg, sizeof msg,
+                 "%s: %s updating the frame count after %lld frames; the file needs a "
+                 "lenient read (info --lenient)", r->path, strerror(e), r->st.frames_on_disk);
+        fail_locked(r, msg);
+    } else {
+        r->st.flushes++;
+        r->st.flush_ns_total += dt;
+        if (dt > r->st.flush_ns_max) r->st.flush_ns_max = dt;
+        r->st.bytes = (long long)r->end_off;
+    }
+    pthread_mutex_unlock(&r->mu);
+}
+
+/* Rewrites the Frame Time: field with text (one pwrite). */
+static void write_rate(pnb_recorder *r, const char *text)
+{
+    char field[PNB_FMT_MAX + 1];
+    snprintf(field, sizeof field, "%-*s", (int)r->ft_width, text);
+    int e = patch_field(r->fd, field, r->ft_width, r->ft_off);
+    if (!e && r->sync && fdatasync(r->fd) != 0) e = errno;
+    if (!e) return;
+    char msg[PNB_ERR_MAX];
+    pthread_mutex_lock(&r->mu);
+    snprintf(msg, sizeof msg,
+             "%s: %s updating the Frame Time to %s after %lld frames; the header may be "
+             "damaged", r->path, strerror(e), text, r->st.frames_on_disk);
+    fail_locked(r, msg);
+    pthread_mutex_unlock(&r->mu);
+}
+
+static void sleep_ns(int64_t ns)
+{
+    struct timespec ts = {(time_t)(ns / 1000000000LL), (long)(ns % 1000000000LL)};
+    while (nanosleep(&ts, &ts) != 0 && errno == EINTR) {
+    }
+}
+
+/* One pass: what is queued, the Frame Time and the sidecar, as asked
+ * when the pass began.  Called and returns with mu held. */
+static void writer_pass(pnb_recorder *r)
+{
+    int first = r->qtail, n = r->qlen, was_failed = r->failed;
+    long long req = r->flush_req;
+    char rate_text[PNB_FMT_MAX] = "";
+    if (r->rate_dirty) snprintf(rate_text, sizeof rate_text, "%s", r->frame_time);
+    r->rate_dirty = 0;
+    pthread_mutex_unlock(&r->mu);
+
+    int oom = !was_failed && format_slots(r, first, n) != 0;
+    pthread_mutex_lock(&r->mu);
+    r->qtail = (r->qtail + n) % r->qcap;
+    r->qlen -= n;
+    if (oom) {
+        char msg[PNB_ERR_MAX];
+        snprintf(msg, sizeof msg, "%s: out of memory formatting frames after %lld frames",
+                 r->path, r->st.frames_on_disk);
+        fail_locked(r, msg);
+    }
+    pthread_mutex_unlock(&r->mu);
+    if (!was_failed && !oom) {
+        /* The rate first: it was set before these frames were queued, so
+         * a kill that leaves them in the file leaves it there too. */
+        if (rate_text[0]) write_rate(r, rate_text);
+        if (n > 0 && r->delay_ns > 0) sleep_ns(r->delay_ns);
+        if (!r->failed) write_batch(r);
+    }
+    r->len = r->nends = 0;
+
+    pthread_mutex_lock(&r->mu);
+    int side = r->side_dirty;
+    r->side_dirty = 0;
+    pthread_mutex_unlock(&r->mu);
+    if (side && write_sidecar(r, 0, NULL) != 0) {
+        pthread_mutex_lock(&r->mu);
+        r->st.sidecar_errors++;
+        pthread_mutex_unlock(&r->mu);
+    }
+    pthread_mutex_lock(&r->mu);
+    if (req > r->flush_done) r->flush_done = req;
+    pthread_cond_broadcast(&r->idle);
+}
+
+/* What wakes the writer before its period is up (under mu): a new rate
+ * and a new gap go to the file at once, as they did when the caller wrote
+ * them, so that a kill soon after finds them there. */
+static int urgent(const pnb_recorder *r)
+{
+    return r->stop || r->flush_req > r->flush_done || r->qlen * 2 >= r->qcap ||
+           r->rate_dirty || r->side_dirty;
+}
+
+static void deadline_after(struct timespec *ts, int64_t ns)
+{
+    int64_t t = clock_ns(CLOCK_MONOTONIC) + ns;
+    ts->tv_sec = (time_t)(t / 1000000000LL);
+    ts->tv_nsec = (long)(t % 1000000000LL);
+}
+
+/* The last steps, after the last frame: sync, close, final sidecar. */
+static void writer_end(pnb_recorder *r)
+{
+    char msg[PNB_ERR_MAX] = "";
+    /* One sync at the end is cheap and makes a finished take survive a
+     * power cut, not only a crash of this process. */
+    if (!r->failed && fdatasync(r->fd) != 0 && errno != EINVAL)
+        snprintf(msg, sizeof msg, "%s: %s", r->path, strerror(errno));
+    if (close(r->fd) != 0 && !msg[0]) snprintf(msg, sizeof msg, "%s: %s", r->path, strerror(errno));
+    r->fd = -1;
+    pnb_err side = {0};
+    if (write_sidecar(r, 1, &side) != 0 && !msg[0]) snprintf(msg, sizeof msg, "%s", side.msg);
+    pthread_mutex_lock(&r->mu);
+    snprintf(r->close_msg, sizeof r->close_msg, "%s", msg);
+    r->finished = 1;
+    pthread_cond_broadcast(&r->idle);
+    pthread_mutex_unlock(&r->mu);
+}
+
+static void *writer_main(void *arg)
+{
+    pnb_recorder *r = arg;
+    pthread_mutex_lock(&r->mu);
+    for (;;) {
+        struct timespec due;
+        deadline_after(&due, r->flush_ns);
+        while (!urgent(r))
+            if (pthread_cond_timedwait(&r->wake, &r->mu, &due) == ETIMEDOUT) break;
+        int last = r->stop;
+        writer_pass(r);
+        if (last && r->qlen == 0) break;
+    }
+    pthread_mutex_unlock(&r->mu);
+    writer_end(r);
+    return NULL;
+}
+
+/* ---- The caller's side ---------------------------------------------------------- */
+
+/* Closes the open gap of dropped or invalid frames at end_mono (under mu). */
+static void close_miss_locked(pnb_recorder *r, int64_t end_mono)
+{
+    if (r->miss_frames == 0) return;
+    gap_rec *ng = realloc(r->gaps, (r->ngaps + 1) * sizeof *ng);
+    if (ng) {
+        r->gaps = ng;
+        gap_rec *g = &r->gaps[r->ngaps++];
+        memset(g, 0, sizeof *g);
+        g->kind = r->miss_kind;
+        g->frames_before = r->miss_before;
+        g->frames = r->miss_frames;
+        g->g.start_mono_ns = r->miss_start_mono;
+        g->g.end_mono_ns = end_mono;
+        g->g.start_wall_ns = wall_of(r->miss_start_mono);
+        g->g.end_wall_ns = wall_of(end_mono);
+        r->side_dirty = 1;
+    }
+    r->miss_frames = 0;
+}
+
+/* A frame that is not queued (under mu): part of the open gap of its kind,
+ * or of a new one. */
+static void miss_locked(pnb_recorder *r, gap_kind kind, int64_t now_ns)
+{
+    if (r->miss_frames && r->miss_kind != kind) close_miss_locked(r, now_ns);
+    if (r->miss_frames == 0) {
+        r->miss_kind = kind;
+        r->miss_before = r->st.frames;
+        r->miss_start_mono = r->last_mono ? r->last_mono : now_ns;
+    }
+    r->miss_frames++;
+    r->miss_last_mono = now_ns;
+    if (kind == GAP_DROPPED) r->st.frames_dropped++;
+    else r->st.frames_invalid++;
+}
+
+void pnb_recorder_invalid(pnb_recorder *r, int64_t now_ns)
+{
+    pthread_mutex_lock(&r->mu);
+    if (!r->stop && !r->failed) miss_locked(r, GAP_INVALID, now_ns);
+    pthread_mutex_unlock(&r->mu);
+}
+
+int pnb_recorder_append(pnb_recorder *r, const float *values, int64_t now_ns, pnb_err *err)
+{
+    int finite = 1;
+    for (int i = 0; i < r->nch; i++) finite &= isfinite(values[i]) != 0;
+    int rc = 0;
+    pthread_mutex_lock(&r->mu);
+    if (r->failed) {
+        rc = failed_locked(r, err);
+    } else if (r->stop) {
+        rc = pnb_err_set(err, "%s: the recording has ended", r->path);
+    } else if (!finite) {
+        miss_locked(r, GAP_INVALID, now_ns);
+        pnb_err_set(err, "%s: frame %lld has a NaN or infinite value; left out", r->path,
+                    r->st.frames + r->st.frames_invalid);
+        rc = -2;
+    } else if (r->qlen == r->qcap) {
+        /* The disk is behind: the frame is dropped rather than waited for. */
+        miss_locked(r, GAP_DROPPED, now_ns);
+        rc = 1;
+    } else {
+        float *slot = r->q + (size_t)((r->qtail + r->qlen) % r->qcap) * (size_t)r->nch;
+        memcpy(slot, values, (size_t)r->nch * sizeof *slot);
+        r->qlen++;
+        if (r->qlen > r->st.queue_max) r->st.queue_max = r->qlen;
+        close_miss_locked(r, now_ns);
+        r->st.frames++;
+        r->last_mono = now_ns;
+        /* Half full: the writer need not wait for its period. */
+        if (r->qlen * 2 == r->qcap || r->side_dirty) pthread_cond_signal(&r->wake);
+    }
+    pthread_mutex_unlock(&r->mu);
+    return rc;
+}
+
+int pnb_recorder_poll(pnb_recorder *r, int64_t now_ns, pnb_err *err)
+{
+    (void)now_ns;
+    pthread_mutex_lock(&r->mu);
+    int rc = r->failed ? failed_locked(r, err) : 0;
+    pthread_mutex_unlock(&r->mu);
+    return rc;
+}
+
+int pnb_recorder_flush(pnb_recorder *r, pnb_err *err)
+{
+    pthread_mutex_lock(&r->mu);
+    long long req = ++r->flush_req;
+    pthread_cond_signal(&r->wake);
+    while (r->flush_done < req && !r->finished) pthread_cond_wait(&r->idle, &r->mu);
+    int rc = r->failed ? failed_locked(r, err) : 0;
+    pthread_mutex_unlock(&r->mu);
+    return rc;
 }
 
 int pnb_recorder_set_rate(pnb_recorder *r, double rate, pnb_err *err)
 {
-    if (r->failed) return failed(r, err);
-    char text[PNB_FMT_MAX], field[PNB_FMT_MAX + 1];
+    char text[PNB_FMT_MAX];
     if (!(rate > 0) || !isfinite(rate) || format_frame_time(text, sizeof text, rate) != 0)
         return pnb_err_set(err, "%s: bad rate %g", r->path, rate);
     size_t n = strlen(text);
     if (n > r->ft_width)
         return pnb_err_set(err, "%s: rate %.17g has the Frame Time %s of %zu characters; "
                            "the file's field has %zu", r->path, rate, text, n, r->ft_width);
-    snprintf(field, sizeof field, "%-*s", (int)r->ft_width, text);
-    int e = patch_field(r->fd, field, r->ft_width, r->ft_off);
-    if (!e && r->sync && fdatasync(r->fd) != 0) e = errno;
-    if (e) {
-        r->failed = 1;
-        snprintf(r->fail_msg, sizeof r->fail_msg,
-                 "%s: %s updating the Frame Time to %s after %lld frames; the header may "
-                 "be damaged", r->path, strerror(e), text, r->st.frames_on_disk);
-        return failed(r, err);
+    int rc = 0;
+    pthread_mutex_lock(&r->mu);
+    if (r->failed) {
+        rc = failed_locked(r, err);
+    } else {
+        r->rate = rate;
+        r->st.rate = rate;
+        memcpy(r->frame_time, text, n + 1);
+        r->rate_dirty = r->side_dirty = 1;
+        pthread_cond_signal(&r->wake);
     }
-    r->rate = rate;
-    r->st.rate = rate;
-    memcpy(r->frame_time, text, n + 1);
-    return write_sidecar(r, 0, err);
+    pthread_mutex_unlock(&r->mu);
+    return rc;
 }
 
 void pnb_recorder_set_measured(pnb_recorder *r, double measured)
 {
+    pthread_mutex_lock(&r->mu);
     r->info.rate_estimated = 1;
     r->info.rate_measured = measured > 0 && isfinite(measured) ? measured : 0;
+    pthread_mutex_unlock(&r->mu);
 }
 
 int pnb_recorder_gap(pnb_recorder *r, const pnb_rec_gap *gap, pnb_err *err)
 {
+    pthread_mutex_lock(&r->mu);
     gap_rec *ng = realloc(r->gaps, (r->ngaps + 1) * sizeof *ng);
-    if (!ng) return pnb_err_code(err, PNB_E_NOMEM, "out of memory noting a gap");
+    if (!ng) {
+        pthread_mutex_unlock(&r->mu);
+        return pnb_err_code(err, PNB_E_NOMEM, "out of memory noting a gap");
+    }
     r->gaps = ng;
-    r->gaps[r->ngaps].g = *gap;
-    r->gaps[r->ngaps].frames_before = r->st.frames;
-    r->ngaps++;
-    return write_sidecar(r, 0, err);
+    gap_rec *g = &r->gaps[r->ngaps++];
+    memset(g, 0, sizeof *g);
+    g->g = *gap;
+    g->kind = gap->disconnected ? GAP_DISCONNECT : GAP_STALL;
+    g->frames_before = r->st.frames;
+    r->side_dirty = 1;
+    pthread_cond_signal(&r->wake);
+    pthread_mutex_unlock(&r->mu);
+    return 0;
 }
 
 int pnb_recorder_restart(pnb_recorder *r, const pnb_rec_restart *rs, pnb_err *err)
 {
-    if (r->nrestarts >= PNB_REC_MAX_RESTARTS) return 1;
-    r->restarts[r->nrestarts].rs = *rs;
-    r->restarts[r->nrestarts].frames_before = r->st.frames;
-    r->nrestarts++;
-    return write_sidecar(r, 0, err);
+    (void)err;
+    pthread_mutex_lock(&r->mu);
+    int rc = 1;
+    if (r->nrestarts < PNB_REC_MAX_RESTARTS) {
+        r->restarts[r->nrestarts].rs = *rs;
+        r->restarts[r->nrestarts].frames_before = r->st.frames;
+        r->nrestarts++;
+        r->side_dirty = 1;
+        pthread_cond_signal(&r->wake);
+        rc = 0;
+    }
+    pthread_mutex_unlock(&r->mu);
+    return rc;
 }
 
 int pnb_recorder_note(pnb_recorder *r, const char *key, double value, pnb_err *err)
 {
-    for (size_t i = 0; i < r->nnotes; i++)
-        if (strcmp(r->notes[i].key, key) == 0) {
-            r->notes[i].value = value;
-            return 0;
+    int rc = 0;
+    pthread_mutex_lock(&r->mu);
+    size_t i = 0;
+    while (i < r->nnotes && strcmp(r->notes[i].key, key) != 0) i++;
+    if (i == r->nnotes) {
+        note_rec *nn = realloc(r->notes, (r->nnotes + 1) * sizeof *nn);
+        if (nn) {
+            r->notes = nn;
+            snprintf(nn[i].key, sizeof nn[i].key, "%s", key);
+            r->nnotes++;
+        } else {
+            rc = pnb_err_code(err, PNB_E_NOMEM, "out of memory noting %s", key);
         }
-    note_rec *nn = realloc(r->notes, (r->nnotes + 1) * sizeof *nn);
-    if (!nn) return pnb_err_code(err, PNB_E_NOMEM, "out of memory noting %s", key);
-    r->notes = nn;
-    snprintf(nn[r->nnotes].key, sizeof nn[r->nnotes].key, "%s", key);
-    nn[r->nnotes].value = value;
-    r->nnotes++;
-    return 0;
+    }
+    if (rc == 0) r->notes[i].value = value;
+    pthread_mutex_unlock(&r->mu);
+    return rc;
 }
 
-const pnb_recorder_stats *pnb_recorder_get_stats(const pnb_recorder *r)
+const pnb_recorder_stats *pnb_recorder_get_stats(pnb_recorder *r)
 {
-    return &r->st;
+    pthread_mutex_lock(&r->mu);
+    r->view = r->st;
+    r->view.queued = r->qlen;
+    pthread_mutex_unlock(&r->mu);
+    return &r->view;
 }
 
 const char *pnb_recorder_sidecar_path(const pnb_recorder *r)
@@ -658,18 +1020,34 @@ const char *pnb_recorder_sidecar_path(const pnb_recorder *r)
     return r->sidecar ? r->sidecar : "";
 }
 
+void pnb_recorder_finish(pnb_recorder *r)
+{
+    pthread_mutex_lock(&r->mu);
+    if (!r->stop) {
+        /* A gap still open at the end ends with the last frame it missed. */
+        close_miss_locked(r, r->miss_last_mono);
+        r->stop = 1;
+        pthread_cond_signal(&r->wake);
+    }
+    pthread_mutex_unlock(&r->mu);
+}
+
+int pnb_recorder_finished(pnb_recorder *r)
+{
+    pthread_mutex_lock(&r->mu);
+    int done = r->finished;
+    pthread_mutex_unlock(&r->mu);
+    return done;
+}
+
 int pnb_recorder_close(pnb_recorder *r, pnb_err *err)
 {
     if (!r) return 0;
-    int rc = pnb_recorder_flush(r, err);
-    /* One sync at the end is cheap and makes a finished take survive a
-     * power cut, not only a crash of this process. */
-    if (rc == 0 && fdatasync(r->fd) != 0 && errno != EINVAL)
-        rc = pnb_err_set(err, "%s: %s", r->path, strerror(errno));
-    if (close(r->fd) != 0 && rc == 0) rc = pnb_err_set(err, "%s: %s", r->path, strerror(errno));
-    pnb_err side = {0};
-    if (write_sidecar(r, 1, &side) != 0 && rc == 0)
-        rc = pnb_err_set(err, "%s", side.msg);
+    pnb_recorder_finish(r);
+    pthread_join(r->thread, NULL);
+    int rc = 0;
+    if (r->failed) rc = pnb_err_set(err, "%s", r->fail_msg);
+    else if (r->close_msg[0]) rc = pnb_err_set(err, "%s", r->close_msg);
     recorder_free(r);
     return rc;
 }

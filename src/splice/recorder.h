@@ -27,24 +27,40 @@
  * default (opts.sync turns it on for power-loss safety at a cost, see
  * tests/bench/bench_recorder.c); close always syncs once.
  *
- * Time is the caller's: every call that may flush takes now_ns, a monotonic
- * clock in nanoseconds.  A frame appended at time t is in the file, with
- * the count patched, by the first append or poll at or after
- * t + flush_ns (default 50 ms, so that with a poll every 25 ms a frame is
- * never more than ~75 ms from the file: a kill loses at most the last
- * 100 ms).
+ * The writer thread.  The caller's thread never writes a frame: append
+ * copies the values into a bounded queue (opts.queue_frames frames, a ring
+ * under a mutex) and returns; a thread of the recorder's own formats the
+ * queued frames, writes them and patches the count at least every
+ * flush_ns (default 50 ms, so a frame is in the page cache within about
+ * 50 ms plus the write: a kill loses at most the last 100 ms).  Header
+ * patches (pnb_recorder_set_rate) and sidecar updates are done by that
+ * thread too.  When the disk falls behind and the queue is full, a frame
+ * is dropped, not waited for: it is counted (frames_dropped) and the run
+ * of dropped frames is listed in the sidecar as a gap of kind "dropped"
+ * with its times and frame count.  The opening (the file, its header and
+ * the first sidecar) is the one exception: it is done by the caller, so
+ * that a refusal (the file exists, a planted link, a full disk) is its
+ * answer.  pnb_recorder_close and pnb_recorder_flush wait for the thread;
+ * pnb_recorder_finish and pnb_recorder_finished end a recording without
+ * waiting.  Every function below is for one caller thread (the loop).
+ *
+ * Time.  Gap times are the caller's: every call that takes now_ns gets a
+ * monotonic clock in nanoseconds (CLOCK_MONOTONIC, uv_hrtime's clock; wall
+ * times in the sidecar are derived from it).  The flush period is the
+ * writer's own real time.
  *
  * Write errors (ENOSPC, EFBIG, EIO, ...) stop the recording: the file is
  * truncated back to the last complete frame, the count is patched to the
- * frames that made it, and the recorder refuses further frames, returning
- * the first error again.
+ * frames that made it, the sidecar says so, and the recorder refuses
+ * further frames, returning the first error again (append and poll notice
+ * it as soon as the writer has met it).
  *
  * The sidecar (OUT.json next to OUT.bvh) describes the recording: format,
  * layout, rate, avatar, gaps, FrameIndex restarts.  It is replaced atomically (write + rename)
  * when the recording starts, on every gap, and at close.
  *
  * No libuv here: the `record` command and the daemon's control channel
- * share this module.
+ * share this module; the writer is a POSIX thread.
  */
 #ifndef PNB_RECORDER_H
 #define PNB_RECORDER_H
@@ -57,6 +73,7 @@
 #define PNB_REC_COUNT_DIGITS 10                  /* width of the Frames: field */
 #define PNB_REC_FRAME_TIME_WIDTH 10              /* least width of the Frame Time: field */
 #define PNB_REC_DEFAULT_FLUSH_NS 50000000LL      /* 50 ms */
+#define PNB_REC_DEFAULT_QUEUE_FRAMES 512         /* 4.3 s at 120 fps */
 
 /* What the sidecar says about the stream; every string is copied at open
  * and may be NULL (left out of the sidecar). */
@@ -78,8 +95,16 @@ typedef struct pnb_recorder_opts {
     int force;              /* 1: replace an existing file (and sidecar) */
     const char *beneath;    /* a record folder, or NULL: see pnb_recorder_open */
     double rate;            /* true rate in fps, > 0; Frame Time = 1 / rate */
-    int64_t flush_ns;       /* oldest buffered frame age that triggers a
-                               flush; 0 = PNB_REC_DEFAULT_FLUSH_NS */
+    int64_t flush_ns;       /* the writer's flush period;
+                               0 = PNB_REC_DEFAULT_FLUSH_NS */
+    /* Frames the queue holds; 0: the environment's PNB_REC_TEST_QUEUE_FRAMES
+     * when set (a test knob, for a process under test), else
+     * PNB_REC_DEFAULT_QUEUE_FRAMES. */
+    int queue_frames;
+    /* Test knob: the writer sleeps this long before each write of frames,
+     * as a slow disk would take.  0: the environment's
+     * PNB_REC_TEST_DELAY_MS (milliseconds) when set, else none. */
+    int64_t test_delay_ns;
     int sync;               /* 1: fdatasync after every flush */
     int no_sidecar;         /* 1: write no OUT.json */
     pnb_rec_info info;      /* for the sidecar */
@@ -108,7 +133,12 @@ typedef struct pnb_rec_restart {
 #define PNB_REC_MAX_RESTARTS 256
 
 typedef struct pnb_recorder_stats {
-    long long frames;          /* frames appended */
+    long long frames;          /* frames appended (queued for the file) */
+    long long frames_dropped;  /* frames the full queue turned away */
+    long long frames_invalid;  /* frames left out for a NaN or infinity */
+    int queued;                /* frames waiting in the queue now */
+    int queue_max;             /* most frames queued at once */
+    long long sidecar_errors;  /* sidecar updates that failed (the BVH went on) */
     long long frames_on_disk;  /* frames written and counted in Frames: */
     long long flushes;
     long long bytes;           /* file size after the last flush */
@@ -136,25 +166,36 @@ typedef struct pnb_recorder pnb_recorder;
 int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *skel,
                       const pnb_recorder_opts *opts, pnb_err *err);
 
-/* Appends one frame (nchannels floats, only read during the call) and
- * flushes when the oldest buffered frame is flush_ns old.  Returns 0; -2
- * when the frame holds a NaN or infinity (it is left out, the recording
- * goes on); -1 after a write error (then and on every later call, with the
- * first error's message). */
+/* Queues one frame (nchannels floats, copied) for the writer; never waits
+ * for the disk.  Returns 0; 1 when the queue is full (the frame is dropped,
+ * counted and part of a "dropped" gap); -2 when the frame holds a NaN or
+ * infinity (it is left out as an "invalid" gap, the recording goes on);
+ * -1 after a write error (then and on every later call, with the first
+ * error's message).  A frame queued after dropped or invalid ones closes
+ * their gap at now_ns. */
 int pnb_recorder_append(pnb_recorder *r, const float *values, int64_t now_ns, pnb_err *err);
 
-/* Flushes if a buffered frame is due; for a timer when frames stop. */
+/* Notes a frame of this recording that arrived but could not be kept (the
+ * decoder dropped it for a non-finite value): counted in frames_invalid
+ * and listed as an "invalid" gap, as append does with such a frame. */
+void pnb_recorder_invalid(pnb_recorder *r, int64_t now_ns);
+
+/* Returns -1 (with the message) once the writer has met a write error,
+ * else 0; for a timer, since the writer's errors come later than the
+ * append that queued the frame. */
 int pnb_recorder_poll(pnb_recorder *r, int64_t now_ns, pnb_err *err);
 
-/* Writes every buffered frame and patches Frames: now. */
+/* Waits until every frame queued so far is written and Frames: patched
+ * (blocking: for the end of a run and for tests, never for the loop). */
 int pnb_recorder_flush(pnb_recorder *r, pnb_err *err);
 
-/* Notes a gap (frames_before = frames appended so far) and rewrites the
- * sidecar; a sidecar error is reported but leaves the BVH recording on. */
+/* Notes a gap (frames_before = frames appended so far); the writer rewrites
+ * the sidecar (a failure there is counted in sidecar_errors and leaves the
+ * BVH recording on).  Returns 0, or -1 when out of memory. */
 int pnb_recorder_gap(pnb_recorder *r, const pnb_rec_gap *gap, pnb_err *err);
 
 /* Notes a restart of the FrameIndex before the next frame appended
- * (frames_before = frames appended so far) and rewrites the sidecar, as
+ * (frames_before = frames appended so far) for the sidecar, as
  * pnb_recorder_gap does; past PNB_REC_MAX_RESTARTS it returns 1 and
  * lists nothing. */
 int pnb_recorder_restart(pnb_recorder *r, const pnb_rec_restart *rs, pnb_err *err);
@@ -163,29 +204,38 @@ int pnb_recorder_restart(pnb_recorder *r, const pnb_rec_restart *rs, pnb_err *er
  * frames dropped for another layout.  Written at the next sidecar update. */
 int pnb_recorder_note(pnb_recorder *r, const char *key, double value, pnb_err *err);
 
-/* Sets the true rate after the fact: rewrites the Frame Time: field in
+/* Sets the true rate after the fact: makes rate the one of the stats and
+ * the sidecar at once, and has the writer rewrite the Frame Time: field in
  * place (one pwrite, so a kill leaves the old text or the new one; fdatasync
- * after it with opts.sync), makes rate the one of the stats and the sidecar,
- * and rewrites the sidecar.  Returns 0; -1 with nothing changed when rate is
- * not positive and finite or its Frame Time text is wider than the field
- * (see the top of this file: any rate above 1 fps whose 1 / rate has 8
- * exact decimals fits every file); -1 after a sidecar error (the BVH has the
- * new rate, the recording goes on); -1 when the pwrite fails, which stops
- * the recording as a write error does. */
+ * after it with opts.sync) and the sidecar.  Returns 0; -1 with nothing
+ * changed when rate is not positive and finite or its Frame Time text is
+ * wider than the field (see the top of this file: any rate above 1 fps
+ * whose 1 / rate has 8 exact decimals fits every file), or after a write
+ * error.  A failing pwrite stops the recording as a write error does. */
 int pnb_recorder_set_rate(pnb_recorder *r, double rate, pnb_err *err);
 
 /* Sets the sidecar's "rate_measured" (fps before snapping, 0 leaves it out)
  * and "rate_estimated": true; written at the next sidecar update. */
 void pnb_recorder_set_measured(pnb_recorder *r, double measured);
 
-/* Counters; the pointer lives as long as the recorder. */
-const pnb_recorder_stats *pnb_recorder_get_stats(const pnb_recorder *r);
+/* A copy of the counters as of the call; the pointer lives as long as the
+ * recorder and is overwritten by the next call. */
+const pnb_recorder_stats *pnb_recorder_get_stats(pnb_recorder *r);
 /* The sidecar path ("" with no_sidecar); lives as long as the recorder. */
 const char *pnb_recorder_sidecar_path(const pnb_recorder *r);
 
-/* Finishes the file: flush, patch, fdatasync, close, final sidecar
- * ("complete": true), and frees r (even on error).  Returns 0, or -1 when
- * some step failed (the frames already written stay readable). */
+/* Asks the writer to end the recording without waiting for it: write
+ * every frame queued, patch, fdatasync, close, final sidecar ("complete":
+ * true unless a write failed).  After it, append and the notes do
+ * nothing; end with pnb_recorder_close. */
+void pnb_recorder_finish(pnb_recorder *r);
+
+/* 1 once the writer has ended (pnb_recorder_close will not wait), else 0. */
+int pnb_recorder_finished(pnb_recorder *r);
+
+/* Finishes the file as pnb_recorder_finish says, waits for the writer and
+ * frees r (even on error; NULL is a no-op).  Returns 0, or -1 when some
+ * step failed (the frames already written stay readable). */
 int pnb_recorder_close(pnb_recorder *r, pnb_err *err);
 
 /* ---- helpers for the callers ------------------------------------------- */
