@@ -17,7 +17,12 @@
  *
  * SIGKILL.  Without the delay, the bridge is killed mid-recording: the
  * file reads (leniently) and holds every frame the client received more
- * than 100 ms before the kill. */
+ * than 100 ms before the kill.
+ *
+ * Invalid frames.  The test is the upstream: text frames numbered in their
+ * first value, a few with a NaN, which the decoder drops; the recording's
+ * sidecar lists them as "invalid" gaps at the right place with the right
+ * counts, and the file holds every other frame. */
 #include <cjson/cJSON.h>
 #include <math.h>
 
@@ -270,8 +275,130 @@ static void test_kill(void)
     rig_end(&g);
 }
 
+/* Text frame k of 180 values (the first is k) into buf; with a NaN when
+ * bad.  Returns the length. */
+static size_t text_frame(char *buf, size_t cap, int k, int bad)
+{
+    size_t n = (size_t)snprintf(buf, cap, "0 Avatar00 %d", k);
+    for (int i = 1; i < 180 && n < cap; i++)
+        n += (size_t)snprintf(buf + n, cap - n, bad && i == 5 ? " nan" : " %d.%d", i % 90,
+                              ((k + i) % 10 + 10) % 10);
+    n += (size_t)snprintf(buf + n, cap - n, " ||\r\n");
+    return n;
+}
+
+/* Sends frames [from, to) at 120 fps on fd; k is bad when is_bad(k). */
+static int send_frames(int fd, int from, int to, const int *bad, int nbad)
+{
+    static char buf[8192];
+    uint64_t t = pc_now_ns();
+    for (int k = from; k < to; k++) {
+        int b = 0;
+        for (int i = 0; i < nbad; i++) b |= bad[i] == k;
+        size_t n = text_frame(buf, sizeof buf, k, b);
+        if (write(fd, buf, n) != (ssize_t)n) return -1;
+        t += PERIOD_NS;
+        while (pc_now_ns() < t) pc_sleep_ms(1);
+    }
+    return 0;
+}
+
+static void test_invalid(void)
+{
+    int lfd = -1, port = pc_free_port(&lfd), ctl = pc_free_port(NULL);
+    pc_release_ports();
+    char recdir[1100], up[64], cs[64];
+    snprintf(recdir, sizeof recdir, "%s/slowdisk-invalid", pc_tmpdir());
+    mkdir(recdir, 0755);
+    char bvh[1200], side[1200];
+    snprintf(bvh, sizeof bvh, "%s/inv.bvh", recdir);
+    snprintf(side, sizeof side, "%s/inv.json", recdir);
+    unlink(bvh);
+    unlink(side);
+    snprintf(up, sizeof up, "127.0.0.1:%d", port);
+    snprintf(cs, sizeof cs, "127.0.0.1:%d", ctl);
+    if (port < 0 || listen(lfd, 1) != 0) {
+        CHECK_MSG(0, "cannot listen");
+        return;
+    }
+    const char *rargs[] = {"run", "--upstream", up, "--listen", "off", "--control", cs,
+                           "--http", "off", "--record-dir", recdir, "--model", "none",
+                           "--log-level", "info", NULL};
+    pc_proc run;
+    if (pc_spawn(&run, "slowdisk-invalid", rargs, 0) != 0) {
+        close(lfd);
+        return;
+    }
+    struct pollfd p = {lfd, POLLIN, 0};
+    int fd = poll(&p, 1, 10000) == 1 ? accept(lfd, NULL, NULL) : -1;
+    CHECK_MSG(fd >= 0, "the bridge did not connect");
+    int one = 1; /* one frame a segment, as Axis sends them */
+    if (fd >= 0) setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+    char reply[4096] = "";
+    const int bad[] = {60, 61, 62, 150};
+    if (fd >= 0) {
+        CHECK_INT(send_frames(fd, -120, 0, NULL, 0), 0); /* warm-up, first value negative */
+        CHECK_INT(bc_control(ctl, "{\"cmd\":\"record\",\"action\":\"start\",\"path\":"
+                             "\"inv.bvh\"}", reply, sizeof reply), 0);
+        CHECK_MSG(strstr(reply, "\"ok\":true") != NULL, "record start: %s", reply);
+        CHECK_INT(send_frames(fd, 0, 240, bad, 4), 0);
+        pc_sleep_ms(100);
+        CHECK_INT(bc_control(ctl, "{\"cmd\":\"record\",\"action\":\"stop\"}", reply,
+                             sizeof reply), 0);
+    }
+    cJSON *j = NULL;
+    for (int k = 0; k < 50 && !cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")); k++) {
+        pc_sleep_ms(100);
+        cJSON_Delete(j);
+        j = read_json(side);
+    }
+    pnb_motion m;
+    pnb_err err = {0};
+    int w = 0, next = 0, order = 1;
+    long long kept = 0;
+    if (pnb_bvh_read(bvh, &m, NULL, &err) == 0) {
+        /* Warm-up frames that were on their way at the start, then 0..239
+         * without the bad ones, in order. */
+        for (int f = 0; f < m.nframes; f++) {
+            int k = (int)m.values[(size_t)f * (size_t)m.skel.nchannels];
+            if (k < 0) {
+                w += next == 0;
+                continue;
+            }
+            while (next == bad[0] || next == bad[1] || next == bad[2] || next == bad[3]) next++;
+            order &= k == next;
+            next = k + 1;
+            kept++;
+        }
+        pnb_motion_free(&m);
+    } else {
+        CHECK_MSG(0, "%s", err.msg);
+    }
+    CHECK_MSG(order && kept == 236, "the file holds %lld of the 236 good frames, in order: %d",
+              kept, order);
+    cJSON *gaps = cJSON_GetObjectItem(j, "gaps");
+    CHECK_INT(cJSON_GetArraySize(gaps), 2);
+    cJSON *g0 = cJSON_GetArrayItem(gaps, 0), *g1 = cJSON_GetArrayItem(gaps, 1);
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(g0, "kind")), "invalid");
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(g0, "frames_before")), w + 60);
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(g0, "frames")), 3);
+    CHECK_STR(cJSON_GetStringValue(cJSON_GetObjectItem(g1, "kind")), "invalid");
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(g1, "frames_before")), w + 147);
+    CHECK_INT(cJSON_GetNumberValue(cJSON_GetObjectItem(g1, "frames")), 1);
+    printf("invalid: %lld frames kept, gaps at %g (%g frames) and %g (%g)\n", kept,
+           cJSON_GetNumberValue(cJSON_GetObjectItem(g0, "frames_before")),
+           cJSON_GetNumberValue(cJSON_GetObjectItem(g0, "frames")),
+           cJSON_GetNumberValue(cJSON_GetObjectItem(g1, "frames_before")),
+           cJSON_GetNumberValue(cJSON_GetObjectItem(g1, "frames")));
+    cJSON_Delete(j);
+    if (fd >= 0) close(fd);
+    close(lfd);
+    CHECK_INT(pc_stop(&run, SIGTERM, 10000), 0);
+}
+
 int main(void)
 {
+    test_invalid();
     test_slow_disk();
     test_kill();
     return check_summary("test_record_slowdisk");
