@@ -9,9 +9,11 @@
  *    the chosen avatar's, and take the layout (180/186/354/360 values) from
  *    the first one.
  * 3. The file is created at the first frame, and every frame goes to the
- *    recorder as it arrives, which flushes at most 50 ms after a frame
- *    arrived (a 25 ms timer polls it when frames stop): a kill at any
- *    moment, the first second included, loses at most the last ~100 ms.
+ *    recorder's queue as it arrives; its writer thread has it in the file
+ *    within about 50 ms (a 25 ms timer notices the writer's errors): a
+ *    kill at any moment, the first second included, loses at most the
+ *    last ~100 ms.  A disk that falls behind costs frames of the file
+ *    (the sidecar lists them as gaps), never the reading of the stream.
  * 4. The wire carries no rate.  Without --rate the header starts with a
  *    provisional 60 fps, replaced by an early estimate from the arrival
  *    times of the first 2, 4, 8, ... frames when that is a standard rate;
@@ -641,6 +643,10 @@ static void finish(rec_client *c)
         logf_(c, 0, "%s: %lld frames, %.3f s at %g fps (%lld flushes, slowest %.3f ms)",
               c->o.out_path, st.frames_on_disk, (double)st.frames_on_disk / c->rate, c->rate,
               st.flushes, (double)st.flush_ns_max / 1e6);
+        if (st.frames_dropped || st.frames_invalid)
+            logf_(c, 0, "%s: %lld frames dropped while the disk was behind, %lld left out as "
+                  "invalid (gaps in the sidecar)", c->o.out_path, st.frames_dropped,
+                  st.frames_invalid);
     } else if (!c->failed && c->watch.bytes > 0 && c->watch.frames == 0) {
         char why[512];
         net_undec_describe(&c->watch, why, sizeof why, pnb_axis_decoder_stats(c->dec));
