@@ -95,6 +95,26 @@ static void rig_end(rig *g)
     pc_stream_free(&g->s);
 }
 
+/* Starts a take of path (in the record folder) once the client has had
+ * 0.8 s of frames; *first gets the client's frame count at the start.
+ * Returns 0, or -1 (checked) when the bridge did not start or refused. */
+static int start_take(rig *g, int up, const char *path, size_t *first)
+{
+    if (up != 0) {
+        CHECK_MSG(0, "the bridge did not start");
+        rig_end(g);
+        return -1;
+    }
+    pump(g, 800);
+    char req[256], reply[4096] = "";
+    snprintf(req, sizeof req, "{\"cmd\":\"record\",\"action\":\"start\",\"path\":\"%s\"}",
+             path);
+    *first = g->s.n;
+    int rc = bc_control(g->ctl_port, req, reply, sizeof reply);
+    CHECK_MSG(rc == 0 && strstr(reply, "\"ok\":true") != NULL, "record start: %s", reply);
+    return 0;
+}
+
 static cJSON *read_json(const char *path)
 {
     char *text = tu_slurp(path, NULL);
@@ -147,17 +167,9 @@ static void test_slow_disk(void)
     int up = rig_start(&g, "slowdisk");
     unsetenv("PNB_REC_TEST_DELAY_MS");
     unsetenv("PNB_REC_TEST_QUEUE_FRAMES");
-    if (up != 0) {
-        CHECK_MSG(0, "the bridge did not start");
-        rig_end(&g);
-        return;
-    }
-    pump(&g, 800);
+    size_t first;
+    if (start_take(&g, up, "slow.bvh", &first) != 0) return;
     char reply[4096];
-    size_t first = g.s.n;
-    CHECK_INT(bc_control(g.ctl_port, "{\"cmd\":\"record\",\"action\":\"start\",\"path\":"
-                         "\"slow.bvh\"}", reply, sizeof reply), 0);
-    CHECK_MSG(strstr(reply, "\"ok\":true") != NULL, "record start: %s", reply);
     pump(&g, 4500);
     uint64_t t0 = pc_now_ns();
     CHECK_INT(bc_control(g.ctl_port, "{\"cmd\":\"record\",\"action\":\"stop\"}", reply,
@@ -235,16 +247,8 @@ static void test_slow_disk(void)
 static void test_kill(void)
 {
     rig g;
-    if (rig_start(&g, "slowdisk-kill") != 0) {
-        CHECK_MSG(0, "the bridge did not start");
-        rig_end(&g);
-        return;
-    }
-    pump(&g, 800);
-    char reply[4096];
-    size_t first = g.s.n;
-    CHECK_INT(bc_control(g.ctl_port, "{\"cmd\":\"record\",\"action\":\"start\",\"path\":"
-                         "\"kill.bvh\"}", reply, sizeof reply), 0);
+    size_t first;
+    if (start_take(&g, rig_start(&g, "slowdisk-kill"), "kill.bvh", &first) != 0) return;
     pump(&g, 2000);
     uint64_t t_kill = pc_now_ns();
     kill(g.run.pid, SIGKILL);

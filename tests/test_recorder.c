@@ -134,6 +134,32 @@ static void test_roundtrip(void)
     pnb_skeleton_free(&skel);
 }
 
+/* The sidecar of the recording at path, parsed (NULL when absent or not
+ * JSON); the caller deletes it. */
+static cJSON *read_sidecar(const char *path)
+{
+    char side[4096];
+    size_t len;
+    if (pnb_recorder_sidecar_for(path, side, sizeof side) != 0) return NULL;
+    char *text = tu_slurp(side, &len);
+    cJSON *j = text ? cJSON_Parse(text) : NULL;
+    free(text);
+    return j;
+}
+
+/* path reads strictly and holds exactly the n frames of vals (180 values
+ * each). */
+static void check_frames(const char *path, const float (*vals)[180], long long n)
+{
+    pnb_motion m;
+    pnb_err err = {0};
+    CHECK_MSG(pnb_bvh_read(path, &m, NULL, &err) == 0, "%s", err.msg);
+    CHECK_INT(m.nframes, n);
+    CHECK(m.values && m.nframes == n &&
+          memcmp(m.values, vals, (size_t)n * sizeof vals[0]) == 0);
+    pnb_motion_free(&m);
+}
+
 static int64_t now_ns(void)
 {
     struct timespec ts;
@@ -270,21 +296,11 @@ static void test_write_error(void)
     CHECK_STR(again.msg, err.msg);
     CHECK_INT(pnb_recorder_close(r, &err), -1);
 
-    pnb_motion m;
-    CHECK_INT(pnb_bvh_read(path, &m, NULL, &err), 0);
-    CHECK_INT(m.nframes, kept);
-    CHECK(m.values && memcmp(m.values, vals, (size_t)kept * sizeof vals[0]) == 0);
-    pnb_motion_free(&m);
-
-    char side[4096];
-    size_t len;
-    pnb_recorder_sidecar_for(path, side, sizeof side);
-    char *text = tu_slurp(side, &len);
-    cJSON *j = text ? cJSON_Parse(text) : NULL;
+    check_frames(path, (const float(*)[180])vals, kept);
+    cJSON *j = read_sidecar(path);
     CHECK(cJSON_IsFalse(cJSON_GetObjectItem(j, "complete")));
     CHECK(cJSON_GetStringValue(cJSON_GetObjectItem(j, "error")) != NULL);
     cJSON_Delete(j);
-    free(text);
     remove_outputs(path);
 
     /* A device that is always full: the header write fails, and the
@@ -370,17 +386,8 @@ static void test_slow_disk_gaps(void)
     CHECK_INT(st->queue_max, 8);
     CHECK_INT(pnb_recorder_close(r, &err), 0);
 
-    pnb_motion m;
-    CHECK_INT(pnb_bvh_read(path, &m, NULL, &err), 0);
-    CHECK_INT(m.nframes, nkept);
-    CHECK(m.values && memcmp(m.values, kept, (size_t)nkept * sizeof kept[0]) == 0);
-    pnb_motion_free(&m);
-    char side[4096];
-    size_t len;
-    pnb_recorder_sidecar_for(path, side, sizeof side);
-    char *text = tu_slurp(side, &len);
-    cJSON *j = text ? cJSON_Parse(text) : NULL;
-    free(text);
+    check_frames(path, (const float(*)[180])kept, nkept);
+    cJSON *j = read_sidecar(path);
     cJSON *gaps = cJSON_GetObjectItem(j, "gaps");
     CHECK_INT(cJSON_GetArraySize(gaps), 3);
     check_gap(gaps, 0, "dropped", 12, 5);
