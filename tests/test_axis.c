@@ -1,7 +1,8 @@
 /* Axis Neuron stream decoding: every format and value count, round trips,
  * chunking from 1 byte to many frames, garbage and truncated frames, wrong
  * counts, the 100 MB line and the buffer cap, terminators and whitespace,
- * avatars and raw bytes, and no allocation while decoding.  Header bytes,
+ * avatars and raw bytes, no allocation while decoding, and the word for
+ * each invalid frame (on_invalid).  Header bytes,
  * names, the encoders and the float routines are in test_axis_codec.c. */
 #include <stdint.h>
 #include <stdio.h>
@@ -529,8 +530,85 @@ static void test_no_allocation(void)
     free(scratch);
 }
 
+/* The names on_invalid was told, in order. */
+typedef struct invalid_log {
+    char names[8][PNB_AXIS_NAME_MAX];
+    int n;
+} invalid_log;
+
+static void log_invalid(void *user, const char *avatar_name)
+{
+    invalid_log *l = user;
+    if (l->n < 8) snprintf(l->names[l->n], sizeof l->names[0], "%s", avatar_name);
+    l->n++;
+}
+
+static int count_frame(void *user, const pnb_axis_frame *f)
+{
+    (void)f;
+    (*(int *)user)++;
+    return 0;
+}
+
+/* Text "IDX NAME" and 180 values, one of them bad when bad is not NULL. */
+static size_t text_line(char *buf, size_t cap, const char *name, const char *bad)
+{
+    size_t n = (size_t)snprintf(buf, cap, "0 %s", name);
+    for (int i = 0; i < 180 && n < cap; i++)
+        n += (size_t)snprintf(buf + n, cap - n, " %s", bad && i == 90 ? bad : "1.5");
+    n += (size_t)snprintf(buf + n, cap - n, " ||\r\n");
+    return n;
+}
+
+/* on_invalid is told each frame dropped for a non-finite value, text or
+ * binary, with its avatar name, and nothing else. */
+static void test_invalid_callback(void)
+{
+    invalid_log log = {0};
+    pnb_axis_decoder_opts o = {.on_invalid = log_invalid, .invalid_user = &log};
+    pnb_err err = {0};
+    pnb_axis_decoder *d = pnb_axis_decoder_create(&o, &err);
+    CHECK(d != NULL);
+    if (!d) return;
+    static char stream[65536];
+    size_t n = 0;
+    n += text_line(stream + n, sizeof stream - n, "Alice", NULL);
+    n += text_line(stream + n, sizeof stream - n, "Bob", "nan");
+    n += text_line(stream + n, sizeof stream - n, "Alice", NULL);
+    n += text_line(stream + n, sizeof stream - n, "Alice", "-inf");
+    /* A binary frame whose payload holds a NaN. */
+    float v[180];
+    for (int i = 0; i < 180; i++) v[i] = 2.0f;
+    pnb_axis_frame f;
+    memset(&f, 0, sizeof f);
+    f.format = PNB_AXIS_BINARY;
+    snprintf(f.avatar_name, sizeof f.avatar_name, "Carol");
+    f.nvalues = 180;
+    f.values = v;
+    pnb_axis_encoder e;
+    pnb_axis_encoder_init(&e, PNB_AXIS_BINARY);
+    long len = pnb_axis_encode(&e, &f, stream + n, sizeof stream - n);
+    CHECK(len > 0);
+    if (len > 0) {
+        static const uint8_t qnan[4] = {0x00, 0x00, 0xc0, 0x7f};
+        memcpy(stream + n + PNB_AXIS_HEADER_SIZE + 7 * 4, qnan, 4);
+        n += (size_t)len;
+    }
+    n += text_line(stream + n, sizeof stream - n, "Dave", NULL);
+    int frames = 0;
+    CHECK_INT(pnb_axis_decoder_push(d, stream, n, count_frame, &frames, &err), 3);
+    CHECK_INT(frames, 3);
+    CHECK_INT(log.n, 3);
+    CHECK_STR(log.names[0], "Bob");
+    CHECK_STR(log.names[1], "Alice");
+    CHECK_STR(log.names[2], "Carol");
+    CHECK_INT(pnb_axis_decoder_stats(d)->invalid_frames, 3);
+    pnb_axis_decoder_destroy(d);
+}
+
 int main(void)
 {
+    test_invalid_callback();
     test_formats_and_counts();
     test_chunking();
     test_garbage_resync();
