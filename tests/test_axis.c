@@ -2,8 +2,8 @@
  * chunking from 1 byte to many frames, garbage and truncated frames, wrong
  * counts, the 100 MB line and the buffer cap, terminators and whitespace,
  * avatars and raw bytes, no allocation while decoding, and the word for
- * each invalid frame (on_invalid).  Header bytes,
- * names, the encoders and the float routines are in test_axis_codec.c. */
+ * each invalid frame (on_invalid).  Header bytes, names, the encoders and
+ * the float routines are in test_axis_codec.c. */
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
