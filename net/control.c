@@ -9,12 +9,25 @@
 #include "src/proto/ctlproto.h"
 
 #define CTL_TICK_MS 100u
+/* Lines answered per connection per turn of the loop: a status takes about
+ * 0.2 ms, so sixteen connections at this bound hold the loop for a few ms
+ * at most, and upstream's frames are read between their turns. */
+#define CTL_LINES_PER_TURN 4
+/* Replies not yet taken by the kernel past which no more lines are read
+ * until it takes them: a client that pipelines and reads is slowed to its
+ * own pace instead of being closed at NET_CONTROL_BACKLOG.  One that does
+ * not read at all is closed when a reply has waited CTL_WRITE_TIMEOUT_MS
+ * for the kernel. */
+#define CTL_UNSENT_PAUSE (64u * 1024u)
+#define CTL_WRITE_TIMEOUT_MS 2000u
 
 typedef struct ctl_conn {
     net_conn conn;             /* first: the connection layer allocates the whole */
     pnb_ctl_lines lines;
     pnb_ctl_session session;
     int opened;
+    char *rest;                /* read, not yet taken: reading is stopped meanwhile */
+    size_t rest_len, rest_off;
     pnb_log_level level;       /* how the closing is logged, when why is set */
     const char *why;
 } ctl_conn;
@@ -25,6 +38,9 @@ struct net_control {
     net_listener *l;
     char token[PNB_TOKEN_MAX];
     uint64_t idle_ms;
+    uv_idle_t turn;            /* runs while a connection has lines left over */
+    int turn_open;
+    int pending;               /* the listener and turn, still closing */
     int closing;
     net_done done;
 };
@@ -68,18 +84,25 @@ static void conn_finish(ctl_conn *k, char *data, size_t len)
 
 /* ---- reading ----------------------------------------------------------- */
 
-static void on_read(net_conn *c, const char *data, size_t len)
+static void on_turn(uv_idle_t *h);
+
+/* Answers the lines of data[0..len), at most CTL_LINES_PER_TURN and only
+ * while the replies not yet sent stay under CTL_UNSENT_PAUSE; returns the
+ * bytes taken.  May close c. */
+static size_t take_lines(ctl_conn *k, const char *data, size_t len)
 {
-    ctl_conn *k = (ctl_conn *)c;
+    net_conn *c = &k->conn;
     net_control *ctl = control_of(c);
-    net_conn_set_deadline(c, ctl->idle_ms);
     size_t off = 0;
-    while (off < len && !net_conn_is_closing(c) && !net_conn_is_finishing(c)) {
+    int lines = 0;
+    while (off < len && !net_conn_is_closing(c) && !net_conn_is_finishing(c) &&
+           lines < CTL_LINES_PER_TURN && net_conn_unsent(c) < CTL_UNSENT_PAUSE) {
         size_t used = 0, ll = 0;
         const char *line = NULL;
         int rc = pnb_ctl_lines_feed(&k->lines, data + off, len - off, &used, &line, &ll);
         off += used;
         if (rc == 0) break;
+        lines++;
         if (rc == PNB_CTL_LINE_TOO_LONG) {
             char msg[96];
             size_t n = 0;
@@ -111,10 +134,71 @@ static void on_read(net_conn *c, const char *data, size_t len)
         }
         if (out) conn_send(k, out, n);
     }
+    return off;
+}
+
+/* Keeps data[0..len) for a later turn and stops reading until it is
+ * taken; 0, or -1 when out of memory (c is closed). */
+static int keep_rest(ctl_conn *k, const char *data, size_t len)
+{
+    net_control *ctl = control_of(&k->conn);
+    if (!(k->rest = malloc(len))) {
+        set_why(k, PNB_LOG_ERROR, "closed: out of memory");
+        net_conn_close(&k->conn, NET_DISC_ERROR);
+        return -1;
+    }
+    memcpy(k->rest, data, len);
+    k->rest_len = len;
+    k->rest_off = 0;
+    net_conn_read_stop(&k->conn);
+    if (!uv_is_active((uv_handle_t *)&ctl->turn)) uv_idle_start(&ctl->turn, on_turn);
+    return 0;
+}
+
+static void on_read(net_conn *c, const char *data, size_t len)
+{
+    ctl_conn *k = (ctl_conn *)c;
+    net_control *ctl = control_of(c);
+    net_conn_set_deadline(c, ctl->idle_ms);
+    size_t used = take_lines(k, data, len);
+    if (used < len && !net_conn_is_closing(c) && !net_conn_is_finishing(c))
+        keep_rest(k, data + used, len - used);
+}
+
+/* A turn of the loop: each connection with lines left over answers its
+ * next few (not one whose replies wait for the kernel), and reads again
+ * once none is left.  The idle handle stops when no connection has any. */
+static void on_turn(uv_idle_t *h)
+{
+    net_control *ctl = h->data;
+    int left = 0;
+    for (net_conn *c = net_listener_first(ctl->l); c; c = net_conn_next(c)) {
+        ctl_conn *k = (ctl_conn *)c;
+        if (!k->rest || net_conn_is_closing(c)) continue;
+        if (!net_conn_is_finishing(c))
+            k->rest_off += take_lines(k, k->rest + k->rest_off, k->rest_len - k->rest_off);
+        if (k->rest_off < k->rest_len && !net_conn_is_closing(c) && !net_conn_is_finishing(c)) {
+            /* One waiting for the kernel goes on from on_drain instead. */
+            if (net_conn_unsent(c) < CTL_UNSENT_PAUSE) left++;
+            continue;
+        }
+        free(k->rest);
+        k->rest = NULL;
+        if (!net_conn_is_closing(c) && !net_conn_is_finishing(c)) net_conn_read_start(c);
+    }
+    if (!left) uv_idle_stop(h);
 }
 
 /* The peer is done sending.  Replies still owed are written first: a
  * client may send its requests, then its FIN. */
+static void on_drain(net_conn *c)
+{
+    /* Replies were taken: lines held back for them go on next turn. */
+    net_control *ctl = control_of(c);
+    if (((ctl_conn *)c)->rest && !uv_is_active((uv_handle_t *)&ctl->turn))
+        uv_idle_start(&ctl->turn, on_turn);
+}
+
 static void on_eof(net_conn *c)
 {
     net_conn_finish(c, NET_CONTROL_LINGER_MS);
@@ -150,6 +234,10 @@ static void on_close(net_conn *c, net_disc_reason why)
         int e = net_conn_error(c);
         if (why == NET_DISC_BACKLOG) {
             set_why(k, PNB_LOG_WARN, "closed: it does not read its replies (over 1 MiB unsent)");
+        } else if (why == NET_DISC_TIMEOUT && net_conn_writing(c)) {
+            snprintf(text, sizeof text, "closed: it does not read its replies (one waited %u ms)",
+                     CTL_WRITE_TIMEOUT_MS);
+            set_why(k, PNB_LOG_WARN, text);
         } else if (why == NET_DISC_TIMEOUT) {
             set_why(k, PNB_LOG_INFO, "closed: not authenticated in time");
         } else if (why == NET_DISC_ERROR && e) {
@@ -169,6 +257,8 @@ static void on_free(net_conn *c)
 {
     ctl_conn *k = (ctl_conn *)c;
     if (k->opened) pnb_ctl_lines_free(&k->lines);
+    free(k->rest);
+    k->rest = NULL;
 }
 
 static void on_refuse(net_listener *l, const char *peer, const char *why)
@@ -184,6 +274,7 @@ static const net_conn_ops control_ops = {
     .on_open = on_open,
     .on_read = on_read,
     .on_eof = on_eof,
+    .on_drain = on_drain,
     .on_deadline = on_deadline,
     .on_close = on_close,
     .on_free = on_free,
@@ -212,6 +303,7 @@ int net_control_start(net_control **out, uv_loop_t *loop, const net_bridge_api *
         .resolve = 1,
         .lim = {.max_conns = NET_CONTROL_MAX_CONNS,
                 .backlog_bytes = NET_CONTROL_BACKLOG,
+                .write_timeout_ms = CTL_WRITE_TIMEOUT_MS,
                 .nodelay = 1,
                 .tick_ms = CTL_TICK_MS},
         .refusal = refusal,
@@ -228,6 +320,9 @@ int net_control_start(net_control **out, uv_loop_t *loop, const net_bridge_api *
         free(c);
         return -1;
     }
+    uv_idle_init(loop, &c->turn);
+    c->turn.data = c;
+    c->turn_open = 1;
     net_log(&c->log, PNB_LOG_INFO, "control: listening on %s%s", net_listener_address(c->l),
             c->token[0] ? " (token required)" : "");
     *out = c;
@@ -236,16 +331,31 @@ int net_control_start(net_control **out, uv_loop_t *loop, const net_bridge_api *
 
 int net_control_port(const net_control *c) { return c ? net_listener_port(c->l) : -1; }
 
-static void on_listener_done(void *arg)
+static void on_part_done(net_control *c)
 {
-    net_control *c = arg;
+    if (--c->pending > 0) return;
     net_done done = c->done;
     free(c);
     net_done_run(done);
 }
 
+static void on_turn_closed(uv_handle_t *h) { on_part_done(h->data); }
+
+static void on_listener_done(void *arg)
+{
+    net_control *c = arg;
+    /* The turn walks the listener's connections: it ends with them. */
+    if (c->turn_open) {
+        c->turn_open = 0;
+        uv_close((uv_handle_t *)&c->turn, on_turn_closed);
+        return;
+    }
+    on_part_done(c);
+}
+
 void net_control_close(net_control *c, void (*done)(void *arg), void *arg)
 {
     if (!net_close_begin(c ? &c->closing : NULL, c ? &c->done : NULL, done, arg)) return;
+    c->pending = 1;
     net_listener_close(c->l, NET_DISC_SHUTDOWN, 0, on_listener_done, c);
 }

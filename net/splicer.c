@@ -10,6 +10,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "net/looptime.h"
 #include "src/base/parse.h"
 #include "src/splice/connector_api.h"
 #include "src/splice/detect.h"
@@ -24,6 +25,10 @@
  * not visibly freeze (50 ms at 120 fps). */
 #define STALL_PERIODS 6.0
 #define DEFAULT_RATE 60.0   /* until an avatar's own rate is measured */
+/* A tick needs the loop to have polled its sockets this recently (or
+ * within half a period, when longer): a little over the timer's period,
+ * which bounds the poll's wait. */
+#define LOOK_NS 3e6
 /* The rate is the number of frames that arrived in the last second,
  * once two seconds have passed with no gap over 100 ms; frames that
  * arrive bunched (a loaded machine, a sanitizer build) move across its
@@ -103,6 +108,10 @@ struct net_splicer {
     double last_ms;
     uv_timer_t timer;
     int timer_open;
+    /* What the loop has read up to: silence is counted from it, so a
+     * callback that held the loop is not taken for a silent upstream. */
+    net_looptime lt;
+    int lt_open;
     int closing;
     void (*done)(void *arg);
     void *done_arg;
@@ -271,6 +280,13 @@ int net_splicer_start(net_splicer **out, net_bridge *b, uv_loop_t *loop, const p
     s->user = user;
     for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++) s->av[i].rate = DEFAULT_RATE;
     if (load_all(s, err) != 0) {
+        net_splicer_close(s, NULL, NULL);
+        return -1;
+    }
+    int lrc = net_looptime_start(&s->lt, loop);
+    s->lt_open = s->lt.open > 0;
+    if (lrc != 0) {
+        pnb_err_set(err, "loop watch: %s", uv_strerror(lrc));
         net_splicer_close(s, NULL, NULL);
         return -1;
     }
@@ -552,8 +568,10 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
         c->gap_end_ns = now_ns;
     } else if (now_ns >= c->last_ns) {
         double d = (double)(now_ns - c->last_ns);
-        /* After a silence covered by ticks, the frames that arrive back to
-         * back are upstream catching up on the time the ticks stood for:
+        /* After a silence covered by ticks (upstream itself was silent:
+         * a busy loop never starts them, see tick_due), the frames that
+         * arrive back to back are upstream catching up on the time the
+         * ticks stood for:
          * one that comes less than half a period after the last frame sent
          * (a tick, or the first frame back) goes through the splicer (its
          * history and the detector see it) but not out, so the output
@@ -640,12 +658,33 @@ static void run_schedule(net_splicer *s, uint64_t now)
                        q->at_s, id < 0 ? "no such avatar" : seg < 0 ? "no such segment" : e.msg);
 }
 
+/* How long upstream has really been silent for avatar c: from its last
+ * frame to the time up to which the loop has read what arrived, never to
+ * now, so frames that wait in the socket behind a busy callback count as
+ * late, not as missing. */
+static uint64_t silence_of(const net_splicer *s, const av_clock *c, uint64_t now)
+{
+    uint64_t seen = net_looptime_seen(&s->lt);
+    if (seen > now) seen = now;
+    return seen > c->last_ns ? seen - c->last_ns : 0;
+}
+
+/* 1 when the loop has looked at its sockets within the last half period
+ * (at least LOOK_NS): a tick now stands for a frame that is not there,
+ * rather than for one that waits unread behind a long callback. */
+static int loop_looked(const net_splicer *s, double period, uint64_t now)
+{
+    uint64_t seen = net_looptime_seen(&s->lt);
+    double fresh = 0.5 * period > LOOK_NS ? 0.5 * period : LOOK_NS;
+    return seen && (seen >= now || (double)(now - seen) <= fresh);
+}
+
 /* Moves avatar c's input on from flowing to held to lost as its silence
  * grows; returns 1 when a tick is due now. */
 static int tick_due(const net_splicer *s, av_clock *c, uint64_t now)
 {
     double period = 1e9 / c->rate;
-    uint64_t silent = now - c->last_ns;
+    uint64_t silent = silence_of(s, c, now);
     if (c->input == INPUT_LOST) return 0;
     if (c->input == INPUT_FLOWING && (double)silent < STALL_PERIODS * period) return 0;
     if ((double)silent >= s->cfg.hold_ms * 1e6) {
@@ -653,6 +692,9 @@ static int tick_due(const net_splicer *s, av_clock *c, uint64_t now)
         c->next_tick_ns = 0;
         return 0;
     }
+    /* The loop was busy just now: its next poll reads the frame or shows
+     * it is missing, and the tick waits for that (a timer period). */
+    if (!loop_looked(s, period, now)) return 0;
     if (c->input == INPUT_FLOWING) {
         c->input = INPUT_HELD;
         c->next_tick_ns = now; /* the own clock starts now, not where upstream stopped */
@@ -710,6 +752,11 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
     cJSON_AddNumberToObject(o, "blend_ms", s->cfg.blend_ms);
     cJSON_AddNumberToObject(o, "lookahead_ms", s->cfg.lookahead_ms);
     cJSON_AddNumberToObject(o, "hold_ms", s->cfg.hold_ms);
+    /* The loop's longest turn tells an operator whether frames went out
+     * late (a busy callback) when upstream was not silent. */
+    cJSON *lp = cJSON_AddObjectToObject(o, "loop");
+    cJSON_AddNumberToObject(lp, "turn_max_ms", (double)s->lt.turn_max_ns * 1e-6);
+    cJSON_AddNumberToObject(lp, "turns_over_50ms", (double)s->lt.turns_over_50ms);
     /* Set once at load, never by the pool's job: safe to read here. */
     cJSON_AddBoolToObject(o, "mirror", s->rt && s->api->mirror(s->rt));
     cJSON_AddBoolToObject(o, "reverse", s->rt && s->api->reverse(s->rt));
@@ -748,9 +795,9 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
 static av_input input_of(const net_splicer *s, const av_clock *c, uint64_t now)
 {
     if (s->active) return c->input;
-    if (!c->seen || now < c->last_ns) return INPUT_FLOWING;
-    return (double)(now - c->last_ns) >= STALL_PERIODS * 1e9 / c->rate ? INPUT_LOST
-                                                                       : INPUT_FLOWING;
+    if (!c->seen) return INPUT_FLOWING;
+    return (double)silence_of(s, c, now) >= STALL_PERIODS * 1e9 / c->rate ? INPUT_LOST
+                                                                          : INPUT_FLOWING;
 }
 
 /* The detector's live match of each armed segment, for the console's
@@ -851,9 +898,16 @@ static void on_timer_closed(uv_handle_t *h)
     finish_close(s);
 }
 
+static void on_looptime_closed(void *arg)
+{
+    net_splicer *s = arg;
+    s->lt_open = 0;
+    finish_close(s);
+}
+
 static void finish_close(net_splicer *s)
 {
-    if (s->working || s->timer_open) return;
+    if (s->working || s->timer_open || s->lt_open) return;
     free_all(s);
 }
 
@@ -863,9 +917,11 @@ void net_splicer_close(net_splicer *s, void (*done)(void *arg), void *arg)
         if (done) done(arg);
         return;
     }
+    int first = !s->closing;
     s->closing = 1;
     s->done = done;
     s->done_arg = arg;
+    if (first && s->lt_open) net_looptime_close(&s->lt, on_looptime_closed, s);
     if (s->timer_open) {
         if (!uv_is_closing((uv_handle_t *)&s->timer)) {
             uv_timer_stop(&s->timer);
