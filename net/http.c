@@ -17,6 +17,10 @@
 
 #define HTTP_TICK_MS 100u
 #define HTTP_READ_BUF 4096
+/* /status and /metrics answered per connection in a second; more get a
+ * 429.  A viewer asks once a second; a loop of requests on one connection
+ * would otherwise spend the loop on building them (issue 23). */
+#define HTTP_HEAVY_PER_S 10
 
 /* A request goes HEAD, then BODY for a POST with a body, then DELAY when
  * its token was wrong, then WRITE; LINGER after the last response, WS after
@@ -35,6 +39,8 @@ typedef struct hconn {
     size_t body_len, body_need;
     unsigned bad_tokens;       /* wrong tokens on this connection */
     unsigned long long requests;
+    uint64_t heavy_since_ns;   /* the second /status and /metrics are counted in */
+    int heavy;
     const char *why;           /* how the coming close is logged, or NULL */
     char out[2048];            /* a response head, and a small body */
     pnb_httpreq req;
@@ -476,6 +482,17 @@ static void serve_upgrade(hconn *c)
     write_out(c, (size_t)n, NULL);
 }
 
+/* 1 when c may have one more heavy reply this second. */
+static int heavy_allowed(hconn *c)
+{
+    uint64_t now = uv_hrtime();
+    if (now - c->heavy_since_ns >= 1000000000ull) {
+        c->heavy_since_ns = now;
+        c->heavy = 0;
+    }
+    return ++c->heavy <= HTTP_HEAVY_PER_S;
+}
+
 static void serve(hconn *c)
 {
     net_http *h = server_of(&c->conn);
@@ -497,7 +514,13 @@ static void serve(hconn *c)
         return;
     }
     net_log(&h->log, PNB_LOG_DEBUG, "http: %s: %s %s", peer, r->method, r->path);
-    if (strcmp(r->path, "/status") == 0) {
+    int heavy = strcmp(r->path, "/status") == 0 || strcmp(r->path, "/metrics") == 0;
+    if (heavy && !heavy_allowed(c)) {
+        char text[128];
+        snprintf(text, sizeof text, "too many requests: /status and /metrics are answered %d "
+                 "times a second per connection\n", HTTP_HEAVY_PER_S);
+        respond_text(c, 429, text, "Retry-After: 1\r\n");
+    } else if (strcmp(r->path, "/status") == 0) {
         cJSON *o = h->api.ops->ctl.status(h->api.ctx);
         char *text = o ? cJSON_Print(o) : NULL;
         cJSON_Delete(o);

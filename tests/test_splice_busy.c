@@ -5,7 +5,7 @@
  *    wakes first on SIGCONT, with 36 frames waiting in its socket;
  *  - 4,000 `status` lines in one go on the control channel, replies read;
  *  - 63 keep-alive HTTP connections, each asking /status again as soon as
- *    its answer is in.
+ *    its answer is in (answered 10 times a second each, then 429).
  * Through each, every frame the bridge sends is the take's own, bit for
  * bit (none held, none blended), and FrameIndex runs on by one (none lost,
  * none repeated): the frames are late, never replaced.  That a real
@@ -180,7 +180,7 @@ static int http_loops(int port)
         p[i].fd = hc[i].fd;
         p[i].events = POLLIN;
     }
-    unsigned long answers = 0, failed = 0;
+    unsigned long answers = 0, failed = 0, limited = 0;
     uint64_t end = pc_now_ns() + (uint64_t)(HTTP_SECONDS * 1e9);
     while (pc_now_ns() < end) {
         if (poll(p, HTTP_CONNS, 100) < 0 && errno != EINTR) break;
@@ -197,12 +197,16 @@ static int http_loops(int port)
             if (h->have == sizeof h->buf) h->have = 0; /* a body larger than kept: skip it */
             if (response_done(h)) {
                 answers++;
+                limited += strncmp(h->buf, "HTTP/1.1 429", 12) == 0;
                 if (ask_status(h, port) != 0) failed++;
             }
         }
     }
-    fprintf(stderr, "http loops: %lu answers, %lu connections lost\n", answers, failed);
-    return failed == 0 && answers >= HTTP_CONNS ? 0 : 1;
+    /* Each connection's full answers: 10 in each second it started. */
+    unsigned long full = answers - limited, most = HTTP_CONNS * 10 * (unsigned long)(HTTP_SECONDS + 1);
+    fprintf(stderr, "http loops: %lu answers, %lu of them 429, %lu connections lost\n", answers,
+            limited, failed);
+    return failed == 0 && full >= HTTP_CONNS && full <= most && limited > 0 ? 0 : 1;
 }
 
 /* Runs fn(port) in a child while the rig is read; returns its exit code. */
