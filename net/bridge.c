@@ -353,23 +353,21 @@ static void viewer_publish(net_bridge *b, const pnb_axis_frame *f, const char *s
                      t_ns);
 }
 
-/* Publishes one output frame of avatar id: the raw bytes when the values
- * are upstream's own and the frame index runs on, else re-encoded with
- * the next index, so the output's FrameIndex counts up by exactly one. */
+/* Publishes one output frame of avatar id.  A relay: upstream's own frame
+ * goes out in its own bytes with its own FrameIndex, whatever that index
+ * does (a loop back to 0, a repeat, a skip).  A frame the splicer made or
+ * changed is re-encoded with the index after the last one sent for the
+ * avatar, so what the splicer makes continues from the live index. */
 static void publish_out(net_bridge *b, int id, const pnb_axis_frame *f, const float *values,
                         int same, pnb_splice_state st, uint64_t now)
 {
     pnb_axis_frame o = *f;
     avatar_info *ai = id >= 0 && id < MAX_AVATARS ? &b->avatars[id] : NULL;
-    if (ai && ai->published && (!same || (f->has_frame_index && f->frame_index != ai->next_index))) {
+    if (!same) {
         o.values = values;
         o.raw = NULL;
         o.raw_len = 0;
-        o.frame_index = ai->next_index;
-    } else if (!same) {
-        o.values = values;
-        o.raw = NULL;
-        o.raw_len = 0;
+        if (ai && ai->published) o.frame_index = ai->next_index;
     }
     if (ai) {
         ai->next_index = o.frame_index + 1;
