@@ -36,6 +36,7 @@ typedef struct avatar_info {
     int with_disp, with_reference;
     pnb_axis_format format;
     uint64_t frames;
+    uint64_t last_ns;         /* its last upstream frame: it expires after a silence */
     /* The output stream (after the splicer). */
     pnb_axis_frame last;      /* the last frame published: name, index, flags */
     uint32_t next_index;      /* FrameIndex of the next output frame */
@@ -80,6 +81,11 @@ struct net_bridge {
     uv_signal_t sigint, sigterm;
     uv_signal_t keep[3];      /* SIGHUP, SIGUSR1, SIGUSR2: handled, not fatal */
     uv_timer_t poll;
+    /* Avatars: forgotten after cfg.avatar_expire_ms of silence; at most
+     * cfg.avatar_new_per_s new names a second. */
+    uint64_t avatars_expired, avatars_refused;
+    uint64_t new_since_ns, refused_logged_ns;
+    int new_in_second;
     uint64_t started_ns;
     int stopping;
     int pending;              /* modules still closing */
@@ -260,10 +266,10 @@ int net_bridge_record_start(net_bridge *b, const char *path, const char *avatar,
     if (avatar) {
         id = pnb_ring_avatar(b->ring, avatar, 0, NULL);
         if (id < 0) return pnb_err_set(err, "no frames from avatar '%s' yet", avatar);
-    } else if (pnb_ring_avatar_count(b->ring) > 0) {
-        id = 0;
     } else {
-        return pnb_err_set(err, "no frames from upstream yet");
+        for (int i = pnb_ring_avatar_count(b->ring) - 1; i >= 0; i--)
+            if (pnb_ring_avatar_name(b->ring, i)) id = i;
+        if (id < 0) return pnb_err_set(err, "no frames from upstream yet");
     }
     const avatar_info *ai = &b->avatars[id];
     const pnb_ring_entry *last[64];
@@ -398,12 +404,59 @@ static void on_tick_frame(void *user, int id, const float *values, int nvalues,
     publish_out(b, id, &o, values, 0, st, now);
 }
 
+/* A slot for a name not yet in the table, under the cap on new names a
+ * second: the id, -1 when the table is full (the frame goes out without
+ * splicing, as before), or -2 when the cap refuses it (dropped, counted,
+ * logged at most once a second). */
+static int admit_avatar(net_bridge *b, const char *name, uint64_t now)
+{
+    int cap = b->cfg.avatar_new_per_s;
+    if (now - b->new_since_ns >= 1000000000ull) {
+        b->new_since_ns = now;
+        b->new_in_second = 0;
+    }
+    if (cap > 0 && b->new_in_second >= cap) {
+        b->avatars_refused++;
+        if (!b->refused_logged_ns || now - b->refused_logged_ns >= 1000000000ull) {
+            b->refused_logged_ns = now;
+            net_bridge_log(b, PNB_LOG_WARN, "avatar '%.63s' dropped: more than %d new avatars "
+                           "in a second (%llu dropped frames so far)", name, cap,
+                           (unsigned long long)b->avatars_refused);
+        }
+        return -2;
+    }
+    int id = pnb_ring_avatar(b->ring, name, 1, NULL);
+    if (id >= 0) b->new_in_second++;
+    return id;
+}
+
+/* Forgets every avatar silent for cfg.avatar_expire_ms: its ring slot, its
+ * line in /status and the splicer's state, so that its place is free for
+ * a new performer.  Its output had stopped hold_ms after its last frame. */
+static void expire_avatars(net_bridge *b, uint64_t now)
+{
+    if (b->cfg.avatar_expire_ms <= 0) return;
+    for (int i = 0; i < pnb_ring_avatar_count(b->ring) && i < MAX_AVATARS; i++) {
+        avatar_info *ai = &b->avatars[i];
+        const char *name = pnb_ring_avatar_name(b->ring, i);
+        if (!name || !ai->last_ns || now < ai->last_ns ||
+            (double)(now - ai->last_ns) < b->cfg.avatar_expire_ms * 1e6)
+            continue;
+        net_bridge_log(b, PNB_LOG_INFO, "avatar '%s' expired: silent for %.0f ms", name,
+                       (double)(now - ai->last_ns) * 1e-6);
+        net_splicer_forget(b->splice, i);
+        pnb_ring_release(b->ring, i, NULL);
+        memset(ai, 0, sizeof *ai);
+        b->avatars_expired++;
+    }
+}
+
 static void on_frame(void *user, const pnb_axis_frame *f, uint64_t now)
 {
     net_bridge *b = user;
     b->stats.frames_in++;
-    pnb_err err = {0};
-    int id = pnb_ring_avatar(b->ring, f->avatar_name, 1, &err);
+    int id = pnb_ring_avatar(b->ring, f->avatar_name, 0, NULL);
+    if (id < 0 && (id = admit_avatar(b, f->avatar_name, now)) == -2) return;
     const float *out = f->values;
     int same = 1;
     pnb_splice_state st = PNB_SPLICE_LIVE;
@@ -416,6 +469,7 @@ static void on_frame(void *user, const pnb_axis_frame *f, uint64_t now)
         ai->with_reference = f->with_reference;
         ai->format = f->format;
         ai->frames++;
+        ai->last_ns = now;
         pnb_ring_frame rf = {f->values, f->nvalues, (int)f->avatar_index, f->frame_index, now,
                              (uint8_t)f->format};
         pnb_ring_append(b->ring, id, &rf, NULL);
@@ -494,6 +548,7 @@ cJSON *net_bridge_status_json(net_bridge *b)
     double fps = 0;
     cJSON *afps = cJSON_CreateObject();
     for (int i = 0; i < pnb_ring_avatar_count(b->ring) && i < MAX_AVATARS; i++) {
+        if (!pnb_ring_avatar_name(b->ring, i)) continue; /* expired */
         double r = avatar_fps(b, i, now);
         if (r > fps) fps = r;
         cJSON_AddNumberToObject(afps, pnb_ring_avatar_name(b->ring, i), r);
@@ -508,10 +563,13 @@ cJSON *net_bridge_status_json(net_bridge *b)
     cJSON_AddNumberToObject(up, "decode_errors", (double)b->stats.decode_errors);
     cJSON_AddNumberToObject(up, "invalid_frames", (double)b->stats.invalid_frames);
     cJSON_AddNumberToObject(up, "skipped_bytes", (double)b->stats.skipped_bytes);
+    cJSON_AddNumberToObject(up, "avatars_expired", (double)b->avatars_expired);
+    cJSON_AddNumberToObject(up, "avatar_frames_refused", (double)b->avatars_refused);
 
     cJSON *av = cJSON_AddArrayToObject(o, "avatars");
     for (int i = 0; i < pnb_ring_avatar_count(b->ring) && i < MAX_AVATARS; i++) {
         const avatar_info *ai = &b->avatars[i];
+        if (!pnb_ring_avatar_name(b->ring, i)) continue;
         cJSON *a = cJSON_CreateObject();
         cJSON_AddStringToObject(a, "name", pnb_ring_avatar_name(b->ring, i));
         cJSON_AddNumberToObject(a, "index", ai->index);
@@ -793,6 +851,7 @@ static void on_poll(uv_timer_t *t)
 {
     net_bridge *b = t->data;
     if (b->nclosing) record_reap_done(b, 0);
+    expire_avatars(b, uv_hrtime());
     if (!b->recs.rec) return;
     pnb_err err = {0};
     if (pnb_recorder_poll(b->recs.rec, (int64_t)uv_hrtime(), &err) == -1)
@@ -906,8 +965,7 @@ int net_bridge_cue(net_bridge *b, const char *segment, const char *avatar, char 
 {
     int id = -1;
     if (avatar) {
-        for (int i = 0; i < pnb_ring_avatar_count(b->ring); i++)
-            if (strcmp(pnb_ring_avatar_name(b->ring, i), avatar) == 0) id = i;
+        id = pnb_ring_avatar(b->ring, avatar, 0, NULL);
         if (id < 0) return pnb_err_set(err, "no avatar \"%.64s\" in the stream", avatar);
     }
     return net_splicer_cue(b->splice, segment, id, PNB_TRIGGER_CUE, used, cap, err);

@@ -627,6 +627,21 @@ const float *net_splicer_frame(net_splicer *s, int id, const char *name,
     return out;
 }
 
+void net_splicer_forget(net_splicer *s, int id)
+{
+    if (!s || id < 0 || id >= PNB_SPLICE_MAX_AVATARS) return;
+    av_clock *c = &s->av[id];
+    pnb_detector *det = c->det;
+    int armed = c->det_armed;
+    memset(c, 0, sizeof *c);
+    c->rate = DEFAULT_RATE;
+    /* The detector's memory is the old performer's: kept, but emptied. */
+    c->det = det;
+    c->det_armed = armed;
+    if (det) pnb_detect_reset(det);
+    if (s->sp) pnb_splice_forget(s->sp, id);
+}
+
 /* ---- timer: stalls and the schedule ------------------------------------------------- */
 
 static void run_schedule(net_splicer *s, uint64_t now)

@@ -77,6 +77,9 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns);
  * source and state are "held" while a silent avatar's last pose is held,
  * "lost" once nothing is sent for it (hold_ms after its last frame). */
 void net_splicer_avatar_json(const net_splicer *s, int id, cJSON *avatar);
+/* Forgets avatar id, whose slot the bridge freed (it expired): its clock,
+ * its splice state and a job in flight for it; a new avatar may take id. */
+void net_splicer_forget(net_splicer *s, int id);
 /* Counters for /metrics: transitions, failures, last connector ms. */
 void net_splicer_counters(const net_splicer *s, uint64_t *transitions, uint64_t *failures,
                           double *connector_ms);

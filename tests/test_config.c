@@ -211,6 +211,14 @@ int main(void)
     CHECK(pnb_config_set(&c, "hold_ms", "70000", &err) != 0);
     CHECK_INT(err.code, PNB_E_RANGE);
     CHECK(strstr(err.msg, "hold_ms") != NULL);
+    CHECK_NEAR(c.avatar_expire_ms, 5000, 0);
+    CHECK_INT(c.avatar_new_per_s, 8);
+    CHECK_INT(pnb_config_set(&c, "avatar_expire_ms", "1500", &err), 0);
+    CHECK(pnb_config_set(&c, "avatar_expire_ms", "-1", &err) != 0);
+    CHECK(strstr(err.msg, "avatar_expire_ms") != NULL);
+    CHECK_INT(pnb_config_set(&c, "avatar_new_per_s", "3", &err), 0);
+    CHECK(pnb_config_set(&c, "avatar_new_per_s", "2.5", &err) != 0);
+    CHECK(strstr(err.msg, "avatar_new_per_s") != NULL);
     CHECK_INT(c.start_on_tick, 0);
     CHECK_INT(pnb_config_set(&c, "transition_start", "tick", &err), 0);
     CHECK_INT(c.start_on_tick, 1);
@@ -258,6 +266,8 @@ int main(void)
     CHECK_STR(back.arm[0], "do-uchi");
     CHECK_NEAR(back.lookahead_ms, 900, 0);
     CHECK_NEAR(back.hold_ms, 250, 0);
+    CHECK_NEAR(back.avatar_expire_ms, 1500, 0);
+    CHECK_INT(back.avatar_new_per_s, 3);
     CHECK_INT(back.start_on_tick, 1);
     CHECK_INT(back.mirror, PNB_AVG_OFF);
     CHECK_INT(back.reverse, PNB_AVG_OFF);

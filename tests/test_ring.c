@@ -210,6 +210,22 @@ static void test_avatars(void)
     CHECK_INT(pnb_ring_lookup(r, ids[1], 7, NULL), PNB_RING_FUTURE);
     CHECK_INT(pnb_ring_lookup(r, ids[2], 0, NULL), PNB_RING_FUTURE);
     CHECK_INT(pnb_ring_lookup(r, ids[0], 14, NULL), PNB_RING_GONE);
+
+    /* Released: the name and frames are gone, the id is free, and the next
+     * new name takes it with a sequence of its own; the others keep theirs. */
+    CHECK_INT(pnb_ring_release(r, ids[1], &err), 0);
+    CHECK(pnb_ring_avatar_name(r, ids[1]) == NULL);
+    CHECK_INT(pnb_ring_avatar(r, "Avatar01", 0, &err), -1);
+    CHECK_INT(pnb_ring_lookup(r, ids[1], 0, NULL), PNB_RING_NO_AVATAR);
+    CHECK_INT(pnb_ring_release(r, ids[1], &err), -1);
+    CHECK(pnb_ring_append(r, ids[1], &(pnb_ring_frame){NULL, 0, 0, 0, 0, 0}, &err) < 0);
+    CHECK_INT(pnb_ring_avatar(r, "Second", 1, &err), ids[1]);
+    CHECK_STR(pnb_ring_avatar_name(r, ids[1]), "Second");
+    CHECK_INT(pnb_ring_next_seq(r, ids[1]), 0);
+    append(r, ids[1], 1, 0);
+    CHECK_MSG(entry_ok(pnb_ring_get(r, ids[1], 0), 1, 0, "Second"), "the new avatar's frame");
+    CHECK_INT(pnb_ring_next_seq(r, ids[0]), 25);
+    CHECK_INT(pnb_ring_avatar_count(r), 3);
     pnb_ring_free(r);
 }
 

@@ -35,6 +35,8 @@ void pnb_config_defaults(pnb_config *c)
     c->blend_ms = 500.0;
     c->hold_ms = 1000.0;
     c->osc_datagram = PNB_OSC_DATAGRAM_DEFAULT;
+    c->avatar_expire_ms = 5000.0;
+    c->avatar_new_per_s = 8;
 }
 
 static int segment_name_ok(const char *s)
@@ -317,6 +319,22 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
         c->hold_ms = ms;
         return 0;
     }
+    if (strcmp(key, "avatar_expire_ms") == 0) {
+        double ms;
+        if (pnb_parse_double(v, 0.0, 3600000.0, &ms) != 0)
+            return pnb_err_code(err, PNB_E_RANGE,
+                                "avatar_expire_ms: bad value '%s' (0 to 3600000, 0 never)", v);
+        c->avatar_expire_ms = ms;
+        return 0;
+    }
+    if (strcmp(key, "avatar_new_per_s") == 0) {
+        double n;
+        if (pnb_parse_double(v, 0.0, 1000.0, &n) != 0 || n != (double)(int)n)
+            return pnb_err_code(err, PNB_E_RANGE,
+                                "avatar_new_per_s: bad value '%s' (0 to 1000, 0 no cap)", v);
+        c->avatar_new_per_s = (int)n;
+        return 0;
+    }
     if (strcmp(key, "transition_start") == 0) {
         if (strcmp(v, "ready") == 0) c->start_on_tick = 0;
         else if (strcmp(v, "tick") == 0) c->start_on_tick = 1;
@@ -362,6 +380,7 @@ static int is_number_key(const char *k)
     return strcmp(k, "ring_seconds") == 0 || strcmp(k, "max_clients") == 0 ||
            strcmp(k, "gap_ms") == 0 || strcmp(k, "blend_ms") == 0 ||
            strcmp(k, "lookahead_ms") == 0 || strcmp(k, "hold_ms") == 0 ||
+           strcmp(k, "avatar_expire_ms") == 0 || strcmp(k, "avatar_new_per_s") == 0 ||
            strcmp(k, "schedule_repeat") == 0 || strcmp(k, "osc_rate") == 0 ||
            strcmp(k, "osc_datagram") == 0;
 }
@@ -371,10 +390,10 @@ static int is_known_key(const char *k)
     static const char *keys[] = {"upstream", "listen", "control", "control_token", "http",
                                  "ring_seconds", "log_level", "max_clients", "record_dir",
                                  "control_token_set", "model", "library", "gap_ms",
-                                 "blend_ms", "lookahead_ms", "hold_ms", "transition_start",
-                                 "mirror", "reverse", "gate", "arm", "send", "schedule",
-                                 "schedule_repeat", "osc", "osc_rate", "osc_format",
-                                 "osc_datagram", "http_allow_host"};
+                                 "blend_ms", "lookahead_ms", "hold_ms", "avatar_expire_ms",
+                                 "avatar_new_per_s", "transition_start", "mirror", "reverse",
+                                 "gate", "arm", "send", "schedule", "schedule_repeat", "osc",
+                                 "osc_rate", "osc_format", "osc_datagram", "http_allow_host"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
         if (strcmp(k, keys[i]) == 0) return 1;
     return 0;
@@ -627,6 +646,8 @@ char *pnb_config_to_json(const pnb_config *c)
     cJSON_AddNumberToObject(o, "blend_ms", c->blend_ms);
     cJSON_AddNumberToObject(o, "lookahead_ms", c->lookahead_ms);
     cJSON_AddNumberToObject(o, "hold_ms", c->hold_ms);
+    cJSON_AddNumberToObject(o, "avatar_expire_ms", c->avatar_expire_ms);
+    cJSON_AddNumberToObject(o, "avatar_new_per_s", c->avatar_new_per_s);
     cJSON_AddStringToObject(o, "transition_start", c->start_on_tick ? "tick" : "ready");
     cJSON_AddStringToObject(o, "mirror", avg_name(c->mirror));
     cJSON_AddStringToObject(o, "reverse", avg_name(c->reverse));

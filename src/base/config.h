@@ -87,6 +87,10 @@ typedef struct pnb_config {
     double hold_ms;            /* a silent avatar's last pose is sent (ticks) until this
                                   long after its last frame, then nothing until it is
                                   back; default 1000, 0 to 60000 */
+    double avatar_expire_ms;   /* an avatar silent this long is forgotten: its slot is
+                                  free for a new name; default 5000, 0 never */
+    int avatar_new_per_s;      /* new avatar names taken in a second; the frames of
+                                  more are dropped; default 8, 0 no cap */
     int start_on_tick;         /* 1: a transition's first frame waits for the next input
                                   frame; 0 (default): it goes out when Z is ready, and
                                   the input frame it stood in for sends nothing */

@@ -61,6 +61,8 @@ static const char usage[] =
     "  --hold-ms MS             while upstream is silent, send the last pose (or the\n"
     "                           clip playing) until MS after the avatar's last frame,\n"
     "                           then nothing until it is back (0 to 60000, default 1000)\n"
+    "  --avatar-expire-ms MS    forget an avatar silent this long, freeing its place\n"
+    "                           for a new one (default 5000; 0 never)\n"
     "  --transition-start ready|tick\n"
     "                           ready (default): a transition's first frame goes\n"
     "                           out as soon as the connector is done, and the next\n"
@@ -89,7 +91,8 @@ static const char usage[] =
 enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
     OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND,
-    OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM, OPT_GATE, OPT_ALLOW_HOST
+    OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM, OPT_GATE, OPT_ALLOW_HOST,
+    OPT_EXPIRE
 };
 
 static const struct option opts[] = {
@@ -116,6 +119,7 @@ static const struct option opts[] = {
     {"blend-ms", required_argument, NULL, OPT_BLEND},
     {"lookahead-ms", required_argument, NULL, OPT_LOOKAHEAD},
     {"hold-ms", required_argument, NULL, OPT_HOLD},
+    {"avatar-expire-ms", required_argument, NULL, OPT_EXPIRE},
     {"transition-start", required_argument, NULL, OPT_START},
     {"mirror", required_argument, NULL, OPT_MIRROR},
     {"reverse", required_argument, NULL, OPT_REVERSE},
@@ -151,6 +155,7 @@ static const char *key_for(int c)
     case OPT_BLEND: return "blend_ms";
     case OPT_LOOKAHEAD: return "lookahead_ms";
     case OPT_HOLD: return "hold_ms";
+    case OPT_EXPIRE: return "avatar_expire_ms";
     case OPT_START: return "transition_start";
     case OPT_MIRROR: return "mirror";
     case OPT_REVERSE: return "reverse";

@@ -13,6 +13,7 @@
 
 typedef struct ring_avatar {
     char name[PNB_RING_NAME_MAX];
+    int in_use;              /* 0 once released, until a new name takes the id */
     int64_t next_seq;        /* frames ever appended = seq of the next one */
     pnb_ring_entry *entries; /* (capacity), a stripe of pnb_ring.entries */
     float *values;           /* (capacity, max_values), a stripe of pnb_ring.values */
@@ -20,7 +21,7 @@ typedef struct ring_avatar {
 
 struct pnb_ring {
     int max_avatars, capacity, max_values;
-    int navatars;            /* avatars[0 .. navatars-1] are in use */
+    int navatars;            /* avatars[0 .. navatars-1] were handed out (some released) */
     ring_avatar *avatars;    /* (max_avatars) */
     pnb_ring_entry *entries; /* (max_avatars, capacity) */
     float *values;           /* (max_avatars, capacity, max_values) */
@@ -122,7 +123,7 @@ int pnb_ring_avatar_count(const pnb_ring *r) { return r->navatars; }
 
 static const ring_avatar *avatar_at(const pnb_ring *r, int id)
 {
-    if (!r || id < 0 || id >= r->navatars) return NULL;
+    if (!r || id < 0 || id >= r->navatars || !r->avatars[id].in_use) return NULL;
     return &r->avatars[id];
 }
 
@@ -135,16 +136,35 @@ int pnb_ring_avatar(pnb_ring *r, const char *name, int create_if_missing, pnb_er
                            PNB_RING_NAME_MAX - 1);
     /* A linear scan: the table is small (8 by default) and this runs once
      * per frame at most, far below the cost of parsing that frame. */
-    for (int i = 0; i < r->navatars; i++)
-        if (strcmp(r->avatars[i].name, name) == 0) return i;
+    int free_id = -1;
+    for (int i = 0; i < r->navatars; i++) {
+        if (!r->avatars[i].in_use) {
+            if (free_id < 0) free_id = i;
+        } else if (strcmp(r->avatars[i].name, name) == 0) {
+            return i;
+        }
+    }
     if (!create_if_missing) return pnb_err_set(err, "ring: no avatar named \"%s\"", name);
-    if (r->navatars >= r->max_avatars)
+    if (free_id < 0 && r->navatars >= r->max_avatars)
         return pnb_err_set(err, "ring: avatar table full (%d avatars), cannot add \"%s\"",
                            r->max_avatars, name);
-    ring_avatar *av = &r->avatars[r->navatars];
+    int id = free_id >= 0 ? free_id : r->navatars++;
+    ring_avatar *av = &r->avatars[id];
     memcpy(av->name, name, len + 1);
     av->next_seq = 0;
-    return r->navatars++;
+    av->in_use = 1;
+    return id;
+}
+
+int pnb_ring_release(pnb_ring *r, int avatar_id, pnb_err *err)
+{
+    if (!avatar_at(r, avatar_id))
+        return pnb_err_set(err, "ring: release of unknown avatar id %d", avatar_id);
+    ring_avatar *av = &r->avatars[avatar_id];
+    av->in_use = 0;
+    av->name[0] = 0;
+    av->next_seq = 0;
+    return 0;
 }
 
 const char *pnb_ring_avatar_name(const pnb_ring *r, int avatar_id)
@@ -155,7 +175,7 @@ const char *pnb_ring_avatar_name(const pnb_ring *r, int avatar_id)
 
 int64_t pnb_ring_append(pnb_ring *r, int avatar_id, const pnb_ring_frame *in, pnb_err *err)
 {
-    if (!r || avatar_id < 0 || avatar_id >= r->navatars)
+    if (!avatar_at(r, avatar_id))
         return pnb_err_set(err, "ring: append to unknown avatar id %d", avatar_id);
     if (!in) return pnb_err_set(err, "ring: append of a NULL frame");
     if (in->nvalues < 0 || in->nvalues > r->max_values)

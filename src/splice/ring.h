@@ -81,16 +81,23 @@ void pnb_ring_free(pnb_ring *r);
 int pnb_ring_capacity(const pnb_ring *r);     /* frames per avatar */
 int pnb_ring_max_values(const pnb_ring *r);
 int pnb_ring_max_avatars(const pnb_ring *r);
-int pnb_ring_avatar_count(const pnb_ring *r); /* avatars in the table (ids 0..count-1) */
+/* Ids handed out so far (0..count-1); a released id among them is free
+ * (pnb_ring_avatar_name gives NULL) until a new name takes it. */
+int pnb_ring_avatar_count(const pnb_ring *r);
 
 /* The id (0 .. max_avatars-1) of the avatar called name; with
  * create_if_missing, a new avatar (empty ring, next seq 0) is added when the
  * name is new.  Returns -1 with err filled when the name is unknown (and
  * not to be created), too long (>= PNB_RING_NAME_MAX bytes) or NULL, or the
- * table is full.  Ids never change for the ring's lifetime. */
+ * table is full.  An avatar keeps its id until it is released; a new name
+ * takes the lowest released id first. */
 int pnb_ring_avatar(pnb_ring *r, const char *name, int create_if_missing, pnb_err *err);
-/* The avatar's name (owned by the ring), or NULL for an unknown id. */
+/* The avatar's name (owned by the ring), or NULL for an unknown or
+ * released id. */
 const char *pnb_ring_avatar_name(const pnb_ring *r, int avatar_id);
+/* Frees avatar_id's slot: its name and frames are gone, and the id is free
+ * for a new name.  0, or -1 for an id not in use. */
+int pnb_ring_release(pnb_ring *r, int avatar_id, pnb_err *err);
 
 /* Copies in->values and the metadata into the avatar's next slot,
  * overwriting its oldest frame when full.  Returns the new frame's seq

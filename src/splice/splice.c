@@ -970,6 +970,20 @@ const float *pnb_splice_advance(pnb_splicer *sp, int id, pnb_splice_state *state
     return out;
 }
 
+void pnb_splice_forget(pnb_splicer *sp, int id)
+{
+    if (id < 0 || id >= PNB_SPLICE_MAX_AVATARS) return;
+    avatar *a = &sp->av[id];
+    /* A job in flight for it is void, as when its layout changes; the next
+     * frame in this slot, of whichever avatar, starts over, live. */
+    if (sp->busy && sp->job.avatar == id) sp->job.avatar = -1;
+    a->layout = -1;
+    a->nvalues = 0;
+    a->frames = a->inputs = 0;
+    memset(&a->stall, 0, sizeof a->stall);
+    enter(a, PNB_SPLICE_LIVE);
+}
+
 int pnb_splice_owes(const pnb_splicer *sp, int id)
 {
     return id >= 0 && id < PNB_SPLICE_MAX_AVATARS && sp->av[id].stall.owed > 0;

@@ -165,6 +165,9 @@ const float *pnb_splice_tick(pnb_splicer *sp, int id, pnb_splice_state *state);
 const float *pnb_splice_advance(pnb_splicer *sp, int id, pnb_splice_state *state);
 /* 1 when the avatar's next input owes its frame to an advance. */
 int pnb_splice_owes(const pnb_splicer *sp, int id);
+/* Forgets avatar id (its slot was freed): a job in flight for it is void,
+ * and the next frame for id starts over as a first frame. */
+void pnb_splice_forget(pnb_splicer *sp, int id);
 
 /* Starts a transition of avatar id into segment seg from phase_frames
  * (frames into the segment at the live rate).  ctx: frames of X1 and X2
