@@ -9,7 +9,12 @@
  * clock of its own that starts when the silence is noticed, never a burst,
  * and for at most cfg.hold_ms after the avatar's last frame), runs the
  * schedule, and is the only other source of frames (through the publish
- * callback).
+ * callback).  Silence is what the loop saw (net/looptime.h): counted to
+ * the last poll of the sockets, never to now, so frames that waited behind
+ * a busy callback go out late, as they came, and are never held in for.
+ * Only after ticks, that is after upstream itself was silent, are its
+ * catch-up frames (less than half a period after the last frame sent)
+ * taken in without being sent again.
  *
  * Passthrough: with model "none", or when the model or the library cannot
  * be loaded (each reason logged once and shown in /status), the bridge

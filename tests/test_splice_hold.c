@@ -11,6 +11,10 @@
  *    (no step of the output larger than a quarter of the cut from the held
  *    pose to the new live one), and the output is live again, bit for bit,
  *    with /status "live".
+ *  - Then a cue (into a clip and back): every recv of the strict client
+ *    holds whole frames, no more than were due since the one before, and
+ *    the output's FrameIndex runs on by one throughout (one frame out per
+ *    frame in, the made frames numbered on from the live index).
  * Every recv from a stall to play's catch-up after it is checked; live
  * frames later on are play's own, which a loaded machine may deliver two
  * at a time, and are only counted. */
@@ -261,17 +265,25 @@ int main(void)
     splice_rig_pump(&r, 4500);
     char again[32];
     avatar_source(r.cport, again, sizeof again);
+    /* A cue: the transition's first frame goes out when the connector is
+     * done, and the input frame it stood for sends nothing, so the strict
+     * client still reads whole frames no faster than due. */
+    size_t sb_cue = r.sb.n, st_cue = st.n;
+    char rep[1024];
+    int cued = bc_control(r.cport, "{\"cmd\":\"cue\",\"segment\":\"kata-a\"}", rep,
+                          sizeof rep) == 0 && strstr(rep, "\"ok\":true") != NULL;
+    splice_rig_pump(&r, 4500); /* 0.5 s into the 2 s clip, the clip, 0.5 s blending back */
     st.stop = 1;
     pthread_join(st.th, NULL);
     splice_rig_stop(&r);
     pc_stop(&play, SIGTERM, 5000);
 
     double cut = r.sd.n > sd0 ? step_deg(held_pose, r.sd.f[sd0].values) : 0, worst = 0;
-    for (size_t i = sb0; i + 1 < r.sb.n; i++) {
+    for (size_t i = sb0; i + 1 < sb_cue; i++) {
         double d = step_deg(r.sb.f[i].values, r.sb.f[i + 1].values);
         if (d > worst) worst = d;
     }
-    const float *last = r.sb.n > sb0 ? r.sb.f[r.sb.n - 1].values : held_pose;
+    const float *last = sb_cue > sb0 ? r.sb.f[sb_cue - 1].values : held_pose;
     int live_again = 0;
     for (size_t i = sd0; i < r.sd.n && !live_again; i++)
         live_again = memcmp(r.sd.f[i].values, last, NV * sizeof(float)) == 0;
@@ -286,6 +298,18 @@ int main(void)
     /* The first frames back: the held pose once more, then the blend, on
      * upstream's clock. */
     if (st.n > back0) check_recvs(&st, st.t[back0], st.t[back0] + 500 * MS, 0, "back");
+    /* Through the cue: into the clip, the clip, and back to live. */
+    /* One frame out per frame in: what the splicer made is numbered on
+     * from the live index, and live takes over at exactly the next index. */
+    size_t steps = 0;
+    for (size_t i = sb_cue + 1; i < r.sb.n; i++)
+        steps += r.sb.f[i].frame_index != r.sb.f[i - 1].frame_index + 1;
+    printf("cue: %zu recvs in the 4.5 s after it, %zu FrameIndex steps other than +1; %s",
+           st.n - st_cue, steps, rep);
+    CHECK(cued);
+    CHECK_INT((int)steps, 0);
+    CHECK(st.n - st_cue > 450);
+    if (st.n > st_cue) check_recvs(&st, st.t[st_cue], st.t[st.n - 1], 0, "cue");
     size_t late = 0;
     for (size_t i = 0; i < st.n; i++) late += st.whole[i] != 1;
     printf("recvs not one whole frame over the whole run (live frames included, which a loaded "
