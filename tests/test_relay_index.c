@@ -16,7 +16,6 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/socket.h>
-#include <sys/stat.h>
 #include <sys/wait.h>
 #include <time.h>
 #include <unistd.h>
@@ -201,9 +200,7 @@ int main(void)
     pnb_jointmap map;
     pnb_err err = {0};
     CHECK_MSG(sf_pn_map(&g_skel, &map, &err) == 0, "pn map: %s", err.msg);
-    snprintf(dir, sizeof dir, "%.900s/relay_index", pc_tmpdir());
-    mkdir(dir, 0755);
-    CHECK_INT(sf_write_library(dir, ""), 0);
+    CHECK_INT(sf_library_dir("relay_index", dir, sizeof dir), 0);
     check_none(dir);
     check_splice(model, dir);
     return check_summary("relay_index");

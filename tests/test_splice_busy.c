@@ -12,14 +12,11 @@
  * upstream silence is still held is test_splice_stall's. */
 #include <errno.h>
 #include <fcntl.h>
-#include <netinet/in.h>
 #include <poll.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/socket.h>
-#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -85,18 +82,8 @@ static void report(const char *what, verdict v, size_t want)
 
 static int connect_nb(int port)
 {
-    int fd = socket(AF_INET, SOCK_STREAM, 0);
-    if (fd < 0) return -1;
-    struct sockaddr_in a;
-    memset(&a, 0, sizeof a);
-    a.sin_family = AF_INET;
-    a.sin_port = htons((uint16_t)port);
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    if (connect(fd, (struct sockaddr *)&a, sizeof a) != 0) {
-        close(fd);
-        return -1;
-    }
-    fcntl(fd, F_SETFL, fcntl(fd, F_GETFL) | O_NONBLOCK);
+    int fd = pc_connect(port, 0);
+    if (fd >= 0) fcntl(fd, F_SETFL, fcntl(fd, F_GETFL) | O_NONBLOCK);
     return fd;
 }
 
@@ -237,9 +224,7 @@ int main(void)
 {
     char model[1024], dir[1024], take[1200];
     if (sf_model_path(model, sizeof model) != 0) return CHECK_SKIP;
-    snprintf(dir, sizeof dir, "%.900s/splice_busy", pc_tmpdir());
-    mkdir(dir, 0755);
-    CHECK_INT(sf_write_library(dir, ""), 0);
+    CHECK_INT(sf_library_dir("splice_busy", dir, sizeof dir), 0);
     snprintf(take, sizeof take, "%s/live.bvh", dir);
     /* 60 s: the whole test runs inside one pass of the loop, so FrameIndex
      * never jumps back. */

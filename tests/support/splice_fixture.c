@@ -1,5 +1,7 @@
 #include "tests/support/splice_fixture.h"
+#include "tests/support/play_client.h"
 
+#include <sys/stat.h>
 #include <unistd.h>
 
 void sf_frame(const pnb_skeleton *s, int f, double rate, int style, float *v)
@@ -103,4 +105,11 @@ int sf_pn_map(pnb_skeleton *skel, pnb_jointmap *map, pnb_err *err)
         sf_resolve(NULL, "pn", mp, sizeof mp, err) != 0)
         return -1;
     return pnb_jointmap_load_bound(mp, skel, map, err);
+}
+
+int sf_library_dir(const char *tag, char *dir, size_t cap)
+{
+    if (snprintf(dir, cap, "%s/%s", pc_tmpdir(), tag) >= (int)cap) return -1;
+    mkdir(dir, 0755);
+    return sf_write_library(dir, "");
 }

@@ -26,6 +26,10 @@ int sf_write_take(const char *path, int frames, double rate, int style, pnb_layo
  * else starts with a comma). */
 int sf_write_library(const char *dir, const char *extra);
 
+/* The folder pc_tmpdir()/tag, made, into dir, with the library above
+ * written into it; 0 or -1. */
+int sf_library_dir(const char *tag, char *dir, size_t cap);
+
 /* Largest bone-length error of a frame on skeleton s (no position
  * channels below the root), cm. */
 double sf_bone_error(const pnb_skeleton *s, const float *v);
