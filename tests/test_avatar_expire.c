@@ -40,18 +40,8 @@ static pnb_skeleton g_skel;
 
 static int send_frame(int fd, const char *name, int k, int style)
 {
-    float v[NV];
-    sf_frame(&g_skel, k, RATE, style, v);
-    pnb_axis_encoder enc;
-    pnb_axis_encoder_init(&enc, PNB_AXIS_BINARY);
-    enc.frame_index = (uint32_t)k;
-    pnb_axis_frame f;
-    memset(&f, 0, sizeof f);
-    snprintf(f.avatar_name, sizeof f.avatar_name, "%s", name);
-    f.nvalues = NV;
-    f.values = v;
     uint8_t buf[4096];
-    long n = pnb_axis_encode(&enc, &f, buf, sizeof buf);
+    long n = sf_encode_binary(&g_skel, name, k, style, (uint32_t)k, buf, sizeof buf);
     return n > 0 && send(fd, buf, (size_t)n, MSG_NOSIGNAL) == n ? 0 : -1;
 }
 
@@ -286,11 +276,11 @@ static void cap_run(const char *dir)
 int main(void)
 {
     char model[1024], dir[1024];
-    if (sf_model_path(model, sizeof model) != 0) return CHECK_SKIP;
-    pnb_jointmap map;
     pnb_err err = {0};
-    CHECK_MSG(sf_pn_map(&g_skel, &map, &err) == 0, "pn map: %s", err.msg);
+    if (sf_model_path(model, sizeof model) != 0) return CHECK_SKIP;
     CHECK_INT(sf_library_dir("avatar_expire", dir, sizeof dir), 0);
+    CHECK_MSG(pnb_skeleton_builtin(&g_skel, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err) == 0, "%s",
+              err.msg);
     cap_run(dir);
     splice_run(model, dir);
     return check_summary("avatar_expire");

@@ -40,17 +40,7 @@ static uint32_t index_of(int k) { return k < 56 ? (uint32_t)(2100 + k) : (uint32
 /* The k-th frame's bytes as upstream writes them, into buf; its length. */
 static long encode_sent(int k, uint8_t *buf, size_t cap)
 {
-    float v[NV];
-    sf_frame(&g_skel, k, RATE, 0, v);
-    pnb_axis_encoder enc;
-    pnb_axis_encoder_init(&enc, PNB_AXIS_BINARY);
-    enc.frame_index = index_of(k);
-    pnb_axis_frame f;
-    memset(&f, 0, sizeof f);
-    snprintf(f.avatar_name, sizeof f.avatar_name, "Looper");
-    f.nvalues = NV;
-    f.values = v;
-    return pnb_axis_encode(&enc, &f, buf, cap);
+    return sf_encode_binary(&g_skel, "Looper", k, 0, index_of(k), buf, cap);
 }
 
 static void sleep_until(uint64_t t)
@@ -196,10 +186,10 @@ static void check_splice(const char *model, const char *library)
 int main(void)
 {
     char model[1024], dir[1024];
-    if (sf_model_path(model, sizeof model) != 0) return CHECK_SKIP;
-    pnb_jointmap map;
     pnb_err err = {0};
-    CHECK_MSG(sf_pn_map(&g_skel, &map, &err) == 0, "pn map: %s", err.msg);
+    if (sf_model_path(model, sizeof model) != 0) return CHECK_SKIP;
+    CHECK_MSG(pnb_skeleton_builtin(&g_skel, PNB_SKEL_PN, PNB_LAYOUT_NODISP, &err) == 0, "%s",
+              err.msg);
     CHECK_INT(sf_library_dir("relay_index", dir, sizeof dir), 0);
     check_none(dir);
     check_splice(model, dir);

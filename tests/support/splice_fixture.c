@@ -1,5 +1,6 @@
 #include "tests/support/splice_fixture.h"
 #include "tests/support/play_client.h"
+#include "src/axis/axis.h"
 
 #include <sys/stat.h>
 #include <unistd.h>
@@ -112,4 +113,21 @@ int sf_library_dir(const char *tag, char *dir, size_t cap)
     if (snprintf(dir, cap, "%s/%s", pc_tmpdir(), tag) >= (int)cap) return -1;
     mkdir(dir, 0755);
     return sf_write_library(dir, "");
+}
+
+long sf_encode_binary(const pnb_skeleton *s, const char *name, int k, int style,
+                      uint32_t index, uint8_t *buf, size_t cap)
+{
+    float v[360]; /* the largest Axis layout */
+    if (s->nchannels > (int)PNB_ARRAY_LEN(v)) return -1;
+    sf_frame(s, k, 120.0, style, v);
+    pnb_axis_encoder enc;
+    pnb_axis_encoder_init(&enc, PNB_AXIS_BINARY);
+    enc.frame_index = index;
+    pnb_axis_frame f;
+    memset(&f, 0, sizeof f);
+    snprintf(f.avatar_name, sizeof f.avatar_name, "%s", name);
+    f.nvalues = s->nchannels;
+    f.values = v;
+    return pnb_axis_encode(&enc, &f, buf, cap);
 }

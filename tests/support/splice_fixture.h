@@ -5,6 +5,7 @@
 #define PNB_TESTS_SPLICE_FIXTURE_H
 
 #include <math.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -25,6 +26,12 @@ int sf_write_take(const char *path, int frames, double rate, int style, pnb_layo
  * of kata-a, plus whatever extra JSON entries `extra` holds (may be "",
  * else starts with a comma). */
 int sf_write_library(const char *dir, const char *extra);
+
+/* Frame k of style `style` on s (sf_frame at 120 fps) as upstream sends
+ * it: a current-header binary frame of avatar name with FrameIndex index,
+ * into buf.  Its length, or -1 when cap is too small. */
+long sf_encode_binary(const pnb_skeleton *s, const char *name, int k, int style,
+                      uint32_t index, uint8_t *buf, size_t cap);
 
 /* The folder pc_tmpdir()/tag, made, into dir, with the library above
  * written into it; 0 or -1. */
