@@ -64,6 +64,7 @@ pkg_check_modules(LIBUV REQUIRED IMPORTED_TARGET libuv)
 pkg_check_modules(CJSON REQUIRED IMPORTED_TARGET libcjson)
 pkg_check_modules(OPENBLAS REQUIRED IMPORTED_TARGET openblas)
 pkg_check_modules(LIBLO REQUIRED IMPORTED_TARGET liblo)
+pkg_check_modules(NATS REQUIRED IMPORTED_TARGET libnats)
 find_library(MATH_LIB m)
 find_package(Threads REQUIRED)
 
@@ -118,6 +119,8 @@ target_link_libraries(pnbnet PUBLIC pnbcore PkgConfig::LIBUV Threads::Threads)
 # headers sit on the system include path, so tests/test_layers.sh, not the
 # include roots, keeps them out of the other layers.
 target_link_libraries(pnbnet PRIVATE PkgConfig::LIBLO)
+# The NATS client is net/nats.c's alone (PRIVATE, as OpenBLAS is the model's).
+target_link_libraries(pnbnet PRIVATE PkgConfig::NATS)
 
 # The viewer's page (net/www/*) is compiled into pnbnet, so the binary serves
 # it with no files at run time; regenerated whenever a file there changes.

@@ -16,6 +16,7 @@
 #include "net/fanout.h"
 #include "net/http.h"
 #include "net/osc.h"
+#include "net/nats.h"
 #include "net/splicer.h"
 #include "net/udp.h"
 #include "net/upstream.h"
@@ -70,6 +71,8 @@ struct net_bridge {
     net_fanout *fan;
     net_udp_out *udp;         /* --send destinations, or NULL */
     net_osc *osc;             /* --osc destinations, or NULL */
+    net_nats *pub;            /* --publish, or NULL */
+    net_nats *nsub;           /* a nats:// upstream's subscription, or NULL */
     net_control *ctl;
     net_http *http;
     net_splicer *splice;
@@ -387,9 +390,13 @@ static void publish_out(net_bridge *b, int id, const pnb_axis_frame *f, const fl
     net_fanout_publish(b->fan, &o, now);
     if (b->udp) net_udp_out_send(b->udp, &o);
     if (b->osc) net_osc_send(b->osc, &o, now);
+    if (b->pub) net_nats_frame(b->pub, &o);
     viewer_publish(b, &o, pnb_splice_source_name(st), now);
     char ev[512];
-    while (net_splicer_next_event(b->splice, ev, sizeof ev)) net_viewer_event(b->http, ev);
+    while (net_splicer_next_event(b->splice, ev, sizeof ev)) {
+        net_viewer_event(b->http, ev);
+        if (b->pub) net_nats_event(b->pub, ev);
+    }
 }
 
 /* A frame the splicer made without input (upstream silent). */
@@ -501,6 +508,21 @@ static void on_connect(void *user, uint64_t n)
     if (n > 1) b->stats.upstream_reconnects++;
 }
 
+/* A nats:// upstream's subscription feeds the upstream's decoder. */
+static void nats_bytes(void *user, const char *data, size_t n)
+{
+    net_bridge *b = user;
+    net_upstream_feed(b->up, data, n);
+}
+
+static void nats_link(void *user, int up)
+{
+    net_bridge *b = user;
+    net_upstream_feed_link(b->up, up);
+}
+
+static cJSON *nats_status(void *user) { return net_bridge_status_json(user); }
+
 /* ---- status ---------------------------------------------------------------- */
 
 static double avatar_fps(net_bridge *b, int id, uint64_t now)
@@ -533,7 +555,8 @@ cJSON *net_bridge_status_json(net_bridge *b)
     cJSON_AddNumberToObject(o, "uptime_s", (double)(now - b->started_ns) * 1e-9);
 
     cJSON *up = cJSON_AddObjectToObject(o, "upstream");
-    add_endpoint_str(up, "address", b->cfg.upstream.host, b->cfg.upstream.port);
+    if (b->nsub) cJSON_AddStringToObject(up, "address", net_nats_address(b->nsub));
+    else add_endpoint_str(up, "address", b->cfg.upstream.host, b->cfg.upstream.port);
     net_up_state st = b->up ? net_upstream_state(b->up) : NET_UP_DISCONNECTED;
     cJSON_AddStringToObject(up, "state", net_up_state_name(st));
     if (st == NET_UP_UNDECODABLE) {
@@ -611,6 +634,8 @@ cJSON *net_bridge_status_json(net_bridge *b)
         cJSON_AddNumberToObject(u, "dropped_send", (double)os->dropped_send);
         cJSON_AddNumberToObject(u, "skipped", (double)os->skipped);
     }
+    if (b->pub) net_nats_status_json(b->pub, o, "nats_publish");
+    if (b->nsub) net_nats_status_json(b->nsub, o, "nats_upstream");
     cJSON_AddNumberToObject(o, "drops", (double)b->stats.client_drops);
     cJSON *d = cJSON_AddObjectToObject(o, "disconnects");
     for (int r = 0; r < NET_DISC_NREASONS; r++)
@@ -725,6 +750,9 @@ char *net_bridge_metrics_text(net_bridge *b)
     sb_printf(&sb, "pnb_forward_latency_seconds_sum %.9g\n", s->latency_sum_s);
     sb_printf(&sb, "pnb_forward_latency_seconds_count %llu\n",
               (unsigned long long)s->latency_count);
+    char nm[2048];
+    if (b->pub && net_nats_metrics(b->pub, nm, sizeof nm)) sb_printf(&sb, "%s", nm);
+    if (b->nsub && net_nats_metrics(b->nsub, nm, sizeof nm)) sb_printf(&sb, "%s", nm);
     if (sb.oom) {
         free(sb.p);
         return NULL;
@@ -770,6 +798,16 @@ void net_bridge_stop(net_bridge *b)
         b->pending++;
         net_osc_close(b->osc, on_module_closed, b);
         b->osc = NULL;
+    }
+    if (b->pub) {
+        b->pending++;
+        net_nats_close(b->pub, on_module_closed, b);
+        b->pub = NULL;
+    }
+    if (b->nsub) {
+        b->pending++;
+        net_nats_close(b->nsub, on_module_closed, b);
+        b->nsub = NULL;
     }
     if (b->splice) {
         b->pending++;
@@ -930,12 +968,23 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
         b->osc = NULL;
         goto fail;
     }
+    if (b->cfg.publish[0] && net_nats_start(&b->pub, &b->loop, b->cfg.publish, b->cfg.nats_creds,
+                                            0, "publish", &(net_nats_cbs){b, nats_status, NULL,
+                                                                          NULL},
+                                            lg, err) != 0)
+        goto fail;
     net_upstream_cbs cbs = {b, on_frame, on_state, on_connect, on_invalid};
-    if ((b->cfg.upstream_udp ? net_upstream_start_udp : net_upstream_start)(
-            &b->up, &b->loop, b->cfg.upstream.host, b->cfg.upstream.port, &cbs, err) != 0) {
+    if ((b->cfg.upstream_nats  ? net_upstream_start_feed
+         : b->cfg.upstream_udp ? net_upstream_start_udp
+                               : net_upstream_start)(&b->up, &b->loop, b->cfg.upstream.host,
+                                                     b->cfg.upstream.port, &cbs, err) != 0) {
         b->up = NULL;
         goto fail;
     }
+    if (b->cfg.upstream_nats &&
+        net_nats_start(&b->nsub, &b->loop, b->cfg.upstream_url, b->cfg.nats_creds, 1, "upstream",
+                       &(net_nats_cbs){b, NULL, nats_bytes, nats_link}, lg, err) != 0)
+        goto fail;
     if (b->hooks.on_ready) b->hooks.on_ready(b->hooks.user, b);
     rc = 0;
     goto run;

@@ -329,6 +329,33 @@ int net_upstream_start_udp(net_upstream **out, uv_loop_t *loop, const char *host
     return 0;
 }
 
+int net_upstream_start_feed(net_upstream **out, uv_loop_t *loop, const char *host, int port,
+                            const net_upstream_cbs *cbs, pnb_err *err)
+{
+    /* The feeder owns the connection, so nothing here connects or retries. */
+    return upstream_new(out, loop, host, port, cbs, err);
+}
+
+void net_upstream_feed(net_upstream *u, const char *data, size_t n)
+{
+    if (!u->closing) take_bytes(u, data, n);
+}
+
+void net_upstream_feed_link(net_upstream *u, int up)
+{
+    if (u->closing) return;
+    if (!up) {
+        pnb_axis_decoder_reset(u->dec);
+        u->frames_this_conn = 0;
+        net_undec_reset(&u->watch);
+        set_state(u, NET_UP_DISCONNECTED);
+        return;
+    }
+    u->connections++;
+    if (u->cbs.on_connect) u->cbs.on_connect(u->cbs.user, u->connections);
+    set_state(u, NET_UP_CONNECTING);
+}
+
 net_up_state net_upstream_state(const net_upstream *u) { return u->state; }
 const pnb_axis_stats *net_upstream_decoder_stats(const net_upstream *u)
 {

@@ -38,6 +38,18 @@ int net_upstream_start(net_upstream **out, uv_loop_t *loop, const char *host, in
 int net_upstream_start_udp(net_upstream **out, uv_loop_t *loop, const char *host, int port,
                            const net_upstream_cbs *cbs, pnb_err *err);
 
+/* The same for bytes another module receives (net/nats.h): nothing is
+ * opened; host:port names the source in messages.  The feeder hands each
+ * message to net_upstream_feed and says when its link comes and goes. */
+int net_upstream_start_feed(net_upstream **out, uv_loop_t *loop, const char *host, int port,
+                            const net_upstream_cbs *cbs, pnb_err *err);
+/* Decodes n bytes, as if read from a connection (a message holds whole
+ * frames; several messages are one stream, as UDP datagrams are). */
+void net_upstream_feed(net_upstream *u, const char *data, size_t n);
+/* The feeder's link came (1: a new connection, counted) or went (0: the
+ * decoder starts afresh, the state is disconnected). */
+void net_upstream_feed_link(net_upstream *u, int up);
+
 net_up_state net_upstream_state(const net_upstream *u);
 /* The decoder's counters (skipped bytes, rejected frames, ...). */
 const pnb_axis_stats *net_upstream_decoder_stats(const net_upstream *u);

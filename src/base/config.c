@@ -9,6 +9,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "src/base/natsurl.h"
 #include "src/base/parse.h"
 
 static void set_endpoint(pnb_endpoint *e, const char *host, int port)
@@ -233,9 +234,45 @@ const char *pnb_log_level_name(pnb_log_level l)
     return (unsigned)l < PNB_ARRAY_LEN(level_names) ? level_names[l] : "?";
 }
 
+/* "upstream" "nats://...": the server goes into upstream (for messages and
+ * /status), the whole address into upstream_url. */
+static int set_nats_upstream(pnb_config *c, const char *v, pnb_err *err)
+{
+    pnb_nats_url u;
+    if (strlen(v) >= sizeof c->upstream_url) return pnb_err_set(err, "upstream: address too long");
+    if (pnb_nats_url_parse("upstream", v, &u, err) != 0) return -1;
+    c->upstream_udp = 0;
+    c->upstream_nats = 1;
+    snprintf(c->upstream_url, sizeof c->upstream_url, "%s", v);
+    set_endpoint(&c->upstream, u.host, u.port);
+    return 0;
+}
+
+/* "publish" (a NATS address, or "off") and "nats_creds" (a file). */
+static int set_nats_key(pnb_config *c, const char *key, const char *v, pnb_err *err)
+{
+    int publish = strcmp(key, "publish") == 0;
+    char *dst = publish ? c->publish : c->nats_creds;
+    size_t cap = publish ? sizeof c->publish : sizeof c->nats_creds;
+    if (strcmp(v, "off") == 0 || !*v) {
+        dst[0] = '\0';
+        return 0;
+    }
+    if (strlen(v) >= cap) return pnb_err_set(err, "%s: too long", key);
+    pnb_nats_url u;
+    if (publish && pnb_nats_url_parse(key, v, &u, err) != 0) return -1;
+    snprintf(dst, cap, "%s", v);
+    return 0;
+}
+
 int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
 {
+    if (strcmp(key, "upstream") == 0 && pnb_nats_url_is(v)) return set_nats_upstream(c, v, err);
+    if (strcmp(key, "publish") == 0 || strcmp(key, "nats_creds") == 0)
+        return set_nats_key(c, key, v, err);
     if (strcmp(key, "upstream") == 0) {
+        c->upstream_nats = 0;
+        c->upstream_url[0] = '\0';
         c->upstream_udp = strncmp(v, "udp://", 6) == 0;
         return parse_endpoint(key, c->upstream_udp ? v + 6 : v, 0, &c->upstream, err);
     }
@@ -393,7 +430,8 @@ static int is_known_key(const char *k)
                                  "blend_ms", "lookahead_ms", "hold_ms", "avatar_expire_ms",
                                  "avatar_new_per_s", "transition_start", "mirror", "reverse",
                                  "gate", "arm", "send", "schedule", "schedule_repeat", "osc",
-                                 "osc_rate", "osc_format", "osc_datagram", "http_allow_host"};
+                                 "osc_rate", "osc_format", "osc_datagram", "http_allow_host",
+                                 "publish", "nats_creds"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
         if (strcmp(k, keys[i]) == 0) return 1;
     return 0;
@@ -612,6 +650,18 @@ char *pnb_config_to_json(const pnb_config *c)
         snprintf(buf, sizeof buf, "udp://%s", u->valuestring);
         cJSON_SetValuestring(u, buf);
     }
+    /* NATS addresses with the password hidden: /status shows this. */
+    pnb_nats_url nu;
+    char shown[PNB_CONFIG_URL_MAX];
+    if (c->upstream_nats && pnb_nats_url_parse("upstream", c->upstream_url, &nu, NULL) == 0) {
+        pnb_nats_url_display(&nu, shown, sizeof shown);
+        cJSON_SetValuestring(cJSON_GetObjectItemCaseSensitive(o, "upstream"), shown);
+    }
+    shown[0] = '\0';
+    if (c->publish[0] && pnb_nats_url_parse("publish", c->publish, &nu, NULL) == 0)
+        pnb_nats_url_display(&nu, shown, sizeof shown);
+    cJSON_AddStringToObject(o, "publish", shown[0] ? shown : "off");
+    cJSON_AddStringToObject(o, "nats_creds", c->nats_creds);
     char lt[PNB_HOST_MAX + 32];
     cJSON *l = cJSON_AddArrayToObject(o, "listen");
     for (int i = 0; i < c->nlisten; i++)

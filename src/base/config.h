@@ -17,6 +17,7 @@
 #define PNB_HOST_MAX 256
 #define PNB_TOKEN_MAX 256
 #define PNB_PATH_MAX 4096
+#define PNB_CONFIG_URL_MAX 1024  /* a NATS address (src/base/natsurl.h) */
 
 typedef enum pnb_listen_kind { PNB_LISTEN_TEXT = 0, PNB_LISTEN_BINARY = 1 } pnb_listen_kind;
 
@@ -56,6 +57,11 @@ typedef struct pnb_cue_at {
 typedef struct pnb_config {
     pnb_endpoint upstream;     /* default 127.0.0.1:7001, never "off" */
     int upstream_udp;          /* 1: "udp://HOST:PORT", datagrams received there */
+    int upstream_nats;         /* 1: "nats://..." or "tls://...": a bridge's published
+                                  stream, read from NATS (upstream holds its server) */
+    char upstream_url[PNB_CONFIG_URL_MAX]; /* that address as given */
+    char publish[PNB_CONFIG_URL_MAX]; /* "publish": NATS address to publish to, "" none */
+    char nats_creds[PNB_PATH_MAX]; /* "nats_creds": NATS credentials file, "" none */
     int nsend;                 /* UDP destinations ("send" "udp:HOST:PORT[:KIND]") */
     pnb_listen send[PNB_CONFIG_MAX_SEND];
     int nosc;                  /* OSC destinations ("osc" "HOST:PORT[@HZ]"), net/osc.h */

@@ -19,7 +19,8 @@ static const char usage[] =
     "\n"
     "Options (the command line wins over --config):\n"
     "  --upstream HOST:PORT     Axis Neuron's BVH port (default 127.0.0.1:7001);\n"
-    "                           udp://HOST:PORT takes its UDP broadcast there\n"
+    "                           udp://HOST:PORT takes its UDP broadcast there;\n"
+    "                           nats://HOST:PORT[/PREFIX] another bridge's --publish\n"
     "  --listen KIND:HOST:PORT  a downstream listener, KIND text or binary;\n"
     "                           repeatable; 'off' for none (default\n"
     "                           text:0.0.0.0:7002 and binary:0.0.0.0:7003)\n"
@@ -36,6 +37,12 @@ static const char usage[] =
     "                           channel order (default) or as w, x, y, z\n"
     "  --osc-datagram BYTES     the largest OSC datagram; a frame is split into\n"
     "                           more bundles beyond it (512 to 65507, default 1472)\n"
+    "  --publish nats://[USER:PASS@]HOST:PORT[/PREFIX]\n"
+    "                           publish to NATS: frames on PREFIX.AVATAR.frames,\n"
+    "                           events on PREFIX.AVATAR.events, status on\n"
+    "                           PREFIX.status (prefix pnbridge; tls:// for TLS)\n"
+    "  --nats-creds FILE        NATS credentials (a .creds file) for --publish and\n"
+    "                           a nats:// upstream\n"
     "  --control HOST:PORT|off  the JSON control channel (default 127.0.0.1:7010)\n"
     "  --control-token TOKEN    require {\"cmd\":\"auth\",\"token\":...} first; needed\n"
     "                           for a control channel off loopback\n"
@@ -92,7 +99,7 @@ enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
     OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND,
     OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM, OPT_GATE, OPT_ALLOW_HOST,
-    OPT_EXPIRE
+    OPT_EXPIRE, OPT_PUBLISH, OPT_CREDS
 };
 
 static const struct option opts[] = {
@@ -103,6 +110,8 @@ static const struct option opts[] = {
     {"osc-rate", required_argument, NULL, OPT_OSC_RATE},
     {"osc-format", required_argument, NULL, OPT_OSC_FORMAT},
     {"osc-datagram", required_argument, NULL, OPT_OSC_DATAGRAM},
+    {"publish", required_argument, NULL, OPT_PUBLISH},
+    {"nats-creds", required_argument, NULL, OPT_CREDS},
     {"control", required_argument, NULL, 'c'},
     {"control-token", required_argument, NULL, 't'},
     {"http", required_argument, NULL, 'H'},
@@ -141,6 +150,8 @@ static const char *key_for(int c)
     case OPT_OSC_RATE: return "osc_rate";
     case OPT_OSC_FORMAT: return "osc_format";
     case OPT_OSC_DATAGRAM: return "osc_datagram";
+    case OPT_PUBLISH: return "publish";
+    case OPT_CREDS: return "nats_creds";
     case 'c': return "control";
     case 't': return "control_token";
     case 'H': return "http";

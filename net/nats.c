@@ -1,0 +1,384 @@
+/* NATS publisher and subscriber on the bridge's loop. */
+#include "net/nats.h"
+
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+/* The adapter defines its functions in the header, so it is included in
+ * this one file only. */
+#include <nats/adapters/libuv.h>
+#include <nats/nats.h>
+
+#include "src/base/natsurl.h"
+
+/* Unsent bytes past which a frame is dropped rather than queued: about
+ * 0.3 s of one avatar's 1.5 KB binary frames at 120 fps.  Live motion that
+ * arrives late is worth less than the next frame on time. */
+#define PENDING_MAX (64 * 1024)
+#define LINK_MS 50              /* how often the connection's state is looked at */
+#define STATUS_MS 1000
+#define CONNECT_TIMEOUT_MS 2000
+#define RECONNECT_WAIT_MS 250
+#define PING_MS 1000            /* a silent server is given up after 3 pings */
+#define SUB_MSGS_MAX 4096       /* the subscription's own bound, in messages */
+#define SUB_BYTES_MAX (8 * 1024 * 1024)
+#define FRAME_MAX 65536
+
+struct net_nats {
+    uv_loop_t *loop;
+    natsOptions *opts;
+    natsConnection *nc;
+    natsSubscription *sub;
+    natsStatistics *nstats;
+    pnb_nats_url url;
+    char shown[PNB_NATS_URL_MAX];
+    char role[16];
+    int subscribe;
+    net_nats_cbs cbs;
+    net_logger lg;
+    net_nats_stats stats;
+    natsConnStatus last;         /* the state seen by the link timer */
+    uint64_t lib_reconnects;     /* the library's count when last looked at */
+    pnb_axis_encoder enc;
+
+    uv_timer_t link, status;
+    uv_check_t drain;            /* subscriber: after each poll, the messages read */
+    int open_handles;
+    int closing;
+    net_done done;
+    uint8_t buf[FRAME_MAX];
+};
+
+static const char *conn_state_name(natsConnStatus s)
+{
+    switch (s) {
+    case NATS_CONN_STATUS_CONNECTED: return "connected";
+    case NATS_CONN_STATUS_CONNECTING: return "connecting";
+    case NATS_CONN_STATUS_RECONNECTING: return "reconnecting";
+    case NATS_CONN_STATUS_CLOSED: return "closed";
+    default: return "disconnected";
+    }
+}
+
+/* The library's reason for the last failure, for one log line. */
+static const char *last_error(natsStatus s)
+{
+    const char *text = nats_GetLastError(NULL);
+    return text && *text ? text : natsStatus_GetText(s);
+}
+
+/* ---- state --------------------------------------------------------------- */
+
+static void on_link_timer(uv_timer_t *t)
+{
+    net_nats *n = t->data;
+    natsConnStatus s = natsConnection_Status(n->nc);
+    uint64_t rc = n->lib_reconnects;
+    if (natsConnection_GetStats(n->nc, n->nstats) == NATS_OK)
+        natsStatistics_GetCounts(n->nstats, NULL, NULL, NULL, NULL, &rc);
+    int was = n->last == NATS_CONN_STATUS_CONNECTED;
+    int is = s == NATS_CONN_STATUS_CONNECTED;
+    /* A reconnect quicker than the timer shows only in the count: it is
+     * still a new connection, whose stream starts afresh. */
+    int bounced = was && is && rc != n->lib_reconnects;
+    n->lib_reconnects = rc;
+    n->stats.reconnects = rc;
+    if (s == n->last && !bounced) return;
+    net_log(&n->lg, is ? PNB_LOG_INFO : PNB_LOG_WARN, "%s %s: %s -> %s", n->role, n->shown,
+            conn_state_name(bounced ? NATS_CONN_STATUS_DISCONNECTED : n->last),
+            conn_state_name(s));
+    n->last = s;
+    n->stats.connected = is;
+    if (!n->cbs.on_link) return;
+    if (bounced || (was && !is)) n->cbs.on_link(n->cbs.user, 0);
+    if (is) n->cbs.on_link(n->cbs.user, 1);
+}
+
+/* ---- publisher ----------------------------------------------------------- */
+
+/* subject = PREFIX.TOKEN(name).leaf */
+static void subject_of(const net_nats *n, const char *name, const char *leaf, char *out,
+                       size_t cap)
+{
+    char tok[PNB_NATS_TOKEN_MAX];
+    pnb_nats_token(name, tok, sizeof tok);
+    snprintf(out, cap, "%s.%s.%s", n->url.prefix, tok, leaf);
+}
+
+/* Publishes len bytes on subject unless the connection is away or behind,
+ * then hands what is buffered to the socket at once (it does not block:
+ * what the socket cannot take is left for the library's write event). */
+static int publish(net_nats *n, const char *subject, const void *data, size_t len)
+{
+    if (natsConnection_Status(n->nc) != NATS_CONN_STATUS_CONNECTED ||
+        natsConnection_Buffered(n->nc) > PENDING_MAX || len > FRAME_MAX) {
+        n->stats.dropped++;
+        return -1;
+    }
+    if (natsConnection_Publish(n->nc, subject, data, (int)len) != NATS_OK) {
+        n->stats.dropped++;
+        return -1;
+    }
+    n->stats.published++;
+    natsConnection_ProcessWriteEvent(n->nc);
+    return 0;
+}
+
+void net_nats_frame(net_nats *n, const pnb_axis_frame *f)
+{
+    if (n->closing || n->subscribe) return;
+    const void *data;
+    size_t len;
+    /* As the fan-out makes a binary client's bytes: upstream's own when
+     * they are binary, else encoded (keeping a frame index given). */
+    if (f->raw && f->format != PNB_AXIS_TEXT) {
+        data = f->raw;
+        len = f->raw_len;
+    } else {
+        if (f->has_frame_index) n->enc.frame_index = f->frame_index;
+        long k = pnb_axis_encode(&n->enc, f, n->buf, sizeof n->buf);
+        if (k <= 0) {
+            n->stats.dropped++;
+            return;
+        }
+        data = n->buf;
+        len = (size_t)k;
+    }
+    char subject[PNB_NATS_PREFIX_MAX + PNB_NATS_TOKEN_MAX + 16];
+    subject_of(n, f->avatar_name, "frames", subject, sizeof subject);
+    publish(n, subject, data, len);
+}
+
+void net_nats_event(net_nats *n, const char *json)
+{
+    if (n->closing || n->subscribe) return;
+    cJSON *ev = cJSON_Parse(json);
+    const cJSON *av = cJSON_GetObjectItemCaseSensitive(ev, "avatar");
+    char subject[PNB_NATS_PREFIX_MAX + PNB_NATS_TOKEN_MAX + 16];
+    subject_of(n, cJSON_IsString(av) ? av->valuestring : "", "events", subject, sizeof subject);
+    cJSON_Delete(ev);
+    publish(n, subject, json, strlen(json));
+}
+
+static void on_status_timer(uv_timer_t *t)
+{
+    net_nats *n = t->data;
+    if (!n->cbs.status) return;
+    cJSON *o = n->cbs.status(n->cbs.user);
+    char *text = o ? cJSON_PrintUnformatted(o) : NULL;
+    cJSON_Delete(o);
+    if (!text) return;
+    char subject[PNB_NATS_PREFIX_MAX + 16];
+    snprintf(subject, sizeof subject, "%s.status", n->url.prefix);
+    publish(n, subject, text, strlen(text));
+    free(text);
+}
+
+/* ---- subscriber ---------------------------------------------------------- */
+
+/* The adapter reads the socket in the poll phase; what it read waits in
+ * the synchronous subscription, taken here in the same loop iteration, so
+ * no message crosses a thread. */
+static void on_drain(uv_check_t *h)
+{
+    net_nats *n = h->data;
+    int msgs = 0;
+    natsMsg *m = NULL;
+    while (!n->closing && natsSubscription_GetPending(n->sub, &msgs, NULL) == NATS_OK &&
+           msgs > 0 && natsSubscription_NextMsg(&m, n->sub, 0) == NATS_OK) {
+        n->stats.received++;
+        if (n->cbs.on_bytes)
+            n->cbs.on_bytes(n->cbs.user, natsMsg_GetData(m), (size_t)natsMsg_GetDataLength(m));
+        natsMsg_Destroy(m);
+        m = NULL;
+    }
+    int64_t lost = 0;
+    if (natsSubscription_GetDropped(n->sub, &lost) == NATS_OK) n->stats.lost = lost;
+}
+
+/* ---- life cycle ---------------------------------------------------------- */
+
+static natsStatus set_options(net_nats *n, const char *creds_file)
+{
+    char server[PNB_HOST_MAX + 32];
+    pnb_nats_url_server(&n->url, server, sizeof server);
+    natsStatus s = natsOptions_Create(&n->opts);
+    if (s == NATS_OK) s = natsOptions_SetURL(n->opts, server);
+    if (s == NATS_OK && n->url.user[0])
+        s = natsOptions_SetUserInfo(n->opts, n->url.user, n->url.pass);
+    if (s == NATS_OK && creds_file && *creds_file)
+        s = natsOptions_SetUserCredentialsFromFiles(n->opts, creds_file, NULL);
+    if (s == NATS_OK && n->url.tls) s = natsOptions_SetSecure(n->opts, true);
+    if (s == NATS_OK) s = natsOptions_SetTimeout(n->opts, CONNECT_TIMEOUT_MS);
+    if (s == NATS_OK) s = natsOptions_SetMaxReconnect(n->opts, -1);
+    if (s == NATS_OK) s = natsOptions_SetReconnectWait(n->opts, RECONNECT_WAIT_MS);
+    if (s == NATS_OK) s = natsOptions_SetPingInterval(n->opts, PING_MS);
+    if (s == NATS_OK) s = natsOptions_SetMaxPingsOut(n->opts, 3);
+    /* While reconnecting the library would keep what is published; frames
+     * are dropped before they get there, and this bounds what slips by. */
+    if (s == NATS_OK) s = natsOptions_SetReconnectBufSize(n->opts, PENDING_MAX);
+    if (s == NATS_OK) s = natsOptions_SetNoEcho(n->opts, true);
+    if (s == NATS_OK)
+        s = natsOptions_SetEventLoop(n->opts, n->loop, natsLibuv_Attach, natsLibuv_Read,
+                                     natsLibuv_Write, natsLibuv_Detach);
+    return s;
+}
+
+int net_nats_start(net_nats **out, uv_loop_t *loop, const char *url, const char *creds_file,
+                   int subscribe, const char *role, const net_nats_cbs *cbs, net_logger lg,
+                   pnb_err *err)
+{
+    *out = NULL;
+    net_nats *n = calloc(1, sizeof *n);
+    if (!n) return pnb_err_set(err, "out of memory");
+    if (pnb_nats_url_parse(role, url, &n->url, err) != 0) goto fail_free;
+    if (creds_file && *creds_file && access(creds_file, R_OK) != 0) {
+        pnb_err_set(err, "%s: cannot read the NATS credentials file '%.200s'", role, creds_file);
+        goto fail_free;
+    }
+    pnb_nats_url_display(&n->url, n->shown, sizeof n->shown);
+    snprintf(n->role, sizeof n->role, "%s", role);
+    n->loop = loop;
+    n->subscribe = subscribe;
+    n->cbs = *cbs;
+    n->lg = lg;
+    pnb_axis_encoder_init(&n->enc, PNB_AXIS_BINARY);
+
+    natsLibuv_Init();
+    natsLibuv_SetThreadLocalLoop(loop);
+    natsStatus s = set_options(n, creds_file);
+    if (s == NATS_OK) s = natsStatistics_Create(&n->nstats);
+    if (s != NATS_OK) {
+        pnb_err_set(err, "%s %s: %s", role, n->shown, last_error(s));
+        goto fail;
+    }
+    s = natsConnection_Connect(&n->nc, n->opts);
+    if (s != NATS_OK) {
+        pnb_err_set(err, "%s: cannot connect to NATS at %s: %s", role, n->shown, last_error(s));
+        goto fail;
+    }
+    if (subscribe) {
+        char subject[PNB_NATS_PREFIX_MAX + 16];
+        snprintf(subject, sizeof subject, "%s.*.frames", n->url.prefix);
+        s = natsConnection_SubscribeSync(&n->sub, n->nc, subject);
+        if (s == NATS_OK) s = natsSubscription_SetPendingLimits(n->sub, SUB_MSGS_MAX, SUB_BYTES_MAX);
+        if (s != NATS_OK) {
+            pnb_err_set(err, "%s %s: cannot subscribe to %s: %s", role, n->shown, subject,
+                        last_error(s));
+            goto fail;
+        }
+        uv_check_init(loop, &n->drain);
+        n->drain.data = n;
+        n->open_handles++;
+        uv_check_start(&n->drain, on_drain);
+    }
+    uv_timer_init(loop, &n->link);
+    uv_timer_init(loop, &n->status);
+    n->link.data = n->status.data = n;
+    n->open_handles += 2;
+    n->last = NATS_CONN_STATUS_CONNECTED;
+    n->stats.connected = 1;
+    uv_timer_start(&n->link, on_link_timer, LINK_MS, LINK_MS);
+    if (!subscribe) uv_timer_start(&n->status, on_status_timer, STATUS_MS, STATUS_MS);
+    net_log(&lg, PNB_LOG_INFO, "%s %s: connected", role, n->shown);
+    if (n->cbs.on_link) n->cbs.on_link(n->cbs.user, 1);
+    *out = n;
+    return 0;
+
+fail:
+    if (n->sub) natsSubscription_Destroy(n->sub);
+    if (n->nc) {
+        natsConnection_Close(n->nc);
+        natsConnection_Destroy(n->nc);
+    }
+    natsStatistics_Destroy(n->nstats);
+    natsOptions_Destroy(n->opts);
+fail_free:
+    free(n);
+    return -1;
+}
+
+const net_nats_stats *net_nats_get_stats(const net_nats *n) { return &n->stats; }
+const char *net_nats_address(const net_nats *n) { return n->shown; }
+
+void net_nats_status_json(const net_nats *n, cJSON *o, const char *key)
+{
+    cJSON *j = cJSON_AddObjectToObject(o, key);
+    cJSON_AddStringToObject(j, "address", n->shown);
+    cJSON_AddBoolToObject(j, "connected", n->stats.connected);
+    if (n->subscribe) {
+        cJSON_AddNumberToObject(j, "received", (double)n->stats.received);
+        cJSON_AddNumberToObject(j, "lost", (double)n->stats.lost);
+    } else {
+        cJSON_AddNumberToObject(j, "published", (double)n->stats.published);
+        cJSON_AddNumberToObject(j, "dropped", (double)n->stats.dropped);
+    }
+    cJSON_AddNumberToObject(j, "reconnects", (double)n->stats.reconnects);
+}
+
+/* Appends one metric (its HELP, TYPE and value lines) to out at *len. */
+static void metric(char *out, size_t cap, size_t *len, const char *role, const char *name,
+                   const char *type, const char *help, long long value)
+{
+    if (*len + 1 >= cap) return;
+    int k = snprintf(out + *len, cap - *len,
+                     "# HELP pnb_nats_%s_%s %s\n# TYPE pnb_nats_%s_%s %s\npnb_nats_%s_%s %lld\n",
+                     role, name, help, role, name, type, role, name, value);
+    if (k > 0) *len += (size_t)k;
+    if (*len >= cap) *len = cap - 1;
+}
+
+size_t net_nats_metrics(const net_nats *n, char *out, size_t cap)
+{
+    size_t len = 0;
+    if (cap) out[0] = '\0';
+    const char *r = n->role;
+    if (n->subscribe) {
+        metric(out, cap, &len, r, "received_total", "counter", "Frames taken from NATS.",
+               (long long)n->stats.received);
+        metric(out, cap, &len, r, "lost_total", "counter",
+               "Messages the NATS client dropped for a slow reader.", (long long)n->stats.lost);
+    } else {
+        metric(out, cap, &len, r, "published_total", "counter", "Messages published to NATS.",
+               (long long)n->stats.published);
+        metric(out, cap, &len, r, "dropped_total", "counter",
+               "Frames not published: NATS away or behind.", (long long)n->stats.dropped);
+    }
+    metric(out, cap, &len, r, "connected", "gauge", "1 while connected to NATS.",
+           n->stats.connected);
+    metric(out, cap, &len, r, "reconnects_total", "counter", "NATS connections after the first.",
+           (long long)n->stats.reconnects);
+    return len;
+}
+
+static void on_closed(uv_handle_t *h)
+{
+    net_nats *n = h->data;
+    if (--n->open_handles > 0) return;
+    net_done d = n->done;
+    free(n);
+    net_done_run(d);
+}
+
+void net_nats_close(net_nats *n, void (*done)(void *arg), void *arg)
+{
+    if (!n) {
+        net_done_run((net_done){done, arg});
+        return;
+    }
+    if (!net_close_begin(&n->closing, &n->done, done, arg)) return;
+    /* The connection's own handles (the adapter's) close on the loop after
+     * this; nothing of n is reached by the library once it is closed. */
+    if (n->sub) natsSubscription_Destroy(n->sub);
+    natsConnection_Close(n->nc);
+    natsConnection_Destroy(n->nc);
+    natsStatistics_Destroy(n->nstats);
+    natsOptions_Destroy(n->opts);
+    n->sub = NULL;
+    n->nc = NULL;
+    uv_close((uv_handle_t *)&n->link, on_closed);
+    uv_close((uv_handle_t *)&n->status, on_closed);
+    if (n->subscribe) uv_close((uv_handle_t *)&n->drain, on_closed);
+}

@@ -1,0 +1,314 @@
+/* Two bridges through a real nats-server: A reads `pnbridge play` and
+ * publishes (--publish), B takes A's stream from NATS as its upstream and
+ * serves a text client.  Checked:
+ *   1 B's client gets A's client's frames: the same avatar, the same values
+ *     float for float, in the same order, none missing;
+ *   2 nats-server killed for 3 s and started again: both bridges reconnect
+ *     by themselves, B's frames match A's again, A counts the frames it
+ *     could not publish and both count the reconnect; meanwhile A's client
+ *     is not held up (its delay behind a direct client of play, p99, is
+ *     measured and bounded);
+ *   3 a bad NATS address is refused with one error line.
+ * Skips without nats-server or the shared data. */
+#include <cjson/cJSON.h>
+
+#include "tests/support/check.h"
+#include "tests/support/play_client.h"
+
+#define OUTAGE_MS 3000
+#define DELAY_P99_MAX_MS 25.0  /* A's client behind play's, while NATS is away */
+
+static const char *take_path(char *buf, size_t cap)
+{
+    const char *d = getenv("PNB_SHARED_DATA");
+    snprintf(buf, cap, "%s/axis-neuron/goldnotch-take-120fps-nodisp.bvh", d ? d : "../shared/data");
+    return access(buf, R_OK) == 0 ? buf : NULL;
+}
+
+static int have_nats_server(void)
+{
+    return system("command -v nats-server >/dev/null 2>&1") == 0;
+}
+
+/* GET path from 127.0.0.1:port (HTTP/1.0: the server closes), parsed as
+ * JSON; NULL on any failure. */
+static cJSON *get_json(int port, const char *path)
+{
+    int fd = pc_connect(port, 0);
+    if (fd < 0) return NULL;
+    char req[256], buf[262144];
+    int n = snprintf(req, sizeof req, "GET %s HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n", path);
+    size_t len = 0;
+    if (write(fd, req, (size_t)n) == n) {
+        struct pollfd p = {fd, POLLIN, 0};
+        ssize_t r;
+        while (len + 1 < sizeof buf && poll(&p, 1, 3000) > 0 &&
+               (r = read(fd, buf + len, sizeof buf - len - 1)) > 0)
+            len += (size_t)r;
+    }
+    close(fd);
+    buf[len] = 0;
+    const char *body = strstr(buf, "\r\n\r\n");
+    return body ? cJSON_Parse(body + 4) : NULL;
+}
+
+/* status[obj][key] as a number, -1 when absent. */
+static double status_num(int port, const char *obj, const char *key)
+{
+    cJSON *s = get_json(port, "/status");
+    const cJSON *o = cJSON_GetObjectItemCaseSensitive(s, obj);
+    const cJSON *v = cJSON_GetObjectItemCaseSensitive(o, key);
+    double r = cJSON_IsNumber(v) ? v->valuedouble : cJSON_IsBool(v) ? cJSON_IsTrue(v) : -1;
+    cJSON_Delete(s);
+    return r;
+}
+
+static int same_frame(const pc_frame *a, const pc_frame *b)
+{
+    return a->nvalues == b->nvalues && strcmp(a->name, b->name) == 0 &&
+           memcmp(a->values, b->values, (size_t)a->nvalues * sizeof(float)) == 0;
+}
+
+/* B's frames from index from on must be a run of A's, in order, with none
+ * missing.  Returns how many matched (0 when B's first one is not in A). */
+static size_t match_run(const pc_stream *a, const pc_stream *b, size_t from, const char *what)
+{
+    if (from >= b->n) {
+        CHECK_FAIL_AT("%s: B's client got no frames", what);
+        return 0;
+    }
+    size_t j = 0;
+    while (j < a->n && !same_frame(&a->f[j], &b->f[from])) j++;
+    if (j == a->n) {
+        CHECK_FAIL_AT("%s: B's frame %zu is none of A's %zu frames", what, from, a->n);
+        return 0;
+    }
+    size_t k = from;
+    for (; k < b->n && j < a->n; k++, j++)
+        if (!same_frame(&a->f[j], &b->f[k])) {
+            CHECK_FAIL_AT("%s: B's frame %zu differs from A's frame %zu (out of order or lost)",
+                          what, k, j);
+            return k - from;
+        }
+    check_pass_count++;
+    return k - from;
+}
+
+static int cmp_double(const void *x, const void *y)
+{
+    double a = *(const double *)x, b = *(const double *)y;
+    return a < b ? -1 : a > b;
+}
+
+/* How late A's client got each frame behind the direct client of play, in
+ * ms, for A's frames from index from; the p99 into *p99, the count back. */
+static size_t delay_p99(const pc_stream *a, const pc_stream *d, size_t from, double *p99)
+{
+    double *dl = malloc((a->n + 1) * sizeof *dl);
+    size_t n = 0, j = 0;
+    for (size_t i = from; i < a->n; i++) {
+        /* The direct stream holds every frame of the take in order; the
+         * one A forwarded is found searching forward. */
+        size_t k = j;
+        while (k < d->n && !same_frame(&d->f[k], &a->f[i])) k++;
+        if (k >= d->n) continue;
+        dl[n++] = ((double)a->f[i].t_ns - (double)d->f[k].t_ns) * 1e-6;
+        j = k + 1;
+    }
+    qsort(dl, n, sizeof *dl, cmp_double);
+    *p99 = n ? dl[(size_t)((double)(n - 1) * 0.99)] : -1;
+    free(dl);
+    return n;
+}
+
+static void pump_ms(int n, const int *fds, pnb_axis_decoder *const *ds, pc_stream *const *ss,
+                    int ms)
+{
+    uint64_t end = pc_now_ns() + (uint64_t)ms * 1000000ull;
+    while (pc_now_ns() < end) pc_pump(n, fds, ds, ss, 20);
+}
+
+static int start_nats(pc_proc *p, int port, const char *tag)
+{
+    char ps[16];
+    snprintf(ps, sizeof ps, "%d", port);
+    const char *argv[] = {"nats-server", "-a", "127.0.0.1", "-p", ps, NULL};
+    if (pc_spawn_argv(p, tag, argv) != 0) return -1;
+    for (int i = 0; i < 500; i++) {
+        int fd = pc_connect(port, 0);
+        if (fd >= 0) {
+            close(fd);
+            return 0;
+        }
+        pc_sleep_ms(10);
+    }
+    return -1;
+}
+
+/* `run` with args must fail with exactly one line on stderr naming key. */
+static void check_refused(const char *tag, const char *const *args, const char *needle)
+{
+    pc_proc p;
+    if (pc_spawn(&p, tag, args, 0) != 0) {
+        CHECK_FAIL_AT("%s: cannot start", tag);
+        return;
+    }
+    int rc = pc_wait(&p, 10000);
+    char err[4096];
+    pc_read_stderr(&p, err, sizeof err);
+    int lines = 0;
+    for (const char *c = err; *c; c++) lines += *c == '\n';
+    CHECK_MSG(rc != 0 && rc != -1, "%s: exit code %d", tag, rc);
+    CHECK_MSG(lines == 1 && strstr(err, needle), "%s: wanted one line with '%s', got:\n%s", tag,
+              needle, err);
+}
+
+static void bad_addresses(int dead_port)
+{
+    char dead[64];
+    snprintf(dead, sizeof dead, "nats://127.0.0.1:%d/x", dead_port);
+    /* An address and what the error says about it for --publish and for
+     * --upstream (which takes HOST:PORT too). */
+    static const char *const urls[][3] = {
+        {"http://127.0.0.1:4222", "not a NATS address", "bad address"},
+        {"nats://", "no host", "no host"},
+        {"nats://127.0.0.1:99999", "bad host or port", "bad host or port"},
+        {"nats://127.0.0.1:4222/a..b", "bad prefix", "bad prefix"},
+        {"nats://127.0.0.1:4222/a*", "bad prefix", "bad prefix"},
+        {"nats://user@127.0.0.1:4222", "USER:PASS@", "USER:PASS@"},
+    };
+    for (size_t i = 0; i < sizeof urls / sizeof urls[0]; i++) {
+        const char *pub[] = {"run", "--publish", urls[i][0], "--http", "off", "--control", "off",
+                             "--listen", "off", "--model", "none", NULL};
+        check_refused("bad_publish", pub, urls[i][1]);
+        const char *up[] = {"run", "--upstream", urls[i][0], "--http", "off", "--control", "off",
+                            "--listen", "off", "--model", "none", NULL};
+        check_refused("bad_upstream", up, urls[i][2]);
+    }
+    const char *nobody[] = {"run", "--upstream", dead, "--http", "off", "--control", "off",
+                            "--listen", "off", "--model", "none", NULL};
+    check_refused("no_server", nobody, "cannot connect to NATS");
+    const char *nocreds[] = {"run", "--publish", dead, "--nats-creds", "/nonexistent.creds",
+                             "--http", "off", "--control", "off", "--listen", "off", "--model",
+                             "none", NULL};
+    check_refused("no_creds", nocreds, "credentials file");
+}
+
+int main(void)
+{
+    char take[1024];
+    if (!have_nats_server()) {
+        printf("SKIP: nats-server is not installed (./setup test installs it)\n");
+        return CHECK_SKIP;
+    }
+    if (!take_path(take, sizeof take)) {
+        printf("SKIP: the shared data (axis-neuron take) is absent\n");
+        return CHECK_SKIP;
+    }
+    signal(SIGPIPE, SIG_IGN);
+    int np = pc_free_port(NULL), pp = pc_free_port(NULL), at = pc_free_port(NULL);
+    int ah = pc_free_port(NULL), bt = pc_free_port(NULL), bh = pc_free_port(NULL);
+    int dead = pc_free_port(NULL);
+    pc_release_ports();
+    char url[128], pps[16], up[64], al[64], ahs[64], bl[64], bhs[64];
+    snprintf(url, sizeof url, "nats://127.0.0.1:%d/test.site1", np);
+    snprintf(pps, sizeof pps, "%d", pp);
+    snprintf(up, sizeof up, "127.0.0.1:%d", pp);
+    snprintf(al, sizeof al, "text:127.0.0.1:%d", at);
+    snprintf(ahs, sizeof ahs, "127.0.0.1:%d", ah);
+    snprintf(bl, sizeof bl, "text:127.0.0.1:%d", bt);
+    snprintf(bhs, sizeof bhs, "127.0.0.1:%d", bh);
+
+    pc_proc ns, play, a, b;
+    memset(&b, 0, sizeof b);
+    memset(&a, 0, sizeof a);
+    if (start_nats(&ns, np, "nats1") != 0) {
+        fprintf(stderr, "nats-server did not start\n");
+        return 1;
+    }
+    const char *pargs[] = {"play", "--port", pps, "--loop", take, NULL};
+    const char *aargs[] = {"run", "--upstream", up, "--listen", al, "--http", ahs, "--control",
+                           "off", "--model", "none", "--publish", url, "--log-level", "info",
+                           NULL};
+    const char *bargs[] = {"run", "--upstream", url, "--listen", bl, "--http", bhs, "--control",
+                           "off", "--model", "none", "--hold-ms", "0", "--log-level", "info",
+                           NULL};
+    int ok = pc_spawn(&play, "play", pargs, 1) == 0 && pc_spawn(&a, "a", aargs, 0) == 0 &&
+             pc_wait_line(&a, "run: upstream", 15000) == 0 && pc_spawn(&b, "b", bargs, 0) == 0 &&
+             pc_wait_line(&b, "run: upstream", 15000) == 0;
+    CHECK_MSG(ok, "play, bridge A and bridge B start");
+    if (!ok) goto out;
+
+    pnb_err err = {0};
+    int fds[3] = {pc_connect(pp, 0), pc_connect(at, 0), pc_connect(bt, 0)};
+    pnb_axis_decoder *ds[3];
+    pc_stream sd = {0}, sa = {0}, sb = {0};
+    pc_stream *ss[3] = {&sd, &sa, &sb};
+    for (int i = 0; i < 3; i++) ds[i] = pnb_axis_decoder_create(NULL, &err);
+    CHECK(fds[0] >= 0 && fds[1] >= 0 && fds[2] >= 0);
+
+    /* 1: the frames through NATS are A's. */
+    pump_ms(3, fds, ds, ss, 2000);
+    size_t run1 = match_run(&sa, &sb, sb.n > 10 ? 10 : 0, "before the outage");
+    CHECK_MSG(run1 >= 150, "before the outage: %zu frames of B matched A's in order", run1);
+    double base_p99;
+    size_t nbase = delay_p99(&sa, &sd, sa.n / 4, &base_p99);
+
+    /* 2: nats-server away for 3 s. */
+    size_t a_at_kill = sa.n, b_at_kill = sb.n;
+    pc_stop(&ns, SIGKILL, 5000);
+    pump_ms(3, fds, ds, ss, OUTAGE_MS);
+    CHECK_MSG(start_nats(&ns, np, "nats2") == 0, "nats-server starts again on port %d", np);
+    size_t b_at_restart = sb.n;
+    uint64_t back_by = pc_now_ns() + 15000000000ull;
+    while (sb.n < b_at_restart + 120 && pc_now_ns() < back_by) pc_pump(3, fds, ds, ss, 20);
+    pump_ms(3, fds, ds, ss, 500);
+    CHECK_MSG(sb.n >= b_at_restart + 120, "B's client gets frames again (%zu after the restart)",
+              sb.n - b_at_restart);
+    double out_p99;
+    size_t nout = delay_p99(&sa, &sd, a_at_kill, &out_p99);
+    printf("A's client behind play's: p99 %.2f ms before (%zu frames), %.2f ms while NATS was "
+           "away and back (%zu frames)\n",
+           base_p99, nbase, out_p99, nout);
+    CHECK_MSG(nout > 300, "A's client kept getting frames (%zu)", nout);
+    CHECK_MSG(out_p99 >= 0 && out_p99 <= DELAY_P99_MAX_MS,
+              "A's client delayed %.2f ms at p99 (bound %.0f ms)", out_p99, DELAY_P99_MAX_MS);
+    /* B's frames after the restart: a run of A's again.  The first few
+     * after the gap are skipped so that the run starts on a whole frame. */
+    size_t from = b_at_kill + 1;
+    while (from < sb.n && from < b_at_restart) from++;
+    size_t run2 = match_run(&sa, &sb, from + 5 < sb.n ? from + 5 : from, "after the outage");
+    CHECK_MSG(run2 >= 100, "after the outage: %zu frames of B matched A's in order", run2);
+    double dropped = status_num(ah, "nats_publish", "dropped");
+    CHECK_MSG(dropped > 0, "A counted the frames NATS missed (%g)", dropped);
+    CHECK_MSG(status_num(ah, "nats_publish", "reconnects") >= 1, "A reconnected to NATS");
+    CHECK_MSG(status_num(ah, "nats_publish", "connected") == 1, "A is connected to NATS");
+    CHECK_MSG(status_num(bh, "nats_upstream", "reconnects") >= 1, "B reconnected to NATS");
+    CHECK_MSG(status_num(bh, "upstream", "reconnects") >= 1, "B's upstream counts the reconnect");
+    cJSON *st = get_json(bh, "/status");
+    const cJSON *us = cJSON_GetObjectItemCaseSensitive(cJSON_GetObjectItemCaseSensitive(st, "upstream"),
+                                                       "state");
+    CHECK_STR(cJSON_IsString(us) ? us->valuestring : NULL, "receiving");
+    cJSON_Delete(st);
+    char log[16384];
+    pc_read_stderr(&a, log, sizeof log);
+    CHECK_MSG(strstr(log, "connected -> reconnecting") && strstr(log, "reconnecting -> connected"),
+              "A logged the loss and the return of NATS:\n%s", log);
+
+    for (int i = 0; i < 3; i++) {
+        if (fds[i] >= 0) close(fds[i]);
+        pnb_axis_decoder_destroy(ds[i]);
+        pc_stream_free(ss[i]);
+    }
+    CHECK_INT(pc_stop(&b, SIGTERM, 10000), 0);
+    CHECK_INT(pc_stop(&a, SIGTERM, 10000), 0);
+
+    /* 3: bad addresses. */
+    bad_addresses(dead);
+out:
+    if (!b.reaped && b.pid) pc_stop(&b, SIGKILL, 5000);
+    if (!a.reaped && a.pid) pc_stop(&a, SIGKILL, 5000);
+    pc_stop(&play, SIGTERM, 5000);
+    pc_stop(&ns, SIGTERM, 5000);
+    return check_summary("test_nats");
+}
