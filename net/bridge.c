@@ -390,7 +390,6 @@ static void publish_out(net_bridge *b, int id, const pnb_axis_frame *f, const fl
     net_fanout_publish(b->fan, &o, now);
     if (b->udp) net_udp_out_send(b->udp, &o);
     if (b->osc) net_osc_send(b->osc, &o, now);
-    if (b->pub) net_nats_frame(b->pub, &o);
     viewer_publish(b, &o, pnb_splice_source_name(st), now);
     char ev[512];
     while (net_splicer_next_event(b->splice, ev, sizeof ev)) {
@@ -522,6 +521,12 @@ static void nats_link(void *user, int up)
 }
 
 static cJSON *nats_status(void *user) { return net_bridge_status_json(user); }
+
+static void nats_frame(void *user, const pnb_axis_frame *f, const void *bytes, size_t n)
+{
+    net_bridge *b = user;
+    if (b->pub) net_nats_frame(b->pub, f, bytes, n);
+}
 
 /* ---- status ---------------------------------------------------------------- */
 
@@ -973,6 +978,7 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
                                                                           NULL},
                                             lg, err) != 0)
         goto fail;
+    if (b->pub) net_fanout_set_tap(b->fan, nats_frame, b);
     net_upstream_cbs cbs = {b, on_frame, on_state, on_connect, on_invalid};
     if ((b->cfg.upstream_nats  ? net_upstream_start_feed
          : b->cfg.upstream_udp ? net_upstream_start_udp

@@ -34,6 +34,8 @@ struct net_fanout {
     uv_idle_t flush_idle;   /* keeps the poll from blocking until then */
     int flush_due;
     pnb_axis_encoder enc_text, enc_bin;
+    net_fanout_tap tap;     /* the binary bytes of every frame, or NULL */
+    void *tap_user;
     net_msg_pool *pool;
     int closing;
     int open_handles;       /* the two flush handles and the open listeners */
@@ -205,12 +207,21 @@ void net_fanout_publish(net_fanout *f, const pnb_axis_frame *fr, uint64_t arriva
             if (!net_conn_writing(c) && net_conn_queued(c) >= BATCH_MAX) net_conn_flush(c);
         }
     }
+    if (f->tap && (pk[PNB_LISTEN_BINARY] ||
+                   (pk[PNB_LISTEN_BINARY] = make_packet(f, fr, PNB_LISTEN_BINARY, arrival_ns))))
+        f->tap(f->tap_user, fr, pk[PNB_LISTEN_BINARY]->data, pk[PNB_LISTEN_BINARY]->len);
     for (int k = 0; k < 2; k++) net_msg_unref(pk[k]);
     if (!f->flush_due) {
         f->flush_due = 1;
         uv_check_start(&f->flush_check, on_flush);
         uv_idle_start(&f->flush_idle, on_flush_idle);
     }
+}
+
+void net_fanout_set_tap(net_fanout *f, net_fanout_tap tap, void *user)
+{
+    f->tap = tap;
+    f->tap_user = user;
 }
 
 /* ---- start / stop ------------------------------------------------------- */

@@ -57,6 +57,14 @@ int net_fanout_start(net_fanout **out, uv_loop_t *loop, const pnb_config *cfg,
  * upstream arrival time, for the latency histogram. */
 void net_fanout_publish(net_fanout *f, const pnb_axis_frame *frame, uint64_t arrival_ns);
 
+/* Another reader of every frame's binary bytes (the NATS publisher): with
+ * a tap set, the binary packet is made for every frame, clients or not,
+ * and handed to tap during net_fanout_publish, so that the tap gets what a
+ * binary client gets, FrameIndex included.  The bytes are valid during the
+ * call.  NULL removes the tap. */
+typedef void (*net_fanout_tap)(void *user, const pnb_axis_frame *f, const void *bytes, size_t n);
+void net_fanout_set_tap(net_fanout *f, net_fanout_tap tap, void *user);
+
 /* Clients connected to listener i (0 .. nlisten-1), or in all when i < 0. */
 int net_fanout_clients(const net_fanout *f, int i);
 /* The actual port of listener i (useful when it was configured as 0). */

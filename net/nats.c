@@ -41,14 +41,12 @@ struct net_nats {
     net_nats_stats stats;
     natsConnStatus last;         /* the state seen by the link timer */
     uint64_t lib_reconnects;     /* the library's count when last looked at */
-    pnb_axis_encoder enc;
 
     uv_timer_t link, status;
     uv_check_t drain;            /* subscriber: after each poll, the messages read */
     int open_handles;
     int closing;
     net_done done;
-    uint8_t buf[FRAME_MAX];
 };
 
 static const char *conn_state_name(natsConnStatus s)
@@ -126,29 +124,12 @@ static int publish(net_nats *n, const char *subject, const void *data, size_t le
     return 0;
 }
 
-void net_nats_frame(net_nats *n, const pnb_axis_frame *f)
+void net_nats_frame(net_nats *n, const pnb_axis_frame *f, const void *bytes, size_t len)
 {
     if (n->closing || n->subscribe) return;
-    const void *data;
-    size_t len;
-    /* As the fan-out makes a binary client's bytes: upstream's own when
-     * they are binary, else encoded (keeping a frame index given). */
-    if (f->raw && f->format != PNB_AXIS_TEXT) {
-        data = f->raw;
-        len = f->raw_len;
-    } else {
-        if (f->has_frame_index) n->enc.frame_index = f->frame_index;
-        long k = pnb_axis_encode(&n->enc, f, n->buf, sizeof n->buf);
-        if (k <= 0) {
-            n->stats.dropped++;
-            return;
-        }
-        data = n->buf;
-        len = (size_t)k;
-    }
     char subject[PNB_NATS_PREFIX_MAX + PNB_NATS_TOKEN_MAX + 16];
     subject_of(n, f->avatar_name, "frames", subject, sizeof subject);
-    publish(n, subject, data, len);
+    publish(n, subject, bytes, len);
 }
 
 void net_nats_event(net_nats *n, const char *json)
@@ -244,7 +225,6 @@ int net_nats_start(net_nats **out, uv_loop_t *loop, const char *url, const char 
     n->subscribe = subscribe;
     n->cbs = *cbs;
     n->lg = lg;
-    pnb_axis_encoder_init(&n->enc, PNB_AXIS_BINARY);
 
     natsLibuv_Init();
     natsLibuv_SetThreadLocalLoop(loop);

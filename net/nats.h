@@ -51,9 +51,9 @@ int net_nats_start(net_nats **out, uv_loop_t *loop, const char *url, const char 
                    int subscribe, const char *role, const net_nats_cbs *cbs, net_logger lg,
                    pnb_err *err);
 
-/* Publisher: f as the binary bytes a binary client gets, on
- * PREFIX.AVATAR.frames. */
-void net_nats_frame(net_nats *n, const pnb_axis_frame *f);
+/* Publisher: the n bytes of frame f (a binary client's, from the fan-out's
+ * tap: net/fanout.h) on PREFIX.AVATAR.frames. */
+void net_nats_frame(net_nats *n, const pnb_axis_frame *f, const void *bytes, size_t len);
 /* Publisher: one transition (the splicer's event JSON, which names its
  * avatar) on PREFIX.AVATAR.events. */
 void net_nats_event(net_nats *n, const char *json);

@@ -1,6 +1,10 @@
 /* Two bridges through a real nats-server: A reads `pnbridge play` and
  * publishes (--publish), B takes A's stream from NATS as its upstream and
  * serves a text client.  Checked:
+ *   0 what A publishes, read with NATS's own protocol: each frame is the
+ *     bytes A's binary client gets, on PREFIX.AVATAR.frames with the
+ *     avatar's name made subject-safe, and the status JSON comes each
+ *     second on PREFIX.status;
  *   1 B's client gets A's client's frames: the same avatar, the same values
  *     float for float, in the same order, none missing;
  *   2 nats-server killed for 3 s and started again: both bridges reconnect
@@ -10,6 +14,8 @@
  *     measured and bounded);
  *   3 a bad NATS address is refused with one error line.
  * Skips without nats-server or the shared data. */
+/* memmem */
+#define _GNU_SOURCE
 #include <cjson/cJSON.h>
 
 #include "tests/support/check.h"
@@ -61,6 +67,72 @@ static double status_num(int port, const char *obj, const char *key)
     double r = cJSON_IsNumber(v) ? v->valuedouble : cJSON_IsBool(v) ? cJSON_IsTrue(v) : -1;
     cJSON_Delete(s);
     return r;
+}
+
+/* ---- a NATS subscriber, in the protocol's own text ---------------------- */
+
+typedef struct rawsub {
+    int fd;
+    char buf[1 << 20];
+    size_t len;
+    int frames, status, others;
+    char *payloads;            /* the frames' bytes, one after the other */
+    size_t *lens, plen, nlens, cap;
+    char status_json[65536];
+} rawsub;
+
+static int rawsub_open(rawsub *r, int port, const char *subject)
+{
+    r->fd = pc_connect(port, 0);
+    if (r->fd < 0) return -1;
+    char req[256];
+    int n = snprintf(req, sizeof req, "CONNECT {\"verbose\":false}\r\nSUB %s 1\r\n", subject);
+    return write(r->fd, req, (size_t)n) == n ? 0 : -1;
+}
+
+/* One whole message or line at the start of r->buf: handled and consumed.
+ * Returns 1 when one was, 0 when more bytes are needed. */
+static int rawsub_one(rawsub *r, const char *frames_subject, const char *status_subject)
+{
+    char *eol = memmem(r->buf, r->len, "\r\n", 2);
+    if (!eol) return 0;
+    size_t hl = (size_t)(eol - r->buf) + 2, used = hl;
+    if (strncmp(r->buf, "PING", 4) == 0) {
+        if (write(r->fd, "PONG\r\n", 6) != 6) return 0;
+    } else if (strncmp(r->buf, "MSG ", 4) == 0) {
+        char subj[256];
+        int sid;
+        size_t n;
+        *eol = 0;
+        if (sscanf(r->buf, "MSG %255s %d %zu", subj, &sid, &n) != 3) return 0;
+        *eol = '\r';
+        if (r->len < hl + n + 2) return 0;
+        const char *data = r->buf + hl;
+        used = hl + n + 2;
+        if (strcmp(subj, frames_subject) == 0) {
+            r->frames++;
+            if (r->plen + n > r->cap || r->nlens == r->cap) {
+                r->cap = (r->cap + n) * 2;
+                r->payloads = realloc(r->payloads, r->cap);
+                r->lens = realloc(r->lens, r->cap * sizeof *r->lens);
+            }
+            memcpy(r->payloads + r->plen, data, n);
+            r->plen += n;
+            r->lens[r->nlens++] = n;
+        } else if (strcmp(subj, status_subject) == 0) {
+            r->status++;
+            if (n < sizeof r->status_json) {
+                memcpy(r->status_json, data, n);
+                r->status_json[n] = 0;
+            }
+        } else {
+            r->others++;
+            fprintf(stderr, "unexpected subject %s\n", subj);
+        }
+    }
+    memmove(r->buf, r->buf + used, r->len - used);
+    r->len -= used;
+    return 1;
 }
 
 static int same_frame(const pc_frame *a, const pc_frame *b)
@@ -119,6 +191,72 @@ static size_t delay_p99(const pc_stream *a, const pc_stream *d, size_t from, dou
     *p99 = n ? dl[(size_t)((double)(n - 1) * 0.99)] : -1;
     free(dl);
     return n;
+}
+
+/* Reads the NATS subscriber and A's binary client (bytes into *bin) for
+ * ms milliseconds. */
+static void read_raw(rawsub *r, int bfd, char *bin, size_t bcap, size_t *blen, int ms,
+                     const char *frames_subject, const char *status_subject)
+{
+    uint64_t end = pc_now_ns() + (uint64_t)ms * 1000000ull;
+    while (pc_now_ns() < end) {
+        struct pollfd p[2] = {{r->fd, POLLIN, 0}, {bfd, POLLIN, 0}};
+        if (poll(p, 2, 20) <= 0) continue;
+        if (p[0].revents) {
+            ssize_t k = read(r->fd, r->buf + r->len, sizeof r->buf - r->len);
+            if (k <= 0) break;
+            r->len += (size_t)k;
+            while (rawsub_one(r, frames_subject, status_subject)) {}
+        }
+        if (p[1].revents) {
+            ssize_t k = read(bfd, bin + *blen, bcap - *blen);
+            if (k <= 0) break;
+            *blen += (size_t)k;
+        }
+    }
+}
+
+/* 0: what A publishes, frame by frame, against A's binary client. */
+static void published_bytes(int np, int abin, const char *prefix, const char *token)
+{
+    static rawsub r;
+    static char bin[8 << 20];
+    size_t blen = 0;
+    char sub[128], fs[128], ss[128];
+    snprintf(sub, sizeof sub, "%s.>", prefix);
+    snprintf(fs, sizeof fs, "%s.%s.frames", prefix, token);
+    snprintf(ss, sizeof ss, "%s.status", prefix);
+    int bfd = pc_connect(abin, 0);
+    CHECK(bfd >= 0);
+    CHECK_INT(rawsub_open(&r, np, sub), 0);
+    read_raw(&r, bfd, bin, sizeof bin, &blen, 2500, fs, ss);
+    close(bfd);
+    close(r.fd);
+    CHECK_MSG(r.frames >= 200, "%d frames published on %s", r.frames, fs);
+    CHECK_MSG(r.status >= 1 && r.status <= 4, "%d status messages on %s in 2.5 s", r.status, ss);
+    CHECK_INT(r.others, 0);
+    cJSON *st = cJSON_Parse(r.status_json);
+    CHECK_MSG(cJSON_GetObjectItemCaseSensitive(st, "nats_publish") != NULL,
+              "the published status is the bridge's /status: %.200s", r.status_json);
+    cJSON_Delete(st);
+    /* The published frames are a run of the binary client's bytes: the
+     * first found in them, each next one right after. */
+    size_t matched = 0, off = 0;
+    char *at = r.nlens ? memmem(bin, blen, r.payloads, r.lens[0]) : NULL;
+    if (at) {
+        size_t pos = (size_t)(at - bin);
+        for (size_t i = 0; i < r.nlens && pos + r.lens[i] <= blen; i++) {
+            if (memcmp(bin + pos, r.payloads + off, r.lens[i]) != 0) break;
+            pos += r.lens[i];
+            off += r.lens[i];
+            matched++;
+        }
+    }
+    CHECK_MSG(matched >= 150 && matched + 10 >= (size_t)r.frames,
+              "%zu of %d published frames are, in order, the binary client's bytes", matched,
+              r.frames);
+    free(r.payloads);
+    free(r.lens);
 }
 
 static void pump_ms(int n, const int *fds, pnb_axis_decoder *const *ds, pc_stream *const *ss,
@@ -208,9 +346,10 @@ int main(void)
     signal(SIGPIPE, SIG_IGN);
     int np = pc_free_port(NULL), pp = pc_free_port(NULL), at = pc_free_port(NULL);
     int ah = pc_free_port(NULL), bt = pc_free_port(NULL), bh = pc_free_port(NULL);
-    int dead = pc_free_port(NULL);
+    int dead = pc_free_port(NULL), ab = pc_free_port(NULL);
     pc_release_ports();
-    char url[128], pps[16], up[64], al[64], ahs[64], bl[64], bhs[64];
+    char url[128], pps[16], up[64], al[64], ahs[64], bl[64], bhs[64], abl[64];
+    snprintf(abl, sizeof abl, "binary:127.0.0.1:%d", ab);
     snprintf(url, sizeof url, "nats://127.0.0.1:%d/test.site1", np);
     snprintf(pps, sizeof pps, "%d", pp);
     snprintf(up, sizeof up, "127.0.0.1:%d", pp);
@@ -226,8 +365,10 @@ int main(void)
         fprintf(stderr, "nats-server did not start\n");
         return 1;
     }
-    const char *pargs[] = {"play", "--port", pps, "--loop", take, NULL};
-    const char *aargs[] = {"run", "--upstream", up, "--listen", al, "--http", ahs, "--control",
+    /* The avatar's name has a dot, which a subject must not. */
+    const char *pargs[] = {"play", "--port", pps, "--loop", "--avatar", "Kata.1", take, NULL};
+    const char *aargs[] = {"run", "--upstream", up, "--listen", al, "--listen", abl, "--http",
+                           ahs, "--control",
                            "off", "--model", "none", "--publish", url, "--log-level", "info",
                            NULL};
     const char *bargs[] = {"run", "--upstream", url, "--listen", bl, "--http", bhs, "--control",
@@ -238,6 +379,8 @@ int main(void)
              pc_wait_line(&b, "run: upstream", 15000) == 0;
     CHECK_MSG(ok, "play, bridge A and bridge B start");
     if (!ok) goto out;
+
+    published_bytes(np, ab, "test.site1", "Kata_1");
 
     pnb_err err = {0};
     int fds[3] = {pc_connect(pp, 0), pc_connect(at, 0), pc_connect(bt, 0)};
