@@ -1,5 +1,5 @@
 /* Added latency through the bridge, beside ncat --broker and a bare floor
- * relay in the same run.
+ * relay in the same run, and through two bridges joined by NATS.
  *
  * The bench is the upstream: it sends text frames of 354 values at 120 fps
  * on an absolute schedule, each carrying its sequence number as the first
@@ -17,6 +17,11 @@
  * send() each.  What a real relay adds over it is its own cost; the rest is
  * the kernel's loopback TCP path, which on loopback runs inside the
  * writer's send() (the receiver's stamp is taken there).
+ *
+ * The NATS row is bridge A (--publish, no TCP clients) -> nats-server ->
+ * bridge B (--upstream nats://) -> B's clients, all on this machine; beside
+ * its latency it gives the CPU each frame costs A (publishing only) and the
+ * server.  It needs nats-server on PATH and is left out without it.
  *
  *   bench_bridge [--seconds S] [--counts 1,10,100,1000] [--readers K] [--pin]
  *                [--pnbridge PATH]
@@ -95,7 +100,7 @@ static pid_t spawn(char *const *argv)
     posix_spawn_file_actions_init(&fa);
     posix_spawn_file_actions_addopen(&fa, 1, "/dev/null", O_WRONLY, 0);
     posix_spawn_file_actions_addopen(&fa, 2, "/dev/null", O_WRONLY, 0);
-    int rc = posix_spawn(&pid, argv[0], &fa, NULL, argv, environ);
+    int rc = posix_spawnp(&pid, argv[0], &fa, NULL, argv, environ);
     posix_spawn_file_actions_destroy(&fa);
     return rc == 0 ? pid : -1;
 }
@@ -145,6 +150,8 @@ typedef struct result {
     long lost, frames;
     double cpu_pct;
     long rss_kb;
+    double pub_us_per_frame;     /* NATS: bridge A's CPU per frame sent */
+    double server_us_per_frame;  /* NATS: nats-server's */
 } result;
 
 /* What the sender and the reader processes share (one MAP_SHARED block):
@@ -296,7 +303,42 @@ static void floor_main(int up_port, int lfd)
     }
 }
 
-/* One measurement: relay "pnbridge", "ncat" or "floor", n clients in
+/* The NATS relay: nats-server on ns_port, bridge B subscribed to it with
+ * its text listener on down_port, then bridge A on the bench's upstream
+ * publishing to it.  The pids into *srv, *b; A's is returned (-1). */
+static pid_t start_nats_relay(const char *bin, int up_port, int down_port, pid_t *srv, pid_t *b)
+{
+    int ns_port = pc_free_port(NULL);
+    pc_release_ports();
+    char nsp[16], url[64], upstream[64], listen_arg[64];
+    snprintf(nsp, sizeof nsp, "%d", ns_port);
+    snprintf(url, sizeof url, "nats://127.0.0.1:%d/bench", ns_port);
+    snprintf(upstream, sizeof upstream, "127.0.0.1:%d", up_port);
+    snprintf(listen_arg, sizeof listen_arg, "text:127.0.0.1:%d", down_port);
+    char *sv[] = {"nats-server", "-a", "127.0.0.1", "-p", nsp, NULL};
+    char *bv[] = {(char *)(uintptr_t)bin, "run", "--upstream", url, "--listen", listen_arg,
+                  "--control", "off", "--http", "off", "--max-clients", "2000", "--model", "none",
+                  "--hold-ms", "0", NULL};
+    char *av[] = {(char *)(uintptr_t)bin, "run", "--upstream", upstream, "--listen", "off",
+                  "--control", "off", "--http", "off", "--model", "none", "--publish", url, NULL};
+    *b = -1;
+    *srv = spawn(sv);
+    int fd = *srv > 0 ? connect_retry(ns_port, 5000) : -1;
+    if (fd < 0) return -1;
+    close(fd);
+    *b = spawn(bv);
+    fd = *b > 0 ? connect_retry(down_port, 5000) : -1;
+    if (fd < 0) return -1;
+    close(fd);
+    return spawn(av);
+}
+
+static int have_nats_server(void)
+{
+    return system("command -v nats-server >/dev/null 2>&1") == 0;
+}
+
+/* One measurement: relay "pnbridge", "ncat", "floor" or "nats", n clients in
  * `readers` processes, seconds s.  With pin, the relay runs on CPU 0 and
  * the bench (sender and readers) on CPU 1. */
 static int measure(const char *relay, const char *bin, int n, int readers, int pin, double s,
@@ -305,7 +347,7 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
     int up_port = pc_free_port(NULL), down_port = pc_free_port(NULL);
     pc_release_ports();
     int lfd = -1, src = -1, dfd = -1;
-    pid_t pid;
+    pid_t pid, nats_srv = -1, nats_b = -1;
     char upstream[64], listen_arg[64], dport[16];
     snprintf(dport, sizeof dport, "%d", down_port);
     if (strcmp(relay, "ncat") != 0) {
@@ -323,6 +365,8 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
                               "--control", "off", "--http", "off", "--max-clients", "2000",
                         "--model", "none", NULL};
         pid = spawn(argv);
+    } else if (strcmp(relay, "nats") == 0) {
+        pid = start_nats_relay(bin, up_port, down_port, &nats_srv, &nats_b);
     } else if (strcmp(relay, "floor") == 0) {
         dfd = socket(AF_INET, SOCK_STREAM, 0);
         int one = 1;
@@ -347,6 +391,8 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
     if (pid < 0 || src < 0) {
         fprintf(stderr, "cannot start %s\n", relay);
         if (pid > 0) kill(pid, SIGKILL);
+        if (nats_b > 0) kill(nats_b, SIGKILL);
+        if (nats_srv > 0) kill(nats_srv, SIGKILL);
         return -1;
     }
     if (pin) {
@@ -390,6 +436,7 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
     static char frame[8192];
     uint64_t period = (uint64_t)(1e9 / RATE), t0 = now_ns() + 10000000ull;
     double cpu0 = cpu_s(pid);
+    double cpu_b0 = nats_b > 0 ? cpu_s(nats_b) : 0, cpu_s0 = nats_srv > 0 ? cpu_s(nats_srv) : 0;
     for (long k = 1; k <= frames; k++) {
         uint64_t due = t0 + (uint64_t)k * period;
         int len = make_frame(frame, sizeof frame, k);
@@ -409,6 +456,16 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
     double cpu1 = cpu_s(pid);
     r->rss_kb = pc_rss_kb(pid);
     r->cpu_pct = 100.0 * (cpu1 - cpu0) / ((double)(now_ns() - t0) * 1e-9);
+    r->pub_us_per_frame = r->server_us_per_frame = 0;
+    if (nats_b > 0) {
+        /* The row's CPU and RSS are B's, which serves the clients; A's and
+         * the server's are per frame. */
+        double wall = (double)(now_ns() - t0) * 1e-9;
+        r->pub_us_per_frame = (cpu1 - cpu0) * 1e6 / (double)frames;
+        r->server_us_per_frame = (cpu_s(nats_srv) - cpu_s0) * 1e6 / (double)frames;
+        r->cpu_pct = 100.0 * (cpu_s(nats_b) - cpu_b0) / wall;
+        r->rss_kb = pc_rss_kb(nats_b);
+    }
     sh->stop = 1;
     for (int i = 0; i < readers; i++) waitpid(rpid[i], NULL, 0);
     r->lost = 0;
@@ -426,6 +483,12 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
     r->max_us = nlat ? (double)lat[nlat - 1] / 1e3 : -1;
     kill(pid, SIGTERM);
     waitpid(pid, NULL, 0);
+    for (int i = 0; i < 2; i++) {
+        pid_t q = i ? nats_srv : nats_b;
+        if (q <= 0) continue;
+        kill(q, SIGTERM);
+        waitpid(q, NULL, 0);
+    }
     close(src);
     if (lfd >= 0) close(lfd);
     munmap(sh, sizeof *sh);
@@ -485,11 +548,21 @@ int main(int argc, char **argv)
            NVALUES, seconds, pin ? ", relay pinned to CPU 0 and the bench to CPU 1" : "");
     printf("floor: one epoll loop writing each upstream chunk to every client (no framing, "
            "no libuv)\n");
+    int nats = have_nats_server();
+    if (nats)
+        printf("nats: bridge A --publish -> nats-server -> bridge B --upstream nats:// -> B's "
+               "clients; CPU%% and RSS are B's, A and srv are CPU us per frame\n");
+    else
+        printf("nats: left out (nats-server is not on PATH)\n");
     printf("%8s %3s | %-8s %7s %7s %7s %7s %5s %7s | %-5s %7s %7s %7s %7s %5s | %-5s %7s %7s "
-           "%5s | %s\n",
+           "%5s | %-18s",
            "clients", "rd", "relay", "p50 us", "p99 us", "max us", "lost", "CPU%", "RSS kB",
            "peer", "p50 us", "p99 us", "max us", "lost", "CPU%", "floor", "p50 us", "p99 us",
            "lost", "p99 vs ncat, floor");
+    if (nats)
+        printf(" | %-4s %7s %7s %7s %7s %5s %7s %5s %5s %8s", "nats", "p50 us", "p99 us",
+               "max us", "lost", "CPU%", "RSS kB", "A us", "srv", "p99-TCP");
+    printf("\n");
     char list[256];
     snprintf(list, sizeof list, "%s", counts);
     char *save = NULL;
@@ -501,16 +574,24 @@ int main(int argc, char **argv)
         }
         int readers = readers_opt ? readers_opt : (n >= 100 ? 2 : 1);
         if (readers > n) readers = n;
-        result a, b, c;
+        result a, b, c, d;
         if (measure("pnbridge", bin, n, readers, pin, seconds, &a) != 0) return 1;
         if (measure("ncat", bin, n, readers, pin, seconds, &b) != 0) return 1;
         if (measure("floor", bin, n, readers, pin, seconds, &c) != 0) return 1;
+        if (nats && measure("nats", bin, n, readers, pin, seconds, &d) != 0) return 1;
+        char ratio[32];
+        snprintf(ratio, sizeof ratio, "%.3f, %.2f", b.p99_us > 0 ? a.p99_us / b.p99_us : 0,
+                 c.p99_us > 0 ? a.p99_us / c.p99_us : 0);
         printf("%8d %3d | %-8s %7.0f %7.0f %7.0f %7ld %5.1f %7ld | %-5s %7.0f %7.0f %7.0f %7ld "
-               "%5.1f | %-5s %7.0f %7.0f %5ld | %.3f, %.2f\n",
+               "%5.1f | %-5s %7.0f %7.0f %5ld | %-18s",
                n, readers, "pnbridge", a.p50_us, a.p99_us, a.max_us, a.lost, a.cpu_pct, a.rss_kb,
                "ncat", b.p50_us, b.p99_us, b.max_us, b.lost, b.cpu_pct, "floor", c.p50_us,
-               c.p99_us, c.lost, b.p99_us > 0 ? a.p99_us / b.p99_us : 0,
-               c.p99_us > 0 ? a.p99_us / c.p99_us : 0);
+               c.p99_us, c.lost, ratio);
+        if (nats)
+            printf(" | %-4s %7.0f %7.0f %7.0f %7ld %5.1f %7ld %5.1f %5.1f %8.0f", "nats",
+                   d.p50_us, d.p99_us, d.max_us, d.lost, d.cpu_pct, d.rss_kb, d.pub_us_per_frame,
+                   d.server_us_per_frame, d.p99_us - a.p99_us);
+        printf("\n");
         fflush(stdout);
     }
     return 0;
