@@ -21,7 +21,10 @@
  * The NATS row is bridge A (--publish, no TCP clients) -> nats-server ->
  * bridge B (--upstream nats://) -> B's clients, all on this machine; beside
  * its latency it gives the CPU each frame costs A (publishing only) and the
- * server.  It needs nats-server on PATH and is left out without it.
+ * server.  Its floor is the floor relay with a nats-server between its
+ * reading and its writing half (one process speaking NATS's text protocol
+ * by hand): what any relay through that server pays.  Both need
+ * nats-server on PATH and are left out without it.
  *
  *   bench_bridge [--seconds S] [--counts 1,10,100,1000] [--readers K] [--pin]
  *                [--pnbridge PATH]
@@ -41,6 +44,7 @@
 #include <sys/epoll.h>
 #include <sys/resource.h>
 #include <sys/socket.h>
+#include <sys/uio.h>
 #include <sys/mman.h>
 #include <sys/wait.h>
 #include <sched.h>
@@ -303,31 +307,125 @@ static void floor_main(int up_port, int lfd)
     }
 }
 
-/* The NATS relay: nats-server on ns_port, bridge B subscribed to it with
- * its text listener on down_port, then bridge A on the bench's upstream
- * publishing to it.  The pids into *srv, *b; A's is returned (-1). */
+/* The floor through NATS: the floor relay, but each chunk from upstream is
+ * published to the nats-server on ns_port and what a subscription of the
+ * same process gets back is written to the clients. */
+static void nats_floor_main(int up_port, int lfd, int ns_port)
+{
+    int up = connect_retry(up_port, 5000);
+    int pub = connect_retry(ns_port, 5000), sub = connect_retry(ns_port, 5000);
+    if (up < 0 || pub < 0 || sub < 0) _exit(1);
+    static const char hello[] = "CONNECT {\"verbose\":false}\r\n";
+    static const char subscribe[] = "CONNECT {\"verbose\":false}\r\nSUB f 1\r\n";
+    if (write(pub, hello, sizeof hello - 1) < 0 || write(sub, subscribe, sizeof subscribe - 1) < 0)
+        _exit(1);
+    int ep = epoll_create1(0);
+    int watch[4] = {lfd, up, sub, pub};
+    for (int i = 0; i < 4; i++) {
+        struct epoll_event ev = {.events = EPOLLIN, .data.fd = watch[i]};
+        epoll_ctl(ep, EPOLL_CTL_ADD, watch[i], &ev);
+    }
+    static int fds[4096];
+    static char buf[65536], in[1 << 20];
+    size_t inlen = 0;
+    int n = 0;
+    for (;;) {
+        struct epoll_event evs[16];
+        int ne = epoll_wait(ep, evs, 16, -1);
+        for (int e = 0; e < ne; e++) {
+            int fd = evs[e].data.fd;
+            if (fd == lfd) {
+                int c = accept(lfd, NULL, NULL);
+                if (c < 0) continue;
+                if (n == (int)(sizeof fds / sizeof *fds)) {
+                    close(c);
+                    continue;
+                }
+                int one = 1;
+                setsockopt(c, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+                fds[n++] = c;
+            } else if (fd == up) {
+                ssize_t rd = read(up, buf, sizeof buf);
+                if (rd <= 0) _exit(0);
+                char head[64];
+                int hl = snprintf(head, sizeof head, "PUB f %zd\r\n", rd);
+                struct iovec iov[3] = {{head, (size_t)hl}, {buf, (size_t)rd}, {"\r\n", 2}};
+                if (writev(pub, iov, 3) < 0) _exit(1);
+            } else if (fd == pub) {
+                /* INFO, and the server's PINGs, which want a PONG. */
+                ssize_t rd = read(pub, buf, sizeof buf);
+                if (rd <= 0) _exit(1);
+                if (memmem(buf, (size_t)rd, "PING", 4) && write(pub, "PONG\r\n", 6) < 0) _exit(1);
+            } else {
+                ssize_t rd = read(sub, in + inlen, sizeof in - inlen);
+                if (rd <= 0) _exit(1);
+                inlen += (size_t)rd;
+                size_t at = 0;
+                for (;;) {
+                    char *eol = memmem(in + at, inlen - at, "\r\n", 2);
+                    if (!eol) break;
+                    size_t hl = (size_t)(eol - (in + at)) + 2;
+                    if (strncmp(in + at, "MSG ", 4) != 0) {
+                        if (strncmp(in + at, "PING", 4) == 0 && write(sub, "PONG\r\n", 6) < 0)
+                            _exit(1);
+                        at += hl;
+                        continue;
+                    }
+                    *eol = 0; /* the header line alone holds the length, last */
+                    size_t len = strtoul(strrchr(in + at, ' ') + 1, NULL, 10);
+                    *eol = '\r';
+                    if (inlen - at < hl + len + 2) break;
+                    for (int i = 0; i < n; i++) {
+                        if (fds[i] < 0) continue;
+                        if (send(fds[i], in + at + hl, len, MSG_DONTWAIT | MSG_NOSIGNAL) !=
+                            (ssize_t)len) {
+                            close(fds[i]);
+                            fds[i] = -1;
+                        }
+                    }
+                    at += hl + len + 2;
+                }
+                memmove(in, in + at, inlen - at);
+                inlen -= at;
+            }
+        }
+    }
+}
+
+/* nats-server on a free loopback port, accepting: its pid (-1). */
+static pid_t start_nats_server(int *port)
+{
+    *port = pc_free_port(NULL);
+    pc_release_ports();
+    char nsp[16];
+    snprintf(nsp, sizeof nsp, "%d", *port);
+    char *sv[] = {"nats-server", "-a", "127.0.0.1", "-p", nsp, NULL};
+    pid_t pid = spawn(sv);
+    int fd = pid > 0 ? connect_retry(*port, 5000) : -1;
+    if (fd < 0) return -1;
+    close(fd);
+    return pid;
+}
+
+/* The NATS relay: nats-server, bridge B subscribed to it with its text
+ * listener on down_port, then bridge A on the bench's upstream publishing
+ * to it.  The pids into *srv, *b; A's is returned (-1). */
 static pid_t start_nats_relay(const char *bin, int up_port, int down_port, pid_t *srv, pid_t *b)
 {
-    int ns_port = pc_free_port(NULL);
-    pc_release_ports();
-    char nsp[16], url[64], upstream[64], listen_arg[64];
-    snprintf(nsp, sizeof nsp, "%d", ns_port);
+    int ns_port;
+    char url[64], upstream[64], listen_arg[64];
+    *b = -1;
+    if ((*srv = start_nats_server(&ns_port)) < 0) return -1;
     snprintf(url, sizeof url, "nats://127.0.0.1:%d/bench", ns_port);
     snprintf(upstream, sizeof upstream, "127.0.0.1:%d", up_port);
     snprintf(listen_arg, sizeof listen_arg, "text:127.0.0.1:%d", down_port);
-    char *sv[] = {"nats-server", "-a", "127.0.0.1", "-p", nsp, NULL};
     char *bv[] = {(char *)(uintptr_t)bin, "run", "--upstream", url, "--listen", listen_arg,
                   "--control", "off", "--http", "off", "--max-clients", "2000", "--model", "none",
                   "--hold-ms", "0", NULL};
     char *av[] = {(char *)(uintptr_t)bin, "run", "--upstream", upstream, "--listen", "off",
                   "--control", "off", "--http", "off", "--model", "none", "--publish", url, NULL};
-    *b = -1;
-    *srv = spawn(sv);
-    int fd = *srv > 0 ? connect_retry(ns_port, 5000) : -1;
-    if (fd < 0) return -1;
-    close(fd);
     *b = spawn(bv);
-    fd = *b > 0 ? connect_retry(down_port, 5000) : -1;
+    int fd = *b > 0 ? connect_retry(down_port, 5000) : -1;
     if (fd < 0) return -1;
     close(fd);
     return spawn(av);
@@ -338,7 +436,7 @@ static int have_nats_server(void)
     return system("command -v nats-server >/dev/null 2>&1") == 0;
 }
 
-/* One measurement: relay "pnbridge", "ncat", "floor" or "nats", n clients in
+/* One measurement: relay "pnbridge", "ncat", "floor", "nats" or "natsfloor", n clients in
  * `readers` processes, seconds s.  With pin, the relay runs on CPU 0 and
  * the bench (sender and readers) on CPU 1. */
 static int measure(const char *relay, const char *bin, int n, int readers, int pin, double s,
@@ -367,7 +465,9 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
         pid = spawn(argv);
     } else if (strcmp(relay, "nats") == 0) {
         pid = start_nats_relay(bin, up_port, down_port, &nats_srv, &nats_b);
-    } else if (strcmp(relay, "floor") == 0) {
+    } else if (strcmp(relay, "floor") == 0 || strcmp(relay, "natsfloor") == 0) {
+        int ns_port = 0;
+        if (relay[0] == 'n' && (nats_srv = start_nats_server(&ns_port)) < 0) return -1;
         dfd = socket(AF_INET, SOCK_STREAM, 0);
         int one = 1;
         setsockopt(dfd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
@@ -375,6 +475,7 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
                                 .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
         if (bind(dfd, (struct sockaddr *)&a, sizeof a) != 0 || listen(dfd, 4096) != 0) return -1;
         pid = fork();
+        if (pid == 0 && ns_port) nats_floor_main(up_port, dfd, ns_port);
         if (pid == 0) floor_main(up_port, dfd);
         close(dfd);
     } else {
@@ -457,12 +558,12 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
     r->rss_kb = pc_rss_kb(pid);
     r->cpu_pct = 100.0 * (cpu1 - cpu0) / ((double)(now_ns() - t0) * 1e-9);
     r->pub_us_per_frame = r->server_us_per_frame = 0;
+    if (nats_srv > 0) r->server_us_per_frame = (cpu_s(nats_srv) - cpu_s0) * 1e6 / (double)frames;
     if (nats_b > 0) {
         /* The row's CPU and RSS are B's, which serves the clients; A's and
          * the server's are per frame. */
         double wall = (double)(now_ns() - t0) * 1e-9;
         r->pub_us_per_frame = (cpu1 - cpu0) * 1e6 / (double)frames;
-        r->server_us_per_frame = (cpu_s(nats_srv) - cpu_s0) * 1e6 / (double)frames;
         r->cpu_pct = 100.0 * (cpu_s(nats_b) - cpu_b0) / wall;
         r->rss_kb = pc_rss_kb(nats_b);
     }
@@ -551,7 +652,9 @@ int main(int argc, char **argv)
     int nats = have_nats_server();
     if (nats)
         printf("nats: bridge A --publish -> nats-server -> bridge B --upstream nats:// -> B's "
-               "clients; CPU%% and RSS are B's, A and srv are CPU us per frame\n");
+               "clients; CPU%% and RSS are B's, A and srv are CPU us per frame; nfloor: the "
+               "floor with nats-server between its halves; added: p99 over pnbridge's, "
+               "nfloor's over floor's\n");
     else
         printf("nats: left out (nats-server is not on PATH)\n");
     printf("%8s %3s | %-8s %7s %7s %7s %7s %5s %7s | %-5s %7s %7s %7s %7s %5s | %-5s %7s %7s "
@@ -560,8 +663,9 @@ int main(int argc, char **argv)
            "peer", "p50 us", "p99 us", "max us", "lost", "CPU%", "floor", "p50 us", "p99 us",
            "lost", "p99 vs ncat, floor");
     if (nats)
-        printf(" | %-4s %7s %7s %7s %7s %5s %7s %5s %5s %8s", "nats", "p50 us", "p99 us",
-               "max us", "lost", "CPU%", "RSS kB", "A us", "srv", "p99-TCP");
+        printf(" | %-4s %7s %7s %7s %7s %5s %7s %5s %5s | %-6s %7s %7s %5s | %s", "nats",
+               "p50 us", "p99 us", "max us", "lost", "CPU%", "RSS kB", "A us", "srv", "nfloor",
+               "p50 us", "p99 us", "lost", "added p99 us");
     printf("\n");
     char list[256];
     snprintf(list, sizeof list, "%s", counts);
@@ -574,11 +678,13 @@ int main(int argc, char **argv)
         }
         int readers = readers_opt ? readers_opt : (n >= 100 ? 2 : 1);
         if (readers > n) readers = n;
-        result a, b, c, d;
+        result a, b, c, d, e;
         if (measure("pnbridge", bin, n, readers, pin, seconds, &a) != 0) return 1;
         if (measure("ncat", bin, n, readers, pin, seconds, &b) != 0) return 1;
         if (measure("floor", bin, n, readers, pin, seconds, &c) != 0) return 1;
-        if (nats && measure("nats", bin, n, readers, pin, seconds, &d) != 0) return 1;
+        if (nats && (measure("nats", bin, n, readers, pin, seconds, &d) != 0 ||
+                     measure("natsfloor", bin, n, readers, pin, seconds, &e) != 0))
+            return 1;
         char ratio[32];
         snprintf(ratio, sizeof ratio, "%.3f, %.2f", b.p99_us > 0 ? a.p99_us / b.p99_us : 0,
                  c.p99_us > 0 ? a.p99_us / c.p99_us : 0);
@@ -588,9 +694,11 @@ int main(int argc, char **argv)
                "ncat", b.p50_us, b.p99_us, b.max_us, b.lost, b.cpu_pct, "floor", c.p50_us,
                c.p99_us, c.lost, ratio);
         if (nats)
-            printf(" | %-4s %7.0f %7.0f %7.0f %7ld %5.1f %7ld %5.1f %5.1f %8.0f", "nats",
-                   d.p50_us, d.p99_us, d.max_us, d.lost, d.cpu_pct, d.rss_kb, d.pub_us_per_frame,
-                   d.server_us_per_frame, d.p99_us - a.p99_us);
+            printf(" | %-4s %7.0f %7.0f %7.0f %7ld %5.1f %7ld %5.1f %5.1f | %-6s %7.0f %7.0f %5ld "
+                   "| %.0f, %.0f",
+                   "nats", d.p50_us, d.p99_us, d.max_us, d.lost, d.cpu_pct, d.rss_kb,
+                   d.pub_us_per_frame, d.server_us_per_frame, "nfloor", e.p50_us, e.p99_us,
+                   e.lost, d.p99_us - a.p99_us, e.p99_us - c.p99_us);
         printf("\n");
         fflush(stdout);
     }
