@@ -64,6 +64,10 @@ static const char *conn_state_name(natsConnStatus s)
 static const char *last_error(natsStatus s)
 {
     const char *text = nats_GetLastError(NULL);
+    /* Its text starts with the library's own source position, "(conn.c:
+     * 2088): ", which says nothing to an operator. */
+    const char *end = text && text[0] == '(' ? strstr(text, "): ") : NULL;
+    if (end) text = end + 3;
     return text && *text ? text : natsStatus_GetText(s);
 }
 

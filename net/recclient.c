@@ -39,6 +39,7 @@
 #include <time.h>
 #include <uv.h>
 
+#include "net/nats.h"
 #include "net/rawcap.h"
 #include "net/undecodable.h"
 #include "src/axis/axis.h"
@@ -69,6 +70,7 @@ typedef struct rec_client {
     unsigned backoff_ms;
     int connections;             /* successful connects */
     char read_buf[65536];
+    net_nats *nats;              /* a nats:// upstream instead of tcp, or NULL */
 
     pnb_axis_decoder *dec;
     net_undec_watch watch;       /* the run's bytes until a frame */
@@ -483,6 +485,8 @@ static void lose_upstream(rec_client *c, const char *why)
     c->backoff_ms = c->backoff_ms * 2 > BACKOFF_MAX_MS ? BACKOFF_MAX_MS : c->backoff_ms * 2;
 }
 
+static void take_bytes(rec_client *c, const char *data, size_t n);
+
 static void read_cb(uv_stream_t *s, ssize_t n, const uv_buf_t *buf)
 {
     rec_client *c = s->data;
@@ -490,21 +494,52 @@ static void read_cb(uv_stream_t *s, ssize_t n, const uv_buf_t *buf)
         lose_upstream(c, n == UV_EOF ? "closed by peer" : uv_strerror((int)n));
         return;
     }
-    if (n == 0 || c->stopping) return;
+    if (n > 0) take_bytes(c, buf->base, (size_t)n);
+}
+
+/* Bytes from the connection, or one NATS message (whole frames). */
+static void take_bytes(rec_client *c, const char *data, size_t n)
+{
+    if (c->stopping) return;
     pnb_err err = {0};
-    net_undec_bytes(&c->watch, buf->base, (size_t)n, uv_hrtime());
+    net_undec_bytes(&c->watch, data, n, uv_hrtime());
     if (c->raw.f) {
         uint64_t t = uv_hrtime() - c->raw_t0;
-        if (net_rawcap_writer_append(&c->raw, t, buf->base, (size_t)n, &err) != 0) {
+        if (net_rawcap_writer_append(&c->raw, t, data, n, &err) != 0) {
             logf_(c, 1, "%s: %s", c->o.raw_path, err.msg);
             stop(c, 1);
             return;
         }
     }
-    if (pnb_axis_decoder_push(c->dec, buf->base, (size_t)n, on_frame, c, &err) < 0) {
+    if (pnb_axis_decoder_push(c->dec, data, n, on_frame, c, &err) < 0) {
         logf_(c, 1, "%s", err.msg);
         stop(c, 1);
     }
+}
+
+/* A nats:// upstream: the library connects and reconnects by itself, and
+ * says when its link comes and goes. */
+static void nats_bytes(void *user, const char *data, size_t n) { take_bytes(user, data, n); }
+
+static void nats_link(void *user, int up)
+{
+    rec_client *c = user;
+    if (c->stopping) return;
+    if (!up) {
+        if (c->connected && c->last_frame_mono) c->lost_since_frame = 1;
+        c->connected = 0;
+        pnb_axis_decoder_reset(c->dec);
+        c->last_index_valid = 0;
+        return;
+    }
+    c->connected = 1;
+    if (c->connections++ == 0 && c->o.raw_path) c->raw_t0 = uv_hrtime();
+    if (c->lost_since_frame) c->reconnects_in_gap++;
+}
+
+static void nats_log(void *user, pnb_log_level level, const char *msg)
+{
+    logf_(user, level == PNB_LOG_ERROR, "%s", msg);
 }
 
 static void connect_cb(uv_connect_t *req, int status)
@@ -672,6 +707,8 @@ static void stop(rec_client *c, int failed)
     finish(c);
     if (c->resolving) uv_cancel((uv_req_t *)&c->gai_req);
     close_tcp(c);
+    net_nats_close(c->nats, NULL, NULL);
+    c->nats = NULL;
     uv_close((uv_handle_t *)&c->retry_timer, NULL);
     uv_close((uv_handle_t *)&c->tick_timer, NULL);
     uv_close((uv_handle_t *)&c->sigint, NULL);
@@ -717,7 +754,19 @@ int net_record(const net_rec_opts *o, pnb_err *err)
     uv_signal_start(&c->sigint, signal_cb, SIGINT);
     uv_signal_start(&c->sigterm, signal_cb, SIGTERM);
     uv_timer_start(&c->tick_timer, tick_cb, TICK_MS, TICK_MS);
-    do_connect(c);
+    if (o->nats_url) {
+        net_nats_cbs cbs = {c, NULL, nats_bytes, nats_link};
+        if (net_nats_start(&c->nats, &loop, o->nats_url, o->nats_creds, 1, "upstream", &cbs,
+                           (net_logger){nats_log, c}, err) != 0) {
+            stop(c, 1); /* failed already: nothing more is logged */
+            uv_run(&loop, UV_RUN_DEFAULT);
+            uv_loop_close(&loop);
+            client_free(c);
+            return -1;
+        }
+    } else {
+        do_connect(c);
+    }
     uv_run(&loop, UV_RUN_DEFAULT);
     clear_status(c);
     int rc = c->failed ? -2 : 0;

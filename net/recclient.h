@@ -17,6 +17,9 @@ typedef struct net_rec_opts {
     const char *host;             /* the upstream */
     int port;
     const char *upstream;         /* "HOST:PORT" as given: messages and the sidecar */
+    const char *nats_url;         /* a bridge's --publish address to record from
+                                     instead (net/nats.h), or NULL */
+    const char *nats_creds;       /* its credentials file, or NULL */
     const char *out_path;         /* the BVH; its sidecar is beside it */
     const pnb_skeleton *base;     /* 59 joints: the offsets and rotation orders written */
     const char *skeleton;         /* base's name for the sidecar */

@@ -12,7 +12,9 @@
  *     could not publish and both count the reconnect; meanwhile A's client
  *     is not held up (its delay behind a direct client of play, p99, is
  *     measured and bounded);
- *   3 a bad NATS address is refused with one error line.
+ *   3 `record --upstream nats://` records A's stream through the outage:
+ *     it finishes cleanly and its sidecar lists the gap;
+ *   4 a bad NATS address is refused with one error line.
  * Skips without nats-server or the shared data. */
 /* memmem */
 #define _GNU_SOURCE
@@ -20,6 +22,7 @@
 
 #include "tests/support/check.h"
 #include "tests/support/play_client.h"
+#include "tests/support/util.h"
 
 #define OUTAGE_MS 3000
 #define DELAY_P99_MAX_MS 25.0  /* A's client behind play's, while NATS is away */
@@ -358,7 +361,8 @@ int main(void)
     snprintf(bl, sizeof bl, "text:127.0.0.1:%d", bt);
     snprintf(bhs, sizeof bhs, "127.0.0.1:%d", bh);
 
-    pc_proc ns, play, a, b;
+    pc_proc ns, play, a, b, rec;
+    memset(&rec, 0, sizeof rec);
     memset(&b, 0, sizeof b);
     memset(&a, 0, sizeof a);
     if (start_nats(&ns, np, "nats1") != 0) {
@@ -379,6 +383,13 @@ int main(void)
              pc_wait_line(&b, "run: upstream", 15000) == 0;
     CHECK_MSG(ok, "play, bridge A and bridge B start");
     if (!ok) goto out;
+    char rec_path[1400], sidecar[1400];
+    snprintf(rec_path, sizeof rec_path, "%s/nats_rec.bvh", pc_tmpdir());
+    snprintf(sidecar, sizeof sidecar, "%s/nats_rec.json", pc_tmpdir());
+    unlink(rec_path);
+    unlink(sidecar);
+    const char *rargs[] = {"record", "--upstream", url, "-o", rec_path, NULL};
+    CHECK_INT(pc_spawn(&rec, "rec", rargs, 0), 0);
 
     published_bytes(np, ab, "test.site1", "Kata_1");
 
@@ -446,9 +457,23 @@ int main(void)
     CHECK_INT(pc_stop(&b, SIGTERM, 10000), 0);
     CHECK_INT(pc_stop(&a, SIGTERM, 10000), 0);
 
-    /* 3: bad addresses. */
+    /* 3: the recording through NATS, with the outage in it. */
+    CHECK_INT(pc_stop(&rec, SIGINT, 10000), 0);
+    size_t slen = 0;
+    char *side = tu_slurp(sidecar, &slen);
+    cJSON *sj = side ? cJSON_Parse(side) : NULL;
+    const cJSON *gaps = cJSON_GetObjectItemCaseSensitive(sj, "gaps");
+    CHECK_MSG(cJSON_GetArraySize(gaps) >= 1, "the recording's sidecar lists the outage:\n%s",
+              side ? side : "(none)");
+    CHECK_MSG(tu_file_size(rec_path) > 100000, "the recording has the frames (%ld bytes)",
+              tu_file_size(rec_path));
+    cJSON_Delete(sj);
+    free(side);
+
+    /* 4: bad addresses. */
     bad_addresses(dead);
 out:
+    if (!rec.reaped && rec.pid) pc_stop(&rec, SIGKILL, 5000);
     if (!b.reaped && b.pid) pc_stop(&b, SIGKILL, 5000);
     if (!a.reaped && a.pid) pc_stop(&a, SIGKILL, 5000);
     pc_stop(&play, SIGTERM, 5000);

@@ -10,6 +10,7 @@
 
 #include "net/recclient.h"
 #include "src/axis/axis.h"
+#include "src/base/natsurl.h"
 #include "src/bvh/bvh.h"
 #include "src/bvh/skeleton.h"
 #include "src/cli/cli.h"
@@ -34,7 +35,10 @@ static const char usage[] =
     "Ctrl-C (SIGINT) or SIGTERM finishes the file cleanly.\n"
     "\n"
     "Options:\n"
-    "  --upstream HOST:PORT  the Axis BVH stream (default 127.0.0.1:7001)\n"
+    "  --upstream HOST:PORT  the Axis BVH stream (default 127.0.0.1:7001), or\n"
+    "                        nats://[USER:PASS@]HOST:PORT[/PREFIX]: a bridge's\n"
+    "                        --publish (tls:// for TLS)\n"
+    "  --nats-creds FILE     NATS credentials for a nats:// upstream\n"
     "  -o, --output OUT.bvh  the recording (required; never replaced without\n"
     "                        --force, nor is OUT.json)\n"
     "  --skeleton NAME|FILE  the hierarchy written: pn (default), axis-studio,\n"
@@ -58,6 +62,7 @@ static const char usage[] =
 typedef struct rec_args {
     net_rec_opts o;
     char host[256];
+    char shown[PNB_NATS_URL_MAX];  /* a nats:// upstream without its password */
     pnb_skeleton base;
 } rec_args;
 
@@ -102,6 +107,7 @@ static int parse_args(rec_args *c, int argc, char **argv)
 {
     static const struct option opts[] = {
         {"upstream", required_argument, NULL, 'U'},
+        {"nats-creds", required_argument, NULL, 'N'},
         {"output", required_argument, NULL, 'o'},
         {"skeleton", required_argument, NULL, 's'},
         {"duration", required_argument, NULL, 'd'},
@@ -118,6 +124,7 @@ static int parse_args(rec_args *c, int argc, char **argv)
     while ((ch = getopt_long(argc, argv, ":o:qh", opts, NULL)) != -1) {
         switch (ch) {
         case 'U': c->o.upstream = optarg; break;
+        case 'N': c->o.nats_creds = optarg; break;
         case 'o': c->o.out_path = optarg; break;
         case 's': c->o.skeleton = optarg; break;
         case 'd':
@@ -153,7 +160,15 @@ static int parse_args(rec_args *c, int argc, char **argv)
     }
     if (optind != argc)
         return pnb_cli_usage_error("record", usage, "unexpected argument '%s'", argv[optind]);
-    if (pnb_parse_hostport(c->o.upstream, c->host, sizeof c->host, &c->o.port) != 0)
+    if (pnb_nats_url_is(c->o.upstream)) {
+        pnb_nats_url u;
+        pnb_err err = {0};
+        if (pnb_nats_url_parse("--upstream", c->o.upstream, &u, &err) != 0)
+            return pnb_cli_usage_error("record", usage, "%s", err.msg);
+        pnb_nats_url_display(&u, c->shown, sizeof c->shown);
+        c->o.nats_url = c->o.upstream;
+        c->o.upstream = c->shown;
+    } else if (pnb_parse_hostport(c->o.upstream, c->host, sizeof c->host, &c->o.port) != 0)
         return pnb_cli_usage_error("record", usage, "bad --upstream '%s' (expected HOST:PORT)",
                                    c->o.upstream);
     if (!c->o.out_path || !*c->o.out_path)
