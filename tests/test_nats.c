@@ -14,7 +14,9 @@
  *     measured and bounded);
  *   3 `record --upstream nats://` records A's stream through the outage:
  *     it finishes cleanly and its sidecar lists the gap;
- *   4 a bad NATS address is refused with one error line.
+ *   4 a bridge that splices (the shipped model, a scheduled cue) publishes
+ *     each transition's event JSON on PREFIX.AVATAR.events;
+ *   5 a bad NATS address is refused with one error line.
  * Skips without nats-server or the shared data. */
 /* memmem */
 #define _GNU_SOURCE
@@ -262,6 +264,39 @@ static void published_bytes(int np, int abin, const char *prefix, const char *to
     free(r.lens);
 }
 
+/* 4: a scheduled cue's transition, published as an event. */
+static void published_events(int np, int play_port)
+{
+    static rawsub r;
+    char url[128], up[64];
+    snprintf(url, sizeof url, "nats://127.0.0.1:%d/test.ev", np);
+    snprintf(up, sizeof up, "127.0.0.1:%d", play_port);
+    CHECK_INT(rawsub_open(&r, np, "test.ev.*.events"), 0);
+    const char *cargs[] = {"run", "--upstream", up, "--listen", "off", "--http", "off",
+                           "--control", "off", "--publish", url, "--schedule", "0.5:men-uchi",
+                           NULL};
+    pc_proc c;
+    int started = pc_spawn(&c, "splicing", cargs, 0) == 0;
+    CHECK_MSG(started, "the splicing bridge starts");
+    size_t blen = 0;
+    char none[1];
+    for (int i = 0; started && i < 100 && r.frames == 0; i++)
+        read_raw(&r, -1, none, 0, &blen, 100, "test.ev.Kata_1.events", "test.ev.status");
+    char ev[4096] = "";
+    if (r.nlens) snprintf(ev, sizeof ev, "%.*s", (int)r.lens[0], r.payloads);
+    cJSON *j = cJSON_Parse(ev);
+    const cJSON *av = cJSON_GetObjectItemCaseSensitive(j, "avatar");
+    const cJSON *sg = cJSON_GetObjectItemCaseSensitive(j, "segment");
+    CHECK_MSG(r.frames >= 1 && cJSON_IsString(av) && strcmp(av->valuestring, "Kata.1") == 0 &&
+                  cJSON_IsString(sg) && strcmp(sg->valuestring, "men-uchi") == 0,
+              "an event on test.ev.Kata_1.events names Kata.1 and men-uchi: '%s'", ev);
+    cJSON_Delete(j);
+    if (started) CHECK_INT(pc_stop(&c, SIGTERM, 10000), 0);
+    close(r.fd);
+    free(r.payloads);
+    free(r.lens);
+}
+
 static void pump_ms(int n, const int *fds, pnb_axis_decoder *const *ds, pc_stream *const *ss,
                     int ms)
 {
@@ -470,7 +505,9 @@ int main(void)
     cJSON_Delete(sj);
     free(side);
 
-    /* 4: bad addresses. */
+    published_events(np, pp);
+
+    /* 5: bad addresses. */
     bad_addresses(dead);
 out:
     if (!rec.reaped && rec.pid) pc_stop(&rec, SIGKILL, 5000);
