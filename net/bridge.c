@@ -804,15 +804,12 @@ void net_bridge_stop(net_bridge *b)
         net_osc_close(b->osc, on_module_closed, b);
         b->osc = NULL;
     }
-    if (b->pub) {
+    net_nats **nats[2] = {&b->pub, &b->nsub};
+    for (int i = 0; i < 2; i++) {
+        if (!*nats[i]) continue;
         b->pending++;
-        net_nats_close(b->pub, on_module_closed, b);
-        b->pub = NULL;
-    }
-    if (b->nsub) {
-        b->pending++;
-        net_nats_close(b->nsub, on_module_closed, b);
-        b->nsub = NULL;
+        net_nats_close(*nats[i], on_module_closed, b);
+        *nats[i] = NULL;
     }
     if (b->splice) {
         b->pending++;

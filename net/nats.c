@@ -333,7 +333,8 @@ size_t net_nats_metrics(const net_nats *n, char *out, size_t cap)
         metric(out, cap, &len, r, "published_total", "counter", "Messages published to NATS.",
                (long long)n->stats.published);
         metric(out, cap, &len, r, "dropped_total", "counter",
-               "Frames not published: NATS away or behind.", (long long)n->stats.dropped);
+               "Messages (frames, events, status) not published: NATS away or behind.",
+               (long long)n->stats.dropped);
     }
     metric(out, cap, &len, r, "connected", "gauge", "1 while connected to NATS.",
            n->stats.connected);

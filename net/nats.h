@@ -24,7 +24,8 @@ typedef struct net_nats net_nats;
 
 typedef struct net_nats_stats {
     uint64_t published;     /* messages handed to the connection */
-    uint64_t dropped;       /* frames not published: NATS away or too far behind */
+    uint64_t dropped;       /* messages (frames, events, status) not published:
+                               NATS away or too far behind */
     uint64_t received;      /* subscriber: frames taken from NATS */
     int64_t lost;           /* subscriber: messages the library dropped (slow reader) */
     uint64_t reconnects;    /* connections after the first */

@@ -100,7 +100,13 @@ static void config_keys(void)
     CHECK_STR(d.nats_creds, "/etc/pnb.creds");
     CHECK_INT(d.upstream_nats, 1);
     free(js);
+    CHECK_INT(pnb_config_validate(&c, &err), 0);
+    /* Publishing under the prefix it reads would feed the bridge itself. */
+    CHECK_INT(pnb_config_set(&c, "publish", "nats://other:4222/b", &err), 0);
+    CHECK_INT(pnb_config_validate(&c, &err), -1);
+    CHECK(strstr(err.msg, "publish: prefix 'b' is the upstream's too") != NULL);
     CHECK_INT(pnb_config_set(&c, "upstream", "127.0.0.1:7001", &err), 0);
+    CHECK_INT(pnb_config_validate(&c, &err), 0);
     CHECK_INT(c.upstream_nats, 0);
     CHECK_INT(pnb_config_set(&c, "publish", "off", &err), 0);
     CHECK_STR(c.publish, "");

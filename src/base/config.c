@@ -605,6 +605,16 @@ int pnb_config_validate(const pnb_config *c, pnb_err *err)
                 strcmp(c->listen[i].host, c->listen[j].host) == 0)
                 return pnb_err_set(err, "listen: %s:%d is given twice", c->listen[i].host,
                                    c->listen[i].port);
+    /* A bridge that publishes under the prefix it subscribes to would get
+     * its own frames back, and send them again, for ever. */
+    pnb_nats_url pu, uu;
+    if (c->upstream_nats && c->publish[0] &&
+        pnb_nats_url_parse("publish", c->publish, &pu, NULL) == 0 &&
+        pnb_nats_url_parse("upstream", c->upstream_url, &uu, NULL) == 0 &&
+        strcmp(pu.prefix, uu.prefix) == 0)
+        return pnb_err_set(err, "publish: prefix '%s' is the upstream's too; the bridge would "
+                                "receive its own frames (give it another prefix)",
+                           pu.prefix);
     return 0;
 }
 

@@ -139,7 +139,8 @@ int pnb_config_parse_json(pnb_config *c, const char *text, size_t len, const cha
 int pnb_config_load_file(pnb_config *c, const char *path, pnb_err *err);
 
 /* Cross-field checks: a control channel on a non-loopback address needs a
- * token; ports of enabled listeners differ. */
+ * token; ports of enabled listeners differ; a NATS upstream and --publish
+ * use different prefixes. */
 int pnb_config_validate(const pnb_config *c, pnb_err *err);
 
 /* The effective settings as a JSON text (the token shown only as set or

@@ -262,6 +262,35 @@ static void reader_main(shared *sh, int r, int port, int count, long frames, uin
     _exit(0);
 }
 
+#define FLOOR_CLIENTS 4096
+
+/* A floor relay's new client, when there is room (TCP_NODELAY). */
+static void floor_accept(int lfd, int *fds, int *n)
+{
+    int fd = accept(lfd, NULL, NULL);
+    if (fd < 0) return;
+    if (*n == FLOOR_CLIENTS) {
+        close(fd);
+        return;
+    }
+    int one = 1;
+    setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+    fds[(*n)++] = fd;
+}
+
+/* One send() of the chunk to each client; one whose socket is full is
+ * closed. */
+static void floor_send(int *fds, int n, const char *buf, size_t len)
+{
+    for (int i = 0; i < n; i++) {
+        if (fds[i] < 0) continue;
+        if (send(fds[i], buf, len, MSG_DONTWAIT | MSG_NOSIGNAL) != (ssize_t)len) {
+            close(fds[i]);
+            fds[i] = -1;
+        }
+    }
+}
+
 /* The floor: the least a relay can do.  One process, a plain epoll loop,
  * every chunk read from upstream written to every client with one send()
  * each; a client whose socket is full is closed.  No framing, no
@@ -275,7 +304,7 @@ static void floor_main(int up_port, int lfd)
     epoll_ctl(ep, EPOLL_CTL_ADD, lfd, &ev);
     ev.data.fd = -2;
     epoll_ctl(ep, EPOLL_CTL_ADD, up, &ev);
-    static int fds[4096];
+    static int fds[FLOOR_CLIENTS];
     static char buf[65536];
     int n = 0;
     for (;;) {
@@ -283,26 +312,12 @@ static void floor_main(int up_port, int lfd)
         int ne = epoll_wait(ep, evs, 16, -1);
         for (int e = 0; e < ne; e++) {
             if (evs[e].data.fd == -1) {
-                int fd = accept(lfd, NULL, NULL);
-                if (fd < 0) continue;
-                if (n == (int)(sizeof fds / sizeof *fds)) {
-                    close(fd);
-                    continue;
-                }
-                int one = 1;
-                setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
-                fds[n++] = fd;
+                floor_accept(lfd, fds, &n);
                 continue;
             }
             ssize_t rd = read(up, buf, sizeof buf);
             if (rd <= 0) _exit(0);
-            for (int i = 0; i < n; i++) {
-                if (fds[i] < 0) continue;
-                if (send(fds[i], buf, (size_t)rd, MSG_DONTWAIT | MSG_NOSIGNAL) != rd) {
-                    close(fds[i]);
-                    fds[i] = -1;
-                }
-            }
+            floor_send(fds, n, buf, (size_t)rd);
         }
     }
 }
@@ -325,7 +340,7 @@ static void nats_floor_main(int up_port, int lfd, int ns_port)
         struct epoll_event ev = {.events = EPOLLIN, .data.fd = watch[i]};
         epoll_ctl(ep, EPOLL_CTL_ADD, watch[i], &ev);
     }
-    static int fds[4096];
+    static int fds[FLOOR_CLIENTS];
     static char buf[65536], in[1 << 20];
     size_t inlen = 0;
     int n = 0;
@@ -335,15 +350,7 @@ static void nats_floor_main(int up_port, int lfd, int ns_port)
         for (int e = 0; e < ne; e++) {
             int fd = evs[e].data.fd;
             if (fd == lfd) {
-                int c = accept(lfd, NULL, NULL);
-                if (c < 0) continue;
-                if (n == (int)(sizeof fds / sizeof *fds)) {
-                    close(c);
-                    continue;
-                }
-                int one = 1;
-                setsockopt(c, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
-                fds[n++] = c;
+                floor_accept(lfd, fds, &n);
             } else if (fd == up) {
                 ssize_t rd = read(up, buf, sizeof buf);
                 if (rd <= 0) _exit(0);
@@ -375,14 +382,7 @@ static void nats_floor_main(int up_port, int lfd, int ns_port)
                     size_t len = strtoul(strrchr(in + at, ' ') + 1, NULL, 10);
                     *eol = '\r';
                     if (inlen - at < hl + len + 2) break;
-                    for (int i = 0; i < n; i++) {
-                        if (fds[i] < 0) continue;
-                        if (send(fds[i], in + at + hl, len, MSG_DONTWAIT | MSG_NOSIGNAL) !=
-                            (ssize_t)len) {
-                            close(fds[i]);
-                            fds[i] = -1;
-                        }
-                    }
+                    floor_send(fds, n, in + at + hl, len);
                     at += hl + len + 2;
                 }
                 memmove(in, in + at, inlen - at);
