@@ -89,10 +89,9 @@ static void on_link_timer(uv_timer_t *t)
     n->stats.reconnects = rc;
     if (s == n->last && !bounced) return;
     /* In a cluster the library may have reconnected to another server. */
-    char now_at[PNB_HOST_MAX + 32] = "";
-    if (is && natsConnection_GetConnectedUrl(n->nc, now_at + 5, sizeof now_at - 6) == NATS_OK)
-        memcpy(now_at, " (at ", 5);
-    if (now_at[0]) strcat(now_at, ")");
+    char url[PNB_HOST_MAX + 16], now_at[PNB_HOST_MAX + 32] = "";
+    if (is && natsConnection_GetConnectedUrl(n->nc, url, sizeof url) == NATS_OK)
+        snprintf(now_at, sizeof now_at, " (at %s)", url);
     net_log(&n->lg, is ? PNB_LOG_INFO : PNB_LOG_WARN, "%s %s: %s -> %s%s", n->role, n->shown,
             conn_state_name(bounced ? NATS_CONN_STATUS_DISCONNECTED : n->last),
             conn_state_name(s), now_at);
