@@ -10,6 +10,7 @@
 #   model/  BLAS, never a net/ header or libuv
 #   liblo   (OSC) net/ alone: its headers sit on the system include path,
 #           so only this check keeps them out of src/ and model/
+#   libnats (NATS) net/nats.c alone, for the same reason
 # Each rule prints the offending lines when it fails.
 set -u
 src=${PNB_SOURCE_DIR:?PNB_SOURCE_DIR not set}
@@ -38,6 +39,8 @@ blas_inc='#[[:space:]]*include[[:space:]]*[<"](cblas|openblas[^>"]*)\.h[>"]'
 blas_use='\bcblas_[a-z_]+[[:space:]]*\(|\bopenblas_[a-z_]+[[:space:]]*\('
 lo_inc='#[[:space:]]*include[[:space:]]*[<"]lo/'
 lo_use='\blo_(message|bundle|address|server|send|timetag)[a-z_]*[[:space:]]*\('
+nats_inc='#[[:space:]]*include[[:space:]]*[<"]nats(/|\.h)'
+nats_use='\bnats(Connection|Options|Subscription|Msg|Statistics|Libuv|Status)_[A-Za-z]+[[:space:]]*\('
 inc() { echo "#[[:space:]]*include[[:space:]]*\"$1/"; }
 
 core="src/base src/bvh src/axis src/proto src/splice src/synth"
@@ -62,6 +65,16 @@ none "model/ uses libuv" "$uv_use" model
 none "model/ includes src/cli/" "$(inc src/cli)" model
 none "src/ or model/ includes liblo" "$lo_inc" src model
 none "src/ or model/ uses liblo" "$lo_use" src model
+none "src/ or model/ includes libnats" "$nats_inc" src model
+none "src/ or model/ uses libnats" "$nats_use" src model
+# Within net/, the NATS client is net/nats.c's alone.
+nats_elsewhere=$(cd "$src" && grep -lE "$nats_inc|$nats_use" net/*.[ch] | grep -v '^net/nats\.c$')
+if [ -z "$nats_elsewhere" ]; then
+    pass=$((pass + 1))
+else
+    fail=$((fail + 1))
+    echo "FAIL: libnats outside net/nats.c: $nats_elsewhere" >&2
+fi
 
 # The include roots the build made: net's and model's see each other not.
 roots="$build/layers"
