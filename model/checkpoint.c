@@ -396,7 +396,9 @@ static int load_members(const char *path, int max_batch, nn_connector *cs, int c
     for (; made < want; made++) {
         nn_connector *c = &cs[made];
         pnb_err cerr = {0};
-        if (nn_connector_create(c, &cfg, &cerr) < 0) {
+        /* A loaded model runs forward only; a trainer that starts from it
+         * copies its weights into a connector of its own. */
+        if (nn_connector_create_infer(c, &cfg, &cerr) < 0) {
             pnb_err_set(err, "%s: bad header: %s", path, cerr.msg);
             goto fail;
         }

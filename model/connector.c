@@ -107,7 +107,7 @@ static int add_layer(nn_params *p, nn_conn_layer *L, const char *name, pnb_err *
     return 0;
 }
 
-int nn_connector_create(nn_connector *c, const nn_conn_config *cfg, pnb_err *err)
+static int create(nn_connector *c, const nn_conn_config *cfg, int train, pnb_err *err)
 {
     memset(c, 0, sizeof *c);
     if (check_config(cfg, err) < 0) return -1;
@@ -143,7 +143,7 @@ int nn_connector_create(nn_connector *c, const nn_conn_config *cfg, pnb_err *err
         if (i == 0 && (c->iwm = nn_params_add(p, "l0.wm", 3, sm, err)) < 0) goto fail;
         cin = L->cout;
     }
-    if (nn_params_alloc(p, err) < 0) goto fail;
+    if ((train ? nn_params_alloc(p, err) : nn_params_alloc_infer(p, err)) < 0) goto fail;
     c->adam_from = cfg->freeze_first ? p->t[c->iwm].offset : p->t[c->L[0].iw].offset;
 
     /* Buffers, all sized for max_batch windows of max_frames frames. */
@@ -196,6 +196,16 @@ fail:
     return -1;
 }
 
+int nn_connector_create(nn_connector *c, const nn_conn_config *cfg, pnb_err *err)
+{
+    return create(c, cfg, 1, err);
+}
+
+int nn_connector_create_infer(nn_connector *c, const nn_conn_config *cfg, pnb_err *err)
+{
+    return create(c, cfg, 0, err);
+}
+
 void nn_connector_free(nn_connector *c)
 {
     if (c->p.params) nn_params_free(&c->p);
@@ -224,6 +234,7 @@ double nn_connector_flops(const nn_conn_config *cfg, int B, int T)
 
 static void reset_adam(nn_params *p)
 {
+    if (!p->grads) return; /* an inference-only block has no optimiser state */
     memset(p->m, 0, p->total * sizeof(float));
     memset(p->v, 0, p->total * sizeof(float));
     memset(p->grads, 0, p->total * sizeof(float));
@@ -627,6 +638,7 @@ float nn_connector_forward(nn_connector *c)
 
 void nn_connector_backward(nn_connector *c)
 {
+    if (!c->p.grads) return; /* inference only: nowhere to accumulate */
     int B = c->B, T = c->T;
     nn_params *p = &c->p;
     size_t n = (size_t)B * NN_FEAT * (size_t)T;
@@ -662,8 +674,10 @@ void nn_connector_backward(nn_connector *c)
 int nn_connector_train_step(nn_connector *c, const float *const *win, const int *nz,
                             int B, float *loss, pnb_err *err)
 {
-    if (nn_connector_set_batch(c, win, nz, B, err) < 0) return -1;
     nn_params *p = &c->p;
+    if (!p->grads)
+        return pnb_err_set(err, "connector: created for inference only, it cannot train");
+    if (nn_connector_set_batch(c, win, nz, B, err) < 0) return -1;
     size_t a = c->adam_from;
     /* Only the trained tail: nothing ever writes the gradients of ae.* or
      * of a frozen l0, so they stay zero from create. */

@@ -235,6 +235,11 @@ typedef struct nn_connector {
  * nn_connector_init / nn_connector_from_ae or a checkpoint load.  Returns
  * 0, or -1 (c left empty).  Free with nn_connector_free. */
 int nn_connector_create(nn_connector *c, const nn_conn_config *cfg, pnb_err *err);
+/* As nn_connector_create without the gradients and Adam's moments (three
+ * parameter blocks less): the connector runs forward, infers and
+ * evaluates, and nn_connector_train_step refuses it.  What the model
+ * loaders make. */
+int nn_connector_create_infer(nn_connector *c, const nn_conn_config *cfg, pnb_err *err);
 /* Frees everything c holds; safe on a zeroed or freed connector. */
 void nn_connector_free(nn_connector *c);
 /* Floats in the parameter block (all tensors, ae.* included). */

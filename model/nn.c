@@ -454,16 +454,20 @@ static float *alloc_block(size_t n)
     return mem;
 }
 
-int nn_params_alloc(nn_params *p, pnb_err *err)
+/* The parameters always; the gradients and Adam's moments (three times
+ * the parameters again) only for a block that will train. */
+static int params_alloc(nn_params *p, int train, pnb_err *err)
 {
     if (p->params) return pnb_err_set(err, "nn_params_alloc: already allocated");
     if (p->total == 0) return pnb_err_set(err, "nn_params_alloc: no tensors registered");
     p->params = alloc_block(p->total);
-    p->grads = alloc_block(p->total);
-    p->m = alloc_block(p->total);
-    p->v = alloc_block(p->total);
-    if (!p->params || !p->grads || !p->m || !p->v) {
-        size_t mb = 4 * p->total * sizeof(float) >> 20;
+    if (train) {
+        p->grads = alloc_block(p->total);
+        p->m = alloc_block(p->total);
+        p->v = alloc_block(p->total);
+    }
+    if (!p->params || (train && (!p->grads || !p->m || !p->v))) {
+        size_t mb = (train ? 4u : 1u) * p->total * sizeof(float) >> 20;
         free(p->params);
         free(p->grads);
         free(p->m);
@@ -473,6 +477,16 @@ int nn_params_alloc(nn_params *p, pnb_err *err)
     }
     p->step = 0;
     return 0;
+}
+
+int nn_params_alloc(nn_params *p, pnb_err *err)
+{
+    return params_alloc(p, 1, err);
+}
+
+int nn_params_alloc_infer(nn_params *p, pnb_err *err)
+{
+    return params_alloc(p, 0, err);
 }
 
 void nn_params_free(nn_params *p)

@@ -189,9 +189,9 @@ typedef struct nn_params {
     nn_tensor t[NN_PARAMS_MAX];
     size_t total;  /* floats per block */
     float *params; /* (total), owned; NULL before nn_params_alloc */
-    float *grads;  /* (total), owned */
-    float *m;      /* (total), owned, Adam first moments */
-    float *v;      /* (total), owned, Adam second moments */
+    float *grads;  /* (total), owned; NULL for an inference-only block */
+    float *m;      /* (total), owned, Adam first moments; NULL likewise */
+    float *v;      /* (total), owned, Adam second moments; NULL likewise */
     long step;     /* Adam steps taken */
 } nn_params;
 
@@ -205,6 +205,10 @@ int nn_params_add(nn_params *p, const char *name, int ndim, const int *shape,
 /* Allocates the four blocks (64-byte aligned), all zeroed.  Returns 0 or
  * -1.  Free with nn_params_free. */
 int nn_params_alloc(nn_params *p, pnb_err *err);
+/* As nn_params_alloc, the parameter block alone (zeroed): grads, m and v
+ * stay NULL, so the block can run forward but never train (a quarter of
+ * the memory).  Free with nn_params_free. */
+int nn_params_alloc_infer(nn_params *p, pnb_err *err);
 /* Frees the blocks and empties p; safe on an initialised, unallocated p. */
 void nn_params_free(nn_params *p);
 /* Index of the tensor named name, or -1. */
