@@ -12,6 +12,8 @@
 #include "tests/support/util.h"
 
 #include <fcntl.h>
+#include <math.h>
+#include <string.h>
 #include <sys/wait.h>
 
 static char g_dir[2048], g_data[2100], g_err[2100];
@@ -431,6 +433,70 @@ static void test_errors(void)
     CHECK_INT(run(h), 0);
 }
 
+/* The largest absolute difference between tensor i of a and of b. */
+static double max_diff(const nn_connector *a, const nn_connector *b, int i)
+{
+    const float *x = nn_params_get(&a->p, i), *y = nn_params_get(&b->p, i);
+    double d = 0.0;
+    for (size_t k = 0; k < a->p.t[i].size; k++)
+        if (fabs((double)x[k] - (double)y[k]) > d) d = fabs((double)x[k] - (double)y[k]);
+    return d;
+}
+
+/* --init fine-tunes the member's own weights: at a learning rate too small
+ * to move them, every hidden and output weight stays the init's, while
+ * --init-filters starts those layers afresh from its seed.  A loaded model
+ * holds no training memory and refuses a training step. */
+static void test_finetune(void)
+{
+    char init[2300], oa[2200], ob[2200], pa[2300], pb[2300];
+    out_path(init, sizeof init, "conn_l0", ".pnm");
+    out_path(oa, sizeof oa, "ft_weights", "");
+    out_path(ob, sizeof ob, "ft_filters", "");
+    out_path(pa, sizeof pa, "ft_weights", ".pnm");
+    out_path(pb, sizeof pb, "ft_filters", ".pnm");
+    const char *a[] = {"train", "--data", g_data, "--map", "pn", "-o", oa, "--stage",
+                       "connector", "--init", init, "--epochs", "1", "--seed", "9", "--lr",
+                       "1e-7", SMALL, NULL};
+    const char *b[] = {"train", "--data", g_data, "--map", "pn", "-o", ob, "--stage",
+                       "connector", "--init", init, "--init-filters", "--epochs", "1",
+                       "--seed", "9", "--lr", "1e-7", SMALL, NULL};
+    const char *c[] = {"train", "--data", g_data, "--map", "pn", "-o", ob, "--stage",
+                       "connector", "--init", init, "--init-member", "1", "--epochs", "1",
+                       SMALL, NULL};
+    CHECK_INT(run(a), 0);
+    CHECK_INT(run(b), 0);
+    CHECK_INT(run(c), 1); /* the init has one member */
+    nn_connector ci, ca, cb;
+    pnb_err err = {0};
+    if (nn_model_load(init, 4, &ci, NULL, &err) != 0) {
+        CHECK_MSG(0, "load: %s", err.msg);
+        return;
+    }
+    if (nn_model_load(pa, 4, &ca, NULL, &err) == 0) {
+        if (nn_model_load(pb, 4, &cb, NULL, &err) == 0) {
+            int l1 = ci.L[1].iw, out = ci.L[ci.n_layers - 1].iw;
+            CHECK_MSG(max_diff(&ca, &ci, l1) < 1e-4 && max_diff(&ca, &ci, out) < 1e-4,
+                      "fine-tuned: l1 moved %g, out %g from the init", max_diff(&ca, &ci, l1),
+                      max_diff(&ca, &ci, out));
+            CHECK_MSG(max_diff(&cb, &ci, l1) > 1e-2, "--init-filters: l1 within %g of the "
+                      "init's", max_diff(&cb, &ci, l1));
+            CHECK(ci.p.grads == NULL && ci.p.m == NULL && ci.p.v == NULL);
+            const float *win[1] = {nn_params_get(&ci.p, 0)};
+            int nz[1] = {4};
+            CHECK(nn_connector_train_step(&ci, win, nz, 1, NULL, &err) < 0);
+            CHECK(strstr(err.msg, "inference only") != NULL);
+            nn_connector_free(&cb);
+        } else {
+            CHECK_MSG(0, "load: %s", err.msg);
+        }
+        nn_connector_free(&ca);
+    } else {
+        CHECK_MSG(0, "load: %s", err.msg);
+    }
+    nn_connector_free(&ci);
+}
+
 int main(void)
 {
     g_bin = getenv("PNB_BINARY");
@@ -457,6 +523,7 @@ int main(void)
     test_stages();
     test_ema();
     test_l0_lr();
+    test_finetune();
     test_errors();
     if (check_fail_count == 0) fixture_remove(g_dir);
     return check_summary("test_train");

@@ -99,8 +99,12 @@ static const char usage[] =
     "  --ema D             connector: validate and keep a running average of the\n"
     "                      weights, updated by D after every step (e.g. 0.999;\n"
     "                      default 0: the weights as trained)\n"
-    "  --init MODEL.pnm    with --stage connector: start from this model's filters\n"
-    "                      and feature statistics (else from random filters)\n"
+    "  --init MODEL.pnm    with --stage connector: fine-tune one of this model's\n"
+    "                      connectors (its architecture, weights, filters and\n"
+    "                      feature statistics; else from random filters)\n"
+    "  --init-member K     which member of --init to fine-tune (default 0)\n"
+    "  --init-filters      with --init: take only its filters and statistics and\n"
+    "                      start the rest of the connector afresh from --seed\n"
     "  -q, --quiet         no progress on stderr\n"
     "  -h, --help          show this help\n";
 
@@ -115,6 +119,8 @@ typedef struct train_args {
     const char *map;
     const char *out;
     const char *init;
+    int init_member;  /* the member of init fine-tuned */
+    int init_filters; /* 1: only init's filters and statistics, as models 1.0 and before */
     int stage_ae, stage_conn;
     int threads, m, w0, mirror, quiet, pin_root, root_hint, loss_pos;
     int n_hidden; /* -1: the default shape */
@@ -241,7 +247,7 @@ static int parse_args(int argc, char **argv, train_args *a)
     enum { O_DATA = 256, O_MAP, O_STAGE, O_EPOCHS, O_PATIENCE, O_BATCH, O_LR, O_SEED,
            O_THREADS, O_STEPS, O_FILTERS, O_WIDTH, O_ALPHA, O_SPEEDS, O_NOMIRROR, O_INIT, O_AE_EPOCHS, O_CONN_EPOCHS, O_CANVAS, O_ROOT_LOSS,
            O_LOSS, O_HIDDEN, O_SHARE, O_ROOT_W,
-           O_ROOT_PIN, O_REVERSE, O_EMA, O_L0_LR };
+           O_ROOT_PIN, O_REVERSE, O_EMA, O_L0_LR, O_INIT_MEMBER, O_INIT_FILTERS };
     static const struct option opts[] = {
         {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP},
@@ -263,6 +269,8 @@ static int parse_args(int argc, char **argv, train_args *a)
         {"no-mirror", no_argument, NULL, O_NOMIRROR},
         {"reverse", no_argument, NULL, O_REVERSE},
         {"init", required_argument, NULL, O_INIT},
+        {"init-member", required_argument, NULL, O_INIT_MEMBER},
+        {"init-filters", no_argument, NULL, O_INIT_FILTERS},
         {"canvas", required_argument, NULL, O_CANVAS},
         {"root-loss", required_argument, NULL, O_ROOT_LOSS},
         {"loss", required_argument, NULL, O_LOSS},
@@ -355,6 +363,12 @@ static int parse_args(int argc, char **argv, train_args *a)
             else bad = "--train-share must be a number in (0, 1]";
             break;
         case O_INIT: a->init = optarg; break;
+        case O_INIT_MEMBER:
+            if (pnb_parse_int(optarg, 0, NN_MODEL_MAX_MEMBERS - 1, &v) == 0)
+                a->init_member = (int)v;
+            else bad = "--init-member must be an integer in 0..7";
+            break;
+        case O_INIT_FILTERS: a->init_filters = 1; break;
         case O_ROOT_LOSS:
             if (pnb_parse_double(optarg, 0.0, 1e3, &x) == 0) a->root_loss = (float)x;
             else bad = "--root-loss must be a number in [0, 1000]";
@@ -405,6 +419,11 @@ static int parse_args(int argc, char **argv, train_args *a)
         return pnb_cli_usage_error(CMD, usage, "--root-weight needs --loss positions");
     if (a->init && (a->stage_ae || !a->stage_conn))
         return pnb_cli_usage_error(CMD, usage, "--init needs --stage connector");
+    if (!a->init && (a->init_filters || a->init_member))
+        return pnb_cli_usage_error(CMD, usage, "--init-member and --init-filters need --init");
+    if (a->init_filters && a->init_member)
+        return pnb_cli_usage_error(CMD, usage, "--init-filters takes member 0's filters, "
+                                   "which every member shares: no --init-member");
     return 0;
 }
 
@@ -638,6 +657,58 @@ static void summary(const train_args *a, const out_paths *p, const nn_connector 
  * windows and written into its sidecar.  A model the measurement cannot
  * serve (no gap of 5 frames or more, too few windows) keeps the fallback
  * bounds, with a note. */
+/* Loads every member of a.init (for their architecture and weights only,
+ * so without training memory) and points *init at the one to start from. */
+static int load_init(const train_args *a, nn_connector *ms, int *n, nn_connector *init,
+                     nn_sidecar *sc, pnb_err *err)
+{
+    if (nn_model_load_members(a->init, a->t.batch, ms, NN_MODEL_MAX_MEMBERS, n, sc, err) < 0)
+        return -1;
+    if (a->init_member >= *n)
+        return pnb_err_set(err, "%s: --init-member %d, the model has %d member%s", a->init,
+                           a->init_member, *n, *n == 1 ? "" : "s");
+    *init = ms[a->init_member];
+    return 0;
+}
+
+/* The configuration of a connector fine-tuned from init: init's shape and
+ * canvas (the weights fit nothing else), this command's batch, rate share
+ * of l0 and losses.  An explicit --hidden or --canvas that differs is an
+ * error rather than silently dropped. */
+static int finetune_config(const train_args *a, const nn_connector *init, nn_conn_config *cc,
+                           pnb_err *err)
+{
+    const nn_conn_config *ic = &init->cfg;
+    if (a->n_hidden > 0) {
+        int same = a->n_hidden == ic->n_hidden;
+        for (int i = 0; same && i < a->n_hidden; i++)
+            same = a->hidden[i][0] == ic->hidden_width[i] && a->hidden[i][1] == ic->hidden_kernel[i]
+                   && a->hidden[i][2] == ic->hidden_dilation[i];
+        if (!same)
+            return pnb_err_set(err, "%s: --hidden differs from the model's hidden layers; "
+                               "fine-tuning keeps them (or use --init-filters)", a->init);
+    }
+    if (a->pin_root != ic->pin_root || a->root_hint != ic->root_hint)
+        return pnb_err_set(err, "%s: --canvas differs from the model's (%s); fine-tuning keeps "
+                           "it (or use --init-filters)", a->init,
+                           ic->root_hint ? "hint" : ic->pin_root ? "pinned" : "hermite");
+    if (cc->rate != ic->rate)
+        return pnb_err_set(err, "%s: the model runs at %d fps, the data is resampled to %d",
+                           a->init, ic->rate, cc->rate);
+    nn_conn_config c = *ic;
+    c.max_batch = cc->max_batch;
+    c.trained_reversed = cc->trained_reversed || ic->trained_reversed;
+    c.root_loss = cc->root_loss;
+    c.root_loss_pinned = cc->root_loss_pinned;
+    /* Without --l0-lr a member's first layer keeps training as it did. */
+    if (a->l0_lr > 0.0f) {
+        c.freeze_first = 0;
+        c.first_lr_scale = a->l0_lr;
+    }
+    *cc = c;
+    return 0;
+}
+
 static int measure_gate(const train_args *a, const out_paths *p, const train_source *ts, int n,
                         pnb_err *err)
 {
@@ -699,7 +770,8 @@ int pnb_cmd_train(int argc, char **argv)
     memset(ts, 0, sizeof ts);
     nn_dataset ds;
     nn_ae ae;
-    nn_connector conn, init;
+    nn_connector conn, init, members[NN_MODEL_MAX_MEMBERS];
+    int n_members = 0;
     nn_sidecar sc, init_sc;
     nn_train_log log;
     memset(&ds, 0, sizeof ds);
@@ -723,7 +795,7 @@ int pnb_cmd_train(int argc, char **argv)
                                    .paths = &a.src_paths[k], .n_paths = 1};
     }
     if (load_sources(&ds, ts, nts, &a.d, &err) < 0) goto fail;
-    if (a.init && nn_model_load(a.init, a.t.batch, &init, &init_sc, &err) < 0) goto fail;
+    if (a.init && load_init(&a, members, &n_members, &init, &init_sc, &err) < 0) goto fail;
     if (!a.quiet)
         fprintf(stderr, "%sdata: %d files (%d train, %d validation), %ld training frames "
                 "at %g fps after augmentation (%d speeds%s%s), %ld validation frames\n",
@@ -772,6 +844,7 @@ int pnb_cmd_train(int argc, char **argv)
             cc.hidden_dilation[i] = a.hidden[i][2];
         }
     }
+    if (a.init && !a.init_filters && finetune_config(&a, &init, &cc, &err) < 0) goto fail;
     if (nn_connector_create(&conn, &cc, &err) < 0) goto fail;
     const float *st_std = a.init ? init_sc.std : ds.std;
     nn_connector_set_stats(&conn, a.init ? init_sc.mean : ds.mean, st_std);
@@ -781,7 +854,11 @@ int pnb_cmd_train(int argc, char **argv)
         for (int ch = 0; ch < 4; ch++) w[ch] *= a.root_weight;
         nn_connector_set_loss_weights(&conn, w);
     }
-    if (a.stage_ae || a.init) {
+    if (a.init && !a.init_filters) {
+        /* Fine-tuning: every weight from the member, so epoch 0 (what the
+         * stage keeps when nothing beats it) is that member as shipped. */
+        memcpy(conn.p.params, init.p.params, conn.p.total * sizeof(float));
+    } else if (a.stage_ae || a.init) {
         if (nn_connector_from_ae(&conn, &ae, a.t.seed + 1, &err) < 0) goto fail;
     } else {
         nn_connector_init(&conn, a.t.seed + 1);
@@ -819,7 +896,8 @@ done:
     nn_sidecar_free(&sc);
     nn_sidecar_free(&init_sc);
     nn_connector_free(&conn);
-    nn_connector_free(&init);
+    /* init is one of members (loaded inference-only), not a copy. */
+    for (int k = 0; k < n_members; k++) nn_connector_free(&members[k]);
     nn_ae_free(&ae);
     nn_dataset_free(&ds);
     for (int k = 0; k < nts; k++) nn_data_list_free(ts[k].files, ts[k].n_files);
