@@ -469,32 +469,29 @@ static void test_finetune(void)
     CHECK_INT(run(c), 1); /* the init has one member */
     nn_connector ci, ca, cb;
     pnb_err err = {0};
-    if (nn_model_load(init, 4, &ci, NULL, &err) != 0) {
-        CHECK_MSG(0, "load: %s", err.msg);
-        return;
+    memset(&ca, 0, sizeof ca);
+    memset(&cb, 0, sizeof cb);
+    int ok = nn_model_load(init, 4, &ci, NULL, &err) == 0
+             && nn_model_load(pa, 4, &ca, NULL, &err) == 0
+             && nn_model_load(pb, 4, &cb, NULL, &err) == 0;
+    CHECK_MSG(ok, "load: %s", err.msg);
+    if (ok) {
+        int l1 = ci.L[1].iw, out = ci.L[ci.n_layers - 1].iw;
+        CHECK_MSG(max_diff(&ca, &ci, l1) < 1e-4 && max_diff(&ca, &ci, out) < 1e-4,
+                  "fine-tuned: l1 moved %g, out %g from the init", max_diff(&ca, &ci, l1),
+                  max_diff(&ca, &ci, out));
+        CHECK_MSG(max_diff(&cb, &ci, l1) > 1e-2, "--init-filters: l1 within %g of the init's",
+                  max_diff(&cb, &ci, l1));
+        CHECK(ci.p.grads == NULL && ci.p.m == NULL && ci.p.v == NULL);
+        const float *win[1] = {nn_params_get(&ci.p, 0)};
+        int nz[1] = {4};
+        CHECK(nn_connector_train_step(&ci, win, nz, 1, NULL, &err) < 0);
+        CHECK(strstr(err.msg, "inference only") != NULL);
     }
-    if (nn_model_load(pa, 4, &ca, NULL, &err) == 0) {
-        if (nn_model_load(pb, 4, &cb, NULL, &err) == 0) {
-            int l1 = ci.L[1].iw, out = ci.L[ci.n_layers - 1].iw;
-            CHECK_MSG(max_diff(&ca, &ci, l1) < 1e-4 && max_diff(&ca, &ci, out) < 1e-4,
-                      "fine-tuned: l1 moved %g, out %g from the init", max_diff(&ca, &ci, l1),
-                      max_diff(&ca, &ci, out));
-            CHECK_MSG(max_diff(&cb, &ci, l1) > 1e-2, "--init-filters: l1 within %g of the "
-                      "init's", max_diff(&cb, &ci, l1));
-            CHECK(ci.p.grads == NULL && ci.p.m == NULL && ci.p.v == NULL);
-            const float *win[1] = {nn_params_get(&ci.p, 0)};
-            int nz[1] = {4};
-            CHECK(nn_connector_train_step(&ci, win, nz, 1, NULL, &err) < 0);
-            CHECK(strstr(err.msg, "inference only") != NULL);
-            nn_connector_free(&cb);
-        } else {
-            CHECK_MSG(0, "load: %s", err.msg);
-        }
-        nn_connector_free(&ca);
-    } else {
-        CHECK_MSG(0, "load: %s", err.msg);
-    }
+    /* Each is empty or loaded: nn_connector_free is safe on both. */
     nn_connector_free(&ci);
+    nn_connector_free(&ca);
+    nn_connector_free(&cb);
 }
 
 int main(void)
