@@ -26,5 +26,7 @@ int pnb_cmd_ensemble(int argc, char **argv);
 int pnb_cmd_synth(int argc, char **argv);
 /* pnbridge connect: A, the connector's transition, then B, offline. */
 int pnb_cmd_connect(int argc, char **argv);
+/* pnbridge library: add, list, remove, check and suggest kata segments. */
+int pnb_cmd_library(int argc, char **argv);
 
 #endif

@@ -26,6 +26,7 @@ static const command commands[] = {
     {"ensemble", pnb_cmd_ensemble, "join connectors trained apart into one model"},
     {"synth", pnb_cmd_synth, "make the synthetic kata library (recordings/)"},
     {"connect", pnb_cmd_connect, "join two clips (or every pair in a folder) with the connector"},
+    {"library", pnb_cmd_library, "the kata library: add, list, remove, check, suggest segments"},
 };
 
 static void usage(FILE *f)

@@ -29,7 +29,7 @@ static int add_problem(pnb_library *lib, const char *fmt, ...)
     return 0;
 }
 
-static int name_ok(const char *s)
+int pnb_library_name_ok(const char *s)
 {
     size_t n = strlen(s);
     if (n < 1 || n > 63) return 0;
@@ -40,7 +40,7 @@ static int name_ok(const char *s)
     return 1;
 }
 
-static int file_ok(const char *s)
+int pnb_library_file_ok(const char *s)
 {
     if (!*s || s[0] == '/' || strlen(s) > 500) return 0;
     /* No ".." component anywhere. */
@@ -54,7 +54,7 @@ static int file_ok(const char *s)
     return 1;
 }
 
-static char *read_text(const char *path, size_t *len, pnb_err *err)
+char *pnb_library_read_text(const char *path, size_t *len, pnb_err *err)
 {
     FILE *f = fopen(path, "rb");
     if (!f) return pnb_err_set(err, "%s: %s", path, strerror(errno)), NULL;
@@ -159,12 +159,12 @@ static int parse_segment(pnb_library *lib, const cJSON *e, int k, pnb_map_resolv
     const cJSON *jf = cJSON_GetObjectItemCaseSensitive(e, "file");
     const cJSON *jm = cJSON_GetObjectItemCaseSensitive(e, "map");
     const cJSON *jt = cJSON_GetObjectItemCaseSensitive(e, "tags");
-    if (!cJSON_IsString(jn) || !name_ok(jn->valuestring))
+    if (!cJSON_IsString(jn) || !pnb_library_name_ok(jn->valuestring))
         return pnb_err_set(err, "segment %d: \"name\" must be 1-63 of [a-z0-9_-]", k);
     const char *name = jn->valuestring;
     if (pnb_library_find(lib, name) >= 0)
         return pnb_err_set(err, "segment \"%s\": the name is used twice", name);
-    if (!cJSON_IsString(jf) || !file_ok(jf->valuestring))
+    if (!cJSON_IsString(jf) || !pnb_library_file_ok(jf->valuestring))
         return pnb_err_set(err, "segment \"%s\": \"file\" must be a relative path inside the "
                            "library", name);
     if (jm && !cJSON_IsString(jm))
@@ -212,7 +212,7 @@ int pnb_library_load(pnb_library *lib, const char *dir, pnb_map_resolver resolve
     char path[PNB_LIBRARY_PATH_MAX];
     snprintf(path, sizeof path, "%.500s/index.json", dir);
     size_t len = 0;
-    char *text = read_text(path, &len, err);
+    char *text = pnb_library_read_text(path, &len, err);
     if (!text) return -1;
     cJSON *root = cJSON_ParseWithLength(text, len);
     free(text);
@@ -270,7 +270,7 @@ void pnb_library_free(pnb_library *lib)
 int pnb_library_add(pnb_library *lib, const char *path, const char *name, const char *map,
                     pnb_map_resolver resolve, void *user, pnb_err *err)
 {
-    if (!name_ok(name)) return pnb_err_set(err, "%s: segment name must be 1-63 of [a-z0-9_-]", name);
+    if (!pnb_library_name_ok(name)) return pnb_err_set(err, "%s: segment name must be 1-63 of [a-z0-9_-]", name);
     if (pnb_library_find(lib, name) >= 0) return pnb_err_set(err, "%s: the name is used twice", name);
     if (strlen(path) > 1000) return pnb_err_set(err, "path too long");
     if (!lib->segments && !(lib->segments = calloc(PNB_LIBRARY_MAX_SEGMENTS, sizeof *lib->segments)))

@@ -82,6 +82,14 @@ int pnb_library_add(pnb_library *lib, const char *path, const char *name, const 
 /* Index of the segment called name, or -1. */
 int pnb_library_find(const pnb_library *lib, const char *name);
 
+/* 1 when s is a good segment name (1-63 of [a-z0-9_-]), else 0. */
+int pnb_library_name_ok(const char *s);
+/* 1 when s is a good "file": relative, no ".." component, under 500 bytes. */
+int pnb_library_file_ok(const char *s);
+/* The file at path, NUL-terminated, in a buffer the caller frees; NULL
+ * with err when it cannot be read or is over 4 MiB. */
+char *pnb_library_read_text(const char *path, size_t *len, pnb_err *err);
+
 /* The segment's clip. */
 const pnb_library_clip *pnb_library_segment_clip(const pnb_library *lib, int seg);
 
