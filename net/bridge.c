@@ -873,16 +873,23 @@ static void log_status_line(net_bridge *b)
 }
 
 /* The signals a terminal, logrotate or an operator send that must not end
- * the show.  The log is stderr, so SIGHUP has no file to reopen, and the
- * kata library has no reload yet: it is logged and the bridge runs on. */
+ * the show.  The log is stderr, so SIGHUP has no file to reopen: it
+ * reloads the kata library, as the control channel's reload does (the
+ * outcome is logged there). */
+static void reload_on_signal(net_bridge *b)
+{
+    pnb_err err = {0};
+    net_bridge_log(b, PNB_LOG_INFO, "SIGHUP: reloading the kata library");
+    cJSON_Delete(net_splicer_reload(b->splice, &err));
+}
+
 static void on_keep_signal(uv_signal_t *s, int signum)
 {
     net_bridge *b = s->data;
     if (signum == SIGUSR1)
         log_status_line(b);
     else if (signum == SIGHUP)
-        net_bridge_log(b, PNB_LOG_INFO, "SIGHUP: nothing to reload (the log is stderr, the "
-                                        "kata library is read at start); running on");
+        reload_on_signal(b);
     else
         net_bridge_log(b, PNB_LOG_INFO, "signal %d ignored; running on", signum);
 }
@@ -1059,11 +1066,15 @@ static int op_arm(void *u, const char *const *segments, int n, pnb_err *err)
 }
 static cJSON *op_armed(void *u) { return net_bridge_armed_json(u); }
 static cJSON *op_library(void *u) { return net_splicer_library_json(((net_bridge *)u)->splice); }
+static cJSON *op_reload(void *u, pnb_err *err)
+{
+    return net_splicer_reload(((net_bridge *)u)->splice, err);
+}
 static char *op_metrics(void *u) { return net_bridge_metrics_text(u); }
 
 static const net_bridge_ops bridge_ops = {
     {op_status, op_clients, op_record_start, op_record_stop, op_cue, op_arm, op_armed,
-     .library = op_library},
+     .library = op_library, .reload = op_reload},
     op_metrics,
     bridge_log_line,
 };

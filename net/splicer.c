@@ -43,6 +43,14 @@
 #define RATE_RING 1024        /* arrival times kept: a second at up to 1000 fps */
 #define RATE_SPAN_NS 1000000000ull
 #define RATE_GAP_NS 100000000ull
+/* Reloads whose old library may still play a clip: eight in the few
+ * seconds a clip lasts is already more than an operator does. */
+#define RETIRED_MAX 8
+/* Clip bytes a reload reads on the loop itself: reading and mapping go at
+ * about 30 ms per MB on a loaded 2-core machine, so 512 KiB keeps the loop
+ * within some 15 ms, well under the silence that starts ticks (50 ms at
+ * 120 fps).  More is read in the thread pool. */
+#define RELOAD_SYNC_BYTES (512 * 1024)
 
 /* An avatar's upstream input.  After STALL_PERIODS of silence the avatar
  * is held: ticks carry a clip on or hold the last pose, one per period on
@@ -85,8 +93,17 @@ struct net_splicer {
     char library_path[PNB_PATH_MAX];
     const pnb_connector_api *api;   /* the model behind the connector; NULL: none */
     pnb_connector *rt;
-    pnb_library lib;
+    pnb_library *lib;               /* the library cues use (owned) */
     int lib_loaded;
+    /* Libraries replaced by a reload while a clip of theirs still plays
+     * (owned): each is freed once the splicer no longer uses it. */
+    pnb_library *retired[RETIRED_MAX];
+    int nretired;
+    uint64_t reloads;
+    int reloading;                  /* a reload's library is loading in the pool */
+    double reload_ms;               /* the last reload's time, load to swap */
+    char reload_error[512];         /* why the last reload was refused, or "" */
+    char job_segment[64];           /* the segment of the job out, or "live" */
     pnb_jointmap map;
     pnb_splicer *sp;
     av_clock av[PNB_SPLICE_MAX_AVATARS];
@@ -163,7 +180,7 @@ static void on_timer(uv_timer_t *t);
  * pay for first-touch page faults in the model's buffers. */
 static void warm_up(net_splicer *s)
 {
-    const pnb_library_clip *c = &s->lib.clips[s->lib.segments[0].clip];
+    const pnb_library_clip *c = &s->lib->clips[s->lib->segments[0].clip];
     double rate = c->motion.rate;
     int ctx = s->api->context_frames(s->rt, rate), gap = s->api->max_gap(s->rt, rate);
     if (gap > 8) gap = 8;
@@ -231,17 +248,19 @@ static int load_all(net_splicer *s, pnb_err *err)
     } else {
         snprintf(s->library_path, sizeof s->library_path, "%s", lib);
     }
-    if (pnb_library_load(&s->lib, s->library_path, resolve_map, NULL, &e) != 0) {
-        pnb_library_free(&s->lib);
+    if (!(s->lib = calloc(1, sizeof *s->lib)))
+        return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
+    s->lib_loaded = 1;
+    if (pnb_library_load(s->lib, s->library_path, resolve_map, NULL, &e) != 0) {
+        pnb_library_free(s->lib);
         char m[PNB_ERR_MAX + 32];
         snprintf(m, sizeof m, "kata library: %s", e.msg);
         passthrough(s, m);
         return 0;
     }
-    s->lib_loaded = 1;
-    for (int i = 0; i < s->lib.nproblems; i++)
-        net_bridge_log(s->b, PNB_LOG_WARN, "kata library: %s", s->lib.problems[i]);
-    if (s->lib.nsegments == 0) {
+    for (int i = 0; i < s->lib->nproblems; i++)
+        net_bridge_log(s->b, PNB_LOG_WARN, "kata library: %s", s->lib->problems[i]);
+    if (s->lib->nsegments == 0) {
         passthrough(s, "kata library: no usable segment");
         return 0;
     }
@@ -250,7 +269,7 @@ static int load_all(net_splicer *s, pnb_err *err)
     o.gap_ms = s->cfg.gap_ms > 0 ? s->cfg.gap_ms : o.gap_ms;
     o.blend_ms = s->cfg.blend_ms > 0 ? s->cfg.blend_ms : o.blend_ms;
     o.lookahead_ms = s->cfg.lookahead_ms;
-    if (!(s->sp = pnb_splice_create(&s->lib, &s->map, &o, &e))) {
+    if (!(s->sp = pnb_splice_create(s->lib, &s->map, &o, &e))) {
         if (e.code == PNB_E_NOMEM) return pnb_err_code(err, e.code, "%s", e.msg);
         passthrough(s, e.msg);
         return 0;
@@ -262,7 +281,7 @@ static int load_all(net_splicer *s, pnb_err *err)
     s->api->set_threads(1);
     warm_up(s);
     net_bridge_log(s->b, PNB_LOG_INFO, "splice on: model %s, library %s (%d segments)",
-                   s->model_path, s->library_path, s->lib.nsegments);
+                   s->model_path, s->library_path, s->lib->nsegments);
     return 0;
 }
 
@@ -297,7 +316,7 @@ int net_splicer_start(net_splicer **out, net_bridge *b, uv_loop_t *loop, const p
         if (cfg->narm && net_splicer_arm(s, names, cfg->narm, &e) != 0)
             net_bridge_log(b, PNB_LOG_WARN, "arm: %s", e.msg);
         for (int i = 0; i < cfg->nschedule; i++)
-            if (pnb_library_find(&s->lib, cfg->schedule[i].segment) < 0)
+            if (pnb_library_find(s->lib, cfg->schedule[i].segment) < 0)
                 net_bridge_log(b, PNB_LOG_WARN, "schedule: no segment \"%s\" in the library",
                                cfg->schedule[i].segment);
         /* libuv starts its thread pool at the first job: start it now, not
@@ -346,8 +365,7 @@ static void after_work_cb(uv_work_t *w, int status)
     if (j) {
         pnb_err e = {0};
         pnb_splice_set_time(s->sp, uv_hrtime());
-        const char *seg = j->segment >= 0 && j->segment < s->lib.nsegments
-                              ? s->lib.segments[j->segment].name : "live";
+        const char *seg = s->job_segment;
         if (pnb_splice_job_done(s->sp, j, &e) != 0) {
             s->failures++;
             net_bridge_log(s->b, PNB_LOG_WARN, "transition into %s failed: %s", seg, e.msg);
@@ -394,6 +412,9 @@ static int cue_at(net_splicer *s, int seg, int id, double phase_frames, pnb_trig
 static int queue_job(net_splicer *s, pnb_splice_job *j, pnb_err *err)
 {
     s->job = j;
+    /* Named now: a reload may change the library before the job is back. */
+    snprintf(s->job_segment, sizeof s->job_segment, "%s",
+             j->segment >= 0 ? s->lib->segments[j->segment].name : "live");
     s->work.data = s;
     int rc = uv_queue_work(s->loop, &s->work, work_cb, after_work_cb);
     if (rc != 0) {
@@ -419,7 +440,7 @@ int net_splicer_cue(net_splicer *s, const char *segment, int id, pnb_trigger tri
 {
     if (!s || !s->active)
         return pnb_err_set(err, "splicing is off: %s", s && s->reason[0] ? s->reason : "no model");
-    int seg = pnb_library_find(&s->lib, segment);
+    int seg = pnb_library_find(s->lib, segment);
     if (seg < 0) return pnb_err_set(err, "no segment \"%.64s\" in the kata library", segment);
     if (id < 0) id = first_avatar(s);
     if (id < 0 || id >= PNB_SPLICE_MAX_AVATARS || !s->av[id].seen)
@@ -440,8 +461,8 @@ static int arm_detector(net_splicer *s, av_clock *c, pnb_err *err)
     }
     pnb_detect_disarm_all(c->det);
     for (int i = 0; i < s->narmed; i++) {
-        const pnb_library_segment *g = &s->lib.segments[s->armed[i]];
-        const pnb_library_clip *cl = &s->lib.clips[g->clip];
+        const pnb_library_segment *g = &s->lib->segments[s->armed[i]];
+        const pnb_library_clip *cl = &s->lib->clips[g->clip];
         if (pnb_detect_arm(c->det, g->name, cl->pos + (size_t)g->start * 63, g->end - g->start,
                            cl->motion.rate, err) < 0)
             return -1;
@@ -457,7 +478,7 @@ int net_splicer_arm(net_splicer *s, const char *const *segments, int n, pnb_err 
     if (n > PNB_CONFIG_MAX_ARM) return pnb_err_set(err, "at most %d segments", PNB_CONFIG_MAX_ARM);
     int ids[PNB_CONFIG_MAX_ARM];
     for (int i = 0; i < n; i++)
-        if ((ids[i] = pnb_library_find(&s->lib, segments[i])) < 0)
+        if ((ids[i] = pnb_library_find(s->lib, segments[i])) < 0)
             return pnb_err_set(err, "no segment \"%.64s\" in the kata library", segments[i]);
     memcpy(s->armed, ids, (size_t)n * sizeof *ids);
     s->narmed = n;
@@ -472,7 +493,7 @@ cJSON *net_splicer_armed_json(const net_splicer *s)
 {
     cJSON *a = cJSON_CreateArray();
     for (int i = 0; a && s && i < s->narmed; i++)
-        cJSON_AddItemToArray(a, cJSON_CreateString(s->lib.segments[s->armed[i]].name));
+        cJSON_AddItemToArray(a, cJSON_CreateString(s->lib->segments[s->armed[i]].name));
     return a;
 }
 
@@ -486,11 +507,11 @@ cJSON *net_splicer_library_json(const net_splicer *s)
         goto fail;
     if (!s || !s->lib_loaded) return o;
     if (!cJSON_AddStringToObject(o, "path", s->library_path) ||
-        !cJSON_AddStringToObject(o, "description", s->lib.description))
+        !cJSON_AddStringToObject(o, "description", s->lib->description))
         goto fail;
-    for (int i = 0; i < s->lib.nsegments; i++) {
-        const pnb_library_segment *g = &s->lib.segments[i];
-        const pnb_library_clip *cl = &s->lib.clips[g->clip];
+    for (int i = 0; i < s->lib->nsegments; i++) {
+        const pnb_library_segment *g = &s->lib->segments[i];
+        const pnb_library_clip *cl = &s->lib->clips[g->clip];
         cJSON *e = cJSON_CreateObject();
         if (!e || !cJSON_AddItemToArray(segs, e)) {
             cJSON_Delete(e);
@@ -507,8 +528,8 @@ cJSON *net_splicer_library_json(const net_splicer *s)
             !cJSON_AddBoolToObject(e, "armed", armed))
             goto fail;
     }
-    for (int i = 0; i < s->lib.nproblems; i++)
-        if (!cJSON_AddItemToArray(pr, cJSON_CreateString(s->lib.problems[i]))) goto fail;
+    for (int i = 0; i < s->lib->nproblems; i++)
+        if (!cJSON_AddItemToArray(pr, cJSON_CreateString(s->lib->problems[i]))) goto fail;
     return o;
 fail:
     cJSON_Delete(o);
@@ -529,7 +550,7 @@ static void detect(net_splicer *s, int id, av_clock *c)
     const float *pos = pnb_splice_live_positions(s->sp, id);
     pnb_detect_hit hit;
     if (!pos || pnb_detect_push(c->det, pos, &hit) != 1) return;
-    int seg = pnb_library_find(&s->lib, hit.name);
+    int seg = pnb_library_find(s->lib, hit.name);
     if (seg < 0) return;
     /* The clip takes over where the performer will be when the transition
      * ends: the matched phase plus the gap, at the performer's speed. */
@@ -541,6 +562,195 @@ static void detect(net_splicer *s, int id, av_clock *c)
     else
         net_bridge_log(s->b, PNB_LOG_INFO, "detected %s at phase %.0f (speed %.2f, cost %.3f)",
                        hit.name, hit.phase, hit.speed, hit.cost);
+}
+
+/* ---- reload ---------------------------------------------------------------------- */
+
+/* Frees the replaced libraries no clip plays from any more. */
+static void release_retired(net_splicer *s)
+{
+    int k = 0;
+    for (int i = 0; i < s->nretired; i++) {
+        if (pnb_splice_uses_library(s->sp, s->retired[i])) {
+            s->retired[k++] = s->retired[i];
+        } else {
+            pnb_library_free(s->retired[i]);
+            free(s->retired[i]);
+        }
+    }
+    s->nretired = k;
+}
+
+static void add_name(cJSON *arr, const char *name)
+{
+    cJSON *v = cJSON_CreateString(name);
+    if (!cJSON_AddItemToArray(arr, v)) cJSON_Delete(v);
+}
+
+/* What changed from old to new, for the reply; with the armed set moved
+ * over to new's indices (names new lacks are disarmed). */
+static cJSON *swap_report(net_splicer *s, const pnb_library *old, const pnb_library *nl)
+{
+    cJSON *o = cJSON_CreateObject();
+    if (!o) return NULL;
+    cJSON_AddStringToObject(o, "library", s->library_path);
+    cJSON *segs = cJSON_AddArrayToObject(o, "segments");
+    cJSON *added = cJSON_AddArrayToObject(o, "added");
+    cJSON *removed = cJSON_AddArrayToObject(o, "removed");
+    cJSON *disarmed = cJSON_AddArrayToObject(o, "disarmed");
+    cJSON *playing = cJSON_AddArrayToObject(o, "playing_on");
+    for (int i = 0; i < nl->nsegments; i++) {
+        add_name(segs, nl->segments[i].name);
+        if (pnb_library_find(old, nl->segments[i].name) < 0) add_name(added, nl->segments[i].name);
+    }
+    for (int i = 0; i < old->nsegments; i++)
+        if (pnb_library_find(nl, old->segments[i].name) < 0) add_name(removed, old->segments[i].name);
+    int k = 0;
+    for (int i = 0; i < s->narmed; i++) {
+        const char *name = old->segments[s->armed[i]].name;
+        int id = pnb_library_find(nl, name);
+        if (id >= 0) s->armed[k++] = id;
+        else add_name(disarmed, name);
+    }
+    s->narmed = k;
+    /* A clip that plays goes on to its end from the library it was cued in. */
+    for (int id = 0; id < PNB_SPLICE_MAX_AVATARS; id++) {
+        const char *name = pnb_splice_segment_name(s->sp, id);
+        if (!name) continue;
+        cJSON *p = cJSON_CreateObject();
+        cJSON_AddStringToObject(p, "avatar", s->av[id].name);
+        cJSON_AddStringToObject(p, "segment", name);
+        cJSON_AddBoolToObject(p, "in_new_library", pnb_library_find(nl, name) >= 0);
+        if (!cJSON_AddItemToArray(playing, p)) cJSON_Delete(p);
+    }
+    return o;
+}
+
+/* A library loaded for a reload: checked, then swapped in on the loop. */
+typedef struct reload_job {
+    uv_work_t work;
+    net_splicer *s;
+    pnb_library *nl;
+    int rc;
+    pnb_err err;
+    uint64_t t0;
+} reload_job;
+
+/* Loads the library again into j->nl, copying unchanged clips from the
+ * current one (only read, here and on the loop, while this runs). */
+static void reload_load(reload_job *j)
+{
+    j->rc = pnb_library_load_from(j->nl, j->s->library_path, resolve_map, NULL, j->s->lib,
+                                  &j->err);
+    if (j->rc == 0 && j->nl->nproblems > 0)
+        j->rc = pnb_err_set(&j->err, "%s%s", j->nl->problems[0],
+                            j->nl->nproblems > 1 ? " (and more: pnbridge library check)" : "");
+    else if (j->rc == 0 && j->nl->nsegments == 0)
+        j->rc = pnb_err_set(&j->err, "%s: no segment", j->s->library_path);
+}
+
+/* The outcome of a reload on the loop: the new library swapped in, or
+ * refused (the old one stays).  Returns what changed, or NULL with err. */
+static cJSON *reload_finish(net_splicer *s, reload_job *j, pnb_err *err)
+{
+    double load_ms = (double)(uv_hrtime() - j->t0) * 1e-6;
+    s->reload_ms = load_ms;
+    if (j->rc != 0) {
+        pnb_library_free(j->nl);
+        free(j->nl);
+        snprintf(s->reload_error, sizeof s->reload_error, "%.500s", j->err.msg);
+        net_bridge_log(s->b, PNB_LOG_WARN, "kata library reload refused, the old one stays: %s",
+                       j->err.msg);
+        return pnb_err_set(err, "kata library refused, the old one stays: %s", j->err.msg), NULL;
+    }
+    pnb_library *old = s->lib, *nl = j->nl;
+    cJSON *rep = swap_report(s, old, nl);
+    s->lib = nl;
+    pnb_splice_set_library(s->sp, nl);
+    s->arm_gen++;
+    for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++)
+        if (s->av[i].det) pnb_detect_reset(s->av[i].det);
+    if (pnb_splice_uses_library(s->sp, old)) {
+        s->retired[s->nretired++] = old;
+    } else {
+        pnb_library_free(old);
+        free(old);
+    }
+    s->reloads++;
+    s->reload_error[0] = 0;
+    if (rep) cJSON_AddNumberToObject(rep, "load_ms", load_ms);
+    net_bridge_log(s->b, PNB_LOG_INFO, "kata library reloaded from %s: %d segments in %.1f ms",
+                   s->library_path, nl->nsegments, load_ms);
+    if (!rep) pnb_err_code(err, PNB_E_NOMEM, "reloaded, but out of memory for the reply");
+    return rep;
+}
+
+static void reload_work_cb(uv_work_t *w) { reload_load(w->data); }
+
+static void reload_after_cb(uv_work_t *w, int status)
+{
+    reload_job *j = w->data;
+    net_splicer *s = j->s;
+    s->reloading = 0;
+    if (status != 0 && j->rc == 0) j->rc = pnb_err_set(&j->err, "cancelled");
+    if (s->closing) {
+        pnb_library_free(j->nl);
+        free(j->nl);
+    } else {
+        pnb_err e = {0};
+        cJSON_Delete(reload_finish(s, j, &e));
+    }
+    free(j);
+    if (s->closing) finish_close(s);
+}
+
+cJSON *net_splicer_reload(net_splicer *s, pnb_err *err)
+{
+    if (!s) return pnb_err_set(err, "splicing is off"), NULL;
+    if (s->sp && s->nretired) release_retired(s);
+    if (!s->sp)
+        pnb_err_set(err, "splicing is off (%s): only a bridge that splices reloads its kata "
+                    "library", s->reason[0] ? s->reason : "no model");
+    else if (s->reloading)
+        pnb_err_set(err, "a reload is loading already");
+    else if (s->nretired == RETIRED_MAX)
+        pnb_err_set(err, "%d older libraries still play clips; reload again when they end",
+                    RETIRED_MAX);
+    if (!s->sp || s->reloading || s->nretired == RETIRED_MAX) {
+        net_bridge_log(s->b, PNB_LOG_WARN, "kata library reload: %s", err->msg);
+        return NULL;
+    }
+    reload_job *j = calloc(1, sizeof *j);
+    if (!j || !(j->nl = calloc(1, sizeof *j->nl))) {
+        free(j);
+        return pnb_err_code(err, PNB_E_NOMEM, "out of memory"), NULL;
+    }
+    j->s = s;
+    j->t0 = uv_hrtime();
+    long long bytes = pnb_library_unread_bytes(s->library_path, s->lib);
+    if (bytes > RELOAD_SYNC_BYTES) {
+        /* Too much to read between two frames: in the pool; the outcome
+         * is logged and shown in /status. */
+        j->work.data = j;
+        int rc = uv_queue_work(s->loop, &j->work, reload_work_cb, reload_after_cb);
+        if (rc != 0) {
+            free(j->nl);
+            free(j);
+            return pnb_err_set(err, "cannot start loading: %s", uv_strerror(rc)), NULL;
+        }
+        s->reloading = 1;
+        net_bridge_log(s->b, PNB_LOG_INFO, "kata library reload: reading %lld bytes of clips "
+                       "beside the loop", bytes);
+        cJSON *o = cJSON_CreateObject();
+        cJSON_AddStringToObject(o, "library", s->library_path);
+        cJSON_AddBoolToObject(o, "pending", 1);
+        cJSON_AddNumberToObject(o, "bytes", (double)bytes);
+        return o ? o : (pnb_err_code(err, PNB_E_NOMEM, "loading, out of memory"), NULL);
+    }
+    reload_load(j);
+    cJSON *rep = reload_finish(s, j, err);
+    free(j);
+    return rep;
 }
 
 /* ---- frames ---------------------------------------------------------------------- */
@@ -666,7 +876,7 @@ static void run_schedule(net_splicer *s, uint64_t now)
         id = first_avatar(s);
     }
     pnb_err e = {0};
-    int seg = pnb_library_find(&s->lib, q->segment);
+    int seg = pnb_library_find(s->lib, q->segment);
     s->sched_next++;
     if (id < 0 || seg < 0 || cue_at(s, seg, id, 0, PNB_TRIGGER_SCHEDULE, &e) != 0)
         net_bridge_log(s->b, PNB_LOG_WARN, "schedule: cue %s at %.1f s not taken: %s", q->segment,
@@ -741,6 +951,7 @@ static void on_timer(uv_timer_t *t)
         s->publish(s->user, id, out, pnb_splice_nvalues(s->sp, id), st, now);
     }
     run_schedule(s, now);
+    if (s->nretired) release_retired(s);
 }
 
 /* ---- status ---------------------------------------------------------------------------- */
@@ -756,11 +967,17 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
     cJSON_AddStringToObject(o, "model", s->model_path);
     cJSON_AddStringToObject(o, "library", s->library_path);
     cJSON *segs = cJSON_AddArrayToObject(o, "segments");
-    for (int i = 0; s->lib_loaded && i < s->lib.nsegments; i++)
-        cJSON_AddItemToArray(segs, cJSON_CreateString(s->lib.segments[i].name));
+    for (int i = 0; s->lib_loaded && i < s->lib->nsegments; i++)
+        cJSON_AddItemToArray(segs, cJSON_CreateString(s->lib->segments[i].name));
     cJSON *pr = cJSON_AddArrayToObject(o, "library_problems");
-    for (int i = 0; s->lib_loaded && i < s->lib.nproblems; i++)
-        cJSON_AddItemToArray(pr, cJSON_CreateString(s->lib.problems[i]));
+    for (int i = 0; s->lib_loaded && i < s->lib->nproblems; i++)
+        cJSON_AddItemToArray(pr, cJSON_CreateString(s->lib->problems[i]));
+    cJSON *rl = cJSON_AddObjectToObject(o, "reload");
+    cJSON_AddNumberToObject(rl, "count", (double)s->reloads);
+    cJSON_AddBoolToObject(rl, "loading", s->reloading);
+    cJSON_AddNumberToObject(rl, "last_ms", s->reload_ms);
+    if (s->reload_error[0]) cJSON_AddStringToObject(rl, "refused", s->reload_error);
+    else cJSON_AddNullToObject(rl, "refused");
     cJSON_AddItemToObject(o, "armed", net_splicer_armed_json(s));
     cJSON_AddBoolToObject(o, "computing", s->working);
     cJSON_AddNumberToObject(o, "gap_ms", s->cfg.gap_ms);
@@ -832,7 +1049,7 @@ static void add_match_json(const net_splicer *s, int id, cJSON *a)
     int current = c->det && c->det_armed == s->arm_gen;
     for (int i = 0; i < s->narmed; i++) {
         double cost = current ? pnb_detect_cost(c->det, i) : (double)INFINITY;
-        const char *name = s->lib.segments[s->armed[i]].name;
+        const char *name = s->lib->segments[s->armed[i]].name;
         if (isfinite(cost)) cJSON_AddNumberToObject(costs, name, cost);
         else cJSON_AddNullToObject(costs, name);
     }
@@ -840,11 +1057,14 @@ static void add_match_json(const net_splicer *s, int id, cJSON *a)
 
 void net_splicer_avatar_json(const net_splicer *s, int id, cJSON *a)
 {
-    int seg = -1;
+    const char *seg = NULL;
     pnb_splice_state st = PNB_SPLICE_LIVE;
     av_input in = INPUT_FLOWING;
     if (s && id >= 0 && id < PNB_SPLICE_MAX_AVATARS) {
-        if (s->active) st = pnb_splice_state_of(s->sp, id, &seg, NULL);
+        if (s->active) {
+            st = pnb_splice_state_of(s->sp, id, NULL, NULL);
+            seg = pnb_splice_segment_name(s->sp, id);
+        }
         in = input_of(s, &s->av[id], uv_hrtime());
     }
     /* An avatar without live input is never shown as live: its last pose is
@@ -856,7 +1076,7 @@ void net_splicer_avatar_json(const net_splicer *s, int id, cJSON *a)
         source = state = "held";
     cJSON_AddStringToObject(a, "source", source);
     cJSON_AddStringToObject(a, "state", state);
-    if (seg >= 0) cJSON_AddStringToObject(a, "segment", s->lib.segments[seg].name);
+    if (seg) cJSON_AddStringToObject(a, "segment", seg);
     else cJSON_AddNullToObject(a, "segment");
     if (s && s->active && id >= 0 && id < PNB_SPLICE_MAX_AVATARS && s->av[id].seen)
         cJSON_AddNumberToObject(a, "rate", s->av[id].rate);
@@ -900,7 +1120,12 @@ static void free_all(net_splicer *s)
     void *arg = s->done_arg;
     for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++) pnb_detect_free(s->av[i].det);
     pnb_splice_free(s->sp);
-    if (s->lib_loaded) pnb_library_free(&s->lib);
+    if (s->lib_loaded) pnb_library_free(s->lib);
+    free(s->lib);
+    for (int i = 0; i < s->nretired; i++) {
+        pnb_library_free(s->retired[i]);
+        free(s->retired[i]);
+    }
     if (s->rt) s->api->release(s->rt);
     free(s);
     if (done) done(arg);
@@ -922,7 +1147,7 @@ static void on_looptime_closed(void *arg)
 
 static void finish_close(net_splicer *s)
 {
-    if (s->working || s->timer_open || s->lt_open) return;
+    if (s->working || s->timer_open || s->lt_open || s->reloading) return;
     free_all(s);
 }
 

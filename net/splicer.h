@@ -75,6 +75,17 @@ cJSON *net_splicer_armed_json(const net_splicer *s);
  * empty and "reason" says why. */
 cJSON *net_splicer_library_json(const net_splicer *s);
 
+/* Loads the kata library again from its folder (the control channel's
+ * reload and SIGHUP) on the loop thread, checks it and swaps it in; the
+ * frames and clients go on meanwhile.  A library that does not load
+ * cleanly (its index, any entry, no segment) is refused with the reason
+ * and the old one stays.  Cues from then on use the new library; a clip
+ * that plays (or a transition being computed) goes on to its end from the
+ * old one, which is freed after; armed segments the new library lacks are
+ * disarmed.  Returns what changed (library, segments, added, removed,
+ * disarmed, playing_on, load_ms; the caller frees it), or NULL with err. */
+cJSON *net_splicer_reload(net_splicer *s, pnb_err *err);
+
 /* The "splice" object of /status: mode, reason, model, library, armed,
  * and the last transitions. */
 cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns);

@@ -149,6 +149,8 @@ typedef struct fake {
     int force;
     int fail_start;
     int armed;
+    int reloads;
+    int fail_reload;
 } fake;
 
 static cJSON *fake_status(void *u)
@@ -227,8 +229,23 @@ static cJSON *fake_library(void *u)
     return o;
 }
 
+
+static cJSON *fake_reload(void *u, pnb_err *err)
+{
+    fake *f = u;
+    f->reloads++;
+    if (f->fail_reload) return pnb_err_set(err, "segment \"x\": no joint map"), NULL;
+    cJSON *o = cJSON_CreateObject();
+    cJSON_AddNumberToObject(o, "segments", 9);
+    return o;
+}
+
 static const pnb_ctl_ops fake_ops = {fake_status, fake_clients, fake_start,   fake_stop,
-                                     fake_cue,    fake_arm,     fake_armed,   fake_library};
+                                     fake_cue,    fake_arm,     fake_armed,   fake_library,
+                                     fake_reload};
+static const pnb_ctl_ops no_reload_ops = {fake_status, fake_clients, fake_start,   fake_stop,
+                                          fake_cue,    fake_arm,     fake_armed,   fake_library,
+                                          NULL};
 
 static char last[8192];
 
@@ -348,6 +365,20 @@ static void test_session_open(void)
     HAS("\"error\":\"take1.bvh exists (force to overwrite)\"");
     CHECK_INT(say(&s, "{\"cmd\":\"record\",\"action\":\"stop\"}"), PNB_CTL_KEEP);
     CHECK_STR(last, "{\"ok\":true,\"frames\":1234}\n");
+
+    /* Reload: what the bridge says changed, or why it refused. */
+    CHECK_INT(say(&s, "{\"cmd\":\"reload\",\"id\":3}"), PNB_CTL_KEEP);
+    CHECK_STR(last, "{\"ok\":true,\"id\":3,\"reload\":{\"segments\":9}}\n");
+    f.fail_reload = 1;
+    CHECK_INT(say(&s, "{\"cmd\":\"reload\"}"), PNB_CTL_KEEP);
+    CHECK_STR(last, "{\"ok\":false,\"error\":\"segment \\\"x\\\": no joint map\"}\n");
+    CHECK_INT(say(&s, "{\"cmd\":\"reload\",\"path\":\"x\"}"), PNB_CTL_KEEP);
+    HAS("unknown key \\\"path\\\"");
+    CHECK_INT(f.reloads, 2); /* the bad key never reached the bridge */
+    pnb_ctl_session s2;
+    pnb_ctl_session_init(&s2, &no_reload_ops, &f, "");
+    CHECK_INT(say(&s2, "{\"cmd\":\"reload\"}"), PNB_CTL_KEEP);
+    HAS("cannot reload");
 
     /* Without a token, auth is accepted whatever it says. */
     CHECK_INT(say(&s, "{\"cmd\":\"auth\",\"token\":\"anything\"}"), PNB_CTL_KEEP);

@@ -410,6 +410,18 @@ static char *do_splice(pnb_ctl_session *s, request *req, size_t *len)
     return reply_line(o, len);
 }
 
+/* The kata library again: the reply says what changed, or why the new
+ * library was refused (the old one then stays). */
+static char *do_reload(pnb_ctl_session *s, request *req, size_t *len)
+{
+    if (check_keys(req, no_keys) < 0) return error_reply(req->error, req->id, len);
+    if (!s->ops->reload) return error_reply("this bridge cannot reload", req->id, len);
+    pnb_err err = {0};
+    cJSON *what = s->ops->reload(s->user, &err);
+    if (!what) return error_reply(err.msg[0] ? err.msg : "cannot reload", req->id, len);
+    return ok_with(req, "reload", what, len);
+}
+
 void pnb_ctl_session_init(pnb_ctl_session *s, const pnb_ctl_ops *ops, void *user,
                           const char *token)
 {
@@ -481,6 +493,8 @@ int pnb_ctl_session_line(pnb_ctl_session *s, const char *line, size_t len, char 
     } else if (strcmp(req.cmd, "cue") == 0 || strcmp(req.cmd, "arm") == 0 ||
                strcmp(req.cmd, "disarm") == 0) {
         out = do_splice(s, &req, reply_len);
+    } else if (strcmp(req.cmd, "reload") == 0) {
+        out = do_reload(s, &req, reply_len);
     } else {
         char msg[96];
         snprintf(msg, sizeof msg, "unknown command \"%.40s\"", req.cmd);

@@ -19,6 +19,7 @@
  *   {"cmd":"arm","segments":["men-uchi",...]}          -> {"ok":true,"armed":[...]}
  *   {"cmd":"disarm"}                                   -> {"ok":true}
  *   {"cmd":"library"}                                  -> {"ok":true,"library":{...}}
+ *   {"cmd":"reload"}                                   -> {"ok":true,"reload":{...}}
  * A cue is accepted when its transition is handed to the connector; it
  * takes effect within a frame of the connector's result.
  * Errors are {"ok":false,"error":"..."}.  A reply never holds the token.
@@ -79,6 +80,10 @@ typedef struct pnb_ctl_ops {
     /* The kata library: {"path":..., "segments":[{"name", "tags", ...}]};
      * NULL when out of memory.  The session frees it. */
     cJSON *(*library)(void *user);
+    /* Loads the kata library again and swaps it in: what changed (the
+     * session frees it), or NULL with err when it was refused.  NULL: the
+     * bridge cannot reload. */
+    cJSON *(*reload)(void *user, pnb_err *err);
 } pnb_ctl_ops;
 
 typedef struct pnb_ctl_session {

@@ -7,6 +7,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 #include "src/bvh/bvh.h"
 #include "src/bvh/features.h"
@@ -75,10 +76,70 @@ char *pnb_library_read_text(const char *path, size_t *len, pnb_err *err)
     return buf;
 }
 
-/* The clip for file (read on first use); its index, or -1 with a reason. */
-static int clip_for(pnb_library *lib, const char *file, const char *map_name,
-                    pnb_map_resolver resolve, void *user, pnb_err *err)
+/* How clips are found: the map resolver, and the library to copy
+ * unchanged clips from (NULL: read every one). */
+typedef struct loader {
+    pnb_map_resolver resolve;
+    void *user;
+    const pnb_library *prev;
+} loader;
+
+static int stamp_of(const char *path, pnb_library_stamp *st)
 {
+    struct stat sb;
+    if (stat(path, &sb) != 0) return -1;
+    st->dev = (long long)sb.st_dev;
+    st->ino = (long long)sb.st_ino;
+    st->size = (long long)sb.st_size;
+    st->mtime_ns = (long long)sb.st_mtim.tv_sec * 1000000000LL + (long long)sb.st_mtim.tv_nsec;
+    return 0;
+}
+
+/* prev's clip for path when its file is unchanged and its map the same,
+ * else NULL. */
+static const pnb_library_clip *reusable(const pnb_library *prev, const char *path,
+                                        const pnb_library_stamp *st, const char *map_name)
+{
+    for (int i = 0; prev && i < prev->nclips; i++) {
+        const pnb_library_clip *c = &prev->clips[i];
+        if (strcmp(c->path, path) == 0 && memcmp(&c->stamp, st, sizeof *st) == 0 &&
+            strcmp(c->map_name, map_name) == 0)
+            return c;
+    }
+    return NULL;
+}
+
+/* A deep copy of src into c (zeroed); 0, or -1 when out of memory. */
+static int copy_clip(pnb_library_clip *c, const pnb_library_clip *src, pnb_err *err)
+{
+    *c = *src;
+    memset(&c->motion, 0, sizeof c->motion);
+    c->pos = NULL;
+    size_t nv = (size_t)src->motion.nframes * (size_t)src->motion.skel.nchannels;
+    size_t np = (size_t)src->motion.nframes * PNB_MODEL_NJOINTS * 3;
+    if (pnb_skeleton_copy(&c->motion.skel, &src->motion.skel, err) != 0) return -1;
+    c->motion.values = malloc(nv * sizeof *c->motion.values);
+    c->pos = malloc(np * sizeof *c->pos);
+    if (!c->motion.values || !c->pos) {
+        free(c->pos);
+        pnb_motion_free(&c->motion);
+        return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
+    }
+    memcpy(c->motion.values, src->motion.values, nv * sizeof *c->motion.values);
+    memcpy(c->pos, src->pos, np * sizeof *c->pos);
+    c->motion.nframes = src->motion.nframes;
+    c->motion.frame_time = src->motion.frame_time;
+    c->motion.rate = src->motion.rate;
+    /* The map's indices are the skeleton's, the same in the copy. */
+    return 0;
+}
+
+/* The clip for file (read on first use); its index, or -1 with a reason. */
+static int clip_for(pnb_library *lib, const char *file, const char *map_name, const loader *ld,
+                    pnb_err *err)
+{
+    pnb_map_resolver resolve = ld->resolve;
+    void *user = ld->user;
     char path[PNB_LIBRARY_PATH_MAX];
     if (strlen(lib->dir) + strlen(file) + 2 > sizeof path)
         return pnb_err_set(err, "%s: path too long", file);
@@ -88,7 +149,20 @@ static int clip_for(pnb_library *lib, const char *file, const char *map_name,
         if (strcmp(lib->clips[i].path, path) == 0) return i;
     pnb_library_clip c;
     memset(&c, 0, sizeof c);
+    pnb_library_stamp st;
+    const pnb_library_clip *old = NULL;
+    if (stamp_of(path, &st) == 0) old = reusable(ld->prev, path, &st, map_name ? map_name : "");
+    if (old) {
+        pnb_library_clip *nc = realloc(lib->clips, (size_t)(lib->nclips + 1) * sizeof *nc);
+        if (!nc) return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", file);
+        lib->clips = nc;
+        if (copy_clip(&lib->clips[lib->nclips], old, err) != 0) return -1;
+        return lib->nclips++;
+    }
     snprintf(c.path, sizeof c.path, "%s", path);
+    snprintf(c.map_name, sizeof c.map_name, "%s", map_name ? map_name : "");
+    /* Stamped before the read: a file changed meanwhile is read again next time. */
+    if (stamp_of(path, &c.stamp) != 0) memset(&c.stamp, 0, sizeof c.stamp);
     if (pnb_bvh_read(path, &c.motion, NULL, err) != 0) return -1;
     char mname[PNB_NAME_MAX];
     if (map_name) {
@@ -143,8 +217,8 @@ static int int_field(const cJSON *e, const char *key, int *out, int def)
     return 0;
 }
 
-static int parse_segment(pnb_library *lib, const cJSON *e, int k, pnb_map_resolver resolve,
-                         void *user, pnb_err *err)
+static int parse_segment(pnb_library *lib, const cJSON *e, int k, const loader *ld,
+                         pnb_err *err)
 {
     static const char *const keys[] = {"name", "file", "start", "end", "tags", "map",
                                        "description"};
@@ -186,7 +260,7 @@ static int parse_segment(pnb_library *lib, const cJSON *e, int k, pnb_map_resolv
         return pnb_err_set(err, "segment \"%s\": \"start\" and \"end\" must be whole frame "
                            "numbers", name);
     pnb_err cerr = {0};
-    int c = clip_for(lib, s.file, jm ? jm->valuestring : NULL, resolve, user, &cerr);
+    int c = clip_for(lib, s.file, jm ? jm->valuestring : NULL, ld, &cerr);
     if (c < 0) return pnb_err_set(err, "segment \"%s\": %s", name, cerr.msg);
     int n = lib->clips[c].motion.nframes;
     if (end < 0) end = n;
@@ -205,6 +279,13 @@ static int parse_segment(pnb_library *lib, const cJSON *e, int k, pnb_map_resolv
 int pnb_library_load(pnb_library *lib, const char *dir, pnb_map_resolver resolve, void *user,
                      pnb_err *err)
 {
+    return pnb_library_load_from(lib, dir, resolve, user, NULL, err);
+}
+
+int pnb_library_load_from(pnb_library *lib, const char *dir, pnb_map_resolver resolve,
+                          void *user, const pnb_library *prev, pnb_err *err)
+{
+    const loader ld = {resolve, user, prev};
     memset(lib, 0, sizeof *lib);
     if (!dir || !*dir || strlen(dir) > 500)
         return pnb_err_set(err, "kata library: no folder given");
@@ -242,7 +323,7 @@ int pnb_library_load(pnb_library *lib, const char *dir, pnb_map_resolver resolve
         int k = 0;
         for (const cJSON *e = segs->child; e; e = e->next, k++) {
             pnb_err serr = {0};
-            if (parse_segment(lib, e, k, resolve, user, &serr) != 0 &&
+            if (parse_segment(lib, e, k, &ld, &serr) != 0 &&
                 add_problem(lib, "%s: %s", path, serr.msg) != 0) {
                 rc = pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", path);
                 break;
@@ -277,7 +358,8 @@ int pnb_library_add(pnb_library *lib, const char *path, const char *name, const 
         return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
     if (lib->nsegments >= PNB_LIBRARY_MAX_SEGMENTS)
         return pnb_err_set(err, "more than %d segments", PNB_LIBRARY_MAX_SEGMENTS);
-    int c = clip_for(lib, path, map, resolve, user, err);
+    const loader ld = {resolve, user, NULL};
+    int c = clip_for(lib, path, map, &ld, err);
     if (c < 0) return -1;
     pnb_library_segment *s = &lib->segments[lib->nsegments];
     memset(s, 0, sizeof *s);
@@ -300,4 +382,35 @@ const pnb_library_clip *pnb_library_segment_clip(const pnb_library *lib, int seg
 {
     if (seg < 0 || seg >= lib->nsegments) return NULL;
     return &lib->clips[lib->segments[seg].clip];
+}
+
+long long pnb_library_unread_bytes(const char *dir, const pnb_library *prev)
+{
+    char path[PNB_LIBRARY_PATH_MAX];
+    if (!dir || strlen(dir) > 500) return -1;
+    snprintf(path, sizeof path, "%.500s/index.json", dir);
+    size_t len = 0;
+    pnb_err err = {0};
+    char *text = pnb_library_read_text(path, &len, &err);
+    if (!text) return -1;
+    cJSON *root = cJSON_ParseWithLength(text, len);
+    free(text);
+    const cJSON *segs = cJSON_GetObjectItemCaseSensitive(root, "segments");
+    if (!cJSON_IsArray(segs)) {
+        cJSON_Delete(root);
+        return -1;
+    }
+    long long bytes = 0;
+    for (const cJSON *e = segs->child; e; e = e->next) {
+        const cJSON *f = cJSON_GetObjectItemCaseSensitive(e, "file");
+        const cJSON *m = cJSON_GetObjectItemCaseSensitive(e, "map");
+        if (!cJSON_IsString(f) || !pnb_library_file_ok(f->valuestring)) continue;
+        char cp[PNB_LIBRARY_PATH_MAX];
+        snprintf(cp, sizeof cp, "%.500s/%.500s", dir, f->valuestring);
+        pnb_library_stamp st;
+        if (stamp_of(cp, &st) != 0) continue;
+        if (!reusable(prev, cp, &st, cJSON_IsString(m) ? m->valuestring : "")) bytes += st.size;
+    }
+    cJSON_Delete(root);
+    return bytes;
 }

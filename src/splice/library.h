@@ -32,8 +32,16 @@
 #define PNB_LIBRARY_MAX_TAGS 8
 #define PNB_LIBRARY_PATH_MAX 1024  /* library folder and clip paths */
 
+/* What a clip file was when it was read: a reload copies a clip whose
+ * file still matches instead of reading it again. */
+typedef struct pnb_library_stamp {
+    long long dev, ino, size, mtime_ns;
+} pnb_library_stamp;
+
 typedef struct pnb_library_clip {
     char path[PNB_LIBRARY_PATH_MAX];
+    pnb_library_stamp stamp;
+    char map_name[64];         /* the joint map it was read with */
     pnb_motion motion;         /* owned */
     pnb_jointmap map;          /* bound to motion.skel */
     float *pos;                /* (motion.nframes, 63) model positions, owned */
@@ -71,6 +79,19 @@ typedef struct pnb_library {
 int pnb_library_load(pnb_library *lib, const char *dir, pnb_map_resolver resolve, void *user,
                      pnb_err *err);
 void pnb_library_free(pnb_library *lib);
+
+/* As pnb_library_load, but a clip of prev (a library loaded before from
+ * the same folder, or NULL) whose file has not changed since (device,
+ * inode, size and modification time) and that uses the same joint map is
+ * copied from prev instead of read and mapped again: a reload after one
+ * clip was added reads that one clip.  prev is only read. */
+int pnb_library_load_from(pnb_library *lib, const char *dir, pnb_map_resolver resolve,
+                          void *user, const pnb_library *prev, pnb_err *err);
+
+/* Bytes of clip files a pnb_library_load_from(dir, prev) would read (those
+ * it cannot copy from prev), or -1 when the index cannot be read: what a
+ * reload costs before it starts. */
+long long pnb_library_unread_bytes(const char *dir, const pnb_library *prev);
 
 /* Adds the whole file at path (as given; lib->dir is not prefixed when it
  * is "") as segment `name` to lib (zeroed or loaded), with joint map `map`

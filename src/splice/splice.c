@@ -37,6 +37,8 @@ typedef struct decay {
 /* A clip set up for playing: which segment, where, and its re-rooting. */
 typedef struct clipset {
     int seg;                      /* -1 for none */
+    const pnb_library *lib;       /* the library seg indexes: the splicer's at the cue,
+                                     kept while the clip plays (pnb_splice_set_library) */
     double pos, step;             /* clip frame, and clip frames per output frame */
     double yaw;
     pnb_vec3 from, to;            /* root re-rooting: turn about from, move to to */
@@ -420,17 +422,22 @@ static double ref_jump(avatar *a)
 
 /* ---- clips ------------------------------------------------------------------ */
 
-static const pnb_library_segment *seg_of(const pnb_splicer *sp, int seg)
+static const pnb_library_segment *seg_of(const clipset *cs)
 {
-    return &sp->lib->segments[seg];
+    return &cs->lib->segments[cs->seg];
+}
+
+static const pnb_library_clip *clip_of(const clipset *cs)
+{
+    return &cs->lib->clips[seg_of(cs)->clip];
 }
 
 /* Model positions of clip set cs at fractional frame f (clamped to the
  * segment), re-rooted, into out. */
-static void clip_positions(const pnb_splicer *sp, const clipset *cs, double f, float *out)
+static void clip_positions(const clipset *cs, double f, float *out)
 {
-    const pnb_library_segment *s = seg_of(sp, cs->seg);
-    const pnb_library_clip *c = &sp->lib->clips[s->clip];
+    const pnb_library_segment *s = seg_of(cs);
+    const pnb_library_clip *c = clip_of(cs);
     if (f < s->start) f = s->start;
     if (f > s->end - 1) f = s->end - 1;
     int f0 = (int)floor(f), f1 = f0 + 1 < s->end ? f0 + 1 : f0;
@@ -453,7 +460,7 @@ static void clip_positions(const pnb_splicer *sp, const clipset *cs, double f, f
 static void clip_direct_frame(pnb_splicer *sp, const clipset *cs, int f, const pnb_pose *rest,
                               pnb_pose *out)
 {
-    const pnb_library_clip *c = &sp->lib->clips[seg_of(sp, cs->seg)->clip];
+    const pnb_library_clip *c = clip_of(cs);
     const pnb_skeleton *sk = &c->motion.skel;
     pnb_pose_read(sk, c->motion.values + (size_t)f * sk->nchannels, &sp->cpose);
     pnb_pose_copy(out, rest);
@@ -470,7 +477,7 @@ static void clip_direct_frame(pnb_splicer *sp, const clipset *cs, int f, const p
 static void clip_pose(pnb_splicer *sp, avatar *a, const clipset *cs, double f,
                       const pnb_pose *start, pnb_pose *out)
 {
-    const pnb_library_segment *s = seg_of(sp, cs->seg);
+    const pnb_library_segment *s = seg_of(cs);
     if (cs->direct) {
         if (f < s->start) f = s->start;
         if (f > s->end - 1) f = s->end - 1;
@@ -483,7 +490,7 @@ static void clip_pose(pnb_splicer *sp, avatar *a, const clipset *cs, double f,
         pnb_pose_turn(out, cs->yaw, cs->from, cs->to);
     } else {
         float target[NJ3];
-        clip_positions(sp, cs, f, target);
+        clip_positions(cs, f, target);
         if (out != start) pnb_pose_copy(out, start);
         pnb_pose_fit(&sp->skel[a->layout], &sp->map[a->layout], out, target, &sp->work);
     }
@@ -493,7 +500,7 @@ static void clip_pose(pnb_splicer *sp, avatar *a, const clipset *cs, double f,
  * live map uses is found (the clip can be copied rotation by rotation). */
 static int map_clip_joints(pnb_splicer *sp, const avatar *a, clipset *cs)
 {
-    const pnb_library_clip *c = &sp->lib->clips[seg_of(sp, cs->seg)->clip];
+    const pnb_library_clip *c = clip_of(cs);
     const pnb_skeleton *ls = &sp->skel[a->layout];
     for (int j = 0; j < ls->njoints; j++)
         cs->joint[j] = pnb_skeleton_find(&c->motion.skel, ls->joints[j].name);
@@ -671,9 +678,9 @@ static void clip_frame(pnb_splicer *sp, avatar *a, const float *ref_src)
     a->clip.pos += a->clip.step;
 }
 
-static int clip_over(const pnb_splicer *sp, const avatar *a)
+static int clip_over(const avatar *a)
 {
-    return a->clip.pos > seg_of(sp, a->clip.seg)->end - 1 + 1e-9;
+    return a->clip.pos > seg_of(&a->clip)->end - 1 + 1e-9;
 }
 
 /* The input frame with index i (inputs counted from 0) from the delay ring. */
@@ -698,7 +705,7 @@ static void store_positions(pnb_splicer *sp, avatar *a, const float *frame, floa
  * to show. */
 static void maybe_issue_return(pnb_splicer *sp, avatar *a, int id)
 {
-    const pnb_library_segment *g = seg_of(sp, a->clip.seg);
+    const pnb_library_segment *g = seg_of(&a->clip);
     int r = (int)floor((g->end - 1 - a->clip.pos) / a->clip.step + 1e-9) + 1;
     if (a->ret.issued || r > RET_AHEAD + 1 || sp->busy || a->ret.ctx < 2) return;
     int gap = pnb_splice_gap_frames(sp, a->rate, a->ret.max_gap);
@@ -713,7 +720,7 @@ static void maybe_issue_return(pnb_splicer *sp, avatar *a, int id)
         uint64_t o = te - (uint64_t)(a->ret.ctx - 1 - i);
         float *dst = sp->x1 + (size_t)i * NJ3;
         if (o < o_now) memcpy(dst, hist_pos(a, o_now - 1 - o), NJ3 * sizeof *dst);
-        else clip_positions(sp, &a->clip, a->clip.pos + (double)(o - o_now) * a->clip.step, dst);
+        else clip_positions(&a->clip, a->clip.pos + (double)(o - o_now) * a->clip.step, dst);
     }
     for (int j = 0; j < a->ret.ctx; j++)
         store_positions(sp, a, delayed(a, (uint64_t)live0 + (uint64_t)j), sp->x2 + (size_t)j * NJ3);
@@ -813,7 +820,7 @@ static int step_transition_in(pnb_splicer *sp, avatar *a, const float *in)
 
 static int step_clip(pnb_splicer *sp, avatar *a, int id, const float *in)
 {
-    if (!clip_over(sp, a)) {
+    if (!clip_over(a)) {
         if (a->look.delay > 0 && in) maybe_issue_return(sp, a, id);
         clip_frame(sp, a, in ? in : hist_vals(a, 0));
         return MADE;
@@ -1035,7 +1042,7 @@ pnb_splice_job *pnb_splice_cue(pnb_splicer *sp, int id, int seg, double phase_fr
                            (unsigned long long)a->frames, ctx), NULL;
     if (max_gap < 1) return pnb_err_set(err, "the model accepts no gap at %g fps", a->rate), NULL;
     if (!(phase_frames >= 0)) phase_frames = 0;
-    const pnb_library_segment *s = seg_of(sp, seg);
+    const pnb_library_segment *s = &sp->lib->segments[seg];
     const pnb_library_clip *c = &sp->lib->clips[s->clip];
     int gap = pnb_splice_gap_frames(sp, a->rate, max_gap);
 
@@ -1048,19 +1055,20 @@ pnb_splice_job *pnb_splice_cue(pnb_splicer *sp, int id, int seg, double phase_fr
     clipset *n = &a->cue.clip;
     const float *last = hist_pos(a, 0);
     n->seg = seg;
+    n->lib = sp->lib;
     n->step = c->motion.rate / a->rate;
     n->pos = s->start + phase_frames * n->step;
     if (n->pos > s->end - 1) n->pos = s->end - 1;
     n->yaw = 0;
     n->mfrom = n->mto = (pnb_vec3){0, 0, 0};
     float here[NJ3];
-    clip_positions(sp, n, n->pos, here);
+    clip_positions(n, n->pos, here);
     n->yaw = pnb_wrap_angle(pnb_heading(last, 0) - pnb_heading(here, 0));
     n->mfrom = (pnb_vec3){here[0], here[1], here[2]};
     n->mto = (pnb_vec3){last[0], last[1], last[2]};
     /* X2: the clip from the phase on, at the live rate. */
     for (int i = 0; i < ctx; i++)
-        clip_positions(sp, n, n->pos + i * n->step, sp->x2 + (size_t)i * NJ3);
+        clip_positions(n, n->pos + i * n->step, sp->x2 + (size_t)i * NJ3);
     /* The seam poses: from the last output, to the clip at the phase. */
     pnb_pose_read(&sp->skel[a->layout], hist_vals(a, 0) + a->ref, &a->cue.from);
     n->direct = map_clip_joints(sp, a, n);
@@ -1143,9 +1151,9 @@ int pnb_splice_job_done(pnb_splicer *sp, pnb_splice_job *job, pnb_err *err)
     if (m > (uint64_t)job->gap) a->clip.pos += (double)(m - (uint64_t)job->gap) * a->clip.step;
     enter(a, PNB_SPLICE_TRANSITION_IN);
     a->stall.held = 0;
-    pnb_splice_event *e = log_add(sp, job->avatar, seg_of(sp, job->segment)->name, job->trigger);
-    const pnb_library_segment *s = seg_of(sp, job->segment);
-    e->phase_s = (a->clip.pos - s->start) / sp->lib->clips[s->clip].motion.rate;
+    const pnb_library_segment *s = seg_of(&a->clip);
+    pnb_splice_event *e = log_add(sp, job->avatar, s->name, job->trigger);
+    e->phase_s = (a->clip.pos - s->start) / clip_of(&a->clip)->motion.rate;
     e->connector_ms = job->connector_ms;
     e->gap = job->gap;
     e->ref_jump = ref_jump(a);
@@ -1185,4 +1193,23 @@ const pnb_splice_event *pnb_splice_events(const pnb_splicer *sp, int *n)
 {
     *n = sp->nlog;
     return sp->log;
+}
+
+void pnb_splice_set_library(pnb_splicer *sp, const pnb_library *lib) { sp->lib = lib; }
+
+int pnb_splice_uses_library(const pnb_splicer *sp, const pnb_library *lib)
+{
+    for (int i = 0; i < PNB_SPLICE_MAX_AVATARS; i++) {
+        const avatar *a = &sp->av[i];
+        if ((a->clip.seg >= 0 && a->clip.lib == lib) ||
+            (a->cue.clip.seg >= 0 && a->cue.clip.lib == lib))
+            return 1;
+    }
+    return 0;
+}
+
+const char *pnb_splice_segment_name(const pnb_splicer *sp, int id)
+{
+    if (id < 0 || id >= PNB_SPLICE_MAX_AVATARS || sp->av[id].clip.seg < 0) return NULL;
+    return seg_of(&sp->av[id].clip)->name;
 }

@@ -198,6 +198,17 @@ int pnb_splice_busy(const pnb_splicer *sp);
 pnb_splice_state pnb_splice_state_of(const pnb_splicer *sp, int id, int *segment,
                                      uint64_t *frames);
 
+/* Makes lib the library later cues index (the daemon's reload).  A clip
+ * that plays, and a cue whose job is out, keep the library they were cued
+ * in to their end: the caller keeps it alive while
+ * pnb_splice_uses_library says so, and segment numbers from
+ * pnb_splice_state_of index that library, not lib. */
+void pnb_splice_set_library(pnb_splicer *sp, const pnb_library *lib);
+/* 1 while a clip of lib plays or is cued on some avatar. */
+int pnb_splice_uses_library(const pnb_splicer *sp, const pnb_library *lib);
+/* The name of the segment the avatar plays, NULL when none. */
+const char *pnb_splice_segment_name(const pnb_splicer *sp, int id);
+
 /* Values per frame of the avatar's layout (0 before its first frame). */
 int pnb_splice_nvalues(const pnb_splicer *sp, int id);
 

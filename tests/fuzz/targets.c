@@ -407,7 +407,8 @@ static cJSON *ctl_armed(void *user)
 }
 
 static const pnb_ctl_ops ctl_ops = {ctl_status, ctl_clients, ctl_record_start,
-                                    ctl_record_stop, ctl_cue, ctl_arm, ctl_armed, NULL};
+                                    ctl_record_stop, ctl_cue, ctl_arm, ctl_armed, NULL,
+                                    NULL};
 
 /* memmem, which is not POSIX. */
 static int has_bytes(const char *hay, size_t n, const char *needle)
