@@ -9,6 +9,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <time.h>
@@ -193,6 +194,53 @@ static void test_killed_writer(const pnb_motion *take)
     }
     printf("killed writer: %d kills, %d indexes that did not load cleanly\n", loads, bad);
     CHECK_INT(bad, 0);
+}
+
+/* A write that fails half way (here at the file size limit, as on a full
+ * disk) leaves the old index, and neither the new clip nor a temporary file. */
+static void test_failed_write(const pnb_motion *take)
+{
+    char dir[1100], path[1300];
+    snprintf(dir, sizeof dir, "%s/efbig", g_dir);
+    pnb_err err = {0};
+    pnb_libadd a = {.name = "seed", .start = 0, .end = 2};
+    CHECK_INT(pnb_libedit_add(dir, take, &a, NULL, 0, &err), 0);
+    /* An index of some 100 kB: its write passes the limit, the clip's does not. */
+    snprintf(path, sizeof path, "%s/index.json", dir);
+    FILE *f = fopen(path, "w");
+    fputs("{\"version\":1,\"segments\":[", f);
+    for (int i = 0; i < 200; i++)
+        fprintf(f, "%s{\"name\":\"s%d\",\"file\":\"seed.bvh\",\"description\":\"%0400d\"}",
+                i ? "," : "", i, 0);
+    fputs("]}", f);
+    fclose(f);
+    long before = tu_file_size(path);
+    pid_t pid = fork();
+    if (pid == 0) {
+        struct rlimit rl = {50000, 50000};
+        signal(SIGXFSZ, SIG_IGN);
+        setrlimit(RLIMIT_FSIZE, &rl);
+        pnb_libadd b = {.name = "new", .start = 0, .end = 2};
+        pnb_err e = {0};
+        int rc = pnb_libedit_add(dir, take, &b, NULL, 0, &e);
+        if (rc == 0) _exit(3);
+        _exit(strstr(e.msg, "index.json") ? 0 : 4);
+    }
+    int st = 0;
+    waitpid(pid, &st, 0);
+    CHECK_MSG(WIFEXITED(st) && WEXITSTATUS(st) == 0, "the add under the size limit: %d",
+              WIFEXITED(st) ? WEXITSTATUS(st) : -1);
+    CHECK_INT(tu_file_size(path), before);
+    pnb_library lib;
+    CHECK_INT(pnb_library_load(&lib, dir, sf_resolve, NULL, &err), 0);
+    CHECK_INT(lib.nsegments, 200);
+    CHECK_INT(lib.nproblems, 0);
+    pnb_library_free(&lib);
+    snprintf(path, sizeof path, "%s/new.bvh", dir);
+    CHECK(!exists(path));
+    char cmd[1300];
+    snprintf(cmd, sizeof cmd, "ls '%s' | grep -q tmp", dir);
+    CHECK(system(cmd) != 0);
 }
 
 /* A reload copies the clips whose files did not change and reads the
@@ -390,6 +438,7 @@ int main(void)
     test_cut(take);
     test_add_remove(take);
     test_killed_writer(take);
+    test_failed_write(take);
     test_reload_copy(take);
     test_check(take);
     test_suggest(&perf);
