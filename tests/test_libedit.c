@@ -243,7 +243,7 @@ static void test_failed_write(const pnb_motion *take)
     CHECK(system(cmd) != 0);
 }
 
-/* A reload copies the clips whose files did not change and reads the
+/* A reload shares the clips whose files did not change and reads the
  * others again. */
 static void test_reload_copy(const pnb_motion *take)
 {
@@ -260,7 +260,7 @@ static void test_reload_copy(const pnb_motion *take)
     CHECK_INT(pnb_library_load(&l1, dir, sf_resolve, NULL, &err), 0);
     CHECK_INT(pnb_library_unread_bytes(dir, &l1), 0);
     CHECK(pnb_library_unread_bytes(dir, NULL) > 0);
-    /* Rewritten with other frames: read again, not copied. */
+    /* Rewritten with other frames: read again, not shared. */
     a.start = 500;
     a.end = 650;
     a.force = 1;
@@ -280,12 +280,15 @@ static void test_reload_copy(const pnb_motion *take)
         CHECK_INT(c2->motion.nframes, 150);
         CHECK(memcmp(c2->motion.values, take->values + (size_t)500 * 180, 150 * 180 * 4) == 0);
         CHECK_INT(c1->motion.nframes, 200);
-        CHECK(c1->pos != o1->pos && memcmp(c1->pos, o1->pos, 200 * 63 * 4) == 0);
-        CHECK_NEAR(c1->leg, o1->leg, 0);
+        CHECK(c1->pos == o1->pos && c1->motion.values == o1->motion.values);
+        CHECK_INT(atomic_load(c1->refs), 2);
+        CHECK(c2->pos != pnb_library_segment_clip(&l1, pnb_library_find(&l1, "two"))->pos);
     }
-    /* The copy owns its data: the old library can go first. */
+    /* Shared, not borrowed: the old library can go first. */
     pnb_library_free(&l1);
-    CHECK(c1 && pnb_skeleton_find(&c1->motion.skel, "Hips") == 0);
+    CHECK(c1 && atomic_load(c1->refs) == 1);
+    CHECK(c1 && pnb_skeleton_find(&c1->motion.skel, "Hips") == 0 &&
+          memcmp(c1->motion.values, take->values, 200 * 180 * 4) == 0);
     pnb_library_free(&l2);
 }
 

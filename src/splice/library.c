@@ -109,29 +109,19 @@ static const pnb_library_clip *reusable(const pnb_library *prev, const char *pat
     return NULL;
 }
 
-/* A deep copy of src into c (zeroed); 0, or -1 when out of memory. */
-static int copy_clip(pnb_library_clip *c, const pnb_library_clip *src, pnb_err *err)
+/* src's clip shared into c: the same data, one reference more. */
+static void share_clip(pnb_library_clip *c, const pnb_library_clip *src)
 {
     *c = *src;
-    memset(&c->motion, 0, sizeof c->motion);
-    c->pos = NULL;
-    size_t nv = (size_t)src->motion.nframes * (size_t)src->motion.skel.nchannels;
-    size_t np = (size_t)src->motion.nframes * PNB_MODEL_NJOINTS * 3;
-    if (pnb_skeleton_copy(&c->motion.skel, &src->motion.skel, err) != 0) return -1;
-    c->motion.values = malloc(nv * sizeof *c->motion.values);
-    c->pos = malloc(np * sizeof *c->pos);
-    if (!c->motion.values || !c->pos) {
-        free(c->pos);
-        pnb_motion_free(&c->motion);
-        return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
-    }
-    memcpy(c->motion.values, src->motion.values, nv * sizeof *c->motion.values);
-    memcpy(c->pos, src->pos, np * sizeof *c->pos);
-    c->motion.nframes = src->motion.nframes;
-    c->motion.frame_time = src->motion.frame_time;
-    c->motion.rate = src->motion.rate;
-    /* The map's indices are the skeleton's, the same in the copy. */
-    return 0;
+    atomic_fetch_add(src->refs, 1);
+}
+
+static void clip_release(pnb_library_clip *c)
+{
+    if (c->refs && atomic_fetch_sub(c->refs, 1) > 1) return;
+    free(c->refs);
+    free(c->pos);
+    pnb_motion_free(&c->motion);
 }
 
 /* The clip for file (read on first use); its index, or -1 with a reason. */
@@ -156,7 +146,7 @@ static int clip_for(pnb_library *lib, const char *file, const char *map_name, co
         pnb_library_clip *nc = realloc(lib->clips, (size_t)(lib->nclips + 1) * sizeof *nc);
         if (!nc) return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", file);
         lib->clips = nc;
-        if (copy_clip(&lib->clips[lib->nclips], old, err) != 0) return -1;
+        share_clip(&lib->clips[lib->nclips], old);
         return lib->nclips++;
     }
     snprintf(c.path, sizeof c.path, "%s", path);
@@ -192,12 +182,13 @@ static int clip_for(pnb_library *lib, const char *file, const char *map_name, co
             rc = c.leg > 0 ? 0 : pnb_err_set(err, "%s: the legs have no length", file);
         }
     }
-    pnb_library_clip *nc = rc == 0 ? realloc(lib->clips, (size_t)(lib->nclips + 1) * sizeof *nc)
-                                   : NULL;
+    if (rc == 0 && (c.refs = malloc(sizeof *c.refs))) atomic_init(c.refs, 1);
+    pnb_library_clip *nc = rc == 0 && c.refs
+                               ? realloc(lib->clips, (size_t)(lib->nclips + 1) * sizeof *nc)
+                               : NULL;
     if (!nc) {
         if (rc == 0) pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", file);
-        free(c.pos);
-        pnb_motion_free(&c.motion);
+        clip_release(&c);
         return -1;
     }
     lib->clips = nc;
@@ -337,10 +328,7 @@ int pnb_library_load_from(pnb_library *lib, const char *dir, pnb_map_resolver re
 void pnb_library_free(pnb_library *lib)
 {
     if (!lib) return;
-    for (int i = 0; i < lib->nclips; i++) {
-        free(lib->clips[i].pos);
-        pnb_motion_free(&lib->clips[i].motion);
-    }
+    for (int i = 0; i < lib->nclips; i++) clip_release(&lib->clips[i]);
     free(lib->clips);
     free(lib->segments);
     for (int i = 0; i < lib->nproblems; i++) free(lib->problems[i]);

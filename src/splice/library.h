@@ -23,6 +23,8 @@
 #ifndef PNB_LIBRARY_H
 #define PNB_LIBRARY_H
 
+#include <stdatomic.h>
+
 #include "src/base/common.h"
 #include "src/bvh/jointmap.h"
 #include "src/bvh/skeleton.h"
@@ -42,10 +44,15 @@ typedef struct pnb_library_clip {
     char path[PNB_LIBRARY_PATH_MAX];
     pnb_library_stamp stamp;
     char map_name[64];         /* the joint map it was read with */
-    pnb_motion motion;         /* owned */
+    /* motion and pos never change once loaded, so the libraries a reload
+     * makes share them with the one they were copied from: refs counts
+     * the clips that do (atomically: a reload may copy in the thread pool
+     * while the loop frees an older library), and the last one frees. */
+    pnb_motion motion;
     pnb_jointmap map;          /* bound to motion.skel */
-    float *pos;                /* (motion.nframes, 63) model positions, owned */
+    float *pos;                /* (motion.nframes, 63) model positions */
     double leg;                /* leg length, cm */
+    atomic_int *refs;
 } pnb_library_clip;
 
 typedef struct pnb_library_segment {
@@ -83,8 +90,9 @@ void pnb_library_free(pnb_library *lib);
 /* As pnb_library_load, but a clip of prev (a library loaded before from
  * the same folder, or NULL) whose file has not changed since (device,
  * inode, size and modification time) and that uses the same joint map is
- * copied from prev instead of read and mapped again: a reload after one
- * clip was added reads that one clip.  prev is only read. */
+ * shared with prev instead of read and mapped again: a reload after one
+ * clip was added reads that one clip.  prev is not changed (but for the
+ * reference counts) and may be freed before or after lib. */
 int pnb_library_load_from(pnb_library *lib, const char *dir, pnb_map_resolver resolve,
                           void *user, const pnb_library *prev, pnb_err *err);
 
