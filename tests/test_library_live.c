@@ -42,6 +42,7 @@ typedef struct client {
 } client;
 
 static client g_cl[NCLIENTS];
+static client g_up; /* the rig's client straight on play: what upstream sent */
 static char g_lib[1100];
 static splice_rig g_rig;
 
@@ -76,14 +77,15 @@ static void pump(int ms)
         for (int i = 0; i < NCLIENTS + 2; i++) {
             if (!(pf[i].revents & (POLLIN | POLLHUP | POLLERR))) continue;
             ssize_t r = read(pf[i].fd, buf, sizeof buf);
-            if (i >= NCLIENTS) continue; /* the rig's own: drained, not checked */
+            if (i == NCLIENTS) continue; /* the rig's bridge client: drained */
+            client *c = i < NCLIENTS ? &g_cl[i] : &g_up;
             if (r <= 0) {
-                g_cl[i].eof = 1;
-                g_cl[i].fd = -1;
+                c->eof = 1;
+                if (i < NCLIENTS) c->fd = -1;
                 continue;
             }
             pnb_err err = {0};
-            pnb_axis_decoder_push(g_cl[i].dec, buf, (size_t)r, on_frame, &g_cl[i], &err);
+            pnb_axis_decoder_push(c->dec, buf, (size_t)r, on_frame, c, &err);
         }
     } while (pc_now_ns() < end);
 }
@@ -295,8 +297,12 @@ int main(void)
         g_cl[i].dec = pnb_axis_decoder_create(NULL, &err);
         CHECK(g_cl[i].fd >= 0 && g_cl[i].dec);
     }
-    uint64_t t0 = pc_now_ns();
+    g_up.dec = pnb_axis_decoder_create(NULL, &err);
     pump(2000); /* the splicer's rate settles */
+    /* Counted from here, in the same read loop: upstream's frames and each client's. */
+    g_up.frames = 0;
+    for (int i = 0; i < NCLIENTS; i++) g_cl[i].frames = 0;
+    uint64_t t0 = pc_now_ns();
 
     /* The shipped clips, for the scale of a good join. */
     double shipped_worst = 0, j;
@@ -438,22 +444,27 @@ int main(void)
 
     /* Every client, all along: one frame after another, none dropped. */
     double secs = (double)(pc_now_ns() - t0) * 1e-9;
-    uint64_t least = UINT64_MAX, gaps = 0, eofs = 0;
+    uint64_t least = UINT64_MAX, most = 0, gaps = 0, eofs = 0;
     double wait = 0;
     for (int i = 0; i < NCLIENTS; i++) {
         if (g_cl[i].frames < least) least = g_cl[i].frames;
+        if (g_cl[i].frames > most) most = g_cl[i].frames;
         gaps += g_cl[i].gaps;
         eofs += (uint64_t)g_cl[i].eof;
         if (g_cl[i].max_wait_ms > wait) wait = g_cl[i].max_wait_ms;
     }
-    printf("%d clients over %.1f s at %.0f fps: at least %llu frames each (%.0f expected), %llu "
-           "FrameIndex gaps, %llu dropped; the longest wait between two frames %.1f ms\n",
-           NCLIENTS, secs, RATE, (unsigned long long)least, secs * RATE,
-           (unsigned long long)gaps, (unsigned long long)eofs, wait);
+    printf("%d clients over %.1f s at %.0f fps: %llu to %llu frames each, upstream sent %llu; "
+           "%llu FrameIndex gaps, %llu dropped; the longest wait between two frames %.1f ms\n",
+           NCLIENTS, secs, RATE, (unsigned long long)least, (unsigned long long)most,
+           (unsigned long long)g_up.frames, (unsigned long long)gaps, (unsigned long long)eofs,
+           wait);
     CHECK_INT(eofs, 0);
     CHECK_INT(gaps, 0);
-    CHECK_MSG((double)least >= 0.95 * secs * RATE, "a client had %llu frames in %.1f s",
-              (unsigned long long)least, secs);
+    /* One frame out per frame in; a frame or two may be on the way either side. */
+    CHECK_MSG(least + 3 >= g_up.frames && most <= g_up.frames + 3,
+              "clients got %llu to %llu frames while upstream sent %llu",
+              (unsigned long long)least, (unsigned long long)most,
+              (unsigned long long)g_up.frames);
     char log[1 << 16];
     pc_read_stderr(&g_rig.run, log, sizeof log);
     CHECK_MSG(strstr(log, "SIGHUP: reloading the kata library") != NULL, "no SIGHUP line");
@@ -461,6 +472,7 @@ int main(void)
         if (g_cl[i].fd >= 0) close(g_cl[i].fd);
         pnb_axis_decoder_destroy(g_cl[i].dec);
     }
+    pnb_axis_decoder_destroy(g_up.dec);
     CHECK_INT(splice_rig_stop(&g_rig), 0);
     splice_rig_free(&g_rig);
     CHECK_INT(pc_stop(&play, SIGTERM, 5000), 0);
