@@ -238,17 +238,7 @@ static int load_all(net_splicer *s, pnb_err *err)
         passthrough(s, e.msg);
         return 0;
     }
-    const char *lib = s->cfg.library[0] ? s->cfg.library : PNB_DEFAULT_LIBRARY;
-    char idx[PNB_PATH_MAX + 16];
-    snprintf(idx, sizeof idx, "%.4000s/index.json", lib);
-    char found[PNB_PATH_MAX];
-    if (pnb_find_shipped(idx, found, sizeof found) == 0) {
-        char *slash = strrchr(found, '/');
-        if (slash) *slash = 0;
-        snprintf(s->library_path, sizeof s->library_path, "%s", found);
-    } else {
-        snprintf(s->library_path, sizeof s->library_path, "%s", lib);
-    }
+    pnb_library_find_dir(s->cfg.library, s->library_path, sizeof s->library_path);
     if (!(s->lib = calloc(1, sizeof *s->lib)))
         return pnb_err_code(err, PNB_E_NOMEM, "out of memory");
     s->lib_loaded = 1;

@@ -3,6 +3,8 @@
 #   pids+=($!)            processes to kill at exit
 #   cleanup_extra()       defined by the test for more to undo at exit
 #   check WHAT CMD...     counts a pass or a fail
+#   expect CODE WHAT -- CMD...  runs CMD, stdout in $tmp/out and stderr in $tmp/err;
+#                         a pass when it exits CODE
 #   free_ports N          N free loopback ports, held at once so they differ
 #   wait_port PORT        until PORT accepts, at most 10 s
 #   need WHY CMD...       skips the test (exit 77, "SKIP: WHY") unless CMD succeeds
@@ -25,6 +27,19 @@ check() { # check DESCRIPTION CONDITION...
     local what=$1
     shift
     if "$@"; then pass=$((pass + 1)); else fail=$((fail + 1)); echo "FAIL: $what" >&2; fi
+}
+expect() {
+    local want=$1 what=$2
+    shift 3
+    "$@" >"$tmp/out" 2>"$tmp/err"
+    local got=$?
+    if [ "$got" -eq "$want" ]; then
+        pass=$((pass + 1))
+    else
+        fail=$((fail + 1))
+        echo "FAIL: $what: exit $got, expected $want: $*" >&2
+        head -5 "$tmp/err" >&2
+    fi
 }
 free_ports() { python3 "$driver" free-ports "$1"; }
 wait_port() { python3 "$driver" wait-port "$1"; }

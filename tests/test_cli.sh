@@ -6,20 +6,6 @@ bin=${PNB_BINARY:?PNB_BINARY not set}
 tmp=${PNB_TEST_TMP:-/tmp}/cli.$$
 . "$(dirname "$0")/lib.sh"
 
-expect() { # expect CODE DESCRIPTION -- command...
-    local want=$1 what=$2
-    shift 3
-    "$@" >"$tmp/out" 2>"$tmp/err"
-    local got=$?
-    if [ "$got" -eq "$want" ]; then
-        pass=$((pass + 1))
-    else
-        fail=$((fail + 1))
-        echo "FAIL: $what: exit $got, expected $want: $*" >&2
-        head -5 "$tmp/err" >&2
-    fi
-}
-
 expect 0 "--help" -- "$bin" --help
 check "--help lists info" grep -q "info" "$tmp/out"
 expect 0 "--version" -- "$bin" --version

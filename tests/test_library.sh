@@ -11,19 +11,6 @@ tmp=${PNB_TEST_TMP:-/tmp}/library.$$
 . "$(dirname "$0")/lib.sh"
 need "python3 is needed to read JSON" python3 -c 1
 
-expect() { # expect CODE DESCRIPTION -- command...
-    local want=$1 what=$2
-    shift 3
-    "$@" >"$tmp/out" 2>"$tmp/err"
-    local got=$?
-    if [ "$got" -eq "$want" ]; then
-        pass=$((pass + 1))
-    else
-        fail=$((fail + 1))
-        echo "FAIL: $what: exit $got, expected $want: $*" >&2
-        head -5 "$tmp/out" "$tmp/err" >&2
-    fi
-}
 # One line on stderr holding TEXT.
 err_says() { [ "$(wc -l <"$tmp/err")" -eq 1 ] && grep -q -- "$1" "$tmp/err"; }
 lib=$tmp/lib

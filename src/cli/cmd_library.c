@@ -102,22 +102,12 @@ static int resolve(void *user, const char *name, char *path, size_t cap, pnb_err
     return pnb_jointmap_find(name, path, cap, err);
 }
 
-/* The library folder: --library, else the bridge's default found as the
- * bridge finds it (net/splicer.c): here, else next to the executable. */
+/* The library folder: --library as given, else the bridge's default
+ * found as the bridge finds it. */
 static void library_dir(const char *given, char *out, size_t cap)
 {
-    if (given) {
-        snprintf(out, cap, "%s", given);
-        return;
-    }
-    char found[PNB_LIBRARY_PATH_MAX];
-    if (pnb_find_shipped(PNB_DEFAULT_LIBRARY "/index.json", found, sizeof found) == 0) {
-        char *slash = strrchr(found, '/');
-        if (slash) *slash = 0;
-        snprintf(out, cap, "%s", found);
-        return;
-    }
-    snprintf(out, cap, "%s", PNB_DEFAULT_LIBRARY);
+    if (given) snprintf(out, cap, "%s", given);
+    else pnb_library_find_dir(NULL, out, cap);
 }
 
 /* The take at path as a one-segment library: read, its joint map found and

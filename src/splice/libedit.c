@@ -122,12 +122,8 @@ static int index_read(const char *dir, int create, cJSON **root, pnb_err *err)
         *root = o;
         return 0;
     }
-    size_t len = 0;
-    char *text = pnb_library_read_text(path, &len, err);
-    if (!text) return -1;
-    cJSON *o = cJSON_ParseWithLength(text, len);
-    free(text);
-    if (!o) return pnb_err_set(err, "%s: not valid JSON", path);
+    cJSON *o = pnb_library_parse_file(path, err);
+    if (!o) return -1;
     const cJSON *ver = cJSON_GetObjectItemCaseSensitive(o, "version");
     const cJSON *segs = cJSON_GetObjectItemCaseSensitive(o, "segments");
     if (!cJSON_IsObject(o) || !cJSON_IsNumber(ver) || ver->valuedouble != 1 ||

@@ -9,6 +9,8 @@
 #include <string.h>
 #include <sys/stat.h>
 
+#include "src/base/config.h"
+#include "src/base/parse.h"
 #include "src/bvh/bvh.h"
 #include "src/bvh/features.h"
 
@@ -74,6 +76,31 @@ char *pnb_library_read_text(const char *path, size_t *len, pnb_err *err)
     buf[n] = 0;
     *len = n;
     return buf;
+}
+
+cJSON *pnb_library_parse_file(const char *path, pnb_err *err)
+{
+    size_t len = 0;
+    char *text = pnb_library_read_text(path, &len, err);
+    if (!text) return NULL;
+    cJSON *root = cJSON_ParseWithLength(text, len);
+    free(text);
+    if (!root) pnb_err_set(err, "%s: not valid JSON", path);
+    return root;
+}
+
+void pnb_library_find_dir(const char *lib, char *out, size_t cap)
+{
+    if (!lib || !*lib) lib = PNB_DEFAULT_LIBRARY;
+    char idx[PNB_LIBRARY_PATH_MAX + 16], found[PNB_LIBRARY_PATH_MAX];
+    snprintf(idx, sizeof idx, "%.1000s/index.json", lib);
+    if (pnb_find_shipped(idx, found, sizeof found) == 0) {
+        char *slash = strrchr(found, '/');
+        if (slash) *slash = 0;
+        snprintf(out, cap, "%s", found);
+    } else {
+        snprintf(out, cap, "%s", lib);
+    }
 }
 
 /* How clips are found: the map resolver, and the library to copy
@@ -283,12 +310,8 @@ int pnb_library_load_from(pnb_library *lib, const char *dir, pnb_map_resolver re
     snprintf(lib->dir, sizeof lib->dir, "%s", dir);
     char path[PNB_LIBRARY_PATH_MAX];
     snprintf(path, sizeof path, "%.500s/index.json", dir);
-    size_t len = 0;
-    char *text = pnb_library_read_text(path, &len, err);
-    if (!text) return -1;
-    cJSON *root = cJSON_ParseWithLength(text, len);
-    free(text);
-    if (!root) return pnb_err_set(err, "%s: not valid JSON", path);
+    cJSON *root = pnb_library_parse_file(path, err);
+    if (!root) return -1;
     int rc = -1;
     const cJSON *ver = cJSON_GetObjectItemCaseSensitive(root, "version");
     const cJSON *segs = cJSON_GetObjectItemCaseSensitive(root, "segments");
@@ -377,12 +400,8 @@ long long pnb_library_unread_bytes(const char *dir, const pnb_library *prev)
     char path[PNB_LIBRARY_PATH_MAX];
     if (!dir || strlen(dir) > 500) return -1;
     snprintf(path, sizeof path, "%.500s/index.json", dir);
-    size_t len = 0;
     pnb_err err = {0};
-    char *text = pnb_library_read_text(path, &len, &err);
-    if (!text) return -1;
-    cJSON *root = cJSON_ParseWithLength(text, len);
-    free(text);
+    cJSON *root = pnb_library_parse_file(path, &err);
     const cJSON *segs = cJSON_GetObjectItemCaseSensitive(root, "segments");
     if (!cJSON_IsArray(segs)) {
         cJSON_Delete(root);

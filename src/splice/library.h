@@ -118,6 +118,14 @@ int pnb_library_file_ok(const char *s);
 /* The file at path, NUL-terminated, in a buffer the caller frees; NULL
  * with err when it cannot be read or is over 4 MiB. */
 char *pnb_library_read_text(const char *path, size_t *len, pnb_err *err);
+/* The file at path parsed as JSON (any value), for the caller to free
+ * with cJSON_Delete; NULL with err when it cannot be read or is not JSON. */
+struct cJSON *pnb_library_parse_file(const char *path, pnb_err *err);
+
+/* The library folder the bridge reads: lib (NULL or "": the default,
+ * recordings/kata) where it has an index.json as given, else next to the
+ * executable (pnb_find_shipped), else lib as given. */
+void pnb_library_find_dir(const char *lib, char *out, size_t cap);
 
 /* The segment's clip. */
 const pnb_library_clip *pnb_library_segment_clip(const pnb_library *lib, int seg);
