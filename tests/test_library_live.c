@@ -382,6 +382,31 @@ int main(void)
     CHECK_MSG(!ok_of(r), "a removed segment can still be cued");
     cJSON_Delete(r);
 
+    /* A reload while a cue's transition is being computed: the job was
+     * set up in the old library, and its clip plays from it. */
+    for (int k = 0; k < 50; k++) {
+        r = ctl("{\"cmd\":\"cue\",\"segment\":\"tsuki\",\"avatar\":\"Avatar00\"}");
+        int ok = ok_of(r);
+        cJSON_Delete(r);
+        if (ok) break;
+        pump(100);
+    }
+    r = ctl("{\"cmd\":\"reload\"}");
+    CHECK_MSG(ok_of(r), "a reload during a cue was refused");
+    cJSON_Delete(r);
+    int tsuki_played = 0;
+    for (int k = 0; k < 40 && !tsuki_played; k++) {
+        pump(100);
+        cJSON *st = ctl("{\"cmd\":\"status\"}");
+        const cJSON *av = cJSON_GetArrayItem(
+            cJSON_GetObjectItem(cJSON_GetObjectItem(st, "status"), "avatars"), 0);
+        const cJSON *seg = cJSON_GetObjectItem(av, "segment");
+        tsuki_played = cJSON_IsString(seg) && strcmp(seg->valuestring, "tsuki") == 0;
+        cJSON_Delete(st);
+    }
+    CHECK_MSG(tsuki_played, "the clip cued before the reload did not play");
+    pump(3500); /* to its end */
+
     /* A broken library is refused and the old one stays. */
     snprintf(path, sizeof path, "%s/index.json", g_lib);
     snprintf(from, sizeof from, "%s/index.json.good", g_lib);

@@ -61,17 +61,28 @@ char *pnb_library_read_text(const char *path, size_t *len, pnb_err *err)
 {
     FILE *f = fopen(path, "rb");
     if (!f) return pnb_err_set(err, "%s: %s", path, strerror(errno)), NULL;
-    char *buf = malloc(INDEX_MAX_BYTES + 1);
+    /* Sized from the file: a reload reads the index on the loop, and 4 MiB
+     * each time cost more than the reading.  One byte more shows a file
+     * that grew since (edited in place, not replaced by a rename). */
+    struct stat st;
+    size_t cap = fstat(fileno(f), &st) == 0 && st.st_size >= 0 &&
+                         (unsigned long long)st.st_size < INDEX_MAX_BYTES
+                     ? (size_t)st.st_size + 1
+                     : INDEX_MAX_BYTES + 1;
+    char *buf = malloc(cap + 1);
     if (!buf) {
         fclose(f);
         return pnb_err_code(err, PNB_E_NOMEM, "%s: out of memory", path), NULL;
     }
-    size_t n = fread(buf, 1, INDEX_MAX_BYTES + 1, f);
+    size_t n = fread(buf, 1, cap, f);
     int bad = ferror(f);
     fclose(f);
-    if (bad || n > INDEX_MAX_BYTES) {
+    if (bad || n > INDEX_MAX_BYTES || (n == cap && cap <= INDEX_MAX_BYTES)) {
         free(buf);
-        return pnb_err_set(err, "%s: %s", path, bad ? "read error" : "larger than 4 MiB"), NULL;
+        return pnb_err_set(err, "%s: %s", path,
+                           bad ? "read error"
+                               : n > INDEX_MAX_BYTES ? "larger than 4 MiB"
+                                                     : "it grew while it was read"), NULL;
     }
     buf[n] = 0;
     *len = n;
