@@ -46,11 +46,11 @@
 /* Reloads whose old library may still play a clip: eight in the few
  * seconds a clip lasts is already more than an operator does. */
 #define RETIRED_MAX 8
-/* Clip bytes a reload reads on the loop itself.  Reading and mapping took
- * 35 ms for 0.6 MB on a loaded 2-core machine (tests/test_library_live.c),
- * so 128 KiB (a 1.5 s clip at 120 fps) holds the loop up for about a
- * frame period; more is read in the thread pool, and the reply says the
- * reload is pending (/status tells how it ended). */
+/* Clip bytes a reload reads on the loop itself.  Reading and mapping the
+ * shipped library's 1.7 MB of clips takes 26 to 50 ms on a loaded 2-core
+ * machine, so 128 KiB (a 1.5 s clip at 120 fps) holds the loop up some 2
+ * to 4 ms, under a frame period; more is read in the thread pool, and the
+ * reply says the reload is pending (/status tells how it ended). */
 #define RELOAD_SYNC_BYTES (128 * 1024)
 
 /* An avatar's upstream input.  After STALL_PERIODS of silence the avatar
