@@ -490,7 +490,8 @@ int main(void)
               "clients got %llu to %llu frames while upstream sent %llu",
               (unsigned long long)least, (unsigned long long)most,
               (unsigned long long)g_up.frames);
-    char log[1 << 16];
+    /* The whole log: at info level, 100 clients' lines come before it. */
+    static char log[1 << 22];
     pc_read_stderr(&g_rig.run, log, sizeof log);
     CHECK_MSG(strstr(log, "SIGHUP: reloading the kata library") != NULL, "no SIGHUP line");
     for (int i = 0; i < NCLIENTS; i++) {
