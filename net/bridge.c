@@ -14,6 +14,7 @@
 #include "net/control.h"
 #include "net/daemon.h"
 #include "net/fanout.h"
+#include "net/fdlimit.h"
 #include "net/http.h"
 #include "net/osc.h"
 #include "net/nats.h"
@@ -758,6 +759,8 @@ char *net_bridge_metrics_text(net_bridge *b)
     char nm[2048];
     if (b->pub && net_nats_metrics(b->pub, nm, sizeof nm)) sb_printf(&sb, "%s", nm);
     if (b->nsub && net_nats_metrics(b->nsub, nm, sizeof nm)) sb_printf(&sb, "%s", nm);
+    char adm[1536];
+    sb_printf(&sb, "%s", net_admission_metrics(adm, sizeof adm));
     if (sb.oom) {
         free(sb.p);
         return NULL;
@@ -954,9 +957,11 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
         b->splice = NULL;
         goto fail;
     }
+    net_control_opts copts = {.token = b->cfg.control_token,
+                              .auth_ms = (uint64_t)b->cfg.control_auth_ms,
+                              .max_per_ip = b->cfg.control_max_per_ip};
     if (b->cfg.control.enabled &&
-        net_control_start(&b->ctl, &b->loop, &api, &b->cfg.control, b->cfg.control_token,
-                          err) != 0) {
+        net_control_start(&b->ctl, &b->loop, &api, &b->cfg.control, &copts, err) != 0) {
         b->ctl = NULL;
         goto fail;
     }
@@ -968,6 +973,7 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
         b->http = NULL;
         goto fail;
     }
+    net_http_set_admission(b->http, (uint64_t)b->cfg.http_head_ms, b->cfg.http_max_per_ip);
     if (b->cfg.nsend > 0 &&
         net_udp_out_start(&b->udp, &b->loop, b->cfg.send, b->cfg.nsend, err) != 0) {
         b->udp = NULL;
@@ -995,6 +1001,20 @@ int net_daemon_run(const pnb_config *cfg, const net_daemon_hooks *hooks, pnb_err
         net_nats_start(&b->nsub, &b->loop, b->cfg.upstream_url, b->cfg.nats_creds, 1, "upstream",
                        &(net_nats_cbs){b, NULL, nats_bytes, nats_link}, lg, err) != 0)
         goto fail;
+    /* Every listener is open: what is open now is the base of the budget. */
+    net_fd_report fdr;
+    int fd_short =
+        net_fd_setup((long)b->cfg.nlisten * b->cfg.max_clients + NET_FANOUT_FD_RESERVE, &fdr);
+    if (fdr.limit != fdr.before)
+        net_log(&lg, PNB_LOG_INFO, "file descriptors: limit raised from %ld to %ld", fdr.before,
+                fdr.limit);
+    if (fd_short)
+        net_log(&lg, PNB_LOG_WARN,
+                "file descriptors: the limit is %ld (hard %ld), below the %ld the caps need "
+                "(%d listeners of %d clients, %d for control and HTTP, %d open); clients are "
+                "refused first, so control and HTTP keep theirs",
+                fdr.limit, fdr.hard, fdr.need, b->cfg.nlisten, b->cfg.max_clients,
+                NET_FANOUT_FD_RESERVE, fdr.base);
     if (b->hooks.on_ready) b->hooks.on_ready(b->hooks.user, b);
     rc = 0;
     goto run;

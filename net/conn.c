@@ -2,6 +2,7 @@
 #include "net/conn.h"
 
 #include <assert.h>
+#include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -20,6 +21,7 @@ struct net_listener {
     net_listener_stats stats;
     net_conn *conns;              /* every connection not yet freed, closing ones too */
     int nactive;                  /* counted: accepted and not closing */
+    int npre;                     /* of those, unauthenticated (max_preauth) */
     int handles;                  /* open handles: listener, timer, connections */
     int closing, tick_open;
     int timed;                    /* the limits need the tick while connections exist */
@@ -30,6 +32,59 @@ struct net_listener {
     int port;
     char *rbuf;
 };
+
+/* ---- the descriptor budget ---------------------------------------------------- */
+
+/* Shared by every listener of the process.  Listeners normally live on one
+ * loop thread, but tests run several loops at once, so the count is
+ * atomic. */
+static atomic_int fd_limit, fd_base, fd_open;
+static atomic_ullong tot_max_conns, tot_per_ip, tot_fds, tot_accept_errors, tot_evicted;
+
+void net_conn_admission_totals(net_admission_totals *t)
+{
+    t->refused_max_conns = atomic_load(&tot_max_conns);
+    t->refused_per_ip = atomic_load(&tot_per_ip);
+    t->refused_fds = atomic_load(&tot_fds);
+    t->accept_errors = atomic_load(&tot_accept_errors);
+    t->evicted = atomic_load(&tot_evicted);
+}
+
+void net_conn_fd_budget(int limit, int base)
+{
+    atomic_store(&fd_base, base);
+    atomic_store(&fd_limit, limit);
+}
+
+int net_conn_fds_open(void) { return atomic_load(&fd_open); }
+
+/* 1 when one more accepted descriptor leaves fewer than reserve free. */
+static int fds_short(int reserve)
+{
+    int limit = atomic_load(&fd_limit);
+    return limit > 0 && atomic_load(&fd_base) + atomic_load(&fd_open) + reserve > limit;
+}
+
+/* ---- rate-limited logging ------------------------------------------------------ */
+
+uint64_t net_ratelog_hit(net_ratelog *r, uint64_t now_ns, uint64_t period_ms)
+{
+    r->held++;
+    if (r->last_ns && now_ns - r->last_ns < period_ms * 1000000ull) return 0;
+    uint64_t n = r->held;
+    r->held = 0;
+    r->last_ns = now_ns;
+    return n;
+}
+
+uint64_t net_ratelog_flush(net_ratelog *r, uint64_t now_ns, uint64_t period_ms)
+{
+    if (!r->held || now_ns - r->last_ns < period_ms * 1000000ull) return 0;
+    uint64_t n = r->held;
+    r->held = 0;
+    r->last_ns = now_ns;
+    return n;
+}
 
 /* ---- the environment -------------------------------------------------------- */
 
@@ -246,6 +301,7 @@ static void on_conn_closed(uv_handle_t *h)
     /* libuv ran the cancelled write's callback before this one. */
     assert(c->closing && !c->writing && c->nfly == 0);
     if (l->o.ops->on_free) l->o.ops->on_free(c);
+    if (c->fd_counted) atomic_fetch_sub(&fd_open, 1);
     if (c->prev) c->prev->next = c->next;
     else l->conns = c->next;
     if (c->next) c->next->prev = c->prev;
@@ -266,7 +322,9 @@ void net_conn_close(net_conn *c, net_disc_reason why)
     if (c->counted) {
         c->counted = 0;
         l->nactive--;
-        assert(l->nactive >= 0);
+        if (c->preauth) l->npre--;
+        c->preauth = 0;
+        assert(l->nactive >= 0 && l->npre >= 0);
         l->stats.closed[why]++;
         if (l->o.ops->on_close) l->o.ops->on_close(c, why);
     }
@@ -574,7 +632,22 @@ void net_conn_set_deadline(net_conn *c, uint64_t ms)
     c->deadline_ns = ms ? uv_hrtime() + ms * 1000000ull : 0;
 }
 
-void net_conn_authed(net_conn *c) { c->auth_deadline_ns = 0; }
+int net_conn_authed(net_conn *c)
+{
+    net_listener *l = c->l;
+    if (!c->preauth) {
+        c->auth_deadline_ns = 0;
+        return 0;
+    }
+    if (l->o.lim.max_conns > 0 && l->nactive - l->npre >= l->o.lim.max_conns) return -1;
+    c->preauth = 0;
+    l->npre--;
+    c->auth_deadline_ns = 0;
+    return 0;
+}
+
+int net_conn_is_authed(const net_conn *c) { return c->counted && !c->preauth; }
+
 void net_conn_set_input_limit(net_conn *c, uint64_t per_s) { c->input_per_s = per_s; }
 
 void net_conn_set_sndbuf(net_conn *c, int bytes)
@@ -628,10 +701,78 @@ static int count_ip(const net_listener *l, const char *ip)
     return n;
 }
 
+/* The connection to close to make room: the oldest unauthenticated one of
+ * ip, or (ip NULL) of the address holding the most of them.  NULL when
+ * there is none.  The list runs newest first, and the pool is small
+ * (max_preauth), so the quadratic count is cheap. */
+static net_conn *preauth_victim(const net_listener *l, const char *ip)
+{
+    net_conn *best = NULL;
+    int best_n = 0;
+    for (net_conn *c = l->conns; c; c = c->next) {
+        if (!c->counted || !c->preauth) continue;
+        if (ip) {
+            if (strcmp(c->ip, ip) == 0) best = c;
+            continue;
+        }
+        int n = 0;
+        for (const net_conn *d = l->conns; d; d = d->next)
+            if (d->counted && d->preauth && strcmp(d->ip, c->ip) == 0) n++;
+        if (n >= best_n) {
+            best = c;
+            best_n = n;
+        }
+    }
+    return best;
+}
+
+static void evict(net_listener *l, net_conn *victim)
+{
+    l->stats.evicted++;
+    atomic_fetch_add(&tot_evicted, 1);
+    net_conn_close(victim, NET_DISC_LIMIT);
+}
+
+/* Makes room for a connection from ip, or says why there is none. */
+static const char *admit(net_listener *l, const char *ip)
+{
+    const net_conn_limits *lim = &l->o.lim;
+    if (fds_short(lim->fd_reserve)) {
+        l->stats.refused_fds++;
+        atomic_fetch_add(&tot_fds, 1);
+        return "fds";
+    }
+    if (lim->max_per_ip > 0 && count_ip(l, ip) >= lim->max_per_ip) {
+        net_conn *v = preauth_victim(l, ip);
+        if (!v) {
+            atomic_fetch_add(&tot_per_ip, 1);
+            return "max_per_ip";
+        }
+        evict(l, v);
+    }
+    if (lim->max_preauth > 0) {
+        if (l->npre >= lim->max_preauth) evict(l, preauth_victim(l, NULL));
+        return NULL;
+    }
+    if (lim->max_conns > 0 && l->nactive >= lim->max_conns) {
+        atomic_fetch_add(&tot_max_conns, 1);
+        return "max_conns";
+    }
+    return NULL;
+}
+
 static void on_connection(uv_stream_t *server, int status)
 {
     net_listener *l = server->data;
-    if (status < 0 || l->closing) return;
+    if (l->closing) return;
+    if (status < 0) {
+        /* libuv closes what it cannot accept for want of descriptors; this
+         * is what reaches us when even that failed. */
+        l->stats.accept_errors++;
+        atomic_fetch_add(&tot_accept_errors, 1);
+        if (l->o.ops->on_refuse) l->o.ops->on_refuse(l, "?", uv_err_name(status));
+        return;
+    }
     net_conn *c = calloc(1, l->o.conn_size);
     if (!c) return;
     if (uv_tcp_init(l->loop, &c->tcp) != 0) {
@@ -648,12 +789,11 @@ static void on_connection(uv_stream_t *server, int status)
         net_conn_close(c, NET_DISC_ERROR);
         return;
     }
+    c->fd_counted = 1;
+    atomic_fetch_add(&fd_open, 1);
     net_peer_name(&c->tcp, c->peer, sizeof c->peer, c->ip, sizeof c->ip);
     const net_conn_limits *lim = &l->o.lim;
-    const char *full = lim->max_conns > 0 && l->nactive >= lim->max_conns ? "max_conns"
-                       : lim->max_per_ip > 0 && count_ip(l, c->ip) >= lim->max_per_ip
-                           ? "max_per_ip"
-                           : NULL;
+    const char *full = admit(l, c->ip);
     if (full) {
         l->stats.refused++;
         if (l->refusal) {
@@ -668,6 +808,10 @@ static void on_connection(uv_stream_t *server, int status)
         uv_timer_start(&l->tick, on_tick, lim->tick_ms, lim->tick_ms);
     c->counted = 1;
     l->nactive++;
+    if (lim->max_preauth > 0) {
+        c->preauth = 1;
+        l->npre++;
+    }
     l->stats.accepted++;
     c->connected_ns = c->in_window_ns = uv_hrtime();
     c->input_per_s = lim->input_per_s;
@@ -814,6 +958,7 @@ void net_listener_close(net_listener *l, net_disc_reason why, unsigned flush_ms,
     listener_check_done(l);
 }
 
+void net_listener_set_max_per_ip(net_listener *l, int n) { l->o.lim.max_per_ip = n; }
 void *net_listener_user(const net_listener *l) { return l->o.user; }
 uv_loop_t *net_listener_loop(const net_listener *l) { return l->loop; }
 const char *net_listener_address(const net_listener *l) { return l->addr; }

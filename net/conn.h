@@ -26,7 +26,20 @@
  *   releases what it points to.
  * - Counting: the listener counts every accept, refusal and closing by
  *   reason; its connections count toward max_conns from accept until
- *   closing begins.  A refused connection gets the listener's refusal bytes
+ *   closing begins.  With max_preauth set, a connection is first
+ *   unauthenticated: it counts toward max_preauth instead, and toward
+ *   max_conns once net_conn_authed admits it, so connections that never
+ *   authenticate cannot take an authenticated peer's place.
+ * - Admission: an accept over max_per_ip (its address's connections) or
+ *   over max_preauth makes room by closing (NET_DISC_LIMIT) the oldest
+ *   unauthenticated connection of that address, or of the address holding
+ *   the most unauthenticated ones; only when there is none is the
+ *   newcomer refused.  A peer that connects and authenticates at once
+ *   therefore always gets in, however many idle connections others hold.
+ * - File descriptors: with a budget set (net_conn_fd_budget), an accept
+ *   that would leave fewer than its listener's fd_reserve descriptors free
+ *   is refused ("fds"), so readers are refused before control and HTTP
+ *   find none.  A refused connection gets the listener's refusal bytes
  *   (if the socket takes them at once) and is closed; it never reaches the
  *   owner, only on_refuse.
  * - Deadlines (a write timeout, the owner's deadline, a pre-authentication
@@ -105,6 +118,9 @@ typedef struct net_conn_limits {
     uint64_t write_timeout_ms;    /* a write in flight longer closes (timeout) */
     uint64_t input_per_s;         /* bytes a second the peer may send (then on_flood) */
     uint64_t auth_ms;             /* from accept until net_conn_authed, else closed (timeout) */
+    int max_preauth;              /* unauthenticated at once (their own pool, see above);
+                                     0: every connection is admitted as authenticated */
+    int fd_reserve;               /* descriptors left free after an accept (with a budget) */
     int sndbuf;                   /* kernel send buffer, bytes; 0 = the system's */
     int nodelay;                  /* 1: no Nagle delay */
     int try_write;                /* 1: a batch goes to the kernel at once when it takes it,
@@ -145,7 +161,8 @@ typedef struct net_conn_ops {
      * connection itself is freed right after).  It runs for every
      * connection, refused ones too, whose owner state is then all zeroes. */
     void (*on_free)(net_conn *c);
-    /* A connection was refused (why: "max_conns" or "max_per_ip"). */
+    /* A connection was refused (why: "max_conns", "max_per_ip", "fds",
+     * or, peer "?", libuv's name of an accept error such as "EMFILE"). */
     void (*on_refuse)(net_listener *l, const char *peer, const char *why);
 } net_conn_ops;
 
@@ -182,6 +199,8 @@ uv_loop_t *net_listener_loop(const net_listener *l);
 /* "HOST:PORT" bound ("[HOST]:PORT" for IPv6), and the port alone. */
 const char *net_listener_address(const net_listener *l);
 int net_listener_port(const net_listener *l);
+/* Changes the cap per address for the accepts to come (0: none). */
+void net_listener_set_max_per_ip(net_listener *l, int n);
 /* Connections counted now (accepted, not closing). */
 int net_listener_count(const net_listener *l);
 /* The listener's connections, closing ones too: the first, then each next. */
@@ -190,7 +209,10 @@ net_conn *net_conn_next(const net_conn *c);
 
 typedef struct net_listener_stats {
     uint64_t accepted;
-    uint64_t refused;
+    uint64_t refused;             /* all refusals, those below included */
+    uint64_t refused_fds;         /* refused to keep the descriptor reserve */
+    uint64_t accept_errors;       /* accepts that failed (EMFILE, ENFILE, ...) */
+    uint64_t evicted;             /* unauthenticated connections closed to make room */
     uint64_t closed[NET_DISC_NREASONS];
 } net_listener_stats;
 const net_listener_stats *net_listener_get_stats(const net_listener *l);
@@ -211,6 +233,8 @@ struct net_conn {
     uint64_t in_window_ns, in_window_bytes, input_per_s;
     uint64_t connected_ns, msgs_sent, bytes_sent, dropped;
     int writing, reading, eof, finishing, shut, closing, counted, dropping;
+    int preauth;                  /* counted in the unauthenticated pool */
+    int fd_counted;               /* counted in the descriptor budget */
     int error;                    /* the libuv error that closed it, or 0 */
     char peer[NET_CONN_PEER_MAX]; /* "HOST:PORT" */
     char ip[NET_CONN_PEER_MAX];   /* "HOST", for per-address caps */
@@ -252,8 +276,13 @@ void net_conn_read_stop(net_conn *c);
 void net_conn_read_start(net_conn *c);
 /* The owner's deadline, ms from now (0 clears it): on_deadline then. */
 void net_conn_set_deadline(net_conn *c, uint64_t ms);
-/* The peer has authenticated: the listener's auth_ms no longer applies. */
-void net_conn_authed(net_conn *c);
+/* The peer has authenticated: the listener's auth_ms no longer applies
+ * and the connection moves to the authenticated pool.  Returns 0, or -1
+ * when that pool is full (max_conns): the caller then tells the peer and
+ * closes.  A connection already authenticated returns 0. */
+int net_conn_authed(net_conn *c);
+/* 1 once the connection is in the authenticated pool. */
+int net_conn_is_authed(const net_conn *c);
 /* Changes this connection's input cap (bytes a second; 0: none). */
 void net_conn_set_input_limit(net_conn *c, uint64_t per_s);
 /* The kernel's send buffer for this connection. */
@@ -266,6 +295,34 @@ void net_conn_close(net_conn *c, net_disc_reason why);
  * discarded until the peer's FIN, for at most linger_ms (0: close once the
  * FIN is out), so the last reply is not lost to a RST.  Counted as closed. */
 void net_conn_finish(net_conn *c, uint64_t linger_ms);
+
+/* The process's descriptor budget, shared by every listener: limit
+ * descriptors in all, base of them in use by other things than
+ * connections (measured by the caller).  limit 0 turns the check off (the
+ * default).  Accepted connections are counted from then on. */
+void net_conn_fd_budget(int limit, int base);
+/* Connections open now, over every listener. */
+int net_conn_fds_open(void);
+
+/* Admission counts over every listener since the start. */
+typedef struct net_admission_totals {
+    uint64_t refused_max_conns, refused_per_ip, refused_fds;
+    uint64_t accept_errors;       /* accepts that failed (EMFILE, ...) */
+    uint64_t evicted;             /* unauthenticated connections closed to make room */
+} net_admission_totals;
+void net_conn_admission_totals(net_admission_totals *t);
+
+/* One log line per period at most, with a count of what it stands for. */
+typedef struct net_ratelog {
+    uint64_t last_ns;             /* when the last line was written; 0: never */
+    uint64_t held;                /* events since then, not yet written */
+} net_ratelog;
+/* Counts one event at now; returns the count to write (this one and those
+ * held back) when a line is due (period_ms since the last), else 0. */
+uint64_t net_ratelog_hit(net_ratelog *r, uint64_t now_ns, uint64_t period_ms);
+/* The count held back when the period has passed since the last line (for
+ * a timer that writes what was held), else 0. */
+uint64_t net_ratelog_flush(net_ratelog *r, uint64_t now_ns, uint64_t period_ms);
 
 /* "HOST:PORT" of a connected peer ("[HOST]:PORT" for IPv6) into buf, and
  * its address alone into ip (may be NULL); "?" when unknown. */

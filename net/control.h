@@ -5,8 +5,28 @@
  * given at start, so a test can hand it a fake.
  *
  * Limits, all per connection unless said (the listener's net_conn_limits):
- * - at most NET_CONTROL_MAX_CONNS connections in all; the next one gets an
- *   error line ("too many control connections") and is closed;
+ * - at most NET_CONTROL_MAX_CONNS authenticated connections; one more that
+ *   authenticates gets an error line ("too many control connections") and
+ *   is closed.  Without a token every connection is authenticated at once,
+ *   so the limit applies at accept;
+ * - with a token, connections not yet authenticated are a pool of their
+ *   own (NET_CONTROL_MAX_PREAUTH) with a deadline (opts.auth_ms): idle
+ *   connections never take an operator's slot, and a newcomer makes room
+ *   by closing the oldest unauthenticated connection of the address that
+ *   holds the most (net/conn.h), so an operator who connects and
+ *   authenticates at once always gets in;
+ * - at most opts.max_per_ip connections from one address;
+ * - a wrong token closes the connection, and the next request of a
+ *   connection from that address that is not authenticated waits (reading
+ *   stops; a timer, never the loop) NET_CONTROL_DELAY_MS, doubled with
+ *   each failure up to NET_CONTROL_DELAY_MAX_MS, so guesses from one
+ *   address are serialised and slowed; an address is forgotten after
+ *   NET_CONTROL_FORGET_MS without a failure, or at a success.  Failures and
+ *   refusals are logged at most once per NET_CONTROL_LOG_MS, with a count;
+ * - a connection's lines are answered a few per turn of the loop, and none
+ *   while 64 KiB of its replies wait for the kernel; what was read past
+ *   that, or while its address's delay runs, is kept (reading stopped) and
+ *   taken on a later turn, or when the delay ends (net/control.c);
  * - a request line over PNB_CTL_LINE_MAX bytes gets an error and a close;
  * - replies go out in order, one write in flight, the replies made
  *   meanwhile gathered into the next; a client whose replies not yet taken
@@ -23,28 +43,41 @@
  *
  * Threads and ownership: everything runs on the loop's thread.  The caller
  * owns the net_control until close's done runs; api (and what it points
- * to) and token are read until then (token is copied).
+ * to) is read until then; opts and the token are copied.
  */
 #ifndef NET_CONTROL_H
 #define NET_CONTROL_H
 
+#include <stdint.h>
 #include <uv.h>
 
 #include "net/types.h"
 #include "src/base/config.h"
 
 #define NET_CONTROL_MAX_CONNS 16
+#define NET_CONTROL_MAX_PREAUTH 16
+#define NET_CONTROL_DELAY_MS 100u
+#define NET_CONTROL_DELAY_MAX_MS 2000u   /* below the default auth deadline (3 s) */
+#define NET_CONTROL_FORGET_MS 60000u
+#define NET_CONTROL_LOG_MS 10000u
+#define NET_CONTROL_PENALTY_SLOTS 256   /* addresses remembered at once */
 #define NET_CONTROL_IDLE_MS (5u * 60u * 1000u)
 #define NET_CONTROL_LINGER_MS 2000u
 #define NET_CONTROL_BACKLOG (1u << 20)   /* bytes of replies not yet written */
 
 typedef struct net_control net_control;
 
+typedef struct net_control_opts {
+    const char *token;         /* "" or NULL: no auth */
+    uint64_t auth_ms;          /* with a token, authenticate within this; 0: no deadline */
+    int max_per_ip;            /* connections from one address; 0: no cap */
+} net_control_opts;
+
 /* Listens on ep (nothing when ep->enabled is 0: *out stays NULL, returns 0).
- * token "" or NULL: no auth.  Returns 0, or -1 with err ("control channel:
- * cannot listen on HOST:PORT: why"). */
+ * Returns 0, or -1 with err ("control channel: cannot listen on HOST:PORT:
+ * why"). */
 int net_control_start(net_control **out, uv_loop_t *loop, const net_bridge_api *api,
-                      const pnb_endpoint *ep, const char *token, pnb_err *err);
+                      const pnb_endpoint *ep, const net_control_opts *opts, pnb_err *err);
 /* The bound port (for ep->port 0). */
 int net_control_port(const net_control *c);
 /* Stops listening and closes every connection; done(arg) runs once every

@@ -37,6 +37,7 @@ struct net_fanout {
     net_fanout_tap tap;     /* the binary bytes of every frame, or NULL */
     void *tap_user;
     net_msg_pool *pool;
+    net_ratelog refuse_log; /* one refusal line per NET_FANOUT_LOG_MS */
     int closing;
     int open_handles;       /* the two flush handles and the open listeners */
     net_done done;
@@ -108,10 +109,17 @@ static void on_close(net_conn *c, net_disc_reason why)
 static void on_refuse(net_listener *nl, const char *peer, const char *why)
 {
     listener *l = net_listener_user(nl);
-    (void)why;
     l->f->stats->disconnects[NET_DISC_LIMIT]++;
-    net_log(&l->f->log, PNB_LOG_WARN, "refused %s on %s:%d: %d clients is the limit", peer,
-            l->host, l->port, net_listener_count(nl));
+    /* A flood of connections must not become a flood of log lines. */
+    uint64_t n = net_ratelog_hit(&l->f->refuse_log, uv_hrtime(), NET_FANOUT_LOG_MS);
+    if (!n) return;
+    const char *what = strcmp(why, "max_per_ip") == 0 ? "clients from its address already"
+                       : strcmp(why, "fds") == 0      ? "file descriptors kept for control "
+                                                        "and HTTP"
+                                                      : "clients is the limit";
+    net_log(&l->f->log, PNB_LOG_WARN, "refused %s on %s:%d: %d %s (%llu refused in %u s)", peer,
+            l->host, l->port, net_listener_count(nl), what, (unsigned long long)n,
+            NET_FANOUT_LOG_MS / 1000u);
 }
 
 /* Clients have nothing to say to a broadcast: what they send is read and
@@ -278,6 +286,8 @@ int net_fanout_start(net_fanout **out, uv_loop_t *loop, const pnb_config *cfg,
     net_listener_opts lo = {
         .dual_stack = 1,
         .lim = {.max_conns = cfg->max_clients,
+                .max_per_ip = cfg->max_clients_per_ip,
+                .fd_reserve = NET_FANOUT_FD_RESERVE,
                 .queue_max = NET_FANOUT_MAX_LAG,
                 .overflow = NET_OVERFLOW_SKIP,
                 .backlog_bytes = NET_FANOUT_BACKLOG_LIMIT,

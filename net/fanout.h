@@ -40,6 +40,11 @@
 #define NET_FANOUT_WRITE_TIMEOUT_MS 5000
 #define NET_FANOUT_INPUT_LIMIT 65536         /* client bytes per second before closing */
 #define NET_FANOUT_SNDBUF 65536              /* kernel send buffer per client, bytes */
+#define NET_FANOUT_LOG_MS 10000u             /* one refusal line per this, with a count */
+/* Descriptors a client accept leaves free (with a budget, net/conn.h):
+ * control's two pools (16 + 16), HTTP's (64 + 32), and 32 for the upstream,
+ * recordings, UDP and the log. */
+#define NET_FANOUT_FD_RESERVE 160
 
 typedef struct net_fanout net_fanout;
 

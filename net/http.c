@@ -635,6 +635,15 @@ static void feed(hconn *c, const char *data, size_t len)
                 NULL);
         return;
     }
+    /* A whole head moves the connection out of the pool of those that have
+     * sent none yet (net/conn.h), if the served pool has room. */
+    if (net_conn_authed(&c->conn) != 0) {
+        c->keep = 0;
+        net_log(&server_of(&c->conn)->log, PNB_LOG_WARN, "http: %s refused: %d connections already",
+                net_conn_peer(&c->conn), NET_HTTP_MAX_CONNS);
+        respond_text(c, 503, "busy\n", "Retry-After: 1\r\n");
+        return;
+    }
     c->keep = pnb_httpreq_keep_alive(&c->req) && !net_conn_eof(&c->conn);
     if (admit(c) != 0) return;
     data += used;
@@ -776,6 +785,7 @@ int net_http_start(net_http **out, uv_loop_t *loop, const net_bridge_api *api,
         .port = ep->port,
         .resolve = 1,
         .lim = {.max_conns = NET_HTTP_MAX_CONNS,
+                .max_preauth = NET_HTTP_MAX_PREAUTH,
                 .write_timeout_ms = NET_HTTP_WRITE_TIMEOUT_MS,
                 .tick_ms = HTTP_TICK_MS},
         .refusal = busy,
@@ -808,6 +818,13 @@ int net_http_start(net_http **out, uv_loop_t *loop, const net_bridge_api *api,
 }
 
 int net_http_port(const net_http *h) { return h ? net_listener_port(h->l) : -1; }
+
+void net_http_set_admission(net_http *h, uint64_t head_ms, int max_per_ip)
+{
+    if (!h) return;
+    if (head_ms) h->head_timeout_ms = net_env_ms("PNB_HTTP_HEAD_TIMEOUT_MS", head_ms);
+    net_listener_set_max_per_ip(h->l, max_per_ip);
+}
 
 net_viewer *net_http_viewer(const net_http *h) { return h ? h->viewer : NULL; }
 

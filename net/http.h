@@ -17,7 +17,12 @@
  *   an unknown path 404;
  *   a malformed head 400 (505 for another HTTP version); a head over
  *   PNB_HTTP_HEAD_MAX bytes 431 (414 for the request line), then a close;
- * - at most NET_HTTP_MAX_CONNS connections; the next gets 503 and a close;
+ * - at most NET_HTTP_MAX_CONNS connections that have sent a whole request
+ *   head; one more gets 503 and a close.  Those that have not yet are a
+ *   pool of their own (NET_HTTP_MAX_PREAUTH), where a newcomer makes room
+ *   by closing the oldest of the address holding the most (net/conn.h):
+ *   slow senders never hold the places of clients that send a request at
+ *   once.  net_http_set_admission sets a cap per address;
  * - a head not complete within NET_HTTP_HEAD_TIMEOUT_MS of the connection
  *   (or of the previous response) gets 408 and a close, so slow senders
  *   (slowloris) cannot hold connections; a write not finished within
@@ -60,12 +65,14 @@
 #ifndef NET_HTTP_H
 #define NET_HTTP_H
 
+#include <stdint.h>
 #include <uv.h>
 
 #include "net/types.h"
 #include "src/base/config.h"
 
 #define NET_HTTP_MAX_CONNS 64
+#define NET_HTTP_MAX_PREAUTH 32
 #define NET_HTTP_HEAD_TIMEOUT_MS 10000u
 #define NET_HTTP_WRITE_TIMEOUT_MS 10000u
 #define NET_HTTP_LINGER_MS 2000u
@@ -87,6 +94,10 @@ int net_http_start(net_http **out, uv_loop_t *loop, const net_bridge_api *api,
                    const pnb_endpoint *ep, const net_http_opts *opts, pnb_err *err);
 /* The bound port (for ep->port 0). */
 int net_http_port(const net_http *h);
+/* The head deadline (ms; 0 keeps the default; PNB_HTTP_HEAD_TIMEOUT_MS in
+ * the environment still wins) and the cap on connections from one address
+ * (0: none).  Nothing when h is NULL. */
+void net_http_set_admission(net_http *h, uint64_t head_ms, int max_per_ip);
 /* Closes the viewers (each gets a close frame), stops listening and closes
  * every connection; done(arg) runs once every handle is closed and h is
  * freed (at once when h is NULL). */

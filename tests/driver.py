@@ -733,14 +733,30 @@ def cmd_http(port, token):
     s.close()
     check(status_of(got) == 408 and time.time() - t0 < 6, "a trickled head times out: %r" % got[:40])
 
-    # The limit: 64 connections; the 65th gets 503.  The head timeout (1.5 s)
-    # is long enough for the 64 to be held open while the 65th connects.
-    conns = []
-    for _ in range(64):
-        conns.append(socket.create_connection(("127.0.0.1", port), 5))
+    # Idle connections (no request yet) never keep a request out: 64 of
+    # them, then one that asks at once is served.
+    idle = [socket.create_connection(("127.0.0.1", port), 5) for _ in range(64)]
     time.sleep(0.2)
     out, closed = http_raw(port, b"GET /healthz HTTP/1.1\r\nHost: a\r\n\r\n", timeout=3)
-    check(status_of(out) == 503 and closed, "the 65th gets 503: %r" % out[:40])
+    check(status_of(out) == 200, "a request among 64 idle connections is served: %r" % out[:40])
+    for s in idle: s.close()
+    # The cap per address (http_max_per_ip, 32 by default): 32 served
+    # keep-alive connections; the 33rd gets 503.  The head timeout (1.5 s)
+    # is long enough to hold the 32 open.  (The cap of 64 in all is
+    # tests/test_conn.c's.)
+    conns = []
+    for _ in range(32):
+        s = socket.create_connection(("127.0.0.1", port), 5)
+        s.sendall(b"GET /healthz HTTP/1.1\r\nHost: a\r\n\r\n")
+        conns.append(s)
+    for s in conns:
+        got = b""
+        while b"ok\n" not in got:
+            d = s.recv(4096)
+            if not d: break
+            got += d
+    out, closed = http_raw(port, b"GET /healthz HTTP/1.1\r\nHost: a\r\n\r\n", timeout=3)
+    check(status_of(out) == 503 and closed, "the 33rd from one address gets 503: %r" % out[:40])
     for s in conns: s.close()
     time.sleep(0.5)
     r, body = http_get(port, "/healthz")

@@ -273,14 +273,23 @@ static void test_control(int port, fake *f)
         more[i] = pc_connect(port, 0);
         CHECK(ctl_req(more[i], "{\"cmd\":\"auth\",\"token\":\"" TOKEN "\"}\n", buf, sizeof buf));
     }
+    /* The 17th is let in unauthenticated (a pool of its own), and told
+     * when its token would make it the 17th authenticated one. */
     int extra = pc_connect(port, 0);
-    CHECK(ctl_req(extra, "", buf, sizeof buf));
+    CHECK(ctl_req(extra, "{\"cmd\":\"auth\",\"token\":\"" TOKEN "\"}\n", buf, sizeof buf));
     CHECK_MSG(strstr(buf, "too many control connections") != NULL, "17th: %s", buf);
     CHECK(closed_soon(extra, 3000));
     close(extra);
     pthread_mutex_lock(&f->mu);
     CHECK_INT(f->refused_lines, 1);
     pthread_mutex_unlock(&f->mu);
+    /* Idle unauthenticated connections never keep a newcomer out: the
+     * oldest makes room.  The pool's 16 and 4 more are opened, then one
+     * authenticates at once while all of them are still connected. */
+    int idle[NET_CONTROL_MAX_PREAUTH + 4];
+    for (int i = 0; i < NET_CONTROL_MAX_PREAUTH + 4; i++) idle[i] = pc_connect(port, 0);
+    CHECK(closed_soon(idle[0], 3000)); /* the oldest made room for the 17th */
+    CHECK(!closed_soon(idle[NET_CONTROL_MAX_PREAUTH + 3], 200));
     /* A slot frees when one leaves (its FIN, then ours). */
     shutdown(more[0], SHUT_WR);
     CHECK(closed_soon(more[0], 3000));
@@ -290,6 +299,7 @@ static void test_control(int port, fake *f)
     CHECK_MSG(strstr(buf, "\"ok\":true") != NULL, "a freed slot: %s", buf);
     close(again);
     for (int i = 1; i < NET_CONTROL_MAX_CONNS - 1; i++) close(more[i]);
+    for (int i = 0; i < NET_CONTROL_MAX_PREAUTH + 4; i++) close(idle[i]);
     close(fd);
 }
 
@@ -313,14 +323,28 @@ static void test_http(int port, fake *f)
     int refused_before = f->refused_lines;
     pthread_mutex_unlock(&f->mu);
 
-    /* Full: the 65th connection gets 503 and a close. */
+    /* Connections that send no request never keep one that does out: with
+     * twice the pool's worth idle, a request on a new one is served. */
+    int idle[2 * NET_HTTP_MAX_PREAUTH];
+    for (int i = 0; i < 2 * NET_HTTP_MAX_PREAUTH; i++) idle[i] = pc_connect(port, 0);
+    int one = pc_connect(port, 0);
+    send_all(one, "GET /healthz HTTP/1.1\r\nHost: a\r\n\r\n");
+    read_until(one, buf, sizeof buf, "ok\n", 3000, &eof);
+    CHECK_MSG(strstr(buf, "200 OK") != NULL, "a request among idle connections: %.80s", buf);
+    close(one);
+    CHECK(closed_soon(idle[0], 3000)); /* the oldest idle one made room */
+    for (int i = 0; i < 2 * NET_HTTP_MAX_PREAUTH; i++) close(idle[i]);
+    /* Full: 64 kept-alive connections, each served once; the 65th request
+     * gets 503 and a close. */
     int conns[NET_HTTP_MAX_CONNS];
-    for (int i = 0; i < NET_HTTP_MAX_CONNS; i++) conns[i] = pc_connect(port, 0);
-    /* Every one is accepted once one request on the last is answered. */
-    send_all(conns[NET_HTTP_MAX_CONNS - 1], "GET /healthz HTTP/1.1\r\nHost: a\r\n\r\n");
-    read_until(conns[NET_HTTP_MAX_CONNS - 1], buf, sizeof buf, "ok\n", 3000, &eof);
+    for (int i = 0; i < NET_HTTP_MAX_CONNS; i++) {
+        conns[i] = pc_connect(port, 0);
+        send_all(conns[i], "GET /healthz HTTP/1.1\r\nHost: a\r\n\r\n");
+        read_until(conns[i], buf, sizeof buf, "ok\n", 3000, &eof);
+    }
     CHECK_MSG(strstr(buf, "200 OK") != NULL, "the 64th: %.80s", buf);
     int extra = pc_connect(port, 0);
+    send_all(extra, "GET /healthz HTTP/1.1\r\nHost: a\r\n\r\n");
     read_until(extra, buf, sizeof buf, NULL, 3000, &eof);
     CHECK_MSG(strncmp(buf, "HTTP/1.1 503", 12) == 0 && eof, "the 65th: %.80s", buf);
     close(extra);
@@ -345,7 +369,8 @@ static void test_fake_bridge(void)
     snprintf(ep.host, sizeof ep.host, "127.0.0.1");
     ep.port = 0;
     pnb_err err = {0};
-    CHECK_INT(net_control_start(&a.ctl, &a.loop, &api, &ep, TOKEN, &err), 0);
+    net_control_opts copts = {.token = TOKEN, .auth_ms = 3000, .max_per_ip = 0};
+    CHECK_INT(net_control_start(&a.ctl, &a.loop, &api, &ep, &copts, &err), 0);
     /* The requests below name the host "a". */
     const char *const allow[] = {"a"};
     net_http_opts ho = {NULL, allow, 1};

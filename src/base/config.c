@@ -8,6 +8,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 #include "src/base/natsurl.h"
 #include "src/base/parse.h"
@@ -31,6 +32,11 @@ void pnb_config_defaults(pnb_config *c)
     c->ring_seconds = 10.0;
     c->log_level = PNB_LOG_WARN;
     c->max_clients = 1024;
+    c->control_auth_ms = 3000;
+    c->control_max_per_ip = 16;
+    c->http_head_ms = 5000;
+    c->http_max_per_ip = 32;
+    c->max_clients_per_ip = 256;
     snprintf(c->record_dir, sizeof c->record_dir, ".");
     c->gap_ms = 500.0;
     c->blend_ms = 500.0;
@@ -227,6 +233,60 @@ static int set_osc(pnb_config *c, const char *key, const char *v, pnb_err *err)
     return 0;
 }
 
+/* The admission keys: whole numbers in a range, 0 turning each off. */
+static int *admission_key(pnb_config *c, const char *key, long *hi)
+{
+    static const struct {
+        const char *key;
+        size_t off;
+        long hi;
+    } keys[] = {
+        {"control_auth_ms", offsetof(pnb_config, control_auth_ms), 600000},
+        {"control_max_per_ip", offsetof(pnb_config, control_max_per_ip), 100000},
+        {"http_head_ms", offsetof(pnb_config, http_head_ms), 600000},
+        {"http_max_per_ip", offsetof(pnb_config, http_max_per_ip), 100000},
+        {"max_clients_per_ip", offsetof(pnb_config, max_clients_per_ip), 100000},
+    };
+    for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
+        if (strcmp(key, keys[i].key) == 0) {
+            *hi = keys[i].hi;
+            return (int *)(void *)((char *)c + keys[i].off);
+        }
+    return NULL;
+}
+
+/* The token from a file (its first line, trailing blanks and line break
+ * cut), so that it is never on a command line.  The file's permissions are
+ * kept for the caller's warning. */
+static int read_token_file(pnb_config *c, const char *path, pnb_err *err)
+{
+    FILE *f = fopen(path, "r");
+    if (!f)
+        return pnb_err_code(err, PNB_E_IO, "control_token_file: cannot open %s: %s", path,
+                            strerror(errno));
+    struct stat st;
+    int shared = fstat(fileno(f), &st) == 0 && (st.st_mode & (S_IRGRP | S_IROTH)) != 0;
+    char buf[PNB_TOKEN_MAX + 2];
+    size_t n = fread(buf, 1, sizeof buf - 1, f);
+    int bad = ferror(f);
+    fclose(f);
+    if (bad) return pnb_err_code(err, PNB_E_IO, "control_token_file: cannot read %s", path);
+    buf[n] = '\0';
+    buf[strcspn(buf, "\r\n")] = '\0';
+    n = strlen(buf);
+    while (n > 0 && (buf[n - 1] == ' ' || buf[n - 1] == '\t')) buf[--n] = '\0';
+    if (n == 0) return pnb_err_set(err, "control_token_file: %s holds no token", path);
+    if (n >= sizeof c->control_token)
+        return pnb_err_set(err, "control_token_file: the token in %s is longer than %d bytes",
+                           path, PNB_TOKEN_MAX - 1);
+    if (strlen(path) >= sizeof c->control_token_file)
+        return pnb_err_set(err, "control_token_file: path too long");
+    memcpy(c->control_token, buf, n + 1);
+    snprintf(c->control_token_file, sizeof c->control_token_file, "%s", path);
+    c->control_token_file_shared = shared;
+    return 0;
+}
+
 static const char *level_names[] = {"error", "warn", "info", "debug"};
 
 const char *pnb_log_level_name(pnb_log_level l)
@@ -296,6 +356,18 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
         if (n >= sizeof c->control_token)
             return pnb_err_set(err, "control_token: longer than %d bytes", PNB_TOKEN_MAX - 1);
         memcpy(c->control_token, v, n + 1);
+        c->control_token_file[0] = '\0';
+        return 0;
+    }
+    if (strcmp(key, "control_token_file") == 0) return read_token_file(c, v, err);
+    long top = 0;
+    int *adm = admission_key(c, key, &top);
+    if (adm) {
+        long n;
+        if (pnb_parse_int(v, 0, top, &n) != 0)
+            return pnb_err_code(err, PNB_E_RANGE, "%s: bad value '%s' (0 to %ld; 0 is no limit)",
+                                key, v, top);
+        *adm = (int)n;
         return 0;
     }
     if (strcmp(key, "ring_seconds") == 0) {
@@ -419,7 +491,9 @@ static int is_number_key(const char *k)
            strcmp(k, "lookahead_ms") == 0 || strcmp(k, "hold_ms") == 0 ||
            strcmp(k, "avatar_expire_ms") == 0 || strcmp(k, "avatar_new_per_s") == 0 ||
            strcmp(k, "schedule_repeat") == 0 || strcmp(k, "osc_rate") == 0 ||
-           strcmp(k, "osc_datagram") == 0;
+           strcmp(k, "osc_datagram") == 0 || strcmp(k, "control_auth_ms") == 0 ||
+           strcmp(k, "control_max_per_ip") == 0 || strcmp(k, "http_head_ms") == 0 ||
+           strcmp(k, "http_max_per_ip") == 0 || strcmp(k, "max_clients_per_ip") == 0;
 }
 
 static int is_known_key(const char *k)
@@ -431,7 +505,9 @@ static int is_known_key(const char *k)
                                  "avatar_new_per_s", "transition_start", "mirror", "reverse",
                                  "gate", "arm", "send", "schedule", "schedule_repeat", "osc",
                                  "osc_rate", "osc_format", "osc_datagram", "http_allow_host",
-                                 "publish", "nats_creds"};
+                                 "publish", "nats_creds", "control_token_file", "control_auth_ms",
+                                 "control_max_per_ip", "http_head_ms", "http_max_per_ip",
+                                 "max_clients_per_ip"};
     for (size_t i = 0; i < PNB_ARRAY_LEN(keys); i++)
         if (strcmp(k, keys[i]) == 0) return 1;
     return 0;
@@ -692,6 +768,13 @@ char *pnb_config_to_json(const pnb_config *c)
     add_endpoint(o, "control", &c->control);
     /* The token itself is a secret: show only whether one is set. */
     cJSON_AddBoolToObject(o, "control_token_set", c->control_token[0] != '\0');
+    if (c->control_token_file[0])
+        cJSON_AddStringToObject(o, "control_token_file", c->control_token_file);
+    cJSON_AddNumberToObject(o, "control_auth_ms", c->control_auth_ms);
+    cJSON_AddNumberToObject(o, "control_max_per_ip", c->control_max_per_ip);
+    cJSON_AddNumberToObject(o, "http_head_ms", c->http_head_ms);
+    cJSON_AddNumberToObject(o, "http_max_per_ip", c->http_max_per_ip);
+    cJSON_AddNumberToObject(o, "max_clients_per_ip", c->max_clients_per_ip);
     add_endpoint(o, "http", &c->http);
     cJSON *ah = cJSON_AddArrayToObject(o, "http_allow_host");
     for (int i = 0; i < c->nallow_host; i++)

@@ -77,6 +77,15 @@ typedef struct pnb_config {
     int listen_set;            /* 1 once a file or option set the list */
     pnb_endpoint control;      /* default 127.0.0.1:7010 */
     char control_token[PNB_TOKEN_MAX]; /* "" for none */
+    char control_token_file[PNB_PATH_MAX]; /* the file control_token was read from, or "" */
+    int control_token_file_shared; /* 1: that file is readable by group or others */
+    /* Admission (net/conn.h): caps per peer address and deadlines; 0 turns
+     * one off. */
+    int control_auth_ms;       /* with a token: authenticate within this; default 3000 */
+    int control_max_per_ip;    /* control connections from one address; default 16 */
+    int http_head_ms;          /* a whole request head within this; default 5000 */
+    int http_max_per_ip;       /* HTTP connections from one address; default 32 */
+    int max_clients_per_ip;    /* per listener, from one address; default 256 */
     pnb_endpoint http;         /* default 127.0.0.1:7080 */
     int nallow_host;           /* more names HTTP's Host header may give ("http_allow_host") */
     char allow_host[PNB_CONFIG_MAX_ALLOW_HOST][PNB_HOST_MAX];

@@ -46,6 +46,8 @@ static const char usage[] =
     "  --control HOST:PORT|off  the JSON control channel (default 127.0.0.1:7010)\n"
     "  --control-token TOKEN    require {\"cmd\":\"auth\",\"token\":...} first; needed\n"
     "                           for a control channel off loopback\n"
+    "  --control-token-file FILE  the token from FILE's first line, so that it is\n"
+    "                           not on the command line (keep FILE mode 600)\n"
     "  --http HOST:PORT|off     /status, /metrics and the viewer (default\n"
     "                           127.0.0.1:7080)\n"
     "  --http-allow-host NAME   also serve HTTP to this Host name (say the\n"
@@ -99,7 +101,7 @@ enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
     OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND,
     OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM, OPT_GATE, OPT_ALLOW_HOST,
-    OPT_EXPIRE, OPT_PUBLISH, OPT_CREDS
+    OPT_EXPIRE, OPT_PUBLISH, OPT_CREDS, OPT_TOKEN_FILE
 };
 
 static const struct option opts[] = {
@@ -114,6 +116,7 @@ static const struct option opts[] = {
     {"nats-creds", required_argument, NULL, OPT_CREDS},
     {"control", required_argument, NULL, 'c'},
     {"control-token", required_argument, NULL, 't'},
+    {"control-token-file", required_argument, NULL, OPT_TOKEN_FILE},
     {"http", required_argument, NULL, 'H'},
     {"http-allow-host", required_argument, NULL, OPT_ALLOW_HOST},
     {"ring-seconds", required_argument, NULL, 'r'},
@@ -154,6 +157,7 @@ static const char *key_for(int c)
     case OPT_CREDS: return "nats_creds";
     case 'c': return "control";
     case 't': return "control_token";
+    case OPT_TOKEN_FILE: return "control_token_file";
     case 'H': return "http";
     case OPT_ALLOW_HOST: return "http_allow_host";
     case 'r': return "ring_seconds";
@@ -235,6 +239,11 @@ int pnb_cmd_run(int argc, char **argv)
     }
     if (pnb_config_validate(&cfg, &err) != 0)
         return pnb_cli_usage_error("run", NULL, "%s", err.msg);
+    if (cfg.control_token_file[0] && cfg.control_token_file_shared)
+        fprintf(stderr,
+                "pnbridge run: warning: %s, which holds the control token, is readable by "
+                "others (chmod 600 it)\n",
+                cfg.control_token_file);
     if (print) {
         char *json = pnb_config_to_json(&cfg);
         if (!json) return pnb_cli_fail("run", "out of memory");
