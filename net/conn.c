@@ -702,7 +702,8 @@ static int count_ip(const net_listener *l, const char *ip)
 }
 
 /* The connection to close to make room: the oldest unauthenticated one of
- * ip, or (ip NULL) of the address holding the most of them.  NULL when
+ * ip, or (ip NULL) of the address holding the most of them, so that the
+ * newest, whose request may not have been read yet, goes last.  NULL when
  * there is none.  The list runs newest first, and the pool is small
  * (max_preauth), so the quadratic count is cheap. */
 static net_conn *preauth_victim(const net_listener *l, const char *ip)
@@ -751,7 +752,13 @@ static const char *admit(net_listener *l, const char *ip)
         evict(l, v);
     }
     if (lim->max_preauth > 0) {
-        if (l->npre >= lim->max_preauth) evict(l, preauth_victim(l, NULL));
+        if (l->npre < lim->max_preauth) return NULL;
+        net_conn *v = preauth_victim(l, NULL);
+        if (!v) {
+            atomic_fetch_add(&tot_max_conns, 1);
+            return "max_conns";
+        }
+        evict(l, v);
         return NULL;
     }
     if (lim->max_conns > 0 && l->nactive >= lim->max_conns) {

@@ -411,7 +411,8 @@ static void on_close(net_conn *c, net_disc_reason why)
         } else if (why == NET_DISC_TIMEOUT) {
             set_why(k, PNB_LOG_INFO, "closed: not authenticated in time");
         } else if (why == NET_DISC_LIMIT) {
-            set_why(k, PNB_LOG_INFO,
+            /* Debug: a connection flood makes one of these per accept. */
+            set_why(k, PNB_LOG_DEBUG,
                     "closed: not authenticated, its place given to a newer connection");
         } else if (why == NET_DISC_ERROR && e) {
             snprintf(text, sizeof text, "closed: %s", uv_strerror(e));

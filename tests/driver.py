@@ -1406,6 +1406,332 @@ def cmd_recdir(down, ctl, rec, outside):
     done()
 
 
+# ---- test_bridge_admission.sh: lock-outs, guessing, slowloris, descriptors ---
+
+class TakeChecker(threading.Thread):
+    """A downstream text client that checks every frame against the take
+    `pnbridge play --loop` sends (the BVH file's frames, in order, over and
+    over): each frame must be the take's next one.  It starts itself."""
+
+    def __init__(self, port, bvh):
+        super().__init__(daemon=True)
+        with open(bvh) as f:
+            lines = f.read().split("MOTION", 1)[1].strip().split("\n")[2:]
+        self.take = [tuple(round(float(v), 2) for v in ln.split()) for ln in lines if ln.strip()]
+        self.s = connect(port, wait=10.0)
+        self.s.settimeout(None)
+        self.frames = self.lost = self.invented = 0
+        self.at = None            # the take's index of the last frame read
+        self.times, self.eof = [], False
+        self.start()
+
+    def locate(self, vals):
+        return [i for i, t in enumerate(self.take) if t == vals]
+
+    def frame(self, text):
+        parts = text.split()
+        try:
+            vals = tuple(round(float(v), 2) for v in parts[2:])
+        except ValueError:
+            self.invented += 1
+            return
+        self.frames += 1
+        self.times.append(time.time())
+        n = len(self.take)
+        if self.at is not None and self.take[(self.at + 1) % n] == vals:
+            self.at = (self.at + 1) % n
+            return
+        where = self.locate(vals)
+        if not where:
+            self.invented += 1
+            return
+        if self.at is not None:
+            # Frames skipped from the expected one to where this one is.
+            self.lost += min((w - self.at - 1) % n for w in where)
+        self.at = where[0]
+
+    def run(self):
+        buf = b""
+        while True:
+            try:
+                chunk = self.s.recv(65536)
+            except OSError:
+                chunk = b""
+            if not chunk:
+                self.eof = True
+                return
+            buf += chunk
+            while b"||" in buf:
+                one, buf = buf.split(b"||", 1)
+                self.frame(one.decode(errors="replace"))
+
+    def report(self, what, since=None):
+        """Checks that nothing was lost or invented (and, with since, that
+        frames kept coming at 120 fps from then)."""
+        check(not self.eof, "%s: the client is still connected" % what)
+        check(self.lost == 0 and self.invented == 0,
+              "%s: %d frames, %d lost, %d not in the take" % (what, self.frames, self.lost,
+                                                              self.invented))
+        if since is not None:
+            span = time.time() - since
+            n = sum(1 for t in self.times if t >= since)
+            check(n >= 0.9 * 120 * span, "%s: %d frames in %.1f s (120 fps)" % (what, n, span))
+            gaps = [b - a for a, b in zip(self.times, self.times[1:]) if a >= since]
+            worst = max(gaps) if gaps else 0
+            print("MEASURE: %s: %d frames in %.1f s, worst gap %.1f ms" % (what, n, span,
+                                                                        worst * 1e3),
+                  file=sys.stderr)
+
+
+def connect_from(src, port, timeout=5.0):
+    """A TCP connection to HOST:port from the loopback address src."""
+    s = socket.socket()
+    s.settimeout(timeout)
+    s.bind((src, 0))
+    s.connect((HOST, port))
+    return s
+
+
+class Holders(threading.Thread):
+    """n connections from src to port, kept open: idle (send nothing), or
+    dripping (one byte of data every drip seconds).  One the server closes
+    is opened again after `again` seconds, as a patient attacker would (a
+    flood of connections is another attack).  stop() ends them."""
+
+    def __init__(self, src, port, n, data=b"", drip=0.0, again=0.5):
+        super().__init__(daemon=True)
+        self.src, self.port, self.n, self.data, self.drip = src, port, n, data, drip
+        self.again = again
+        self.gone = [0.0] * n
+        self.socks = [None] * n
+        self.pos = [0] * n
+        self.reopened = 0
+        self.running = True
+        self.start()
+
+    def run(self):
+        next_drip = time.time()
+        while self.running:
+            for i in range(self.n):
+                s = self.socks[i]
+                if s is not None:
+                    try:
+                        s.setblocking(False)
+                        if s.recv(4096) == b"":
+                            raise OSError("closed")
+                    except BlockingIOError:
+                        pass
+                    except OSError:
+                        s.close()
+                        s = self.socks[i] = None
+                        self.gone[i] = time.time()
+                if s is None and time.time() - self.gone[i] >= self.again:
+                    try:
+                        self.socks[i] = connect_from(self.src, self.port, 2.0)
+                        self.pos[i] = 0
+                        self.reopened += 1
+                    except OSError:
+                        self.gone[i] = time.time()
+            if self.drip and time.time() >= next_drip:
+                next_drip = time.time() + self.drip
+                for i, s in enumerate(self.socks):
+                    if s is None or not self.data:
+                        continue
+                    try:
+                        s.send(self.data[self.pos[i] % len(self.data):][:1])
+                        self.pos[i] += 1
+                    except OSError:
+                        pass
+            time.sleep(0.02)
+
+    def stop(self):
+        self.running = False
+        self.join(3.0)
+        for s in self.socks:
+            if s is not None:
+                s.close()
+
+
+def operator_auth(src, port, token):
+    """Connects from src, authenticates and asks for the status; returns
+    the seconds from before the connect to the status reply, or None."""
+    t0 = time.time()
+    try:
+        s = connect_from(src, port, 3.0)
+    except OSError:
+        return None
+    c = Conn.__new__(Conn)
+    c.s, c.buf = s, b""
+    try:
+        r = c.req({"cmd": "auth", "token": token})
+        if not (r and r.get("ok")):
+            return None
+        r = c.req({"cmd": "status"})
+        return time.time() - t0 if r and r.get("ok") else None
+    finally:
+        s.close()
+
+
+def lockout(ctl, token, rd):
+    """Idle and slow-drip control connections, from the operator's address
+    and another: the operator still gets in within a second, every time."""
+    t_start = time.time()
+    drip_line = b'{"cmd":"auth","token":"' + b"x" * 200
+    # From the operator's address as many as its cap allows, from another
+    # more than that.
+    attackers = [Holders("127.0.0.1", ctl, 10), Holders("127.0.0.2", ctl, 30),
+                 Holders("127.0.0.1", ctl, 6, drip_line, 0.5),
+                 Holders("127.0.0.2", ctl, 14, drip_line, 0.5)]
+    time.sleep(1.5)
+    times = []
+    for i in range(10):
+        times.append(operator_auth("127.0.0.1" if i % 2 == 0 else "127.0.0.3", ctl, token))
+        time.sleep(0.3)
+    # A dripping connection is closed at the authentication deadline (3 s),
+    # not held for ever: its attacker had to open it again.
+    time.sleep(2.5)
+    reopened = sum(a.reopened for a in attackers[2:]) - 20
+    for a in attackers:
+        a.stop()
+    ok = [t for t in times if t is not None]
+    check(len(ok) == len(times) and max(ok) < 1.0,
+          "the operator gets in within 1 s beside 60 idle and dripping connections: %r" % times)
+    check(reopened >= 20, "the dripping connections were closed at the deadline (%d reopened)"
+          % reopened)
+    if ok:
+        print("MEASURE: lock-out: operator in after %.1f / %.1f ms (median / worst of %d)"
+              % (sorted(ok)[len(ok) // 2] * 1e3, max(ok) * 1e3, len(ok)), file=sys.stderr)
+    rd.report("lock-out", t_start + 0.5)
+
+
+def guessing(ctl, token, rd, log, seconds=5.0):
+    """Wrong tokens from 16 parallel connections of one address: answered
+    one after another, ever more slowly; the operator, from another address,
+    gets in meanwhile; the log gets a few lines, not one per guess."""
+    def warnings():
+        with open(log) as f:
+            return sum(1 for ln in f if " warn control: " in ln and "not authenticated" in ln)
+    lines_before = warnings()
+    count, stop = [0], [False]
+
+    def guesser(k):
+        while not stop[0]:
+            try:
+                s = connect_from("127.0.0.2", ctl, 5.0)
+                s.sendall(b'{"cmd":"auth","token":"guess%d-%f"}\n' % (k, time.time()))
+                if b"authentication failed" in s.recv(4096):
+                    count[0] += 1
+                s.close()
+            except OSError:
+                pass
+
+    t_start = time.time()
+    ths = [threading.Thread(target=guesser, args=(k,), daemon=True) for k in range(16)]
+    for t in ths:
+        t.start()
+    time.sleep(1.0)
+    op = operator_auth("127.0.0.3", ctl, token)
+    time.sleep(seconds - 1.0)
+    n = count[0]
+    stop[0] = True
+    for t in ths:
+        t.join(6.0)
+    rate = n / seconds
+    check(rate < 10, "wrong tokens from one address are slowed: %.1f a second" % rate)
+    check(op is not None and op < 1.0, "the operator gets in meanwhile: %r" % op)
+    lines = warnings() - lines_before
+    check(lines <= 3, "failures are logged with a count, not each: %d lines for %d" % (lines, n))
+    print("MEASURE: guessing: %d wrong tokens answered in %.0f s from 16 connections (%.1f/s); "
+          "operator in after %s ms; %d log lines" % (n, seconds, rate,
+                                                    "%.1f" % (op * 1e3) if op else "-", lines),
+          file=sys.stderr)
+    rd.report("guessing", t_start + 0.5)
+
+
+def slowloris(http_port, rd, n=200, legit=60):
+    """n sockets sending a request head a byte a second (most from another
+    address, some from the clients' own), while legit requests are made:
+    each is served."""
+    head = b"GET /status HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: " + b"a" * 400
+    t_start = time.time()
+    slow = [Holders("127.0.0.2", http_port, n - 20, head, 1.0),
+            Holders("127.0.0.1", http_port, 20, head, 1.0)]
+    time.sleep(3.0)
+    served, worst = 0, 0.0
+    for _ in range(legit):
+        t0 = time.time()
+        out, _ = http_raw(http_port, b"GET /status HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                          b"Connection: close\r\n\r\n", timeout=5.0)
+        if status_of(out) == 200:
+            served += 1
+            worst = max(worst, time.time() - t0)
+        time.sleep(0.1)
+    held = sum(1 for h in slow for s in h.socks if s is not None)
+    for h in slow:
+        h.stop()
+    check(served == legit, "slowloris: %d of %d requests served" % (served, legit))
+    print("MEASURE: slowloris: %d of %d requests served beside %d slow sockets (%d connected at "
+          "the end), worst %.1f ms" % (served, legit, n, held, worst * 1e3), file=sys.stderr)
+    rd.report("slowloris", t_start + 0.5)
+
+
+def cmd_admission(down, ctl, http_port, token, take, log):
+    """admission DOWN CTL HTTP TOKEN TAKE LOG: lock-out, token guessing and
+    slowloris against a daemon relaying `play --loop TAKE`, with a client
+    on DOWN checking every frame against the take."""
+    down, ctl, http_port = int(down), int(ctl), int(http_port)
+    rd = TakeChecker(down, take)
+    c = Conn(ctl, wait=10.0)
+    c.req({"cmd": "auth", "token": token})
+    wait_receiving(c)
+    c.close()
+    lockout(ctl, token, rd)
+    slowloris(http_port, rd)
+    guessing(ctl, token, rd, log)
+    rd.report("all along")
+    done()
+
+
+def cmd_fd_limit(down, ctl, http_port, token, clients):
+    """fd-limit DOWN CTL HTTP TOKEN N: N clients on DOWN against a daemon
+    whose descriptor limit is below that: the ones past its budget are
+    refused and counted, and control and HTTP still answer."""
+    down, ctl, http_port, n = int(down), int(ctl), int(http_port), int(clients)
+    socks = []
+    for _ in range(n):
+        try:
+            socks.append(connect(down, timeout=2.0))
+        except OSError:
+            pass
+    time.sleep(0.5)
+    alive_n = 0
+    for s in socks:
+        try:
+            s.settimeout(0.5)
+            alive_n += 1 if s.recv(65536) else 0
+        except OSError:
+            pass
+    c = Conn(ctl, wait=5.0)
+    r = c.req({"cmd": "auth", "token": token})
+    check(r and r.get("ok"), "control answers beside %d clients: %r" % (n, r))
+    st = c.req({"cmd": "status"})
+    check(st and st.get("ok"), "control status: %r" % (st and st.get("ok")))
+    c.close()
+    out, _ = http_raw(http_port, b"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                      b"Connection: close\r\n\r\n")
+    check(status_of(out) == 200, "HTTP answers: %r" % out[:40])
+    m = re.search(rb'pnb_accept_refused_total\{reason="fds"\} (\d+)', out)
+    refused = int(m.group(1)) if m else 0
+    check(refused > 0, "refused accepts are counted in /metrics: %r" % (m and m.group(0)))
+    check(alive_n > 0 and alive_n < n, "some clients are served, the rest refused: %d of %d"
+          % (alive_n, n))
+    print("MEASURE: fd-limit: %d of %d clients served, %d refused (fds), control and HTTP "
+          "answered" % (alive_n, n, refused), file=sys.stderr)
+    for s in socks:
+        s.close()
+    done()
+
+
 def cmd_record_again(ctl):
     """record-again CTL: a recording of a second starts and stops with its
     frames; prints "ok", or "bad" and the replies."""
