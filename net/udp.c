@@ -4,9 +4,11 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "src/axis/datagram.h"
+
 /* The largest datagram sent: a 360-value binary frame is 1504 bytes and a
- * text one about 4 KB, far below UDP's 65507. */
-#define DGRAM_MAX 65507
+ * text one about 4 KB, far below UDP's limit. */
+#define DGRAM_MAX PNB_AXIS_DGRAM_MAX
 
 typedef struct dest {
     struct sockaddr_storage addr;
@@ -66,25 +68,12 @@ int net_udp_out_start(net_udp_out **out, uv_loop_t *loop, const pnb_listen *dest
     return 0;
 }
 
-/* The frame in format fmt, in o->buf[fmt != text]: its raw bytes when they
- * are already that format, else encoded.  Returns the length, or 0. */
+/* The frame in format fmt, in o->buf[fmt != text] (src/axis/datagram.h).
+ * Returns the length, or 0. */
 static size_t frame_bytes(net_udp_out *o, const pnb_axis_frame *f, pnb_axis_format fmt)
 {
-    uint8_t *b = o->buf[fmt != PNB_AXIS_TEXT];
-    if (f->raw && fmt == PNB_AXIS_TEXT && f->format == PNB_AXIS_TEXT && !f->raw_breaks &&
-        f->raw_len + 2 <= DGRAM_MAX) {
-        memcpy(b, f->raw, f->raw_len);
-        memcpy(b + f->raw_len, "\r\n", 2);
-        return f->raw_len + 2;
-    }
-    if (f->raw && fmt != PNB_AXIS_TEXT && f->format != PNB_AXIS_TEXT && f->raw_len <= DGRAM_MAX) {
-        memcpy(b, f->raw, f->raw_len);
-        return f->raw_len;
-    }
-    pnb_axis_encoder *e = fmt == PNB_AXIS_TEXT ? &o->enc_text : &o->enc_bin;
-    if (f->has_frame_index) e->frame_index = f->frame_index;
-    long n = pnb_axis_encode(e, f, b, DGRAM_MAX);
-    return n > 0 ? (size_t)n : 0;
+    return pnb_axis_datagram(fmt == PNB_AXIS_TEXT ? &o->enc_text : &o->enc_bin, f, fmt,
+                             o->buf[fmt != PNB_AXIS_TEXT], DGRAM_MAX);
 }
 
 void net_udp_out_send(net_udp_out *o, const pnb_axis_frame *f)

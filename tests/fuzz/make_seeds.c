@@ -90,12 +90,18 @@ static void axis_seeds(void)
         }
         unsigned char pre[2] = {kinds[k].opt, (unsigned char)(17 * k + 3)};
         put("axis", kinds[k].name, pre, 2, buf, n);
+        /* The UDP target takes the same layout: options, then the seed
+         * that cuts the stream into datagrams. */
+        put("udp", kinds[k].name, pre, 2, buf, n);
         memcpy(all + alln, buf, n);
         alln += n;
         all[alln++] = 'x'; /* garbage between frames */
     }
     unsigned char pre[2] = {0x08, 0x5a};
     put("axis", "mixed", pre, 2, all, alln);
+    put("udp", "mixed", pre, 2, all, alln);
+    unsigned char small[2] = {0x80, 0x5a};
+    put("udp", "mixed-small", small, 2, all, alln);
 }
 
 static void ctl_seeds(void)

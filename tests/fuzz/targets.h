@@ -39,6 +39,12 @@ int fuzz_model(const uint8_t *data, size_t size);
  * whole and an independent reference parse must give the same events. */
 int fuzz_ws(const uint8_t *data, size_t size);
 
+/* The UDP frame path: datagrams (cut by the chunk seed of byte 1) pushed
+ * into one decoder; each frame made into a text and a binary datagram
+ * (src/axis/datagram.h) must decode alone to the same frame.  Byte 0:
+ * decoder options as fuzz_axis's low 4 bits; bit 7 a 96-byte datagram. */
+int fuzz_udp(const uint8_t *data, size_t size);
+
 /* The table of targets, for the regression test and the mains. */
 typedef int (*fuzz_fn)(const uint8_t *data, size_t size);
 typedef struct fuzz_target {
