@@ -1,6 +1,10 @@
 /* The daemon's settings: defaults, overrides, JSON files, errors that name
  * the key, and printing that round-trips. */
+#include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 #include "src/base/config.h"
 #include "tests/support/check.h"
@@ -278,5 +282,65 @@ int main(void)
     expect_error("{\"schedule\":{\"at\":1}}", "schedule: expected an array");
     expect_error("{\"arm\":[3]}", "arm: expected an array of segment names");
     expect_error("{\"gap_ms\":\"500\"}", "gap_ms: expected a number");
+    /* Admission: the defaults, a range, 0 for no cap, and a round trip. */
+    pnb_config a;
+    pnb_config_defaults(&a);
+    CHECK_INT(a.control_auth_ms, 3000);
+    CHECK_INT(a.control_max_per_ip, 16);
+    CHECK_INT(a.http_head_ms, 5000);
+    CHECK_INT(a.http_max_per_ip, 32);
+    CHECK_INT(a.max_clients_per_ip, 256);
+    CHECK_INT(pnb_config_set(&a, "control_auth_ms", "1500", &err), 0);
+    CHECK_INT(pnb_config_set(&a, "max_clients_per_ip", "0", &err), 0);
+    CHECK(pnb_config_set(&a, "http_max_per_ip", "-1", &err) != 0);
+    CHECK_MSG(strstr(err.msg, "http_max_per_ip") != NULL, "%s", err.msg);
+    CHECK(pnb_config_set(&a, "http_head_ms", "1e3", &err) != 0);
+    CHECK_INT(parse(&a, "{\"http_max_per_ip\": 8, \"control_max_per_ip\": 4}", &err), 0);
+    char *aj = pnb_config_to_json(&a);
+    pnb_config ab;
+    pnb_config_defaults(&ab);
+    CHECK_MSG(aj && parse(&ab, aj, &err) == 0, "%s", err.msg);
+    CHECK_INT(ab.control_auth_ms, 1500);
+    CHECK_INT(ab.max_clients_per_ip, 0);
+    CHECK_INT(ab.http_max_per_ip, 8);
+    CHECK_INT(ab.control_max_per_ip, 4);
+    free(aj);
+
+    /* The token from a file: its first line, blanks cut; a shared file is
+     * flagged; an empty or missing one is an error naming the key. */
+    char path[512];
+    const char *tmpdir = getenv("PNB_TEST_TMP");
+    snprintf(path, sizeof path, "%s/pnb_token_%d", tmpdir && *tmpdir ? tmpdir : "/tmp",
+             (int)getpid());
+    FILE *tf = fopen(path, "w");
+    CHECK(tf != NULL);
+    if (tf) {
+        fputs("t0ken-from-file  \nsecond line\n", tf);
+        fclose(tf);
+    }
+    chmod(path, 0600);
+    pnb_config t;
+    pnb_config_defaults(&t);
+    CHECK_MSG(pnb_config_set(&t, "control_token_file", path, &err) == 0, "%s", err.msg);
+    CHECK_STR(t.control_token, "t0ken-from-file");
+    CHECK_INT(t.control_token_file_shared, 0);
+    char *tj = pnb_config_to_json(&t);
+    CHECK(tj && strstr(tj, "t0ken") == NULL && strstr(tj, path) != NULL);
+    pnb_config tb;
+    pnb_config_defaults(&tb);
+    CHECK_MSG(tj && parse(&tb, tj, &err) == 0, "%s", err.msg);
+    CHECK_STR(tb.control_token, "t0ken-from-file"); /* read again from the file */
+    free(tj);
+    chmod(path, 0644);
+    CHECK_INT(pnb_config_set(&t, "control_token_file", path, &err), 0);
+    CHECK_INT(t.control_token_file_shared, 1);
+    tf = fopen(path, "w");
+    if (tf) fclose(tf);
+    CHECK(pnb_config_set(&t, "control_token_file", path, &err) != 0);
+    CHECK_MSG(strstr(err.msg, "holds no token") != NULL, "%s", err.msg);
+    unlink(path);
+    CHECK(pnb_config_set(&t, "control_token_file", path, &err) != 0);
+    CHECK_MSG(strstr(err.msg, "control_token_file: cannot open") != NULL, "%s", err.msg);
+
     return check_summary("test_config");
 }
