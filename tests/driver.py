@@ -1158,7 +1158,7 @@ class TextReader(threading.Thread):
         self.start()
 
     def run(self):
-        tail = b""
+        self.tail = b""
         while True:
             try:
                 chunk = self.s.recv(65536)
@@ -1167,10 +1167,14 @@ class TextReader(threading.Thread):
             if not chunk:
                 self.eof = True
                 return
-            n = (tail + chunk).count(b"||")
-            tail = (tail + chunk)[-1:]
-            now = time.time()
-            self.times.extend([now] * n)
+            self.take_bytes(chunk)
+
+    def take_bytes(self, chunk):
+        """Counts the frames that end in chunk (a subclass may read them)."""
+        n = (self.tail + chunk).count(b"||")
+        self.tail = (self.tail + chunk)[-1:]
+        now = time.time()
+        self.times.extend([now] * n)
 
     def since(self, t):
         return sum(1 for x in self.times if x >= t)
@@ -1408,22 +1412,19 @@ def cmd_recdir(down, ctl, rec, outside):
 
 # ---- test_bridge_admission.sh: lock-outs, guessing, slowloris, descriptors ---
 
-class TakeChecker(threading.Thread):
+class TakeChecker(TextReader):
     """A downstream text client that checks every frame against the take
     `pnbridge play --loop` sends (the BVH file's frames, in order, over and
     over): each frame must be the take's next one.  It starts itself."""
 
     def __init__(self, port, bvh):
-        super().__init__(daemon=True)
         with open(bvh) as f:
             lines = f.read().split("MOTION", 1)[1].strip().split("\n")[2:]
         self.take = [tuple(round(float(v), 2) for v in ln.split()) for ln in lines if ln.strip()]
-        self.s = connect(port, wait=10.0)
-        self.s.settimeout(None)
         self.frames = self.lost = self.invented = 0
         self.at = None            # the take's index of the last frame read
-        self.times, self.eof = [], False
-        self.start()
+        self.buf = b""
+        super().__init__(port)
 
     def locate(self, vals):
         return [i for i, t in enumerate(self.take) if t == vals]
@@ -1450,20 +1451,11 @@ class TakeChecker(threading.Thread):
             self.lost += min((w - self.at - 1) % n for w in where)
         self.at = where[0]
 
-    def run(self):
-        buf = b""
-        while True:
-            try:
-                chunk = self.s.recv(65536)
-            except OSError:
-                chunk = b""
-            if not chunk:
-                self.eof = True
-                return
-            buf += chunk
-            while b"||" in buf:
-                one, buf = buf.split(b"||", 1)
-                self.frame(one.decode(errors="replace"))
+    def take_bytes(self, chunk):
+        self.buf += chunk
+        while b"||" in self.buf:
+            one, self.buf = self.buf.split(b"||", 1)
+            self.frame(one.decode(errors="replace"))
 
     def report(self, what, since=None):
         """Checks that nothing was lost or invented (and, with since, that
