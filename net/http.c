@@ -51,6 +51,7 @@ struct net_http {
     net_logger log;
     net_listener *l;
     uint64_t head_timeout_ms;
+    net_ratelog refuse_log;
     int closing;
     net_viewer *viewer;        /* NULL when out of memory at start, or closing */
     int upgrading;             /* 101s in flight: they hold a viewer's place */
@@ -741,9 +742,12 @@ static void on_open(net_conn *conn)
 static void on_refuse(net_listener *l, const char *peer, const char *why)
 {
     net_http *h = net_listener_user(l);
-    (void)why;
-    net_log(&h->log, PNB_LOG_WARN, "http: %s refused: %d connections already", peer,
-            NET_HTTP_MAX_CONNS);
+    /* One line per period: a flood of connections is not a flood of lines. */
+    uint64_t n = net_ratelog_hit(&h->refuse_log, uv_hrtime(), NET_HTTP_LOG_MS);
+    if (!n) return;
+    net_log(&h->log, PNB_LOG_WARN, "http: %s refused (%s): %d connections already (%llu refused "
+            "in %u s)", peer, why, net_listener_count(l), (unsigned long long)n,
+            NET_HTTP_LOG_MS / 1000u);
 }
 
 static const net_conn_ops http_ops = {

@@ -73,6 +73,7 @@
 
 #define NET_HTTP_MAX_CONNS 64
 #define NET_HTTP_MAX_PREAUTH 32
+#define NET_HTTP_LOG_MS 10000u       /* one refusal line per this, with a count */
 #define NET_HTTP_HEAD_TIMEOUT_MS 10000u
 #define NET_HTTP_WRITE_TIMEOUT_MS 10000u
 #define NET_HTTP_LINGER_MS 2000u
