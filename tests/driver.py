@@ -1689,6 +1689,10 @@ def cmd_fd_limit(down, ctl, http_port, token, clients):
     whose descriptor limit is below that: the ones past its budget are
     refused and counted, and control and HTTP still answer."""
     down, ctl, http_port, n = int(down), int(ctl), int(http_port), int(clients)
+    c = Conn(ctl, wait=10.0)
+    c.req({"cmd": "auth", "token": token})
+    wait_receiving(c)
+    c.close()
     socks = []
     for _ in range(n):
         try:

@@ -310,8 +310,9 @@ int main(void)
      * flagged; an empty or missing one is an error naming the key. */
     char path[512];
     const char *tmpdir = getenv("PNB_TEST_TMP");
-    snprintf(path, sizeof path, "%s/pnb_token_%d", tmpdir && *tmpdir ? tmpdir : "/tmp",
-             (int)getpid());
+    if (!tmpdir || !*tmpdir) tmpdir = "/tmp";
+    mkdir(tmpdir, 0777); /* may exist already */
+    snprintf(path, sizeof path, "%s/pnb_token_%d", tmpdir, (int)getpid());
     FILE *tf = fopen(path, "w");
     CHECK(tf != NULL);
     if (tf) {
