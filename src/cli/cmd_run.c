@@ -55,6 +55,7 @@ static const char usage[] =
     "                           refused, against DNS rebinding\n"
     "  --ring-seconds S         history kept per avatar (default 10)\n"
     "  --max-clients N          connections per listener (default 1024)\n"
+    "  --max-clients-per-ip N   of those from one address (default 256, 0: no cap)\n"
     "  --record-dir DIR         where control-channel recordings go (default .)\n"
     "  --log-level LEVEL        error, warn (default), info or debug\n"
     "\n"
@@ -101,7 +102,7 @@ enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
     OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND,
     OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM, OPT_GATE, OPT_ALLOW_HOST,
-    OPT_EXPIRE, OPT_PUBLISH, OPT_CREDS, OPT_TOKEN_FILE
+    OPT_EXPIRE, OPT_PUBLISH, OPT_CREDS, OPT_TOKEN_FILE, OPT_PER_IP
 };
 
 static const struct option opts[] = {
@@ -117,6 +118,7 @@ static const struct option opts[] = {
     {"control", required_argument, NULL, 'c'},
     {"control-token", required_argument, NULL, 't'},
     {"control-token-file", required_argument, NULL, OPT_TOKEN_FILE},
+    {"max-clients-per-ip", required_argument, NULL, OPT_PER_IP},
     {"http", required_argument, NULL, 'H'},
     {"http-allow-host", required_argument, NULL, OPT_ALLOW_HOST},
     {"ring-seconds", required_argument, NULL, 'r'},
@@ -158,6 +160,7 @@ static const char *key_for(int c)
     case 'c': return "control";
     case 't': return "control_token";
     case OPT_TOKEN_FILE: return "control_token_file";
+    case OPT_PER_IP: return "max_clients_per_ip";
     case 'H': return "http";
     case OPT_ALLOW_HOST: return "http_allow_host";
     case 'r': return "ring_seconds";

@@ -461,7 +461,7 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
         snprintf(listen_arg, sizeof listen_arg, "text:127.0.0.1:%d", down_port);
         char *argv[] = {(char *)(uintptr_t)bin, "run", "--upstream", upstream, "--listen", listen_arg,
                               "--control", "off", "--http", "off", "--max-clients", "2000",
-                        "--model", "none", NULL};
+                        "--max-clients-per-ip", "0", "--model", "none", NULL};
         pid = spawn(argv);
     } else if (strcmp(relay, "nats") == 0) {
         pid = start_nats_relay(bin, up_port, down_port, &nats_srv, &nats_b);
