@@ -162,12 +162,29 @@ static int http_loops(int port)
 {
     static hclient hc[HTTP_CONNS];
     struct pollfd p[HTTP_CONNS];
+    unsigned long answers = 0, failed = 0, limited = 0;
+    /* Opened one after another, each once its first answer is in: opened
+     * at once, more than NET_HTTP_MAX_PREAUTH of them would wait with no
+     * head read, and the newest would close the oldest (net/http.h). */
     for (int i = 0; i < HTTP_CONNS; i++) {
-        if ((hc[i].fd = connect_nb(port)) < 0 || ask_status(&hc[i], port) != 0) return 2;
-        p[i].fd = hc[i].fd;
+        hclient *h = &hc[i];
+        if ((h->fd = connect_nb(port)) < 0 || ask_status(h, port) != 0) return 2;
+        uint64_t give_up = pc_now_ns() + 5000000000ull;
+        while (!response_done(h)) {
+            struct pollfd q = {h->fd, POLLIN, 0};
+            if (pc_now_ns() > give_up || (poll(&q, 1, 100) < 0 && errno != EINTR)) return 2;
+            if (!(q.revents & (POLLIN | POLLHUP))) continue;
+            ssize_t n = read(h->fd, h->buf + h->have, sizeof h->buf - h->have);
+            if (n <= 0) return 2;
+            h->have += (size_t)n;
+            if (h->have == sizeof h->buf) h->have = 0;
+        }
+        answers++;
+        limited += strncmp(h->buf, "HTTP/1.1 429", 12) == 0;
+        if (ask_status(h, port) != 0) return 2;
+        p[i].fd = h->fd;
         p[i].events = POLLIN;
     }
-    unsigned long answers = 0, failed = 0, limited = 0;
     uint64_t end = pc_now_ns() + (uint64_t)(HTTP_SECONDS * 1e9);
     while (pc_now_ns() < end) {
         if (poll(p, HTTP_CONNS, 100) < 0 && errno != EINTR) break;
@@ -236,7 +253,17 @@ int main(void)
     int hport = pc_free_port(NULL);
     char http[64];
     snprintf(http, sizeof http, "127.0.0.1:%d", hport);
-    const char *extra[] = {"--http", http, NULL};
+    /* The HTTP loops come from one address, more of them than the cap per
+     * address (http_max_per_ip): lifted, so that all are served. */
+    char cfg[1200];
+    snprintf(cfg, sizeof cfg, "%s/busy.json", dir);
+    FILE *f = fopen(cfg, "w");
+    CHECK_MSG(f != NULL, "cannot write %s", cfg);
+    if (f) {
+        fputs("{\"http_max_per_ip\": 0}\n", f);
+        fclose(f);
+    }
+    const char *extra[] = {"--http", http, "--config", cfg, NULL};
     splice_rig r;
     int up = splice_rig_start(&r, play.port, model, dir, extra);
     CHECK_MSG(up == 0, "the bridge did not start");
