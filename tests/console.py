@@ -388,12 +388,22 @@ def cmd_browser(profile, http, text, play, outdir):
     click("#arm-men-uchi")
     check(wait_for("document.getElementById('arm-men-uchi').getAttribute('aria-pressed') === 'true'"),
           "men-uchi armed from the page")
-    time.sleep(10)
-    vals = js("window.pnbConsole.meters['men-uchi'] || []") or []
-    check(len(vals) >= 10, "the meter was updated %d times in 10 s" % len(vals))
-    if vals:
+    # Beta's loop and the arm are not in step, and a loaded machine starts the
+    # kata late: watch for up to 30 s, and judge what the meter showed by then.
+    def meter_moves(vals):
         steps = sum(1 for a, b in zip(vals, vals[1:]) if abs(a - b) > 0.02)
-        check(max(vals) >= 0.4 and max(vals) - min(vals) >= 0.3 and steps >= 2,
+        return (len(vals) >= 10 and max(vals) >= 0.4 and max(vals) - min(vals) >= 0.3 and
+                steps >= 2), steps
+    t_arm = time.time()
+    vals = []
+    while time.time() < t_arm + 30:
+        time.sleep(1)
+        vals = js("window.pnbConsole.meters['men-uchi'] || []") or []
+        if time.time() >= t_arm + 10 and meter_moves(vals)[0]: break
+    check(len(vals) >= 10, "the meter was updated %d times in %.0f s" % (len(vals), time.time() - t_arm))
+    if vals:
+        ok, steps = meter_moves(vals)
+        check(ok,
               "the meter moves while the kata plays: min %.2f max %.2f, %d changes"
               % (min(vals), max(vals), steps))
         print("meter: %d values, min %.2f max %.2f" % (len(vals), min(vals), max(vals)),
