@@ -46,6 +46,9 @@ static void refuses(void)
         {"nats://a:b:c", "bad host or port"}, {"nats://h/.a", "bad prefix"},
         {"nats://h/a.", "bad prefix"},        {"nats://h/a b", "bad prefix"},
         {"nats://h/a.>", "bad prefix"},       {"nats://:p@h", "USER:PASS@"},
+        /* A bracket left in the host would give the client "tls://[:4222". */
+        {"tls://[[]", "bad host or port"},    {"nats://[[::1]:4222", "bad host or port"},
+        {"nats://a]:1", "bad host or port"},
     };
     for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
         pnb_nats_url u;

@@ -81,7 +81,10 @@ int pnb_nats_url_parse(const char *key, const char *s, pnb_nats_url *u, pnb_err 
     if (strlen(hp) + 8 >= sizeof withport) return pnb_err_set(err, "%s: host too long", key);
     if (has_port) snprintf(withport, sizeof withport, "%s", hp);
     else snprintf(withport, sizeof withport, "%s:%d", hp, PNB_NATS_DEFAULT_PORT);
-    if (pnb_parse_hostport(withport, u->host, sizeof u->host, &u->port) != 0)
+    /* A bracket inside the host ("[[]") would be printed back as an
+     * address that means something else, or nothing. */
+    if (pnb_parse_hostport(withport, u->host, sizeof u->host, &u->port) != 0 ||
+        strpbrk(u->host, "[]"))
         return pnb_err_set(err, "%s: bad host or port in '%.200s' (expected HOST:PORT, "
                                 "[IPv6]:PORT, port 1 to 65535)",
                            key, s);
