@@ -406,9 +406,39 @@ static cJSON *ctl_armed(void *user)
     return cJSON_CreateArray();
 }
 
+static cJSON *ctl_library(void *user)
+{
+    (void)user;
+    cJSON *o = cJSON_CreateObject();
+    cJSON *segs = cJSON_AddArrayToObject(o, "segments");
+    cJSON *g = cJSON_CreateObject();
+    if (g) cJSON_AddStringToObject(g, "name", "men-uchi");
+    if (segs && g) cJSON_AddItemToArray(segs, g);
+    else cJSON_Delete(g);
+    if (o) cJSON_AddStringToObject(o, "path", "recordings/kata");
+    return o;
+}
+
+/* Refused while recording, so that both replies are reached. */
+static cJSON *ctl_reload(void *user, pnb_err *err)
+{
+    int *recording = user;
+    if (*recording) {
+        pnb_err_set(err, "index.json: not JSON");
+        return NULL;
+    }
+    cJSON *o = cJSON_CreateObject();
+    if (o) cJSON_AddNumberToObject(o, "segments", 1);
+    return o;
+}
+
+/* A table from before the library commands, and one with them. */
 static const pnb_ctl_ops ctl_ops = {ctl_status, ctl_clients, ctl_record_start,
                                     ctl_record_stop, ctl_cue, ctl_arm, ctl_armed, NULL,
                                     NULL};
+static const pnb_ctl_ops ctl_ops_library = {ctl_status, ctl_clients, ctl_record_start,
+                                            ctl_record_stop, ctl_cue, ctl_arm, ctl_armed,
+                                            ctl_library, ctl_reload};
 
 /* memmem, which is not POSIX. */
 static int has_bytes(const char *hay, size_t n, const char *needle)
@@ -449,7 +479,8 @@ int fuzz_ctl(const uint8_t *data, size_t size)
     pnb_ctl_lines_init(&l, max);
     int recording = 0;
     pnb_ctl_session sess;
-    pnb_ctl_session_init(&sess, &ctl_ops, &recording, (o & 2u) ? CTL_TOKEN : NULL);
+    pnb_ctl_session_init(&sess, (o & 0x80u) ? &ctl_ops_library : &ctl_ops, &recording,
+                         (o & 2u) ? CTL_TOKEN : NULL);
 
     int open = 1;
     for (size_t at = 0; open && at < n;) {

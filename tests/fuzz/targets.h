@@ -22,7 +22,8 @@ int fuzz_bvh(const uint8_t *data, size_t size);
  * the rest is the stream, fed in chunks of 0..~300 bytes. */
 int fuzz_axis(const uint8_t *data, size_t size);
 /* pnb_ctl_lines + pnb_ctl_session_line with fake ops.  Byte 0: options
- * (token or none, line cap); byte 1: chunk seed; the rest the stream. */
+ * (token or none, line cap, bit 7 an ops table with library and reload);
+ * byte 1: chunk seed; the rest the stream. */
 int fuzz_ctl(const uint8_t *data, size_t size);
 /* pnb_httpreq_feed.  Byte 0: head cap; byte 1: chunk seed; the rest the
  * request.  After COMPLETE the rest is parsed again as a pipelined request. */
