@@ -39,6 +39,17 @@ int fuzz_model(const uint8_t *data, size_t size);
  * byte 1: chunk seed; the rest is the client's byte stream.  Chunked,
  * whole and an independent reference parse must give the same events. */
 int fuzz_ws(const uint8_t *data, size_t size);
+/* pnb_nats_url_parse, _display, _server and pnb_nats_token.  Byte 0: the
+ * token buffer's size (2..81); the rest, cut at its first NUL, is both the
+ * address and the avatar name.  The token is [A-Za-z0-9_-], 1..63 bytes;
+ * a parsed address's display does not depend on its password, and its
+ * server reads back as the same server. */
+int fuzz_natsurl(const uint8_t *data, size_t size);
+/* pnb_library_load of the input as index.json, in a private temporary
+ * folder that holds two tiny clips (a.bvh, 4 frames at 120 fps, and b.bvh,
+ * 6 frames at 60 fps); an accepted library gets a segment added by
+ * pnb_libedit_add and must load again with its segments unchanged. */
+int fuzz_library(const uint8_t *data, size_t size);
 
 /* The UDP frame path: datagrams (cut by the chunk seed of byte 1) pushed
  * into one decoder; each frame made into a text and a binary datagram
