@@ -616,16 +616,23 @@ static void model_cleanup(void)
     rmdir(model_dir);
 }
 
-static void model_paths(void)
+/* A new private folder pnb-fuzz-TAG-XXXXXX under $PNB_TEST_TMP, $TMPDIR or
+ * /tmp, into out (PATH_MAX bytes). */
+static void fuzz_tmpdir(const char *tag, char *out)
 {
-    if (model_dir[0]) return;
     const char *base = getenv("PNB_TEST_TMP");
     if (!base || !base[0]) base = getenv("TMPDIR");
     if (!base || !base[0]) base = "/tmp";
     mkdir(base, 0777); /* may exist already */
-    int w = snprintf(model_dir, sizeof model_dir, "%s/pnb-fuzz-model-XXXXXX", base);
-    FUZZ_CHECK(w > 0 && (size_t)w < sizeof model_dir);
-    FUZZ_CHECK(mkdtemp(model_dir) != NULL);
+    int w = snprintf(out, PATH_MAX, "%s/pnb-fuzz-%s-XXXXXX", base, tag);
+    FUZZ_CHECK(w > 0 && w < PATH_MAX);
+    FUZZ_CHECK(mkdtemp(out) != NULL);
+}
+
+static void model_paths(void)
+{
+    if (model_dir[0]) return;
+    fuzz_tmpdir("model", model_dir);
     snprintf(model_pnm, sizeof model_pnm, "%s/m.pnm", model_dir);
     snprintf(model_json, sizeof model_json, "%s/m.json", model_dir);
     atexit(model_cleanup);

@@ -1,6 +1,6 @@
 /* The NATS address and kata library targets (see targets.h).  Part of
  * targets.c, which #includes this file before its table of targets (so
- * FUZZ_CHECK, fuzz_fail and write_file come from there). */
+ * FUZZ_CHECK, fuzz_fail, fuzz_tmpdir and write_file come from there). */
 #include <limits.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -103,13 +103,7 @@ static void lib_cleanup(void)
 static void lib_setup(void)
 {
     if (lib_dir[0]) return;
-    const char *base = getenv("PNB_TEST_TMP");
-    if (!base || !base[0]) base = getenv("TMPDIR");
-    if (!base || !base[0]) base = "/tmp";
-    mkdir(base, 0777); /* may exist already */
-    int w = snprintf(lib_dir, sizeof lib_dir, "%s/pnb-fuzz-lib-XXXXXX", base);
-    FUZZ_CHECK(w > 0 && (size_t)w < sizeof lib_dir);
-    FUZZ_CHECK(mkdtemp(lib_dir) != NULL);
+    fuzz_tmpdir("lib", lib_dir);
     atexit(lib_cleanup);
     static const struct { const char *leaf; int frames; double rate; } clips[] = {
         {"a.bvh", 4, 120}, {"b.bvh", 6, 60}};
