@@ -4,6 +4,7 @@
  * the segment checks, copying unchanged clips on a reload, and segment
  * suggestions on the synthetic performance whose timeline is known. */
 #include <cjson/cJSON.h>
+#include <limits.h>
 #include <math.h>
 #include <signal.h>
 #include <stdio.h>
@@ -418,6 +419,40 @@ static void test_suggest(const pnb_library *perf)
     free(still);
 }
 
+/* Numbers no int holds, in an index: listed clamped, refused by the loader
+ * with a reason (a plain cast of 1e50 is undefined, which UBSan reports). */
+static void test_huge_numbers(void)
+{
+    char dir[1100], path[1200];
+    snprintf(dir, sizeof dir, "%s/huge", g_dir);
+    CHECK_INT(mkdir(dir, 0755), 0);
+    snprintf(path, sizeof path, "%s/a.bvh", dir);
+    CHECK_INT(sf_write_take(path, 20, 120, 1, PNB_LAYOUT_NODISP), 0);
+    snprintf(path, sizeof path, "%s/index.json", dir);
+    FILE *f = fopen(path, "w");
+    CHECK(f != NULL);
+    if (!f) return;
+    fputs("{\"version\": 1, \"segments\": [{\"name\": \"men\", \"file\": \"a.bvh\", "
+          "\"start\": -1e50, \"end\": 1e50}]}\n", f);
+    CHECK_INT(fclose(f), 0);
+    pnb_libentry *v = NULL;
+    int n = 0;
+    pnb_err err = {0};
+    CHECK_INT(pnb_libedit_entries(dir, &v, &n, &err), 0);
+    CHECK_INT(n, 1);
+    if (n == 1) {
+        CHECK_INT(v[0].start, INT_MIN);
+        CHECK_INT(v[0].end, INT_MAX);
+    }
+    free(v);
+    pnb_library lib;
+    CHECK_INT(pnb_library_load(&lib, dir, sf_resolve, NULL, &err), 0);
+    CHECK_INT(lib.nsegments, 0);
+    CHECK_INT(lib.nproblems, 1);
+    if (lib.nproblems == 1) CHECK_MSG(strstr(lib.problems[0], "men") != NULL, "%s", lib.problems[0]);
+    pnb_library_free(&lib);
+}
+
 int main(void)
 {
     const char *src = getenv("PNB_SOURCE_DIR");
@@ -444,6 +479,7 @@ int main(void)
     test_failed_write(take);
     test_reload_copy(take);
     test_check(take);
+    test_huge_numbers();
     test_suggest(&perf);
     pnb_library_free(&perf);
     return check_summary("test_libedit");

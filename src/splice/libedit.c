@@ -4,6 +4,7 @@
 #include <cjson/cJSON.h>
 #include <errno.h>
 #include <fcntl.h>
+#include <limits.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -309,6 +310,16 @@ int pnb_libedit_remove(const char *dir, const char *name, int keep_clip, int *de
     return 0;
 }
 
+/* A number as an int, clamped: the index may hold any number (1e50), and
+ * `library check` is what names it as out of range. */
+static int int_clamped(const cJSON *v, int def)
+{
+    if (!cJSON_IsNumber(v)) return def;
+    if (!(v->valuedouble > INT_MIN)) return INT_MIN;
+    if (!(v->valuedouble < INT_MAX)) return INT_MAX;
+    return (int)v->valuedouble;
+}
+
 int pnb_libedit_entries(const char *dir, pnb_libentry **out, int *n, pnb_err *err)
 {
     *out = NULL;
@@ -334,8 +345,8 @@ int pnb_libedit_entries(const char *dir, pnb_libentry **out, int *n, pnb_err *er
         snprintf(x->description, sizeof x->description, "%s", desc ? desc : "");
         const cJSON *s = cJSON_GetObjectItemCaseSensitive(e, "start");
         const cJSON *en = cJSON_GetObjectItemCaseSensitive(e, "end");
-        x->start = cJSON_IsNumber(s) ? (int)s->valuedouble : 0;
-        x->end = cJSON_IsNumber(en) ? (int)en->valuedouble : -1;
+        x->start = int_clamped(s, 0);
+        x->end = int_clamped(en, -1);
         const cJSON *t = cJSON_GetObjectItemCaseSensitive(e, "tags");
         for (const cJSON *it = cJSON_IsArray(t) ? t->child : NULL;
              it && x->ntags < PNB_LIBRARY_MAX_TAGS; it = it->next)
