@@ -831,10 +831,8 @@ static void on_connection(uv_stream_t *server, int status)
 
 /* ---- the listener ------------------------------------------------------------------------ */
 
-/* A literal, or else (resolve) one blocking lookup: this runs once at
- * start-up, before the loop serves anyone. */
-static int resolve(uv_loop_t *loop, const char *host, int port, int names,
-                   struct sockaddr_storage *ss)
+int net_resolve(uv_loop_t *loop, const char *host, int port, int names, int socktype,
+                struct sockaddr_storage *ss)
 {
     memset(ss, 0, sizeof *ss);
     if (uv_ip4_addr(host, port, (struct sockaddr_in *)(void *)ss) == 0) return 0;
@@ -843,7 +841,7 @@ static int resolve(uv_loop_t *loop, const char *host, int port, int names,
     struct addrinfo hints;
     memset(&hints, 0, sizeof hints);
     hints.ai_family = AF_UNSPEC;
-    hints.ai_socktype = SOCK_STREAM;
+    hints.ai_socktype = socktype;
     hints.ai_flags = AI_PASSIVE;
     uv_getaddrinfo_t req;
     int rc = uv_getaddrinfo(loop, &req, NULL, host, NULL, &hints);
@@ -879,7 +877,7 @@ int net_listener_start(net_listener **out, uv_loop_t *loop, const net_listener_o
     const char *host = opts->host ? opts->host : "127.0.0.1";
     const char *lb = strchr(host, ':') ? "[" : "", *rb = *lb ? "]" : "";
     struct sockaddr_storage ss;
-    int rc = resolve(loop, host, opts->port, opts->resolve, &ss);
+    int rc = net_resolve(loop, host, opts->port, opts->resolve, SOCK_STREAM, &ss);
     if (rc > 0)
         return pnb_err_set(err, "cannot listen on %s%s%s:%d: not an IP address", lb, host, rb,
                            opts->port);

@@ -324,6 +324,13 @@ uint64_t net_ratelog_hit(net_ratelog *r, uint64_t now_ns, uint64_t period_ms);
  * a timer that writes what was held), else 0. */
 uint64_t net_ratelog_flush(net_ratelog *r, uint64_t now_ns, uint64_t period_ms);
 
+/* host as a literal address, or else (names) through one blocking lookup
+ * of socktype (SOCK_STREAM, SOCK_DGRAM), with port set: for start-up only,
+ * before the loop serves anyone.  0, 1 when host is not a literal and names
+ * is 0, or a negative libuv error. */
+int net_resolve(uv_loop_t *loop, const char *host, int port, int names, int socktype,
+                struct sockaddr_storage *ss);
+
 /* "HOST:PORT" of a connected peer ("[HOST]:PORT" for IPv6) into buf, and
  * its address alone into ip (may be NULL); "?" when unknown. */
 void net_peer_name(const uv_tcp_t *tcp, char *buf, size_t cap, char *ip, size_t ipcap);

@@ -1,6 +1,8 @@
 /* OSC output: a frame as bundles, built with liblo, sent with uv_udp. */
 #include "net/osc.h"
 
+#include "net/conn.h"
+
 #include <lo/lo.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -86,18 +88,8 @@ void net_osc_close(net_osc *o, void (*done)(void *arg), void *arg)
  * acceptable) and opens a socket of its family for it. */
 static int open_dest(net_osc *o, uv_loop_t *loop, dest *d, const pnb_endpoint *e, pnb_err *err)
 {
-    char port[16];
-    snprintf(port, sizeof port, "%d", e->port);
-    struct addrinfo hints;
-    memset(&hints, 0, sizeof hints);
-    hints.ai_family = AF_UNSPEC;
-    hints.ai_socktype = SOCK_DGRAM;
-    hints.ai_flags = AI_NUMERICSERV;
-    uv_getaddrinfo_t req;
-    int rc = uv_getaddrinfo(loop, &req, NULL, e->host, port, &hints);
+    int rc = net_resolve(loop, e->host, e->port, 1, SOCK_DGRAM, &d->addr);
     if (rc != 0) return pnb_err_set(err, "osc: cannot resolve '%s': %s", e->host, uv_strerror(rc));
-    memcpy(&d->addr, req.addrinfo->ai_addr, req.addrinfo->ai_addrlen);
-    uv_freeaddrinfo(req.addrinfo);
     rc = uv_udp_init(loop, &d->sock);
     if (rc != 0) return pnb_err_set(err, "osc: %s", uv_strerror(rc));
     d->sock.data = o;
