@@ -102,23 +102,41 @@ static size_t first_after(const uint64_t *t, size_t n, uint64_t at)
     return i;
 }
 
+/* Frames upstream's clock allows in the recvs after j up to i: 1 + the
+ * periods between the two recvs. */
+static int due_between(const strict *s, size_t j, size_t i)
+{
+    return 1 + (int)((double)(s->t[i] - s->t[j]) * 1e-9 * RATE);
+}
+
 /* Checks the recvs from a to b (times).  strict: every one was one whole
  * frame (frames the splicer sends on its own clock).  Otherwise (frames
- * driven by upstream's, which a loaded machine may send late and then two
- * together) each held whole frames only, no more than were due since the
- * recv before: 1 + the periods between them. */
+ * driven by upstream's, which a loaded machine may send late and then
+ * several together) each held whole frames only, and no more frames came
+ * than were due: in the recvs after one of the 8 before up to this one, no
+ * more than 1 + the periods between.  A late burst of three may reach the
+ * client as one frame, then two 0.2 ms later; a frame sent twice, or a
+ * burst the bridge made, exceeds every such window. */
 static void check_recvs(const strict *s, uint64_t a, uint64_t b, int strict_one,
                         const char *what)
 {
     size_t i0 = first_after(s->t, s->n, a), i1 = first_after(s->t, s->n, b), bad = 0;
     for (size_t i = i0; i < i1; i++) {
-        double gap_ms = i ? (double)(s->t[i] - s->t[i - 1]) * 1e-6 : 0.0;
-        int due = 1 + (int)(gap_ms * 1e-3 * RATE);
-        if (s->whole[i] == 1 || (!strict_one && s->whole[i] > 0 && s->whole[i] <= due)) continue;
+        if (s->whole[i] == 1) continue;
+        int ok = 0, got = s->whole[i];
+        for (size_t j = i; !strict_one && got > 0 && !ok && j > 0 && j + 8 >= i;) {
+            j--;
+            ok = got <= due_between(s, j, i);
+            if (!s->whole[j]) break;
+            got += s->whole[j];
+        }
+        if (ok) continue;
         if (!bad++)
-            printf("%s: a recv at %.3f s (%.2f ms after the one before) held %d whole frames "
-                   "(0: not whole frames only)\n", what, (double)(s->t[i] - s->t0) * 1e-9,
-                   gap_ms, s->whole[i]);
+            printf("%s: a recv at %.3f s (%.2f ms after the one before, %.2f ms after the one "
+                   "before that) held %d whole frames (0: not whole frames only)\n", what,
+                   (double)(s->t[i] - s->t0) * 1e-9,
+                   i ? (double)(s->t[i] - s->t[i - 1]) * 1e-6 : 0.0,
+                   i > 1 ? (double)(s->t[i - 1] - s->t[i - 2]) * 1e-6 : 0.0, s->whole[i]);
     }
     CHECK_MSG(bad == 0, "%s: %zu of %zu recvs were not %s", what, bad, i1 - i0,
               strict_one ? "one whole frame" : "whole frames no faster than due");
