@@ -35,6 +35,18 @@ foreach(src ${PNB_SH_TESTS})
     SKIP_RETURN_CODE 77 TIMEOUT 300)
 endforeach()
 
+# Tests whose checks are on timing (frame spacing, latency, a detector's
+# moment) and that run long: .ci/run leaves them out of the sanitizer build,
+# where the instrumented bridge is several times slower, and runs them in the
+# plain build only.  Each is still run by `./setup test`.
+set(PNB_TIMING_TESTS test_splice_live test_detect_live test_detect_shared test_peers
+  test_splice_pause test_splice_hold test_splice_jitter test_play_timing test_viewer)
+foreach(name ${PNB_TIMING_TESTS})
+  if(TEST ${name})
+    set_tests_properties(${name} PROPERTIES LABELS timing)
+  endif()
+endforeach()
+
 if(PNB_BENCH)
   file(GLOB PNB_BENCHES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench/bench_*.c)
   foreach(src ${PNB_BENCHES})

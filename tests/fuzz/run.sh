@@ -34,24 +34,41 @@ if [ "$secs" = "--seeds" ]; then
   exit $?
 fi
 
-status=0
-for t in "${targets[@]}"; do
-  bin="$out/fuzz_$t"
-  # Fuzz on a working copy so that the tracked seed corpus stays small.
-  work="$out/corpus/$t"
+# One target: fuzz it on a working copy (so that the tracked seed corpus
+# stays small); its exit code goes to logs/TARGET.rc.
+fuzz_one() {
+  local t=$1 bin="$out/fuzz_$1" work="$out/corpus/$1" log="$out/logs/$1.log"
   mkdir -p "$work" "$out/crashes/$t"
   cp -n "$root/tests/fuzz/corpus/$t/"* "$work/" 2>/dev/null || true
   [ -d "$root/tests/fuzz/regress/$t" ] && cp -n "$root/tests/fuzz/regress/$t/"* "$work/" 2>/dev/null
-  log="$out/logs/$t.log"
-  echo "== fuzz_$t for ${secs}s (log $log)"
   OPENBLAS_NUM_THREADS=1 TMPDIR="$out" \
     UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
     "$bin" -max_total_time="$secs" -max_len=65536 -rss_limit_mb=2048 -timeout=10 \
       -print_final_stats=1 -artifact_prefix="$out/crashes/$t/" "$work" >"$log" 2>&1
-  rc=$?
+  echo $? >"$out/logs/$t.rc"
+}
+
+# As many targets at a time as there are cores (each is one process), then
+# each one's report in order.
+jobs=$(nproc 2>/dev/null || echo 1)
+running=0
+for t in "${targets[@]}"; do
+  echo "== fuzz_$t for ${secs}s (log $out/logs/$t.log)"
+  rm -f "$out/logs/$t.rc"
+  fuzz_one "$t" &
+  running=$((running + 1))
+  if [ "$running" -ge "$jobs" ]; then wait -n; running=$((running - 1)); fi
+done
+wait
+
+status=0
+for t in "${targets[@]}"; do
+  log="$out/logs/$t.log"
+  rc=$(cat "$out/logs/$t.rc" 2>/dev/null || echo 1)
+  echo "== fuzz_$t"
   grep -E '^#[0-9]+[[:space:]]+DONE' "$log" | tail -1
   grep -E 'stat::(number_of_executed_units|average_exec_per_sec)' "$log"
-  if [ $rc -ne 0 ]; then
+  if [ "$rc" -ne 0 ]; then
     echo "fuzz_$t FAILED (exit $rc); inputs in $out/crashes/$t/:" >&2
     ls "$out/crashes/$t/" >&2
     grep -m5 -E 'ERROR|runtime error|invariant' "$log" >&2
