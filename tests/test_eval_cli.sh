@@ -64,6 +64,17 @@ usage_error "--gate-calibrate needs a model" --model none --data "$kata" --gate-
 usage_error "--gate-calibrate needs a file name" --model "$model" --data "$kata" --gate-calibrate ''
 usage_error "--gate-calibrate writes no table" --model "$model" --data "$kata" \
     --gate-calibrate g.json --json g2.json
+# An output file that names the model's sidecar or the model would destroy
+# it (run on a copy, so a failure here cannot harm the source tree's).
+cp "$model" own.pnm && cp "${model%.pnm}.json" own.json
+usage_error "--json would overwrite the model's sidecar" --model own.pnm --data "$kata" \
+    --json own.json
+usage_error "--json would overwrite the model's sidecar" --model own.pnm --data "$kata" \
+    --json ./own.json
+usage_error "--gate-dump would overwrite the model's file" --model own.pnm --data "$kata" \
+    --gate-dump own.pnm
+check "  ... and the copy's sidecar and model are untouched" \
+    cmp -s own.json "${model%.pnm}.json" && cmp -s own.pnm "$model"
 
 # Failures: exit 1 and one line that names the cause.
 failure() { # failure WORD ARGS...
@@ -190,7 +201,7 @@ check "  ... and the JSON records both, on by default" \
 # (the same figures).
 "$bin" ensemble -o pair "$model" "$model" >/dev/null 2>ens.err
 check "ensemble of the model twice" [ $? -eq 0 ]
-"$bin" eval --model pair.pnm --data "$kata" --map pn --gaps 15 --gate off --json pair.json \
+"$bin" eval --model pair.pnm --data "$kata" --map pn --gaps 15 --gate off --json pair-eval.json \
     >/dev/null 2>pair.err
 check "eval of the pair exits 0" [ $? -eq 0 ]
 "$bin" eval --model "$model" --data "$kata" --map pn --gaps 15 --gate off --json single.json \
@@ -198,7 +209,7 @@ check "eval of the pair exits 0" [ $? -eq 0 ]
 m=$(python3 "$driver" json single.json protocol members)
 check "  ... its stderr says $((2 * m)) members" grep -q "$((2 * m)) members" pair.err
 check "  ... the JSON records them, and the figures are the model's" \
-    python3 "$driver" eval-pair pair.json single.json
+    python3 "$driver" eval-pair pair-eval.json single.json
 
 # The gate, on by default: on the kata it falls back to the Hermite fill,
 # so without the foot contact step the connector's rows are Hermite's

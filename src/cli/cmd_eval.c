@@ -116,6 +116,30 @@ typedef struct eval_args {
     nn_eval_opts o;
 } eval_args;
 
+
+/* Whether the paths a and b name one existing file (so "m.json" and
+ * "./m.json" match). */
+static int same_file(const char *a, const char *b)
+{
+    struct stat sa, sb;
+    return stat(a, &sa) == 0 && stat(b, &sb) == 0 && sa.st_dev == sb.st_dev
+        && sa.st_ino == sb.st_ino;
+}
+
+/* out when it names the model file or its sidecar, which an output file
+ * would destroy (the sidecar holds the statistics and the gate's bounds),
+ * or NULL. */
+static const char *model_file_clash(const char *model, const char *out)
+{
+    char sidecar[4096];
+    if (!out || strcmp(model, "none") == 0) return NULL;
+    if (same_file(model, out)) return out;
+    if (nn_sidecar_path(model, sidecar, sizeof sidecar) == 0
+        && (strcmp(sidecar, out) == 0 || same_file(sidecar, out)))
+        return out;
+    return NULL;
+}
+
 static int parse_gaps(const char *s, nn_eval_opts *o)
 {
     char buf[256];
@@ -254,6 +278,12 @@ static int parse_args(int argc, char **argv, eval_args *a)
     if (a->gate_cal && (a->gate_dump || a->json || a->plots))
         return pnb_cli_usage_error(CMD, usage, "--gate-calibrate writes no table: drop "
                                    "--gate-dump, --json and --plots");
+    const char *clash = model_file_clash(a->model, a->json);
+    if (!clash) clash = model_file_clash(a->model, a->gate_dump);
+    if (clash)
+        return pnb_cli_usage_error(CMD, usage, "%s would overwrite the model's %s",
+                                   clash == a->json ? "--json" : "--gate-dump",
+                                   same_file(a->model, clash) ? "file" : "sidecar");
     return 0;
 }
 
