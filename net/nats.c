@@ -25,6 +25,9 @@
 #define SUB_MSGS_MAX 4096       /* the subscription's own bound, in messages */
 #define SUB_BYTES_MAX (8 * 1024 * 1024)
 #define FRAME_MAX 65536
+/* Messages read and handed on, kept to be destroyed together (see
+ * release_msgs): at 120 fps the link timer finds about six. */
+#define USED_MAX 64
 
 struct net_nats {
     uv_loop_t *loop;
@@ -44,6 +47,8 @@ struct net_nats {
 
     uv_timer_t link, status;
     uv_check_t drain;            /* subscriber: after each poll, the messages read */
+    natsMsg *used[USED_MAX];     /* subscriber: handed on, not yet destroyed */
+    int nused;
     int open_handles;
     int closing;
     net_done done;
@@ -71,11 +76,23 @@ static const char *last_error(natsStatus s)
     return text && *text ? text : natsStatus_GetText(s);
 }
 
+/* natsMsg_Destroy does not free a message: it queues it for the library's
+ * collector thread and wakes that thread when it sleeps, a futex call and
+ * a thread to schedule for each message.  Destroying the messages of a
+ * while at once, off the frame's path (the link timer, or a full list),
+ * wakes it once for all of them. */
+static void release_msgs(net_nats *n)
+{
+    for (int i = 0; i < n->nused; i++) natsMsg_Destroy(n->used[i]);
+    n->nused = 0;
+}
+
 /* ---- state --------------------------------------------------------------- */
 
 static void on_link_timer(uv_timer_t *t)
 {
     net_nats *n = t->data;
+    release_msgs(n);
     natsConnStatus s = natsConnection_Status(n->nc);
     uint64_t rc = n->lib_reconnects;
     if (natsConnection_GetStats(n->nc, n->nstats) == NATS_OK)
@@ -180,7 +197,8 @@ static void on_drain(uv_check_t *h)
         n->stats.received++;
         if (n->cbs.on_bytes)
             n->cbs.on_bytes(n->cbs.user, natsMsg_GetData(m), (size_t)natsMsg_GetDataLength(m));
-        natsMsg_Destroy(m);
+        if (n->nused == USED_MAX) release_msgs(n);
+        n->used[n->nused++] = m;
         m = NULL;
     }
     int64_t lost = 0;
@@ -209,6 +227,11 @@ static natsStatus set_options(net_nats *n, const char *creds_file)
      * are dropped before they get there, and this bounds what slips by. */
     if (s == NATS_OK) s = natsOptions_SetReconnectBufSize(n->opts, PENDING_MAX);
     if (s == NATS_OK) s = natsOptions_SetNoEcho(n->opts, true);
+    /* A publish writes at once (publish() hands the buffer to the socket)
+     * and the library starts no flusher thread: without this, each publish
+     * signals that thread, which wakes, sleeps a millisecond and contends
+     * for the connection's lock, two to three futex calls a frame. */
+    if (s == NATS_OK) s = natsOptions_SetSendAsap(n->opts, true);
     if (s == NATS_OK)
         s = natsOptions_SetEventLoop(n->opts, n->loop, natsLibuv_Attach, natsLibuv_Read,
                                      natsLibuv_Write, natsLibuv_Detach);
@@ -360,6 +383,7 @@ void net_nats_close(net_nats *n, void (*done)(void *arg), void *arg)
     if (!net_close_begin(&n->closing, &n->done, done, arg)) return;
     /* The connection's own handles (the adapter's) close on the loop after
      * this; nothing of n is reached by the library once it is closed. */
+    release_msgs(n);
     if (n->sub) natsSubscription_Destroy(n->sub);
     natsConnection_Close(n->nc);
     natsConnection_Destroy(n->nc);
