@@ -6,7 +6,9 @@
  *     avatar's name made subject-safe, and the status JSON comes each
  *     second on PREFIX.status;
  *   1 B's client gets A's client's frames: the same avatar, the same values
- *     float for float, in the same order, none missing;
+ *     float for float, in the same order, none missing; B's binary client
+ *     gets A's binary client's bytes exactly (FrameIndex included), as a
+ *     relay of a binary TCP upstream would;
  *   2 nats-server killed for 3 s and started again: both bridges reconnect
  *     by themselves, B's frames match A's again, A counts the frames it
  *     could not publish and both count the reconnect; meanwhile A's client
@@ -264,6 +266,49 @@ static void published_bytes(int np, int abin, const char *prefix, const char *to
     free(r.lens);
 }
 
+/* 1: B's binary client against A's, read side by side: from B's first
+ * frame on, B's bytes are A's, byte for byte. */
+static void relayed_bytes(int abin, int bbin)
+{
+    static char a[8 << 20], b[8 << 20];
+    size_t alen = 0, blen = 0;
+    int fds[2] = {pc_connect(abin, 0), pc_connect(bbin, 0)};
+    CHECK(fds[0] >= 0 && fds[1] >= 0);
+    char *bufs[2] = {a, b};
+    size_t *lens[2] = {&alen, &blen};
+    uint64_t end = pc_now_ns() + 2500000000ull;
+    while (fds[0] >= 0 && fds[1] >= 0 && pc_now_ns() < end) {
+        struct pollfd p[2] = {{fds[0], POLLIN, 0}, {fds[1], POLLIN, 0}};
+        if (poll(p, 2, 20) <= 0) continue;
+        for (int i = 0; i < 2; i++) {
+            if (!p[i].revents) continue;
+            ssize_t k = read(fds[i], bufs[i] + *lens[i], sizeof a - *lens[i]);
+            if (k > 0) *lens[i] += (size_t)k;
+        }
+    }
+    for (int i = 0; i < 2; i++)
+        if (fds[i] >= 0) close(fds[i]);
+    /* Each client joined at a frame's start, B's perhaps on a frame A's
+     * had before it joined (one still on its way through NATS): whichever
+     * stream starts later has its first 1000 bytes (a header with
+     * FrameIndex, and values) once in the other. */
+    const char *pa = a, *pb = b;
+    char *at = blen >= 1000 ? memmem(a, alen, b, 1000) : NULL;
+    if (at) {
+        pa = at;
+    } else if (alen >= 1000 && (at = memmem(b, blen, a, 1000))) {
+        pb = at;
+    }
+    CHECK_MSG(at != NULL, "the binary clients of A and B share a frame (%zu and %zu bytes read)",
+              alen, blen);
+    if (!at) return;
+    size_t ra = alen - (size_t)(pa - a), rb = blen - (size_t)(pb - b), same = 0;
+    size_t overlap = ra < rb ? ra : rb;
+    while (same < overlap && pa[same] == pb[same]) same++;
+    CHECK_MSG(same == overlap && overlap > 200000,
+              "B's binary client's bytes are A's client's: %zu of %zu the same", same, overlap);
+}
+
 /* 4: a scheduled cue's transition, published as an event. */
 static void published_events(int np, int play_port)
 {
@@ -384,10 +429,11 @@ int main(void)
     signal(SIGPIPE, SIG_IGN);
     int np = pc_free_port(NULL), pp = pc_free_port(NULL), at = pc_free_port(NULL);
     int ah = pc_free_port(NULL), bt = pc_free_port(NULL), bh = pc_free_port(NULL);
-    int dead = pc_free_port(NULL), ab = pc_free_port(NULL);
+    int dead = pc_free_port(NULL), ab = pc_free_port(NULL), bb = pc_free_port(NULL);
     pc_release_ports();
-    char url[128], pps[16], up[64], al[64], ahs[64], bl[64], bhs[64], abl[64];
+    char url[128], pps[16], up[64], al[64], ahs[64], bl[64], bhs[64], abl[64], bbl[64];
     snprintf(abl, sizeof abl, "binary:127.0.0.1:%d", ab);
+    snprintf(bbl, sizeof bbl, "binary:127.0.0.1:%d", bb);
     snprintf(url, sizeof url, "nats://127.0.0.1:%d/test.site1", np);
     snprintf(pps, sizeof pps, "%d", pp);
     snprintf(up, sizeof up, "127.0.0.1:%d", pp);
@@ -410,9 +456,9 @@ int main(void)
                            ahs, "--control",
                            "off", "--model", "none", "--publish", url, "--log-level", "info",
                            NULL};
-    const char *bargs[] = {"run", "--upstream", url, "--listen", bl, "--http", bhs, "--control",
-                           "off", "--model", "none", "--hold-ms", "0", "--log-level", "info",
-                           NULL};
+    const char *bargs[] = {"run", "--upstream", url, "--listen", bl, "--listen", bbl,
+                           "--http", bhs, "--control", "off", "--model", "none", "--hold-ms",
+                           "0", "--log-level", "info", NULL};
     int ok = pc_spawn(&play, "play", pargs, 1) == 0 && pc_spawn(&a, "a", aargs, 0) == 0 &&
              pc_wait_line(&a, "run: upstream", 15000) == 0 && pc_spawn(&b, "b", bargs, 0) == 0 &&
              pc_wait_line(&b, "run: upstream", 15000) == 0;
@@ -427,6 +473,7 @@ int main(void)
     CHECK_INT(pc_spawn(&rec, "rec", rargs, 0), 0);
 
     published_bytes(np, ab, "test.site1", "Kata_1");
+    relayed_bytes(ab, bb);
 
     pnb_err err = {0};
     int fds[3] = {pc_connect(pp, 0), pc_connect(at, 0), pc_connect(bt, 0)};
