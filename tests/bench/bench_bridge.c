@@ -31,6 +31,7 @@
  */
 #define _GNU_SOURCE 1
 #include <arpa/inet.h>
+#include <dirent.h>
 #include <errno.h>
 #include <fcntl.h>
 #include <netinet/in.h>
@@ -211,6 +212,23 @@ static void pin_to(pid_t pid, int cpu)
     CPU_ZERO(&set);
     CPU_SET(cpu, &set);
     sched_setaffinity(pid, sizeof set, &set);
+}
+
+/* Every thread of process pid on cpu: a relay's own threads (libnats' and
+ * the Go runtime's in nats-server) would otherwise stay where they were,
+ * and the threads they start inherit the mask. */
+static void pin_all(pid_t pid, int cpu)
+{
+    char dir[64];
+    snprintf(dir, sizeof dir, "/proc/%d/task", (int)pid);
+    DIR *d = opendir(dir);
+    if (!d) {
+        pin_to(pid, cpu);
+        return;
+    }
+    for (struct dirent *e; (e = readdir(d));)
+        if (e->d_name[0] != '.') pin_to((pid_t)atoi(e->d_name), cpu);
+    closedir(d);
 }
 
 /* A reader process: `count` clients of the relay, read until told to stop;
@@ -497,7 +515,11 @@ static int measure(const char *relay, const char *bin, int n, int readers, int p
         return -1;
     }
     if (pin) {
-        pin_to(pid, 0);
+        /* The relay is every process between the bench's sender and its
+         * readers: for NATS, bridge A, nats-server and bridge B. */
+        pin_all(pid, 0);
+        if (nats_srv > 0) pin_all(nats_srv, 0);
+        if (nats_b > 0) pin_all(nats_b, 0);
         pin_to(0, 1);
     }
 
@@ -609,7 +631,8 @@ static void usage(void)
                     "[--pin] [--pnbridge PATH]\n"
                     "  --readers K  reader processes for the clients (default: 1, or 2 from 100 "
                     "clients up)\n"
-                    "  --pin        relay on CPU 0, the bench on CPU 1\n");
+                    "  --pin        the relay (every thread of its processes: for NATS, A, the\n"
+                    "               server and B) on CPU 0, the bench on CPU 1\n");
 }
 
 int main(int argc, char **argv)
