@@ -756,6 +756,31 @@ char *net_bridge_metrics_text(net_bridge *b)
     sb_printf(&sb, "pnb_forward_latency_seconds_sum %.9g\n", s->latency_sum_s);
     sb_printf(&sb, "pnb_forward_latency_seconds_count %llu\n",
               (unsigned long long)s->latency_count);
+    if (b->osc) {
+        /* The counters of /status's osc_out, each as a Prometheus counter. */
+        const net_osc_stats *os = net_osc_get_stats(b->osc);
+        const struct {
+            const char *name, *help;
+            uint64_t v;
+        } oc[] = {
+            {"frames", "Frames sent to at least one OSC destination.", os->frames},
+            {"datagrams", "OSC bundles sent, summed over destinations.", os->datagrams},
+            {"dropped_rate", "Frames left out for a destination by its rate cap.",
+             os->dropped_rate},
+            {"dropped_send", "OSC datagrams the socket did not take, or not built.",
+             os->dropped_send},
+            {"skipped", "Frames of no Perception Neuron layout, or of one avatar too many.",
+             os->skipped},
+        };
+        sb_printf(&sb, "# HELP pnb_osc_destinations OSC destinations.\n"
+                       "# TYPE pnb_osc_destinations gauge\npnb_osc_destinations %d\n",
+                  b->cfg.nosc);
+        for (size_t i = 0; i < sizeof oc / sizeof oc[0]; i++)
+            sb_printf(&sb, "# HELP pnb_osc_%s_total %s\n# TYPE pnb_osc_%s_total counter\n"
+                           "pnb_osc_%s_total %llu\n",
+                      oc[i].name, oc[i].help, oc[i].name, oc[i].name,
+                      (unsigned long long)oc[i].v);
+    }
     char nm[2048];
     if (b->pub && net_nats_metrics(b->pub, nm, sizeof nm)) sb_printf(&sb, "%s", nm);
     if (b->nsub && net_nats_metrics(b->nsub, nm, sizeof nm)) sb_printf(&sb, "%s", nm);

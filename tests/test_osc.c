@@ -4,8 +4,10 @@
  * bundle within --osc-datagram and filled as far as it goes, Euler
  * rotations equal to the file's values, global positions equal to the
  * tests' own FK (tests/support/fk_ref.h), quaternions equal to the local
- * rotations of that FK, the rate caps per destination, and bad options
- * refused with one line.  Skips without oscdump or the shared data. */
+ * rotations of that FK, the rate caps per destination, the counters in
+ * /metrics (pnb_osc_*) beside /status's osc_out, and bad options refused
+ * with one line.  Skips without oscdump or the shared data. */
+#include <cjson/cJSON.h>
 #include <math.h>
 
 #include "src/bvh/bvh.h"
@@ -324,6 +326,64 @@ static void check_refused(const char *opt, const char *value, const char *needle
               value, err, needle);
 }
 
+/* GET path from 127.0.0.1:port into buf (HTTP/1.0: the server closes);
+ * the body, or NULL. */
+static const char *http_get(int port, const char *path, char *buf, size_t cap)
+{
+    int fd = pc_connect(port, 0);
+    if (fd < 0) return NULL;
+    char req[128];
+    int n = snprintf(req, sizeof req, "GET %s HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n", path);
+    size_t len = 0;
+    if (write(fd, req, (size_t)n) == n) {
+        struct pollfd p = {fd, POLLIN, 0};
+        ssize_t r;
+        while (len + 1 < cap && poll(&p, 1, 3000) > 0 && (r = read(fd, buf + len, cap - len - 1)) > 0)
+            len += (size_t)r;
+    }
+    close(fd);
+    buf[len] = 0;
+    const char *body = strstr(buf, "\r\n\r\n");
+    return body ? body + 4 : NULL;
+}
+
+/* The value of metric name (a line "name VALUE") in text, -1 when absent. */
+static double metric_value(const char *text, const char *name)
+{
+    size_t n = strlen(name);
+    for (const char *l = text; l && *l; l = strchr(l, '\n') ? strchr(l, '\n') + 1 : NULL)
+        if (strncmp(l, name, n) == 0 && l[n] == ' ') return atof(l + n + 1);
+    return -1;
+}
+
+/* The rate bridge's /metrics has the counters of its /status osc_out: two
+ * destinations, frames and bundles sent, frames its caps left out. */
+static void check_metrics(int http_port)
+{
+    static char buf[65536], sbuf[262144];
+    const char *m = http_get(http_port, "/metrics", buf, sizeof buf);
+    CHECK_MSG(m != NULL, "GET /metrics answers");
+    if (!m) return;
+    const char *st = http_get(http_port, "/status", sbuf, sizeof sbuf);
+    cJSON *sj = st ? cJSON_Parse(st) : NULL;
+    const cJSON *oo = cJSON_GetObjectItemCaseSensitive(sj, "osc_out");
+    CHECK_MSG(oo != NULL, "/status has osc_out");
+    CHECK_MSG(metric_value(m, "pnb_osc_destinations") == 2, "pnb_osc_destinations 2:\n%s", m);
+    static const char *const keys[] = {"frames", "datagrams", "dropped_rate", "dropped_send",
+                                       "skipped"};
+    for (size_t i = 0; i < sizeof keys / sizeof keys[0]; i++) {
+        char name[64];
+        snprintf(name, sizeof name, "pnb_osc_%s_total", keys[i]);
+        double v = metric_value(m, name);
+        const cJSON *sv = cJSON_GetObjectItemCaseSensitive(oo, keys[i]);
+        double later = cJSON_IsNumber(sv) ? sv->valuedouble : -1;
+        /* /status is read after /metrics: its counts are as large or larger. */
+        CHECK_MSG(v >= 0 && later >= v && (i > 2 || v > 0),
+                  "%s %g, /status osc_out.%s %g just after", name, v, keys[i], later);
+    }
+    cJSON_Delete(sj);
+}
+
 int main(void)
 {
     const char *data = check_shared_data();
@@ -371,8 +431,8 @@ int main(void)
         CHECK_FAIL_AT("play did not start");
         return check_summary("test_osc");
     }
-    int port[4];
-    for (int i = 0; i < 4; i++) port[i] = pc_free_port(NULL);
+    int port[5];
+    for (int i = 0; i < 5; i++) port[i] = pc_free_port(NULL);
     pc_release_ports();
     char path_e[1300], path_q[1300], path_r1[1300], path_r2[1300];
     CHECK_INT(spawn_dump(&dump_e, "osc-dump-euler", port[0], path_e, sizeof path_e), 0);
@@ -390,8 +450,11 @@ int main(void)
                         "--osc-datagram", "65507", NULL};
     char d30[80];
     snprintf(d30, sizeof d30, "%s@30", d[2]);
-    const char *ar[] = {RUN_COMMON, "--upstream", up1, "--osc", d30, "--osc", d[3],
-                        "--osc-rate", "60", "--osc-datagram", "65507", NULL};
+    char http[64];
+    snprintf(http, sizeof http, "127.0.0.1:%d", port[4]);
+    const char *ar[] = {"run", "--listen", "off", "--control", "off", "--http", http, "--model",
+                        "none", "--upstream", up1, "--osc", d30, "--osc", d[3], "--osc-rate",
+                        "60", "--osc-datagram", "65507", NULL};
     CHECK_INT(pc_spawn(&run_e, "osc-run-euler", ae, 0), 0);
     CHECK_INT(pc_spawn(&run_q, "osc-run-quat", aq, 0), 0);
     CHECK_INT(pc_spawn(&run_r, "osc-run-rate", ar, 0), 0);
@@ -399,6 +462,7 @@ int main(void)
     CHECK(pc_wait_line(&run_q, "run: upstream", 10000) == 0);
     CHECK(pc_wait_line(&run_r, "run: upstream", 10000) == 0);
     pc_sleep_ms(2500);
+    check_metrics(port[4]);
     CHECK_INT(pc_stop(&run_e, SIGTERM, 5000), 0);
     CHECK_INT(pc_stop(&run_q, SIGTERM, 5000), 0);
     CHECK_INT(pc_stop(&run_r, SIGTERM, 5000), 0);
