@@ -130,6 +130,32 @@ static void subject_of(const net_nats *n, const char *name, const char *leaf, ch
     snprintf(out, cap, "%s.%s.%s", n->url.prefix, tok, leaf);
 }
 
+/* The adapter's write hook re-arms the socket's poll handle on every call
+ * (uv_poll_start: an epoll_ctl at once and another at the next poll), and
+ * a publish makes two calls, "want to write" and, once publish() has
+ * written, "done".  While publish() runs on the loop thread the calls are
+ * only noted here, and the one that matters is passed on after: the poll
+ * handle is touched only when it must change, which for a frame the
+ * socket took whole is never.  Calls from the library's own threads (its
+ * pings, its reconnects) always go through. */
+typedef struct write_intent {
+    void *ud;                   /* the adapter's state for the connection */
+    int asked;                  /* a change was asked for during publish() */
+    bool add;                   /* the last one */
+} write_intent;
+
+static _Thread_local write_intent *publishing;
+
+static natsStatus write_hook(void *ud, bool add)
+{
+    write_intent *w = publishing;
+    if (!w) return natsLibuv_Write(ud, add);
+    w->ud = ud;
+    w->asked = 1;
+    w->add = add;
+    return NATS_OK;
+}
+
 /* Publishes len bytes on subject unless the connection is away or behind,
  * then hands what is buffered to the socket at once (it does not block:
  * what the socket cannot take is left for the library's write event). */
@@ -140,12 +166,23 @@ static int publish(net_nats *n, const char *subject, const void *data, size_t le
         n->stats.dropped++;
         return -1;
     }
-    if (natsConnection_Publish(n->nc, subject, data, (int)len) != NATS_OK) {
+    write_intent w = {0};
+    publishing = &w;
+    natsStatus s = natsConnection_Publish(n->nc, subject, data, (int)len);
+    if (s == NATS_OK) natsConnection_ProcessWriteEvent(n->nc);
+    publishing = NULL;
+    /* A connection that failed meanwhile is the library's to re-arm when
+     * it reconnects; otherwise the poll handle wants writes only while
+     * bytes are left (the adapter keeps its armed events in its state). */
+    if (w.asked && natsConnection_Status(n->nc) == NATS_CONN_STATUS_CONNECTED) {
+        const natsLibuvEvents *nle = w.ud;
+        if (((nle->events & UV_WRITABLE) != 0) != w.add) natsLibuv_Write(w.ud, w.add);
+    }
+    if (s != NATS_OK) {
         n->stats.dropped++;
         return -1;
     }
     n->stats.published++;
-    natsConnection_ProcessWriteEvent(n->nc);
     return 0;
 }
 
@@ -234,7 +271,7 @@ static natsStatus set_options(net_nats *n, const char *creds_file)
     if (s == NATS_OK) s = natsOptions_SetSendAsap(n->opts, true);
     if (s == NATS_OK)
         s = natsOptions_SetEventLoop(n->opts, n->loop, natsLibuv_Attach, natsLibuv_Read,
-                                     natsLibuv_Write, natsLibuv_Detach);
+                                     write_hook, natsLibuv_Detach);
     return s;
 }
 
