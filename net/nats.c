@@ -266,8 +266,9 @@ static natsStatus set_options(net_nats *n, const char *creds_file)
     if (s == NATS_OK) s = natsOptions_SetNoEcho(n->opts, true);
     /* A publish writes at once (publish() hands the buffer to the socket)
      * and the library starts no flusher thread: without this, each publish
-     * signals that thread, which wakes, sleeps a millisecond and contends
-     * for the connection's lock, two to three futex calls a frame. */
+     * signals that thread, which wakes, waits a millisecond for more and
+     * takes the connection's lock, which the loop then waits for (seven
+     * futex calls a frame over the threads, measured with strace -f). */
     if (s == NATS_OK) s = natsOptions_SetSendAsap(n->opts, true);
     if (s == NATS_OK)
         s = natsOptions_SetEventLoop(n->opts, n->loop, natsLibuv_Attach, natsLibuv_Read,
