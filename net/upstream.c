@@ -1,6 +1,7 @@
 /* The upstream client: connect, decode, detect stalls, reconnect. */
 #include "net/upstream.h"
 
+#include "net/looptime.h"
 #include "net/undecodable.h"
 
 #include <stdlib.h>
@@ -29,6 +30,7 @@ struct net_upstream {
     int gai_busy;
     uv_timer_t retry;
     uv_timer_t check;
+    net_looptime lt;         /* what the loop has read, for the stall detector */
 
     net_up_state state;
     uint64_t backoff_ms;
@@ -84,10 +86,8 @@ static void schedule_retry(net_upstream *u)
     uv_timer_start(&u->retry, on_retry, delay, 0);
 }
 
-static void on_handle_closed(uv_handle_t *h)
+static void handle_gone(net_upstream *u)
 {
-    net_upstream *u = h->data;
-    if (h == (uv_handle_t *)&u->tcp) u->tcp_open = 0;
     if (--u->open_handles == 0 && u->closing) {
         pnb_axis_decoder_destroy(u->dec);
         void (*done)(void *) = u->done;
@@ -96,6 +96,15 @@ static void on_handle_closed(uv_handle_t *h)
         if (done) done(arg);
     }
 }
+
+static void on_handle_closed(uv_handle_t *h)
+{
+    net_upstream *u = h->data;
+    if (h == (uv_handle_t *)&u->tcp) u->tcp_open = 0;
+    handle_gone(u);
+}
+
+static void on_looptime_closed(void *arg) { handle_gone(arg); }
 
 static void drop_connection(net_upstream *u)
 {
@@ -251,8 +260,14 @@ static void on_check(uv_timer_t *t)
         return;
     }
     if (u->state != NET_UP_RECEIVING) return;
-    if ((double)(now - u->last_frame_ns) > STALL_PERIODS * u->period_ns)
-        set_state(u, NET_UP_STALLED);
+    /* Silence is counted to the time up to which the loop has read its
+     * sockets, not to now: after a long callback (or the process stopped)
+     * this timer runs before the frames that waited are read, and they were
+     * late, not missing. */
+    uint64_t seen = net_looptime_seen(&u->lt);
+    if (seen > now) seen = now;
+    uint64_t silent = seen > u->last_frame_ns ? seen - u->last_frame_ns : 0;
+    if ((double)silent > STALL_PERIODS * u->period_ns) set_state(u, NET_UP_STALLED);
 }
 
 /* The decoder's word for an invalid frame, passed on with the arrival
@@ -286,6 +301,13 @@ static int upstream_new(net_upstream **out, uv_loop_t *loop, const char *host, i
     uv_timer_init(loop, &u->check);
     u->retry.data = u->check.data = u;
     u->open_handles = 2;
+    int lrc = net_looptime_start(&u->lt, loop);
+    u->open_handles += u->lt.open > 0;
+    if (lrc != 0) {
+        pnb_err_set(err, "upstream: loop watch: %s", uv_strerror(lrc));
+        net_upstream_close(u, NULL, NULL);
+        return -1;
+    }
     uv_timer_start(&u->check, on_check, CHECK_MS, CHECK_MS);
     *out = u;
     return 0;
@@ -379,6 +401,7 @@ void net_upstream_close(net_upstream *u, void (*done)(void *arg), void *arg)
     if (u->gai_busy) uv_cancel((uv_req_t *)&u->gai_req);
     uv_close((uv_handle_t *)&u->retry, on_handle_closed);
     uv_close((uv_handle_t *)&u->check, on_handle_closed);
+    if (u->lt.open > 0) net_looptime_close(&u->lt, on_looptime_closed, u);
     if (u->udp_mode && !uv_is_closing((uv_handle_t *)&u->udp))
         uv_close((uv_handle_t *)&u->udp, on_handle_closed);
     if (u->tcp_open && !uv_is_closing((uv_handle_t *)&u->tcp))
