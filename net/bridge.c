@@ -100,6 +100,8 @@ struct net_bridge {
 /* ---- logging -------------------------------------------------------------- */
 
 static void vlog(const pnb_config *cfg, pnb_log_level level, const char *fmt, va_list ap)
+    PNB_PRINTF(3, 0);
+static void vlog(const pnb_config *cfg, pnb_log_level level, const char *fmt, va_list ap)
 {
     if (level > cfg->log_level) return;
     static const char *tags[] = {"error", "warn", "info", "debug"};
