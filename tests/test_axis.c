@@ -560,6 +560,32 @@ static size_t text_line(char *buf, size_t cap, const char *name, const char *bad
     return n;
 }
 
+/* A name the text encoder refuses (a control byte in it) is not decoded
+ * either: the frame is skipped as garbage and the next one read.  Every
+ * name the decoder gives is one the encoder writes back. */
+static void test_control_byte_names(void)
+{
+    static const char *const bad[] = {"Su\x01it", "\x7fSuit", "Suit\x1b", "S\x08"};
+    pnb_axis_encoder enc;
+    pnb_axis_encoder_init(&enc, PNB_AXIS_TEXT);
+    for (size_t k = 0; k < PNB_ARRAY_LEN(bad); k++) {
+        char text[8192];
+        size_t n = text_line(text, sizeof text, bad[k], NULL);
+        n += text_line(text + n, sizeof text - n, "Good", NULL);
+        pnb_axis_frame f;
+        int count;
+        decode_text_string(text, n, &f, &count);
+        CHECK_MSG(count == 1, "name %zu: %d frames (want only the good one)", k, count);
+        if (count == 1) CHECK_STR(f.avatar_name, "Good");
+
+        pnb_axis_frame e = f;
+        snprintf(e.avatar_name, sizeof e.avatar_name, "%s", bad[k]);
+        uint8_t out[8192];
+        CHECK_MSG(pnb_axis_encode(&enc, &e, out, sizeof out) < 0,
+                  "name %zu: the encoder wrote it", k);
+    }
+}
+
 /* on_invalid is told each frame dropped for a non-finite value, text or
  * binary, with its avatar name, and nothing else. */
 static void test_invalid_callback(void)
@@ -618,5 +644,6 @@ int main(void)
     test_huge_line();
     test_terminators_whitespace();
     test_no_allocation();
+    test_control_byte_names();
     return check_summary("test_axis");
 }

@@ -191,7 +191,7 @@ static int accepts_binary(const pnb_axis_decoder *d, uint32_t n, uint32_t disp, 
  * (as IDX, with the failing token as NAME).  Everything before it is
  * garbage.  An IDX fails only at a byte it may not hold (restart there:
  * that byte is garbage or a binary header); a NAME only when it starts with
- * '|' (restart at the NAME). */
+ * '|' or holds a control byte (restart at the NAME). */
 static int text_fail(pnb_axis_decoder *d, const uint8_t *p, size_t ts, size_t *adv)
 {
     size_t restart = d->ntok < 2 ? ts : d->tprev;
@@ -219,6 +219,14 @@ static void set_index(pnb_axis_frame *f, const uint8_t *s, size_t len)
     f->avatar_id[n] = 0;
 }
 
+/* 1 when s[0..n) holds a control byte (below 0x20, or DEL). */
+static int has_control(const uint8_t *s, size_t n)
+{
+    for (size_t k = 0; k < n; k++)
+        if (s[k] < 0x20 || s[k] == 0x7F) return 1;
+    return 0;
+}
+
 static int step_text(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *adv)
 {
     size_t lim = n < d->cap ? n : d->cap;
@@ -237,10 +245,12 @@ static int step_text(pnb_axis_decoder *d, const uint8_t *p, size_t n, size_t *ad
             if (!(cls[p[te]] & C_WS)) return text_fail(d, p, te > i ? te : i + 1, adv);
             set_index(&d->fr, p + i, te - i);
         } else {
-            /* NAME: any run of non-space, non-NUL bytes not starting "|". */
+            /* NAME: any run of non-space, non-NUL bytes not starting "|"
+             * and without control bytes, so that every name taken is one
+             * the text encoder writes back. */
             while (te < lim && !(cls[p[te]] & C_WS)) te++;
             if (te >= lim) goto more;
-            if (p[i] == '|') return text_fail(d, p, ts, adv);
+            if (p[i] == '|' || has_control(p + i, te - i)) return text_fail(d, p, ts, adv);
             size_t nl = te - i < PNB_AXIS_NAME_MAX - 1 ? te - i : PNB_AXIS_NAME_MAX - 1;
             memcpy(d->fr.avatar_name, p + i, nl);
             d->fr.avatar_name[nl] = 0;

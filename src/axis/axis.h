@@ -22,8 +22,9 @@
  * What the decoder takes as a text frame: IDX, NAME, values, then "||" (it
  * may follow a value directly).  IDX is any run of printable or non-ASCII
  * bytes but '|' and 0xFF (Axis sends a decimal avatar index; some senders a
- * word such as "mock_ID"); NAME is any bytes but whitespace and NUL, not
- * starting with '|'.  Values are decimal numbers ([sign] digits [. digits]
+ * word such as "mock_ID"); NAME is any bytes but whitespace, NUL and other
+ * control bytes (below 0x20, DEL), not starting with '|': the names the text
+ * encoder writes.  Values are decimal numbers ([sign] digits [. digits]
  * [e [sign] digits], what strtof reads whole, at most 127 bytes) that are
  * finite as float32.  Tokens are separated by any run of space, tab, CR,
  * LF, VT, FF and NUL (a sender that writes "0 Name \0", the values, then
