@@ -712,10 +712,12 @@ static void on_deadline(net_conn *conn)
         return;
     }
     if ((c->phase == PH_HEAD && c->req.head_len > 0) || c->phase == PH_BODY) {
-        /* Part of a head came, the rest did not: tell the client why. */
+        /* Part of a request came, the rest did not: tell the client why.
+         * The body is under the head's clock (set when the head began), so
+         * a POST that trickles its body frees its slot as a slow head does. */
         c->keep = 0;
-        net_log(&server_of(conn)->log, PNB_LOG_INFO, "http: %s: request head timed out",
-                net_conn_peer(conn));
+        net_log(&server_of(conn)->log, PNB_LOG_INFO, "http: %s: request %s timed out",
+                net_conn_peer(conn), c->phase == PH_BODY ? "body" : "head");
         respond(c, 408, "text/plain; charset=utf-8", "request timeout\n", NULL, 16, 0, NULL);
         return;
     }

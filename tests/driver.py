@@ -732,6 +732,22 @@ def cmd_http(port, token):
     except OSError: pass
     s.close()
     check(status_of(got) == 408 and time.time() - t0 < 6, "a trickled head times out: %r" % got[:40])
+    # A console POST whose body trickles in is under the same clock: the
+    # head is whole at once, the body never is, and the slot is freed.
+    s = socket.create_connection(("127.0.0.1", port), 5)
+    t0, got = time.time(), b""
+    try:
+        s.sendall(b"POST /api/status HTTP/1.1\r\nHost: a\r\nContent-Type: application/json\r\n"
+                  b"Content-Length: 200\r\n\r\n{")
+        s.settimeout(0.1)
+        while time.time() - t0 < 6 and not got:
+            s.send(b" ")
+            try: got = s.recv(4096)
+            except socket.timeout: pass
+    except OSError: pass
+    s.close()
+    dt = time.time() - t0
+    check(status_of(got) == 408 and dt < 5, "a trickled body times out (%.2f s): %r" % (dt, got[:40]))
 
     # Idle connections (no request yet) never keep a request out: 64 of
     # them, then one that asks at once is served.

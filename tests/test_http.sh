@@ -28,6 +28,7 @@ check "http checks ran" test -s "$tmp/py.out"
 add_counts "$tmp/py.out"
 check "the refusal is logged" grep -q "http: .* refused" "$tmp/run.err"
 check "the timeout is logged" grep -q "request head timed out" "$tmp/run.err"
+check "the body's timeout is logged" grep -q "request body timed out" "$tmp/run.err"
 
 kill -TERM "$run_pid"
 wait "$run_pid"
