@@ -11,6 +11,7 @@
 #include "net/httpguard.h"
 #include "net/viewer.h"
 #include "net/ws.h"
+#include "src/proto/apireq.h"
 #include "src/proto/ctlproto.h"
 #include "src/proto/httpreq.h"
 #include "src/proto/wsproto.h"
@@ -293,62 +294,17 @@ static void refuse(hconn *c, net_http_guard_rate *rate, int status, const char *
 
 /* ---- the console's commands -------------------------------------------- */
 
-/* 1 when name can be a control command: 1 to 31 of [a-z_]. */
-static int command_name_ok(const char *name)
-{
-    size_t n = strspn(name, "abcdefghijklmnopqrstuvwxyz_");
-    return n > 0 && n < 32 && name[n] == '\0';
-}
-
-/* 1 when the request's media type is application/json (parameters such as
- * a charset allowed).  Asking for it means a cross-site page cannot send a
- * command without a CORS preflight, which this server never grants. */
-static int is_json(const char *ctype)
-{
-    if (!ctype || strncasecmp(ctype, "application/json", 16) != 0) return 0;
-    return ctype[16] == '\0' || ctype[16] == ';' || ctype[16] == ' ';
-}
-
-/* The control request for command name: the body's object (none: {}) with
- * "cmd" added.  NULL with why set when the body is not one. */
-static char *command_line(const hconn *c, const char *name, const char **why)
-{
-    cJSON *o = NULL;
-    const char *end = NULL;
-    if (c->body_len == 0) o = cJSON_CreateObject();
-    else o = cJSON_ParseWithLengthOpts(c->body, c->body_len, &end, 0);
-    for (const char *p = end; o && p && p < c->body + c->body_len; p++) {
-        if (*p != ' ' && *p != '\t' && *p != '\r' && *p != '\n') {
-            cJSON_Delete(o);
-            o = NULL;
-        }
-    }
-    *why = "the body must be one JSON object";
-    if (!cJSON_IsObject(o)) {
-        cJSON_Delete(o);
-        return NULL;
-    }
-    *why = "\"cmd\" is the path's: /api/NAME";
-    if (cJSON_GetObjectItemCaseSensitive(o, "cmd")) {
-        cJSON_Delete(o);
-        return NULL;
-    }
-    *why = "out of memory";
-    char *line = cJSON_AddStringToObject(o, "cmd", name) ? cJSON_PrintUnformatted(o) : NULL;
-    cJSON_Delete(o);
-    return line;
-}
-
 /* Runs command name through the control channel's dispatch, as a session
  * that is authenticated already (the HTTP checks stand in for "auth"), and
  * answers with its reply line. */
 static void run_command(hconn *c, const char *name)
 {
     net_http *h = server_of(&c->conn);
-    const char *why = NULL;
-    char *line = command_line(c, name, &why);
+    pnb_api_answer a;
+    char *line = pnb_api_command(name, pnb_httpreq_header(&c->req, "content-type"), c->body,
+                                 c->body_len, &a);
     if (!line) {
-        respond_json_error(c, 400, why, NULL);
+        respond_json_error(c, a.status, a.why, NULL);
         return;
     }
     pnb_ctl_session s;
@@ -402,15 +358,9 @@ static void serve_api(hconn *c)
     const pnb_httpreq *r = &c->req;
     const char *name = r->path + 5;
     int post = strcmp(r->method, "POST") == 0;
-    int get = strcmp(r->method, "GET") == 0 || strcmp(r->method, "HEAD") == 0;
-    if (!command_name_ok(name) || strcmp(name, "auth") == 0) {
-        respond_json_error(c, 404, "no such command", NULL);
-        return;
-    }
-    int readable = strcmp(name, "library") == 0;
-    if (!post && !(get && readable)) {
-        respond_json_error(c, 405, readable ? "use GET or POST" : "use POST",
-                           readable ? "Allow: GET, HEAD, POST\r\n" : "Allow: POST\r\n");
+    pnb_api_answer a;
+    if (pnb_api_route(r->method, name, &a) != 0) {
+        respond_json_error(c, a.status, a.why, a.allow);
         return;
     }
     if (post && !h->loopback) {
@@ -445,10 +395,6 @@ static void serve_api(hconn *c)
             net_conn_set_deadline(&c->conn, ms);
             return;
         }
-    }
-    if (post && c->body_len && !is_json(pnb_httpreq_header(r, "content-type"))) {
-        respond_json_error(c, 415, "the body must be application/json", NULL);
-        return;
     }
     run_command(c, name);
 }

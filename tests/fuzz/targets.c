@@ -723,11 +723,12 @@ int fuzz_model(const uint8_t *data, size_t size)
 #include "tests/fuzz/targets_ws.c"
 #include "tests/fuzz/targets_udp.c"
 #include "tests/fuzz/targets_lib.c"
+#include "tests/fuzz/targets_api.c"
 
 const fuzz_target fuzz_targets[] = {
     {"bvh", fuzz_bvh}, {"axis", fuzz_axis}, {"ctl", fuzz_ctl},
     {"http", fuzz_http}, {"model", fuzz_model}, {"ws", fuzz_ws},
     {"udp", fuzz_udp},
-    {"natsurl", fuzz_natsurl}, {"library", fuzz_library},
+    {"natsurl", fuzz_natsurl}, {"library", fuzz_library}, {"api", fuzz_api},
 };
 const size_t fuzz_target_count = PNB_ARRAY_LEN(fuzz_targets);

@@ -57,6 +57,13 @@ int fuzz_library(const uint8_t *data, size_t size);
  * decoder options as fuzz_axis's low 4 bits; bit 7 a 96-byte datagram. */
 int fuzz_udp(const uint8_t *data, size_t size);
 
+/* The console's /api/ step (src/proto/apireq.h).  Byte 0: bit 0 a control
+ * ops table with library and reload; byte 1: chunk seed of the head; the
+ * rest an HTTP request, its body the Content-Length bytes after the head.
+ * A line made for /api/NAME is one JSON object, the body's members then
+ * "cmd": NAME, framed by the control channel as one line and answered. */
+int fuzz_api(const uint8_t *data, size_t size);
+
 /* The table of targets, for the regression test and the mains. */
 typedef int (*fuzz_fn)(const uint8_t *data, size_t size);
 typedef struct fuzz_target {
