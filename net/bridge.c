@@ -30,6 +30,8 @@
 #define RING_MAX_RATE 120.0   /* the ring is sized for the fastest Axis rate */
 #define POLL_MS 25            /* how soon a recorder's write error or end is seen */
 #define MAX_CLOSING 4         /* recordings whose writer may still be finishing */
+#define RATE_WINDOW_NS 2000000000ull /* a recording's rate: the last 2 s of arrivals */
+#define RATE_WINDOW_FRAMES 256
 
 typedef struct avatar_info {
     int index;                /* the last index the wire gave */
@@ -257,6 +259,40 @@ static int path_is_safe(const char *p)
     return 1;
 }
 
+/* The rate of avatar id for a recording that starts now: its frames of the
+ * last RATE_WINDOW_NS in the ring, counted over their span (FrameIndex
+ * counting where the format has one; src/splice/recorder.h).  When they
+ * cannot tell (every frame read at once, on a loaded machine), the
+ * upstream's smoothed frame period stands in, so that a recording is never
+ * refused for it; *measured is then 0 (the sidecar says so). */
+static double record_rate(net_bridge *b, int id, const avatar_info *ai, double *measured)
+{
+    const pnb_ring_entry *last[RATE_WINDOW_FRAMES];
+    int64_t stamps[RATE_WINDOW_FRAMES];
+    uint32_t index[RATE_WINDOW_FRAMES];
+    int n = pnb_ring_last(b->ring, id, RATE_WINDOW_FRAMES, last);
+    int k = 0;
+    if (n > 0) {
+        uint64_t newest = last[n - 1]->arrival_ns;
+        for (int i = 0; i < n; i++) {
+            if (newest - last[i]->arrival_ns > RATE_WINDOW_NS) continue;
+            stamps[k] = (int64_t)last[i]->arrival_ns;
+            index[k++] = last[i]->frame_index;
+        }
+    }
+    int indexed = ai->format == PNB_AXIS_BINARY;
+    double rate = pnb_recorder_estimate_rate(stamps, indexed ? index : NULL, k, measured);
+    if (rate > 0) return rate;
+    double period = b->up ? net_upstream_period_ns(b->up) : 0;
+    double fps = period > 0 ? 1e9 / period : 60;
+    rate = pnb_recorder_snap_rate(fps);
+    net_bridge_log(b, PNB_LOG_WARN, "recording: %d frames in the last %.1f s cannot tell the "
+                   "stream's rate; using %g fps from the upstream's frame period", k,
+                   (double)RATE_WINDOW_NS * 1e-9, rate);
+    *measured = 0;
+    return rate;
+}
+
 int net_bridge_record_start(net_bridge *b, const char *path, const char *avatar, int force,
                             pnb_err *err)
 {
@@ -278,14 +314,8 @@ int net_bridge_record_start(net_bridge *b, const char *path, const char *avatar,
         if (id < 0) return pnb_err_set(err, "no frames from upstream yet");
     }
     const avatar_info *ai = &b->avatars[id];
-    const pnb_ring_entry *last[64];
-    int n = pnb_ring_last(b->ring, id, 64, last);
-    if (n < 8) return pnb_err_set(err, "too few frames yet to measure the rate");
-    int64_t stamps[64];
-    for (int i = 0; i < n; i++) stamps[i] = (int64_t)last[i]->arrival_ns;
     double measured = 0;
-    double rate = pnb_recorder_estimate_rate(stamps, n, &measured);
-    if (rate <= 0) return pnb_err_set(err, "cannot measure the stream's rate");
+    double rate = record_rate(b, id, ai, &measured);
 
     pnb_skeleton base, skel;
     if (pnb_skeleton_builtin(&base, PNB_SKEL_PN, PNB_LAYOUT_NODISP, err) != 0) return -1;

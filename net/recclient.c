@@ -91,6 +91,8 @@ typedef struct rec_client {
     /* Arrival times of the frames while the rate is measured. */
     int measuring;               /* 1: the header's rate is provisional */
     int64_t *arr_ns;             /* (narr) monotonic ns */
+    uint32_t *arr_idx;           /* (narr) their FrameIndex */
+    int arr_idx_ok;              /* every one of them had a FrameIndex */
     int narr, arr_cap;
 
     pnb_skeleton base, skel;
@@ -266,20 +268,29 @@ static void apply_rate(rec_client *c, double rate)
  * reached, since the frames must be counted at the true rate before
  * stopping; and when 0.5 s of stream (or ESTIMATE_MAX_FRAMES) is there,
  * which ends the measurement. */
-static void measure(rec_client *c, int64_t now, int ending)
+static void measure(rec_client *c, int64_t now, const pnb_axis_frame *f)
 {
+    int ending = f == NULL;
     int full = ending;
     if (!ending) {
         if (c->narr == c->arr_cap) {
             int ncap = c->arr_cap ? c->arr_cap * 2 : 256;
             int64_t *na = realloc(c->arr_ns, (size_t)ncap * sizeof *na);
-            if (na) {
-                c->arr_ns = na;
+            if (na) c->arr_ns = na;
+            uint32_t *ni = na ? realloc(c->arr_idx, (size_t)ncap * sizeof *ni) : NULL;
+            if (ni) {
+                c->arr_idx = ni;
                 c->arr_cap = ncap;
             }
         }
-        if (c->narr < c->arr_cap) c->arr_ns[c->narr++] = now;
-        else full = 1; /* out of memory: measure with what is there */
+        if (c->narr < c->arr_cap) {
+            if (c->narr == 0) c->arr_idx_ok = 1;
+            c->arr_idx_ok &= f->has_frame_index != 0;
+            c->arr_idx[c->narr] = f->frame_index;
+            c->arr_ns[c->narr++] = now;
+        } else {
+            full = 1; /* out of memory: measure with what is there */
+        }
     }
     int n = c->narr;
     long long frames = pnb_recorder_get_stats(c->rec)->frames;
@@ -287,7 +298,8 @@ static void measure(rec_client *c, int64_t now, int ending)
     int due = c->target_frames && frames >= c->target_frames;
     int early = n >= 2 && (n & (n - 1)) == 0;
     if (!full && !due && !early) return;
-    double measured = 0, est = pnb_recorder_estimate_rate(c->arr_ns, n, &measured);
+    double measured = 0, est = pnb_recorder_estimate_rate(c->arr_ns, c->arr_idx_ok ? c->arr_idx : NULL, n,
+                                                           &measured);
     if (!full && !due) {
         if (is_standard_rate(est)) apply_rate(c, est);
         return;
@@ -306,7 +318,9 @@ static void measure(rec_client *c, int64_t now, int ending)
     else
         logf_(c, 0, "too few frames to measure the rate; writing %g fps", c->rate);
     free(c->arr_ns);
+    free(c->arr_idx);
     c->arr_ns = NULL;
+    c->arr_idx = NULL;
     c->narr = c->arr_cap = 0;
 }
 
@@ -421,7 +435,7 @@ static int on_frame(void *user, const pnb_axis_frame *f)
         stop(c, 1);
         return 1;
     }
-    if (c->measuring) measure(c, now, 0);
+    if (c->measuring) measure(c, now, f);
     if (!c->measuring && c->target_frames &&
         pnb_recorder_get_stats(c->rec)->frames >= c->target_frames) {
         stop(c, 0);
@@ -656,7 +670,7 @@ static void finish(rec_client *c)
     pnb_err err = {0};
     /* Stopped within the first 0.5 s: the rate from the frames there are
      * (not after a failure, which may be the recorder's own). */
-    if (c->rec && c->measuring && !c->failed) measure(c, 0, 1);
+    if (c->rec && c->measuring && !c->failed) measure(c, 0, NULL);
     if (c->rec) {
         pnb_recorder_note(c->rec, "frames_other_avatars", (double)c->other_avatar, NULL);
         pnb_recorder_note(c->rec, "frames_other_layout", (double)c->wrong_layout, NULL);
@@ -722,6 +736,7 @@ static void client_free(rec_client *c)
     pnb_axis_decoder_destroy(c->dec);
     pnb_skeleton_free(&c->skel);
     free(c->arr_ns);
+    free(c->arr_idx);
     free(c);
 }
 

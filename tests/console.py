@@ -436,26 +436,20 @@ def cmd_browser(profile, http, text, play, outdir):
         return js("window.pnbConsole.replies[%d]" % n) if ok else None
     rep = key_r()
     check(rep is not None and rep["name"] == "record", "R sent the record command: %r" % rep)
-    recorded = False
-    if rep and not rep["reply"]["ok"] and "cannot measure the stream's rate" in rep["reply"]["error"]:
-        # The bridge's own refusal when its loop read the frames in bunches
-        # (a loaded machine): the key did its part; the recording is not
-        # the console's to check then.
-        print("SKIP (part): the bridge could not measure the rate to record: %r" % rep["reply"],
-              file=sys.stderr)
-    else:
-        # /status names the file with record_dir before it.
-        check(wait_for("/^recording .*console-take\\.bvh/.test(document.getElementById('rec-state').textContent)"),
-              "R started recording: %r" % js("document.getElementById('console-msg').textContent"))
-        r, body = http_get(http, "/status")
-        rec = json.loads(body)["recording"]
-        check(rec is not None and rec["path"].endswith("console-take.bvh") and rec["avatar"] == "Alpha",
-              "the bridge records Alpha: %r" % rec)
-        time.sleep(1)
-        rep = key_r()
-        check(wait_for("document.getElementById('rec-state').textContent === 'not recording'"), "R stopped it")
-        check(rep is not None and rep["reply"].get("frames", 0) > 60, "the stop's reply counts the frames: %r" % rep)
-        recorded = True
+    # The bridge measures the rate from bunched arrivals too (a loaded
+    # machine), so the recording always starts.
+    # /status names the file with record_dir before it.
+    check(wait_for("/^recording .*console-take\\.bvh/.test(document.getElementById('rec-state').textContent)"),
+          "R started recording: %r" % js("document.getElementById('console-msg').textContent"))
+    r, body = http_get(http, "/status")
+    rec = json.loads(body)["recording"]
+    check(rec is not None and rec["path"].endswith("console-take.bvh") and rec["avatar"] == "Alpha",
+          "the bridge records Alpha: %r" % rec)
+    time.sleep(1)
+    rep = key_r()
+    check(wait_for("document.getElementById('rec-state').textContent === 'not recording'"), "R stopped it")
+    check(rep is not None and rep["reply"].get("frames", 0) > 60, "the stop's reply counts the frames: %r" % rep)
+    recorded = True
     open(outdir + "/recorded", "w").write("1" if recorded else "0")
     # Layout: nothing of the panel is cut off sideways at 1024x768.
     over = js("[...document.querySelectorAll('#panel *')].filter(e => e.getBoundingClientRect().right > 1024.5).length")

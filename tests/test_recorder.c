@@ -664,15 +664,59 @@ static void test_rate_estimate(void)
         for (int k = 1; k < 200; k++)
             if (t[k] <= t[k - 1]) t[k] = t[k - 1] + 1;
         double measured;
-        CHECK_NEAR(pnb_recorder_estimate_rate(t, 200, &measured), rates[i], 0);
+        CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 200, &measured), rates[i], 0);
         CHECK_NEAR(measured, rates[i], rates[i] * 0.05);
     }
     for (int k = 0; k < 50; k++) t[k] = k * (int64_t)(1e9 / 47.0);
-    CHECK_NEAR(pnb_recorder_estimate_rate(t, 50, NULL), 47.0, 1e-4);
-    CHECK_NEAR(pnb_recorder_estimate_rate(t, 1, NULL), 0, 0);
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 50, NULL), 47.0, 1e-4);
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 1, NULL), 0, 0);
     /* A long gap among the intervals does not move the median. */
     for (int k = 0; k < 60; k++) t[k] = k * 8333333LL + (k >= 30 ? 2000000000LL : 0);
-    CHECK_NEAR(pnb_recorder_estimate_rate(t, 60, NULL), 120, 0);
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 60, NULL), 120, 0);
+
+    /* Bunched arrivals, as a loaded loop reads them, each bunch when its
+     * last frame was sent: 120 fps in threes with one stamp each (the
+     * median interval was 0: no rate), and in pairs 50 us apart after a
+     * lone first frame (the median was 16.7 ms: 60).  The newest bunch is
+     * cut short, as a window may end inside one. */
+    const int64_t p120 = 8333333;
+    for (int k = 0; k < 64; k++) t[k] = ((k / 3) * 3 + 2) * p120;
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 64, NULL), 120, 0);
+    for (int k = 0; k < 64; k++) t[k] = (k + 1) / 2 * 2 * p120 + (k % 2 == 0) * 50000;
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 64, NULL), 120, 0);
+    /* Every 5th frame held back and sent with the next (tests/soak/jitter.py). */
+    for (int k = 0; k < 64; k++) t[k] = k % 5 == 4 ? (k + 1) * p120 : k * p120 + (k % 5 == 0) * 1000;
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 64, NULL), 120, 0);
+    /* Every frame read at once: nothing to tell, 0. */
+    for (int k = 0; k < 64; k++) t[k] = 5000;
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 64, NULL), 0, 0);
+
+    /* FrameIndex counts what upstream sent: 100 fps with every 4th frame
+     * lost on the way reads 75 by arrivals, 100 by index. */
+    uint32_t idx[64];
+    for (int k = 0, f = 0; k < 64; k++, f++) {
+        if (f % 4 == 3) f++;
+        idx[k] = 4000000000u + (uint32_t)f; /* wraps past 2^32 on the way */
+        t[k] = f * 10000000LL;
+    }
+    double m = 0;
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, idx, 64, &m), 100, 0);
+    CHECK_NEAR(m, 100, 1e-6);
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 64, &m), 75, 1.0);
+    /* An index that jumps back (a loop of the take) is not a count. */
+    idx[30] = 7;
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, idx, 64, NULL), 75, 1.0);
+
+    /* A few early frames are not snapped: 24 fps with the 5th frame read
+     * 8 ms early (25.2 by the span) would be 25. */
+    for (int k = 0; k < 5; k++) t[k] = k * 41666667LL - (k == 4) * 8000000LL;
+    double early = pnb_recorder_estimate_rate(t, NULL, 5, &m);
+    CHECK_MSG(early != 25 && early == m, "5 early frames of 24 fps: %g (measured %g)", early, m);
+    /* Snapping only when close: 117 fps over 1.7 s stays 117. */
+    for (int k = 0; k < 200; k++) t[k] = k * (int64_t)(1e9 / 117.0);
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 200, NULL), 117, 1e-3);
+    CHECK_NEAR(pnb_recorder_snap_rate(119.0), 120, 0);
+    CHECK_NEAR(pnb_recorder_snap_rate(116.0), 116, 0);
 }
 
 static void test_skeleton_layouts(void)

@@ -1092,40 +1092,80 @@ int pnb_recorder_skeleton(pnb_skeleton *out, const pnb_skeleton *base, int with_
     return 0;
 }
 
-static int cmp_i64(const void *a, const void *b)
+/* Arrivals further apart than this are a gap in the stream (the splicer's
+ * own threshold): the estimate starts after the last one. */
+#define RATE_GAP_NS 100000000LL
+/* Arrivals closer than this were read together (one bunch). */
+#define RATE_BUNCH_NS 1000000LL
+/* How late an "on time" arrival may still be on a loaded machine, which
+ * bounds the error of a window: a standard rate is taken only when no
+ * other is as near within that error. */
+#define RATE_LATE_NS 10000000.0
+#define RATE_SNAP 0.015
+
+static const int std_rates[] = {24, 25, 30, 50, 60, 90, 100, 120};
+
+/* 1 when frame_index steps forward by 1 to 8 at each frame of [s, e]: the
+ * upstream's own count, which also counts frames it sent that never came. */
+static int index_counts(const uint32_t *frame_index, int s, int e)
 {
-    int64_t x = *(const int64_t *)a, y = *(const int64_t *)b;
-    return (x > y) - (x < y);
+    if (!frame_index) return 0;
+    for (int i = s + 1; i <= e; i++) {
+        uint32_t step = frame_index[i] - frame_index[i - 1];
+        if (step < 1 || step > 8) return 0;
+    }
+    return 1;
 }
 
-double pnb_recorder_estimate_rate(const int64_t *arrival_ns, int n, double *measured)
+double pnb_recorder_snap_rate(double fps)
 {
-    static const int rates[] = {24, 25, 30, 50, 60, 90, 100, 120};
-    if (measured) *measured = 0;
-    if (n < 2) return 0;
-    int64_t *d = malloc((size_t)(n - 1) * sizeof *d);
-    if (!d) return 0;
-    for (int i = 0; i + 1 < n; i++) d[i] = arrival_ns[i + 1] - arrival_ns[i];
-    qsort(d, (size_t)(n - 1), sizeof *d, cmp_i64);
-    int m = n - 1;
-    double med = m % 2 ? (double)d[m / 2] : 0.5 * ((double)d[m / 2 - 1] + (double)d[m / 2]);
-    free(d);
-    /* The median interval: TCP bursts move single intervals a lot but the
-     * median little.  (The mean over the window and the slope between the
-     * least-late frames were both tried: a re-chunking proxy that queues at
-     * the start skews them by 2-4 %, the median by about 2 %.) */
-    double period = med;
-    if (!(period > 0)) return 0;
-    double fps = 1e9 / period, best = 0, best_err = 0.03;
-    if (measured) *measured = fps;
-    /* 3%, the nearest standard rate winning: 24 and 25 are 4% apart, and
-     * a median taken over half a second of bursty TCP can be 2% off. */
-    for (size_t i = 0; i < PNB_ARRAY_LEN(rates); i++) {
-        double e = fabs(fps / rates[i] - 1.0);
-        if (e <= best_err) {
-            best = rates[i];
-            best_err = e;
+    double best = 0, best_err = RATE_SNAP;
+    for (size_t i = 0; i < PNB_ARRAY_LEN(std_rates); i++) {
+        double err = fabs(fps / std_rates[i] - 1.0);
+        if (err <= best_err) {
+            best = std_rates[i];
+            best_err = err;
         }
     }
     return best > 0 ? best : fps;
+}
+
+/* How many standard rates lie within tol of fps. */
+static int rates_near(double fps, double tol)
+{
+    int n = 0;
+    for (size_t i = 0; i < PNB_ARRAY_LEN(std_rates); i++) n += fabs(fps / std_rates[i] - 1.0) <= tol;
+    return n;
+}
+
+double pnb_recorder_estimate_rate(const int64_t *arrival_ns, const uint32_t *frame_index, int n,
+                                  double *measured)
+{
+    if (measured) *measured = 0;
+    if (n < 2) return 0;
+    /* Frames counted over elapsed time, from the last gap on.  Bunched
+     * arrivals move single intervals anywhere (a median of them can be 0),
+     * but a count over a span only by the lateness of its two ends.  The
+     * last frame of a bunch is the one that was on time (those before it
+     * waited for it), so the span runs from the end of the first bunch to
+     * the end of the newest one known whole (one that a later arrival
+     * follows), or to the newest frame when there is none. */
+    int s = 0;
+    for (int i = 1; i < n; i++)
+        if (arrival_ns[i] - arrival_ns[i - 1] > RATE_GAP_NS) s = i;
+    while (s + 1 < n && arrival_ns[s + 1] - arrival_ns[s] < RATE_BUNCH_NS) s++;
+    int e = n - 2;
+    while (e > s && arrival_ns[e + 1] - arrival_ns[e] < RATE_BUNCH_NS) e--;
+    if (e <= s) e = n - 1;
+    double span = (double)(arrival_ns[e] - arrival_ns[s]);
+    if (e <= s || !(span > 0)) return 0;
+    double frames = index_counts(frame_index, s, e) ? (double)(frame_index[e] - frame_index[s])
+                                                    : (double)(e - s);
+    double fps = frames * 1e9 / span;
+    if (measured) *measured = fps;
+    /* The nearest standard rate, only when close, and only when the span
+     * tells it from every other one despite the lateness its ends may have
+     * (a few early frames could say anything: 24 and 25 are 4 % apart). */
+    if (rates_near(fps, RATE_SNAP + RATE_LATE_NS / span) > 1) return fps;
+    return pnb_recorder_snap_rate(fps);
 }

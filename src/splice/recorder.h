@@ -249,13 +249,25 @@ int pnb_recorder_close(pnb_recorder *r, pnb_err *err);
 int pnb_recorder_skeleton(pnb_skeleton *out, const pnb_skeleton *base, int with_disp,
                           pnb_err *err);
 
-/* The true rate of a stream from its frames' arrival times (n monotonic
- * nanosecond stamps, n >= 2, increasing): the median interval, snapped to
- * the nearest standard rate within 3% (24, 25, 30, 50, 60, 90, 100, 120;
- * the rates pnb_true_rate recognises), else 1 / median.  *measured (may be
- * NULL) gets 1 / median.  Returns 0 when n < 2 or the median is not
- * positive. */
-double pnb_recorder_estimate_rate(const int64_t *arrival_ns, int n, double *measured);
+/* The true rate of a stream from its frames' arrival times (n nanosecond
+ * stamps, not decreasing) and, when frame_index is not NULL, their
+ * FrameIndex: the frames counted over the elapsed time, from the newest
+ * gap over 100 ms on, the span starting at the end of its first bunch
+ * (arrivals under 1 ms apart) and ending at the end of the newest bunch
+ * that a later arrival follows (else at the newest frame); counted by
+ * FrameIndex where it steps on by 1 to 8 at every frame (frames upstream
+ * sent that never came count too), else one per stamp.  Snapped to the
+ * nearest standard rate within 1.5 % (24, 25, 30, 50, 60, 90, 100, 120;
+ * the rates pnb_true_rate recognises) when no other standard rate is
+ * within 1.5 % plus the error 10 ms of lateness at the span's ends would
+ * make (a span of 64 frames at 120 fps snaps, 5 frames at 24 fps do not);
+ * else the count as it is.  *measured (may be NULL) gets the count before
+ * snapping.  Returns 0 when n < 2 or the span is empty (every frame read
+ * at once): the caller then falls back on what it knows. */
+double pnb_recorder_estimate_rate(const int64_t *arrival_ns, const uint32_t *frame_index, int n,
+                                  double *measured);
+/* fps snapped to the nearest standard rate within 1.5 %, else fps. */
+double pnb_recorder_snap_rate(double fps);
 
 /* The sidecar path for a BVH path: "X.bvh" -> "X.json", else path + ".json";
  * into buf of cap bytes.  Returns 0 or -1 when it does not fit. */
