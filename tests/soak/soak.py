@@ -13,6 +13,12 @@ with the shipped model and kata library, and for DURATION seconds:
   tsuki, sune-uchi in turn), a control `status` every second and a
   `clients` every 5 s on the same connection;
 - HTTP /status every second and /metrics every 5 s;
+- a control flood every 20 s: FLOOD_LINES `status` lines in one write on a
+  connection of its own, every reply read (issue 23: the control channel
+  must not hold the frame path);
+- a slowloris all along: 200 HTTP sockets (180 from 127.0.0.2, 20 from the
+  pollers' own 127.0.0.1) sending a request head a byte a second, each
+  opened again when the bridge closes it;
 - the upstream (play) is killed (SIGKILL) every 30 s and restarted 1 s
   later on the same port;
 - the bridge's VmRSS is sampled every 10 s, and its process watched.
@@ -23,7 +29,8 @@ RSS grows by less than 1 MiB from the sample at 1 min to the last one; no
 steady client loses a frame (a FrameIndex step other than +1) outside an
 upstream gap (from 0.5 s before a kill to 5 s after the restart), none is
 disconnected, and each gets 114 to 126 fps in every 10 s window clear of
-the gaps (one output frame per input frame, DESIGN §6).  Also reported:
+the gaps (one output frame per input frame, DESIGN §6); every flood is
+answered in full and every HTTP poll served.  Also reported:
 cues accepted and refused (with the first refusal), the avatar rate the
 bridge measures (/status), churn, drops, polls.  Writes OUT/summary.json.
 
@@ -36,6 +43,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import driver  # tests/driver.py
 
 SEGMENTS = ["men-uchi", "kote-uchi", "do-uchi", "tsuki", "sune-uchi"]
+FLOOD_LINES = 4000
+FLOOD_EVERY = 20.0
+SLOW_SOCKETS = 200
 
 
 class Soak:
@@ -51,6 +61,8 @@ class Soak:
         self.cues = {"sent": 0, "ok": 0, "refused": {}}
         self.ctl_polls = {"ok": 0, "fail": 0, "reconnects": 0}
         self.http_polls = {"ok": 0, "fail": 0}
+        self.floods = {"sent": 0, "lines": 0, "answered": 0, "fail": 0, "slowest_s": 0.0}
+        self.slowloris = {"sockets": 0, "reopened": 0}
         self.churn = {"connects": 0, "connect_fail": 0, "closed_by_us": 0, "rst": 0,
                       "closed_by_server": 0, "bytes": 0}
         self.steady = []
@@ -201,6 +213,43 @@ class Soak:
             except (OSError, ValueError):
                 self.http_polls["fail"] += 1
 
+    def flood_loop(self):
+        """FLOOD_LINES status lines in one go, every FLOOD_EVERY s, on a
+        connection of their own; the replies are counted, not parsed."""
+        line = b'{"cmd":"status"}\n'
+        while not self.stop.wait(FLOOD_EVERY):
+            t0 = time.time()
+            try:
+                s = driver.connect(self.ctl)
+                s.settimeout(10.0)
+                s.sendall(line * FLOOD_LINES)
+                got = 0
+                while got < FLOOD_LINES:
+                    chunk = s.recv(1 << 20)
+                    if not chunk:
+                        break
+                    got += chunk.count(b"\n")
+                s.close()
+                self.floods["sent"] += 1
+                self.floods["lines"] += FLOOD_LINES
+                self.floods["answered"] += got
+                self.floods["slowest_s"] = max(self.floods["slowest_s"],
+                                               round(time.time() - t0, 2))
+            except OSError:
+                self.floods["fail"] += 1
+
+    def slowloris_loop(self):
+        """SLOW_SOCKETS HTTP sockets dripping a request head, all along."""
+        head = b"GET /status HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: " + b"a" * 400
+        n_own = SLOW_SOCKETS // 10
+        holders = [driver.Holders("127.0.0.2", self.http, SLOW_SOCKETS - n_own, head, 1.0),
+                   driver.Holders("127.0.0.1", self.http, n_own, head, 1.0)]
+        self.stop.wait()
+        for h in holders:
+            h.stop()
+        self.slowloris = {"sockets": SLOW_SOCKETS,
+                          "reopened": sum(h.reopened for h in holders) - SLOW_SOCKETS}
+
     def steady_loop(self, st):
         """One client on the binary listener, reading everything."""
         while not self.stop.is_set():
@@ -326,7 +375,7 @@ class Soak:
         self.start()
         threads = [threading.Thread(target=f, daemon=True) for f in
                    (self.upstream_loop, self.monitor_loop, self.control_loop, self.http_loop,
-                    self.churn_loop)]
+                    self.churn_loop, self.flood_loop, self.slowloris_loop)]
         for i in range(3):
             st = {"id": i, "frames": 0, "steps": [], "last": {}, "disconnects": [], "bad": 0,
                   "per_s": {}}
@@ -405,10 +454,15 @@ class Soak:
             "cues": self.cues, "first_cue_refusal": self.first_refusal,
             "avatar_rates": self.rates[:20],
             "control": self.ctl_polls, "http": self.http_polls,
+            "control_floods": self.floods, "slowloris": self.slowloris,
             "churn": self.churn, "steady": steady,
         }
         # One output frame per input frame (DESIGN §6): 120 fps, +-5%.
+        # The floods answered in full, and every HTTP poll served beside the
+        # slowloris.
         ok = (self.crash is None and rc == 0 and growth is not None and growth < 1024 and
+              self.http_polls["fail"] == 0 and self.floods["fail"] == 0 and
+              self.floods["answered"] == self.floods["lines"] and
               all(s["frames_lost_outside_gaps"] == 0 and s["index_steps_outside_gaps"] == 0 and
                   not s["disconnects"] and s["frames"] > 0 and s["bad_headers"] == 0 and
                   s["fps_10s_min"] is not None and 114 <= s["fps_10s_min"] and
