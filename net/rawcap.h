@@ -18,8 +18,9 @@
  * kept.  One record is one read from the socket; its bytes may hold part of
  * a frame, one frame or several, exactly as TCP delivered them.
  *
- * Pure stdio, no libuv: the recorder writes through it from the loop thread
- * (writes are buffered; call net_rawcap_flush to push them to the kernel).
+ * Pure stdio and POSIX threads, no libuv: `pnbridge record --raw` writes
+ * through net_rawcap_async (below), whose thread does the stdio, so the
+ * loop never waits for the disk.
  */
 #ifndef NET_RAWCAP_H
 #define NET_RAWCAP_H
@@ -54,6 +55,35 @@ int net_rawcap_writer_flush(net_rawcap_writer *w, pnb_err *err);
 /* Flushes and closes the file; w is zeroed.  Safe on a zeroed writer.
  * Returns -1 (err) if the final flush or close failed. */
 int net_rawcap_writer_close(net_rawcap_writer *w, pnb_err *err);
+
+/* The writer on a thread of its own, so that a slow disk never stalls the
+ * loop that reads the stream: append copies the record into a queue of at
+ * most queue_bytes (header included) and returns; the thread writes what
+ * is queued and pushes it to the kernel (fflush) at least every 50 ms.
+ * When the disk falls behind and the queue is full, a record is dropped,
+ * not waited for, and counted (the capture then no longer replays
+ * exactly; the caller says so).  Test knob: PNB_RAW_TEST_DELAY_MS in the
+ * environment makes each fflush that long, as a slow disk would.  One
+ * caller thread (the loop); the thread is the writer's only other user. */
+typedef struct net_rawcap_async net_rawcap_async;
+
+/* Takes the open writer w (zeroed here; the thread owns the file from now
+ * on) and starts the thread.  On failure w is closed and err set. */
+int net_rawcap_async_start(net_rawcap_async **out, net_rawcap_writer *w, size_t queue_bytes,
+                           pnb_err *err);
+/* Queues one record, as net_rawcap_writer_append takes it (data copied).
+ * Returns 0; 1 when the queue is full (dropped and counted); -1 with err
+ * for a bad length, or once the thread met a write error (its message). */
+int net_rawcap_async_append(net_rawcap_async *a, uint64_t t_ns, const void *data, size_t len,
+                            pnb_err *err);
+/* -1 with the first write error once the thread met one, else 0. */
+int net_rawcap_async_poll(net_rawcap_async *a, pnb_err *err);
+/* Records dropped so far for a full queue. */
+uint64_t net_rawcap_async_dropped(net_rawcap_async *a);
+/* Writes what is queued, closes the file, joins the thread and frees a
+ * (NULL: nothing).  Blocks for the disk: for the end of a run.  Returns 0,
+ * or -1 with the first error. */
+int net_rawcap_async_close(net_rawcap_async *a, pnb_err *err);
 
 typedef struct net_rawcap_reader {
     FILE *f;              /* owned */

@@ -53,6 +53,7 @@
 #define BACKOFF_MIN_MS 100
 #define BACKOFF_MAX_MS 2000
 #define STALL_MIN_NS 250000000LL   /* silence shorter than this is jitter, not a gap */
+#define RAW_QUEUE_BYTES (64u << 20) /* --raw: what a slow disk may fall behind by */
 
 typedef struct rec_client {
     uv_loop_t *loop;
@@ -75,7 +76,8 @@ typedef struct rec_client {
     pnb_axis_decoder *dec;
     net_undec_watch watch;       /* the run's bytes until a frame */
     int undec_warned;            /* the undecodable warning was given */
-    net_rawcap_writer raw;
+    net_rawcap_async *raw;       /* the --raw capture's writer thread, or NULL */
+    int raw_drop_warned;
     uint64_t raw_t0;
 
     /* The stream, from its first accepted frame. */
@@ -517,13 +519,17 @@ static void take_bytes(rec_client *c, const char *data, size_t n)
     if (c->stopping) return;
     pnb_err err = {0};
     net_undec_bytes(&c->watch, data, n, uv_hrtime());
-    if (c->raw.f) {
+    if (c->raw) {
         uint64_t t = uv_hrtime() - c->raw_t0;
-        if (net_rawcap_writer_append(&c->raw, t, data, n, &err) != 0) {
+        int rc = net_rawcap_async_append(c->raw, t, data, n, &err);
+        if (rc < 0) {
             logf_(c, 1, "%s: %s", c->o.raw_path, err.msg);
             stop(c, 1);
             return;
         }
+        if (rc == 1 && c->raw_drop_warned++ == 0)
+            logf_(c, 1, "%s: the disk falls behind; reads are left out of the raw capture "
+                  "(it will not replay exactly)", c->o.raw_path);
     }
     if (pnb_axis_decoder_push(c->dec, data, n, on_frame, c, &err) < 0) {
         logf_(c, 1, "%s", err.msg);
@@ -644,7 +650,7 @@ static void tick_cb(uv_timer_t *t)
         stop(c, 1);
         return;
     }
-    if (c->raw.f && net_rawcap_writer_flush(&c->raw, &err) != 0) {
+    if (c->raw && net_rawcap_async_poll(c->raw, &err) != 0) {
         logf_(c, 1, "%s: %s", c->o.raw_path, err.msg);
         stop(c, 1);
         return;
@@ -706,9 +712,17 @@ static void finish(rec_client *c)
         logf_(c, 1, "no frames arrived from %s; %s not written", c->o.upstream, c->o.out_path);
         c->failed = 1;
     }
-    if (c->raw.f && net_rawcap_writer_close(&c->raw, &err) != 0) {
-        logf_(c, 1, "%s: %s", c->o.raw_path, err.msg);
-        c->failed = 1;
+    if (c->raw) {
+        uint64_t dropped = net_rawcap_async_dropped(c->raw);
+        if (dropped)
+            logf_(c, 1, "%s: %llu reads left out (the disk was behind)", c->o.raw_path,
+                  (unsigned long long)dropped);
+        int rc = net_rawcap_async_close(c->raw, &err);
+        c->raw = NULL;
+        if (rc != 0) {
+            logf_(c, 1, "%s: %s", c->o.raw_path, err.msg);
+            c->failed = 1;
+        }
     }
 }
 
@@ -733,6 +747,8 @@ static void stop(rec_client *c, int failed)
 
 static void client_free(rec_client *c)
 {
+    pnb_err ignored = {0};
+    net_rawcap_async_close(c->raw, &ignored); /* a run that never got to finish() */
     pnb_axis_decoder_destroy(c->dec);
     pnb_skeleton_free(&c->skel);
     free(c->arr_ns);
@@ -748,7 +764,10 @@ int net_record(const net_rec_opts *o, pnb_err *err)
     c->backoff_ms = BACKOFF_MIN_MS;
     pnb_axis_decoder_opts dopts = {.on_invalid = on_invalid, .invalid_user = c};
     c->dec = pnb_axis_decoder_create(&dopts, err);
-    if (!c->dec || (o->raw_path && net_rawcap_writer_open(&c->raw, o->raw_path, err) != 0)) {
+    net_rawcap_writer rw;
+    if (!c->dec || (o->raw_path && (net_rawcap_writer_open(&rw, o->raw_path, err) != 0 ||
+                                    net_rawcap_async_start(&c->raw, &rw, RAW_QUEUE_BYTES,
+                                                           err) != 0))) {
         client_free(c);
         return -1;
     }

@@ -231,6 +231,48 @@ static void test_reference_raw_force(void)
     pnb_motion_free(&rec);
 }
 
+/* --raw on a slow disk (PNB_RAW_TEST_DELAY_MS: each push to the kernel
+ * takes 300 ms) never holds the loop that reads the stream: the recording
+ * is the take, frame for frame, with no stall listed in its sidecar (each
+ * push on the loop was a 300 ms silence), and the capture holds every
+ * frame. */
+static void test_raw_slow_disk(void)
+{
+    const char *syn = ru_path("synthetic-rawslow.bvh");
+    CHECK_INT(ru_write_synthetic(syn, PNB_LAYOUT_NODISP, 120, 360, 6), 0);
+    const char *raw = ru_path("rawslow.raw");
+    const char *play_extra[] = {"--format", "binary", NULL};
+    const char *rec_extra[] = {"--force", "--raw", raw, "--quiet", NULL};
+    setenv("PNB_RAW_TEST_DELAY_MS", "300", 1);
+    roundtrip("rawslow", syn, play_extra, rec_extra, -1);
+    unsetenv("PNB_RAW_TEST_DELAY_MS");
+    char *side = tu_slurp(ru_path("rawslow.json"), NULL);
+    cJSON *j = side ? cJSON_Parse(side) : NULL;
+    free(side);
+    int gaps = cJSON_GetArraySize(cJSON_GetObjectItem(j, "gaps"));
+    printf("rawslow: %d gaps in the sidecar\n", gaps);
+    CHECK_MSG(j != NULL && gaps == 0, "rawslow: %d gaps in the sidecar (want none)", gaps);
+    cJSON_Delete(j);
+
+    net_rawcap_reader rd;
+    pnb_err err = {0};
+    pnb_axis_decoder *dec = pnb_axis_decoder_create(NULL, &err);
+    int frames = 0;
+    if (dec && net_rawcap_reader_open(&rd, raw, &err) == 0) {
+        uint64_t t;
+        const uint8_t *data;
+        size_t len;
+        while (net_rawcap_reader_next(&rd, &t, &data, &len, &err) == 1) {
+            pnb_axis_decoder_feed(dec, data, len, &err);
+            pnb_axis_frame fr;
+            while (pnb_axis_decoder_next(dec, &fr) == 1) frames++;
+        }
+        net_rawcap_reader_close(&rd);
+    }
+    pnb_axis_decoder_destroy(dec);
+    CHECK_MSG(frames >= 360, "rawslow: the capture holds %d frames (want 360)", frames);
+}
+
 /* Two avatars on one stream: --avatar picks one by name. */
 static void test_avatar(void)
 {
@@ -474,6 +516,7 @@ int main(void)
     test_usage();
     test_roundtrips();
     test_reference_raw_force();
+    test_raw_slow_disk();
     test_avatar();
     test_reconnect();
     test_disk_full();
