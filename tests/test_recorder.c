@@ -712,10 +712,10 @@ static void test_rate_estimate(void)
     for (int k = 0; k < 5; k++) t[k] = k * 41666667LL - (k == 4) * 8000000LL;
     double early = pnb_recorder_estimate_rate(t, NULL, 5, &m);
     CHECK_MSG(early != 25 && early == m, "5 early frames of 24 fps: %g (measured %g)", early, m);
-    /* Snapping only when close: 117 fps over 1.7 s stays 117. */
-    for (int k = 0; k < 200; k++) t[k] = k * (int64_t)(1e9 / 117.0);
-    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 200, NULL), 117, 1e-3);
-    CHECK_NEAR(pnb_recorder_snap_rate(119.0), 120, 0);
+    /* Snapping only when close: 115 fps over 1.7 s stays 115. */
+    for (int k = 0; k < 200; k++) t[k] = k * (int64_t)(1e9 / 115.0);
+    CHECK_NEAR(pnb_recorder_estimate_rate(t, NULL, 200, NULL), 115, 1e-3);
+    CHECK_NEAR(pnb_recorder_snap_rate(117.0), 120, 0);
     CHECK_NEAR(pnb_recorder_snap_rate(116.0), 116, 0);
 }
 

@@ -412,6 +412,7 @@ static long env_knob(const char *name)
 }
 
 static void *writer_main(void *arg);
+static void sleep_ns(int64_t ns);
 
 /* The whole header as one block, so that it goes out in one write. */
 static char *build_header(const pnb_recorder *r, const pnb_skeleton *skel, size_t *len,
@@ -449,6 +450,9 @@ int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *
                       const pnb_recorder_opts *opts, pnb_err *err)
 {
     *out = NULL;
+    /* Test knob: an open as slow as a busy disk makes it. */
+    long open_delay_ms = env_knob("PNB_REC_TEST_OPEN_DELAY_MS");
+    if (open_delay_ms) sleep_ns((int64_t)open_delay_ms * 1000000);
     if (!(opts->rate > 0) || !isfinite(opts->rate))
         return pnb_err_set(err, "%s: bad rate %g", path, opts->rate);
     if (skel->nchannels <= 0) return pnb_err_set(err, "%s: skeleton has no channels", path);
@@ -1101,7 +1105,7 @@ int pnb_recorder_skeleton(pnb_skeleton *out, const pnb_skeleton *base, int with_
  * bounds the error of a window: a standard rate is taken only when no
  * other is as near within that error. */
 #define RATE_LATE_NS 10000000.0
-#define RATE_SNAP 0.015
+#define RATE_SNAP 0.03
 
 static const int std_rates[] = {24, 25, 30, 50, 60, 90, 100, 120};
 

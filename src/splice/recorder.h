@@ -38,9 +38,9 @@
  * is dropped, not waited for: it is counted (frames_dropped) and the run
  * of dropped frames is listed in the sidecar as a gap of kind "dropped"
  * with its times and frame count.  The opening (the file, its header and
- * the first sidecar) is the one exception: it is done by the caller, so
- * that a refusal (the file exists, a planted link, a full disk) is its
- * answer.  pnb_recorder_close and pnb_recorder_flush wait for the thread;
+ * the first sidecar) is the one exception: it is done by the caller's call
+ * of pnb_recorder_open, so that a refusal (the file exists, a planted link,
+ * a full disk) is its answer.  pnb_recorder_close and pnb_recorder_flush wait for the thread;
  * pnb_recorder_finish and pnb_recorder_finished end a recording without
  * waiting.  Every function below is for one caller thread (the loop).
  *
@@ -162,7 +162,10 @@ typedef struct pnb_recorder pnb_recorder;
  * with no symlink followed, at any component (src/base/fsbeneath.h);
  * messages name beneath/path.  Without it path is taken as given.  Either
  * way only regular files are written, and a FIFO or device under one of
- * the names is refused without blocking. */
+ * the names is refused without blocking.  It meets the disk (open, header,
+ * sidecar): a caller that must not wait for it runs it on another thread
+ * (net/bridge.c does).  Test knob: PNB_REC_TEST_OPEN_DELAY_MS in the
+ * environment makes it that much slower. */
 int pnb_recorder_open(pnb_recorder **out, const char *path, const pnb_skeleton *skel,
                       const pnb_recorder_opts *opts, pnb_err *err);
 
@@ -257,16 +260,17 @@ int pnb_recorder_skeleton(pnb_skeleton *out, const pnb_skeleton *base, int with_
  * that a later arrival follows (else at the newest frame); counted by
  * FrameIndex where it steps on by 1 to 8 at every frame (frames upstream
  * sent that never came count too), else one per stamp.  Snapped to the
- * nearest standard rate within 1.5 % (24, 25, 30, 50, 60, 90, 100, 120;
- * the rates pnb_true_rate recognises) when no other standard rate is
- * within 1.5 % plus the error 10 ms of lateness at the span's ends would
+ * nearest standard rate within 3 % (24, 25, 30, 50, 60, 90, 100, 120;
+ * the rates pnb_true_rate recognises; a re-chunking link that queues at
+ * the start moves the count by 2 %) when no other standard rate is
+ * within 3 % plus the error 10 ms of lateness at the span's ends would
  * make (a span of 64 frames at 120 fps snaps, 5 frames at 24 fps do not);
  * else the count as it is.  *measured (may be NULL) gets the count before
  * snapping.  Returns 0 when n < 2 or the span is empty (every frame read
  * at once): the caller then falls back on what it knows. */
 double pnb_recorder_estimate_rate(const int64_t *arrival_ns, const uint32_t *frame_index, int n,
                                   double *measured);
-/* fps snapped to the nearest standard rate within 1.5 %, else fps. */
+/* fps snapped to the nearest standard rate within 3 %, else fps. */
 double pnb_recorder_snap_rate(double fps);
 
 /* The sidecar path for a BVH path: "X.bvh" -> "X.json", else path + ".json";
