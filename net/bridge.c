@@ -82,6 +82,7 @@ struct net_bridge {
     pnb_ring *ring;
     avatar_info avatars[MAX_AVATARS];
     recording recs;           /* recs.rec != NULL while recording */
+    struct rec_open *opening; /* a recording being opened on the thread pool, or NULL */
     closing_rec closing[MAX_CLOSING];
     int nclosing;
     uv_signal_t sigint, sigterm;
@@ -293,82 +294,206 @@ static double record_rate(net_bridge *b, int id, const avatar_info *ai, double *
     return rate;
 }
 
-int net_bridge_record_start(net_bridge *b, const char *path, const char *avatar, int force,
-                            pnb_err *err)
+/* A recording being opened: what the open needs, by value, so that it can
+ * run on the thread pool while the loop goes on. */
+typedef struct rec_open {
+    uv_work_t req;
+    net_bridge *b;
+    recording r;              /* installed as b->recs once open */
+    char rel[PNB_PATH_MAX];   /* the path beneath record_dir */
+    char up[PNB_HOST_MAX + 16];
+    pnb_skeleton skel;
+    pnb_recorder_opts o;      /* its strings point into this struct or are static */
+    double rate;
+    pnb_err err;
+    int rc;
+    pnb_ctl_record_done done; /* NULL: nobody waits (forgotten) */
+    void *done_arg;
+} rec_open;
+
+/* Checks a request to record and measures the rate; a rec_open ready for
+ * pnb_recorder_open (freed with rec_open_free), or NULL with err. */
+static rec_open *record_prepare(net_bridge *b, const char *path, const char *avatar, int force,
+                                pnb_err *err)
 {
-    if (b->recs.rec)
-        return pnb_err_set(err, "already recording to %s", b->recs.path);
+    if (b->recs.rec) {
+        pnb_err_set(err, "already recording to %s", b->recs.path);
+        return NULL;
+    }
+    if (b->opening) {
+        pnb_err_set(err, "a recording is being opened (%s)", b->opening->r.path);
+        return NULL;
+    }
     record_reap_done(b, 0);
-    if (b->nclosing == MAX_CLOSING)
-        return pnb_err_set(err, "%d recordings are still being written (a slow disk); "
-                           "try again later", b->nclosing);
-    if (!path || !path_is_safe(path))
-        return pnb_err_set(err, "path must be relative to the recording folder, without '..'");
+    if (b->nclosing == MAX_CLOSING) {
+        pnb_err_set(err, "%d recordings are still being written (a slow disk); try again later",
+                    b->nclosing);
+        return NULL;
+    }
+    if (!path || !path_is_safe(path)) {
+        pnb_err_set(err, "path must be relative to the recording folder, without '..'");
+        return NULL;
+    }
     int id = -1;
     if (avatar) {
         id = pnb_ring_avatar(b->ring, avatar, 0, NULL);
-        if (id < 0) return pnb_err_set(err, "no frames from avatar '%s' yet", avatar);
+        if (id < 0) {
+            pnb_err_set(err, "no frames from avatar '%s' yet", avatar);
+            return NULL;
+        }
     } else {
         for (int i = pnb_ring_avatar_count(b->ring) - 1; i >= 0; i--)
             if (pnb_ring_avatar_name(b->ring, i)) id = i;
-        if (id < 0) return pnb_err_set(err, "no frames from upstream yet");
+        if (id < 0) {
+            pnb_err_set(err, "no frames from upstream yet");
+            return NULL;
+        }
     }
     const avatar_info *ai = &b->avatars[id];
-    double measured = 0;
-    double rate = record_rate(b, id, ai, &measured);
-
-    pnb_skeleton base, skel;
-    if (pnb_skeleton_builtin(&base, PNB_SKEL_PN, PNB_LAYOUT_NODISP, err) != 0) return -1;
-    int rc = pnb_recorder_skeleton(&skel, &base, ai->with_disp, err);
-    pnb_skeleton_free(&base);
-    if (rc != 0) return -1;
-
-    recording *r = &b->recs;
-    memset(r, 0, sizeof *r);
+    rec_open *w = calloc(1, sizeof *w);
+    if (!w) {
+        pnb_err_set(err, "out of memory");
+        return NULL;
+    }
+    w->b = b;
+    recording *r = &w->r;
     if (snprintf(r->path, sizeof r->path, "%s/%s", b->cfg.record_dir, path) >=
-        (int)sizeof r->path) {
-        pnb_skeleton_free(&skel);
-        return pnb_err_set(err, "path too long");
+            (int)sizeof r->path ||
+        snprintf(w->rel, sizeof w->rel, "%s", path) >= (int)sizeof w->rel) {
+        free(w);
+        pnb_err_set(err, "path too long");
+        return NULL;
     }
     snprintf(r->avatar, sizeof r->avatar, "%s", pnb_ring_avatar_name(b->ring, id));
     r->nvalues = ai->nvalues;
     r->skip = ai->with_reference ? 6 : 0;
-    char up[PNB_HOST_MAX + 16];
-    snprintf(up, sizeof up, "%s:%d", b->cfg.upstream.host, b->cfg.upstream.port);
-    pnb_recorder_opts o;
-    memset(&o, 0, sizeof o);
-    o.force = force;
-    o.rate = rate;
-    o.info.format = pnb_axis_format_name(ai->format);
-    o.info.wire_values = ai->nvalues;
-    o.info.with_disp = ai->with_disp;
-    o.info.with_reference = ai->with_reference;
-    o.info.avatar = r->avatar;
-    o.info.avatar_index = ai->index;
-    o.info.skeleton = "pn";
-    o.info.upstream = up;
-    o.info.rate_estimated = 1;
-    o.info.rate_measured = measured;
-    if (skel.nchannels + r->skip != r->nvalues) {
-        pnb_skeleton_free(&skel);
-        return pnb_err_set(err, "avatar '%s' streams %d values, not a PN layout", r->avatar,
-                           r->nvalues);
+    pnb_skeleton base;
+    if (pnb_skeleton_builtin(&base, PNB_SKEL_PN, PNB_LAYOUT_NODISP, err) != 0) {
+        free(w);
+        return NULL;
     }
+    int rc = pnb_recorder_skeleton(&w->skel, &base, ai->with_disp, err);
+    pnb_skeleton_free(&base);
+    if (rc != 0) {
+        free(w);
+        return NULL;
+    }
+    if (w->skel.nchannels + r->skip != r->nvalues) {
+        pnb_err_set(err, "avatar '%s' streams %d values, not a PN layout", r->avatar,
+                    r->nvalues);
+        pnb_skeleton_free(&w->skel);
+        free(w);
+        return NULL;
+    }
+    double measured = 0;
+    w->rate = record_rate(b, id, ai, &measured);
+    snprintf(w->up, sizeof w->up, "%s:%d", b->cfg.upstream.host, b->cfg.upstream.port);
+    pnb_recorder_opts *o = &w->o;
+    o->force = force;
+    o->rate = w->rate;
+    o->info.format = pnb_axis_format_name(ai->format);
+    o->info.wire_values = ai->nvalues;
+    o->info.with_disp = ai->with_disp;
+    o->info.with_reference = ai->with_reference;
+    o->info.avatar = r->avatar;
+    o->info.avatar_index = ai->index;
+    o->info.skeleton = "pn";
+    o->info.upstream = w->up;
+    o->info.rate_estimated = 1;
+    o->info.rate_measured = measured;
     /* Every file of it beneath record_dir, no symlink followed: a name
      * planted there by anyone (a link out, a FIFO) is refused, not used. */
-    o.beneath = b->cfg.record_dir;
-    rc = pnb_recorder_open(&r->rec, path, &skel, &o, err);
-    pnb_skeleton_free(&skel);
+    o->beneath = b->cfg.record_dir;
+    return w;
+}
+
+static void rec_open_free(rec_open *w)
+{
+    pnb_skeleton_free(&w->skel);
+    free(w);
+}
+
+/* The opened recording becomes the bridge's (w->rc == 0); -1 with err
+ * otherwise.  Frees w. */
+static int record_install(net_bridge *b, rec_open *w, pnb_err *err)
+{
+    int rc = w->rc;
     if (rc != 0) {
-        r->rec = NULL;
-        return -1;
+        *err = w->err;
+    } else {
+        b->recs = w->r;
+        net_bridge_log(b, PNB_LOG_INFO, "recording %s to %s at %g fps", b->recs.avatar,
+                       b->recs.path, w->rate);
+        /* A bridge that began stopping while the file was opened ends it
+         * at once, as its stop ended the others. */
+        if (b->stopping) {
+            record_finish(b, "shutdown");
+            record_reap_done(b, 1);
+        }
     }
-    net_bridge_log(b, PNB_LOG_INFO, "recording %s to %s at %g fps", r->avatar, r->path, rate);
+    rec_open_free(w);
+    return rc;
+}
+
+static void record_open_now(rec_open *w)
+{
+    w->rc = pnb_recorder_open(&w->r.rec, w->rel, &w->skel, &w->o, &w->err);
+    if (w->rc != 0) w->r.rec = NULL;
+}
+
+int net_bridge_record_start(net_bridge *b, const char *path, const char *avatar, int force,
+                            pnb_err *err)
+{
+    rec_open *w = record_prepare(b, path, avatar, force, err);
+    if (!w) return -1;
+    record_open_now(w);
+    return record_install(b, w, err);
+}
+
+static void on_open_work(uv_work_t *req) { record_open_now(req->data); }
+
+static void on_open_done(uv_work_t *req, int status)
+{
+    rec_open *w = req->data;
+    net_bridge *b = w->b;
+    (void)status; /* never cancelled: the work is not queued behind others' */
+    b->opening = NULL;
+    pnb_ctl_record_done done = w->done;
+    void *arg = w->done_arg;
+    pnb_err err = {0};
+    int rc = record_install(b, w, &err);
+    if (done) done(arg, rc == 0 ? NULL : err.msg[0] ? err.msg : "cannot start the recording");
+}
+
+int net_bridge_record_start_later(net_bridge *b, const char *path, const char *avatar,
+                                  int force, pnb_ctl_record_done done, void *done_arg,
+                                  pnb_err *err)
+{
+    rec_open *w = record_prepare(b, path, avatar, force, err);
+    if (!w) return -1;
+    w->done = done;
+    w->done_arg = done_arg;
+    w->req.data = w;
+    /* The open, the header and the first sidecar meet the disk: on the
+     * thread pool, so a slow one never holds the frames. */
+    int rc = uv_queue_work(&b->loop, &w->req, on_open_work, on_open_done);
+    if (rc != 0) {
+        rec_open_free(w);
+        return pnb_err_set(err, "cannot open the recording off the loop: %s", uv_strerror(rc));
+    }
+    b->opening = w;
     return 0;
+}
+
+void net_bridge_record_forget(net_bridge *b, void *done_arg)
+{
+    if (b->opening && b->opening->done_arg == done_arg) b->opening->done = NULL;
 }
 
 int net_bridge_record_stop(net_bridge *b, long long *frames, pnb_err *err)
 {
+    if (!b->recs.rec && b->opening)
+        return pnb_err_set(err, "the recording is still being opened; try again");
     if (!b->recs.rec) return pnb_err_set(err, "not recording");
     long long n = pnb_recorder_get_stats(b->recs.rec)->frames;
     record_finish(b, "stopped");
@@ -1128,6 +1253,12 @@ static int op_record_start(void *u, const char *path, const char *avatar, int fo
 {
     return net_bridge_record_start(u, path, avatar, force, err);
 }
+static int op_record_start_later(void *u, const char *path, const char *avatar, int force,
+                                 pnb_ctl_record_done done, void *done_arg, pnb_err *err)
+{
+    return net_bridge_record_start_later(u, path, avatar, force, done, done_arg, err);
+}
+static void op_record_forget(void *u, void *done_arg) { net_bridge_record_forget(u, done_arg); }
 static int op_record_stop(void *u, long long *frames, pnb_err *err)
 {
     return net_bridge_record_stop(u, frames, err);
@@ -1151,7 +1282,8 @@ static char *op_metrics(void *u) { return net_bridge_metrics_text(u); }
 
 static const net_bridge_ops bridge_ops = {
     {op_status, op_clients, op_record_start, op_record_stop, op_cue, op_arm, op_armed,
-     .library = op_library, .reload = op_reload},
+     .library = op_library, .reload = op_reload, .record_start_later = op_record_start_later,
+     .record_forget = op_record_forget},
     op_metrics,
     bridge_log_line,
 };

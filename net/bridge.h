@@ -52,6 +52,17 @@ char *net_bridge_metrics_text(net_bridge *b);
  * recording at a time. */
 int net_bridge_record_start(net_bridge *b, const char *path, const char *avatar, int force,
                             pnb_err *err);
+/* The same with the opening (the file, its header, the first sidecar) on
+ * libuv's thread pool, so that a slow disk never holds the loop: 0 when it
+ * began, and done(done_arg, NULL) on the loop once the recording runs, or
+ * done(done_arg, why) when the open failed; -1 with err when refused at
+ * once.  Another start, or a stop, meanwhile is refused (one recording at a
+ * time).  net_bridge_record_forget(b, done_arg) drops the callback (its
+ * waiter is gone); the recording still starts. */
+int net_bridge_record_start_later(net_bridge *b, const char *path, const char *avatar,
+                                  int force, pnb_ctl_record_done done, void *done_arg,
+                                  pnb_err *err);
+void net_bridge_record_forget(net_bridge *b, void *done_arg);
 /* Finishes the recording; *frames (may be NULL) gets its frame count. */
 int net_bridge_record_stop(net_bridge *b, long long *frames, pnb_err *err);
 

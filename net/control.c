@@ -234,7 +234,7 @@ static size_t take_lines(ctl_conn *k, const char *data, size_t len)
     net_control *ctl = control_of(c);
     size_t off = 0;
     int lines = 0;
-    while (off < len && conn_live(c) && lines < CTL_LINES_PER_TURN &&
+    while (off < len && conn_live(c) && lines < CTL_LINES_PER_TURN && !k->session.waiting &&
            net_conn_unsent(c) < CTL_UNSENT_PAUSE) {
         if (!k->session.authed) {
             /* Checked before the bytes reach the line assembler, so that
@@ -280,6 +280,9 @@ static size_t take_lines(ctl_conn *k, const char *data, size_t len)
             conn_finish(k, out, n);
             break;
         }
+        /* The reply comes once the bridge has opened the recording
+         * (on_later); the lines after it wait for it, in order. */
+        if (verdict == PNB_CTL_DEFER) break;
         if (k->session.authed && (!was_authed || !net_conn_is_authed(c)) &&
             admit_authed(k, &out) != 0)
             break;
@@ -288,11 +291,13 @@ static size_t take_lines(ctl_conn *k, const char *data, size_t len)
     return off;
 }
 
-/* Starts the turn unless k's input waits for its delay or for the kernel. */
+/* Starts the turn unless k's input waits for its delay, for a deferred
+ * reply or for the kernel. */
 static void turn_want(ctl_conn *k)
 {
     net_control *ctl = control_of(&k->conn);
-    if (k->rest && !k->delayed && net_conn_unsent(&k->conn) < CTL_UNSENT_PAUSE &&
+    if (k->rest && !k->delayed && !k->session.waiting &&
+        net_conn_unsent(&k->conn) < CTL_UNSENT_PAUSE &&
         !uv_is_active((uv_handle_t *)&ctl->turn))
         uv_idle_start(&ctl->turn, on_turn);
 }
@@ -321,7 +326,7 @@ static int rest_take(ctl_conn *k)
     net_conn *c = &k->conn;
     if (conn_live(c)) k->rest_off += take_lines(k, k->rest + k->rest_off, k->rest_len - k->rest_off);
     if (k->rest_off < k->rest_len && conn_live(c))
-        return !k->delayed && net_conn_unsent(c) < CTL_UNSENT_PAUSE;
+        return !k->delayed && !k->session.waiting && net_conn_unsent(c) < CTL_UNSENT_PAUSE;
     free(k->rest);
     k->rest = NULL;
     if (!conn_live(c)) return 0;
@@ -347,7 +352,7 @@ static void on_turn(uv_idle_t *h)
     int left = 0;
     for (net_conn *c = net_listener_first(ctl->l); c; c = net_conn_next(c)) {
         ctl_conn *k = (ctl_conn *)c;
-        if (!k->rest || k->delayed || net_conn_is_closing(c)) continue;
+        if (!k->rest || k->delayed || k->session.waiting || net_conn_is_closing(c)) continue;
         left += rest_take(k);
     }
     if (!left) uv_idle_stop(h);
@@ -361,7 +366,29 @@ static void on_drain(net_conn *c) { turn_want((ctl_conn *)c); }
  * answered first: rest_take finishes once it is taken. */
 static void on_eof(net_conn *c)
 {
-    if (!((ctl_conn *)c)->rest) net_conn_finish(c, NET_CONTROL_LINGER_MS);
+    ctl_conn *k = (ctl_conn *)c;
+    if (!k->rest && !k->session.waiting) net_conn_finish(c, NET_CONTROL_LINGER_MS);
+}
+
+/* A deferred reply (record start, once its file is open): sent, then the
+ * input that waited for it goes on. */
+static void on_later(void *arg, char *reply, size_t len)
+{
+    ctl_conn *k = arg;
+    net_conn *c = &k->conn;
+    if (!conn_live(c)) {
+        free(reply);
+        return;
+    }
+    if (!reply) {
+        set_why(k, PNB_LOG_ERROR, "closed: out of memory");
+        net_conn_close(c, NET_DISC_ERROR);
+        return;
+    }
+    conn_send(k, reply, len);
+    if (!conn_live(c)) return;
+    if (k->rest) turn_want(k);
+    else if (net_conn_eof(c)) net_conn_finish(c, NET_CONTROL_LINGER_MS);
 }
 
 static void on_deadline(net_conn *c)
@@ -386,6 +413,7 @@ static void on_open(net_conn *c)
     net_control *ctl = control_of(c);
     pnb_ctl_lines_init(&k->lines, PNB_CTL_LINE_MAX);
     pnb_ctl_session_init(&k->session, &ctl->api.ops->ctl, ctl->api.ctx, ctl->token);
+    pnb_ctl_session_set_later(&k->session, on_later, k);
     k->opened = 1;
     /* Without a token there is no pool of unauthenticated connections:
      * this returns 0. */
@@ -430,7 +458,10 @@ static void on_close(net_conn *c, net_disc_reason why)
 static void on_free(net_conn *c)
 {
     ctl_conn *k = (ctl_conn *)c;
-    if (k->opened) pnb_ctl_lines_free(&k->lines);
+    if (k->opened) {
+        pnb_ctl_lines_free(&k->lines);
+        pnb_ctl_session_abandon(&k->session);
+    }
     free(k->rest);
     k->rest = NULL;
 }

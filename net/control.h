@@ -27,6 +27,10 @@
  *   while 64 KiB of its replies wait for the kernel; what was read past
  *   that, or while its address's delay runs, is kept (reading stopped) and
  *   taken on a later turn, or when the delay ends (net/control.c);
+ * - `record start` is answered once the bridge has opened the file on its
+ *   thread pool (net_bridge_record_start_later), so a slow disk holds only
+ *   that connection: its later lines wait for the reply, in order, and
+ *   every other connection and the stream go on;
  * - a request line over PNB_CTL_LINE_MAX bytes gets an error and a close;
  * - replies go out in order, one write in flight, the replies made
  *   meanwhile gathered into the next; a client whose replies not yet taken

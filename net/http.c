@@ -24,9 +24,10 @@
 #define HTTP_HEAVY_PER_S 10
 
 /* A request goes HEAD, then BODY for a POST with a body, then DELAY when
- * its token was wrong, then WRITE; LINGER after the last response, WS after
- * an upgrade. */
-enum { PH_HEAD = 0, PH_WRITE = 1, PH_LINGER = 2, PH_WS = 3, PH_BODY = 4, PH_DELAY = 5 };
+ * its token was wrong, WAIT while the bridge opens a recording it asked
+ * for, then WRITE; LINGER after the last response, WS after an upgrade. */
+enum { PH_HEAD = 0, PH_WRITE = 1, PH_LINGER = 2, PH_WS = 3, PH_BODY = 4, PH_DELAY = 5,
+       PH_WAIT = 6 };
 
 typedef struct hconn {
     net_conn conn;             /* first: the connection layer allocates the whole */
@@ -44,6 +45,7 @@ typedef struct hconn {
     int heavy;
     const char *why;           /* how the coming close is logged, or NULL */
     char out[2048];            /* a response head, and a small body */
+    pnb_ctl_session sess;      /* the /api request's, kept while its reply is owed */
     pnb_httpreq req;
 } hconn;
 
@@ -105,6 +107,7 @@ static void on_free(net_conn *conn)
     net_ws_conn_free(c->ws);
     free(c->pending);
     free(c->body);
+    pnb_ctl_session_abandon(&c->sess);
 }
 
 /* ---- WebSocket --------------------------------------------------------- */
@@ -294,9 +297,40 @@ static void refuse(hconn *c, net_http_guard_rate *rate, int status, const char *
 
 /* ---- the console's commands -------------------------------------------- */
 
+/* Answers /api/NAME with the control channel's reply line out[0..n)
+ * (taken): 200 when it says ok, else 400. */
+static void answer_command(hconn *c, char *out, size_t n)
+{
+    net_http *h = server_of(&c->conn);
+    const char *name = c->req.path + 5;
+    cJSON *reply = cJSON_ParseWithLength(out, n);
+    int ok = cJSON_IsTrue(cJSON_GetObjectItemCaseSensitive(reply, "ok"));
+    cJSON_Delete(reply);
+    net_log(&h->log, PNB_LOG_INFO, "http: %s: /api/%s: %s", net_conn_peer(&c->conn), name,
+            ok ? "ok" : "refused by the bridge");
+    respond(c, ok ? 200 : 400, "application/json", NULL, out, n,
+            strcmp(c->req.method, "HEAD") == 0, NULL);
+}
+
+/* A reply the session deferred (record start, once the file is open). */
+static void on_later(void *arg, char *out, size_t n)
+{
+    hconn *c = arg;
+    if (net_conn_is_closing(&c->conn) || c->phase != PH_WAIT) {
+        free(out);
+        return;
+    }
+    if (!out) {
+        respond_json_error(c, 500, "out of memory", NULL);
+        return;
+    }
+    answer_command(c, out, n);
+}
+
 /* Runs command name through the control channel's dispatch, as a session
  * that is authenticated already (the HTTP checks stand in for "auth"), and
- * answers with its reply line. */
+ * answers with its reply line; a reply the bridge gives later (record
+ * start) is waited for with reading stopped. */
 static void run_command(hconn *c, const char *name)
 {
     net_http *h = server_of(&c->conn);
@@ -307,24 +341,24 @@ static void run_command(hconn *c, const char *name)
         respond_json_error(c, a.status, a.why, NULL);
         return;
     }
-    pnb_ctl_session s;
-    pnb_ctl_session_init(&s, &h->api.ops->ctl, h->api.ctx, "");
+    pnb_ctl_session_init(&c->sess, &h->api.ops->ctl, h->api.ctx, "");
+    pnb_ctl_session_set_later(&c->sess, on_later, c);
     char *out = NULL;
     size_t n = 0;
-    int rc = pnb_ctl_session_line(&s, line, strlen(line), &out, &n);
+    int rc = pnb_ctl_session_line(&c->sess, line, strlen(line), &out, &n);
     cJSON_free(line);
+    if (rc == PNB_CTL_DEFER) {
+        c->phase = PH_WAIT;
+        net_conn_set_deadline(&c->conn, 0);
+        net_conn_read_stop(&c->conn);
+        return;
+    }
     if (rc < 0 || !out) {
         free(out);
         respond_json_error(c, 500, "out of memory", NULL);
         return;
     }
-    cJSON *reply = cJSON_ParseWithLength(out, n);
-    int ok = cJSON_IsTrue(cJSON_GetObjectItemCaseSensitive(reply, "ok"));
-    cJSON_Delete(reply);
-    net_log(&h->log, PNB_LOG_INFO, "http: %s: /api/%s: %s", net_conn_peer(&c->conn), name,
-            ok ? "ok" : "refused by the bridge");
-    respond(c, ok ? 200 : 400, "application/json", NULL, out, n,
-            strcmp(c->req.method, "HEAD") == 0, NULL);
+    answer_command(c, out, n);
 }
 
 /* The peer's address without its port. */
@@ -642,7 +676,7 @@ static void on_read(net_conn *conn, const char *data, size_t len)
 static void on_eof(net_conn *conn)
 {
     hconn *c = (hconn *)conn;
-    if (c->phase == PH_WRITE || c->phase == PH_DELAY) c->keep = 0;
+    if (c->phase == PH_WRITE || c->phase == PH_DELAY || c->phase == PH_WAIT) c->keep = 0;
     else net_conn_close(conn, NET_DISC_CLOSED);
 }
 

@@ -39,6 +39,8 @@
  * NET_HTTP_BODY_MAX bytes, none for {}), which is the control request
  * without "cmd"; GET and HEAD for /api/library only.  The reply is the
  * control channel's JSON line: 200 when "ok" is true, else 400.
+ * /api/record's start is answered once the file is open, as on the control
+ * channel (net/control.h); the connection reads nothing meanwhile.
  *
  * Security (net/httpguard.h says how each check works):
  * - every request's Host must be an address this server is reached at, or

@@ -127,7 +127,7 @@ static void fake_log(void *ctx, pnb_log_level level, const char *msg)
 
 static const net_bridge_ops fake_ops = {
     {fake_status, fake_clients, fake_record_start, fake_record_stop, fake_cue, fake_arm,
-     fake_armed, NULL, NULL},
+     fake_armed, NULL, NULL, NULL, NULL},
     fake_metrics,
     fake_log,
 };

@@ -242,10 +242,10 @@ static cJSON *fake_reload(void *u, pnb_err *err)
 
 static const pnb_ctl_ops fake_ops = {fake_status, fake_clients, fake_start,   fake_stop,
                                      fake_cue,    fake_arm,     fake_armed,   fake_library,
-                                     fake_reload};
+                                     fake_reload, NULL, NULL};
 static const pnb_ctl_ops no_reload_ops = {fake_status, fake_clients, fake_start,   fake_stop,
                                           fake_cue,    fake_arm,     fake_armed,   fake_library,
-                                          NULL};
+                                          NULL, NULL, NULL};
 
 static char last[8192];
 
@@ -431,9 +431,83 @@ static void test_session_token(void)
     CHECK_INT(s.authed, 0);
 }
 
+/* record start with its opening deferred: the session says DEFER and
+ * answers nothing; the bridge's done gives the reply, with the request's
+ * id, through the transport's later callback; abandoning a session that
+ * waits tells the bridge to forget it. */
+typedef struct later_rig {
+    pnb_ctl_record_done done;
+    void *done_arg;
+    int starts, forgets, replies;
+    char reply[512];
+} later_rig;
+
+static int later_start(void *u, const char *path, const char *avatar, int force,
+                       pnb_ctl_record_done done, void *done_arg, pnb_err *err)
+{
+    (void)avatar;
+    (void)force;
+    later_rig *g = u;
+    g->starts++;
+    if (strcmp(path, "refused.bvh") == 0) return pnb_err_set(err, "refused at once");
+    g->done = done;
+    g->done_arg = done_arg;
+    return 0;
+}
+
+static void later_forget(void *u, void *done_arg)
+{
+    later_rig *g = u;
+    if (g->done_arg == done_arg) g->done = NULL;
+    g->forgets++;
+}
+
+static void later_reply(void *arg, char *reply, size_t len)
+{
+    later_rig *g = arg;
+    g->replies++;
+    snprintf(g->reply, sizeof g->reply, "%.*s", (int)len, reply ? reply : "");
+    free(reply);
+}
+
+static void test_session_later(void)
+{
+    pnb_ctl_ops ops = fake_ops;
+    ops.record_start_later = later_start;
+    ops.record_forget = later_forget;
+    later_rig g = {0};
+    pnb_ctl_session s;
+    pnb_ctl_session_init(&s, &ops, &g, NULL);
+    pnb_ctl_session_set_later(&s, later_reply, &g);
+    const char *start = "{\"cmd\":\"record\",\"action\":\"start\",\"path\":\"a.bvh\",\"id\":\"x\"}";
+    char *reply = NULL;
+    size_t len = 0;
+    CHECK_INT(pnb_ctl_session_line(&s, start, strlen(start), &reply, &len), PNB_CTL_DEFER);
+    CHECK(reply == NULL && s.waiting && g.starts == 1 && g.done);
+    g.done(g.done_arg, NULL);
+    CHECK_INT(g.replies, 1);
+    CHECK_STR(g.reply, "{\"ok\":true,\"id\":\"x\",\"path\":\"a.bvh\"}\n");
+    CHECK(!s.waiting);
+    /* A failed opening: its reason, with the id. */
+    CHECK_INT(pnb_ctl_session_line(&s, start, strlen(start), &reply, &len), PNB_CTL_DEFER);
+    g.done(g.done_arg, "a.json exists");
+    CHECK_STR(g.reply, "{\"ok\":false,\"id\":\"x\",\"error\":\"a.json exists\"}\n");
+    /* Refused at once: an ordinary reply. */
+    const char *refused = "{\"cmd\":\"record\",\"action\":\"start\",\"path\":\"refused.bvh\"}";
+    CHECK_INT(pnb_ctl_session_line(&s, refused, strlen(refused), &reply, &len), PNB_CTL_KEEP);
+    CHECK(reply && strstr(reply, "refused at once") && !s.waiting);
+    free(reply);
+    /* Gone while waiting: forgotten, and no reply ever. */
+    CHECK_INT(pnb_ctl_session_line(&s, start, strlen(start), &reply, &len), PNB_CTL_DEFER);
+    pnb_ctl_session_abandon(&s);
+    CHECK(g.forgets == 1 && g.done == NULL && !s.waiting);
+    CHECK_INT(g.replies, 2);
+}
+
 int main(void)
 {
     test_framing();
+    test_session_later();
     test_ct_equal();
     test_session_open();
     test_session_token();

@@ -315,6 +315,49 @@ static char *ok_with(const request *req, const char *key, cJSON *obj, size_t *le
     return reply_line(o, len);
 }
 
+static char *started_reply(const char *path, const cJSON *id, size_t *len)
+{
+    cJSON *o = reply_new(1, id);
+    if (o && !cJSON_AddStringToObject(o, "path", path)) {
+        cJSON_Delete(o);
+        o = NULL;
+    }
+    return reply_line(o, len);
+}
+
+static void wait_clear(pnb_ctl_session *s)
+{
+    cJSON_Delete(s->wait_id);
+    free(s->wait_path);
+    s->wait_id = NULL;
+    s->wait_path = NULL;
+    s->waiting = 0;
+}
+
+/* The opening of a deferred record start ended: its reply, now. */
+static void record_done(void *arg, const char *why)
+{
+    pnb_ctl_session *s = arg;
+    if (!s->waiting) return;
+    size_t len = 0;
+    char *out = why ? error_reply(why, s->wait_id, &len)
+                    : started_reply(s->wait_path, s->wait_id, &len);
+    wait_clear(s);
+    s->later(s->later_arg, out, len);
+}
+
+void pnb_ctl_session_set_later(pnb_ctl_session *s, pnb_ctl_later_fn fn, void *arg)
+{
+    s->later = fn;
+    s->later_arg = arg;
+}
+
+void pnb_ctl_session_abandon(pnb_ctl_session *s)
+{
+    if (s->waiting && s->ops->record_forget) s->ops->record_forget(s->user, s);
+    wait_clear(s);
+}
+
 static char *do_record(pnb_ctl_session *s, request *req, size_t *len)
 {
     static const char *const start_keys[] = {"action", "path", "avatar", "force", NULL};
@@ -345,14 +388,30 @@ static char *do_record(pnb_ctl_session *s, request *req, size_t *len)
     if (!path_is_plain(path))
         return error_reply("\"path\" must be a relative path inside record_dir, without \"..\"",
                            req->id, len);
+    if (s->later && s->ops->record_start_later) {
+        /* The reply waits for the opening: what it needs is kept. */
+        cJSON *id = req->id ? cJSON_Duplicate(req->id, 0) : NULL;
+        char *p = strdup(path);
+        if ((req->id && !id) || !p) {
+            cJSON_Delete(id);
+            free(p);
+            return error_reply("out of memory", req->id, len);
+        }
+        if (s->ops->record_start_later(s->user, path, avatar, cJSON_IsTrue(force), record_done,
+                                       s, &err) < 0) {
+            cJSON_Delete(id);
+            free(p);
+            return error_reply(err.msg[0] ? err.msg : "cannot start the recording", req->id,
+                               len);
+        }
+        s->waiting = 1;
+        s->wait_id = id;
+        s->wait_path = p;
+        return NULL;
+    }
     if (s->ops->record_start(s->user, path, avatar, cJSON_IsTrue(force), &err) < 0)
         return error_reply(err.msg[0] ? err.msg : "cannot start the recording", req->id, len);
-    cJSON *o = reply_new(1, req->id);
-    if (o && !cJSON_AddStringToObject(o, "path", path)) {
-        cJSON_Delete(o);
-        o = NULL;
-    }
-    return reply_line(o, len);
+    return started_reply(path, req->id, len);
 }
 
 #define CTL_MAX_ARM 16
@@ -431,6 +490,11 @@ void pnb_ctl_session_init(pnb_ctl_session *s, const pnb_ctl_ops *ops, void *user
     s->token_len = strlen(s->token);
     s->authed = s->token_len == 0;
     s->requests = 0;
+    s->later = NULL;
+    s->later_arg = NULL;
+    s->waiting = 0;
+    s->wait_id = NULL;
+    s->wait_path = NULL;
 }
 
 static int blank(const char *line, size_t len)
@@ -501,6 +565,7 @@ int pnb_ctl_session_line(pnb_ctl_session *s, const char *line, size_t len, char 
         out = error_reply(msg, req.id, reply_len);
     }
     cJSON_Delete(req.root);
+    if (!out && s->waiting) return PNB_CTL_DEFER;
     if (!out) return -1;
     *reply = out;
     return rc;

@@ -62,6 +62,10 @@ int pnb_ctl_lines_feed(pnb_ctl_lines *l, const char *data, size_t len, size_t *c
 
 /* ---- the session ------------------------------------------------------- */
 
+/* The bridge's word that a recording's opening ended: why NULL when it
+ * runs, else why it failed. */
+typedef void (*pnb_ctl_record_done)(void *arg, const char *why);
+
 /* How the session reaches the bridge; user is passed back.  Objects
  * returned by status and clients become the session's (it frees them). */
 typedef struct pnb_ctl_ops {
@@ -84,7 +88,22 @@ typedef struct pnb_ctl_ops {
      * session frees it), or NULL with err when it was refused.  NULL: the
      * bridge cannot reload. */
     cJSON *(*reload)(void *user, pnb_err *err);
+    /* record start with the opening off the caller's thread: 0 when it
+     * began (done(done_arg, ...) comes later, never during this call, on
+     * the caller's thread), -1 with
+     * err when refused at once.  Used instead of record_start by a session
+     * with a transport for later replies (pnb_ctl_session_set_later); NULL:
+     * record_start always. */
+    int (*record_start_later)(void *user, const char *path, const char *avatar, int force,
+                              pnb_ctl_record_done done, void *done_arg, pnb_err *err);
+    /* done_arg's session is gone before its done came: not to be called. */
+    void (*record_forget)(void *user, void *done_arg);
 } pnb_ctl_ops;
+
+/* A reply that comes after pnb_ctl_session_line returned PNB_CTL_DEFER:
+ * the transport sends reply (malloc'd, freed by the callee; NULL when out
+ * of memory: close), then goes on with the connection's next request. */
+typedef void (*pnb_ctl_later_fn)(void *arg, char *reply, size_t len);
 
 typedef struct pnb_ctl_session {
     const pnb_ctl_ops *ops;
@@ -93,20 +112,36 @@ typedef struct pnb_ctl_session {
     size_t token_len;
     int authed;            /* 1 once the token was given, or when none is needed */
     unsigned long long requests;
+    pnb_ctl_later_fn later; /* NULL: every reply at once */
+    void *later_arg;
+    int waiting;           /* 1 while a deferred reply is owed */
+    cJSON *wait_id;        /* that request's "id" (a copy), or NULL */
+    char *wait_path;       /* its path (malloc'd) */
 } pnb_ctl_session;
 
 #define PNB_CTL_KEEP 0     /* send the reply, keep the connection */
 #define PNB_CTL_CLOSE 1    /* send the reply, then close */
+#define PNB_CTL_DEFER 2    /* no reply yet: it comes through the session's later
+                              callback; take no further line until then */
 
 /* Starts a session for one connection. */
 void pnb_ctl_session_init(pnb_ctl_session *s, const pnb_ctl_ops *ops, void *user,
                           const char *token);
 
+/* Lets the session defer a reply (record start, whose opening meets the
+ * disk) through fn(arg, ...). */
+void pnb_ctl_session_set_later(pnb_ctl_session *s, pnb_ctl_later_fn fn, void *arg);
+
+/* Ends the session: a deferred reply still owed is forgotten (the ops'
+ * record_forget) and never comes. */
+void pnb_ctl_session_abandon(pnb_ctl_session *s);
+
 /* Handles one request line (len bytes, no newline).  *reply gets a JSON
  * line ending in "\n" that the caller frees with free(), or NULL for a
  * blank line, which is ignored; *reply_len its length.  Returns
- * PNB_CTL_KEEP, PNB_CTL_CLOSE (the first line was not a good auth), or -1
- * when out of memory (*reply NULL: close). */
+ * PNB_CTL_KEEP, PNB_CTL_CLOSE (the first line was not a good auth),
+ * PNB_CTL_DEFER (*reply NULL; only with set_later), or -1 when out of
+ * memory (*reply NULL: close).  Not to be called while a reply is owed. */
 int pnb_ctl_session_line(pnb_ctl_session *s, const char *line, size_t len, char **reply,
                          size_t *reply_len);
 

@@ -435,10 +435,10 @@ static cJSON *ctl_reload(void *user, pnb_err *err)
 /* A table from before the library commands, and one with them. */
 static const pnb_ctl_ops ctl_ops = {ctl_status, ctl_clients, ctl_record_start,
                                     ctl_record_stop, ctl_cue, ctl_arm, ctl_armed, NULL,
-                                    NULL};
+                                    NULL, NULL, NULL};
 static const pnb_ctl_ops ctl_ops_library = {ctl_status, ctl_clients, ctl_record_start,
                                             ctl_record_stop, ctl_cue, ctl_arm, ctl_armed,
-                                            ctl_library, ctl_reload};
+                                            ctl_library, ctl_reload, NULL, NULL};
 
 /* memmem, which is not POSIX. */
 static int has_bytes(const char *hay, size_t n, const char *needle)
