@@ -72,14 +72,6 @@ static int upstream(int lfd, int text)
     return 0;
 }
 
-static cJSON *read_json(const char *path)
-{
-    char *s = tu_slurp(path, NULL);
-    cJSON *j = s ? cJSON_Parse(s) : NULL;
-    free(s);
-    return j;
-}
-
 static void one_take(const char *recdir, int text)
 {
     const char *what = text ? "text in pairs" : "binary in threes";
@@ -129,7 +121,7 @@ static void one_take(const char *recdir, int text)
     CHECK_MSG(b && strstr(b, "\nFrame Time: 0.00833333") != NULL, "%s: Frame Time: %.40s", what,
               b && strstr(b, "Frame Time") ? strstr(b, "Frame Time") : "(none)");
     free(b);
-    cJSON *j = read_json(side);
+    cJSON *j = tu_read_json(side);
     double m = cJSON_GetNumberValue(cJSON_GetObjectItem(j, "rate_measured"));
     printf("%s: rate_measured %.3f\n", what, m);
     CHECK_MSG(m > RATE * 0.98 && m < RATE * 1.02, "%s: rate_measured %g", what, m);

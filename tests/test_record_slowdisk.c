@@ -115,14 +115,6 @@ static int start_take(rig *g, int up, const char *path, size_t *first)
     return 0;
 }
 
-static cJSON *read_json(const char *path)
-{
-    char *text = tu_slurp(path, NULL);
-    cJSON *j = text ? cJSON_Parse(text) : NULL;
-    free(text);
-    return j;
-}
-
 /* The first client frame at or after from whose values are file frame 0;
  * -1 when none. */
 static long find_start(const pc_stream *s, size_t from, const float *v0, int nch)
@@ -186,7 +178,7 @@ static void test_slow_disk(void)
     for (int k = 0; k < 50; k++) {
         pump(&g, 100);
         cJSON_Delete(j);
-        j = read_json(side);
+        j = tu_read_json(side);
         if (cJSON_IsTrue(cJSON_GetObjectItem(j, "complete"))) break;
     }
     CHECK_MSG(cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")), "the sidecar never completed");
@@ -354,7 +346,7 @@ static void test_invalid(void)
     for (int k = 0; k < 50 && !cJSON_IsTrue(cJSON_GetObjectItem(j, "complete")); k++) {
         pc_sleep_ms(100);
         cJSON_Delete(j);
-        j = read_json(side);
+        j = tu_read_json(side);
     }
     pnb_motion m;
     pnb_err err = {0};

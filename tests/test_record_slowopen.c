@@ -76,9 +76,10 @@ static void ask(splice_rig *r, int fd, const char *req, int want, char *buf, siz
 
 int main(void)
 {
-    char dir[1024], take_path[1200], recdir[1200];
-    CHECK_INT(sf_library_dir("record_slowopen", dir, sizeof dir), 0);
-    snprintf(take_path, sizeof take_path, "%s/live.bvh", dir);
+    char dir[1024], recdir[1200];
+    pc_proc play;
+    if (splice_rig_play(&play, "record_slowopen", dir, sizeof dir, 7200, RATE) != 0)
+        return check_summary("record_slowopen");
     snprintf(recdir, sizeof recdir, "%s/rec", dir);
     mkdir(recdir, 0755);
     char old[1300];
@@ -86,11 +87,6 @@ int main(void)
     unlink(old);
     snprintf(old, sizeof old, "%s/slow.json", recdir);
     unlink(old);
-    CHECK_INT(sf_write_take(take_path, 7200, RATE, 0, PNB_LAYOUT_NODISP), 0);
-
-    pc_proc play;
-    const char *pargs[] = {"play", "--port", "0", "--format", "binary", "--loop", take_path, NULL};
-    if (pc_spawn(&play, "slowopen_play", pargs, 1) != 0) return check_summary("record_slowopen");
     char ms_text[16];
     snprintf(ms_text, sizeof ms_text, "%d", OPEN_MS);
     setenv("PNB_REC_TEST_OPEN_DELAY_MS", ms_text, 1);

@@ -239,17 +239,13 @@ static size_t want_frames(uint64_t a, uint64_t b) { return (size_t)((double)(b -
 
 int main(void)
 {
-    char model[1024], dir[1024], take[1200];
+    char model[1024], dir[1024];
     if (sf_model_path(model, sizeof model) != 0) return CHECK_SKIP;
-    CHECK_INT(sf_library_dir("splice_busy", dir, sizeof dir), 0);
-    snprintf(take, sizeof take, "%s/live.bvh", dir);
     /* 60 s: the whole test runs inside one pass of the loop, so FrameIndex
      * never jumps back. */
-    CHECK_INT(sf_write_take(take, 7200, RATE, 0, PNB_LAYOUT_NODISP), 0);
-
     pc_proc play;
-    const char *pargs[] = {"play", "--port", "0", "--format", "binary", "--loop", take, NULL};
-    if (pc_spawn(&play, "busy_play", pargs, 1) != 0) return check_summary("splice_busy");
+    if (splice_rig_play(&play, "splice_busy", dir, sizeof dir, 7200, RATE) != 0)
+        return check_summary("splice_busy");
     int hport = pc_free_port(NULL);
     char http[64];
     snprintf(http, sizeof http, "127.0.0.1:%d", hport);

@@ -43,14 +43,10 @@ static void stop_and_go(splice_rig *r, pid_t pid, int times)
 
 int main(void)
 {
-    char dir[1024], take[1200];
-    CHECK_INT(sf_library_dir("upstream_stall", dir, sizeof dir), 0);
-    snprintf(take, sizeof take, "%s/live.bvh", dir);
-    CHECK_INT(sf_write_take(take, 7200, RATE, 0, PNB_LAYOUT_NODISP), 0);
-
+    char dir[1024];
     pc_proc play;
-    const char *pargs[] = {"play", "--port", "0", "--format", "binary", "--loop", take, NULL};
-    if (pc_spawn(&play, "stall_play", pargs, 1) != 0) return check_summary("upstream_stall");
+    if (splice_rig_play(&play, "upstream_stall", dir, sizeof dir, 7200, RATE) != 0)
+        return check_summary("upstream_stall");
     splice_rig r;
     int up = splice_rig_start(&r, play.port, "none", dir, NULL);
     CHECK_MSG(up == 0, "the bridge did not start");

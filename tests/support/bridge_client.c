@@ -1,5 +1,7 @@
 #include "tests/support/bridge_client.h"
 
+#include "tests/support/splice_fixture.h"
+
 int bc_wait_run(pc_proc *p)
 {
     char buf[8192];
@@ -65,6 +67,21 @@ int splice_rig_start(splice_rig *r, int play_port, const char *model, const char
     r->db = pnb_axis_decoder_create(NULL, &err);
     r->dd = pnb_axis_decoder_create(NULL, &err);
     return r->fb >= 0 && r->fd >= 0 && r->db && r->dd ? 0 : -1;
+}
+
+int splice_rig_play(pc_proc *play, const char *tag, char *dir, size_t cap, int frames,
+                    double rate)
+{
+    char take[1200], ptag[256];
+    if (sf_library_dir(tag, dir, cap) != 0 ||
+        snprintf(take, sizeof take, "%s/live.bvh", dir) >= (int)sizeof take ||
+        sf_write_take(take, frames, rate, 0, PNB_LAYOUT_NODISP) != 0) {
+        fprintf(stderr, "%s: cannot write the take in %s\n", tag, dir);
+        return -1;
+    }
+    snprintf(ptag, sizeof ptag, "%s_play", tag);
+    const char *args[] = {"play", "--port", "0", "--format", "binary", "--loop", take, NULL};
+    return pc_spawn(play, ptag, args, 1);
 }
 
 void splice_rig_pump(splice_rig *r, int ms)

@@ -35,6 +35,13 @@ int splice_rig_start(splice_rig *r, int play_port, const char *model, const char
 /* Reads both clients for ms milliseconds. */
 void splice_rig_pump(splice_rig *r, int ms);
 
+/* The upstream for a rig: a looping binary `pnbridge play` of a take of
+ * frames frames at rate (sf_write_take, style 0) written as live.bvh into
+ * the folder sf_library_dir(tag) makes, whose path goes into dir.  0, or
+ * -1 (nothing left running) with the reason printed. */
+int splice_rig_play(pc_proc *play, const char *tag, char *dir, size_t cap, int frames,
+                    double rate);
+
 /* Closes the clients and stops the bridge; returns pc_stop's result. */
 int splice_rig_stop(splice_rig *r);
 

@@ -22,6 +22,14 @@ char *tu_slurp(const char *path, size_t *len)
     return buf;
 }
 
+cJSON *tu_read_json(const char *path)
+{
+    char *text = tu_slurp(path, NULL);
+    cJSON *j = text ? cJSON_Parse(text) : NULL;
+    free(text);
+    return j;
+}
+
 long tu_file_size(const char *path)
 {
     struct stat st;
