@@ -671,6 +671,21 @@ void nn_connector_backward(nn_connector *c)
                        L0->K, 1, c->work);
 }
 
+/* cfg.rel_eps: scales window b's loss weights by 1 / (h_b + rel_eps), h_b
+ * the loss of its Hermite canvas.  nn_mse divides by the weights' sum, so
+ * the batch loss is the mean of the windows' losses weighted by
+ * nz_b / (h_b + rel_eps). */
+static void weigh_relative(nn_connector *c)
+{
+    size_t n = NN_FEAT * (size_t)c->T;
+    for (int b = 0; b < c->B; b++) {
+        float *wt = c->wt + (size_t)b * n;
+        float h = nn_mse_forward(c->x + (size_t)b * n, c->tgt + (size_t)b * n, wt, n);
+        float s = 1.0f / (h + c->cfg.rel_eps);
+        for (size_t i = 0; i < n; i++) wt[i] *= s;
+    }
+}
+
 int nn_connector_train_step(nn_connector *c, const float *const *win, const int *nz,
                             int B, float *loss, pnb_err *err)
 {
@@ -678,6 +693,7 @@ int nn_connector_train_step(nn_connector *c, const float *const *win, const int 
     if (!p->grads)
         return pnb_err_set(err, "connector: created for inference only, it cannot train");
     if (nn_connector_set_batch(c, win, nz, B, err) < 0) return -1;
+    if (c->cfg.rel_eps > 0.0f) weigh_relative(c);
     size_t a = c->adam_from;
     /* Only the trained tail: nothing ever writes the gradients of ae.* or
      * of a frozen l0, so they stay zero from create. */

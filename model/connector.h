@@ -169,6 +169,11 @@ typedef struct nn_conn_config {
                              "Root drift loss" above); 0: the mse alone */
     int root_loss_pinned; /* training only: 1: the drift term is taken after
                              the runtime's smoothstep pin (see above) */
+    float rel_eps;        /* training only: > 0 weighs each window's loss by
+                             1 / (h + rel_eps), h its Hermite fill's loss,
+                             so the mean is of errors relative to the
+                             baseline and slow windows count as much as
+                             fast ones (pnbridge train --rel-loss); 0: off */
     int pin_root;         /* 1: the canvas's gap carries where the root must go
                              (see "Root pinning" above); 0 (the default here,
                              and every model from before it): plain Hermite */

@@ -2,11 +2,14 @@
  * timer and the connector in the thread pool (see splicer.h). */
 #include "net/splicer.h"
 
+#include <errno.h>
 #include <limits.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
+#include <sys/syscall.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -112,6 +115,8 @@ struct net_splicer {
     uv_work_t work;
     pnb_splice_job *job;
     int working;
+    int nice_errno;           /* the job's thread could not take cfg.connector_nice */
+    int nice_warned;
     /* Armed segments (library indices). */
     int narmed;
     int armed[PNB_CONFIG_MAX_ARM];
@@ -327,15 +332,48 @@ int net_splicer_active(const net_splicer *s) { return s && s->active; }
 
 /* ---- the job ---------------------------------------------------------------- */
 
+/* The pool thread computes at cfg.connector_nice and is given back its
+ * own nice value after (raising it needs no privilege); *saved gets that,
+ * or INT_MIN when nothing was changed, and s->nice_errno why not. */
+static void nice_enter(net_splicer *s, int *saved)
+{
+    *saved = INT_MIN;
+    s->nice_errno = 0;
+    if (s->cfg.connector_nice == 0) return;
+    id_t tid = (id_t)syscall(SYS_gettid);
+    errno = 0;
+    int old = getpriority(PRIO_PROCESS, tid);
+    if (errno != 0 || old <= s->cfg.connector_nice) {
+        s->nice_errno = errno;
+        return;
+    }
+    if (setpriority(PRIO_PROCESS, tid, s->cfg.connector_nice) != 0) {
+        s->nice_errno = errno;
+        return;
+    }
+    *saved = old;
+}
+
+static void nice_leave(int saved)
+{
+    if (saved != INT_MIN) (void)setpriority(PRIO_PROCESS, (id_t)syscall(SYS_gettid), saved);
+}
+
 static void work_cb(uv_work_t *w)
 {
     net_splicer *s = w->data;
     pnb_splice_job *j = s->job;
     pnb_err e = {0};
     struct timespec a, b;
+    int saved;
+    /* The cue's latency is this computation's (bench_splice): at a lower
+     * nice value the loop, play and the clients' readers on the same cores
+     * preempt it less.  The measurement is in docs/performance.md. */
+    nice_enter(s, &saved);
     clock_gettime(CLOCK_MONOTONIC, &a);
     int rc = s->api->connect(s->rt, j->x1, j->n1, j->x2, j->n2, j->rate, j->gap, j->z, &e);
     clock_gettime(CLOCK_MONOTONIC, &b);
+    nice_leave(saved);
     j->connector_ms = (double)(b.tv_sec - a.tv_sec) * 1e3 + (double)(b.tv_nsec - a.tv_nsec) * 1e-6;
     j->ok = rc == 0;
     if (rc != 0) snprintf(j->error, sizeof j->error, "%.250s", e.msg);
@@ -349,6 +387,13 @@ static void after_work_cb(uv_work_t *w, int status)
     s->working = 0;
     pnb_splice_job *j = s->job;
     s->job = NULL;
+    if (s->nice_errno && !s->nice_warned) {
+        s->nice_warned = 1;
+        net_bridge_log(s->b, PNB_LOG_WARN, "the connector runs at the bridge's own priority: "
+                       "nice %d refused (%s; it needs CAP_SYS_NICE or a RLIMIT_NICE of %d)",
+                       s->cfg.connector_nice, strerror(s->nice_errno),
+                       20 - s->cfg.connector_nice);
+    }
     if (status != 0 && j) {
         j->ok = 0;
         snprintf(j->error, sizeof j->error, "cancelled");

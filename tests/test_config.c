@@ -223,6 +223,11 @@ int main(void)
     CHECK_INT(pnb_config_set(&c, "avatar_new_per_s", "3", &err), 0);
     CHECK(pnb_config_set(&c, "avatar_new_per_s", "2.5", &err) != 0);
     CHECK(strstr(err.msg, "avatar_new_per_s") != NULL);
+    CHECK_INT(c.connector_nice, -10);
+    CHECK_INT(pnb_config_set(&c, "connector_nice", "-4", &err), 0);
+    CHECK(pnb_config_set(&c, "connector_nice", "5", &err) != 0);
+    CHECK(strstr(err.msg, "connector_nice") != NULL);
+    CHECK(pnb_config_set(&c, "connector_nice", "-2.5", &err) != 0);
     CHECK_INT(c.start_on_tick, 0);
     CHECK_INT(pnb_config_set(&c, "transition_start", "tick", &err), 0);
     CHECK_INT(c.start_on_tick, 1);
@@ -272,6 +277,7 @@ int main(void)
     CHECK_NEAR(back.hold_ms, 250, 0);
     CHECK_NEAR(back.avatar_expire_ms, 1500, 0);
     CHECK_INT(back.avatar_new_per_s, 3);
+    CHECK_INT(back.connector_nice, -4);
     CHECK_INT(back.start_on_tick, 1);
     CHECK_INT(back.mirror, PNB_AVG_OFF);
     CHECK_INT(back.reverse, PNB_AVG_OFF);

@@ -484,6 +484,64 @@ static void test_loss_weights(void)
     CHECK_NEAR(pw[4], 1.8, 1e-6);
 }
 
+/* cfg.rel_eps: the training loss is the windows' losses weighted by
+ * nz_b / (h_b + eps), h_b the window's Hermite loss. */
+static void test_relative_loss(void)
+{
+    nn_conn_config cfg = tiny_config();
+    nn_connector c;
+    pnb_err err = {0};
+    CHECK(nn_connector_create(&c, &cfg, &err) == 0);
+    nn_rng rng;
+    nn_rng_seed(&rng, 33);
+    nn_connector_init(&c, 7);
+    nn_fill_uniform(c.p.params, c.p.total, 0.4f, &rng);
+    enum { B = 3 };
+    int nz[B] = {3, 5, 4};
+    float *buf = tu_falloc((size_t)B * 11 * NN_FEAT);
+    const float *win[B];
+    random_windows(buf, win, nz, B, cfg.context, &rng);
+    /* Window 1 barely moves: its Hermite loss is tiny, so it must weigh
+     * far more than its share of the plain loss. */
+    float *still = buf + (size_t)(2 * cfg.context + nz[0]) * NN_FEAT; /* win[1] */
+    for (int i = 0; i < (2 * cfg.context + nz[1]) * NN_FEAT; i++)
+        still[i] = 0.3f + 0.001f * still[i];
+    CHECK(nn_connector_set_batch(&c, win, nz, B, &err) == 0);
+    float plain = nn_connector_forward(&c);
+    const double eps = 0.05;
+    size_t n = NN_FEAT * (size_t)c.T;
+    double num = 0, den = 0, wsmall = 0, wall = 0;
+    for (int b = 0; b < B; b++) {
+        double sse = 0, herm = 0, W = 0;
+        for (size_t i = b * n; i < (b + 1) * n; i++) {
+            double e = (double)c.pred[i] - (double)c.tgt[i];
+            double h = (double)c.x[i] - (double)c.tgt[i], w = (double)c.wt[i];
+            sse += w * e * e;
+            herm += w * h * h;
+            W += w;
+        }
+        double s = 1.0 / (herm / W + eps);
+        num += s * sse;
+        den += s * W;
+        if (b == 1) wsmall = s * W;
+        wall += s * W;
+    }
+    c.cfg.rel_eps = (float)eps;
+    c.cfg.adam.lr = 0.0f; /* the loss of the step, the weights kept */
+    float rel;
+    CHECK(nn_connector_train_step(&c, win, nz, B, &rel, &err) == 0);
+    CHECK_NEAR(rel, num / den, 1e-5 * (num / den));
+    CHECK(fabs((double)rel - (double)plain) > 1e-3 * (double)plain);
+    /* window 1 has 5 of 12 gap frames, and over 9 in 10 of the weight */
+    CHECK(wsmall / wall > 0.9);
+    /* off: the plain loss again */
+    c.cfg.rel_eps = 0.0f;
+    CHECK(nn_connector_train_step(&c, win, nz, B, &rel, &err) == 0);
+    CHECK_NEAR(rel, plain, 1e-6 * (double)plain);
+    free(buf);
+    nn_connector_free(&c);
+}
+
 /* ---- synthetic motion ------------------------------------------------------------ */
 
 /* Motion-like synthetic features: four latent rhythms (0.5, 0.9, 1.4 and
@@ -941,6 +999,7 @@ int main(void)
     test_gradient();
     test_mixed_batch_and_inference();
     test_loss_weights();
+    test_relative_loss();
     test_freeze();
     test_first_layer_rate();
     test_no_alloc_and_determinism();

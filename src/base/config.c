@@ -44,6 +44,7 @@ void pnb_config_defaults(pnb_config *c)
     c->osc_datagram = PNB_OSC_DATAGRAM_DEFAULT;
     c->avatar_expire_ms = 5000.0;
     c->avatar_new_per_s = 8;
+    c->connector_nice = -10;
 }
 
 static int segment_name_ok(const char *s)
@@ -444,6 +445,14 @@ int pnb_config_set(pnb_config *c, const char *key, const char *v, pnb_err *err)
         c->avatar_new_per_s = (int)n;
         return 0;
     }
+    if (strcmp(key, "connector_nice") == 0) {
+        double n;
+        if (pnb_parse_double(v, -20.0, 0.0, &n) != 0 || n != (double)(int)n)
+            return pnb_err_code(err, PNB_E_RANGE,
+                                "connector_nice: bad value '%s' (an integer, -20 to 0)", v);
+        c->connector_nice = (int)n;
+        return 0;
+    }
     if (strcmp(key, "transition_start") == 0) {
         if (strcmp(v, "ready") == 0) c->start_on_tick = 0;
         else if (strcmp(v, "tick") == 0) c->start_on_tick = 1;
@@ -490,6 +499,7 @@ static int is_number_key(const char *k)
            strcmp(k, "gap_ms") == 0 || strcmp(k, "blend_ms") == 0 ||
            strcmp(k, "lookahead_ms") == 0 || strcmp(k, "hold_ms") == 0 ||
            strcmp(k, "avatar_expire_ms") == 0 || strcmp(k, "avatar_new_per_s") == 0 ||
+           strcmp(k, "connector_nice") == 0 ||
            strcmp(k, "schedule_repeat") == 0 || strcmp(k, "osc_rate") == 0 ||
            strcmp(k, "osc_datagram") == 0 || strcmp(k, "control_auth_ms") == 0 ||
            strcmp(k, "control_max_per_ip") == 0 || strcmp(k, "http_head_ms") == 0 ||
@@ -502,7 +512,7 @@ static int is_known_key(const char *k)
                                  "ring_seconds", "log_level", "max_clients", "record_dir",
                                  "control_token_set", "model", "library", "gap_ms",
                                  "blend_ms", "lookahead_ms", "hold_ms", "avatar_expire_ms",
-                                 "avatar_new_per_s", "transition_start", "mirror", "reverse",
+                                 "avatar_new_per_s", "connector_nice", "transition_start", "mirror", "reverse",
                                  "gate", "arm", "send", "schedule", "schedule_repeat", "osc",
                                  "osc_rate", "osc_format", "osc_datagram", "http_allow_host",
                                  "publish", "nats_creds", "control_token_file", "control_auth_ms",
@@ -791,6 +801,7 @@ char *pnb_config_to_json(const pnb_config *c)
     cJSON_AddNumberToObject(o, "hold_ms", c->hold_ms);
     cJSON_AddNumberToObject(o, "avatar_expire_ms", c->avatar_expire_ms);
     cJSON_AddNumberToObject(o, "avatar_new_per_s", c->avatar_new_per_s);
+    cJSON_AddNumberToObject(o, "connector_nice", c->connector_nice);
     cJSON_AddStringToObject(o, "transition_start", c->start_on_tick ? "tick" : "ready");
     cJSON_AddStringToObject(o, "mirror", avg_name(c->mirror));
     cJSON_AddStringToObject(o, "reverse", avg_name(c->reverse));

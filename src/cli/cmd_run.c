@@ -73,6 +73,10 @@ static const char usage[] =
     "                           then nothing until it is back (0 to 60000, default 1000)\n"
     "  --avatar-expire-ms MS    forget an avatar silent this long, freeing its place\n"
     "                           for a new one (default 5000; 0 never)\n"
+    "  --connector-nice N       the nice value the connector computes a transition at,\n"
+    "                           -20 to 0 (default -10; 0: the bridge's own); needs\n"
+    "                           CAP_SYS_NICE or a RLIMIT_NICE that allows it, else it\n"
+    "                           runs at the bridge's own and the log says so once\n"
     "  --transition-start ready|tick\n"
     "                           ready (default): a transition's first frame goes\n"
     "                           out as soon as the connector is done, and the next\n"
@@ -100,7 +104,7 @@ static const char usage[] =
 
 enum {
     OPT_CONFIG = 256, OPT_PRINT, OPT_MODEL, OPT_LIBRARY, OPT_GAP, OPT_BLEND, OPT_LOOKAHEAD,
-    OPT_HOLD, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND,
+    OPT_HOLD, OPT_NICE, OPT_START, OPT_ARM, OPT_SCHEDULE, OPT_REPEAT, OPT_MIRROR, OPT_REVERSE, OPT_SEND,
     OPT_OSC, OPT_OSC_RATE, OPT_OSC_FORMAT, OPT_OSC_DATAGRAM, OPT_GATE, OPT_ALLOW_HOST,
     OPT_EXPIRE, OPT_PUBLISH, OPT_CREDS, OPT_TOKEN_FILE, OPT_PER_IP
 };
@@ -134,6 +138,7 @@ static const struct option opts[] = {
     {"lookahead-ms", required_argument, NULL, OPT_LOOKAHEAD},
     {"hold-ms", required_argument, NULL, OPT_HOLD},
     {"avatar-expire-ms", required_argument, NULL, OPT_EXPIRE},
+    {"connector-nice", required_argument, NULL, OPT_NICE},
     {"transition-start", required_argument, NULL, OPT_START},
     {"mirror", required_argument, NULL, OPT_MIRROR},
     {"reverse", required_argument, NULL, OPT_REVERSE},
@@ -174,6 +179,7 @@ static const char *key_for(int c)
     case OPT_LOOKAHEAD: return "lookahead_ms";
     case OPT_HOLD: return "hold_ms";
     case OPT_EXPIRE: return "avatar_expire_ms";
+    case OPT_NICE: return "connector_nice";
     case OPT_START: return "transition_start";
     case OPT_MIRROR: return "mirror";
     case OPT_REVERSE: return "reverse";

@@ -82,6 +82,10 @@ static const char usage[] =
     "                      reach X2's hip and heading); see model/README.md\n"
     "  --root-loss X       weight of a root drift term in the connector's loss\n"
     "                      (default 0: the gap mse alone; see model/README.md)\n"
+    "  --rel-loss EPS      weigh each training window's loss by 1 / (h + EPS), h\n"
+    "                      its Hermite fill's loss: errors relative to the\n"
+    "                      baseline, so slow windows count as much as fast\n"
+    "                      ones (default: off; see model/README.md)\n"
     "  --loss KIND         the connector's loss: positions (default; the joint\n"
     "                      channels weighted by their variance, so the mse is in\n"
     "                      leg lengths) or features (the mse of the standardised\n"
@@ -127,7 +131,7 @@ typedef struct train_args {
     int root_loss_pinned;
     int hidden[NN_CONN_MAX_HIDDEN][3];
     int ae_epochs, conn_epochs; /* 0: opts.epochs */
-    float alpha, root_loss, root_weight;
+    float alpha, root_loss, root_weight, rel_eps;
     float l0_lr; /* 0: l0 frozen (the default); > 0: fine-tuned at this share */
     nn_train_opts t;
     nn_data_opts d;
@@ -245,7 +249,7 @@ static int parse_hidden(const char *s, train_args *a)
 static int parse_args(int argc, char **argv, train_args *a)
 {
     enum { O_DATA = 256, O_MAP, O_STAGE, O_EPOCHS, O_PATIENCE, O_BATCH, O_LR, O_SEED,
-           O_THREADS, O_STEPS, O_FILTERS, O_WIDTH, O_ALPHA, O_SPEEDS, O_NOMIRROR, O_INIT, O_AE_EPOCHS, O_CONN_EPOCHS, O_CANVAS, O_ROOT_LOSS,
+           O_THREADS, O_STEPS, O_FILTERS, O_WIDTH, O_ALPHA, O_SPEEDS, O_NOMIRROR, O_INIT, O_AE_EPOCHS, O_CONN_EPOCHS, O_CANVAS, O_ROOT_LOSS, O_REL_LOSS,
            O_LOSS, O_HIDDEN, O_SHARE, O_ROOT_W,
            O_ROOT_PIN, O_REVERSE, O_EMA, O_L0_LR, O_INIT_MEMBER, O_INIT_FILTERS };
     static const struct option opts[] = {
@@ -273,6 +277,7 @@ static int parse_args(int argc, char **argv, train_args *a)
         {"init-filters", no_argument, NULL, O_INIT_FILTERS},
         {"canvas", required_argument, NULL, O_CANVAS},
         {"root-loss", required_argument, NULL, O_ROOT_LOSS},
+        {"rel-loss", required_argument, NULL, O_REL_LOSS},
         {"loss", required_argument, NULL, O_LOSS},
         {"hidden", required_argument, NULL, O_HIDDEN},
         {"train-share", required_argument, NULL, O_SHARE},
@@ -372,6 +377,10 @@ static int parse_args(int argc, char **argv, train_args *a)
         case O_ROOT_LOSS:
             if (pnb_parse_double(optarg, 0.0, 1e3, &x) == 0) a->root_loss = (float)x;
             else bad = "--root-loss must be a number in [0, 1000]";
+            break;
+        case O_REL_LOSS:
+            if (pnb_parse_double(optarg, 1e-6, 1e3, &x) == 0) a->rel_eps = (float)x;
+            else bad = "--rel-loss must be a number in [1e-6, 1000]";
             break;
         case O_CANVAS:
             a->pin_root = strcmp(optarg, "pinned") == 0;
@@ -700,6 +709,7 @@ static int finetune_config(const train_args *a, const nn_connector *init, nn_con
     c.trained_reversed = cc->trained_reversed || ic->trained_reversed;
     c.root_loss = cc->root_loss;
     c.root_loss_pinned = cc->root_loss_pinned;
+    c.rel_eps = cc->rel_eps;
     /* Without --l0-lr a member's first layer keeps training as it did. */
     if (a->l0_lr > 0.0f) {
         c.freeze_first = 0;
@@ -836,6 +846,7 @@ int pnb_cmd_train(int argc, char **argv)
     cc.freeze_first = !(a.l0_lr > 0.0f);
     cc.first_lr_scale = a.l0_lr > 0.0f ? a.l0_lr : 1.0f;
     cc.root_loss_pinned = a.root_loss_pinned;
+    cc.rel_eps = a.rel_eps;
     if (a.n_hidden > 0) {
         cc.n_hidden = a.n_hidden;
         for (int i = 0; i < a.n_hidden; i++) {

@@ -7,11 +7,12 @@
  * plain forward of live frames (play -> bridge -> client against play ->
  * client) as the peer, and reads the connector's own time from /status.
  *
- *   build/bench/bench_splice [CUES [ready|tick [MIRROR [REVERSE]]]]
+ *   build/bench/bench_splice [CUES [ready|tick [MIRROR [REVERSE [NICE]]]]]
  *     CUES: default 40, one every 1.5 s; ready (default) or tick: the
  *     bridge's --transition-start (tick waits for the next upstream frame);
  *     MIRROR and REVERSE auto (default), on or off: its --mirror and
- *     --reverse (the connector's mirror and reverse averaging)
+ *     --reverse (the connector's mirror and reverse averaging); NICE its
+ *     --connector-nice (default -10, the bridge's own default)
  * Run from the source folder (it reads model/ and recordings/). */
 #include <cjson/cJSON.h>
 #include <math.h>
@@ -80,9 +81,11 @@ int main(int argc, char **argv)
     const char *start = argc > 2 ? argv[2] : "ready";
     const char *mirror = argc > 3 ? argv[3] : "auto";
     const char *reverse = argc > 4 ? argv[4] : "auto";
+    const char *nice = argc > 5 ? argv[5] : "-10"; /* the bridge's default */
     if (ncues < 1 || (strcmp(start, "ready") != 0 && strcmp(start, "tick") != 0)
         || !avg_ok(mirror) || !avg_ok(reverse)) {
-        fprintf(stderr, "usage: bench_splice [CUES [ready|tick [auto|on|off [auto|on|off]]]]\n");
+        fprintf(stderr, "usage: bench_splice [CUES [ready|tick [auto|on|off [auto|on|off "
+                        "[CONNECTOR_NICE]]]]]\n");
         return 2;
     }
     const char *take = "recordings/performance.bvh";
@@ -109,7 +112,7 @@ int main(int argc, char **argv)
     const char *rargs[] = {"run", "--upstream", up, "--listen", lst, "--control", ctl, "--http",
                            "off", "--model", "model/default.pnm", "--library",
                            "recordings/kata", "--transition-start", start, "--mirror",
-                           mirror, "--reverse", reverse, NULL};
+                           mirror, "--reverse", reverse, "--connector-nice", nice, NULL};
     pc_spawn(&run, "bench_splice_run", rargs, 0);
     int fb = -1;
     for (int i = 0; i < 500 && fb < 0; i++) {
