@@ -117,6 +117,7 @@ struct net_splicer {
     int working;
     int nice_errno;           /* the job's thread could not take cfg.connector_nice */
     int nice_warned;
+    int nice_ran, nice_known; /* the nice value the last job ran at, read back */
     /* Armed segments (library indices). */
     int narmed;
     int armed[PNB_CONFIG_MAX_ARM];
@@ -339,19 +340,21 @@ static void nice_enter(net_splicer *s, int *saved)
 {
     *saved = INT_MIN;
     s->nice_errno = 0;
-    if (s->cfg.connector_nice == 0) return;
     id_t tid = (id_t)syscall(SYS_gettid);
     errno = 0;
     int old = getpriority(PRIO_PROCESS, tid);
-    if (errno != 0 || old <= s->cfg.connector_nice) {
+    if (errno != 0) {
         s->nice_errno = errno;
         return;
     }
-    if (setpriority(PRIO_PROCESS, tid, s->cfg.connector_nice) != 0) {
-        s->nice_errno = errno;
-        return;
+    if (s->cfg.connector_nice != 0 && s->cfg.connector_nice < old) {
+        if (setpriority(PRIO_PROCESS, tid, s->cfg.connector_nice) == 0) *saved = old;
+        else s->nice_errno = errno;
     }
-    *saved = old;
+    errno = 0;
+    int now = getpriority(PRIO_PROCESS, tid);
+    s->nice_known = errno == 0;
+    s->nice_ran = now;
 }
 
 static void nice_leave(int saved)
@@ -1016,6 +1019,9 @@ cJSON *net_splicer_status_json(const net_splicer *s, uint64_t started_ns)
     else cJSON_AddNullToObject(rl, "refused");
     cJSON_AddItemToObject(o, "armed", net_splicer_armed_json(s));
     cJSON_AddBoolToObject(o, "computing", s->working);
+    /* Written by the pool's job before its completion: read when none is out. */
+    if (!s->working && s->nice_known) cJSON_AddNumberToObject(o, "connector_nice", s->nice_ran);
+    else cJSON_AddNullToObject(o, "connector_nice");
     cJSON_AddNumberToObject(o, "gap_ms", s->cfg.gap_ms);
     cJSON_AddNumberToObject(o, "blend_ms", s->cfg.blend_ms);
     cJSON_AddNumberToObject(o, "lookahead_ms", s->cfg.lookahead_ms);
