@@ -370,8 +370,10 @@ static void work_cb(uv_work_t *w)
     struct timespec a, b;
     int saved;
     /* The cue's latency is this computation's (bench_splice): at a lower
-     * nice value the loop, play and the clients' readers on the same cores
-     * preempt it less.  The measurement is in docs/performance.md. */
+     * nice value other processes on the same cores preempt it less, and it
+     * preempts the loop more.  Off by default: on 2 busy cores -10 kept the
+     * cue's p50 at 4.7 ms (5.6 at 0) but raised the live forward's p99 to
+     * 3.3-3.8 ms (0.5-1.2); docs/performance.md, "Splicing: cue to wire". */
     nice_enter(s, &saved);
     clock_gettime(CLOCK_MONOTONIC, &a);
     int rc = s->api->connect(s->rt, j->x1, j->n1, j->x2, j->n2, j->rate, j->gap, j->z, &e);

@@ -223,7 +223,7 @@ int main(void)
     CHECK_INT(pnb_config_set(&c, "avatar_new_per_s", "3", &err), 0);
     CHECK(pnb_config_set(&c, "avatar_new_per_s", "2.5", &err) != 0);
     CHECK(strstr(err.msg, "avatar_new_per_s") != NULL);
-    CHECK_INT(c.connector_nice, -10);
+    CHECK_INT(c.connector_nice, 0);
     CHECK_INT(pnb_config_set(&c, "connector_nice", "-4", &err), 0);
     CHECK(pnb_config_set(&c, "connector_nice", "5", &err) != 0);
     CHECK(strstr(err.msg, "connector_nice") != NULL);

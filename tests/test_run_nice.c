@@ -2,10 +2,11 @@
  * transition at that nice value and reports, in the control channel's
  * status (splice.connector_nice), the value it read back from the kernel
  * for its own thread while it computed.  A bridge on the shipped model is
- * cued once with the default (-10) and once with 0 (the bridge's own nice,
- * which it inherits from this test).  Without the privilege to lower a nice
- * value the default must instead leave the thread at the bridge's own and
- * say why in the log.  A value out of range stops the bridge at start. */
+ * cued with --connector-nice -10, with 0 and with the default (both the
+ * bridge's own nice, which it inherits from this test).  Without the
+ * privilege to lower a nice value -10 must instead leave the thread at the
+ * bridge's own and say why in the log.  A value out of range stops the
+ * bridge at start. */
 #include "tests/support/bridge_client.h"
 #include "tests/support/check.h"
 #include "tests/support/splice_fixture.h"
@@ -71,20 +72,23 @@ int main(void)
               || (getrlimit(RLIMIT_NICE, &rl) == 0
                   && (rl.rlim_cur == RLIM_INFINITY || rl.rlim_cur >= 30));
     int refused;
-    int def = nice_reported(play.port, model, dir, NULL, &refused);
+    const char *minus10[] = {"--connector-nice", "-10", NULL};
+    int got = nice_reported(play.port, model, dir, minus10, &refused);
     if (own <= -10) {
-        printf("this test already runs at nice %d: the default changes nothing\n", own);
-        CHECK_INT(def, own);
+        printf("this test already runs at nice %d: -10 changes nothing\n", own);
+        CHECK_INT(got, own);
     } else if (can) {
-        CHECK_INT(def, -10);
+        CHECK_INT(got, -10);
         CHECK_INT(refused, 0);
     } else {
         printf("not privileged to lower a nice value: the refusal is checked\n");
-        CHECK_INT(def, own);
+        CHECK_INT(got, own);
         CHECK_INT(refused, 1);
     }
     const char *zero[] = {"--connector-nice", "0", NULL};
     CHECK_INT(nice_reported(play.port, model, dir, zero, &refused), own);
+    CHECK_INT(refused, 0);
+    CHECK_INT(nice_reported(play.port, model, dir, NULL, &refused), own);
     CHECK_INT(refused, 0);
     const char *bad[] = {"--connector-nice", "5", NULL};
     splice_rig r;

@@ -44,7 +44,7 @@ void pnb_config_defaults(pnb_config *c)
     c->osc_datagram = PNB_OSC_DATAGRAM_DEFAULT;
     c->avatar_expire_ms = 5000.0;
     c->avatar_new_per_s = 8;
-    c->connector_nice = -10;
+    c->connector_nice = 0;
 }
 
 static int segment_name_ok(const char *s)

@@ -107,8 +107,9 @@ typedef struct pnb_config {
     int avatar_new_per_s;      /* new avatar names taken in a second; the frames of
                                   more are dropped; default 8, 0 no cap */
     int connector_nice;        /* the nice value the connector's thread computes a
-                                  transition at, -20 to 0; default -10, 0 leaves it at
-                                  the bridge's own (net/splicer.c) */
+                                  transition at, -20 to 0; default 0: the bridge's own
+                                  (net/splicer.c; the trade-off is in
+                                  docs/performance.md, "Splicing: cue to wire") */
     int start_on_tick;         /* 1: a transition's first frame waits for the next input
                                   frame; 0 (default): it goes out when Z is ready, and
                                   the input frame it stood in for sends nothing */

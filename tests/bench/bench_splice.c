@@ -12,7 +12,7 @@
  *     bridge's --transition-start (tick waits for the next upstream frame);
  *     MIRROR and REVERSE auto (default), on or off: its --mirror and
  *     --reverse (the connector's mirror and reverse averaging); NICE its
- *     --connector-nice (default -10, the bridge's own default)
+ *     --connector-nice (default 0, the bridge's own default)
  * Run from the source folder (it reads model/ and recordings/). */
 #include <cjson/cJSON.h>
 #include <math.h>
@@ -81,7 +81,7 @@ int main(int argc, char **argv)
     const char *start = argc > 2 ? argv[2] : "ready";
     const char *mirror = argc > 3 ? argv[3] : "auto";
     const char *reverse = argc > 4 ? argv[4] : "auto";
-    const char *nice = argc > 5 ? argv[5] : "-10"; /* the bridge's default */
+    const char *nice = argc > 5 ? argv[5] : "0"; /* the bridge's default */
     if (ncues < 1 || (strcmp(start, "ready") != 0 && strcmp(start, "tick") != 0)
         || !avg_ok(mirror) || !avg_ok(reverse)) {
         fprintf(stderr, "usage: bench_splice [CUES [ready|tick [auto|on|off [auto|on|off "
