@@ -1,9 +1,14 @@
 /* NATS publisher and subscriber on the bridge's loop. */
 #include "net/nats.h"
 
+#include <errno.h>
+#include <fcntl.h>
+#include <poll.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/socket.h>
+#include <time.h>
 #include <unistd.h>
 
 /* The adapter defines its functions in the header, so it is included in
@@ -25,6 +30,18 @@
 #define SUB_MSGS_MAX 4096       /* the subscription's own bound, in messages */
 #define SUB_BYTES_MAX (8 * 1024 * 1024)
 #define FRAME_MAX 65536
+/* Waiting for a first connection: how long the check at start may take
+ * (before the loop runs), how often the server is tried after, and how
+ * long one try's TCP connect may take. */
+#define START_PROBE_MS 250
+#define RETRY_MS 1000
+#define PROBE_MS 1000
+/* The library's connect after the start runs on the loop once the server
+ * has taken a TCP connection, and holds the loop for its handshake: at
+ * most this long, and a server that accepts and then fails it is tried
+ * again at twice the interval each time, up to RETRY_MAX_MS. */
+#define LATE_CONNECT_MS 250
+#define RETRY_MAX_MS 30000
 /* Messages read and handed on, kept to be destroyed together (see
  * release_msgs): at 120 fps the link timer finds about six. */
 #define USED_MAX 64
@@ -49,7 +66,21 @@ struct net_nats {
     uv_check_t drain;            /* subscriber: after each poll, the messages read */
     natsMsg *used[USED_MAX];     /* subscriber: handed on, not yet destroyed */
     int nused;
+
+    /* Before the first connection (nc NULL): a timer between tries, each
+     * try a name lookup and a TCP connect on the loop, then the library's
+     * connect once the server is known to accept. */
+    uv_timer_t retry;
+    uv_getaddrinfo_t gai;
+    uv_tcp_t probe;
+    uv_connect_t probe_req;
+    int probe_open;              /* probe is initialised and not yet closed */
+    int probing;                 /* a TCP connect is in flight */
+    char why[192];               /* the last reason logged while waiting */
+    int retry_ms;                /* the wait before the next try */
+
     int open_handles;
+    int open_reqs;
     int closing;
     net_done done;
 };
@@ -161,7 +192,7 @@ static natsStatus write_hook(void *ud, bool add)
  * what the socket cannot take is left for the library's write event). */
 static int publish(net_nats *n, const char *subject, const void *data, size_t len)
 {
-    if (natsConnection_Status(n->nc) != NATS_CONN_STATUS_CONNECTED ||
+    if (!n->nc || natsConnection_Status(n->nc) != NATS_CONN_STATUS_CONNECTED ||
         natsConnection_Buffered(n->nc) > PENDING_MAX || len > FRAME_MAX) {
         n->stats.dropped++;
         return -1;
@@ -252,6 +283,7 @@ static natsStatus set_options(net_nats *n, const char *creds_file)
     if (s == NATS_OK) s = natsOptions_SetURL(n->opts, server);
     if (s == NATS_OK && n->url.user[0])
         s = natsOptions_SetUserInfo(n->opts, n->url.user, n->url.pass);
+    if (s == NATS_OK && n->url.token[0]) s = natsOptions_SetToken(n->opts, n->url.token);
     if (s == NATS_OK && creds_file && *creds_file)
         s = natsOptions_SetUserCredentialsFromFiles(n->opts, creds_file, NULL);
     if (s == NATS_OK && n->url.tls) s = natsOptions_SetSecure(n->opts, true);
@@ -274,6 +306,208 @@ static natsStatus set_options(net_nats *n, const char *creds_file)
         s = natsOptions_SetEventLoop(n->opts, n->loop, natsLibuv_Attach, natsLibuv_Read,
                                      write_hook, natsLibuv_Detach);
     return s;
+}
+
+/* Whether host:port takes a TCP connection within ms milliseconds, with
+ * the reason in why when it does not.  For the check at start only: it
+ * blocks (the name lookup too), before loop runs. */
+static int reachable_now(uv_loop_t *loop, const pnb_nats_url *u, int ms, char *why, size_t cap)
+{
+    char port[16];
+    snprintf(port, sizeof port, "%d", u->port);
+    struct addrinfo hints = {0};
+    hints.ai_family = AF_UNSPEC;
+    hints.ai_socktype = SOCK_STREAM;
+    uv_getaddrinfo_t req; /* no callback: the lookup is made here */
+    int rc = uv_getaddrinfo(loop, &req, NULL, u->host, port, &hints);
+    if (rc != 0) {
+        snprintf(why, cap, "%s", uv_strerror(rc));
+        return 0;
+    }
+    int ok = 0, e = ETIMEDOUT;
+    for (const struct addrinfo *ai = req.addrinfo; ai && !ok; ai = ai->ai_next) {
+        int fd = socket(ai->ai_family, ai->ai_socktype | SOCK_NONBLOCK | SOCK_CLOEXEC,
+                        ai->ai_protocol);
+        if (fd < 0) continue;
+        if (connect(fd, ai->ai_addr, ai->ai_addrlen) == 0) {
+            ok = 1;
+        } else if (errno == EINPROGRESS) {
+            struct pollfd pf = {fd, POLLOUT, 0};
+            int r = poll(&pf, 1, ms);
+            socklen_t len = sizeof e;
+            if (r == 1 && getsockopt(fd, SOL_SOCKET, SO_ERROR, &e, &len) == 0 && e == 0) ok = 1;
+            else if (r == 0) e = ETIMEDOUT;
+        } else {
+            e = errno;
+        }
+        close(fd);
+    }
+    uv_freeaddrinfo(req.addrinfo);
+    /* In libuv's words, as the tries on the loop report it. */
+    if (!ok) snprintf(why, cap, "%s", uv_strerror(uv_translate_sys_error(e)));
+    return ok;
+}
+
+/* The library's connect and the subscription.  It blocks for the NATS
+ * handshake (and TLS's), so it runs before the loop or once the server has
+ * just taken a TCP connection.  Returns 0, or -1 with err and nothing of
+ * the connection left. */
+static int lib_connect(net_nats *n, pnb_err *err)
+{
+    natsStatus s = natsConnection_Connect(&n->nc, n->opts);
+    if (s != NATS_OK) {
+        n->nc = NULL;
+        return pnb_err_set(err, "cannot connect to NATS at %s: %s", n->shown, last_error(s));
+    }
+    if (!n->subscribe) return 0;
+    char subject[PNB_NATS_PREFIX_MAX + 16];
+    snprintf(subject, sizeof subject, "%s.*.frames", n->url.prefix);
+    s = natsConnection_SubscribeSync(&n->sub, n->nc, subject);
+    if (s == NATS_OK) s = natsSubscription_SetPendingLimits(n->sub, SUB_MSGS_MAX, SUB_BYTES_MAX);
+    if (s == NATS_OK) return 0;
+    pnb_err_set(err, "%s: cannot subscribe to %s: %s", n->shown, subject, last_error(s));
+    if (n->sub) natsSubscription_Destroy(n->sub);
+    natsConnection_Close(n->nc);
+    natsConnection_Destroy(n->nc);
+    n->sub = NULL;
+    n->nc = NULL;
+    return -1;
+}
+
+/* The connection is up: its timers, the drain, the log line, the link. */
+static void went_up(net_nats *n)
+{
+    if (n->subscribe) uv_check_start(&n->drain, on_drain);
+    n->last = NATS_CONN_STATUS_CONNECTED;
+    n->stats.connected = 1;
+    n->why[0] = '\0';
+    uv_timer_start(&n->link, on_link_timer, LINK_MS, LINK_MS);
+    if (!n->subscribe) uv_timer_start(&n->status, on_status_timer, STATUS_MS, STATUS_MS);
+    net_log(&n->lg, PNB_LOG_INFO, "%s %s: connected", n->role, n->shown);
+    if (n->cbs.on_link) n->cbs.on_link(n->cbs.user, 1);
+}
+
+static void maybe_free(net_nats *n)
+{
+    if (n->open_handles > 0 || n->open_reqs > 0) return;
+    net_done d = n->done;
+    free(n);
+    net_done_run(d);
+}
+
+static void on_closed(uv_handle_t *h)
+{
+    net_nats *n = h->data;
+    n->open_handles--;
+    maybe_free(n);
+}
+
+/* One line each time the reason for not being connected changes. */
+static void note_waiting(net_nats *n, const char *why)
+{
+    if (strcmp(n->why, why) == 0) return;
+    snprintf(n->why, sizeof n->why, "%s", why);
+    net_log(&n->lg, PNB_LOG_WARN, "%s %s: not connected (%s); trying again", n->role, n->shown,
+            why);
+}
+
+static void on_retry(uv_timer_t *t);
+
+static void on_probe_closed(uv_handle_t *h)
+{
+    net_nats *n = h->data;
+    n->probe_open = 0;
+    n->open_handles--;
+    if (n->closing) maybe_free(n);
+    else if (!n->nc) uv_timer_start(&n->retry, on_retry, (uint64_t)n->retry_ms, 0);
+}
+
+/* The probe's TCP connect ended: the server accepts (the library's connect
+ * follows at once), or not (the next try in RETRY_MS), or it was given up
+ * (on_retry said why). */
+static void on_probe(uv_connect_t *req, int status)
+{
+    net_nats *n = req->data;
+    n->open_reqs--;
+    n->probing = 0;
+    uv_timer_stop(&n->retry);
+    if (!uv_is_closing((uv_handle_t *)&n->probe))
+        uv_close((uv_handle_t *)&n->probe, on_probe_closed);
+    if (n->closing || status == UV_ECANCELED) return;
+    if (status != 0) {
+        note_waiting(n, uv_strerror(status));
+        return;
+    }
+    pnb_err err = {0};
+    uint64_t t0 = uv_hrtime();
+    natsOptions_SetTimeout(n->opts, LATE_CONNECT_MS);
+    int rc = lib_connect(n, &err);
+    double held_ms = (double)(uv_hrtime() - t0) * 1e-6;
+    if (rc == 0) {
+        net_log(&n->lg, PNB_LOG_INFO, "%s %s: the connect held the loop %.1f ms", n->role,
+                n->shown, held_ms);
+        went_up(n);
+        return;
+    }
+    note_waiting(n, err.msg);
+    n->retry_ms = n->retry_ms * 2 > RETRY_MAX_MS ? RETRY_MAX_MS : n->retry_ms * 2;
+}
+
+static void on_resolved(uv_getaddrinfo_t *req, int status, struct addrinfo *res)
+{
+    net_nats *n = req->data;
+    n->open_reqs--;
+    if (n->closing || status < 0 || !res) {
+        if (res) uv_freeaddrinfo(res);
+        if (n->closing) {
+            maybe_free(n);
+            return;
+        }
+        note_waiting(n, status < 0 ? uv_strerror(status) : "no address");
+        uv_timer_start(&n->retry, on_retry, (uint64_t)n->retry_ms, 0);
+        return;
+    }
+    uv_tcp_init(n->loop, &n->probe);
+    n->probe.data = n;
+    n->probe_open = 1;
+    n->open_handles++;
+    n->probe_req.data = n;
+    int rc = uv_tcp_connect(&n->probe_req, &n->probe, res->ai_addr, on_probe);
+    uv_freeaddrinfo(res);
+    if (rc != 0) {
+        note_waiting(n, uv_strerror(rc));
+        uv_close((uv_handle_t *)&n->probe, on_probe_closed);
+        return;
+    }
+    n->open_reqs++;
+    n->probing = 1;
+    /* A host that drops the SYN would hold the connect for minutes. */
+    uv_timer_start(&n->retry, on_retry, PROBE_MS, 0);
+}
+
+/* The retry timer: the next try, or the end of a try that took too long. */
+static void on_retry(uv_timer_t *t)
+{
+    net_nats *n = t->data;
+    if (n->closing || n->nc) return;
+    if (n->probing) {
+        note_waiting(n, uv_strerror(UV_ETIMEDOUT));
+        uv_close((uv_handle_t *)&n->probe, on_probe_closed); /* on_probe gets ECANCELED */
+        return;
+    }
+    char port[16];
+    snprintf(port, sizeof port, "%d", n->url.port);
+    struct addrinfo hints = {0};
+    hints.ai_family = AF_UNSPEC;
+    hints.ai_socktype = SOCK_STREAM;
+    n->gai.data = n;
+    int rc = uv_getaddrinfo(n->loop, &n->gai, on_resolved, n->url.host, port, &hints);
+    if (rc != 0) {
+        note_waiting(n, uv_strerror(rc));
+        uv_timer_start(&n->retry, on_retry, (uint64_t)n->retry_ms, 0);
+        return;
+    }
+    n->open_reqs++;
 }
 
 int net_nats_start(net_nats **out, uv_loop_t *loop, const char *url, const char *creds_file,
@@ -303,45 +537,37 @@ int net_nats_start(net_nats **out, uv_loop_t *loop, const char *url, const char 
         pnb_err_set(err, "%s %s: %s", role, n->shown, last_error(s));
         goto fail;
     }
-    s = natsConnection_Connect(&n->nc, n->opts);
-    if (s != NATS_OK) {
-        pnb_err_set(err, "%s: cannot connect to NATS at %s: %s", role, n->shown, last_error(s));
+    /* A server that answers is connected to now, and anything wrong with
+     * the connection (a password, a certificate) stops the start with one
+     * line.  One that does not answer is waited for: the bridge serves its
+     * clients meanwhile and drops the frames for NATS, counted. */
+    char why[160];
+    int up = reachable_now(loop, &n->url, START_PROBE_MS, why, sizeof why);
+    if (up && lib_connect(n, err) != 0) {
+        pnb_err_prefix(err, "%s", role);
         goto fail;
-    }
-    if (subscribe) {
-        char subject[PNB_NATS_PREFIX_MAX + 16];
-        snprintf(subject, sizeof subject, "%s.*.frames", n->url.prefix);
-        s = natsConnection_SubscribeSync(&n->sub, n->nc, subject);
-        if (s == NATS_OK) s = natsSubscription_SetPendingLimits(n->sub, SUB_MSGS_MAX, SUB_BYTES_MAX);
-        if (s != NATS_OK) {
-            pnb_err_set(err, "%s %s: cannot subscribe to %s: %s", role, n->shown, subject,
-                        last_error(s));
-            goto fail;
-        }
-        uv_check_init(loop, &n->drain);
-        n->drain.data = n;
-        n->open_handles++;
-        uv_check_start(&n->drain, on_drain);
     }
     uv_timer_init(loop, &n->link);
     uv_timer_init(loop, &n->status);
-    n->link.data = n->status.data = n;
-    n->open_handles += 2;
-    n->last = NATS_CONN_STATUS_CONNECTED;
-    n->stats.connected = 1;
-    uv_timer_start(&n->link, on_link_timer, LINK_MS, LINK_MS);
-    if (!subscribe) uv_timer_start(&n->status, on_status_timer, STATUS_MS, STATUS_MS);
-    net_log(&lg, PNB_LOG_INFO, "%s %s: connected", role, n->shown);
-    if (n->cbs.on_link) n->cbs.on_link(n->cbs.user, 1);
+    uv_timer_init(loop, &n->retry);
+    n->link.data = n->status.data = n->retry.data = n;
+    n->open_handles += 3;
+    if (subscribe) {
+        uv_check_init(loop, &n->drain);
+        n->drain.data = n;
+        n->open_handles++;
+    }
+    if (up) {
+        went_up(n);
+    } else {
+        note_waiting(n, why);
+        n->retry_ms = RETRY_MS;
+        uv_timer_start(&n->retry, on_retry, RETRY_MS, 0);
+    }
     *out = n;
     return 0;
 
 fail:
-    if (n->sub) natsSubscription_Destroy(n->sub);
-    if (n->nc) {
-        natsConnection_Close(n->nc);
-        natsConnection_Destroy(n->nc);
-    }
     natsStatistics_Destroy(n->nstats);
     natsOptions_Destroy(n->opts);
 fail_free:
@@ -403,15 +629,6 @@ size_t net_nats_metrics(const net_nats *n, char *out, size_t cap)
     return len;
 }
 
-static void on_closed(uv_handle_t *h)
-{
-    net_nats *n = h->data;
-    if (--n->open_handles > 0) return;
-    net_done d = n->done;
-    free(n);
-    net_done_run(d);
-}
-
 void net_nats_close(net_nats *n, void (*done)(void *arg), void *arg)
 {
     if (!n) {
@@ -423,13 +640,20 @@ void net_nats_close(net_nats *n, void (*done)(void *arg), void *arg)
      * this; nothing of n is reached by the library once it is closed. */
     release_msgs(n);
     if (n->sub) natsSubscription_Destroy(n->sub);
-    natsConnection_Close(n->nc);
-    natsConnection_Destroy(n->nc);
+    if (n->nc) {
+        natsConnection_Close(n->nc);
+        natsConnection_Destroy(n->nc);
+    }
     natsStatistics_Destroy(n->nstats);
     natsOptions_Destroy(n->opts);
     n->sub = NULL;
     n->nc = NULL;
+    /* A try in flight ends in its callback, which sees closing. */
+    if (n->open_reqs > 0 && !n->probing) uv_cancel((uv_req_t *)&n->gai);
+    if (n->probe_open && !uv_is_closing((uv_handle_t *)&n->probe))
+        uv_close((uv_handle_t *)&n->probe, on_probe_closed);
     uv_close((uv_handle_t *)&n->link, on_closed);
     uv_close((uv_handle_t *)&n->status, on_closed);
+    uv_close((uv_handle_t *)&n->retry, on_closed);
     if (n->subscribe) uv_close((uv_handle_t *)&n->drain, on_closed);
 }

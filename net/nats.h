@@ -7,8 +7,12 @@
  * Nothing here waits on NATS once started: a frame is dropped and counted
  * when the connection is away or its unsent bytes pass a bound, and the
  * client library reconnects on its own.  The first connection is made in
- * net_nats_start, before the loop runs, so the server must be reachable
- * then.  libnats stays inside net/nats.c. */
+ * net_nats_start, before the loop runs, when the server takes a TCP
+ * connection within 0.25 s; otherwise the server is tried every second
+ * from the loop (a name lookup and a TCP connect, neither blocking), and
+ * the library connects once one is taken, holding the loop for the
+ * handshake only (at most 0.25 s; about 1 ms on loopback).  libnats stays
+ * inside net/nats.c. */
 #ifndef NET_NATS_H
 #define NET_NATS_H
 
@@ -45,9 +49,11 @@ typedef struct net_nats_cbs {
 
 /* Connects to url (a NATS address; its password, creds_file when not NULL
  * or "", TLS for tls://) and publishes (subscribe 0) or subscribes to
- * PREFIX.*.frames (subscribe 1).  role names it in log lines ("publish",
- * "upstream").  *out is freed by net_nats_close.  Returns 0 or -1 with err
- * (one line naming the address and the library's reason). */
+ * PREFIX.*.frames (subscribe 1), now or, when the server does not answer,
+ * once it does (above; cbs->on_link says when).  role names it in log lines
+ * ("publish", "upstream").  *out is freed by net_nats_close.  Returns 0 or
+ * -1 with err (one line naming the address and the reason): a bad address,
+ * or a server that answers and refuses (a password, a certificate). */
 int net_nats_start(net_nats **out, uv_loop_t *loop, const char *url, const char *creds_file,
                    int subscribe, const char *role, const net_nats_cbs *cbs, net_logger lg,
                    pnb_err *err);

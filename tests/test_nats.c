@@ -18,7 +18,12 @@
  *     it finishes cleanly and its sidecar lists the gap;
  *   4 a bridge that splices (the shipped model, a scheduled cue) publishes
  *     each transition's event JSON on PREFIX.AVATAR.events;
- *   5 a bad NATS address is refused with one error line.
+ *   5 a bad NATS address is refused with one error line, and so is a
+ *     server that answers and refuses the password;
+ *   6 a bridge started while its server is down: A serves its client and
+ *     counts what it cannot publish, B and `record` wait, and once the
+ *     server is started all three connect by themselves, B's frames match
+ *     A's and A's client is not held up meanwhile.
  * Skips without nats-server or the shared data. */
 /* memmem */
 #define _GNU_SOURCE
@@ -247,12 +252,17 @@ static void published_bytes(int np, int abin, const char *prefix, const char *to
               "the published status is the bridge's /status: %.200s", r.status_json);
     cJSON_Delete(st);
     /* The published frames are a run of the binary client's bytes: the
-     * first found in them, each next one right after. */
-    size_t matched = 0, off = 0;
-    char *at = r.nlens ? memmem(bin, blen, r.payloads, r.lens[0]) : NULL;
+     * first found in them (the subscription may start a frame or two
+     * before the client is accepted), each next one right after. */
+    size_t matched = 0, off = 0, first = 0;
+    char *at = NULL;
+    for (; first < r.nlens && first < 10 && !at; first++) {
+        at = memmem(bin, blen, r.payloads + off, r.lens[first]);
+        if (!at) off += r.lens[first];
+    }
     if (at) {
         size_t pos = (size_t)(at - bin);
-        for (size_t i = 0; i < r.nlens && pos + r.lens[i] <= blen; i++) {
+        for (size_t i = first - 1; i < r.nlens && pos + r.lens[i] <= blen; i++) {
             if (memcmp(bin + pos, r.payloads + off, r.lens[i]) != 0) break;
             pos += r.lens[i];
             off += r.lens[i];
@@ -396,7 +406,7 @@ static void bad_addresses(int dead_port)
         {"nats://127.0.0.1:99999", "bad host or port", "bad host or port"},
         {"nats://127.0.0.1:4222/a..b", "bad prefix", "bad prefix"},
         {"nats://127.0.0.1:4222/a*", "bad prefix", "bad prefix"},
-        {"nats://user@127.0.0.1:4222", "USER:PASS@", "USER:PASS@"},
+        {"nats://:pw@127.0.0.1:4222", "USER:PASS@", "USER:PASS@"},
     };
     for (size_t i = 0; i < sizeof urls / sizeof urls[0]; i++) {
         const char *pub[] = {"run", "--publish", urls[i][0], "--http", "off", "--control", "off",
@@ -406,13 +416,138 @@ static void bad_addresses(int dead_port)
                             "--listen", "off", "--model", "none", NULL};
         check_refused("bad_upstream", up, urls[i][2]);
     }
-    const char *nobody[] = {"run", "--upstream", dead, "--http", "off", "--control", "off",
-                            "--listen", "off", "--model", "none", NULL};
-    check_refused("no_server", nobody, "cannot connect to NATS");
     const char *nocreds[] = {"run", "--publish", dead, "--nats-creds", "/nonexistent.creds",
                              "--http", "off", "--control", "off", "--listen", "off", "--model",
                              "none", NULL};
     check_refused("no_creds", nocreds, "credentials file");
+}
+
+/* 5: credentials against a server that asks for them (flags, then the
+ * URLs of a refused and an accepted client): a refusal is an error at start,
+ * the right ones connect. */
+static void credentials(int port, const char *const *flags, const char *wrong, const char *right,
+                        const char *shown)
+{
+    char ps[16], bad[128], good[128];
+    snprintf(ps, sizeof ps, "%d", port);
+    snprintf(bad, sizeof bad, "nats://%s@127.0.0.1:%d/x", wrong, port);
+    snprintf(good, sizeof good, "nats://%s@127.0.0.1:%d/x", right, port);
+    const char *argv[12] = {"nats-server", "-a", "127.0.0.1", "-p", ps};
+    int k = 5;
+    for (int i = 0; flags[i] && k < 11; i++) argv[k++] = flags[i];
+    argv[k] = NULL;
+    pc_proc ns;
+    if (pc_spawn_argv(&ns, "nats_auth", argv) != 0) {
+        CHECK_FAIL_AT("nats-server with credentials did not start");
+        return;
+    }
+    int up = 0;
+    for (int i = 0; i < 500 && !up; i++) {
+        int fd = pc_connect(port, 0);
+        if (fd >= 0) close(fd);
+        up = fd >= 0;
+        if (!up) pc_sleep_ms(10);
+    }
+    CHECK_MSG(up, "nats-server with %s listens on %d", flags[0], port);
+    const char *pub[] = {"run", "--publish", bad, "--http", "off", "--control", "off", "--listen",
+                         "off", "--model", "none", NULL};
+    check_refused("wrong_credentials", pub, "cannot connect to NATS");
+    const char *ok[] = {"run", "--publish", good, "--http", "off", "--control", "off", "--listen",
+                        "off", "--model", "none", "--log-level", "info", NULL};
+    pc_proc a;
+    char want[160];
+    snprintf(want, sizeof want, "publish %s: connected", shown);
+    int connected = pc_spawn(&a, "right_credentials", ok, 0) == 0 &&
+                    pc_wait_line(&a, want, 10000) == 0;
+    CHECK_MSG(connected, "%s: the right credentials connect ('%s')", flags[0], want);
+    if (a.pid && !a.reaped) CHECK_INT(pc_stop(&a, SIGTERM, 10000), 0);
+    char log[8192];
+    pc_read_stderr(&a, log, sizeof log);
+    CHECK_MSG(!strstr(log, right + (strchr(right, ':') ? strchr(right, ':') - right + 1 : 0)),
+              "the secret is not in the log:\n%s", log);
+    pc_stop(&ns, SIGTERM, 5000);
+}
+
+/* 6: A, B and a recorder started before their server. */
+static void late_server(int np, int play_port, int at, int ah, int bt, int bh)
+{
+    char url[96], up[64], al[64], ahs[64], bl[64], bhs[64], rec_path[1400], rec_side[1400];
+    snprintf(url, sizeof url, "nats://127.0.0.1:%d/late", np);
+    snprintf(up, sizeof up, "127.0.0.1:%d", play_port);
+    snprintf(al, sizeof al, "text:127.0.0.1:%d", at);
+    snprintf(ahs, sizeof ahs, "127.0.0.1:%d", ah);
+    snprintf(bl, sizeof bl, "text:127.0.0.1:%d", bt);
+    snprintf(bhs, sizeof bhs, "127.0.0.1:%d", bh);
+    snprintf(rec_path, sizeof rec_path, "%s/nats_late.bvh", pc_tmpdir());
+    snprintf(rec_side, sizeof rec_side, "%s/nats_late.json", pc_tmpdir());
+    unlink(rec_path);
+    unlink(rec_side);
+    const char *aargs[] = {"run", "--upstream", up, "--listen", al, "--http", ahs, "--control",
+                           "off", "--model", "none", "--publish", url, "--log-level", "info",
+                           NULL};
+    const char *bargs[] = {"run", "--upstream", url, "--listen", bl, "--http", bhs, "--control",
+                           "off", "--model", "none", "--hold-ms", "0", "--log-level", "info",
+                           NULL};
+    const char *rargs[] = {"record", "--upstream", url, "-o", rec_path, NULL};
+    pc_proc a, b, rec, ns;
+    memset(&a, 0, sizeof a);
+    memset(&b, 0, sizeof b);
+    memset(&rec, 0, sizeof rec);
+    memset(&ns, 0, sizeof ns);
+    int ok = pc_spawn(&a, "late_a", aargs, 0) == 0 && pc_wait_line(&a, "not connected", 10000) == 0 &&
+             pc_spawn(&b, "late_b", bargs, 0) == 0 && pc_wait_line(&b, "not connected", 10000) == 0 &&
+             pc_spawn(&rec, "late_rec", rargs, 0) == 0 &&
+             pc_wait_line(&rec, "not connected", 10000) == 0;
+    CHECK_MSG(ok, "A, B and record start with their NATS server down, each saying so");
+    if (!ok) goto out;
+    pnb_err err = {0};
+    int fds[3] = {pc_connect(play_port, 0), pc_connect(at, 0), pc_connect(bt, 0)};
+    pnb_axis_decoder *ds[3];
+    pc_stream sd = {0}, sa = {0}, sb = {0};
+    pc_stream *ss[3] = {&sd, &sa, &sb};
+    for (int i = 0; i < 3; i++) ds[i] = pnb_axis_decoder_create(NULL, &err);
+    CHECK(fds[0] >= 0 && fds[1] >= 0 && fds[2] >= 0);
+    pump_ms(3, fds, ds, ss, 1500);
+    CHECK_MSG(sa.n >= 100, "A serves its client while NATS is down (%zu frames)", sa.n);
+    CHECK_MSG(sb.n == 0, "B has nothing to serve yet (%zu frames)", sb.n);
+    CHECK_MSG(status_num(ah, "nats_publish", "connected") == 0, "A is not connected");
+    CHECK_MSG(status_num(ah, "nats_publish", "dropped") > 0, "A counts the frames it could not publish");
+    CHECK_MSG(start_nats(&ns, np, "nats_late") == 0, "nats-server starts on port %d", np);
+    size_t a_at_start = sa.n;
+    uint64_t by = pc_now_ns() + 10000000000ull;
+    while (sb.n < 150 && pc_now_ns() < by) pc_pump(3, fds, ds, ss, 20);
+    pump_ms(3, fds, ds, ss, 300);
+    CHECK_MSG(sb.n >= 150, "B's client gets frames once the server is up (%zu)", sb.n);
+    size_t run = match_run(&sa, &sb, sb.n > 10 ? 10 : 0, "after a late start");
+    CHECK_MSG(run >= 100, "after a late start: %zu frames of B matched A's in order", run);
+    double p99;
+    size_t nd = delay_p99(&sa, &sd, a_at_start > 60 ? a_at_start - 60 : 0, &p99);
+    printf("late start: A's client behind play's p99 %.2f ms over %zu frames around the connect\n",
+           p99, nd);
+    CHECK_MSG(nd > 100 && p99 >= 0 && p99 <= DELAY_P99_MAX_MS,
+              "A's client delayed %.2f ms at p99 around the connect (bound %.0f ms)", p99,
+              DELAY_P99_MAX_MS);
+    CHECK_MSG(status_num(ah, "nats_publish", "connected") == 1, "A is connected");
+    CHECK_MSG(status_num(bh, "nats_upstream", "connected") == 1, "B is connected");
+    for (int i = 0; i < 3; i++) {
+        if (fds[i] >= 0) close(fds[i]);
+        pnb_axis_decoder_destroy(ds[i]);
+        pc_stream_free(ss[i]);
+    }
+    char log[16384];
+    pc_read_stderr(&a, log, sizeof log);
+    CHECK_MSG(strstr(log, "held the loop") && strstr(log, ": connected"),
+              "A logged its late connection:\n%s", log);
+    CHECK_INT(pc_stop(&rec, SIGINT, 10000), 0);
+    CHECK_MSG(tu_file_size(rec_path) > 20000, "record waited and then recorded (%ld bytes)",
+              tu_file_size(rec_path));
+    CHECK_INT(pc_stop(&b, SIGTERM, 10000), 0);
+    CHECK_INT(pc_stop(&a, SIGTERM, 10000), 0);
+out:
+    if (!rec.reaped && rec.pid) pc_stop(&rec, SIGKILL, 5000);
+    if (!b.reaped && b.pid) pc_stop(&b, SIGKILL, 5000);
+    if (!a.reaped && a.pid) pc_stop(&a, SIGKILL, 5000);
+    if (ns.pid) pc_stop(&ns, SIGTERM, 5000);
 }
 
 int main(void)
@@ -430,6 +565,8 @@ int main(void)
     int np = pc_free_port(NULL), pp = pc_free_port(NULL), at = pc_free_port(NULL);
     int ah = pc_free_port(NULL), bt = pc_free_port(NULL), bh = pc_free_port(NULL);
     int dead = pc_free_port(NULL), ab = pc_free_port(NULL), bb = pc_free_port(NULL);
+    int lnp = pc_free_port(NULL), lat = pc_free_port(NULL), lah = pc_free_port(NULL);
+    int lbt = pc_free_port(NULL), lbh = pc_free_port(NULL), authp = pc_free_port(NULL);
     pc_release_ports();
     char url[128], pps[16], up[64], al[64], ahs[64], bl[64], bhs[64], abl[64], bbl[64];
     snprintf(abl, sizeof abl, "binary:127.0.0.1:%d", ab);
@@ -554,8 +691,16 @@ int main(void)
 
     published_events(np, pp);
 
-    /* 5: bad addresses. */
+    /* 5: bad addresses, a wrong password. */
     bad_addresses(dead);
+    char shown[64];
+    snprintf(shown, sizeof shown, "nats://show:***@127.0.0.1:%d/x", authp);
+    credentials(authp, (const char *const[]){"--user", "show", "--pass", "right-pw", NULL},
+                "show:wrong", "show:right-pw", shown);
+    snprintf(shown, sizeof shown, "nats://***@127.0.0.1:%d/x", authp);
+    credentials(authp, (const char *const[]){"--auth", "s3cret-token", NULL}, "wrong-token",
+                "s3cret-token", shown);
+    late_server(lnp, pp, lat, lah, lbt, lbh);
 out:
     if (!rec.reaped && rec.pid) pc_stop(&rec, SIGKILL, 5000);
     if (!b.reaped && b.pid) pc_stop(&b, SIGKILL, 5000);

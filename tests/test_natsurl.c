@@ -31,6 +31,14 @@ static void parses(void)
     pnb_nats_url_server(&u, out, sizeof out);
     CHECK_STR(out, "tls://nats.example.org:4222");
 
+    CHECK_INT(pnb_nats_url_parse("publish", "nats://s3cr@t@h:1/p", &u, &err), 0);
+    CHECK_STR(u.token, "s3cr@t");
+    CHECK_STR(u.user, "");
+    pnb_nats_url_display(&u, out, sizeof out);
+    CHECK_STR(out, "nats://***@h:1/p");
+    pnb_nats_url_server(&u, out, sizeof out);
+    CHECK_STR(out, "nats://h:1");
+
     CHECK_INT(pnb_nats_url_parse("upstream", "nats://[::1]:4222/", &u, &err), 0);
     CHECK_STR(u.host, "::1");
     CHECK_STR(u.prefix, PNB_NATS_DEFAULT_PREFIX);
@@ -45,7 +53,8 @@ static void refuses(void)
         {"nats://h:0", "bad host or port"},  {"nats://h:x", "bad host or port"},
         {"nats://a:b:c", "bad host or port"}, {"nats://h/.a", "bad prefix"},
         {"nats://h/a.", "bad prefix"},        {"nats://h/a b", "bad prefix"},
-        {"nats://h/a.>", "bad prefix"},       {"nats://:p@h", "USER:PASS@"},
+        {"nats://h/a.>", "bad prefix"},       {"nats://:p@h", "USER:PASS@ or TOKEN@"},
+        {"nats://@h", "TOKEN@"},
         /* A bracket left in the host would give the client "tls://[:4222". */
         {"tls://[[]", "bad host or port"},    {"nats://[[::1]:4222", "bad host or port"},
         {"nats://a]:1", "bad host or port"},

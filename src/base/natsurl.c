@@ -45,7 +45,7 @@ int pnb_nats_url_parse(const char *key, const char *s, pnb_nats_url *u, pnb_err 
         u->tls = 1;
     } else {
         return pnb_err_set(err, "%s: '%.200s' is not a NATS address (expected "
-                                "nats://[USER:PASS@]HOST[:PORT][/PREFIX] or tls://...)",
+                                "nats://[USER:PASS@|TOKEN@]HOST[:PORT][/PREFIX] or tls://...)",
                            key, s);
     }
     const char *slash = strchr(rest, '/');
@@ -61,14 +61,20 @@ int pnb_nats_url_parse(const char *key, const char *s, pnb_nats_url *u, pnb_err 
     if (at) {
         *at = '\0';
         char *colon = strchr(auth, ':');
-        if (!colon || colon == auth)
-            return pnb_err_set(err, "%s: credentials must be USER:PASS@ in '%.200s'", key, s);
-        *colon = '\0';
-        if (strlen(auth) >= sizeof u->user || strlen(colon + 1) >= sizeof u->pass)
-            return pnb_err_set(err, "%s: user or password longer than %d bytes", key,
+        if (colon == auth || auth[0] == '\0')
+            return pnb_err_set(err, "%s: credentials must be USER:PASS@ or TOKEN@ in '%.200s'",
+                               key, s);
+        if (colon) *colon = '\0';
+        const char *secret = colon ? colon + 1 : auth;
+        if (strlen(auth) >= sizeof u->user || strlen(secret) >= sizeof u->pass)
+            return pnb_err_set(err, "%s: user, password or token longer than %d bytes", key,
                                PNB_NATS_CRED_MAX - 1);
-        snprintf(u->user, sizeof u->user, "%s", auth);
-        snprintf(u->pass, sizeof u->pass, "%s", colon + 1);
+        if (colon) {
+            snprintf(u->user, sizeof u->user, "%s", auth);
+            snprintf(u->pass, sizeof u->pass, "%s", secret);
+        } else {
+            snprintf(u->token, sizeof u->token, "%s", auth);
+        }
         hp = at + 1;
     }
     /* HOST alone (no port) is given the default port. */
@@ -116,7 +122,7 @@ void pnb_nats_url_display(const pnb_nats_url *u, char *out, size_t cap)
     char hp[PNB_HOST_MAX + 16];
     host_port(u, hp, sizeof hp);
     snprintf(out, cap, "%s://%s%s%s/%s", u->tls ? "tls" : "nats", u->user,
-             u->user[0] ? ":***@" : "", hp, u->prefix);
+             u->user[0] ? ":***@" : u->token[0] ? "***@" : "", hp, u->prefix);
 }
 
 size_t pnb_nats_token(const char *name, char *out, size_t cap)

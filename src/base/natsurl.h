@@ -31,6 +31,7 @@ typedef struct pnb_nats_url {
     int tls;                          /* 1 for tls:// */
     char user[PNB_NATS_CRED_MAX];     /* "" when the URL has none */
     char pass[PNB_NATS_CRED_MAX];
+    char token[PNB_NATS_CRED_MAX];    /* nats://TOKEN@HOST: "" when none */
     char host[PNB_HOST_MAX];          /* an IPv6 address without its brackets */
     int port;                         /* PNB_NATS_DEFAULT_PORT when not given */
     char prefix[PNB_NATS_PREFIX_MAX];

@@ -36,7 +36,7 @@ static const char usage[] =
     "\n"
     "Options:\n"
     "  --upstream HOST:PORT  the Axis BVH stream (default 127.0.0.1:7001), or\n"
-    "                        nats://[USER:PASS@]HOST:PORT[/PREFIX]: a bridge's\n"
+    "                        nats://[USER:PASS@|TOKEN@]HOST:PORT[/PREFIX]: a bridge's\n"
     "                        --publish (tls:// for TLS)\n"
     "  --nats-creds FILE     NATS credentials for a nats:// upstream\n"
     "  -o, --output OUT.bvh  the recording (required; never replaced without\n"

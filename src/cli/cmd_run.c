@@ -37,7 +37,7 @@ static const char usage[] =
     "                           channel order (default) or as w, x, y, z\n"
     "  --osc-datagram BYTES     the largest OSC datagram; a frame is split into\n"
     "                           more bundles beyond it (512 to 65507, default 1472)\n"
-    "  --publish nats://[USER:PASS@]HOST:PORT[/PREFIX]\n"
+    "  --publish nats://[USER:PASS@|TOKEN@]HOST:PORT[/PREFIX]\n"
     "                           publish to NATS: frames on PREFIX.AVATAR.frames,\n"
     "                           events on PREFIX.AVATAR.events, status on\n"
     "                           PREFIX.status (prefix pnbridge; tls:// for TLS)\n"
