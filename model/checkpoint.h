@@ -86,7 +86,9 @@
  *   model/gate.h; without it the runtime uses NN_GATE_*), and optionally
  *   "skeleton": {"bones": [21], "clips"} (the training skeleton's bone
  *   lengths in leg lengths, bones[0] 0, model/gate.h; without it the
- *   runtime does not retarget)
+ *   runtime does not retarget), and optionally "skeletons": [{"bones":
+ *   [21], "clips"}, ...] (one per training source, its own median: the
+ *   gate's skeleton signal, model/gate.h; without it that signal is off)
  * Every key size must equal the .pnm header's, the block CRC included, so
  * a sidecar is tied to one exact weight file.
  * Sizes come from fstat before any read, so a damaged file is never read
@@ -158,6 +160,7 @@ typedef struct nn_sidecar {
     int has_skeleton;         /* 1: "skeleton" holds the training proportions */
     nn_skeleton skeleton;     /* the training skeleton's bone lengths in leg
                                  lengths (model/gate.h), when has_skeleton */
+    nn_skeleton_set learnt;   /* each training source's skeleton ("skeletons") */
 } nn_sidecar;
 
 /* Empties s: no data, no command, no metrics, mean 0 and std 1. */
@@ -213,10 +216,11 @@ int nn_sidecar_read(const char *json_path, const nn_model_header *h, nn_sidecar 
  * the weights are not touched.  0, or -1 with one line. */
 int nn_sidecar_write_gate(const char *pnm_path, const char *json_out, const nn_gate_bounds *b,
                           pnb_err *err);
-/* As nn_sidecar_write_gate, with the training skeleton sk as well (NULL:
- * the sidecar's own kept). */
+/* As nn_sidecar_write_gate, with the training skeleton sk and each
+ * source's, learnt, as well (NULL: the sidecar's own kept). */
 int nn_sidecar_write_calibration(const char *pnm_path, const char *json_out,
-                                 const nn_gate_bounds *b, const nn_skeleton *sk, pnb_err *err);
+                                 const nn_gate_bounds *b, const nn_skeleton *sk,
+                                 const nn_skeleton_set *learnt, pnb_err *err);
 
 /* Writes the sidecar (first) and the connector's weights to path, each
  * through a temporary file renamed into place, so a crash never leaves a

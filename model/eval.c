@@ -356,7 +356,7 @@ const char *nn_eval_gate_dump_header(void)
     static char h[1024];
     if (h[0]) return h;
     size_t n = (size_t)snprintf(h, sizeof h, "tag,clip,start,gap,novelty,spread_root,spread_pose,"
-                                "resid_root,resid_pose,motion_root,motion_pose,turn,g_root,g_pose");
+                                "resid_root,resid_pose,motion_root,motion_pose,turn,skeleton,g_root,g_pose");
     static const char *const kind[4] = {"mpjpe", "skate", "root", "pose"};
     for (int k = 0; k < 4; k++)
         for (int i = 0; i <= GATE_STEPS; i++)
@@ -381,10 +381,10 @@ static void gate_dump_row(nn_runtime *rt, const float *truth, const float *pred,
     nn_gate_bounds gb;
     nn_runtime_gate_bounds(rt, &gb);
     nn_gate_decide(&gi, &gb);
-    fprintf(o->gate_dump, "%s,%d,%d,%d,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.4g,%.4g",
+    fprintf(o->gate_dump, "%s,%d,%d,%d,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.4g,%.4g",
             o->gate_tag ? o->gate_tag : "", clip, st, gap, gi.novelty, gi.spread_root,
             gi.spread_pose, gi.resid_root, gi.resid_pose, gi.motion_root, gi.motion_pose,
-            gi.turn, gi.g_root, gi.g_pose);
+            gi.turn, gi.skeleton, gi.g_root, gi.g_pose);
     double v[4][GATE_STEPS + 1];
     for (int k = 0; k < 3; k++)
         for (int i = 0; i <= GATE_STEPS; i++) {
@@ -737,14 +737,29 @@ done:
 }
 
 int nn_eval_calibrate(const char *pnm_path, const nn_gate_cal_source *src, int n_src,
-                      int verbose, nn_skeleton *out, nn_gate_bounds *bounds, pnb_err *err)
+                      int verbose, nn_skeleton *out, nn_skeleton_set *learnt,
+                      nn_gate_bounds *bounds, pnb_err *err)
 {
-    double (*per)[PNB_MODEL_NJOINTS] = NULL;
+    double (*per)[PNB_MODEL_NJOINTS] = NULL, (*one)[PNB_MODEL_NJOINTS] = NULL;
     int n = 0, cap = 0, rc = -1;
     if (n_src < 1) return pnb_err_set(err, "skeleton: no data source");
-    for (int k = 0; k < n_src; k++)
+    if (learnt) learnt->n = 0;
+    for (int k = 0; k < n_src; k++) {
+        int before = n;
         if (skeleton_source(&src[k], nn_eval_defaults().p.rate, &per, &n, &cap, err) < 0)
             goto done;
+        if (!learnt || n == before || learnt->n == NN_SKELETONS_MAX) continue;
+        /* The source's own median, on a copy: the pooled one reorders. */
+        double (*c)[PNB_MODEL_NJOINTS] = realloc(one, (size_t)(n - before) * sizeof *one);
+        if (!c) {
+            pnb_err_set(err, "skeleton: out of memory");
+            goto done;
+        }
+        one = c;
+        memcpy(one, per + before, (size_t)(n - before) * sizeof *one);
+        if (nn_skeleton_median(one, n - before, &learnt->s[learnt->n], err) < 0) goto done;
+        learnt->n++;
+    }
     if (nn_skeleton_median(per, n, out, err) < 0) goto done;
     const char *why = nn_skeleton_check(out);
     if (why) {
@@ -752,9 +767,15 @@ int nn_eval_calibrate(const char *pnm_path, const nn_gate_cal_source *src, int n
         goto done;
     }
     if (verbose) fprintf(stderr, "skeleton: the median proportions of %d training clips\n", n);
+    if (verbose && learnt)
+        for (int k = 0; k < learnt->n; k++)
+            fprintf(stderr, "skeleton of source %d: %d clips, %.3f leg lengths from the pooled one\n",
+                    k + 1, learnt->s[k].clips, nn_skeleton_distance(&(nn_skeleton_set){1, {*out}},
+                                                              learnt->s[k].bones));
     rc = nn_eval_gate_calibrate(pnm_path, src, n_src, verbose, bounds, err);
 done:
     free(per);
+    free(one);
     return rc;
 }
 

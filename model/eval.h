@@ -204,11 +204,13 @@ int nn_eval_gate_calibrate(const char *pnm_path, const nn_gate_cal_source *src, 
 /* The training skeleton (model/retarget.h) of the same clips as
  * nn_eval_gate_calibrate (the training split of each source): each clip's
  * proportions are those of its median pose, bone by bone, over every
- * tenth frame; *out their median over the clips.  Then
+ * tenth frame; *out their median over the clips, and learnt (when not
+ * NULL) each source's own median over its clips, in source order.  Then
  * nn_eval_gate_calibrate's bounds into *bounds, the runtime as it runs by
  * default (the retarget off).  Returns 0 or -1 with one line. */
 int nn_eval_calibrate(const char *pnm_path, const nn_gate_cal_source *src, int n_src,
-                      int verbose, nn_skeleton *out, nn_gate_bounds *bounds, pnb_err *err);
+                      int verbose, nn_skeleton *out, nn_skeleton_set *learnt,
+                      nn_gate_bounds *bounds, pnb_err *err);
 
 /* The gate dump's CSV header line (with its newline). */
 const char *nn_eval_gate_dump_header(void);

@@ -215,6 +215,8 @@ void nn_gate_decide(nn_gate_info *info, const nn_gate_bounds *b)
     double known = within(log(nov), log(b->novelty_lo), log(b->novelty_hi))
                    * within(info->turn, b->turn_lo, b->turn_hi)
                    * within(info->motion_pose, b->fast_lo, b->fast_hi);
+    if (info->skeleton >= 0.0)
+        known *= within(info->skeleton, NN_GATE_SKELETON_LO, NN_GATE_SKELETON_HI);
     double moving = ramp(info->motion_pose, b->still_lo, b->still_hi);
     double g = known * (isfinite(moving) ? moving : 0.0);
     info->g_pose = g;

@@ -31,7 +31,11 @@
  *  - turn: the contexts' mean yaw rate, |heading change| (radians per
  *    second): the autoencoder's ReLU filters reconstruct a motion scaled up
  *    nearly as well as the motion itself, so a spin faster than anything
- *    learnt shows here and in the motion, not in the novelty.
+ *    learnt shows here and in the motion, not in the novelty;
+ *  - skeleton: how far this performer's proportions (the context's bone
+ *    lengths over its leg length) lie from the nearest skeleton the model
+ *    learnt from (nn_skeleton_distance, model/retarget.h), -1 when the
+ *    model's sidecar names none or the retarget is on.
  * The rule that turns them into g_root and g_pose is nn_gate_decide. */
 #ifndef PNB_MODEL_GATE_H
 #define PNB_MODEL_GATE_H
@@ -46,6 +50,7 @@ typedef struct nn_gate_info {
     double resid_root, resid_pose;   /* leg lengths */
     double motion_root, motion_pose; /* leg lengths per second */
     double turn;                   /* radians per second */
+    double skeleton;               /* leg lengths; -1: not measured */
     double g_root, g_pose;         /* the shares of the residual kept */
 } nn_gate_info;
 
@@ -116,6 +121,20 @@ typedef struct nn_gate_bounds {
  *   moving = S(motion_pose; b.still_lo, b.still_hi)
  *   g_pose = known moving,  g_root = g_pose^2
  *
+ * and, when the skeleton signal is measured (a model that names its
+ * training sources' skeletons),
+ *
+ *   known *= 1 - S(skeleton; NN_GATE_SKELETON_LO, NN_GATE_SKELETON_HI)
+ *
+ * The novelty alone cannot tell a skeleton the model learnt from one it
+ * did not once it learnt from two: with the CMU rig among its sources its
+ * bounds take in the novelty of the PN takes (4.1 to 8.4 both, with the
+ * shipped filters), where such a model is 1.2 to 1.9 times Hermite
+ * (model/README.md, "Leave one source out").  The proportions tell them
+ * apart at once: 0.20 to 0.30 leg lengths between the sources of
+ * ../shared/data, under 0.005 within each rig, 0.06 between the two PN
+ * performers; the pair is fixed at 0.05 and 0.10 from those, not tuned.
+ *
  * Each upper pair is the 99th percentile and the maximum of that signal
  * over the model's training windows (nn_gate_bounds_measure): the network
  * is kept whole where 99 % of what it learnt from lies, and dropped beyond
@@ -147,6 +166,8 @@ typedef struct nn_gate_bounds {
 #define NN_GATE_FAST_HI 6.62
 #define NN_GATE_STILL_LO 0.05
 #define NN_GATE_STILL_HI 0.25
+#define NN_GATE_SKELETON_LO 0.05
+#define NN_GATE_SKELETON_HI 0.10
 
 /* The NN_GATE_* bounds, windows 0. */
 nn_gate_bounds nn_gate_bounds_default(void);

@@ -437,7 +437,7 @@ static void fit_gap_bones(const nn_runtime *rt, float *Pz, int nz,
  * (model/gate.h).  The connector's standardised contexts of view 0 (the
  * motion as given) are the autoencoder's input. */
 static void gate_fill(nn_runtime *rt, const float *P1, const float *P2, float *Pz, int nz,
-                      int fills, double leg)
+                      int fills, double leg, const double len[PNB_MODEL_NJOINTS])
 {
     nn_gate_info *gi = &rt->gi;
     const nn_connector *c = &rt->c[0];
@@ -448,6 +448,12 @@ static void gate_fill(nn_runtime *rt, const float *P1, const float *P2, float *P
     nn_gate_residual(Pz, rt->hz, nz, leg, &gi->resid_root, &gi->resid_pose);
     nn_gate_motion(P1, P2, rt->ctx, rt->R, leg, &gi->motion_root, &gi->motion_pose);
     gi->turn = nn_gate_turn(rt->f1[0], rt->f2[0], rt->ctx, rt->R);
+    gi->skeleton = -1.0;
+    if (!rt->retarget && rt->sc.learnt.n > 0) {
+        double bones[PNB_MODEL_NJOINTS] = {0.0};
+        for (int j = 1; j < PNB_MODEL_NJOINTS; j++) bones[j] = len[j] / leg;
+        gi->skeleton = nn_skeleton_distance(&rt->sc.learnt, bones);
+    }
     gi->g_root = gi->g_pose = 1.0;
     if (rt->gate) nn_gate_decide(gi, &rt->gb);
     if (gi->g_root < 1.0 || gi->g_pose < 1.0) nn_gate_blend(Pz, rt->hz, nz, gi->g_root, gi->g_pose);
@@ -612,7 +618,7 @@ int nn_runtime_connect(nn_runtime *rt, const float *x1, int n1, const float *x2,
     fit_gap_bones(rt, Pz, nz, len);
     if (first_bad(Pz, (size_t)nz * NJ3) >= 0)
         return pnb_err_set(err, "connect: the model produced a non-finite pose");
-    gate_fill(rt, P1, P2, Pz, nz, nv * rt->nm, leg);
+    gate_fill(rt, P1, P2, Pz, nz, nv * rt->nm, leg, len);
     if (rt->contact) nn_contact_pin(P1, P2, ctx, rt->R, leg, Pz, nz);
 
     /* 5. The gap's stream times on the joined curve, stretched from the

@@ -20,6 +20,21 @@ const char *nn_skeleton_check(const nn_skeleton *s)
     return NULL;
 }
 
+double nn_skeleton_distance(const nn_skeleton_set *set, const double bones[PNB_MODEL_NJOINTS])
+{
+    double best = -1.0;
+    for (int k = 0; k < set->n; k++) {
+        double d2 = 0.0;
+        for (int j = 1; j < PNB_MODEL_NJOINTS; j++) {
+            double d = bones[j] - set->s[k].bones[j];
+            d2 += d * d;
+        }
+        double d = sqrt(d2);
+        if (best < 0.0 || d < best) best = d;
+    }
+    return best;
+}
+
 int nn_skeleton_of_pose(const float *pose, double out[PNB_MODEL_NJOINTS])
 {
     double leg = pnb_leg_length(pose);

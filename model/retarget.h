@@ -32,6 +32,23 @@ typedef struct nn_skeleton {
     int clips;                /* the clips it was measured on; 0: unknown */
 } nn_skeleton;
 
+/* The skeletons a model learnt from: one per training source, the median
+ * of its training clips' proportions (measured with the pooled one, kept
+ * in the sidecar as "skeletons"), for the gate's skeleton signal
+ * (model/gate.h). */
+#define NN_SKELETONS_MAX 8
+typedef struct nn_skeleton_set {
+    int n;                    /* 0: not measured */
+    nn_skeleton s[NN_SKELETONS_MAX];
+} nn_skeleton_set;
+
+/* How far the proportions bones (as nn_skeleton_of_pose gives them) lie
+ * from the nearest skeleton of set: the Euclidean norm over the 20 bones
+ * below the hip, in leg lengths; -1 when set is empty.  Between the
+ * sources of ../shared/data it is 0.20 to 0.30, within the Bandai-Namco
+ * and CMU sources below 0.005 (model/README.md, "The skeleton signal"). */
+double nn_skeleton_distance(const nn_skeleton_set *set, const double bones[PNB_MODEL_NJOINTS]);
+
 /* Why s cannot be used, or NULL when it can: bones[0] 0, every other
  * finite, at least 0 and at most 4 leg lengths, the four leg bones above
  * 0. */

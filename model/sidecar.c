@@ -227,21 +227,36 @@ static int add_gate(cJSON *root, const nn_sidecar *sc)
     return o && cJSON_AddNumberToObject(o, "windows", b.windows) != NULL;
 }
 
-/* The skeleton object; 0 when out of memory. */
-static int add_skeleton(cJSON *root, const nn_sidecar *sc)
+/* {"bones": [21], "clips"} of sk into o; 0 when out of memory. */
+static int fill_skeleton(cJSON *o, const nn_skeleton *sk)
 {
-    cJSON *o = cJSON_AddObjectToObject(root, "skeleton");
     cJSON *a = o ? cJSON_AddArrayToObject(o, "bones") : NULL;
     for (int j = 0; a && j < PNB_MODEL_NJOINTS; j++) {
         /* %.17g reads back to the same double; cJSON's own printing keeps
          * only what its tolerance compares equal. */
         char num[32];
-        snprintf(num, sizeof num, "%.17g", sc->skeleton.bones[j]);
+        snprintf(num, sizeof num, "%.17g", sk->bones[j]);
         cJSON *v = cJSON_CreateRaw(num);
         if (!v) return 0;
         cJSON_AddItemToArray(a, v);
     }
-    return a && cJSON_AddNumberToObject(o, "clips", sc->skeleton.clips) != NULL;
+    return a && cJSON_AddNumberToObject(o, "clips", sk->clips) != NULL;
+}
+
+/* The skeleton object and the skeletons array; 0 when out of memory. */
+static int add_skeleton(cJSON *root, const nn_sidecar *sc)
+{
+    if (sc->has_skeleton && !fill_skeleton(cJSON_AddObjectToObject(root, "skeleton"), &sc->skeleton))
+        return 0;
+    if (sc->learnt.n == 0) return 1;
+    cJSON *a = cJSON_AddArrayToObject(root, "skeletons");
+    for (int k = 0; a && k < sc->learnt.n; k++) {
+        cJSON *o = cJSON_CreateObject();
+        if (!o) return 0;
+        cJSON_AddItemToArray(a, o);
+        if (!fill_skeleton(o, &sc->learnt.s[k])) return 0;
+    }
+    return a != NULL;
 }
 
 int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_sidecar *sc,
@@ -260,6 +275,8 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
     if (why) return pnb_err_set(err, "%s: gate bounds: %s", json_path, why);
     why = sc && sc->has_skeleton ? nn_skeleton_check(&sc->skeleton) : NULL;
     if (why) return pnb_err_set(err, "%s: skeleton: %s", json_path, why);
+    for (int k = 0; sc && k < sc->learnt.n && !why; k++) why = nn_skeleton_check(&sc->learnt.s[k]);
+    if (why) return pnb_err_set(err, "%s: skeletons: %s", json_path, why);
     key_size ks[64];
     int nks = key_sizes(h, ks);
     cJSON *root = cJSON_CreateObject(), *hd = cJSON_CreateObject();
@@ -294,7 +311,7 @@ int nn_sidecar_write(const char *json_path, const nn_model_header *h, const nn_s
     if (mem) cJSON_AddItemToObject(root, "member_commands", mem);
     if (ok && sc && sc->n_sources > 0) ok = add_sources(root, sc);
     if (ok && sc && sc->has_gate) ok = add_gate(root, sc);
-    if (ok && sc && sc->has_skeleton) ok = add_skeleton(root, sc);
+    if (ok && sc && (sc->has_skeleton || sc->learnt.n)) ok = add_skeleton(root, sc);
     ok = ok && cJSON_AddStringToObject(hd, "kind", "connector") != NULL;
     ok = ok && cJSON_AddStringToObject(hd, "first_layer",
                                        h->cfg.freeze_first ? "frozen" : "fine-tuned") != NULL;
@@ -491,29 +508,50 @@ static int read_gate(const char *path, const cJSON *root, nn_sidecar *sc, pnb_er
     return 0;
 }
 
-/* The optional skeleton object back into sc: 21 bone lengths or none. */
-static int read_skeleton(const char *path, const cJSON *root, nn_sidecar *sc, pnb_err *err)
+/* One {"bones": [21], "clips"} object o (named what in errors) into *sk. */
+static int parse_skeleton(const char *path, const char *what, const cJSON *o, nn_skeleton *sk,
+                          pnb_err *err)
 {
-    const cJSON *o = cJSON_GetObjectItemCaseSensitive(root, "skeleton");
-    if (!o) return 0;
     const cJSON *a = cJSON_IsObject(o) ? cJSON_GetObjectItemCaseSensitive(o, "bones") : NULL;
     if (!cJSON_IsArray(a) || cJSON_GetArraySize(a) != PNB_MODEL_NJOINTS)
-        return pnb_err_set(err, "%s: sidecar has a bad field: skeleton.bones is not an array of "
-                           "%d numbers", path, PNB_MODEL_NJOINTS);
-    nn_skeleton sk;
-    memset(&sk, 0, sizeof sk);
+        return pnb_err_set(err, "%s: sidecar has a bad field: %s.bones is not an array of "
+                           "%d numbers", path, what, PNB_MODEL_NJOINTS);
+    memset(sk, 0, sizeof *sk);
     int j = 0;
     for (const cJSON *v = a->child; v; v = v->next, j++) {
         if (!cJSON_IsNumber(v))
-            return pnb_err_set(err, "%s: sidecar has a bad field: skeleton.bones[%d] is not a "
-                               "number", path, j);
-        sk.bones[j] = v->valuedouble;
+            return pnb_err_set(err, "%s: sidecar has a bad field: %s.bones[%d] is not a "
+                               "number", path, what, j);
+        sk->bones[j] = v->valuedouble;
     }
-    sk.clips = count_of(o, "clips");
-    const char *why = nn_skeleton_check(&sk);
-    if (why) return pnb_err_set(err, "%s: sidecar has a bad field: skeleton: %s", path, why);
-    sc->skeleton = sk;
-    sc->has_skeleton = 1;
+    sk->clips = count_of(o, "clips");
+    const char *why = nn_skeleton_check(sk);
+    if (why) return pnb_err_set(err, "%s: sidecar has a bad field: %s: %s", path, what, why);
+    return 0;
+}
+
+/* The optional skeleton object (21 bone lengths) and skeletons array back
+ * into sc. */
+static int read_skeleton(const char *path, const cJSON *root, nn_sidecar *sc, pnb_err *err)
+{
+    const cJSON *o = cJSON_GetObjectItemCaseSensitive(root, "skeleton");
+    if (o) {
+        if (parse_skeleton(path, "skeleton", o, &sc->skeleton, err) < 0) return -1;
+        sc->has_skeleton = 1;
+    }
+    const cJSON *a = cJSON_GetObjectItemCaseSensitive(root, "skeletons");
+    if (!a) return 0;
+    if (!cJSON_IsArray(a) || cJSON_GetArraySize(a) < 1 ||
+        cJSON_GetArraySize(a) > NN_SKELETONS_MAX)
+        return pnb_err_set(err, "%s: sidecar has a bad field: skeletons is not an array of 1 to "
+                           "%d skeletons", path, NN_SKELETONS_MAX);
+    int k = 0;
+    for (const cJSON *e = a->child; e; e = e->next, k++) {
+        char what[32];
+        snprintf(what, sizeof what, "skeletons[%d]", k);
+        if (parse_skeleton(path, what, e, &sc->learnt.s[k], err) < 0) return -1;
+    }
+    sc->learnt.n = k;
     return 0;
 }
 
@@ -618,11 +656,12 @@ int nn_sidecar_read(const char *json_path, const nn_model_header *h, nn_sidecar 
 int nn_sidecar_write_gate(const char *pnm_path, const char *json_out, const nn_gate_bounds *b,
                           pnb_err *err)
 {
-    return nn_sidecar_write_calibration(pnm_path, json_out, b, NULL, err);
+    return nn_sidecar_write_calibration(pnm_path, json_out, b, NULL, NULL, err);
 }
 
 int nn_sidecar_write_calibration(const char *pnm_path, const char *json_out,
-                                 const nn_gate_bounds *b, const nn_skeleton *sk, pnb_err *err)
+                                 const nn_gate_bounds *b, const nn_skeleton *sk,
+                                 const nn_skeleton_set *learnt, pnb_err *err)
 {
     char json[4096];
     nn_model_header h;
@@ -637,6 +676,7 @@ int nn_sidecar_write_calibration(const char *pnm_path, const char *json_out,
         sc.skeleton = *sk;
         sc.has_skeleton = 1;
     }
+    if (learnt) sc.learnt = *learnt;
     int rc = nn_sidecar_write(json_out ? json_out : json, &h, &sc, err);
     nn_sidecar_free(&sc);
     return rc;

@@ -1142,6 +1142,137 @@ static double gate_share(nn_runtime *rt, const float *win)
     return gi.g_pose;
 }
 
+/* The largest and smallest skeleton signal and the largest share of the
+ * windows (10 + 15 + 10 frames at 30 fps) of T poses pos under r; with
+ * ref, also whether every window's shares equal ref's bit for bit. */
+static void skeleton_windows(nn_runtime *r, nn_runtime *ref, const float *pos, int T,
+                             double *lo, double *hi, double *g_max, int *same)
+{
+    const int ctx = 10, gap = 15, W = 2 * ctx + gap;
+    for (int st = 0; st + W <= T; st += W) {
+        nn_gate_info gi, gr;
+        double dh, dn;
+        gate_window(r, pos + (size_t)st * NJ3, ctx, gap, &gi, &dh, &dn);
+        *lo = fmin(*lo, gi.skeleton);
+        *hi = fmax(*hi, gi.skeleton);
+        *g_max = fmax(*g_max, gi.g_pose);
+        if (gi.g_pose == 0.0)
+            CHECK_MSG(dh < 1e-3, "share 0 but %.2g cm from the Hermite fill", dh);
+        if (!ref) continue;
+        gate_window(ref, pos + (size_t)st * NJ3, ctx, gap, &gr, &dh, &dn);
+        *same &= gi.g_pose == gr.g_pose && gi.g_root == gr.g_root;
+    }
+}
+
+/* The skeleton signal (model/gate.h): a model whose sidecar names the
+ * skeletons it learnt from keeps the network only on those.  The shipped
+ * model's weights and bounds, its sidecar's "skeletons" set to the
+ * synthetic PN walk's proportions, to Bandai-Namco's (the shipped
+ * training skeleton), or to both. */
+static void test_gate_skeleton(nn_runtime *rt, const char *model, const pnb_skeleton *s,
+                               const pnb_jointmap *map)
+{
+    const char *tmp = getenv("PNB_TEST_TMP");
+    char dir[1024], pnm[1100], json[4200];
+    snprintf(dir, sizeof dir, "%s/test_infer", tmp && *tmp ? tmp : "/tmp");
+    if (tmp && *tmp) mkdir(tmp, 0777);
+    mkdir(dir, 0777);
+    pnb_err err = {0};
+    nn_model_header h;
+    nn_sidecar sc;
+    nn_sidecar_path(model, json, sizeof json);
+    if (nn_model_read_header(model, &h, &err) < 0 || nn_sidecar_read(json, &h, &sc, &err) < 0) {
+        CHECK_MSG(0, "%s", err.msg);
+        return;
+    }
+    nn_skeleton bn = sc.skeleton;
+    int has_bn = sc.has_skeleton;
+    nn_sidecar_free(&sc);
+    CHECK_MSG(has_bn, "the shipped sidecar has no training skeleton");
+    const int T = 180;
+    float *walk = tu_falloc((size_t)T * NJ3);
+    synth_walk(s, map, 30, T, walk);
+    nn_skeleton pn = {{0.0}, 1};
+    CHECK_INT(nn_skeleton_of_pose(walk, pn.bones), 0);
+    nn_gate_bounds b;
+    nn_runtime_gate_bounds(rt, &b);
+    nn_runtime_set_contact(rt, 0);
+
+    char **files = NULL;
+    int nf = 0;
+    pnb_jointmap m;
+    float *clip = NULL;
+    int Tc = 0;
+    if (bandai_namco(&files, &nf, &m, "the skeleton signal on Bandai-Namco") > 0) {
+        for (int i = 0; i < nf && !clip; i++) {
+            double rate, leg;
+            if (!nn_data_is_val(i)) continue;
+            if (nn_clip_read(files[i], &m, &clip, &Tc, &rate, &leg, &err) < 0) {
+                CHECK_MSG(0, "%s", err.msg);
+                break;
+            }
+            if (fabs(rate - 30.0) > 1e-6 || Tc < 140) {
+                free(clip);
+                clip = NULL;
+            }
+        }
+        nn_data_list_free(files, nf);
+    }
+    static const char *const names[3] = {"learnt-pn", "learnt-bn", "learnt-both"};
+    for (int c = 0; c < 3; c++) {
+        nn_skeleton_set set = {0};
+        if (c != 1) set.s[set.n++] = pn;
+        if (c != 0) set.s[set.n++] = bn;
+        nn_runtime *r = NULL;
+        if (gate_model(model, dir, names[c], &b, pnm, sizeof pnm) < 0) continue;
+        CHECK_MSG(nn_sidecar_write_calibration(pnm, NULL, &b, NULL, &set, &err) == 0, "%s",
+                  err.msg);
+        CHECK_MSG(nn_runtime_load(&r, pnm, &err) == 0, "%s", err.msg);
+        if (!r) continue;
+        nn_runtime_set_contact(r, 0);
+        if (c == 0) { /* the sidecar keeps them bit for bit */
+            nn_sidecar_path(pnm, json, sizeof json);
+            if (nn_model_read_header(pnm, &h, &err) == 0 && nn_sidecar_read(json, &h, &sc, &err) == 0) {
+                CHECK_INT(sc.learnt.n, 1);
+                CHECK(memcmp(sc.learnt.s[0].bones, pn.bones, sizeof pn.bones) == 0);
+                nn_sidecar_free(&sc);
+            } else {
+                CHECK_MSG(0, "%s", err.msg);
+            }
+        }
+        double lo = 1e9, hi = -1e9, g = 0.0;
+        int same = 1;
+        skeleton_windows(r, NULL, walk, T, &lo, &hi, &g, &same);
+        printf("skeleton signal, %s, the PN walk: %.4f .. %.4f leg lengths, largest share %.3f\n",
+               names[c], lo, hi, g);
+        if (c == 1)
+            CHECK_MSG(lo > NN_GATE_SKELETON_HI && g == 0.0,
+                      "%s: the PN walk is %.3f .. %.3f from Bandai-Namco's skeleton, share %.3f",
+                      names[c], lo, hi, g);
+        else
+            CHECK_MSG(hi < 0.01, "%s: the PN walk %.4f .. %.4f from its own skeleton", names[c],
+                      lo, hi);
+        if (clip) {
+            lo = 1e9, hi = -1e9, g = 0.0, same = 1;
+            skeleton_windows(r, c ? rt : NULL, clip, Tc, &lo, &hi, &g, &same);
+            printf("skeleton signal, %s, a Bandai-Namco validation clip: %.4f .. %.4f, largest "
+                   "share %.3f%s\n", names[c], lo, hi, g, c ? (same ? ", the shipped shares" : ", "
+                   "other shares than the shipped") : "");
+            if (c == 0)
+                CHECK_MSG(lo > NN_GATE_SKELETON_HI && g == 0.0, "learnt-pn: Bandai-Namco is "
+                          "%.3f .. %.3f from the PN walk's skeleton, share %.3f", lo, hi, g);
+            else
+                CHECK_MSG(hi < NN_GATE_SKELETON_LO && same && g > 0.0, "%s: Bandai-Namco %.4f "
+                          ".. %.4f from its skeleton, shares %s the shipped runtime's, largest "
+                          "%.3f", names[c], lo, hi, same ? "equal to" : "not", g);
+        }
+        nn_runtime_free(r);
+    }
+    nn_runtime_set_contact(rt, 1);
+    free(clip);
+    free(walk);
+}
+
 /* The gate's bounds are the model's: they round-trip through the sidecar,
  * a model with tighter bounds gives the Hermite fill where the shipped
  * one keeps the network, one with looser bounds keeps it where the shipped
@@ -1321,6 +1452,7 @@ int main(void)
     }
     test_gate(rt, &s, &map);
     test_gate_bounds(rt, path, &s, &map);
+    test_gate_skeleton(rt, path, &s, &map);
     test_retarget(rt, path, &s, &map);
     test_contact(rt, &s, &map);
     /* The checks below are of the network's own fill: with the gate on,

@@ -203,10 +203,14 @@ static void test_determinism_and_outputs(void)
         nn_skeleton sk;
         nn_gate_bounds bk;
         CHECK(sc.has_skeleton && nn_skeleton_check(&sc.skeleton) == NULL);
-        CHECK_MSG(nn_eval_calibrate(p1, &cs, 1, 0, &sk, &bk, &err) == 0, "%s", err.msg);
+        CHECK_MSG(nn_eval_calibrate(p1, &cs, 1, 0, &sk, NULL, &bk, &err) == 0, "%s", err.msg);
         CHECK(memcmp(sk.bones, sc.skeleton.bones, sizeof sk.bones) == 0
               && sk.clips == sc.skeleton.clips && sk.clips > 0);
         CHECK(bk.novelty_hi == sc.gate.novelty_hi);
+        /* One source: its own skeleton is the pooled one. */
+        CHECK_INT(sc.learnt.n, 1);
+        CHECK(memcmp(sc.learnt.s[0].bones, sk.bones, sizeof sk.bones) == 0
+              && sc.learnt.s[0].clips == sk.clips);
         nn_connector_free(&c);
         nn_sidecar_free(&sc);
     }

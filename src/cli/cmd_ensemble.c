@@ -170,6 +170,7 @@ int pnb_cmd_ensemble(int argc, char **argv)
     s.out.gate = s.first.gate;
     s.out.has_skeleton = s.first.has_skeleton;
     s.out.skeleton = s.first.skeleton;
+    s.out.learnt = s.first.learnt;
     s.out.n_sources = s.first.n_sources;
     memcpy(s.out.source, s.first.source, sizeof s.out.source);
     const char *cmd[2 + NN_MODEL_MAX_MEMBERS * 2 + 8];

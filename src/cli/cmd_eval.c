@@ -694,8 +694,9 @@ static int gate_calibrate(const eval_args *a, const eval_source *src, int ns, pn
         return pnb_err_set(err, "%s: cannot write there: %s", a->gate_cal, strerror(errno));
     nn_gate_bounds b;
     nn_skeleton sk;
-    if (nn_eval_calibrate(a->model, cs, ns, 1, &sk, &b, err) < 0
-        || nn_sidecar_write_calibration(a->model, a->gate_cal, &b, &sk, err) < 0)
+    nn_skeleton_set learnt;
+    if (nn_eval_calibrate(a->model, cs, ns, 1, &sk, &learnt, &b, err) < 0
+        || nn_sidecar_write_calibration(a->model, a->gate_cal, &b, &sk, &learnt, err) < 0)
         return -1;
     printf("gate bounds of %s on %d training windows, written to %s:\n"
            "  novelty %.6g .. %.6g, turn %.6g .. %.6g rad/s, fastest joint %.6g .. %.6g leg/s, "

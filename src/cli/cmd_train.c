@@ -727,8 +727,9 @@ static int measure_gate(const train_args *a, const out_paths *p, const train_sou
         cs[k] = (nn_gate_cal_source){ts[k].paths, ts[k].n_paths, ts[k].map};
     nn_gate_bounds b;
     nn_skeleton sk;
+    nn_skeleton_set learnt;
     pnb_err e2 = {0};
-    if (nn_eval_calibrate(p->pnm, cs, n, !a->quiet, &sk, &b, &e2) < 0) {
+    if (nn_eval_calibrate(p->pnm, cs, n, !a->quiet, &sk, &learnt, &b, &e2) < 0) {
         if (!a->quiet)
             fprintf(stderr, "pnbridge train: note: the gate's bounds are not measured, the "
                     "runtime uses the shipped model's: %s\n", e2.msg);
@@ -738,7 +739,7 @@ static int measure_gate(const train_args *a, const out_paths *p, const train_sou
         fprintf(stderr, "gate bounds on %d training windows: novelty %.3g .. %.3g, turn %.3g .. "
                 "%.3g rad/s, fastest joint %.3g .. %.3g leg/s\n", b.windows, b.novelty_lo,
                 b.novelty_hi, b.turn_lo, b.turn_hi, b.fast_lo, b.fast_hi);
-    return nn_sidecar_write_calibration(p->pnm, NULL, &b, &sk, err);
+    return nn_sidecar_write_calibration(p->pnm, NULL, &b, &sk, &learnt, err);
 }
 
 int pnb_cmd_train(int argc, char **argv)
