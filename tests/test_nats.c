@@ -352,11 +352,43 @@ static void published_events(int np, int play_port)
     free(r.lens);
 }
 
-static void pump_ms(int n, const int *fds, pnb_axis_decoder *const *ds, pc_stream *const *ss,
-                    int ms)
+/* Three text clients read side by side: of play (d, every frame of the
+ * take), of A (a) and of B (b). */
+typedef struct readers {
+    int fd[3];
+    pnb_axis_decoder *dec[3];
+    pc_stream s[3];
+    pc_stream *sp[3];
+} readers;
+
+static int readers_open(readers *r, int play_port, int a_port, int b_port)
+{
+    pnb_err err = {0};
+    const int ports[3] = {play_port, a_port, b_port};
+    memset(r, 0, sizeof *r);
+    for (int i = 0; i < 3; i++) {
+        r->fd[i] = pc_connect(ports[i], 0);
+        r->dec[i] = pnb_axis_decoder_create(NULL, &err);
+        r->sp[i] = &r->s[i];
+    }
+    return r->fd[0] >= 0 && r->fd[1] >= 0 && r->fd[2] >= 0 ? 0 : -1;
+}
+
+/* Reads for ms milliseconds, or until b holds b_frames (when > 0). */
+static void readers_pump(readers *r, int ms, size_t b_frames)
 {
     uint64_t end = pc_now_ns() + (uint64_t)ms * 1000000ull;
-    while (pc_now_ns() < end) pc_pump(n, fds, ds, ss, 20);
+    while (pc_now_ns() < end && (b_frames == 0 || r->s[2].n < b_frames))
+        pc_pump(3, r->fd, r->dec, r->sp, 20);
+}
+
+static void readers_close(readers *r)
+{
+    for (int i = 0; i < 3; i++) {
+        if (r->fd[i] >= 0) close(r->fd[i]);
+        pnb_axis_decoder_destroy(r->dec[i]);
+        pc_stream_free(&r->s[i]);
+    }
 }
 
 static int start_nats(pc_proc *p, int port, const char *tag)
@@ -500,28 +532,23 @@ static void late_server(int np, int play_port, int at, int ah, int bt, int bh)
              pc_wait_line(&rec, "not connected", 10000) == 0;
     CHECK_MSG(ok, "A, B and record start with their NATS server down, each saying so");
     if (!ok) goto out;
-    pnb_err err = {0};
-    int fds[3] = {pc_connect(play_port, 0), pc_connect(at, 0), pc_connect(bt, 0)};
-    pnb_axis_decoder *ds[3];
-    pc_stream sd = {0}, sa = {0}, sb = {0};
-    pc_stream *ss[3] = {&sd, &sa, &sb};
-    for (int i = 0; i < 3; i++) ds[i] = pnb_axis_decoder_create(NULL, &err);
-    CHECK(fds[0] >= 0 && fds[1] >= 0 && fds[2] >= 0);
-    pump_ms(3, fds, ds, ss, 1500);
-    CHECK_MSG(sa.n >= 100, "A serves its client while NATS is down (%zu frames)", sa.n);
-    CHECK_MSG(sb.n == 0, "B has nothing to serve yet (%zu frames)", sb.n);
+    readers rd;
+    CHECK_INT(readers_open(&rd, play_port, at, bt), 0);
+    pc_stream *sd = &rd.s[0], *sa = &rd.s[1], *sb = &rd.s[2];
+    readers_pump(&rd, 1500, 0);
+    CHECK_MSG(sa->n >= 100, "A serves its client while NATS is down (%zu frames)", sa->n);
+    CHECK_MSG(sb->n == 0, "B has nothing to serve yet (%zu frames)", sb->n);
     CHECK_MSG(status_num(ah, "nats_publish", "connected") == 0, "A is not connected");
     CHECK_MSG(status_num(ah, "nats_publish", "dropped") > 0, "A counts the frames it could not publish");
     CHECK_MSG(start_nats(&ns, np, "nats_late") == 0, "nats-server starts on port %d", np);
-    size_t a_at_start = sa.n;
-    uint64_t by = pc_now_ns() + 10000000000ull;
-    while (sb.n < 150 && pc_now_ns() < by) pc_pump(3, fds, ds, ss, 20);
-    pump_ms(3, fds, ds, ss, 300);
-    CHECK_MSG(sb.n >= 150, "B's client gets frames once the server is up (%zu)", sb.n);
-    size_t run = match_run(&sa, &sb, sb.n > 10 ? 10 : 0, "after a late start");
+    size_t a_at_start = sa->n;
+    readers_pump(&rd, 10000, 150);
+    readers_pump(&rd, 300, 0);
+    CHECK_MSG(sb->n >= 150, "B's client gets frames once the server is up (%zu)", sb->n);
+    size_t run = match_run(sa, sb, sb->n > 10 ? 10 : 0, "after a late start");
     CHECK_MSG(run >= 100, "after a late start: %zu frames of B matched A's in order", run);
     double p99;
-    size_t nd = delay_p99(&sa, &sd, a_at_start > 60 ? a_at_start - 60 : 0, &p99);
+    size_t nd = delay_p99(sa, sd, a_at_start > 60 ? a_at_start - 60 : 0, &p99);
     printf("late start: A's client behind play's p99 %.2f ms over %zu frames around the connect\n",
            p99, nd);
     CHECK_MSG(nd > 100 && p99 >= 0 && p99 <= DELAY_P99_MAX_MS,
@@ -529,11 +556,7 @@ static void late_server(int np, int play_port, int at, int ah, int bt, int bh)
               DELAY_P99_MAX_MS);
     CHECK_MSG(status_num(ah, "nats_publish", "connected") == 1, "A is connected");
     CHECK_MSG(status_num(bh, "nats_upstream", "connected") == 1, "B is connected");
-    for (int i = 0; i < 3; i++) {
-        if (fds[i] >= 0) close(fds[i]);
-        pnb_axis_decoder_destroy(ds[i]);
-        pc_stream_free(ss[i]);
-    }
+    readers_close(&rd);
     char log[16384];
     pc_read_stderr(&a, log, sizeof log);
     CHECK_MSG(strstr(log, "held the loop") && strstr(log, ": connected"),
@@ -612,34 +635,29 @@ int main(void)
     published_bytes(np, ab, "test.site1", "Kata_1");
     relayed_bytes(ab, bb);
 
-    pnb_err err = {0};
-    int fds[3] = {pc_connect(pp, 0), pc_connect(at, 0), pc_connect(bt, 0)};
-    pnb_axis_decoder *ds[3];
-    pc_stream sd = {0}, sa = {0}, sb = {0};
-    pc_stream *ss[3] = {&sd, &sa, &sb};
-    for (int i = 0; i < 3; i++) ds[i] = pnb_axis_decoder_create(NULL, &err);
-    CHECK(fds[0] >= 0 && fds[1] >= 0 && fds[2] >= 0);
+    readers rd;
+    CHECK_INT(readers_open(&rd, pp, at, bt), 0);
+    pc_stream *sd = &rd.s[0], *sa = &rd.s[1], *sb = &rd.s[2];
 
     /* 1: the frames through NATS are A's. */
-    pump_ms(3, fds, ds, ss, 2000);
-    size_t run1 = match_run(&sa, &sb, sb.n > 10 ? 10 : 0, "before the outage");
+    readers_pump(&rd, 2000, 0);
+    size_t run1 = match_run(sa, sb, sb->n > 10 ? 10 : 0, "before the outage");
     CHECK_MSG(run1 >= 150, "before the outage: %zu frames of B matched A's in order", run1);
     double base_p99;
-    size_t nbase = delay_p99(&sa, &sd, sa.n / 4, &base_p99);
+    size_t nbase = delay_p99(sa, sd, sa->n / 4, &base_p99);
 
     /* 2: nats-server away for 3 s. */
-    size_t a_at_kill = sa.n, b_at_kill = sb.n;
+    size_t a_at_kill = sa->n, b_at_kill = sb->n;
     pc_stop(&ns, SIGKILL, 5000);
-    pump_ms(3, fds, ds, ss, OUTAGE_MS);
+    readers_pump(&rd, OUTAGE_MS, 0);
     CHECK_MSG(start_nats(&ns, np, "nats2") == 0, "nats-server starts again on port %d", np);
-    size_t b_at_restart = sb.n;
-    uint64_t back_by = pc_now_ns() + 15000000000ull;
-    while (sb.n < b_at_restart + 120 && pc_now_ns() < back_by) pc_pump(3, fds, ds, ss, 20);
-    pump_ms(3, fds, ds, ss, 500);
-    CHECK_MSG(sb.n >= b_at_restart + 120, "B's client gets frames again (%zu after the restart)",
-              sb.n - b_at_restart);
+    size_t b_at_restart = sb->n;
+    readers_pump(&rd, 15000, b_at_restart + 120);
+    readers_pump(&rd, 500, 0);
+    CHECK_MSG(sb->n >= b_at_restart + 120, "B's client gets frames again (%zu after the restart)",
+              sb->n - b_at_restart);
     double out_p99;
-    size_t nout = delay_p99(&sa, &sd, a_at_kill, &out_p99);
+    size_t nout = delay_p99(sa, sd, a_at_kill, &out_p99);
     printf("A's client behind play's: p99 %.2f ms before (%zu frames), %.2f ms while NATS was "
            "away and back (%zu frames)\n",
            base_p99, nbase, out_p99, nout);
@@ -649,8 +667,8 @@ int main(void)
     /* B's frames after the restart: a run of A's again.  The first few
      * after the gap are skipped so that the run starts on a whole frame. */
     size_t from = b_at_kill + 1;
-    while (from < sb.n && from < b_at_restart) from++;
-    size_t run2 = match_run(&sa, &sb, from + 5 < sb.n ? from + 5 : from, "after the outage");
+    while (from < sb->n && from < b_at_restart) from++;
+    size_t run2 = match_run(sa, sb, from + 5 < sb->n ? from + 5 : from, "after the outage");
     CHECK_MSG(run2 >= 100, "after the outage: %zu frames of B matched A's in order", run2);
     double dropped = status_num(ah, "nats_publish", "dropped");
     CHECK_MSG(dropped > 0, "A counted the frames NATS missed (%g)", dropped);
@@ -668,11 +686,7 @@ int main(void)
     CHECK_MSG(strstr(log, "connected -> reconnecting") && strstr(log, "reconnecting -> connected"),
               "A logged the loss and the return of NATS:\n%s", log);
 
-    for (int i = 0; i < 3; i++) {
-        if (fds[i] >= 0) close(fds[i]);
-        pnb_axis_decoder_destroy(ds[i]);
-        pc_stream_free(ss[i]);
-    }
+    readers_close(&rd);
     CHECK_INT(pc_stop(&b, SIGTERM, 10000), 0);
     CHECK_INT(pc_stop(&a, SIGTERM, 10000), 0);
 
