@@ -42,7 +42,7 @@ check "the token is not" bash -c "! grep -q '$token' '$tmp/shared.json'"
 check "a missing token file is one error line" test "$(grep -c . "$tmp/missing.err")" -ge 1
 check "naming the file" grep -q "control_token_file: cannot open $tmp/missing" "$tmp/missing.err"
 
-read -r up down ctl http up2 down2 ctl2 http2 < <(free_ports 8)
+read -r up down ctl http < <(free_ports 4)
 "$bin" play --port "$up" --loop "$perf" 2>"$tmp/play.err" &
 pids+=($!)
 "$bin" run --upstream "127.0.0.1:$up" --listen "text:127.0.0.1:$down" \
@@ -60,6 +60,10 @@ cat "$tmp/adm.err" >&2
 check "the admission checks ran" test -s "$tmp/adm.out"
 add_counts "$tmp/adm.out"
 
+# The second daemon's ports are picked now, not with the first's: the
+# admission checks open hundreds of client sockets, whose ephemeral ports
+# could take one of them in between.
+read -r up2 down2 ctl2 http2 < <(free_ports 4)
 "$bin" play --port "$up2" --loop "$perf" 2>"$tmp/play2.err" &
 pids+=($!)
 (ulimit -n 320 && exec "$bin" run --upstream "127.0.0.1:$up2" \
