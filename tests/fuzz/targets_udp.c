@@ -7,9 +7,13 @@
  * decoder, as net/upstream.c does with what a UDP socket receives.  Every
  * frame that comes out is then made into a datagram in text and in binary
  * (src/axis/datagram.h, what `--send udp:` sends), and each datagram,
- * decoded alone by a decoder that accepts the same counts, must give back
- * exactly that frame: its name and count, its values bit for bit in
- * binary, to the precision written in text.
+ * decoded alone by a decoder that accepts the same counts, must give
+ * back exactly that frame: its name and count, its values bit for bit in
+ * binary, to the precision written in text.  A binary frame goes out as
+ * its own bytes, and a header both layouts can read is read as a decoder
+ * is told (--header), so those bytes are read back with the input's header
+ * layout; everything encoded afresh is in the current layout, read back as
+ * a decoder does by default.
  */
 #include <math.h>
 #include <string.h>
@@ -18,6 +22,7 @@
 
 typedef struct udp_ctx {
     pnb_axis_decoder *back;       /* decodes each datagram alone */
+    pnb_axis_decoder *back_raw;   /* the same, in the input's header layout */
     pnb_axis_encoder enc[2];      /* text, binary */
     size_t cap;                   /* the datagram's room */
     uint8_t *buf;
@@ -27,10 +32,12 @@ typedef struct udp_ctx {
 static void udp_check_back(udp_ctx *u, const pnb_axis_frame *f, pnb_axis_format fmt, size_t n)
 {
     pnb_err err = {0};
-    pnb_axis_decoder_reset(u->back);
-    FUZZ_CHECK(pnb_axis_decoder_feed(u->back, u->buf, n, &err) == 0);
+    int own = fmt != PNB_AXIS_TEXT && f->format != PNB_AXIS_TEXT && f->raw && f->raw_len == n;
+    pnb_axis_decoder *b = own ? u->back_raw : u->back;
+    pnb_axis_decoder_reset(b);
+    FUZZ_CHECK(pnb_axis_decoder_feed(b, u->buf, n, &err) == 0);
     pnb_axis_frame g;
-    FUZZ_CHECK(pnb_axis_decoder_next(u->back, &g) == 1);
+    FUZZ_CHECK(pnb_axis_decoder_next(b, &g) == 1);
     FUZZ_CHECK(g.nvalues == f->nvalues);
     FUZZ_CHECK(strcmp(g.avatar_name, f->avatar_name) == 0);
     FUZZ_CHECK(fmt == PNB_AXIS_TEXT ? g.format == PNB_AXIS_TEXT : g.format != PNB_AXIS_TEXT);
@@ -44,7 +51,7 @@ static void udp_check_back(udp_ctx *u, const pnb_axis_frame *f, pnb_axis_format 
             FUZZ_CHECK(fabs((double)a - (double)b) <= 1e-6 + 1e-6 * fabs((double)a));
         }
     }
-    FUZZ_CHECK(pnb_axis_decoder_next(u->back, &g) == 0);
+    FUZZ_CHECK(pnb_axis_decoder_next(b, &g) == 0);
 }
 
 static int udp_frame_fn(void *user, const pnb_axis_frame *f)
@@ -76,16 +83,18 @@ int fuzz_udp(const uint8_t *data, size_t size)
     fuzz_chunker ch = {data[1]};
     const uint8_t *s = data + 2;
     size_t n = size - 2;
-    static pnb_axis_decoder *in[16], *back;
+    static pnb_axis_decoder *in[16], *back, *back_raw[3];
     static uint8_t buf[PNB_AXIS_DGRAM_MAX];
     /* The decoders are kept between inputs (see axis_cache in targets.c). */
     if (!in[o & 15u]) in[o & 15u] = axis_create(o & 15u);
     if (!back) back = axis_create(0);
+    if (!back_raw[o % 4u % 3u]) back_raw[o % 4u % 3u] = axis_create(o % 4u % 3u);
     pnb_axis_decoder *d = in[o & 15u];
     pnb_axis_decoder_reset(d);
     udp_ctx u;
     memset(&u, 0, sizeof u);
     u.back = back;
+    u.back_raw = back_raw[o % 4u % 3u];
     u.buf = buf;
     /* Bit 7: a small datagram, so that frames that do not fit are met. */
     u.cap = (o & 0x80u) ? 96 : PNB_AXIS_DGRAM_MAX;
