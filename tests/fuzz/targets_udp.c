@@ -33,11 +33,11 @@ static void udp_check_back(udp_ctx *u, const pnb_axis_frame *f, pnb_axis_format 
 {
     pnb_err err = {0};
     int own = fmt != PNB_AXIS_TEXT && f->format != PNB_AXIS_TEXT && f->raw && f->raw_len == n;
-    pnb_axis_decoder *b = own ? u->back_raw : u->back;
-    pnb_axis_decoder_reset(b);
-    FUZZ_CHECK(pnb_axis_decoder_feed(b, u->buf, n, &err) == 0);
+    pnb_axis_decoder *dec = own ? u->back_raw : u->back;
+    pnb_axis_decoder_reset(dec);
+    FUZZ_CHECK(pnb_axis_decoder_feed(dec, u->buf, n, &err) == 0);
     pnb_axis_frame g;
-    FUZZ_CHECK(pnb_axis_decoder_next(b, &g) == 1);
+    FUZZ_CHECK(pnb_axis_decoder_next(dec, &g) == 1);
     FUZZ_CHECK(g.nvalues == f->nvalues);
     FUZZ_CHECK(strcmp(g.avatar_name, f->avatar_name) == 0);
     FUZZ_CHECK(fmt == PNB_AXIS_TEXT ? g.format == PNB_AXIS_TEXT : g.format != PNB_AXIS_TEXT);
@@ -51,7 +51,7 @@ static void udp_check_back(udp_ctx *u, const pnb_axis_frame *f, pnb_axis_format 
             FUZZ_CHECK(fabs((double)a - (double)b) <= 1e-6 + 1e-6 * fabs((double)a));
         }
     }
-    FUZZ_CHECK(pnb_axis_decoder_next(b, &g) == 0);
+    FUZZ_CHECK(pnb_axis_decoder_next(dec, &g) == 0);
 }
 
 static int udp_frame_fn(void *user, const pnb_axis_frame *f)
