@@ -504,24 +504,36 @@ static void credentials(int port, const char *const *flags, const char *wrong, c
     pc_stop(&ns, SIGTERM, 5000);
 }
 
+/* The addresses of the scenarios' processes, as their flags take them: play
+ * (the upstream of A), A's text listener and HTTP, B's. */
+typedef struct addrs {
+    char up[64], al[64], ahs[64], bl[64], bhs[64];
+} addrs;
+
+static void addrs_make(addrs *x, int play_port, int at, int ah, int bt, int bh)
+{
+    snprintf(x->up, sizeof x->up, "127.0.0.1:%d", play_port);
+    snprintf(x->al, sizeof x->al, "text:127.0.0.1:%d", at);
+    snprintf(x->ahs, sizeof x->ahs, "127.0.0.1:%d", ah);
+    snprintf(x->bl, sizeof x->bl, "text:127.0.0.1:%d", bt);
+    snprintf(x->bhs, sizeof x->bhs, "127.0.0.1:%d", bh);
+}
+
 /* 6: A, B and a recorder started before their server. */
 static void late_server(int np, int play_port, int at, int ah, int bt, int bh)
 {
-    char url[96], up[64], al[64], ahs[64], bl[64], bhs[64], rec_path[1400], rec_side[1400];
+    char url[96], rec_path[1400], rec_side[1400];
+    addrs x;
+    addrs_make(&x, play_port, at, ah, bt, bh);
     snprintf(url, sizeof url, "nats://127.0.0.1:%d/late", np);
-    snprintf(up, sizeof up, "127.0.0.1:%d", play_port);
-    snprintf(al, sizeof al, "text:127.0.0.1:%d", at);
-    snprintf(ahs, sizeof ahs, "127.0.0.1:%d", ah);
-    snprintf(bl, sizeof bl, "text:127.0.0.1:%d", bt);
-    snprintf(bhs, sizeof bhs, "127.0.0.1:%d", bh);
     snprintf(rec_path, sizeof rec_path, "%s/nats_late.bvh", pc_tmpdir());
     snprintf(rec_side, sizeof rec_side, "%s/nats_late.json", pc_tmpdir());
     unlink(rec_path);
     unlink(rec_side);
-    const char *aargs[] = {"run", "--upstream", up, "--listen", al, "--http", ahs, "--control",
-                           "off", "--model", "none", "--publish", url, "--log-level", "info",
-                           NULL};
-    const char *bargs[] = {"run", "--upstream", url, "--listen", bl, "--http", bhs, "--control",
+    const char *aargs[] = {"run", "--upstream", x.up, "--listen", x.al, "--http", x.ahs,
+                           "--control", "off", "--model", "none", "--publish", url,
+                           "--log-level", "info", NULL};
+    const char *bargs[] = {"run", "--upstream", url, "--listen", x.bl, "--http", x.bhs, "--control",
                            "off", "--model", "none", "--hold-ms", "0", "--log-level", "info",
                            NULL};
     const char *rargs[] = {"record", "--upstream", url, "-o", rec_path, NULL};
@@ -594,18 +606,17 @@ static void far_server(int play_port)
     int np = pc_free_port(NULL), px = pc_free_port(NULL), at = pc_free_port(NULL);
     int ah = pc_free_port(NULL);
     pc_release_ports();
-    char url[96], up[64], al[64], ahs[64], nps[16], pxs[16], script[1200];
+    char url[96], nps[16], pxs[16], script[1200];
+    addrs x;
+    addrs_make(&x, play_port, at, ah, 0, 0);
     snprintf(url, sizeof url, "nats://127.0.0.1:%d/far", px);
-    snprintf(up, sizeof up, "127.0.0.1:%d", play_port);
-    snprintf(al, sizeof al, "text:127.0.0.1:%d", at);
-    snprintf(ahs, sizeof ahs, "127.0.0.1:%d", ah);
     snprintf(nps, sizeof nps, "%d", np);
     snprintf(pxs, sizeof pxs, "%d", px);
     const char *src = getenv("PNB_SOURCE_DIR");
     snprintf(script, sizeof script, "%s/tests/delay_proxy.py", src ? src : ".");
-    const char *aargs[] = {"run", "--upstream", up, "--listen", al, "--http", ahs, "--control",
-                           "off", "--model", "none", "--publish", url, "--log-level", "info",
-                           NULL};
+    const char *aargs[] = {"run", "--upstream", x.up, "--listen", x.al, "--http", x.ahs,
+                           "--control", "off", "--model", "none", "--publish", url,
+                           "--log-level", "info", NULL};
     const char *pxargs[] = {"python3", script, pxs, nps, "100", NULL};
     pc_proc a, px_proc, ns;
     memset(&a, 0, sizeof a);
@@ -659,16 +670,13 @@ int main(void)
     int lnp = pc_free_port(NULL), lat = pc_free_port(NULL), lah = pc_free_port(NULL);
     int lbt = pc_free_port(NULL), lbh = pc_free_port(NULL), authp = pc_free_port(NULL);
     pc_release_ports();
-    char url[128], pps[16], up[64], al[64], ahs[64], bl[64], bhs[64], abl[64], bbl[64];
+    char url[128], pps[16], abl[64], bbl[64];
+    addrs x;
+    addrs_make(&x, pp, at, ah, bt, bh);
     snprintf(abl, sizeof abl, "binary:127.0.0.1:%d", ab);
     snprintf(bbl, sizeof bbl, "binary:127.0.0.1:%d", bb);
     snprintf(url, sizeof url, "nats://127.0.0.1:%d/test.site1", np);
     snprintf(pps, sizeof pps, "%d", pp);
-    snprintf(up, sizeof up, "127.0.0.1:%d", pp);
-    snprintf(al, sizeof al, "text:127.0.0.1:%d", at);
-    snprintf(ahs, sizeof ahs, "127.0.0.1:%d", ah);
-    snprintf(bl, sizeof bl, "text:127.0.0.1:%d", bt);
-    snprintf(bhs, sizeof bhs, "127.0.0.1:%d", bh);
 
     pc_proc ns, play, a, b, rec;
     memset(&rec, 0, sizeof rec);
@@ -680,12 +688,12 @@ int main(void)
     }
     /* The avatar's name has a dot, which a subject must not. */
     const char *pargs[] = {"play", "--port", pps, "--loop", "--avatar", "Kata.1", take, NULL};
-    const char *aargs[] = {"run", "--upstream", up, "--listen", al, "--listen", abl, "--http",
-                           ahs, "--control",
+    const char *aargs[] = {"run", "--upstream", x.up, "--listen", x.al, "--listen", abl, "--http",
+                           x.ahs, "--control",
                            "off", "--model", "none", "--publish", url, "--log-level", "info",
                            NULL};
-    const char *bargs[] = {"run", "--upstream", url, "--listen", bl, "--listen", bbl,
-                           "--http", bhs, "--control", "off", "--model", "none", "--hold-ms",
+    const char *bargs[] = {"run", "--upstream", url, "--listen", x.bl, "--listen", bbl,
+                           "--http", x.bhs, "--control", "off", "--model", "none", "--hold-ms",
                            "0", "--log-level", "info", NULL};
     int ok = pc_spawn(&play, "play", pargs, 1) == 0 && pc_spawn(&a, "a", aargs, 0) == 0 &&
              pc_wait_line(&a, "run: upstream", 15000) == 0 && pc_spawn(&b, "b", bargs, 0) == 0 &&
