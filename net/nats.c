@@ -42,6 +42,7 @@
  * server that fails the handshake is tried again at twice the interval
  * each time, up to RETRY_MAX_MS. */
 #define LATE_CONNECT_MS 250
+#define HOLD_WARN_MS 20.0
 #define RETRY_MAX_MS 30000
 /* Messages read and handed on, kept to be destroyed together (see
  * release_msgs): at 120 fps the link timer finds about six. */
@@ -450,7 +451,8 @@ static void late_connect(net_nats *n, double info_ms)
     int rc = lib_connect(n, &err);
     double held_ms = (double)(uv_hrtime() - t0) * 1e-6;
     if (rc == 0) {
-        net_log(&n->lg, PNB_LOG_INFO,
+        /* Every client waited that long: worth a warning past a frame or two. */
+        net_log(&n->lg, held_ms > HOLD_WARN_MS ? PNB_LOG_WARN : PNB_LOG_INFO,
                 "%s %s: the connect held the loop %.1f ms (the server's INFO came in %.1f ms)",
                 n->role, n->shown, held_ms, info_ms);
         went_up(n);
