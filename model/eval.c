@@ -572,7 +572,7 @@ int nn_eval_run(nn_runtime *rt, const nn_eval_clip *clips, int n, const nn_eval_
         for (int i = 0; i < n && rc == 0; i++) {
             if (!o->all && !clips[i].val) continue;
             ord++;
-            for (int st = 0; st + Tw <= clips[i].T; st += ctx + gap) {
+            for (int st = 0; st + Tw <= clips[i].T; st += o->stride > 0 ? o->stride : ctx + gap) {
                 if (touches_glitch(&clips[i], st, Tw)) {
                     res->skipped[g]++;
                     continue;

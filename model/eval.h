@@ -8,7 +8,8 @@
  *    validation split (sorted index % 5 == 4), the rest is "training".
  *  - Windows: ctx + gap + ctx frames, starts 0, ctx + gap, 2 (ctx + gap),
  *    ... of every evaluated clip (back to back: the second context of one
- *    window is the first context of the next); a window that does not fit
+ *    window is the first context of the next; nn_eval_opts.stride sets
+ *    another step, for more windows of little data); a window that does not fit
  *    is dropped, and so is one that touches a glitch of the recording
  *    (NN_EVAL_GLITCH_CMS, below).  Each window is re-centred on its last
  *    context frame (frame ctx - 1): hip x, z -> 0 and the heading
@@ -157,6 +158,8 @@ struct nn_gate_samples;
 
 typedef struct nn_eval_opts {
     int context;                   /* frames each side: 10 */
+    int stride;                    /* frames between window starts; 0 (the
+                                      default): context + gap, back to back */
     int n_gaps, gaps[NN_EVAL_MAX_GAPS]; /* 5, 15, 30 */
     int all;                       /* 1: evaluate every clip, 0: val only */
     int inertial;                  /* NN_EVAL_SPRING (the default) or NN_EVAL_QUINTIC */

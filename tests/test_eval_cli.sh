@@ -49,6 +49,7 @@ usage_error "--split" --model none --data "$kata" --split test
 usage_error "--gaps" --model none --data "$kata" --gaps 5,0
 usage_error "--gaps" --model none --data "$kata" --gaps 1,2,3,4,5,6,7,8,9
 usage_error "--context" --model none --data "$kata" --context 1
+usage_error "--stride" --model none --data "$kata" --stride 0
 usage_error "--smooth" --model none --data "$kata" --smooth -1
 usage_error "--smooth" --model none --data "$kata" --smooth 2e6
 usage_error "--smooth" --model none --data "$kata" --smooth 4,6
@@ -134,6 +135,19 @@ check "  ... no connector row" [ "$(grep -c '^| connector' none.md)" -eq 0 ]
 for m in zero-velocity linear hermite inertialization dead-blending truth; do
     check "  ... $m at gaps 5, 15 and 30" [ "$(grep -c "^| $m | \(5\|15\|30\) |" none.md)" -eq 3 ]
 done
+
+# --stride: windows every N frames instead of back to back, so more of them
+# (each clip of T frames gives floor((T - 2 ctx - gap) / N) + 1).
+"$bin" eval --model none --data "$kata" --map pn --split all --gaps 15 --json back.json \
+    >/dev/null 2>err.txt
+"$bin" eval --model none --data "$kata" --map pn --split all --gaps 15 --stride 5 \
+    --json dense.json >/dev/null 2>>err.txt
+check "--stride 5 gives up to five times the windows (fewer on short clips)" python3 -c '
+import json
+b, d = (json.load(open(f)) for f in ("back.json", "dense.json"))
+nb, nd = (x["results"][0]["windows"] for x in (b, d))
+assert 3 * nb < nd <= 5 * nb, (nb, nd)
+assert d["protocol"]["stride"] == 5 and b["protocol"]["stride"] == "context+gap", d["protocol"]'
 
 # With the model: JSON with every method and the protocol, and the plots.
 # The kata are on the PN skeleton, far from the model's training data, so

@@ -51,6 +51,9 @@ static const char usage[] =
     "                      split is made within each source\n"
     "  --gaps LIST         gap lengths in frames, comma-separated (default 5,15,30)\n"
     "  --context N         context frames on each side (default 10)\n"
+    "  --stride N          frames from one window's start to the next's (default\n"
+    "                      context+gap: back to back); a smaller one gives more,\n"
+    "                      overlapping windows of little data\n"
     "  --inertialization K spring (a critically damped spring, the default) or\n"
     "                      quintic (Bollo's quintic decay of the offset)\n"
     "  --halflife-ms X     the spring's half-life (default 100)\n"
@@ -164,11 +167,12 @@ static int parse_args(int argc, char **argv, eval_args *a)
 {
     enum { O_MODEL = 256, O_DATA, O_MAP, O_SPLIT, O_GAPS, O_CTX, O_JSON, O_PLOTS, O_HL,
            O_CH, O_CS, O_SMOOTH, O_INERT, O_BLEND, O_MIRROR, O_REVERSE, O_BONES, O_GATE, O_GATE_DUMP, O_GATE_CAL,
-           O_CONTACT, O_RETARGET };
+           O_CONTACT, O_RETARGET, O_STRIDE };
     static const struct option opts[] = {
         {"model", required_argument, NULL, O_MODEL}, {"data", required_argument, NULL, O_DATA},
         {"map", required_argument, NULL, O_MAP}, {"split", required_argument, NULL, O_SPLIT},
         {"gaps", required_argument, NULL, O_GAPS}, {"context", required_argument, NULL, O_CTX},
+        {"stride", required_argument, NULL, O_STRIDE},
         {"json", required_argument, NULL, O_JSON}, {"plots", required_argument, NULL, O_PLOTS},
         {"halflife-ms", required_argument, NULL, O_HL},
         {"contact-height", required_argument, NULL, O_CH},
@@ -213,6 +217,10 @@ static int parse_args(int argc, char **argv, eval_args *a)
         case O_CTX:
             if (pnb_parse_int(optarg, 2, 1000, &v) == 0) a->o.context = (int)v;
             else bad = "--context must be an integer in 2..1000";
+            break;
+        case O_STRIDE:
+            if (pnb_parse_int(optarg, 1, 1000, &v) == 0) a->o.stride = (int)v;
+            else bad = "--stride must be an integer in 1..1000";
             break;
         case O_HL:
             if (pnb_parse_double(optarg, 1.0, 10000.0, &x) == 0) a->o.halflife_ms = x;
@@ -323,8 +331,10 @@ static int source_json(cJSON *root, const nn_eval_result *r, const char *model,
     cJSON_AddStringToObject(pr, "split", o->all ? "all" : "val");
     cJSON_AddNumberToObject(pr, "rate_fps", o->p.rate);
     cJSON_AddNumberToObject(pr, "context", o->context);
-    cJSON_AddStringToObject(pr, "windows", "context+gap+context frames, stride context+gap, "
-                            "re-centred on the last context frame (hip x,z = 0, facing +Z)");
+    cJSON_AddStringToObject(pr, "windows", "context+gap+context frames, re-centred on the last "
+                            "context frame (hip x,z = 0, facing +Z)");
+    if (o->stride > 0) cJSON_AddNumberToObject(pr, "stride", o->stride);
+    else cJSON_AddStringToObject(pr, "stride", "context+gap");
     cJSON_AddStringToObject(pr, "inertialization",
                             o->inertial == NN_EVAL_QUINTIC ? "quintic" : "spring");
     if (o->inertial == NN_EVAL_QUINTIC) {
