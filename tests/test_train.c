@@ -376,6 +376,46 @@ static void test_ema(void)
     }
 }
 
+/* Two sources: the sidecar's training files are each source's own
+ * training split (B's sorted files 0 to 3, not its fifth), whatever the
+ * files' places in the list of both. */
+static void test_two_sources(void)
+{
+    char bdir[2200], o[2100], pnm[2200], sa[2200], sb[2300];
+    snprintf(bdir, sizeof bdir, "%s/b", g_dir);
+    mkdir(bdir, 0777);
+    for (int i = 0; i < 5; i++) {
+        char from[2200], to[2300];
+        snprintf(from, sizeof from, "%s/clip_%02d.bvh", g_data, i);
+        snprintf(to, sizeof to, "%s/b_clip_%02d.bvh", bdir, i);
+        unlink(to);
+        CHECK_INT(symlink(from, to), 0);
+    }
+    out_path(o, sizeof o, "two", "");
+    out_path(pnm, sizeof pnm, "two", ".pnm");
+    snprintf(sa, sizeof sa, "%s:pn", g_data);
+    snprintf(sb, sizeof sb, "%s:pn", bdir);
+    const char *a[] = {"train", "--data", sa, "--data", sb, "-o", o, "--epochs", "1", "--seed", "3",
+                       SMALL, NULL};
+    CHECK_INT(run(a), 0);
+    nn_connector c;
+    nn_sidecar sc;
+    pnb_err err = {0};
+    int rc = nn_model_load(pnm, 4, &c, &sc, &err);
+    CHECK_MSG(rc == 0, "load: %s", err.msg);
+    if (rc != 0) return;
+    CHECK_INT(sc.n_data, 9); /* A's 6 less clip_04, B's 5 less b_clip_04 */
+    int b03 = 0;
+    for (int i = 0; i < sc.n_data; i++) {
+        CHECK_MSG(strstr(sc.data[i], "clip_04") == NULL, "a validation file listed: %s",
+                  sc.data[i]);
+        b03 += strstr(sc.data[i], "b_clip_03") != NULL;
+    }
+    CHECK_INT(b03, 1);
+    nn_connector_free(&c);
+    nn_sidecar_free(&sc);
+}
+
 static void test_errors(void)
 {
     char o[2200], miss[2200], empty[2200], few[2200];
@@ -525,6 +565,7 @@ int main(void)
     test_ema();
     test_l0_lr();
     test_finetune();
+    test_two_sources();
     test_errors();
     if (check_fail_count == 0) fixture_remove(g_dir);
     return check_summary("test_train");

@@ -566,8 +566,16 @@ static int fill_sidecar(nn_sidecar *sc, const train_args *a, const nn_dataset *d
     snprintf(sc->joint_map, sizeof sc->joint_map, "%s", ds->src[0].map);
     memcpy(sc->mean, ds->mean, sizeof sc->mean);
     memcpy(sc->std, ds->std, sizeof sc->std);
-    for (int i = 0; i < ds->n_files; i++)
-        if (!nn_data_is_val(i) && nn_sidecar_add_data(sc, ds->files[i], err) < 0) return -1;
+    /* The files it learnt from: those that gave a training sequence (the
+     * split is each source's own, and --train-share leaves some out). */
+    unsigned char *learnt = calloc((size_t)(ds->n_files > 0 ? ds->n_files : 1), 1);
+    if (!learnt) return pnb_err_set(err, "out of memory");
+    for (int i = 0; i < ds->n_train; i++) learnt[ds->train[i].file] = 1;
+    int bad = 0;
+    for (int i = 0; i < ds->n_files && !bad; i++)
+        bad = learnt[i] && nn_sidecar_add_data(sc, ds->files[i], err) < 0;
+    free(learnt);
+    if (bad) return -1;
     const char **cmd = malloc((size_t)(argc + 1) * sizeof *cmd);
     if (!cmd) return pnb_err_set(err, "out of memory");
     cmd[0] = "pnbridge";
