@@ -22,6 +22,58 @@ int nn_data_is_val(int i)
     return i >= 0 && i % NN_SPLIT_MOD == NN_SPLIT_VAL;
 }
 
+/* How many pieces of at least len seconds a file of sec seconds is cut
+ * into (one when it is shorter). */
+static int pieces_of(double sec, double len)
+{
+    double k = floor(sec / len);
+    return k < 1.0 ? 1 : k > 1e6 ? 1000000 : (int)k;
+}
+
+int nn_data_pieces(const double *seconds, int n, nn_piece **out, int *n_out, pnb_err *err)
+{
+    *out = NULL;
+    *n_out = 0;
+    double total = 0.0;
+    for (int i = 0; i < n; i++) total += seconds[i] > 0.0 ? seconds[i] : 0.0;
+    double len = fmin(total / NN_SPLIT_MOD, NN_PIECE_MAX_S);
+    long k = 0;
+    for (;;) {
+        k = 0;
+        for (int i = 0; i < n; i++) k += pieces_of(seconds[i], len);
+        if (k >= NN_SPLIT_MOD || len < NN_PIECE_MIN_S) break;
+        len *= 0.9;
+    }
+    if (len < NN_PIECE_MIN_S || k < NN_SPLIT_MOD || k > 1000000)
+        return pnb_err_set(err, "%d data file%s of %.1f s in all: fewer than %d files are cut by "
+                           "time into at least %d pieces of %.0f s or more (every %dth "
+                           "validates), and these make none",
+                           n, n == 1 ? "" : "s", total, NN_SPLIT_MOD, NN_SPLIT_MOD,
+                           NN_PIECE_MIN_S, NN_SPLIT_MOD);
+    nn_piece *p = malloc((size_t)k * sizeof *p);
+    if (!p) return pnb_err_set(err, "out of memory for %ld pieces", k);
+    int m = 0;
+    for (int i = 0; i < n; i++) {
+        int ki = pieces_of(seconds[i], len);
+        for (int j = 0; j < ki; j++) {
+            p[m].file = i;
+            p[m].t0 = seconds[i] * j / ki;
+            p[m].t1 = seconds[i] * (j + 1) / ki;
+            m++;
+        }
+    }
+    *out = p;
+    *n_out = m;
+    return 0;
+}
+
+void nn_piece_frames(const nn_piece *p, double rate, int T, int *a, int *b)
+{
+    long x = lround(p->t0 * rate), y = lround(p->t1 * rate);
+    *a = x < 0 ? 0 : x > T ? T : (int)x;
+    *b = y < *a ? *a : y > T ? T : (int)y;
+}
+
 /* ---- file lists ------------------------------------------------------------- */
 
 typedef struct strvec {
@@ -343,9 +395,103 @@ int nn_dataset_load(nn_dataset *ds, const char *const *files, int n, const pnb_j
     return nn_dataset_load_sources(ds, &one, 1, o, err);
 }
 
-/* Loads source k's files (its sorted list) into ds, after what is there. */
+/* One unit of a source (a file, or a piece of one) into ds: a validation
+ * sequence, or a training sequence per speed, direction and mirror. */
+static int add_unit(nn_dataset *ds, int k, int fi, const float *pos, int T, double rate,
+                    double leg, int val, const pnb_jointmap *map, const nn_data_opts *o,
+                    pnb_err *err)
+{
+    nn_data_source *src = &ds->src[k];
+    int rc = 0;
+    if (val) {
+        nn_seq *s = &ds->val[ds->n_val];
+        rc = make_seq(pos, T, rate, leg, 1.0f, 0, 0, map, o, o->keep_positions, s, err);
+        if (rc == 0) {
+            s->file = fi;
+            s->source = k;
+            ds->n_val++;
+            ds->n_val_files++;
+            src->n_val_files++;
+            ds->val_frames += s->T;
+            src->val_frames += s->T;
+        }
+        return rc;
+    }
+    for (int sp = 0; sp < o->n_speeds && rc == 0; sp++)
+        for (int rev = 0; rev <= (o->reverse ? 1 : 0) && rc == 0; rev++)
+        for (int mi = 0; mi <= (o->mirror ? 1 : 0) && rc == 0; mi++) {
+            nn_seq *s = &ds->train[ds->n_train];
+            rc = make_seq(pos, T, rate, leg, o->speeds[sp], mi, rev, map, o, 0, s, err);
+            if (rc == 0) {
+                s->file = fi;
+                s->source = k;
+                ds->n_train++;
+                ds->train_frames += s->T;
+                src->train_frames += s->T;
+            }
+        }
+    ds->n_train_files++;
+    src->n_train_files++;
+    return rc;
+}
+
+/* A source of few files, read whole before it is split (nn_data_pieces). */
+typedef struct read_clips {
+    float **pos;
+    int *T;
+    double *rate, *leg;
+    int n;
+    nn_piece *pieces;
+    int n_pieces;
+} read_clips;
+
+static void read_clips_free(read_clips *r)
+{
+    for (int i = 0; i < r->n && r->pos; i++) free(r->pos[i]);
+    free(r->pos);
+    free(r->T);
+    free(r->rate);
+    free(r->leg);
+    free(r->pieces);
+    memset(r, 0, sizeof *r);
+}
+
+static int read_clips_load(read_clips *r, const nn_source_files *sf, pnb_err *err)
+{
+    memset(r, 0, sizeof *r);
+    int n = sf->n;
+    r->pos = calloc((size_t)n, sizeof *r->pos);
+    r->T = calloc((size_t)n, sizeof *r->T);
+    r->rate = calloc((size_t)n, sizeof *r->rate);
+    r->leg = calloc((size_t)n, sizeof *r->leg);
+    double *sec = calloc((size_t)n, sizeof *sec);
+    r->n = n;
+    int rc = -1;
+    if (!r->pos || !r->T || !r->rate || !r->leg || !sec) {
+        pnb_err_set(err, "out of memory");
+        goto done;
+    }
+    for (int i = 0; i < n; i++) {
+        if (nn_clip_read(sf->files[i], sf->map, &r->pos[i], &r->T[i], &r->rate[i], &r->leg[i],
+                         err) < 0)
+            goto done;
+        sec[i] = r->T[i] / r->rate[i];
+    }
+    if (nn_data_pieces(sec, n, &r->pieces, &r->n_pieces, err) < 0) {
+        if (sf->name && *sf->name) pnb_err_prefix(err, "%s", sf->name);
+        goto done;
+    }
+    rc = 0;
+done:
+    free(sec);
+    if (rc < 0) read_clips_free(r);
+    return rc;
+}
+
+/* Loads source k's files (its sorted list) into ds, after what is there:
+ * split by files, or by the pieces of rc when it has them. */
 static int load_source(nn_dataset *ds, int k, const nn_source_files *sf, const nn_data_opts *o,
-                       pnb_err *err)
+                       const read_clips *rcl, pnb_err *err)
 {
     nn_data_source *src = &ds->src[k];
     snprintf(src->name, sizeof src->name, "%s", sf->name ? sf->name : "");
@@ -353,63 +499,59 @@ static int load_source(nn_dataset *ds, int k, const nn_source_files *sf, const n
     src->first_file = ds->n_files;
     src->first_train = ds->n_train;
     src->first_val = ds->n_val;
-    const int n = sf->n;
-    for (int i = 0, kt = 0; i < n; i++) {
-        const char *file = sf->files[i];
-        int fi = ds->n_files++;
-        if (!(ds->files[fi] = strdup(file))) return pnb_err_set(err, "out of memory");
-        float *pos;
-        int T;
-        double rate, leg;
-        if (!nn_data_is_val(i)) {
+    const int n = sf->n, pieced = rcl && rcl->pieces;
+    /* The units: the files, or the pieces; kt counts the training ones
+     * for --train-share. */
+    int units = pieced ? rcl->n_pieces : n;
+    int base = ds->n_files;
+    for (int i = 0; i < n; i++) {
+        if (!(ds->files[ds->n_files] = strdup(sf->files[i])))
+            return pnb_err_set(err, "out of memory");
+        if (pieced) ds->file_frames[ds->n_files] = rcl->T[i];
+        ds->n_files++;
+    }
+    for (int u = 0, kt = 0; u < units; u++) {
+        int f = pieced ? rcl->pieces[u].file : u, fi = base + f, val = nn_data_is_val(u);
+        const char *file = sf->files[f];
+        int last_of_file = !pieced || u + 1 == units || rcl->pieces[u + 1].file != f;
+        if (!val) {
             double sh = o->train_share;
             int use = floor((double)(kt + 1) * sh) > floor((double)kt * sh);
             kt++;
             if (!use) {
-                if (o->progress) o->progress(o->progress_ud, fi + 1, ds->cap_files, file);
+                if (o->progress && last_of_file)
+                    o->progress(o->progress_ud, fi + 1, ds->cap_files, file);
                 continue;
             }
         }
-        if (nn_clip_read(file, sf->map, &pos, &T, &rate, &leg, err) < 0) return -1;
-        ds->file_frames[fi] = T;
-        int rc = 0;
-        if (nn_data_is_val(i)) {
-            nn_seq *s = &ds->val[ds->n_val];
-            rc = make_seq(pos, T, rate, leg, 1.0f, 0, 0, sf->map, o, o->keep_positions, s, err);
-            if (rc == 0) {
-                s->file = fi;
-                s->source = k;
-                ds->n_val++;
-                ds->n_val_files++;
-                src->n_val_files++;
-                ds->val_frames += s->T;
-                src->val_frames += s->T;
-            }
+        int rc;
+        if (pieced) {
+            int a, b;
+            nn_piece_frames(&rcl->pieces[u], rcl->rate[f], rcl->T[f], &a, &b);
+            rc = b - a < 2 ? 0
+                           : add_unit(ds, k, fi, rcl->pos[f] + (size_t)a * NJ3, b - a,
+                                      rcl->rate[f], rcl->leg[f], val, sf->map, o, err);
         } else {
-            for (int sp = 0; sp < o->n_speeds && rc == 0; sp++)
-                for (int rev = 0; rev <= (o->reverse ? 1 : 0) && rc == 0; rev++)
-                for (int mi = 0; mi <= (o->mirror ? 1 : 0) && rc == 0; mi++) {
-                    nn_seq *s = &ds->train[ds->n_train];
-                    rc = make_seq(pos, T, rate, leg, o->speeds[sp], mi, rev, sf->map, o, 0, s,
-                                  err);
-                    if (rc == 0) {
-                        s->file = fi;
-                        s->source = k;
-                        ds->n_train++;
-                        ds->train_frames += s->T;
-                        src->train_frames += s->T;
-                    }
-                }
-            ds->n_train_files++;
-            src->n_train_files++;
+            float *pos;
+            int T;
+            double rate, leg;
+            if (nn_clip_read(file, sf->map, &pos, &T, &rate, &leg, err) < 0) return -1;
+            ds->file_frames[fi] = T;
+            rc = add_unit(ds, k, fi, pos, T, rate, leg, val, sf->map, o, err);
+            free(pos);
         }
-        free(pos);
         if (rc < 0) return pnb_err_prefix(err, "%s", file);
-        if (o->progress) o->progress(o->progress_ud, fi + 1, ds->cap_files, file);
+        if (o->progress && last_of_file) o->progress(o->progress_ud, fi + 1, ds->cap_files, file);
     }
     src->n_files = ds->n_files - src->first_file;
     src->n_train = ds->n_train - src->first_train;
     src->n_val = ds->n_val - src->first_val;
+    if (pieced) {
+        double sum = 0.0;
+        for (int u = 0; u < units; u++) sum += rcl->pieces[u].t1 - rcl->pieces[u].t0;
+        src->pieces = units;
+        src->piece_s = sum / units;
+    }
     if (src->n_train == 0) return pnb_err_set(err, "%s: no training files", src->name);
     return 0;
 }
@@ -422,37 +564,46 @@ int nn_dataset_load_sources(nn_dataset *ds, const nn_source_files *src, int n_sr
     if (n_src < 1 || n_src > NN_SOURCE_MAX + 1)
         return pnb_err_set(err, "%d sources (1..%d)", n_src, NN_SOURCE_MAX + 1);
     int per_train = o->n_speeds * (o->mirror ? 2 : 1) * (o->reverse ? 2 : 1);
-    int n = 0, n_val_files = 0;
+    int n = 0, n_units = 0, n_val = 0;
+    /* A source of few files is read whole first, to be cut by time. */
+    read_clips few[NN_SOURCE_MAX + 1];
+    memset(few, 0, sizeof few);
     for (int k = 0; k < n_src; k++) {
-        int v = 0;
-        for (int i = 0; i < src[k].n; i++) v += nn_data_is_val(i);
-        if (src[k].n < 1) return pnb_err_set(err, "%s: no data files", src[k].name);
-        if (v == 0)
-            return pnb_err_set(err, "%s%s%d data file%s: at least %d are needed, since every "
-                               "%dth file (sorted by name) is held out for validation",
-                               src[k].name, *src[k].name ? ": " : "", src[k].n,
-                               src[k].n == 1 ? "" : "s", NN_SPLIT_VAL + 1, NN_SPLIT_MOD);
+        if (src[k].n < 1) {
+            pnb_err_set(err, "%s: no data files", src[k].name);
+            goto fail;
+        }
+        int units = src[k].n;
+        if (src[k].n < NN_SPLIT_MOD) {
+            if (read_clips_load(&few[k], &src[k], err) < 0) goto fail;
+            units = few[k].n_pieces;
+        }
+        for (int i = 0; i < units; i++) n_val += nn_data_is_val(i);
         n += src[k].n;
-        n_val_files += v;
+        n_units += units;
     }
     ds->files = calloc((size_t)n, sizeof *ds->files);
     ds->file_frames = calloc((size_t)n, sizeof *ds->file_frames);
-    ds->train = calloc((size_t)(n - n_val_files) * (size_t)per_train, sizeof *ds->train);
-    ds->val = calloc((size_t)n_val_files, sizeof *ds->val);
+    ds->train = calloc((size_t)(n_units - n_val) * (size_t)per_train, sizeof *ds->train);
+    ds->val = calloc((size_t)n_val, sizeof *ds->val);
     if (!ds->files || !ds->file_frames || !ds->train || !ds->val) {
-        nn_dataset_free(ds);
-        return pnb_err_set(err, "out of memory for %d files", n);
+        pnb_err_set(err, "out of memory for %d files", n);
+        goto fail;
     }
     ds->cap_files = n;
     ds->n_sources = n_src;
-    for (int k = 0; k < n_src; k++)
-        if (load_source(ds, k, &src[k], o, err) < 0) goto fail;
+    for (int k = 0; k < n_src; k++) {
+        int rc = load_source(ds, k, &src[k], o, few[k].pieces ? &few[k] : NULL, err);
+        read_clips_free(&few[k]);
+        if (rc < 0) goto fail;
+    }
     if (make_views(ds->train, ds->n_train, &ds->train_feat, &ds->train_len, err) < 0
         || make_views(ds->val, ds->n_val, &ds->val_feat, &ds->val_len, err) < 0)
         goto fail;
     for (int c = 0; c < NN_FEAT; c++) ds->std[c] = 1.0f;
     return 0;
 fail:
+    for (int k = 0; k < n_src && k <= NN_SOURCE_MAX; k++) read_clips_free(&few[k]);
     nn_dataset_free(ds);
     return -1;
 }

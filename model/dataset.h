@@ -52,6 +52,32 @@
 /* 1 when the file at sorted index i belongs to the validation split. */
 int nn_data_is_val(int i);
 
+/* A source of fewer than NN_SPLIT_MOD files (a studio's few long takes,
+ * or one `pnbridge record` recording) is split by time instead: each file
+ * is cut into a whole number of equal pieces of at least L seconds (one
+ * piece when it is shorter), where L is a fifth of the files' total
+ * length but at most NN_PIECE_MAX_S (so a long recording gives many
+ * pieces), made smaller by tenths while the pieces number fewer than
+ * five; piece i, counting through the files in order, validates when
+ * nn_data_is_val(i).  L may not fall below NN_PIECE_MIN_S (a connector
+ * window at 30 fps is 1.7 s).  train and eval's validation split cut the
+ * same pieces; eval --split all takes the files whole. */
+#define NN_PIECE_MAX_S 30.0
+#define NN_PIECE_MIN_S 3.0
+
+typedef struct nn_piece {
+    int file;          /* index into the source's files */
+    double t0, t1;     /* seconds from the file's first frame */
+} nn_piece;
+
+/* The pieces of n files of seconds[i] each, by the rule above, into *out
+ * (*n_out of them, malloc'd, the caller's to free).  0, or -1 with one
+ * line when the files make no five pieces of NN_PIECE_MIN_S. */
+int nn_data_pieces(const double *seconds, int n, nn_piece **out, int *n_out, pnb_err *err);
+
+/* Frames [*a, *b) of a recording at rate fps (T frames) that piece p covers. */
+void nn_piece_frames(const nn_piece *p, double rate, int T, int *a, int *b);
+
 /* ---- file lists ------------------------------------------------------------- */
 
 /* Expands n paths (directories to every "*.bvh" file directly inside them,
@@ -142,8 +168,10 @@ typedef struct nn_data_source {
     char map[256];      /* its joint map's name or path */
     int first_file, n_files;
     int first_train, n_train, first_val, n_val;
-    int n_train_files, n_val_files;
+    int n_train_files, n_val_files; /* with pieces: the pieces */
     long train_frames, val_frames;
+    int pieces;         /* the pieces it was split into; 0: split by files */
+    double piece_s;     /* their mean length, seconds */
 } nn_data_source;
 
 /* A source to load: a sorted file list (nn_data_list) and its map. */

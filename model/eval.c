@@ -275,17 +275,56 @@ void nn_eval_clips_free(nn_eval_clip *clips, int n)
     free(clips);
 }
 
-int nn_eval_load_clips(const char *const *files, int n, const pnb_jointmap *map, double rate,
-                       nn_eval_clip **clips, pnb_err *err)
+/* The clips of pieces (np) of the file clips c (whole files, at rate). */
+static nn_eval_clip *cut_pieces(const nn_eval_clip *c, const nn_piece *pc, int np, double rate,
+                                pnb_err *err)
 {
+    nn_eval_clip *out = calloc((size_t)np, sizeof *out);
+    if (!out) {
+        pnb_err_set(err, "out of memory for %d pieces", np);
+        return NULL;
+    }
+    for (int j = 0; j < np; j++) {
+        const nn_eval_clip *f = &c[pc[j].file];
+        int a, b;
+        nn_piece_frames(&pc[j], rate, f->T, &a, &b);
+        nn_eval_clip *o = &out[j];
+        o->T = b - a;
+        o->val = nn_data_is_val(j);
+        o->floor_y = f->floor_y; /* the recording's floor, not the piece's */
+        o->pos = malloc((size_t)(o->T > 0 ? o->T : 1) * D3 * sizeof *o->pos);
+        o->glitch = malloc((size_t)(o->T > 0 ? o->T : 1));
+        if (!o->pos || !o->glitch) {
+            nn_eval_clips_free(out, np);
+            pnb_err_set(err, "out of memory for %d pieces", np);
+            return NULL;
+        }
+        memcpy(o->pos, f->pos + (size_t)a * D3, (size_t)o->T * D3 * sizeof *o->pos);
+        memcpy(o->glitch, f->glitch + a, (size_t)o->T);
+        for (int t = 0; t < o->T; t++) o->n_glitch += o->glitch[t];
+    }
+    return out;
+}
+
+int nn_eval_load_clips(const char *const *files, int n, const pnb_jointmap *map, double rate,
+                       int pieces, nn_eval_clip **clips, int *n_clips, pnb_err *err)
+{
+    *n_clips = 0;
     *clips = calloc((size_t)(n > 0 ? n : 1), sizeof **clips);
-    if (!*clips) return pnb_err_set(err, "out of memory for %d clips", n);
+    double *secs = calloc((size_t)(n > 0 ? n : 1), sizeof *secs);
+    if (!*clips || !secs) {
+        free(secs);
+        free(*clips);
+        *clips = NULL;
+        return pnb_err_set(err, "out of memory for %d clips", n);
+    }
     nn_eval_clip *c = *clips;
     for (int i = 0; i < n; i++) {
         float *pos;
         int T;
         double r, leg;
         if (nn_clip_read(files[i], map, &pos, &T, &r, &leg, err) < 0) goto fail;
+        secs[i] = T / r;
         int Tn = pnb_resample_count(T, r, rate);
         float *p = Tn > 0 ? malloc((size_t)Tn * D3 * sizeof *p) : NULL;
         if (!p || pnb_resample(pos, T, D3, r, rate, PNB_INTERP_CUBIC, p, err) < 0) {
@@ -312,8 +351,22 @@ int nn_eval_load_clips(const char *const *files, int n, const pnb_jointmap *map,
             }
         c[i].floor_y = fl;
     }
+    *n_clips = n;
+    if (pieces && n < NN_SPLIT_MOD) {
+        nn_piece *pc;
+        int np;
+        if (nn_data_pieces(secs, n, &pc, &np, err) < 0) goto fail;
+        nn_eval_clip *cut = cut_pieces(c, pc, np, rate, err);
+        free(pc);
+        if (!cut) goto fail;
+        nn_eval_clips_free(c, n);
+        *clips = cut;
+        *n_clips = np;
+    }
+    free(secs);
     return 0;
 fail:
+    free(secs);
     nn_eval_clips_free(*clips, n);
     *clips = NULL;
     return -1;
@@ -656,7 +709,7 @@ static int calibrate_source(nn_runtime *rt, const nn_gate_cal_source *src, const
     char map_path[4096];
     pnb_jointmap map;
     char **files = NULL;
-    int n_files = 0, rc = -1, before = gs->n;
+    int n_files = 0, n_clips = 0, rc = -1, before = gs->n;
     nn_eval_clip *clips = NULL;
     nn_eval_result res;
     memset(&res, 0, sizeof res);
@@ -667,8 +720,9 @@ static int calibrate_source(nn_runtime *rt, const nn_gate_cal_source *src, const
         goto done;
     o.p.feet[0] = map.feet[0];
     o.p.feet[1] = map.feet[1];
-    if (nn_eval_load_clips((const char *const *)files, n_files, &map, o.p.rate, &clips, err) < 0
-        || nn_eval_run(rt, clips, n_files, &o, &res, err) < 0)
+    if (nn_eval_load_clips((const char *const *)files, n_files, &map, o.p.rate, 1, &clips,
+                           &n_clips, err) < 0
+        || nn_eval_run(rt, clips, n_clips, &o, &res, err) < 0)
         goto done;
     if (verbose)
         fprintf(stderr, "gate bounds: %s%s (map %s): %d training windows of %d clips\n",
@@ -678,7 +732,7 @@ static int calibrate_source(nn_runtime *rt, const nn_gate_cal_source *src, const
 done:
     if (rc < 0 && src->n_paths > 0) pnb_err_prefix(err, "gate bounds, %s", src->paths[0]);
     nn_eval_result_free(&res);
-    nn_eval_clips_free(clips, n_files);
+    nn_eval_clips_free(clips, n_clips);
     nn_data_list_free(files, n_files);
     return rc;
 }
@@ -691,15 +745,16 @@ static int skeleton_source(const nn_gate_cal_source *src, double rate,
     char map_path[4096];
     pnb_jointmap map;
     char **files = NULL;
-    int n_files = 0, rc = -1;
+    int n_files = 0, n_clips = 0, rc = -1;
     nn_eval_clip *clips = NULL;
     double *col = NULL;
     if (pnb_jointmap_find(src->map, map_path, sizeof map_path, err) < 0
         || pnb_jointmap_load(map_path, &map, err) < 0
         || nn_data_list(src->paths, src->n_paths, &files, &n_files, err) < 0
-        || nn_eval_load_clips((const char *const *)files, n_files, &map, rate, &clips, err) < 0)
+        || nn_eval_load_clips((const char *const *)files, n_files, &map, rate, 1, &clips,
+                              &n_clips, err) < 0)
         goto done;
-    for (int i = 0; i < n_files; i++) {
+    for (int i = 0; i < n_clips; i++) {
         if (clips[i].val || clips[i].T < 1) continue;
         int m = (clips[i].T + 9) / 10, got = 0;
         double *c = realloc(col, (size_t)m * PNB_MODEL_NJOINTS * sizeof *c);
@@ -731,7 +786,7 @@ static int skeleton_source(const nn_gate_cal_source *src, double rate,
 done:
     if (rc < 0 && src->n_paths > 0) pnb_err_prefix(err, "skeleton, %s", src->paths[0]);
     free(col);
-    nn_eval_clips_free(clips, n_files);
+    nn_eval_clips_free(clips, n_clips);
     nn_data_list_free(files, n_files);
     return rc;
 }

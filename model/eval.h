@@ -252,9 +252,12 @@ typedef struct nn_eval_result {
 } nn_eval_result;
 
 /* Reads the sorted files (n) through the pipeline with the unbound map to
- * *clips (n), owned by the caller: free with nn_eval_clips_free. */
+ * *clips (*n_clips), owned by the caller: free with nn_eval_clips_free.
+ * One clip a file; with pieces, a source of fewer than NN_SPLIT_MOD files
+ * gives one clip a piece instead (nn_data_pieces, model/dataset.h: the
+ * pieces train cuts), each marked val as train splits them. */
 int nn_eval_load_clips(const char *const *files, int n, const pnb_jointmap *map, double rate,
-                       nn_eval_clip **clips, pnb_err *err);
+                       int pieces, nn_eval_clip **clips, int *n_clips, pnb_err *err);
 void nn_eval_clips_free(nn_eval_clip *clips, int n);
 
 /* Runs the protocol on clips (n) with the runtime rt (NULL: no connector

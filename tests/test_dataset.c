@@ -265,8 +265,83 @@ static void test_too_few_files(void)
     CHECK_INT(nn_data_list(one, 1, &f, &n, &err), 0);
     CHECK_INT(pnb_jointmap_load(g_map, &map, &err), 0);
     CHECK_INT(nn_dataset_load(&ds, (const char *const *)f, 4, &map, &o, &err), -1);
-    CHECK_MSG(strstr(err.msg, "held out") != NULL, "got '%s'", err.msg);
+    CHECK_MSG(strstr(err.msg, "4 data files of 12.5 s in all") && strstr(err.msg, "cut by time"),
+              "got '%s'", err.msg);
     nn_data_list_free(f, n);
+}
+
+/* The pieces of a source of few files (nn_data_pieces). */
+static void test_pieces_rule(void)
+{
+    nn_piece *p;
+    int n;
+    pnb_err err = {0};
+    /* The PN takes' lengths: a fifth of 21.5 s is 4.3 s, so the long one
+     * gives four pieces of 4.5 s and the short one is one, the fifth. */
+    const double pn[2] = {18.0, 3.5};
+    CHECK_INT(nn_data_pieces(pn, 2, &p, &n, &err), 0);
+    CHECK_INT(n, 5);
+    if (n == 5) {
+        CHECK(p[0].file == 0 && p[0].t0 == 0.0 && fabs(p[0].t1 - 4.5) < 1e-9);
+        CHECK(p[3].file == 0 && fabs(p[3].t1 - 18.0) < 1e-9);
+        CHECK(p[4].file == 1 && p[4].t0 == 0.0 && p[4].t1 == 3.5 && nn_data_is_val(4));
+    }
+    free(p);
+    /* A long recording: pieces of 30 s at most. */
+    const double rec[1] = {600.0};
+    CHECK_INT(nn_data_pieces(rec, 1, &p, &n, &err), 0);
+    CHECK_INT(n, 20);
+    if (n == 20) CHECK(fabs(p[19].t0 - 570.0) < 1e-9 && p[19].t1 == 600.0);
+    free(p);
+    /* 100 s: five of 20 s. */
+    const double mid[1] = {100.0};
+    CHECK_INT(nn_data_pieces(mid, 1, &p, &n, &err), 0);
+    CHECK(n == 5 && fabs(p[1].t0 - 20.0) < 1e-9);
+    free(p);
+    /* Too little, or lengths that make no five pieces of 3 s. */
+    const double shortrec[1] = {14.0}, four[4] = {5.0, 5.0, 5.0, 5.0};
+    CHECK_INT(nn_data_pieces(shortrec, 1, &p, &n, &err), -1);
+    CHECK_MSG(strstr(err.msg, "1 data file of 14.0 s") != NULL, "got '%s'", err.msg);
+    CHECK_INT(nn_data_pieces(four, 4, &p, &n, &err), -1);
+    CHECK(p == NULL && n == 0);
+}
+
+/* One recording of 30 s loads as five pieces of 6 s: four train (each
+ * with its speed and mirror copies), the fifth validates, every sequence
+ * naming the one file. */
+static void test_pieces_load(void)
+{
+    char dir[2200], path[2300];
+    snprintf(dir, sizeof dir, "%s/long", g_dir);
+    int frames[1] = {900};
+    if (fixture_write_set(dir, 1, frames, 1) != 0) {
+        CHECK_MSG(0, "cannot write %s", dir);
+        return;
+    }
+    snprintf(path, sizeof path, "%s/clip_00.bvh", dir);
+    const char *one[1] = {path};
+    pnb_jointmap map;
+    pnb_err err = {0};
+    nn_dataset ds;
+    nn_data_opts o = nn_data_defaults();
+    CHECK_INT(pnb_jointmap_load(g_map, &map, &err), 0);
+    if (nn_dataset_load(&ds, one, 1, &map, &o, &err) != 0) {
+        CHECK_MSG(0, "one recording of 30 s: %s", err.msg);
+        return;
+    }
+    int per = o.n_speeds * (o.mirror ? 2 : 1) * (o.reverse ? 2 : 1);
+    CHECK_INT(ds.src[0].pieces, 5);
+    CHECK(fabs(ds.src[0].piece_s - 6.0) < 0.05);
+    CHECK_INT(ds.n_val, 1);
+    CHECK_INT(ds.n_train_files, 4);
+    CHECK_INT(ds.n_train, 4 * per);
+    CHECK_INT(ds.n_files, 1);
+    CHECK_INT(ds.file_frames[0], 900);
+    /* The validation piece is the last 6 s: 180 frames at the model rate. */
+    CHECK_MSG(abs(ds.val[0].T - 180) <= 1, "validation piece of %d frames", ds.val[0].T);
+    for (int i = 0; i < ds.n_train; i++) CHECK_INT(ds.train[i].file, 0);
+    nn_dataset_free(&ds);
+    fixture_remove(dir);
 }
 
 static void test_pin_and_mpjpe(void)
@@ -433,6 +508,8 @@ int main(void)
     test_reverse();
     test_train_share();
     test_too_few_files();
+    test_pieces_rule();
+    test_pieces_load();
     test_pin_and_mpjpe();
     test_near_zero();
     test_source_parse();

@@ -286,9 +286,11 @@ static void test_shared(void)
     }
     nn_runtime *rt = NULL;
     nn_eval_clip *clips = NULL;
+    int nc = 0;
     nn_eval_result *res = calloc(1, sizeof *res);
     int ok = nn_runtime_load(&rt, model, &err) == 0
-             && nn_eval_load_clips((const char *const *)files, n, &map, 30.0, &clips, &err) == 0;
+             && nn_eval_load_clips((const char *const *)files, n, &map, 30.0, 0, &clips, &nc,
+                                   &err) == 0;
     CHECK_MSG(ok, "%s", err.msg);
     if (ok && res) {
         nn_eval_opts o = nn_eval_defaults();

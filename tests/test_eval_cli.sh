@@ -149,6 +149,28 @@ nb, nd = (x["results"][0]["windows"] for x in (b, d))
 assert 3 * nb < nd <= 5 * nb, (nb, nd)
 assert d["protocol"]["stride"] == 5 and b["protocol"]["stride"] == "context+gap", d["protocol"]'
 
+# A source of fewer than five files is cut by time for its validation
+# split (model/dataset.h): one 40 s take gives five pieces of 8 s, the
+# fifth evaluated; --split all takes it whole.
+"$bin" synth -o synth --performance take.bvh --seconds 40 >/dev/null 2>&1
+"$bin" eval --model none --data take.bvh --map pn --gaps 15 --json cut.json >/dev/null 2>err.txt
+check "one take's validation split is its fifth piece" [ $? -eq 0 ]
+check "  ... and says it cut it" grep -q "1 file cut by time into 5 pieces" err.txt
+check "  ... 5 clips, 1 evaluated" grep -q "5 clips (1 evaluated" err.txt
+"$bin" eval --model none --data take.bvh --map pn --gaps 15 --split all --json whole.json \
+    >/dev/null 2>err.txt
+check "--split all takes it whole" grep -q "1 clips (1 evaluated" err.txt
+check "  ... with about five times the windows" python3 -c '
+import json
+c, w = (json.load(open(f))["results"][0]["windows"] for f in ("cut.json", "whole.json"))
+assert 4 * c <= w <= 6 * c, (c, w)'
+"$bin" synth -o synth2 --performance short.bvh --seconds 10 >/dev/null 2>&1
+failure_cut_rc=0
+"$bin" eval --model none --data short.bvh --map pn >/dev/null 2>err.txt || failure_cut_rc=$?
+check "a 10 s take is too short to cut: exit 1" [ "$failure_cut_rc" -eq 1 ]
+check "  ... in one line that says why" \
+    bash -c '[ "$(wc -l <err.txt)" -eq 1 ] && grep -q "of 10.0 s in all" err.txt'
+
 # With the model: JSON with every method and the protocol, and the plots.
 # The kata are on the PN skeleton, far from the model's training data, so
 # the gate (model/gate.h) keeps none of the network there: the option

@@ -416,6 +416,37 @@ static void test_two_sources(void)
     nn_sidecar_free(&sc);
 }
 
+/* One long recording trains: cut by time into five pieces, the fifth
+ * validating (model/dataset.h), and the sidecar names the file once. */
+static void test_one_recording(void)
+{
+    char dir[2200], file[2300], o[2100], pnm[2200];
+    snprintf(dir, sizeof dir, "%s/long", g_dir);
+    int frames[1] = {900};
+    if (fixture_write_set(dir, 1, frames, 1) != 0) {
+        CHECK_MSG(0, "cannot write %s", dir);
+        return;
+    }
+    snprintf(file, sizeof file, "%s/clip_00.bvh", dir);
+    out_path(o, sizeof o, "one", "");
+    out_path(pnm, sizeof pnm, "one", ".pnm");
+    const char *a[] = {"train", "--data", file, "-o", o, "--epochs", "1", "--filters", "8",
+                       "--filter-width", "5", "--steps", "3", "--batch", "4", NULL};
+    CHECK_INT(run(a), 0);
+    CHECK_MSG(err_has("1 file cut by time into 5 pieces of 6.0 s"), "no line on the pieces");
+    nn_connector c;
+    nn_sidecar sc;
+    pnb_err err = {0};
+    int rc = nn_model_load(pnm, 4, &c, &sc, &err);
+    CHECK_MSG(rc == 0, "load: %s", err.msg);
+    if (rc != 0) return;
+    CHECK_INT(sc.n_data, 1);
+    CHECK_INT(nn_sidecar_metric(&sc, "val_files"), 1);
+    CHECK_INT(nn_sidecar_metric(&sc, "train_files"), 4);
+    nn_connector_free(&c);
+    nn_sidecar_free(&sc);
+}
+
 static void test_errors(void)
 {
     char o[2200], miss[2200], empty[2200], few[2200];
@@ -460,7 +491,7 @@ static void test_errors(void)
     const char *f[] = {"train", "--data", few, "-o", o, "-q", NULL};
     CHECK_INT(run(f), 1);
     CHECK_INT(err_lines(), 1);
-    CHECK(err_has("validation"));
+    CHECK(err_has("cut by time") && err_has("clip_00.bvh"));
     const char *mp[] = {"train", "--data", g_data, "--map", "no-such-map", "-o", o, NULL};
     CHECK_INT(run(mp), 1);
     CHECK_INT(err_lines(), 1);
@@ -566,6 +597,7 @@ int main(void)
     test_l0_lr();
     test_finetune();
     test_two_sources();
+    test_one_recording();
     test_errors();
     if (check_fail_count == 0) fixture_remove(g_dir);
     return check_summary("test_train");

@@ -48,7 +48,8 @@ static const char usage[] =
     "  --map NAME          joint map: pn, axis-studio, bandai-namco, cc-base or a\n"
     "                      .json path (default pn)\n"
     "  --split S           val (every 5th file by name, the default) or all; the\n"
-    "                      split is made within each source\n"
+    "                      split is made within each source, and a source of\n"
+    "                      fewer than 5 files is cut by time as train cuts it\n"
     "  --gaps LIST         gap lengths in frames, comma-separated (default 5,15,30)\n"
     "  --context N         context frames on each side (default 10)\n"
     "  --stride N          frames from one window's start to the next's (default\n"
@@ -640,7 +641,7 @@ static int run_source(const eval_args *a, nn_runtime *rt, eval_source *s, int he
     char map_path[4096];
     pnb_jointmap map;
     char **files = NULL;
-    int n_files = 0, rc = -1;
+    int n_files = 0, n_clips = 0, rc = -1;
     nn_eval_clip *clips = NULL;
     nn_eval_opts o = a->o;
     o.all = s->all;
@@ -651,9 +652,17 @@ static int run_source(const eval_args *a, nn_runtime *rt, eval_source *s, int he
         goto done;
     o.p.feet[0] = map.feet[0];
     o.p.feet[1] = map.feet[1];
-    if (nn_eval_load_clips((const char *const *)files, n_files, &map, o.p.rate, &clips, err) < 0
-        || nn_eval_run(rt, clips, n_files, &o, &s->res, err) < 0)
+    /* The validation split of a source of few files is its pieces', as
+     * train cut them (model/dataset.h). */
+    if (nn_eval_load_clips((const char *const *)files, n_files, &map, o.p.rate, !o.all, &clips,
+                           &n_clips, err) < 0
+        || nn_eval_run(rt, clips, n_clips, &o, &s->res, err) < 0)
         goto done;
+    if (n_clips != n_files)
+        fprintf(stderr, "eval: %s%s: %d file%s cut by time into %d pieces (fewer than %d "
+                "files), every %dth the validation split\n", s->paths[0],
+                s->n_paths > 1 ? " and more" : "", n_files, n_files == 1 ? "" : "s", n_clips,
+                NN_SPLIT_MOD, NN_SPLIT_MOD);
     const nn_eval_result *r = &s->res;
     int skipped = 0;
     for (int g = 0; g < o.n_gaps; g++) skipped += r->skipped[g];
@@ -682,7 +691,7 @@ static int run_source(const eval_args *a, nn_runtime *rt, eval_source *s, int he
     print_table(r);
     rc = 0;
 done:
-    nn_eval_clips_free(clips, n_files);
+    nn_eval_clips_free(clips, n_clips);
     nn_data_list_free(files, n_files);
     return rc;
 }

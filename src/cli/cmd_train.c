@@ -34,8 +34,10 @@ static const char usage[] =
     "and NAME.filters.svg (the learned filters).\n"
     "\n"
     "Data: every .bvh in a directory, or the files given.  They are sorted by\n"
-    "path, and every 5th (sorted index % 5 == 4) is held out for validation.\n"
-    "Training files are augmented: resampled at each --speeds factor and\n"
+    "path, and every 5th (sorted index % 5 == 4) is held out for validation;\n"
+    "a source of fewer than 5 files (one long recording) is cut by time into\n"
+    "pieces of at least a fifth of its length (3 to 30 s) and every 5th piece\n"
+    "is held out.  Training files are augmented: resampled at each --speeds factor and\n"
     "mirrored left/right.  Each stage keeps the weights of its best validation\n"
     "epoch, and stops after --patience epochs without a 0.1% improvement.\n"
     "\n"
@@ -550,10 +552,10 @@ static void fill_sources(nn_sidecar *sc, nn_connector *c, const nn_dataset *ds,
         if (trained && nn_connector_source_val(c, ds, k, t, &o->val_loss, &o->val_loss_hermite,
                                                &e2) < 0)
             fprintf(stderr, "pnbridge train: note: %s\n", e2.msg);
-        printf("source %d: %s (map %s): %d train / %d validation files, %.0f training frames, "
+        printf("source %d: %s (map %s): %d train / %d validation %s, %.0f training frames, "
                "share %.3f; connector validation loss %.5f (Hermite %.5f); licence %s\n", k + 1,
-               o->path, o->map, o->train_files, o->val_files, o->train_frames, o->share,
-               o->val_loss, o->val_loss_hermite, o->licence);
+               o->path, o->map, o->train_files, o->val_files, s->pieces ? "pieces" : "files",
+               o->train_frames, o->share, o->val_loss, o->val_loss_hermite, o->licence);
     }
 }
 
@@ -821,6 +823,14 @@ int pnb_cmd_train(int argc, char **argv)
                 ps.tty ? "\r\033[K" : "", ds.n_files, ds.n_train_files, ds.n_val_files,
                 ds.train_frames, a.d.rate, a.d.n_speeds, a.d.mirror ? ", mirrored" : "",
                 a.d.reverse ? ", reversed" : "", ds.val_frames);
+    for (int k = 0; k < ds.n_sources && !a.quiet; k++)
+        if (ds.src[k].pieces > 0)
+            fprintf(stderr, "data: %s: %d file%s cut by time into %d pieces of %.1f s (fewer "
+                    "than %d files): %d train, %d validation\n",
+                    ds.src[k].name[0] ? ds.src[k].name : ds.files[ds.src[k].first_file],
+                    ds.src[k].n_files, ds.src[k].n_files == 1 ? "" : "s", ds.src[k].pieces,
+                    ds.src[k].piece_s, NN_SPLIT_MOD, ds.src[k].n_train_files,
+                    ds.src[k].n_val_files);
     if (a.init) {
         nn_dataset_standardise(&ds, init_sc.mean, init_sc.std);
     } else {
