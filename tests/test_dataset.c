@@ -313,12 +313,10 @@ static void test_pieces_load(void)
 {
     char dir[2200], path[2300];
     snprintf(dir, sizeof dir, "%s/long", g_dir);
-    int frames[1] = {900};
-    if (fixture_write_set(dir, 1, frames, 1) != 0) {
+    if (fixture_write_one(dir, 900, path, sizeof path) != 0) {
         CHECK_MSG(0, "cannot write %s", dir);
         return;
     }
-    snprintf(path, sizeof path, "%s/clip_00.bvh", dir);
     const char *one[1] = {path};
     pnb_jointmap map;
     pnb_err err = {0};

@@ -376,6 +376,15 @@ static void test_ema(void)
     }
 }
 
+/* Loads pnm with its sidecar: 0, or -1 with the failure counted. */
+static int load_model(const char *pnm, nn_connector *c, nn_sidecar *sc)
+{
+    pnb_err err = {0};
+    int rc = nn_model_load(pnm, 4, c, sc, &err);
+    CHECK_MSG(rc == 0, "load %s: %s", pnm, err.msg);
+    return rc == 0 ? 0 : -1;
+}
+
 /* Two sources: the sidecar's training files are each source's own
  * training split (B's sorted files 0 to 3, not its fifth), whatever the
  * files' places in the list of both. */
@@ -400,10 +409,7 @@ static void test_two_sources(void)
     CHECK_INT(run(a), 0);
     nn_connector c;
     nn_sidecar sc;
-    pnb_err err = {0};
-    int rc = nn_model_load(pnm, 4, &c, &sc, &err);
-    CHECK_MSG(rc == 0, "load: %s", err.msg);
-    if (rc != 0) return;
+    if (load_model(pnm, &c, &sc) != 0) return;
     CHECK_INT(sc.n_data, 9); /* A's 6 less clip_04, B's 5 less b_clip_04 */
     int b03 = 0;
     for (int i = 0; i < sc.n_data; i++) {
@@ -422,12 +428,10 @@ static void test_one_recording(void)
 {
     char dir[2200], file[2300], o[2100], pnm[2200];
     snprintf(dir, sizeof dir, "%s/long", g_dir);
-    int frames[1] = {900};
-    if (fixture_write_set(dir, 1, frames, 1) != 0) {
+    if (fixture_write_one(dir, 900, file, sizeof file) != 0) {
         CHECK_MSG(0, "cannot write %s", dir);
         return;
     }
-    snprintf(file, sizeof file, "%s/clip_00.bvh", dir);
     out_path(o, sizeof o, "one", "");
     out_path(pnm, sizeof pnm, "one", ".pnm");
     const char *a[] = {"train", "--data", file, "-o", o, "--epochs", "1", "--filters", "8",
@@ -436,10 +440,7 @@ static void test_one_recording(void)
     CHECK_MSG(err_has("1 file cut by time into 5 pieces of 6.0 s"), "no line on the pieces");
     nn_connector c;
     nn_sidecar sc;
-    pnb_err err = {0};
-    int rc = nn_model_load(pnm, 4, &c, &sc, &err);
-    CHECK_MSG(rc == 0, "load: %s", err.msg);
-    if (rc != 0) return;
+    if (load_model(pnm, &c, &sc) != 0) return;
     CHECK_INT(sc.n_data, 1);
     CHECK_INT(nn_sidecar_metric(&sc, "val_files"), 1);
     CHECK_INT(nn_sidecar_metric(&sc, "train_files"), 4);

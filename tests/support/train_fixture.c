@@ -59,6 +59,13 @@ int fixture_write_set(const char *dir, int n, const int *frames, int nf)
     return 0;
 }
 
+int fixture_write_one(const char *dir, int frames, char *path, size_t cap)
+{
+    if (fixture_write_set(dir, 1, &frames, 1) != 0) return -1;
+    snprintf(path, cap, "%s/clip_00.bvh", dir);
+    return 0;
+}
+
 void fixture_dir(char *out, size_t cap, const char *name)
 {
     const char *tmp = getenv("PNB_TEST_TMP");

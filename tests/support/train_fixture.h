@@ -20,6 +20,10 @@
  * the reason printed. */
 int fixture_write_set(const char *dir, int n, const int *frames, int nf);
 
+/* One recording of frames frames at 30 fps, dir/clip_00.bvh, its path in
+ * path; 0, or -1 with the reason printed. */
+int fixture_write_one(const char *dir, int frames, char *path, size_t cap);
+
 /* The test's scratch folder: $PNB_TEST_TMP/name.pid (or /tmp/...). */
 void fixture_dir(char *out, size_t cap, const char *name);
 
