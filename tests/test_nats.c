@@ -74,11 +74,12 @@ static cJSON *get_json(int port, const char *path)
     return body ? cJSON_Parse(body + 4) : NULL;
 }
 
-/* status[obj][key] as a number, -1 when absent. */
+/* status[obj][key] (status[key] when obj is NULL) as a number, -1 when
+ * absent. */
 static double status_num(int port, const char *obj, const char *key)
 {
     cJSON *s = get_json(port, "/status");
-    const cJSON *o = cJSON_GetObjectItemCaseSensitive(s, obj);
+    const cJSON *o = obj ? cJSON_GetObjectItemCaseSensitive(s, obj) : s;
     const cJSON *v = cJSON_GetObjectItemCaseSensitive(o, key);
     double r = cJSON_IsNumber(v) ? v->valuedouble : cJSON_IsBool(v) ? cJSON_IsTrue(v) : -1;
     cJSON_Delete(s);
@@ -157,9 +158,13 @@ static int same_frame(const pc_frame *a, const pc_frame *b)
            memcmp(a->values, b->values, (size_t)a->nvalues * sizeof(float)) == 0;
 }
 
-/* B's frames from index from on must be a run of A's, in order, with none
- * missing.  Returns how many matched (0 when B's first one is not in A). */
-static size_t match_run(const pc_stream *a, const pc_stream *b, size_t from, const char *what)
+/* B's frames from index from on must be A's, in order; a frame of A that
+ * B's client did not get must be one B counted as dropped for a client
+ * that lagged (its /status "drops", b_http; a burst of frames from NATS
+ * can put a client more than NET_FANOUT_MAX_LAG behind).  Returns how many
+ * of B's frames matched (0 when B's first one is not in A). */
+static size_t match_run(const pc_stream *a, const pc_stream *b, size_t from, int b_http,
+                        const char *what)
 {
     if (from >= b->n) {
         CHECK_FAIL_AT("%s: B's client got no frames", what);
@@ -171,13 +176,28 @@ static size_t match_run(const pc_stream *a, const pc_stream *b, size_t from, con
         CHECK_FAIL_AT("%s: B's frame %zu is none of A's %zu frames", what, from, a->n);
         return 0;
     }
-    size_t k = from;
-    for (; k < b->n && j < a->n; k++, j++)
-        if (!same_frame(&a->f[j], &b->f[k])) {
-            CHECK_FAIL_AT("%s: B's frame %zu differs from A's frame %zu (out of order or lost)",
-                          what, k, j);
+    size_t k = from, missing = 0;
+    for (; k < b->n && j < a->n; k++, j++) {
+        if (same_frame(&a->f[j], &b->f[k])) continue;
+        size_t m = j + 1;
+        while (m < a->n && !same_frame(&a->f[m], &b->f[k])) m++;
+        if (m == a->n) {
+            CHECK_FAIL_AT("%s: B's frame %zu is not among A's after A's frame %zu (out of "
+                          "order)", what, k, j);
             return k - from;
         }
+        missing += m - j;
+        j = m;
+    }
+    if (missing > 0) {
+        double drops = status_num(b_http, NULL, "drops");
+        printf("%s: %zu of A's frames missing at B's client, B counted %g dropped for lagging "
+               "clients (and %g lost from NATS)\n", what, missing, drops,
+               status_num(b_http, "nats_upstream", "lost"));
+        CHECK_MSG(drops >= (double)missing,
+                  "%s: %zu of A's frames missing at B's client, more than B dropped (%g)", what,
+                  missing, drops);
+    }
     check_pass_count++;
     return k - from;
 }
@@ -561,7 +581,7 @@ static void late_server(int np, int play_port, int at, int ah, int bt, int bh)
     readers_pump(&rd, 10000, 150);
     readers_pump(&rd, 300, 0);
     CHECK_MSG(sb->n >= 150, "B's client gets frames once the server is up (%zu)", sb->n);
-    size_t run = match_run(sa, sb, sb->n > 10 ? 10 : 0, "after a late start");
+    size_t run = match_run(sa, sb, sb->n > 10 ? 10 : 0, bh, "after a late start");
     CHECK_MSG(run >= 100, "after a late start: %zu frames of B matched A's in order", run);
     double p99;
     size_t nd = delay_p99(sa, sd, a_at_start > 60 ? a_at_start - 60 : 0, &p99);
@@ -717,7 +737,7 @@ int main(void)
 
     /* 1: the frames through NATS are A's. */
     readers_pump(&rd, 2000, 0);
-    size_t run1 = match_run(sa, sb, sb->n > 10 ? 10 : 0, "before the outage");
+    size_t run1 = match_run(sa, sb, sb->n > 10 ? 10 : 0, bh, "before the outage");
     CHECK_MSG(run1 >= 150, "before the outage: %zu frames of B matched A's in order", run1);
     double base_p99;
     size_t nbase = delay_p99(sa, sd, sa->n / 4, &base_p99);
@@ -744,7 +764,7 @@ int main(void)
      * after the gap are skipped so that the run starts on a whole frame. */
     size_t from = b_at_kill + 1;
     while (from < sb->n && from < b_at_restart) from++;
-    size_t run2 = match_run(sa, sb, from + 5 < sb->n ? from + 5 : from, "after the outage");
+    size_t run2 = match_run(sa, sb, from + 5 < sb->n ? from + 5 : from, bh, "after the outage");
     CHECK_MSG(run2 >= 100, "after the outage: %zu frames of B matched A's in order", run2);
     double dropped = status_num(ah, "nats_publish", "dropped");
     CHECK_MSG(dropped > 0, "A counted the frames NATS missed (%g)", dropped);
