@@ -30,19 +30,15 @@
 #define FRAME_MAX 65536
 /* Waiting for a first connection: how long the check at start may take
  * (before the loop runs), how often the server is tried after, and how
- * long one try (its TCP connect and the server's INFO) may take. */
+ * long one try's TCP connect may take. */
 #define START_PROBE_MS 250
 #define RETRY_MS 1000
 #define PROBE_MS 1000
 /* The library's connect after the start runs on the loop once the server
- * has taken a TCP connection and sent its INFO, and holds the loop for its
- * handshake: at most LATE_CONNECT_MS plus four times the time the INFO
- * took (a server a long way off needs three to five round trips for the
- * handshake, TLS's included), and never more than CONNECT_TIMEOUT_MS.  A
- * server that fails the handshake is tried again at twice the interval
- * each time, up to RETRY_MAX_MS. */
+ * has taken a TCP connection, and holds the loop for its handshake: at
+ * most this long, and a server that accepts and then fails it is tried
+ * again at twice the interval each time, up to RETRY_MAX_MS. */
 #define LATE_CONNECT_MS 250
-#define HOLD_WARN_MS 20.0
 #define RETRY_MAX_MS 30000
 /* Messages read and handed on, kept to be destroyed together (see
  * release_msgs): at 120 fps the link timer finds about six. */
@@ -77,11 +73,7 @@ struct net_nats {
     uv_tcp_t probe;
     uv_connect_t probe_req;
     int probe_open;              /* probe is initialised and not yet closed */
-    int probing;                 /* a try is in flight: its connect or its INFO */
-    int probe_connected;         /* its connect was taken */
-    uint64_t probe_t0;           /* uv_hrtime at its connect */
-    char probe_buf[64];          /* what the server sent it */
-    size_t probe_len;
+    int probing;                 /* a TCP connect is in flight */
     char why[192];               /* the last reason logged while waiting */
     int retry_ms;                /* the wait before the next try */
 
@@ -428,84 +420,35 @@ static void on_probe_closed(uv_handle_t *h)
     else if (!n->nc) uv_timer_start(&n->retry, on_retry, (uint64_t)n->retry_ms, 0);
 }
 
-/* The try ends: the probe is closed (its close starts the next try unless
- * a connection is made meanwhile), and why, when given, is logged. */
-static void probe_end(net_nats *n, const char *why)
+/* The probe's TCP connect ended: the server accepts (the library's connect
+ * follows at once), or not (the next try in RETRY_MS), or it was given up
+ * (on_retry said why). */
+static void on_probe(uv_connect_t *req, int status)
 {
+    net_nats *n = req->data;
+    n->open_reqs--;
     n->probing = 0;
     uv_timer_stop(&n->retry);
     if (!uv_is_closing((uv_handle_t *)&n->probe))
         uv_close((uv_handle_t *)&n->probe, on_probe_closed);
-    if (why) note_waiting(n, why);
-}
-
-/* The server has sent its INFO after info_ms: the library connects. */
-static void late_connect(net_nats *n, double info_ms)
-{
-    double limit = LATE_CONNECT_MS + 4.0 * info_ms;
-    if (limit > CONNECT_TIMEOUT_MS) limit = CONNECT_TIMEOUT_MS;
+    if (n->closing || status == UV_ECANCELED) return;
+    if (status != 0) {
+        note_waiting(n, uv_strerror(status));
+        return;
+    }
     pnb_err err = {0};
     uint64_t t0 = uv_hrtime();
-    /* The library keeps it for its reconnects of this connection too. */
-    natsOptions_SetTimeout(n->opts, (int64_t)limit);
+    natsOptions_SetTimeout(n->opts, LATE_CONNECT_MS);
     int rc = lib_connect(n, &err);
     double held_ms = (double)(uv_hrtime() - t0) * 1e-6;
     if (rc == 0) {
-        /* Every client waited that long: worth a warning past a frame or two. */
-        net_log(&n->lg, held_ms > HOLD_WARN_MS ? PNB_LOG_WARN : PNB_LOG_INFO,
-                "%s %s: the connect held the loop %.1f ms (the server's INFO came in %.1f ms)",
-                n->role, n->shown, held_ms, info_ms);
+        net_log(&n->lg, PNB_LOG_INFO, "%s %s: the connect held the loop %.1f ms", n->role,
+                n->shown, held_ms);
         went_up(n);
         return;
     }
     note_waiting(n, err.msg);
     n->retry_ms = n->retry_ms * 2 > RETRY_MAX_MS ? RETRY_MAX_MS : n->retry_ms * 2;
-}
-
-static void probe_alloc(uv_handle_t *h, size_t want, uv_buf_t *buf)
-{
-    net_nats *n = h->data;
-    (void)want;
-    *buf = uv_buf_init(n->probe_buf + n->probe_len, (unsigned)(sizeof n->probe_buf - n->probe_len));
-}
-
-/* What the server sends first: a NATS server starts with "INFO ". */
-static void on_probe_read(uv_stream_t *s, ssize_t nread, const uv_buf_t *buf)
-{
-    net_nats *n = s->data;
-    (void)buf;
-    if (!n->probing || n->closing) return;
-    if (nread < 0) {
-        probe_end(n, nread == UV_EOF ? "the server closed the connection before its INFO"
-                                     : uv_strerror((int)nread));
-        return;
-    }
-    n->probe_len += (size_t)nread;
-    if (n->probe_len < 5) return; /* the buffer holds far more */
-    if (memcmp(n->probe_buf, "INFO ", 5) != 0) {
-        probe_end(n, "the server sent something other than NATS's INFO");
-        return;
-    }
-    double info_ms = (double)(uv_hrtime() - n->probe_t0) * 1e-6;
-    probe_end(n, NULL);
-    late_connect(n, info_ms);
-}
-
-/* The probe's TCP connect ended: the server accepts (its INFO is read
- * next), or not (the next try in RETRY_MS), or it was given up (on_retry
- * said why). */
-static void on_probe(uv_connect_t *req, int status)
-{
-    net_nats *n = req->data;
-    n->open_reqs--;
-    if (n->closing || status == UV_ECANCELED || !n->probing) return;
-    if (status != 0) {
-        probe_end(n, uv_strerror(status));
-        return;
-    }
-    n->probe_connected = 1;
-    int rc = uv_read_start((uv_stream_t *)&n->probe, probe_alloc, on_probe_read);
-    if (rc != 0) probe_end(n, uv_strerror(rc));
 }
 
 static void on_resolved(uv_getaddrinfo_t *req, int status, struct addrinfo *res)
@@ -536,11 +479,7 @@ static void on_resolved(uv_getaddrinfo_t *req, int status, struct addrinfo *res)
     }
     n->open_reqs++;
     n->probing = 1;
-    n->probe_connected = 0;
-    n->probe_len = 0;
-    n->probe_t0 = uv_hrtime();
-    /* A host that drops the SYN would hold the connect for minutes, and
-     * one that takes it and says nothing would hold the try. */
+    /* A host that drops the SYN would hold the connect for minutes. */
     uv_timer_start(&n->retry, on_retry, PROBE_MS, 0);
 }
 
@@ -549,10 +488,9 @@ static void on_retry(uv_timer_t *t)
 {
     net_nats *n = t->data;
     if (n->closing || n->nc) return;
-    if (n->probing) { /* a connect in flight gets ECANCELED */
-        char why[64];
-        snprintf(why, sizeof why, "the server sent no INFO within %d ms", PROBE_MS);
-        probe_end(n, n->probe_connected ? why : uv_strerror(UV_ETIMEDOUT));
+    if (n->probing) {
+        note_waiting(n, uv_strerror(UV_ETIMEDOUT));
+        uv_close((uv_handle_t *)&n->probe, on_probe_closed); /* on_probe gets ECANCELED */
         return;
     }
     char port[16];

@@ -9,10 +9,9 @@
  * client library reconnects on its own.  The first connection is made in
  * net_nats_start, before the loop runs, when the server takes a TCP
  * connection within 0.25 s; otherwise the server is tried every second
- * from the loop (a name lookup, a TCP connect and the server's INFO, none
- * blocking), and the library connects once the INFO has come, holding the
- * loop for the handshake only (about 1 ms on loopback; its limit grows
- * with the time the INFO took, net/nats.c).  libnats stays
+ * from the loop (a name lookup and a TCP connect, neither blocking), and
+ * the library connects once one is taken, holding the loop for the
+ * handshake only (at most 0.25 s; about 1 ms on loopback).  libnats stays
  * inside net/nats.c. */
 #ifndef NET_NATS_H
 #define NET_NATS_H

@@ -23,11 +23,7 @@
  *   6 a bridge started while its server is down: A serves its client and
  *     counts what it cannot publish, B and `record` wait, and once the
  *     server is started all three connect by themselves, B's frames match
- *     A's and A's client is not held up meanwhile;
- *   7 a server far away (a relay that holds each chunk 100 ms each way, so
- *     that its handshake takes longer than one on the LAN is allowed) that
- *     starts after A: A connects, publishes, and reconnects through it
- *     after the server was away.
+ *     A's and A's client is not held up meanwhile.
  * Skips without nats-server or the shared data. */
 /* memmem */
 #define _GNU_SOURCE
@@ -609,69 +605,6 @@ out:
     if (ns.pid) pc_stop(&ns, SIGTERM, 5000);
 }
 
-/* Until A's status says connected is want, up to ms; 0 when it did. */
-static int wait_connected(int http_port, double want, int ms)
-{
-    for (int t = 0; t < ms; t += 100) {
-        if (status_num(http_port, "nats_publish", "connected") == want) return 0;
-        pc_sleep_ms(100);
-    }
-    return -1;
-}
-
-/* 7: a server 100 ms away each way, started after A.  Its ports are
- * picked here: the scenarios before it leave ephemeral ports about. */
-static void far_server(int play_port)
-{
-    int np = pc_free_port(NULL), px = pc_free_port(NULL), at = pc_free_port(NULL);
-    int ah = pc_free_port(NULL);
-    pc_release_ports();
-    char url[96], nps[16], pxs[16], script[1200];
-    addrs x;
-    addrs_make(&x, play_port, at, ah, 0, 0);
-    snprintf(url, sizeof url, "nats://127.0.0.1:%d/far", px);
-    snprintf(nps, sizeof nps, "%d", np);
-    snprintf(pxs, sizeof pxs, "%d", px);
-    const char *src = getenv("PNB_SOURCE_DIR");
-    snprintf(script, sizeof script, "%s/tests/delay_proxy.py", src ? src : ".");
-    const char *aargs[] = {"run", "--upstream", x.up, "--listen", x.al, "--http", x.ahs,
-                           "--control", "off", "--model", "none", "--publish", url,
-                           "--log-level", "info", NULL};
-    const char *pxargs[] = {"python3", script, pxs, nps, "100", NULL};
-    pc_proc a, px_proc, ns;
-    memset(&a, 0, sizeof a);
-    memset(&px_proc, 0, sizeof px_proc);
-    memset(&ns, 0, sizeof ns);
-    int ok = pc_spawn(&a, "far_a", aargs, 0) == 0 && pc_wait_line(&a, "not connected", 10000) == 0;
-    CHECK_MSG(ok, "A starts with its far server down, saying so");
-    if (!ok) goto out;
-    ok = start_nats(&ns, np, "nats_far") == 0 && pc_spawn_argv(&px_proc, "far_proxy", pxargs) == 0 &&
-         pc_wait_line(&px_proc, "delay_proxy: listening", 10000) == 0;
-    CHECK_MSG(ok, "nats-server and the 100 ms relay in front of it start");
-    if (!ok) goto out;
-    CHECK_MSG(pc_wait_line(&a, ": connected", 15000) == 0,
-              "A connects to a server whose handshake takes several 200 ms round trips");
-    char log[16384];
-    pc_read_stderr(&a, log, sizeof log);
-    const char *held = strstr(log, "held the loop");
-    printf("far server: %.120s\n", held ? held : "(no connect line)");
-    double p0 = status_num(ah, "nats_publish", "published");
-    pc_sleep_ms(1000);
-    double p1 = status_num(ah, "nats_publish", "published");
-    CHECK_MSG(p1 > p0 + 50, "A publishes through the far link (%g, then %g)", p0, p1);
-    /* The library's reconnect, with the connection's own options. */
-    pc_stop(&ns, SIGKILL, 5000);
-    CHECK_MSG(wait_connected(ah, 0, 10000) == 0, "A sees the far server go");
-    CHECK_MSG(start_nats(&ns, np, "nats_far2") == 0, "nats-server starts again");
-    CHECK_MSG(wait_connected(ah, 1, 20000) == 0, "A reconnects through the far link");
-    CHECK_MSG(status_num(ah, "nats_publish", "reconnects") >= 1, "A counts the reconnect");
-    CHECK_INT(pc_stop(&a, SIGTERM, 10000), 0);
-out:
-    if (!a.reaped && a.pid) pc_stop(&a, SIGKILL, 5000);
-    if (px_proc.pid) pc_stop(&px_proc, SIGTERM, 5000);
-    if (ns.pid) pc_stop(&ns, SIGTERM, 5000);
-}
-
 int main(void)
 {
     char take[1024];
@@ -811,7 +744,6 @@ int main(void)
     credentials(authp, (const char *const[]){"--auth", "s3cret-token", NULL}, "wrong-token",
                 "s3cret-token", shown);
     late_server(lnp, pp, lat, lah, lbt, lbh);
-    far_server(pp);
 out:
     if (!rec.reaped && rec.pid) pc_stop(&rec, SIGKILL, 5000);
     if (!b.reaped && b.pid) pc_stop(&b, SIGKILL, 5000);
