@@ -489,7 +489,7 @@ done:
 }
 
 /* Loads source k's files (its sorted list) into ds, after what is there:
- * split by files, or by the pieces of rc when it has them. */
+ * split by files, or by the pieces of rcl when it has them. */
 static int load_source(nn_dataset *ds, int k, const nn_source_files *sf, const nn_data_opts *o,
                        const read_clips *rcl, pnb_err *err)
 {
